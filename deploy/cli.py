@@ -1,0 +1,24 @@
+"""The `swarm` command line: one sub-app per area, each in its own small module."""
+from __future__ import annotations
+
+import typer
+
+from deploy import cli_camera, cli_classifier, cli_link, cli_map, cli_sim, cli_swarm
+
+app = typer.Typer(
+    name="swarm",
+    help="Swarm localization through cooperative landmark identification.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+app.add_typer(cli_map.app, name="map", help="Show or import city maps.")
+app.add_typer(cli_classifier.app, name="classifier", help="Landmark classifier: dataset, train, eval.")
+app.add_typer(cli_link.app, name="link", help="Inject link failures into a running swarm.")
+cli_camera.register(app)
+cli_sim.register(app)
+cli_swarm.register(app)
+
+
+def main() -> None:
+    app()

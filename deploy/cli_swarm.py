@@ -1,0 +1,8 @@
+"""Top-level `swarm` commands of this area."""
+from __future__ import annotations
+
+import typer
+
+
+def register(app: typer.Typer) -> None:
+    """Add this module's commands to the top-level app."""

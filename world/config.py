@@ -1,0 +1,50 @@
+"""World configuration: every number has its unit in its name. Defaults are the project's defaults.
+
+Override from a TOML file (``[world]``, ``[world.camera]``, ... tables, see ``deploy.config``)
+or from the CLI.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+
+@dataclass(frozen=True)
+class CameraConfig:
+    width_px: int = 64
+    height_px: int = 48
+    horizontal_fov_rad: float = math.radians(60.0)
+    mount_height_m: float = 0.3          # camera above ground (robots are ~20 cm tall)
+    pitch_rad: float = math.radians(12.0)  # optical axis tilted up, so facades fill the frame
+    range_m: float = 40.0                # beyond this nothing is rendered and the label is "none"
+    haze_distance_m: float = 60.0        # distance at which haze reaches 63 % (exp(-d/haze))
+    pixel_noise_std: float = 6.0         # Gaussian sensor noise [8-bit intensity levels]
+    exposure_jitter: float = 0.15        # multiplicative exposure gain ~ U(1-j, 1+j) per image
+    sun_azimuth_rad: float = math.radians(35.0)  # light direction for facade shading (ENU, from +x)
+
+
+@dataclass(frozen=True)
+class NoiseConfig:
+    odometry_v_std_mps: float = 0.05     # std of linear-velocity odometry noise [m/s]
+    odometry_eta_std_radps: float = 0.03  # std of angular-velocity odometry noise [rad/s]
+    magnetometer_yaw_std_rad: float = math.radians(3.0)
+
+
+@dataclass(frozen=True)
+class FormationConfig:
+    speed_mps: float = 0.8               # cruise speed of the formation centre along the route
+    spacing_m: float = 2.0               # lateral spacing of the line formation
+    heading_sweep_amplitude_rad: float = math.radians(50.0)  # yaw sweep so cameras see facades
+    heading_sweep_period_s: float = 12.0
+    max_turn_rate_radps: float = 1.5
+    max_speed_mps: float = 1.5
+
+
+@dataclass(frozen=True)
+class WorldConfig:
+    time_step_s: float = 0.5             # T in eq (1)
+    n_robots: int = 5
+    comm_range_m: float = 6.0            # r: robots closer than this can talk (before overrides)
+    camera: CameraConfig = field(default_factory=CameraConfig)
+    noise: NoiseConfig = field(default_factory=NoiseConfig)
+    formation: FormationConfig = field(default_factory=FormationConfig)
