@@ -14,6 +14,8 @@ class FusionConfig:
     mean_building_size_m: float | None = None
     # eq (15): p(R | dphi) = ((1 + cos dphi) / 2) ** yaw_concentration
     yaw_concentration: float = 2.0
+    # every fused probability is kept >= this (then renormalised), so no class is ever ruled out for good
+    probability_floor: float = 1e-9
 
     MODES = ("single", "nbc", "wnbc", "oracle")
 
@@ -26,10 +28,23 @@ class FilterConfig:
     camera_range_m: float = 40.0         # expected measurement: nearest facade hit within this range
     no_building_likelihood: float = 1e-3  # "very low weight" for particles associated to no building
     likelihood_floor: float = 0.02       # mixes a uniform floor into p_l so one misidentification cannot kill
+    # particles off the map or inside a building: "~0 weight" as a finite log-likelihood
+    outside_free_space_log_likelihood: float = -30.0
     resample_ess_fraction: float = 0.5   # resample when N_eff < fraction * N
+    roughening_position_std_m: float = 0.2   # jitter added to resampled particles (against impoverishment)
+    roughening_yaw_std_rad: float = 0.02
     injection_alpha_slow: float = 0.001  # augmented MCL (Thrun et al., as nav2_amcl): random-particle injection
     injection_alpha_fast: float = 0.1
+    injection_max_fraction: float = 0.1  # at most this fraction of particles replaced per resampling
+    injection_min_score: float = 1.5     # smoothed likelihood / random-pose likelihood below this -> inject
+    injection_reference_poses: int = 256  # free-space poses that give the "random guess" likelihood scale
+    facade_index: str = "auto"           # auto | grid | brute: uniform-grid spatial index over facades
+    facade_index_min_facades: int = 400  # "auto" uses the grid from this many facades on
+    grid_cell_size_m: float | None = None  # None = camera_range_m / 4
     use_magnetometer: bool = False       # paper: yaw is used by the WNBC only, not in the filter
+    magnetometer_yaw_std_rad: float = math.radians(5.0)  # von Mises kappa = 1 / std^2 when on
+
+    FACADE_INDEXES = ("auto", "grid", "brute")
 
 
 @dataclass(frozen=True)

@@ -1,8 +1,71 @@
-"""Top-level `swarm` commands of this area."""
+"""`swarm camera`: render one camera view (or a contact sheet of all buildings) to PNG."""
 from __future__ import annotations
 
+from pathlib import Path
+from typing import Annotated, Optional
+
 import typer
+
+from world.city_map import CityMap, MapError
+
+
+def _fail(message: str) -> typer.Exit:
+    typer.echo(f"error: {message}", err=True)
+    return typer.Exit(code=2)
+
+
+def _load(map_path: Optional[Path]) -> CityMap:
+    if map_path is None:
+        from world.default_map import default_city
+        return default_city()
+    from world.map_file import load_map
+    return load_map(map_path)
+
+
+def camera(
+    out: Annotated[Path, typer.Option("--out", help="PNG file to write.")],
+    pose: Annotated[Optional[tuple[float, float, float]], typer.Option(
+        "--pose", help="Camera pose X Y YAW [m, m, rad] (ENU, yaw CCW from east).")] = None,
+    sheet: Annotated[bool, typer.Option("--sheet", help="Contact sheet of every building instead of one view.")] = False,
+    map_path: Annotated[Optional[Path], typer.Option("--map", help="Map file (.json or .geojson); default city if omitted.")] = None,
+    seed: Annotated[int, typer.Option("--seed", min=0, help="Seed of the sensor noise.")] = 0,
+    scale: Annotated[int, typer.Option("--scale", min=1, max=32, help="Nearest-neighbour upscale factor.")] = 4,
+) -> None:
+    """Render what a robot camera sees at --pose and print the label, or a --sheet of all buildings."""
+    import cv2
+    import numpy as np
+
+    from world.camera import NONE_LABEL, CameraRenderer
+    from world.config import WorldConfig
+
+    if out.suffix.lower() != ".png":
+        raise _fail(f"{out}: --out must be a .png file")
+    if sheet == (pose is not None):
+        raise _fail("give exactly one of --pose X Y YAW or --sheet")
+    try:
+        city = _load(map_path)
+        renderer = CameraRenderer(city, WorldConfig().camera)
+        rng = np.random.default_rng(seed)
+        if sheet:
+            from deploy.camera_sheet import contact_sheet
+            image = contact_sheet(city, renderer, rng, scale=min(scale, 3))
+            message = f"wrote {out}: contact sheet of {city.n_landmarks} buildings ({city.name})"
+        else:
+            pose_array = np.asarray(pose, dtype=float)
+            label = renderer.label(pose_array)
+            image = cv2.resize(renderer.render(pose_array, rng), None, fx=scale, fy=scale,
+                               interpolation=cv2.INTER_NEAREST)
+            name = "none" if label == NONE_LABEL else city.landmark_names[label]
+            message = f"label {label} {name}\nwrote {out}"
+    except MapError as exc:
+        raise _fail(str(exc)) from None
+    except ValueError as exc:
+        raise _fail(str(exc)) from None
+    if not cv2.imwrite(str(out), image[..., ::-1]):
+        raise _fail(f"{out}: cannot write")
+    typer.echo(message)
 
 
 def register(app: typer.Typer) -> None:
     """Add this module's commands to the top-level app."""
+    app.command("camera")(camera)

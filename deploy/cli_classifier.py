@@ -1,6 +1,161 @@
-"""`swarm classifier ...` commands."""
+"""`swarm classifier ...` commands: dataset, train, eval (thin shell over agent.classifier)."""
 from __future__ import annotations
 
+import json
+import time
+from dataclasses import asdict
+from enum import Enum
+from pathlib import Path
+from typing import Annotated, Optional
+
 import typer
+from rich.console import Console
+from rich.table import Table
 
 app = typer.Typer(no_args_is_help=True)
+console = Console()
+
+
+class SplitChoice(str, Enum):
+    train = "train"
+    test = "test"
+    both = "both"
+
+
+MapOption = Annotated[Optional[Path], typer.Option("--map", exists=True, dir_okay=False,
+                                                   help="Map file (JSON or GeoJSON); default: the shipped city.")]
+
+
+def _load_city(map_path: Path | None):
+    if map_path is None:
+        from world.default_map import default_city
+        return default_city()
+    from world.map_file import load_map
+    return load_map(map_path)
+
+
+def _camera_summary(camera_config) -> dict:
+    return {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(camera_config).items()}
+
+
+@app.command()
+def dataset(
+    out: Annotated[Path, typer.Option(help="Output directory (train.npz / test.npz).")],
+    map_path: MapOption = None,
+    per_class: Annotated[int, typer.Option(min=1, help="Images per class (landmarks and none).")] = 60,
+    seed: Annotated[int, typer.Option(min=0)] = 0,
+    split: Annotated[SplitChoice, typer.Option(help="Which split(s) to render.")] = SplitChoice.both,
+) -> None:
+    """Render a landmark dataset from the camera model."""
+    from agent.classifier.dataset import dataset_path, make_dataset
+    from world.camera import CameraRenderer
+    from world.config import WorldConfig
+
+    city = _load_city(map_path)
+    camera_config = WorldConfig().camera
+    renderer = CameraRenderer(city, camera_config)
+    splits = ["train", "test"] if split is SplitChoice.both else [split.value]
+    for name in splits:
+        start = time.perf_counter()
+        with console.status(f"rendering {name} split ({per_class} x {city.n_landmarks + 1} classes)"):
+            data = make_dataset(city, renderer, per_class, seed, name, _camera_summary(camera_config))
+        path = data.save(dataset_path(out, name))
+        console.print(f"{name}: {len(data.labels)} images -> {path} "
+                      f"({path.stat().st_size / 1e6:.2f} MB, {time.perf_counter() - start:.1f} s)")
+
+
+@app.command()
+def train(
+    data: Annotated[Path, typer.Option(exists=True, help="Dataset directory (train.npz; test.npz if present) or a .npz.")],
+    out: Annotated[Path, typer.Option(help="Model weights file (.pt); the card goes beside it (.json).")],
+    seed: Annotated[int, typer.Option(min=0)] = 0,
+    epochs: Annotated[int, typer.Option(min=1)] = 40,
+    patience: Annotated[int, typer.Option(min=1)] = 6,
+) -> None:
+    """Train the CNN (early stopping on a validation split) and save weights + model card."""
+    from rich.progress import Progress
+
+    from agent.classifier.dataset import LandmarkDataset, dataset_path, resolve_dataset_file
+    from agent.classifier.evaluate import evaluate_probabilities
+    from agent.classifier.inference import LandmarkClassifier
+    from agent.classifier.model import save_model
+    from agent.classifier.train import TrainConfig, train_classifier
+
+    train_set = LandmarkDataset.load(resolve_dataset_file(data, "train"))
+    config = TrainConfig(seed=seed, epochs=epochs, patience=patience)
+    with Progress(console=console, transient=False) as progress:
+        task = progress.add_task("training", total=epochs)
+
+        def on_epoch(record: dict) -> None:
+            progress.update(task, advance=1, description=(
+                f"epoch {record['epoch']} loss {record['train_loss']:.3f} "
+                f"val {record['val_loss']:.3f} acc {record['val_accuracy']:.3f}"))
+
+        result = train_classifier(train_set, config, on_epoch)
+    meta = train_set.metadata
+    card = {
+        "map_id": meta["map_id"], "map_name": meta["map_name"], "class_names": meta["class_names"],
+        "image_size": {"height_px": train_set.images.shape[1], "width_px": train_set.images.shape[2]},
+        "camera": meta["camera"], "train_seed": seed, "dataset_seed": meta["seed"],
+        "dataset_sizes": {"train": result.n_train, "validation": result.n_val},
+        "train_time_s": round(result.train_time_s, 2), "best_epoch": result.best_epoch,
+        "validation_accuracy": result.best_val_accuracy,
+        "train_config": {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(config).items()},
+        "viewpoints": meta["viewpoints"],
+    }
+    test_file = dataset_path(data, "test") if data.is_dir() else None
+    if test_file is not None and test_file.is_file():
+        test_set = LandmarkDataset.load(test_file)
+        classifier = LandmarkClassifier(result.model, card)
+        metrics = evaluate_probabilities(classifier.predict_batch(test_set.images), test_set.labels,
+                                         classifier.class_names, classifier.has_none_class)
+        card["test"] = {"dataset_seed": test_set.metadata["seed"], "n": metrics.n,
+                        "accuracy": metrics.accuracy,
+                        "accuracy_landmarks_only": metrics.accuracy_landmarks_only,
+                        "accuracy_landmark_images": metrics.accuracy_landmark_images}
+        card["dataset_sizes"]["test"] = metrics.n
+    weights, card_file = save_model(result.model, card, out)
+    console.print(f"best epoch {result.best_epoch}, val acc {result.best_val_accuracy:.3f}, "
+                  f"{result.train_time_s:.1f} s -> {weights} ({weights.stat().st_size / 1e3:.0f} kB), {card_file}")
+    if "test" in card:
+        console.print(f"test accuracy {card['test']['accuracy']:.3f}, landmarks only "
+                      f"{card['test']['accuracy_landmarks_only']:.3f}")
+
+
+@app.command("eval")
+def evaluate(
+    model: Annotated[Path, typer.Option(exists=True, dir_okay=False, help="Model weights (.pt).")],
+    data: Annotated[Path, typer.Option(exists=True, help="Dataset directory (uses test.npz) or a .npz.")],
+    map_path: MapOption = None,
+    as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
+    confusion: Annotated[Optional[Path], typer.Option(help="Write the confusion matrix PNG here.")] = None,
+) -> None:
+    """Accuracy, per-class accuracy and confusion matrix of a model on a test set."""
+    from agent.classifier.dataset import LandmarkDataset, resolve_dataset_file
+    from agent.classifier.evaluate import evaluate_classifier, plot_confusion
+    from agent.classifier.inference import LandmarkClassifier
+
+    try:
+        classifier = LandmarkClassifier.load(model, _load_city(map_path))
+        result = evaluate_classifier(classifier, LandmarkDataset.load(resolve_dataset_file(data, "test")))
+    except ValueError as error:
+        console.print(f"[red]error:[/red] {error}")
+        raise typer.Exit(2) from None
+    if confusion is not None:
+        plot_confusion(result, confusion)
+    if as_json:
+        typer.echo(json.dumps(result.to_dict()))
+        return
+    table = Table(title=f"{model.name} on {data}")
+    table.add_column("class")
+    table.add_column("n", justify="right")
+    table.add_column("accuracy", justify="right")
+    totals = result.confusion.sum(axis=1)
+    for i, (name, acc) in enumerate(result.per_class.items()):
+        table.add_row(name, str(totals[i]), f"{acc:.3f}")
+    console.print(table)
+    console.print(f"accuracy {result.accuracy:.3f} (n={result.n}); landmarks only "
+                  f"{result.accuracy_landmarks_only:.3f}; landmark images incl. none "
+                  f"{result.accuracy_landmark_images:.3f}")
+    if confusion is not None:
+        console.print(f"confusion matrix -> {confusion}")

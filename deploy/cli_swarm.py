@@ -1,8 +1,234 @@
-"""Top-level `swarm` commands of this area."""
+"""Top-level `swarm` commands of the distributed swarm: `run`, `world`, `agent`, `router`."""
 from __future__ import annotations
 
+import time
+from pathlib import Path
+from typing import Annotated, Optional
+
 import typer
+
+from deploy.config import ConfigError, RunConfig, load_config
+
+_ENDPOINT_HELP = "tcp/HOST:PORT"
+
+
+def _fail(message: str, code: int = 2) -> typer.Exit:
+    typer.echo(f"error: {message}", err=True)
+    return typer.Exit(code=code)
+
+
+def _need_file(path: Optional[Path], what: str) -> None:
+    if path is not None and not path.is_file():
+        raise _fail(f"{path}: {what} not found")
+
+
+def _check_swarm_id(swarm_id: str) -> str:
+    from protocol import ProtocolError, check_swarm_id
+    try:
+        return check_swarm_id(swarm_id)
+    except ProtocolError as error:
+        raise _fail(f"--swarm-id: {error.message}") from None
+
+
+def _check_endpoints(endpoints: list[str], option: str, listen: bool) -> list[str]:
+    from protocol.zenoh_config import ZenohConfigError, check_endpoint
+    try:
+        return [check_endpoint(e, listen=listen) for e in endpoints]
+    except ZenohConfigError as error:
+        raise _fail(f"{option}: {error}") from None
+
+
+def _config(config_file: Optional[Path], seed: Optional[int], steps: Optional[int]) -> RunConfig:
+    _need_file(config_file, "config file")
+    try:
+        config = load_config(config_file)
+        changes = {k: v for k, v in (("seed", seed), ("steps", steps)) if v is not None}
+        return config.replace(**changes) if changes else config
+    except ConfigError as error:
+        raise _fail(str(error)) from None
+
+
+def run(
+    robots: Annotated[Optional[int], typer.Option("--robots", help="Number of robots n (one OS process each).")] = None,
+    steps: Annotated[Optional[int], typer.Option("--steps", help="Time steps K.")] = None,
+    seed: Annotated[Optional[int], typer.Option("--seed", help="Run seed.")] = None,
+    fusion: Annotated[Optional[str], typer.Option("--fusion", help="single | nbc | wnbc (oracle: `swarm sim` only).")] = None,
+    particles: Annotated[Optional[int], typer.Option("--particles", help="Particles per robot.")] = None,
+    map_path: Annotated[Optional[Path], typer.Option("--map", help="Map file; default city if omitted.")] = None,
+    model: Annotated[Optional[Path], typer.Option("--model", help="Classifier model; shipped default if omitted.")] = None,
+    config_file: Annotated[Optional[Path], typer.Option("--config", help="RunConfig TOML file.")] = None,
+    out: Annotated[Optional[Path], typer.Option("--out", help="Run folder (default runs/run_<fusion>_seed<S>).")] = None,
+    mode: Annotated[str, typer.Option("--mode", help="lockstep (reproduces `swarm sim`) | realtime (period T).")] = "lockstep",
+    swarm_id: Annotated[Optional[str], typer.Option("--swarm-id", help="Swarm id [a-z0-9_-] (default: random).")] = None,
+    scenario: Annotated[Optional[Path], typer.Option("--scenario", help="Link-event scenario TOML ([[event]] tables).")] = None,
+    lease_s: Annotated[Optional[float], typer.Option("--lease-s", help="Zenoh link lease [s] (dead-link detection).")] = None,
+) -> None:
+    """Run the swarm distributed: one world process + one process per robot, over Zenoh on loopback."""
+    import json
+
+    from deploy.cli_sim import _summary_table, build_config
+    from deploy.launcher import launch
+    from deploy.world_process import MODES
+    from rich.console import Console
+
+    for path, what in ((config_file, "config file"), (map_path, "map file"), (model, "model file"),
+                       (scenario, "scenario file")):
+        _need_file(path, what)
+    if mode not in MODES:
+        raise _fail(f"--mode must be one of {', '.join(MODES)}, got {mode!r}")
+    if swarm_id is not None:
+        _check_swarm_id(swarm_id)
+    try:
+        config = build_config(config_file, robots, steps, seed, map_path, model, fusion, particles)
+        if scenario is not None:
+            from deploy.sim import load_scenario
+            events = load_scenario(scenario, config.world.n_robots, config.steps)
+        else:
+            events = []
+    except ConfigError as error:
+        raise _fail(str(error)) from None
+    if config.agent.fusion.mode == "oracle":
+        raise _fail("--fusion oracle needs ground truth, which robots never receive in a distributed run; "
+                    "use `swarm sim --fusion oracle` for that baseline")
+    out_dir = out or Path("runs") / f"run_{config.agent.fusion.mode}_seed{config.seed}"
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        (out_dir / "config.json").write_text(json.dumps(
+            {"config": config.to_dict(), "link_events": [e.to_dict() for e in events]},
+            sort_keys=True, indent=2) + "\n", encoding="utf-8")
+    except OSError as exc:
+        raise _fail(f"{out_dir}: cannot write run folder ({exc.strerror or exc})") from None
+    started = time.perf_counter()
+    code = launch(config, out_dir, mode=mode, swarm_id=swarm_id, scenario=scenario, lease_s=lease_s)
+    if code != 0:
+        raise typer.Exit(code=code)
+    metrics_path = out_dir / "metrics.json"
+    if not metrics_path.is_file():
+        raise _fail(f"the world process wrote no {metrics_path}; see {out_dir / 'logs' / 'world.log'}", code=1)
+    metrics = json.loads(metrics_path.read_text(encoding="utf-8"))
+    console = Console()
+    console.print(_summary_table(metrics, f"swarm run ({mode}): {config.agent.fusion.mode}, seed {config.seed}, "
+                                          f"{config.world.n_robots} robots, {metrics['steps']} steps"))
+    elapsed = time.perf_counter() - started
+    console.print(f"wall time {elapsed:.1f} s; run folder {out_dir}")
+
+
+def world(
+    listen: Annotated[list[str], typer.Option("--listen", help=f"Endpoint to listen on ({_ENDPOINT_HELP}).")] = ["tcp/127.0.0.1:7447"],
+    connect: Annotated[Optional[list[str]], typer.Option("--connect", help="Endpoint to connect to (e.g. a router).")] = None,
+    swarm_id: Annotated[str, typer.Option("--swarm-id", help="Swarm id [a-z0-9_-].")] = "default",
+    config_file: Annotated[Optional[Path], typer.Option("--config", help="RunConfig TOML file.")] = None,
+    seed: Annotated[Optional[int], typer.Option("--seed", help="Run seed (overrides the config).")] = None,
+    steps: Annotated[Optional[int], typer.Option("--steps", help="Time steps K (overrides the config).")] = None,
+    mode: Annotated[str, typer.Option("--mode", help="lockstep | realtime.")] = "lockstep",
+    step_timeout_s: Annotated[float, typer.Option("--step-timeout-s", help="lockstep: longest wait for one step's estimates [s].")] = 30.0,
+    period_s: Annotated[Optional[float], typer.Option("--period-s", help="realtime: step period [s] (default: world.time_step_s).")] = None,
+    start_timeout_s: Annotated[float, typer.Option("--start-timeout-s", help="Wait this long for all agents [s].")] = 120.0,
+    out: Annotated[Optional[Path], typer.Option("--out", help="Run folder (default runs/run_<fusion>_seed<S>).")] = None,
+    scenario: Annotated[Optional[Path], typer.Option("--scenario", help="Link-event scenario TOML.")] = None,
+    zenoh_config: Annotated[Optional[Path], typer.Option("--zenoh-config", help="Zenoh JSON5 config file.")] = None,
+    lease_s: Annotated[Optional[float], typer.Option("--lease-s", help="Zenoh link lease [s].")] = None,
+    progress: Annotated[bool, typer.Option("--progress", help="Print PROGRESS lines on stdout (for `swarm run`).")] = False,
+) -> None:
+    """The world process: simulates robots and sensors, publishes frames, collects estimates, records."""
+    from deploy.world_process import MODES, WorldOptions, run_world
+
+    if mode not in MODES:
+        raise _fail(f"--mode must be one of {', '.join(MODES)}, got {mode!r}")
+    for value, name in ((step_timeout_s, "--step-timeout-s"), (start_timeout_s, "--start-timeout-s"),
+                        (period_s, "--period-s")):
+        if value is not None and not value > 0:
+            raise _fail(f"{name} must be > 0, got {value}")
+    _need_file(zenoh_config, "zenoh config file")
+    _need_file(scenario, "scenario file")
+    config = _config(config_file, seed, steps)
+    try:
+        from deploy.sim import load_scenario
+        events = load_scenario(scenario, config.world.n_robots, config.steps) if scenario else []
+    except ConfigError as error:
+        raise _fail(str(error)) from None
+    options = WorldOptions(
+        swarm_id=_check_swarm_id(swarm_id), listen=tuple(_check_endpoints(listen, "--listen", True)),
+        connect=tuple(_check_endpoints(connect or [], "--connect", False)), mode=mode,
+        step_timeout_s=step_timeout_s, period_s=period_s, start_timeout_s=start_timeout_s, out_dir=out,
+        progress=progress, zenoh_config_file=str(zenoh_config) if zenoh_config else None, lease_s=lease_s)
+    code = run_world(options, config, events)
+    if code != 0:
+        raise typer.Exit(code=code)
+
+
+def agent(
+    robot_id: Annotated[int, typer.Option("--id", help="Robot id i in 0..n-1.")],
+    connect: Annotated[Optional[list[str]], typer.Option("--connect", help=f"World (or router) endpoint ({_ENDPOINT_HELP}).")] = None,
+    listen: Annotated[Optional[list[str]], typer.Option("--listen", help="Endpoint this agent listens on (other agents connect).")] = None,
+    swarm_id: Annotated[str, typer.Option("--swarm-id", help="Swarm id [a-z0-9_-].")] = "default",
+    config_file: Annotated[Optional[Path], typer.Option("--config", help="RunConfig TOML file (same as the world's).")] = None,
+    seed: Annotated[Optional[int], typer.Option("--seed", help="Run seed (overrides the config).")] = None,
+    model: Annotated[Optional[Path], typer.Option("--model", help="Classifier model (overrides the config).")] = None,
+    map_path: Annotated[Optional[Path], typer.Option("--map", help="Map file (overrides the config).")] = None,
+    zenoh_config: Annotated[Optional[Path], typer.Option("--zenoh-config", help="Zenoh JSON5 config file.")] = None,
+    lease_s: Annotated[Optional[float], typer.Option("--lease-s", help="Zenoh link lease [s].")] = None,
+    world_timeout_s: Annotated[float, typer.Option("--world-timeout-s", help="Give up if no world appears within this [s].")] = 120.0,
+) -> None:
+    """One robot process: classifier, gossip over Zenoh, WNBC fusion, particle filter."""
+    from deploy.agent_process import AgentOptions, run_agent
+
+    for path, what in ((model, "model file"), (map_path, "map file"), (zenoh_config, "zenoh config file")):
+        _need_file(path, what)
+    config = _config(config_file, seed, None)
+    changes = {}
+    if model is not None:
+        changes["model_path"] = str(model)
+    if map_path is not None:
+        changes["map_path"] = str(map_path)
+    if changes:
+        config = config.replace(**changes)
+    if not 0 <= robot_id < config.world.n_robots:
+        raise _fail(f"--id {robot_id} is outside the swarm (0..{config.world.n_robots - 1})")
+    if not world_timeout_s > 0:
+        raise _fail(f"--world-timeout-s must be > 0, got {world_timeout_s}")
+    if not connect and not listen:
+        connect = ["tcp/127.0.0.1:7447"]
+    options = AgentOptions(
+        robot_id=robot_id, swarm_id=_check_swarm_id(swarm_id),
+        connect=tuple(_check_endpoints(connect or [], "--connect", False)),
+        listen=tuple(_check_endpoints(listen or [], "--listen", True)),
+        zenoh_config_file=str(zenoh_config) if zenoh_config else None, lease_s=lease_s,
+        world_timeout_s=world_timeout_s)
+    code = run_agent(options, config)
+    if code != 0:
+        raise typer.Exit(code=code)
+
+
+def router(
+    listen: Annotated[list[str], typer.Option("--listen", help=f"Endpoint to listen on ({_ENDPOINT_HELP}).")] = ["tcp/0.0.0.0:7447"],
+    connect: Annotated[Optional[list[str]], typer.Option("--connect", help="Other routers to connect to.")] = None,
+    zenoh_config: Annotated[Optional[Path], typer.Option("--zenoh-config", help="Zenoh JSON5 config file.")] = None,
+) -> None:
+    """A Zenoh router (for robots on several machines); runs until Ctrl-C."""
+    import zenoh
+
+    from deploy.node_common import SESSION_CLOSED_LINE, install_stop_signals, make_logger
+    from protocol.zenoh_config import ZenohConfigError, make_router_config
+
+    _need_file(zenoh_config, "zenoh config file")
+    log = make_logger("router")
+    try:
+        zconfig = make_router_config(_check_endpoints(listen, "--listen", True),
+                                     _check_endpoints(connect or [], "--connect", False), zenoh_config)
+    except ZenohConfigError as error:
+        raise _fail(str(error)) from None
+    stop = install_stop_signals()
+    with zenoh.open(zconfig) as session:
+        log.info("zenoh router %s listening on %s; Ctrl-C to stop", session.zid(), ", ".join(listen))
+        while not stop.wait(0.5):
+            pass
+    log.info(SESSION_CLOSED_LINE)
 
 
 def register(app: typer.Typer) -> None:
     """Add this module's commands to the top-level app."""
+    app.command("run")(run)
+    app.command("world")(world)
+    app.command("agent")(agent)
+    app.command("router")(router)

@@ -21,6 +21,9 @@ class CameraConfig:
     pixel_noise_std: float = 6.0         # Gaussian sensor noise [8-bit intensity levels]
     exposure_jitter: float = 0.15        # multiplicative exposure gain ~ U(1-j, 1+j) per image
     sun_azimuth_rad: float = math.radians(35.0)  # light direction for facade shading (ENU, from +x)
+    ambient_fraction: float = 0.5        # facade brightness facing away from the sun (Lambert ambient term)
+    haze_rgb: tuple[int, int, int] = (196, 204, 212)  # colour distant objects fade to
+    blur_sigma_px: float = 0.5           # Gaussian optical blur [pixels], 0 = off
 
 
 @dataclass(frozen=True)

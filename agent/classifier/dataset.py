@@ -1,0 +1,211 @@
+"""Landmark image datasets rendered from the known city map.
+
+Per building, viewpoints are drawn around its facades: a target point on a facade (some near
+a facade edge, for partial views), a viewing direction up to ``max_off_normal_rad`` off the
+facade normal, a distance in [min_distance_m, max_distance_m]; the camera looks at the target
+(small yaw jitter). A pose is kept only if it lies in free space, in its split's region, and the
+renderer's optical-axis label is that building (rejection sampling, vectorised with
+``renderer.labels``). The "none" class (last index) has random free poses whose axis hits no
+building within range. Clutter is rendered by the camera, so some views are occluded.
+
+Train/test disjointness: the plane is tiled by a checkerboard of ``split_cell_m`` cells; train
+poses lie in even cells, test poses in odd cells, each at least ``split_margin_m`` from its
+cell's border, so every test camera is at least ``2 * split_margin_m`` from every train camera.
+Each split draws from its own seed sequence ``SeedSequence((seed, split_code))``.
+
+Stored as .npz: uint8 images, int64 labels, float64 poses, and a JSON metadata string.
+"""
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Protocol
+
+import numpy as np
+
+from world.city_map import CityMap
+
+NONE_CLASS_NAME = "none"
+SPLITS = ("train", "test")
+SPLIT_CODES = {"train": 0, "test": 1}
+DATASET_FORMAT = "swarm-landmark-dataset/1"
+
+
+class Renderer(Protocol):
+    """What the dataset needs from ``world.camera.CameraRenderer``."""
+
+    def render(self, pose: np.ndarray, rng: np.random.Generator) -> np.ndarray: ...
+
+    def labels(self, poses: np.ndarray) -> np.ndarray: ...
+
+
+@dataclass(frozen=True)
+class ViewpointConfig:
+    """Distribution of training/test viewpoints (defaults give the shipped model's data)."""
+
+    min_distance_m: float = 3.0
+    max_distance_m: float = 35.0
+    max_off_normal_rad: float = math.radians(70.0)
+    edge_view_fraction: float = 0.3      # share of targets within edge_band_m of a facade end
+    edge_band_m: float = 1.5
+    yaw_jitter_rad: float = math.radians(4.0)
+    split_cell_m: float = 8.0            # checkerboard cell separating train from test regions
+    split_margin_m: float = 1.0          # test cameras >= 2 * margin from every train camera
+    batch_size: int = 2048               # candidates per rejection round
+    max_rounds: int = 200
+
+
+@dataclass(frozen=True)
+class LandmarkDataset:
+    images: np.ndarray                   # (N, H, W, 3) uint8
+    labels: np.ndarray                   # (N,) int64, class index (none = last)
+    poses: np.ndarray                    # (N, 3) float64 x [m], y [m], yaw [rad]
+    metadata: dict
+
+    @property
+    def class_names(self) -> list[str]:
+        return list(self.metadata["class_names"])
+
+    @property
+    def n_classes(self) -> int:
+        return len(self.metadata["class_names"])
+
+    def save(self, path: str | Path) -> Path:
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        np.savez_compressed(path, images=self.images, labels=self.labels, poses=self.poses,
+                            metadata=np.array(json.dumps(self.metadata, sort_keys=True)))
+        return path
+
+    @classmethod
+    def load(cls, path: str | Path) -> "LandmarkDataset":
+        path = Path(path)
+        try:
+            with np.load(path, allow_pickle=False) as data:
+                images, labels, poses = data["images"], data["labels"], data["poses"]
+                metadata = json.loads(str(data["metadata"]))
+        except (OSError, KeyError, ValueError) as error:
+            raise ValueError(f"{path}: not a landmark dataset ({error})") from None
+        if images.dtype != np.uint8 or images.ndim != 4 or images.shape[-1] != 3:
+            raise ValueError(f"{path}: images must be (N, H, W, 3) uint8, got {images.shape} {images.dtype}")
+        if not (len(images) == len(labels) == len(poses)):
+            raise ValueError(f"{path}: images, labels and poses differ in length")
+        if metadata.get("format") != DATASET_FORMAT:
+            raise ValueError(f"{path}: unknown dataset format {metadata.get('format')!r}")
+        return cls(images, labels.astype(np.int64), poses.astype(np.float64), metadata)
+
+
+def class_names_for(city: CityMap) -> list[str]:
+    return [*city.landmark_names, NONE_CLASS_NAME]
+
+
+def split_mask(points: np.ndarray, split: str, config: ViewpointConfig) -> np.ndarray:
+    """(N,) bool: position lies in ``split``'s checkerboard cells, away from cell borders."""
+    if split not in SPLIT_CODES:
+        raise ValueError(f"split must be one of {SPLITS}, got {split!r}")
+    cell = np.asarray(points, dtype=float)[:, :2] / config.split_cell_m
+    index = np.floor(cell)
+    inner = config.split_margin_m / config.split_cell_m
+    frac = cell - index
+    away_from_border = np.all((frac >= inner) & (frac <= 1.0 - inner), axis=1)
+    parity = (index[:, 0] + index[:, 1]).astype(np.int64) % 2
+    return away_from_border & (parity == SPLIT_CODES[split])
+
+
+def _facade_candidates(city: CityMap, building_id: int, n: int, rng: np.random.Generator,
+                       config: ViewpointConfig) -> np.ndarray:
+    """(n, 3) candidate poses looking at facades of one building."""
+    facades = np.flatnonzero(city.facade_building == building_id)
+    lengths = city.facade_length[facades]
+    chosen = facades[rng.choice(len(facades), size=n, p=lengths / lengths.sum())]
+    length = city.facade_length[chosen]
+    # Position along the facade [m]: uniform, or within edge_band_m of either end (partial views).
+    along_m = rng.uniform(0.0, 1.0, n) * length
+    edge = rng.uniform(0.0, 1.0, n) < config.edge_view_fraction
+    band_m = np.minimum(config.edge_band_m, 0.5 * length)
+    offset_m = rng.uniform(0.0, 1.0, n) * band_m
+    near_end = rng.uniform(0.0, 1.0, n) < 0.5
+    along_m = np.where(edge, np.where(near_end, length - offset_m, offset_m), along_m)
+    start, end = city.facade_start[chosen], city.facade_end[chosen]
+    normal = city.facade_normal[chosen]
+    target = start + (end - start) * (along_m / np.maximum(length, 1e-12))[:, None]
+    off_normal = rng.uniform(-config.max_off_normal_rad, config.max_off_normal_rad, n)
+    cos_a, sin_a = np.cos(off_normal), np.sin(off_normal)
+    direction = np.stack([cos_a * normal[:, 0] - sin_a * normal[:, 1],
+                          sin_a * normal[:, 0] + cos_a * normal[:, 1]], axis=1)
+    distance_m = rng.uniform(config.min_distance_m, config.max_distance_m, n)
+    position = target + direction * distance_m[:, None]
+    yaw = np.arctan2(-direction[:, 1], -direction[:, 0]) + rng.normal(0.0, config.yaw_jitter_rad, n)
+    yaw = np.angle(np.exp(1j * yaw))                                  # wrap to (-pi, pi]
+    return np.column_stack([position, yaw])
+
+
+def _none_candidates(city: CityMap, n: int, rng: np.random.Generator) -> np.ndarray:
+    xmin, ymin, xmax, ymax = city.bounds
+    return np.column_stack([rng.uniform(xmin, xmax, n), rng.uniform(ymin, ymax, n),
+                            rng.uniform(-math.pi, math.pi, n)])
+
+
+def sample_viewpoints(city: CityMap, renderer: Renderer, class_index: int, n: int, split: str,
+                      rng: np.random.Generator, config: ViewpointConfig = ViewpointConfig()) -> np.ndarray:
+    """(n, 3) accepted poses of one class (``class_index == n_landmarks`` is "none")."""
+    none = class_index == city.n_landmarks
+    wanted_label = -1 if none else class_index
+    accepted: list[np.ndarray] = []
+    count = 0
+    for _ in range(config.max_rounds):
+        if count >= n:
+            break
+        poses = (_none_candidates(city, config.batch_size, rng) if none
+                 else _facade_candidates(city, class_index, config.batch_size, rng, config))
+        keep = city.is_free(poses[:, :2]) & split_mask(poses, split, config)
+        poses = poses[keep]
+        if len(poses):
+            poses = poses[np.asarray(renderer.labels(poses)) == wanted_label]
+        accepted.append(poses)
+        count += len(poses)
+    if count < n:
+        name = class_names_for(city)[class_index]
+        raise ValueError(f"could only sample {count} of {n} {split} viewpoints of class {name!r} "
+                         f"in {config.max_rounds} rounds; relax the ViewpointConfig")
+    return np.concatenate(accepted)[:n]
+
+
+def make_dataset(city: CityMap, renderer: Renderer, per_class: int, seed: int, split: str,
+                 camera_summary: dict, config: ViewpointConfig = ViewpointConfig()) -> LandmarkDataset:
+    """Render ``per_class`` images of every class (landmarks, then "none") for one split."""
+    if per_class < 1:
+        raise ValueError(f"per_class must be >= 1, got {per_class}")
+    if split not in SPLIT_CODES:
+        raise ValueError(f"split must be one of {SPLITS}, got {split!r}")
+    pose_seq, render_seq = np.random.SeedSequence((seed, SPLIT_CODES[split])).spawn(2)
+    pose_rng, render_rng = np.random.default_rng(pose_seq), np.random.default_rng(render_seq)
+    names = class_names_for(city)
+    poses = np.concatenate([sample_viewpoints(city, renderer, c, per_class, split, pose_rng, config)
+                            for c in range(len(names))])
+    labels = np.repeat(np.arange(len(names), dtype=np.int64), per_class)
+    images = np.stack([renderer.render(pose, render_rng) for pose in poses]).astype(np.uint8)
+    metadata = {
+        "format": DATASET_FORMAT, "map_id": city.map_id, "map_name": city.name,
+        "class_names": names, "seed": int(seed), "split": split,
+        "seed_sequence": [int(seed), SPLIT_CODES[split]], "per_class": int(per_class),
+        "camera": camera_summary, "viewpoints": asdict(config),
+        "image_shape": list(images.shape[1:]),
+    }
+    return LandmarkDataset(images, labels, poses, metadata)
+
+
+def dataset_path(directory: str | Path, split: str) -> Path:
+    return Path(directory) / f"{split}.npz"
+
+
+def resolve_dataset_file(path: str | Path, split: str = "test") -> Path:
+    """A dataset file, or ``<dir>/<split>.npz`` when given a directory."""
+    path = Path(path)
+    if path.is_dir():
+        path = dataset_path(path, split)
+    if not path.is_file():
+        raise ValueError(f"dataset file {path} does not exist")
+    return path

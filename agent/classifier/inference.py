@@ -1,0 +1,93 @@
+"""Onboard inference: image -> p(z_i | O^i), the m-vector (+ "none") of the paper's section 3.1."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from agent.classifier.dataset import NONE_CLASS_NAME, class_names_for
+from agent.classifier.model import LandmarkCnn, images_to_tensor, load_model
+from world.city_map import CityMap
+
+
+def default_model_path() -> Path:
+    """The shipped model for the default map (``agent/models/default.pt``)."""
+    return Path(__file__).resolve().parent.parent / "models" / "default.pt"
+
+
+def softmax_float64(logits: np.ndarray) -> np.ndarray:
+    """Row-wise softmax in float64; non-finite logits -> ValueError (NaN never leaves)."""
+    z = np.asarray(logits, dtype=np.float64)
+    if not np.all(np.isfinite(z)):
+        raise ValueError("classifier produced non-finite logits")
+    z = z - z.max(axis=-1, keepdims=True)
+    e = np.exp(z)
+    return e / e.sum(axis=-1, keepdims=True)
+
+
+class LandmarkClassifier:
+    """A trained CNN tied to one map (its ``map_id``)."""
+
+    def __init__(self, model: LandmarkCnn, card: dict, torch_threads: int = 1) -> None:
+        if torch_threads < 1:
+            raise ValueError(f"torch_threads must be >= 1, got {torch_threads}")
+        torch.set_num_threads(torch_threads)
+        self._model = model.eval()
+        self.card = card
+        self.class_names: list[str] = list(card["class_names"])
+        self.map_id: str = str(card["map_id"])
+        self.image_shape = (model.arch.height_px, model.arch.width_px, 3)
+        if len(self.class_names) != model.arch.n_classes:
+            raise ValueError(f"model card lists {len(self.class_names)} classes, "
+                             f"weights have {model.arch.n_classes}")
+
+    @classmethod
+    def load(cls, model_path: str | Path, city: CityMap, torch_threads: int = 1) -> "LandmarkClassifier":
+        model, card = load_model(model_path)
+        for key in ("map_id", "class_names"):
+            if key not in card:
+                raise ValueError(f"model card of {model_path} lacks {key!r}")
+        if card["map_id"] != city.map_id:
+            raise ValueError(f"model {model_path} was trained for map_id {card['map_id']} "
+                             f"({card.get('map_name', '?')}), but the map {city.name!r} has map_id "
+                             f"{city.map_id}")
+        expected = class_names_for(city)
+        if list(card["class_names"]) not in (expected, expected[:-1]):
+            raise ValueError(f"model {model_path} class names {card['class_names']} do not match "
+                             f"the map's landmarks {city.landmark_names}")
+        return cls(model, card, torch_threads)
+
+    @property
+    def n_classes(self) -> int:
+        return len(self.class_names)
+
+    @property
+    def has_none_class(self) -> bool:
+        return self.class_names[-1] == NONE_CLASS_NAME
+
+    def _check(self, images: np.ndarray, batched: bool) -> np.ndarray:
+        if not isinstance(images, np.ndarray):
+            raise ValueError(f"image must be a numpy array, got {type(images).__name__}")
+        if images.size == 0:
+            raise ValueError(f"image is empty (shape {images.shape})")
+        if images.dtype != np.uint8:
+            raise ValueError(f"image must be uint8, got {images.dtype}")
+        expected = ((-1,) if batched else ()) + self.image_shape
+        if images.ndim != len(expected) or images.shape[-3:] != self.image_shape:
+            what = "images" if batched else "image"
+            raise ValueError(f"{what} must have shape {'(N, ' if batched else '('}"
+                             f"{', '.join(map(str, self.image_shape))}), got {images.shape}")
+        return images
+
+    def predict_batch(self, images: np.ndarray) -> np.ndarray:
+        """(N, H, W, 3) uint8 -> (N, C) float64 probability vectors."""
+        self._check(images, batched=True)
+        with torch.inference_mode():
+            logits = self._model(images_to_tensor(images)).numpy()
+        return softmax_float64(logits)
+
+    def predict(self, image: np.ndarray) -> np.ndarray:
+        """(H, W, 3) uint8 -> (C,) float64 probability vector p(z_i | O^i)."""
+        self._check(image, batched=False)
+        return self.predict_batch(image[None])[0]

@@ -1,0 +1,246 @@
+"""Which facade does each particle's heading ray hit first? (geometry of eqs 18-19, section 3.3.2)
+
+Two interchangeable indexes with the same answers:
+  `BruteForceFacadeIndex`: every particle against every facade (fine for a few hundred facades).
+  `GridFacadeIndex`: a uniform grid over the map; each facade is listed in the cells its bounding box
+  touches, and each ray only tests the facades of the cells it passes within range (exact grid
+  traversal, Amanatides & Woo). This is the paper's future-work remark on large maps.
+Both resolve ties by the smaller facade index, so they agree exactly.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from world.city_map import CityMap
+
+_PAIR_BUDGET = 1 << 21          # particle x candidate pairs per chunk (bounds temporary memory)
+
+
+def first_hits(x: np.ndarray, y: np.ndarray, yaw: np.ndarray, candidates: np.ndarray | None,
+               facade_start: np.ndarray, facade_end: np.ndarray, range_m: float
+               ) -> tuple[np.ndarray, np.ndarray]:
+    """Nearest facade crossed by each heading ray within range_m.
+
+    x, y, yaw: (N,); candidates: (N, K) facade indices with -1 padding, or None for all facades.
+    Returns (facade index (N,) or -1, front (N,) bool: the particle is on the facade's outward side).
+    """
+    n = len(x)
+    if candidates is None:
+        start, end = facade_start[None, :, :], facade_end[None, :, :]          # (1, F, 2)
+        index = np.broadcast_to(np.arange(len(facade_start)), (n, len(facade_start)))
+        valid = np.ones((1, len(facade_start)), dtype=bool)
+    else:
+        index = candidates
+        valid = candidates >= 0
+        safe = np.where(valid, candidates, 0)
+        start, end = facade_start[safe], facade_end[safe]                      # (N, K, 2)
+    cos_yaw, sin_yaw = np.cos(yaw)[:, None], np.sin(yaw)[:, None]
+    dxs, dys = start[..., 0] - x[:, None], start[..., 1] - y[:, None]
+    dxf, dyf = end[..., 0] - x[:, None], end[..., 1] - y[:, None]
+    # eq (18): a_l*^delta = R(phi)^T (a_l*^W - q)
+    xs, ys = cos_yaw * dxs + sin_yaw * dys, -sin_yaw * dxs + cos_yaw * dys
+    xf, yf = cos_yaw * dxf + sin_yaw * dyf, -sin_yaw * dxf + cos_yaw * dyf
+    a = yf - ys                                                                 # eq (19)
+    b = -(xf - xs)                                                              # eq (19)
+    c = -xs * (yf - ys) + ys * (xf - xs)                                        # eq (19)
+    nonparallel = a != 0.0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        x_hit = np.where(nonparallel, -c / np.where(nonparallel, a, 1.0), np.inf)  # line y = 0: x = -c/a
+    # the crossing [-c/a, 0] lies between a_ls and a_lf, in front of the camera, within range
+    crosses = valid & nonparallel & (ys * yf <= 0.0) & (x_hit > 0.0) & (x_hit <= range_m)
+    distance = np.where(crosses, x_hit, np.inf)
+    nearest_m = distance.min(axis=1)
+    hit = np.isfinite(nearest_m)
+    tie_key = np.where(crosses & (distance == nearest_m[:, None]), index, np.iinfo(np.int64).max)
+    column = np.argmin(tie_key, axis=1)                                         # nearest, then smallest index
+    rows = np.arange(n)
+    facade = np.where(hit, np.asarray(index)[rows, column], -1)
+    # Paper's side test: a point x_n along the outward normal (a, b) gives a x_n + b y_n + c = a^2 + b^2,
+    # so c (a x_n + b y_n + c) > 0  <=>  c > 0: the particle (origin) is on the outward side.
+    a_hit, b_hit, c_hit = a[rows, column], b[rows, column], c[rows, column]
+    front = hit & (c_hit * (a_hit * a_hit + b_hit * b_hit) > 0.0)
+    return facade, front
+
+
+class BruteForceFacadeIndex:
+    """All particles against all facades (chunked over particles)."""
+
+    def __init__(self, city: CityMap) -> None:
+        self.city = city
+
+    def nearest_facade(self, particles: np.ndarray, range_m: float) -> tuple[np.ndarray, np.ndarray]:
+        facade = np.full(len(particles), -1, dtype=np.int64)
+        front = np.zeros(len(particles), dtype=bool)
+        n_facades = max(len(self.city.facade_start), 1)
+        chunk = max(1, _PAIR_BUDGET // n_facades)
+        for lo in range(0, len(particles), chunk):
+            p = particles[lo:lo + chunk]
+            facade[lo:lo + chunk], front[lo:lo + chunk] = first_hits(
+                p[:, 0], p[:, 1], p[:, 2], None, self.city.facade_start, self.city.facade_end, range_m)
+        return facade, front
+
+    def inside_building(self, points: np.ndarray) -> np.ndarray:
+        points = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+        chunk = max(1, _PAIR_BUDGET // max(len(self.city.facade_start), 1))
+        return np.concatenate([self.city.inside_building(points[lo:lo + chunk])
+                               for lo in range(0, len(points), chunk)] or [np.zeros(0, bool)])
+
+
+class GridFacadeIndex:
+    """Uniform grid over facades; same answers as BruteForceFacadeIndex, cost ~ facades near the ray."""
+
+    # reference point of each cell, as a fraction of the cell (irrational-ish: never on a facade vertex)
+    _REF_FRACTION = (0.5 + 0.1 / math.pi, 0.5 + 0.1 / math.e)
+
+    def __init__(self, city: CityMap, cell_size_m: float) -> None:
+        if not cell_size_m > 0:
+            raise ValueError(f"grid cell size must be > 0, got {cell_size_m}")
+        self.city = city
+        self.cell_m = float(cell_size_m)
+        start, end = city.facade_start, city.facade_end
+        xmin, ymin, xmax, ymax = city.bounds
+        if len(start):
+            xmin, ymin = min(xmin, start[:, 0].min()), min(ymin, start[:, 1].min())
+            xmax, ymax = max(xmax, start[:, 0].max()), max(ymax, start[:, 1].max())
+        margin = self.cell_m
+        self.origin = np.array([xmin - margin, ymin - margin])
+        self.nx = int(math.ceil((xmax - xmin + 2 * margin) / self.cell_m))
+        self.ny = int(math.ceil((ymax - ymin + 2 * margin) / self.cell_m))
+        self.cell_facades = self._register_facades(start, end)               # (cells, K) -1 padded
+        self.ref_points, self.ref_inside = self._reference_status()
+
+    # ---- construction ---------------------------------------------------------------------
+    def _register_facades(self, start: np.ndarray, end: np.ndarray) -> np.ndarray:
+        eps = 1e-9 * max(self.cell_m, 1.0)
+        low = (np.minimum(start, end) - eps - self.origin) / self.cell_m
+        high = (np.maximum(start, end) + eps - self.origin) / self.cell_m
+        i0 = np.clip(np.floor(low).astype(np.int64), 0, [self.nx - 1, self.ny - 1])
+        i1 = np.clip(np.floor(high).astype(np.int64), 0, [self.nx - 1, self.ny - 1])
+        span = i1 - i0 + 1                                                     # (F, 2)
+        counts = span[:, 0] * span[:, 1]
+        facade = np.repeat(np.arange(len(start)), counts)
+        local = np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts)
+        cx = i0[facade, 0] + local % span[facade, 0]
+        cy = i0[facade, 1] + local // span[facade, 0]
+        cell = cx * self.ny + cy
+        order = np.lexsort((facade, cell))
+        cell, facade = cell[order], facade[order]
+        per_cell = np.bincount(cell, minlength=self.nx * self.ny)
+        table = np.full((self.nx * self.ny, max(int(per_cell.max(initial=0)), 1)), -1, dtype=np.int64)
+        slot = np.arange(len(cell)) - np.repeat(np.cumsum(per_cell) - per_cell, per_cell)
+        table[cell, slot] = facade
+        return table
+
+    def _reference_status(self) -> tuple[np.ndarray, np.ndarray]:
+        """Inside/outside of each cell's reference point, by parity along horizontal rows."""
+        fx, fy = self._REF_FRACTION
+        ix, iy = np.meshgrid(np.arange(self.nx), np.arange(self.ny), indexing="ij")
+        ix, iy = ix.ravel(), iy.ravel()                                        # cell = ix * ny + iy
+        x_left = self.origin[0] + ix * self.cell_m
+        x_ref = x_left + fx * self.cell_m
+        y_ref = self.origin[1] + (iy + fy) * self.cell_m
+        cand = self.cell_facades
+        valid = cand >= 0
+        s, e = self.city.facade_start[np.where(valid, cand, 0)], self.city.facade_end[np.where(valid, cand, 0)]
+        y = y_ref[:, None]
+        straddle = valid & ((s[..., 1] > y) != (e[..., 1] > y))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            x_cross = s[..., 0] + (y - s[..., 1]) * (e[..., 0] - s[..., 0]) / (e[..., 1] - s[..., 1])
+        in_cell = straddle & (x_cross >= x_left[:, None]) & (x_cross < x_left[:, None] + self.cell_m)
+        before_ref = straddle & (x_cross >= x_left[:, None]) & (x_cross < x_ref[:, None])
+        cell_parity = in_cell.sum(axis=1).reshape(self.nx, self.ny)
+        left_parity = np.cumsum(cell_parity, axis=0) - cell_parity           # crossings left of each cell
+        inside = (left_parity.ravel() + before_ref.sum(axis=1)) % 2 == 1
+        return np.stack([x_ref, y_ref], axis=1), inside
+
+    # ---- queries --------------------------------------------------------------------------
+    def _cell_of(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        ij = np.floor((points[:, :2] - self.origin) / self.cell_m).astype(np.int64)
+        in_grid = (ij[:, 0] >= 0) & (ij[:, 0] < self.nx) & (ij[:, 1] >= 0) & (ij[:, 1] < self.ny)
+        return ij[:, 0], ij[:, 1], in_grid
+
+    def inside_building(self, points: np.ndarray) -> np.ndarray:
+        """(N,) bool, same as CityMap.inside_building: parity of crossings from the cell's reference point."""
+        points = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+        result = np.zeros(len(points), dtype=bool)              # outside the grid: outside every building
+        ix, iy, in_grid = self._cell_of(points)
+        chunk = max(1, _PAIR_BUDGET // self.cell_facades.shape[1])
+        where = np.flatnonzero(in_grid)
+        for lo in range(0, len(where), chunk):
+            rows = where[lo:lo + chunk]
+            cell = ix[rows] * self.ny + iy[rows]
+            ref, p = self.ref_points[cell], points[rows]
+            cand = self.cell_facades[cell]
+            valid = cand >= 0
+            s = self.city.facade_start[np.where(valid, cand, 0)]
+            e = self.city.facade_end[np.where(valid, cand, 0)]
+            d = (p - ref)[:, None, :]
+            side_s = d[..., 0] * (s[..., 1] - ref[:, None, 1]) - d[..., 1] * (s[..., 0] - ref[:, None, 0])
+            side_e = d[..., 0] * (e[..., 1] - ref[:, None, 1]) - d[..., 1] * (e[..., 0] - ref[:, None, 0])
+            straddle = valid & ((side_s > 0) != (side_e > 0))
+            edge = e - s
+            denom = d[..., 0] * edge[..., 1] - d[..., 1] * edge[..., 0]
+            numer = (s[..., 0] - ref[:, None, 0]) * edge[..., 1] - (s[..., 1] - ref[:, None, 1]) * edge[..., 0]
+            with np.errstate(divide="ignore", invalid="ignore"):
+                u = numer / denom                                # crossing at ref + u (p - ref)
+            crossing = straddle & (u >= 0.0) & (u < 1.0)
+            result[rows] = self.ref_inside[cell] ^ (crossing.sum(axis=1) % 2 == 1)
+        return result
+
+    def nearest_facade(self, particles: np.ndarray, range_m: float) -> tuple[np.ndarray, np.ndarray]:
+        particles = np.asarray(particles, dtype=np.float64)
+        facade = np.full(len(particles), -1, dtype=np.int64)
+        front = np.zeros(len(particles), dtype=bool)
+        ix, iy, in_grid = self._cell_of(particles)
+        outside = np.flatnonzero(~in_grid)
+        if len(outside):   # rays starting off the grid (rare, far off the map): test all facades
+            facade[outside], front[outside] = BruteForceFacadeIndex(self.city).nearest_facade(
+                particles[outside], range_m)
+        # a segment of length R crosses at most R(|dx|+|dy|)/cell + 2 grid lines: R*sqrt(2)/cell + 3 cells
+        n_steps = int(math.ceil(range_m * math.sqrt(2.0) / self.cell_m)) + 3
+        chunk = max(1, _PAIR_BUDGET // (n_steps * self.cell_facades.shape[1]))
+        where = np.flatnonzero(in_grid)
+        for lo in range(0, len(where), chunk):
+            rows = where[lo:lo + chunk]
+            cells = self._traverse(particles[rows], ix[rows], iy[rows], range_m, n_steps)   # (n, S)
+            cand = np.where(cells[:, :, None] >= 0, self.cell_facades[np.maximum(cells, 0)], -1)
+            p = particles[rows]
+            facade[rows], front[rows] = first_hits(p[:, 0], p[:, 1], p[:, 2], cand.reshape(len(rows), -1),
+                                                   self.city.facade_start, self.city.facade_end, range_m)
+        return facade, front
+
+    def _traverse(self, p: np.ndarray, ix: np.ndarray, iy: np.ndarray, range_m: float,
+                  n_steps: int) -> np.ndarray:
+        """Cells (flat index, -1 = none) passed by each ray segment [0, range_m] (vectorised DDA)."""
+        dx, dy = np.cos(p[:, 2]), np.sin(p[:, 2])
+        step_x, step_y = np.where(dx > 0, 1, -1), np.where(dy > 0, 1, -1)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            next_x = self.origin[0] + (ix + (dx > 0)) * self.cell_m
+            next_y = self.origin[1] + (iy + (dy > 0)) * self.cell_m
+            t_max_x = np.where(dx != 0, (next_x - p[:, 0]) / dx, np.inf)
+            t_max_y = np.where(dy != 0, (next_y - p[:, 1]) / dy, np.inf)
+            t_delta_x = np.where(dx != 0, self.cell_m / np.abs(dx), np.inf)
+            t_delta_y = np.where(dy != 0, self.cell_m / np.abs(dy), np.inf)
+        t_enter = np.zeros(len(p))
+        cx, cy = ix.copy(), iy.copy()
+        cells = np.full((len(p), n_steps), -1, dtype=np.int64)
+        for s in range(n_steps):        # loop over traversal steps, vectorised over particles
+            ok = (t_enter <= range_m) & (cx >= 0) & (cx < self.nx) & (cy >= 0) & (cy < self.ny)
+            cells[:, s] = np.where(ok, cx * self.ny + cy, -1)
+            go_x = t_max_x < t_max_y
+            t_enter = np.where(go_x, t_max_x, t_max_y)
+            cx = np.where(go_x, cx + step_x, cx)
+            cy = np.where(go_x, cy, cy + step_y)
+            t_max_x = np.where(go_x, t_max_x + t_delta_x, t_max_x)
+            t_max_y = np.where(go_x, t_max_y, t_max_y + t_delta_y)
+        return cells
+
+
+def make_facade_index(city: CityMap, kind: str, min_facades: int, cell_size_m: float):
+    """'brute', 'grid', or 'auto' (grid from `min_facades` facades on)."""
+    if kind not in ("auto", "grid", "brute"):
+        raise ValueError(f"unknown facade index {kind!r}; expected auto, grid or brute")
+    use_grid = kind == "grid" or (kind == "auto" and len(city.facade_start) >= min_facades)
+    return GridFacadeIndex(city, cell_size_m) if use_grid else BruteForceFacadeIndex(city)

@@ -1,0 +1,70 @@
+"""Measurement update of the particle filter: log-likelihood of the fused vector, eqs (18)-(20).
+
+For every particle the expected measurement is the building owning the nearest facade crossed by the
+heading ray within camera_range_m (eqs 18-19 plus the nearest-hit rule, so an occluded building is
+never the expected one), provided the particle is on that facade's outward side. Then
+
+    log-likelihood = log p~_l            (eq 20, in log space)
+    p~ = (1 - likelihood_floor) * p + likelihood_floor / C      (C = length of the fused vector)
+
+The floor is a robust mixture: with probability likelihood_floor the vector is treated as noise
+(uniform), so one misidentification lowers the right particles by at most a bounded factor instead of
+annihilating them. No building within range: log p~(none) if the vector has the "none" class, else
+log(no_building_likelihood) (the paper's "very low weight"). Particles off the map or inside a
+building: outside_free_space_log_likelihood (finite, ~0 weight).
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from agent.config import FilterConfig
+from agent.facade_index import make_facade_index
+from agent.validation import check_probability_vector
+from world.city_map import CityMap
+
+
+class FacadeMeasurementModel:
+    """Log-likelihood of a fused landmark vector for (N, 3) particles."""
+
+    def __init__(self, city: CityMap, filter_config: FilterConfig) -> None:
+        if not filter_config.camera_range_m > 0:
+            raise ValueError(f"camera_range_m must be > 0, got {filter_config.camera_range_m}")
+        if not 0.0 <= filter_config.likelihood_floor < 1.0:
+            raise ValueError(f"likelihood_floor must be in [0, 1), got {filter_config.likelihood_floor}")
+        if not 0.0 < filter_config.no_building_likelihood <= 1.0:
+            raise ValueError(f"no_building_likelihood must be in (0, 1], got {filter_config.no_building_likelihood}")
+        self.city = city
+        self.config = filter_config
+        cell_m = filter_config.grid_cell_size_m or filter_config.camera_range_m / 4.0
+        self.index = make_facade_index(city, filter_config.facade_index, filter_config.facade_index_min_facades,
+                                       cell_m)
+
+    def is_free(self, points: np.ndarray) -> np.ndarray:
+        """(N,) bool: in the map bounds and outside every building."""
+        points = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+        free = self.city.in_bounds(points)
+        free[free] = ~self.index.inside_building(points[free])
+        return free
+
+    def expected_building(self, particles: np.ndarray) -> np.ndarray:
+        """(N,) building id seen from each particle, -1 if none (eqs 18-19, nearest front-facing hit)."""
+        facade, front = self.index.nearest_facade(np.asarray(particles, dtype=np.float64),
+                                                  self.config.camera_range_m)
+        seen = front & (facade >= 0)
+        return np.where(seen, self.city.facade_building[np.maximum(facade, 0)], -1)
+
+    def log_likelihood(self, particles: np.ndarray, probs: np.ndarray) -> np.ndarray:
+        """(N,) finite log p(fused vector | particle)."""
+        m = self.city.n_landmarks
+        vector = check_probability_vector(probs, m, name="fused vector")
+        floor = self.config.likelihood_floor
+        mixed = (1.0 - floor) * vector + floor / vector.size
+        log_mixed = np.log(np.maximum(mixed, 1e-300))
+        log_none = log_mixed[m] if vector.size == m + 1 else math.log(self.config.no_building_likelihood)
+        table = np.append(log_mixed[:m], log_none)            # index -1 -> "none"
+        building = self.expected_building(particles)
+        log_like = table[building]                             # eq (20): w_k = w_{k-1} * p_l
+        free = self.is_free(particles[:, :2])
+        return np.where(free, log_like, self.config.outside_free_space_log_likelihood)

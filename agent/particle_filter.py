@@ -1,0 +1,156 @@
+"""Particle filter of section 3.3: time update eq (17), measurement update eqs (18)-(20), estimate eq (21).
+
+Robustness beyond the paper (each a documented FilterConfig number):
+  - likelihood floor in the measurement model (a single misidentification cannot kill good particles);
+  - resampling only when N_eff < resample_ess_fraction * N (the paper: "not every update"), then
+    roughening (small Gaussian jitter) against sample impoverishment;
+  - augmented MCL (Thrun, Burgard & Fox, Probabilistic Robotics 8.3.5; as nav2_amcl): w_slow / w_fast
+    are slow / fast averages of the measurement likelihood, and at resampling a fraction
+    max(0, 1 - w_fast / w_slow) (capped) of particles is replaced by uniform free-space poses. The
+    likelihood is taken relative to that of random free-space reference poses, so a view that is
+    uninformative for every pose (e.g. "no building") does not look like a divergence;
+  - log-weights renormalised by logsumexp after every update; all -inf/NaN -> uniform (never happens
+    with finite likelihoods, but the filter never returns NaN).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from agent.config import FilterConfig
+from agent.measurement_model import FacadeMeasurementModel
+from agent.motion_model import UnicycleMotionModel
+from agent.resampling import ESSResampler, SystematicResampler, normalise_log_weights
+from agent.validation import check_yaw, wrap_angle
+from world.city_map import CityMap, MapError
+
+_MAX_REJECTION_ROUNDS = 100
+
+
+def _logsumexp(values: np.ndarray) -> float:
+    top = float(np.max(values))
+    return top + float(np.log(np.sum(np.exp(values - top))))
+
+
+class ParticleFilter:
+    """Particles (N, 3) = (x [m], y [m], yaw [rad]) with normalised log-weights (N,)."""
+
+    def __init__(self, city: CityMap, filter_config: FilterConfig, rng: np.random.Generator) -> None:
+        if filter_config.n_particles < 1:
+            raise ValueError(f"n_particles must be >= 1, got {filter_config.n_particles}")
+        self.city = city
+        self.config = filter_config
+        self.rng = rng
+        self.motion_model = UnicycleMotionModel(filter_config.odometry_v_std_mps, filter_config.odometry_eta_std_radps)
+        self.measurement_model = FacadeMeasurementModel(city, filter_config)
+        self.resampler = ESSResampler(SystematicResampler(), filter_config.resample_ess_fraction)
+        n = filter_config.n_particles
+        self.particles = np.zeros((n, 3))
+        self.log_weights = np.full(n, -np.log(n))
+        self.reference_poses = np.zeros((0, 3))
+        self.w_slow = self.w_fast = 1.0     # likelihood relative to random poses: 1 = no better than random
+        self.stats = {"resampled": 0, "injected": 0, "weight_resets": 0}
+
+    # ---- initialisation -------------------------------------------------------------------
+    def sample_free_poses(self, n: int) -> np.ndarray:
+        """(n, 3) poses uniform over free space (bounds minus buildings), uniform yaw."""
+        xmin, ymin, xmax, ymax = self.city.bounds
+        accepted: list[np.ndarray] = []
+        total = 0
+        for _ in range(_MAX_REJECTION_ROUNDS):
+            if total >= n:
+                break
+            batch = max(2 * (n - total), 64)
+            xy = np.column_stack([self.rng.uniform(xmin, xmax, batch), self.rng.uniform(ymin, ymax, batch)])
+            keep = xy[self.measurement_model.is_free(xy)]
+            accepted.append(keep)
+            total += len(keep)
+        if total < n:
+            raise MapError(f"map {self.city.name!r}: too little free space to sample {n} particles")
+        xy = np.concatenate(accepted)[:n]
+        yaw = self.rng.uniform(-np.pi, np.pi, n)
+        return np.column_stack([xy, yaw])
+
+    def initialize_global(self) -> None:
+        """Uniform over free space with uniform yaw, equal weights (global localization)."""
+        n = self.config.n_particles
+        self.particles = self.sample_free_poses(n)
+        self.log_weights = np.full(n, -np.log(n))
+        self.reference_poses = self.sample_free_poses(max(self.config.injection_reference_poses, 1))
+        self.w_slow = self.w_fast = 1.0
+
+    # ---- time update ----------------------------------------------------------------------
+    def predict(self, v_mps: float, eta_radps: float, dt_s: float) -> None:
+        """eq (17) for every particle."""
+        self.particles = self.motion_model.predict(self.particles, v_mps, eta_radps, dt_s, self.rng)
+
+    # ---- measurement update ---------------------------------------------------------------
+    def update(self, probs: np.ndarray, yaw_rad: float | None = None) -> None:
+        """eqs (18)-(20) with the fused vector; optional magnetometer term; ESS resampling + injection."""
+        log_like = self.measurement_model.log_likelihood(self.particles, probs)
+        self._track_likelihood(log_like, probs)                          # landmark term only
+        if self.config.use_magnetometer:
+            if yaw_rad is None:
+                raise ValueError("use_magnetometer is on but update() got no yaw_rad")
+            kappa = 1.0 / self.config.magnetometer_yaw_std_rad ** 2
+            log_like = log_like + kappa * (np.cos(self.particles[:, 2] - check_yaw(yaw_rad)) - 1.0)  # von Mises
+        if not np.isfinite(self.log_weights + log_like).any():           # cannot happen with finite likelihoods
+            self.stats["weight_resets"] += 1
+        self.log_weights = normalise_log_weights(self.log_weights + log_like)   # eq (20); all -inf -> uniform
+        inject_fraction = self.injection_fraction()
+        if self.resampler.needs_resampling(self.log_weights) or inject_fraction * len(self.particles) >= 1.0:
+            self._resample(inject_fraction)
+
+    def _track_likelihood(self, log_like: np.ndarray, probs: np.ndarray) -> None:
+        """Augmented MCL averages of the likelihood relative to random free-space poses."""
+        log_average = _logsumexp(self.log_weights + log_like)          # weighted mean likelihood
+        if len(self.reference_poses):
+            reference_like = self.measurement_model.log_likelihood(self.reference_poses, probs)
+            log_average -= _logsumexp(reference_like) - np.log(len(reference_like))
+        score = float(np.exp(np.clip(log_average, -50.0, 50.0)))
+        self.w_slow += self.config.injection_alpha_slow * (score - self.w_slow)
+        self.w_fast += self.config.injection_alpha_fast * (score - self.w_fast)
+
+    def injection_fraction(self) -> float:
+        """max(0, 1 - w_fast / max(w_slow, injection_min_score)), capped at injection_max_fraction.
+
+        w_* are relative to random poses, so injection_min_score > 1 also injects when the filter has
+        never explained the views clearly better than random guessing (wrong from the start).
+        """
+        reference = max(self.w_slow, self.config.injection_min_score)
+        return float(min(max(0.0, 1.0 - self.w_fast / reference), self.config.injection_max_fraction))
+
+    def _resample(self, inject_fraction: float) -> None:
+        particles, log_weights = self.resampler.resampler.resample(self.particles, self.log_weights, self.rng)
+        n = len(particles)
+        jitter = self.rng.normal(0.0, 1.0, (n, 3)) * [self.config.roughening_position_std_m,
+                                                      self.config.roughening_position_std_m,
+                                                      self.config.roughening_yaw_std_rad]
+        particles = particles + jitter                                      # roughening
+        particles[:, 2] = wrap_angle(particles[:, 2])
+        n_inject = int(self.rng.binomial(n, inject_fraction)) if inject_fraction > 0 else 0
+        if n_inject:
+            slots = self.rng.choice(n, n_inject, replace=False)
+            particles[slots] = self.sample_free_poses(n_inject)
+            self.stats["injected"] += n_inject
+        self.particles, self.log_weights = particles, log_weights
+        self.stats["resampled"] += 1
+
+    # ---- estimate -------------------------------------------------------------------------
+    def weights(self) -> np.ndarray:
+        return np.exp(self.log_weights)
+
+    def effective_sample_size(self) -> float:
+        w = self.weights()
+        return float(1.0 / np.sum(w * w))
+
+    def estimate(self) -> tuple[np.ndarray, np.ndarray]:
+        """eq (21): weighted mean pose (circular mean for yaw) and covariance (yaw residuals wrapped)."""
+        w = self.weights()
+        w = w / w.sum()
+        mean_xy = w @ self.particles[:, :2]                                    # eq (21)
+        mean_yaw = float(np.arctan2(w @ np.sin(self.particles[:, 2]), w @ np.cos(self.particles[:, 2])))
+        pose = np.array([mean_xy[0], mean_xy[1], mean_yaw])
+        residual = np.column_stack([self.particles[:, :2] - mean_xy,
+                                    wrap_angle(self.particles[:, 2] - mean_yaw)])
+        covariance = (residual * w[:, None]).T @ residual
+        return pose, covariance

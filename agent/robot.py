@@ -1,0 +1,137 @@
+"""The per-robot pipeline shared by the in-process simulation and the distributed (Zenoh) agent.
+
+    state = pipeline.begin_step(observation)   # classify, time update (eq 17), open the gossip (eq 3)
+    ... drive `state` (run_lockstep_gossip in-process, or messages over the network) ...
+    estimate = pipeline.finish_step(state)     # fuse (eqs 12-16), measurement update (18-20), eq (21)
+"""
+from __future__ import annotations
+
+from collections import Counter
+from dataclasses import dataclass
+
+import numpy as np
+
+from agent.config import AgentConfig
+from agent.fusion import fuse
+from agent.gossip import GossipEntry, GossipState
+from agent.particle_filter import ParticleFilter
+from agent.validation import (InvalidInput, check_finite_scalar, check_probability_vector, check_robot_id,
+                              check_yaw)
+from world.city_map import CityMap
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """One robot's output at step k (what the recorder stores; no ground truth)."""
+
+    robot_id: int
+    step: int
+    pose: np.ndarray               # (3,) x [m], y [m], yaw [rad]
+    covariance: np.ndarray         # (3, 3)
+    fused_probs: np.ndarray        # p(O^i | Z_Phi)
+    own_probs: np.ndarray          # p(z_i | O^i)
+    fused_owners: tuple[int, ...]  # sorted ids whose vectors were fused ("single": own; "oracle": none)
+
+
+class RobotPipeline:
+    """Classifier -> gossip state -> WNBC -> particle filter, for robot `robot_id`."""
+
+    def __init__(self, robot_id: int, city: CityMap, agent_config: AgentConfig, classifier, seed: int,
+                 time_step_s: float, comm_range_m: float) -> None:
+        if not hasattr(classifier, "predict") or not hasattr(classifier, "n_classes"):
+            raise TypeError("classifier must have .predict(image) and .n_classes")
+        if classifier.n_classes not in (city.n_landmarks, city.n_landmarks + 1):
+            raise ValueError(f"classifier has {classifier.n_classes} classes; map {city.name!r} has "
+                             f"{city.n_landmarks} landmarks (expected m or m+1 with 'none')")
+        if not time_step_s > 0:
+            raise ValueError(f"time_step_s must be > 0, got {time_step_s}")
+        self.robot_id = check_robot_id(robot_id, name="robot_id")
+        self.city = city
+        self.config = agent_config
+        self.classifier = classifier
+        self.time_step_s = float(time_step_s)
+        fusion = agent_config.fusion
+        self.comm_range_m = float(fusion.comm_range_m if fusion.comm_range_m is not None else comm_range_m)
+        self.mean_building_size_m = float(fusion.mean_building_size_m if fusion.mean_building_size_m is not None
+                                          else city.mean_building_size_m)
+        rng = np.random.default_rng(np.random.SeedSequence([seed, 1, self.robot_id]))
+        self.filter = ParticleFilter(city, agent_config.filter, rng)
+        self.filter.initialize_global()
+        self.drops: Counter[str] = Counter()
+        self._last_step: int | None = None
+        self._open: dict[int, tuple[np.ndarray, float]] = {}    # step -> (own probs, yaw)
+
+    def begin_step(self, observation) -> GossipState:
+        """Validate, classify, predict with odometry, and open this step's gossip."""
+        try:
+            step, yaw, v, eta, neighbours = self._check_observation(observation)
+            own_probs = check_probability_vector(self.classifier.predict(observation.image),
+                                                 expected_length=self.classifier.n_classes,
+                                                 name="classifier output")
+        except InvalidInput as error:
+            self.drops[error.reason] += 1
+            raise
+        if self._last_step is not None:
+            self.filter.predict(v, eta, (step - self._last_step) * self.time_step_s)   # eq (17)
+        self._last_step = step
+        self._open = {step: (own_probs, yaw)}
+        return GossipState(self.robot_id, step, own_probs, yaw, neighbours)
+
+    def _check_observation(self, observation):
+        try:
+            robot_id, step = observation.robot_id, observation.step
+            image, neighbours = observation.image, observation.neighbours
+            yaw_raw, v_raw, eta_raw = observation.yaw_rad, observation.odometry_v_mps, observation.odometry_eta_radps
+        except AttributeError as error:
+            raise InvalidInput("bad_observation", f"observation lacks a field: {error}") from None
+        if robot_id != self.robot_id:
+            raise InvalidInput("wrong_robot", f"observation for robot {robot_id} given to robot {self.robot_id}")
+        if isinstance(step, bool) or not isinstance(step, (int, np.integer)) or step < 0:
+            raise InvalidInput("bad_observation", f"observation step must be a non-negative int, got {step!r}")
+        if self._last_step is not None and step <= self._last_step:
+            raise InvalidInput("stale_step", f"robot {self.robot_id}: step {step} after step {self._last_step}")
+        if image is None or not hasattr(image, "shape"):
+            raise InvalidInput("bad_observation", "observation image is not an array")
+        yaw = check_yaw(yaw_raw, name="observation yaw_rad")
+        v = check_finite_scalar(v_raw, name="odometry_v_mps", reason="bad_odometry")
+        eta = check_finite_scalar(eta_raw, name="odometry_eta_radps", reason="bad_odometry")
+        try:
+            neighbour_ids = tuple(int(j) for j in neighbours if int(j) != self.robot_id)
+        except (TypeError, ValueError):
+            raise InvalidInput("bad_observation", f"neighbours must be robot ids, got {neighbours!r}") from None
+        return int(step), yaw, v, eta, neighbour_ids
+
+    def finish_step(self, state: GossipState, oracle_label: int | None = None) -> Estimate:
+        """Fuse the gossiped entries (bad ones dropped and counted), update the filter, estimate."""
+        if state.robot_id != self.robot_id or state.step not in self._open:
+            raise ValueError(f"robot {self.robot_id}: gossip state of robot {state.robot_id} step {state.step} "
+                             f"does not belong to the open step {sorted(self._open)}")
+        own_probs, yaw = self._open.pop(state.step)
+        for reason, count in state.drops.items():
+            self.drops[f"gossip_{reason}"] += count
+        own = GossipEntry(self.robot_id, 0, yaw, own_probs)
+        others = [e for e in state.known_entries() if e.owner != self.robot_id and self._entry_ok(e)]
+        fusion = self.config.fusion
+        fused = fuse(own, others, fusion, self.comm_range_m, self.mean_building_size_m,
+                     oracle_label=oracle_label, n_landmarks=self.city.n_landmarks)
+        if fusion.mode == "oracle":
+            owners: tuple[int, ...] = ()
+        elif fusion.mode == "single":
+            owners = (self.robot_id,)
+        else:
+            owners = tuple(sorted([self.robot_id] + [e.owner for e in others]))
+        self.filter.update(fused, yaw_rad=yaw)                               # eqs (18)-(20)
+        pose, covariance = self.filter.estimate()                            # eq (21)
+        return Estimate(self.robot_id, state.step, pose, covariance, fused, own_probs, owners)
+
+    def _entry_ok(self, entry: GossipEntry) -> bool:
+        try:
+            check_probability_vector(entry.probs, expected_length=self.classifier.n_classes,
+                                     name=f"vector of robot {entry.owner}")
+            check_yaw(entry.yaw_rad, name=f"yaw of robot {entry.owner}")
+            if int(entry.hops) < 1:
+                raise InvalidInput("bad_hops", f"entry of robot {entry.owner} has hops {entry.hops} < 1")
+        except InvalidInput as error:
+            self.drops[error.reason] += 1
+            return False
+        return True

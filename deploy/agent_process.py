@@ -1,0 +1,306 @@
+"""`swarm agent`: one robot as an OS process with its own Zenoh session.
+
+Per SensorFrame k: ``RobotPipeline.begin_step`` -> gossip rounds over Zenoh -> ``finish_step`` ->
+publish an EstimateMsg. A round ends when every neighbour of THIS step's frame has sent its
+message of the round (or is done); a neighbour silent for ``gossip_round_timeout_s`` (or whose
+liveliness token disappears) is marked silent. Messages of a later step within
+``FUTURE_STEP_WINDOW`` are kept for that step; older or farther ones are dropped and counted.
+Anything undecodable on our keys is counted by its ProtocolError reason and logged (rate-limited).
+The agent never receives ground truth. It stops when the world sends ``stop``/``abort``, when the
+world's liveliness token goes away, or on SIGINT/SIGTERM; the exit code is then 0.
+"""
+from __future__ import annotations
+
+import queue
+import time
+from collections import Counter
+from dataclasses import dataclass
+from pathlib import Path
+
+import zenoh
+
+from deploy.config import RunConfig
+from deploy.node_common import SESSION_CLOSED_LINE, DropCounter, install_stop_signals, make_logger, sample_pusher
+from deploy.run_log import snapshot_steps, subsample_particles
+from deploy.wire_convert import estimate_to_wire, gossip_from_wire, gossip_to_wire, observation_from_frame
+from protocol import GossipWire, Limits, ProtocolError, SensorFrame, SwarmKeys, WorldControl, decode, encode
+from protocol.zenoh_config import make_zenoh_config
+
+FUTURE_STEP_WINDOW = 2          # gossip of steps k+1 .. k+2 is kept while we are at step k
+MAX_BUFFERED_MESSAGES = 4096    # per agent, all future steps together
+
+
+@dataclass(frozen=True)
+class AgentOptions:
+    robot_id: int
+    swarm_id: str
+    connect: tuple[str, ...]
+    listen: tuple[str, ...]
+    zenoh_config_file: str | None = None
+    lease_s: float | None = None
+    world_timeout_s: float = 120.0   # give up if no world token is seen for this long at start
+
+
+class Stopped(Exception):
+    """The run ended (world stop/abort, world gone, or a signal) while we were waiting."""
+
+
+class AgentNode:
+    """The main-thread logic of one agent; zenoh callbacks only fill ``self.inbox``."""
+
+    def __init__(self, options: AgentOptions, config: RunConfig, pipeline, session, logger) -> None:
+        self.options = options
+        self.config = config
+        self.pipeline = pipeline
+        self.robot_id = options.robot_id
+        self.keys = SwarmKeys(options.swarm_id)
+        self.n_robots = config.world.n_robots
+        self.limits = Limits(swarm_id=options.swarm_id, n_robots=self.n_robots,
+                             n_classes=pipeline.classifier.n_classes)
+        self.round_timeout_s = config.agent.gossip_round_timeout_s
+        self.snapshots = set(snapshot_steps(config.steps)) if self.robot_id == 0 else set()
+        self.log = logger
+        self.session = session
+        self.inbox: queue.Queue = queue.Queue()
+        self.drops = DropCounter(logger)
+        self.events: Counter[str] = Counter()     # step-level counters (late frames, buffered gossip, ...)
+        self.future: dict[int, list] = {}         # step -> GossipMessages received early
+        self.pending_frames: list[SensorFrame] = []
+        self.alive_agents: set[int] = set()
+        self.world_seen = False
+        self.world_alive = False
+        self.stop_reason: str | None = None
+        self.last_step: int | None = None
+        self.current_state = None
+
+    # ---- zenoh declarations ---------------------------------------------------------------
+    def declare(self):
+        """Subscribers first, then publishers, then our liveliness token (so whoever sees the token
+        can already reach our subscribers). Returns the declared entities (kept alive by the caller)."""
+        s, k = self.session, self.keys
+        entities = [
+            s.declare_subscriber(k.frame(self.robot_id), sample_pusher(self.inbox, "frame")),
+            s.declare_subscriber(k.all_gossip(), sample_pusher(self.inbox, "gossip")),
+            s.declare_subscriber(k.world_control(), sample_pusher(self.inbox, "control")),
+            s.liveliness().declare_subscriber(k.all_alive(), sample_pusher(self.inbox, "alive"), history=True),
+        ]
+        self.gossip_pub = s.declare_publisher(k.gossip(self.robot_id), congestion_control=zenoh.CongestionControl.BLOCK)
+        self.estimate_pub = s.declare_publisher(k.estimate(self.robot_id),
+                                                congestion_control=zenoh.CongestionControl.BLOCK)
+        entities += [self.gossip_pub, self.estimate_pub,
+                     s.liveliness().declare_token(k.alive_agent(self.robot_id))]
+        return entities
+
+    # ---- main loop ------------------------------------------------------------------------
+    def run(self, stop_signal) -> None:
+        self.stop_signal = stop_signal
+        started = time.monotonic()
+        try:
+            while True:
+                if self.pending_frames:
+                    frame = self.pending_frames.pop(0)
+                    self.run_step(frame)
+                    continue
+                if not self.world_seen and time.monotonic() - started > self.options.world_timeout_s:
+                    raise RuntimeError(f"no world process seen on swarm {self.options.swarm_id!r} "
+                                       f"within {self.options.world_timeout_s:.0f} s")
+                self.handle_next(timeout_s=0.2)
+        except Stopped:
+            self.log.info("stopping: %s", self.stop_reason)
+
+    def handle_next(self, timeout_s: float) -> bool:
+        """Handle one inbox item (False on timeout). Raises Stopped when the run is over."""
+        if self.stop_signal.is_set():
+            self.stop_reason = "signal"
+            raise Stopped
+        try:
+            tag, key, payload, kind = self.inbox.get(timeout=max(0.0, timeout_s))
+        except queue.Empty:
+            return False
+        getattr(self, f"on_{tag}")(key, payload, kind)
+        if self.stop_reason is not None:
+            raise Stopped
+        return True
+
+    # ---- inbox handlers -------------------------------------------------------------------
+    def on_frame(self, key: str, payload: bytes, kind: str) -> None:
+        try:
+            frame = decode(SensorFrame, payload, self.limits)
+            if frame.robot_id != self.robot_id:
+                raise ProtocolError("bad_value", f"frame for robot {frame.robot_id} on robot {self.robot_id}'s key")
+        except ProtocolError as error:
+            self.drops.protocol_error(error, key)
+            return
+        newest = max([self.last_step if self.last_step is not None else -1]
+                     + [f.step for f in self.pending_frames])
+        if frame.step <= newest:
+            self.drops.drop("stale_frame", f"frame of step {frame.step} after step {newest}")
+            return
+        self.pending_frames.append(frame)
+
+    def on_gossip(self, key: str, payload: bytes, kind: str) -> None:
+        try:
+            sender = self.keys.robot_id_from_key(key, "gossip", self.n_robots)
+            if sender == self.robot_id:
+                return                                           # our own message, looped back
+            wire = decode(GossipWire, payload, self.limits)
+            if wire.sender != sender:
+                raise ProtocolError("bad_value", f"gossip of sender {wire.sender} on robot {sender}'s key")
+        except ProtocolError as error:
+            self.drops.protocol_error(error, key)
+            return
+        message = gossip_from_wire(wire)
+        current = self.current_state.step if self.current_state is not None else self.last_step
+        current = -1 if current is None else current
+        if self.current_state is not None and message.step == current:
+            if not self.current_state.done:
+                self.current_state.receive(message)             # drop reasons are counted by the state
+            return
+        if message.step <= current:
+            self.drops.drop("stale_gossip", f"gossip of step {message.step} from {sender} at step {current}")
+        elif message.step > current + FUTURE_STEP_WINDOW:
+            self.drops.drop("far_future_gossip", f"gossip of step {message.step} from {sender} at step {current}")
+        elif sum(len(v) for v in self.future.values()) >= MAX_BUFFERED_MESSAGES:
+            self.drops.drop("buffer_full", f"gossip of step {message.step} from {sender}")
+        else:
+            self.future.setdefault(message.step, []).append(message)
+
+    def on_control(self, key: str, payload: bytes, kind: str) -> None:
+        try:
+            control = decode(WorldControl, payload, self.limits)
+        except ProtocolError as error:
+            self.drops.protocol_error(error, key)
+            return
+        self.stop_reason = f"world sent {control.action} after step {control.step}" + (
+            f" ({control.reason})" if control.reason else "")
+
+    def on_alive(self, key: str, payload: bytes, kind: str) -> None:
+        try:
+            topic, robot_id = self.keys.parse(key)
+        except ProtocolError as error:
+            self.drops.protocol_error(error, key)
+            return
+        present = kind == "PUT"
+        if topic == "alive/world":
+            self.world_alive = present
+            if present:
+                self.world_seen = True
+            elif self.world_seen:
+                self.stop_reason = "the world's liveliness token went away"
+        elif topic == "alive/agent" and robot_id is not None:
+            if present:
+                self.alive_agents.add(robot_id)
+            else:
+                self.alive_agents.discard(robot_id)
+                state = self.current_state
+                if state is not None and not state.done and robot_id in state.waiting_for():
+                    state.mark_neighbour_silent(robot_id)
+
+    # ---- one step -------------------------------------------------------------------------
+    def run_step(self, frame: SensorFrame) -> None:
+        observation = observation_from_frame(frame)
+        state = self.pipeline.begin_step(observation)
+        self.current_state = state
+        try:
+            for message in self.future.pop(frame.step, []):
+                if not state.done:
+                    state.receive(message)
+            for old in [s for s in self.future if s < frame.step]:
+                for _ in self.future.pop(old):
+                    self.drops.drop("stale_gossip", f"buffered gossip of step {old} never used")
+            self._await_neighbour_tokens(state)
+            self._gossip(state)
+        finally:
+            self.current_state = None
+        estimate = self.pipeline.finish_step(state)
+        self.last_step = frame.step
+        particles = None
+        if frame.step in self.snapshots:
+            particles = subsample_particles(self.pipeline.filter.particles)
+        counters = self._counters(state)
+        self.estimate_pub.put(encode(estimate_to_wire(self.options.swarm_id, estimate, counters, particles)))
+
+    def _await_neighbour_tokens(self, state) -> None:
+        """Before round 0: wait (at most one round timeout) until every neighbour's token is visible,
+        i.e. its subscribers are declared and our first message cannot be lost on the way."""
+        deadline = time.monotonic() + self.round_timeout_s
+        while not set(state.neighbours) <= self.alive_agents:
+            left = deadline - time.monotonic()
+            if left <= 0 or not self.handle_next(timeout_s=left):
+                if time.monotonic() >= deadline:
+                    return
+
+    def _gossip(self, state) -> None:
+        """Rounds until done: publish outgoing(), wait until the round is complete or timed out."""
+        while not state.done:
+            self.gossip_pub.put(encode(gossip_to_wire(self.options.swarm_id, state.outgoing())))
+            if state.done:
+                break                                           # that was our final message
+            waiting = len(state.waiting_for())
+            deadline = time.monotonic() + self.round_timeout_s
+            while not state.round_complete():
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    for neighbour in state.waiting_for():
+                        state.mark_neighbour_silent(neighbour)
+                    break
+                if self.handle_next(timeout_s=left):
+                    now_waiting = len(state.waiting_for())
+                    if now_waiting < waiting:                    # progress: a neighbour spoke
+                        waiting = now_waiting
+                        deadline = time.monotonic() + self.round_timeout_s
+            state.advance()
+
+    def _counters(self, state) -> dict[str, int]:
+        counters = {"gossip_rounds": int(state.round + 1), "entries_known": len(state.known_entries())}
+        for reason, count in state.drops.items():
+            counters[f"gossip_drop_{reason}"] = int(count)
+        for reason, count in self.drops.counts.items():
+            counters[f"drop_{reason}_total"] = int(count)
+        return counters
+
+
+def run_agent(options: AgentOptions, config: RunConfig) -> int:
+    """Build the pipeline, open the session, run until stopped. Returns the exit code."""
+    from agent.robot import RobotPipeline
+    from deploy.sim import load_city, load_classifier
+
+    log = make_logger(f"agent {options.robot_id}")
+    stop_signal = install_stop_signals()
+    if not 0 <= options.robot_id < config.world.n_robots:
+        log.error("robot id %d is outside the swarm (0..%d)", options.robot_id, config.world.n_robots - 1)
+        return 2
+    if config.agent.fusion.mode == "oracle":
+        log.error("fusion 'oracle' needs ground truth: it exists only in the in-process `swarm sim`")
+        return 2
+    city = load_city(config)
+    classifier = load_classifier(config, city)
+    pipeline = RobotPipeline(options.robot_id, city, config.agent, classifier, config.seed,
+                             config.world.time_step_s, config.world.comm_range_m)
+    zconfig = make_zenoh_config("peer", listen=list(options.listen) or None, connect=list(options.connect) or None,
+                                config_file=options.zenoh_config_file, lease_s=options.lease_s)
+    code = 0
+    with zenoh.open(zconfig) as session:
+        node = AgentNode(options, config, pipeline, session, log)
+        entities = node.declare()
+        log.info("zenoh session open (zid %s), swarm %s, waiting for frames", session.zid(), options.swarm_id)
+        try:
+            node.run(stop_signal)
+        except RuntimeError as error:
+            log.error("%s", error)
+            code = 1
+        finally:
+            for entity in reversed(entities):
+                entity.undeclare()
+        if node.drops.counts:
+            log.info("dropped messages by reason: %s", dict(node.drops.counts))
+    log.info(SESSION_CLOSED_LINE)
+    return code
+
+
+def agent_options(robot_id: int, swarm_id: str, connect: list[str], listen: list[str],
+                  zenoh_config_file: Path | None, lease_s: float | None) -> AgentOptions:
+    return AgentOptions(robot_id=robot_id, swarm_id=swarm_id, connect=tuple(connect), listen=tuple(listen),
+                        zenoh_config_file=str(zenoh_config_file) if zenoh_config_file else None, lease_s=lease_s)
+
+

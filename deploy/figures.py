@@ -1,0 +1,135 @@
+"""Run figures from a RunLog only (matplotlib, Agg backend).
+
+- ``trajectories.png`` (the paper's Fig 3): buildings in light grey, ground truth solid black,
+  estimates dashed red, every robot labelled.
+- ``particles.png`` (Fig 4): robot 0's particles at 0/25/50/75/100 % of the run, its true path.
+- ``errors.png``: position error vs time per robot (log scale), 1 m and convergence lines.
+The map drawn is the one recorded in the run metadata (``metadata["map"]["buildings"]``).
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from matplotlib.patches import Polygon  # noqa: E402
+
+from deploy.metrics import CONVERGED_ERROR_M, position_errors_m  # noqa: E402
+from deploy.run_log import RunLog  # noqa: E402
+
+BUILDING_FACE = "#d9d9d9"
+BUILDING_EDGE = "#a6a6a6"
+ESTIMATE_RED = "#d62728"
+ROBOT_COLOURS = plt.get_cmap("tab10")
+
+
+def _draw_map(ax, log: RunLog, names: bool = True) -> None:
+    city = log.metadata.get("map", {})
+    for building in city.get("buildings", []):
+        poly = np.asarray(building["footprint"], dtype=float)
+        ax.add_patch(Polygon(poly, closed=True, facecolor=BUILDING_FACE, edgecolor=BUILDING_EDGE,
+                             linewidth=0.8, zorder=1))
+        if names:
+            cx, cy = poly.mean(axis=0)
+            ax.text(cx, cy, f"{building['id']}", ha="center", va="center", fontsize=7,
+                    color="#666666", zorder=2)
+    bounds = city.get("bounds")
+    if bounds:
+        ax.set_xlim(bounds[0], bounds[2])
+        ax.set_ylim(bounds[1], bounds[3])
+    ax.set_aspect("equal")
+    ax.set_xlabel("x east [m]")
+    ax.set_ylabel("y north [m]")
+
+
+def _title(log: RunLog) -> str:
+    m = log.metadata
+    return (f"{m.get('map', {}).get('name', 'map')}: {log.n_robots} robots, {log.n_steps} steps, "
+            f"fusion {log.fusion}, seed {log.seed}")
+
+
+def plot_trajectories(log: RunLog, path: str | Path) -> None:
+    fig, ax = plt.subplots(figsize=(9, 8), dpi=120)
+    _draw_map(ax, log)
+    for i in range(log.n_robots):
+        truth = log.true_poses[:, i, :2]
+        est = log.est_poses[:, i, :2]
+        ax.plot(truth[:, 0], truth[:, 1], "-", color="black", linewidth=1.4, zorder=3,
+                label="ground truth" if i == 0 else None)
+        ax.plot(est[:, 0], est[:, 1], "--", color=ESTIMATE_RED, linewidth=1.1, zorder=4,
+                label="estimate" if i == 0 else None)
+        ax.plot(*truth[0], "o", color="black", markersize=4, zorder=5)
+        ax.annotate(f"R{i}", truth[-1], xytext=(4, 4), textcoords="offset points", fontsize=8,
+                    color=ROBOT_COLOURS(i % 10), fontweight="bold", zorder=6)
+    ax.legend(loc="upper right", fontsize=8, framealpha=0.9)
+    ax.set_title(_title(log), fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def plot_particles(log: RunLog, path: str | Path) -> None:
+    steps = sorted(log.particle_snapshots)
+    if not steps:
+        raise ValueError("the run has no particle snapshots to plot")
+    step_index = {int(s): idx for idx, s in enumerate(log.step)}
+    fig, axes = plt.subplots(1, len(steps), figsize=(3.6 * len(steps), 3.9), dpi=120, squeeze=False)
+    truth = log.true_poses[:, 0, :2]
+    for ax, step in zip(axes[0], steps):
+        _draw_map(ax, log, names=False)
+        particles = log.particle_snapshots[step]
+        ax.plot(truth[:, 0], truth[:, 1], "-", color="black", linewidth=1.0, zorder=3)
+        ax.scatter(particles[:, 0], particles[:, 1], s=3.0, color=ESTIMATE_RED, alpha=0.5,
+                   linewidths=0, zorder=4)
+        k = step_index.get(int(step))
+        if k is not None:
+            ax.plot(*truth[k], "o", color="black", markerfacecolor="white", markersize=5, zorder=5)
+            fraction = 100.0 * k / max(1, log.n_steps - 1)
+            ax.set_title(f"step {step}, t = {log.time_s[k]:.0f} s ({fraction:.0f} %)", fontsize=9)
+        ax.tick_params(labelsize=7)
+        ax.xaxis.label.set_size(8)
+        ax.yaxis.label.set_size(8)
+    fig.suptitle(f"Robot 0 particles -- {_title(log)}", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def plot_errors(log: RunLog, path: str | Path) -> None:
+    errors = position_errors_m(log)
+    fig, ax = plt.subplots(figsize=(9, 4.5), dpi=120)
+    for i in range(log.n_robots):
+        ax.plot(log.time_s, np.maximum(errors[:, i], 1e-2), linewidth=1.0,
+                color=ROBOT_COLOURS(i % 10), label=f"R{i}")
+    ax.axhline(1.0, color="black", linestyle="--", linewidth=0.9, label="1 m")
+    ax.axhline(CONVERGED_ERROR_M, color="grey", linestyle=":", linewidth=0.9,
+               label=f"{CONVERGED_ERROR_M:g} m (converged)")
+    step_time = dict(zip(log.step.tolist(), log.time_s.tolist()))
+    for n_event, event in enumerate(log.link_events):
+        if event["step"] in step_time:
+            ax.axvline(step_time[event["step"]], color="#9467bd", linewidth=0.8, alpha=0.7,
+                       label="link event" if n_event == 0 else None)
+    ax.set_yscale("log")
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("position error [m]")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0)
+    ax.set_title(f"Position error -- {_title(log)}", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def write_figures(log: RunLog, out_dir: str | Path) -> list[Path]:
+    """trajectories.png, particles.png (if snapshots exist), errors.png in out_dir."""
+    out = Path(out_dir)
+    paths = [out / "trajectories.png", out / "errors.png"]
+    plot_trajectories(log, paths[0])
+    plot_errors(log, paths[1])
+    if log.particle_snapshots:
+        paths.append(out / "particles.png")
+        plot_particles(log, paths[2])
+    return paths

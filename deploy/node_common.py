@@ -1,0 +1,70 @@
+"""Shared glue of the world and agent processes: logging, stop signals, rate-limited drop logs.
+
+Zenoh callbacks only push onto a ``queue.Queue`` (never block, never call zenoh); the main thread
+of each process does all decoding and publishing.
+"""
+from __future__ import annotations
+
+import logging
+import queue
+import signal
+import threading
+import time
+from collections import Counter
+
+from protocol import ProtocolError
+
+SESSION_CLOSED_LINE = "zenoh session closed"
+
+
+def make_logger(name: str) -> logging.Logger:
+    """A logger writing ``time name level message`` lines to stderr (the process log file)."""
+    logger = logging.getLogger(f"swarm.{name}")
+    if not logger.handlers:
+        handler = logging.StreamHandler()
+        handler.setFormatter(logging.Formatter(f"%(asctime)s {name} %(levelname)s %(message)s"))
+        logger.addHandler(handler)
+        logger.setLevel(logging.INFO)
+        logger.propagate = False
+    return logger
+
+
+def install_stop_signals() -> threading.Event:
+    """SIGINT and SIGTERM set the returned event (the main loop then stops cleanly)."""
+    stop = threading.Event()
+
+    def on_signal(signum, _frame):
+        stop.set()
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+    return stop
+
+
+def sample_pusher(inbox: queue.Queue, tag: str):
+    """A zenoh callback that copies (tag, key, payload bytes, kind name) onto ``inbox`` and returns."""
+
+    def push(sample) -> None:
+        inbox.put((tag, str(sample.key_expr), sample.payload.to_bytes(), sample.kind.name))
+
+    return push
+
+
+class DropCounter:
+    """Counts rejected messages by reason; logs at most one line per reason every ``interval_s``."""
+
+    def __init__(self, logger: logging.Logger, interval_s: float = 2.0) -> None:
+        self.counts: Counter[str] = Counter()
+        self._logger = logger
+        self._interval_s = interval_s
+        self._last_log: dict[str, float] = {}
+
+    def drop(self, reason: str, detail: str) -> None:
+        self.counts[reason] += 1
+        now = time.monotonic()
+        if now - self._last_log.get(reason, -1e9) >= self._interval_s:
+            self._last_log[reason] = now
+            self._logger.warning("dropped message (%s, %d so far): %s", reason, self.counts[reason], detail[:200])
+
+    def protocol_error(self, error: ProtocolError, where: str) -> None:
+        self.drop(error.reason, f"{where}: {error.message}")

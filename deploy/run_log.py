@@ -1,0 +1,156 @@
+"""RunLog: everything a run produced, per step, in plain numpy arrays.
+
+A RunLog is built step by step (``RunLogBuilder``) by the in-process sim, the distributed run
+and the MCAP reader, and is the only input of ``deploy.metrics`` and ``deploy.figures``.
+
+Shapes (K recorded steps, n robots):
+    step (K,) int, time_s (K,)
+    true_poses (K, n, 3), true_labels (K, n)         ground truth (x, y, yaw), building id or -1 (none)
+    alive (K, n) bool                                robot was in the swarm at that step
+    est_poses (K, n, 3), est_covariances (K, n, 3, 3)   NaN where a robot had no estimate
+    own_labels, fused_labels (K, n)                  argmax of own / fused probabilities as a
+                                                     building id, NONE_LABEL for the "none" class,
+                                                     MISSING_LABEL where there was no estimate
+    adjacency (K, n, n) bool                         communication graph actually used
+    fused_owners[k][i], components[k]                lists of robot ids
+    gossip_counters[k]                               dict of ints (rounds, messages, ...)
+    link_events                                      list of {"step", "action", "pair"|"groups"}
+    particle_snapshots                               {step: (M, 3)} robot 0's particles, M <= 1000
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+NONE_LABEL = -1        # the camera sees no landmark (matches world.camera.NONE_LABEL)
+MISSING_LABEL = -2     # the robot produced no estimate at this step
+MAX_SNAPSHOT_PARTICLES = 1000
+SNAPSHOT_FRACTIONS = (0.0, 0.25, 0.5, 0.75, 1.0)
+
+
+def snapshot_steps(steps: int) -> list[int]:
+    """Step indices at 0/25/50/75/100 % of a run of ``steps`` steps (0-based, deduplicated)."""
+    if steps < 1:
+        raise ValueError(f"steps must be >= 1, got {steps}")
+    return sorted({int(round(f * (steps - 1))) for f in SNAPSHOT_FRACTIONS})
+
+
+def subsample_particles(particles: np.ndarray, limit: int = MAX_SNAPSHOT_PARTICLES) -> np.ndarray:
+    """At most ``limit`` particles, evenly strided (deterministic, no random draw)."""
+    p = np.asarray(particles, dtype=float)
+    if p.ndim != 2 or p.shape[1] != 3:
+        raise ValueError(f"particles must have shape (N, 3), got {p.shape}")
+    if len(p) <= limit:
+        return p.copy()
+    index = np.linspace(0, len(p) - 1, limit).round().astype(np.int64)
+    return p[index]
+
+
+def probs_to_label(probs: np.ndarray | None, n_landmarks: int) -> int:
+    """Argmax of a probability vector as a building id; the extra last class is NONE_LABEL."""
+    if probs is None:
+        return MISSING_LABEL
+    best = int(np.argmax(np.asarray(probs)))
+    return best if best < n_landmarks else NONE_LABEL
+
+
+@dataclass
+class RunLog:
+    metadata: dict
+    step: np.ndarray
+    time_s: np.ndarray
+    true_poses: np.ndarray
+    true_labels: np.ndarray
+    alive: np.ndarray
+    est_poses: np.ndarray
+    est_covariances: np.ndarray
+    own_labels: np.ndarray
+    fused_labels: np.ndarray
+    adjacency: np.ndarray
+    fused_owners: list = field(default_factory=list)
+    components: list = field(default_factory=list)
+    gossip_counters: list = field(default_factory=list)
+    link_events: list = field(default_factory=list)
+    particle_snapshots: dict = field(default_factory=dict)
+
+    @property
+    def n_steps(self) -> int:
+        return int(self.step.shape[0])
+
+    @property
+    def n_robots(self) -> int:
+        return int(self.metadata["n_robots"])
+
+    @property
+    def fusion(self) -> str:
+        return str(self.metadata["fusion"])
+
+    @property
+    def seed(self) -> int:
+        return int(self.metadata["seed"])
+
+
+@dataclass
+class StepRecord:
+    """What one lockstep step produced (ground truth + every robot's estimate)."""
+    step: int
+    time_s: float
+    true_poses: np.ndarray                 # (n, 3)
+    true_labels: np.ndarray                # (n,)
+    alive: np.ndarray                      # (n,) bool
+    adjacency: np.ndarray                  # (n, n) bool
+    components: list                       # list of lists of ids
+    est_poses: np.ndarray                  # (n, 3) NaN where missing
+    est_covariances: np.ndarray            # (n, 3, 3) NaN where missing
+    own_labels: np.ndarray                 # (n,)
+    fused_labels: np.ndarray               # (n,)
+    fused_owners: list                     # per robot: list of ids ([] where missing)
+    gossip_counters: dict = field(default_factory=dict)
+    link_events: list = field(default_factory=list)   # events applied before this step
+    particles: np.ndarray | None = None   # robot 0's (subsampled) particles at snapshot steps
+
+
+class RunLogBuilder:
+    """Collects StepRecords into a RunLog."""
+
+    def __init__(self, metadata: dict) -> None:
+        for key in ("n_robots", "fusion", "seed"):
+            if key not in metadata:
+                raise ValueError(f"run metadata needs {key!r}")
+        self.metadata = dict(metadata)
+        self.records: list[StepRecord] = []
+
+    def add(self, record: StepRecord) -> None:
+        n = int(self.metadata["n_robots"])
+        if np.shape(record.true_poses) != (n, 3) or np.shape(record.est_poses) != (n, 3):
+            raise ValueError(f"step {record.step}: poses must have shape ({n}, 3)")
+        self.records.append(record)
+
+    def build(self) -> RunLog:
+        n = int(self.metadata["n_robots"])
+        recs = self.records
+
+        def stack(name: str, shape: tuple, dtype) -> np.ndarray:
+            if not recs:
+                return np.zeros((0, *shape), dtype=dtype)
+            return np.stack([np.asarray(getattr(r, name), dtype=dtype) for r in recs])
+
+        return RunLog(
+            metadata=dict(self.metadata),
+            step=np.array([r.step for r in recs], dtype=np.int64),
+            time_s=np.array([r.time_s for r in recs], dtype=float),
+            true_poses=stack("true_poses", (n, 3), float),
+            true_labels=stack("true_labels", (n,), np.int64),
+            alive=stack("alive", (n,), bool),
+            est_poses=stack("est_poses", (n, 3), float),
+            est_covariances=stack("est_covariances", (n, 3, 3), float),
+            own_labels=stack("own_labels", (n,), np.int64),
+            fused_labels=stack("fused_labels", (n,), np.int64),
+            adjacency=stack("adjacency", (n, n), bool),
+            fused_owners=[[list(map(int, o)) for o in r.fused_owners] for r in recs],
+            components=[[list(map(int, c)) for c in r.components] for r in recs],
+            gossip_counters=[dict(r.gossip_counters) for r in recs],
+            link_events=[dict(e) for r in recs for e in r.link_events],
+            particle_snapshots={r.step: np.asarray(r.particles, dtype=float) for r in recs if r.particles is not None},
+        )

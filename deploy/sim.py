@@ -1,0 +1,290 @@
+"""The in-process reference swarm: the world and n RobotPipelines in one process, in lockstep.
+
+Step order (the reference the distributed ``swarm run`` reproduces bit for bit)::
+
+    observations = world.reset(seed)                        # step 0
+    for k in 0 .. steps-1:
+        if k > 0:
+            apply scheduled link events of step k to world.links
+            observations = world.step()                     # step k
+        sim_step(...):
+            truth = world.ground_truth()
+            states[i] = pipelines[i].begin_step(observations[i])     for alive i, ascending id
+            run_lockstep_gossip(states)
+            estimates[i] = pipelines[i].finish_step(states[i], oracle_label)   ascending id
+            -> StepRecord (truth + estimates [+ robot 0's particles at snapshot steps])
+
+``oracle_label`` is the true label of robot i, and only in ``oracle`` fusion mode: the one place
+ground truth reaches a pipeline (an in-process baseline, never in the distributed run).
+Link events apply from the next world step (``LinkOverrides``), so an event has step >= 1.
+"""
+from __future__ import annotations
+
+import time
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from deploy.config import ConfigError, RunConfig
+from deploy.run_log import (RunLog, RunLogBuilder, StepRecord, probs_to_label, snapshot_steps,
+                            subsample_particles)
+
+LINK_ACTIONS = ("cut", "restore", "partition", "heal")
+
+
+@dataclass(frozen=True)
+class LinkEvent:
+    step: int
+    action: str                                  # cut | restore | partition | heal
+    pair: tuple[int, int] | None = None          # cut / restore
+    groups: tuple[tuple[int, ...], ...] | None = None   # partition
+
+    def to_dict(self) -> dict:
+        out: dict = {"step": self.step, "action": self.action}
+        if self.pair is not None:
+            out["pair"] = list(self.pair)
+        if self.groups is not None:
+            out["groups"] = [list(g) for g in self.groups]
+        return out
+
+    def apply(self, links) -> None:
+        """Apply to a world's ``LinkOverrides``."""
+        if self.action == "cut":
+            links.cut(*self.pair)
+        elif self.action == "restore":
+            links.restore(*self.pair)
+        elif self.action == "partition":
+            links.partition([list(g) for g in self.groups])
+        else:
+            links.heal()
+
+
+def parse_link_events(raw: object, source: str, n_robots: int, steps: int) -> list[LinkEvent]:
+    """Validate ``[[event]]`` tables into LinkEvents sorted by step (stable for equal steps)."""
+    if not isinstance(raw, list):
+        raise ConfigError(f"{source}: 'event' must be an array of tables ([[event]])")
+    events = []
+    for index, item in enumerate(raw):
+        where = f"{source}: event {index}"
+        if not isinstance(item, dict):
+            raise ConfigError(f"{where} must be a table")
+        unknown = set(item) - {"step", "action", "pair", "groups"}
+        if unknown:
+            raise ConfigError(f"{where}: unknown key(s) {', '.join(sorted(unknown))}")
+        step, action = item.get("step"), item.get("action")
+        if not isinstance(step, int) or isinstance(step, bool) or not 1 <= step < steps:
+            raise ConfigError(f"{where}: step must be an integer in 1..{steps - 1} "
+                              f"(links change from the next world step), got {step!r}")
+        if action not in LINK_ACTIONS:
+            raise ConfigError(f"{where}: action must be one of {', '.join(LINK_ACTIONS)}, got {action!r}")
+        pair = groups = None
+        if action in ("cut", "restore"):
+            pair_raw = item.get("pair")
+            if (not isinstance(pair_raw, list) or len(pair_raw) != 2
+                    or not all(_robot_id_ok(r, n_robots) for r in pair_raw) or pair_raw[0] == pair_raw[1]):
+                raise ConfigError(f"{where}: {action} needs pair = [i, j], two different robot ids "
+                                  f"in 0..{n_robots - 1}, got {pair_raw!r}")
+            pair = (int(pair_raw[0]), int(pair_raw[1]))
+        elif action == "partition":
+            groups_raw = item.get("groups")
+            if (not isinstance(groups_raw, list) or not groups_raw
+                    or not all(isinstance(g, list) and g and all(_robot_id_ok(r, n_robots) for r in g)
+                               for g in groups_raw)):
+                raise ConfigError(f"{where}: partition needs groups = [[ids...], ...] with robot ids "
+                                  f"in 0..{n_robots - 1}, got {groups_raw!r}")
+            flat = [r for g in groups_raw for r in g]
+            if len(flat) != len(set(flat)):
+                raise ConfigError(f"{where}: a robot appears in two partition groups: {groups_raw!r}")
+            groups = tuple(tuple(int(r) for r in g) for g in groups_raw)
+        takes = {"cut": {"pair"}, "restore": {"pair"}, "partition": {"groups"}, "heal": set()}[action]
+        extra = set(item) - {"step", "action"} - takes
+        if extra:
+            raise ConfigError(f"{where}: {action} takes no {', '.join(sorted(extra))}")
+        events.append(LinkEvent(step, action, pair, groups))
+    return sorted(events, key=lambda e: e.step)
+
+
+def load_scenario(path: str | Path, n_robots: int, steps: int) -> list[LinkEvent]:
+    """Link events of a scenario TOML file (``[[event]] step = 50, action = "partition", ...``)."""
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: scenario file not found") from None
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
+        raise ConfigError(f"{path}: cannot read scenario: {exc}") from None
+    unknown = set(data) - {"event", "description"}
+    if unknown:
+        raise ConfigError(f"{path}: unknown key(s) {', '.join(sorted(unknown))} (expected [[event]] tables)")
+    return parse_link_events(data.get("event", []), str(path), n_robots, steps)
+
+
+def _robot_id_ok(value: object, n_robots: int) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool) and 0 <= value < n_robots
+
+
+# ---- building the swarm -----------------------------------------------------------------------
+def load_city(config: RunConfig):
+    from world.default_map import default_city
+    from world.map_file import load_map
+    return default_city() if config.map_path is None else load_map(config.map_path)
+
+
+def load_classifier(config: RunConfig, city):
+    from agent.classifier import LandmarkClassifier, default_model_path
+    model_path = Path(config.model_path) if config.model_path is not None else Path(default_model_path())
+    if not model_path.is_file():
+        raise ConfigError(f"{model_path}: classifier model not found (train one with `swarm classifier train`)")
+    return LandmarkClassifier.load(model_path, city, torch_threads=config.agent.torch_threads)
+
+
+def make_pipelines(config: RunConfig, city, classifier) -> dict:
+    from agent.robot import RobotPipeline
+    return {i: RobotPipeline(i, city, config.agent, classifier, config.seed, config.world.time_step_s,
+                             config.world.comm_range_m)
+            for i in range(config.world.n_robots)}
+
+
+def run_metadata(config: RunConfig, city, events: list[LinkEvent], mode: str = "in_process") -> dict:
+    """Everything a RunLog / recording needs besides the per-step data (JSON-safe)."""
+    return {
+        "config": config.to_dict(),
+        "seed": config.seed,
+        "fusion": config.agent.fusion.mode,
+        "n_robots": config.world.n_robots,
+        "steps": config.steps,
+        "time_step_s": config.world.time_step_s,
+        "map_id": city.map_id,
+        "map_name": city.name,
+        "map": {
+            "id": city.map_id, "name": city.name, "bounds": [float(v) for v in city.bounds],
+            "buildings": [{"id": int(b.id), "name": b.name,
+                           "footprint": np.asarray(b.footprint, dtype=float).tolist()}
+                          for b in city.buildings],
+        },
+        "link_events": [e.to_dict() for e in events],
+        "mode": mode,
+    }
+
+
+# ---- one lockstep step ------------------------------------------------------------------------
+def sim_step(world, pipelines: dict, observations: dict, *, oracle: bool, n_landmarks: int,
+             snapshot: bool, applied_events: list[dict]) -> StepRecord:
+    """One time step of the swarm: begin_step -> lockstep gossip -> finish_step -> StepRecord."""
+    from agent.gossip import run_lockstep_gossip
+
+    truth = world.ground_truth()
+    n = len(world.possible_agents)
+    alive_ids = sorted(int(i) for i in observations)
+    states = {i: pipelines[i].begin_step(observations[i]) for i in alive_ids}
+    rounds = run_lockstep_gossip(states)
+    estimates = {i: pipelines[i].finish_step(states[i], oracle_label=int(truth.labels[i]) if oracle else None)
+                 for i in alive_ids}
+
+    est_poses = np.full((n, 3), np.nan)
+    est_cov = np.full((n, 3, 3), np.nan)
+    own = np.full(n, -2, dtype=np.int64)
+    fused = np.full(n, -2, dtype=np.int64)
+    owners: list[list[int]] = [[] for _ in range(n)]
+    for i, est in estimates.items():
+        est_poses[i] = est.pose
+        est_cov[i] = est.covariance
+        own[i] = probs_to_label(est.own_probs, n_landmarks)
+        fused[i] = probs_to_label(est.fused_probs, n_landmarks)
+        owners[i] = [int(o) for o in est.fused_owners]
+    alive = np.asarray(truth.alive, dtype=bool)
+    counters = {"rounds": int(rounds),
+                "entries_known": int(sum(len(s.known_entries()) for s in states.values()))}
+    for state in states.values():
+        for reason, count in state.drops.items():
+            counters[f"drops_{reason}"] = counters.get(f"drops_{reason}", 0) + int(count)
+    particles = None
+    if snapshot and 0 in pipelines and 0 in estimates:
+        particles = subsample_particles(pipelines[0].filter.particles)
+    return StepRecord(
+        step=int(truth.step), time_s=float(truth.time_s),
+        true_poses=np.asarray(truth.poses, dtype=float), true_labels=np.asarray(truth.labels, dtype=np.int64),
+        alive=alive, adjacency=np.asarray(truth.adjacency, dtype=bool), components=truth.components,
+        est_poses=est_poses, est_covariances=est_cov, own_labels=own, fused_labels=fused,
+        fused_owners=owners, gossip_counters=counters, link_events=applied_events, particles=particles)
+
+
+# ---- the whole run ----------------------------------------------------------------------------
+def run_in_process(config: RunConfig, out_dir: str | Path | None, progress: bool = True,
+                   events: list[LinkEvent] | None = None, record: bool = True, classifier=None) -> RunLog:
+    """Run the swarm; with out_dir, record ``run.mcap`` there step by step. Returns the RunLog.
+
+    ``classifier``: an object with ``predict(image)`` and ``n_classes`` (tests); None loads
+    ``config.model_path`` (or the shipped model).
+    """
+    from deploy.recorder import Recorder
+    from world.env import SwarmWorld
+
+    config.validate()
+    events = list(events or [])
+    city = load_city(config)
+    if classifier is None:
+        classifier = load_classifier(config, city)
+    world = SwarmWorld(city, config.world)
+    pipelines = make_pipelines(config, city, classifier)
+    metadata = run_metadata(config, city, events)
+    builder = RunLogBuilder(metadata)
+    snapshots = set(snapshot_steps(config.steps))
+    oracle = config.agent.fusion.mode == "oracle"
+    recorder = None
+    if out_dir is not None and record:
+        Path(out_dir).mkdir(parents=True, exist_ok=True)
+        recorder = Recorder(Path(out_dir) / "run.mcap", metadata)
+    by_step: dict[int, list[LinkEvent]] = {}
+    for event in events:
+        by_step.setdefault(event.step, []).append(event)
+
+    bar = _progress_bar(progress, config.steps)
+    started = time.perf_counter()
+    try:
+        observations = world.reset(config.seed)
+        for k in range(config.steps):
+            applied = []
+            if k > 0:
+                for event in by_step.get(k, []):
+                    event.apply(world.links)
+                    applied.append(event.to_dict())
+                observations = world.step()
+            step_record = sim_step(world, pipelines, observations, oracle=oracle,
+                                   n_landmarks=city.n_landmarks, snapshot=k in snapshots,
+                                   applied_events=applied)
+            builder.add(step_record)
+            if recorder is not None:
+                recorder.write_step(step_record)
+            bar.advance(k)
+    finally:
+        bar.close()
+        if recorder is not None:
+            recorder.close()
+    log = builder.build()
+    log.metadata["wall_time_s"] = time.perf_counter() - started
+    return log
+
+
+class _progress_bar:
+    """A rich progress bar (or nothing)."""
+
+    def __init__(self, enabled: bool, total: int) -> None:
+        self._progress = None
+        if enabled:
+            from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn,
+                                       TimeElapsedColumn, TimeRemainingColumn)
+            self._progress = Progress(TextColumn("sim"), BarColumn(), MofNCompleteColumn(),
+                                      TimeElapsedColumn(), TimeRemainingColumn())
+            self._progress.start()
+            self._task = self._progress.add_task("steps", total=total)
+
+    def advance(self, step: int) -> None:
+        if self._progress is not None:
+            self._progress.update(self._task, completed=step + 1)
+
+    def close(self) -> None:
+        if self._progress is not None:
+            self._progress.stop()

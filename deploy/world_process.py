@@ -1,0 +1,389 @@
+"""`swarm world`: the simulated world as an OS process with its own Zenoh session.
+
+Step order (the same as ``deploy.sim.run_in_process``)::
+
+    observations = world.reset(seed); wait for the n agents' liveliness tokens
+    for k in 0 .. steps-1:
+        if k > 0: apply link events / link commands of step k; observations = world.step()
+        publish SensorFrame k to every alive robot, then GraphUpdate k
+        lockstep: wait for the EstimateMsg k of every live agent (or step_timeout_s; late ones counted)
+        realtime: collect estimates until the period T ends
+        agents whose liveliness token went away: world.remove_agent (no links from the next step)
+        record the step (truth + estimates) with the shared Recorder
+    publish WorldControl stop; write the run folder (metrics.json, figures, run.mcap)
+
+Link control: a queryable answers LinkCommands (applied to ``world.links``, so from the next step).
+Zenoh callbacks only push onto the inbox; this module's main thread does the rest.
+"""
+from __future__ import annotations
+
+import queue
+import time
+from collections import Counter
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import zenoh
+
+from deploy.config import RunConfig
+from deploy.node_common import SESSION_CLOSED_LINE, DropCounter, install_stop_signals, make_logger, sample_pusher
+from deploy.run_log import (MISSING_LABEL, RunLogBuilder, StepRecord, probs_to_label, snapshot_steps)
+from deploy.wire_convert import frame_from_observation
+from protocol import (EstimateMsg, GraphUpdate, LinkCommand, LinkReply, Limits, ProtocolError, SwarmKeys,
+                      WorldControl, decode, encode)
+from protocol.zenoh_config import make_zenoh_config
+from world.comm_graph import connected_components
+
+MODES = ("lockstep", "realtime")
+PROGRESS_PREFIX = "PROGRESS"
+
+
+@dataclass(frozen=True)
+class WorldOptions:
+    swarm_id: str
+    listen: tuple[str, ...]
+    connect: tuple[str, ...] = ()
+    mode: str = "lockstep"
+    step_timeout_s: float = 30.0      # lockstep: longest wait for the estimates of one step
+    period_s: float | None = None     # realtime: wall-clock period (default: world.time_step_s)
+    start_timeout_s: float = 120.0    # wait this long for the n agents' liveliness tokens
+    out_dir: Path | None = None
+    progress: bool = False            # print "PROGRESS k steps" lines on stdout (for the launcher)
+    zenoh_config_file: str | None = None
+    lease_s: float | None = None
+
+
+class WorldNode:
+    """The world's main-thread logic; zenoh callbacks only fill ``self.inbox``."""
+
+    def __init__(self, options: WorldOptions, config: RunConfig, world, city, events, session, logger) -> None:
+        if options.mode not in MODES:
+            raise ValueError(f"mode must be one of {MODES}, got {options.mode!r}")
+        self.options = options
+        self.config = config
+        self.world = world
+        self.city = city
+        self.events_by_step: dict[int, list] = {}
+        for event in events:
+            self.events_by_step.setdefault(event.step, []).append(event)
+        self.session = session
+        self.log = logger
+        self.keys = SwarmKeys(options.swarm_id)
+        self.n = config.world.n_robots
+        self.limits = Limits(swarm_id=options.swarm_id, n_robots=self.n)
+        self.inbox: queue.Queue = queue.Queue()
+        self.drops = DropCounter(logger)
+        self.counters: Counter[str] = Counter()
+        self.alive_tokens: set[int] = set()
+        self.gone: set[int] = set()            # agents whose token disappeared (removed at the step's end)
+        self.step: int | None = None           # step whose frames are out
+        self.estimates: dict[int, EstimateMsg] = {}
+        self.link_log: list[dict] = []         # link commands applied since the last recorded step
+
+    def declare(self):
+        s, k = self.session, self.keys
+        entities = [
+            s.declare_subscriber(k.all_estimates(), sample_pusher(self.inbox, "estimate")),
+            s.liveliness().declare_subscriber(k.all_alive_agents(), sample_pusher(self.inbox, "alive"), history=True),
+            s.declare_queryable(k.link_control(), lambda query: self.inbox.put(("query", "", query, ""))),
+        ]
+        block = zenoh.CongestionControl.BLOCK
+        self.frame_pubs = {i: s.declare_publisher(k.frame(i), congestion_control=block) for i in range(self.n)}
+        self.graph_pub = s.declare_publisher(k.graph(), congestion_control=block)
+        self.control_pub = s.declare_publisher(k.world_control(), congestion_control=block)
+        entities += list(self.frame_pubs.values()) + [self.graph_pub, self.control_pub,
+                                                     s.liveliness().declare_token(k.alive_world())]
+        return entities
+
+    # ---- inbox ----------------------------------------------------------------------------
+    def handle_next(self, timeout_s: float) -> bool:
+        if self.stop_signal.is_set():
+            raise KeyboardInterrupt
+        try:
+            tag, key, payload, kind = self.inbox.get(timeout=max(0.0, timeout_s))
+        except queue.Empty:
+            return False
+        getattr(self, f"on_{tag}")(key, payload, kind)
+        return True
+
+    def on_estimate(self, key: str, payload: bytes, kind: str) -> None:
+        try:
+            robot_id = self.keys.robot_id_from_key(key, "estimate", self.n)
+            msg = decode(EstimateMsg, payload, self.limits)
+            if msg.robot_id != robot_id:
+                raise ProtocolError("bad_value", f"estimate of robot {msg.robot_id} on robot {robot_id}'s key")
+        except ProtocolError as error:
+            self.drops.protocol_error(error, key)
+            return
+        if self.step is None or msg.step != self.step:
+            self.counters["late_estimates"] += 1
+            self.log.warning("estimate of robot %d for step %d arrived at step %s (late, not recorded)",
+                             msg.robot_id, msg.step, self.step)
+        elif msg.robot_id in self.estimates:
+            self.drops.drop("duplicate_estimate", f"robot {msg.robot_id} step {msg.step}")
+        else:
+            self.estimates[msg.robot_id] = msg
+
+    def on_alive(self, key: str, payload: bytes, kind: str) -> None:
+        try:
+            robot_id = self.keys.robot_id_from_key(key, "alive/agent", self.n)
+        except ProtocolError as error:
+            self.drops.protocol_error(error, key)
+            return
+        if kind == "PUT":
+            if robot_id in self.gone:
+                self.log.warning("agent %d came back after it was removed: ignored", robot_id)
+            else:
+                self.alive_tokens.add(robot_id)
+                self.log.info("agent %d is up (%d/%d)", robot_id, len(self.alive_tokens), self.n)
+        elif robot_id in self.alive_tokens:
+            self.alive_tokens.discard(robot_id)
+            self.gone.add(robot_id)
+            self.log.warning("agent %d is gone (liveliness token lost) at step %s", robot_id, self.step)
+
+    def on_query(self, key: str, query, kind: str) -> None:
+        try:
+            payload = query.payload.to_bytes() if query.payload is not None else b""
+            try:
+                command = decode(LinkCommand, payload, self.limits)
+                reply = self.apply_link_command(command)
+            except (ProtocolError, ValueError) as error:
+                reply = self.link_reply(False, f"rejected: {error}")
+            query.reply(self.keys.link_control(), encode(reply))
+        except Exception as error:   # a bad query must never stop the world
+            self.log.warning("link query failed: %s", error)
+        finally:
+            query.drop()
+
+    # ---- link control ---------------------------------------------------------------------
+    def apply_link_command(self, command: LinkCommand) -> LinkReply:
+        links = self.world.links
+        applies_from = 0 if self.step is None else self.step + 1
+        if command.action == "list":
+            return self.link_reply(True, f"links: {links.describe()}")
+        if command.action == "cut":
+            for i, j in command.pairs:
+                links.cut(i, j)
+        elif command.action == "restore":
+            for i, j in command.pairs:
+                links.restore(i, j)
+        elif command.action == "partition":
+            links.partition([list(g) for g in command.groups])
+        else:
+            links.heal()
+        if command.pairs:      # recorded like scenario events: one event per pair
+            self.link_log += [{"step": applies_from, "action": command.action, "pair": [int(i), int(j)]}
+                              for i, j in command.pairs]
+        elif command.groups:
+            self.link_log.append({"step": applies_from, "action": command.action,
+                                  "groups": [list(g) for g in command.groups]})
+        else:
+            self.link_log.append({"step": applies_from, "action": command.action})
+        self.log.info("link command %s applied (from step %d): %s", command.action, applies_from, links.describe())
+        return self.link_reply(True, f"{command.action} applies from step {applies_from}; {links.describe()}")
+
+    def link_reply(self, ok: bool, message: str) -> LinkReply:
+        truth = self.world.ground_truth() if self.step is not None else None
+        edges: tuple = ()
+        components: tuple = ()
+        if truth is not None:
+            upper = np.triu(truth.adjacency, k=1)
+            edges = tuple((int(i), int(j)) for i, j in zip(*np.nonzero(upper)))
+            components = tuple(tuple(int(r) for r in c) for c in truth.components)
+        cuts, groups = link_override_state(self.world.links)
+        return LinkReply(swarm_id=self.options.swarm_id, ok=ok, message=message[:1000], edges=edges,
+                         components=components, cut_pairs=cuts, partition_groups=groups,
+                         applies_from_step=0 if self.step is None else self.step + 1)
+
+    # ---- the run --------------------------------------------------------------------------
+    def wait_for_agents(self) -> None:
+        deadline = time.monotonic() + self.options.start_timeout_s
+        while len(self.alive_tokens) < self.n:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                missing = sorted(set(range(self.n)) - self.alive_tokens)
+                raise RuntimeError(f"only {len(self.alive_tokens)} of {self.n} agents came up within "
+                                   f"{self.options.start_timeout_s:.0f} s; missing robot ids {missing}")
+            self.handle_next(timeout_s=min(left, 0.2))
+        self.log.info("all %d agents are up", self.n)
+
+    def run(self, stop_signal, recorder, builder: RunLogBuilder) -> None:
+        self.stop_signal = stop_signal
+        observations = self.world.reset(self.config.seed)
+        self.wait_for_agents()
+        snapshots = set(snapshot_steps(self.config.steps))
+        period_s = self.options.period_s or self.config.world.time_step_s
+        tick = time.monotonic()
+        started = time.perf_counter()
+        for k in range(self.config.steps):
+            applied = []
+            if k > 0:
+                for event in self.events_by_step.get(k, []):
+                    event.apply(self.world.links)
+                    applied.append(event.to_dict())
+                observations = self.world.step()
+            applied += self.link_log
+            self.link_log = []
+            self.publish_step(k, observations)
+            if self.options.mode == "lockstep":
+                self.collect_lockstep(observations)
+            else:
+                tick += period_s
+                self.collect_until(observations, tick)
+            record = self.step_record(observations, snapshot=k in snapshots, applied_events=applied)
+            builder.add(record)
+            recorder.write_step(record)
+            for robot_id in sorted(self.gone):
+                if robot_id in self.world.agents:
+                    self.world.remove_agent(robot_id)
+                    self.counters["removed_agents"] += 1
+                    self.log.warning("robot %d removed from the world from step %d on", robot_id, k + 1)
+            if self.options.progress:
+                print(f"{PROGRESS_PREFIX} {k + 1} {self.config.steps}", flush=True)
+        wall_s = time.perf_counter() - started
+        self.log.info("run finished: %d steps in %.2f s (%.2f steps/s)", self.config.steps, wall_s,
+                      self.config.steps / wall_s)
+
+    def publish_step(self, k: int, observations: dict) -> None:
+        self.step = k
+        self.estimates = {}
+        for i in sorted(observations):
+            if i in self.alive_tokens:
+                self.frame_pubs[i].put(encode(frame_from_observation(self.options.swarm_id, observations[i])))
+        truth = self.world.ground_truth()
+        upper = np.triu(truth.adjacency, k=1)
+        edges = tuple((int(i), int(j)) for i, j in zip(*np.nonzero(upper)))
+        self.graph_pub.put(encode(GraphUpdate(swarm_id=self.options.swarm_id, step=k, n_robots=self.n,
+                                              edges=edges, alive=tuple(int(i) for i in self.world.agents))))
+
+    def _waiting(self, observations: dict) -> set[int]:
+        return {i for i in observations if i in self.alive_tokens} - set(self.estimates)
+
+    def collect_lockstep(self, observations: dict) -> None:
+        deadline = time.monotonic() + self.options.step_timeout_s
+        while self._waiting(observations):
+            left = deadline - time.monotonic()
+            if left <= 0:
+                late = sorted(self._waiting(observations))
+                self.counters["missing_estimates"] += len(late)
+                self.log.warning("step %d: no estimate from %s within %.1f s", self.step, late,
+                                 self.options.step_timeout_s)
+                return
+            self.handle_next(timeout_s=min(left, 0.5))
+
+    def collect_until(self, observations: dict, tick: float) -> None:
+        while True:
+            left = tick - time.monotonic()
+            if left <= 0:
+                break
+            self.handle_next(timeout_s=left)
+        self.counters["missing_estimates"] += len(self._waiting(observations))
+
+    def step_record(self, observations: dict, snapshot: bool, applied_events: list[dict]) -> StepRecord:
+        return step_record(self.world.ground_truth(), self.estimates, self.n, self.city.n_landmarks,
+                           snapshot, applied_events, self.counters)
+
+    def stop_agents(self, action: str, reason: str = "") -> None:
+        step = 0 if self.step is None else self.step
+        self.control_pub.put(encode(WorldControl(swarm_id=self.options.swarm_id, step=step, action=action,
+                                                 reason=reason[:1000])))
+
+
+def step_record(truth, estimates: dict[int, EstimateMsg], n: int, n_landmarks: int, snapshot: bool,
+                applied_events: list[dict], world_counters: Counter) -> StepRecord:
+    """The StepRecord of one step from the world's truth and the agents' EstimateMsgs (as deploy.sim does)."""
+    est_poses = np.full((n, 3), np.nan)
+    est_cov = np.full((n, 3, 3), np.nan)
+    own = np.full(n, MISSING_LABEL, dtype=np.int64)
+    fused = np.full(n, MISSING_LABEL, dtype=np.int64)
+    owners: list[list[int]] = [[] for _ in range(n)]
+    counters: dict[str, int] = {"rounds": 0, "entries_known": 0}
+    for i, est in sorted(estimates.items()):
+        est_poses[i] = est.pose
+        est_cov[i] = est.covariance
+        own[i] = probs_to_label(est.own_probs, n_landmarks)
+        fused[i] = probs_to_label(est.fused_probs, n_landmarks)
+        owners[i] = [int(o) for o in est.fused_owners]
+        counters["rounds"] = max(counters["rounds"], int(est.counters.get("gossip_rounds", 0)))
+        counters["entries_known"] += int(est.counters.get("entries_known", 0))
+        for name, value in est.counters.items():
+            if name.startswith("gossip_drop_"):
+                key = "drops_" + name[len("gossip_drop_"):]
+                counters[key] = counters.get(key, 0) + int(value)
+    for name, value in world_counters.items():
+        counters[f"world_{name}"] = int(value)
+    particles = None
+    if snapshot and 0 in estimates and estimates[0].particles is not None:
+        particles = np.asarray(estimates[0].particles, dtype=float)
+    return StepRecord(
+        step=int(truth.step), time_s=float(truth.time_s),
+        true_poses=np.asarray(truth.poses, dtype=float), true_labels=np.asarray(truth.labels, dtype=np.int64),
+        alive=np.asarray(truth.alive, dtype=bool), adjacency=np.asarray(truth.adjacency, dtype=bool),
+        components=truth.components, est_poses=est_poses, est_covariances=est_cov, own_labels=own,
+        fused_labels=fused, fused_owners=owners, gossip_counters=counters, link_events=applied_events,
+        particles=particles)
+
+
+def link_override_state(links) -> tuple[tuple[tuple[int, int], ...], tuple[tuple[int, ...], ...]]:
+    """(cut pairs, partition groups) of a LinkOverrides, read from its down mask and its description."""
+    cuts = tuple(sorted(getattr(links, "_cuts", set())))
+    labels = getattr(links, "_group_of", None)
+    groups: tuple = ()
+    if labels is not None:
+        groups = tuple(tuple(int(r) for r in np.flatnonzero(labels == g)) for g in np.unique(labels))
+    return cuts, groups
+
+
+def run_world(options: WorldOptions, config: RunConfig, events: list) -> int:
+    """Open the session, run the steps, write the run folder. Returns the exit code."""
+    from deploy.recorder import Recorder
+    from deploy.sim import load_city, run_metadata
+    from world.env import SwarmWorld
+
+    log = make_logger("world")
+    stop_signal = install_stop_signals()
+    if config.agent.fusion.mode == "oracle":
+        log.error("fusion 'oracle' needs ground truth: it exists only in the in-process `swarm sim`")
+        return 2
+    out_dir = options.out_dir or Path("runs") / f"run_{config.agent.fusion.mode}_seed{config.seed}"
+    out_dir.mkdir(parents=True, exist_ok=True)
+    city = load_city(config)
+    world = SwarmWorld(city, config.world)
+    metadata = run_metadata(config, city, events, mode=f"distributed_{options.mode}")
+    metadata["swarm_id"] = options.swarm_id
+    builder = RunLogBuilder(metadata)
+    zconfig = make_zenoh_config("peer", listen=list(options.listen) or None, connect=list(options.connect) or None,
+                                config_file=options.zenoh_config_file, lease_s=options.lease_s)
+    code = 0
+    with zenoh.open(zconfig) as session:
+        node = WorldNode(options, config, world, city, events, session, log)
+        entities = node.declare()
+        log.info("zenoh session open (zid %s), swarm %s, listening on %s", session.zid(), options.swarm_id,
+                 ", ".join(options.listen) or "-")
+        try:
+            with Recorder(out_dir / "run.mcap", metadata) as recorder:
+                node.run(stop_signal, recorder, builder)
+            node.stop_agents("stop", "run finished")
+        except KeyboardInterrupt:
+            log.warning("interrupted at step %s: stopping the agents", node.step)
+            node.stop_agents("abort", "world interrupted")
+            code = 130
+        except RuntimeError as error:
+            log.error("%s", error)
+            node.stop_agents("abort", str(error))
+            code = 1
+        time.sleep(0.2)   # let the control message leave before the session closes
+        for entity in reversed(entities):
+            entity.undeclare()
+        if node.drops.counts:
+            log.info("dropped messages by reason: %s", dict(node.drops.counts))
+    log.info(SESSION_CLOSED_LINE)
+    if builder.records:
+        from deploy.cli_sim import write_run_outputs
+        log_ = builder.build()
+        write_run_outputs(log_, out_dir)
+        log.info("run folder written: %s", out_dir)
+    return code
+
+

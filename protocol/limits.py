@@ -1,0 +1,54 @@
+"""Hard caps of the wire format and the per-deployment `Limits` that decoding checks against."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+MAX_ROBOTS = 256             # robot ids are in [0, MAX_ROBOTS) whatever the deployment
+MAX_CLASSES = 64             # longest probability vector
+MAX_IMAGE_SIDE_PX = 256      # images are at most 256 x 256 x 3
+MAX_STEP = 2**31             # steps are in [0, MAX_STEP)
+MAX_ROUND = 2**16            # gossip rounds are in [0, MAX_ROUND)
+MAX_TEXT_CHARS = 1024        # free-text fields (LinkReply.message, WorldControl.reason)
+MAX_COUNTERS = 64            # EstimateMsg.counters entries
+MAX_SNAPSHOT_PARTICLES = 4096  # EstimateMsg.particles rows (96 KiB)
+MAX_MESSAGE_BYTES = 1 << 18  # 256 KiB: a 256 x 256 x 3 image plus headroom
+PROB_SUM_ATOL = 1e-6         # |sum(probs) - 1| allowed (normalise in float64 before sending)
+ANGLE_ATOL_RAD = 1e-9        # yaw must lie in [-pi - atol, pi + atol]
+
+
+@dataclass(frozen=True)
+class Limits:
+    """What a receiver expects. ``None`` = not checked (only the hard caps apply).
+
+    `swarm_id`: messages of another swarm are rejected ('wrong_swarm').
+    `n_robots`: ids must be in [0, n_robots) ('id_out_of_range').
+    `n_classes`: every probability vector must have this length ('bad_value').
+    """
+
+    swarm_id: str | None = None
+    n_robots: int | None = None
+    n_classes: int | None = None
+    max_entries: int = MAX_ROBOTS
+    max_image_side_px: int = MAX_IMAGE_SIDE_PX
+    max_message_bytes: int = MAX_MESSAGE_BYTES
+
+    def __post_init__(self) -> None:
+        from protocol.keys import check_swarm_id
+
+        if self.swarm_id is not None:
+            try:
+                check_swarm_id(self.swarm_id)
+            except ValueError as error:
+                raise ValueError(f"Limits.swarm_id: {error}") from None
+        _check_cap("n_robots", self.n_robots, MAX_ROBOTS, optional=True)
+        _check_cap("n_classes", self.n_classes, MAX_CLASSES, optional=True)
+        _check_cap("max_entries", self.max_entries, MAX_ROBOTS)
+        _check_cap("max_image_side_px", self.max_image_side_px, MAX_IMAGE_SIDE_PX)
+        _check_cap("max_message_bytes", self.max_message_bytes, 1 << 24)
+
+
+def _check_cap(name: str, value: object, cap: int, optional: bool = False) -> None:
+    if value is None and optional:
+        return
+    if type(value) is not int or not 1 <= value <= cap:
+        raise ValueError(f"Limits.{name} must be an int in [1, {cap}], got {value!r}")

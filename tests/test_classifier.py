@@ -1,0 +1,257 @@
+"""Landmark classifier: dataset, model file, inference wrapper, training, evaluation CLI."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from typer.testing import CliRunner
+
+from agent.classifier.dataset import LandmarkDataset, ViewpointConfig, make_dataset, split_mask
+from agent.classifier.evaluate import evaluate_probabilities
+from agent.classifier.inference import LandmarkClassifier, default_model_path, softmax_float64
+from agent.classifier.model import CnnArchitecture, LandmarkCnn, save_model
+from agent.classifier.train import TrainConfig, augment_batch, train_classifier
+from world.city_map import Appearance, Building, CityMap
+
+H, W = 16, 24
+COLOURS = np.array([[200, 40, 40], [40, 200, 40], [40, 40, 200], [128, 128, 128]], dtype=float)
+
+
+def _square(x0: float, y0: float, size: float) -> np.ndarray:
+    return np.array([[x0, y0], [x0 + size, y0], [x0 + size, y0 + size], [x0, y0 + size]])
+
+
+def tiny_city(name: str = "tiny") -> CityMap:
+    app = Appearance((150, 60, 60), (30, 30, 60), (80, 50, 20))
+    buildings = (Building(0, "red", _square(10, 10, 8), 10.0, app),
+                 Building(1, "green", _square(40, 10, 8), 10.0, app),
+                 Building(2, "blue", _square(25, 35, 8), 10.0, app))
+    return CityMap(name, buildings, (0.0, 0.0, 60.0, 55.0), np.array([[5.0, 5.0], [55.0, 5.0]]))
+
+
+class FakeRenderer:
+    """Ray-casts the optical axis against the facades; the image is the hit building's colour."""
+
+    def __init__(self, city: CityMap, range_m: float = 40.0) -> None:
+        self.city, self.range_m = city, range_m
+
+    def labels(self, poses: np.ndarray) -> np.ndarray:
+        poses = np.asarray(poses, dtype=float).reshape(-1, 3)
+        origin, yaw = poses[:, None, :2], poses[:, 2:3]
+        d = np.stack([np.cos(yaw), np.sin(yaw)], axis=-1)                      # (N, 1, 2)
+        a, e = self.city.facade_start[None], self.city.facade_end[None] - self.city.facade_start[None]
+        denom = d[..., 0] * e[..., 1] - d[..., 1] * e[..., 0]
+        rel = a - origin
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = (rel[..., 0] * e[..., 1] - rel[..., 1] * e[..., 0]) / denom
+            s = (rel[..., 0] * d[..., 1] - rel[..., 1] * d[..., 0]) / denom
+        hit = (np.abs(denom) > 1e-12) & (t > 0) & (t <= self.range_m) & (s >= 0) & (s <= 1)
+        t = np.where(hit, t, np.inf)
+        nearest = t.argmin(axis=1)
+        found = np.isfinite(t.min(axis=1))
+        return np.where(found, self.city.facade_building[nearest], -1)
+
+    def label(self, pose) -> int:
+        return int(self.labels(np.asarray(pose)[None])[0])
+
+    def render(self, pose, rng: np.random.Generator) -> np.ndarray:
+        label = self.label(pose)
+        image = np.broadcast_to(COLOURS[label], (H, W, 3)) + rng.normal(0.0, 20.0, (H, W, 3))
+        return np.clip(image, 0, 255).astype(np.uint8)
+
+
+FAST = ViewpointConfig(batch_size=256)
+
+
+@pytest.fixture(scope="module")
+def city() -> CityMap:
+    return tiny_city()
+
+
+@pytest.fixture(scope="module")
+def datasets(city):
+    renderer = FakeRenderer(city)
+    return {split: make_dataset(city, renderer, 12, 3, split, {"fake": True}, FAST) for split in ("train", "test")}
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory, city, datasets):
+    result = train_classifier(datasets["train"], TrainConfig(seed=1, epochs=15, patience=15,
+                                                             channels=(4, 8, 8), hidden=16))
+    path = tmp_path_factory.mktemp("model") / "tiny.pt"
+    card = {"map_id": city.map_id, "map_name": city.name, "class_names": datasets["train"].class_names}
+    save_model(result.model, card, path)
+    return path, result
+
+
+# ---- dataset ----------------------------------------------------------------------------------
+def test_dataset_shapes_and_labels_match_renderer(city, datasets):
+    data = datasets["train"]
+    assert data.images.shape == (12 * 4, H, W, 3) and data.images.dtype == np.uint8
+    assert data.class_names == ["red", "green", "blue", "none"]
+    assert np.array_equal(np.bincount(data.labels), [12, 12, 12, 12])
+    expected = np.where(data.labels == city.n_landmarks, -1, data.labels)
+    assert np.array_equal(FakeRenderer(city).labels(data.poses), expected)
+    assert city.is_free(data.poses[:, :2]).all()
+
+
+def test_dataset_reproducible_by_seed(city):
+    renderer = FakeRenderer(city)
+    a = make_dataset(city, renderer, 5, 11, "train", {}, FAST)
+    b = make_dataset(city, renderer, 5, 11, "train", {}, FAST)
+    c = make_dataset(city, renderer, 5, 12, "train", {}, FAST)
+    assert np.array_equal(a.images, b.images) and np.array_equal(a.poses, b.poses)
+    assert np.array_equal(a.labels, b.labels) and a.metadata == b.metadata
+    assert not np.array_equal(a.poses, c.poses)
+
+
+def test_train_test_disjoint(datasets):
+    train, test = datasets["train"], datasets["test"]
+    assert train.metadata["seed_sequence"] != test.metadata["seed_sequence"]
+    gap_m = np.linalg.norm(train.poses[:, None, :2] - test.poses[None, :, :2], axis=-1).min()
+    assert gap_m >= 2 * FAST.split_margin_m - 1e-9
+    assert split_mask(train.poses, "train", FAST).all() and not split_mask(train.poses, "test", FAST).any()
+
+
+def test_dataset_roundtrip_npz(tmp_path, datasets):
+    path = datasets["test"].save(tmp_path / "test.npz")
+    loaded = LandmarkDataset.load(path)
+    assert np.array_equal(loaded.images, datasets["test"].images)
+    assert loaded.metadata == datasets["test"].metadata
+    (tmp_path / "bad.npz").write_bytes(b"not a zip")
+    with pytest.raises(ValueError, match="not a landmark dataset"):
+        LandmarkDataset.load(tmp_path / "bad.npz")
+
+
+# ---- model, inference -------------------------------------------------------------------------
+def test_predict_valid_probability_vectors(trained, city):
+    clf = LandmarkClassifier.load(trained[0], city)
+    assert clf.n_classes == 4 and clf.has_none_class and clf.map_id == city.map_id
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        p = clf.predict(rng.integers(0, 256, (H, W, 3), dtype=np.uint8))
+        assert p.dtype == np.float64 and p.shape == (4,)
+        assert np.all(np.isfinite(p)) and np.all(p >= 0) and abs(p.sum() - 1.0) < 1e-12
+    image = rng.integers(0, 256, (H, W, 3), dtype=np.uint8)
+    assert np.array_equal(clf.predict(image), clf.predict(image))                 # deterministic
+    assert torch.get_num_threads() == 1
+
+
+def test_softmax_rejects_non_finite():
+    assert np.allclose(softmax_float64(np.array([1000.0, 0.0])), [1.0, 0.0])
+    with pytest.raises(ValueError, match="non-finite"):
+        softmax_float64(np.array([np.nan, 0.0]))
+
+
+@pytest.mark.parametrize("image, message", [
+    (np.zeros((H, W), np.uint8), "shape"),
+    (np.zeros((H + 1, W, 3), np.uint8), "shape"),
+    (np.zeros((H, W, 3), np.float32), "uint8"),
+    (np.zeros((0, W, 3), np.uint8), "empty"),
+    ([[1, 2, 3]], "numpy array"),
+])
+def test_bad_images_raise(trained, city, image, message):
+    clf = LandmarkClassifier.load(trained[0], city)
+    with pytest.raises(ValueError, match=message):
+        clf.predict(image)
+
+
+def test_map_mismatch_raises_naming_both_ids(trained):
+    other = CityMap("other", tiny_city().buildings[:2], (0.0, 0.0, 60.0, 55.0), np.zeros((2, 2)))
+    with pytest.raises(ValueError) as info:
+        LandmarkClassifier.load(trained[0], other)
+    assert other.map_id in str(info.value) and tiny_city().map_id in str(info.value)
+
+
+def test_corrupt_or_truncated_weights_raise(tmp_path, trained, city):
+    good = trained[0].read_bytes()
+    for name, content in [("truncated", good[: len(good) // 2]), ("garbage", b"\x00garbage" * 50)]:
+        path = tmp_path / f"{name}.pt"
+        path.write_bytes(content)
+        path.with_suffix(".json").write_text(trained[0].with_suffix(".json").read_text())
+        with pytest.raises(ValueError, match="corrupt or truncated"):
+            LandmarkClassifier.load(path, city)
+    with pytest.raises(ValueError, match="does not exist"):
+        LandmarkClassifier.load(tmp_path / "missing.pt", city)
+
+
+def test_wrong_architecture_in_file_raises(tmp_path, city):
+    model = LandmarkCnn(CnnArchitecture(n_classes=3, height_px=H, width_px=W, channels=(4, 8, 8), hidden=16))
+    path = tmp_path / "m.pt"
+    save_model(model, {"map_id": city.map_id, "class_names": ["red", "green", "blue", "none"]}, path)
+    with pytest.raises(ValueError, match="classes"):
+        LandmarkClassifier.load(path, city)
+
+
+# ---- training ---------------------------------------------------------------------------------
+def test_training_lowers_loss_and_learns(trained, datasets, city):
+    history = trained[1].history
+    assert history[-1]["train_loss"] < 0.5 * history[0]["train_loss"]
+    clf = LandmarkClassifier.load(trained[0], city)
+    result = evaluate_probabilities(clf.predict_batch(datasets["test"].images), datasets["test"].labels,
+                                    clf.class_names, True)
+    assert result.accuracy > 0.9                        # colour-coded images are easy
+
+
+def test_training_deterministic(datasets):
+    config = TrainConfig(seed=4, epochs=1, channels=(4, 4, 4), hidden=8, max_steps=3)
+    a = train_classifier(datasets["train"], config).model.state_dict()
+    b = train_classifier(datasets["train"], config).model.state_dict()
+    assert all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_augment_shift_and_gain():
+    images = np.tile(np.arange(W, dtype=np.uint8)[None, None, :, None], (2, H, 1, 3)) * 5
+    out = augment_batch(images, np.random.default_rng(0), TrainConfig(max_shift_px=0, gain_jitter=0.0))
+    assert np.array_equal(out, images)
+    shifted = augment_batch(images, np.random.default_rng(0), TrainConfig(max_shift_px=3, gain_jitter=0.0))
+    assert shifted.shape == images.shape
+    columns = shifted[:, 0, :, 0].astype(int)
+    steps = np.diff(columns, axis=1)
+    assert np.all((steps == 0) | (steps == 5))          # still a shifted copy of the ramp
+
+
+# ---- evaluation -------------------------------------------------------------------------------
+def test_evaluate_known_outcome():
+    probs = np.array([[0.9, 0.05, 0.05], [0.2, 0.3, 0.5], [0.1, 0.8, 0.1], [0.1, 0.2, 0.7]])
+    labels = np.array([0, 1, 1, 2])
+    result = evaluate_probabilities(probs, labels, ["a", "b", "none"], has_none_class=True)
+    assert result.accuracy == 0.75
+    assert result.accuracy_landmarks_only == 1.0        # sample 1: b beats a once none is dropped
+    assert result.accuracy_landmark_images == pytest.approx(2 / 3)
+    assert result.per_class == {"a": 1.0, "b": 0.5, "none": 1.0}
+
+
+def test_eval_cli_json(tmp_path, trained, datasets, city, monkeypatch):
+    from deploy import cli_classifier
+    from deploy.cli import app
+
+    monkeypatch.setattr(cli_classifier, "_load_city", lambda _path: city)
+    datasets["test"].save(tmp_path / "data" / "test.npz")
+    png = tmp_path / "confusion.png"
+    result = CliRunner().invoke(app, ["classifier", "eval", "--model", str(trained[0]), "--data",
+                                      str(tmp_path / "data"), "--json", "--confusion", str(png)])
+    assert result.exit_code == 0, result.output
+    report = json.loads(result.output)
+    assert {"accuracy", "per_class", "n", "accuracy_landmarks_only"} <= report.keys()
+    assert report["n"] == len(datasets["test"].labels) and set(report["per_class"]) == {"red", "green", "blue", "none"}
+    assert png.stat().st_size > 1000
+
+
+# ---- shipped model ----------------------------------------------------------------------------
+def test_shipped_model_matches_default_map():
+    from world.default_map import default_city
+
+    path = default_model_path()
+    card = json.loads(path.with_suffix(".json").read_text())
+    city = default_city()
+    assert card["map_id"] == city.map_id
+    assert path.stat().st_size < 2_000_000
+    clf = LandmarkClassifier.load(path, city)
+    assert clf.n_classes == city.n_landmarks + 1 and clf.class_names[:-1] == city.landmark_names
+    p = clf.predict(np.zeros(clf.image_shape, np.uint8))
+    assert np.isfinite(p).all() and abs(p.sum() - 1) < 1e-12
+    assert 0.70 <= card["test"]["accuracy_landmarks_only"] <= 0.85

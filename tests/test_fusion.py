@@ -1,0 +1,135 @@
+"""WNBC fusion, eqs (12)-(16), and input validation."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from agent.config import FusionConfig
+from agent.fusion import fuse, relevance, relevance_from_hops, relevance_from_yaw, wnbc_update
+from agent.gossip import GossipEntry
+from agent.validation import InvalidInput, check_probability_vector, check_yaw
+
+FLOOR = 1e-12
+
+
+def test_eq14_values_by_hand():
+    # rho = 6 m, H = 12 m -> exponent 0.5: r = 1 -> 1, r = 4 -> 1/2, r = 9 -> 1/3
+    assert relevance_from_hops([1, 4, 9], 6.0, 12.0) == pytest.approx([1.0, 0.5, 1.0 / 3.0])
+    with pytest.raises(ValueError):
+        relevance_from_hops(0, 6.0, 12.0)
+
+
+def test_eq15_values_by_hand():
+    assert relevance_from_yaw([0.0, math.pi / 2, math.pi], 2.0) == pytest.approx([1.0, 0.25, 0.0])
+    assert relevance_from_yaw(math.pi / 3, 1.0) == pytest.approx(0.75)
+
+
+def test_eq16_is_the_product():
+    assert relevance(4, math.pi / 2, 6.0, 12.0, 2.0) == pytest.approx(0.5 * 0.25)
+
+
+def test_eq12_full_relevance_is_normalised_product():
+    prior, likelihood = np.array([0.5, 0.3, 0.2]), np.array([0.1, 0.6, 0.3])
+    expected = prior * likelihood / np.sum(prior * likelihood)
+    assert wnbc_update(prior, likelihood, 1.0, FLOOR) == pytest.approx(expected)
+
+
+def test_eq12_zero_relevance_keeps_prior_and_half_mixes():
+    prior, likelihood = np.array([0.5, 0.3, 0.2]), np.array([0.1, 0.6, 0.3])
+    assert wnbc_update(prior, likelihood, 0.0, FLOOR) == pytest.approx(prior)
+    product = prior * likelihood / np.sum(prior * likelihood)
+    assert wnbc_update(prior, likelihood, 0.5, FLOOR) == pytest.approx(0.5 * product + 0.5 * prior)
+
+
+def test_eq12_zero_normaliser_keeps_prior():
+    prior = np.array([1.0, 0.0])
+    assert wnbc_update(prior, np.array([0.0, 1.0]), 1.0, FLOOR) == pytest.approx(prior)
+
+
+def entry(owner, hops, yaw, probs):
+    return GossipEntry(owner, hops, yaw, np.asarray(probs, dtype=float))
+
+
+def test_modes():
+    own = entry(0, 0, 0.0, [0.6, 0.3, 0.1])
+    other = entry(1, 1, math.pi / 2, [0.2, 0.7, 0.1])
+    config = FusionConfig(mode="single", probability_floor=FLOOR)
+    assert fuse(own, [other], config, 6.0, 6.0) == pytest.approx(own.probs)
+    nbc = fuse(own, [other], FusionConfig(mode="nbc", probability_floor=FLOOR), 6.0, 6.0)
+    product = own.probs * other.probs
+    assert nbc == pytest.approx(product / product.sum())
+    # wnbc: hops 1 -> p(R|r) = 1, dphi = pi/2 -> p(R|dphi) = 0.25 (concentration 2)
+    wnbc = fuse(own, [other], FusionConfig(mode="wnbc", probability_floor=FLOOR), 6.0, 6.0)
+    assert wnbc == pytest.approx(0.25 * product / product.sum() + 0.75 * own.probs)
+
+
+def test_nbc_of_many_equals_normalised_product():
+    rng = np.random.default_rng(1)
+    vectors = rng.dirichlet(np.ones(5), size=6)
+    own = entry(0, 0, 0.0, vectors[0])
+    others = [entry(i, 1 + i % 3, 0.3 * i, vectors[i]) for i in range(1, 6)]
+    product = np.prod(vectors, axis=0)
+    assert fuse(own, others, FusionConfig(mode="nbc", probability_floor=FLOOR), 6, 6) == pytest.approx(
+        product / product.sum())
+
+
+def test_oracle_mode_with_and_without_none_class():
+    own = entry(0, 0, 0.0, [0.25, 0.25, 0.25, 0.25])
+    config = FusionConfig(mode="oracle")
+    assert list(fuse(own, [], config, 6, 6, oracle_label=2, n_landmarks=4)) == [0, 0, 1, 0]
+    assert list(fuse(own, [], config, 6, 6, oracle_label=-1, n_landmarks=3)) == [0, 0, 0, 1]
+    assert list(fuse(own, [], config, 6, 6, oracle_label=-1, n_landmarks=4)) == [0.25] * 4
+    with pytest.raises(ValueError, match="oracle_label"):
+        fuse(own, [], config, 6, 6, n_landmarks=4)
+    with pytest.raises(ValueError, match="outside"):
+        fuse(own, [], config, 6, 6, oracle_label=4, n_landmarks=4)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(min_value=0, max_value=2**32 - 1), st.integers(min_value=1, max_value=7), st.randoms())
+def test_wnbc_independent_of_arrival_order(seed, n_others, shuffler):
+    rng = np.random.default_rng(seed)
+    own = entry(0, 0, 0.2, rng.dirichlet(np.ones(4)))
+    others = [entry(i, int(rng.integers(1, 4)), float(rng.uniform(-3, 3)), rng.dirichlet(np.ones(4)))
+              for i in range(1, n_others + 1)]
+    shuffled = list(others)
+    shuffler.shuffle(shuffled)
+    config = FusionConfig(mode="wnbc")
+    a = fuse(own, others, config, 6.0, 9.0)
+    b = fuse(own, shuffled, config, 6.0, 9.0)
+    assert np.array_equal(a, b)
+    assert np.all(np.isfinite(a)) and a.sum() == pytest.approx(1.0)
+
+
+@pytest.mark.parametrize("bad, reason", [
+    ([np.nan, 1.0], "bad_probs"), ([np.inf, 0.0], "bad_probs"), ([-0.1, 1.1], "bad_probs"),
+    ([0.2, 0.2], "bad_probs"), ([0.5, 0.5, 0.0], "bad_length"), ([], "bad_probs"), ("abc", "bad_probs"),
+])
+def test_bad_vectors_rejected(bad, reason):
+    with pytest.raises(InvalidInput) as error:
+        check_probability_vector(bad, expected_length=2, name="vector of robot 3")
+    assert error.value.reason == reason and "vector of robot 3" in str(error.value)
+
+
+def test_bad_other_vector_and_yaw_rejected_by_fuse():
+    own = entry(0, 0, 0.0, [0.5, 0.5])
+    config = FusionConfig(mode="wnbc")
+    with pytest.raises(ValueError, match="robot 2"):
+        fuse(own, [entry(2, 1, 0.0, [0.5, 0.4, 0.1])], config, 6, 6)
+    with pytest.raises(ValueError, match="yaw of robot 2"):
+        fuse(own, [entry(2, 1, float("nan"), [0.5, 0.5])], config, 6, 6)
+    with pytest.raises(ValueError, match="duplicate"):
+        fuse(own, [entry(2, 1, 0.0, [0.5, 0.5]), entry(2, 2, 0.0, [0.5, 0.5])], config, 6, 6)
+    with pytest.raises(ValueError):
+        check_yaw(float("inf"))
+
+
+def test_extreme_vectors_never_nan():
+    own = entry(0, 0, 0.0, [1.0, 0.0, 0.0])
+    others = [entry(1, 1, 0.0, [0.0, 1.0, 0.0]), entry(2, 1, 0.0, [0.0, 0.0, 1.0])]
+    fused = fuse(own, others, FusionConfig(mode="nbc"), 6, 6)
+    assert np.all(np.isfinite(fused)) and fused.sum() == pytest.approx(1.0) and np.all(fused > 0)

@@ -1,0 +1,132 @@
+"""Gossip state machine: hop counts are BFS distances, termination, drops."""
+from __future__ import annotations
+
+from collections import deque
+
+import numpy as np
+import pytest
+
+from agent.gossip import GossipEntry, GossipMessage, GossipState, run_lockstep_gossip
+
+
+def bfs(adjacency: dict[int, set[int]], source: int) -> dict[int, int]:
+    distance = {source: 0}
+    queue = deque([source])
+    while queue:
+        node = queue.popleft()
+        for other in adjacency[node]:
+            if other not in distance:
+                distance[other] = distance[node] + 1
+                queue.append(other)
+    return distance
+
+
+def states_for(adjacency: dict[int, set[int]], n_classes: int = 4, step: int = 3) -> dict[int, GossipState]:
+    rng = np.random.default_rng(7)
+    return {i: GossipState(i, step, rng.dirichlet(np.ones(n_classes)), float(rng.uniform(-3, 3)), adjacency[i])
+            for i in adjacency}
+
+
+def random_graph(rng: np.random.Generator, n: int, p: float) -> dict[int, set[int]]:
+    adjacency = {i: set() for i in range(n)}
+    for i in range(n):
+        for j in range(i + 1, n):
+            if rng.uniform() < p:
+                adjacency[i].add(j)
+                adjacency[j].add(i)
+    return adjacency
+
+
+@pytest.mark.parametrize("seed", range(40))
+def test_hops_equal_bfs_distances_and_component_on_random_graphs(seed):
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(1, 12))
+    adjacency = random_graph(rng, n, float(rng.uniform(0.05, 0.6)))
+    states = states_for(adjacency)
+    rounds = run_lockstep_gossip(states)
+    assert all(state.done for state in states.values())
+    for i, state in states.items():
+        expected = bfs(adjacency, i)
+        assert {e.owner: e.hops for e in state.known_entries()} == expected
+        assert sum(state.drops.values()) == 0
+    eccentricity = max(max(bfs(adjacency, i).values()) for i in adjacency)
+    assert rounds == eccentricity + 2        # learn up to the farthest, one quiet round, one final send
+
+
+def test_disconnected_graph_each_robot_knows_exactly_its_component():
+    adjacency = {0: {1}, 1: {0, 2}, 2: {1}, 3: {4}, 4: {3}, 5: set()}
+    states = states_for(adjacency)
+    run_lockstep_gossip(states)
+    owners = {i: sorted(e.owner for e in s.known_entries()) for i, s in states.items()}
+    assert owners == {0: [0, 1, 2], 1: [0, 1, 2], 2: [0, 1, 2], 3: [3, 4], 4: [3, 4], 5: [5]}
+
+
+def test_path_graph_hops_and_payload_are_the_owners():
+    adjacency = {0: {1}, 1: {0, 2}, 2: {1, 3}, 3: {2}}
+    states = states_for(adjacency)
+    run_lockstep_gossip(states)
+    entries = {e.owner: e for e in states[0].known_entries()}
+    assert [entries[j].hops for j in range(4)] == [0, 1, 2, 3]
+    for j in range(4):
+        assert np.array_equal(entries[j].probs, states[j].own_entry.probs)
+        assert entries[j].yaw_rad == states[j].own_entry.yaw_rad
+    assert [e.owner for e in states[2].known_entries()] == [2, 1, 3, 0]   # canonical (hops, owner) order
+
+
+def test_receive_drop_reasons():
+    state = GossipState(0, 5, [0.5, 0.5], 0.0, [1, 2])
+    entry = GossipEntry(1, 0, 0.1, np.array([0.2, 0.8]))
+    assert state.receive(GossipMessage(9, 5, 0, (entry,))) == "not_neighbour"
+    assert state.receive(GossipMessage(1, 4, 0, (entry,))) == "wrong_step"
+    assert state.receive(GossipMessage(1, 5, 0, (entry,))) is None
+    assert state.receive(GossipMessage(1, 5, 0, (entry,))) == "duplicate"
+    assert not state.round_complete()
+    assert state.waiting_for() == (2,)
+    state.outgoing()
+    state.mark_neighbour_silent(2)
+    assert state.round_complete()
+    state.advance()
+    assert state.receive(GossipMessage(1, 5, 0, ())) == "stale_round"
+    assert state.receive(GossipMessage(2, 5, 1, ())) == "sender_done"
+    assert state.drops == {"not_neighbour": 1, "wrong_step": 1, "duplicate": 1, "stale_round": 1,
+                           "sender_done": 1, "silent_neighbour": 1}
+
+
+def test_bad_entry_is_dropped_but_message_counts_for_the_round():
+    state = GossipState(0, 0, [0.5, 0.5], 0.0, [1])
+    bad = GossipEntry(3, 1, 0.0, np.array([np.nan, 1.0]))
+    wrong_length = GossipEntry(4, 1, 0.0, np.array([0.2, 0.3, 0.5]))
+    good = GossipEntry(1, 0, 0.0, np.array([0.3, 0.7]))
+    assert state.receive(GossipMessage(1, 0, 0, (bad, wrong_length, good))) is None
+    assert state.round_complete()
+    assert [e.owner for e in state.known_entries()] == [0, 1]
+    assert state.drops["bad_probs"] == 1 and state.drops["bad_length"] == 1
+
+
+def test_early_message_is_buffered_until_its_round():
+    a = GossipState(0, 0, [0.5, 0.5], 0.0, [1])
+    a.outgoing()
+    early = GossipMessage(1, 0, 1, (GossipEntry(2, 1, 0.0, np.array([0.1, 0.9])),))
+    assert a.receive(early) is None
+    assert a.receive(GossipMessage(1, 0, 0, (GossipEntry(1, 0, 0.0, np.array([0.6, 0.4])),))) is None
+    a.advance()
+    assert {e.owner: e.hops for e in a.known_entries()} == {0: 0, 1: 1, 2: 2}
+
+
+def test_isolated_robot_terminates_alone():
+    state = GossipState(4, 0, [1.0], 0.0, [])
+    assert run_lockstep_gossip({4: state}) == 2
+    final = state.outgoing()
+    assert final.done and final.entries == () and state.done
+
+
+def test_one_way_link_is_timed_out_not_deadlocked():
+    states = states_for({0: {1}, 1: set()})      # 0 lists 1, 1 does not list 0
+    run_lockstep_gossip(states)
+    assert [e.owner for e in states[0].known_entries()] == [0]
+    assert states[0].drops["silent_neighbour"] == 1
+
+
+def test_own_id_in_neighbours_rejected():
+    with pytest.raises(ValueError, match="own id"):
+        GossipState(1, 0, [1.0], 0.0, [1, 2])

@@ -1,0 +1,182 @@
+"""Particle filter pieces: eq (17), eqs (18)-(20), grid index, resampling, estimate (eq 21)."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from agent.config import FilterConfig
+from agent.facade_index import BruteForceFacadeIndex, GridFacadeIndex
+from agent.measurement_model import FacadeMeasurementModel
+from agent.motion_model import UnicycleMotionModel
+from agent.particle_filter import ParticleFilter
+from agent.resampling import ESSResampler, SystematicResampler, effective_sample_size, normalise_log_weights
+from deploy.bench.synthetic_city import city_from_footprints, grid_city, square
+
+
+@pytest.fixture(scope="module")
+def row_city():
+    # building 0 = [10, 20] x [-5, 5]; building 1 = [25, 35] x [-5, 5] right behind it
+    return city_from_footprints("row", [square(15, 0, 5), square(30, 0, 5)], (-20.0, -20.0, 50.0, 20.0))
+
+
+def test_eq17_zero_noise_by_hand():
+    model = UnicycleMotionModel(0.0, 0.0)
+    particles = np.array([[1.0, 2.0, 0.0], [0.0, 0.0, math.pi - 0.05]])
+    moved = model.predict(particles, 2.0, 0.2, 0.5, np.random.default_rng(0))
+    # yaw += 0.5 * 0.2 = 0.1; step 1 m along the mid-angle yaw_prev + 0.05
+    assert moved[0] == pytest.approx([1.0 + math.cos(0.05), 2.0 + math.sin(0.05), 0.1])
+    assert moved[1] == pytest.approx([math.cos(math.pi), math.sin(math.pi), -math.pi + 0.05])   # wrapped
+    assert particles[0, 2] == 0.0                                                                  # not modified
+
+
+def test_eq17_noise_statistics():
+    model = UnicycleMotionModel(0.1, 0.0)
+    moved = model.predict(np.zeros((20000, 3)), 1.0, 0.0, 1.0, np.random.default_rng(1))
+    assert moved[:, 0].mean() == pytest.approx(1.0, abs=0.005)
+    assert moved[:, 0].std() == pytest.approx(0.1, rel=0.05)
+
+
+def test_expected_building_front_behind_away_and_occluded(row_city):
+    model = FacadeMeasurementModel(row_city, FilterConfig(camera_range_m=40.0))
+    particles = np.array([
+        [0.0, 0.0, 0.0],            # faces building 0's west facade from the front
+        [0.0, 3.0, 0.1],            # slightly up-angled, still hits building 0 (x=10, y=4)
+        [0.0, 0.0, math.pi],        # facing away
+        [22.5, 0.0, math.pi],       # between the two, facing building 0's east facade
+        [22.5, 0.0, 0.0],           # between, facing building 1
+        [40.0, 0.0, math.pi],       # behind building 1: sees 1, building 0 occluded
+        [-19.0, 0.0, 0.0],          # 29 m away, range 40 -> building 0
+        [15.0, 0.0, 0.0],           # inside building 0: the first hit is a back facade -> none
+        [0.0, 10.0, 0.0],           # ray passes above both buildings
+    ])
+    assert list(model.expected_building(particles)) == [0, 0, -1, 0, 1, 1, 0, -1, -1]
+    short = FacadeMeasurementModel(row_city, FilterConfig(camera_range_m=20.0))
+    assert short.expected_building(particles[6:7])[0] == -1                         # beyond range
+
+
+def test_log_likelihood_values(row_city):
+    floor = 0.1
+    model = FacadeMeasurementModel(row_city, FilterConfig(likelihood_floor=floor, no_building_likelihood=1e-3,
+                                                          outside_free_space_log_likelihood=-30.0))
+    particles = np.array([[0.0, 0.0, 0.0], [22.5, 0.0, 0.0], [0.0, 0.0, math.pi], [15.0, 0.0, 0.0],
+                          [60.0, 0.0, math.pi]])
+    probs = np.array([0.9, 0.1])
+    mixed = (1 - floor) * probs + floor / 2
+    expected = [math.log(mixed[0]), math.log(mixed[1]), math.log(1e-3), -30.0, -30.0]
+    assert model.log_likelihood(particles, probs) == pytest.approx(expected)
+    with_none = np.array([0.1, 0.1, 0.8])
+    mixed = (1 - floor) * with_none + floor / 3
+    assert model.log_likelihood(particles[2:3], with_none)[0] == pytest.approx(math.log(mixed[2]))
+    with pytest.raises(ValueError, match="length"):
+        model.log_likelihood(particles, np.array([0.2, 0.2, 0.2, 0.4]))
+
+
+@pytest.mark.parametrize("n_buildings, cell_m", [(17, 10.0), (60, 7.0), (200, 25.0)])
+def test_grid_index_equals_brute_force(n_buildings, cell_m):
+    city = grid_city(n_buildings)
+    rng = np.random.default_rng(n_buildings)
+    xmin, ymin, xmax, ymax = city.bounds
+    n = 6000
+    particles = np.column_stack([rng.uniform(xmin - 10, xmax + 10, n), rng.uniform(ymin - 10, ymax + 10, n),
+                                 rng.uniform(-math.pi, math.pi, n)])
+    particles[:50, 2] = rng.choice([0.0, math.pi / 2, math.pi, -math.pi / 2], 50)   # axis-aligned rays
+    brute, grid = BruteForceFacadeIndex(city), GridFacadeIndex(city, cell_m)
+    for range_m in (5.0, 40.0):
+        facade_b, front_b = brute.nearest_facade(particles, range_m)
+        facade_g, front_g = grid.nearest_facade(particles, range_m)
+        assert np.array_equal(facade_b, facade_g) and np.array_equal(front_b, front_g)
+    assert np.array_equal(brute.inside_building(particles[:, :2]), grid.inside_building(particles[:, :2]))
+    assert 0.1 < brute.inside_building(particles[:, :2]).mean() < 0.6   # the test sees both cases
+
+
+def test_systematic_single_nonzero_weight():
+    particles = np.arange(30.0).reshape(10, 3)
+    log_w = np.full(10, -np.inf)
+    log_w[6] = 0.0
+    out, out_log_w = SystematicResampler().resample(particles, log_w, np.random.default_rng(0))
+    assert np.all(out == particles[6])
+    assert np.allclose(np.exp(out_log_w), 0.1)
+
+
+def test_systematic_equal_weights_keep_every_particle():
+    particles = np.arange(30.0).reshape(10, 3)
+    out, _ = SystematicResampler().resample(particles, np.zeros(10), np.random.default_rng(3))
+    assert np.array_equal(out, particles)
+
+
+def test_ess_resampler_only_below_threshold():
+    resampler = ESSResampler(SystematicResampler(), 0.5)
+    particles = np.arange(12.0).reshape(4, 3)
+    even = np.log(np.full(4, 0.25))
+    assert resampler.resample(particles, even, np.random.default_rng(0))[0] is particles
+    skewed = np.log([0.97, 0.01, 0.01, 0.01])
+    assert effective_sample_size(skewed) < 2
+    out, log_w = resampler.resample(particles, skewed, np.random.default_rng(0))
+    assert out is not particles and np.allclose(np.exp(log_w).sum(), 1.0)
+
+
+def test_normalise_all_minus_inf_gives_uniform():
+    assert np.allclose(np.exp(normalise_log_weights(np.full(5, -np.inf))), 0.2)
+    assert np.allclose(np.exp(normalise_log_weights(np.array([np.nan, 0.0]))), [0.0, 1.0])
+
+
+def make_filter(city, n=2000, **config):
+    pf = ParticleFilter(city, FilterConfig(n_particles=n, **config), np.random.default_rng(5))
+    pf.initialize_global()
+    return pf
+
+
+def test_initialize_global_uniform_over_free_space(row_city):
+    pf = make_filter(row_city, n=5000)
+    assert np.all(pf.measurement_model.is_free(pf.particles[:, :2]))
+    assert np.all(np.abs(pf.particles[:, 2]) <= math.pi)
+    assert abs(pf.particles[:, 2].mean()) < 0.1
+    free_area = 70 * 40 - 200
+    left = (pf.particles[:, 0] < 10).mean()
+    assert left == pytest.approx(30 * 40 / free_area, abs=0.03)
+
+
+def test_weights_stay_normalised_through_updates_and_resampling(row_city):
+    pf = make_filter(row_city)
+    rng = np.random.default_rng(2)
+    for _ in range(60):
+        pf.predict(0.5, 0.1, 0.5)
+        pf.update(rng.dirichlet(np.ones(2)))
+        assert np.exp(pf.log_weights).sum() == pytest.approx(1.0)
+        assert np.all(np.isfinite(pf.log_weights))
+    assert pf.stats["resampled"] > 0
+
+
+def test_many_zero_likelihood_updates_leave_finite_normalised_weights(row_city):
+    pf = make_filter(row_city, n=500)
+    zero_like = np.array([1.0, 0.0, 0.0])                 # with none class: "building 0" certain...
+    pf.particles[:, :2] = [[60.0, 0.0]]                  # ...but every particle is off the map
+    for _ in range(1000):
+        pf.update(zero_like)
+    assert np.all(np.isfinite(pf.log_weights))
+    assert np.exp(pf.log_weights).sum() == pytest.approx(1.0)
+    pose, covariance = pf.estimate()
+    assert np.all(np.isfinite(pose)) and np.all(np.isfinite(covariance))
+
+
+def test_estimate_circular_mean_across_pi(row_city):
+    pf = make_filter(row_city, n=2)
+    pf.particles = np.array([[0.0, 0.0, math.pi - 0.1], [2.0, 4.0, -math.pi + 0.1]])
+    pf.log_weights = np.log([0.5, 0.5])
+    pose, covariance = pf.estimate()
+    assert abs(abs(pose[2]) - math.pi) < 1e-9
+    assert pose[:2] == pytest.approx([1.0, 2.0])
+    assert covariance == pytest.approx(np.array([[1.0, 2.0, 0.1], [2.0, 4.0, 0.2], [0.1, 0.2, 0.01]]))
+
+
+def test_magnetometer_term_prefers_matching_yaw(row_city):
+    pf = make_filter(row_city, n=2, use_magnetometer=True, magnetometer_yaw_std_rad=0.1,
+                     resample_ess_fraction=0.0, injection_alpha_fast=0.0, injection_alpha_slow=0.0)
+    pf.particles = np.array([[0.0, 10.0, 0.0], [0.0, 10.0, 1.0]])     # both see nothing
+    pf.log_weights = np.log([0.5, 0.5])
+    pf.update(np.array([0.5, 0.5]), yaw_rad=0.0)
+    assert pf.weights()[0] > 0.99
+    with pytest.raises(ValueError, match="yaw"):
+        pf.update(np.array([0.5, 0.5]))

@@ -1,0 +1,344 @@
+"""2.5-D ray-cast camera: the image ``z_i(k)`` a robot's CNN classifies, and its ground-truth label.
+
+Model. A pinhole camera at ``(x, y, mount_height_m)`` looking along ``yaw`` (ENU, CCW from +x),
+pitched up by ``pitch_rad``. Pitch is a lens shift (the horizon row moves down, verticals stay
+vertical), the standard 2.5-D ray-caster approximation. One horizontal ray per image column is
+intersected with every facade segment and every clutter primitive; the nearest facade gives the
+distance ``t``, the facade and the coordinate ``u`` along it. Per row, the row's elevation slope
+gives the height ``h = mount + t_perp * tan(elevation)`` at that distance, so heights scale with
+1 / distance. A layer (clutter or facade) covers a pixel if ``h`` lies in its height band; the
+nearest covering layer wins, otherwise sky (above the horizon) or ground (below). Nothing beyond
+``range_m`` is drawn; objects fade into the haze colour over the last quarter of the range.
+
+Clutter: trees are a thin trunk cylinder plus a crown (ellipsoid: the height band narrows towards
+the crown's silhouette); cars are oriented boxes of height ``height_m``.
+
+Labels. ``label(pose)`` is the building whose facade the optical axis (the ray at ``yaw``) hits
+first within ``range_m``, else ``NONE_LABEL``. Clutter never changes the label: trees and cars are
+small, the building behind them is still the landmark the robot faces. A building behind another
+is never the label (the nearest hit wins).
+
+Poses inside a building footprint: the image is that building's wall, unlit, filling the frame
+(the camera is pressed against it), and the label is that building (its own wall is the nearest
+hit from inside). Non-finite poses raise ``ValueError``.
+
+All randomness (exposure gain, sensor noise) comes from the ``rng`` passed to ``render``.
+"""
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+
+from world.city_map import CityMap
+from world.config import CameraConfig
+from world.geometry import oriented_box_segments, ray_circle_hits, ray_segment_hits, unit_directions
+from world.textures import FacadeTextures, hash01
+
+NONE_LABEL = -1
+
+SKY_ZENITH_RGB = (88, 136, 204)       # sky colour ~35 deg above the horizon
+ASPHALT_RGB = (84, 84, 88)
+SIDEWALK_RGB = (150, 146, 138)
+SIDEWALK_WIDTH_M = 2.5                # pale strip in front of every facade
+TRUNK_RGB = (86, 64, 46)
+TRUNK_RADIUS_FRAC = 0.12              # trunk radius / crown radius
+CROWN_BOTTOM_FRAC = 0.35              # crown starts at this fraction of the tree height
+TRUNK_TOP_FRAC = 0.5
+CAR_HALF_WIDTH_FRAC = 0.45            # car half width / half length
+CLUTTER_LAYERS = 4                    # nearest clutter primitives kept per column
+INSIDE_WALL_GAIN = 0.35               # brightness of the wall filling the frame from inside
+RANGE_FADE_FRAC = 0.25               # objects fade fully into haze over the last quarter of range_m
+_LABEL_CHUNK = 4096
+
+_KIND_BUILDING, _KIND_CAR, _KIND_TRUNK, _KIND_CROWN = 0, 1, 2, 3
+
+
+def _check_camera_config(config: CameraConfig) -> None:
+    checks = [
+        (config.width_px >= 1 and config.height_px >= 1, "width_px and height_px must be >= 1"),
+        (0.0 < config.horizontal_fov_rad < math.pi, "horizontal_fov_rad must be in (0, pi)"),
+        (config.mount_height_m > 0.0, "mount_height_m must be > 0"),
+        (abs(config.pitch_rad) < math.radians(60.0), "pitch_rad must be within +-60 deg"),
+        (config.range_m > 0.0, "range_m must be > 0"),
+        (config.haze_distance_m > 0.0, "haze_distance_m must be > 0"),
+        (config.pixel_noise_std >= 0.0, "pixel_noise_std must be >= 0"),
+        (0.0 <= config.exposure_jitter < 1.0, "exposure_jitter must be in [0, 1)"),
+        (0.0 <= config.ambient_fraction <= 1.0, "ambient_fraction must be in [0, 1]"),
+        (config.blur_sigma_px >= 0.0, "blur_sigma_px must be >= 0"),
+        (len(config.haze_rgb) == 3, "haze_rgb must have 3 components"),
+    ]
+    values = [config.horizontal_fov_rad, config.mount_height_m, config.pitch_rad, config.range_m,
+              config.haze_distance_m, config.pixel_noise_std, config.exposure_jitter,
+              config.sun_azimuth_rad, config.ambient_fraction, config.blur_sigma_px]
+    if not all(math.isfinite(v) for v in values):
+        raise ValueError("camera config: all values must be finite")
+    for ok, message in checks:
+        if not ok:
+            raise ValueError(f"camera config: {message}")
+
+
+def _check_pose(pose: np.ndarray) -> np.ndarray:
+    p = np.asarray(pose, dtype=float)
+    if p.shape != (3,):
+        raise ValueError(f"pose must be (x, y, yaw), got shape {p.shape}")
+    if not np.all(np.isfinite(p)):
+        raise ValueError(f"pose must be finite, got {p.tolist()}")
+    return p
+
+
+class CameraRenderer:
+    """Renders ``(H, W, 3)`` uint8 images and ground-truth labels for poses in one city."""
+
+    def __init__(self, city: CityMap, config: CameraConfig) -> None:
+        _check_camera_config(config)
+        if not city.buildings:
+            raise ValueError(f"map {city.name!r}: the camera needs at least one building")
+        self.city = city
+        self.config = config
+        self.textures = FacadeTextures(city)
+        width, height = config.width_px, config.height_px
+        self.focal_px = 0.5 * width / math.tan(0.5 * config.horizontal_fov_rad)
+        x_px = np.arange(width) + 0.5 - 0.5 * width              # right of the principal point
+        self._column_angle_rad = -np.arctan(x_px / self.focal_px)  # CCW positive: left columns > 0
+        self._column_cos = np.cos(self._column_angle_rad)
+        horizon_row = 0.5 * height + self.focal_px * math.tan(config.pitch_rad)
+        self._row_slope = (horizon_row - (np.arange(height) + 0.5)) / self.focal_px  # tan(elevation)
+        self._sun = np.array([math.cos(config.sun_azimuth_rad), math.sin(config.sun_azimuth_rad)])
+        self._facade_height_m = np.array([b.height_m for b in city.buildings], dtype=float)[city.facade_building]
+        self._facade_shade = self._lambert(city.facade_normal)
+        self._build_clutter()
+
+    # ---- setup --------------------------------------------------------------------------------
+    def _lambert(self, normals: np.ndarray) -> np.ndarray:
+        """Brightness factor of surfaces with the given horizontal unit normals (..., 2)."""
+        ambient = self.config.ambient_fraction
+        return ambient + (1.0 - ambient) * np.maximum(normals @ self._sun, 0.0)
+
+    def _build_clutter(self) -> None:
+        """Clutter as primitives: car box sides (segments) first, then tree trunks and crowns (circles).
+
+        Per primitive: kind, colour, height band (mid +- half; crowns shrink it towards their
+        silhouette), a centre and reach for range culling, and the outward normal of car sides.
+        """
+        cars = [c for c in self.city.clutter if c.kind == "car"]
+        trees = [c for c in self.city.clutter if c.kind == "tree"]
+        unknown = {c.kind for c in self.city.clutter} - {"car", "tree"}
+        if unknown:
+            raise ValueError(f"clutter: unknown kind(s) {sorted(unknown)}")
+        car_centers = np.array([c.center for c in cars], dtype=float).reshape(-1, 2)
+        car_half_len = np.array([c.radius_m for c in cars], dtype=float)
+        starts, ends, owners = oriented_box_segments(
+            car_centers, car_half_len, CAR_HALF_WIDTH_FRAC * car_half_len,
+            np.array([c.yaw_rad for c in cars], dtype=float))
+        delta = ends - starts
+        length = np.maximum(np.hypot(delta[:, 0], delta[:, 1]), 1e-12)
+        self._car_start, self._car_end = starts, ends
+        car_height = np.array([c.height_m for c in cars], dtype=float)[owners]
+        tree_centers = np.array([c.center for c in trees], dtype=float).reshape(-1, 2)
+        crown_r = np.array([c.radius_m for c in trees], dtype=float)
+        tree_h = np.array([c.height_m for c in trees], dtype=float)
+        crown_lo = CROWN_BOTTOM_FRAC * tree_h
+        self._circle_center = np.concatenate([tree_centers, tree_centers])          # trunks, crowns
+        self._circle_radius = np.concatenate([np.maximum(TRUNK_RADIUS_FRAC * crown_r, 0.1), crown_r])
+        n_seg, n_tree = len(starts), len(trees)
+        self._n_car_segments = n_seg
+        self._prim_kind = np.concatenate([np.full(n_seg, _KIND_CAR), np.full(n_tree, _KIND_TRUNK),
+                                          np.full(n_tree, _KIND_CROWN)]).astype(np.int64)
+        self._prim_rgb = np.concatenate([
+            np.array([c.rgb for c in cars], dtype=float).reshape(-1, 3)[owners],
+            np.tile(np.asarray(TRUNK_RGB, dtype=float), (n_tree, 1)),
+            np.array([c.rgb for c in trees], dtype=float).reshape(-1, 3)])
+        self._prim_mid_m = np.concatenate([0.5 * car_height, 0.5 * TRUNK_TOP_FRAC * tree_h, 0.5 * (crown_lo + tree_h)])
+        self._prim_half_m = np.concatenate([0.5 * car_height, 0.5 * TRUNK_TOP_FRAC * tree_h, 0.5 * (tree_h - crown_lo)])
+        self._prim_center = np.concatenate([car_centers[owners], self._circle_center])
+        self._prim_reach_m = np.concatenate([car_half_len[owners] * math.hypot(1.0, CAR_HALF_WIDTH_FRAC),
+                                             self._circle_radius])
+        self._prim_normal = np.concatenate([np.stack([delta[:, 1], -delta[:, 0]], axis=1) / length[:, None],
+                                            np.zeros((2 * n_tree, 2))])
+
+    # ---- labels -------------------------------------------------------------------------------
+    def _nearest_facade(self, origins: np.ndarray, directions: np.ndarray):
+        """(N,) distance [m] (inf: nothing), facade index, segment parameter of the nearest facade hit."""
+        n = len(origins)
+        t, s = ray_segment_hits(origins, directions, self.city.facade_start, self.city.facade_end)
+        facade = np.argmin(t, axis=1)
+        rows = np.arange(n)
+        return t[rows, facade], facade, s[rows, facade]
+
+    def labels(self, poses: np.ndarray) -> np.ndarray:
+        """(N,) building id hit first by each pose's optical axis within range_m, else NONE_LABEL."""
+        p = np.asarray(poses, dtype=float)
+        if p.ndim != 2 or p.shape[1] != 3:
+            raise ValueError(f"poses must be (N, 3) rows of (x, y, yaw), got shape {p.shape}")
+        if not np.all(np.isfinite(p)):
+            raise ValueError("poses must be finite")
+        out = np.full(len(p), NONE_LABEL, dtype=np.int64)
+        for start in range(0, len(p), _LABEL_CHUNK):
+            chunk = p[start:start + _LABEL_CHUNK]
+            distance_m, facade, _ = self._nearest_facade(chunk[:, :2], unit_directions(chunk[:, 2]))
+            seen = distance_m <= self.config.range_m
+            out[start:start + len(chunk)] = np.where(seen, self.city.facade_building[facade], NONE_LABEL)
+        return out
+
+    def label(self, pose: np.ndarray) -> int:
+        """Building id the optical axis hits first within range_m, or NONE_LABEL (clutter ignored)."""
+        return int(self.labels(_check_pose(pose)[None, :])[0])
+
+    # ---- rendering ----------------------------------------------------------------------------
+    def render(self, pose: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """(H, W, 3) uint8 RGB image seen from ``pose``; noise and exposure drawn from ``rng``."""
+        p = _check_pose(pose)
+        cfg = self.config
+        origin = p[:2]
+        inside = bool(self.city.inside_building(origin[None, :])[0])
+        if inside:
+            building = int(self.labels(p[None, :])[0])
+            colour = self.textures.base_rgb[building] if building >= 0 else np.zeros(3)
+            rgb = np.broadcast_to(colour * INSIDE_WALL_GAIN, (cfg.height_px, cfg.width_px, 3)).astype(float)
+        else:
+            rgb = self._render_scene(origin, p[2])
+        return self._sensor(rgb, rng)
+
+    def _sensor(self, rgb: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """Optics blur, exposure gain and Gaussian sensor noise; float RGB -> uint8."""
+        cfg = self.config
+        image = rgb.astype(np.float32)
+        if cfg.blur_sigma_px > 0.0:
+            image = cv2.GaussianBlur(image, (0, 0), cfg.blur_sigma_px, borderType=cv2.BORDER_REPLICATE)
+        gain = rng.uniform(1.0 - cfg.exposure_jitter, 1.0 + cfg.exposure_jitter)
+        noise = rng.normal(0.0, cfg.pixel_noise_std, size=image.shape) if cfg.pixel_noise_std > 0 else 0.0
+        image = image * gain + noise
+        return np.clip(np.rint(image), 0, 255).astype(np.uint8)
+
+    def _haze(self, rgb: np.ndarray, distance_m: np.ndarray) -> np.ndarray:
+        """Fade towards haze_rgb: exp(-d / haze_distance_m), and fully hazed at range_m (no pop-in)."""
+        cfg = self.config
+        edge = np.clip((cfg.range_m - distance_m) / (RANGE_FADE_FRAC * cfg.range_m), 0.0, 1.0)
+        keep = (np.exp(-distance_m / cfg.haze_distance_m) * edge)[..., None]
+        return rgb * keep + np.asarray(cfg.haze_rgb, dtype=float) * (1.0 - keep)
+
+    def _clutter_layers(self, origin: np.ndarray, dirs: np.ndarray, t_limit_m: np.ndarray):
+        """The CLUTTER_LAYERS nearest clutter hits per column closer than ``t_limit_m`` (W,) and range_m.
+
+        Returns None (no clutter in range) or (t, lo, hi, kind, along) of shape (W, K), rgb and
+        normal (W, K, 3 / 2); ``along`` is 0..1 along a car side, or the relative offset in a circle.
+        """
+        cfg = self.config
+        distance = np.hypot(*(self._prim_center - origin).T) if len(self._prim_center) else np.zeros(0)
+        near = np.flatnonzero(distance <= cfg.range_m + self._prim_reach_m)
+        if len(near) == 0:
+            return None
+        origins = np.broadcast_to(origin, dirs.shape)
+        segments = near[near < self._n_car_segments]
+        circles = near[near >= self._n_car_segments]
+        t_seg, s_seg = ray_segment_hits(origins, dirs, self._car_start[segments], self._car_end[segments])
+        circle_local = circles - self._n_car_segments
+        t_circ, offset = ray_circle_hits(origins, dirs, self._circle_center[circle_local],
+                                         self._circle_radius[circle_local])
+        t = np.concatenate([t_seg, t_circ], axis=1)
+        along = np.concatenate([s_seg, np.clip(offset / self._circle_radius[circle_local], 0.0, 1.0)], axis=1)
+        t = np.where((t < t_limit_m[:, None]) & (t <= cfg.range_m), t, np.inf)
+        order = np.argsort(t, axis=1)[:, :CLUTTER_LAYERS]                   # (W, K) local index
+        t, along = np.take_along_axis(t, order, axis=1), np.take_along_axis(along, order, axis=1)
+        prim = np.concatenate([segments, circles])[order]                   # (W, K) primitive index
+        kind = self._prim_kind[prim]
+        # Crowns are ellipsoids: the band narrows towards the silhouette; trunks, cars: full band.
+        shrink = np.where(kind == _KIND_CROWN, np.sqrt(1.0 - along * along), 1.0)
+        lo = self._prim_mid_m[prim] - self._prim_half_m[prim] * shrink
+        hi = self._prim_mid_m[prim] + self._prim_half_m[prim] * shrink
+        hit = origin + np.where(np.isfinite(t), t, 0.0)[..., None] * dirs[:, None, :]
+        radius = np.maximum(self._prim_reach_m[prim], 1e-9)[..., None]
+        normal = np.where((kind == _KIND_CAR)[..., None], self._prim_normal[prim],
+                          (hit - self._prim_center[prim]) / radius)
+        return t, lo, hi, kind, along, self._prim_rgb[prim], normal
+
+    def _render_scene(self, origin: np.ndarray, yaw_rad: float) -> np.ndarray:
+        cfg = self.config
+        height, width = cfg.height_px, cfg.width_px
+        dirs = unit_directions(yaw_rad + self._column_angle_rad)            # (W, 2)
+        origins = np.broadcast_to(origin, (width, 2))
+        t_b, facade, s_b = self._nearest_facade(origins, dirs)              # (W,)
+        t_b = np.where(t_b <= cfg.range_m, t_b, np.inf)
+        building = self.city.facade_building[facade]
+        b_hi = np.where(np.isfinite(t_b), self._facade_height_m[facade], 0.0)
+
+        # Layers per column, nearest first: up to CLUTTER_LAYERS clutter primitives, then the facade.
+        clutter = self._clutter_layers(origin, dirs, t_b)
+        k = 0 if clutter is None else clutter[0].shape[1]
+        if k:
+            t_c, lo_c, hi_c, kind_c, along_c, rgb_c, normal_c = clutter
+        t_layers = np.concatenate([t_c.T, t_b[None]], axis=0) if k else t_b[None]          # (L, W)
+        lo_layers = np.concatenate([lo_c.T, np.zeros((1, width))], axis=0) if k else np.zeros((1, width))
+        hi_layers = np.concatenate([hi_c.T, b_hi[None]], axis=0) if k else b_hi[None]
+        t_perp = np.where(np.isfinite(t_layers), t_layers, 0.0) * self._column_cos        # (L, W)
+        h = cfg.mount_height_m + t_perp[:, None, :] * self._row_slope[None, :, None]      # (L, H, W)
+        covered = (np.isfinite(t_layers)[:, None, :] & (h >= lo_layers[:, None, :])
+                   & (h <= hi_layers[:, None, :]))
+        first = np.argmax(covered, axis=0)                                  # (H, W)
+        any_cover = covered.any(axis=0)
+        is_building = any_cover & (first == k)
+        is_clutter = any_cover & (first < k)
+
+        rgb = self._background(origin, dirs, t_b)                           # (H, W, 3)
+        rows, pix_cols = np.nonzero(is_building)
+        if len(rows):
+            f = facade[pix_cols]
+            d_perp = t_perp[k, pix_cols]
+            incidence = np.maximum(np.abs(np.sum(dirs[pix_cols] * self.city.facade_normal[f], axis=1)), 0.15)
+            tex = self.textures(building[pix_cols], s_b[pix_cols] * self.city.facade_length[f], h[k, rows, pix_cols],
+                                footprint_u_m=d_perp * self._column_cos[pix_cols] / (self.focal_px * incidence),
+                                footprint_h_m=d_perp / self.focal_px)
+            tex = tex * self._facade_shade[f][:, None]
+            rgb[rows, pix_cols] = self._haze(tex, t_b[pix_cols])
+        rows, pix_cols = np.nonzero(is_clutter)
+        if len(rows):
+            layer = first[rows, pix_cols]
+            colour = self._clutter_colour(rgb_c[pix_cols, layer], kind_c[pix_cols, layer],
+                                          h[layer, rows, pix_cols], hi_c[pix_cols, layer],
+                                          along_c[pix_cols, layer])
+            colour = colour * self._lambert(normal_c[pix_cols, layer])[:, None]
+            rgb[rows, pix_cols] = self._haze(colour, t_c[pix_cols, layer])
+        return rgb
+
+    def _clutter_colour(self, base, kind, h_m, top_m, along) -> np.ndarray:
+        """Cars: dark wheels, body, dark glass; crowns: mottled leaves; trunks: plain bark."""
+        rel = h_m / np.maximum(top_m, 1e-9)
+        car = kind == _KIND_CAR
+        colour = base.copy()
+        wheel_zone = ((along > 0.12) & (along < 0.3)) | ((along > 0.7) & (along < 0.88))
+        wheels = car & (((rel < 0.32) & wheel_zone) | (rel < 0.1))
+        glass = car & (rel > 0.62) & (rel < 0.95)
+        colour[wheels] = (38.0, 38.0, 40.0)
+        colour[glass] = 0.35 * colour[glass] + 0.65 * np.array([52.0, 60.0, 70.0])
+        crown = kind == _KIND_CROWN
+        mottle = 0.8 + 0.4 * hash01(np.floor(h_m / 0.3), np.floor(along * 5.0), np.floor(top_m * 10.0))
+        colour[crown] *= mottle[crown, None]
+        return colour
+
+    def _background(self, origin: np.ndarray, dirs: np.ndarray, t_building_m: np.ndarray) -> np.ndarray:
+        """Sky gradient above the horizon; asphalt / sidewalk below, darkening and hazing with distance."""
+        cfg = self.config
+        height, width = cfg.height_px, cfg.width_px
+        haze = np.asarray(cfg.haze_rgb, dtype=float)
+        slope = self._row_slope                                             # (H,)
+        elevation = np.arctan(np.maximum(slope, 0.0))
+        sky_frac = np.clip(elevation / math.radians(35.0), 0.0, 1.0) ** 0.7
+        sky = haze + sky_frac[:, None] * (np.asarray(SKY_ZENITH_RGB, float) - haze)   # (H, 3)
+        rgb = np.broadcast_to(sky[:, None, :], (height, width, 3)).copy()
+        below = slope < 0.0
+        if not below.any():
+            return rgb
+        ground_rows = np.flatnonzero(below)
+        t_perp = cfg.mount_height_m / -slope[ground_rows]                   # (G,)
+        t_ground = t_perp[:, None] / self._column_cos[None, :]              # (G, W)
+        point = origin + t_ground[..., None] * dirs[None, :, :]             # (G, W, 2)
+        sidewalk = (t_building_m[None, :] - t_ground) < SIDEWALK_WIDTH_M
+        base = np.where(sidewalk[..., None], np.asarray(SIDEWALK_RGB, float), np.asarray(ASPHALT_RGB, float))
+        cell = np.floor(point / 0.4).astype(np.int64)
+        speckle = (hash01(cell[..., 0], cell[..., 1]) - 0.5) * 30.0 * np.exp(-t_ground / 6.0)
+        darken = 1.0 - 0.3 * np.clip(t_ground / cfg.range_m, 0.0, 1.0)
+        ground = (base + speckle[..., None]) * darken[..., None]
+        rgb[ground_rows] = self._haze(ground, np.minimum(t_ground, 2.0 * cfg.range_m))
+        return rgb

@@ -1,0 +1,83 @@
+"""Vectorised 2-D ray intersection helpers (ENU metres).
+
+Rays are ``origin + t * direction`` with unit ``direction`` and ``t > 0`` metres. Every helper
+takes ``N`` rays and ``M`` primitives and returns ``(N, M)`` arrays; a miss is ``inf``.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+# Hits closer than this are ignored, so a ray starting on a wall does not hit that wall at t = 0.
+MIN_HIT_DISTANCE_M = 1e-9
+_PARALLEL_EPS = 1e-12
+
+
+def unit_directions(yaws_rad: np.ndarray) -> np.ndarray:
+    """(N,) yaw angles -> (N, 2) unit direction vectors."""
+    yaw = np.asarray(yaws_rad, dtype=float)
+    return np.stack([np.cos(yaw), np.sin(yaw)], axis=-1)
+
+
+def ray_segment_hits(
+    origins: np.ndarray, directions: np.ndarray, seg_start: np.ndarray, seg_end: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Ray/segment intersections.
+
+    origins, directions: (N, 2); seg_start, seg_end: (M, 2).
+    Returns ``(t_m, s)``, both (N, M): distance along each ray (``inf`` on a miss) and the
+    segment parameter ``s`` in [0, 1] of the hit point ``start + s * (end - start)``.
+    """
+    o = np.asarray(origins, dtype=float)[:, None, :]          # (N, 1, 2)
+    d = np.asarray(directions, dtype=float)[:, None, :]       # (N, 1, 2)
+    a = np.asarray(seg_start, dtype=float)[None, :, :]        # (1, M, 2)
+    e = np.asarray(seg_end, dtype=float)[None, :, :] - a      # (1, M, 2) segment vector
+    w = a - o                                                 # (N, M, 2)
+    denom = d[..., 0] * e[..., 1] - d[..., 1] * e[..., 0]     # cross(d, e)
+    safe = np.where(np.abs(denom) > _PARALLEL_EPS, denom, 1.0)
+    t = (w[..., 0] * e[..., 1] - w[..., 1] * e[..., 0]) / safe  # cross(w, e) / cross(d, e)
+    s = (w[..., 0] * d[..., 1] - w[..., 1] * d[..., 0]) / safe  # cross(w, d) / cross(d, e)
+    hit = (np.abs(denom) > _PARALLEL_EPS) & (t > MIN_HIT_DISTANCE_M) & (s >= 0.0) & (s <= 1.0)
+    return np.where(hit, t, np.inf), np.clip(s, 0.0, 1.0)
+
+
+def ray_circle_hits(
+    origins: np.ndarray, directions: np.ndarray, centers: np.ndarray, radii_m: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Ray/circle entry points.
+
+    origins, directions: (N, 2); centers: (M, 2); radii_m: (M,).
+    Returns ``(t_m, offset_m)``, both (N, M): distance to the entry point (``inf`` on a miss,
+    and also when the origin is inside the circle: a camera inside a tree crown sees through
+    it) and the perpendicular distance of the circle centre from the ray's line.
+    """
+    o = np.asarray(origins, dtype=float)[:, None, :]
+    d = np.asarray(directions, dtype=float)[:, None, :]
+    c = np.asarray(centers, dtype=float)[None, :, :]
+    r = np.asarray(radii_m, dtype=float)[None, :]
+    oc = o - c                                                # (N, M, 2)
+    b = np.sum(d * oc, axis=-1)                               # d . (o - c)
+    cc = np.sum(oc * oc, axis=-1) - r * r
+    disc = b * b - cc
+    t = -b - np.sqrt(np.maximum(disc, 0.0))
+    hit = (disc >= 0.0) & (cc > 0.0) & (t > MIN_HIT_DISTANCE_M)
+    offset = np.sqrt(np.maximum(cc + r * r - b * b, 0.0))
+    return np.where(hit, t, np.inf), offset
+
+
+def oriented_box_segments(
+    centers: np.ndarray, half_length_m: np.ndarray, half_width_m: np.ndarray, yaws_rad: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Edges of M oriented rectangles: (4M, 2) starts, (4M, 2) ends (CCW), (4M,) owner index."""
+    c = np.asarray(centers, dtype=float).reshape(-1, 2)
+    hl = np.asarray(half_length_m, dtype=float).reshape(-1)
+    hw = np.asarray(half_width_m, dtype=float).reshape(-1)
+    yaw = np.asarray(yaws_rad, dtype=float).reshape(-1)
+    local = np.array([[1.0, -1.0], [1.0, 1.0], [-1.0, 1.0], [-1.0, -1.0]])  # CCW corners
+    lx = local[None, :, 0] * hl[:, None]                      # (M, 4)
+    ly = local[None, :, 1] * hw[:, None]
+    cos, sin = np.cos(yaw)[:, None], np.sin(yaw)[:, None]
+    corners = np.stack([c[:, 0:1] + cos * lx - sin * ly, c[:, 1:2] + sin * lx + cos * ly], axis=-1)
+    starts = corners.reshape(-1, 2)
+    ends = np.roll(corners, -1, axis=1).reshape(-1, 2)
+    owners = np.repeat(np.arange(len(c)), 4)
+    return starts, ends, owners
