@@ -109,7 +109,11 @@ class CityMap:
 
     @property
     def map_id(self) -> str:
-        """Content hash of what the robots know (buildings, bounds); models are tied to it."""
+        """Content hash of the city's appearance (buildings, bounds, clutter); models are tied to it.
+
+        Clutter is included because it changes what the camera sees (a classifier trained with one
+        set of trees and cars is another model); the route is not, it only steers simulated robots.
+        """
         payload = {
             "bounds": [round(v, 6) for v in self.bounds],
             "buildings": [

@@ -162,7 +162,10 @@ class SwarmWorld:
         for robot_id, command in actions.items():
             if robot_id not in self.agents:
                 raise ValueError(f"action for robot {robot_id!r}, which is not an alive agent {self.agents}")
-            values = np.asarray(command, dtype=float)
+            try:
+                values = np.asarray(command, dtype=float)
+            except (TypeError, ValueError):
+                values = np.full(1, np.nan)
             if values.shape != (2,) or not np.all(np.isfinite(values)):
                 raise ValueError(f"action for robot {robot_id} must be finite (v_mps, eta_radps), got {command!r}")
             v[robot_id], eta[robot_id] = values
