@@ -59,6 +59,7 @@ _SPECS: dict[str, dict] = {
 }
 _SCALARS = {"int": (int,), "float": (float,), "str": (str,), "bool": (bool,), "bin": (bytes,), "bin?": (bytes, type(None))}
 _HEADER = ("schema", "kind")
+INTERNAL_ERROR = "decoder bug:"  # marks the guard's message; tests assert it never appears
 
 
 # ----------------------------------------------------------------------------------------- encode
@@ -139,7 +140,7 @@ def decode(kind_or_class: str | type, data: object, limits: Limits | None = None
     except ProtocolError:
         raise
     except Exception as error:  # guard: no other exception type may leave decode (tests assert it never fires)
-        raise ProtocolError("malformed", f"{kind}: unexpected {type(error).__name__}: {error}") from None
+        raise ProtocolError("malformed", f"{kind}: {INTERNAL_ERROR} {type(error).__name__}: {error}") from None
 
 
 def _reject_ext(code: int, data: bytes) -> None:
@@ -174,7 +175,7 @@ def _check_header_and_types(kind: str, wire: object) -> dict:
         raise ProtocolError("schema_version", f"schema {schema}, this build speaks {SCHEMA_VERSION}")
     if wire.get("kind") != kind:
         found = wire.get("kind")
-        reason = "wrong_kind" if found in MESSAGE_TYPES else "malformed"
+        reason = "wrong_kind" if type(found) is str and found in MESSAGE_TYPES else "malformed"
         raise ProtocolError(reason, f"expected a {kind!r} message, got kind {found!r}")
     fields = {key: value for key, value in wire.items() if key not in _HEADER}
     _check_type(kind, fields, _SPECS[kind])

@@ -128,3 +128,19 @@ def test_actions_override_and_seed_validation(city):
     np.testing.assert_allclose(world.ground_truth().poses[0], expected[0])
     with pytest.raises(ValueError, match="not an alive agent"):
         world.step({7: (1.0, 0.0)})
+
+
+def test_sensor_noise_statistics_and_wrap():
+    from world import sensors
+    from world.config import NoiseConfig
+    rng = np.random.default_rng(0)
+    noise = NoiseConfig(odometry_v_std_mps=0.1, odometry_eta_std_radps=0.02, magnetometer_yaw_std_rad=0.05)
+    v_bar, eta_bar = sensors.odometry(np.full(20000, 0.8), np.full(20000, -0.3), noise, rng)
+    assert abs(v_bar.mean() - 0.8) < 0.005 and abs(v_bar.std() - 0.1) < 0.005
+    assert abs(eta_bar.mean() + 0.3) < 0.001 and abs(eta_bar.std() - 0.02) < 0.001
+    yaw = sensors.magnetometer(np.full(20000, np.pi), noise, rng)
+    assert np.all((yaw > -np.pi) & (yaw <= np.pi)) and (yaw < 0).any()     # wrapped across +-pi
+    exact = NoiseConfig(0.0, 0.0, 0.0)
+    assert sensors.odometry(np.array([1.0]), np.array([2.0]), exact, rng) == (np.array([1.0]), np.array([2.0]))
+    with pytest.raises(ValueError, match="odometry_v_std_mps"):
+        sensors.odometry(np.zeros(2), np.zeros(2), NoiseConfig(odometry_v_std_mps=-1.0), rng)

@@ -11,6 +11,7 @@ import pytest
 
 import protocol
 import protocol_samples as samples
+from protocol.codec import INTERNAL_ERROR
 from protocol import (
     MESSAGE_TYPES,
     REASONS,
@@ -52,7 +53,7 @@ def reason_of(kind: str, data, limits: Limits = LIMITS) -> str:
     with pytest.raises(ProtocolError) as caught:
         decode(kind, data, limits)
     assert caught.value.reason in REASONS
-    assert "unexpected" not in caught.value.message, caught.value.message
+    assert INTERNAL_ERROR not in caught.value.message, caught.value.message
     return caught.value.reason
 
 

@@ -13,6 +13,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import protocol_samples as samples
+from protocol.codec import INTERNAL_ERROR
 from protocol import MESSAGE_TYPES, REASONS, GossipEntryWire, GossipWire, Limits, ProtocolError, decode, encode
 
 KINDS = sorted(MESSAGE_TYPES)
@@ -26,7 +27,7 @@ def decode_or_reject(kind: str, data, limits: Limits = LIMITS):
         msg = decode(kind, data, limits)
     except ProtocolError as error:
         assert error.reason in REASONS
-        assert "unexpected" not in error.message, error.message  # the decode guard must never fire
+        assert INTERNAL_ERROR not in error.message, error.message  # the decode guard must never fire
         return None
     assert type(msg) is MESSAGE_TYPES[kind]
     again = encode(msg)
@@ -118,6 +119,8 @@ def test_valid_messages_with_a_mutated_field(kind, data):
 def test_byte_level_mutations_of_valid_encodings(kind, data):
     encoded = bytearray(encode(samples.BUILDERS[kind]()))
     for _ in range(data.draw(st.integers(1, 4))):
+        if not encoded:
+            break
         position = data.draw(st.integers(0, len(encoded) - 1))
         action = data.draw(st.sampled_from(["flip", "insert", "delete", "truncate"]))
         if action == "flip":
