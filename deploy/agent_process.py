@@ -152,11 +152,13 @@ class AgentNode:
         message = gossip_from_wire(wire)
         current = self.current_state.step if self.current_state is not None else self.last_step
         current = -1 if current is None else current
-        if self.current_state is not None and message.step == current:
-            if not self.current_state.done:
-                self.current_state.receive(message)             # drop reasons are counted by the state
+        if self.current_state is not None and message.step == current and not self.current_state.done:
+            self.current_state.receive(message)                 # drop reasons are counted by the state
             return
-        if message.step <= current:
+        if message.step == current:
+            # a neighbour's last rounds after we finished this step: lockstep would not deliver them either
+            self.events["gossip_after_done"] += 1
+        elif message.step < current:
             self.drops.drop("stale_gossip", f"gossip of step {message.step} from {sender} at step {current}")
         elif message.step > current + FUTURE_STEP_WINDOW:
             self.drops.drop("far_future_gossip", f"gossip of step {message.step} from {sender} at step {current}")
@@ -255,6 +257,8 @@ class AgentNode:
         counters = {"gossip_rounds": int(state.round + 1), "entries_known": len(state.known_entries())}
         for reason, count in state.drops.items():
             counters[f"gossip_drop_{reason}"] = int(count)
+        for name, count in self.events.items():
+            counters[f"{name}_total"] = int(count)
         for reason, count in self.drops.counts.items():
             counters[f"drop_{reason}_total"] = int(count)
         return counters

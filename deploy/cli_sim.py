@@ -10,7 +10,6 @@ import typer
 
 from deploy.config import ConfigError, RunConfig, load_config
 
-RUN_FILES = ("metrics.json", "trajectories.png", "particles.png", "errors.png", "run.mcap", "config.json")
 
 
 def _fail(message: str) -> typer.Exit:

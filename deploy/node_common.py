@@ -12,6 +12,8 @@ import threading
 import time
 from collections import Counter
 
+import zenoh
+
 from protocol import ProtocolError
 
 SESSION_CLOSED_LINE = "zenoh session closed"
@@ -45,7 +47,8 @@ def sample_pusher(inbox: queue.Queue, tag: str):
     """A zenoh callback that copies (tag, key, payload bytes, kind name) onto ``inbox`` and returns."""
 
     def push(sample) -> None:
-        inbox.put((tag, str(sample.key_expr), sample.payload.to_bytes(), sample.kind.name))
+        kind = "PUT" if sample.kind == zenoh.SampleKind.PUT else "DELETE"
+        inbox.put((tag, str(sample.key_expr), sample.payload.to_bytes(), kind))
 
     return push
 

@@ -36,6 +36,11 @@ class _Message:
 
     __hash__ = None  # holds arrays: not hashable
 
+    def __reduce__(self):
+        """Pickle (and deepcopy) by re-running the validating constructor."""
+        values = tuple(getattr(self, f.name) for f in dataclasses.fields(self))
+        return type(self), tuple(dict(v) if isinstance(v, types.MappingProxyType) else v for v in values)
+
     def _set(self, name: str, value: object) -> None:
         object.__setattr__(self, name, value)
 

@@ -1,7 +1,9 @@
 """protocol: round trips of every message, every validation rule with its reason, key layout."""
 from __future__ import annotations
 
+import copy
 import math
+import pickle
 import re
 from pathlib import Path
 
@@ -16,13 +18,10 @@ from protocol import (
     MESSAGE_TYPES,
     REASONS,
     SCHEMA_VERSION,
-    EstimateMsg,
     GossipWire,
-    GraphUpdate,
     LinkCommand,
     Limits,
     ProtocolError,
-    SensorFrame,
     SwarmKeys,
     decode,
     encode,
@@ -134,6 +133,13 @@ def test_constructor_copies_writeable_arrays():
     assert not entry.probs.flags.writeable
     frame = samples.frame(image=np.zeros((2, 2, 3), np.uint8))
     assert not frame.image.flags.writeable
+
+
+def test_messages_pickle_and_deepcopy():
+    for msg in samples.all_messages():
+        assert pickle.loads(pickle.dumps(msg)) == msg
+        assert copy.deepcopy(msg) == msg
+    assert not pickle.loads(pickle.dumps(samples.estimate())).pose.flags.writeable
 
 
 def test_equality_compares_array_contents():
@@ -342,10 +348,8 @@ def test_field_rejections(kind, path, value, reason):
     ],
 )
 def test_link_command_argument_rules(kind, groups, pairs, reason):
-    data = mutated(mutated_cmd := samples.link_command(), ("action",), kind)
-    wire = msgpack.unpackb(data)
-    wire.update(groups=groups, pairs=pairs)
-    assert mutated_cmd.action == "cut"
+    wire = wire_of(samples.link_command())
+    wire.update(action=kind, groups=groups, pairs=pairs)
     assert reason_of("link_command", msgpack.packb(wire)) == reason
 
 

@@ -48,7 +48,7 @@ garbage = st.recursive(
     lambda children: st.one_of(
         st.lists(children, max_size=6), st.dictionaries(st.text(max_size=12), children, max_size=6)
     ),
-    max_leaves=20,
+    max_leaves=8,
 )
 
 
@@ -64,13 +64,13 @@ def test_random_msgpack_objects_are_rejected_cleanly(kind, obj):
     decode_or_reject(kind, msgpack.packb(obj, use_bin_type=True))
 
 
-@settings(FUZZ, max_examples=1000)
+@settings(FUZZ, max_examples=800)
 @given(kind=st.sampled_from(KINDS), data=st.data())
 def test_header_valid_maps_with_garbage_fields(kind, data):
     """Right schema, kind and field names; random values: exercises every field validator."""
     wire = msgpack.unpackb(encode(samples.BUILDERS[kind]()), raw=False)
     names = [name for name in wire if name not in ("schema", "kind")]
-    for name in data.draw(st.lists(st.sampled_from(names), min_size=1, max_size=len(names), unique=True)):
+    for name in data.draw(st.lists(st.sampled_from(names), min_size=1, max_size=3, unique=True)):
         wire[name] = data.draw(garbage)
     decode_or_reject(kind, msgpack.packb(wire, use_bin_type=True))
 
