@@ -152,6 +152,10 @@ class AgentNode:
         message = gossip_from_wire(wire)
         current = self.current_state.step if self.current_state is not None else self.last_step
         current = -1 if current is None else current
+        if self.current_state is not None and message.step == current \
+                and message.sender not in self.current_state.neighbours:
+            self.events["gossip_not_neighbour"] += 1              # not our radio neighbour in this step
+            return
         if self.current_state is not None and message.step == current and not self.current_state.done:
             self.current_state.receive(message)                 # drop reasons are counted by the state
             return
@@ -277,10 +281,14 @@ def run_agent(options: AgentOptions, config: RunConfig) -> int:
     if config.agent.fusion.mode == "oracle":
         log.error("fusion 'oracle' needs ground truth: it exists only in the in-process `swarm sim`")
         return 2
-    city = load_city(config)
-    classifier = load_classifier(config, city)
-    pipeline = RobotPipeline(options.robot_id, city, config.agent, classifier, config.seed,
-                             config.world.time_step_s, config.world.comm_range_m)
+    try:
+        city = load_city(config)
+        classifier = load_classifier(config, city)
+        pipeline = RobotPipeline(options.robot_id, city, config.agent, classifier, config.seed,
+                                 config.world.time_step_s, config.world.comm_range_m)
+    except (ValueError, OSError) as error:     # ConfigError, MapError, a bad model file, ...
+        log.error("cannot start robot %d: %s", options.robot_id, error)
+        return 2
     zconfig = make_zenoh_config("peer", listen=list(options.listen) or None, connect=list(options.connect) or None,
                                 config_file=options.zenoh_config_file, lease_s=options.lease_s)
     code = 0

@@ -90,6 +90,11 @@ def run(
     if config.agent.fusion.mode == "oracle":
         raise _fail("--fusion oracle needs ground truth, which robots never receive in a distributed run; "
                     "use `swarm sim --fusion oracle` for that baseline")
+    from agent.classifier import default_model_path
+    model_file = Path(config.model_path) if config.model_path is not None else Path(default_model_path())
+    if not model_file.is_file():
+        raise _fail(f"{model_file}: classifier model not found (train one with `swarm classifier train` "
+                    f"or pass --model FILE)")
     out_dir = out or Path("runs") / f"run_{config.agent.fusion.mode}_seed{config.seed}"
     try:
         out_dir.mkdir(parents=True, exist_ok=True)

@@ -112,7 +112,7 @@ def launch(config: RunConfig, out_dir: Path, *, mode: str = "lockstep", swarm_id
         procs.append(world)
         for i in range(config.world.n_robots):
             procs.append(start_process(agent_command(plan, i, lease_s), plan.log_dir / f"agent_{i}.log"))
-        world_code = _watch(world, procs, config.steps, stop_requested, console)
+        world_code = _watch(world, procs, config.steps, stop_requested, console, plan.log_dir)
     finally:
         codes = stop_processes(procs)
         for sig, handler in previous.items():
@@ -120,17 +120,19 @@ def launch(config: RunConfig, out_dir: Path, *, mode: str = "lockstep", swarm_id
     if stop_requested.is_set():
         console.print("[yellow]interrupted: every process stopped[/]")
         return 130
-    bad = {name: code for name, code in zip(["world"] + [f"agent_{i}" for i in range(len(codes) - 1)], codes)
-           if code != 0}
+    names = ["world"] + [f"agent_{i}" for i in range(len(codes) - 1)]
+    bad = {name: code for name, code in zip(names, codes) if code != 0}
     if bad:
-        console.print(f"[red]processes exited with errors: {bad}; see {plan.log_dir}[/]")
+        # a dead robot is part of what the swarm survives: the run still counts if the world finished
+        colour = "red" if world_code != 0 else "yellow"
+        console.print(f"[{colour}]processes with a non-zero exit code: {bad}; see {plan.log_dir}[/]")
     if world_code == 0:
         console.print(f"run folder: [bold]{out_dir}[/]")
-    return world_code if world_code != 0 else (1 if bad else 0)
+    return world_code
 
 
 def _watch(world: subprocess.Popen, procs: list[subprocess.Popen], steps: int,
-           stop_requested: threading.Event, console: Console) -> int:
+           stop_requested: threading.Event, console: Console, log_dir: Path) -> int:
     """Follow the world's progress lines until it exits (or a stop is requested); returns its code."""
     done = [0]
     reader = threading.Thread(target=_read_progress, args=(world, done), daemon=True)
@@ -139,13 +141,18 @@ def _watch(world: subprocess.Popen, procs: list[subprocess.Popen], steps: int,
                TimeElapsedColumn())
     with Progress(*columns, console=console, transient=False) as progress:
         task = progress.add_task("run", total=steps)
+        reported: set[int] = set()
         while world.poll() is None:
             if stop_requested.is_set():
                 break
             for i, p in enumerate(procs[1:]):
-                if p.poll() is not None and p.returncode != 0 and not getattr(p, "_reported", False):
-                    p._reported = True   # type: ignore[attr-defined]
+                if p.poll() is not None and p.returncode != 0 and i not in reported:
+                    reported.add(i)
                     console.print(f"[yellow]agent {i} exited with code {p.returncode}[/]")
+                    if done[0] == 0:       # before the first step: the world would wait in vain
+                        console.print(f"[red]agent {i} failed to start; stopping the swarm[/]")
+                        console.print(f"  {_last_error_line(Path(log_dir) / f'agent_{i}.log')}")
+                        return 1
             progress.update(task, completed=done[0])
             time.sleep(0.1)
         progress.update(task, completed=done[0])
@@ -153,6 +160,15 @@ def _watch(world: subprocess.Popen, procs: list[subprocess.Popen], steps: int,
         return 130
     reader.join(timeout=2.0)
     return world.wait()
+
+
+def _last_error_line(log_path: Path) -> str:
+    try:
+        lines = log_path.read_text(errors="replace").splitlines()
+    except OSError:
+        return f"(no log at {log_path})"
+    errors = [line for line in lines if " ERROR " in line or "Error" in line]
+    return (errors or lines or ["(empty log)"])[-1]
 
 
 def _read_progress(world: subprocess.Popen, done: list[int]) -> None:

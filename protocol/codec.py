@@ -128,6 +128,8 @@ def decode(kind_or_class: str | type, data: object, limits: Limits | None = None
     if kind not in MESSAGE_TYPES:
         raise ValueError(f"unknown message kind {kind_or_class!r}; choose one of {sorted(MESSAGE_TYPES)}")
     limits = Limits() if limits is None else limits
+    if not isinstance(limits, Limits):
+        raise TypeError(f"limits must be a protocol.Limits, got {type(limits).__name__}")
     try:
         wire = _unpack(data, limits)
         fields = _check_header_and_types(kind, wire)
