@@ -22,7 +22,14 @@ class FusionConfig:
 
 @dataclass(frozen=True)
 class FilterConfig:
-    n_particles: int = 2000
+    n_particles: int = 2000              # (minimum) number of particles
+    # KLD-sampling (Fox 2003) when max_particles > n_particles: the global start uses max_particles and
+    # every resampling keeps as many as the occupied (x, y, yaw) bins need, within [n_particles, max]
+    max_particles: int = 0
+    kld_epsilon: float = 0.05
+    kld_z_quantile: float = 2.33         # upper 1 % quantile of the standard normal
+    kld_bin_m: float = 2.0
+    kld_bin_yaw_rad: float = 0.35
     odometry_v_std_mps: float = 0.08     # motion-model noise of eq (17) (a bit above the true one)
     odometry_eta_std_radps: float = 0.05
     camera_range_m: float = 40.0         # expected measurement: nearest facade hit within this range
@@ -44,7 +51,13 @@ class FilterConfig:
     use_magnetometer: bool = False       # paper: yaw is used by the WNBC only, not in the filter
     magnetometer_yaw_std_rad: float = math.radians(5.0)  # von Mises kappa = 1 / std^2 when on
 
+    # estimate: "cluster" = weighted mean of the dominant mode (deviation from eq 21), "mean" = eq (21)
+    estimator: str = "cluster"
+    cluster_cell_m: float = 2.0          # grid cell that seeds the dominant mode (3 x 3 cells window)
+    cluster_radius_m: float = 4.0        # mean-shift radius of the dominant mode
+
     FACADE_INDEXES = ("auto", "grid", "brute")
+    ESTIMATORS = ("cluster", "mean")
 
 
 @dataclass(frozen=True)

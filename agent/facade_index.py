@@ -15,53 +15,62 @@ import numpy as np
 
 from world.city_map import CityMap
 
-_PAIR_BUDGET = 1 << 21          # particle x candidate pairs per chunk (bounds temporary memory)
+_PAIR_BUDGET = 1 << 18          # particle x candidate pairs per chunk (bounds temporary memory, cache-sized)
+_MIN_HIT_DISTANCE_M = 1e-9      # as world.geometry: a ray starting on a wall does not hit it at t = 0
+_PARALLEL_EPS = 1e-12
 
 
 def first_hits(x: np.ndarray, y: np.ndarray, yaw: np.ndarray, candidates: np.ndarray | None,
                facade_start: np.ndarray, facade_end: np.ndarray, range_m: float
-               ) -> tuple[np.ndarray, np.ndarray]:
-    """Nearest facade crossed by each heading ray within range_m.
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Nearest facade crossed by each heading ray within range_m (may be inf).
 
     x, y, yaw: (N,); candidates: (N, K) facade indices with -1 padding, or None for all facades.
-    Returns (facade index (N,) or -1, front (N,) bool: the particle is on the facade's outward side).
+    Returns (facade index (N,) or -1, front (N,) bool: the particle is on the facade's outward side,
+    distance (N,) [m], inf on a miss).
+
+    Same ray/segment rule as the camera's label (``world.geometry.ray_segment_hits``): with the
+    segment a_s + s (a_f - a_s) and w = a_s - q, t = cross(w, e) / cross(d, e), s = cross(w, d) /
+    cross(d, e), a hit needs |cross(d, e)| > 1e-12, t > 1e-9 and 0 <= s <= 1. This is eqs (18)-(19)
+    (the crossing of the heading axis with the line through the facade) written without rotating.
+    The side test of the paper (c > 0 for the line a x + b y + c = 0 in the robot frame) is
+    cross(e, w) > 0, i.e. cross(d, e) < 0 at a hit in front (t > 0): the particle is outside the
+    facade's (CCW) polygon, on its outward side.
     """
     n = len(x)
     if candidates is None:
         start, end = facade_start[None, :, :], facade_end[None, :, :]          # (1, F, 2)
         index = np.broadcast_to(np.arange(len(facade_start)), (n, len(facade_start)))
-        valid = np.ones((1, len(facade_start)), dtype=bool)
+        valid = None
     else:
         index = candidates
         valid = candidates >= 0
         safe = np.where(valid, candidates, 0)
         start, end = facade_start[safe], facade_end[safe]                      # (N, K, 2)
-    cos_yaw, sin_yaw = np.cos(yaw)[:, None], np.sin(yaw)[:, None]
-    dxs, dys = start[..., 0] - x[:, None], start[..., 1] - y[:, None]
-    dxf, dyf = end[..., 0] - x[:, None], end[..., 1] - y[:, None]
-    # eq (18): a_l*^delta = R(phi)^T (a_l*^W - q)
-    xs, ys = cos_yaw * dxs + sin_yaw * dys, -sin_yaw * dxs + cos_yaw * dys
-    xf, yf = cos_yaw * dxf + sin_yaw * dyf, -sin_yaw * dxf + cos_yaw * dyf
-    a = yf - ys                                                                 # eq (19)
-    b = -(xf - xs)                                                              # eq (19)
-    c = -xs * (yf - ys) + ys * (xf - xs)                                        # eq (19)
-    nonparallel = a != 0.0
-    with np.errstate(divide="ignore", invalid="ignore"):
-        x_hit = np.where(nonparallel, -c / np.where(nonparallel, a, 1.0), np.inf)  # line y = 0: x = -c/a
-    # the crossing [-c/a, 0] lies between a_ls and a_lf, in front of the camera, within range
-    crosses = valid & nonparallel & (ys * yf <= 0.0) & (x_hit > 0.0) & (x_hit <= range_m)
-    distance = np.where(crosses, x_hit, np.inf)
-    nearest_m = distance.min(axis=1)
-    hit = np.isfinite(nearest_m)
-    tie_key = np.where(crosses & (distance == nearest_m[:, None]), index, np.iinfo(np.int64).max)
-    column = np.argmin(tie_key, axis=1)                                         # nearest, then smallest index
+    ex, ey = end[..., 0] - start[..., 0], end[..., 1] - start[..., 1]          # segment vector e
+    cos_yaw, sin_yaw = np.cos(yaw)[:, None], np.sin(yaw)[:, None]              # heading d
+    wx, wy = start[..., 0] - x[:, None], start[..., 1] - y[:, None]            # w = a_s - q
+    denom = cos_yaw * ey - sin_yaw * ex                                        # cross(d, e), eqs (18)-(19)
+    nonparallel = np.abs(denom) > _PARALLEL_EPS
+    safe_denom = np.where(nonparallel, denom, 1.0)
+    t = (wx * ey - wy * ex) / safe_denom                                       # distance along the axis [m]
+    s = (wx * sin_yaw - wy * cos_yaw) / safe_denom                             # position on the facade
+    hit = nonparallel & (t > _MIN_HIT_DISTANCE_M) & (s >= 0.0) & (s <= 1.0) & (t <= range_m)
+    if valid is not None:
+        hit &= valid
+    distance = np.where(hit, t, np.inf)
+    if candidates is None:
+        column = np.argmin(distance, axis=1)                                   # nearest, then smallest index
+    else:   # candidate lists repeat facades and are not sorted: nearest, then smallest facade index
+        nearest_m = distance.min(axis=1)
+        tie_key = np.where(hit & (distance == nearest_m[:, None]), index, np.iinfo(np.int64).max)
+        column = np.argmin(tie_key, axis=1)
     rows = np.arange(n)
-    facade = np.where(hit, np.asarray(index)[rows, column], -1)
-    # Paper's side test: a point x_n along the outward normal (a, b) gives a x_n + b y_n + c = a^2 + b^2,
-    # so c (a x_n + b y_n + c) > 0  <=>  c > 0: the particle (origin) is on the outward side.
-    a_hit, b_hit, c_hit = a[rows, column], b[rows, column], c[rows, column]
-    front = hit & (c_hit * (a_hit * a_hit + b_hit * b_hit) > 0.0)
-    return facade, front
+    nearest_m = distance[rows, column]
+    found = np.isfinite(nearest_m)
+    facade = np.where(found, np.asarray(index)[rows, column], -1)
+    front = found & (np.broadcast_to(denom, distance.shape)[rows, column] < 0.0)
+    return facade, front, nearest_m
 
 
 class BruteForceFacadeIndex:
@@ -70,16 +79,33 @@ class BruteForceFacadeIndex:
     def __init__(self, city: CityMap) -> None:
         self.city = city
 
-    def nearest_facade(self, particles: np.ndarray, range_m: float) -> tuple[np.ndarray, np.ndarray]:
-        facade = np.full(len(particles), -1, dtype=np.int64)
-        front = np.zeros(len(particles), dtype=bool)
-        n_facades = max(len(self.city.facade_start), 1)
-        chunk = max(1, _PAIR_BUDGET // n_facades)
-        for lo in range(0, len(particles), chunk):
+    def _hits(self, particles: np.ndarray, range_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        n = len(particles)
+        facade = np.full(n, -1, dtype=np.int64)
+        front = np.zeros(n, dtype=bool)
+        distance = np.full(n, np.inf)
+        chunk = max(1, _PAIR_BUDGET // max(len(self.city.facade_start), 1))
+        for lo in range(0, n, chunk):
             p = particles[lo:lo + chunk]
-            facade[lo:lo + chunk], front[lo:lo + chunk] = first_hits(
+            facade[lo:lo + chunk], front[lo:lo + chunk], distance[lo:lo + chunk] = first_hits(
                 p[:, 0], p[:, 1], p[:, 2], None, self.city.facade_start, self.city.facade_end, range_m)
+        return facade, front, distance
+
+    def nearest_facade(self, particles: np.ndarray, range_m: float) -> tuple[np.ndarray, np.ndarray]:
+        facade, front, _ = self._hits(particles, range_m)
         return facade, front
+
+    def view(self, particles: np.ndarray, range_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(facade within range or -1, front, inside a building) from one unlimited ray per particle.
+
+        Footprints are simple, CCW and do not overlap, so the first facade crossed from outside every
+        building is crossed from its outward side, and from inside building B it is one of B's
+        facades crossed from inside: inside <=> the first hit is a back face.
+        """
+        facade, front, distance = self._hits(particles, np.inf)
+        inside = (facade >= 0) & ~front
+        in_range = distance <= range_m
+        return np.where(in_range, facade, -1), front & in_range, inside
 
     def inside_building(self, points: np.ndarray) -> np.ndarray:
         points = np.asarray(points, dtype=np.float64).reshape(-1, 2)
@@ -207,9 +233,15 @@ class GridFacadeIndex:
             cells = self._traverse(particles[rows], ix[rows], iy[rows], range_m, n_steps)   # (n, S)
             cand = np.where(cells[:, :, None] >= 0, self.cell_facades[np.maximum(cells, 0)], -1)
             p = particles[rows]
-            facade[rows], front[rows] = first_hits(p[:, 0], p[:, 1], p[:, 2], cand.reshape(len(rows), -1),
-                                                   self.city.facade_start, self.city.facade_end, range_m)
+            facade[rows], front[rows], _ = first_hits(p[:, 0], p[:, 1], p[:, 2], cand.reshape(len(rows), -1),
+                                                      self.city.facade_start, self.city.facade_end, range_m)
         return facade, front
+
+    def view(self, particles: np.ndarray, range_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(facade within range or -1, front, inside a building), as BruteForceFacadeIndex.view."""
+        particles = np.asarray(particles, dtype=np.float64)
+        facade, front = self.nearest_facade(particles, range_m)
+        return facade, front, self.inside_building(particles[:, :2])
 
     def _traverse(self, p: np.ndarray, ix: np.ndarray, iy: np.ndarray, range_m: float,
                   n_steps: int) -> np.ndarray:

@@ -64,7 +64,14 @@ class FacadeMeasurementModel:
         log_mixed = np.log(np.maximum(mixed, 1e-300))
         log_none = log_mixed[m] if vector.size == m + 1 else math.log(self.config.no_building_likelihood)
         table = np.append(log_mixed[:m], log_none)            # index -1 -> "none"
-        building = self.expected_building(particles)
+        building, free = self.view(particles)
         log_like = table[building]                             # eq (20): w_k = w_{k-1} * p_l
-        free = self.is_free(particles[:, :2])
         return np.where(free, log_like, self.config.outside_free_space_log_likelihood)
+
+    def view(self, particles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(expected building id or -1 (N,), in free space (N,) bool) in one pass over the facades."""
+        particles = np.asarray(particles, dtype=np.float64)
+        facade, front, inside = self.index.view(particles, self.config.camera_range_m)
+        seen = front & (facade >= 0)
+        building = np.where(seen, self.city.facade_building[np.maximum(facade, 0)], -1)
+        return building, self.city.in_bounds(particles[:, :2]) & ~inside

@@ -19,11 +19,12 @@ import numpy as np
 from agent.config import FilterConfig
 from agent.measurement_model import FacadeMeasurementModel
 from agent.motion_model import UnicycleMotionModel
-from agent.resampling import ESSResampler, SystematicResampler, normalise_log_weights
+from agent.resampling import ESSResampler, SystematicResampler, kld_sample_size, normalise_log_weights
 from agent.validation import check_yaw, wrap_angle
 from world.city_map import CityMap, MapError
 
 _MAX_REJECTION_ROUNDS = 100
+_MEAN_SHIFT_STEPS = 3
 
 
 def _logsumexp(values: np.ndarray) -> float:
@@ -37,6 +38,11 @@ class ParticleFilter:
     def __init__(self, city: CityMap, filter_config: FilterConfig, rng: np.random.Generator) -> None:
         if filter_config.n_particles < 1:
             raise ValueError(f"n_particles must be >= 1, got {filter_config.n_particles}")
+        if filter_config.estimator not in FilterConfig.ESTIMATORS:
+            raise ValueError(f"unknown estimator {filter_config.estimator!r}; expected one of {FilterConfig.ESTIMATORS}")
+        if not (filter_config.cluster_cell_m > 0 and filter_config.cluster_radius_m > 0):
+            raise ValueError(f"cluster_cell_m and cluster_radius_m must be > 0, got "
+                             f"{filter_config.cluster_cell_m}, {filter_config.cluster_radius_m}")
         self.city = city
         self.config = filter_config
         self.rng = rng
@@ -71,8 +77,9 @@ class ParticleFilter:
         return np.column_stack([xy, yaw])
 
     def initialize_global(self) -> None:
-        """Uniform over free space with uniform yaw, equal weights (global localization)."""
-        n = self.config.n_particles
+        """Uniform over free space with uniform yaw, equal weights (global localization); with
+        max_particles > n_particles (KLD-sampling) the first cloud has max_particles."""
+        n = max(self.config.n_particles, self.config.max_particles)
         self.particles = self.sample_free_poses(n)
         self.log_weights = np.full(n, -np.log(n))
         self.reference_poses = self.sample_free_poses(max(self.config.injection_reference_poses, 1))
@@ -120,7 +127,16 @@ class ParticleFilter:
         return float(min(max(0.0, 1.0 - self.w_fast / reference), self.config.injection_max_fraction))
 
     def _resample(self, inject_fraction: float) -> None:
-        particles, log_weights = self.resampler.resampler.resample(self.particles, self.log_weights, self.rng)
+        cfg = self.config
+        if cfg.max_particles > cfg.n_particles:     # KLD-sampling: as many as the cloud's spread needs
+            particles, log_weights = self.resampler.resampler.resample(self.particles, self.log_weights, self.rng,
+                                                                       n_out=cfg.max_particles)
+            particles = particles[self.rng.permutation(len(particles))]
+            n = kld_sample_size(particles, (cfg.kld_bin_m, cfg.kld_bin_m, cfg.kld_bin_yaw_rad), cfg.kld_epsilon,
+                                cfg.kld_z_quantile, cfg.n_particles)
+            particles, log_weights = particles[:n], np.full(n, -np.log(n))
+        else:
+            particles, log_weights = self.resampler.resampler.resample(self.particles, self.log_weights, self.rng)
         n = len(particles)
         jitter = self.rng.normal(0.0, 1.0, (n, 3)) * [self.config.roughening_position_std_m,
                                                       self.config.roughening_position_std_m,
@@ -144,13 +160,52 @@ class ParticleFilter:
         return float(1.0 / np.sum(w * w))
 
     def estimate(self) -> tuple[np.ndarray, np.ndarray]:
-        """eq (21): weighted mean pose (circular mean for yaw) and covariance (yaw residuals wrapped)."""
+        """Pose (3,) and covariance (3, 3) of the cloud about that pose (yaw residuals wrapped).
+
+        estimator "mean": eq (21), the weighted mean (circular mean for yaw). "cluster" (default, a
+        documented deviation from eq 21): the weighted mean of the dominant mode only, so a
+        multimodal cloud does not give a pose between its modes (inside a building); the covariance
+        is still taken over the whole cloud, so it shows the other modes.
+        """
         w = self.weights()
         w = w / w.sum()
-        mean_xy = w @ self.particles[:, :2]                                    # eq (21)
-        mean_yaw = float(np.arctan2(w @ np.sin(self.particles[:, 2]), w @ np.cos(self.particles[:, 2])))
+        if self.config.estimator == "cluster":
+            members = self._dominant_cluster(w)
+        else:
+            members = np.ones(len(w), dtype=bool)
+        wm = w * members
+        wm = wm / wm.sum()
+        mean_xy = wm @ self.particles[:, :2]                                   # eq (21) (over the cluster)
+        mean_yaw = float(np.arctan2(wm @ np.sin(self.particles[:, 2]), wm @ np.cos(self.particles[:, 2])))
         pose = np.array([mean_xy[0], mean_xy[1], mean_yaw])
         residual = np.column_stack([self.particles[:, :2] - mean_xy,
                                     wrap_angle(self.particles[:, 2] - mean_yaw)])
         covariance = (residual * w[:, None]).T @ residual
         return pose, covariance
+
+    def _dominant_cluster(self, w: np.ndarray) -> np.ndarray:
+        """(N,) bool: particles within cluster_radius_m of the heaviest mode of the xy cloud.
+
+        The mode is seeded at the grid cell (cluster_cell_m) whose 3 x 3 neighbourhood holds most
+        weight, then moved by a few mean-shift steps (flat kernel of radius cluster_radius_m).
+        """
+        cell_m, radius_m = self.config.cluster_cell_m, self.config.cluster_radius_m
+        xmin, ymin, xmax, ymax = self.city.bounds
+        nx = int(np.ceil((xmax - xmin) / cell_m)) + 1
+        ny = int(np.ceil((ymax - ymin) / cell_m)) + 1
+        xy = self.particles[:, :2]
+        ix = np.clip(((xy[:, 0] - xmin) // cell_m).astype(np.int64), 0, nx - 1)
+        iy = np.clip(((xy[:, 1] - ymin) // cell_m).astype(np.int64), 0, ny - 1)
+        mass = np.bincount(ix * ny + iy, weights=w, minlength=nx * ny).reshape(nx, ny)
+        padded = np.pad(mass, 1)
+        box = sum(padded[1 + dx:1 + dx + nx, 1 + dy:1 + dy + ny] for dx in (-1, 0, 1) for dy in (-1, 0, 1))
+        cx, cy = np.unravel_index(int(np.argmax(box)), box.shape)
+        members = (np.abs(ix - cx) <= 1) & (np.abs(iy - cy) <= 1)
+        centre = (w * members) @ xy / max(float(w @ members), 1e-300)
+        for _ in range(_MEAN_SHIFT_STEPS):
+            near = np.hypot(xy[:, 0] - centre[0], xy[:, 1] - centre[1]) <= radius_m
+            if not near.any() or float(w @ near) <= 0.0:
+                break
+            members = near
+            centre = (w * members) @ xy / float(w @ members)
+        return members

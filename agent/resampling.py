@@ -24,15 +24,35 @@ def effective_sample_size(log_weights: np.ndarray) -> float:
 class SystematicResampler:
     """One uniform offset, N evenly spaced positions on the cumulative weights."""
 
-    def resample(self, particles: np.ndarray, log_weights: np.ndarray,
-                 rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-        n = len(particles)
+    def resample(self, particles: np.ndarray, log_weights: np.ndarray, rng: np.random.Generator,
+                 n_out: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """n_out (default: as many as given) equally weighted particles."""
+        n = len(particles) if n_out is None else int(n_out)
+        if n < 1:
+            raise ValueError(f"n_out must be >= 1, got {n_out}")
         weights = np.exp(normalise_log_weights(log_weights))
         cumulative = np.cumsum(weights)
         cumulative[-1] = 1.0                                   # guard against round-off below 1
         positions = (rng.uniform(0.0, 1.0) + np.arange(n)) / n
-        chosen = np.minimum(np.searchsorted(cumulative, positions, side="right"), n - 1)
+        chosen = np.minimum(np.searchsorted(cumulative, positions, side="right"), len(particles) - 1)
         return particles[chosen].copy(), np.full(n, -np.log(n))
+
+
+def kld_sample_size(particles: np.ndarray, bin_size: tuple[float, float, float], epsilon: float,
+                    z_quantile: float, n_min: int) -> int:
+    """KLD-sampling (Fox 2003): the smallest prefix n of `particles` (a random-order sample of the
+    posterior) with n >= (k - 1) / (2 epsilon) * (1 - 2 / (9 (k - 1)) + sqrt(2 / (9 (k - 1))) z)^3,
+    k = number of (x, y, yaw) bins occupied by the first n particles; at least n_min, at most all."""
+    keys = np.floor(particles / np.asarray(bin_size, dtype=np.float64)).astype(np.int64)
+    _, first = np.unique(keys, axis=0, return_index=True)
+    is_new = np.zeros(len(particles), dtype=bool)
+    is_new[first] = True
+    k = np.cumsum(is_new)                                       # occupied bins among the first n
+    km1 = np.maximum(k - 1, 1).astype(np.float64)
+    a = 2.0 / (9.0 * km1)
+    bound = np.where(k > 1, km1 / (2.0 * epsilon) * (1.0 - a + np.sqrt(a) * z_quantile) ** 3, 1.0)
+    enough = (np.arange(1, len(particles) + 1) >= bound) & (np.arange(1, len(particles) + 1) >= n_min)
+    return int(np.argmax(enough)) + 1 if enough.any() else len(particles)
 
 
 class ESSResampler:

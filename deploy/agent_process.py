@@ -98,7 +98,12 @@ class AgentNode:
         try:
             while True:
                 if self.pending_frames:
-                    frame = self.pending_frames.pop(0)
+                    if len(self.pending_frames) > 1:        # realtime and behind: only the newest frame counts
+                        self.events["frames_skipped"] += len(self.pending_frames) - 1
+                        self.log.warning("behind the world: skipping frames of steps %s",
+                                         [f.step for f in self.pending_frames[:-1]])
+                    frame = self.pending_frames[-1]
+                    self.pending_frames = []
                     self.run_step(frame)
                     continue
                 if not self.world_seen and time.monotonic() - started > self.options.world_timeout_s:
@@ -152,12 +157,8 @@ class AgentNode:
         message = gossip_from_wire(wire)
         current = self.current_state.step if self.current_state is not None else self.last_step
         current = -1 if current is None else current
-        if self.current_state is not None and message.step == current \
-                and message.sender not in self.current_state.neighbours:
-            self.events["gossip_not_neighbour"] += 1              # not our radio neighbour in this step
-            return
         if self.current_state is not None and message.step == current and not self.current_state.done:
-            self.current_state.receive(message)                 # drop reasons are counted by the state
+            self._deliver(self.current_state, message)
             return
         if message.step == current:
             # a neighbour's last rounds after we finished this step: lockstep would not deliver them either
@@ -209,8 +210,7 @@ class AgentNode:
         self.current_state = state
         try:
             for message in self.future.pop(frame.step, []):
-                if not state.done:
-                    state.receive(message)
+                self._deliver(state, message)
             for old in [s for s in self.future if s < frame.step]:
                 for _ in self.future.pop(old):
                     self.drops.drop("stale_gossip", f"buffered gossip of step {old} never used")
@@ -225,6 +225,16 @@ class AgentNode:
             particles = subsample_particles(self.pipeline.filter.particles)
         counters = self._counters(state)
         self.estimate_pub.put(encode(estimate_to_wire(self.options.swarm_id, estimate, counters, particles)))
+
+    def _deliver(self, state, message) -> None:
+        """Hand a message of this step to the gossip state, which counts its own drop reasons.
+
+        Messages from robots that are not our neighbours in this step's frame (everyone hears the
+        gossip wildcard) are counted here and never reach the state, as in the lockstep driver."""
+        if message.sender not in state.neighbours:
+            self.events["gossip_not_neighbour"] += 1
+        elif not state.done:
+            state.receive(message)
 
     def _await_neighbour_tokens(self, state) -> None:
         """Before round 0: wait (at most one round timeout) until every neighbour's token is visible,

@@ -42,7 +42,7 @@ def _camera_summary(camera_config) -> dict:
 def dataset(
     out: Annotated[Path, typer.Option(help="Output directory (train.npz / test.npz).")],
     map_path: MapOption = None,
-    per_class: Annotated[int, typer.Option(min=1, help="Images per class (landmarks and none).")] = 60,
+    per_class: Annotated[int, typer.Option(min=1, help="Images per class (landmarks and none).")] = 80,
     seed: Annotated[int, typer.Option(min=0)] = 0,
     split: Annotated[SplitChoice, typer.Option(help="Which split(s) to render.")] = SplitChoice.both,
 ) -> None:
@@ -69,8 +69,8 @@ def train(
     data: Annotated[Path, typer.Option(exists=True, help="Dataset directory (train.npz; test.npz if present) or a .npz.")],
     out: Annotated[Path, typer.Option(help="Model weights file (.pt); the card goes beside it (.json).")],
     seed: Annotated[int, typer.Option(min=0)] = 0,
-    epochs: Annotated[int, typer.Option(min=1)] = 40,
-    patience: Annotated[int, typer.Option(min=1)] = 6,
+    epochs: Annotated[int, typer.Option(min=1)] = 60,
+    patience: Annotated[int, typer.Option(min=1)] = 10,
 ) -> None:
     """Train the CNN (early stopping on a validation split) and save weights + model card."""
     from rich.progress import Progress

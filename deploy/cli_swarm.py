@@ -59,11 +59,19 @@ def run(
     config_file: Annotated[Optional[Path], typer.Option("--config", help="RunConfig TOML file.")] = None,
     out: Annotated[Optional[Path], typer.Option("--out", help="Run folder (default runs/run_<fusion>_seed<S>).")] = None,
     mode: Annotated[str, typer.Option("--mode", help="lockstep (reproduces `swarm sim`) | realtime (period T).")] = "lockstep",
-    swarm_id: Annotated[Optional[str], typer.Option("--swarm-id", help="Swarm id [a-z0-9_-] (default: random).")] = None,
-    scenario: Annotated[Optional[Path], typer.Option("--scenario", help="Link-event scenario TOML ([[event]] tables).")] = None,
-    lease_s: Annotated[Optional[float], typer.Option("--lease-s", help="Zenoh link lease [s] (dead-link detection).")] = None,
+    swarm_id: Annotated[Optional[str], typer.Option("--swarm-id", help="Swarm id \\[a-z0-9_-] (default: random).")] = None,
+    scenario: Annotated[Optional[Path], typer.Option("--scenario", help="Link-event scenario TOML (\\[\\[event]] tables).")] = None,
+    lease_s: Annotated[Optional[float], typer.Option("--lease-s", help="Zenoh link lease \\[s] (dead-link detection).")] = None,
 ) -> None:
-    """Run the swarm distributed: one world process + one process per robot, over Zenoh on loopback."""
+    """Run the swarm distributed: one world process + one process per robot, over Zenoh on loopback.
+
+    Peer mode, no router, multicast scouting off, free 127.0.0.1 ports. Prints the swarm id and the
+    world endpoint (for `swarm link ...` from another terminal), shows a progress bar, and writes the
+    same run folder as `swarm sim` (+ logs/ with one log per process). In lockstep mode the result
+    equals `swarm sim` with the same config and seed. Ctrl-C stops every process.
+
+    Example: swarm run --robots 5 --steps 100 --particles 500
+    """
     import json
 
     from deploy.cli_sim import _summary_table, build_config
@@ -121,18 +129,18 @@ def run(
 def world(
     listen: Annotated[list[str], typer.Option("--listen", help=f"Endpoint to listen on ({_ENDPOINT_HELP}).")] = ["tcp/127.0.0.1:7447"],
     connect: Annotated[Optional[list[str]], typer.Option("--connect", help="Endpoint to connect to (e.g. a router).")] = None,
-    swarm_id: Annotated[str, typer.Option("--swarm-id", help="Swarm id [a-z0-9_-].")] = "default",
+    swarm_id: Annotated[str, typer.Option("--swarm-id", help="Swarm id \\[a-z0-9_-].")] = "default",
     config_file: Annotated[Optional[Path], typer.Option("--config", help="RunConfig TOML file.")] = None,
     seed: Annotated[Optional[int], typer.Option("--seed", help="Run seed (overrides the config).")] = None,
     steps: Annotated[Optional[int], typer.Option("--steps", help="Time steps K (overrides the config).")] = None,
     mode: Annotated[str, typer.Option("--mode", help="lockstep | realtime.")] = "lockstep",
-    step_timeout_s: Annotated[float, typer.Option("--step-timeout-s", help="lockstep: longest wait for one step's estimates [s].")] = 30.0,
-    period_s: Annotated[Optional[float], typer.Option("--period-s", help="realtime: step period [s] (default: world.time_step_s).")] = None,
-    start_timeout_s: Annotated[float, typer.Option("--start-timeout-s", help="Wait this long for all agents [s].")] = 120.0,
+    step_timeout_s: Annotated[float, typer.Option("--step-timeout-s", help="lockstep: longest wait for one step's estimates \\[s].")] = 30.0,
+    period_s: Annotated[Optional[float], typer.Option("--period-s", help="realtime: step period \\[s] (default: world.time_step_s).")] = None,
+    start_timeout_s: Annotated[float, typer.Option("--start-timeout-s", help="Wait this long for all agents \\[s].")] = 120.0,
     out: Annotated[Optional[Path], typer.Option("--out", help="Run folder (default runs/run_<fusion>_seed<S>).")] = None,
     scenario: Annotated[Optional[Path], typer.Option("--scenario", help="Link-event scenario TOML.")] = None,
     zenoh_config: Annotated[Optional[Path], typer.Option("--zenoh-config", help="Zenoh JSON5 config file.")] = None,
-    lease_s: Annotated[Optional[float], typer.Option("--lease-s", help="Zenoh link lease [s].")] = None,
+    lease_s: Annotated[Optional[float], typer.Option("--lease-s", help="Zenoh link lease \\[s].")] = None,
     progress: Annotated[bool, typer.Option("--progress", help="Print PROGRESS lines on stdout (for `swarm run`).")] = False,
 ) -> None:
     """The world process: simulates robots and sensors, publishes frames, collects estimates, records."""
@@ -165,15 +173,15 @@ def world(
 def agent(
     robot_id: Annotated[int, typer.Option("--id", help="Robot id i in 0..n-1.")],
     connect: Annotated[Optional[list[str]], typer.Option("--connect", help=f"World (or router) endpoint ({_ENDPOINT_HELP}).")] = None,
-    listen: Annotated[Optional[list[str]], typer.Option("--listen", help="Endpoint this agent listens on (other agents connect).")] = None,
-    swarm_id: Annotated[str, typer.Option("--swarm-id", help="Swarm id [a-z0-9_-].")] = "default",
+    listen: Annotated[Optional[list[str]], typer.Option("--listen", help="Endpoint this agent listens on, for the other agents (default: a free port).")] = None,
+    swarm_id: Annotated[str, typer.Option("--swarm-id", help="Swarm id \\[a-z0-9_-].")] = "default",
     config_file: Annotated[Optional[Path], typer.Option("--config", help="RunConfig TOML file (same as the world's).")] = None,
     seed: Annotated[Optional[int], typer.Option("--seed", help="Run seed (overrides the config).")] = None,
     model: Annotated[Optional[Path], typer.Option("--model", help="Classifier model (overrides the config).")] = None,
     map_path: Annotated[Optional[Path], typer.Option("--map", help="Map file (overrides the config).")] = None,
     zenoh_config: Annotated[Optional[Path], typer.Option("--zenoh-config", help="Zenoh JSON5 config file.")] = None,
-    lease_s: Annotated[Optional[float], typer.Option("--lease-s", help="Zenoh link lease [s].")] = None,
-    world_timeout_s: Annotated[float, typer.Option("--world-timeout-s", help="Give up if no world appears within this [s].")] = 120.0,
+    lease_s: Annotated[Optional[float], typer.Option("--lease-s", help="Zenoh link lease \\[s].")] = None,
+    world_timeout_s: Annotated[float, typer.Option("--world-timeout-s", help="Give up if no world appears within this \\[s].")] = 120.0,
 ) -> None:
     """One robot process: classifier, gossip over Zenoh, WNBC fusion, particle filter."""
     from deploy.agent_process import AgentOptions, run_agent
@@ -194,6 +202,11 @@ def agent(
         raise _fail(f"--world-timeout-s must be > 0, got {world_timeout_s}")
     if not connect and not listen:
         connect = ["tcp/127.0.0.1:7447"]
+    if not listen:
+        # other agents must be able to connect to us directly (a router does not relay between peers):
+        # listen on a port the OS picks; zenoh's gossip scouting tells the others where
+        loopback = all(e.startswith(("tcp/127.", "tcp/localhost:", "tcp/[::1]:")) for e in connect or [])
+        listen = ["tcp/127.0.0.1:0" if loopback else "tcp/0.0.0.0:0"]
     options = AgentOptions(
         robot_id=robot_id, swarm_id=_check_swarm_id(swarm_id),
         connect=tuple(_check_endpoints(connect or [], "--connect", False)),

@@ -8,7 +8,8 @@ Formation scenarios (``SCENARIOS``; dotted RunConfig overrides):
 - ``line``: the default line formation, robots side by side sweeping the same way.
 - ``spread``: wider spacing and a wider heading sweep; in the formation's look phase each robot
   turns to the facade nearer to it, so the two sides of a spread row look at different
-  buildings at the same time; NBC then fuses vectors of different buildings, WNBC discounts
+  buildings at the same time, and in the drive phase robot i's sweep is shifted by i x pi
+  (neighbours swing opposite ways); NBC then fuses vectors of different buildings, WNBC discounts
   distant robots (eq 14) and different headings (eq 15).
 """
 from __future__ import annotations
@@ -27,6 +28,7 @@ SCENARIOS: dict[str, dict[str, object]] = {
     "spread": {
         "world.formation.spacing_m": 4.5,
         "world.formation.heading_sweep_amplitude_rad": math.radians(75.0),
+        "world.formation.heading_sweep_phase_step_rad": math.pi,
     },
 }
 

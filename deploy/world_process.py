@@ -240,6 +240,8 @@ class WorldNode:
                     self.counters["removed_agents"] += 1
                     self.log.warning("robot %d removed from the world from step %d on", robot_id, k + 1)
             self.log.info("step %d: %d/%d estimates", k, len(self.estimates), len(observations))
+            if not self.world.agents:
+                raise RuntimeError(f"every agent is gone after step {k}: nothing left to run")
             if self.options.progress:
                 print(f"{PROGRESS_PREFIX} {k + 1} {self.config.steps}", flush=True)
         wall_s = time.perf_counter() - started

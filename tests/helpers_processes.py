@@ -6,7 +6,7 @@ import time
 import uuid
 from pathlib import Path
 
-from deploy.processes import pids_with_cmdline_containing
+from deploy.processes import pids_with_cmdline_containing, start_process
 
 SESSION_CLOSED_LINE = "zenoh session closed"
 
@@ -56,3 +56,56 @@ def make_untrained_model(path: Path, seed: int = 0) -> Path:
     model = LandmarkCnn(CnnArchitecture(n_classes=len(names)))
     save_model(model, {"map_id": city.map_id, "map_name": city.name, "class_names": names}, path)
     return path
+
+
+def write_test_config(path: Path, model_path: Path, **values) -> Path:
+    """A small RunConfig TOML (top-level keys and dotted ``table.key`` names) using ``model_path``."""
+    tables: dict[str, dict] = {"": {"model_path": str(model_path)}}
+    for dotted, value in values.items():
+        table, _, key = dotted.rpartition(".")
+        tables.setdefault(table, {})[key] = value
+    lines = []
+    for table, items in sorted(tables.items()):
+        if table:
+            lines.append(f"[{table}]")
+        for key, value in items.items():
+            lines.append(f"{key} = {value!r}" if not isinstance(value, str) else f'{key} = "{value}"')
+    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    return path
+
+
+def wait_for_text(path: Path, text: str, timeout_s: float, procs=()) -> None:
+    """Wait until ``text`` appears in the file at ``path`` (fail early if a watched process died)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if path.is_file() and text in path.read_text(errors="replace"):
+            return
+        dead = [p.args for p in procs if p.poll() is not None]
+        assert not dead, f"process ended while waiting for {text!r} in {path}: {dead}"
+        time.sleep(0.1)
+    content = path.read_text(errors="replace")[-3000:] if path.is_file() else "(missing)"
+    raise AssertionError(f"{text!r} not in {path} after {timeout_s} s:\n{content}")
+
+
+def start_swarm(tmp_path: Path, model_path: Path, swarm_id: str, steps: int, n_robots: int, lease_s: float = 1.0,
+                world_delay_s: float = 0.0, world_args: tuple[str, ...] = (), **values):
+    """World + agents as OS processes (no launcher), for tests that need to poke at single processes.
+
+    Returns (LaunchPlan, [world, agent 0, ...]); with ``world_delay_s`` the agents start first."""
+    config_file = write_test_config(tmp_path / "swarm.toml", model_path, steps=steps,
+                                    **{"world.n_robots": n_robots, "agent.filter.n_particles": 200,
+                                       "agent.gossip_round_timeout_s": 2.0, **values})
+    from deploy.config import load_config
+    from deploy.launcher import agent_command, plan_launch, world_command, write_config_toml
+
+    config = load_config(config_file)
+    out = tmp_path / "run"
+    out.mkdir()
+    plan = plan_launch(config, out, swarm_id)
+    write_config_toml(config, plan.config_path)
+    agents = [start_process(agent_command(plan, i, lease_s), plan.log_dir / f"agent_{i}.log")
+              for i in range(n_robots)]
+    time.sleep(world_delay_s)
+    world = start_process(world_command(plan, "lockstep", None, lease_s) + list(world_args),
+                          plan.log_dir / "world.log")
+    return plan, [world] + agents

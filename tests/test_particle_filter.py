@@ -180,3 +180,58 @@ def test_magnetometer_term_prefers_matching_yaw(row_city):
     assert pf.weights()[0] > 0.99
     with pytest.raises(ValueError, match="yaw"):
         pf.update(np.array([0.5, 0.5]))
+
+
+# ---- localization-quality additions --------------------------------------------------------
+def test_expected_building_matches_camera_label_and_free_space_on_default_city():
+    """The expected measurement is the camera's own label rule (same range, nearest hit, clutter
+    ignored): a particle at the true pose always expects the true label; free space == is_free."""
+    from world.camera import CameraRenderer
+    from world.config import CameraConfig
+    from world.default_map import default_city
+    city = default_city()
+    model = FacadeMeasurementModel(city, FilterConfig(camera_range_m=CameraConfig().range_m))
+    rng = np.random.default_rng(3)
+    xmin, ymin, xmax, ymax = city.bounds
+    poses = np.column_stack([rng.uniform(xmin - 5, xmax + 5, 6000), rng.uniform(ymin - 5, ymax + 5, 6000),
+                             rng.uniform(-math.pi, math.pi, 6000)])
+    building, free = model.view(poses)
+    assert np.array_equal(free, city.is_free(poses[:, :2]))
+    labels = CameraRenderer(city, CameraConfig()).labels(poses[free])
+    assert np.array_equal(building[free], labels)
+    assert (labels >= 0).mean() > 0.2 and (labels < 0).mean() > 0.2          # both cases exercised
+
+
+def test_kld_sample_size_grows_with_spread():
+    from agent.resampling import kld_sample_size
+    rng = np.random.default_rng(0)
+    tight = np.column_stack([rng.normal(10, 0.1, (5000, 2)), rng.normal(0, 0.01, 5000)])
+    wide = np.column_stack([rng.uniform(0, 100, (5000, 2)), rng.uniform(-3, 3, 5000)])
+    assert kld_sample_size(tight, (2.0, 2.0, 0.35), 0.05, 2.33, 300) == 300      # few bins -> the minimum
+    assert kld_sample_size(wide, (2.0, 2.0, 0.35), 0.05, 2.33, 300) == 5000      # every sample a new bin
+
+
+def test_kld_filter_starts_large_and_shrinks(row_city):
+    pf = ParticleFilter(row_city, FilterConfig(n_particles=200, max_particles=4000), np.random.default_rng(2))
+    pf.initialize_global()
+    assert len(pf.particles) == 4000
+    pf.log_weights = normalise_log_weights(np.where(np.arange(4000) == 7, 0.0, -np.inf))   # one survivor
+    pf._resample(0.0)
+    assert len(pf.particles) == 200 and len(pf.log_weights) == 200
+
+
+def test_cluster_estimator_picks_the_heavier_mode_mean_lies_between(row_city):
+    rng = np.random.default_rng(4)
+    heavy = np.column_stack([rng.normal(0.0, 0.3, 600), rng.normal(10.0, 0.3, 600), np.zeros(600)])
+    light = np.column_stack([rng.normal(40.0, 0.3, 400), rng.normal(10.0, 0.3, 400), np.zeros(400)])
+    estimates = {}
+    for estimator in ("cluster", "mean"):
+        pf = ParticleFilter(row_city, FilterConfig(n_particles=1000, estimator=estimator), rng)
+        pf.particles = np.concatenate([heavy, light])
+        pf.log_weights = np.full(1000, -np.log(1000))
+        estimates[estimator] = pf.estimate()
+    assert estimates["cluster"][0][:2] == pytest.approx(heavy[:, :2].mean(axis=0), abs=1e-9)
+    assert estimates["mean"][0][0] == pytest.approx(16.0, abs=0.2)             # eq (21): between the modes
+    assert estimates["cluster"][1][0, 0] > 300.0                               # covariance shows both modes
+    with pytest.raises(ValueError, match="estimator"):
+        ParticleFilter(row_city, FilterConfig(estimator="median"), rng)

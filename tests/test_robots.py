@@ -124,3 +124,20 @@ def test_route_through_a_building_is_rejected():
     bad = type(city)(city.name, city.buildings, city.bounds, np.array([[27.0, 27.0], [49.0, 27.0], [16.0, 16.0]]))
     with pytest.raises(ValueError, match="route"):
         FormationController(bad, FormationConfig(), 3)
+
+
+def test_heading_sweep_phase_step_makes_neighbours_sweep_opposite_ways():
+    city = default_city()
+    headings = {}
+    for step_rad in (0.0, math.pi):
+        cfg = FormationConfig(heading_sweep_phase_step_rad=step_rad)
+        controller = FormationController(city, cfg, 2)
+        poses = controller.initial_poses()
+        for _ in range(3):                                   # drive phase: t = 0.5 .. 1.5 s of 12 s
+            v, eta = controller.command(poses, 0.5)
+            poses = unicycle_step(poses, v, eta, 0.5)
+        headings[step_rad] = eta
+    assert np.sign(headings[0.0][0]) == np.sign(headings[0.0][1])
+    assert np.sign(headings[math.pi][0]) == -np.sign(headings[math.pi][1])
+    with pytest.raises(ValueError, match="heading_sweep_phase_step_rad"):
+        FormationController(city, FormationConfig(heading_sweep_phase_step_rad=math.inf), 2)

@@ -39,6 +39,7 @@ class FormationConfig:
     spacing_m: float = 2.0               # lateral spacing of the line formation
     heading_sweep_amplitude_rad: float = math.radians(50.0)  # yaw sweep so cameras see facades
     heading_sweep_period_s: float = 12.0
+    heading_sweep_phase_step_rad: float = 0.0  # robot i's drive-phase sweep is shifted by i x this
     max_turn_rate_radps: float = 1.5
     max_speed_mps: float = 1.5
 

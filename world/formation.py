@@ -13,7 +13,9 @@ moves where it faces, so "look at the facades" and "follow the street" share the
 ``heading_sweep_period_s`` is split in two phases:
 - drive (``1 - look_fraction`` of the period): the formation advances; the heading is the
   tracking direction plus one full sinusoid of ``heading_sweep_amplitude_rad`` (faded while a robot
-  is far from its slot), so the row weaves a little and the cameras swing to both sides;
+  is far from its slot), so the row weaves a little and the cameras swing to both sides; robot i's
+  sinusoid is shifted by ``i * heading_sweep_phase_step_rad`` (0 by default: all sweep together), so
+  with a step neighbours look different ways at the same time;
 - look (``look_fraction``): the formation centre stops; each robot turns in place towards the
   side of the street whose facade is nearer (ray cast along the row), to the sweep amplitude,
   holds and turns back. Robots still more than ``look_tolerance_m`` from their slot keep catching up.
@@ -52,6 +54,9 @@ class FormationController:
         if not np.isfinite(cfg.heading_sweep_amplitude_rad) or abs(cfg.heading_sweep_amplitude_rad) >= math.pi / 2:
             raise ValueError(f"FormationConfig.heading_sweep_amplitude_rad must be in (-pi/2, pi/2), "
                              f"got {cfg.heading_sweep_amplitude_rad}")
+        if not np.isfinite(cfg.heading_sweep_phase_step_rad):
+            raise ValueError(f"FormationConfig.heading_sweep_phase_step_rad must be finite, "
+                             f"got {cfg.heading_sweep_phase_step_rad}")
         if cfg.speed_mps >= cfg.max_speed_mps:
             raise ValueError(f"FormationConfig.speed_mps ({cfg.speed_mps}) must be below max_speed_mps "
                              f"({cfg.max_speed_mps}) so robots can catch up with their slots")
@@ -190,7 +195,9 @@ class FormationController:
         else:
             # Driving: track the slot while a full sinusoid sweeps the heading to both sides.
             drive_s = (1.0 - self.look_fraction) * cfg.heading_sweep_period_s
-            sweep = amplitude * math.sin(2.0 * math.pi * math.fmod(next_time, cfg.heading_sweep_period_s) / drive_s)
+            phase_rad = np.arange(self.n_robots) * cfg.heading_sweep_phase_step_rad     # robot i: i x step
+            sweep = amplitude * np.sin(2.0 * math.pi * math.fmod(next_time, cfg.heading_sweep_period_s) / drive_s
+                                       + phase_rad)
             catching_up = np.zeros(self.n_robots, dtype=bool)
             heading_wanted = track_heading + sweep / (1.0 + (error_m / 2.0) ** 2)   # sweep fades when far off
         self._was_looking = looking

@@ -16,8 +16,8 @@ from agent.classifier.model import CnnArchitecture, LandmarkCnn, images_to_tenso
 @dataclass(frozen=True)
 class TrainConfig:
     seed: int = 0
-    epochs: int = 40
-    patience: int = 6                    # epochs without validation-loss improvement before stopping
+    epochs: int = 60
+    patience: int = 10                   # epochs without validation-loss improvement before stopping
     batch_size: int = 32
     learning_rate: float = 2e-3
     weight_decay: float = 1e-4
@@ -76,12 +76,24 @@ def _evaluate(model: LandmarkCnn, images: np.ndarray, labels: np.ndarray) -> tup
 
 def train_classifier(data: LandmarkDataset, config: TrainConfig = TrainConfig(),
                      on_epoch: Callable[[dict], None] | None = None) -> TrainResult:
-    """Train on ``data`` (validation carved from it); returns the best-validation-loss model."""
+    """Train on ``data`` (validation carved from it); returns the best-validation-loss model.
+
+    Seeds torch (``torch.manual_seed``) and sets its thread count; deterministic algorithms are
+    switched on for the run and restored afterwards.
+    """
     if len(data.labels) < 2:
         raise ValueError("need at least two training images")
     torch.manual_seed(config.seed)
     torch.set_num_threads(config.torch_threads)
+    was_deterministic = torch.are_deterministic_algorithms_enabled()
     torch.use_deterministic_algorithms(True)
+    try:
+        return _train(data, config, on_epoch)
+    finally:
+        torch.use_deterministic_algorithms(was_deterministic)
+
+
+def _train(data: LandmarkDataset, config: TrainConfig, on_epoch: Callable[[dict], None] | None) -> TrainResult:
     rng = np.random.default_rng(np.random.SeedSequence((config.seed, 7)))
     train_idx, val_idx = stratified_split(data.labels, config.validation_fraction, rng)
     if len(val_idx) == 0:

@@ -1,0 +1,225 @@
+"""The distributed swarm against real time: ``python -m deploy.bench.distributed``.
+
+Runs `swarm run` (one world + n agent processes over Zenoh on loopback) and prints:
+
+(a) lockstep, 5 agents: steps per second and the real-time factor T / (wall time per step);
+(b) per step, the time from the world's GraphUpdate k (sent right after the frames) to each agent's
+    EstimateMsg k, seen by a passive peer here (classifier + gossip rounds + filter + transport;
+    the agents do not record the gossip time alone), next to the one-hop Zenoh latency;
+(c) each agent process's peak resident memory (VmRSS from /proc, sampled during the run);
+(d) realtime mode with period 0.1 s (10 Hz) for n = 5, 10, 15, ...: the fraction of estimates that
+    missed their step (not at the world before step k+1); the largest n with none late holds 10 Hz
+    (larger n are tried until more than a quarter are late).
+"""
+from __future__ import annotations
+
+import argparse
+import queue
+import re
+import shutil
+import sys
+import tempfile
+import time
+import uuid
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from deploy.processes import pids_with_cmdline_containing, start_process, stop_processes
+
+RSS_SAMPLE_S = 0.5
+GIVE_UP_LATE_FRACTION = 0.25    # (d) stops trying larger n once this many estimates are late
+
+
+@dataclass
+class SwarmRun:
+    n_robots: int
+    steps: int
+    mode: str
+    exit_code: int
+    steps_per_s: float                          # the world's own count, agents' start-up excluded
+    missing_fraction: float                     # estimates absent from run.mcap / (n * steps)
+    mean_gossip_rounds: float
+    step_latency_s: np.ndarray                  # GraphUpdate k -> EstimateMsg k, every (k, i) seen
+    peak_rss_mib: dict[int, float] = field(default_factory=dict)
+
+
+def _untrained_model(path: Path) -> Path:
+    """A seeded untrained CNN: the same architecture, so the same cost, as a trained one."""
+    import torch
+
+    from agent.classifier.dataset import class_names_for
+    from agent.classifier.model import CnnArchitecture, LandmarkCnn, save_model
+    from world.default_map import default_city
+    city = default_city()
+    names = class_names_for(city)
+    torch.manual_seed(0)
+    save_model(LandmarkCnn(CnnArchitecture(n_classes=len(names))),
+               {"map_id": city.map_id, "map_name": city.name, "class_names": names}, path)
+    return path
+
+
+def _write_config(path: Path, model: Path, n_robots: int, steps: int, particles: int, time_step_s: float | None):
+    lines = [f'model_path = "{model}"', f"steps = {steps}", "seed = 1", "[world]", f"n_robots = {n_robots}"]
+    if time_step_s is not None:
+        lines.append(f"time_step_s = {time_step_s!r}")
+    lines += ["[agent.filter]", f"n_particles = {particles}"]
+    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+
+
+def _agent_pids(swarm_id: str) -> list[int]:
+    return [pid for pid, cmd in pids_with_cmdline_containing(swarm_id) if " agent --id " in cmd]
+
+
+def _rss_mib(pid: int) -> float | None:
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024.0          # kB -> MiB
+    except OSError:
+        return None
+    return None
+
+
+class StepWatcher:
+    """A passive peer: arrival times of GraphUpdate k and EstimateMsg (k, i) (callbacks only queue)."""
+
+    def __init__(self, endpoint: str, swarm_id: str) -> None:
+        import zenoh
+
+        from protocol import SwarmKeys
+        from protocol.zenoh_config import make_zenoh_config
+        self.inbox: queue.Queue = queue.Queue()
+        self.keys = SwarmKeys(swarm_id)
+        self.session = zenoh.open(make_zenoh_config("peer", connect=[endpoint]))
+        push = lambda tag: (lambda sample: self.inbox.put((tag, time.perf_counter(), sample.payload.to_bytes())))
+        self.entities = [self.session.declare_subscriber(self.keys.graph(), push("graph")),
+                         self.session.declare_subscriber(self.keys.all_estimates(), push("estimate"))]
+
+    def latencies_s(self) -> np.ndarray:
+        from protocol import EstimateMsg, GraphUpdate, decode
+        graph_at: dict[int, float] = {}
+        estimate_at: list[tuple[int, float]] = []
+        while not self.inbox.empty():
+            tag, at, payload = self.inbox.get()
+            if tag == "graph":
+                graph_at[decode(GraphUpdate, payload).step] = at
+            else:
+                estimate_at.append((decode(EstimateMsg, payload).step, at))
+        return np.array([at - graph_at[k] for k, at in estimate_at if k in graph_at])
+
+    def close(self) -> None:
+        for entity in self.entities:
+            entity.undeclare()
+        self.session.close()
+
+
+def run_swarm(work: Path, model: Path, n_robots: int, steps: int, mode: str, particles: int,
+              period_s: float | None = None, timeout_s: float = 600.0) -> SwarmRun:
+    """One `swarm run` in ``work``; watched from here (step latency, agents' RSS)."""
+    from deploy.recorder import read_recording
+    swarm_id = f"bench-{mode}-{n_robots}-{uuid.uuid4().hex[:8]}"
+    out = work / f"run_{mode}_{n_robots}"
+    config = work / f"{mode}_{n_robots}.toml"
+    _write_config(config, model, n_robots, steps, particles, period_s)
+    log = work / f"launcher_{mode}_{n_robots}.log"
+    proc = start_process([sys.executable, "-m", "deploy", "run", "--config", str(config), "--mode", mode,
+                          "--swarm-id", swarm_id, "--out", str(out)], log)
+    watcher = None
+    peak: dict[int, float] = {}
+    try:
+        deadline = time.monotonic() + timeout_s
+        while proc.poll() is None and time.monotonic() < deadline:
+            if watcher is None:
+                found = re.search(r"world endpoint (tcp/\S+)", log.read_text(errors="replace"))
+                if found:
+                    watcher = StepWatcher(found.group(1), swarm_id)
+            for pid in _agent_pids(swarm_id):
+                rss = _rss_mib(pid)
+                if rss is not None:
+                    peak[pid] = max(peak.get(pid, 0.0), rss)
+            time.sleep(RSS_SAMPLE_S)
+        code = proc.poll()
+        code = -1 if code is None else code
+    finally:
+        stop_processes([proc])
+        latencies = watcher.latencies_s() if watcher is not None else np.array([])
+        if watcher is not None:
+            watcher.close()
+    world_log = (out / "logs" / "world.log").read_text(errors="replace") if (out / "logs").is_dir() else ""
+    rate = re.search(r"\(([0-9.]+) steps/s\)", world_log)
+    if code != 0 or rate is None:
+        raise RuntimeError(f"`swarm run` with {n_robots} robots failed (code {code}); see {out / 'logs'}")
+    recording = read_recording(out / "run.mcap")
+    missing = float(np.isnan(recording.est_poses[:, :, 0]).mean())
+    rounds = float(np.mean([c.get("rounds", 0) for c in recording.gossip_counters]))
+    return SwarmRun(n_robots, steps, mode, code, float(rate.group(1)), missing, rounds, latencies,
+                    {i: v for i, v in enumerate(sorted(peak.values()))})
+
+
+def _ms(values_s: np.ndarray) -> str:
+    if values_s.size == 0:
+        return "n/a"
+    return (f"median {np.median(values_s) * 1e3:.1f} ms, p95 {np.percentile(values_s, 95) * 1e3:.1f} ms, "
+            f"max {values_s.max() * 1e3:.1f} ms")
+
+
+def main() -> None:
+    from deploy.bench.zenoh_latency import measure_one_hop_s
+    from deploy.config import RunConfig
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--steps", type=int, default=100, help="steps of the lockstep run (a)-(c)")
+    parser.add_argument("--realtime-steps", type=int, default=100, help="steps of each 10 Hz run (d)")
+    parser.add_argument("--particles", type=int, default=RunConfig().agent.filter.n_particles)
+    parser.add_argument("--robots", type=int, nargs="+", default=[5, 10, 15, 20], help="n tried in (d)")
+    parser.add_argument("--model", type=Path, help="classifier model (default: the shipped one, else untrained)")
+    parser.add_argument("--keep", action="store_true", help="keep the run folders")
+    args = parser.parse_args()
+    work = Path(tempfile.mkdtemp(prefix="swarm-bench-"))
+    try:
+        model = args.model
+        if model is None:
+            from agent.classifier import default_model_path
+            model = Path(default_model_path())
+            if not model.is_file():
+                model = _untrained_model(work / "untrained.pt")
+                print("(no trained model shipped: an untrained CNN of the same architecture is used)")
+        time_step_s = RunConfig().world.time_step_s
+        one_hop_s = measure_one_hop_s(count=1000)
+        print(f"one-hop zenoh latency (RTT/2): median {np.median(one_hop_s) * 1e6:.0f} us, "
+              f"p95 {np.percentile(one_hop_s, 95) * 1e6:.0f} us")
+
+        lock = run_swarm(work, model, 5, args.steps, "lockstep", args.particles)
+        print(f"(a) lockstep, 5 agents, {args.particles} particles: {lock.steps_per_s:.1f} steps/s = "
+              f"{1e3 / lock.steps_per_s:.0f} ms per step; real-time factor T/step = "
+              f"{time_step_s * lock.steps_per_s:.1f}x (T = {time_step_s} s)")
+        print(f"(b) GraphUpdate k -> EstimateMsg k per agent: {_ms(lock.step_latency_s)} "
+              f"({lock.step_latency_s.size} estimates; {lock.mean_gossip_rounds:.1f} gossip rounds per step, "
+              f"one hop {np.median(one_hop_s) * 1e3:.3f} ms -> rounds x hop = "
+              f"{lock.mean_gossip_rounds * np.median(one_hop_s) * 1e3:.2f} ms of pure transport)")
+        rss = ", ".join(f"{v:.0f}" for v in lock.peak_rss_mib.values())
+        print(f"(c) peak RSS per agent process [MiB]: {rss or 'n/a'}")
+
+        held = None
+        for n in args.robots:
+            run = run_swarm(work, model, n, args.realtime_steps, "realtime", args.particles, period_s=0.1)
+            ok = run.missing_fraction == 0.0
+            print(f"(d) realtime 10 Hz, n = {n:2d}: late estimates {run.missing_fraction:.1%}; "
+                  f"frame -> estimate {_ms(run.step_latency_s)}; "
+                  f"peak RSS max {max(run.peak_rss_mib.values(), default=float('nan')):.0f} MiB"
+                  + ("" if ok else "  <- misses 10 Hz"))
+            if ok:
+                held = n
+            elif run.missing_fraction > GIVE_UP_LATE_FRACTION:
+                break
+        print(f"(d) largest n tried that holds 10 Hz here: {held if held is not None else 'none'}")
+    finally:
+        if args.keep:
+            print(f"run folders kept in {work}")
+        else:
+            shutil.rmtree(work, ignore_errors=True)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,102 @@
+"""Link events as typed on the `swarm link` command line, checked by the same parser as scenario files.
+
+``swarm link partition 0,1,2 3,4`` and a scenario's ``[[event]] action = "partition", groups = [[0, 1, 2],
+[3, 4]]`` are the same event: the command-line words become the scenario table (``pair`` / ``groups``)
+and go through ``deploy.sim.parse_link_events``, so both accept and reject exactly the same things.
+``link_command`` turns a checked event into the wire ``LinkCommand`` the world's queryable applies.
+"""
+from __future__ import annotations
+
+import re
+
+from deploy.config import ConfigError
+from deploy.sim import LINK_ACTIONS, LinkEvent, parse_link_events
+from protocol import LinkCommand
+from protocol.limits import MAX_ROBOTS, MAX_STEP
+
+#: What `swarm link` can send: the scenario actions plus `list` (reads the link state, changes nothing).
+CLI_ACTIONS = LINK_ACTIONS + ("list",)
+
+_ROBOT_ID = re.compile(r"[0-9]+")
+_SOURCE = "swarm link"
+
+
+class LinkSyntaxError(ValueError):
+    """Command-line words that do not make a link event (one line that says why)."""
+
+
+def parse_robot_id(text: str, what: str = "robot id") -> int:
+    """A robot id typed as a non-negative decimal integer."""
+    word = text.strip()
+    if _ROBOT_ID.fullmatch(word) is None:
+        raise LinkSyntaxError(f"{what} must be a non-negative integer, got {text!r}")
+    robot_id = int(word)
+    if robot_id >= MAX_ROBOTS:
+        raise LinkSyntaxError(f"{what} {robot_id} is too large (robot ids are below {MAX_ROBOTS})")
+    return robot_id
+
+
+def parse_group(text: str, index: int) -> list[int]:
+    """One partition group typed as comma-separated robot ids, e.g. ``0,1,2``."""
+    words = text.split(",")
+    if not text.strip() or any(not w.strip() for w in words):
+        raise LinkSyntaxError(f"partition group {index + 1} {text!r} must be comma-separated robot ids like 0,1,2")
+    return [parse_robot_id(w, f"partition group {index + 1}: robot id") for w in words]
+
+
+def event_table(action: str, words: list[str]) -> dict:
+    """The scenario-file table (without ``step``) of ``swarm link ACTION WORDS...``."""
+    if action not in LINK_ACTIONS:
+        raise LinkSyntaxError(f"action must be one of {', '.join(LINK_ACTIONS)}, got {action!r}")
+    if action in ("cut", "restore"):
+        if len(words) != 2:
+            raise LinkSyntaxError(f"{action} needs two robot ids I J, got {len(words)} argument(s)")
+        return {"action": action, "pair": [parse_robot_id(words[0], "I"), parse_robot_id(words[1], "J")]}
+    if action == "partition":
+        if not words:
+            raise LinkSyntaxError("partition needs at least one group, e.g. `partition 0,1,2 3,4`")
+        return {"action": action, "groups": [parse_group(w, g) for g, w in enumerate(words)]}
+    if words:
+        raise LinkSyntaxError(f"{action} takes no arguments, got {' '.join(words)!r}")
+    return {"action": action}
+
+
+def check_event_table(table: dict, step: int = 1) -> LinkEvent:
+    """Validate one table with the scenario parser (robot ids up to the wire cap; the world checks its n)."""
+    try:
+        (event,) = parse_link_events([{"step": step, **table}], _SOURCE, MAX_ROBOTS, MAX_STEP)
+    except ConfigError as error:
+        raise LinkSyntaxError(str(error).removeprefix(f"{_SOURCE}: event 0: ")) from None
+    return event
+
+
+def parse_cli_event(action: str, words: list[str]) -> LinkEvent:
+    """``swarm link ACTION WORDS...`` -> a checked LinkEvent (its ``step`` is a placeholder: "now")."""
+    return check_event_table(event_table(action, words))
+
+
+def link_command(event: LinkEvent, swarm_id: str, robot_ids: list[int] | None = None) -> LinkCommand:
+    """The wire command of a checked event.
+
+    A partition that lists one group only (a scenario may: "the rest" is then the other group) is sent
+    with the rest written out, computed from ``robot_ids`` (every robot of the swarm); the wire
+    ``LinkCommand`` wants at least two groups.
+    """
+    if event.action in ("cut", "restore"):
+        return LinkCommand(swarm_id=swarm_id, action=event.action, pairs=(event.pair,))
+    if event.action == "partition":
+        groups = [list(g) for g in event.groups]
+        if len(groups) == 1:
+            if robot_ids is None:
+                raise LinkSyntaxError("a partition with one group needs the swarm's robot ids to write out the rest")
+            rest = sorted(set(robot_ids) - set(groups[0]))
+            if not rest:
+                raise LinkSyntaxError(f"partition group {groups[0]} holds every robot: nothing to split off")
+            groups.append(rest)
+        return LinkCommand(swarm_id=swarm_id, action="partition", groups=tuple(tuple(g) for g in groups))
+    return LinkCommand(swarm_id=swarm_id, action=event.action)
+
+
+def list_command(swarm_id: str) -> LinkCommand:
+    """The read-only `list` command."""
+    return LinkCommand(swarm_id=swarm_id, action="list")
