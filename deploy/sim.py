@@ -137,7 +137,8 @@ def load_classifier(config: RunConfig, city):
     model_path = Path(config.model_path) if config.model_path is not None else Path(default_model_path())
     if not model_path.is_file():
         raise ConfigError(f"{model_path}: classifier model not found (train one with `swarm classifier train`)")
-    return LandmarkClassifier.load(model_path, city, torch_threads=config.agent.torch_threads)
+    return LandmarkClassifier.load(model_path, city, torch_threads=config.agent.torch_threads,
+                                   camera=config.world.camera)
 
 
 def make_pipelines(config: RunConfig, city, classifier) -> dict:

@@ -255,3 +255,32 @@ def test_shipped_model_matches_default_map():
     p = clf.predict(np.zeros(clf.image_shape, np.uint8))
     assert np.isfinite(p).all() and abs(p.sum() - 1) < 1e-12
     assert 0.70 <= card["test"]["accuracy_landmarks_only"] <= 0.85
+
+
+def test_shipped_model_refuses_other_camera_settings():
+    import dataclasses
+
+    from world.config import CameraConfig
+    from world.default_map import default_city
+    city = default_city()
+    LandmarkClassifier.load(default_model_path(), city, camera=CameraConfig())   # the camera it was trained for
+    other = dataclasses.replace(CameraConfig(), pixel_noise_std=9.0)
+    with pytest.raises(ValueError, match="pixel_noise_std: model 6.0 vs now 9.0"):
+        LandmarkClassifier.load(default_model_path(), city, camera=other)
+
+
+def test_shipped_model_accuracy_on_fresh_test_set_near_paper():
+    """The paper's single-robot CNN is right 77 % of the time; ours must be in [0.70, 0.85].
+
+    A fresh test set from a seed never used in training (30 images per class, ~540 images): the
+    standard error of the accuracy is ~2 %, so the bounds are widened by ~1 sigma.
+    """
+    from agent.classifier.evaluate import evaluate_classifier
+    from world.camera import CameraRenderer
+    from world.config import CameraConfig
+    from world.default_map import default_city
+    city = default_city()
+    clf = LandmarkClassifier.load(default_model_path(), city, camera=CameraConfig())
+    data = make_dataset(city, CameraRenderer(city, CameraConfig()), 30, 987_654, "test", {})
+    metrics = evaluate_classifier(clf, data)
+    assert 0.68 <= metrics.accuracy_landmarks_only <= 0.87, metrics.accuracy_landmarks_only

@@ -1,6 +1,8 @@
 """Onboard inference: image -> p(z_i | O^i), the m-vector (+ "none") of the paper's section 3.1."""
 from __future__ import annotations
 
+import dataclasses
+import json
 from pathlib import Path
 
 import numpy as np
@@ -9,6 +11,7 @@ import torch
 from agent.classifier.dataset import NONE_CLASS_NAME, class_names_for
 from agent.classifier.model import LandmarkCnn, images_to_tensor, load_model
 from world.city_map import CityMap
+from world.config import CameraConfig
 
 
 def default_model_path() -> Path:
@@ -43,7 +46,10 @@ class LandmarkClassifier:
                              f"weights have {model.arch.n_classes}")
 
     @classmethod
-    def load(cls, model_path: str | Path, city: CityMap, torch_threads: int = 1) -> "LandmarkClassifier":
+    def load(cls, model_path: str | Path, city: CityMap, torch_threads: int = 1,
+             camera: CameraConfig | None = None) -> "LandmarkClassifier":
+        """Load a model for ``city``; with ``camera``, also refuse a model trained with other camera
+        settings (the map_id does not cover the camera, and a changed camera changes every image)."""
         model, card = load_model(model_path)
         for key in ("map_id", "class_names"):
             if key not in card:
@@ -56,6 +62,8 @@ class LandmarkClassifier:
         if list(card["class_names"]) not in (expected, expected[:-1]):
             raise ValueError(f"model {model_path} class names {card['class_names']} do not match "
                              f"the map's landmarks {city.landmark_names}")
+        if camera is not None and "camera" in card:
+            _check_camera(model_path, card["camera"], camera)
         return cls(model, card, torch_threads)
 
     @property
@@ -91,3 +99,12 @@ class LandmarkClassifier:
         """(H, W, 3) uint8 -> (C,) float64 probability vector p(z_i | O^i)."""
         self._check(image, batched=False)
         return self.predict_batch(image[None])[0]
+
+
+def _check_camera(model_path: str | Path, trained: dict, camera: CameraConfig) -> None:
+    current = json.loads(json.dumps(dataclasses.asdict(camera)))    # tuples -> lists, as in the card
+    differing = sorted(k for k in set(trained) | set(current) if trained.get(k) != current.get(k))
+    if differing:
+        detail = ", ".join(f"{k}: model {trained.get(k)!r} vs now {current.get(k)!r}" for k in differing)
+        raise ValueError(f"model {model_path} was trained with other camera settings ({detail}); "
+                         f"retrain it (agent/models/README.md) or use the camera it was trained for")
