@@ -15,7 +15,6 @@ import queue
 import time
 from collections import Counter
 from dataclasses import dataclass
-from pathlib import Path
 
 import zenoh
 
@@ -318,11 +317,3 @@ def run_agent(options: AgentOptions, config: RunConfig) -> int:
             log.info("dropped messages by reason: %s", dict(node.drops.counts))
     log.info(SESSION_CLOSED_LINE)
     return code
-
-
-def agent_options(robot_id: int, swarm_id: str, connect: list[str], listen: list[str],
-                  zenoh_config_file: Path | None, lease_s: float | None) -> AgentOptions:
-    return AgentOptions(robot_id=robot_id, swarm_id=swarm_id, connect=tuple(connect), listen=tuple(listen),
-                        zenoh_config_file=str(zenoh_config_file) if zenoh_config_file else None, lease_s=lease_s)
-
-

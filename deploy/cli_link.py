@@ -175,7 +175,7 @@ def list_links(swarm_id: SwarmIdOption = None, connect: ConnectOption = None, ti
 def play(scenario: Annotated[Path, typer.Argument(help="Scenario TOML ([[event]] step = k, action = ...).")],
          swarm_id: SwarmIdOption = None, connect: ConnectOption = None, timeout_s: TimeoutOption = 5.0,
          zenoh_config: ZenohConfigOption = None,
-         poll_s: Annotated[float, typer.Option("--poll-s", help="How often to ask the world its step [s].")] = 0.05,
+         poll_s: Annotated[float, typer.Option("--poll-s", help="How often to ask the world its step [s].")] = 0.01,
          ) -> None:
     """Send a scenario's events to a running world, each when the world is at the step before it.
 

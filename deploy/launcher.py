@@ -22,9 +22,8 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 
 from deploy.config import RunConfig
 from deploy.processes import start_process, stop_processes
+from deploy.world_process import PROGRESS_PREFIX
 from protocol.zenoh_config import free_tcp_port
-
-PROGRESS_PREFIX = "PROGRESS"
 
 
 @dataclass(frozen=True)
@@ -93,8 +92,9 @@ def launch(config: RunConfig, out_dir: Path, *, mode: str = "lockstep", swarm_id
     plan = plan_launch(config, out_dir, swarm_id or new_swarm_id())
     write_config_toml(config, plan.config_path)
     console.print(f"swarm id [bold]{plan.swarm_id}[/]  world endpoint [bold]{plan.world_endpoint}[/]")
-    console.print(f"  link control from another terminal: "
-                  f"swarm link list --connect {plan.world_endpoint} --swarm-id {plan.swarm_id}")
+    console.print("  link control from another terminal:")
+    console.print(f"    export SWARM_CONNECT={plan.world_endpoint} SWARM_ID={plan.swarm_id}", soft_wrap=True)
+    console.print("    swarm link list   (or: swarm link cut 0 1, partition ..., heal)", soft_wrap=True)
     console.print(f"  logs: {plan.log_dir}")
 
     stop_requested = threading.Event()

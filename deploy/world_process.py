@@ -33,7 +33,6 @@ from deploy.wire_convert import frame_from_observation
 from protocol import (EstimateMsg, GraphUpdate, LinkCommand, LinkReply, Limits, ProtocolError, SwarmKeys,
                       WorldControl, decode, encode)
 from protocol.zenoh_config import make_zenoh_config
-from world.comm_graph import connected_components
 
 MODES = ("lockstep", "realtime")
 PROGRESS_PREFIX = "PROGRESS"
@@ -329,9 +328,14 @@ def step_record(truth, estimates: dict[int, EstimateMsg], n: int, n_landmarks: i
 
 
 def link_override_state(links) -> tuple[tuple[tuple[int, int], ...], tuple[tuple[int, ...], ...]]:
-    """(cut pairs, partition groups) of a LinkOverrides, read from its down mask and its description."""
-    cuts = tuple(sorted(getattr(links, "_cuts", set())))
-    labels = getattr(links, "_group_of", None)
+    """(cut pairs, partition groups) of a LinkOverrides.
+
+    LinkOverrides has no public accessor for these yet, so this reads its private state (under its
+    lock); replace by public ``cut_pairs()`` / ``partition_groups()`` once world.comm_graph has them.
+    """
+    with links._lock:
+        cuts = tuple(sorted(links._cuts))
+        labels = None if links._group_of is None else links._group_of.copy()
     groups: tuple = ()
     if labels is not None:
         groups = tuple(tuple(int(r) for r in np.flatnonzero(labels == g)) for g in np.unique(labels))

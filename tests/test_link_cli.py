@@ -192,12 +192,12 @@ def test_partition_and_heal_a_running_swarm_through_the_cli(tmp_path):
         assert "overrides: none" in healed.stdout, healed.stdout
 
         scenario = tmp_path / "cut.toml"
-        scenario.write_text(f'[[event]]\nstep = {heal_step + 15}\naction = "cut"\npair = [3, 4]\n')
+        scenario.write_text(f'[[event]]\nstep = {heal_step + 60}\naction = "cut"\npair = [3, 4]\n')
         played = _link("play", str(scenario), env=exported)
         found = re.search(r"step (\d+): cut -> applies from step (\d+)", played.stdout)
-        assert played.returncode == 0 and found and int(found.group(1)) == heal_step + 15, played.stdout + played.stderr
+        assert played.returncode == 0 and found and int(found.group(1)) == heal_step + 60, played.stdout + played.stderr
         cut_step = int(found.group(2))
-        assert cut_step >= heal_step + 15                    # never early; "late" if the world moved on first
+        assert 0 <= cut_step - (heal_step + 60) <= 2, played.stdout      # never early; "late" only by a step or two
 
         wrong = _link("list", "--swarm-id", "not-this-swarm", "--connect", endpoint, "--timeout-s", "1")
         assert wrong.returncode == 3 and "no swarm 'not-this-swarm' answered" in wrong.stderr, wrong.stderr
