@@ -32,6 +32,7 @@ class FilterConfig:
     kld_bin_yaw_rad: float = 0.35
     odometry_v_std_mps: float = 0.08     # motion-model noise of eq (17) (a bit above the true one)
     odometry_eta_std_radps: float = 0.05
+    motion_heading_rule: str = "new"     # "new": move along phi_k as eq (1) does; "mid": eq (17)'s mid-angle
     camera_range_m: float = 40.0         # expected measurement: nearest facade hit within this range
     no_building_likelihood: float = 1e-3  # "very low weight" for particles associated to no building
     likelihood_floor: float = 0.02       # mixes a uniform floor into p_l so one misidentification cannot kill

@@ -1,4 +1,11 @@
-"""Time update of the particle filter: the unicycle of eq (1) with odometry noise, eq (17)."""
+"""Time update of the particle filter: the unicycle of eq (1) with odometry noise, eq (17).
+
+heading_rule "mid" is eq (17) as printed: x, y move along the mid-angle (phi_k + phi_{k-1}) / 2.
+"new" (the default, a documented deviation) moves them along the new heading phi_k, which is how
+eq (1) -- the simulated robots' own kinematics -- moves them: with "mid" the dead-reckoned
+formation drifts by ~2.5 m in 400 steps even without noise (the sweeps turn while driving), a
+bias no measurement in the paper corrects quickly. The noise terms are eq (17)'s either way.
+"""
 from __future__ import annotations
 
 import numpy as np
@@ -9,9 +16,14 @@ from agent.validation import check_finite_scalar, wrap_angle
 class UnicycleMotionModel:
     """Particles (N, 3) = (x [m], y [m], yaw [rad]) moved by noisy odometry (v [m/s], eta [rad/s])."""
 
-    def __init__(self, v_std_mps: float, eta_std_radps: float) -> None:
+    HEADING_RULES = ("new", "mid")
+
+    def __init__(self, v_std_mps: float, eta_std_radps: float, heading_rule: str = "new") -> None:
         if v_std_mps < 0 or eta_std_radps < 0:
             raise ValueError(f"odometry noise std must be >= 0, got {v_std_mps}, {eta_std_radps}")
+        if heading_rule not in self.HEADING_RULES:
+            raise ValueError(f"unknown heading_rule {heading_rule!r}; expected one of {self.HEADING_RULES}")
+        self.heading_rule = heading_rule
         self.v_std_mps = float(v_std_mps)
         self.eta_std_radps = float(eta_std_radps)
 
@@ -28,10 +40,13 @@ class UnicycleMotionModel:
         noise_eta = rng.normal(0.0, self.eta_std_radps, n) if self.eta_std_radps > 0 else np.zeros(n)  # nu_eta
         yaw_prev = particles[:, 2]
         yaw_next = yaw_prev + dt * (eta + noise_eta)                                   # eq (17)
-        mid_yaw = 0.5 * (yaw_next + yaw_prev)                                          # eq (17) mid-angle
+        if self.heading_rule == "mid":
+            move_yaw = 0.5 * (yaw_next + yaw_prev)                                     # eq (17) mid-angle
+        else:
+            move_yaw = yaw_next                                                        # eq (1) new heading
         step_m = dt * (v + noise_v)
         moved = np.empty_like(particles, dtype=np.float64)
-        moved[:, 0] = particles[:, 0] + step_m * np.cos(mid_yaw)                       # eq (17)
-        moved[:, 1] = particles[:, 1] + step_m * np.sin(mid_yaw)                       # eq (17)
+        moved[:, 0] = particles[:, 0] + step_m * np.cos(move_yaw)                      # eq (17)
+        moved[:, 1] = particles[:, 1] + step_m * np.sin(move_yaw)                      # eq (17)
         moved[:, 2] = wrap_angle(yaw_next)
         return moved

@@ -46,7 +46,8 @@ class ParticleFilter:
         self.city = city
         self.config = filter_config
         self.rng = rng
-        self.motion_model = UnicycleMotionModel(filter_config.odometry_v_std_mps, filter_config.odometry_eta_std_radps)
+        self.motion_model = UnicycleMotionModel(filter_config.odometry_v_std_mps, filter_config.odometry_eta_std_radps,
+                                                filter_config.motion_heading_rule)
         self.measurement_model = FacadeMeasurementModel(city, filter_config)
         self.resampler = ESSResampler(SystematicResampler(), filter_config.resample_ess_fraction)
         n = filter_config.n_particles

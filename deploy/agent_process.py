@@ -205,7 +205,11 @@ class AgentNode:
     # ---- one step -------------------------------------------------------------------------
     def run_step(self, frame: SensorFrame) -> None:
         observation = observation_from_frame(frame)
-        state = self.pipeline.begin_step(observation)
+        try:
+            state = self.pipeline.begin_step(observation)
+        except ValueError as error:       # agent.validation.InvalidInput, or an image the classifier refuses
+            self.drops.drop("bad_frame", f"frame of step {frame.step}: {error}")
+            return
         self.current_state = state
         try:
             for message in self.future.pop(frame.step, []):

@@ -4,7 +4,7 @@
 
 Connects (peer) to ENDPOINT and, every 20 ms for DURATION_S, publishes on TARGET_ROBOT's frame key
 and on the gossip keys of robots 0, TARGET_ROBOT + 1 and 99: random bytes, a valid message of
-the wrong kind, and a valid message of another swarm. Meanwhile it listens to TARGET_ROBOT's
+the wrong kind, a valid message of another swarm and a stale frame (step 1). Meanwhile it listens to TARGET_ROBOT's
 estimates; after the garbage it waits for one more estimate and prints ``SENT <n>`` and
 ``COUNTERS <json>`` (that estimate's counters), then exits 0 (1 if no estimate came).
 """
@@ -28,7 +28,10 @@ def garbage_payloads(swarm_id: str, rng: np.random.Generator) -> list[bytes]:
                         yaw_rad=0.0, neighbours=())
     gossip = GossipWire(swarm_id=swarm_id, step=10**6, round=0, sender=0, done=False,
                         entries=(GossipEntryWire(owner=0, hops=0, yaw_rad=0.0, probs=np.array([1.0])),))
-    return [rng.bytes(int(rng.integers(0, 300))), encode(other), encode(gossip), b"\x81\xa6schema\x07"]
+    stale = SensorFrame(swarm_id=swarm_id, step=1, time_s=0.5, robot_id=1, image=np.zeros((4, 4, 3), np.uint8),
+                       odometry_v_mps=0.0, odometry_eta_radps=0.0, yaw_rad=0.0, neighbours=())
+    return [rng.bytes(int(rng.integers(0, 300))), encode(other), encode(gossip), b"\x81\xa6schema\x07",
+            encode(stale)]
 
 
 def main(endpoint: str, swarm_id: str, target: int, duration_s: float, seed: int) -> int:

@@ -49,6 +49,7 @@ def test_agent_fed_garbage_keeps_running_and_counts_drops(tmp_path, model_path):
     assert dropped.get("drop_malformed_total", 0) > 0          # random bytes, on the frame and gossip keys
     assert dropped.get("drop_wrong_swarm_total", 0) > 0        # a valid frame of another swarm
     assert dropped.get("drop_id_out_of_range_total", 0) > 0    # gossip/99 in a 3-robot swarm
+    assert dropped.get("drop_stale_frame_total", 0) > 0        # a well-formed frame of step 1, long past
     assert sum(dropped.values()) >= sent // 4                   # roughly: everything it got is accounted for
     log_text = (plan.log_dir / "agent_1.log").read_text()
     assert "dropped message (malformed" in log_text
@@ -101,3 +102,18 @@ def test_agent_stops_cleanly_on_a_signal(tmp_path, model_path, sig):
         stop_processes([agent])
     assert "zenoh session closed" in log_path.read_text()
     assert_no_orphans(swarm_id)
+
+
+def test_agents_stop_when_the_world_dies(tmp_path, model_path):
+    swarm_id = unique_swarm_id("orphan")
+    plan, procs = start_swarm(tmp_path, model_path, swarm_id, steps=2000, n_robots=2)
+    try:
+        wait_for_text(plan.log_dir / "world.log", "step 3:", 90.0, procs)
+        procs[0].send_signal(signal.SIGKILL)
+        agent_codes = [p.wait(timeout=30) for p in procs[1:]]
+    finally:
+        stop_processes(procs)
+    assert agent_codes == [0, 0]
+    assert_no_orphans(swarm_id)
+    assert_sessions_closed(plan.log_dir, ["agent_0", "agent_1"])
+    assert "world's liveliness token went away" in (plan.log_dir / "agent_0.log").read_text()

@@ -22,13 +22,22 @@ def row_city():
 
 
 def test_eq17_zero_noise_by_hand():
-    model = UnicycleMotionModel(0.0, 0.0)
+    model = UnicycleMotionModel(0.0, 0.0, heading_rule="mid")
     particles = np.array([[1.0, 2.0, 0.0], [0.0, 0.0, math.pi - 0.05]])
     moved = model.predict(particles, 2.0, 0.2, 0.5, np.random.default_rng(0))
     # yaw += 0.5 * 0.2 = 0.1; step 1 m along the mid-angle yaw_prev + 0.05
     assert moved[0] == pytest.approx([1.0 + math.cos(0.05), 2.0 + math.sin(0.05), 0.1])
     assert moved[1] == pytest.approx([math.cos(math.pi), math.sin(math.pi), -math.pi + 0.05])   # wrapped
     assert particles[0, 2] == 0.0                                                                  # not modified
+
+
+def test_default_heading_rule_reproduces_the_world_eq1_exactly():
+    from world.robots import unicycle_step
+    particles = np.array([[1.0, 2.0, 0.3], [-4.0, 0.5, math.pi - 0.05]])
+    moved = UnicycleMotionModel(0.0, 0.0).predict(particles, 0.8, 1.2, 0.5, np.random.default_rng(0))
+    assert np.allclose(moved, unicycle_step(particles, 0.8, 1.2, 0.5), atol=1e-12)
+    with pytest.raises(ValueError, match="heading_rule"):
+        UnicycleMotionModel(0.0, 0.0, heading_rule="end")
 
 
 def test_eq17_noise_statistics():

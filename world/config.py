@@ -40,6 +40,7 @@ class FormationConfig:
     heading_sweep_amplitude_rad: float = math.radians(50.0)  # yaw sweep so cameras see facades
     heading_sweep_period_s: float = 12.0
     heading_sweep_phase_step_rad: float = 0.0  # robot i's drive-phase sweep is shifted by i x this
+    look_amplitude_rad: float = math.radians(80.0)  # look phase: pan towards the facades out to this and back
     max_turn_rate_radps: float = 1.5
     max_speed_mps: float = 1.5
 

@@ -17,8 +17,9 @@ moves where it faces, so "look at the facades" and "follow the street" share the
   sinusoid is shifted by ``i * heading_sweep_phase_step_rad`` (0 by default: all sweep together), so
   with a step neighbours look different ways at the same time;
 - look (``look_fraction``): the formation centre stops; each robot turns in place towards the
-  side of the street whose facade is nearer (ray cast along the row), to the sweep amplitude,
-  holds and turns back. Robots still more than ``look_tolerance_m`` from their slot keep catching up.
+  side of the street whose facade is nearer (ray cast along the row), panning smoothly out to
+  ``look_amplitude_rad`` and back (no hold: every step views the facades from a new angle, and a
+  landmark label cannot tell positions apart along the viewing ray, so many angles pin the position). Robots still more than ``look_tolerance_m`` from their slot keep catching up.
 The mean speed of the formation is thus ``speed_mps * (1 - look_fraction)``. A safety check stops
 the linear motion of any robot whose commanded step would end in (or within
 ``safety_clearance_m`` of) a building or the bounds, or cross a facade; turning in place is always
@@ -57,6 +58,8 @@ class FormationController:
         if not np.isfinite(cfg.heading_sweep_phase_step_rad):
             raise ValueError(f"FormationConfig.heading_sweep_phase_step_rad must be finite, "
                              f"got {cfg.heading_sweep_phase_step_rad}")
+        if not np.isfinite(cfg.look_amplitude_rad) or not 0.0 <= cfg.look_amplitude_rad < math.pi:
+            raise ValueError(f"FormationConfig.look_amplitude_rad must be in [0, pi), got {cfg.look_amplitude_rad}")
         if cfg.speed_mps >= cfg.max_speed_mps:
             raise ValueError(f"FormationConfig.speed_mps ({cfg.speed_mps}) must be below max_speed_mps "
                              f"({cfg.max_speed_mps}) so robots can catch up with their slots")
@@ -189,9 +192,10 @@ class FormationController:
                 self._look_side = self._facade_side(targets_next, tangents_next)
             period_s = cfg.heading_sweep_period_s
             u = (math.fmod(next_time, period_s) - (1.0 - self.look_fraction) * period_s) / (self.look_fraction * period_s)
-            look = min(1.0, 3.0 * math.sin(math.pi * u))
+            look = math.sin(math.pi * u)                    # pan out to look_amplitude_rad and back, no hold
             catching_up = error_m > self.look_tolerance_m
-            heading_wanted = np.where(catching_up, track_heading, path_heading + self._look_side * amplitude * look)
+            heading_wanted = np.where(catching_up, track_heading,
+                                      path_heading + self._look_side * cfg.look_amplitude_rad * look)
         else:
             # Driving: track the slot while a full sinusoid sweeps the heading to both sides.
             drive_s = (1.0 - self.look_fraction) * cfg.heading_sweep_period_s
