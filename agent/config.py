@@ -23,9 +23,9 @@ class FusionConfig:
 @dataclass(frozen=True)
 class FilterConfig:
     n_particles: int = 2000              # (minimum) number of particles
-    # KLD-sampling (Fox 2003) when max_particles > n_particles: the global start uses max_particles and
-    # every resampling keeps as many as the occupied (x, y, yaw) bins need, within [n_particles, max]
-    max_particles: int = 0
+    # KLD-sampling (Fox 2003) when kld_max_factor > 1: the global start uses kld_max_factor * n_particles and
+    # every resampling keeps as many as the occupied (x, y, yaw) bins need, within [n_particles, that max]
+    kld_max_factor: float = 10.0         # 1 = fixed size n_particles (no KLD-sampling)
     kld_epsilon: float = 0.05
     kld_z_quantile: float = 2.33         # upper 1 % quantile of the standard normal
     kld_bin_m: float = 2.0
@@ -35,6 +35,7 @@ class FilterConfig:
     motion_heading_rule: str = "new"     # "new": move along phi_k as eq (1) does; "mid": eq (17)'s mid-angle
     camera_range_m: float = 40.0         # expected measurement: nearest facade hit within this range
     no_building_likelihood: float = 1e-3  # "very low weight" for particles associated to no building
+    likelihood_exponent: float = 1.0     # tempering p~ ** exponent (1 = eq 20 as printed)
     likelihood_floor: float = 0.02       # mixes a uniform floor into p_l so one misidentification cannot kill
     # particles off the map or inside a building: "~0 weight" as a finite log-likelihood
     outside_free_space_log_likelihood: float = -30.0
@@ -43,7 +44,9 @@ class FilterConfig:
     roughening_yaw_std_rad: float = 0.02
     injection_alpha_slow: float = 0.001  # augmented MCL (Thrun et al., as nav2_amcl): random-particle injection
     injection_alpha_fast: float = 0.1
-    injection_max_fraction: float = 0.1  # at most this fraction of particles replaced per resampling
+    # at most this fraction replaced per resampling; 0 = off (default: with the ~77 % CNN the misread
+    # views triggered injections whose random particles matched the misread landmark -> 20 m jumps)
+    injection_max_fraction: float = 0.0
     injection_min_score: float = 1.5     # smoothed likelihood / random-pose likelihood below this -> inject
     injection_reference_poses: int = 256  # free-space poses that give the "random guess" likelihood scale
     facade_index: str = "auto"           # auto | grid | brute: uniform-grid spatial index over facades

@@ -7,7 +7,9 @@ never the expected one), provided the particle is on that facade's outward side.
     log-likelihood = log p~_l            (eq 20, in log space)
     p~ = (1 - likelihood_floor) * p + likelihood_floor / C      (C = length of the fused vector)
 
-The floor is a robust mixture: with probability likelihood_floor the vector is treated as noise
+likelihood_exponent (default 1 = the paper) tempers the likelihood, p~ ** exponent: consecutive
+views of one facade are far from independent, and the classifier's errors are correlated over
+time (the same view is misread for many steps). The floor is a robust mixture: with probability likelihood_floor the vector is treated as noise
 (uniform), so one misidentification lowers the right particles by at most a bounded factor instead of
 annihilating them. No building within range: log p~(none) if the vector has the "none" class, else
 log(no_building_likelihood) (the paper's "very low weight"). Particles off the map or inside a
@@ -33,6 +35,8 @@ class FacadeMeasurementModel:
             raise ValueError(f"camera_range_m must be > 0, got {filter_config.camera_range_m}")
         if not 0.0 <= filter_config.likelihood_floor < 1.0:
             raise ValueError(f"likelihood_floor must be in [0, 1), got {filter_config.likelihood_floor}")
+        if not 0.0 < filter_config.likelihood_exponent <= 1.0:
+            raise ValueError(f"likelihood_exponent must be in (0, 1], got {filter_config.likelihood_exponent}")
         if not 0.0 < filter_config.no_building_likelihood <= 1.0:
             raise ValueError(f"no_building_likelihood must be in (0, 1], got {filter_config.no_building_likelihood}")
         self.city = city
@@ -65,7 +69,7 @@ class FacadeMeasurementModel:
         log_none = log_mixed[m] if vector.size == m + 1 else math.log(self.config.no_building_likelihood)
         table = np.append(log_mixed[:m], log_none)            # index -1 -> "none"
         building, free = self.view(particles)
-        log_like = table[building]                             # eq (20): w_k = w_{k-1} * p_l
+        log_like = self.config.likelihood_exponent * table[building]   # eq (20): w_k = w_{k-1} * p_l (tempered)
         return np.where(free, log_like, self.config.outside_free_space_log_likelihood)
 
     def view(self, particles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

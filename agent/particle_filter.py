@@ -4,11 +4,20 @@ Robustness beyond the paper (each a documented FilterConfig number):
   - likelihood floor in the measurement model (a single misidentification cannot kill good particles);
   - resampling only when N_eff < resample_ess_fraction * N (the paper: "not every update"), then
     roughening (small Gaussian jitter) against sample impoverishment;
+  - KLD-sampling (Fox 2003) when kld_max_factor > 1: the global start has kld_max_factor * n_particles
+    (20000 by default: with 2000 uniform particles, ~0.5 fall within 1.5 m and 0.1 rad of the true pose, so the
+    first views often locked the cloud on a wrong mode); each resampling keeps as many particles as
+    the occupied (x, y, yaw) bins need, down to n_particles once converged;
+  - the estimate is the weighted mean of the dominant mode (estimator "cluster", a deviation from
+    eq 21, which stays available as estimator "mean"), so a multimodal cloud does not give a pose
+    between its modes, inside a building;
   - augmented MCL (Thrun, Burgard & Fox, Probabilistic Robotics 8.3.5; as nav2_amcl): w_slow / w_fast
     are slow / fast averages of the measurement likelihood, and at resampling a fraction
     max(0, 1 - w_fast / w_slow) (capped) of particles is replaced by uniform free-space poses. The
     likelihood is taken relative to that of random free-space reference poses, so a view that is
-    uninformative for every pose (e.g. "no building") does not look like a divergence;
+    uninformative for every pose (e.g. "no building") does not look like a divergence. Off by
+    default (injection_max_fraction = 0): the classifier misreads some views for many steps in a
+    row, and injected particles that happen to face the misread landmark then won;
   - log-weights renormalised by logsumexp after every update; all -inf/NaN -> uniform (never happens
     with finite likelihoods, but the filter never returns NaN).
 """
@@ -50,6 +59,9 @@ class ParticleFilter:
                                                 filter_config.motion_heading_rule)
         self.measurement_model = FacadeMeasurementModel(city, filter_config)
         self.resampler = ESSResampler(SystematicResampler(), filter_config.resample_ess_fraction)
+        if not filter_config.kld_max_factor >= 1.0:
+            raise ValueError(f"kld_max_factor must be >= 1, got {filter_config.kld_max_factor}")
+        self.max_particles = int(round(filter_config.kld_max_factor * filter_config.n_particles))
         n = filter_config.n_particles
         self.particles = np.zeros((n, 3))
         self.log_weights = np.full(n, -np.log(n))
@@ -79,8 +91,8 @@ class ParticleFilter:
 
     def initialize_global(self) -> None:
         """Uniform over free space with uniform yaw, equal weights (global localization); with
-        max_particles > n_particles (KLD-sampling) the first cloud has max_particles."""
-        n = max(self.config.n_particles, self.config.max_particles)
+        kld_max_factor > 1 (KLD-sampling) the first cloud has kld_max_factor * n_particles."""
+        n = self.max_particles
         self.particles = self.sample_free_poses(n)
         self.log_weights = np.full(n, -np.log(n))
         self.reference_poses = self.sample_free_poses(max(self.config.injection_reference_poses, 1))
@@ -95,7 +107,8 @@ class ParticleFilter:
     def update(self, probs: np.ndarray, yaw_rad: float | None = None) -> None:
         """eqs (18)-(20) with the fused vector; optional magnetometer term; ESS resampling + injection."""
         log_like = self.measurement_model.log_likelihood(self.particles, probs)
-        self._track_likelihood(log_like, probs)                          # landmark term only
+        if self.config.injection_max_fraction > 0:
+            self._track_likelihood(log_like, probs)                      # landmark term only
         if self.config.use_magnetometer:
             if yaw_rad is None:
                 raise ValueError("use_magnetometer is on but update() got no yaw_rad")
@@ -129,9 +142,9 @@ class ParticleFilter:
 
     def _resample(self, inject_fraction: float) -> None:
         cfg = self.config
-        if cfg.max_particles > cfg.n_particles:     # KLD-sampling: as many as the cloud's spread needs
+        if self.max_particles > cfg.n_particles:    # KLD-sampling: as many as the cloud's spread needs
             particles, log_weights = self.resampler.resampler.resample(self.particles, self.log_weights, self.rng,
-                                                                       n_out=cfg.max_particles)
+                                                                       n_out=self.max_particles)
             particles = particles[self.rng.permutation(len(particles))]
             n = kld_sample_size(particles, (cfg.kld_bin_m, cfg.kld_bin_m, cfg.kld_bin_yaw_rad), cfg.kld_epsilon,
                                 cfg.kld_z_quantile, cfg.n_particles)

@@ -1,7 +1,10 @@
 """`swarm agent`: one robot as an OS process with its own Zenoh session.
 
 Per SensorFrame k: ``RobotPipeline.begin_step`` -> gossip rounds over Zenoh -> ``finish_step`` ->
-publish an EstimateMsg. A round ends when every neighbour of THIS step's frame has sent its
+publish an EstimateMsg, whose counters carry ``gossip_rounds`` and ``gossip_time_us`` (first gossip
+message of the step to done, wall clock). An agent that falls behind (realtime mode) skips stale
+frames: it takes the newest frame queued (``frames_skipped_total`` counts the others), and a frame
+newer than the step it gossips ends that step's waiting (``gossip_cut_short_total``). A round ends when every neighbour of THIS step's frame has sent its
 message of the round (or is done); a neighbour silent for ``gossip_round_timeout_s`` (or whose
 liveliness token disappears) is marked silent. Messages of a later step within
 ``FUTURE_STEP_WINDOW`` are kept for that step; older or farther ones are dropped and counted.
@@ -97,6 +100,7 @@ class AgentNode:
         try:
             while True:
                 if self.pending_frames:
+                    self.drain_inbox()                      # what else has arrived: maybe a newer frame
                     if len(self.pending_frames) > 1:        # realtime and behind: only the newest frame counts
                         self.events["frames_skipped"] += len(self.pending_frames) - 1
                         self.log.warning("behind the world: skipping frames of steps %s",
@@ -111,6 +115,14 @@ class AgentNode:
                 self.handle_next(timeout_s=0.2)
         except Stopped:
             self.log.info("stopping: %s", self.stop_reason)
+
+    def drain_inbox(self) -> None:
+        """Handle everything already queued, without waiting."""
+        while self.handle_next(timeout_s=0.0):
+            pass
+
+    def newer_frame_waiting(self, step: int) -> bool:
+        return any(f.step > step for f in self.pending_frames)
 
     def handle_next(self, timeout_s: float) -> bool:
         """Handle one inbox item (False on timeout). Raises Stopped when the run is over."""
@@ -218,7 +230,9 @@ class AgentNode:
                 for _ in self.future.pop(old):
                     self.drops.drop("stale_gossip", f"buffered gossip of step {old} never used")
             self._await_neighbour_tokens(state)
+            gossip_started = time.perf_counter()
             self._gossip(state)
+            gossip_time_us = int(round((time.perf_counter() - gossip_started) * 1e6))
         finally:
             self.current_state = None
         estimate = self.pipeline.finish_step(state)
@@ -227,6 +241,7 @@ class AgentNode:
         if frame.step in self.snapshots:
             particles = subsample_particles(self.pipeline.filter.particles)
         counters = self._counters(state)
+        counters["gossip_time_us"] = gossip_time_us
         self.estimate_pub.put(encode(estimate_to_wire(self.options.swarm_id, estimate, counters, particles)))
 
     def _deliver(self, state, message) -> None:
@@ -259,7 +274,9 @@ class AgentNode:
             deadline = time.monotonic() + self.round_timeout_s
             while not state.round_complete():
                 left = deadline - time.monotonic()
-                if left <= 0:
+                if left <= 0 or self.newer_frame_waiting(state.step):
+                    if left > 0:          # the world has moved on: this step's estimate is late already
+                        self.events["gossip_cut_short"] += 1
                     for neighbour in state.waiting_for():
                         state.mark_neighbour_silent(neighbour)
                     break

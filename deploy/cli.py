@@ -22,3 +22,7 @@ cli_swarm.register(app)
 
 def main() -> None:
     app()
+
+
+if __name__ == "__main__":
+    main()

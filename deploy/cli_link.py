@@ -6,7 +6,6 @@ by `swarm run`). Exit codes: 0 done, 1 the world rejected the command, 2 bad syn
 """
 from __future__ import annotations
 
-import time
 from pathlib import Path
 from typing import Annotated, Optional
 
@@ -23,6 +22,8 @@ ConnectOption = Annotated[Optional[str], typer.Option(
     "--connect", envvar="SWARM_CONNECT", help="World endpoint tcp/HOST:PORT (default: $SWARM_CONNECT).")]
 TimeoutOption = Annotated[float, typer.Option("--timeout-s", help="Wait this long for the world's reply [s].")]
 ZenohConfigOption = Annotated[Optional[Path], typer.Option("--zenoh-config", help="Zenoh JSON5 config file.")]
+AtStepOption = Annotated[Optional[int], typer.Option(
+    "--at-step", min=1, help="World step the change applies from (default: the next step; a past step is rejected).")]
 
 
 class _Target:
@@ -82,20 +83,13 @@ def _event(action: str, words: list[str]):
         raise _fail(f"swarm link {action}: {error}") from None
 
 
-def _robot_ids(reply) -> list[int]:
-    return sorted({r for component in reply.components for r in component})
-
-
-def _command(event, target: _Target):
-    """The LinkCommand of ``event`` (a one-group partition asks the world for its robots first)."""
-    from deploy.link_events import LinkSyntaxError, link_command, list_command
-    robot_ids = None
-    if event.action == "partition" and len(event.groups) == 1:
-        robot_ids = _robot_ids(target.send(list_command(target.swarm_id)))
+def _command(event, target: _Target, at_step: Optional[int] = None):
+    from deploy.link_events import link_command
+    from protocol import ProtocolError
     try:
-        return link_command(event, target.swarm_id, robot_ids)
-    except LinkSyntaxError as error:
-        raise _fail(f"swarm link {event.action}: {error}") from None
+        return link_command(event, target.swarm_id, at_step)
+    except ProtocolError as error:
+        raise _fail(f"swarm link {event.action}: {error.message}") from None
 
 
 def _print_reply(reply, target: _Target, action: str) -> None:
@@ -120,9 +114,9 @@ def _print_reply(reply, target: _Target, action: str) -> None:
         console.print(f"  [red]{escape(reply.message)}[/]")
 
 
-def _send_and_print(action: str, words: list[str], target: _Target) -> None:
+def _send_and_print(action: str, words: list[str], target: _Target, at_step: Optional[int] = None) -> None:
     from deploy.link_events import list_command
-    command = list_command(target.swarm_id) if action == "list" else _command(_event(action, words), target)
+    command = list_command(target.swarm_id) if action == "list" else _command(_event(action, words), target, at_step)
     reply = target.send(command)
     _print_reply(reply, target, action)
     if not reply.ok:
@@ -132,36 +126,36 @@ def _send_and_print(action: str, words: list[str], target: _Target) -> None:
 @app.command("cut", context_settings=_WORDS)
 def cut(i: Annotated[str, typer.Argument(help="Robot id I.")], j: Annotated[str, typer.Argument(help="Robot id J.")],
         swarm_id: SwarmIdOption = None, connect: ConnectOption = None, timeout_s: TimeoutOption = 5.0,
-        zenoh_config: ZenohConfigOption = None) -> None:
+        zenoh_config: ZenohConfigOption = None, at_step: AtStepOption = None) -> None:
     """Cut the link I-J (down whatever the distance) from the world's next step."""
     target = _Target(swarm_id, connect, timeout_s, zenoh_config)
-    _send_and_print("cut", [i, j], target)
+    _send_and_print("cut", [i, j], target, at_step)
 
 
 @app.command("restore", context_settings=_WORDS)
 def restore(i: Annotated[str, typer.Argument(help="Robot id I.")], j: Annotated[str, typer.Argument(help="Robot id J.")],
             swarm_id: SwarmIdOption = None, connect: ConnectOption = None, timeout_s: TimeoutOption = 5.0,
-            zenoh_config: ZenohConfigOption = None) -> None:
+            zenoh_config: ZenohConfigOption = None, at_step: AtStepOption = None) -> None:
     """Restore the link I-J (it follows the range graph again, also across a partition)."""
     target = _Target(swarm_id, connect, timeout_s, zenoh_config)
-    _send_and_print("restore", [i, j], target)
+    _send_and_print("restore", [i, j], target, at_step)
 
 
 @app.command("partition", context_settings=_WORDS)
 def partition(groups: Annotated[list[str], typer.Argument(help="Groups of robot ids, e.g. 0,1,2 3,4 "
                                                                  "(one group: the rest form the other).")],
               swarm_id: SwarmIdOption = None, connect: ConnectOption = None, timeout_s: TimeoutOption = 5.0,
-              zenoh_config: ZenohConfigOption = None) -> None:
+              zenoh_config: ZenohConfigOption = None, at_step: AtStepOption = None) -> None:
     """Split the swarm: links between different groups go down from the next step."""
     target = _Target(swarm_id, connect, timeout_s, zenoh_config)
-    _send_and_print("partition", groups, target)
+    _send_and_print("partition", groups, target, at_step)
 
 
 @app.command("heal")
 def heal(swarm_id: SwarmIdOption = None, connect: ConnectOption = None, timeout_s: TimeoutOption = 5.0,
-         zenoh_config: ZenohConfigOption = None) -> None:
+         zenoh_config: ZenohConfigOption = None, at_step: AtStepOption = None) -> None:
     """Drop every cut and partition from the next step."""
-    _send_and_print("heal", [], _Target(swarm_id, connect, timeout_s, zenoh_config))
+    _send_and_print("heal", [], _Target(swarm_id, connect, timeout_s, zenoh_config), at_step)
 
 
 @app.command("list")
@@ -174,40 +168,29 @@ def list_links(swarm_id: SwarmIdOption = None, connect: ConnectOption = None, ti
 @app.command("play")
 def play(scenario: Annotated[Path, typer.Argument(help="Scenario TOML ([[event]] step = k, action = ...).")],
          swarm_id: SwarmIdOption = None, connect: ConnectOption = None, timeout_s: TimeoutOption = 5.0,
-         zenoh_config: ZenohConfigOption = None,
-         poll_s: Annotated[float, typer.Option("--poll-s", help="How often to ask the world its step [s].")] = 0.01,
-         ) -> None:
-    """Send a scenario's events to a running world, each when the world is at the step before it.
+         zenoh_config: ZenohConfigOption = None) -> None:
+    """Send a scenario's events to a running world, each scheduled for its own step.
 
-    Best effort: the world may move on between our look and our command; the step an event
-    really applies from is printed ("late" when it is not the scenario's).
+    The world applies each event exactly at its step, as `swarm sim --scenario` and `swarm run
+    --scenario` do; an event whose step the world has already made is rejected (exit code 1).
     """
     from rich.console import Console
     from rich.markup import escape
 
     from deploy.config import ConfigError
-    from deploy.link_events import link_command, list_command
     from deploy.sim import load_scenario
     from protocol.limits import MAX_ROBOTS, MAX_STEP
 
     target = _Target(swarm_id, connect, timeout_s, zenoh_config)
-    if not 0.001 <= poll_s <= 10:
-        raise _fail(f"--poll-s must be in [0.001, 10], got {poll_s}")
     try:
         events = load_scenario(scenario, MAX_ROBOTS, MAX_STEP)
     except ConfigError as error:
         raise _fail(str(error)) from None
-    late = 0
+    console = Console()
     for event in events:
-        state = target.send(list_command(target.swarm_id))
-        while state.applies_from_step < event.step:
-            time.sleep(poll_s)
-            state = target.send(list_command(target.swarm_id))
-        reply = target.send(link_command(event, target.swarm_id, _robot_ids(state)))
-        mark = "" if reply.applies_from_step == event.step else " [yellow](late)[/]"
-        late += reply.applies_from_step != event.step
-        Console().print(f"step {event.step}: {event.action} -> applies from step {reply.applies_from_step}{mark}"
-                        + ("" if reply.ok else f" [red]rejected: {escape(reply.message)}[/]"))
+        reply = target.send(_command(event, target, at_step=event.step))
+        console.print(f"step {event.step}: {event.action} -> applies from step {reply.applies_from_step}"
+                      + ("" if reply.ok else f" [red]{escape(reply.message)}[/]"))
         if not reply.ok:
             raise typer.Exit(code=EXIT_REJECTED)
-    typer.echo(f"{len(events)} event(s) sent, {late} late")
+    typer.echo(f"{len(events)} event(s) scheduled")

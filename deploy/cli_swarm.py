@@ -7,19 +7,14 @@ from typing import Annotated, Optional
 
 import typer
 
+from deploy.cli_common import (ConfigOption, MapOption, ModelOption, ParticlesOption, ScenarioOption, SeedOption,
+                               StepsOption, need_file, prepare_run_folder, resolve_run, summary_table)
+from deploy.cli_common import fail as _fail
 from deploy.config import ConfigError, RunConfig, load_config
 
 _ENDPOINT_HELP = "tcp/HOST:PORT"
-
-
-def _fail(message: str, code: int = 2) -> typer.Exit:
-    typer.echo(f"error: {message}", err=True)
-    return typer.Exit(code=code)
-
-
-def _need_file(path: Optional[Path], what: str) -> None:
-    if path is not None and not path.is_file():
-        raise _fail(f"{path}: {what} not found")
+PeriodOption = Annotated[Optional[float], typer.Option(
+    "--period-s", help="realtime: wall-clock step period \\[s] (default: world.time_step_s).")]
 
 
 def _check_swarm_id(swarm_id: str) -> str:
@@ -39,7 +34,7 @@ def _check_endpoints(endpoints: list[str], option: str, listen: bool) -> list[st
 
 
 def _config(config_file: Optional[Path], seed: Optional[int], steps: Optional[int]) -> RunConfig:
-    _need_file(config_file, "config file")
+    need_file(config_file, "config file")
     try:
         config = load_config(config_file)
         changes = {k: v for k, v in (("seed", seed), ("steps", steps)) if v is not None}
@@ -50,17 +45,18 @@ def _config(config_file: Optional[Path], seed: Optional[int], steps: Optional[in
 
 def run(
     robots: Annotated[Optional[int], typer.Option("--robots", help="Number of robots n (one OS process each).")] = None,
-    steps: Annotated[Optional[int], typer.Option("--steps", help="Time steps K.")] = None,
-    seed: Annotated[Optional[int], typer.Option("--seed", help="Run seed.")] = None,
+    steps: StepsOption = None,
+    seed: SeedOption = None,
     fusion: Annotated[Optional[str], typer.Option("--fusion", help="single | nbc | wnbc (oracle: `swarm sim` only).")] = None,
-    particles: Annotated[Optional[int], typer.Option("--particles", help="Particles per robot.")] = None,
-    map_path: Annotated[Optional[Path], typer.Option("--map", help="Map file; default city if omitted.")] = None,
-    model: Annotated[Optional[Path], typer.Option("--model", help="Classifier model; shipped default if omitted.")] = None,
-    config_file: Annotated[Optional[Path], typer.Option("--config", help="RunConfig TOML file.")] = None,
+    particles: ParticlesOption = None,
+    map_path: MapOption = None,
+    model: ModelOption = None,
+    config_file: ConfigOption = None,
     out: Annotated[Optional[Path], typer.Option("--out", help="Run folder (default runs/run_<fusion>_seed<S>).")] = None,
     mode: Annotated[str, typer.Option("--mode", help="lockstep (reproduces `swarm sim`) | realtime (period T).")] = "lockstep",
+    period_s: PeriodOption = None,
     swarm_id: Annotated[Optional[str], typer.Option("--swarm-id", help="Swarm id \\[a-z0-9_-] (default: random).")] = None,
-    scenario: Annotated[Optional[Path], typer.Option("--scenario", help="Link-event scenario TOML (\\[\\[event]] tables).")] = None,
+    scenario: ScenarioOption = None,
     lease_s: Annotated[Optional[float], typer.Option("--lease-s", help="Zenoh link lease \\[s] (dead-link detection).")] = None,
 ) -> None:
     """Run the swarm distributed: one world process + one process per robot, over Zenoh on loopback.
@@ -74,27 +70,16 @@ def run(
     """
     import json
 
-    from deploy.cli_sim import _summary_table, build_config
     from deploy.launcher import launch
     from deploy.world_process import MODES
     from rich.console import Console
 
-    for path, what in ((config_file, "config file"), (map_path, "map file"), (model, "model file"),
-                       (scenario, "scenario file")):
-        _need_file(path, what)
     if mode not in MODES:
         raise _fail(f"--mode must be one of {', '.join(MODES)}, got {mode!r}")
+    _check_period(period_s, mode)
     if swarm_id is not None:
         _check_swarm_id(swarm_id)
-    try:
-        config = build_config(config_file, robots, steps, seed, map_path, model, fusion, particles)
-        if scenario is not None:
-            from deploy.sim import load_scenario
-            events = load_scenario(scenario, config.world.n_robots, config.steps)
-        else:
-            events = []
-    except ConfigError as error:
-        raise _fail(str(error)) from None
+    config, events = resolve_run(config_file, robots, steps, seed, map_path, model, fusion, particles, scenario)
     if config.agent.fusion.mode == "oracle":
         raise _fail("--fusion oracle needs ground truth, which robots never receive in a distributed run; "
                     "use `swarm sim --fusion oracle` for that baseline")
@@ -103,16 +88,10 @@ def run(
     if not model_file.is_file():
         raise _fail(f"{model_file}: classifier model not found (train one with `swarm classifier train` "
                     f"or pass --model FILE)")
-    out_dir = out or Path("runs") / f"run_{config.agent.fusion.mode}_seed{config.seed}"
-    try:
-        out_dir.mkdir(parents=True, exist_ok=True)
-        (out_dir / "config.json").write_text(json.dumps(
-            {"config": config.to_dict(), "link_events": [e.to_dict() for e in events]},
-            sort_keys=True, indent=2) + "\n", encoding="utf-8")
-    except OSError as exc:
-        raise _fail(f"{out_dir}: cannot write run folder ({exc.strerror or exc})") from None
+    out_dir = prepare_run_folder(out, "run", config, events)
     started = time.perf_counter()
-    code = launch(config, out_dir, mode=mode, swarm_id=swarm_id, scenario=scenario, lease_s=lease_s)
+    code = launch(config, out_dir, mode=mode, swarm_id=swarm_id, scenario=scenario, lease_s=lease_s,
+                  period_s=period_s)
     if code != 0:
         raise typer.Exit(code=code)
     metrics_path = out_dir / "metrics.json"
@@ -120,10 +99,19 @@ def run(
         raise _fail(f"the world process wrote no {metrics_path}; see {out_dir / 'logs' / 'world.log'}", code=1)
     metrics = json.loads(metrics_path.read_text(encoding="utf-8"))
     console = Console()
-    console.print(_summary_table(metrics, f"swarm run ({mode}): {config.agent.fusion.mode}, seed {config.seed}, "
-                                          f"{config.world.n_robots} robots, {metrics['steps']} steps"))
+    console.print(summary_table(metrics, f"swarm run ({mode}): {config.agent.fusion.mode}, seed {config.seed}, "
+                                         f"{config.world.n_robots} robots, {metrics['steps']} steps"))
     elapsed = time.perf_counter() - started
     console.print(f"wall time {elapsed:.1f} s; run folder {out_dir}")
+
+
+def _check_period(period_s: Optional[float], mode: str) -> None:
+    if period_s is None:
+        return
+    if mode != "realtime":
+        raise _fail(f"--period-s sets the realtime step period: it needs --mode realtime (got --mode {mode})")
+    if not 0 < period_s < float("inf"):
+        raise _fail(f"--period-s must be a positive number of seconds, got {period_s}")
 
 
 def world(
@@ -135,7 +123,7 @@ def world(
     steps: Annotated[Optional[int], typer.Option("--steps", help="Time steps K (overrides the config).")] = None,
     mode: Annotated[str, typer.Option("--mode", help="lockstep | realtime.")] = "lockstep",
     step_timeout_s: Annotated[float, typer.Option("--step-timeout-s", help="lockstep: longest wait for one step's estimates \\[s].")] = 30.0,
-    period_s: Annotated[Optional[float], typer.Option("--period-s", help="realtime: step period \\[s] (default: world.time_step_s).")] = None,
+    period_s: PeriodOption = None,
     start_timeout_s: Annotated[float, typer.Option("--start-timeout-s", help="Wait this long for all agents \\[s].")] = 120.0,
     out: Annotated[Optional[Path], typer.Option("--out", help="Run folder (default runs/run_<fusion>_seed<S>).")] = None,
     scenario: Annotated[Optional[Path], typer.Option("--scenario", help="Link-event scenario TOML.")] = None,
@@ -148,12 +136,12 @@ def world(
 
     if mode not in MODES:
         raise _fail(f"--mode must be one of {', '.join(MODES)}, got {mode!r}")
-    for value, name in ((step_timeout_s, "--step-timeout-s"), (start_timeout_s, "--start-timeout-s"),
-                        (period_s, "--period-s")):
-        if value is not None and not value > 0:
+    for value, name in ((step_timeout_s, "--step-timeout-s"), (start_timeout_s, "--start-timeout-s")):
+        if not value > 0:
             raise _fail(f"{name} must be > 0, got {value}")
-    _need_file(zenoh_config, "zenoh config file")
-    _need_file(scenario, "scenario file")
+    _check_period(period_s, mode)
+    need_file(zenoh_config, "zenoh config file")
+    need_file(scenario, "scenario file")
     config = _config(config_file, seed, steps)
     try:
         from deploy.sim import load_scenario
@@ -187,7 +175,7 @@ def agent(
     from deploy.agent_process import AgentOptions, run_agent
 
     for path, what in ((model, "model file"), (map_path, "map file"), (zenoh_config, "zenoh config file")):
-        _need_file(path, what)
+        need_file(path, what)
     config = _config(config_file, seed, None)
     changes = {}
     if model is not None:
@@ -229,7 +217,7 @@ def router(
     from deploy.node_common import SESSION_CLOSED_LINE, install_stop_signals, make_logger
     from protocol.zenoh_config import ZenohConfigError, make_router_config
 
-    _need_file(zenoh_config, "zenoh config file")
+    need_file(zenoh_config, "zenoh config file")
     log = make_logger("router")
     try:
         zconfig = make_router_config(_check_endpoints(listen, "--listen", True),

@@ -60,7 +60,8 @@ def free_tcp_ports(count: int, host: str) -> list[int]:
     return ports
 
 
-def world_command(plan: LaunchPlan, mode: str, scenario: Path | None, lease_s: float | None) -> list[str]:
+def world_command(plan: LaunchPlan, mode: str, scenario: Path | None, lease_s: float | None,
+                  period_s: float | None = None) -> list[str]:
     args = [sys.executable, "-m", "deploy", "world", "--listen", plan.world_endpoint,
             "--swarm-id", plan.swarm_id, "--config", str(plan.config_path), "--mode", mode,
             "--out", str(plan.out_dir), "--progress"]
@@ -68,6 +69,8 @@ def world_command(plan: LaunchPlan, mode: str, scenario: Path | None, lease_s: f
         args += ["--scenario", str(scenario)]
     if lease_s is not None:
         args += ["--lease-s", repr(lease_s)]
+    if period_s is not None:
+        args += ["--period-s", repr(period_s)]
     return args
 
 
@@ -81,7 +84,7 @@ def agent_command(plan: LaunchPlan, robot_id: int, lease_s: float | None) -> lis
 
 
 def launch(config: RunConfig, out_dir: Path, *, mode: str = "lockstep", swarm_id: str | None = None,
-           scenario: Path | None = None, lease_s: float | None = None,
+           scenario: Path | None = None, lease_s: float | None = None, period_s: float | None = None,
            console: Console | None = None) -> int:
     """Run the swarm as OS processes until the world finishes; returns the world's exit code.
 
@@ -107,7 +110,7 @@ def launch(config: RunConfig, out_dir: Path, *, mode: str = "lockstep", swarm_id
     try:
         for sig in previous:
             signal.signal(sig, on_signal)
-        world = start_process(world_command(plan, mode, scenario, lease_s), plan.log_dir / "world.log",
+        world = start_process(world_command(plan, mode, scenario, lease_s, period_s), plan.log_dir / "world.log",
                               stdout_pipe=True)
         procs.append(world)
         for i in range(config.world.n_robots):

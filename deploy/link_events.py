@@ -75,26 +75,28 @@ def parse_cli_event(action: str, words: list[str]) -> LinkEvent:
     return check_event_table(event_table(action, words))
 
 
-def link_command(event: LinkEvent, swarm_id: str, robot_ids: list[int] | None = None) -> LinkCommand:
-    """The wire command of a checked event.
+def link_command(event: LinkEvent, swarm_id: str, at_step: int | None = None) -> LinkCommand:
+    """The wire command of a checked event, applying from ``at_step`` (None: the world's next step).
 
-    A partition that lists one group only (a scenario may: "the rest" is then the other group) is sent
-    with the rest written out, computed from ``robot_ids`` (every robot of the swarm); the wire
-    ``LinkCommand`` wants at least two groups.
+    A partition may list one group only (as a scenario may): the world puts the rest in one more group.
     """
     if event.action in ("cut", "restore"):
-        return LinkCommand(swarm_id=swarm_id, action=event.action, pairs=(event.pair,))
+        return LinkCommand(swarm_id=swarm_id, action=event.action, pairs=(event.pair,), at_step=at_step)
     if event.action == "partition":
-        groups = [list(g) for g in event.groups]
-        if len(groups) == 1:
-            if robot_ids is None:
-                raise LinkSyntaxError("a partition with one group needs the swarm's robot ids to write out the rest")
-            rest = sorted(set(robot_ids) - set(groups[0]))
-            if not rest:
-                raise LinkSyntaxError(f"partition group {groups[0]} holds every robot: nothing to split off")
-            groups.append(rest)
-        return LinkCommand(swarm_id=swarm_id, action="partition", groups=tuple(tuple(g) for g in groups))
-    return LinkCommand(swarm_id=swarm_id, action=event.action)
+        return LinkCommand(swarm_id=swarm_id, action="partition", groups=tuple(tuple(g) for g in event.groups),
+                           at_step=at_step)
+    return LinkCommand(swarm_id=swarm_id, action=event.action, at_step=at_step)
+
+
+def events_of_command(command: LinkCommand, step: int) -> list[LinkEvent]:
+    """The scenario events (applied at ``step``) a changing LinkCommand stands for: one per pair."""
+    if command.action in ("cut", "restore"):
+        return [LinkEvent(step, command.action, pair=(int(i), int(j))) for i, j in command.pairs]
+    if command.action == "partition":
+        return [LinkEvent(step, "partition", groups=tuple(tuple(int(r) for r in g) for g in command.groups))]
+    if command.action == "heal":
+        return [LinkEvent(step, "heal")]
+    raise ValueError(f"link command {command.action!r} changes no link")
 
 
 def list_command(swarm_id: str) -> LinkCommand:

@@ -12,7 +12,9 @@ Step order (the same as ``deploy.sim.run_in_process``)::
         record the step (truth + estimates) with the shared Recorder
     publish WorldControl stop; write the run folder (metrics.json, figures, run.mcap)
 
-Link control: a queryable answers LinkCommands (applied to ``world.links``, so from the next step).
+Link control: a queryable answers LinkCommands; each is scheduled for its ``at_step`` (None: the next
+step) and applied to ``world.links`` exactly there, after that step's scenario events, as
+``deploy.sim.run_in_process`` applies a scenario. A step already made is rejected.
 Zenoh callbacks only push onto the inbox; this module's main thread does the rest.
 """
 from __future__ import annotations
@@ -27,7 +29,9 @@ import numpy as np
 import zenoh
 
 from deploy.config import RunConfig
+from deploy.link_events import events_of_command
 from deploy.node_common import SESSION_CLOSED_LINE, DropCounter, install_stop_signals, make_logger, sample_pusher
+from deploy.run_folder import default_run_dir, write_run_outputs
 from deploy.run_log import (MISSING_LABEL, RunLogBuilder, StepRecord, probs_to_label, snapshot_steps)
 from deploy.wire_convert import frame_from_observation
 from protocol import (EstimateMsg, GraphUpdate, LinkCommand, LinkReply, Limits, ProtocolError, SwarmKeys,
@@ -64,7 +68,7 @@ class WorldNode:
         self.world = world
         self.city = city
         self.events_by_step: dict[int, list] = {}
-        for event in events:
+        for event in events:                   # scenario events first, then link commands in arrival order
             self.events_by_step.setdefault(event.step, []).append(event)
         self.session = session
         self.log = logger
@@ -78,7 +82,7 @@ class WorldNode:
         self.gone: set[int] = set()            # agents whose token disappeared (removed at the step's end)
         self.step: int | None = None           # step whose frames are out
         self.estimates: dict[int, EstimateMsg] = {}
-        self.link_log: list[dict] = []         # link commands applied since the last recorded step
+        self.frames_skipped: dict[int, int] = {}   # robot -> frames it skipped so far (its own count)
 
     def declare(self):
         s, k = self.session, self.keys
@@ -115,6 +119,7 @@ class WorldNode:
         except ProtocolError as error:
             self.drops.protocol_error(error, key)
             return
+        self.frames_skipped[msg.robot_id] = int(msg.counters.get("frames_skipped_total", 0))
         if self.step is None or msg.step != self.step:
             self.counters["late_estimates"] += 1
             self.log.warning("estimate of robot %d for step %d arrived at step %s (late, not recorded)",
@@ -156,33 +161,36 @@ class WorldNode:
             query.drop()
 
     # ---- link control ---------------------------------------------------------------------
-    def apply_link_command(self, command: LinkCommand) -> LinkReply:
-        links = self.world.links
-        applies_from = 0 if self.step is None else self.step + 1
-        if command.action == "list":
-            return self.link_reply(True, f"links: {links.describe()}")
-        if command.action == "cut":
-            for i, j in command.pairs:
-                links.cut(i, j)
-        elif command.action == "restore":
-            for i, j in command.pairs:
-                links.restore(i, j)
-        elif command.action == "partition":
-            links.partition([list(g) for g in command.groups])
-        else:
-            links.heal()
-        if command.pairs:      # recorded like scenario events: one event per pair
-            self.link_log += [{"step": applies_from, "action": command.action, "pair": [int(i), int(j)]}
-                              for i, j in command.pairs]
-        elif command.groups:
-            self.link_log.append({"step": applies_from, "action": command.action,
-                                  "groups": [list(g) for g in command.groups]})
-        else:
-            self.link_log.append({"step": applies_from, "action": command.action})
-        self.log.info("link command %s applied (from step %d): %s", command.action, applies_from, links.describe())
-        return self.link_reply(True, f"{command.action} applies from step {applies_from}; {links.describe()}")
+    def next_step(self) -> int:
+        """The first step a link change can still reach: step 0's graph is made by ``reset``."""
+        return 1 if self.step is None else self.step + 1
 
-    def link_reply(self, ok: bool, message: str) -> LinkReply:
+    def apply_link_command(self, command: LinkCommand) -> LinkReply:
+        """Schedule a command for its ``at_step`` (None: the next step); ``list`` only reads."""
+        if command.action == "list":
+            return self.link_reply(True, f"links: {self.world.links.describe()}")
+        earliest = self.next_step()
+        at_step = earliest if command.at_step is None else command.at_step
+        if at_step < earliest:
+            where = "has not started" if self.step is None else f"is at step {self.step}"
+            return self.link_reply(False, f"rejected: {command.action} at step {at_step} is in the past "
+                                          f"(the world {where}; the earliest is step {earliest})")
+        if at_step >= self.config.steps:
+            return self.link_reply(False, f"rejected: {command.action} at step {at_step} is after the run's "
+                                          f"last step {self.config.steps - 1}")
+        events = events_of_command(command, at_step)
+        for event in events:
+            self.check_event(event)
+        self.events_by_step.setdefault(at_step, []).extend(events)
+        self.log.info("link command %s scheduled for step %d", command.action, at_step)
+        return self.link_reply(True, f"{command.action} applies from step {at_step}", applies_from_step=at_step)
+
+    def check_event(self, event) -> None:
+        """Reject now (ValueError) what LinkOverrides would reject when the event applies."""
+        from world.comm_graph import LinkOverrides
+        event.apply(LinkOverrides(self.n))
+
+    def link_reply(self, ok: bool, message: str, applies_from_step: int | None = None) -> LinkReply:
         truth = self.world.ground_truth() if self.step is not None else None
         edges: tuple = ()
         components: tuple = ()
@@ -190,10 +198,27 @@ class WorldNode:
             upper = np.triu(truth.adjacency, k=1)
             edges = tuple((int(i), int(j)) for i, j in zip(*np.nonzero(upper)))
             components = tuple(tuple(int(r) for r in c) for c in truth.components)
-        cuts, groups = link_override_state(self.world.links)
+        at_step = self.next_step() if applies_from_step is None else applies_from_step
+        links = self.overrides_at(at_step)
         return LinkReply(swarm_id=self.options.swarm_id, ok=ok, message=message[:1000], edges=edges,
-                         components=components, cut_pairs=cuts, partition_groups=groups,
-                         applies_from_step=0 if self.step is None else self.step + 1)
+                         components=components, cut_pairs=links.cut_pairs(),
+                         partition_groups=links.partition_groups(), applies_from_step=at_step)
+
+    def overrides_at(self, step: int):
+        """The LinkOverrides in force at ``step``: the current ones plus every event scheduled up to it."""
+        from world.comm_graph import LinkOverrides
+        now = self.world.links
+        future = LinkOverrides(self.n)
+        if now.partition_groups():
+            future.partition([list(g) for g in now.partition_groups()])
+        for i, j in now.restored_pairs():
+            future.restore(i, j)
+        for i, j in now.cut_pairs():
+            future.cut(i, j)
+        for k in sorted(s for s in self.events_by_step if self.next_step() <= s <= step):
+            for event in self.events_by_step[k]:
+                event.apply(future)
+        return future
 
     # ---- the run --------------------------------------------------------------------------
     def wait_for_agents(self) -> None:
@@ -222,14 +247,13 @@ class WorldNode:
                     event.apply(self.world.links)
                     applied.append(event.to_dict())
                 observations = self.world.step()
-            applied += self.link_log
-            self.link_log = []
             self.publish_step(k, observations)
             if self.options.mode == "lockstep":
                 self.collect_lockstep(observations)
             else:
                 tick += period_s
                 self.collect_until(observations, tick)
+                self.counters["agent_frames_skipped"] = sum(self.frames_skipped.values())
             record = self.step_record(observations, snapshot=k in snapshots, applied_events=applied)
             builder.add(record)
             recorder.write_step(record)
@@ -246,6 +270,10 @@ class WorldNode:
         wall_s = time.perf_counter() - started
         self.log.info("run finished: %d steps in %.2f s (%.2f steps/s)", self.config.steps, wall_s,
                       self.config.steps / wall_s)
+        if self.options.mode == "realtime":
+            self.log.info("realtime, period %.3f s: %d estimates missed their step, %d arrived late; "
+                          "frames skipped per agent %s", period_s, self.counters["missing_estimates"],
+                          self.counters["late_estimates"], dict(sorted(self.frames_skipped.items())))
 
     def publish_step(self, k: int, observations: dict) -> None:
         self.step = k
@@ -327,21 +355,6 @@ def step_record(truth, estimates: dict[int, EstimateMsg], n: int, n_landmarks: i
         particles=particles)
 
 
-def link_override_state(links) -> tuple[tuple[tuple[int, int], ...], tuple[tuple[int, ...], ...]]:
-    """(cut pairs, partition groups) of a LinkOverrides.
-
-    LinkOverrides has no public accessor for these yet, so this reads its private state (under its
-    lock); replace by public ``cut_pairs()`` / ``partition_groups()`` once world.comm_graph has them.
-    """
-    with links._lock:
-        cuts = tuple(sorted(links._cuts))
-        labels = None if links._group_of is None else links._group_of.copy()
-    groups: tuple = ()
-    if labels is not None:
-        groups = tuple(tuple(int(r) for r in np.flatnonzero(labels == g)) for g in np.unique(labels))
-    return cuts, groups
-
-
 def run_world(options: WorldOptions, config: RunConfig, events: list) -> int:
     """Open the session, run the steps, write the run folder. Returns the exit code."""
     from deploy.recorder import Recorder
@@ -353,7 +366,7 @@ def run_world(options: WorldOptions, config: RunConfig, events: list) -> int:
     if config.agent.fusion.mode == "oracle":
         log.error("fusion 'oracle' needs ground truth: it exists only in the in-process `swarm sim`")
         return 2
-    out_dir = options.out_dir or Path("runs") / f"run_{config.agent.fusion.mode}_seed{config.seed}"
+    out_dir = options.out_dir or default_run_dir("run", config)
     out_dir.mkdir(parents=True, exist_ok=True)
     city = load_city(config)
     world = SwarmWorld(city, config.world)
@@ -387,9 +400,7 @@ def run_world(options: WorldOptions, config: RunConfig, events: list) -> int:
             log.info("dropped messages by reason: %s", dict(node.drops.counts))
     log.info(SESSION_CLOSED_LINE)
     if builder.records:
-        from deploy.cli_sim import write_run_outputs
-        log_ = builder.build()
-        write_run_outputs(log_, out_dir)
+        write_run_outputs(builder.build(), out_dir)
         log.info("run folder written: %s", out_dir)
     return code
 

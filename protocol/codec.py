@@ -29,7 +29,7 @@ from protocol.messages import (
     _Message,
 )
 
-# Wire types: "int" | "float" | "str" | "bool" | "bin" | "bin?" (bin or nil) | ("list", T) | ("map", V) (str keys)
+# Wire types: "int" | "float" | "str" | "bool" | "bin" | "bin?" (bin or nil) | "int?" (int or nil) | ("list", T) | ("map", V) (str keys)
 # | dict (record with exactly these fields).
 _IDS = ("list", "int")
 _PAIRS = ("list", ("list", "int"))
@@ -51,13 +51,14 @@ _SPECS: dict[str, dict] = {
         "particles": "bin?",
     },
     WorldControl.KIND: {"swarm_id": "str", "step": "int", "action": "str", "reason": "str"},
-    LinkCommand.KIND: {"swarm_id": "str", "action": "str", "pairs": _PAIRS, "groups": _PAIRS},
+    LinkCommand.KIND: {"swarm_id": "str", "action": "str", "pairs": _PAIRS, "groups": _PAIRS, "at_step": "int?"},
     LinkReply.KIND: {
         "swarm_id": "str", "ok": "bool", "message": "str", "edges": _PAIRS, "components": _PAIRS,
         "cut_pairs": _PAIRS, "partition_groups": _PAIRS, "applies_from_step": "int",
     },
 }
-_SCALARS = {"int": (int,), "float": (float,), "str": (str,), "bool": (bool,), "bin": (bytes,), "bin?": (bytes, type(None))}
+_SCALARS = {"int": (int,), "float": (float,), "str": (str,), "bool": (bool,), "bin": (bytes,), "bin?": (bytes, type(None)),
+            "int?": (int, type(None))}
 _HEADER = ("schema", "kind")
 INTERNAL_ERROR = "decoder bug:"  # marks the guard's message; tests assert it never appears
 
@@ -109,6 +110,7 @@ _TO_WIRE = {
     WorldControl.KIND: lambda m: {"swarm_id": m.swarm_id, "step": m.step, "action": m.action, "reason": m.reason},
     LinkCommand.KIND: lambda m: {
         "swarm_id": m.swarm_id, "action": m.action, "pairs": _lists(m.pairs), "groups": _lists(m.groups),
+        "at_step": m.at_step,
     },
     LinkReply.KIND: lambda m: {
         "swarm_id": m.swarm_id, "ok": m.ok, "message": m.message, "edges": _lists(m.edges),

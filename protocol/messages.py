@@ -288,8 +288,10 @@ class WorldControl(_Message):
 class LinkCommand(_Message):
     """CLI -> world (query on control/link). Pairs are normalised to i < j and sorted.
 
-    cut / restore: `pairs` (>= 1), no groups. partition: `groups` (>= 2 disjoint), no pairs.
-    heal (drop every override) / list (change nothing): neither.
+    cut / restore: `pairs` (>= 1), no groups. partition: `groups` (>= 1 disjoint; robots in no group
+    form one more group, "the rest"), no pairs. heal (drop every override) / list (change nothing): neither.
+    `at_step`: the world step the command applies from (>= 1); None = the world's next step. The world
+    rejects a step it has already made. `list` takes no `at_step`.
     """
 
     KIND: ClassVar[str] = "link_command"
@@ -298,6 +300,7 @@ class LinkCommand(_Message):
     action: str
     pairs: tuple[tuple[int, int], ...] = ()
     groups: tuple[tuple[int, ...], ...] = ()
+    at_step: int | None = None
 
     def __post_init__(self) -> None:
         check_swarm_id(self.swarm_id)
@@ -308,8 +311,13 @@ class LinkCommand(_Message):
         wants_pairs = self.action in ("cut", "restore")
         if wants_pairs != bool(pairs) or (self.action == "partition") != bool(groups):
             raise ProtocolError("bad_value", f"{self.action!r} needs {_ARGUMENTS[self.action]}")
-        if self.action == "partition" and len(groups) < 2:
-            raise ProtocolError("bad_value", "partition needs at least 2 groups")
+        if self.at_step is not None:
+            if self.action == "list":
+                raise ProtocolError("bad_value", "'list' takes no at_step (it changes nothing)")
+            at_step = check.step("at_step", self.at_step)
+            if at_step < 1:
+                raise ProtocolError("bad_value", "at_step must be >= 1 (step 0's graph is made before any command)")
+            self._set("at_step", at_step)
         self._set("pairs", pairs)
         self._set("groups", groups)
 
@@ -328,8 +336,9 @@ class LinkReply(_Message):
     """World -> CLI: outcome of a LinkCommand and the link state after it.
 
     `edges`: the comm graph in force now; `components`: its connected components (sorted);
-    `cut_pairs` / `partition_groups`: the active overrides; `applies_from_step`: the first step
-    whose graph reflects the command.
+    `cut_pairs` / `partition_groups`: the overrides in force at `applies_from_step` (commands
+    scheduled up to it included; the groups include "the rest"); `applies_from_step`: the step
+    the command applies from (for `list`, and a rejection: the world's next step).
     """
 
     KIND: ClassVar[str] = "link_reply"

@@ -67,13 +67,10 @@ def test_link_command_of_events():
     assert link_command(parse_cli_event("heal", []), sid) == LinkCommand(sid, "heal")
     two = link_command(parse_cli_event("partition", ["3,4", "0,1,2"]), sid)
     assert set(two.groups) == {(0, 1, 2), (3, 4)}
-    # one group (as in isolate_robot0.toml): the rest is written out from the swarm's robot ids
-    one = link_command(load_scenario(SCENARIOS / "isolate_robot0.toml", 5, 400)[0], sid, robot_ids=[0, 1, 2, 3, 4])
-    assert set(one.groups) == {(0,), (1, 2, 3, 4)}
-    with pytest.raises(LinkSyntaxError, match="robot ids"):
-        link_command(parse_cli_event("partition", ["0"]), sid)
-    with pytest.raises(LinkSyntaxError, match="every robot"):
-        link_command(parse_cli_event("partition", ["0,1"]), sid, robot_ids=[0, 1])
+    # one group (as in isolate_robot0.toml): sent as it is, the world puts the rest in a group of its own
+    one = link_command(load_scenario(SCENARIOS / "isolate_robot0.toml", 5, 400)[0], sid)
+    assert one.groups == ((0,),) and one.at_step is None
+    assert link_command(parse_cli_event("heal", []), sid, at_step=7).at_step == 7
 
 
 @pytest.mark.parametrize("args, message", [
@@ -197,7 +194,7 @@ def test_partition_and_heal_a_running_swarm_through_the_cli(tmp_path):
         found = re.search(r"step (\d+): cut -> applies from step (\d+)", played.stdout)
         assert played.returncode == 0 and found and int(found.group(1)) == heal_step + 60, played.stdout + played.stderr
         cut_step = int(found.group(2))
-        assert 0 <= cut_step - (heal_step + 60) <= 2, played.stdout      # never early; "late" only by a step or two
+        assert cut_step == heal_step + 60, played.stdout                 # scheduled: exactly at its step
 
         wrong = _link("list", "--swarm-id", "not-this-swarm", "--connect", endpoint, "--timeout-s", "1")
         assert wrong.returncode == 3 and "no swarm 'not-this-swarm' answered" in wrong.stderr, wrong.stderr

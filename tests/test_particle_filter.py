@@ -221,7 +221,7 @@ def test_kld_sample_size_grows_with_spread():
 
 
 def test_kld_filter_starts_large_and_shrinks(row_city):
-    pf = ParticleFilter(row_city, FilterConfig(n_particles=200, max_particles=4000), np.random.default_rng(2))
+    pf = ParticleFilter(row_city, FilterConfig(n_particles=200, kld_max_factor=20.0), np.random.default_rng(2))
     pf.initialize_global()
     assert len(pf.particles) == 4000
     pf.log_weights = normalise_log_weights(np.where(np.arange(4000) == 7, 0.0, -np.inf))   # one survivor
@@ -244,3 +244,13 @@ def test_cluster_estimator_picks_the_heavier_mode_mean_lies_between(row_city):
     assert estimates["cluster"][1][0, 0] > 300.0                               # covariance shows both modes
     with pytest.raises(ValueError, match="estimator"):
         ParticleFilter(row_city, FilterConfig(estimator="median"), rng)
+
+
+def test_likelihood_exponent_tempers_free_particles_only(row_city):
+    particles = np.array([[0.0, 0.0, 0.0], [22.5, 0.0, 0.0], [15.0, 0.0, 0.0]])     # last: inside building 0
+    probs = np.array([0.9, 0.1])
+    full = FacadeMeasurementModel(row_city, FilterConfig()).log_likelihood(particles, probs)
+    half = FacadeMeasurementModel(row_city, FilterConfig(likelihood_exponent=0.5)).log_likelihood(particles, probs)
+    assert half[:2] == pytest.approx(0.5 * full[:2]) and half[2] == full[2] == -30.0
+    with pytest.raises(ValueError, match="likelihood_exponent"):
+        FacadeMeasurementModel(row_city, FilterConfig(likelihood_exponent=0.0))

@@ -319,6 +319,10 @@ FIELD_CASES = [
     ("link_command", ("pairs",), [[0, 1], [1, 0]], "bad_value"),    # same pair twice
     ("link_command", ("pairs",), [[0, 4]], "id_out_of_range"),
     ("link_command", ("groups",), [[0], [1]], "bad_value"),         # cut takes no groups
+    ("link_command", ("at_step",), 0, "bad_value"),                  # step 0 is made before any command
+    ("link_command", ("at_step",), -3, "bad_value"),
+    ("link_command", ("at_step",), 1.5, "malformed"),
+    ("link_command", ("at_step",), True, "malformed"),
     # link reply
     ("link_reply", ("ok",), 1, "malformed"),
     ("link_reply", ("components",), [[0, 1], [1, 2]], "bad_value"),
@@ -339,7 +343,7 @@ def test_field_rejections(kind, path, value, reason):
 @pytest.mark.parametrize(
     "kind, groups, pairs, reason",
     [
-        ("partition", [[0, 1]], [], "bad_value"),           # one group
+        ("partition", [[]], [], "bad_value"),               # an empty group
         ("partition", [[0, 1], [1, 2]], [], "bad_value"),   # overlap
         ("partition", [[0], [1]], [[0, 1]], "bad_value"),   # pairs with partition
         ("heal", [], [[0, 1]], "bad_value"),
@@ -511,3 +515,13 @@ def test_readme_and_module_docstring_show_the_same_key_table():
 
     assert rows(readme) == rows(keys_module.__doc__)
     assert len(rows(readme)) == 8
+
+
+def test_link_command_one_group_and_at_step_round_trip():
+    one = LinkCommand(samples.SWARM, "partition", groups=[[0]], at_step=50)
+    assert one.groups == ((0,),) and one.at_step == 50
+    assert decode(LinkCommand, encode(one)) == one
+    now = LinkCommand(samples.SWARM, "heal")
+    assert now.at_step is None and decode(LinkCommand, encode(now)).at_step is None
+    with pytest.raises(ProtocolError, match="list"):
+        LinkCommand(samples.SWARM, "list", at_step=3)

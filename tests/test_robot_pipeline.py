@@ -50,8 +50,8 @@ def block_city():
                                           square(12, -12, 5)], (-30.0, -30.0, 30.0, 30.0))
 
 
-def pipeline(city, robot_id=0, seed=3, n_particles=1500, mode="wnbc"):
-    config = AgentConfig(fusion=FusionConfig(mode=mode), filter=FilterConfig(n_particles=n_particles))
+def pipeline(city, robot_id=0, seed=3, n_particles=1500, mode="wnbc", **filter_options):
+    config = AgentConfig(fusion=FusionConfig(mode=mode), filter=FilterConfig(n_particles=n_particles, **filter_options))
     return RobotPipeline(robot_id, city, config, PoseOracleClassifier(city), seed, 0.5, 6.0)
 
 
@@ -138,7 +138,8 @@ def test_closed_loop_error_shrinks(block_city):
 
 
 def test_recovers_from_a_filter_collapsed_on_a_wrong_place(block_city):
-    robot = pipeline(block_city, 0, seed=2, n_particles=1500)
+    # augmented-MCL injection is off by default (see FilterConfig.injection_max_fraction): turned on here
+    robot = pipeline(block_city, 0, seed=2, n_particles=1500, injection_max_fraction=0.1)
     robot.classifier.hit_prob = 0.6                       # a mediocre classifier
     robot.filter.particles[:] = [20.0, 0.0, 1.0]          # every particle at one wrong pose
     errors = drive_loop(block_city, robot, 220, np.random.default_rng(2))

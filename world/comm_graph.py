@@ -126,6 +126,25 @@ class LinkOverrides:
         with self._lock:
             return bool(self._cuts) or self._group_of is not None
 
+    def cut_pairs(self) -> tuple[tuple[int, int], ...]:
+        """The explicit cuts as sorted (i, j) pairs, i < j."""
+        with self._lock:
+            return tuple(sorted(self._cuts))
+
+    def partition_groups(self) -> tuple[tuple[int, ...], ...]:
+        """The current partition as sorted id groups ordered by smallest id, "the rest" included; () if none."""
+        with self._lock:
+            labels = None if self._group_of is None else self._group_of.copy()
+        if labels is None:
+            return ()
+        groups = [tuple(int(r) for r in np.flatnonzero(labels == g)) for g in np.unique(labels)]
+        return tuple(sorted(groups))
+
+    def restored_pairs(self) -> tuple[tuple[int, int], ...]:
+        """Pairs exempted from the current partition by ``restore``, sorted, i < j."""
+        with self._lock:
+            return tuple(sorted(self._restored))
+
     def down_mask(self) -> np.ndarray:
         """(n, n) bool: links forced down by the current overrides."""
         with self._lock:

@@ -3,13 +3,15 @@
 Runs `swarm run` (one world + n agent processes over Zenoh on loopback) and prints:
 
 (a) lockstep, 5 agents: steps per second and the real-time factor T / (wall time per step);
-(b) per step, the time from the world's GraphUpdate k (sent right after the frames) to each agent's
-    EstimateMsg k, seen by a passive peer here (classifier + gossip rounds + filter + transport;
-    the agents do not record the gossip time alone), next to the one-hop Zenoh latency;
+(b) per step and agent, the gossip completion time the agent records itself (``gossip_time_us``:
+    its first gossip message of the step to done) and its rounds, next to the one-hop Zenoh latency
+    of ``deploy.bench.zenoh_latency``; also the time from the world's GraphUpdate k to each agent's
+    EstimateMsg k seen by a passive peer here (classifier + gossip + filter + transport);
 (c) each agent process's peak resident memory (VmRSS from /proc, sampled during the run);
-(d) realtime mode with period 0.1 s (10 Hz) for n = 5, 10, 15, ...: the fraction of estimates that
-    missed their step (not at the world before step k+1); the largest n with none late holds 10 Hz
-    (larger n are tried until more than a quarter are late).
+(d) realtime mode (``--period-s 0.1``, 10 Hz) for n = 5, 10, 15, ... and each particle count of
+    ``--realtime-particles``: the fraction of estimates that missed their step (not at the world
+    before step k+1); the largest n with at most 1 % late holds 10 Hz (larger n are tried until
+    more than a quarter are late).
 """
 from __future__ import annotations
 
@@ -30,6 +32,7 @@ from deploy.processes import pids_with_cmdline_containing, start_process, stop_p
 
 RSS_SAMPLE_S = 0.5
 GIVE_UP_LATE_FRACTION = 0.25    # (d) stops trying larger n once this many estimates are late
+HOLDS_LATE_FRACTION = 0.01      # (d) at most this many late estimates still "holds" the period
 
 
 @dataclass
@@ -42,6 +45,8 @@ class SwarmRun:
     missing_fraction: float                     # estimates absent from run.mcap / (n * steps)
     mean_gossip_rounds: float
     step_latency_s: np.ndarray                  # GraphUpdate k -> EstimateMsg k, every (k, i) seen
+    gossip_time_s: np.ndarray                   # the agents' own gossip_time_us, every (k, i) seen
+    gossip_rounds: np.ndarray                   # the agents' gossip_rounds, every (k, i) seen
     peak_rss_mib: dict[int, float] = field(default_factory=dict)
 
 
@@ -60,11 +65,9 @@ def _untrained_model(path: Path) -> Path:
     return path
 
 
-def _write_config(path: Path, model: Path, n_robots: int, steps: int, particles: int, time_step_s: float | None):
-    lines = [f'model_path = "{model}"', f"steps = {steps}", "seed = 1", "[world]", f"n_robots = {n_robots}"]
-    if time_step_s is not None:
-        lines.append(f"time_step_s = {time_step_s!r}")
-    lines += ["[agent.filter]", f"n_particles = {particles}"]
+def _write_config(path: Path, model: Path, n_robots: int, steps: int, particles: int):
+    lines = [f'model_path = "{model}"', f"steps = {steps}", "seed = 1", "[world]", f"n_robots = {n_robots}",
+             "[agent.filter]", f"n_particles = {particles}"]
     path.write_text("\n".join(lines) + "\n", encoding="utf-8")
 
 
@@ -97,17 +100,23 @@ class StepWatcher:
         self.entities = [self.session.declare_subscriber(self.keys.graph(), push("graph")),
                          self.session.declare_subscriber(self.keys.all_estimates(), push("estimate"))]
 
-    def latencies_s(self) -> np.ndarray:
+    def measurements(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(GraphUpdate k -> EstimateMsg k [s], gossip_time_us / 1e6 [s], gossip_rounds) of every estimate seen."""
         from protocol import EstimateMsg, GraphUpdate, decode
         graph_at: dict[int, float] = {}
-        estimate_at: list[tuple[int, float]] = []
+        estimates: list[tuple[int, float, float, int]] = []
         while not self.inbox.empty():
             tag, at, payload = self.inbox.get()
             if tag == "graph":
                 graph_at[decode(GraphUpdate, payload).step] = at
             else:
-                estimate_at.append((decode(EstimateMsg, payload).step, at))
-        return np.array([at - graph_at[k] for k, at in estimate_at if k in graph_at])
+                msg = decode(EstimateMsg, payload)
+                estimates.append((msg.step, at, msg.counters.get("gossip_time_us", -1) / 1e6,
+                                  msg.counters.get("gossip_rounds", 0)))
+        latency = np.array([at - graph_at[k] for k, at, _, _ in estimates if k in graph_at])
+        gossip = np.array([g for _, _, g, _ in estimates if g >= 0])
+        rounds = np.array([r for _, _, g, r in estimates if g >= 0])
+        return latency, gossip, rounds
 
     def close(self) -> None:
         for entity in self.entities:
@@ -120,12 +129,14 @@ def run_swarm(work: Path, model: Path, n_robots: int, steps: int, mode: str, par
     """One `swarm run` in ``work``; watched from here (step latency, agents' RSS)."""
     from deploy.recorder import read_recording
     swarm_id = f"bench-{mode}-{n_robots}-{uuid.uuid4().hex[:8]}"
-    out = work / f"run_{mode}_{n_robots}"
-    config = work / f"{mode}_{n_robots}.toml"
-    _write_config(config, model, n_robots, steps, particles, period_s)
-    log = work / f"launcher_{mode}_{n_robots}.log"
+    name = f"{mode}_{n_robots}_{particles}"
+    out = work / f"run_{name}"
+    config = work / f"{name}.toml"
+    _write_config(config, model, n_robots, steps, particles)
+    log = work / f"launcher_{name}.log"
+    period = [] if period_s is None else ["--period-s", repr(period_s)]
     proc = start_process([sys.executable, "-m", "deploy", "run", "--config", str(config), "--mode", mode,
-                          "--swarm-id", swarm_id, "--out", str(out)], log)
+                          "--swarm-id", swarm_id, "--out", str(out), *period], log)
     watcher = None
     peak: dict[int, float] = {}
     try:
@@ -144,7 +155,8 @@ def run_swarm(work: Path, model: Path, n_robots: int, steps: int, mode: str, par
         code = -1 if code is None else code
     finally:
         stop_processes([proc])
-        latencies = watcher.latencies_s() if watcher is not None else np.array([])
+        empty = (np.array([]), np.array([]), np.array([]))
+        latencies, gossip_s, rounds_seen = watcher.measurements() if watcher is not None else empty
         if watcher is not None:
             watcher.close()
     world_log = (out / "logs" / "world.log").read_text(errors="replace") if (out / "logs").is_dir() else ""
@@ -154,8 +166,8 @@ def run_swarm(work: Path, model: Path, n_robots: int, steps: int, mode: str, par
     recording = read_recording(out / "run.mcap")
     missing = float(np.isnan(recording.est_poses[:, :, 0]).mean())
     rounds = float(np.mean([c.get("rounds", 0) for c in recording.gossip_counters]))
-    return SwarmRun(n_robots, steps, mode, code, float(rate.group(1)), missing, rounds, latencies,
-                    {i: v for i, v in enumerate(sorted(peak.values()))})
+    return SwarmRun(n_robots, steps, mode, code, float(rate.group(1)), missing, rounds, latencies, gossip_s,
+                    rounds_seen, {i: v for i, v in enumerate(sorted(peak.values()))})
 
 
 def _ms(values_s: np.ndarray) -> str:
@@ -173,6 +185,8 @@ def main() -> None:
     parser.add_argument("--realtime-steps", type=int, default=100, help="steps of each 10 Hz run (d)")
     parser.add_argument("--particles", type=int, default=RunConfig().agent.filter.n_particles)
     parser.add_argument("--robots", type=int, nargs="+", default=[5, 10, 15, 20], help="n tried in (d)")
+    parser.add_argument("--realtime-particles", type=int, nargs="+", default=[2000, 500],
+                        help="particle counts tried in (d)")
     parser.add_argument("--model", type=Path, help="classifier model (default: the shipped one, else untrained)")
     parser.add_argument("--keep", action="store_true", help="keep the run folders")
     args = parser.parse_args()
@@ -194,26 +208,33 @@ def main() -> None:
         print(f"(a) lockstep, 5 agents, {args.particles} particles: {lock.steps_per_s:.1f} steps/s = "
               f"{1e3 / lock.steps_per_s:.0f} ms per step; real-time factor T/step = "
               f"{time_step_s * lock.steps_per_s:.1f}x (T = {time_step_s} s)")
-        print(f"(b) GraphUpdate k -> EstimateMsg k per agent: {_ms(lock.step_latency_s)} "
-              f"({lock.step_latency_s.size} estimates; {lock.mean_gossip_rounds:.1f} gossip rounds per step, "
-              f"one hop {np.median(one_hop_s) * 1e3:.3f} ms -> rounds x hop = "
-              f"{lock.mean_gossip_rounds * np.median(one_hop_s) * 1e3:.2f} ms of pure transport)")
+        hop_s = float(np.median(one_hop_s))
+        print(f"(b) gossip completion per step and agent (gossip_time_us): {_ms(lock.gossip_time_s)}; "
+              f"{np.mean(lock.gossip_rounds):.1f} rounds on average -> "
+              f"{np.median(lock.gossip_time_s) / hop_s:.0f} one-hop latencies ({hop_s * 1e3:.3f} ms each), "
+              f"{np.median(lock.gossip_time_s / np.maximum(lock.gossip_rounds, 1)) * 1e3:.2f} ms per round "
+              f"(rounds x hop = {np.mean(lock.gossip_rounds) * hop_s * 1e3:.2f} ms of pure transport)")
+        print(f"    GraphUpdate k -> EstimateMsg k (classifier + gossip + filter + transport): "
+              f"{_ms(lock.step_latency_s)} ({lock.step_latency_s.size} estimates)")
         rss = ", ".join(f"{v:.0f}" for v in lock.peak_rss_mib.values())
         print(f"(c) peak RSS per agent process [MiB]: {rss or 'n/a'}")
 
-        held = None
-        for n in args.robots:
-            run = run_swarm(work, model, n, args.realtime_steps, "realtime", args.particles, period_s=0.1)
-            ok = run.missing_fraction == 0.0
-            print(f"(d) realtime 10 Hz, n = {n:2d}: late estimates {run.missing_fraction:.1%}; "
-                  f"frame -> estimate {_ms(run.step_latency_s)}; "
-                  f"peak RSS max {max(run.peak_rss_mib.values(), default=float('nan')):.0f} MiB"
-                  + ("" if ok else "  <- misses 10 Hz"))
-            if ok:
-                held = n
-            elif run.missing_fraction > GIVE_UP_LATE_FRACTION:
-                break
-        print(f"(d) largest n tried that holds 10 Hz here: {held if held is not None else 'none'}")
+        for particles in args.realtime_particles:
+            held = None
+            for n in args.robots:
+                run = run_swarm(work, model, n, args.realtime_steps, "realtime", particles, period_s=0.1)
+                ok = run.missing_fraction <= HOLDS_LATE_FRACTION
+                print(f"(d) realtime 10 Hz, {particles} particles, n = {n:2d}: late estimates "
+                      f"{run.missing_fraction:.1%}; frame -> estimate {_ms(run.step_latency_s)}; gossip "
+                      f"{_ms(run.gossip_time_s)}; peak RSS max "
+                      f"{max(run.peak_rss_mib.values(), default=float('nan')):.0f} MiB"
+                      + ("" if ok else "  <- misses 10 Hz"), flush=True)
+                if ok:
+                    held = n
+                elif run.missing_fraction > GIVE_UP_LATE_FRACTION:
+                    break
+            print(f"(d) {particles} particles: largest n tried that holds 10 Hz here: "
+                  f"{held if held is not None else 'none'}", flush=True)
     finally:
         if args.keep:
             print(f"run folders kept in {work}")

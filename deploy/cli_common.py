@@ -1,0 +1,96 @@
+"""What `swarm sim` and `swarm run` share: option types (Annotated), config resolution, run folder, summary.
+
+Both commands take the same run options and resolve them the same way (``resolve_run``), so a
+distributed run and the in-process reference start from the identical (config, events).
+"""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+from deploy.config import ConfigError, RunConfig, load_config
+
+RobotsOption = Annotated[Optional[int], typer.Option("--robots", help="Number of robots n.")]
+StepsOption = Annotated[Optional[int], typer.Option("--steps", help="Time steps K.")]
+SeedOption = Annotated[Optional[int], typer.Option("--seed", help="Run seed.")]
+MapOption = Annotated[Optional[Path], typer.Option("--map", help="Map file; default city if omitted.")]
+ModelOption = Annotated[Optional[Path], typer.Option("--model", help="Classifier model; shipped default if omitted.")]
+ParticlesOption = Annotated[Optional[int], typer.Option("--particles", help="Particles per robot.")]
+ConfigOption = Annotated[Optional[Path], typer.Option("--config", help="RunConfig TOML file.")]
+ScenarioOption = Annotated[Optional[Path], typer.Option(
+    "--scenario", help="Link-event scenario TOML (\\[\\[event]] tables).")]
+
+
+def fail(message: str, code: int = 2) -> typer.Exit:
+    """Print ``error: message`` on stderr; the caller raises the returned Exit."""
+    typer.echo(f"error: {message}", err=True)
+    return typer.Exit(code=code)
+
+
+def need_file(path: Optional[Path], what: str) -> None:
+    if path is not None and not path.is_file():
+        raise fail(f"{path}: {what} not found")
+
+
+def build_config(config_file: Optional[Path], robots: Optional[int], steps: Optional[int], seed: Optional[int],
+                 map_path: Optional[Path], model: Optional[Path], fusion: Optional[str],
+                 particles: Optional[int]) -> RunConfig:
+    """The config file (or defaults) with the CLI options on top; ConfigError on bad values."""
+    config = load_config(config_file)
+    changes: dict[str, object] = {}
+    for key, value in (("world.n_robots", robots), ("steps", steps), ("seed", seed),
+                       ("agent.fusion.mode", fusion), ("agent.filter.n_particles", particles)):
+        if value is not None:
+            changes[key] = value
+    if map_path is not None:
+        changes["map_path"] = str(map_path)
+    if model is not None:
+        changes["model_path"] = str(model)
+    return config.replace(**changes) if changes else config
+
+
+def resolve_run(config_file, robots, steps, seed, map_path, model, fusion, particles, scenario):
+    """(RunConfig, link events) of the run options; a missing file or bad value exits with code 2."""
+    from deploy.sim import load_scenario
+    for path, what in ((config_file, "config file"), (map_path, "map file"), (model, "model file"),
+                       (scenario, "scenario file")):
+        need_file(path, what)
+    try:
+        config = build_config(config_file, robots, steps, seed, map_path, model, fusion, particles)
+        events = load_scenario(scenario, config.world.n_robots, config.steps) if scenario else []
+    except ConfigError as exc:
+        raise fail(str(exc)) from None
+    return config, events
+
+
+def prepare_run_folder(out: Optional[Path], prefix: str, config: RunConfig, events: list) -> Path:
+    """The run folder (``--out`` or the default) with its config.json; exits with code 2 if unwritable."""
+    from deploy.run_folder import default_run_dir, write_run_config
+    out_dir = out or default_run_dir(prefix, config)
+    try:
+        write_run_config(out_dir, config, events)
+    except OSError as exc:
+        raise fail(f"{out_dir}: cannot write run folder ({exc.strerror or exc})") from None
+    return out_dir
+
+
+def summary_table(metrics: dict, title: str):
+    """A rich table of the per-robot errors and identification accuracy in ``metrics``."""
+    from rich.table import Table
+    table = Table(title=title)
+    for column in ("robot", "final error [m]", "mean error [m] (2nd half)", "converged", "converged at step"):
+        table.add_column(column, justify="right")
+    for robot in metrics["robots"]:
+        table.add_row(f"R{robot['id']}", fmt(robot["final_error_m"]), fmt(robot["mean_error_m"]),
+                      "yes" if robot["converged"] else "no", str(robot["convergence_step"]))
+    ident = metrics["identification"]
+    table.caption = (f"mean {fmt(metrics['mean_error_m'])} m, median {fmt(metrics['median_error_m'])} m, "
+                     f"max final {fmt(metrics['max_final_error_m'])} m; identification single "
+                     f"{fmt(ident['single_accuracy'], 3)}, fused {fmt(ident['fused_accuracy'], 3)}")
+    return table
+
+
+def fmt(value, digits: int = 2) -> str:
+    return "n/a" if value is None else f"{value:.{digits}f}"

@@ -1,0 +1,32 @@
+"""The run folder every run writes (`swarm sim`, `swarm run`, `swarm world`, `swarm report`).
+
+``config.json`` (resolved config + link events) before the run; ``metrics.json`` and the figures
+from the RunLog after it; ``run.mcap`` is written step by step by ``deploy.recorder``.
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+
+def default_run_dir(prefix: str, config) -> Path:
+    """``runs/<prefix>_<fusion>_seed<S>``."""
+    return Path("runs") / f"{prefix}_{config.agent.fusion.mode}_seed{config.seed}"
+
+
+def write_run_config(out_dir: Path, config, events: list) -> Path:
+    """Create ``out_dir`` and write ``config.json`` there (OSError if it cannot)."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    path = out_dir / "config.json"
+    path.write_text(json.dumps({"config": config.to_dict(), "link_events": [e.to_dict() for e in events]},
+                               sort_keys=True, indent=2) + "\n", encoding="utf-8")
+    return path
+
+
+def write_run_outputs(log, out_dir: Path) -> dict:
+    """metrics.json and the figures of a RunLog in ``out_dir``; returns the metrics."""
+    from deploy.figures import write_figures
+    from deploy.metrics import write_metrics
+    metrics = write_metrics(log, out_dir / "metrics.json")
+    write_figures(log, out_dir)
+    return metrics

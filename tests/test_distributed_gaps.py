@@ -1,0 +1,169 @@
+"""Scheduled link commands, realtime catch-up, the module entry point and LinkOverrides' accessors.
+
+Swarm tests start real OS processes over Zenoh on loopback (unique swarm id, free ports) and check
+that every process exits with code 0 and nothing is left running.
+"""
+from __future__ import annotations
+
+import ast
+import re
+import runpy
+import signal
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from deploy.cli import app
+from deploy.config import load_config
+from deploy.launcher import agent_command, plan_launch, world_command, write_config_toml
+from deploy.link_client import LinkClientError, send_link_command
+from deploy.link_events import events_of_command, link_command
+from deploy.processes import start_process, stop_processes
+from deploy.recorder import read_recording
+from deploy.sim import load_scenario, run_in_process
+from helpers_processes import (assert_no_orphans, assert_sessions_closed, make_untrained_model, unique_swarm_id,
+                               wait_for_text, write_test_config)
+from protocol import LinkCommand
+from world.comm_graph import LinkOverrides
+
+runner = CliRunner()
+
+
+@pytest.fixture(scope="module")
+def model_path(tmp_path_factory) -> Path:
+    return make_untrained_model(tmp_path_factory.mktemp("model") / "untrained.pt")
+
+
+# ---- LinkOverrides accessors --------------------------------------------------------------------
+def test_link_overrides_accessors_report_cuts_and_groups_with_the_rest():
+    links = LinkOverrides(5)
+    assert links.cut_pairs() == () and links.partition_groups() == ()
+    links.cut(4, 1)
+    links.cut(0, 2)
+    links.partition([[3]])                        # one group: the rest is the other
+    assert links.cut_pairs() == ((0, 2), (1, 4))
+    assert links.partition_groups() == ((0, 1, 2, 4), (3,))
+    links.restore(3, 0)
+    assert links.restored_pairs() == ((0, 3),)
+    links.heal()
+    assert links.cut_pairs() == () and links.partition_groups() == () and links.restored_pairs() == ()
+
+
+def test_commands_and_scenario_events_are_the_same_events():
+    events = load_scenario(Path(__file__).parents[1] / "deploy/scenarios/partition_heal.toml", 5, 400)
+    again = [e for event in events for e in events_of_command(link_command(event, "demo", event.step), event.step)]
+    assert again == events
+
+
+# ---- the module entry point ---------------------------------------------------------------------
+def test_python_m_deploy_cli_runs_the_app(monkeypatch, capsys):
+    monkeypatch.setattr(sys, "argv", ["deploy.cli", "--help"])
+    monkeypatch.delitem(sys.modules, "deploy.cli", raising=False)
+    with pytest.raises(SystemExit) as exit_info:
+        runpy.run_module("deploy.cli", run_name="__main__")
+    assert exit_info.value.code == 0 and "Usage" in capsys.readouterr().out
+
+
+def test_period_needs_realtime_mode(model_path):
+    result = runner.invoke(app, ["run", "--period-s", "0.2", "--model", str(model_path)])
+    assert result.exit_code == 2 and "--mode realtime" in result.output
+    result = runner.invoke(app, ["run", "--mode", "realtime", "--period-s", "-1", "--model", str(model_path)])
+    assert result.exit_code == 2 and "--period-s" in result.output
+
+
+# ---- swarms -------------------------------------------------------------------------------------
+def _start(tmp_path, model_path, swarm_id, steps, n_robots, mode="lockstep", period_s=None, **values):
+    """The world first (its link queryable answers while it waits for the agents), then the agents."""
+    config_file = write_test_config(tmp_path / "swarm.toml", model_path, steps=steps,
+                                    **{"world.n_robots": n_robots, "agent.filter.n_particles": 100,
+                                       "agent.gossip_round_timeout_s": 5.0, **values})
+    config = load_config(config_file)
+    out = tmp_path / "run"
+    out.mkdir()
+    plan = plan_launch(config, out, swarm_id)
+    write_config_toml(config, plan.config_path)
+    procs = [start_process(world_command(plan, mode, None, 5.0, period_s), plan.log_dir / "world.log")]
+    return config, plan, procs
+
+
+def _start_agents(plan, procs, n_robots):
+    procs += [start_process(agent_command(plan, i, 5.0), plan.log_dir / f"agent_{i}.log") for i in range(n_robots)]
+
+
+def _ask(plan, swarm_id, command, procs, timeout_s=60.0):
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            return send_link_command(plan.world_endpoint, swarm_id, command, timeout_s=2.0)
+        except LinkClientError:
+            assert procs[0].poll() is None and time.monotonic() < deadline, "the world never answered"
+            time.sleep(0.2)
+
+
+@pytest.mark.timeout(90)
+def test_played_scenario_applies_at_its_steps_like_the_in_process_scenario(tmp_path, model_path):
+    swarm_id = unique_swarm_id("play")
+    scenario = tmp_path / "scenario.toml"
+    scenario.write_text('[[event]]\nstep = 3\naction = "partition"\ngroups = [[0]]\n'       # one group
+                        '[[event]]\nstep = 5\naction = "cut"\npair = [1, 2]\n'
+                        '[[event]]\nstep = 8\naction = "heal"\n')
+    config, plan, procs = _start(tmp_path, model_path, swarm_id, steps=11, n_robots=3,
+                                 **{"world.comm_range_m": 100.0})
+    try:
+        _ask(plan, swarm_id, LinkCommand(swarm_id, "list"), procs)
+        played = runner.invoke(app, ["link", "play", str(scenario), "--swarm-id", swarm_id,
+                                     "--connect", plan.world_endpoint])
+        assert played.exit_code == 0, played.output
+        assert "step 3: partition -> applies from step 3" in played.output
+        _start_agents(plan, procs, 3)
+        wait_for_text(plan.log_dir / "world.log", "step 6:", 60.0, procs)
+        past = _ask(plan, swarm_id, LinkCommand(swarm_id, "cut", pairs=((0, 1),), at_step=2), procs)
+        assert not past.ok and "in the past" in past.message and "step 2" in past.message
+        assert procs[0].wait(timeout=60) == 0
+    finally:
+        codes = stop_processes(procs)
+    assert codes == [0, 0, 0, 0], codes
+    assert_no_orphans(swarm_id)
+    assert_sessions_closed(plan.log_dir, ["world", "agent_0", "agent_1", "agent_2"])
+    distributed = read_recording(plan.out_dir / "run.mcap")
+    reference = run_in_process(config, None, progress=False, events=load_scenario(scenario, 3, 11))
+    assert distributed.components == reference.components
+    assert distributed.components[3] == [[0], [1, 2]] and distributed.components[5] == [[0], [1], [2]]
+    assert distributed.components[8] == [[0, 1, 2]]
+    assert distributed.link_events == reference.link_events
+    assert distributed.fused_owners == reference.fused_owners
+    np.testing.assert_array_equal(distributed.est_poses, reference.est_poses)
+
+
+@pytest.mark.timeout(90)
+def test_realtime_run_keeps_up_and_a_stalled_agent_skips_stale_frames(tmp_path, model_path):
+    swarm_id = unique_swarm_id("rt")
+    steps, period_s = 40, 0.2
+    _, plan, procs = _start(tmp_path, model_path, swarm_id, steps=steps, n_robots=5,
+                            mode="realtime", period_s=period_s)
+    _start_agents(plan, procs, 5)
+    victim = 3
+    try:
+        wait_for_text(plan.log_dir / "world.log", "step 15:", 60.0, procs)
+        procs[1 + victim].send_signal(signal.SIGSTOP)         # the robot's computer stalls for ~5 periods
+        time.sleep(5 * period_s)
+        procs[1 + victim].send_signal(signal.SIGCONT)
+        assert procs[0].wait(timeout=60) == 0
+    finally:
+        procs[1 + victim].send_signal(signal.SIGCONT)
+        codes = stop_processes(procs)
+    assert codes == [0] * 6, codes
+    assert_no_orphans(swarm_id)
+    log = read_recording(plan.out_dir / "run.mcap")
+    assert log.n_steps == steps
+    has_estimate = ~np.isnan(log.est_poses[..., 0])
+    assert (~has_estimate[:12]).sum() <= 2, has_estimate.astype(int)     # before the stall: (almost) on time
+    assert has_estimate[steps - 10:].all(), has_estimate.astype(int)     # after it: everyone caught up
+    assert has_estimate.mean() > 0.75          # the stall costs its own ~5 periods (its neighbours wait), no more
+    assert log.gossip_counters[-1]["world_agent_frames_skipped"] >= 2, log.gossip_counters[-1]
+    per_agent = re.search(r"frames skipped per agent (\{.*\})", (plan.log_dir / "world.log").read_text())
+    assert per_agent and ast.literal_eval(per_agent.group(1))[victim] >= 2, per_agent
