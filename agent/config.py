@@ -42,12 +42,11 @@ class FilterConfig:
     resample_ess_fraction: float = 0.5   # resample when N_eff < fraction * N
     roughening_position_std_m: float = 0.2   # jitter added to resampled particles (against impoverishment)
     roughening_yaw_std_rad: float = 0.02
-    injection_alpha_slow: float = 0.001  # augmented MCL (Thrun et al., as nav2_amcl): random-particle injection
-    injection_alpha_fast: float = 0.1
-    # at most this fraction replaced per resampling; 0 = off (default: with the ~77 % CNN the misread
-    # views triggered injections whose random particles matched the misread landmark -> 20 m jumps)
-    injection_max_fraction: float = 0.0
-    injection_min_score: float = 1.5     # smoothed likelihood / random-pose likelihood below this -> inject
+    # augmented MCL (Thrun et al., as nav2_amcl): random-particle injection; gentle by default (see particle_filter)
+    injection_alpha_slow: float = 0.001
+    injection_alpha_fast: float = 0.05
+    injection_max_fraction: float = 0.05  # at most this fraction of particles replaced per resampling; 0 = off
+    injection_min_score: float = 1.0     # smoothed likelihood / random-pose likelihood below this -> inject
     injection_reference_poses: int = 256  # free-space poses that give the "random guess" likelihood scale
     facade_index: str = "auto"           # auto | grid | brute: uniform-grid spatial index over facades
     facade_index_min_facades: int = 400  # "auto" uses the grid from this many facades on

@@ -15,9 +15,11 @@ Robustness beyond the paper (each a documented FilterConfig number):
     are slow / fast averages of the measurement likelihood, and at resampling a fraction
     max(0, 1 - w_fast / w_slow) (capped) of particles is replaced by uniform free-space poses. The
     likelihood is taken relative to that of random free-space reference poses, so a view that is
-    uninformative for every pose (e.g. "no building") does not look like a divergence. Off by
-    default (injection_max_fraction = 0): the classifier misreads some views for many steps in a
-    row, and injected particles that happen to face the misread landmark then won;
+    uninformative for every pose (e.g. "no building") does not look like a divergence. Gentle by
+    default (at most 5 %, slow w_fast, only when the cloud explains the views no better than random
+    poses): the ~77 % classifier misreads some views for many steps in a row, and with the former
+    10 % / fast setting injected particles facing the misread landmark won (20 m jumps); with no
+    injection at all a cloud locked on a 90-degree-rotated street never came back;
   - log-weights renormalised by logsumexp after every update; all -inf/NaN -> uniform (never happens
     with finite likelihoods, but the filter never returns NaN).
 """

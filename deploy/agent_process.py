@@ -22,7 +22,8 @@ from dataclasses import dataclass
 import zenoh
 
 from deploy.config import RunConfig
-from deploy.node_common import SESSION_CLOSED_LINE, DropCounter, install_stop_signals, make_logger, sample_pusher
+from deploy.node_common import (SESSION_CLOSED_LINE, DropCounter, handle_next_item, install_stop_signals, make_logger,
+                                sample_pusher)
 from deploy.run_log import snapshot_steps, subsample_particles
 from deploy.wire_convert import estimate_to_wire, gossip_from_wire, gossip_to_wire, observation_from_frame
 from protocol import GossipWire, Limits, ProtocolError, SensorFrame, SwarmKeys, WorldControl, decode, encode
@@ -129,14 +130,10 @@ class AgentNode:
         if self.stop_signal.is_set():
             self.stop_reason = "signal"
             raise Stopped
-        try:
-            tag, key, payload, kind = self.inbox.get(timeout=max(0.0, timeout_s))
-        except queue.Empty:
-            return False
-        getattr(self, f"on_{tag}")(key, payload, kind)
+        handled = handle_next_item(self.inbox, self, timeout_s)
         if self.stop_reason is not None:
             raise Stopped
-        return True
+        return handled
 
     # ---- inbox handlers -------------------------------------------------------------------
     def on_frame(self, key: str, payload: bytes, kind: str) -> None:

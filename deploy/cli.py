@@ -4,13 +4,16 @@ from __future__ import annotations
 import typer
 
 from deploy import cli_camera, cli_classifier, cli_link, cli_map, cli_sim, cli_swarm
+from deploy.cli_usage_errors import OneLineErrorGroup
 
 app = typer.Typer(
     name="swarm",
+    cls=OneLineErrorGroup,
     help="Swarm localization through cooperative landmark identification.",
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
+    rich_markup_mode=None,   # help texts are plain: "[m]", "[s]" are units, not rich markup
 )
 app.add_typer(cli_map.app, name="map", help="Show or import city maps.")
 app.add_typer(cli_classifier.app, name="classifier", help="Landmark classifier: dataset, train, eval.")

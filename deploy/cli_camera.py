@@ -6,20 +6,8 @@ from typing import Annotated, Optional
 
 import typer
 
-from world.city_map import CityMap, MapError
-
-
-def _fail(message: str) -> typer.Exit:
-    typer.echo(f"error: {message}", err=True)
-    return typer.Exit(code=2)
-
-
-def _load(map_path: Optional[Path]) -> CityMap:
-    if map_path is None:
-        from world.default_map import default_city
-        return default_city()
-    from world.map_file import load_map
-    return load_map(map_path)
+from deploy.cli_common import fail as _fail
+from deploy.cli_common import load_map_or_default
 
 
 def camera(
@@ -42,8 +30,8 @@ def camera(
         raise _fail(f"{out}: --out must be a .png file")
     if sheet == (pose is not None):
         raise _fail("give exactly one of --pose X Y YAW or --sheet")
+    city = load_map_or_default(map_path)
     try:
-        city = _load(map_path)
         renderer = CameraRenderer(city, WorldConfig().camera)
         rng = np.random.default_rng(seed)
         if sheet:
@@ -57,9 +45,7 @@ def camera(
                                interpolation=cv2.INTER_NEAREST)
             name = "none" if label == NONE_LABEL else city.landmark_names[label]
             message = f"label {label} {name}\nwrote {out}"
-    except MapError as exc:
-        raise _fail(str(exc)) from None
-    except ValueError as exc:
+    except ValueError as exc:            # MapError included: a pose the renderer refuses
         raise _fail(str(exc)) from None
     if not cv2.imwrite(str(out), image[..., ::-1]):
         raise _fail(f"{out}: cannot write")

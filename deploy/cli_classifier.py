@@ -12,7 +12,9 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-app = typer.Typer(no_args_is_help=True)
+from deploy.cli_common import fail, load_map_or_default
+
+app = typer.Typer(no_args_is_help=True, rich_markup_mode=None)
 console = Console()
 
 
@@ -26,12 +28,6 @@ MapOption = Annotated[Optional[Path], typer.Option("--map", exists=True, dir_oka
                                                    help="Map file (JSON or GeoJSON); default: the shipped city.")]
 
 
-def _load_city(map_path: Path | None):
-    if map_path is None:
-        from world.default_map import default_city
-        return default_city()
-    from world.map_file import load_map
-    return load_map(map_path)
 
 
 def _camera_summary(camera_config) -> dict:
@@ -51,7 +47,9 @@ def dataset(
     from world.camera import CameraRenderer
     from world.config import WorldConfig
 
-    city = _load_city(map_path)
+    city = load_map_or_default(map_path)
+    if out.exists() and not out.is_dir():
+        raise fail(f"{out}: --out must be a directory (train.npz / test.npz go there), got a file")
     camera_config = WorldConfig().camera
     renderer = CameraRenderer(city, camera_config)
     splits = ["train", "test"] if split is SplitChoice.both else [split.value]
@@ -68,9 +66,9 @@ def dataset(
 def train(
     data: Annotated[Path, typer.Option(exists=True, help="Dataset directory (train.npz; test.npz if present) or a .npz.")],
     out: Annotated[Path, typer.Option(help="Model weights file (.pt); the card goes beside it (.json).")],
-    seed: Annotated[int, typer.Option(min=0)] = 0,
-    epochs: Annotated[int, typer.Option(min=1)] = 60,
-    patience: Annotated[int, typer.Option(min=1)] = 10,
+    seed: Annotated[int, typer.Option(min=0, help="Seed of torch and of the validation split.")] = 0,
+    epochs: Annotated[int, typer.Option(min=1, help="Most training epochs.")] = 60,
+    patience: Annotated[int, typer.Option(min=1, help="Stop after this many epochs without a better validation loss.")] = 10,
 ) -> None:
     """Train the CNN (early stopping on a validation split) and save weights + model card."""
     from rich.progress import Progress
@@ -81,7 +79,10 @@ def train(
     from agent.classifier.model import save_model
     from agent.classifier.train import TrainConfig, train_classifier
 
-    train_set = LandmarkDataset.load(resolve_dataset_file(data, "train"))
+    try:
+        train_set = LandmarkDataset.load(resolve_dataset_file(data, "train"))
+    except ValueError as error:          # no train.npz in the folder, not a dataset file
+        raise fail(str(error)) from None
     config = TrainConfig(seed=seed, epochs=epochs, patience=patience)
     with Progress(console=console, transient=False) as progress:
         task = progress.add_task("training", total=epochs)
@@ -136,11 +137,10 @@ def evaluate(
     from agent.classifier.inference import LandmarkClassifier
 
     try:
-        classifier = LandmarkClassifier.load(model, _load_city(map_path))
+        classifier = LandmarkClassifier.load(model, load_map_or_default(map_path))
         result = evaluate_classifier(classifier, LandmarkDataset.load(resolve_dataset_file(data, "test")))
     except ValueError as error:
-        console.print(f"[red]error:[/red] {error}")
-        raise typer.Exit(2) from None
+        raise fail(str(error)) from None
     if confusion is not None:
         plot_confusion(result, confusion)
     if as_json:

@@ -11,16 +11,22 @@ from typing import Annotated, Optional
 import typer
 
 from deploy.config import ConfigError, RunConfig, load_config
+from deploy.metrics import fmt
 
-RobotsOption = Annotated[Optional[int], typer.Option("--robots", help="Number of robots n.")]
-StepsOption = Annotated[Optional[int], typer.Option("--steps", help="Time steps K.")]
-SeedOption = Annotated[Optional[int], typer.Option("--seed", help="Run seed.")]
-MapOption = Annotated[Optional[Path], typer.Option("--map", help="Map file; default city if omitted.")]
-ModelOption = Annotated[Optional[Path], typer.Option("--model", help="Classifier model; shipped default if omitted.")]
-ParticlesOption = Annotated[Optional[int], typer.Option("--particles", help="Particles per robot.")]
-ConfigOption = Annotated[Optional[Path], typer.Option("--config", help="RunConfig TOML file.")]
+_DEFAULTS = RunConfig()   # shown in --help: what a run uses when neither the option nor --config sets it
+RobotsOption = Annotated[Optional[int], typer.Option(
+    "--robots", help=f"Number of robots n (default: config, else {_DEFAULTS.world.n_robots}).")]
+StepsOption = Annotated[Optional[int], typer.Option(
+    "--steps", help=f"Time steps K (default: config, else {_DEFAULTS.steps}).")]
+SeedOption = Annotated[Optional[int], typer.Option(
+    "--seed", help=f"Run seed (default: config, else {_DEFAULTS.seed}).")]
+MapOption = Annotated[Optional[Path], typer.Option("--map", help="Map file (.json or .geojson); default city if omitted.")]
+ModelOption = Annotated[Optional[Path], typer.Option("--model", help="Classifier model (.pt); shipped default if omitted.")]
+ParticlesOption = Annotated[Optional[int], typer.Option(
+    "--particles", help=f"Particles per robot (default: config, else {_DEFAULTS.agent.filter.n_particles}).")]
+ConfigOption = Annotated[Optional[Path], typer.Option("--config", help="RunConfig TOML file (defaults if omitted).")]
 ScenarioOption = Annotated[Optional[Path], typer.Option(
-    "--scenario", help="Link-event scenario TOML (\\[\\[event]] tables).")]
+    "--scenario", help="Link-event scenario TOML ([[event]] tables).")]
 
 
 def fail(message: str, code: int = 2) -> typer.Exit:
@@ -30,8 +36,25 @@ def fail(message: str, code: int = 2) -> typer.Exit:
 
 
 def need_file(path: Optional[Path], what: str) -> None:
+    """Exit with code 2 unless ``path`` is None or an existing file (a directory is named as such)."""
+    if path is not None and path.is_dir():
+        raise fail(f"{path}: {what} expected, got a directory")
     if path is not None and not path.is_file():
         raise fail(f"{path}: {what} not found")
+
+
+def load_map_or_default(map_path: Optional[Path]):
+    """The CityMap of ``--map`` (the default city if None); a bad map file exits with code 2."""
+    from world.city_map import MapError
+    from world.default_map import default_city
+    from world.map_file import load_map
+    if map_path is None:
+        return default_city()
+    need_file(map_path, "map file")
+    try:
+        return load_map(map_path)
+    except MapError as exc:
+        raise fail(str(exc)) from None
 
 
 def build_config(config_file: Optional[Path], robots: Optional[int], steps: Optional[int], seed: Optional[int],
@@ -90,7 +113,3 @@ def summary_table(metrics: dict, title: str):
                      f"max final {fmt(metrics['max_final_error_m'])} m; identification single "
                      f"{fmt(ident['single_accuracy'], 3)}, fused {fmt(ident['fused_accuracy'], 3)}")
     return table
-
-
-def fmt(value, digits: int = 2) -> str:
-    return "n/a" if value is None else f"{value:.{digits}f}"

@@ -11,7 +11,7 @@ from typing import Annotated, Optional
 
 import typer
 
-app = typer.Typer(no_args_is_help=True, help="Inject link failures into a running swarm.")
+app = typer.Typer(no_args_is_help=True, rich_markup_mode=None, help="Inject link failures into a running swarm.")
 
 EXIT_REJECTED, EXIT_SYNTAX, EXIT_NO_ANSWER = 1, 2, 3
 _WORDS = {"ignore_unknown_options": True}   # so that `cut -1 2` reaches our parser (clear message) as words

@@ -6,23 +6,12 @@ from typing import Annotated, Optional
 
 import typer
 
-from world.city_map import CityMap, MapError
+from deploy.cli_common import fail as _fail
+from deploy.cli_common import load_map_or_default, need_file
+from world.city_map import MapError
 from world.config import WorldConfig
 
-app = typer.Typer(no_args_is_help=True)
-
-
-def _load(map_path: Optional[Path]) -> CityMap:
-    from world.map_file import load_map
-    if map_path is None:
-        from world.default_map import default_city
-        return default_city()
-    return load_map(map_path)
-
-
-def _fail(message: str) -> typer.Exit:
-    typer.echo(f"error: {message}", err=True)
-    return typer.Exit(code=2)
+app = typer.Typer(no_args_is_help=True, rich_markup_mode=None)
 
 
 @app.command("show")
@@ -37,8 +26,8 @@ def show(
     from deploy.map_plot import render_top_view
     if out.suffix.lower() != ".png":
         raise _fail(f"{out}: --out must be a .png file")
+    city = load_map_or_default(map_path)
     try:
-        city = _load(map_path)
         render_top_view(city, out, n_robots=robots, comm_range_m=comm_range, spacing_m=spacing)
     except MapError as exc:
         raise _fail(str(exc)) from None
@@ -59,6 +48,7 @@ def import_(
     from world.map_file import save_map
     if (origin_lon is None) != (origin_lat is None):
         raise _fail("give both --origin-lon and --origin-lat, or neither")
+    need_file(geojson, "GeoJSON file")
     origin = None if origin_lon is None else (origin_lon, origin_lat)
     try:
         city, report = import_geojson_with_report(geojson, origin_lonlat=origin)

@@ -11,7 +11,9 @@ from deploy.cli_common import (ConfigOption, MapOption, ModelOption, ParticlesOp
                                SeedOption, StepsOption, build_config, fmt, need_file, prepare_run_folder,
                                resolve_run, summary_table)
 from deploy.cli_common import fail as _fail
-from deploy.config import ConfigError
+from deploy.config import ConfigError, RunConfig
+
+_DEFAULTS = RunConfig()   # the defaults named in --help
 from deploy.run_folder import write_run_outputs
 
 
@@ -21,14 +23,16 @@ def sim(
     seed: SeedOption = None,
     map_path: MapOption = None,
     model: ModelOption = None,
-    fusion: Annotated[Optional[str], typer.Option("--fusion", help="single | nbc | wnbc | oracle.")] = None,
+    fusion: Annotated[Optional[str], typer.Option("--fusion", help=f"single | nbc | wnbc | oracle (default: config, else {_DEFAULTS.agent.fusion.mode}).")] = None,
     particles: ParticlesOption = None,
     out: Annotated[Optional[Path], typer.Option("--out", help="Run folder (default runs/sim_<fusion>_seed<S>).")] = None,
     config_file: ConfigOption = None,
     scenario: ScenarioOption = None,
     quiet: Annotated[bool, typer.Option("--quiet", help="No progress bar.")] = False,
 ) -> None:
-    """Run the swarm in one process (lockstep reference) and write the run folder."""
+    """Run the swarm in one process (lockstep reference) and write the run folder.
+
+    The folder gets config.json, run.mcap (the recording), metrics.json and the figures (PNG)."""
     from rich.console import Console
 
     from deploy.sim import run_in_process
@@ -50,7 +54,7 @@ def report(
     run: Annotated[Path, typer.Argument(help="Run folder (with run.mcap) or an .mcap file.")],
     out: Annotated[Optional[Path], typer.Option("--out", help="Output folder (default: the run folder).")] = None,
 ) -> None:
-    """Remake metrics.json and the figures from a recording alone."""
+    """Remake metrics.json and the figures (PNG) from a recording (run.mcap) alone."""
     from rich.console import Console
 
     from deploy.recorder import read_recording
@@ -70,14 +74,14 @@ def report(
 
 
 def experiment(
-    seeds: Annotated[int, typer.Option("--seeds", help="Seeds 0..N-1.")] = 10,
+    seeds: Annotated[int, typer.Option("--seeds", help="Number of seeds N: runs seeds 0..N-1 per fusion mode.")] = 10,
     fusion: Annotated[str, typer.Option("--fusion", help="Comma-separated fusion modes.")] = "single,nbc,wnbc,oracle",
     scenario: Annotated[str, typer.Option("--scenario", help="Formation scenario: line | spread.")] = "line",
-    steps: Annotated[Optional[int], typer.Option("--steps", help="Time steps per run.")] = None,
-    robots: Annotated[Optional[int], typer.Option("--robots", help="Robots per run.")] = None,
-    particles: Annotated[Optional[int], typer.Option("--particles", help="Particles per robot.")] = None,
+    steps: Annotated[Optional[int], typer.Option("--steps", help=f"Time steps per run (default: config, else {_DEFAULTS.steps}).")] = None,
+    robots: Annotated[Optional[int], typer.Option("--robots", help=f"Robots per run (default: config, else {_DEFAULTS.world.n_robots}).")] = None,
+    particles: Annotated[Optional[int], typer.Option("--particles", help=f"Particles per robot (default: config, else {_DEFAULTS.agent.filter.n_particles}).")] = None,
     config_file: Annotated[Optional[Path], typer.Option("--config", help="Base RunConfig TOML file.")] = None,
-    out: Annotated[Path, typer.Option("--out", help="Output folder.")] = Path("runs/experiment"),
+    out: Annotated[Path, typer.Option("--out", help="Output folder (results.csv, results.md, one run folder per run).")] = Path("runs/experiment"),
     jobs: Annotated[int, typer.Option("--jobs", help="Parallel runs (spawned processes).")] = 1,
 ) -> None:
     """Run seeds x fusion modes; write results.csv and results.md."""

@@ -14,7 +14,7 @@ from deploy.config import ConfigError, RunConfig, load_config
 
 _ENDPOINT_HELP = "tcp/HOST:PORT"
 PeriodOption = Annotated[Optional[float], typer.Option(
-    "--period-s", help="realtime: wall-clock step period \\[s] (default: world.time_step_s).")]
+    "--period-s", help="realtime: wall-clock step period [s] (default: world.time_step_s).")]
 
 
 def _check_swarm_id(swarm_id: str) -> str:
@@ -47,7 +47,7 @@ def run(
     robots: Annotated[Optional[int], typer.Option("--robots", help="Number of robots n (one OS process each).")] = None,
     steps: StepsOption = None,
     seed: SeedOption = None,
-    fusion: Annotated[Optional[str], typer.Option("--fusion", help="single | nbc | wnbc (oracle: `swarm sim` only).")] = None,
+    fusion: Annotated[Optional[str], typer.Option("--fusion", help="single | nbc | wnbc (default: config, else wnbc; oracle: `swarm sim` only).")] = None,
     particles: ParticlesOption = None,
     map_path: MapOption = None,
     model: ModelOption = None,
@@ -55,9 +55,9 @@ def run(
     out: Annotated[Optional[Path], typer.Option("--out", help="Run folder (default runs/run_<fusion>_seed<S>).")] = None,
     mode: Annotated[str, typer.Option("--mode", help="lockstep (reproduces `swarm sim`) | realtime (period T).")] = "lockstep",
     period_s: PeriodOption = None,
-    swarm_id: Annotated[Optional[str], typer.Option("--swarm-id", help="Swarm id \\[a-z0-9_-] (default: random).")] = None,
+    swarm_id: Annotated[Optional[str], typer.Option("--swarm-id", help="Swarm id [a-z0-9_-] (default: random).")] = None,
     scenario: ScenarioOption = None,
-    lease_s: Annotated[Optional[float], typer.Option("--lease-s", help="Zenoh link lease \\[s] (dead-link detection).")] = None,
+    lease_s: Annotated[Optional[float], typer.Option("--lease-s", help="Zenoh link lease [s] (dead-link detection).")] = None,
 ) -> None:
     """Run the swarm distributed: one world process + one process per robot, over Zenoh on loopback.
 
@@ -83,11 +83,11 @@ def run(
     if config.agent.fusion.mode == "oracle":
         raise _fail("--fusion oracle needs ground truth, which robots never receive in a distributed run; "
                     "use `swarm sim --fusion oracle` for that baseline")
-    from agent.classifier import default_model_path
-    model_file = Path(config.model_path) if config.model_path is not None else Path(default_model_path())
-    if not model_file.is_file():
-        raise _fail(f"{model_file}: classifier model not found (train one with `swarm classifier train` "
-                    f"or pass --model FILE)")
+    from deploy.sim import load_city, load_classifier
+    try:        # here, not in n agent processes: a bad map or model is one clear line
+        load_classifier(config, load_city(config))
+    except (ValueError, OSError) as error:       # ConfigError, MapError, a file that is not a model
+        raise _fail(str(error)) from None
     out_dir = prepare_run_folder(out, "run", config, events)
     started = time.perf_counter()
     code = launch(config, out_dir, mode=mode, swarm_id=swarm_id, scenario=scenario, lease_s=lease_s,
@@ -117,18 +117,18 @@ def _check_period(period_s: Optional[float], mode: str) -> None:
 def world(
     listen: Annotated[list[str], typer.Option("--listen", help=f"Endpoint to listen on ({_ENDPOINT_HELP}).")] = ["tcp/127.0.0.1:7447"],
     connect: Annotated[Optional[list[str]], typer.Option("--connect", help="Endpoint to connect to (e.g. a router).")] = None,
-    swarm_id: Annotated[str, typer.Option("--swarm-id", help="Swarm id \\[a-z0-9_-].")] = "default",
+    swarm_id: Annotated[str, typer.Option("--swarm-id", help="Swarm id [a-z0-9_-].")] = "default",
     config_file: Annotated[Optional[Path], typer.Option("--config", help="RunConfig TOML file.")] = None,
     seed: Annotated[Optional[int], typer.Option("--seed", help="Run seed (overrides the config).")] = None,
     steps: Annotated[Optional[int], typer.Option("--steps", help="Time steps K (overrides the config).")] = None,
     mode: Annotated[str, typer.Option("--mode", help="lockstep | realtime.")] = "lockstep",
-    step_timeout_s: Annotated[float, typer.Option("--step-timeout-s", help="lockstep: longest wait for one step's estimates \\[s].")] = 30.0,
+    step_timeout_s: Annotated[float, typer.Option("--step-timeout-s", help="lockstep: longest wait for one step's estimates [s].")] = 30.0,
     period_s: PeriodOption = None,
-    start_timeout_s: Annotated[float, typer.Option("--start-timeout-s", help="Wait this long for all agents \\[s].")] = 120.0,
+    start_timeout_s: Annotated[float, typer.Option("--start-timeout-s", help="Wait this long for all agents [s].")] = 120.0,
     out: Annotated[Optional[Path], typer.Option("--out", help="Run folder (default runs/run_<fusion>_seed<S>).")] = None,
     scenario: Annotated[Optional[Path], typer.Option("--scenario", help="Link-event scenario TOML.")] = None,
     zenoh_config: Annotated[Optional[Path], typer.Option("--zenoh-config", help="Zenoh JSON5 config file.")] = None,
-    lease_s: Annotated[Optional[float], typer.Option("--lease-s", help="Zenoh link lease \\[s].")] = None,
+    lease_s: Annotated[Optional[float], typer.Option("--lease-s", help="Zenoh link lease [s].")] = None,
     progress: Annotated[bool, typer.Option("--progress", help="Print PROGRESS lines on stdout (for `swarm run`).")] = False,
 ) -> None:
     """The world process: simulates robots and sensors, publishes frames, collects estimates, records."""
@@ -162,14 +162,14 @@ def agent(
     robot_id: Annotated[int, typer.Option("--id", help="Robot id i in 0..n-1.")],
     connect: Annotated[Optional[list[str]], typer.Option("--connect", help=f"World (or router) endpoint ({_ENDPOINT_HELP}).")] = None,
     listen: Annotated[Optional[list[str]], typer.Option("--listen", help="Endpoint this agent listens on, for the other agents (default: a free port).")] = None,
-    swarm_id: Annotated[str, typer.Option("--swarm-id", help="Swarm id \\[a-z0-9_-].")] = "default",
+    swarm_id: Annotated[str, typer.Option("--swarm-id", help="Swarm id [a-z0-9_-].")] = "default",
     config_file: Annotated[Optional[Path], typer.Option("--config", help="RunConfig TOML file (same as the world's).")] = None,
     seed: Annotated[Optional[int], typer.Option("--seed", help="Run seed (overrides the config).")] = None,
     model: Annotated[Optional[Path], typer.Option("--model", help="Classifier model (overrides the config).")] = None,
     map_path: Annotated[Optional[Path], typer.Option("--map", help="Map file (overrides the config).")] = None,
     zenoh_config: Annotated[Optional[Path], typer.Option("--zenoh-config", help="Zenoh JSON5 config file.")] = None,
-    lease_s: Annotated[Optional[float], typer.Option("--lease-s", help="Zenoh link lease \\[s].")] = None,
-    world_timeout_s: Annotated[float, typer.Option("--world-timeout-s", help="Give up if no world appears within this \\[s].")] = 120.0,
+    lease_s: Annotated[Optional[float], typer.Option("--lease-s", help="Zenoh link lease [s].")] = None,
+    world_timeout_s: Annotated[float, typer.Option("--world-timeout-s", help="Give up if no world appears within this [s].")] = 120.0,
 ) -> None:
     """One robot process: classifier, gossip over Zenoh, WNBC fusion, particle filter."""
     from deploy.agent_process import AgentOptions, run_agent

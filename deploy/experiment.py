@@ -22,6 +22,7 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 from deploy.config import ConfigError, RunConfig
+from deploy.metrics import fmt
 
 SCENARIOS: dict[str, dict[str, object]] = {
     "line": {},
@@ -139,11 +140,7 @@ def results_markdown(rows: list[dict], fusions: list[str]) -> str:
     ]
     for fusion in fusions:
         s = summarize(rows, fusion)
-        lines.append(f"| {fusion} | {s['runs']} | {_fmt(s['mean_error_m'])} | {_fmt(s['median_error_m'])} | "
-                     f"{_fmt(s['max_final_error_m'])} | {s['converged']}/{s['robots']} | "
-                     f"{_fmt(s['single_accuracy'], 3)} | {_fmt(s['fused_accuracy'], 3)} |")
+        lines.append(f"| {fusion} | {s['runs']} | {fmt(s['mean_error_m'])} | {fmt(s['median_error_m'])} | "
+                     f"{fmt(s['max_final_error_m'])} | {s['converged']}/{s['robots']} | "
+                     f"{fmt(s['single_accuracy'], 3)} | {fmt(s['fused_accuracy'], 3)} |")
     return "\n".join(lines) + "\n"
-
-
-def _fmt(value: float | None, digits: int = 2) -> str:
-    return "n/a" if value is None else f"{value:.{digits}f}"

@@ -151,3 +151,8 @@ def _nanmedian(values: np.ndarray) -> float | None:
 def _fraction(hits: np.ndarray, mask: np.ndarray) -> float | None:
     count = int(mask.sum())
     return float(np.sum(hits & mask) / count) if count else None
+
+
+def fmt(value: float | None, digits: int = 2) -> str:
+    """A metric for a table: ``digits`` decimals, or ``n/a`` for None (no estimate, no landmark seen)."""
+    return "n/a" if value is None else f"{value:.{digits}f}"

@@ -53,6 +53,17 @@ def sample_pusher(inbox: queue.Queue, tag: str):
     return push
 
 
+def handle_next_item(inbox: queue.Queue, node: object, timeout_s: float) -> bool:
+    """Take one ``(tag, key, payload, kind)`` item off ``inbox`` (waiting at most ``timeout_s``) and
+    call ``node.on_<tag>(key, payload, kind)`` on this (the main) thread. False on timeout."""
+    try:
+        tag, key, payload, kind = inbox.get(timeout=max(0.0, timeout_s))
+    except queue.Empty:
+        return False
+    getattr(node, f"on_{tag}")(key, payload, kind)
+    return True
+
+
 class DropCounter:
     """Counts rejected messages by reason; logs at most one line per reason every ``interval_s``."""
 

@@ -30,7 +30,8 @@ import zenoh
 
 from deploy.config import RunConfig
 from deploy.link_events import events_of_command
-from deploy.node_common import SESSION_CLOSED_LINE, DropCounter, install_stop_signals, make_logger, sample_pusher
+from deploy.node_common import (SESSION_CLOSED_LINE, DropCounter, handle_next_item, install_stop_signals, make_logger,
+                                sample_pusher)
 from deploy.run_folder import default_run_dir, write_run_outputs
 from deploy.run_log import (MISSING_LABEL, RunLogBuilder, StepRecord, probs_to_label, snapshot_steps)
 from deploy.wire_convert import frame_from_observation
@@ -101,14 +102,10 @@ class WorldNode:
 
     # ---- inbox ----------------------------------------------------------------------------
     def handle_next(self, timeout_s: float) -> bool:
+        """Handle one inbox item (False on timeout). A stop signal raises KeyboardInterrupt."""
         if self.stop_signal.is_set():
             raise KeyboardInterrupt
-        try:
-            tag, key, payload, kind = self.inbox.get(timeout=max(0.0, timeout_s))
-        except queue.Empty:
-            return False
-        getattr(self, f"on_{tag}")(key, payload, kind)
-        return True
+        return handle_next_item(self.inbox, self, timeout_s)
 
     def on_estimate(self, key: str, payload: bytes, kind: str) -> None:
         try:

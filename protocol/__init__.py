@@ -1,26 +1,14 @@
 """The one place that knows the wire: message types, validation, msgpack codec, key expressions.
 
 `protocol.zenoh_config` (the only module here that imports zenoh) is imported explicitly.
+The message types re-exported here are those listed in ``protocol.messages.__all__``.
 """
+from protocol import messages
 from protocol.codec import decode, encode
 from protocol.errors import REASONS, ProtocolError
 from protocol.keys import SwarmKeys, check_swarm_id
 from protocol.limits import Limits
-from protocol.messages import (
-    MESSAGE_TYPES,
-    SCHEMA_VERSION,
-    EstimateMsg,
-    GossipEntryWire,
-    GossipWire,
-    GraphUpdate,
-    LinkCommand,
-    LinkReply,
-    SensorFrame,
-    WorldControl,
-)
+from protocol.messages import *  # noqa: F403  (SensorFrame, GossipWire, ...: one list, in messages.__all__)
 
-__all__ = [
-    "decode", "encode", "REASONS", "ProtocolError", "SwarmKeys", "check_swarm_id", "Limits", "MESSAGE_TYPES",
-    "SCHEMA_VERSION", "EstimateMsg", "GossipEntryWire", "GossipWire", "GraphUpdate", "LinkCommand", "LinkReply",
-    "SensorFrame", "WorldControl",
-]
+__all__ = ["decode", "encode", "REASONS", "ProtocolError", "SwarmKeys", "check_swarm_id", "Limits",
+           *messages.__all__]

@@ -88,24 +88,38 @@ def wait_for_text(path: Path, text: str, timeout_s: float, procs=()) -> None:
 
 
 def start_swarm(tmp_path: Path, model_path: Path, swarm_id: str, steps: int, n_robots: int, lease_s: float = 1.0,
-                world_delay_s: float = 0.0, world_args: tuple[str, ...] = (), **values):
+                world_delay_s: float = 0.0, world_args: tuple[str, ...] = (), world_first: bool = False,
+                with_agents: bool = True, mode: str = "lockstep", period_s: float | None = None, **values):
     """World + agents as OS processes (no launcher), for tests that need to poke at single processes.
 
-    Returns (LaunchPlan, [world, agent 0, ...]); with ``world_delay_s`` the agents start first."""
+    ``values`` are config keys (dotted ``table.key`` names) on top of the small defaults below.
+    Returns (LaunchPlan, [world, agent 0, ...]); the config is ``tmp_path / "swarm.toml"``.
+    Agents start first (after them, the world waits ``world_delay_s``) unless ``world_first``: then
+    the world's link queryable answers while it waits, and ``with_agents=False`` leaves the agents
+    to ``start_agents``."""
     config_file = write_test_config(tmp_path / "swarm.toml", model_path, steps=steps,
                                     **{"world.n_robots": n_robots, "agent.filter.n_particles": 200,
                                        "agent.gossip_round_timeout_s": 2.0, **values})
     from deploy.config import load_config
-    from deploy.launcher import agent_command, plan_launch, world_command, write_config_toml
+    from deploy.launcher import plan_launch, world_command, write_config_toml
 
     config = load_config(config_file)
     out = tmp_path / "run"
     out.mkdir()
     plan = plan_launch(config, out, swarm_id)
     write_config_toml(config, plan.config_path)
-    agents = [start_process(agent_command(plan, i, lease_s), plan.log_dir / f"agent_{i}.log")
-              for i in range(n_robots)]
+    agents = [] if world_first or not with_agents else start_agents(plan, n_robots, lease_s)
     time.sleep(world_delay_s)
-    world = start_process(world_command(plan, "lockstep", None, lease_s) + list(world_args),
+    world = start_process(world_command(plan, mode, None, lease_s, period_s) + list(world_args),
                           plan.log_dir / "world.log")
+    if world_first and with_agents:
+        agents = start_agents(plan, n_robots, lease_s)
     return plan, [world] + agents
+
+
+def start_agents(plan, n_robots: int, lease_s: float) -> list:
+    """Agent processes 0 .. n_robots-1 of ``plan``, each logging to ``agent_<i>.log``."""
+    from deploy.launcher import agent_command
+
+    return [start_process(agent_command(plan, i, lease_s), plan.log_dir / f"agent_{i}.log")
+            for i in range(n_robots)]

@@ -27,7 +27,7 @@ def test_agent_fed_garbage_keeps_running_and_counts_drops(tmp_path, model_path):
     swarm_id = unique_swarm_id("junk")
     # realtime, 0.1 s period: the run lasts ~6 s whatever the machine, long enough for the garbage
     plan, procs = start_swarm(tmp_path, model_path, swarm_id, steps=60, n_robots=3,
-                              world_args=("--mode", "realtime", "--period-s", "0.1"))
+                              mode="realtime", period_s=0.1)
     try:
         wait_for_text(plan.log_dir / "world.log", "step 2:", 90.0, procs)
         publisher = subprocess.run(

@@ -229,7 +229,7 @@ def test_eval_cli_json(tmp_path, trained, datasets, city, monkeypatch):
     from deploy import cli_classifier
     from deploy.cli import app
 
-    monkeypatch.setattr(cli_classifier, "_load_city", lambda _path: city)
+    monkeypatch.setattr(cli_classifier, "load_map_or_default", lambda _path: city)
     datasets["test"].save(tmp_path / "data" / "test.npz")
     png = tmp_path / "confusion.png"
     result = CliRunner().invoke(app, ["classifier", "eval", "--model", str(trained[0]), "--data",

@@ -19,14 +19,13 @@ from typer.testing import CliRunner
 
 from deploy.cli import app
 from deploy.config import load_config
-from deploy.launcher import agent_command, plan_launch, world_command, write_config_toml
 from deploy.link_client import LinkClientError, send_link_command
 from deploy.link_events import events_of_command, link_command
-from deploy.processes import start_process, stop_processes
+from deploy.processes import stop_processes
 from deploy.recorder import read_recording
 from deploy.sim import load_scenario, run_in_process
-from helpers_processes import (assert_no_orphans, assert_sessions_closed, make_untrained_model, unique_swarm_id,
-                               wait_for_text, write_test_config)
+from helpers_processes import (assert_no_orphans, assert_sessions_closed, make_untrained_model, start_agents,
+                               start_swarm, unique_swarm_id, wait_for_text)
 from protocol import LinkCommand
 from world.comm_graph import LinkOverrides
 
@@ -76,22 +75,8 @@ def test_period_needs_realtime_mode(model_path):
 
 
 # ---- swarms -------------------------------------------------------------------------------------
-def _start(tmp_path, model_path, swarm_id, steps, n_robots, mode="lockstep", period_s=None, **values):
-    """The world first (its link queryable answers while it waits for the agents), then the agents."""
-    config_file = write_test_config(tmp_path / "swarm.toml", model_path, steps=steps,
-                                    **{"world.n_robots": n_robots, "agent.filter.n_particles": 100,
-                                       "agent.gossip_round_timeout_s": 5.0, **values})
-    config = load_config(config_file)
-    out = tmp_path / "run"
-    out.mkdir()
-    plan = plan_launch(config, out, swarm_id)
-    write_config_toml(config, plan.config_path)
-    procs = [start_process(world_command(plan, mode, None, 5.0, period_s), plan.log_dir / "world.log")]
-    return config, plan, procs
-
-
-def _start_agents(plan, procs, n_robots):
-    procs += [start_process(agent_command(plan, i, 5.0), plan.log_dir / f"agent_{i}.log") for i in range(n_robots)]
+# the world first (its link queryable answers while it waits for the agents); a 5 s lease and round timeout
+GAPS_RUN = {"lease_s": 5.0, "world_first": True, "agent.filter.n_particles": 100, "agent.gossip_round_timeout_s": 5.0}
 
 
 def _ask(plan, swarm_id, command, procs, timeout_s=60.0):
@@ -111,15 +96,16 @@ def test_played_scenario_applies_at_its_steps_like_the_in_process_scenario(tmp_p
     scenario.write_text('[[event]]\nstep = 3\naction = "partition"\ngroups = [[0]]\n'       # one group
                         '[[event]]\nstep = 5\naction = "cut"\npair = [1, 2]\n'
                         '[[event]]\nstep = 8\naction = "heal"\n')
-    config, plan, procs = _start(tmp_path, model_path, swarm_id, steps=11, n_robots=3,
-                                 **{"world.comm_range_m": 100.0})
+    plan, procs = start_swarm(tmp_path, model_path, swarm_id, steps=11, n_robots=3, with_agents=False,
+                              **GAPS_RUN, **{"world.comm_range_m": 100.0})
+    config = load_config(tmp_path / "swarm.toml")
     try:
         _ask(plan, swarm_id, LinkCommand(swarm_id, "list"), procs)
         played = runner.invoke(app, ["link", "play", str(scenario), "--swarm-id", swarm_id,
                                      "--connect", plan.world_endpoint])
         assert played.exit_code == 0, played.output
         assert "step 3: partition -> applies from step 3" in played.output
-        _start_agents(plan, procs, 3)
+        procs += start_agents(plan, 3, GAPS_RUN["lease_s"])
         wait_for_text(plan.log_dir / "world.log", "step 6:", 60.0, procs)
         past = _ask(plan, swarm_id, LinkCommand(swarm_id, "cut", pairs=((0, 1),), at_step=2), procs)
         assert not past.ok and "in the past" in past.message and "step 2" in past.message
@@ -143,9 +129,8 @@ def test_played_scenario_applies_at_its_steps_like_the_in_process_scenario(tmp_p
 def test_realtime_run_keeps_up_and_a_stalled_agent_skips_stale_frames(tmp_path, model_path):
     swarm_id = unique_swarm_id("rt")
     steps, period_s = 40, 0.2
-    _, plan, procs = _start(tmp_path, model_path, swarm_id, steps=steps, n_robots=5,
-                            mode="realtime", period_s=period_s)
-    _start_agents(plan, procs, 5)
+    plan, procs = start_swarm(tmp_path, model_path, swarm_id, steps=steps, n_robots=5, mode="realtime",
+                              period_s=period_s, **GAPS_RUN)
     victim = 3
     try:
         wait_for_text(plan.log_dir / "world.log", "step 15:", 60.0, procs)

@@ -141,3 +141,24 @@ def test_heading_sweep_phase_step_makes_neighbours_sweep_opposite_ways():
     assert np.sign(headings[math.pi][0]) == -np.sign(headings[math.pi][1])
     with pytest.raises(ValueError, match="heading_sweep_phase_step_rad"):
         FormationController(city, FormationConfig(heading_sweep_phase_step_rad=math.inf), 2)
+    with pytest.raises(ValueError, match="look_amplitude_rad"):
+        FormationController(city, FormationConfig(look_amplitude_rad=4.0), 2)
+
+
+def test_look_phase_pans_instead_of_holding():
+    """In the stop-and-look phase the heading keeps changing (no hold), peaking near look_amplitude_rad."""
+    city = default_city()
+    cfg = FormationConfig()
+    controller = FormationController(city, cfg, 1)
+    poses = controller.initial_poses()
+    path_yaw = float(poses[0, 2])
+    yaws = []
+    for k in range(24):                                      # one 12 s sweep period at T = 0.5 s
+        looking = controller.is_looking(controller.time_s + 0.5)
+        v, eta = controller.command(poses, 0.5)
+        poses = unicycle_step(poses, v, eta, 0.5)
+        if looking:
+            yaws.append(float(wrap_angle(poses[0, 2] - path_yaw)))
+    offsets = np.abs(np.array(yaws))
+    assert offsets.max() == pytest.approx(cfg.look_amplitude_rad, abs=0.15)
+    assert np.all(np.abs(np.diff(yaws)) > 1e-3)             # every look step sees from a new angle
