@@ -96,7 +96,7 @@ def test_played_scenario_applies_at_its_steps_like_the_in_process_scenario(tmp_p
     scenario.write_text('[[event]]\nstep = 3\naction = "partition"\ngroups = [[0]]\n'       # one group
                         '[[event]]\nstep = 5\naction = "cut"\npair = [1, 2]\n'
                         '[[event]]\nstep = 8\naction = "heal"\n')
-    plan, procs = start_swarm(tmp_path, model_path, swarm_id, steps=11, n_robots=3, with_agents=False,
+    plan, procs = start_swarm(tmp_path, model_path, swarm_id, steps=30, n_robots=3, with_agents=False,
                               **GAPS_RUN, **{"world.comm_range_m": 100.0})
     config = load_config(tmp_path / "swarm.toml")
     try:
@@ -116,7 +116,7 @@ def test_played_scenario_applies_at_its_steps_like_the_in_process_scenario(tmp_p
     assert_no_orphans(swarm_id)
     assert_sessions_closed(plan.log_dir, ["world", "agent_0", "agent_1", "agent_2"])
     distributed = read_recording(plan.out_dir / "run.mcap")
-    reference = run_in_process(config, None, progress=False, events=load_scenario(scenario, 3, 11))
+    reference = run_in_process(config, None, progress=False, events=load_scenario(scenario, 3, 30))
     assert distributed.components == reference.components
     assert distributed.components[3] == [[0], [1, 2]] and distributed.components[5] == [[0], [1], [2]]
     assert distributed.components[8] == [[0, 1, 2]]
