@@ -40,6 +40,10 @@ def camera(
             message = f"wrote {out}: contact sheet of {city.n_landmarks} buildings ({city.name})"
         else:
             pose_array = np.asarray(pose, dtype=float)
+            if not city.in_bounds(pose_array[:2]):
+                xmin, ymin, xmax, ymax = city.bounds
+                raise ValueError(f"--pose {pose[0]:g} {pose[1]:g} is outside the map {city.name!r} "
+                                 f"(x in [{xmin:g}, {xmax:g}] m, y in [{ymin:g}, {ymax:g}] m)")
             label = renderer.label(pose_array)
             image = cv2.resize(renderer.render(pose_array, rng), None, fx=scale, fy=scale,
                                interpolation=cv2.INTER_NEAREST)

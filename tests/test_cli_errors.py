@@ -130,3 +130,9 @@ def test_help_shows_units_and_defaults(command, needles):
     text = " ".join(result.output.split())
     for needle in needles:
         assert needle in text, (needle, result.output)
+
+
+def test_camera_pose_outside_the_map_is_one_clear_error(tmp_path):
+    result = runner.invoke(app, ["camera", "--pose", "1e9", "2", "0", "--out", str(tmp_path / "v.png")])
+    assert result.exit_code == 2
+    assert "outside the map" in result.output and "Traceback" not in result.output
