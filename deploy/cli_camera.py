@@ -40,6 +40,8 @@ def camera(
             message = f"wrote {out}: contact sheet of {city.n_landmarks} buildings ({city.name})"
         else:
             pose_array = np.asarray(pose, dtype=float)
+            if not np.all(np.isfinite(pose_array)):
+                raise ValueError(f"--pose must be finite numbers, got {' '.join(f'{v:g}' for v in pose)}")
             if not city.in_bounds(pose_array[:2]):
                 xmin, ymin, xmax, ymax = city.bounds
                 raise ValueError(f"--pose {pose[0]:g} {pose[1]:g} is outside the map {city.name!r} "
