@@ -101,13 +101,15 @@ def prepare_run_folder(out: Optional[Path], prefix: str, config: RunConfig, even
 
 def summary_table(metrics: dict, title: str):
     """A rich table of the per-robot errors and identification accuracy in ``metrics``."""
+    from rich.markup import escape
     from rich.table import Table
-    table = Table(title=title)
+    table = Table(title=escape(title))
     for column in ("robot", "final error [m]", "mean error [m] (2nd half)", "converged", "converged at step"):
-        table.add_column(column, justify="right")
+        table.add_column(escape(column), justify="right")     # "[m]" would be read as rich markup
     for robot in metrics["robots"]:
         table.add_row(f"R{robot['id']}", fmt(robot["final_error_m"]), fmt(robot["mean_error_m"]),
-                      "yes" if robot["converged"] else "no", str(robot["convergence_step"]))
+                      "yes" if robot["converged"] else "no",
+                      "-" if robot["convergence_step"] is None else str(robot["convergence_step"]))
     ident = metrics["identification"]
     table.caption = (f"mean {fmt(metrics['mean_error_m'])} m, median {fmt(metrics['median_error_m'])} m, "
                      f"max final {fmt(metrics['max_final_error_m'])} m; identification single "

@@ -41,6 +41,7 @@ class LandmarkClassifier:
         self.class_names: list[str] = list(card["class_names"])
         self.map_id: str = str(card["map_id"])
         self.image_shape = (model.arch.height_px, model.arch.width_px, 3)
+        self.temperature = _card_temperature(card)
         if len(self.class_names) != model.arch.n_classes:
             raise ValueError(f"model card lists {len(self.class_names)} classes, "
                              f"weights have {model.arch.n_classes}")
@@ -88,17 +89,34 @@ class LandmarkClassifier:
                              f"{', '.join(map(str, self.image_shape))}), got {images.shape}")
         return images
 
-    def predict_batch(self, images: np.ndarray) -> np.ndarray:
-        """(N, H, W, 3) uint8 -> (N, C) float64 probability vectors."""
+    def logits_batch(self, images: np.ndarray) -> np.ndarray:
+        """(N, H, W, 3) uint8 -> (N, C) float64 raw logits (before the temperature)."""
         self._check(images, batched=True)
         with torch.inference_mode():
-            logits = self._model(images_to_tensor(images)).numpy()
-        return softmax_float64(logits)
+            return self._model(images_to_tensor(images)).numpy().astype(np.float64)
+
+    def predict_batch(self, images: np.ndarray) -> np.ndarray:
+        """(N, H, W, 3) uint8 -> (N, C) float64 probability vectors softmax(logits / T), T from the card."""
+        return softmax_float64(self.logits_batch(images) / self.temperature)
 
     def predict(self, image: np.ndarray) -> np.ndarray:
         """(H, W, 3) uint8 -> (C,) float64 probability vector p(z_i | O^i)."""
         self._check(image, batched=False)
         return self.predict_batch(image[None])[0]
+
+
+def _card_temperature(card: dict) -> float:
+    """The card's "calibration.temperature" (temperature scaling; 1 = uncalibrated softmax)."""
+    calibration = card.get("calibration")
+    if calibration is None:
+        return 1.0
+    try:
+        temperature = float(calibration["temperature"])
+    except (KeyError, TypeError, ValueError):
+        raise ValueError(f"model card calibration must hold a number 'temperature', got {calibration!r}") from None
+    if not (np.isfinite(temperature) and temperature > 0):
+        raise ValueError(f"model card calibration temperature must be finite and > 0, got {temperature}")
+    return temperature
 
 
 def _check_camera(model_path: str | Path, trained: dict, camera: CameraConfig) -> None:
