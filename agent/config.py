@@ -8,16 +8,30 @@ from dataclasses import dataclass, field
 @dataclass(frozen=True)
 class FusionConfig:
     mode: str = "wnbc"                   # single | nbc | wnbc | oracle
-    # eq (14): p(R | r) = r ** (-comm_range_m / mean_building_size_m); both come from the map/world
-    # unless given here (None = take them from the world config and the map).
+    # eq (14), p(R | r) with rho = comm_range_m, H = mean_building_size_m (None = from the world config
+    # and the map). hop_relevance (see agent/fusion.py): "power" r ** (-rho / H) (1 at one hop);
+    # "exp" exp(-d / H); "overlap" 1 - d / H (two parallel cameras d apart aim at one building of
+    # size H); d = r * hop_distance_fraction * rho; "exp"/"overlap" are kept >= min_hop_relevance.
     comm_range_m: float | None = None
     mean_building_size_m: float | None = None
+    hop_relevance: str = "overlap"
+    hop_distance_fraction: float = 0.5
+    min_hop_relevance: float = 0.05
+    # eq (12): "prior" = as printed; "evidence" = P(R) as the prior of a mixture likelihood (fusion.py)
+    relevance_rule: str = "evidence"
+    # eq (6) assumes independent measurements; neighbours 2-8 m apart see the same view with the same
+    # confusion, so each other robot's vector enters as p(z_h | O) ** neighbour_exponent (1 = eq 6).
+    # Measured (line, seeds 0-3, with the defaults above and likelihood_exponent 0.3), wnbc mean error:
+    # 0.3 -> 1.95 m, 0.15 -> 1.68 m, 0.1 -> 1.54 m, 0.05 -> 1.52 m (single: 1.36 m)
+    neighbour_exponent: float = 0.1
     # eq (15): p(R | dphi) = ((1 + cos dphi) / 2) ** yaw_concentration
     yaw_concentration: float = 2.0
     # every fused probability is kept >= this (then renormalised), so no class is ever ruled out for good
     probability_floor: float = 1e-9
 
     MODES = ("single", "nbc", "wnbc", "oracle")
+    HOP_RELEVANCES = ("power", "exp", "overlap")
+    RELEVANCE_RULES = ("prior", "evidence")
 
 
 @dataclass(frozen=True)
@@ -35,7 +49,10 @@ class FilterConfig:
     motion_heading_rule: str = "new"     # "new": move along phi_k as eq (1) does; "mid": eq (17)'s mid-angle
     camera_range_m: float = 40.0         # expected measurement: nearest facade hit within this range
     no_building_likelihood: float = 1e-3  # "very low weight" for particles associated to no building
-    likelihood_exponent: float = 1.0     # tempering p~ ** exponent (1 = eq 20 as printed)
+    # tempering p~ ** exponent (1 = eq 20 as printed): the CNN misreads one view for many steps in a
+    # row, so consecutive updates are far from independent; 0.3 measured best (line, seeds 0-3, calibrated
+    # CNN: single 3.19 m at 1.0 -> 1.47 at 0.5 -> 1.36 at 0.3 -> 1.36 at 0.2)
+    likelihood_exponent: float = 0.3
     likelihood_floor: float = 0.02       # mixes a uniform floor into p_l so one misidentification cannot kill
     # particles off the map or inside a building: "~0 weight" as a finite log-likelihood
     outside_free_space_log_likelihood: float = -30.0

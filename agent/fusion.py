@@ -7,13 +7,29 @@ other robot h's vector with eq (12):
 
 where normalise() is the alpha of eq (11) and P(R) is the relevance of eq (16).
 
-Readings of the paper (its typesetting of eq (14) is garbled, "1 / r_i^(r/H)"):
-  eq (14)  p(R | r) = r ** (-rho / H): r = hops (communication distance, >= 1), rho = communication
-           range [m], H = mean building size [m]. One hop -> 1; farther robots count less, faster
-           when the radio range is large compared with a building (each hop covers more ground).
+Readings of the paper (its typesetting of eq (14) is garbled, "1 / r_i^(r/H)"); FusionConfig chooses:
+  eq (14)  p(R | r), r = hops (communication distance, >= 1), rho = communication range [m],
+           H = mean building size [m]; hop_relevance:
+           "power"   r ** (-rho / H): exactly 1 at one hop, so in a one-hop group WNBC == NBC.
+           "overlap" max(min, 1 - d / H), d = r * hop_distance_fraction * rho: two parallel cameras d
+                     apart, the first aiming at a uniform point of a facade of width H, aim at the
+                     same building with probability 1 - d / H; a hop covers about rho / 2 on
+                     average. rho = 6 m, H = 10.5 m: one hop 0.71, two hops 0.43. (Measured in the
+                     line run: when one robot sees a landmark, a robot 2 / 4 / 6 / 8 m away sees the
+                     same one about 90 / 80 / 70 / 60 % of the time.)
+           "exp"     max(min, exp(-d / H)), same d.
   eq (15)  p(R | dphi) = ((1 + cos dphi) / 2) ** yaw_concentration: 1 when both look the same way,
            0 when they look in opposite directions (the paper only says "close to pi -> unlikely").
   eq (16)  P(R) = p(R | dphi) * p(R | r) (independence).
+  eq (12)  relevance_rule "prior" is eq (12) as printed. "evidence" keeps eq (9)'s mixture over
+           R but lets z_h inform it: p(z_h | O^i) = P(R) p(z_h | O) + (1 - P(R)) p(z_h | R-bar) with
+           p(z_h | R-bar) = mean_l p(z_h | O = l). In eq (12) alpha = 1 / p(z_h) grows when z_h
+           disagrees with the estimate, so a disagreeing vector pulls harder; here it pulls less.
+  eq (6)   assumes conditionally independent measurements. Robots a few metres apart see nearly the
+           same image, and the CNN makes the same mistake for both (measured: when the centre robot
+           is wrong its neighbour is wrong 82 % of the time, against 20 % overall), so the NBC
+           product is overconfident. neighbour_exponent w < 1 counts each other robot's vector as w
+           of an independent one: p(z_h | O) ** w, normalised (a log-linear pool).
 
 Eq (12) is not commutative when P(R) < 1, so others are folded in the canonical order (hops, owner):
 the result does not depend on the arrival order of gossip messages.
@@ -31,15 +47,27 @@ from agent.gossip import GossipEntry
 from agent.validation import InvalidInput, check_probability_vector, check_yaw
 
 
-def relevance_from_hops(hops, comm_range_m: float, mean_building_size_m: float) -> np.ndarray:
-    """eq (14): p(R | r) = r ** (-rho / H) for r >= 1 hops."""
+def relevance_from_hops(hops, comm_range_m: float, mean_building_size_m: float, reading: str = "power",
+                        hop_distance_fraction: float = 0.5, min_relevance: float = 0.05) -> np.ndarray:
+    """eq (14), p(R | r) for r >= 1 hops, in one of FusionConfig.HOP_RELEVANCES (module docstring)."""
     r = np.asarray(hops, dtype=np.float64)
     if np.any(r < 1):
         raise ValueError(f"eq (14) needs hops >= 1, got {r.min()}")
     if not (comm_range_m > 0 and mean_building_size_m > 0):
         raise ValueError(f"eq (14) needs comm_range_m > 0 and mean_building_size_m > 0, "
                          f"got {comm_range_m}, {mean_building_size_m}")
-    return r ** (-comm_range_m / mean_building_size_m)                      # eq (14)
+    if not (0 < hop_distance_fraction <= 1 and 0 <= min_relevance <= 1):
+        raise ValueError(f"eq (14) needs hop_distance_fraction in (0, 1] and min_relevance in [0, 1], "
+                         f"got {hop_distance_fraction}, {min_relevance}")
+    ratio = comm_range_m / mean_building_size_m
+    if reading == "power":
+        return r ** (-ratio)                                                 # eq (14), power reading
+    distance_over_size = r * hop_distance_fraction * ratio                   # d / H, d = r * f * rho
+    if reading == "exp":
+        return np.maximum(np.exp(-distance_over_size), min_relevance)       # eq (14), exp reading
+    if reading == "overlap":
+        return np.maximum(1.0 - distance_over_size, min_relevance)          # eq (14), overlap reading
+    raise ValueError(f"unknown hop relevance reading {reading!r}; expected one of {FusionConfig.HOP_RELEVANCES}")
 
 
 def relevance_from_yaw(delta_yaw_rad, yaw_concentration: float) -> np.ndarray:
@@ -50,21 +78,47 @@ def relevance_from_yaw(delta_yaw_rad, yaw_concentration: float) -> np.ndarray:
 
 
 def relevance(hops, delta_yaw_rad, comm_range_m: float, mean_building_size_m: float,
-              yaw_concentration: float) -> np.ndarray:
+              yaw_concentration: float, hop_reading: str = "power", hop_distance_fraction: float = 0.5,
+              min_relevance: float = 0.05) -> np.ndarray:
     """eq (16): P(R) = p(R | dphi) * p(R | r)."""
     return (relevance_from_yaw(delta_yaw_rad, yaw_concentration)
-            * relevance_from_hops(hops, comm_range_m, mean_building_size_m))  # eq (16)
+            * relevance_from_hops(hops, comm_range_m, mean_building_size_m, hop_reading,
+                                  hop_distance_fraction, min_relevance))  # eq (16)
 
 
 def wnbc_update(prior: np.ndarray, likelihood: np.ndarray, relevance_prob: float,
-                probability_floor: float) -> np.ndarray:
-    """eq (12) with alpha of eq (11); never NaN (a zero normaliser keeps the prior)."""
+                probability_floor: float, rule: str = "prior") -> np.ndarray:
+    """eq (12) with alpha of eq (11); never NaN (a zero normaliser keeps the prior).
+
+    rule "prior": eq (12) as printed, P(R) is not updated by z_h. rule "evidence": P(R) is the
+    prior of the mixture p(z_h | O) = P(R) p(z_h | O, R) + P(R-bar) p(z_h | R-bar), with
+    p(z_h | R-bar) = mean_l p(z_h | O = l) (z_h then says nothing about O^i), so the posterior is
+    normalise(prior * (P(R) * likelihood + (1 - P(R)) * mean(likelihood))): a vector that
+    disagrees with the current estimate also lowers the belief that both robots see one object.
+    """
+    if rule == "evidence":
+        mixed = relevance_prob * likelihood + (1.0 - relevance_prob) * likelihood.mean()  # eqs (9), (13)
+        product = prior * mixed
+        total = product.sum()                                                # eq (11)
+        if not np.isfinite(total) or total <= 0.0:
+            return prior.copy()
+        return _floor_and_normalise(product / total, probability_floor)
+    if rule != "prior":
+        raise ValueError(f"unknown relevance rule {rule!r}; expected one of {FusionConfig.RELEVANCE_RULES}")
     product = prior * likelihood
     alpha_inverse = product.sum()                                            # eq (11): p(z_h)
     if not np.isfinite(alpha_inverse) or alpha_inverse <= 0.0:
         return prior.copy()
     posterior = relevance_prob * (product / alpha_inverse) + (1.0 - relevance_prob) * prior  # eq (12), (13)
     return _floor_and_normalise(posterior, probability_floor)
+
+
+def temper(likelihood: np.ndarray, exponent: float) -> np.ndarray:
+    """normalise(p(z_h | O) ** exponent): a dependent measurement counted as `exponent` of one."""
+    if exponent == 1.0:
+        return likelihood
+    powered = np.power(np.maximum(likelihood, 0.0), exponent)
+    return powered / powered.sum()
 
 
 def _floor_and_normalise(probs: np.ndarray, probability_floor: float) -> np.ndarray:
@@ -77,7 +131,8 @@ def fuse(own: GossipEntry, others: Iterable[GossipEntry], fusion_config: FusionC
          n_landmarks: int | None = None) -> np.ndarray:
     """Fused vector p(O^i | Z_Phi) of robot `own.owner` (eqs 12-16), according to fusion_config.mode.
 
-    "single": own vector only; "nbc": P(R) = 1 for all; "wnbc": P(R) from eq (16); "oracle":
+    "single": own vector only; "nbc": P(R) = 1 for all (eq 7, untempered: the paper's baseline);
+    "wnbc": P(R) from eq (16), neighbour_exponent and relevance_rule as configured; "oracle":
     one-hot on `oracle_label` (in-process baseline only; needs `n_landmarks`; -1 = "none" -> last
     index if the vector has the "none" class, else the uniform vector: a perfect classifier without
     a "none" class cannot say more). Raises InvalidInput (ValueError) on a bad vector or yaw.
@@ -97,16 +152,22 @@ def fuse(own: GossipEntry, others: Iterable[GossipEntry], fusion_config: FusionC
     owners = [e.owner for e in ordered]
     if own.owner in owners or len(set(owners)) != len(owners):
         raise InvalidInput("duplicate_owner", f"robot {own.owner}: duplicate owners in fused entries {owners}")
+    exponent = fusion_config.neighbour_exponent
+    if not 0.0 < exponent <= 1.0:
+        raise ValueError(f"neighbour_exponent must be in (0, 1], got {exponent}")
     for entry in ordered:
         likelihood = check_probability_vector(entry.probs, name=f"vector of robot {entry.owner}",
                                               expected_length=own_probs.size)
         yaw = check_yaw(entry.yaw_rad, name=f"yaw of robot {entry.owner}")
-        if mode == "nbc":
-            relevance_prob = 1.0
-        else:
-            relevance_prob = float(relevance(max(int(entry.hops), 1), own_yaw - yaw, comm_range_m,
-                                             mean_building_size_m, fusion_config.yaw_concentration))
-        fused = wnbc_update(fused, likelihood, relevance_prob, floor)
+        if mode == "nbc":                                                     # eq (7), as published
+            fused = wnbc_update(fused, likelihood, 1.0, floor)
+            continue
+        likelihood = temper(likelihood, exponent)
+        relevance_prob = float(relevance(max(int(entry.hops), 1), own_yaw - yaw, comm_range_m,
+                                         mean_building_size_m, fusion_config.yaw_concentration,
+                                         fusion_config.hop_relevance, fusion_config.hop_distance_fraction,
+                                         fusion_config.min_hop_relevance))
+        fused = wnbc_update(fused, likelihood, relevance_prob, floor, fusion_config.relevance_rule)
     return fused
 
 

@@ -123,6 +123,49 @@ def train(
                       f"{card['test']['accuracy_landmarks_only']:.3f}")
 
 
+@app.command()
+def calibrate(
+    model: Annotated[Path, typer.Option(exists=True, dir_okay=False, help="Model weights (.pt); its card (.json) is updated.")],
+    data: Annotated[Path, typer.Option(exists=True, help="The dataset directory (train.npz) the model was trained on.")],
+    test: Annotated[Optional[Path], typer.Option(exists=True, help="Optional test set (dir or .npz): ECE before/after is recorded.")] = None,
+    map_path: MapOption = None,
+) -> None:
+    """Fit the softmax temperature on the training run's validation split; store it in the model card."""
+    from agent.classifier.calibration import calibration_report, fit_temperature, training_validation_indices
+    from agent.classifier.dataset import LandmarkDataset, resolve_dataset_file
+    from agent.classifier.inference import LandmarkClassifier
+    from agent.classifier.model import card_path
+
+    try:
+        classifier = LandmarkClassifier.load(model, load_map_or_default(map_path))
+        train_set = LandmarkDataset.load(resolve_dataset_file(data, "train"))
+        card = dict(classifier.card)
+        if train_set.metadata.get("seed") != card.get("dataset_seed"):
+            raise ValueError(f"{data}: dataset seed {train_set.metadata.get('seed')} is not the model's "
+                             f"training dataset seed {card.get('dataset_seed')}")
+        val_idx = training_validation_indices(train_set.labels, card)
+        val_logits = classifier.logits_batch(train_set.images[val_idx])
+        temperature = fit_temperature(val_logits, train_set.labels[val_idx])
+        calibration = {"temperature": temperature, "method": "temperature scaling, NLL on the validation split",
+                       "validation": calibration_report(val_logits, train_set.labels[val_idx], temperature)}
+        if test is not None:
+            test_set = LandmarkDataset.load(resolve_dataset_file(test, "test"))
+            calibration["test"] = {"dataset_seed": test_set.metadata.get("seed"),
+                                   **calibration_report(classifier.logits_batch(test_set.images),
+                                                        test_set.labels, temperature)}
+    except ValueError as error:
+        raise fail(str(error)) from None
+    card["calibration"] = calibration
+    path = card_path(model)
+    path.write_text(json.dumps(card, indent=2, sort_keys=True) + "\n", encoding="utf-8")
+    console.print(f"temperature {temperature:.3f} -> {path}")
+    for split in ("validation", "test"):
+        if split in calibration:
+            r = calibration[split]
+            console.print(f"{split} (n={r['n']}): NLL {r['nll_before']:.3f} -> {r['nll_after']:.3f}, "
+                          f"ECE {r['ece_before']:.3f} -> {r['ece_after']:.3f}")
+
+
 @app.command("eval")
 def evaluate(
     model: Annotated[Path, typer.Option(exists=True, dir_okay=False, help="Model weights (.pt).")],

@@ -284,3 +284,54 @@ def test_shipped_model_accuracy_on_fresh_test_set_near_paper():
     data = make_dataset(city, CameraRenderer(city, CameraConfig()), 30, 987_654, "test", {})
     metrics = evaluate_classifier(clf, data)
     assert 0.68 <= metrics.accuracy_landmarks_only <= 0.87, metrics.accuracy_landmarks_only
+
+
+# ---- calibration (temperature scaling) ---------------------------------------------------------
+def test_fit_temperature_recovers_known_temperature():
+    from agent.classifier.calibration import fit_temperature, negative_log_likelihood
+    rng = np.random.default_rng(5)
+    logits = rng.normal(0.0, 3.0, (4000, 6))
+    true_t = 2.0                                             # labels drawn from softmax(logits / 2)
+    probs = softmax_float64(logits / true_t)
+    labels = (probs.cumsum(axis=1) > rng.uniform(size=(4000, 1))).argmax(axis=1)
+    fitted = fit_temperature(logits, labels)
+    assert fitted == pytest.approx(true_t, rel=0.1)
+    assert negative_log_likelihood(logits, labels, fitted) < negative_log_likelihood(logits, labels, 1.0)
+
+
+def test_expected_calibration_error_by_hand():
+    from agent.classifier.calibration import expected_calibration_error
+    # 4 bins: (0.75, 1] holds 0.9, 0.9 (one right): |0.5 - 0.9| * 2/4; (0.5, 0.75] holds 0.6, 0.6 (both right): 0.4 * 2/4
+    probs = np.array([[0.9, 0.1], [0.9, 0.1], [0.6, 0.4], [0.4, 0.6]])
+    labels = np.array([0, 1, 0, 1])
+    assert expected_calibration_error(probs, labels, n_bins=4) == pytest.approx(0.5 * 0.4 + 0.5 * 0.4)
+    assert expected_calibration_error(probs, labels, n_bins=1) == pytest.approx(0.0)   # acc 0.75, conf 0.75
+    with pytest.raises(ValueError, match="labels"):
+        expected_calibration_error(probs, np.array([0, 1, 2, 0]))
+
+
+def test_card_temperature_applied_in_predict(tmp_path, trained, city):
+    from agent.classifier.model import card_path
+    path, _ = trained
+    card = json.loads(card_path(path).read_text())
+    plain = LandmarkClassifier.load(path, city)
+    image = np.random.default_rng(2).integers(0, 256, (H, W, 3), dtype=np.uint8)
+    logits = plain.logits_batch(image[None])[0]
+    assert plain.temperature == 1.0 and plain.predict(image) == pytest.approx(softmax_float64(logits))
+    for temperature, ok in ((2.5, True), (0.0, False), ("hot", False)):
+        copy = tmp_path / f"t{temperature}.pt"
+        copy.write_bytes(path.read_bytes())
+        card_path(copy).write_text(json.dumps({**card, "calibration": {"temperature": temperature}}))
+        if ok:
+            hot = LandmarkClassifier.load(copy, city)
+            assert hot.predict(image) == pytest.approx(softmax_float64(logits / 2.5))
+        else:
+            with pytest.raises(ValueError, match="temperature"):
+                LandmarkClassifier.load(copy, city)
+
+
+def test_shipped_model_is_calibrated():
+    card = json.loads(default_model_path().with_suffix(".json").read_text())
+    calibration = card["calibration"]
+    assert 1.0 < calibration["temperature"] < 3.0
+    assert calibration["test"]["ece_after"] < calibration["test"]["ece_before"]

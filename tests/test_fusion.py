@@ -9,11 +9,12 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from agent.config import FusionConfig
-from agent.fusion import fuse, relevance, relevance_from_hops, relevance_from_yaw, wnbc_update
+from agent.fusion import fuse, relevance, relevance_from_hops, relevance_from_yaw, temper, wnbc_update
 from agent.gossip import GossipEntry
 from agent.validation import InvalidInput, check_probability_vector, check_yaw
 
 FLOOR = 1e-12
+PRINTED = {"hop_relevance": "power", "relevance_rule": "prior", "neighbour_exponent": 1.0}   # the paper's formulas
 
 
 def test_eq14_values_by_hand():
@@ -63,7 +64,7 @@ def test_modes():
     product = own.probs * other.probs
     assert nbc == pytest.approx(product / product.sum())
     # wnbc: hops 1 -> p(R|r) = 1, dphi = pi/2 -> p(R|dphi) = 0.25 (concentration 2)
-    wnbc = fuse(own, [other], FusionConfig(mode="wnbc", probability_floor=FLOOR), 6.0, 6.0)
+    wnbc = fuse(own, [other], FusionConfig(mode="wnbc", probability_floor=FLOOR, **PRINTED), 6.0, 6.0)
     assert wnbc == pytest.approx(0.25 * product / product.sum() + 0.75 * own.probs)
 
 
@@ -133,3 +134,82 @@ def test_extreme_vectors_never_nan():
     others = [entry(1, 1, 0.0, [0.0, 1.0, 0.0]), entry(2, 1, 0.0, [0.0, 0.0, 1.0])]
     fused = fuse(own, others, FusionConfig(mode="nbc"), 6, 6)
     assert np.all(np.isfinite(fused)) and fused.sum() == pytest.approx(1.0) and np.all(fused > 0)
+
+
+# ---- eq (14) readings and the "evidence" rule of eq (12) ------------------------------------------
+def test_eq14_exp_and_overlap_readings_by_hand():
+    # rho = 6 m, H = 12 m, hop_distance_fraction 0.5 -> d / H = 0.25 r
+    assert relevance_from_hops([1, 2, 3], 6.0, 12.0, "exp") == pytest.approx(
+        [math.exp(-0.25), math.exp(-0.5), math.exp(-0.75)])
+    assert relevance_from_hops([1, 2, 3, 4, 8], 6.0, 12.0, "overlap") == pytest.approx(
+        [0.75, 0.5, 0.25, 0.05, 0.05])                               # floored at min_relevance 0.05
+    assert relevance_from_hops(1, 6.0, 12.0, "overlap", hop_distance_fraction=1.0, min_relevance=0.0) == 0.5
+    with pytest.raises(ValueError, match="unknown hop relevance"):
+        relevance_from_hops(1, 6.0, 12.0, "cubic")
+    with pytest.raises(ValueError, match="hop_distance_fraction"):
+        relevance_from_hops(1, 6.0, 12.0, "exp", hop_distance_fraction=0.0)
+
+
+def test_eq16_with_overlap_reading():
+    assert relevance(1, math.pi / 2, 6.0, 12.0, 2.0, "overlap") == pytest.approx(0.75 * 0.25)
+
+
+def test_eq12_evidence_rule_by_hand():
+    prior, likelihood = np.array([0.5, 0.3, 0.2]), np.array([0.1, 0.6, 0.3])
+    mixed = 0.5 * likelihood + 0.5 * likelihood.mean()               # mean = 1/3
+    expected = prior * mixed / np.sum(prior * mixed)
+    assert wnbc_update(prior, likelihood, 0.5, FLOOR, "evidence") == pytest.approx(expected)
+    # P(R) = 1: the NBC product; P(R) = 0: the prior
+    assert wnbc_update(prior, likelihood, 1.0, FLOOR, "evidence") == pytest.approx(
+        prior * likelihood / np.sum(prior * likelihood))
+    assert wnbc_update(prior, likelihood, 0.0, FLOOR, "evidence") == pytest.approx(prior)
+    with pytest.raises(ValueError, match="unknown relevance rule"):
+        wnbc_update(prior, likelihood, 0.5, FLOOR, "posterior")
+
+
+def test_evidence_rule_lets_a_disagreeing_vector_weigh_less_than_eq12():
+    own = np.array([0.9, 0.05, 0.05])
+    other = np.array([0.05, 0.9, 0.05])
+    printed = wnbc_update(own, other, 0.7, FLOOR, "prior")
+    evidence = wnbc_update(own, other, 0.7, FLOOR, "evidence")
+    assert evidence[0] > printed[0] and evidence.argmax() == 0
+
+
+def test_fuse_uses_configured_reading_and_rule():
+    own = entry(0, 0, 0.0, [0.6, 0.3, 0.1])
+    other = entry(1, 1, 0.0, [0.2, 0.7, 0.1])
+    config = FusionConfig(mode="wnbc", probability_floor=FLOOR, hop_relevance="overlap", relevance_rule="evidence",
+                          neighbour_exponent=1.0)
+    p_r = 1.0 - 0.5 * 6.0 / 12.0                                     # one hop, same yaw: 0.75
+    mixed = p_r * other.probs + (1 - p_r) * other.probs.mean()
+    expected = own.probs * mixed / np.sum(own.probs * mixed)
+    assert fuse(own, [other], config, 6.0, 12.0) == pytest.approx(expected)
+
+
+def test_temper_by_hand():
+    assert temper(np.array([0.64, 0.36]), 0.5) == pytest.approx([0.8 / 1.4, 0.6 / 1.4])
+    likelihood = np.array([0.2, 0.8])
+    assert temper(likelihood, 1.0) is likelihood
+
+
+def test_neighbour_exponent_tempers_only_the_others():
+    own = entry(0, 0, 0.0, [0.6, 0.3, 0.1])
+    other = entry(1, 1, 0.0, [0.04, 0.81, 0.15])
+    config = FusionConfig(mode="wnbc", probability_floor=FLOOR, hop_relevance="power",
+                          neighbour_exponent=0.5)                   # power reading, one hop, same yaw: P(R) = 1
+    tempered = np.sqrt(other.probs) / np.sqrt(other.probs).sum()
+    expected = own.probs * tempered / np.sum(own.probs * tempered)
+    assert fuse(own, [other], config, 6.0, 12.0) == pytest.approx(expected)
+    single = FusionConfig(mode="single", probability_floor=FLOOR, neighbour_exponent=0.5)
+    assert fuse(own, [other], single, 6.0, 12.0) == pytest.approx(own.probs)
+    nbc = FusionConfig(mode="nbc", probability_floor=FLOOR, neighbour_exponent=0.5)      # the paper's NBC: untempered
+    assert fuse(own, [other], nbc, 6.0, 12.0) == pytest.approx(own.probs * other.probs / np.sum(own.probs * other.probs))
+    with pytest.raises(ValueError, match="neighbour_exponent"):
+        fuse(own, [other], FusionConfig(mode="wnbc", neighbour_exponent=0.0), 6.0, 12.0)
+
+
+def test_default_wnbc_never_nan_on_extreme_vectors():
+    own = entry(0, 0, 0.0, [1.0, 0.0, 0.0])
+    others = [entry(1, 1, 0.0, [0.0, 1.0, 0.0]), entry(2, 2, math.pi, [0.0, 0.0, 1.0])]
+    fused = fuse(own, others, FusionConfig(), 6, 10.5)
+    assert np.all(np.isfinite(fused)) and fused.sum() == pytest.approx(1.0) and fused.argmax() == 0

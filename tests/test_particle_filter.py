@@ -68,7 +68,8 @@ def test_expected_building_front_behind_away_and_occluded(row_city):
 def test_log_likelihood_values(row_city):
     floor = 0.1
     model = FacadeMeasurementModel(row_city, FilterConfig(likelihood_floor=floor, no_building_likelihood=1e-3,
-                                                          outside_free_space_log_likelihood=-30.0))
+                                                          outside_free_space_log_likelihood=-30.0,
+                                                          likelihood_exponent=1.0))   # untempered eq (20)
     particles = np.array([[0.0, 0.0, 0.0], [22.5, 0.0, 0.0], [0.0, 0.0, math.pi], [15.0, 0.0, 0.0],
                           [60.0, 0.0, math.pi]])
     probs = np.array([0.9, 0.1])
@@ -249,7 +250,7 @@ def test_cluster_estimator_picks_the_heavier_mode_mean_lies_between(row_city):
 def test_likelihood_exponent_tempers_free_particles_only(row_city):
     particles = np.array([[0.0, 0.0, 0.0], [22.5, 0.0, 0.0], [15.0, 0.0, 0.0]])     # last: inside building 0
     probs = np.array([0.9, 0.1])
-    full = FacadeMeasurementModel(row_city, FilterConfig()).log_likelihood(particles, probs)
+    full = FacadeMeasurementModel(row_city, FilterConfig(likelihood_exponent=1.0)).log_likelihood(particles, probs)
     half = FacadeMeasurementModel(row_city, FilterConfig(likelihood_exponent=0.5)).log_likelihood(particles, probs)
     assert half[:2] == pytest.approx(0.5 * full[:2]) and half[2] == full[2] == -30.0
     with pytest.raises(ValueError, match="likelihood_exponent"):

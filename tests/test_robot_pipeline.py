@@ -139,7 +139,8 @@ def test_closed_loop_error_shrinks(block_city):
 
 def test_recovers_from_a_filter_collapsed_on_a_wrong_place(block_city):
     # augmented-MCL injection is off by default (see FilterConfig.injection_max_fraction): turned on here
-    robot = pipeline(block_city, 0, seed=2, n_particles=1500, injection_max_fraction=0.1)
+    # untempered likelihood (eq 20 as printed): tempering (the default 0.3) slows this recovery down
+    robot = pipeline(block_city, 0, seed=2, n_particles=1500, injection_max_fraction=0.1, likelihood_exponent=1.0)
     robot.classifier.hit_prob = 0.6                       # a mediocre classifier
     robot.filter.particles[:] = [20.0, 0.0, 1.0]          # every particle at one wrong pose
     errors = drive_loop(block_city, robot, 220, np.random.default_rng(2))
