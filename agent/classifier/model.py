@@ -61,8 +61,10 @@ class LandmarkCnn(nn.Module):
 
 
 def images_to_tensor(images: np.ndarray) -> torch.Tensor:
-    """(N, H, W, 3) uint8 numpy -> tensor (no copy of the layout; the model permutes)."""
-    return torch.from_numpy(np.ascontiguousarray(images))
+    """(N, H, W, 3) uint8 numpy -> tensor (the model permutes); read-only inputs (e.g. an
+    Observation's image) are copied, since torch cannot wrap a non-writable array."""
+    array = np.ascontiguousarray(images)
+    return torch.from_numpy(array if array.flags.writeable else array.copy())
 
 
 def card_path(model_path: str | Path) -> Path:
