@@ -116,9 +116,10 @@ class ParticleFilter:
                 raise ValueError("use_magnetometer is on but update() got no yaw_rad")
             kappa = 1.0 / self.config.magnetometer_yaw_std_rad ** 2
             log_like = log_like + kappa * (np.cos(self.particles[:, 2] - check_yaw(yaw_rad)) - 1.0)  # von Mises
-        if not np.isfinite(self.log_weights + log_like).any():           # cannot happen with finite likelihoods
+        log_posterior = self.log_weights + log_like                      # eq (20) in log space
+        if not np.isfinite(log_posterior).any():                         # cannot happen with finite likelihoods
             self.stats["weight_resets"] += 1
-        self.log_weights = normalise_log_weights(self.log_weights + log_like)   # eq (20); all -inf -> uniform
+        self.log_weights = normalise_log_weights(log_posterior)          # all -inf -> uniform
         inject_fraction = self.injection_fraction()
         if self.resampler.needs_resampling(self.log_weights) or inject_fraction * len(self.particles) >= 1.0:
             self._resample(inject_fraction)
