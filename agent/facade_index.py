@@ -6,6 +6,10 @@ Two interchangeable indexes with the same answers:
   touches, and each ray only tests the facades of the cells it passes within range (exact grid
   traversal, Amanatides & Woo). This is the paper's future-work remark on large maps.
 Both resolve ties by the smaller facade index, so they agree exactly.
+
+Each index runs one of two interchangeable back-ends with bit-identical answers: "numba" (default,
+the compiled kernels of agent/facade_kernels.py, ~20x faster) or "numpy" (the vectorised reference
+below, kept as the plain twin the tests hold the kernels equal to).
 """
 from __future__ import annotations
 
@@ -13,11 +17,27 @@ import math
 
 import numpy as np
 
-from world.city_map import CityMap
+from world.city_map import CityMap, MapError
 
 _PAIR_BUDGET = 1 << 18          # particle x candidate pairs per chunk (bounds temporary memory, cache-sized)
 _MIN_HIT_DISTANCE_M = 1e-9      # as world.geometry: a ray starting on a wall does not hit it at t = 0
 _PARALLEL_EPS = 1e-12
+BACKENDS = ("numba", "numpy")
+# the grid's (cells, K) facade table may use at most this much memory; a larger map is refused
+GRID_MEMORY_BUDGET_BYTES = 512 * 2 ** 20
+
+
+def _check_backend(backend: str) -> str:
+    if backend not in BACKENDS:
+        raise ValueError(f"unknown ray-cast backend {backend!r}; expected one of {BACKENDS}")
+    return backend
+
+
+def _kernel_inputs(city: CityMap, particles: np.ndarray):
+    """Arrays the compiled kernels take: x, y, cos, sin of the heading (numpy's cos/sin, as first_hits)."""
+    p = np.asarray(particles, dtype=np.float64)
+    yaw = p[:, 2]
+    return (np.ascontiguousarray(p[:, 0]), np.ascontiguousarray(p[:, 1]), np.cos(yaw), np.sin(yaw))
 
 
 def first_hits(x: np.ndarray, y: np.ndarray, yaw: np.ndarray, candidates: np.ndarray | None,
@@ -74,10 +94,15 @@ def first_hits(x: np.ndarray, y: np.ndarray, yaw: np.ndarray, candidates: np.nda
 
 
 class BruteForceFacadeIndex:
-    """All particles against all facades (chunked over particles)."""
+    """All particles against all facades (chunked over particles); the kernel skips buildings whose
+    bounding box a ray misses."""
 
-    def __init__(self, city: CityMap) -> None:
+    def __init__(self, city: CityMap, backend: str = "numba", kernel_cell_m: float = 10.0) -> None:
         self.city = city
+        self.backend = _check_backend(backend)
+        if backend == "numba":   # the kernel walks a facade grid to find the same nearest hit sooner
+            self._grid = GridFacadeIndex(city, kernel_cell_m, backend="numba")
+
 
     def _hits(self, particles: np.ndarray, range_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         n = len(particles)
@@ -92,6 +117,9 @@ class BruteForceFacadeIndex:
         return facade, front, distance
 
     def nearest_facade(self, particles: np.ndarray, range_m: float) -> tuple[np.ndarray, np.ndarray]:
+        if self.backend == "numba":
+            facade, front, _ = self._grid._cast(particles, range_m, range_m, "none", walk_to_edge=True)
+            return facade, front
         facade, front, _ = self._hits(particles, range_m)
         return facade, front
 
@@ -102,6 +130,8 @@ class BruteForceFacadeIndex:
         building is crossed from its outward side, and from inside building B it is one of B's
         facades crossed from inside: inside <=> the first hit is a back face.
         """
+        if self.backend == "numba":
+            return self._grid._cast(particles, np.inf, range_m, "back_face", walk_to_edge=True)
         facade, front, distance = self._hits(particles, np.inf)
         inside = (facade >= 0) & ~front
         in_range = distance <= range_m
@@ -120,10 +150,11 @@ class GridFacadeIndex:
     # reference point of each cell, as a fraction of the cell (irrational-ish: never on a facade vertex)
     _REF_FRACTION = (0.5 + 0.1 / math.pi, 0.5 + 0.1 / math.e)
 
-    def __init__(self, city: CityMap, cell_size_m: float) -> None:
+    def __init__(self, city: CityMap, cell_size_m: float, backend: str = "numba") -> None:
         if not cell_size_m > 0:
             raise ValueError(f"grid cell size must be > 0, got {cell_size_m}")
         self.city = city
+        self.backend = _check_backend(backend)
         self.cell_m = float(cell_size_m)
         start, end = city.facade_start, city.facade_end
         xmin, ymin, xmax, ymax = city.bounds
@@ -136,8 +167,20 @@ class GridFacadeIndex:
         self.ny = int(math.ceil((ymax - ymin + 2 * margin) / self.cell_m))
         self.cell_facades = self._register_facades(start, end)               # (cells, K) -1 padded
         self.ref_points, self.ref_inside = self._reference_status()
+        if backend == "numba":
+            from agent import facade_kernels
+            self._kernels = facade_kernels
+            self._seg = facade_kernels.facade_segments(start, end)
+            self._group_start, self._group_box = facade_kernels.facade_groups(start, end, city.facade_building)
 
     # ---- construction ---------------------------------------------------------------------
+    def _check_budget(self, n_bytes: int, what: str) -> None:
+        if n_bytes > GRID_MEMORY_BUDGET_BYTES:
+            raise MapError(f"map {self.city.name!r}: its facade grid ({self.nx} x {self.ny} cells of "
+                           f"{self.cell_m:g} m, {what}) needs {n_bytes / 2 ** 20:.0f} MiB, over the "
+                           f"{GRID_MEMORY_BUDGET_BYTES / 2 ** 20:.0f} MiB budget: use a larger "
+                           f"grid_cell_size_m or a smaller map")
+
     def _register_facades(self, start: np.ndarray, end: np.ndarray) -> np.ndarray:
         eps = 1e-9 * max(self.cell_m, 1.0)
         low = (np.minimum(start, end) - eps - self.origin) / self.cell_m
@@ -146,6 +189,7 @@ class GridFacadeIndex:
         i1 = np.clip(np.floor(high).astype(np.int64), 0, [self.nx - 1, self.ny - 1])
         span = i1 - i0 + 1                                                     # (F, 2)
         counts = span[:, 0] * span[:, 1]
+        self._check_budget(self.nx * self.ny * 8 + int(counts.sum()) * 8 * 6, "its cell list")
         facade = np.repeat(np.arange(len(start)), counts)
         local = np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts)
         cx = i0[facade, 0] + local % span[facade, 0]
@@ -154,6 +198,8 @@ class GridFacadeIndex:
         order = np.lexsort((facade, cell))
         cell, facade = cell[order], facade[order]
         per_cell = np.bincount(cell, minlength=self.nx * self.ny)
+        self._check_budget(self.nx * self.ny * max(int(per_cell.max(initial=0)), 1) * 8,
+                           f"up to {int(per_cell.max(initial=0))} facades per cell")
         table = np.full((self.nx * self.ny, max(int(per_cell.max(initial=0)), 1)), -1, dtype=np.int64)
         slot = np.arange(len(cell)) - np.repeat(np.cumsum(per_cell) - per_cell, per_cell)
         table[cell, slot] = facade
@@ -215,17 +261,38 @@ class GridFacadeIndex:
             result[rows] = self.ref_inside[cell] ^ (crossing.sum(axis=1) % 2 == 1)
         return result
 
+    def _n_steps(self, range_m: float) -> int:
+        # a segment of length R crosses at most R(|dx|+|dy|)/cell + 2 grid lines: R*sqrt(2)/cell + 3 cells
+        return int(math.ceil(range_m * math.sqrt(2.0) / self.cell_m)) + 3
+
+    def _cast(self, particles: np.ndarray, cast_range_m: float, range_m: float, inside_rule: str,
+              walk_to_edge: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The compiled kernel (agent.facade_kernels.cast_rays) on this grid."""
+        k = self._kernels
+        x, y, c, s = _kernel_inputs(self.city, particles)
+        n = len(x)
+        facade, front, inside = np.empty(n, dtype=np.int64), np.empty(n, dtype=bool), np.zeros(n, dtype=bool)
+        n_steps = self.nx + self.ny + 3 if walk_to_edge else self._n_steps(range_m)
+        rule = {"none": k.INSIDE_NONE, "back_face": k.INSIDE_BACK_FACE, "parity": k.INSIDE_PARITY}[inside_rule]
+        k.cast_rays(x, y, c, s, self._seg, self._group_start, self._group_box, float(self.origin[0]),
+                    float(self.origin[1]), self.cell_m, self.nx, self.ny, self.cell_facades, self.ref_points,
+                    self.ref_inside, float(cast_range_m), n_steps, float(range_m), rule, k.BOX_MARGIN_M,
+                    facade, front, inside)
+        return facade, front, inside
+
     def nearest_facade(self, particles: np.ndarray, range_m: float) -> tuple[np.ndarray, np.ndarray]:
         particles = np.asarray(particles, dtype=np.float64)
+        if self.backend == "numba":
+            facade, front, _ = self._cast(particles, range_m, range_m, "none")
+            return facade, front
         facade = np.full(len(particles), -1, dtype=np.int64)
         front = np.zeros(len(particles), dtype=bool)
         ix, iy, in_grid = self._cell_of(particles)
         outside = np.flatnonzero(~in_grid)
         if len(outside):   # rays starting off the grid (rare, far off the map): test all facades
-            facade[outside], front[outside] = BruteForceFacadeIndex(self.city).nearest_facade(
+            facade[outside], front[outside] = BruteForceFacadeIndex(self.city, "numpy").nearest_facade(
                 particles[outside], range_m)
-        # a segment of length R crosses at most R(|dx|+|dy|)/cell + 2 grid lines: R*sqrt(2)/cell + 3 cells
-        n_steps = int(math.ceil(range_m * math.sqrt(2.0) / self.cell_m)) + 3
+        n_steps = self._n_steps(range_m)
         chunk = max(1, _PAIR_BUDGET // (n_steps * self.cell_facades.shape[1]))
         where = np.flatnonzero(in_grid)
         for lo in range(0, len(where), chunk):
@@ -240,6 +307,8 @@ class GridFacadeIndex:
     def view(self, particles: np.ndarray, range_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(facade within range or -1, front, inside a building), as BruteForceFacadeIndex.view."""
         particles = np.asarray(particles, dtype=np.float64)
+        if self.backend == "numba":
+            return self._cast(particles, range_m, range_m, "parity")
         facade, front = self.nearest_facade(particles, range_m)
         return facade, front, self.inside_building(particles[:, :2])
 
@@ -270,9 +339,11 @@ class GridFacadeIndex:
         return cells
 
 
-def make_facade_index(city: CityMap, kind: str, min_facades: int, cell_size_m: float):
-    """'brute', 'grid', or 'auto' (grid from `min_facades` facades on)."""
+def make_facade_index(city: CityMap, kind: str, min_facades: int, cell_size_m: float, backend: str = "numba"):
+    """'brute', 'grid', or 'auto' (grid from `min_facades` facades on), on the "numba" or "numpy" back-end."""
     if kind not in ("auto", "grid", "brute"):
         raise ValueError(f"unknown facade index {kind!r}; expected auto, grid or brute")
     use_grid = kind == "grid" or (kind == "auto" and len(city.facade_start) >= min_facades)
-    return GridFacadeIndex(city, cell_size_m) if use_grid else BruteForceFacadeIndex(city)
+    if use_grid:
+        return GridFacadeIndex(city, cell_size_m, backend)
+    return BruteForceFacadeIndex(city, backend, kernel_cell_m=cell_size_m)

@@ -43,7 +43,7 @@ class FacadeMeasurementModel:
         self.config = filter_config
         cell_m = filter_config.grid_cell_size_m or filter_config.camera_range_m / 4.0
         self.index = make_facade_index(city, filter_config.facade_index, filter_config.facade_index_min_facades,
-                                       cell_m)
+                                       cell_m, filter_config.ray_cast_backend)
 
     def is_free(self, points: np.ndarray) -> np.ndarray:
         """(N,) bool: in the map bounds and outside every building."""

@@ -44,7 +44,7 @@ def kld_sample_size(particles: np.ndarray, bin_size: tuple[float, float, float],
     posterior) with n >= (k - 1) / (2 epsilon) * (1 - 2 / (9 (k - 1)) + sqrt(2 / (9 (k - 1))) z)^3,
     k = number of (x, y, yaw) bins occupied by the first n particles; at least n_min, at most all."""
     keys = np.floor(particles / np.asarray(bin_size, dtype=np.float64)).astype(np.int64)
-    _, first = np.unique(keys, axis=0, return_index=True)
+    _, first = np.unique(_bin_codes(keys), return_index=True)      # first particle of each occupied bin
     is_new = np.zeros(len(particles), dtype=bool)
     is_new[first] = True
     k = np.cumsum(is_new)                                       # occupied bins among the first n
@@ -53,6 +53,20 @@ def kld_sample_size(particles: np.ndarray, bin_size: tuple[float, float, float],
     bound = np.where(k > 1, km1 / (2.0 * epsilon) * (1.0 - a + np.sqrt(a) * z_quantile) ** 3, 1.0)
     enough = (np.arange(1, len(particles) + 1) >= bound) & (np.arange(1, len(particles) + 1) >= n_min)
     return int(np.argmax(enough)) + 1 if enough.any() else len(particles)
+
+
+def _bin_codes(keys: np.ndarray) -> np.ndarray:
+    """One int64 per row of (N, D) integer bin keys, equal iff the rows are equal (a 1-D unique is
+    ~20x faster than np.unique(axis=0)); rows as a void view when the mixed radix would overflow."""
+    low = keys.min(axis=0) if len(keys) else np.zeros(keys.shape[1], dtype=np.int64)
+    span = (keys.max(axis=0) - low + 1) if len(keys) else np.ones(keys.shape[1], dtype=np.int64)
+    if float(np.prod(span.astype(np.float64))) >= 2.0 ** 62:
+        rows = np.ascontiguousarray(keys)
+        return rows.view(np.dtype((np.void, rows.dtype.itemsize * rows.shape[1]))).ravel()
+    code = np.zeros(len(keys), dtype=np.int64)
+    for d in range(keys.shape[1]):
+        code = code * span[d] + (keys[:, d] - low[d])
+    return code
 
 
 class ESSResampler:

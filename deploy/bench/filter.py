@@ -1,18 +1,27 @@
-"""Filter benchmark: `python -m deploy.bench.filter [--repeats R] [--seed S]`.
+"""Filter benchmark: `python -m deploy.bench.filter [--particles N] [--repeats R] [--seed S] [--json]`.
 
-Prints (1) one filter step (predict + update + estimate) for 1k, 10k, 100k particles on the default
-map, and (2) the measurement-update time vs number of buildings (17, 500, 5000 synthetic grid
-cities), brute force vs the uniform-grid facade index.
+Measures, in one run (so ratios hold on a shared machine; best of R repeats, perf_counter):
+  - `step_ms`: one filter step (predict + update + estimate) with exactly N particles
+    (kld_max_factor = 1, so `particles` is the real count) on the default map;
+  - `global_start_step_ms`: the same step in the default configuration's global start
+    (kld_max_factor * N particles, `global_start_particles`);
+  - `rays_per_s` / `reference_rays_per_s`: first-facade ray casts (measurement-model view) per second
+    on the same N particles, compiled kernel vs the pure-numpy path, and `speedup` = their ratio;
+  - `rays_per_s_large_map`: the kernel on a 10,000-building synthetic city (grid index), N particles;
+  - `step_profile_ms`: where a step's time goes (predict, view, rest of update, estimate).
+Without --json it prints the same numbers as text.
 """
 from __future__ import annotations
 
 import argparse
+import json
 import time
 from dataclasses import replace
 
 import numpy as np
 
 from agent.config import FilterConfig
+from agent.facade_index import make_facade_index
 from agent.particle_filter import ParticleFilter
 from deploy.bench.synthetic_city import grid_city
 
@@ -26,48 +35,83 @@ def _best_of(function, repeats: int) -> float:
     return min(times)
 
 
-def bench_filter_step(city, n_particles: int, repeats: int, rng: np.random.Generator) -> float:
-    pf = ParticleFilter(city, FilterConfig(n_particles=n_particles), rng)
-    pf.initialize_global()
-    probs = rng.dirichlet(np.ones(city.n_landmarks + 1))
-
-    def step() -> None:
-        pf.predict(0.8, 0.1, 0.5)
-        pf.update(probs)
-        pf.estimate()
-    return _best_of(step, repeats)
-
-
-def bench_measurement(city, n_particles: int, index: str, repeats: int, rng: np.random.Generator) -> float:
-    config = replace(FilterConfig(n_particles=n_particles), facade_index=index)
+def _filter(city, config: FilterConfig, seed: int) -> tuple[ParticleFilter, np.ndarray]:
+    rng = np.random.default_rng(seed)
     pf = ParticleFilter(city, config, rng)
     pf.initialize_global()
     probs = rng.dirichlet(np.ones(city.n_landmarks + 1))
-    return _best_of(lambda: pf.measurement_model.log_likelihood(pf.particles, probs), repeats)
+    return pf, probs
+
+
+def bench_step(city, config: FilterConfig, repeats: int, seed: int) -> tuple[float, int]:
+    """Best time of predict + update + estimate from a fresh global start (each repeat its own filter,
+    so every repeat times the same step), and the particle count it ran on."""
+    times, count = [], 0
+    for r in range(repeats):
+        pf, probs = _filter(city, config, seed + r)
+        count = len(pf.particles)
+        start = time.perf_counter()
+        pf.predict(0.8, 0.1, 0.5)
+        pf.update(probs)
+        pf.estimate()
+        times.append(time.perf_counter() - start)
+    return min(times), count
+
+
+def bench_rays(city, config: FilterConfig, particles: np.ndarray, backend: str, repeats: int) -> float:
+    cell_m = config.grid_cell_size_m or config.camera_range_m / 4.0
+    index = make_facade_index(city, config.facade_index, config.facade_index_min_facades, cell_m, backend)
+    index.view(particles[:8], config.camera_range_m)               # compile / load the kernel first
+    return len(particles) / _best_of(lambda: index.view(particles, config.camera_range_m), repeats)
+
+
+def step_profile(city, config: FilterConfig, repeats: int, seed: int) -> dict:
+    pf, probs = _filter(city, config, seed)
+    model = pf.measurement_model
+    pf.predict(0.8, 0.1, 0.5)
+    view_s = _best_of(lambda: model.view(pf.particles), repeats)
+    predict_s = _best_of(lambda: pf.motion_model.predict(pf.particles, 0.8, 0.1, 0.5, pf.rng), repeats)
+    estimate_s = _best_of(pf.estimate, repeats)
+    step_s, _ = bench_step(city, config, repeats, seed)
+    return {"predict": 1e3 * predict_s, "view": 1e3 * view_s, "estimate": 1e3 * estimate_s,
+            "update_rest": 1e3 * max(step_s - predict_s - view_s - estimate_s, 0.0)}
+
+
+def run(n_particles: int, repeats: int, seed: int) -> dict:
+    from world.default_map import default_city
+    city = default_city()
+    fixed = FilterConfig(n_particles=n_particles, kld_max_factor=1.0)
+    step_s, count = bench_step(city, fixed, repeats, seed)
+    global_s, global_count = bench_step(city, FilterConfig(n_particles=n_particles), repeats, seed)
+    pf, _ = _filter(city, fixed, seed)
+    particles = pf.particles
+    rays = bench_rays(city, fixed, particles, "numba", repeats)
+    reference = bench_rays(city, fixed, particles, "numpy", repeats)
+    big = grid_city(10_000)
+    big_pf, _ = _filter(big, fixed, seed)
+    big_rays = bench_rays(big, fixed, big_pf.particles, "numba", repeats)
+    return {"map": city.name, "particles": count, "step_ms": 1e3 * step_s,
+            "global_start_particles": global_count, "global_start_step_ms": 1e3 * global_s,
+            "rays_per_s": rays, "reference_rays_per_s": reference, "speedup": rays / reference,
+            "large_map_buildings": big.n_landmarks, "rays_per_s_large_map": big_rays,
+            "step_profile_ms": step_profile(city, fixed, repeats, seed), "repeats": repeats}
 
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--particles", type=int, default=2000)
+    parser.add_argument("--repeats", type=int, default=20)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--json", action="store_true", help="print one JSON object")
     args = parser.parse_args(argv)
-    rng = np.random.default_rng(args.seed)
-    try:
-        from world.default_map import default_city
-        city, city_name = default_city(), "default map"
-    except ImportError:                                       # world helper not there yet: say so
-        city, city_name = grid_city(17), "grid17 (world.default_map missing)"
-    print(f"filter step (predict + update + estimate), {city_name}, {city.n_landmarks} buildings:")
-    for n in (1_000, 10_000, 100_000):
-        print(f"  {n:>7} particles: {1e3 * bench_filter_step(city, n, args.repeats, rng):8.1f} ms")
-    n_particles = 10_000
-    print(f"measurement update (log-likelihood) vs buildings, {n_particles} particles:")
-    for n_buildings in (17, 500, 5000):
-        grid_map = grid_city(n_buildings)
-        brute_ms = 1e3 * bench_measurement(grid_map, n_particles, "brute", args.repeats, rng)
-        grid_ms = 1e3 * bench_measurement(grid_map, n_particles, "grid", args.repeats, rng)
-        print(f"  {n_buildings:>5} buildings ({len(grid_map.facade_start):>5} facades): "
-              f"brute {brute_ms:8.1f} ms   grid {grid_ms:8.1f} ms")
+    if args.particles < 1 or args.repeats < 1:
+        parser.error("--particles and --repeats must be >= 1")
+    result = run(args.particles, args.repeats, args.seed)
+    if args.json:
+        print(json.dumps(result))
+        return
+    for key, value in result.items():
+        print(f"{key:>24}: {value:.4g}" if isinstance(value, float) else f"{key:>24}: {value}")
 
 
 if __name__ == "__main__":
