@@ -68,7 +68,7 @@ class FilterConfig:
     facade_index: str = "auto"           # auto | grid | brute: uniform-grid spatial index over facades
     facade_index_min_facades: int = 400  # "auto" uses the grid from this many facades on
     grid_cell_size_m: float | None = None  # None = camera_range_m / 4
-    ray_cast_backend: str = "numba"      # numba (compiled kernels) | numpy (the plain twin): same answers
+    ray_cast_backend: str = "aot"        # aot (compiled ahead) | numba (JIT) | numpy (the plain twin): same answers
     use_magnetometer: bool = False       # paper: yaw is used by the WNBC only, not in the filter
     magnetometer_yaw_std_rad: float = math.radians(5.0)  # von Mises kappa = 1 / std^2 when on
 

@@ -7,9 +7,10 @@ Two interchangeable indexes with the same answers:
   traversal, Amanatides & Woo). This is the paper's future-work remark on large maps.
 Both resolve ties by the smaller facade index, so they agree exactly.
 
-Each index runs one of two interchangeable back-ends with bit-identical answers: "numba" (default,
-the compiled kernels of agent/facade_kernels.py, ~20x faster) or "numpy" (the vectorised reference
-below, kept as the plain twin the tests hold the kernels equal to).
+Each index runs one of three interchangeable back-ends with bit-identical answers: "aot" (default:
+the kernel of agent/facade_kernels.py compiled ahead of time, agent/facade_aot.py), "numba" (the
+same kernel JIT-compiled in the process) or "numpy" (the vectorised reference below, kept as the
+plain twin the tests hold the kernels equal to).
 """
 from __future__ import annotations
 
@@ -22,7 +23,12 @@ from world.city_map import CityMap, MapError
 _PAIR_BUDGET = 1 << 18          # particle x candidate pairs per chunk (bounds temporary memory, cache-sized)
 _MIN_HIT_DISTANCE_M = 1e-9      # as world.geometry: a ray starting on a wall does not hit it at t = 0
 _PARALLEL_EPS = 1e-12
-BACKENDS = ("numba", "numpy")
+BACKENDS = ("aot", "numba", "numpy")
+# A box or cell skip must never drop a facade the numpy path would hit: the hit point lies in the
+# facade's box, so a box grown by this margin is entered at least this far before the hit (rounding
+# of the slab distances is ~1e-12 m on maps of 100 km), and never "beyond the best hit" when it ties.
+BOX_MARGIN_M = 1e-6
+INSIDE_NONE, INSIDE_BACK_FACE, INSIDE_PARITY = 0, 1, 2     # inside rules of the compiled cast_rays
 # the grid's (cells, K) facade table may use at most this much memory; a larger map is refused
 GRID_MEMORY_BUDGET_BYTES = 512 * 2 ** 20
 
@@ -31,6 +37,16 @@ def _check_backend(backend: str) -> str:
     if backend not in BACKENDS:
         raise ValueError(f"unknown ray-cast backend {backend!r}; expected one of {BACKENDS}")
     return backend
+
+
+def _load_kernels(backend: str):
+    """The module with the compiled cast_rays: "numba" = JIT in this process (imports numba/LLVM),
+    "aot" = the same source compiled ahead of time (agent/facade_aot.py; no numba at run time)."""
+    if backend == "numba":
+        from agent import facade_kernels
+        return facade_kernels
+    from agent import facade_aot
+    return facade_aot.load()
 
 
 def _kernel_inputs(city: CityMap, particles: np.ndarray):
@@ -97,11 +113,11 @@ class BruteForceFacadeIndex:
     """All particles against all facades (chunked over particles); the kernel skips buildings whose
     bounding box a ray misses."""
 
-    def __init__(self, city: CityMap, backend: str = "numba", kernel_cell_m: float = 10.0) -> None:
+    def __init__(self, city: CityMap, backend: str = "aot", kernel_cell_m: float = 10.0) -> None:
         self.city = city
         self.backend = _check_backend(backend)
-        if backend == "numba":   # the kernel walks a facade grid to find the same nearest hit sooner
-            self._grid = GridFacadeIndex(city, kernel_cell_m, backend="numba")
+        if backend != "numpy":   # the kernel walks a facade grid to find the same nearest hit sooner
+            self._grid = GridFacadeIndex(city, kernel_cell_m, backend=backend)
 
 
     def _hits(self, particles: np.ndarray, range_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -117,7 +133,7 @@ class BruteForceFacadeIndex:
         return facade, front, distance
 
     def nearest_facade(self, particles: np.ndarray, range_m: float) -> tuple[np.ndarray, np.ndarray]:
-        if self.backend == "numba":
+        if self.backend != "numpy":
             facade, front, _ = self._grid._cast(particles, range_m, range_m, "none", walk_to_edge=True)
             return facade, front
         facade, front, _ = self._hits(particles, range_m)
@@ -130,7 +146,7 @@ class BruteForceFacadeIndex:
         building is crossed from its outward side, and from inside building B it is one of B's
         facades crossed from inside: inside <=> the first hit is a back face.
         """
-        if self.backend == "numba":
+        if self.backend != "numpy":
             return self._grid._cast(particles, np.inf, range_m, "back_face", walk_to_edge=True)
         facade, front, distance = self._hits(particles, np.inf)
         inside = (facade >= 0) & ~front
@@ -150,7 +166,7 @@ class GridFacadeIndex:
     # reference point of each cell, as a fraction of the cell (irrational-ish: never on a facade vertex)
     _REF_FRACTION = (0.5 + 0.1 / math.pi, 0.5 + 0.1 / math.e)
 
-    def __init__(self, city: CityMap, cell_size_m: float, backend: str = "numba") -> None:
+    def __init__(self, city: CityMap, cell_size_m: float, backend: str = "aot") -> None:
         if not cell_size_m > 0:
             raise ValueError(f"grid cell size must be > 0, got {cell_size_m}")
         self.city = city
@@ -167,11 +183,10 @@ class GridFacadeIndex:
         self.ny = int(math.ceil((ymax - ymin + 2 * margin) / self.cell_m))
         self.cell_facades = self._register_facades(start, end)               # (cells, K) -1 padded
         self.ref_points, self.ref_inside = self._reference_status()
-        if backend == "numba":
-            from agent import facade_kernels
-            self._kernels = facade_kernels
-            self._seg = facade_kernels.facade_segments(start, end)
-            self._group_start, self._group_box = facade_kernels.facade_groups(start, end, city.facade_building)
+        if backend != "numpy":
+            self._kernels = _load_kernels(backend)
+            self._seg = facade_segments(start, end)
+            self._group_start, self._group_box = facade_groups(start, end, city.facade_building)
 
     # ---- construction ---------------------------------------------------------------------
     def _check_budget(self, n_bytes: int, what: str) -> None:
@@ -273,16 +288,16 @@ class GridFacadeIndex:
         n = len(x)
         facade, front, inside = np.empty(n, dtype=np.int64), np.empty(n, dtype=bool), np.zeros(n, dtype=bool)
         n_steps = self.nx + self.ny + 3 if walk_to_edge else self._n_steps(range_m)
-        rule = {"none": k.INSIDE_NONE, "back_face": k.INSIDE_BACK_FACE, "parity": k.INSIDE_PARITY}[inside_rule]
+        rule = {"none": INSIDE_NONE, "back_face": INSIDE_BACK_FACE, "parity": INSIDE_PARITY}[inside_rule]
         k.cast_rays(x, y, c, s, self._seg, self._group_start, self._group_box, float(self.origin[0]),
-                    float(self.origin[1]), self.cell_m, self.nx, self.ny, self.cell_facades, self.ref_points,
-                    self.ref_inside, float(cast_range_m), n_steps, float(range_m), rule, k.BOX_MARGIN_M,
-                    facade, front, inside)
+                    float(self.origin[1]), float(self.cell_m), int(self.nx), int(self.ny), self.cell_facades,
+                    self.ref_points, self.ref_inside, float(cast_range_m), int(n_steps), float(range_m), rule,
+                    BOX_MARGIN_M, facade, front, inside)
         return facade, front, inside
 
     def nearest_facade(self, particles: np.ndarray, range_m: float) -> tuple[np.ndarray, np.ndarray]:
         particles = np.asarray(particles, dtype=np.float64)
-        if self.backend == "numba":
+        if self.backend != "numpy":
             facade, front, _ = self._cast(particles, range_m, range_m, "none")
             return facade, front
         facade = np.full(len(particles), -1, dtype=np.int64)
@@ -307,7 +322,7 @@ class GridFacadeIndex:
     def view(self, particles: np.ndarray, range_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(facade within range or -1, front, inside a building), as BruteForceFacadeIndex.view."""
         particles = np.asarray(particles, dtype=np.float64)
-        if self.backend == "numba":
+        if self.backend != "numpy":
             return self._cast(particles, range_m, range_m, "parity")
         facade, front = self.nearest_facade(particles, range_m)
         return facade, front, self.inside_building(particles[:, :2])
@@ -339,8 +354,34 @@ class GridFacadeIndex:
         return cells
 
 
-def make_facade_index(city: CityMap, kind: str, min_facades: int, cell_size_m: float, backend: str = "numba"):
-    """'brute', 'grid', or 'auto' (grid from `min_facades` facades on), on the "numba" or "numpy" back-end."""
+def facade_segments(facade_start: np.ndarray, facade_end: np.ndarray) -> np.ndarray:
+    """(F, 6) contiguous: start x, start y, e x, e y (e = end - start, numpy's subtraction), end x, end y."""
+    start = np.asarray(facade_start, dtype=np.float64)
+    end = np.asarray(facade_end, dtype=np.float64)
+    return np.ascontiguousarray(np.column_stack([start, end - start, end]))
+
+
+def facade_groups(facade_start: np.ndarray, facade_end: np.ndarray, facade_building: np.ndarray
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """(group_start (G + 1,), box (4, G) = xmin, ymin, xmax, ymax rows grown by BOX_MARGIN_M): runs of
+    consecutive facades of one building, and the bounding box of each run."""
+    n = len(facade_start)
+    if n == 0:
+        return np.zeros(1, dtype=np.int64), np.zeros((4, 0))
+    first = np.flatnonzero(np.r_[True, np.diff(facade_building) != 0]).astype(np.int64)
+    group_start = np.append(first, n).astype(np.int64)
+    low = np.minimum(facade_start, facade_end)
+    high = np.maximum(facade_start, facade_end)
+    box = np.column_stack([np.minimum.reduceat(low[:, 0], first), np.minimum.reduceat(low[:, 1], first),
+                           np.maximum.reduceat(high[:, 0], first), np.maximum.reduceat(high[:, 1], first)])
+    box[:, :2] -= BOX_MARGIN_M
+    box[:, 2:] += BOX_MARGIN_M
+    return group_start, np.ascontiguousarray(box.T)
+
+
+def make_facade_index(city: CityMap, kind: str, min_facades: int, cell_size_m: float, backend: str = "aot"):
+    """'brute', 'grid', or 'auto' (grid from `min_facades` facades on), on the "aot", "numba" or "numpy"
+    back-end."""
     if kind not in ("auto", "grid", "brute"):
         raise ValueError(f"unknown facade index {kind!r}; expected auto, grid or brute")
     use_grid = kind == "grid" or (kind == "auto" and len(city.facade_start) >= min_facades)

@@ -13,7 +13,8 @@ BOX_MARGIN_M) they miss or enter beyond the nearest hit so far, nearest box firs
 Every float is computed with the numpy path's operations in the same order; no fastmath (no
 reassociation, no fused multiply-add), so hits, distances and ties (nearest, then the smaller facade
 index) are bit-identical. cos/sin of the headings come from numpy (the caller passes them).
-`cache=True` keeps the machine code in __pycache__, so only the first process ever compiles.
+`cache=True` keeps the machine code in __pycache__, so only the first process ever compiles; agent
+processes run the same source compiled ahead of time (agent/facade_aot.py), without LLVM in memory.
 """
 from __future__ import annotations
 
@@ -22,12 +23,7 @@ import math
 import numpy as np
 from numba import njit
 
-_MIN_HIT_DISTANCE_M = 1e-9      # as agent.facade_index / world.geometry
-_PARALLEL_EPS = 1e-12
-# A box skip must never drop a facade the numpy path would hit: the hit point lies in the facade's
-# box, so a box grown by this margin is entered at least this far before the hit (rounding of the
-# slab distances is ~1e-12 m on maps of 100 km), and never "beyond the best hit" when it ties.
-BOX_MARGIN_M = 1e-6
+from agent.facade_index import _MIN_HIT_DISTANCE_M, _PARALLEL_EPS, INSIDE_BACK_FACE, INSIDE_PARITY
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -180,9 +176,6 @@ def _grid_inside(px, py, cell, seg, cell_facades, ref_points, ref_inside):
     return ref_inside[cell] ^ (crossings % 2 == 1)
 
 
-INSIDE_NONE, INSIDE_BACK_FACE, INSIDE_PARITY = 0, 1, 2
-
-
 @njit(cache=True, error_model="numpy")
 def cast_rays(x, y, cos_yaw, sin_yaw, seg, group_start, group_box, origin_x, origin_y, cell_m, nx, ny,
               cell_facades, ref_points, ref_inside, cast_range_m, n_steps, range_m, inside_rule, stop_margin_m,
@@ -220,28 +213,3 @@ def cast_rays(x, y, cos_yaw, sin_yaw, seg, group_start, group_box, origin_x, ori
         else:
             facade_out[i] = -1
             front_out[i] = False
-
-
-def facade_segments(facade_start: np.ndarray, facade_end: np.ndarray) -> np.ndarray:
-    """(F, 6) contiguous: start x, start y, e x, e y (e = end - start, numpy's subtraction), end x, end y."""
-    start = np.asarray(facade_start, dtype=np.float64)
-    end = np.asarray(facade_end, dtype=np.float64)
-    return np.ascontiguousarray(np.column_stack([start, end - start, end]))
-
-
-def facade_groups(facade_start: np.ndarray, facade_end: np.ndarray, facade_building: np.ndarray
-                  ) -> tuple[np.ndarray, np.ndarray]:
-    """(group_start (G + 1,), box (4, G) = xmin, ymin, xmax, ymax rows grown by BOX_MARGIN_M): runs of
-    consecutive facades of one building, and the bounding box of each run."""
-    n = len(facade_start)
-    if n == 0:
-        return np.zeros(1, dtype=np.int64), np.zeros((4, 0))
-    first = np.flatnonzero(np.r_[True, np.diff(facade_building) != 0]).astype(np.int64)
-    group_start = np.append(first, n).astype(np.int64)
-    low = np.minimum(facade_start, facade_end)
-    high = np.maximum(facade_start, facade_end)
-    box = np.column_stack([np.minimum.reduceat(low[:, 0], first), np.minimum.reduceat(low[:, 1], first),
-                           np.maximum.reduceat(high[:, 0], first), np.maximum.reduceat(high[:, 1], first)])
-    box[:, :2] -= BOX_MARGIN_M
-    box[:, 2:] += BOX_MARGIN_M
-    return group_start, np.ascontiguousarray(box.T)

@@ -36,6 +36,7 @@ from world.city_map import CityMap, MapError
 
 _MAX_REJECTION_ROUNDS = 100
 _MEAN_SHIFT_STEPS = 3
+_DENSE_CLUSTER_CELLS = 1 << 16     # estimate: a dense mode-seeking grid up to this many cells
 
 
 def _logsumexp(values: np.ndarray) -> float:
@@ -186,43 +187,74 @@ class ParticleFilter:
         """
         w = self.weights()
         w = w / w.sum()
+        x, y, yaw = self.particles[:, 0], self.particles[:, 1], self.particles[:, 2]
         if self.config.estimator == "cluster":
-            members = self._dominant_cluster(w)
+            wm = w * self._dominant_cluster(w)
         else:
-            members = np.ones(len(w), dtype=bool)
-        wm = w * members
+            wm = w
         wm = wm / wm.sum()
-        mean_xy = wm @ self.particles[:, :2]                                   # eq (21) (over the cluster)
-        mean_yaw = float(np.arctan2(wm @ np.sin(self.particles[:, 2]), wm @ np.cos(self.particles[:, 2])))
-        pose = np.array([mean_xy[0], mean_xy[1], mean_yaw])
-        residual = np.column_stack([self.particles[:, :2] - mean_xy,
-                                    wrap_angle(self.particles[:, 2] - mean_yaw)])
-        covariance = (residual * w[:, None]).T @ residual
+        # sums of elementwise products, not BLAS `@`: the same bits on any BLAS and thread count
+        mean_x, mean_y = float(np.sum(wm * x)), float(np.sum(wm * y))           # eq (21) (over the cluster)
+        mean_yaw = float(np.arctan2(np.sum(wm * np.sin(yaw)), np.sum(wm * np.cos(yaw))))
+        pose = np.array([mean_x, mean_y, mean_yaw])
+        residual = (x - mean_x, y - mean_y, wrap_angle(yaw - mean_yaw))
+        covariance = np.empty((3, 3))
+        for i in range(3):
+            weighted = w * residual[i]
+            for j in range(i, 3):
+                covariance[i, j] = covariance[j, i] = np.sum(weighted * residual[j])
         return pose, covariance
 
     def _dominant_cluster(self, w: np.ndarray) -> np.ndarray:
         """(N,) bool: particles within cluster_radius_m of the heaviest mode of the xy cloud.
 
         The mode is seeded at the grid cell (cluster_cell_m) whose 3 x 3 neighbourhood holds most
-        weight, then moved by a few mean-shift steps (flat kernel of radius cluster_radius_m).
+        weight (ties: the first cell in x-major order), then moved by a few mean-shift steps (flat
+        kernel of radius cluster_radius_m). On large maps only occupied cells and their neighbours
+        are looked at (same sums, same answer), so the cost does not grow with the map's area.
         """
         cell_m, radius_m = self.config.cluster_cell_m, self.config.cluster_radius_m
         xmin, ymin, xmax, ymax = self.city.bounds
         nx = int(np.ceil((xmax - xmin) / cell_m)) + 1
         ny = int(np.ceil((ymax - ymin) / cell_m)) + 1
-        xy = self.particles[:, :2]
-        ix = np.clip(((xy[:, 0] - xmin) // cell_m).astype(np.int64), 0, nx - 1)
-        iy = np.clip(((xy[:, 1] - ymin) // cell_m).astype(np.int64), 0, ny - 1)
-        mass = np.bincount(ix * ny + iy, weights=w, minlength=nx * ny).reshape(nx, ny)
-        padded = np.pad(mass, 1)
-        box = sum(padded[1 + dx:1 + dx + nx, 1 + dy:1 + dy + ny] for dx in (-1, 0, 1) for dy in (-1, 0, 1))
-        cx, cy = np.unravel_index(int(np.argmax(box)), box.shape)
-        members = (np.abs(ix - cx) <= 1) & (np.abs(iy - cy) <= 1)
-        centre = (w * members) @ xy / max(float(w @ members), 1e-300)
+        x, y = self.particles[:, 0], self.particles[:, 1]
+        ix = np.clip(((x - xmin) // cell_m).astype(np.int64), 0, nx - 1)
+        iy = np.clip(((y - ymin) // cell_m).astype(np.int64), 0, ny - 1)
+        offsets = [(dx, dy) for dx in (-1, 0, 1) for dy in (-1, 0, 1)]
+        if nx * ny <= _DENSE_CLUSTER_CELLS:     # small map: one dense grid
+            mass = np.bincount(ix * ny + iy, weights=w, minlength=nx * ny).reshape(nx, ny)
+            padded = np.pad(mass, 1)
+            box = sum(padded[1 + dx:1 + dx + nx, 1 + dy:1 + dy + ny] for dx, dy in offsets)
+            best = int(np.argmax(box))
+        else:                                   # large map: occupied cells and their neighbours only
+            occupied, inverse = np.unique(ix * ny + iy, return_inverse=True)
+            mass = np.bincount(inverse, weights=w, minlength=len(occupied))   # same sums as the dense grid
+            ox, oy = occupied // ny, occupied % ny
+            cx = (ox[:, None] + np.array([d[0] for d in offsets])).ravel()
+            cy = (oy[:, None] + np.array([d[1] for d in offsets])).ravel()
+            keep = (cx >= 0) & (cx < nx) & (cy >= 0) & (cy < ny)
+            candidates = np.unique(cx[keep] * ny + cy[keep])                  # sorted: argmax ties as dense
+            box = 0
+            for dx, dy in offsets:                                            # 3 x 3 window, same order
+                nb_x, nb_y = candidates // ny + dx, candidates % ny + dy
+                inside = (nb_x >= 0) & (nb_x < nx) & (nb_y >= 0) & (nb_y < ny)
+                code = np.where(inside, nb_x * ny + nb_y, -1)
+                slot = np.minimum(np.searchsorted(occupied, code), len(occupied) - 1)
+                box = box + np.where(inside & (occupied[slot] == code), mass[slot], 0.0)
+            best = int(candidates[int(np.argmax(box))])
+        bx, by = best // ny, best % ny
+        members = (np.abs(ix - bx) <= 1) & (np.abs(iy - by) <= 1)
+        centre = self._weighted_centre(w, members)
         for _ in range(_MEAN_SHIFT_STEPS):
-            near = np.hypot(xy[:, 0] - centre[0], xy[:, 1] - centre[1]) <= radius_m
-            if not near.any() or float(w @ near) <= 0.0:
+            near = np.hypot(x - centre[0], y - centre[1]) <= radius_m
+            if not near.any() or float(np.sum(w[near])) <= 0.0:
                 break
             members = near
-            centre = (w * members) @ xy / float(w @ members)
+            centre = self._weighted_centre(w, members)
         return members
+
+    def _weighted_centre(self, w: np.ndarray, members: np.ndarray) -> tuple[float, float]:
+        wm = w[members]
+        total = max(float(np.sum(wm)), 1e-300)
+        return float(np.sum(wm * self.particles[members, 0])) / total, \
+            float(np.sum(wm * self.particles[members, 1])) / total

@@ -1,4 +1,5 @@
-"""The compiled ray-cast kernels (agent/facade_kernels.py) give exactly the numpy twin's answers."""
+"""The compiled ray-cast kernel (agent/facade_kernels.py, JIT and ahead-of-time builds) gives exactly the
+numpy twin's answers; an agent-side index never imports numba."""
 from __future__ import annotations
 
 import math
@@ -48,17 +49,20 @@ def _hard_poses(city, rng: np.random.Generator, n: int, cell_m: float) -> np.nda
 def test_kernel_equals_numpy_on_random_and_degenerate_poses(kind, city_name, cell_m):
     city = default_city() if city_name == "default" else grid_city(int(city_name[4:]))
     particles = _hard_poses(city, np.random.default_rng(len(city.facade_start)), 1500, cell_m)
-    compiled, plain = _index(kind, city, "numba", cell_m), _index(kind, city, "numpy", cell_m)
-    for range_m in (5.0, 40.0):
-        for got, want in zip(compiled.view(particles, range_m), plain.view(particles, range_m)):
-            assert got.dtype == want.dtype and np.array_equal(got, want)
-        for got, want in zip(compiled.nearest_facade(particles, range_m), plain.nearest_facade(particles, range_m)):
-            assert np.array_equal(got, want)
+    plain = _index(kind, city, "numpy", cell_m)
+    for backend in ("aot", "numba"):
+        compiled = _index(kind, city, backend, cell_m)
+        for range_m in (5.0, 40.0):
+            for got, want in zip(compiled.view(particles, range_m), plain.view(particles, range_m)):
+                assert got.dtype == want.dtype and np.array_equal(got, want)
+            for got, want in zip(compiled.nearest_facade(particles, range_m),
+                                 plain.nearest_facade(particles, range_m)):
+                assert np.array_equal(got, want)
     facade, front, inside = plain.view(particles, 40.0)
     assert (facade >= 0).mean() > 0.3 and front.any() and inside.any() and (~inside).any()   # all cases seen
 
 
-@pytest.mark.parametrize("backend", ["numba", "numpy"])
+@pytest.mark.parametrize("backend", ["aot", "numba", "numpy"])
 @pytest.mark.parametrize("index", ["brute", "grid"])
 def test_hand_cases_on_both_backends(backend, index):
     # building 0 = [10, 20] x [-5, 5]; building 1 = [25, 35] x [-5, 5] right behind it
@@ -88,3 +92,14 @@ def test_unknown_backend_and_grid_over_memory_budget_are_clear_errors():
         BruteForceFacadeIndex(city, "cuda")
     with pytest.raises(MapError, match=r"map 'grid4'.*MiB budget"):
         GridFacadeIndex(city, 1e-3)                          # 1 mm cells: ~1e11 cells
+
+
+def test_ahead_of_time_kernel_runs_without_numba_in_the_process():
+    import subprocess
+    import sys
+    code = ("import sys, numpy as np; from agent.config import FilterConfig; "
+            "from agent.measurement_model import FacadeMeasurementModel; from world.default_map import default_city; "
+            "m = FacadeMeasurementModel(default_city(), FilterConfig()); b, f = m.view(np.array([[0.0, 0.0, 0.3]])); "
+            "print(int(b[0]), bool(f[0]), 'numba' in sys.modules, 'llvmlite' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
+    assert out[2:] == ["False", "False"]

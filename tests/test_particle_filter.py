@@ -255,3 +255,29 @@ def test_likelihood_exponent_tempers_free_particles_only(row_city):
     assert half[:2] == pytest.approx(0.5 * full[:2]) and half[2] == full[2] == -30.0
     with pytest.raises(ValueError, match="likelihood_exponent"):
         FacadeMeasurementModel(row_city, FilterConfig(likelihood_exponent=0.0))
+
+
+def test_dominant_cluster_sparse_path_equals_dense(monkeypatch):
+    import agent.particle_filter as particle_filter
+    city = grid_city(17)
+    rng = np.random.default_rng(11)
+    pf = make_filter(city, n=3000, kld_max_factor=1.0)
+    modes = np.array([[20.0, 30.0], [80.0, 95.0], [60.0, 10.0]])
+    pf.particles[:, :2] = modes[rng.integers(0, 3, 3000)] + rng.normal(0.0, 2.5, (3000, 2))
+    pf.log_weights = np.log(rng.dirichlet(np.ones(3000)))
+    w = pf.weights() / pf.weights().sum()
+    dense_members, dense_estimate = pf._dominant_cluster(w), pf.estimate()
+    monkeypatch.setattr(particle_filter, "_DENSE_CLUSTER_CELLS", 0)
+    assert np.array_equal(pf._dominant_cluster(w), dense_members)
+    for got, want in zip(pf.estimate(), dense_estimate):
+        assert np.array_equal(got, want)
+
+
+def test_kld_bin_codes_count_bins_like_rows():
+    from agent.resampling import _bin_codes, kld_sample_size
+    keys = np.array([[0, 0, 0], [2 ** 40, -(2 ** 40), 5], [0, 0, 0], [1, 0, 0]], dtype=np.int64)
+    assert len(np.unique(_bin_codes(keys))) == 3                         # huge spans: row view, same answer
+    assert len(np.unique(_bin_codes(keys[[0, 2, 3]]))) == 2
+    particles = np.tile(np.array([[0.5, 0.5, 0.1], [10.5, 0.5, 0.1]]), (50, 1))     # bins A, B, A, B, ...
+    # k = 2 from n = 2 on: bound = 1 / (2 * 0.05) * (1 - 2/9 + sqrt(2/9) * 2.33) ** 3 = 66.04
+    assert kld_sample_size(particles, (2.0, 2.0, 0.35), 0.05, 2.33, 2) == 67

@@ -6,7 +6,8 @@ Measures, in one run (so ratios hold on a shared machine; best of R repeats, per
   - `global_start_step_ms`: the same step in the default configuration's global start
     (kld_max_factor * N particles, `global_start_particles`);
   - `rays_per_s` / `reference_rays_per_s`: first-facade ray casts (measurement-model view) per second
-    on the same N particles, compiled kernel vs the pure-numpy path, and `speedup` = their ratio;
+    on the same N particles, compiled kernel (ahead-of-time build, the agents' default) vs the
+    pure-numpy path, and `speedup` = their ratio; `jit_rays_per_s`: the same kernel JIT-compiled;
   - `rays_per_s_large_map`: the kernel on a 10,000-building synthetic city (grid index), N particles;
   - `step_profile_ms`: where a step's time goes (predict, view, rest of update, estimate).
 Without --json it prints the same numbers as text.
@@ -85,14 +86,16 @@ def run(n_particles: int, repeats: int, seed: int) -> dict:
     global_s, global_count = bench_step(city, FilterConfig(n_particles=n_particles), repeats, seed)
     pf, _ = _filter(city, fixed, seed)
     particles = pf.particles
-    rays = bench_rays(city, fixed, particles, "numba", repeats)
+    rays = bench_rays(city, fixed, particles, "aot", repeats)
+    jit_rays = bench_rays(city, fixed, particles, "numba", repeats)
     reference = bench_rays(city, fixed, particles, "numpy", repeats)
     big = grid_city(10_000)
     big_pf, _ = _filter(big, fixed, seed)
-    big_rays = bench_rays(big, fixed, big_pf.particles, "numba", repeats)
+    big_rays = bench_rays(big, fixed, big_pf.particles, "aot", repeats)
     return {"map": city.name, "particles": count, "step_ms": 1e3 * step_s,
             "global_start_particles": global_count, "global_start_step_ms": 1e3 * global_s,
             "rays_per_s": rays, "reference_rays_per_s": reference, "speedup": rays / reference,
+            "jit_rays_per_s": jit_rays,
             "large_map_buildings": big.n_landmarks, "rays_per_s_large_map": big_rays,
             "step_profile_ms": step_profile(city, fixed, repeats, seed), "repeats": repeats}
 
