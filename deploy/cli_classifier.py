@@ -107,7 +107,7 @@ def train(
     test_file = dataset_path(data, "test") if data.is_dir() else None
     if test_file is not None and test_file.is_file():
         test_set = LandmarkDataset.load(test_file)
-        classifier = LandmarkClassifier(result.model, card)
+        classifier = LandmarkClassifier.from_torch(result.model, card)
         metrics = evaluate_probabilities(classifier.predict_batch(test_set.images), test_set.labels,
                                          classifier.class_names, classifier.has_none_class)
         card["test"] = {"dataset_seed": test_set.metadata["seed"], "n": metrics.n,
@@ -121,6 +121,19 @@ def train(
     if "test" in card:
         console.print(f"test accuracy {card['test']['accuracy']:.3f}, landmarks only "
                       f"{card['test']['accuracy_landmarks_only']:.3f}")
+
+
+@app.command()
+def export(
+    model: Annotated[Path, typer.Option(exists=True, dir_okay=False, help="Model weights (.pt); X.onnx is written beside it.")],
+) -> None:
+    """Export the CNN to ONNX beside its weights (what agents run, without torch) and record it in the card."""
+    from agent.classifier.model import export_saved_model
+    try:
+        path = export_saved_model(model)
+    except ValueError as error:
+        raise fail(str(error)) from None
+    console.print(f"{model} -> {path} ({path.stat().st_size / 1e3:.0f} kB)")
 
 
 @app.command()

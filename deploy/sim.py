@@ -135,9 +135,9 @@ def load_city(config: RunConfig):
 def load_classifier(config: RunConfig, city):
     from agent.classifier import LandmarkClassifier, default_model_path
     model_path = Path(config.model_path) if config.model_path is not None else Path(default_model_path())
-    if not model_path.is_file():
+    if not (model_path.is_file() or model_path.with_suffix(".onnx").is_file()):
         raise ConfigError(f"{model_path}: classifier model not found (train one with `swarm classifier train`)")
-    return LandmarkClassifier.load(model_path, city, torch_threads=config.agent.torch_threads,
+    return LandmarkClassifier.load(model_path, city, threads=config.agent.torch_threads,   # ONNX via cv2.dnn
                                    camera=config.world.camera)
 
 

@@ -137,7 +137,8 @@ def test_predict_valid_probability_vectors(trained, city):
         assert np.all(np.isfinite(p)) and np.all(p >= 0) and abs(p.sum() - 1.0) < 1e-12
     image = rng.integers(0, 256, (H, W, 3), dtype=np.uint8)
     assert np.array_equal(clf.predict(image), clf.predict(image))                 # deterministic
-    assert torch.get_num_threads() == 1
+    import cv2
+    assert cv2.getNumThreads() == 1
 
 
 def test_softmax_rejects_non_finite():
@@ -166,16 +167,53 @@ def test_map_mismatch_raises_naming_both_ids(trained):
     assert other.map_id in str(info.value) and tiny_city().map_id in str(info.value)
 
 
-def test_corrupt_or_truncated_weights_raise(tmp_path, trained, city):
-    good = trained[0].read_bytes()
-    for name, content in [("truncated", good[: len(good) // 2]), ("garbage", b"\x00garbage" * 50)]:
+def test_missing_corrupt_or_disagreeing_onnx_raise_naming_the_file(tmp_path, trained, city):
+    from agent.classifier.inference import file_sha256
+    good_onnx = trained[0].with_suffix(".onnx").read_bytes()
+    card = json.loads(trained[0].with_suffix(".json").read_text())
+    for name, content in [("truncated", good_onnx[: len(good_onnx) // 2]), ("garbage", b"\x00garbage" * 50)]:
         path = tmp_path / f"{name}.pt"
-        path.write_bytes(content)
-        path.with_suffix(".json").write_text(trained[0].with_suffix(".json").read_text())
-        with pytest.raises(ValueError, match="corrupt or truncated"):
+        path.with_suffix(".onnx").write_bytes(content)
+        path.with_suffix(".json").write_text(json.dumps({**card, "onnx": {
+            **card["onnx"], "sha256": file_sha256(path.with_suffix(".onnx"))}}))    # the card vouches for it
+        with pytest.raises(ValueError, match=f"model file {path.with_suffix('.onnx')} is not a readable ONNX"):
             LandmarkClassifier.load(path, city)
+    swapped = tmp_path / "swapped.pt"                    # another model's export under this card
+    swapped.with_suffix(".onnx").write_bytes(good_onnx + b"\x00")
+    swapped.with_suffix(".json").write_text(json.dumps(card))
+    with pytest.raises(ValueError, match=r"swapped.onnx does not match its card .*swapped.json"):
+        LandmarkClassifier.load(swapped, city)
+    no_record = tmp_path / "old.pt"
+    no_record.with_suffix(".onnx").write_bytes(good_onnx)
+    no_record.with_suffix(".json").write_text(json.dumps({k: v for k, v in card.items() if k != "onnx"}))
+    with pytest.raises(ValueError, match=r"old.json has no 'onnx' record"):
+        LandmarkClassifier.load(no_record, city)
+    missing = tmp_path / "missing.pt"
+    missing.with_suffix(".json").write_text(json.dumps(card))
+    with pytest.raises(ValueError, match=r"missing.onnx .*does not exist"):
+        LandmarkClassifier.load(missing, city)
     with pytest.raises(ValueError, match="does not exist"):
-        LandmarkClassifier.load(tmp_path / "missing.pt", city)
+        LandmarkClassifier.load(tmp_path / "nothing.pt", city)
+
+
+def test_onnx_card_disagreeing_on_classes_raises(tmp_path, trained, city):
+    card = json.loads(trained[0].with_suffix(".json").read_text())
+    path = tmp_path / "m.pt"
+    path.with_suffix(".onnx").write_bytes(trained[0].with_suffix(".onnx").read_bytes())
+    from agent.classifier.dataset import class_names_for
+    other = tiny_city_with_extra()
+    arch = {**card["architecture"], "n_classes": 5}
+    path.with_suffix(".json").write_text(json.dumps({**card, "architecture": arch, "map_id": other.map_id,
+                                                     "class_names": class_names_for(other)}))
+    with pytest.raises(ValueError, match=r"gives 4 logits .* lists 5 classes: they disagree"):
+        LandmarkClassifier.load(path, other)
+
+
+def tiny_city_with_extra() -> CityMap:
+    base = tiny_city()
+    app = Appearance((150, 60, 60), (30, 30, 60), (80, 50, 20))
+    extra = Building(len(base.buildings), "extra", _square(40, 40, 8), 10.0, app)
+    return CityMap(base.name, base.buildings + (extra,), base.bounds, base.route)
 
 
 def test_wrong_architecture_in_file_raises(tmp_path, city):
@@ -320,7 +358,7 @@ def test_card_temperature_applied_in_predict(tmp_path, trained, city):
     assert plain.temperature == 1.0 and plain.predict(image) == pytest.approx(softmax_float64(logits))
     for temperature, ok in ((2.5, True), (0.0, False), ("hot", False)):
         copy = tmp_path / f"t{temperature}.pt"
-        copy.write_bytes(path.read_bytes())
+        copy.with_suffix(".onnx").write_bytes(path.with_suffix(".onnx").read_bytes())
         card_path(copy).write_text(json.dumps({**card, "calibration": {"temperature": temperature}}))
         if ok:
             hot = LandmarkClassifier.load(copy, city)
@@ -335,3 +373,30 @@ def test_shipped_model_is_calibrated():
     calibration = card["calibration"]
     assert 1.0 < calibration["temperature"] < 3.0
     assert calibration["test"]["ece_after"] < calibration["test"]["ece_before"]
+
+
+def test_onnx_probabilities_equal_torch_on_rendered_images():
+    """The shipped ONNX export (cv2.dnn) against the torch weights it was exported from."""
+    from agent.classifier.model import load_model
+    from world.camera import CameraRenderer
+    from world.config import CameraConfig
+    from world.default_map import default_city
+    city = default_city()
+    onnx = LandmarkClassifier.load(default_model_path(), city, camera=CameraConfig())
+    reference = LandmarkClassifier.from_torch(load_model(default_model_path())[0], onnx.card)
+    images = make_dataset(city, CameraRenderer(city, CameraConfig()), 4, 4242, "test", {}).images
+    got, want = onnx.predict_batch(images), reference.predict_batch(images)
+    assert np.abs(got - want).max() <= 1e-5
+    assert np.array_equal(got.argmax(axis=1), want.argmax(axis=1))
+
+
+def test_agent_process_never_imports_torch(tmp_path):
+    """What `swarm run` starts for each robot (deploy.agent_process + its classifier and pipeline)."""
+    import subprocess
+    import sys
+    code = ("import sys; import deploy.agent_process; from deploy.config import RunConfig; "
+            "from deploy.sim import load_city, load_classifier; from agent.robot import RobotPipeline; "
+            "config = RunConfig(); city = load_city(config); classifier = load_classifier(config, city); "
+            "print(sorted(m for m in sys.modules if m.split('.')[0] in ('torch', 'numba', 'onnx', 'llvmlite')))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "[]"

@@ -1,22 +1,58 @@
-"""Onboard inference: image -> p(z_i | O^i), the m-vector (+ "none") of the paper's section 3.1."""
+"""Onboard inference: image -> p(z_i | O^i), the m-vector (+ "none") of the paper's section 3.1.
+
+No torch at run time: training (agent/classifier/model.py) exports the CNN to ONNX beside its weights
+(``X.onnx`` beside ``X.pt``, its sha256 in the card ``X.json``), and agents run that file with OpenCV's
+dnn module (cv2 is already a dependency). Measured against torch and onnxruntime on this machine
+(deploy/bench/classifier.py): per image on one thread torch 0.42 ms, onnxruntime 0.105 ms, cv2.dnn
+0.18 ms; RSS added to a numpy process: torch +198 MiB, onnxruntime +33 MiB, cv2.dnn +25 MiB; both
+runtimes have aarch64 wheels. cv2.dnn: smallest memory, no new dependency, far below a step's budget.
+The per-image normalisation runs in float64 before the network (in float32 inside the graph it moved
+logits by 1e-4); probabilities then equal torch's within 1e-5 on rendered images (tests/test_classifier.py).
+`LandmarkClassifier.from_torch` (training and evaluation only) runs the torch module itself.
+"""
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 from pathlib import Path
 
 import numpy as np
-import torch
 
 from agent.classifier.dataset import NONE_CLASS_NAME, class_names_for
-from agent.classifier.model import LandmarkCnn, images_to_tensor, load_model
 from world.city_map import CityMap
 from world.config import CameraConfig
 
 
 def default_model_path() -> Path:
-    """The shipped model for the default map (``agent/models/default.pt``)."""
+    """The shipped model for the default map (``agent/models/default.pt``; its ONNX export beside it)."""
     return Path(__file__).resolve().parent.parent / "models" / "default.pt"
+
+
+def card_path(model_path: str | Path) -> Path:
+    return Path(model_path).with_suffix(".json")
+
+
+def onnx_path(model_path: str | Path) -> Path:
+    return Path(model_path).with_suffix(".onnx")
+
+
+def file_sha256(path: str | Path) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def read_card(model_path: str | Path) -> dict:
+    """The model card beside ``model_path``; missing / not JSON / not an object -> ValueError naming it."""
+    card_file = card_path(model_path)
+    if not card_file.is_file():
+        raise ValueError(f"model card {card_file} (beside {Path(model_path).name}) does not exist")
+    try:
+        card = json.loads(card_file.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as error:
+        raise ValueError(f"model card {card_file} is not valid JSON: {error}") from None
+    if not isinstance(card, dict):
+        raise ValueError(f"model card {card_file} must hold a JSON object")
+    return card
 
 
 def softmax_float64(logits: np.ndarray) -> np.ndarray:
@@ -29,32 +65,94 @@ def softmax_float64(logits: np.ndarray) -> np.ndarray:
     return e / e.sum(axis=-1, keepdims=True)
 
 
-class LandmarkClassifier:
-    """A trained CNN tied to one map (its ``map_id``)."""
+def normalise_images(images: np.ndarray) -> np.ndarray:
+    """(N, H, W, 3) uint8 -> (N, 3, H, W) float32, the input of the exported network: x = RGB / 255,
+    (x - mean) / max(std, 1e-3) per image (std with N - 1), computed in float64. Twin of the first
+    lines of LandmarkCnn.forward (tests hold them equal)."""
+    x = images.astype(np.float64).transpose(0, 3, 1, 2) * (1.0 / 255.0)
+    mean = x.mean(axis=(1, 2, 3), keepdims=True)
+    std = np.maximum(x.std(axis=(1, 2, 3), ddof=1, keepdims=True), 1e-3)
+    return np.ascontiguousarray((x - mean) / std, dtype=np.float32)
 
-    def __init__(self, model: LandmarkCnn, card: dict, torch_threads: int = 1) -> None:
-        if torch_threads < 1:
-            raise ValueError(f"torch_threads must be >= 1, got {torch_threads}")
-        torch.set_num_threads(torch_threads)
-        self._model = model.eval()
+
+class OnnxCnn:
+    """The exported CNN run by cv2.dnn: (N, H, W, 3) uint8 -> (N, C) float64 logits."""
+
+    def __init__(self, path: Path, card: dict, threads: int = 1) -> None:
+        import cv2
+        self.path = Path(path)
+        card_file = card_path(path)
+        if not self.path.is_file():
+            raise ValueError(f"model file {self.path} (the ONNX export beside the weights) does not exist; "
+                             f"export it with `swarm classifier export --model {self.path.with_suffix('.pt')}`")
+        recorded = card.get("onnx", {}).get("sha256") if isinstance(card.get("onnx"), dict) else None
+        if recorded is None:
+            raise ValueError(f"model card {card_file} has no 'onnx' record (sha256 of {self.path.name}): "
+                             f"export the model again")
+        if file_sha256(self.path) != recorded:
+            raise ValueError(f"model file {self.path} does not match its card {card_file} (sha256 differs): "
+                             f"the ONNX export and the card disagree; export the model again")
+        cv2.setNumThreads(threads)
+        try:
+            self._net = cv2.dnn.readNetFromONNX(str(self.path))
+        except cv2.error as error:
+            raise ValueError(f"model file {self.path} is not a readable ONNX network "
+                             f"({str(error).strip().splitlines()[-1][:200]})") from None
+        self._cv2 = cv2
+
+    def __call__(self, images: np.ndarray) -> np.ndarray:
+        self._net.setInput(normalise_images(images))
+        try:
+            out = self._net.forward()
+        except self._cv2.error as error:
+            raise ValueError(f"model file {self.path} failed on a {images.shape} batch "
+                             f"({str(error).strip().splitlines()[-1][:200]})") from None
+        return np.asarray(out, dtype=np.float64).reshape(len(images), -1)
+
+
+class LandmarkClassifier:
+    """A trained CNN tied to one map (its ``map_id``); `logits` maps (N, H, W, 3) uint8 to (N, C) logits."""
+
+    def __init__(self, logits, card: dict, image_shape: tuple[int, int, int], n_classes: int) -> None:
+        self._logits = logits
         self.card = card
         self.class_names: list[str] = list(card["class_names"])
         self.map_id: str = str(card["map_id"])
-        self.image_shape = (model.arch.height_px, model.arch.width_px, 3)
+        self.image_shape = tuple(int(v) for v in image_shape)
         self.temperature = _card_temperature(card)
-        if len(self.class_names) != model.arch.n_classes:
+        if len(self.class_names) != n_classes:
             raise ValueError(f"model card lists {len(self.class_names)} classes, "
-                             f"weights have {model.arch.n_classes}")
+                             f"weights have {n_classes}")
 
     @classmethod
-    def load(cls, model_path: str | Path, city: CityMap, torch_threads: int = 1,
+    def from_torch(cls, model, card: dict, threads: int = 1) -> "LandmarkClassifier":
+        """Run a torch LandmarkCnn directly (training and evaluation code only: imports torch)."""
+        import torch
+
+        from agent.classifier.model import images_to_tensor
+        if threads < 1:
+            raise ValueError(f"threads must be >= 1, got {threads}")
+        torch.set_num_threads(threads)
+        model = model.eval()
+
+        def logits(images: np.ndarray) -> np.ndarray:
+            with torch.inference_mode():
+                return model(images_to_tensor(images)).numpy().astype(np.float64)
+        arch = model.arch
+        return cls(logits, card, (arch.height_px, arch.width_px, 3), arch.n_classes)
+
+    @classmethod
+    def load(cls, model_path: str | Path, city: CityMap, threads: int = 1,
              camera: CameraConfig | None = None) -> "LandmarkClassifier":
-        """Load a model for ``city``; with ``camera``, also refuse a model trained with other camera
-        settings (the map_id does not cover the camera, and a changed camera changes every image)."""
-        model, card = load_model(model_path)
-        for key in ("map_id", "class_names"):
+        """Load the ONNX export beside ``model_path`` (X.pt -> X.onnx, card X.json) for ``city``; with
+        ``camera``, also refuse a model trained with other camera settings (the map_id does not cover
+        the camera, and a changed camera changes every image). No torch."""
+        if threads < 1:
+            raise ValueError(f"threads must be >= 1, got {threads}")
+        card = read_card(model_path)
+        for key in ("map_id", "class_names", "architecture"):
             if key not in card:
-                raise ValueError(f"model card of {model_path} lacks {key!r}")
+                raise ValueError(f"model card {card_path(model_path)} lacks {key!r}")
         if card["map_id"] != city.map_id:
             raise ValueError(f"model {model_path} was trained for map_id {card['map_id']} "
                              f"({card.get('map_name', '?')}), but the map {city.name!r} has map_id "
@@ -65,7 +163,17 @@ class LandmarkClassifier:
                              f"the map's landmarks {city.landmark_names}")
         if camera is not None and "camera" in card:
             _check_camera(model_path, card["camera"], camera)
-        return cls(model, card, torch_threads)
+        try:
+            arch = card["architecture"]
+            shape, n_classes = (int(arch["height_px"]), int(arch["width_px"]), 3), int(arch["n_classes"])
+        except (KeyError, TypeError, ValueError):
+            raise ValueError(f"model card {card_path(model_path)}: bad 'architecture' {card['architecture']!r}") from None
+        net = OnnxCnn(onnx_path(model_path), card, threads)
+        probe = net(np.zeros((1, *shape), dtype=np.uint8))
+        if probe.shape != (1, n_classes):
+            raise ValueError(f"model file {net.path} gives {probe.shape[1]} logits for a {shape} image, but its "
+                             f"card {card_path(model_path)} lists {n_classes} classes: they disagree")
+        return cls(net, card, shape, n_classes)
 
     @property
     def n_classes(self) -> int:
@@ -92,8 +200,7 @@ class LandmarkClassifier:
     def logits_batch(self, images: np.ndarray) -> np.ndarray:
         """(N, H, W, 3) uint8 -> (N, C) float64 raw logits (before the temperature)."""
         self._check(images, batched=True)
-        with torch.inference_mode():
-            return self._model(images_to_tensor(images)).numpy().astype(np.float64)
+        return self._logits(images)
 
     def predict_batch(self, images: np.ndarray) -> np.ndarray:
         """(N, H, W, 3) uint8 -> (N, C) float64 probability vectors softmax(logits / T), T from the card."""

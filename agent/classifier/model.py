@@ -1,11 +1,15 @@
 """The paper's shallow 5-layer CNN (3 conv + 2 fully connected) and its model file format.
 
 A model file ``X.pt`` holds ``{"format", "arch", "state_dict"}`` (tensors and plain types only,
-so it loads with ``torch.load(weights_only=True)``); its model card is ``X.json`` beside it.
+so it loads with ``torch.load(weights_only=True)``); its model card is ``X.json`` beside it, and its
+ONNX export ``X.onnx`` (what agents run, without torch: agent/classifier/inference.py) too, the
+card's "onnx" record holding its sha256. Training code only: this module imports torch.
 """
 from __future__ import annotations
 
+import io
 import json
+import warnings
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -13,7 +17,10 @@ import numpy as np
 import torch
 from torch import nn
 
+from agent.classifier.inference import card_path, file_sha256, onnx_path, read_card
+
 MODEL_FORMAT = "swarm-landmark-cnn/1"
+ONNX_OPSET = 17
 
 
 @dataclass(frozen=True)
@@ -54,7 +61,8 @@ class LandmarkCnn(nn.Module):
 
     def forward(self, images_hwc: torch.Tensor) -> torch.Tensor:
         x = images_hwc.permute(0, 3, 1, 2).to(torch.float32) * (1.0 / 255.0)
-        # Per-image brightness normalisation: removes exposure gain so the net sees structure.
+        # Per-image brightness normalisation: removes exposure gain so the net sees structure
+        # (agents run its float64 twin, agent.classifier.inference.normalise_images).
         mean = x.mean(dim=(1, 2, 3), keepdim=True)
         std = x.std(dim=(1, 2, 3), keepdim=True).clamp_min(1e-3)
         return self.head(self.features((x - mean) / std))
@@ -67,35 +75,66 @@ def images_to_tensor(images: np.ndarray) -> torch.Tensor:
     return torch.from_numpy(array if array.flags.writeable else array.copy())
 
 
-def card_path(model_path: str | Path) -> Path:
-    return Path(model_path).with_suffix(".json")
+class _ConvolutionalCore(nn.Module):
+    """features + head: what the ONNX export holds (the input normalisation runs in float64 in numpy,
+    agent.classifier.inference.normalise_images: in float32 inside the graph it alone moved the
+    logits by up to 1e-4 against torch)."""
+
+    def __init__(self, model: LandmarkCnn) -> None:
+        super().__init__()
+        self.model = model
+
+    def forward(self, normalised_nchw: torch.Tensor) -> torch.Tensor:
+        return self.model.head(self.model.features(normalised_nchw))
+
+
+def export_onnx(model: LandmarkCnn, path: str | Path) -> dict:
+    """Write conv layers + head as ONNX: input "images" float32 (N, 3, H, W) normalised by
+    normalise_images, output "logits" (N, C). Returns the card's "onnx" record."""
+    path = Path(path)
+    core = _ConvolutionalCore(model.eval()).eval()
+    example = torch.zeros((1, 3, model.arch.height_px, model.arch.width_px), dtype=torch.float32)
+    buffer = io.BytesIO()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")          # the TorchScript exporter's deprecation notice
+        torch.onnx.export(core, (example,), buffer, input_names=["images"], output_names=["logits"],
+                          dynamic_axes={"images": {0: "n"}, "logits": {0: "n"}}, opset_version=ONNX_OPSET,
+                          dynamo=False)
+    path.write_bytes(buffer.getvalue())
+    return {"file": path.name, "sha256": file_sha256(path), "opset": ONNX_OPSET,
+            "input": "images float32 (N, 3, H, W): RGB / 255, minus the per-image mean, over the per-image "
+                     "std (agent.classifier.inference.normalise_images)", "output": "logits (N, C)"}
 
 
 def save_model(model: LandmarkCnn, card: dict, model_path: str | Path) -> tuple[Path, Path]:
-    """Write weights (``.pt``) and model card (``.json``); returns both paths."""
+    """Write weights (``.pt``), their ONNX export (``.onnx``) and model card (``.json``); returns the
+    weights and card paths."""
     model_path = Path(model_path)
     model_path.parent.mkdir(parents=True, exist_ok=True)
     arch = asdict(model.arch)
     arch["channels"] = list(arch["channels"])
     state = {k: v.detach().clone() for k, v in model.state_dict().items()}
     torch.save({"format": MODEL_FORMAT, "arch": arch, "state_dict": state}, model_path)
+    record = export_onnx(model, onnx_path(model_path))
     card_file = card_path(model_path)
-    card_file.write_text(json.dumps({**card, "architecture": arch}, indent=2, sort_keys=True) + "\n")
+    card_file.write_text(json.dumps({**card, "architecture": arch, "onnx": record}, indent=2, sort_keys=True) + "\n")
     return model_path, card_file
+
+
+def export_saved_model(model_path: str | Path) -> Path:
+    """(Re-)export the ONNX beside an existing ``.pt`` and record it in the card; returns its path."""
+    model, card = load_model(model_path)
+    record = export_onnx(model, onnx_path(model_path))
+    card_path(model_path).write_text(json.dumps({**card, "onnx": record}, indent=2, sort_keys=True) + "\n")
+    return onnx_path(model_path)
 
 
 def load_model(model_path: str | Path) -> tuple[LandmarkCnn, dict]:
     """Load weights (weights_only) and card; any corruption -> ValueError naming the file."""
     model_path = Path(model_path)
-    card_file = card_path(model_path)
     if not model_path.is_file():
         raise ValueError(f"model file {model_path} does not exist")
-    if not card_file.is_file():
-        raise ValueError(f"model card {card_file} (beside {model_path.name}) does not exist")
-    try:
-        card = json.loads(card_file.read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as error:
-        raise ValueError(f"model card {card_file} is not valid JSON: {error}") from None
+    card = read_card(model_path)
     try:
         blob = torch.load(model_path, map_location="cpu", weights_only=True)
     except Exception as error:  # torch raises RuntimeError/UnpicklingError/EOFError/... on corruption

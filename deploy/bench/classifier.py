@@ -28,7 +28,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--n", type=int, default=2000, help="timed predictions")
     parser.add_argument("--threads", type=int, default=1)
     args = parser.parse_args(argv)
-    classifier = LandmarkClassifier.load(args.model, default_city(), torch_threads=args.threads)
+    classifier = LandmarkClassifier.load(args.model, default_city(), threads=args.threads)
     images = np.random.default_rng(0).integers(0, 256, (64, *classifier.image_shape), dtype=np.uint8)
     for image in images:                                   # warm-up
         classifier.predict(image)
