@@ -132,8 +132,22 @@ def load_city(config: RunConfig):
     return default_city() if config.map_path is None else load_map(config.map_path)
 
 
+def pin_compute_threads(n_threads: int) -> None:
+    """One thread per agent process (config.agent.torch_threads, default 1) for BLAS / OpenMP (via
+    threadpoolctl, also for libraries loaded later: they are limited again on each call here) and
+    OpenCV (the CNN). Two OpenBLAS threads stalled estimate() 21x when the other core was busy, and
+    several agents share a board's cores anyway."""
+    import cv2
+    from threadpoolctl import threadpool_limits
+    threadpool_limits(limits=n_threads)
+    cv2.setNumThreads(n_threads)
+
+
 def load_classifier(config: RunConfig, city):
+    """The CNN (ONNX via cv2.dnn, no torch); pins this process to config.agent.torch_threads threads first
+    (both `swarm sim` and every agent process of `swarm run` load their classifier here)."""
     from agent.classifier import LandmarkClassifier, default_model_path
+    pin_compute_threads(config.agent.torch_threads)
     model_path = Path(config.model_path) if config.model_path is not None else Path(default_model_path())
     if not (model_path.is_file() or model_path.with_suffix(".onnx").is_file()):
         raise ConfigError(f"{model_path}: classifier model not found (train one with `swarm classifier train`)")

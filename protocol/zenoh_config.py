@@ -91,6 +91,9 @@ def make_zenoh_config(
         "scouting/multicast/enabled": False,
         "scouting/gossip/enabled": True,
         "scouting/gossip/multihop": False,
+        # zenoh's shared-memory transport maps two 16 MiB pools into every process (32 MiB of an agent's
+        # RSS, issue 9); swarm messages are small and most links are between machines anyway
+        "transport/shared_memory/enabled": False,
     }
     if listen_endpoints is not None or config_file is None:
         settings["listen/endpoints"] = listen_endpoints or []

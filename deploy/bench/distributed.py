@@ -12,10 +12,17 @@ Runs `swarm run` (one world + n agent processes over Zenoh on loopback) and prin
     ``--realtime-particles``: the fraction of estimates that missed their step (not at the world
     before step k+1); the largest n with at most 1 % late holds 10 Hz (larger n are tried until
     more than a quarter are late).
+
+One run as one JSON object: ``python -m deploy.bench.distributed --agents N --rate-hz R --particles P
+--steps K --json`` (R = 0: lockstep) prints late_fraction, agent_rss_mib_max, agent_cpu_ms_per_step
+(CPU time of each agent from the world's first step to its exit, per step; mean and max over agents),
+world_cpu_ms_per_step, gossip_ms_p50, frame_to_estimate_ms_p50, steps_per_s, real_time_factor,
+agent_torch_mapped (any agent with a torch library in /proc/<pid>/maps) and the load average.
 """
 from __future__ import annotations
 
 import argparse
+import json
 import queue
 import re
 import shutil
@@ -48,6 +55,8 @@ class SwarmRun:
     gossip_time_s: np.ndarray                   # the agents' own gossip_time_us, every (k, i) seen
     gossip_rounds: np.ndarray                   # the agents' gossip_rounds, every (k, i) seen
     peak_rss_mib: dict[int, float] = field(default_factory=dict)
+    cpu_s_per_step: dict[str, list[float]] = field(default_factory=dict)   # "agents" / "world": per process
+    torch_mapped: bool = False
 
 
 def _untrained_model(path: Path) -> Path:
@@ -75,6 +84,23 @@ def _agent_pids(swarm_id: str) -> list[int]:
     return [pid for pid, cmd in pids_with_cmdline_containing(swarm_id) if " agent --id " in cmd]
 
 
+def _cpu_s(pid: int) -> float | None:
+    """utime + stime of a process [s] (/proc/<pid>/stat)."""
+    import os
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return None
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def _maps_torch(pid: int) -> bool:
+    try:
+        return "torch" in Path(f"/proc/{pid}/maps").read_text()
+    except OSError:
+        return False
+
+
 def _rss_mib(pid: int) -> float | None:
     try:
         for line in Path(f"/proc/{pid}/status").read_text().splitlines():
@@ -94,9 +120,16 @@ class StepWatcher:
         from protocol import SwarmKeys
         from protocol.zenoh_config import make_zenoh_config
         self.inbox: queue.Queue = queue.Queue()
+        self.first_graph_at: float | None = None
         self.keys = SwarmKeys(swarm_id)
         self.session = zenoh.open(make_zenoh_config("peer", connect=[endpoint]))
-        push = lambda tag: (lambda sample: self.inbox.put((tag, time.perf_counter(), sample.payload.to_bytes())))
+        def push(tag):
+            def callback(sample) -> None:
+                now = time.perf_counter()
+                if tag == "graph" and self.first_graph_at is None:
+                    self.first_graph_at = now
+                self.inbox.put((tag, now, sample.payload.to_bytes()))
+            return callback
         self.entities = [self.session.declare_subscriber(self.keys.graph(), push("graph")),
                          self.session.declare_subscriber(self.keys.all_estimates(), push("estimate"))]
 
@@ -139,6 +172,10 @@ def run_swarm(work: Path, model: Path, n_robots: int, steps: int, mode: str, par
                           "--swarm-id", swarm_id, "--out", str(out), *period], log)
     watcher = None
     peak: dict[int, float] = {}
+    cpu_start: dict[int, float] = {}          # CPU time when the world's first step was seen
+    cpu_last: dict[int, float] = {}
+    torch_mapped = False
+    world_pids: list[int] = []
     try:
         deadline = time.monotonic() + timeout_s
         while proc.poll() is None and time.monotonic() < deadline:
@@ -146,10 +183,18 @@ def run_swarm(work: Path, model: Path, n_robots: int, steps: int, mode: str, par
                 found = re.search(r"world endpoint (tcp/\S+)", log.read_text(errors="replace"))
                 if found:
                     watcher = StepWatcher(found.group(1), swarm_id)
-            for pid in _agent_pids(swarm_id):
-                rss = _rss_mib(pid)
-                if rss is not None:
+            stepping = watcher is not None and watcher.first_graph_at is not None
+            world_pids = world_pids or [pid for pid, cmd in pids_with_cmdline_containing(swarm_id)
+                                        if " world " in f" {cmd} " and " agent --id " not in cmd]
+            for pid in _agent_pids(swarm_id) + world_pids:
+                rss, cpu = _rss_mib(pid), _cpu_s(pid)
+                if rss is not None and pid not in world_pids:
                     peak[pid] = max(peak.get(pid, 0.0), rss)
+                    torch_mapped = torch_mapped or _maps_torch(pid)
+                if cpu is not None:
+                    if not stepping or pid not in cpu_start:
+                        cpu_start[pid] = cpu
+                    cpu_last[pid] = cpu
             time.sleep(RSS_SAMPLE_S)
         code = proc.poll()
         code = -1 if code is None else code
@@ -166,8 +211,10 @@ def run_swarm(work: Path, model: Path, n_robots: int, steps: int, mode: str, par
     recording = read_recording(out / "run.mcap")
     missing = float(np.isnan(recording.est_poses[:, :, 0]).mean())
     rounds = float(np.mean([c.get("rounds", 0) for c in recording.gossip_counters]))
+    per_step = {"agents": [(cpu_last[p] - cpu_start[p]) / steps for p in peak if p in cpu_last],
+                "world": [(cpu_last[p] - cpu_start[p]) / steps for p in world_pids if p in cpu_last]}
     return SwarmRun(n_robots, steps, mode, code, float(rate.group(1)), missing, rounds, latencies, gossip_s,
-                    rounds_seen, {i: v for i, v in enumerate(sorted(peak.values()))})
+                    rounds_seen, {i: v for i, v in enumerate(sorted(peak.values()))}, per_step, torch_mapped)
 
 
 def _ms(values_s: np.ndarray) -> str:
@@ -177,11 +224,53 @@ def _ms(values_s: np.ndarray) -> str:
             f"max {values_s.max() * 1e3:.1f} ms")
 
 
+def _default_model(work: Path) -> Path:
+    from agent.classifier import default_model_path
+    model = Path(default_model_path())
+    if not model.is_file():
+        model = _untrained_model(work / "untrained.pt")
+        print("(no trained model shipped: an untrained CNN of the same architecture is used)", file=sys.stderr)
+    return model
+
+
+def one_run(agents: int, rate_hz: float, particles: int, steps: int, model: Path | None, keep: bool) -> dict:
+    """One `swarm run`, summarised as the JSON object of the module docstring."""
+    import os
+
+    from deploy.config import RunConfig
+    work = Path(tempfile.mkdtemp(prefix="swarm-bench-"))
+    try:
+        model = model or _default_model(work)
+        mode = "lockstep" if rate_hz == 0 else "realtime"
+        run = run_swarm(work, model, agents, steps, mode, particles,
+                        period_s=None if rate_hz == 0 else 1.0 / rate_hz)
+    finally:
+        if not keep:
+            shutil.rmtree(work, ignore_errors=True)
+    agent_cpu = run.cpu_s_per_step.get("agents", [])
+    world_cpu = run.cpu_s_per_step.get("world", [])
+    p50 = lambda v: float(np.median(v) * 1e3) if np.size(v) else None
+    return {"agents": agents, "rate_hz": rate_hz, "mode": mode, "particles": particles, "steps": steps,
+            "late_fraction": run.missing_fraction, "steps_per_s": run.steps_per_s,
+            "real_time_factor": RunConfig().world.time_step_s * run.steps_per_s,
+            "agent_rss_mib_max": max(run.peak_rss_mib.values(), default=None),
+            "agent_torch_mapped": run.torch_mapped,
+            "agent_cpu_ms_per_step": float(np.mean(agent_cpu) * 1e3) if agent_cpu else None,
+            "agent_cpu_ms_per_step_max": float(np.max(agent_cpu) * 1e3) if agent_cpu else None,
+            "world_cpu_ms_per_step": float(np.mean(world_cpu) * 1e3) if world_cpu else None,
+            "gossip_ms_p50": p50(run.gossip_time_s), "frame_to_estimate_ms_p50": p50(run.step_latency_s),
+            "mean_gossip_rounds": run.mean_gossip_rounds, "load_average_1min": os.getloadavg()[0],
+            "cpus": os.cpu_count()}
+
+
 def main() -> None:
     from deploy.bench.zenoh_latency import measure_one_hop_s
     from deploy.config import RunConfig
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--steps", type=int, default=100, help="steps of the lockstep run (a)-(c)")
+    parser.add_argument("--agents", type=int, help="one run with this many agents (with --json)")
+    parser.add_argument("--rate-hz", type=float, default=10.0, help="one run: step rate, 0 = lockstep")
+    parser.add_argument("--json", action="store_true", help="one run: print one JSON object")
+    parser.add_argument("--steps", type=int, default=100, help="steps of the lockstep run (a)-(c) / of one run")
     parser.add_argument("--realtime-steps", type=int, default=100, help="steps of each 10 Hz run (d)")
     parser.add_argument("--particles", type=int, default=RunConfig().agent.filter.n_particles)
     parser.add_argument("--robots", type=int, nargs="+", default=[5, 10, 15, 20], help="n tried in (d)")
@@ -190,15 +279,15 @@ def main() -> None:
     parser.add_argument("--model", type=Path, help="classifier model (default: the shipped one, else untrained)")
     parser.add_argument("--keep", action="store_true", help="keep the run folders")
     args = parser.parse_args()
+    if args.agents is not None:
+        if args.agents < 1 or args.rate_hz < 0 or args.steps < 1 or args.particles < 1:
+            parser.error("--agents, --steps, --particles must be >= 1 and --rate-hz >= 0")
+        result = one_run(args.agents, args.rate_hz, args.particles, args.steps, args.model, args.keep)
+        print(json.dumps(result) if args.json else "\n".join(f"{k}: {v}" for k, v in result.items()))
+        return
     work = Path(tempfile.mkdtemp(prefix="swarm-bench-"))
     try:
-        model = args.model
-        if model is None:
-            from agent.classifier import default_model_path
-            model = Path(default_model_path())
-            if not model.is_file():
-                model = _untrained_model(work / "untrained.pt")
-                print("(no trained model shipped: an untrained CNN of the same architecture is used)")
+        model = args.model or _default_model(work)
         time_step_s = RunConfig().world.time_step_s
         one_hop_s = measure_one_hop_s(count=1000)
         print(f"one-hop zenoh latency (RTT/2): median {np.median(one_hop_s) * 1e6:.0f} us, "

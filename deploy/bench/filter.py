@@ -9,7 +9,9 @@ Measures, in one run (so ratios hold on a shared machine; best of R repeats, per
     on the same N particles, compiled kernel (ahead-of-time build, the agents' default) vs the
     pure-numpy path, and `speedup` = their ratio; `jit_rays_per_s`: the same kernel JIT-compiled;
   - `rays_per_s_large_map`: the kernel on a 10,000-building synthetic city (grid index), N particles;
-  - `step_profile_ms`: where a step's time goes (predict, view, rest of update, estimate).
+  - `step_profile_ms`: where a step's time goes (predict, view, rest of update, estimate);
+  - with --busy-other-core: `global_start_step_ms_by_blas_threads`, the global-start step with
+    BLAS limited to 1 and to 2 threads while a busy loop runs beside it (an agent's pinning).
 Without --json it prints the same numbers as text.
 """
 from __future__ import annotations
@@ -100,16 +102,45 @@ def run(n_particles: int, repeats: int, seed: int) -> dict:
             "step_profile_ms": step_profile(city, fixed, repeats, seed), "repeats": repeats}
 
 
+def _spin() -> None:
+    while True:
+        pass
+
+
+def threads_under_load(n_particles: int, repeats: int, seed: int) -> dict:
+    """Global-start step with 1 and 2 BLAS threads while another process keeps a core busy."""
+    import multiprocessing
+
+    from threadpoolctl import threadpool_limits
+
+    from world.default_map import default_city
+    city = default_city()
+    busy = multiprocessing.get_context("spawn").Process(target=_spin, daemon=True)
+    busy.start()
+    try:
+        result = {}
+        for threads in (2, 1):
+            with threadpool_limits(limits=threads):
+                result[str(threads)] = 1e3 * bench_step(city, FilterConfig(n_particles=n_particles), repeats, seed)[0]
+        return result
+    finally:
+        busy.terminate()
+        busy.join()
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--particles", type=int, default=2000)
     parser.add_argument("--repeats", type=int, default=20)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--json", action="store_true", help="print one JSON object")
+    parser.add_argument("--busy-other-core", action="store_true", help="also time 1 vs 2 BLAS threads under load")
     args = parser.parse_args(argv)
     if args.particles < 1 or args.repeats < 1:
         parser.error("--particles and --repeats must be >= 1")
     result = run(args.particles, args.repeats, args.seed)
+    if args.busy_other_core:
+        result["global_start_step_ms_by_blas_threads"] = threads_under_load(args.particles, args.repeats, args.seed)
     if args.json:
         print(json.dumps(result))
         return
