@@ -1,6 +1,10 @@
-"""Classifier inference benchmark: time per image on one torch thread, and process RSS.
+"""Classifier inference benchmark: time per image on one thread, and process RSS.
 
-    python -m deploy.bench.classifier [--model PATH] [--n 2000]
+    python -m deploy.bench.classifier [--model PATH] [--n 2000] [--compare]
+
+Times the run-time classifier (the ONNX export on cv2.dnn); with --compare also, in the same
+process and on the same images, torch (the .pt, what agents ran before) and onnxruntime (if
+installed) on one thread, after the RSS of the cv2.dnn classifier alone was read.
 """
 from __future__ import annotations
 
@@ -27,6 +31,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--model", type=Path, default=default_model_path())
     parser.add_argument("--n", type=int, default=2000, help="timed predictions")
     parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--compare", action="store_true", help="also time torch and onnxruntime")
     args = parser.parse_args(argv)
     classifier = LandmarkClassifier.load(args.model, default_city(), threads=args.threads)
     images = np.random.default_rng(0).integers(0, 256, (64, *classifier.image_shape), dtype=np.uint8)
@@ -42,6 +47,37 @@ def main(argv: list[str] | None = None) -> None:
     print(f"inference per image: mean {times_ms.mean():.3f} ms, p95 {np.percentile(times_ms, 95):.3f} ms, "
           f"max {times_ms.max():.3f} ms")
     print(f"RSS with model loaded: {rss_mb():.1f} MB")
+    if args.compare:
+        _compare(args, classifier, images, float(np.median(times_ms)))
+
+
+def _median_ms(function, images: np.ndarray, n: int) -> float:
+    for image in images[:16]:
+        function(image)
+    times = np.empty(n)
+    for i in range(n):
+        start = time.perf_counter()
+        function(images[i % len(images)])
+        times[i] = (time.perf_counter() - start) * 1e3
+    return float(np.median(times))
+
+
+def _compare(args, classifier, images: np.ndarray, cv2_ms: float) -> None:
+    from agent.classifier.inference import LandmarkClassifier, normalise_images, onnx_path
+    from agent.classifier.model import load_model
+    torch_clf = LandmarkClassifier.from_torch(load_model(args.model)[0], classifier.card, threads=args.threads)
+    torch_ms = _median_ms(torch_clf.predict, images, args.n)
+    line = f"median per image, same images: cv2.dnn {cv2_ms:.3f} ms, torch {torch_ms:.3f} ms ({torch_ms / cv2_ms:.1f}x)"
+    try:
+        import onnxruntime
+    except ImportError:
+        print(line + ", onnxruntime not installed")
+        return
+    options = onnxruntime.SessionOptions()
+    options.intra_op_num_threads = options.inter_op_num_threads = args.threads
+    session = onnxruntime.InferenceSession(str(onnx_path(args.model)), options, providers=["CPUExecutionProvider"])
+    ort_ms = _median_ms(lambda image: session.run(None, {"images": normalise_images(image[None])}), images, args.n)
+    print(line + f", onnxruntime {ort_ms:.3f} ms")
 
 
 if __name__ == "__main__":
