@@ -224,3 +224,19 @@ def test_contact_sheet_views_see_their_building(tmp_path):
     result = CliRunner().invoke(app, ["camera", "--sheet", "--out", str(out)])
     assert result.exit_code == 0, result.output
     assert out.stat().st_size > 10_000
+
+
+def test_batched_render_equals_one_image_at_a_time():
+    """render_batch shades all robots' pixels in one pass; each image stays bit for bit its own."""
+    from world.default_map import default_city
+    renderer = CameraRenderer(default_city(), CameraConfig())
+    rng = np.random.default_rng(8)
+    poses = np.column_stack([rng.uniform(-5, 125, 7), rng.uniform(-5, 125, 7), rng.uniform(-math.pi, math.pi, 7)])
+    building = default_city().buildings[0].footprint.mean(axis=0)
+    poses[0, :2] = building                                            # one camera inside a building
+    batch = renderer.render_batch(poses, [np.random.default_rng(i) for i in range(7)])
+    singles = np.stack([renderer.render(p, np.random.default_rng(i)) for i, p in enumerate(poses)])
+    assert batch.dtype == np.uint8 and np.array_equal(batch, singles)
+    assert len({image.tobytes() for image in batch}) == 7
+    with pytest.raises(ValueError, match="one generator each"):
+        renderer.render_batch(poses, [rng])

@@ -189,17 +189,31 @@ class CameraRenderer:
     # ---- rendering ----------------------------------------------------------------------------
     def render(self, pose: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         """(H, W, 3) uint8 RGB image seen from ``pose``; noise and exposure drawn from ``rng``."""
-        p = _check_pose(pose)
+        return self.render_batch(_check_pose(pose)[None, :], [rng])[0]
+
+    def render_batch(self, poses: np.ndarray, rngs: list[np.random.Generator]) -> np.ndarray:
+        """(R, H, W, 3) uint8: every robot's view in one pass, image i bit-identical to
+        ``render(poses[i], rngs[i])`` (per-pixel work -- facade textures, clutter colours, haze --
+        runs once over all robots' pixels; the sensor draws from each robot's own generator)."""
+        p = np.asarray(poses, dtype=float)
+        if p.ndim != 2 or p.shape[1] != 3 or len(rngs) != len(p):
+            raise ValueError(f"poses must be (R, 3) with one generator each, got {p.shape} and {len(rngs)}")
+        for pose in p:
+            _check_pose(pose)
         cfg = self.config
-        origin = p[:2]
-        inside = bool(self.city.inside_building(origin[None, :])[0])
-        if inside:
-            building = int(self.labels(p[None, :])[0])
-            colour = self.textures.base_rgb[building] if building >= 0 else np.zeros(3)
-            rgb = np.broadcast_to(colour * INSIDE_WALL_GAIN, (cfg.height_px, cfg.width_px, 3)).astype(float)
-        else:
-            rgb = self._render_scene(origin, p[2])
-        return self._sensor(rgb, rng)
+        inside = self.city.inside_building(p[:, :2]) if len(p) else np.zeros(0, dtype=bool)
+        scenes = [None if inside[i] else self._scene_layout(p[i, :2], p[i, 2]) for i in range(len(p))]
+        self._shade_batch([scene for scene in scenes if scene is not None])
+        images = np.empty((len(p), cfg.height_px, cfg.width_px, 3), dtype=np.uint8)
+        for i, scene in enumerate(scenes):
+            if scene is None:
+                building = int(self.labels(p[i][None, :])[0])
+                colour = self.textures.base_rgb[building] if building >= 0 else np.zeros(3)
+                rgb = np.broadcast_to(colour * INSIDE_WALL_GAIN, (cfg.height_px, cfg.width_px, 3)).astype(float)
+            else:
+                rgb = scene["rgb"]
+            images[i] = self._sensor(rgb, rngs[i])
+        return images
 
     def _sensor(self, rgb: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         """Optics blur, exposure gain and Gaussian sensor noise; float RGB -> uint8."""
@@ -254,9 +268,11 @@ class CameraRenderer:
                           (hit - self._prim_center[prim]) / radius)
         return t, lo, hi, kind, along, self._prim_rgb[prim], normal
 
-    def _render_scene(self, origin: np.ndarray, yaw_rad: float) -> np.ndarray:
+    def _scene_layout(self, origin: np.ndarray, yaw_rad: float) -> dict:
+        """One robot's view up to the per-pixel colours: the background image and, for the building
+        and clutter pixels, the inputs of their colour (shaded for all robots by _shade_batch)."""
         cfg = self.config
-        height, width = cfg.height_px, cfg.width_px
+        width = cfg.width_px
         dirs = unit_directions(yaw_rad + self._column_angle_rad)            # (W, 2)
         origins = np.broadcast_to(origin, (width, 2))
         t_b, facade, s_b = self._nearest_facade(origins, dirs)              # (W,)
@@ -281,26 +297,55 @@ class CameraRenderer:
         is_building = any_cover & (first == k)
         is_clutter = any_cover & (first < k)
 
-        rgb = self._background(origin, dirs, t_b)                           # (H, W, 3)
+        scene = {"rgb": self._background(origin, dirs, t_b)}                # (H, W, 3)
         rows, pix_cols = np.nonzero(is_building)
-        if len(rows):
-            f = facade[pix_cols]
-            d_perp = t_perp[k, pix_cols]
-            incidence = np.maximum(np.abs(np.sum(dirs[pix_cols] * self.city.facade_normal[f], axis=1)), 0.15)
-            tex = self.textures(building[pix_cols], s_b[pix_cols] * self.city.facade_length[f], h[k, rows, pix_cols],
-                                footprint_u_m=d_perp * self._column_cos[pix_cols] / (self.focal_px * incidence),
-                                footprint_h_m=d_perp / self.focal_px)
-            tex = tex * self._facade_shade[f][:, None]
-            rgb[rows, pix_cols] = self._haze(tex, t_b[pix_cols])
+        f = facade[pix_cols]
+        d_perp = t_perp[k, pix_cols]
+        incidence = np.maximum(np.abs(np.sum(dirs[pix_cols] * self.city.facade_normal[f], axis=1)), 0.15)
+        scene["building"] = (rows, pix_cols, building[pix_cols], s_b[pix_cols] * self.city.facade_length[f],
+                             h[k, rows, pix_cols], d_perp * self._column_cos[pix_cols] / (self.focal_px * incidence),
+                             d_perp / self.focal_px, self._facade_shade[f], t_b[pix_cols])
         rows, pix_cols = np.nonzero(is_clutter)
         if len(rows):
             layer = first[rows, pix_cols]
-            colour = self._clutter_colour(rgb_c[pix_cols, layer], kind_c[pix_cols, layer],
-                                          h[layer, rows, pix_cols], hi_c[pix_cols, layer],
-                                          along_c[pix_cols, layer])
-            colour = colour * self._lambert(normal_c[pix_cols, layer])[:, None]
-            rgb[rows, pix_cols] = self._haze(colour, t_c[pix_cols, layer])
-        return rgb
+            scene["clutter"] = (rows, pix_cols, rgb_c[pix_cols, layer], kind_c[pix_cols, layer],
+                                h[layer, rows, pix_cols], hi_c[pix_cols, layer], along_c[pix_cols, layer],
+                                self._lambert(normal_c[pix_cols, layer]), t_c[pix_cols, layer])
+        return scene
+
+    def _shade_batch(self, scenes: list[dict]) -> None:
+        """Facade texture, clutter colour and haze of every robot's building / clutter pixels, in one
+        call each over all robots (elementwise, so each pixel gets exactly its single-image value);
+        written into each scene's "rgb"."""
+        parts = [s["building"] for s in scenes]
+        if parts and sum(len(part[0]) for part in parts):
+            column = [np.concatenate([part[j] for part in parts]) for j in range(2, 9)]
+            building, u_m, h_m, footprint_u_m, footprint_h_m, shade, distance_m = column
+            tex = self.textures(building, u_m, h_m, footprint_u_m=footprint_u_m, footprint_h_m=footprint_h_m)
+            colour = self._haze(tex * shade[:, None], distance_m)
+            self._scatter(scenes, "building", colour)
+        parts = [s["clutter"] for s in scenes if "clutter" in s]
+        if parts:
+            base, kind, h_m, top_m, along, light, distance_m = [np.concatenate([part[j] for part in parts])
+                                                                for j in range(2, 9)]
+            colour = self._clutter_colour(base, kind, h_m, top_m, along) * light[:, None]
+            self._scatter(scenes, "clutter", self._haze(colour, distance_m))
+
+    def _render_scene(self, origin: np.ndarray, yaw_rad: float) -> np.ndarray:
+        """(H, W, 3) float RGB before the sensor, one robot (render_batch does many at once)."""
+        scene = self._scene_layout(origin, yaw_rad)
+        self._shade_batch([scene])
+        return scene["rgb"]
+
+    @staticmethod
+    def _scatter(scenes: list[dict], key: str, colour: np.ndarray) -> None:
+        start = 0
+        for scene in scenes:
+            if key not in scene:
+                continue
+            rows, pix_cols = scene[key][0], scene[key][1]
+            scene["rgb"][rows, pix_cols] = colour[start:start + len(rows)]
+            start += len(rows)
 
     def _clutter_colour(self, base, kind, h_m, top_m, along) -> np.ndarray:
         """Cars: dark wheels, body, dark glass; crowns: mottled leaves; trunks: plain bark."""
@@ -318,27 +363,39 @@ class CameraRenderer:
         return colour
 
     def _background(self, origin: np.ndarray, dirs: np.ndarray, t_building_m: np.ndarray) -> np.ndarray:
-        """Sky gradient above the horizon; asphalt / sidewalk below, darkening and hazing with distance."""
-        cfg = self.config
-        height, width = cfg.height_px, cfg.width_px
-        haze = np.asarray(cfg.haze_rgb, dtype=float)
-        slope = self._row_slope                                             # (H,)
-        elevation = np.arctan(np.maximum(slope, 0.0))
-        sky_frac = np.clip(elevation / math.radians(35.0), 0.0, 1.0) ** 0.7
-        sky = haze + sky_frac[:, None] * (np.asarray(SKY_ZENITH_RGB, float) - haze)   # (H, 3)
-        rgb = np.broadcast_to(sky[:, None, :], (height, width, 3)).copy()
-        below = slope < 0.0
-        if not below.any():
+        """Sky gradient above the horizon; asphalt / sidewalk below, darkening and hazing with distance.
+        Everything that depends on the pixel only (sky, ground distance, darkening, haze) is computed
+        once per camera (_background_constants): the same values, not recomputed per image."""
+        sky, ground_rows, t_ground, speckle_fade, darken, keep, haze_add = self._background_constants()
+        rgb = sky.copy()
+        if len(ground_rows) == 0:
             return rgb
-        ground_rows = np.flatnonzero(below)
-        t_perp = cfg.mount_height_m / -slope[ground_rows]                   # (G,)
-        t_ground = t_perp[:, None] / self._column_cos[None, :]              # (G, W)
         point = origin + t_ground[..., None] * dirs[None, :, :]             # (G, W, 2)
         sidewalk = (t_building_m[None, :] - t_ground) < SIDEWALK_WIDTH_M
         base = np.where(sidewalk[..., None], np.asarray(SIDEWALK_RGB, float), np.asarray(ASPHALT_RGB, float))
         cell = np.floor(point / 0.4).astype(np.int64)
-        speckle = (hash01(cell[..., 0], cell[..., 1]) - 0.5) * 30.0 * np.exp(-t_ground / 6.0)
-        darken = 1.0 - 0.3 * np.clip(t_ground / cfg.range_m, 0.0, 1.0)
+        speckle = (hash01(cell[..., 0], cell[..., 1]) - 0.5) * 30.0 * speckle_fade
         ground = (base + speckle[..., None]) * darken[..., None]
-        rgb[ground_rows] = self._haze(ground, np.minimum(t_ground, 2.0 * cfg.range_m))
+        rgb[ground_rows] = ground * keep + haze_add                         # _haze at the ground distance
         return rgb
+
+    def _background_constants(self):
+        if getattr(self, "_background_cache", None) is None:
+            cfg = self.config
+            height, width = cfg.height_px, cfg.width_px
+            haze = np.asarray(cfg.haze_rgb, dtype=float)
+            slope = self._row_slope                                         # (H,)
+            elevation = np.arctan(np.maximum(slope, 0.0))
+            sky_frac = np.clip(elevation / math.radians(35.0), 0.0, 1.0) ** 0.7
+            sky = haze + sky_frac[:, None] * (np.asarray(SKY_ZENITH_RGB, float) - haze)   # (H, 3)
+            sky = np.broadcast_to(sky[:, None, :], (height, width, 3)).copy()
+            ground_rows = np.flatnonzero(slope < 0.0)
+            t_perp = cfg.mount_height_m / -slope[ground_rows]               # (G,)
+            t_ground = t_perp[:, None] / self._column_cos[None, :]          # (G, W)
+            distance_m = np.minimum(t_ground, 2.0 * cfg.range_m)
+            edge = np.clip((cfg.range_m - distance_m) / (RANGE_FADE_FRAC * cfg.range_m), 0.0, 1.0)
+            keep = (np.exp(-distance_m / cfg.haze_distance_m) * edge)[..., None]            # as _haze
+            self._background_cache = (sky, ground_rows, t_ground, np.exp(-t_ground / 6.0),
+                                      1.0 - 0.3 * np.clip(t_ground / cfg.range_m, 0.0, 1.0), keep,
+                                      haze * (1.0 - keep))
+        return self._background_cache

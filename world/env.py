@@ -148,8 +148,9 @@ class SwarmWorld:
         self._labels = None
         time_s = self._time_s()
         observations = {}
-        for i in alive_ids.tolist():
-            image = np.asarray(self.renderer.render(self._poses[i], self._camera_rngs[i]))
+        images = self.renderer.render_batch(self._poses[alive_ids], [self._camera_rngs[i] for i in alive_ids])
+        for slot, i in enumerate(alive_ids.tolist()):
+            image = np.array(images[slot])                  # its own (read-only) buffer per observation
             image.setflags(write=False)
             observations[i] = Observation(
                 robot_id=i, step=self._step, time_s=time_s, image=image,

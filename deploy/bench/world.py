@@ -25,6 +25,9 @@ class BlankRenderer:
     def render(self, pose: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         return self._image
 
+    def render_batch(self, poses: np.ndarray, rngs: list) -> np.ndarray:
+        return np.broadcast_to(self._image, (len(poses), *self._image.shape))
+
     def labels(self, poses: np.ndarray) -> np.ndarray:
         raise RuntimeError("BlankRenderer has no labels; ground truth is not timed here")
 
