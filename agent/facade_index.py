@@ -113,10 +113,13 @@ class BruteForceFacadeIndex:
     """All particles against all facades (chunked over particles); the kernel skips buildings whose
     bounding box a ray misses."""
 
-    def __init__(self, city: CityMap, backend: str = "aot", kernel_cell_m: float = 10.0) -> None:
+    def __init__(self, city: CityMap, backend: str = "aot", kernel_cell_m: float | None = None) -> None:
         self.city = city
         self.backend = _check_backend(backend)
         if backend != "numpy":   # the kernel walks a facade grid to find the same nearest hit sooner
+            if kernel_cell_m is None:   # ~ one facade per cell: 8 m on the default map (6.5 vs 4.9 M rays/s at 10 m)
+                lengths = city.facade_length
+                kernel_cell_m = float(np.clip(np.median(lengths), 1.0, 50.0)) if len(lengths) else 10.0
             self._grid = GridFacadeIndex(city, kernel_cell_m, backend=backend)
 
 
@@ -387,4 +390,4 @@ def make_facade_index(city: CityMap, kind: str, min_facades: int, cell_size_m: f
     use_grid = kind == "grid" or (kind == "auto" and len(city.facade_start) >= min_facades)
     if use_grid:
         return GridFacadeIndex(city, cell_size_m, backend)
-    return BruteForceFacadeIndex(city, backend, kernel_cell_m=cell_size_m)
+    return BruteForceFacadeIndex(city, backend)

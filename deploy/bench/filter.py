@@ -2,7 +2,8 @@
 
 Measures, in one run (so ratios hold on a shared machine; best of R repeats, perf_counter):
   - `step_ms`: one filter step (predict + update + estimate) with exactly N particles
-    (kld_max_factor = 1, so `particles` is the real count) on the default map;
+    (kld_max_factor = 1, so `particles` is the real count) on the default map; `step_cpu_ms`: the
+    same step's CPU time of this thread (less sensitive to other processes on a shared machine);
   - `global_start_step_ms`: the same step in the default configuration's global start
     (kld_max_factor * N particles, `global_start_particles`);
   - `rays_per_s` / `reference_rays_per_s`: first-facade ray casts (measurement-model view) per second
@@ -46,18 +47,19 @@ def _filter(city, config: FilterConfig, seed: int) -> tuple[ParticleFilter, np.n
     return pf, probs
 
 
-def bench_step(city, config: FilterConfig, repeats: int, seed: int) -> tuple[float, int]:
+def bench_step(city, config: FilterConfig, repeats: int, seed: int, clock=time.perf_counter
+               ) -> tuple[float, int]:
     """Best time of predict + update + estimate from a fresh global start (each repeat its own filter,
     so every repeat times the same step), and the particle count it ran on."""
     times, count = [], 0
     for r in range(repeats):
         pf, probs = _filter(city, config, seed + r)
         count = len(pf.particles)
-        start = time.perf_counter()
+        start = clock()
         pf.predict(0.8, 0.1, 0.5)
         pf.update(probs)
         pf.estimate()
-        times.append(time.perf_counter() - start)
+        times.append(clock() - start)
     return min(times), count
 
 
@@ -85,6 +87,7 @@ def run(n_particles: int, repeats: int, seed: int) -> dict:
     city = default_city()
     fixed = FilterConfig(n_particles=n_particles, kld_max_factor=1.0)
     step_s, count = bench_step(city, fixed, repeats, seed)
+    step_cpu_s, _ = bench_step(city, fixed, repeats, seed, clock=time.thread_time)
     global_s, global_count = bench_step(city, FilterConfig(n_particles=n_particles), repeats, seed)
     pf, _ = _filter(city, fixed, seed)
     particles = pf.particles
@@ -94,12 +97,14 @@ def run(n_particles: int, repeats: int, seed: int) -> dict:
     big = grid_city(10_000)
     big_pf, _ = _filter(big, fixed, seed)
     big_rays = bench_rays(big, fixed, big_pf.particles, "aot", repeats)
-    return {"map": city.name, "particles": count, "step_ms": 1e3 * step_s,
+    import os
+    return {"map": city.name, "particles": count, "step_ms": 1e3 * step_s, "step_cpu_ms": 1e3 * step_cpu_s,
             "global_start_particles": global_count, "global_start_step_ms": 1e3 * global_s,
             "rays_per_s": rays, "reference_rays_per_s": reference, "speedup": rays / reference,
             "jit_rays_per_s": jit_rays,
             "large_map_buildings": big.n_landmarks, "rays_per_s_large_map": big_rays,
-            "step_profile_ms": step_profile(city, fixed, repeats, seed), "repeats": repeats}
+            "step_profile_ms": step_profile(city, fixed, repeats, seed), "repeats": repeats,
+            "load_average_1min": os.getloadavg()[0]}
 
 
 def _spin() -> None:
