@@ -2,13 +2,17 @@
 
 Measures, in one run (so ratios hold on a shared machine; best of R repeats, perf_counter):
   - `step_ms`: one filter step (predict + update + estimate) with exactly N particles
-    (kld_max_factor = 1, so `particles` is the real count) on the default map;
+    (kld_max_factor = 1, so `particles` is the real count) on the default map; `step_cpu_ms`: the
+    same step's CPU time of this thread (less sensitive to other processes on a shared machine);
   - `global_start_step_ms`: the same step in the default configuration's global start
     (kld_max_factor * N particles, `global_start_particles`);
   - `rays_per_s` / `reference_rays_per_s`: first-facade ray casts (measurement-model view) per second
-    on the same N particles, compiled kernel vs the pure-numpy path, and `speedup` = their ratio;
+    on the same N particles, compiled kernel (ahead-of-time build, the agents' default) vs the
+    pure-numpy path, and `speedup` = their ratio; `jit_rays_per_s`: the same kernel JIT-compiled;
   - `rays_per_s_large_map`: the kernel on a 10,000-building synthetic city (grid index), N particles;
-  - `step_profile_ms`: where a step's time goes (predict, view, rest of update, estimate).
+  - `step_profile_ms`: where a step's time goes (predict, view, rest of update, estimate);
+  - with --busy-other-core: `global_start_step_ms_by_blas_threads`, the global-start step with
+    BLAS limited to 1 and to 2 threads while a busy loop runs beside it (an agent's pinning).
 Without --json it prints the same numbers as text.
 """
 from __future__ import annotations
@@ -43,18 +47,19 @@ def _filter(city, config: FilterConfig, seed: int) -> tuple[ParticleFilter, np.n
     return pf, probs
 
 
-def bench_step(city, config: FilterConfig, repeats: int, seed: int) -> tuple[float, int]:
+def bench_step(city, config: FilterConfig, repeats: int, seed: int, clock=time.perf_counter
+               ) -> tuple[float, int]:
     """Best time of predict + update + estimate from a fresh global start (each repeat its own filter,
     so every repeat times the same step), and the particle count it ran on."""
     times, count = [], 0
     for r in range(repeats):
         pf, probs = _filter(city, config, seed + r)
         count = len(pf.particles)
-        start = time.perf_counter()
+        start = clock()
         pf.predict(0.8, 0.1, 0.5)
         pf.update(probs)
         pf.estimate()
-        times.append(time.perf_counter() - start)
+        times.append(clock() - start)
     return min(times), count
 
 
@@ -82,19 +87,50 @@ def run(n_particles: int, repeats: int, seed: int) -> dict:
     city = default_city()
     fixed = FilterConfig(n_particles=n_particles, kld_max_factor=1.0)
     step_s, count = bench_step(city, fixed, repeats, seed)
+    step_cpu_s, _ = bench_step(city, fixed, repeats, seed, clock=time.thread_time)
     global_s, global_count = bench_step(city, FilterConfig(n_particles=n_particles), repeats, seed)
     pf, _ = _filter(city, fixed, seed)
     particles = pf.particles
-    rays = bench_rays(city, fixed, particles, "numba", repeats)
+    rays = bench_rays(city, fixed, particles, "aot", repeats)
+    jit_rays = bench_rays(city, fixed, particles, "numba", repeats)
     reference = bench_rays(city, fixed, particles, "numpy", repeats)
     big = grid_city(10_000)
     big_pf, _ = _filter(big, fixed, seed)
-    big_rays = bench_rays(big, fixed, big_pf.particles, "numba", repeats)
-    return {"map": city.name, "particles": count, "step_ms": 1e3 * step_s,
+    big_rays = bench_rays(big, fixed, big_pf.particles, "aot", repeats)
+    import os
+    return {"map": city.name, "particles": count, "step_ms": 1e3 * step_s, "step_cpu_ms": 1e3 * step_cpu_s,
             "global_start_particles": global_count, "global_start_step_ms": 1e3 * global_s,
             "rays_per_s": rays, "reference_rays_per_s": reference, "speedup": rays / reference,
+            "jit_rays_per_s": jit_rays,
             "large_map_buildings": big.n_landmarks, "rays_per_s_large_map": big_rays,
-            "step_profile_ms": step_profile(city, fixed, repeats, seed), "repeats": repeats}
+            "step_profile_ms": step_profile(city, fixed, repeats, seed), "repeats": repeats,
+            "load_average_1min": os.getloadavg()[0]}
+
+
+def _spin() -> None:
+    while True:
+        pass
+
+
+def threads_under_load(n_particles: int, repeats: int, seed: int) -> dict:
+    """Global-start step with 1 and 2 BLAS threads while another process keeps a core busy."""
+    import multiprocessing
+
+    from threadpoolctl import threadpool_limits
+
+    from world.default_map import default_city
+    city = default_city()
+    busy = multiprocessing.get_context("spawn").Process(target=_spin, daemon=True)
+    busy.start()
+    try:
+        result = {}
+        for threads in (2, 1):
+            with threadpool_limits(limits=threads):
+                result[str(threads)] = 1e3 * bench_step(city, FilterConfig(n_particles=n_particles), repeats, seed)[0]
+        return result
+    finally:
+        busy.terminate()
+        busy.join()
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -103,10 +139,13 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--repeats", type=int, default=20)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--json", action="store_true", help="print one JSON object")
+    parser.add_argument("--busy-other-core", action="store_true", help="also time 1 vs 2 BLAS threads under load")
     args = parser.parse_args(argv)
     if args.particles < 1 or args.repeats < 1:
         parser.error("--particles and --repeats must be >= 1")
     result = run(args.particles, args.repeats, args.seed)
+    if args.busy_other_core:
+        result["global_start_step_ms_by_blas_threads"] = threads_under_load(args.particles, args.repeats, args.seed)
     if args.json:
         print(json.dumps(result))
         return
