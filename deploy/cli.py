@@ -24,7 +24,10 @@ cli_swarm.register(app)
 
 
 def main() -> None:
-    app()
+    import sys
+
+    from deploy.viewer.live import expand_live_flag
+    app(args=expand_live_flag(sys.argv[1:]))
 
 
 if __name__ == "__main__":

@@ -12,9 +12,11 @@ from deploy.cli_common import (ConfigOption, MapOption, ModelOption, ParticlesOp
                                resolve_run, summary_table)
 from deploy.cli_common import fail as _fail
 from deploy.config import ConfigError, RunConfig
+from deploy.viewer.live import LiveViewError
 
 _DEFAULTS = RunConfig()   # the defaults named in --help
 from deploy.run_folder import write_run_outputs
+from deploy.viewer.cli_options import LiveOption, NoImagesOption, checked_live_port
 
 
 def sim(
@@ -29,6 +31,8 @@ def sim(
     config_file: ConfigOption = None,
     scenario: ScenarioOption = None,
     quiet: Annotated[bool, typer.Option("--quiet", help="No progress bar.")] = False,
+    live: LiveOption = None,
+    no_images: NoImagesOption = False,
 ) -> None:
     """Run the swarm in one process (lockstep reference) and write the run folder.
 
@@ -37,11 +41,15 @@ def sim(
 
     from deploy.sim import run_in_process
     config, events = resolve_run(config_file, robots, steps, seed, map_path, model, fusion, particles, scenario)
+    live_port = checked_live_port(live)
     out_dir = prepare_run_folder(out, "sim", config, events)
+    if live_port is not None:
+        typer.echo(f"live view: Foxglove -> Open connection -> ws://127.0.0.1:{live_port}", err=True)
     started = time.perf_counter()
     try:
-        log = run_in_process(config, out_dir, progress=not quiet, events=events)
-    except (ConfigError, ValueError, FileNotFoundError) as exc:
+        log = run_in_process(config, out_dir, progress=not quiet, events=events, images=not no_images,
+                             live_port=live_port)
+    except (ConfigError, ValueError, FileNotFoundError, LiveViewError) as exc:
         raise _fail(str(exc)) from None
     metrics = write_run_outputs(log, out_dir)
     console = Console()

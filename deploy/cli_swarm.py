@@ -11,6 +11,7 @@ from deploy.cli_common import (ConfigOption, MapOption, ModelOption, ParticlesOp
                                StepsOption, need_file, prepare_run_folder, resolve_run, summary_table)
 from deploy.cli_common import fail as _fail
 from deploy.config import ConfigError, RunConfig, load_config
+from deploy.viewer.cli_options import LiveOption, NoImagesOption, checked_live_port
 
 _ENDPOINT_HELP = "tcp/HOST:PORT"
 PeriodOption = Annotated[Optional[float], typer.Option(
@@ -58,6 +59,8 @@ def run(
     swarm_id: Annotated[Optional[str], typer.Option("--swarm-id", help="Swarm id [a-z0-9_-] (default: random).")] = None,
     scenario: ScenarioOption = None,
     lease_s: Annotated[Optional[float], typer.Option("--lease-s", help="Zenoh link lease [s] (dead-link detection).")] = None,
+    live: LiveOption = None,
+    no_images: NoImagesOption = False,
 ) -> None:
     """Run the swarm distributed: one world process + one process per robot, over Zenoh on loopback.
 
@@ -88,10 +91,11 @@ def run(
         load_classifier(config, load_city(config))
     except (ValueError, OSError) as error:       # ConfigError, MapError, a file that is not a model
         raise _fail(str(error)) from None
+    live_port = checked_live_port(live)
     out_dir = prepare_run_folder(out, "run", config, events)
     started = time.perf_counter()
     code = launch(config, out_dir, mode=mode, swarm_id=swarm_id, scenario=scenario, lease_s=lease_s,
-                  period_s=period_s)
+                  period_s=period_s, live_port=live_port, images=not no_images)
     if code != 0:
         raise typer.Exit(code=code)
     metrics_path = out_dir / "metrics.json"
@@ -130,6 +134,8 @@ def world(
     zenoh_config: Annotated[Optional[Path], typer.Option("--zenoh-config", help="Zenoh JSON5 config file.")] = None,
     lease_s: Annotated[Optional[float], typer.Option("--lease-s", help="Zenoh link lease [s].")] = None,
     progress: Annotated[bool, typer.Option("--progress", help="Print PROGRESS lines on stdout (for `swarm run`).")] = False,
+    live: LiveOption = None,
+    no_images: NoImagesOption = False,
 ) -> None:
     """The world process: simulates robots and sensors, publishes frames, collects estimates, records."""
     from deploy.world_process import MODES, WorldOptions, run_world
@@ -152,7 +158,8 @@ def world(
         swarm_id=_check_swarm_id(swarm_id), listen=tuple(_check_endpoints(listen, "--listen", True)),
         connect=tuple(_check_endpoints(connect or [], "--connect", False)), mode=mode,
         step_timeout_s=step_timeout_s, period_s=period_s, start_timeout_s=start_timeout_s, out_dir=out,
-        progress=progress, zenoh_config_file=str(zenoh_config) if zenoh_config else None, lease_s=lease_s)
+        progress=progress, zenoh_config_file=str(zenoh_config) if zenoh_config else None, lease_s=lease_s,
+        images=not no_images, live_port=checked_live_port(live))
     code = run_world(options, config, events)
     if code != 0:
         raise typer.Exit(code=code)

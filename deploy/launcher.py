@@ -61,7 +61,7 @@ def free_tcp_ports(count: int, host: str) -> list[int]:
 
 
 def world_command(plan: LaunchPlan, mode: str, scenario: Path | None, lease_s: float | None,
-                  period_s: float | None = None) -> list[str]:
+                  period_s: float | None = None, live_port: int | None = None, images: bool = True) -> list[str]:
     args = [sys.executable, "-m", "deploy", "world", "--listen", plan.world_endpoint,
             "--swarm-id", plan.swarm_id, "--config", str(plan.config_path), "--mode", mode,
             "--out", str(plan.out_dir), "--progress"]
@@ -71,6 +71,10 @@ def world_command(plan: LaunchPlan, mode: str, scenario: Path | None, lease_s: f
         args += ["--lease-s", repr(lease_s)]
     if period_s is not None:
         args += ["--period-s", repr(period_s)]
+    if live_port is not None:
+        args += ["--live", str(live_port)]
+    if not images:
+        args += ["--no-images"]
     return args
 
 
@@ -85,7 +89,7 @@ def agent_command(plan: LaunchPlan, robot_id: int, lease_s: float | None) -> lis
 
 def launch(config: RunConfig, out_dir: Path, *, mode: str = "lockstep", swarm_id: str | None = None,
            scenario: Path | None = None, lease_s: float | None = None, period_s: float | None = None,
-           console: Console | None = None) -> int:
+           console: Console | None = None, live_port: int | None = None, images: bool = True) -> int:
     """Run the swarm as OS processes until the world finishes; returns the world's exit code.
 
     Ctrl-C (SIGINT) or SIGTERM stops every child: SIGINT, then SIGTERM, then SIGKILL.
@@ -99,6 +103,8 @@ def launch(config: RunConfig, out_dir: Path, *, mode: str = "lockstep", swarm_id
     console.print(f"    export SWARM_CONNECT={plan.world_endpoint} SWARM_ID={plan.swarm_id}", soft_wrap=True)
     console.print("    swarm link list   (or: swarm link cut 0 1, partition ..., heal)", soft_wrap=True)
     console.print(f"  logs: {plan.log_dir}")
+    if live_port is not None:
+        console.print(f"  live view: Foxglove -> Open connection -> ws://127.0.0.1:{live_port}", soft_wrap=True)
 
     stop_requested = threading.Event()
     previous = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
@@ -110,7 +116,7 @@ def launch(config: RunConfig, out_dir: Path, *, mode: str = "lockstep", swarm_id
     try:
         for sig in previous:
             signal.signal(sig, on_signal)
-        world = start_process(world_command(plan, mode, scenario, lease_s, period_s), plan.log_dir / "world.log",
+        world = start_process(world_command(plan, mode, scenario, lease_s, period_s, live_port, images), plan.log_dir / "world.log",
                               stdout_pipe=True)
         procs.append(world)
         for i in range(config.world.n_robots):

@@ -1,6 +1,11 @@
-"""MCAP recording of a run (JSON messages with jsonschema schemas, readable by Foxglove).
+"""MCAP recording of a run: our swarm.* JSON channels and the Foxglove view beside them.
 
-Channels (log time = the step's simulated time):
+The swarm.* channels (JSON messages with jsonschema schemas) are what ``read_recording`` reads back
+(``swarm report``). Beside them, ``deploy.viewer.scene`` adds Foxglove's well-known schemas (3D scene,
+frame tree ``map -> robot_<i>``, camera images, log): see that module for the topics. With
+``live_port`` every message also goes to a live WebSocket viewer (``deploy.viewer.live``).
+
+swarm.* channels (log time = the step's simulated time):
     /metadata        once: run metadata (config, map id and buildings, seed, fusion, ...)
     /link_event      one per link event, before the step it applies to
     /truth           per step: poses, labels, alive, adjacency edges, components
@@ -9,6 +14,7 @@ Channels (log time = the step's simulated time):
     /estimate        per robot with an estimate per step
     /gossip_counters per step, written LAST: it closes the step
 
+View messages of a step come after /truth .. /estimate and before /gossip_counters.
 Messages are written unchunked and the file is flushed after every step, so a killed process
 leaves a file that ``read_recording`` reads up to its last whole step (a step counts once its
 /gossip_counters message is read).
@@ -71,36 +77,65 @@ def _edges(adjacency: np.ndarray) -> list[list[int]]:
 
 
 class Recorder:
-    """Writes a run to an MCAP file step by step. Use as a context manager."""
+    """Writes a run to an MCAP file step by step (and live, with ``live_port``). Use as a context manager.
 
-    def __init__(self, path: str | Path, metadata: dict) -> None:
+    ``images``: record each robot's camera frame (``write_step(..., images=...)``) as foxglove.RawImage.
+    ``live_port``: serve every channel on ws://127.0.0.1:PORT (``LiveViewError`` if it cannot).
+    """
+
+    def __init__(self, path: str | Path, metadata: dict, *, images: bool = True, live_port: int | None = None) -> None:
+        from deploy.viewer.scene import TOPIC_BUILDINGS, SceneEncoder, ViewChannel
+
         self.path = Path(path)
         self.metadata = dict(metadata)
+        self.scene = SceneEncoder(self.metadata, images=images)
+        self.live = None
+        if live_port is not None:
+            from deploy.viewer.live import LiveView
+            self.live = LiveView(live_port, static_topics=(TOPIC_BUILDINGS,))
         self._file = open(self.path, "wb")
         self._writer = Writer(self._file, compression=CompressionType.NONE, use_chunking=False)
         self._writer.start(profile="", library="swarm-localization")
         self._channels = {}
-        for topic, schema in SCHEMAS.items():
+        swarm = [ViewChannel(topic, schema["title"], "jsonschema", json.dumps(schema).encode(), "json")
+                 for topic, schema in SCHEMAS.items()]
+        for channel in swarm + self.scene.channels:
             schema_id = self._writer.register_schema(
-                name=schema["title"], encoding="jsonschema", data=json.dumps(schema).encode())
-            self._channels[topic] = self._writer.register_channel(
-                topic=topic, message_encoding="json", schema_id=schema_id)
+                name=channel.schema_name, encoding=channel.schema_encoding, data=channel.schema_data)
+            self._channels[channel.topic] = self._writer.register_channel(
+                topic=channel.topic, message_encoding=channel.message_encoding, schema_id=schema_id)
+            if self.live is not None:
+                self.live.add_channel(channel.topic, channel.schema_name, channel.schema_encoding,
+                                      channel.schema_data, channel.message_encoding)
         self._sequence = 0
-        self._write("/metadata", 0.0, {"metadata": self.metadata})
-        self._file.flush()
         self._closed = False
+        self._write("/metadata", 0.0, {"metadata": self.metadata})
+        self._static = self.scene.static_messages()
+        for topic, data in self._static:
+            self._write_bytes(topic, 0.0, data)
+        self._file.flush()
 
     def _write(self, topic: str, time_s: float, payload: dict) -> None:
+        self._write_bytes(topic, time_s, json.dumps(payload, allow_nan=False, separators=(",", ":")).encode())
+
+    def _write_bytes(self, topic: str, time_s: float, data: bytes) -> None:
         stamp_ns = int(round(time_s * 1e9))
-        data = json.dumps(payload, allow_nan=False, separators=(",", ":")).encode()
         self._writer.add_message(self._channels[topic], log_time=stamp_ns, data=data,
                                  publish_time=stamp_ns, sequence=self._sequence)
         self._sequence += 1
+        if self.live is not None:
+            self.live.log(topic, data, stamp_ns)
 
-    def write_step(self, record: StepRecord) -> None:
-        """All channels of one step, then flush (the step is whole on disk afterwards)."""
+    def write_step(self, record: StepRecord, images: dict | None = None) -> None:
+        """All channels of one step, then flush (the step is whole on disk afterwards).
+
+        ``images``: {robot id: (H, W, 3) uint8 camera frame} of this step (left out if the recorder
+        was made with ``images=False``)."""
         if self._closed:
             raise ValueError(f"{self.path}: recorder is closed")
+        if self.live is not None and self.live.take_static_request():
+            for topic, data in self._static:       # a viewer joined: the city again (live only)
+                self.live.log(topic, data, int(round(float(record.time_s) * 1e9)))
         k, t = int(record.step), float(record.time_s)
         for event in record.link_events:
             self._write("/link_event", t, dict(event))
@@ -124,6 +159,8 @@ class Recorder:
                 "covariance": np.asarray(record.est_covariances[i], float).reshape(9).tolist(),
                 "own_label": int(record.own_labels[i]), "fused_label": int(record.fused_labels[i]),
                 "fused_owners": [int(o) for o in record.fused_owners[i]]})
+        for topic, data in self.scene.step_messages(record, images):
+            self._write_bytes(topic, t, data)
         self._write("/gossip_counters", t, {"step": k, "counters": {
             str(key): int(value) for key, value in sorted(record.gossip_counters.items())}})
         self._file.flush()
@@ -133,6 +170,8 @@ class Recorder:
             self._closed = True
             self._writer.finish()
             self._file.close()
+            if self.live is not None:
+                self.live.close()
 
     def __enter__(self) -> "Recorder":
         return self
@@ -153,7 +192,7 @@ def read_recording(path: str | Path) -> RunLog:
             for record in StreamReader(stream, validate_crcs=True).records:
                 if isinstance(record, Channel):
                     channels[record.id] = record.topic
-                elif isinstance(record, Message) and record.channel_id in channels:
+                elif isinstance(record, Message) and channels.get(record.channel_id) in SCHEMAS:
                     messages.append((channels[record.channel_id], json.loads(record.data)))
         except (McapError, EOFError, ValueError, struct.error):
             pass   # truncated: keep what was read whole; partial steps are dropped below

@@ -162,7 +162,8 @@ def run_metadata(config: RunConfig, city, events: list[LinkEvent], mode: str = "
         "map": {
             "id": city.map_id, "name": city.name, "bounds": [float(v) for v in city.bounds],
             "buildings": [{"id": int(b.id), "name": b.name,
-                           "footprint": np.asarray(b.footprint, dtype=float).tolist()}
+                           "footprint": np.asarray(b.footprint, dtype=float).tolist(),
+                           "height_m": float(b.height_m), "rgb": [int(c) for c in b.appearance.base_rgb]}
                           for b in city.buildings],
         },
         "link_events": [e.to_dict() for e in events],
@@ -214,11 +215,13 @@ def sim_step(world, pipelines: dict, observations: dict, *, oracle: bool, n_land
 
 # ---- the whole run ----------------------------------------------------------------------------
 def run_in_process(config: RunConfig, out_dir: str | Path | None, progress: bool = True,
-                   events: list[LinkEvent] | None = None, record: bool = True, classifier=None) -> RunLog:
+                   events: list[LinkEvent] | None = None, record: bool = True, classifier=None,
+                   images: bool = True, live_port: int | None = None) -> RunLog:
     """Run the swarm; with out_dir, record ``run.mcap`` there step by step. Returns the RunLog.
 
     ``classifier``: an object with ``predict(image)`` and ``n_classes`` (tests); None loads
-    ``config.model_path`` (or the shipped model).
+    ``config.model_path`` (or the shipped model). ``images``: camera frames in run.mcap;
+    ``live_port``: serve the recording's channels live (``deploy.viewer.live``).
     """
     from deploy.recorder import Recorder
     from world.env import SwarmWorld
@@ -237,7 +240,7 @@ def run_in_process(config: RunConfig, out_dir: str | Path | None, progress: bool
     recorder = None
     if out_dir is not None and record:
         Path(out_dir).mkdir(parents=True, exist_ok=True)
-        recorder = Recorder(Path(out_dir) / "run.mcap", metadata)
+        recorder = Recorder(Path(out_dir) / "run.mcap", metadata, images=images, live_port=live_port)
     by_step: dict[int, list[LinkEvent]] = {}
     for event in events:
         by_step.setdefault(event.step, []).append(event)
@@ -258,7 +261,7 @@ def run_in_process(config: RunConfig, out_dir: str | Path | None, progress: bool
                                    applied_events=applied)
             builder.add(step_record)
             if recorder is not None:
-                recorder.write_step(step_record)
+                recorder.write_step(step_record, {i: obs.image for i, obs in observations.items()})
             bar.advance(k)
     finally:
         bar.close()

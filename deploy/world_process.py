@@ -56,6 +56,8 @@ class WorldOptions:
     progress: bool = False            # print "PROGRESS k steps" lines on stdout (for the launcher)
     zenoh_config_file: str | None = None
     lease_s: float | None = None
+    images: bool = True               # camera frames in run.mcap (deploy.viewer.scene)
+    live_port: int | None = None      # serve the recording live on ws://127.0.0.1:PORT (deploy.viewer.live)
 
 
 class WorldNode:
@@ -253,7 +255,7 @@ class WorldNode:
                 self.counters["agent_frames_skipped"] = sum(self.frames_skipped.values())
             record = self.step_record(observations, snapshot=k in snapshots, applied_events=applied)
             builder.add(record)
-            recorder.write_step(record)
+            recorder.write_step(record, {i: obs.image for i, obs in observations.items()})
             for robot_id in sorted(self.gone):
                 if robot_id in self.world.agents:
                     self.world.remove_agent(robot_id)
@@ -379,7 +381,10 @@ def run_world(options: WorldOptions, config: RunConfig, events: list) -> int:
         log.info("zenoh session open (zid %s), swarm %s, listening on %s", session.zid(), options.swarm_id,
                  ", ".join(options.listen) or "-")
         try:
-            with Recorder(out_dir / "run.mcap", metadata) as recorder:
+            with Recorder(out_dir / "run.mcap", metadata, images=options.images,
+                          live_port=options.live_port) as recorder:
+                if recorder.live is not None:
+                    log.info("live view on %s (Foxglove: open connection, Foxglove WebSocket)", recorder.live.url)
                 node.run(stop_signal, recorder, builder)
             node.stop_agents("stop", "run finished")
         except KeyboardInterrupt:

@@ -79,7 +79,7 @@ def test_file_is_readable_by_the_mcap_reader_with_schemas(tmp_path):
         encodings = {s.encoding for s in summary.schemas.values()}
         counts = summary.statistics.channel_message_counts
     assert {"/truth", "/estimate", "/graph", "/link_event", "/gossip_counters", "/particles", "/metadata"} <= topics
-    assert encodings == {"jsonschema"}
+    assert encodings == {"jsonschema", "protobuf"}     # swarm.* JSON + the Foxglove view (deploy.viewer)
     truth_id = next(i for i, c in summary.channels.items() if c.topic == "/truth")
     assert counts[truth_id] == 4
 

@@ -1,0 +1,139 @@
+"""The Foxglove view in run.mcap (`swarm sim`): well-known schemas, valid messages, known contents."""
+import math
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+import deploy.sim as sim
+from deploy.cli import app
+from deploy.config import RunConfig
+from deploy.recorder import read_recording
+from deploy.run_log import snapshot_steps
+from deploy.sim import LinkEvent, run_in_process
+from deploy.viewer.live import DEFAULT_LIVE_PORT, expand_live_flag
+from deploy.viewer.scene import ELLIPSE_CHI2_95, covariance_ellipse_xy
+from foxglove_checks import check_message, cloud_points, quaternion_yaw, read_view
+from test_sim import FakeClassifier
+
+N = 3
+STEPS = 12
+FOXGLOVE_SCHEMAS = {"foxglove.SceneUpdate", "foxglove.FrameTransforms", "foxglove.PoseInFrame",
+                    "foxglove.PointCloud", "foxglove.RawImage", "foxglove.Log"}
+
+
+def small_config() -> RunConfig:
+    return RunConfig().replace(**{"steps": STEPS, "world.n_robots": N, "agent.filter.n_particles": 200})
+
+
+@pytest.fixture(scope="module")
+def sim_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("sim")
+    events = [LinkEvent(5, "cut", (0, 1))]
+    log = run_in_process(small_config(), out, progress=False, events=events, classifier=FakeClassifier())
+    return out / "run.mcap", log
+
+
+def test_sim_recording_has_valid_foxglove_schemas(sim_run):
+    path, log = sim_run
+    schema_of, messages = read_view(path)
+    assert FOXGLOVE_SCHEMAS <= set(schema_of.values())
+    for topic, items in messages.items():
+        for _, msg in items:
+            check_message(schema_of[topic], msg)
+    assert {f"/robot_{i}/image" for i in range(N)} | {f"/robot_{i}/estimate" for i in range(N)} <= set(messages)
+    assert len(messages["/tf"]) == len(messages["/scene/comm_graph"]) == len(messages["/position_error"]) == STEPS
+    assert len(messages["/robot_0/particles"]) == len(snapshot_steps(STEPS))
+    # the swarm.* channels are still there and read back exactly
+    assert read_recording(path).n_steps == STEPS
+
+
+def test_view_contents_are_the_run(sim_run):
+    """Frame tree = ground truth, estimates = the recorded estimates, images = the world's camera frames."""
+    path, log = sim_run
+    _, messages = read_view(path)
+    for k, (stamp_ns, tfs) in enumerate(messages["/tf"]):
+        assert stamp_ns == round(log.time_s[k] * 1e9)
+        for i, tf in enumerate(tfs.transforms):
+            assert tf.child_frame_id == f"robot_{i}"
+            np.testing.assert_allclose([tf.translation.x, tf.translation.y], log.true_poses[k, i, :2], rtol=0, atol=0)
+            assert math.isclose(math.remainder(quaternion_yaw(tf.rotation) - log.true_poses[k, i, 2], 2 * math.pi),
+                                0.0, abs_tol=1e-12)
+    estimates = messages["/robot_1/estimate"]
+    assert len(estimates) == STEPS
+    np.testing.assert_array_equal([[m.pose.position.x, m.pose.position.y] for _, m in estimates],
+                                  log.est_poses[:, 1, :2])
+    for (_, cloud), step in zip(messages["/robot_0/particles"], sorted(log.particle_snapshots)):
+        np.testing.assert_allclose(cloud_points(cloud)[:, :2], log.particle_snapshots[step][:, :2], rtol=1e-6)
+
+    from world.env import SwarmWorld
+    config = small_config()
+    first = SwarmWorld(sim.load_city(config), config.world).reset(config.seed)
+    image = messages["/robot_2/image"][0][1]
+    assert (image.height, image.width) == first[2].image.shape[:2]
+    assert image.data == first[2].image.tobytes()
+
+    scene = messages["/scene/buildings"][0][1]
+    buildings = log.metadata["map"]["buildings"]
+    labels = sorted(t.text for e in scene.entities for t in e.texts if e.id.startswith("building_"))
+    assert labels == sorted(f"{b['id']} {b['name']}" for b in buildings)
+    building = next(e for e in scene.entities if e.id == f"building_{buildings[0]['id']}")
+    roof_z = {p.z for p in building.triangles[1].points}
+    assert roof_z == {buildings[0]["height_m"]}
+    assert [round(c * 255) for c in (building.triangles[1].color.r, building.triangles[1].color.g,
+                                     building.triangles[1].color.b)] == buildings[0]["rgb"]
+
+    graph = messages["/scene/comm_graph"]
+    for k, (_, update) in enumerate(graph):
+        n_edges = int(np.triu(log.adjacency[k], 1).sum())
+        assert sum(len(line.points) for e in update.entities for line in e.lines) == 2 * n_edges
+    logs = [m.message for _, m in messages["/log"]]
+    assert any("link event cut [0, 1]" in line for line in logs), logs
+    assert sum("status start -> estimating" in line for line in logs) == N
+
+
+def test_no_images_leaves_only_the_camera_frames_out(tmp_path, sim_run):
+    path, log = sim_run
+    run_in_process(small_config(), tmp_path, progress=False, events=[LinkEvent(5, "cut", (0, 1))],
+                   classifier=FakeClassifier(), images=False)
+    schema_of, messages = read_view(tmp_path / "run.mcap")
+    assert "foxglove.RawImage" not in schema_of.values()
+    _, with_images = read_view(path)
+    assert set(with_images) - set(messages) == {f"/robot_{i}/image" for i in range(N)}
+    assert (tmp_path / "run.mcap").stat().st_size < path.stat().st_size - N * STEPS * 64 * 48 * 3
+
+
+def test_covariance_ellipse_of_a_known_gaussian():
+    outline = covariance_ellipse_xy(np.array([10.0, -5.0]), np.diag([4.0, 1.0, 0.3]), points=360)
+    np.testing.assert_allclose(np.abs(outline - [10.0, -5.0]).max(axis=0),
+                               [math.sqrt(4.0 * ELLIPSE_CHI2_95), math.sqrt(ELLIPSE_CHI2_95)], rtol=1e-4)
+    rotated = covariance_ellipse_xy(np.zeros(2), np.array([[2.5, 1.5], [1.5, 2.5]]), points=360)
+    radius = np.hypot(rotated[:, 0], rotated[:, 1])      # eigenvalues 4 and 1 along the diagonals
+    assert math.isclose(radius.max(), math.sqrt(4.0 * ELLIPSE_CHI2_95), rel_tol=1e-4)
+    assert covariance_ellipse_xy(np.zeros(2), np.full((3, 3), np.nan)) is None
+
+
+def test_live_flag_default_port():
+    assert expand_live_flag(["sim", "--live"]) == ["sim", "--live", str(DEFAULT_LIVE_PORT)]
+    assert expand_live_flag(["sim", "--live", "--quiet"]) == ["sim", "--live", str(DEFAULT_LIVE_PORT), "--quiet"]
+    assert expand_live_flag(["sim", "--live", "9001"]) == ["sim", "--live", "9001"]
+
+
+@pytest.mark.parametrize("port, message", [("0", "port must be an integer in 1..65535"),
+                                           ("70000", "port must be an integer in 1..65535")])
+def test_live_bad_port_is_one_clear_error(tmp_path, port, message):
+    result = CliRunner().invoke(app, ["sim", "--steps", "3", "--out", str(tmp_path / "x"), "--live", port])
+    assert result.exit_code == 2
+    assert message in result.output and "Traceback" not in result.output
+    assert not (tmp_path / "x").exists()
+
+
+def test_live_port_in_use_is_one_clear_error(tmp_path):
+    import socket
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen()
+        port = busy.getsockname()[1]
+        result = CliRunner().invoke(app, ["run", "--steps", "3", "--out", str(tmp_path / "x"), "--live", str(port)])
+    assert result.exit_code == 2
+    assert f"cannot serve on 127.0.0.1:{port}" in result.output and "Traceback" not in result.output
