@@ -1,7 +1,9 @@
 """Run figures from a RunLog only (matplotlib, Agg backend).
 
-- ``trajectories.png`` (the paper's Fig 3): buildings in light grey, ground truth solid black,
-  estimates dashed red, every robot labelled.
+- ``trajectories.png`` (the paper's Fig 3): buildings in light grey, one colour per robot
+  (``deploy.viewer.colours``, as in the Foxglove scene): ground truth solid, estimate dashed; the
+  estimate before the robot converged (global localization: the jumps) drawn light, the converged
+  track strong; the change of phase (convergence) marked with a dot, a removed robot with a cross.
 - ``particles.png`` (Fig 4): robot 0's particles at 0/25/50/75/100 % of the run, its true path.
 - ``errors.png``: position error vs time per robot (log scale), 1 m and convergence lines.
 The map drawn is the one recorded in the run metadata (``metadata["map"]["buildings"]``).
@@ -15,15 +17,16 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from matplotlib.lines import Line2D  # noqa: E402
 from matplotlib.patches import Polygon  # noqa: E402
 
-from deploy.metrics import CONVERGED_ERROR_M, position_errors_m  # noqa: E402
+from deploy.metrics import CONVERGED_ERROR_M, convergence_steps, position_errors_m  # noqa: E402
 from deploy.run_log import RunLog  # noqa: E402
+from deploy.viewer.colours import robot_colour_hex  # noqa: E402
 
 BUILDING_FACE = "#d9d9d9"
 BUILDING_EDGE = "#a6a6a6"
-ESTIMATE_RED = "#d62728"
-ROBOT_COLOURS = plt.get_cmap("tab10")
+GLOBAL_PHASE_ALPHA = 0.3      # estimate before convergence (global localization)
 
 
 def _draw_map(ax, log: RunLog, names: bool = True) -> None:
@@ -51,21 +54,65 @@ def _title(log: RunLog) -> str:
             f"fusion {log.fusion}, seed {log.seed}")
 
 
-def plot_trajectories(log: RunLog, path: str | Path) -> None:
-    fig, ax = plt.subplots(figsize=(9, 8), dpi=120)
-    _draw_map(ax, log)
+def converged_from(log: RunLog) -> list[int | None]:
+    """Per robot: the step index from which its estimate stays converged (``deploy.metrics``), or None.
+
+    Before it the robot is still localizing globally (its estimate jumps between hypotheses)."""
+    return convergence_steps(position_errors_m(log))
+
+
+def _draw_tracks(ax, log: RunLog, converged: list[int | None]) -> None:
     for i in range(log.n_robots):
+        colour = robot_colour_hex(i)
         truth = log.true_poses[:, i, :2]
         est = log.est_poses[:, i, :2]
-        ax.plot(truth[:, 0], truth[:, 1], "-", color="black", linewidth=1.4, zorder=3,
-                label="ground truth" if i == 0 else None)
-        ax.plot(est[:, 0], est[:, 1], "--", color=ESTIMATE_RED, linewidth=1.1, zorder=4,
-                label="estimate" if i == 0 else None)
-        ax.plot(*truth[0], "o", color="black", markersize=4, zorder=5)
+        ax.plot(truth[:, 0], truth[:, 1], "-", color=colour, linewidth=1.6, zorder=3)
+        start = converged[i] if converged[i] is not None else len(est)
+        # the global-localization part, light; it ends where the converged track starts
+        ax.plot(est[:start + 1, 0], est[:start + 1, 1], "--", color=colour, alpha=GLOBAL_PHASE_ALPHA,
+                linewidth=0.9, zorder=4)
+        ax.plot(est[start:, 0], est[start:, 1], "--", color=colour, linewidth=1.3, zorder=4)
+        if converged[i] is not None:
+            ax.plot(*est[converged[i]], "o", color=colour, markeredgecolor="black", markersize=6, zorder=6)
+        gone = np.flatnonzero(~log.alive[:, i])
+        if gone.size:
+            ax.plot(*truth[gone[0]], "x", color="black", markersize=8, markeredgewidth=2.0, zorder=6)
+        ax.plot(*truth[0], "s", color=colour, markeredgecolor="black", markersize=4, zorder=5)
         ax.annotate(f"R{i}", truth[-1], xytext=(4, 4), textcoords="offset points", fontsize=8,
-                    color=ROBOT_COLOURS(i % 10), fontweight="bold", zorder=6)
-    ax.legend(loc="upper right", fontsize=8, framealpha=0.9)
-    ax.set_title(_title(log), fontsize=10)
+                    color=colour, fontweight="bold", zorder=7)
+
+
+def _legend_handles(log: RunLog) -> list:
+    handles = [Line2D([], [], color="black", linewidth=1.6, label="ground truth (robot colour)"),
+               Line2D([], [], color="black", linestyle="--", linewidth=1.3, label="estimate, converged"),
+               Line2D([], [], color="black", linestyle="--", linewidth=0.9, alpha=GLOBAL_PHASE_ALPHA,
+                      label="estimate, global localization"),
+               Line2D([], [], color="grey", marker="o", markeredgecolor="black", linestyle="",
+                      label=f"converged (error < {CONVERGED_ERROR_M:g} m from here on)"),
+               Line2D([], [], color="grey", marker="s", markeredgecolor="black", linestyle="", markersize=4,
+                      label="start")]
+    if (~log.alive).any():
+        handles.append(Line2D([], [], color="black", marker="x", linestyle="", markeredgewidth=2.0,
+                              label="robot removed"))
+    return handles
+
+
+def plot_trajectories(log: RunLog, path: str | Path) -> None:
+    """The whole city (left) and a zoom on where the robots truly drove (right)."""
+    fig, (whole, zoom) = plt.subplots(1, 2, figsize=(15, 7.2), dpi=120, gridspec_kw={"width_ratios": [1, 1]})
+    converged = converged_from(log)
+    for ax in (whole, zoom):
+        _draw_map(ax, log, names=ax is whole)
+        _draw_tracks(ax, log, converged)
+    truth = log.true_poses[..., :2].reshape(-1, 2)
+    low, high = truth.min(axis=0), truth.max(axis=0)
+    margin = max(8.0, 0.1 * float((high - low).max()))
+    centre, half = 0.5 * (low + high), 0.5 * float((high - low).max()) + margin
+    zoom.set_xlim(centre[0] - half, centre[0] + half)
+    zoom.set_ylim(centre[1] - half, centre[1] + half)
+    zoom.set_title("zoom on the true paths", fontsize=9)
+    whole.legend(handles=_legend_handles(log), loc="upper right", fontsize=8, framealpha=0.9)
+    fig.suptitle(_title(log), fontsize=10)
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)
@@ -82,7 +129,7 @@ def plot_particles(log: RunLog, path: str | Path) -> None:
         _draw_map(ax, log, names=False)
         particles = log.particle_snapshots[step]
         ax.plot(truth[:, 0], truth[:, 1], "-", color="black", linewidth=1.0, zorder=3)
-        ax.scatter(particles[:, 0], particles[:, 1], s=3.0, color=ESTIMATE_RED, alpha=0.5,
+        ax.scatter(particles[:, 0], particles[:, 1], s=3.0, color=robot_colour_hex(0), alpha=0.5,
                    linewidths=0, zorder=4)
         k = step_index.get(int(step))
         if k is not None:
@@ -103,7 +150,7 @@ def plot_errors(log: RunLog, path: str | Path) -> None:
     fig, ax = plt.subplots(figsize=(9, 4.5), dpi=120)
     for i in range(log.n_robots):
         ax.plot(log.time_s, np.maximum(errors[:, i], 1e-2), linewidth=1.0,
-                color=ROBOT_COLOURS(i % 10), label=f"R{i}")
+                color=robot_colour_hex(i), label=f"R{i}")
     ax.axhline(1.0, color="black", linestyle="--", linewidth=0.9, label="1 m")
     ax.axhline(CONVERGED_ERROR_M, color="grey", linestyle=":", linewidth=0.9,
                label=f"{CONVERGED_ERROR_M:g} m (converged)")

@@ -3,6 +3,8 @@ import math
 
 import numpy as np
 import pytest
+from foxglove_checks import check_message, cloud_points, quaternion_yaw, read_view
+from test_sim import FakeClassifier
 from typer.testing import CliRunner
 
 import deploy.sim as sim
@@ -13,8 +15,6 @@ from deploy.run_log import snapshot_steps
 from deploy.sim import LinkEvent, run_in_process
 from deploy.viewer.live import DEFAULT_LIVE_PORT, expand_live_flag
 from deploy.viewer.scene import ELLIPSE_CHI2_95, covariance_ellipse_xy
-from foxglove_checks import check_message, cloud_points, quaternion_yaw, read_view
-from test_sim import FakeClassifier
 
 N = 3
 STEPS = 12
@@ -93,7 +93,7 @@ def test_view_contents_are_the_run(sim_run):
 
 
 def test_no_images_leaves_only_the_camera_frames_out(tmp_path, sim_run):
-    path, log = sim_run
+    path, _ = sim_run
     run_in_process(small_config(), tmp_path, progress=False, events=[LinkEvent(5, "cut", (0, 1))],
                    classifier=FakeClassifier(), images=False)
     schema_of, messages = read_view(tmp_path / "run.mcap")

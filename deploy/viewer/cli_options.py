@@ -5,7 +5,12 @@ from typing import Annotated, Optional
 
 import typer
 
-from deploy.viewer.live import DEFAULT_LIVE_HOST, DEFAULT_LIVE_PORT, LiveViewError, check_live_port
+from deploy.viewer.live import (
+    DEFAULT_LIVE_HOST,
+    DEFAULT_LIVE_PORT,
+    LiveViewError,
+    check_live_port,
+)
 
 LiveOption = Annotated[Optional[int], typer.Option(
     "--live", metavar="[PORT]",

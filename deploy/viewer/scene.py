@@ -28,11 +28,33 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from foxglove.messages import (ArrowPrimitive, Color, CubePrimitive, FrameTransform, FrameTransforms,
-                               LinePrimitive, LinePrimitiveLineType, Log, LogLevel, PackedElementField,
-                               PackedElementFieldNumericType, Point3, Pose, PoseInFrame, PointCloud, Quaternion,
-                               RawImage, SceneEntity, SceneEntityDeletion, SceneEntityDeletionType, SceneUpdate,
-                               TextPrimitive, Timestamp, TriangleListPrimitive, Vector3)
+from foxglove.messages import (
+    ArrowPrimitive,
+    Color,
+    CubePrimitive,
+    FrameTransform,
+    FrameTransforms,
+    LinePrimitive,
+    LinePrimitiveLineType,
+    Log,
+    LogLevel,
+    PackedElementField,
+    PackedElementFieldNumericType,
+    Point3,
+    PointCloud,
+    Pose,
+    PoseInFrame,
+    Quaternion,
+    RawImage,
+    SceneEntity,
+    SceneEntityDeletion,
+    SceneEntityDeletionType,
+    SceneUpdate,
+    TextPrimitive,
+    Timestamp,
+    TriangleListPrimitive,
+    Vector3,
+)
 
 from deploy.run_log import StepRecord
 from deploy.viewer.colours import robot_colour_rgb
