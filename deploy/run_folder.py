@@ -24,9 +24,11 @@ def write_run_config(out_dir: Path, config, events: list) -> Path:
 
 
 def write_run_outputs(log, out_dir: Path) -> dict:
-    """metrics.json and the figures of a RunLog in ``out_dir``; returns the metrics."""
+    """metrics.json, the figures and the Foxglove layout of a RunLog in ``out_dir``; returns the metrics."""
     from deploy.figures import write_figures
     from deploy.metrics import write_metrics
+    from deploy.viewer.layout import write_layout
     metrics = write_metrics(log, out_dir / "metrics.json")
     write_figures(log, out_dir)
+    write_layout(out_dir / "foxglove_layout.json", log.n_robots)
     return metrics

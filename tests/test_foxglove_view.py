@@ -137,3 +137,41 @@ def test_live_port_in_use_is_one_clear_error(tmp_path):
         result = CliRunner().invoke(app, ["run", "--steps", "3", "--out", str(tmp_path / "x"), "--live", str(port)])
     assert result.exit_code == 2
     assert f"cannot serve on 127.0.0.1:{port}" in result.output and "Traceback" not in result.output
+
+
+def _topics_in(node) -> set[str]:
+    if isinstance(node, dict):
+        found = {v for k, v in node.items() if k in ("imageTopic", "topicToRender") and isinstance(v, str)}
+        found |= {v.split(".")[0] for k, v in node.items() if k == "value" and isinstance(v, str)}
+        found |= {k for k in node.get("topics", {})} if isinstance(node.get("topics"), dict) else set()
+        return found.union(*(_topics_in(v) for v in node.values()))
+    if isinstance(node, list):
+        return set().union(*(_topics_in(v) for v in node))
+    return set()
+
+
+def test_layout_is_the_shipped_one_and_names_only_recorded_topics():
+    import json
+
+    from deploy.viewer.layout import SHIPPED_LAYOUT, SHIPPED_LAYOUT_ROBOTS, swarm_layout
+    from deploy.viewer.scene import SceneEncoder
+    assert SHIPPED_LAYOUT.read_text(encoding="utf-8") == swarm_layout(SHIPPED_LAYOUT_ROBOTS).to_json() + "\n"
+    layout = json.loads(SHIPPED_LAYOUT.read_text(encoding="utf-8"))
+    topics = _topics_in(layout)
+    recorded = {c.topic for c in SceneEncoder({"n_robots": SHIPPED_LAYOUT_ROBOTS}).channels}
+    assert {f"/robot_{i}/image" for i in range(SHIPPED_LAYOUT_ROBOTS)} | {"/log", "/position_error",
+                                                                          "/scene/buildings"} <= topics
+    assert topics <= recorded, topics - recorded
+    panels = []
+
+    def walk(node):
+        if isinstance(node, dict):
+            if node.get("type") == "panel":
+                panels.append(node["panelType"])
+            for value in node.values():
+                walk(value)
+        elif isinstance(node, list):
+            for value in node:
+                walk(value)
+    walk(layout)
+    assert sorted(panels) == sorted(["ThreeDee", "Plot", "Log"] + ["Image"] * SHIPPED_LAYOUT_ROBOTS)
