@@ -309,7 +309,7 @@ class SceneEncoder:
             entities.append(SceneEntity(
                 timestamp=stamp, frame_id=FRAME_MAP, id="comm_graph",
                 lines=[LinePrimitive(type=LinePrimitiveLineType.LineList, pose=_pose(0, 0), thickness=0.2,
-                                     points=_points(ends), color=_colour((0.25, 0.45, 0.95), 0.8))]))
+                                     points=_points(ends), color=_colour((0.15, 0.15, 0.15), 0.55))]))
         return SceneUpdate(deletions=[_delete_all(stamp)], entities=entities).encode()
 
     def _particle_cloud(self, stamp: Timestamp, particles: np.ndarray) -> bytes:

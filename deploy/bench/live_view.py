@@ -1,0 +1,157 @@
+"""What the live view costs: ``python -m deploy.bench.live_view [--command run|sim] [--repeats R]``.
+
+The same run (config, seed) is made R times in each of three ways, interleaved (A B C A B C ...) so
+that the load of a shared machine drifts across all three alike:
+
+    A  without --live
+    B  --live PORT, nobody connected
+    C  --live PORT with a Foxglove WebSocket client subscribed to every channel, reading everything
+
+Printed as JSON: per way the wall times [s] of the whole command and of the step loop (the world's
+"run finished: K steps in X s" log line for `swarm run`; the sim's own wall_time_s for `swarm sim`),
+their medians, the ratios B/A and C/A of the medians, what the client received, and whether every
+run's metrics.json is byte-identical (the view must not change results).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import shutil
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+from protocol.zenoh_config import free_tcp_port
+
+SUBPROTOCOL = "foxglove.sdk.v1"
+WAYS = ("without_live", "live_no_client", "live_with_client")
+LOOP_LINE = re.compile(r"run finished: (\d+) steps in ([0-9.]+) s")
+
+
+class SubscribeAll(threading.Thread):
+    """A Foxglove WebSocket client that subscribes to every advertised channel and counts what arrives."""
+
+    def __init__(self, url: str, stop: threading.Event) -> None:
+        super().__init__(daemon=True)
+        self.url, self.stop = url, stop
+        self.messages = 0
+        self.bytes = 0
+        self.channels = 0
+        self.error: str | None = None
+
+    def run(self) -> None:
+        from websockets.exceptions import ConnectionClosed
+        from websockets.sync.client import connect
+        ws = None
+        while ws is None and not self.stop.is_set():
+            try:
+                ws = connect(self.url, subprotocols=[SUBPROTOCOL], open_timeout=2.0, max_size=None)
+            except (OSError, TimeoutError):
+                time.sleep(0.2)
+        if ws is None:
+            return
+        next_id = 1
+        with ws:
+            while not self.stop.is_set():
+                try:
+                    frame = ws.recv(timeout=0.5)
+                except TimeoutError:
+                    continue
+                except ConnectionClosed:
+                    return
+                if isinstance(frame, str):
+                    message = json.loads(frame)
+                    if message.get("op") == "advertise":
+                        subscriptions = []
+                        for channel in message["channels"]:
+                            subscriptions.append({"id": next_id, "channelId": channel["id"]})
+                            next_id += 1
+                        self.channels += len(subscriptions)
+                        ws.send(json.dumps({"op": "subscribe", "subscriptions": subscriptions}))
+                else:
+                    self.messages += 1
+                    self.bytes += len(frame)
+
+
+def one_run(command: str, args: list[str], out: Path, way: str) -> dict:
+    cmd = [sys.executable, "-m", "deploy", command, *args, "--out", str(out)]
+    if command == "sim":
+        cmd.append("--quiet")
+    client = None
+    stop = threading.Event()
+    if way != "without_live":
+        port = free_tcp_port("127.0.0.1")
+        cmd += ["--live", str(port)]
+        if way == "live_with_client":
+            client = SubscribeAll(f"ws://127.0.0.1:{port}", stop)
+            client.start()
+    started = time.perf_counter()
+    result = subprocess.run(cmd, capture_output=True, text=True)
+    wall_s = time.perf_counter() - started
+    stop.set()
+    if client is not None:
+        client.join(timeout=5.0)
+    if result.returncode != 0:
+        raise SystemExit(f"{' '.join(cmd)} failed ({result.returncode}):\n{result.stderr[-3000:]}")
+    if command == "run":
+        match = LOOP_LINE.search((out / "logs" / "world.log").read_text(errors="replace"))
+        loop_s = float(match.group(2))
+    else:
+        loop_s = float(re.search(r"wall time ([0-9.]+) s", result.stdout).group(1))
+    row = {"way": way, "wall_s": wall_s, "loop_s": loop_s,
+           "metrics": (out / "metrics.json").read_text(), "mcap_bytes": (out / "run.mcap").stat().st_size}
+    if client is not None:
+        row.update(client_messages=client.messages, client_bytes=client.bytes, client_channels=client.channels)
+    return row
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--command", choices=("run", "sim"), default="run")
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--robots", type=int, default=5)
+    parser.add_argument("--steps", type=int, default=60)
+    parser.add_argument("--particles", type=int, default=500)
+    parser.add_argument("--seed", type=int, default=1000)
+    options = parser.parse_args()
+    args = ["--robots", str(options.robots), "--steps", str(options.steps), "--particles", str(options.particles),
+            "--seed", str(options.seed)]
+    scratch = Path(tempfile.mkdtemp(prefix="bench_live_"))
+    rows = []
+    try:
+        for repeat in range(options.repeats):
+            for way in WAYS:
+                row = one_run(options.command, args, scratch / f"{way}_{repeat}", way)
+                rows.append(row)
+                print(f"repeat {repeat} {way}: wall {row['wall_s']:.1f} s, loop {row['loop_s']:.1f} s",
+                      file=sys.stderr, flush=True)
+    finally:
+        shutil.rmtree(scratch, ignore_errors=True)
+    summary: dict = {"command": f"swarm {options.command} {' '.join(args)}", "repeats": options.repeats,
+                     "interleaved": True}
+    for way in WAYS:
+        mine = [r for r in rows if r["way"] == way]
+        summary[way] = {"wall_s": [round(r["wall_s"], 2) for r in mine],
+                        "loop_s": [round(r["loop_s"], 2) for r in mine],
+                        "median_wall_s": round(float(np.median([r["wall_s"] for r in mine])), 3),
+                        "median_loop_s": round(float(np.median([r["loop_s"] for r in mine])), 3),
+                        "mcap_bytes": mine[0]["mcap_bytes"]}
+        if way == "live_with_client":
+            summary[way].update({k: [r[k] for r in mine] for k in ("client_messages", "client_bytes",
+                                                                   "client_channels")})
+    base = summary["without_live"]
+    for way in WAYS[1:]:
+        summary[f"ratio_{way}_wall"] = round(summary[way]["median_wall_s"] / base["median_wall_s"], 4)
+        summary[f"ratio_{way}_loop"] = round(summary[way]["median_loop_s"] / base["median_loop_s"], 4)
+    summary["metrics_identical"] = len({r["metrics"] for r in rows}) == 1
+    print(json.dumps(summary, indent=2))
+
+
+if __name__ == "__main__":
+    main()
