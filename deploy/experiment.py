@@ -49,7 +49,7 @@ def run_one(config: RunConfig, run_dir: str, scenario: str) -> dict:
     from deploy.metrics import write_metrics
     from deploy.sim import run_in_process
 
-    log = run_in_process(config, run_dir, progress=False)
+    log = run_in_process(config, run_dir, progress=False, images=False)   # camera frames: 9 kB/robot/step
     metrics = write_metrics(log, Path(run_dir) / "metrics.json")
     return {
         "fusion": metrics["fusion"], "seed": metrics["seed"], "scenario": scenario,

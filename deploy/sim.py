@@ -227,6 +227,8 @@ def run_in_process(config: RunConfig, out_dir: str | Path | None, progress: bool
     from world.env import SwarmWorld
 
     config.validate()
+    if live_port is not None and (out_dir is None or not record):
+        raise ValueError("the live view serves the recording: it needs out_dir and record=True")
     events = list(events or [])
     city = load_city(config)
     if classifier is None:

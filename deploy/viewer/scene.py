@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import json
 import math
+from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -61,9 +62,9 @@ from deploy.viewer.colours import robot_colour_rgb
 
 FRAME_MAP = "map"
 PARTICLE_ROBOT = 0                 # the robot whose particles the run snapshots (deploy.run_log)
-TRAIL_STEPS = 40                   # trail length in the 3D scene [steps]
+TRAIL_STEPS = 30                   # trail length in the 3D scene [steps]
 ELLIPSE_CHI2_95 = 5.991            # chi-square 95 % quantile, 2 degrees of freedom
-ELLIPSE_POINTS = 36
+ELLIPSE_POINTS = 24
 DEFAULT_BUILDING_HEIGHT_M = 10.0   # recordings whose metadata has no building heights
 DEFAULT_BUILDING_RGB = (170, 170, 170)
 ROBOT_BODY_M = (0.8, 0.5, 0.4)     # length, width, height of the box drawn for a robot [m]
@@ -141,16 +142,40 @@ def _points(xyz: np.ndarray) -> list[Point3]:
     return [Point3(x=float(x), y=float(y), z=float(z)) for x, y, z in np.asarray(xyz, dtype=float)]
 
 
+def _points_xy(xy: np.ndarray) -> list[Point3]:
+    """Points at z = 0 (protobuf leaves zeros out: the primitive's pose lifts them)."""
+    return [Point3(x=float(x), y=float(y)) for x, y in np.asarray(xy, dtype=float)]
+
+
+_UNIT_CIRCLE = np.column_stack([np.cos(np.linspace(0.0, 2.0 * math.pi, ELLIPSE_POINTS, endpoint=False)),
+                                np.sin(np.linspace(0.0, 2.0 * math.pi, ELLIPSE_POINTS, endpoint=False))])
+
+
+def covariance_ellipses_xy(means_xy: np.ndarray, covariances: np.ndarray,
+                           circle: np.ndarray = _UNIT_CIRCLE) -> tuple[np.ndarray, np.ndarray]:
+    """Outlines (n, P, 2) of the 95 % ellipses of n 2-D Gaussians and a mask (n,) of the usable ones.
+
+    ``covariances`` (n, >=2, >=2): the xy block is used. Unusable (non-finite) ones get NaN outlines."""
+    means = np.asarray(means_xy, dtype=float)[:, :2]
+    cov = np.asarray(covariances, dtype=float)[:, :2, :2]
+    usable = np.isfinite(cov).all(axis=(1, 2)) & np.isfinite(means).all(axis=1)
+    outlines = np.full((len(means), len(circle), 2), np.nan)
+    if usable.any():
+        block = cov[usable]
+        variances, axes = np.linalg.eigh(0.5 * (block + np.swapaxes(block, 1, 2)))
+        radii = np.sqrt(np.maximum(variances, 0.0) * ELLIPSE_CHI2_95)          # (m, 2)
+        # point = mean + axes @ (radii * circle): columns of axes are the principal directions
+        outlines[usable] = means[usable, None, :] + np.einsum("mij,mpj->mpi", axes, radii[:, None, :] * circle)
+    return outlines, usable
+
+
 def covariance_ellipse_xy(mean_xy: np.ndarray, covariance: np.ndarray, points: int = ELLIPSE_POINTS) -> np.ndarray | None:
-    """(points, 2) outline of the 95 % ellipse of a 2-D Gaussian; None if the covariance is unusable."""
-    cov = np.asarray(covariance, dtype=float)[:2, :2]
-    if not np.isfinite(cov).all() or not np.isfinite(mean_xy).all():
-        return None
-    variances, axes = np.linalg.eigh(0.5 * (cov + cov.T))
-    radii = np.sqrt(np.maximum(variances, 0.0) * ELLIPSE_CHI2_95)
+    """(points, 2) outline of the 95 % ellipse of one 2-D Gaussian; None if the covariance is unusable."""
     angle = np.linspace(0.0, 2.0 * math.pi, points, endpoint=False)
-    circle = np.column_stack([radii[0] * np.cos(angle), radii[1] * np.sin(angle)])
-    return np.asarray(mean_xy, dtype=float)[:2] + circle @ axes.T
+    outlines, usable = covariance_ellipses_xy(np.asarray(mean_xy, dtype=float)[None, :2],
+                                              np.asarray(covariance, dtype=float)[None],
+                                              np.column_stack([np.cos(angle), np.sin(angle)]))
+    return outlines[0] if usable[0] else None
 
 
 def _extruded_building(building: dict) -> SceneEntity:
@@ -203,8 +228,9 @@ class SceneEncoder:
             ViewChannel(TOPIC_POSITION_ERROR, POSITION_ERROR_SCHEMA["title"], "jsonschema",
                         json.dumps(POSITION_ERROR_SCHEMA).encode(), "json"),
         ]
-        self._truth_trail: list[np.ndarray] = []
-        self._estimate_trail: list[np.ndarray] = []
+        # the trails as Point3 per step (made once per step and robot, reused while in the window)
+        self._truth_trail: deque[list[Point3]] = deque(maxlen=TRAIL_STEPS)
+        self._estimate_trail: deque[list[Point3 | None]] = deque(maxlen=TRAIL_STEPS)
         self._status: list[str | None] = [None] * self.n
         self._components: list | None = None
 
@@ -229,8 +255,9 @@ class SceneEncoder:
         truth = np.asarray(record.true_poses, dtype=float)
         estimates = np.asarray(record.est_poses, dtype=float)
         has_estimate = ~np.isnan(estimates).any(axis=1)
-        self._truth_trail = (self._truth_trail + [truth])[-TRAIL_STEPS:]
-        self._estimate_trail = (self._estimate_trail + [estimates])[-TRAIL_STEPS:]
+        self._truth_trail.append(_points_xy(truth[:, :2]))
+        self._estimate_trail.append([Point3(x=float(e[0]), y=float(e[1])) if ok else None
+                                     for e, ok in zip(estimates, has_estimate)])
         out: list[tuple[str, bytes]] = []
         out.append((TOPIC_TF, FrameTransforms(transforms=[
             FrameTransform(timestamp=stamp, parent_frame_id=FRAME_MAP, child_frame_id=robot_frame(i),
@@ -240,7 +267,7 @@ class SceneEncoder:
             x, y, yaw = estimates[i]
             out.append((estimate_topic(i), PoseInFrame(timestamp=stamp, frame_id=FRAME_MAP,
                                                        pose=_pose(x, y, 0.0, yaw)).encode()))
-        out.append((TOPIC_ESTIMATES_SCENE, self._estimates_scene(stamp, has_estimate)))
+        out.append((TOPIC_ESTIMATES_SCENE, self._estimates_scene(stamp, estimates, has_estimate)))
         out.append((TOPIC_COVARIANCE, self._covariance_scene(stamp, estimates, record.est_covariances)))
         out.append((TOPIC_GRAPH, self._graph_scene(stamp, truth, np.asarray(record.adjacency, dtype=bool),
                                                    np.asarray(record.alive, dtype=bool))))
@@ -259,27 +286,22 @@ class SceneEncoder:
             "errors_m": [float(e) if np.isfinite(e) else None for e in errors]}, separators=(",", ":")).encode()))
         return out
 
-    def _estimates_scene(self, stamp: Timestamp, has_estimate: np.ndarray) -> bytes:
-        truth_trail = np.stack(self._truth_trail)          # (T, n, 3)
-        estimate_trail = np.stack(self._estimate_trail)
+    def _estimates_scene(self, stamp: Timestamp, estimates: np.ndarray, has_estimate: np.ndarray) -> bytes:
         entities = []
         for i in range(self.n):
             rgb = robot_colour_rgb(i)
             lines = []
-            path = truth_trail[:, i, :2]
+            path = [step[i] for step in self._truth_trail]
             if len(path) >= 2:
-                lines.append(LinePrimitive(type=LinePrimitiveLineType.LineStrip, pose=_pose(0, 0), thickness=0.25,
-                                           points=_points(np.column_stack([path, np.full(len(path), 0.05)])),
-                                           color=_colour(rgb)))
-            track = estimate_trail[:, i, :2]
-            track = track[~np.isnan(track).any(axis=1)]
+                lines.append(LinePrimitive(type=LinePrimitiveLineType.LineStrip, pose=_pose(0, 0, 0.05),
+                                           thickness=0.25, points=path, color=_colour(rgb)))
+            track = [step[i] for step in self._estimate_trail if step[i] is not None]
             if len(track) >= 2:
-                lines.append(LinePrimitive(type=LinePrimitiveLineType.LineStrip, pose=_pose(0, 0), thickness=0.15,
-                                           points=_points(np.column_stack([track, np.full(len(track), 0.1)])),
-                                           color=_colour(rgb, 0.5)))
+                lines.append(LinePrimitive(type=LinePrimitiveLineType.LineStrip, pose=_pose(0, 0, 0.1),
+                                           thickness=0.15, points=track, color=_colour(rgb, 0.5)))
             arrows = []
             if has_estimate[i]:
-                x, y, yaw = self._estimate_trail[-1][i]
+                x, y, yaw = estimates[i]
                 arrows.append(ArrowPrimitive(pose=_pose(x, y, 0.3, yaw), shaft_length=1.5, shaft_diameter=0.25,
                                              head_length=0.8, head_diameter=0.6, color=_colour(rgb, 0.8)))
             entities.append(SceneEntity(timestamp=stamp, frame_id=FRAME_MAP, id=f"robot_{i}/estimate",
@@ -287,29 +309,24 @@ class SceneEncoder:
         return SceneUpdate(deletions=[_delete_all(stamp)], entities=entities).encode()
 
     def _covariance_scene(self, stamp: Timestamp, estimates: np.ndarray, covariances) -> bytes:
-        entities = []
-        for i in range(self.n):
-            outline = covariance_ellipse_xy(estimates[i, :2], np.asarray(covariances[i], dtype=float))
-            if outline is None:
-                continue
-            entities.append(SceneEntity(
-                timestamp=stamp, frame_id=FRAME_MAP, id=f"robot_{i}/covariance",
-                lines=[LinePrimitive(type=LinePrimitiveLineType.LineLoop, pose=_pose(0, 0), thickness=0.12,
-                                     points=_points(np.column_stack([outline, np.full(len(outline), 0.15)])),
-                                     color=_colour(robot_colour_rgb(i), 0.9))]))
+        outlines, usable = covariance_ellipses_xy(estimates, np.asarray(covariances, dtype=float))
+        entities = [SceneEntity(
+            timestamp=stamp, frame_id=FRAME_MAP, id=f"robot_{i}/covariance",
+            lines=[LinePrimitive(type=LinePrimitiveLineType.LineLoop, pose=_pose(0, 0, 0.15), thickness=0.12,
+                                 points=_points_xy(outlines[i]), color=_colour(robot_colour_rgb(i), 0.9))])
+            for i in np.flatnonzero(usable)]
         return SceneUpdate(deletions=[_delete_all(stamp)], entities=entities).encode()
 
     def _graph_scene(self, stamp: Timestamp, truth: np.ndarray, adjacency: np.ndarray, alive: np.ndarray) -> bytes:
         i, j = np.nonzero(np.triu(adjacency & alive[:, None] & alive[None, :], k=1))
         entities = []
         if i.size:
-            ends = np.empty((2 * i.size, 3))
-            ends[0::2, :2], ends[1::2, :2] = truth[i, :2], truth[j, :2]
-            ends[:, 2] = 1.0
+            ends = np.empty((2 * i.size, 2))
+            ends[0::2], ends[1::2] = truth[i, :2], truth[j, :2]
             entities.append(SceneEntity(
                 timestamp=stamp, frame_id=FRAME_MAP, id="comm_graph",
-                lines=[LinePrimitive(type=LinePrimitiveLineType.LineList, pose=_pose(0, 0), thickness=0.2,
-                                     points=_points(ends), color=_colour((0.15, 0.15, 0.15), 0.55))]))
+                lines=[LinePrimitive(type=LinePrimitiveLineType.LineList, pose=_pose(0, 0, 1.0), thickness=0.2,
+                                     points=_points_xy(ends), color=_colour((0.15, 0.15, 0.15), 0.55))]))
         return SceneUpdate(deletions=[_delete_all(stamp)], entities=entities).encode()
 
     def _particle_cloud(self, stamp: Timestamp, particles: np.ndarray) -> bytes:
