@@ -80,6 +80,7 @@ def run(
     if mode not in MODES:
         raise _fail(f"--mode must be one of {', '.join(MODES)}, got {mode!r}")
     _check_period(period_s, mode)
+    live_port = checked_live_port(live)
     if swarm_id is not None:
         _check_swarm_id(swarm_id)
     config, events = resolve_run(config_file, robots, steps, seed, map_path, model, fusion, particles, scenario)
@@ -91,7 +92,6 @@ def run(
         load_classifier(config, load_city(config))
     except (ValueError, OSError) as error:       # ConfigError, MapError, a file that is not a model
         raise _fail(str(error)) from None
-    live_port = checked_live_port(live)
     out_dir = prepare_run_folder(out, "run", config, events)
     started = time.perf_counter()
     code = launch(config, out_dir, mode=mode, swarm_id=swarm_id, scenario=scenario, lease_s=lease_s,

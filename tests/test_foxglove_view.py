@@ -1,11 +1,17 @@
 """The Foxglove view in run.mcap (`swarm sim`): well-known schemas, valid messages, known contents."""
+import json
 import math
+import socket
+import struct
+import time
 
+import matplotlib.pyplot as plt
 import numpy as np
 import pytest
 from foxglove_checks import check_message, cloud_points, quaternion_yaw, read_view
 from test_sim import FakeClassifier
 from typer.testing import CliRunner
+from websockets.sync.client import connect
 
 import deploy.sim as sim
 from deploy.cli import app
@@ -129,7 +135,6 @@ def test_live_bad_port_is_one_clear_error(tmp_path, port, message):
 
 
 def test_live_port_in_use_is_one_clear_error(tmp_path):
-    import socket
     with socket.socket() as busy:
         busy.bind(("127.0.0.1", 0))
         busy.listen()
@@ -151,7 +156,6 @@ def _topics_in(node) -> set[str]:
 
 
 def test_layout_is_the_shipped_one_and_names_only_recorded_topics():
-    import json
 
     from deploy.viewer.layout import SHIPPED_LAYOUT, SHIPPED_LAYOUT_ROBOTS, swarm_layout
     from deploy.viewer.scene import SceneEncoder
@@ -175,3 +179,77 @@ def test_layout_is_the_shipped_one_and_names_only_recorded_topics():
                 walk(value)
     walk(layout)
     assert sorted(panels) == sorted(["ThreeDee", "Plot", "Log"] + ["Image"] * SHIPPED_LAYOUT_ROBOTS)
+
+
+def test_trajectory_figure_draws_global_localization_light_and_marks_convergence(tmp_path):
+    """Robot 0 converges at step 4 (error < 2 m from then on), robot 1 never: known phases in the artists."""
+    from deploy.figures import (
+        GLOBAL_PHASE_ALPHA,
+        _draw_tracks,
+        converged_from,
+        plot_trajectories,
+    )
+    from deploy.run_log import RunLogBuilder, StepRecord
+    from deploy.viewer.colours import robot_colour_hex
+    k_steps, n = 10, 2
+    builder = RunLogBuilder({"n_robots": n, "fusion": "wnbc", "seed": 0, "map": {"buildings": []}})
+    for k in range(k_steps):
+        truth = np.array([[k, 0.0, 0.0], [k, 10.0, 0.0]])
+        est = truth.copy()
+        est[0, 1] += 30.0 if k < 4 else 0.5       # robot 0: jumps, then within 0.5 m
+        est[1, 1] += 5.0                          # robot 1: always 5 m off
+        builder.add(StepRecord(step=k, time_s=0.5 * k, true_poses=truth, true_labels=np.full(n, -1),
+                               alive=np.array([True, k < 7]), adjacency=np.zeros((n, n), bool), components=[[0], [1]],
+                               est_poses=est, est_covariances=np.tile(np.eye(3), (n, 1, 1)),
+                               own_labels=np.full(n, -1), fused_labels=np.full(n, -1), fused_owners=[[0], [1]]))
+    log = builder.build()
+    assert converged_from(log) == [4, None]
+    fig, ax = plt.subplots()
+    _draw_tracks(ax, log, converged_from(log))
+    dashed = [line for line in ax.lines if line.get_linestyle() == "--"]
+    light0, strong0, light1, strong1 = dashed
+    assert light0.get_color() == strong0.get_color() == robot_colour_hex(0) != light1.get_color()
+    assert light0.get_alpha() == GLOBAL_PHASE_ALPHA and strong0.get_alpha() is None
+    np.testing.assert_array_equal(light0.get_xdata(), np.arange(5))        # steps 0..4 (joins the strong part)
+    np.testing.assert_array_equal(strong0.get_xdata(), np.arange(4, k_steps))
+    assert len(light1.get_xdata()) == k_steps and len(strong1.get_xdata()) == 0
+    markers = {line.get_marker() for line in ax.lines if line.get_linestyle() in ("None", "")}
+    assert {"o", "x", "s"} <= markers                                    # converged, removed, start
+    plt.close(fig)
+    plot_trajectories(log, tmp_path / "t.png")
+    assert (tmp_path / "t.png").stat().st_size > 10_000
+
+
+def test_recorder_serves_its_channels_live(tmp_path):
+    """In-process (`swarm sim --live`): a client subscribed to /tf gets each recorded step's message."""
+
+    from deploy.recorder import Recorder
+    from deploy.run_log import StepRecord
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    meta = {"n_robots": 2, "fusion": "wnbc", "seed": 0}
+    with Recorder(tmp_path / "run.mcap", meta, live_port=port) as recorder, \
+            connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1"]) as ws:
+        channels = {}
+        while "/tf" not in channels:
+            message = json.loads(ws.recv(timeout=5.0))
+            if message["op"] == "advertise":
+                channels.update({c["topic"]: c["id"] for c in message["channels"]})
+        assert set(channels) == set(recorder._channels)
+        ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": 9, "channelId": channels["/tf"]}]}))
+        time.sleep(0.3)                    # the subscription reaches the server thread
+        for k in range(3):
+            recorder.write_step(StepRecord(
+                step=k, time_s=0.5 * k, true_poses=np.array([[k, 0.0, 0.0], [0.0, k, 1.0]]),
+                true_labels=np.array([-1, -1]), alive=np.array([True, True]), adjacency=np.zeros((2, 2), bool),
+                components=[[0], [1]], est_poses=np.full((2, 3), np.nan), est_covariances=np.full((2, 3, 3), np.nan),
+                own_labels=np.array([-2, -2]), fused_labels=np.array([-2, -2]), fused_owners=[[], []]))
+        stamps = []
+        while len(stamps) < 3:
+            frame = ws.recv(timeout=5.0)
+            if isinstance(frame, bytes):
+                sid, stamp = struct.unpack_from("<IQ", frame, 1)
+                assert frame[0] == 1 and sid == 9
+                stamps.append(stamp)
+    assert stamps == [0, 500_000_000, 1_000_000_000]

@@ -8,9 +8,15 @@ that the load of a shared machine drifts across all three alike:
     C  --live PORT with a Foxglove WebSocket client subscribed to every channel, reading everything
 
 Printed as JSON: per way the wall times [s] of the whole command and of the step loop (the world's
-"run finished: K steps in X s" log line for `swarm run`; the sim's own wall_time_s for `swarm sim`),
+"run finished: K steps in X s" log line for `swarm run`; the sim's printed wall time for `swarm sim`),
 their medians, the ratios B/A and C/A of the medians, what the client received, and whether every
 run's metrics.json is byte-identical (the view must not change results).
+
+On a shared 2-core machine the end-to-end times of one run vary by more than the live view costs, so
+the script also measures that cost directly ("replay"): the steps of the first recording are written
+again through ``Recorder`` in the three ways (interleaved, ``--replay-repeats`` times), timing wall
+and process CPU (``time.process_time``: every thread of the process, the WebSocket server's included)
+per step. ``live_cost_fraction_of_step`` = (C - A) per step / the run's loop time per step.
 """
 from __future__ import annotations
 
@@ -111,6 +117,59 @@ def one_run(command: str, args: list[str], out: Path, way: str) -> dict:
     return row
 
 
+def _step_records(log) -> list:
+    from deploy.run_log import StepRecord
+    return [StepRecord(step=int(log.step[k]), time_s=float(log.time_s[k]), true_poses=log.true_poses[k],
+                       true_labels=log.true_labels[k], alive=log.alive[k], adjacency=log.adjacency[k],
+                       components=log.components[k], est_poses=log.est_poses[k],
+                       est_covariances=log.est_covariances[k], own_labels=log.own_labels[k],
+                       fused_labels=log.fused_labels[k], fused_owners=log.fused_owners[k],
+                       gossip_counters=log.gossip_counters[k], particles=log.particle_snapshots.get(int(log.step[k])))
+            for k in range(log.n_steps)]
+
+
+def replay(recording: Path, scratch: Path, repeats: int) -> dict:
+    """Per-step cost of writing the recorded steps through Recorder: without live, live, live + client."""
+    from deploy.recorder import Recorder, read_recording
+    log = read_recording(recording)
+    records = _step_records(log)
+    rng = np.random.default_rng(0)
+    images = {i: rng.integers(0, 256, size=(48, 64, 3), dtype=np.uint8) for i in range(log.n_robots)}
+    scratch.mkdir(parents=True, exist_ok=True)
+    times: dict[str, dict[str, list[float]]] = {way: {"wall": [], "cpu": []} for way in WAYS}
+    received: list[int] = []
+    for _ in range(repeats):
+        for way in WAYS:
+            port = free_tcp_port("127.0.0.1") if way != "without_live" else None
+            with Recorder(scratch / f"{way}.mcap", log.metadata, live_port=port) as recorder:
+                stop = threading.Event()
+                client = None
+                if way == "live_with_client":
+                    client = SubscribeAll(f"ws://127.0.0.1:{port}", stop)
+                    client.start()
+                    deadline = time.monotonic() + 10.0
+                    while client.channels < len(recorder._channels) and time.monotonic() < deadline:
+                        time.sleep(0.05)
+                    time.sleep(0.3)                 # the subscriptions reach the server
+                wall, cpu = time.perf_counter(), time.process_time()
+                for record in records:
+                    recorder.write_step(record, images)
+                times[way]["wall"].append((time.perf_counter() - wall) / len(records) * 1e3)
+                times[way]["cpu"].append((time.process_time() - cpu) / len(records) * 1e3)
+                if client is not None:
+                    time.sleep(0.5)
+                    stop.set()
+                    client.join(timeout=5.0)
+                    received.append(client.messages)
+    out = {"steps": len(records), "repeats": repeats, "client_messages": received}
+    for way in WAYS:
+        out[way] = {"wall_ms_per_step": [round(v, 3) for v in times[way]["wall"]],
+                    "cpu_ms_per_step": [round(v, 3) for v in times[way]["cpu"]],
+                    "median_wall_ms_per_step": round(float(np.median(times[way]["wall"])), 4),
+                    "median_cpu_ms_per_step": round(float(np.median(times[way]["cpu"])), 4)}
+    return out
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--command", choices=("run", "sim"), default="run")
@@ -119,6 +178,7 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=60)
     parser.add_argument("--particles", type=int, default=500)
     parser.add_argument("--seed", type=int, default=1000)
+    parser.add_argument("--replay-repeats", type=int, default=5)
     options = parser.parse_args()
     args = ["--robots", str(options.robots), "--steps", str(options.steps), "--particles", str(options.particles),
             "--seed", str(options.seed)]
@@ -131,6 +191,7 @@ def main() -> None:
                 rows.append(row)
                 print(f"repeat {repeat} {way}: wall {row['wall_s']:.1f} s, loop {row['loop_s']:.1f} s",
                       file=sys.stderr, flush=True)
+        replay_result = replay(scratch / f"{WAYS[0]}_0" / "run.mcap", scratch / "replay", options.replay_repeats)
     finally:
         shutil.rmtree(scratch, ignore_errors=True)
     summary: dict = {"command": f"swarm {options.command} {' '.join(args)}", "repeats": options.repeats,
@@ -150,6 +211,12 @@ def main() -> None:
         summary[f"ratio_{way}_wall"] = round(summary[way]["median_wall_s"] / base["median_wall_s"], 4)
         summary[f"ratio_{way}_loop"] = round(summary[way]["median_loop_s"] / base["median_loop_s"], 4)
     summary["metrics_identical"] = len({r["metrics"] for r in rows}) == 1
+    loop_per_step_s = base["median_loop_s"] / options.steps
+    summary["replay"] = replay_result
+    for way in WAYS[1:]:
+        for clock in ("wall", "cpu"):
+            extra_s = replay_result[way][f"median_{clock}_ms_per_step"] - replay_result[WAYS[0]][f"median_{clock}_ms_per_step"]
+            summary[f"live_cost_fraction_of_step_{way}_{clock}"] = round(extra_s * 1e-3 / loop_per_step_s, 5)
     print(json.dumps(summary, indent=2))
 
 
