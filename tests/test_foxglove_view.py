@@ -253,3 +253,37 @@ def test_recorder_serves_its_channels_live(tmp_path):
                 assert frame[0] == 1 and sid == 9
                 stamps.append(stamp)
     assert stamps == [0, 500_000_000, 1_000_000_000]
+
+
+def test_status_changes_are_logged_once_each():
+    """Robot 1 goes global -> tracking -> lost, robot 0 loses its estimate then is removed: one line per change."""
+    from deploy.run_log import StepRecord
+    from deploy.viewer.scene import SceneEncoder
+    encoder = SceneEncoder({"n_robots": 2}, images=False)
+    statuses = ["global", "global", "tracking", "tracking", "lost"]
+    lines = []
+    for k, status in enumerate(statuses):
+        est = np.zeros((2, 3))
+        if k >= 2:
+            est[0] = np.nan
+        record = StepRecord(step=k, time_s=float(k), true_poses=np.zeros((2, 3)), true_labels=np.array([-1, -1]),
+                            alive=np.array([k < 4, True]), adjacency=np.zeros((2, 2), bool), components=[[0], [1]],
+                            est_poses=est, est_covariances=np.tile(np.eye(3), (2, 1, 1)),
+                            own_labels=np.array([-1, -1]), fused_labels=np.array([-1, -1]), fused_owners=[[0], [1]])
+        record.status = ["", status]          # as estimates carry it (issue 8)
+        lines += [m.message for _, m in read_messages(encoder.step_messages(record), "/log")]
+    robot_lines = [line for line in lines if "status" in line]
+    assert robot_lines == ["step 0: robot 0 status start -> estimating",      # no status recorded: ""
+                           "step 0: robot 1 status start -> global",
+                           "step 2: robot 0 status estimating -> no_estimate",
+                           "step 2: robot 1 status global -> tracking",
+                           "step 4: robot 0 status no_estimate -> removed",
+                           "step 4: robot 1 status tracking -> lost"]
+
+
+def read_messages(messages, topic):
+    from foxglove.messages import Log
+    from foxglove_checks import protobuf_class
+    schema = Log.get_schema()
+    log_class = protobuf_class(schema.name, bytes(schema.data))
+    return [(topic, log_class.FromString(data)) for name, data in messages if name == topic]

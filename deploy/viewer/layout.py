@@ -10,8 +10,18 @@ from pathlib import Path
 import foxglove.layouts as fl
 
 from deploy.viewer.colours import robot_colour_hex
-from deploy.viewer.scene import (FRAME_MAP, TOPIC_BUILDINGS, TOPIC_COVARIANCE, TOPIC_ESTIMATES_SCENE, TOPIC_GRAPH,
-                                 TOPIC_LOG, TOPIC_PARTICLES, TOPIC_POSITION_ERROR, estimate_topic, image_topic)
+from deploy.viewer.scene import (
+    FRAME_MAP,
+    TOPIC_BUILDINGS,
+    TOPIC_COVARIANCE,
+    TOPIC_ESTIMATES_SCENE,
+    TOPIC_GRAPH,
+    TOPIC_LOG,
+    TOPIC_PARTICLES,
+    TOPIC_POSITION_ERROR,
+    estimate_topic,
+    image_topic,
+)
 
 SHIPPED_LAYOUT = Path(__file__).resolve().parents[1] / "foxglove" / "swarm_layout.json"
 SHIPPED_LAYOUT_ROBOTS = 5

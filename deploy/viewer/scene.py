@@ -98,12 +98,16 @@ def image_topic(robot_id: int) -> str:
 
 
 def robot_status(record: StepRecord, robot_id: int) -> str:
-    """What the view logs as robot i's status at this step (a change is one /log line)."""
+    """What the view logs as robot i's status at this step (a change is one /log line).
+
+    "removed", "no_estimate", else the estimate's own status (global | tracking | lost) where the
+    StepRecord carries one (``StepRecord.status``, a list per robot: issue 8), else "estimating"."""
     if not record.alive[robot_id]:
         return "removed"
     if np.isnan(np.asarray(record.est_poses[robot_id], dtype=float)).any():
         return "no_estimate"
-    return "estimating"    # once estimates carry a status (global | tracking | lost): return it here
+    statuses = getattr(record, "status", None)      # the field arrives with issue 8's estimate status
+    return statuses[robot_id] if statuses is not None and statuses[robot_id] else "estimating"
 
 
 @dataclass(frozen=True)
