@@ -27,7 +27,7 @@ from deploy.node_common import (SESSION_CLOSED_LINE, DropCounter, handle_next_it
 from deploy.run_log import snapshot_steps, subsample_particles
 from deploy.wire_convert import estimate_to_wire, gossip_from_wire, gossip_to_wire, observation_from_frame
 from protocol import GossipWire, Limits, ProtocolError, SensorFrame, SwarmKeys, WorldControl, decode, encode
-from protocol.zenoh_config import make_zenoh_config
+from protocol.zenoh_config import SecureProfile, make_zenoh_config
 
 FUTURE_STEP_WINDOW = 2          # gossip of steps k+1 .. k+2 is kept while we are at step k
 MAX_BUFFERED_MESSAGES = 4096    # per agent, all future steps together
@@ -41,6 +41,7 @@ class AgentOptions:
     listen: tuple[str, ...]
     zenoh_config_file: str | None = None
     lease_s: float | None = None
+    secure: SecureProfile | None = None   # --secure DIR: mutual TLS + access control (deploy.certs)
     world_timeout_s: float = 120.0   # give up if no world token is seen for this long at start
 
 
@@ -317,7 +318,8 @@ def run_agent(options: AgentOptions, config: RunConfig) -> int:
         log.error("cannot start robot %d: %s", options.robot_id, error)
         return 2
     zconfig = make_zenoh_config("peer", listen=list(options.listen) or None, connect=list(options.connect) or None,
-                                config_file=options.zenoh_config_file, lease_s=options.lease_s)
+                                config_file=options.zenoh_config_file, lease_s=options.lease_s,
+                                secure=options.secure)
     code = 0
     with zenoh.open(zconfig) as session:
         node = AgentNode(options, config, pipeline, session, log)

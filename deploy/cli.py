@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import typer
 
-from deploy import cli_camera, cli_classifier, cli_link, cli_map, cli_sim, cli_swarm
+from deploy import cli_camera, cli_certs, cli_classifier, cli_link, cli_map, cli_sim, cli_swarm
 from deploy.cli_usage_errors import OneLineErrorGroup
 
 app = typer.Typer(
@@ -18,6 +18,7 @@ app = typer.Typer(
 app.add_typer(cli_map.app, name="map", help="Show or import city maps.")
 app.add_typer(cli_classifier.app, name="classifier", help="Landmark classifier: dataset, train, eval.")
 app.add_typer(cli_link.app, name="link", help="Inject link failures into a running swarm.")
+app.add_typer(cli_certs.app, name="certs", help="Certificates and access control (--secure DIR).")
 cli_camera.register(app)
 cli_sim.register(app)
 cli_swarm.register(app)

@@ -27,6 +27,8 @@ ParticlesOption = Annotated[Optional[int], typer.Option(
 ConfigOption = Annotated[Optional[Path], typer.Option("--config", help="RunConfig TOML file (defaults if omitted).")]
 ScenarioOption = Annotated[Optional[Path], typer.Option(
     "--scenario", help="Link-event scenario TOML ([[event]] tables).")]
+SecureOption = Annotated[Optional[Path], typer.Option(
+    "--secure", help="Certificate directory of `swarm certs init`: tls/ only, mutual TLS, access control.")]
 
 
 def fail(message: str, code: int = 2) -> typer.Exit:
@@ -115,3 +117,33 @@ def summary_table(metrics: dict, title: str):
                      f"max final {fmt(metrics['max_final_error_m'])} m; identification single "
                      f"{fmt(ident['single_accuracy'], 3)}, fused {fmt(ident['fused_accuracy'], 3)}")
     return table
+
+
+def secure_profile(directory: Optional[Path], name: str, swarm_id: Optional[str] = None,
+                   n_robots: Optional[int] = None):
+    """The SecureProfile of identity ``name`` in ``directory`` (None without --secure).
+
+    Any problem (missing, expired or wrong-CA certificate, loose key permissions, an ACL of another
+    swarm) is one line naming the file and exit code 2: never a fallback to plain TCP."""
+    if directory is None:
+        return None
+    from deploy.certs import CertError, load_identity
+    try:
+        return load_identity(directory, name, swarm_id, n_robots).profile()
+    except CertError as error:
+        raise fail(f"--secure: {error}") from None
+
+
+def secure_swarm_id(directory: Optional[Path], swarm_id: Optional[str]) -> Optional[str]:
+    """The swarm id of a --secure run: the certificate directory's (``swarm_id`` must then match)."""
+    if directory is None:
+        return swarm_id
+    from deploy.certs import ACL_FILE, CertError, read_swarm_of
+    try:
+        known, _ = read_swarm_of(directory)
+    except CertError as error:
+        raise fail(f"--secure: {error}") from None
+    if swarm_id is not None and swarm_id != known:
+        raise fail(f"--secure: {Path(directory) / ACL_FILE}: the ACL is for swarm {known!r}, not --swarm-id "
+                   f"{swarm_id!r}")
+    return known

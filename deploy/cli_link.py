@@ -22,6 +22,8 @@ ConnectOption = Annotated[Optional[str], typer.Option(
     "--connect", envvar="SWARM_CONNECT", help="World endpoint tcp/HOST:PORT (default: $SWARM_CONNECT).")]
 TimeoutOption = Annotated[float, typer.Option("--timeout-s", help="Wait this long for the world's reply [s].")]
 ZenohConfigOption = Annotated[Optional[Path], typer.Option("--zenoh-config", help="Zenoh JSON5 config file.")]
+SecureDirOption = Annotated[Optional[Path], typer.Option(
+    "--secure", envvar="SWARM_SECURE", help="Certificate directory (the operator identity; tls/ endpoint).")]
 AtStepOption = Annotated[Optional[int], typer.Option(
     "--at-step", min=1, help="World step the change applies from (default: the next step; a past step is rejected).")]
 
@@ -30,9 +32,12 @@ class _Target:
     """Where to send: checked swarm id, endpoint, timeout, zenoh config file."""
 
     def __init__(self, swarm_id: Optional[str], connect: Optional[str], timeout_s: float,
-                 zenoh_config: Optional[Path]) -> None:
+                 zenoh_config: Optional[Path], secure: Optional[Path] = None) -> None:
+        from deploy.cli_common import secure_profile, secure_swarm_id
         from protocol import ProtocolError, check_swarm_id
         from protocol.zenoh_config import ZenohConfigError, check_endpoint
+        if secure is not None:
+            swarm_id = secure_swarm_id(secure, swarm_id)
         if swarm_id is None:
             raise _fail("no swarm id: pass --swarm-id or export SWARM_ID (printed by `swarm run`)")
         if connect is None:
@@ -49,6 +54,10 @@ class _Target:
             raise _fail(f"--timeout-s must be in (0, 600], got {timeout_s}")
         if zenoh_config is not None and not zenoh_config.is_file():
             raise _fail(f"{zenoh_config}: zenoh config file not found")
+        if (secure is not None) != self.endpoint.startswith("tls/"):
+            raise _fail(f"--connect {self.endpoint}: " + ("--secure uses tls/ endpoints only" if secure is not None
+                                                          else "a tls/ endpoint needs --secure DIR"))
+        self.secure = secure_profile(secure, "operator", self.swarm_id)
         self.timeout_s = timeout_s
         self.zenoh_config = str(zenoh_config) if zenoh_config else None
 
@@ -57,7 +66,7 @@ class _Target:
         from deploy.link_client import LinkClientError, send_link_command
         try:
             return send_link_command(self.endpoint, self.swarm_id, command, timeout_s=self.timeout_s,
-                                     zenoh_config_file=self.zenoh_config)
+                                     zenoh_config_file=self.zenoh_config, secure=self.secure)
         except LinkClientError as error:
             raise _fail(f"no swarm {self.swarm_id!r} answered at {self.endpoint} within {self.timeout_s:g} s "
                         f"({_reason(error)})", EXIT_NO_ANSWER) from None
@@ -126,18 +135,20 @@ def _send_and_print(action: str, words: list[str], target: _Target, at_step: Opt
 @app.command("cut", context_settings=_WORDS)
 def cut(i: Annotated[str, typer.Argument(help="Robot id I.")], j: Annotated[str, typer.Argument(help="Robot id J.")],
         swarm_id: SwarmIdOption = None, connect: ConnectOption = None, timeout_s: TimeoutOption = 5.0,
-        zenoh_config: ZenohConfigOption = None, at_step: AtStepOption = None) -> None:
+        zenoh_config: ZenohConfigOption = None, at_step: AtStepOption = None,
+        secure: SecureDirOption = None) -> None:
     """Cut the link I-J (down whatever the distance) from the world's next step."""
-    target = _Target(swarm_id, connect, timeout_s, zenoh_config)
+    target = _Target(swarm_id, connect, timeout_s, zenoh_config, secure)
     _send_and_print("cut", [i, j], target, at_step)
 
 
 @app.command("restore", context_settings=_WORDS)
 def restore(i: Annotated[str, typer.Argument(help="Robot id I.")], j: Annotated[str, typer.Argument(help="Robot id J.")],
             swarm_id: SwarmIdOption = None, connect: ConnectOption = None, timeout_s: TimeoutOption = 5.0,
-            zenoh_config: ZenohConfigOption = None, at_step: AtStepOption = None) -> None:
+            zenoh_config: ZenohConfigOption = None, at_step: AtStepOption = None,
+        secure: SecureDirOption = None) -> None:
     """Restore the link I-J (it follows the range graph again, also across a partition)."""
-    target = _Target(swarm_id, connect, timeout_s, zenoh_config)
+    target = _Target(swarm_id, connect, timeout_s, zenoh_config, secure)
     _send_and_print("restore", [i, j], target, at_step)
 
 
@@ -145,30 +156,32 @@ def restore(i: Annotated[str, typer.Argument(help="Robot id I.")], j: Annotated[
 def partition(groups: Annotated[list[str], typer.Argument(help="Groups of robot ids, e.g. 0,1,2 3,4 "
                                                                  "(one group: the rest form the other).")],
               swarm_id: SwarmIdOption = None, connect: ConnectOption = None, timeout_s: TimeoutOption = 5.0,
-              zenoh_config: ZenohConfigOption = None, at_step: AtStepOption = None) -> None:
+              zenoh_config: ZenohConfigOption = None, at_step: AtStepOption = None,
+        secure: SecureDirOption = None) -> None:
     """Split the swarm: links between different groups go down from the next step."""
-    target = _Target(swarm_id, connect, timeout_s, zenoh_config)
+    target = _Target(swarm_id, connect, timeout_s, zenoh_config, secure)
     _send_and_print("partition", groups, target, at_step)
 
 
 @app.command("heal")
 def heal(swarm_id: SwarmIdOption = None, connect: ConnectOption = None, timeout_s: TimeoutOption = 5.0,
-         zenoh_config: ZenohConfigOption = None, at_step: AtStepOption = None) -> None:
+         zenoh_config: ZenohConfigOption = None, at_step: AtStepOption = None,
+        secure: SecureDirOption = None) -> None:
     """Drop every cut and partition from the next step."""
-    _send_and_print("heal", [], _Target(swarm_id, connect, timeout_s, zenoh_config), at_step)
+    _send_and_print("heal", [], _Target(swarm_id, connect, timeout_s, zenoh_config, secure), at_step)
 
 
 @app.command("list")
 def list_links(swarm_id: SwarmIdOption = None, connect: ConnectOption = None, timeout_s: TimeoutOption = 5.0,
-               zenoh_config: ZenohConfigOption = None) -> None:
+               zenoh_config: ZenohConfigOption = None, secure: SecureDirOption = None) -> None:
     """Show the world's step, comm graph, components and active overrides (changes nothing)."""
-    _send_and_print("list", [], _Target(swarm_id, connect, timeout_s, zenoh_config))
+    _send_and_print("list", [], _Target(swarm_id, connect, timeout_s, zenoh_config, secure))
 
 
 @app.command("play")
 def play(scenario: Annotated[Path, typer.Argument(help="Scenario TOML ([[event]] step = k, action = ...).")],
          swarm_id: SwarmIdOption = None, connect: ConnectOption = None, timeout_s: TimeoutOption = 5.0,
-         zenoh_config: ZenohConfigOption = None) -> None:
+         zenoh_config: ZenohConfigOption = None, secure: SecureDirOption = None) -> None:
     """Send a scenario's events to a running world, each scheduled for its own step.
 
     The world applies each event exactly at its step, as `swarm sim --scenario` and `swarm run
@@ -181,7 +194,7 @@ def play(scenario: Annotated[Path, typer.Argument(help="Scenario TOML ([[event]]
     from deploy.sim import load_scenario
     from protocol.limits import MAX_ROBOTS, MAX_STEP
 
-    target = _Target(swarm_id, connect, timeout_s, zenoh_config)
+    target = _Target(swarm_id, connect, timeout_s, zenoh_config, secure)
     try:
         events = load_scenario(scenario, MAX_ROBOTS, MAX_STEP)
     except ConfigError as error:

@@ -7,8 +7,9 @@ from typing import Annotated, Optional
 
 import typer
 
-from deploy.cli_common import (ConfigOption, MapOption, ModelOption, ParticlesOption, ScenarioOption, SeedOption,
-                               StepsOption, need_file, prepare_run_folder, resolve_run, summary_table)
+from deploy.cli_common import (ConfigOption, MapOption, ModelOption, ParticlesOption, ScenarioOption, SecureOption,
+                               SeedOption, StepsOption, need_file, prepare_run_folder, resolve_run, secure_profile,
+                               secure_swarm_id, summary_table)
 from deploy.cli_common import fail as _fail
 from deploy.config import ConfigError, RunConfig, load_config
 
@@ -25,12 +26,19 @@ def _check_swarm_id(swarm_id: str) -> str:
         raise _fail(f"--swarm-id: {error.message}") from None
 
 
-def _check_endpoints(endpoints: list[str], option: str, listen: bool) -> list[str]:
+def _check_endpoints(endpoints: list[str], option: str, listen: bool, secure: Optional[Path] = None) -> list[str]:
+    """Valid endpoints; ``tls/`` exactly when --secure is given (no silent plain-TCP fallback)."""
     from protocol.zenoh_config import ZenohConfigError, check_endpoint
     try:
-        return [check_endpoint(e, listen=listen) for e in endpoints]
+        checked = [check_endpoint(e, listen=listen) for e in endpoints]
     except ZenohConfigError as error:
         raise _fail(f"{option}: {error}") from None
+    for endpoint in checked:
+        if secure is not None and not endpoint.startswith("tls/"):
+            raise _fail(f"{option} {endpoint}: --secure uses tls/ endpoints only (tls/{endpoint.split('/', 1)[1]})")
+        if secure is None and endpoint.startswith("tls/"):
+            raise _fail(f"{option} {endpoint}: a tls/ endpoint needs --secure DIR (certificates)")
+    return checked
 
 
 def _config(config_file: Optional[Path], seed: Optional[int], steps: Optional[int]) -> RunConfig:
@@ -58,6 +66,7 @@ def run(
     swarm_id: Annotated[Optional[str], typer.Option("--swarm-id", help="Swarm id [a-z0-9_-] (default: random).")] = None,
     scenario: ScenarioOption = None,
     lease_s: Annotated[Optional[float], typer.Option("--lease-s", help="Zenoh link lease [s] (dead-link detection).")] = None,
+    secure: SecureOption = None,
 ) -> None:
     """Run the swarm distributed: one world process + one process per robot, over Zenoh on loopback.
 
@@ -79,6 +88,7 @@ def run(
     _check_period(period_s, mode)
     if swarm_id is not None:
         _check_swarm_id(swarm_id)
+    swarm_id = secure_swarm_id(secure, swarm_id)
     config, events = resolve_run(config_file, robots, steps, seed, map_path, model, fusion, particles, scenario)
     if config.agent.fusion.mode == "oracle":
         raise _fail("--fusion oracle needs ground truth, which robots never receive in a distributed run; "
@@ -88,10 +98,12 @@ def run(
         load_classifier(config, load_city(config))
     except (ValueError, OSError) as error:       # ConfigError, MapError, a file that is not a model
         raise _fail(str(error)) from None
+    for name in ["world"] + [f"robot-{i}" for i in range(config.world.n_robots)]:   # every identity, up front
+        secure_profile(secure, name, swarm_id, config.world.n_robots)
     out_dir = prepare_run_folder(out, "run", config, events)
     started = time.perf_counter()
     code = launch(config, out_dir, mode=mode, swarm_id=swarm_id, scenario=scenario, lease_s=lease_s,
-                  period_s=period_s)
+                  period_s=period_s, secure_dir=secure.resolve() if secure else None)
     if code != 0:
         raise typer.Exit(code=code)
     metrics_path = out_dir / "metrics.json"
@@ -105,6 +117,10 @@ def run(
     console.print(f"wall time {elapsed:.1f} s; run folder {out_dir}")
 
 
+def _default_endpoint(host_port: str, secure: Optional[Path]) -> str:
+    return f"{'tcp' if secure is None else 'tls'}/{host_port}"
+
+
 def _check_period(period_s: Optional[float], mode: str) -> None:
     if period_s is None:
         return
@@ -115,9 +131,9 @@ def _check_period(period_s: Optional[float], mode: str) -> None:
 
 
 def world(
-    listen: Annotated[list[str], typer.Option("--listen", help=f"Endpoint to listen on ({_ENDPOINT_HELP}).")] = ["tcp/127.0.0.1:7447"],
+    listen: Annotated[Optional[list[str]], typer.Option("--listen", help=f"Endpoint to listen on ({_ENDPOINT_HELP}; default tcp/127.0.0.1:7447, tls/ with --secure).")] = None,
     connect: Annotated[Optional[list[str]], typer.Option("--connect", help="Endpoint to connect to (e.g. a router).")] = None,
-    swarm_id: Annotated[str, typer.Option("--swarm-id", help="Swarm id [a-z0-9_-].")] = "default",
+    swarm_id: Annotated[Optional[str], typer.Option("--swarm-id", help="Swarm id [a-z0-9_-] (default: 'default', or the --secure directory's).")] = None,
     config_file: Annotated[Optional[Path], typer.Option("--config", help="RunConfig TOML file.")] = None,
     seed: Annotated[Optional[int], typer.Option("--seed", help="Run seed (overrides the config).")] = None,
     steps: Annotated[Optional[int], typer.Option("--steps", help="Time steps K (overrides the config).")] = None,
@@ -130,6 +146,7 @@ def world(
     zenoh_config: Annotated[Optional[Path], typer.Option("--zenoh-config", help="Zenoh JSON5 config file.")] = None,
     lease_s: Annotated[Optional[float], typer.Option("--lease-s", help="Zenoh link lease [s].")] = None,
     progress: Annotated[bool, typer.Option("--progress", help="Print PROGRESS lines on stdout (for `swarm run`).")] = False,
+    secure: SecureOption = None,
 ) -> None:
     """The world process: simulates robots and sensors, publishes frames, collects estimates, records."""
     from deploy.world_process import MODES, WorldOptions, run_world
@@ -143,16 +160,20 @@ def world(
     need_file(zenoh_config, "zenoh config file")
     need_file(scenario, "scenario file")
     config = _config(config_file, seed, steps)
+    swarm_id = secure_swarm_id(secure, swarm_id) or "default"
+    profile = secure_profile(secure, "world", _check_swarm_id(swarm_id), config.world.n_robots)
+    listen = listen or [_default_endpoint("127.0.0.1:7447", secure)]
     try:
         from deploy.sim import load_scenario
         events = load_scenario(scenario, config.world.n_robots, config.steps) if scenario else []
     except ConfigError as error:
         raise _fail(str(error)) from None
     options = WorldOptions(
-        swarm_id=_check_swarm_id(swarm_id), listen=tuple(_check_endpoints(listen, "--listen", True)),
-        connect=tuple(_check_endpoints(connect or [], "--connect", False)), mode=mode,
+        swarm_id=_check_swarm_id(swarm_id), listen=tuple(_check_endpoints(listen, "--listen", True, secure)),
+        connect=tuple(_check_endpoints(connect or [], "--connect", False, secure)), mode=mode,
         step_timeout_s=step_timeout_s, period_s=period_s, start_timeout_s=start_timeout_s, out_dir=out,
-        progress=progress, zenoh_config_file=str(zenoh_config) if zenoh_config else None, lease_s=lease_s)
+        progress=progress, zenoh_config_file=str(zenoh_config) if zenoh_config else None, lease_s=lease_s,
+        secure=profile)
     code = run_world(options, config, events)
     if code != 0:
         raise typer.Exit(code=code)
@@ -162,7 +183,7 @@ def agent(
     robot_id: Annotated[int, typer.Option("--id", help="Robot id i in 0..n-1.")],
     connect: Annotated[Optional[list[str]], typer.Option("--connect", help=f"World (or router) endpoint ({_ENDPOINT_HELP}).")] = None,
     listen: Annotated[Optional[list[str]], typer.Option("--listen", help="Endpoint this agent listens on, for the other agents (default: a free port).")] = None,
-    swarm_id: Annotated[str, typer.Option("--swarm-id", help="Swarm id [a-z0-9_-].")] = "default",
+    swarm_id: Annotated[Optional[str], typer.Option("--swarm-id", help="Swarm id [a-z0-9_-] (default: 'default', or the --secure directory's).")] = None,
     config_file: Annotated[Optional[Path], typer.Option("--config", help="RunConfig TOML file (same as the world's).")] = None,
     seed: Annotated[Optional[int], typer.Option("--seed", help="Run seed (overrides the config).")] = None,
     model: Annotated[Optional[Path], typer.Option("--model", help="Classifier model (overrides the config).")] = None,
@@ -170,6 +191,7 @@ def agent(
     zenoh_config: Annotated[Optional[Path], typer.Option("--zenoh-config", help="Zenoh JSON5 config file.")] = None,
     lease_s: Annotated[Optional[float], typer.Option("--lease-s", help="Zenoh link lease [s].")] = None,
     world_timeout_s: Annotated[float, typer.Option("--world-timeout-s", help="Give up if no world appears within this [s].")] = 120.0,
+    secure: SecureOption = None,
 ) -> None:
     """One robot process: classifier, gossip over Zenoh, WNBC fusion, particle filter."""
     from deploy.agent_process import AgentOptions, run_agent
@@ -188,28 +210,31 @@ def agent(
         raise _fail(f"--id {robot_id} is outside the swarm (0..{config.world.n_robots - 1})")
     if not world_timeout_s > 0:
         raise _fail(f"--world-timeout-s must be > 0, got {world_timeout_s}")
+    swarm_id = secure_swarm_id(secure, swarm_id) or "default"
+    profile = secure_profile(secure, f"robot-{robot_id}", _check_swarm_id(swarm_id), config.world.n_robots)
     if not connect and not listen:
-        connect = ["tcp/127.0.0.1:7447"]
+        connect = [_default_endpoint("127.0.0.1:7447", secure)]
     if not listen:
         # other agents must be able to connect to us directly (a router does not relay between peers):
         # listen on a port the OS picks; zenoh's gossip scouting tells the others where
-        loopback = all(e.startswith(("tcp/127.", "tcp/localhost:", "tcp/[::1]:")) for e in connect or [])
-        listen = ["tcp/127.0.0.1:0" if loopback else "tcp/0.0.0.0:0"]
+        loopback = all(e.split("/", 1)[1].startswith(("127.", "localhost:", "[::1]:")) for e in connect or [])
+        listen = [_default_endpoint("127.0.0.1:0" if loopback else "0.0.0.0:0", secure)]
     options = AgentOptions(
         robot_id=robot_id, swarm_id=_check_swarm_id(swarm_id),
-        connect=tuple(_check_endpoints(connect or [], "--connect", False)),
-        listen=tuple(_check_endpoints(listen or [], "--listen", True)),
+        connect=tuple(_check_endpoints(connect or [], "--connect", False, secure)),
+        listen=tuple(_check_endpoints(listen or [], "--listen", True, secure)),
         zenoh_config_file=str(zenoh_config) if zenoh_config else None, lease_s=lease_s,
-        world_timeout_s=world_timeout_s)
+        world_timeout_s=world_timeout_s, secure=profile)
     code = run_agent(options, config)
     if code != 0:
         raise typer.Exit(code=code)
 
 
 def router(
-    listen: Annotated[list[str], typer.Option("--listen", help=f"Endpoint to listen on ({_ENDPOINT_HELP}).")] = ["tcp/0.0.0.0:7447"],
+    listen: Annotated[Optional[list[str]], typer.Option("--listen", help=f"Endpoint to listen on ({_ENDPOINT_HELP}; default tcp/0.0.0.0:7447, tls/ with --secure).")] = None,
     connect: Annotated[Optional[list[str]], typer.Option("--connect", help="Other routers to connect to.")] = None,
     zenoh_config: Annotated[Optional[Path], typer.Option("--zenoh-config", help="Zenoh JSON5 config file.")] = None,
+    secure: SecureOption = None,
 ) -> None:
     """A Zenoh router (for robots on several machines); runs until Ctrl-C."""
     import zenoh
@@ -218,10 +243,13 @@ def router(
     from protocol.zenoh_config import ZenohConfigError, make_router_config
 
     need_file(zenoh_config, "zenoh config file")
+    profile = secure_profile(secure, "router")
+    listen = listen or [_default_endpoint("0.0.0.0:7447", secure)]
     log = make_logger("router")
     try:
-        zconfig = make_router_config(_check_endpoints(listen, "--listen", True),
-                                     _check_endpoints(connect or [], "--connect", False), zenoh_config)
+        zconfig = make_router_config(_check_endpoints(listen, "--listen", True, secure),
+                                     _check_endpoints(connect or [], "--connect", False, secure), zenoh_config,
+                                     secure=profile)
     except ZenohConfigError as error:
         raise _fail(str(error)) from None
     stop = install_stop_signals()

@@ -34,20 +34,23 @@ class LaunchPlan:
     out_dir: Path
     config_path: Path
     log_dir: Path
+    secure_dir: Path | None = None    # --secure DIR: every process uses its identity in DIR, tls/ endpoints
 
 
 def new_swarm_id() -> str:
     return f"swarm-{uuid.uuid4().hex[:8]}"
 
 
-def plan_launch(config: RunConfig, out_dir: Path, swarm_id: str, host: str = "127.0.0.1") -> LaunchPlan:
+def plan_launch(config: RunConfig, out_dir: Path, swarm_id: str, host: str = "127.0.0.1",
+                secure_dir: Path | None = None) -> LaunchPlan:
     """Free loopback ports for the world and every agent; the config file path; the log folder."""
     ports = free_tcp_ports(1 + config.world.n_robots, host)
+    protocol = "tcp" if secure_dir is None else "tls"
     return LaunchPlan(
         swarm_id=swarm_id,
-        world_endpoint=f"tcp/{host}:{ports[0]}",
-        agent_endpoints=tuple(f"tcp/{host}:{p}" for p in ports[1:]),
-        out_dir=out_dir, config_path=out_dir / "config.toml", log_dir=out_dir / "logs")
+        world_endpoint=f"{protocol}/{host}:{ports[0]}",
+        agent_endpoints=tuple(f"{protocol}/{host}:{p}" for p in ports[1:]),
+        out_dir=out_dir, config_path=out_dir / "config.toml", log_dir=out_dir / "logs", secure_dir=secure_dir)
 
 
 def free_tcp_ports(count: int, host: str) -> list[int]:
@@ -71,7 +74,11 @@ def world_command(plan: LaunchPlan, mode: str, scenario: Path | None, lease_s: f
         args += ["--lease-s", repr(lease_s)]
     if period_s is not None:
         args += ["--period-s", repr(period_s)]
-    return args
+    return args + _secure_args(plan)
+
+
+def _secure_args(plan: LaunchPlan) -> list[str]:
+    return [] if plan.secure_dir is None else ["--secure", str(plan.secure_dir)]
 
 
 def agent_command(plan: LaunchPlan, robot_id: int, lease_s: float | None) -> list[str]:
@@ -80,23 +87,24 @@ def agent_command(plan: LaunchPlan, robot_id: int, lease_s: float | None) -> lis
             "--swarm-id", plan.swarm_id, "--config", str(plan.config_path)]
     if lease_s is not None:
         args += ["--lease-s", repr(lease_s)]
-    return args
+    return args + _secure_args(plan)
 
 
 def launch(config: RunConfig, out_dir: Path, *, mode: str = "lockstep", swarm_id: str | None = None,
            scenario: Path | None = None, lease_s: float | None = None, period_s: float | None = None,
-           console: Console | None = None) -> int:
+           console: Console | None = None, secure_dir: Path | None = None) -> int:
     """Run the swarm as OS processes until the world finishes; returns the world's exit code.
 
     Ctrl-C (SIGINT) or SIGTERM stops every child: SIGINT, then SIGTERM, then SIGKILL.
     """
     console = console or Console(stderr=True)
     out_dir.mkdir(parents=True, exist_ok=True)
-    plan = plan_launch(config, out_dir, swarm_id or new_swarm_id())
+    plan = plan_launch(config, out_dir, swarm_id or new_swarm_id(), secure_dir=secure_dir)
     write_config_toml(config, plan.config_path)
     console.print(f"swarm id [bold]{plan.swarm_id}[/]  world endpoint [bold]{plan.world_endpoint}[/]")
     console.print("  link control from another terminal:")
-    console.print(f"    export SWARM_CONNECT={plan.world_endpoint} SWARM_ID={plan.swarm_id}", soft_wrap=True)
+    secure = "" if secure_dir is None else f" SWARM_SECURE={secure_dir}"
+    console.print(f"    export SWARM_CONNECT={plan.world_endpoint} SWARM_ID={plan.swarm_id}{secure}", soft_wrap=True)
     console.print("    swarm link list   (or: swarm link cut 0 1, partition ..., heal)", soft_wrap=True)
     console.print(f"  logs: {plan.log_dir}")
 

@@ -8,7 +8,7 @@ from __future__ import annotations
 import zenoh
 
 from protocol import LinkCommand, LinkReply, ProtocolError, SwarmKeys, decode, encode
-from protocol.zenoh_config import make_zenoh_config
+from protocol.zenoh_config import SecureProfile, ZenohConfigError, make_zenoh_config
 
 DEFAULT_TIMEOUT_S = 5.0
 
@@ -18,19 +18,21 @@ class LinkClientError(RuntimeError):
 
 
 def send_link_command(endpoint: str, swarm_id: str, command: LinkCommand, *,
-                      timeout_s: float = DEFAULT_TIMEOUT_S, zenoh_config_file: str | None = None) -> LinkReply:
+                      timeout_s: float = DEFAULT_TIMEOUT_S, zenoh_config_file: str | None = None,
+                      secure: SecureProfile | None = None) -> LinkReply:
     """Ask the world of ``swarm_id`` reachable at ``endpoint`` (``tcp/HOST:PORT``) to apply ``command``.
 
+    ``secure``: the operator's secure profile (``tls/`` endpoint, mutual TLS; only the operator may query).
     Returns the world's LinkReply (``ok`` False if it rejected the command). Raises LinkClientError if
     no world answers within ``timeout_s`` or the reply cannot be decoded.
     """
     if command.swarm_id != swarm_id:
         raise ValueError(f"command is for swarm {command.swarm_id!r}, not {swarm_id!r}")
     key = SwarmKeys(swarm_id).link_control()
-    config = make_zenoh_config("client", connect=[endpoint], config_file=zenoh_config_file)
     try:
+        config = make_zenoh_config("client", connect=[endpoint], config_file=zenoh_config_file, secure=secure)
         session = zenoh.open(config)
-    except zenoh.ZError as error:
+    except (zenoh.ZError, ZenohConfigError) as error:
         raise LinkClientError(f"cannot reach {endpoint}: {error}") from None
     with session:
         replies = session.get(key, payload=encode(command), timeout=timeout_s)

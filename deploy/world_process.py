@@ -37,7 +37,7 @@ from deploy.run_log import (MISSING_LABEL, RunLogBuilder, StepRecord, probs_to_l
 from deploy.wire_convert import frame_from_observation
 from protocol import (EstimateMsg, GraphUpdate, LinkCommand, LinkReply, Limits, ProtocolError, SwarmKeys,
                       WorldControl, decode, encode)
-from protocol.zenoh_config import make_zenoh_config
+from protocol.zenoh_config import SecureProfile, make_zenoh_config
 
 MODES = ("lockstep", "realtime")
 PROGRESS_PREFIX = "PROGRESS"
@@ -56,6 +56,7 @@ class WorldOptions:
     progress: bool = False            # print "PROGRESS k steps" lines on stdout (for the launcher)
     zenoh_config_file: str | None = None
     lease_s: float | None = None
+    secure: SecureProfile | None = None   # --secure DIR: mutual TLS + access control (deploy.certs)
 
 
 class WorldNode:
@@ -371,7 +372,8 @@ def run_world(options: WorldOptions, config: RunConfig, events: list) -> int:
     metadata["swarm_id"] = options.swarm_id
     builder = RunLogBuilder(metadata)
     zconfig = make_zenoh_config("peer", listen=list(options.listen) or None, connect=list(options.connect) or None,
-                                config_file=options.zenoh_config_file, lease_s=options.lease_s)
+                                config_file=options.zenoh_config_file, lease_s=options.lease_s,
+                                secure=options.secure)
     code = 0
     with zenoh.open(zconfig) as session:
         node = WorldNode(options, config, world, city, events, session, log)
