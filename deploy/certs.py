@@ -200,9 +200,9 @@ def load_identity(directory: Path, name: str, swarm_id: str | None = None, n_rob
         raise CertError(f"{acl_file}: the ACL is for {acl_n} robots, this run has {n_robots} "
                         f"(regenerate: swarm certs acl {directory} --robots {n_robots} --write, after "
                         f"`swarm certs init` made their certificates)")
-    ca = _read_cert(cert_path(directory, CA_NAME), now)
     cert_file = cert_path(directory, name)
     cert = _read_cert(cert_file, now)
+    ca = _read_cert(cert_path(directory, CA_NAME), now)
     _check_signed_by(cert, cert_file, ca, cert_path(directory, CA_NAME))
     common_name = _common_name(cert)
     if common_name != name:
