@@ -22,8 +22,17 @@ import numpy as np
 import zenoh
 
 from deploy.certs import load_identity
-from protocol import (EstimateMsg, GossipEntryWire, GossipWire, LinkCommand, SensorFrame, SwarmKeys, WorldControl,
-                      decode, encode)
+from protocol import (
+    EstimateMsg,
+    GossipEntryWire,
+    GossipWire,
+    LinkCommand,
+    SensorFrame,
+    SwarmKeys,
+    WorldControl,
+    decode,
+    encode,
+)
 from protocol.zenoh_config import make_zenoh_config
 
 

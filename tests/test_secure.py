@@ -13,17 +13,22 @@ import json
 import os
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
+from helpers_processes import (
+    assert_no_orphans,
+    assert_sessions_closed,
+    make_untrained_model,
+    unique_swarm_id,
+    wait_for_text,
+    write_test_config,
+)
 from typer.testing import CliRunner
 
 from deploy.certs import CertError, init_certs, load_identity
 from deploy.cli import app
 from protocol.acl import access_control, permissions, read_acl_document
-from helpers_processes import (assert_no_orphans, assert_sessions_closed, make_untrained_model, unique_swarm_id,
-                              wait_for_text, write_test_config)
 
 ROOT = Path(__file__).resolve().parents[1]
 ATTACKER = Path(__file__).with_name("secure_attacker.py")
@@ -158,7 +163,12 @@ def _attacker(*args: str) -> subprocess.Popen:
 def test_secure_run_under_attack_equals_swarm_sim(tmp_path, certs):
     from agent.classifier.dataset import class_names_for
     from deploy.config import load_config
-    from deploy.launcher import agent_command, plan_launch, world_command, write_config_toml
+    from deploy.launcher import (
+        agent_command,
+        plan_launch,
+        world_command,
+        write_config_toml,
+    )
     from deploy.metrics import compute_metrics, metrics_json
     from deploy.processes import start_process, stop_processes
     from deploy.sim import run_in_process
