@@ -7,7 +7,9 @@ frames: it takes the newest frame queued (``frames_skipped_total`` counts the ot
 newer than the step it gossips ends that step's waiting (``gossip_cut_short_total``). A round ends when every neighbour of THIS step's frame has sent its
 message of the round (or is done); a neighbour silent for ``gossip_round_timeout_s`` (or whose
 liveliness token disappears) is marked silent. Messages of a later step within
-``FUTURE_STEP_WINDOW`` are kept for that step; older or farther ones are dropped and counted.
+``FUTURE_STEP_WINDOW`` are kept for that step; older or farther ones are dropped and counted. Before
+the first frame (a restarted robot rejoining a running swarm) the newest step heard of is the
+current one (``gossip_before_join`` counts what is older), so the robot catches up at its first frame.
 Anything undecodable on our keys is counted by its ProtocolError reason and logged (rate-limited).
 The agent never receives ground truth. It stops when the world sends ``stop``/``abort``, when the
 world's liveliness token goes away, or on SIGINT/SIGTERM; the exit code is then 0.
@@ -164,6 +166,9 @@ class AgentNode:
             self.drops.protocol_error(error, key)
             return
         message = gossip_from_wire(wire)
+        if self.current_state is None and self.last_step is None:
+            self._buffer_before_first_frame(message)
+            return
         current = self.current_state.step if self.current_state is not None else self.last_step
         current = -1 if current is None else current
         if self.current_state is not None and message.step == current and not self.current_state.done:
@@ -178,6 +183,20 @@ class AgentNode:
             self.drops.drop("far_future_gossip", f"gossip of step {message.step} from {sender} at step {current}")
         elif sum(len(v) for v in self.future.values()) >= MAX_BUFFERED_MESSAGES:
             self.drops.drop("buffer_full", f"gossip of step {message.step} from {sender}")
+        else:
+            self.future.setdefault(message.step, []).append(message)
+
+    def _buffer_before_first_frame(self, message) -> None:
+        """Before our first frame (at start, or after a restart while the swarm is at step k) the
+        current step is the newest one we hear of: keep that step's and the next
+        FUTURE_STEP_WINDOW steps' messages, forget older ones (counted as ``gossip_before_join``)."""
+        newest = max([message.step] + list(self.future))
+        for old in [s for s in self.future if s < newest - FUTURE_STEP_WINDOW]:
+            self.events["gossip_before_join"] += len(self.future.pop(old))
+        if message.step < newest - FUTURE_STEP_WINDOW:
+            self.events["gossip_before_join"] += 1
+        elif sum(len(v) for v in self.future.values()) >= MAX_BUFFERED_MESSAGES:
+            self.drops.drop("buffer_full", f"gossip of step {message.step} from {message.sender}")
         else:
             self.future.setdefault(message.step, []).append(message)
 
@@ -221,12 +240,16 @@ class AgentNode:
             self.drops.drop("bad_frame", f"frame of step {frame.step}: {error}")
             return
         self.current_state = state
+        first_frame = self.last_step is None
         try:
             for message in self.future.pop(frame.step, []):
                 self._deliver(state, message)
             for old in [s for s in self.future if s < frame.step]:
                 for _ in self.future.pop(old):
-                    self.drops.drop("stale_gossip", f"buffered gossip of step {old} never used")
+                    if first_frame:       # heard while (re)joining, before the world readmitted us
+                        self.events["gossip_before_join"] += 1
+                    else:
+                        self.drops.drop("stale_gossip", f"buffered gossip of step {old} never used")
             self._await_neighbour_tokens(state)
             gossip_started = time.perf_counter()
             self._gossip(state)

@@ -8,7 +8,8 @@ Step order (the same as ``deploy.sim.run_in_process``)::
         publish SensorFrame k to every alive robot, then GraphUpdate k
         lockstep: wait for the EstimateMsg k of every live agent (or step_timeout_s; late ones counted)
         realtime: collect estimates until the period T ends
-        agents whose liveliness token went away: world.remove_agent (no links from the next step)
+        agents whose liveliness token went away: world.remove_agent (no links from the next step);
+        agents whose token came back (restarted): world.readmit_agent (frames from the next step)
         record the step (truth + estimates) with the shared Recorder
     publish WorldControl stop; write the run folder (metrics.json, figures, run.mcap)
 
@@ -30,6 +31,7 @@ import zenoh
 
 from deploy.config import RunConfig
 from deploy.link_events import events_of_command
+from deploy.membership import Membership
 from deploy.node_common import (SESSION_CLOSED_LINE, DropCounter, handle_next_item, install_stop_signals, make_logger,
                                 sample_pusher)
 from deploy.run_folder import default_run_dir, write_run_outputs
@@ -81,7 +83,7 @@ class WorldNode:
         self.drops = DropCounter(logger)
         self.counters: Counter[str] = Counter()
         self.alive_tokens: set[int] = set()
-        self.gone: set[int] = set()            # agents whose token disappeared (removed at the step's end)
+        self.membership = Membership()         # tokens lost / back: removed / readmitted at the step's end
         self.step: int | None = None           # step whose frames are out
         self.estimates: dict[int, EstimateMsg] = {}
         self.frames_skipped: dict[int, int] = {}   # robot -> frames it skipped so far (its own count)
@@ -134,14 +136,14 @@ class WorldNode:
             self.drops.protocol_error(error, key)
             return
         if kind == "PUT":
-            if robot_id in self.gone:
-                self.log.warning("agent %d came back after it was removed: ignored", robot_id)
+            if self.membership.token_back(robot_id, self.step):
+                self.log.warning("agent %d is back (new liveliness token) at step %s", robot_id, self.step)
             else:
                 self.alive_tokens.add(robot_id)
                 self.log.info("agent %d is up (%d/%d)", robot_id, len(self.alive_tokens), self.n)
-        elif robot_id in self.alive_tokens:
+        elif robot_id in self.alive_tokens or self.membership.is_waiting_to_return(robot_id):
             self.alive_tokens.discard(robot_id)
-            self.gone.add(robot_id)
+            self.membership.token_lost(robot_id, self.step)
             self.log.warning("agent %d is gone (liveliness token lost) at step %s", robot_id, self.step)
 
     def on_query(self, key: str, query, kind: str) -> None:
@@ -255,11 +257,12 @@ class WorldNode:
             record = self.step_record(observations, snapshot=k in snapshots, applied_events=applied)
             builder.add(record)
             recorder.write_step(record)
-            for robot_id in sorted(self.gone):
-                if robot_id in self.world.agents:
-                    self.world.remove_agent(robot_id)
-                    self.counters["removed_agents"] += 1
-                    self.log.warning("robot %d removed from the world from step %d on", robot_id, k + 1)
+            removed, readmitted = self.membership.end_of_step(self.world, k, self.log)
+            if removed:
+                self.counters["removed_agents"] += len(removed)
+            if readmitted:
+                self.counters["readmitted_agents"] += len(readmitted)
+                self.alive_tokens.update(readmitted)
             self.log.info("step %d: %d/%d estimates", k, len(self.estimates), len(observations))
             if not self.world.agents:
                 raise RuntimeError(f"every agent is gone after step {k}: nothing left to run")
@@ -400,6 +403,7 @@ def run_world(options: WorldOptions, config: RunConfig, events: list) -> int:
     log.info(SESSION_CLOSED_LINE)
     if builder.records:
         write_run_outputs(builder.build(), out_dir)
+        node.membership.write(out_dir)
         log.info("run folder written: %s", out_dir)
     return code
 

@@ -121,6 +121,18 @@ class SwarmWorld:
         self._alive[robot_id] = False
         self.agents = [i for i in self.possible_agents if self._alive[i]]
 
+    def readmit_agent(self, robot_id: int) -> None:
+        """A removed robot is back (its process restarted): observations and links from the next step."""
+        if self._step is None:
+            raise RuntimeError("call reset(seed) before readmit_agent()")
+        if isinstance(robot_id, bool) or not isinstance(robot_id, (int, np.integer)) \
+                or not 0 <= robot_id < self.n_robots:
+            raise ValueError(f"robot id {robot_id!r} is outside the swarm (0..{self.n_robots - 1})")
+        if self._alive[robot_id]:
+            raise ValueError(f"robot {robot_id} is in the world already")
+        self._alive[robot_id] = True
+        self.agents = [i for i in self.possible_agents if self._alive[i]]
+
     def ground_truth(self) -> GroundTruth:
         """True poses, labels, graph and components of the current step."""
         if self._step is None:
