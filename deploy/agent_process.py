@@ -12,7 +12,8 @@ the first frame (a restarted robot rejoining a running swarm) the newest step he
 current one (``gossip_before_join`` counts what is older), so the robot catches up at its first frame.
 Anything undecodable on our keys is counted by its ProtocolError reason and logged (rate-limited).
 The agent never receives ground truth. It stops when the world sends ``stop``/``abort``, when the
-world's liveliness token goes away, or on SIGINT/SIGTERM; the exit code is then 0.
+world's liveliness token has been away for ``rejoin_grace_s`` (three leases: a link reset that zenoh
+re-makes is survived), or on SIGINT/SIGTERM; the exit code is then 0.
 """
 from __future__ import annotations
 
@@ -24,11 +25,32 @@ from dataclasses import dataclass
 import zenoh
 
 from deploy.config import RunConfig
-from deploy.node_common import (SESSION_CLOSED_LINE, DropCounter, handle_next_item, install_stop_signals, make_logger,
-                                sample_pusher)
+from deploy.membership import rejoin_grace_s
+from deploy.node_common import (
+    SESSION_CLOSED_LINE,
+    DropCounter,
+    handle_next_item,
+    install_stop_signals,
+    make_logger,
+    sample_pusher,
+)
 from deploy.run_log import snapshot_steps, subsample_particles
-from deploy.wire_convert import estimate_to_wire, gossip_from_wire, gossip_to_wire, observation_from_frame
-from protocol import GossipWire, Limits, ProtocolError, SensorFrame, SwarmKeys, WorldControl, decode, encode
+from deploy.wire_convert import (
+    estimate_to_wire,
+    gossip_from_wire,
+    gossip_to_wire,
+    observation_from_frame,
+)
+from protocol import (
+    GossipWire,
+    Limits,
+    ProtocolError,
+    SensorFrame,
+    SwarmKeys,
+    WorldControl,
+    decode,
+    encode,
+)
 from protocol.zenoh_config import SecureProfile, make_zenoh_config
 
 FUTURE_STEP_WINDOW = 2          # gossip of steps k+1 .. k+2 is kept while we are at step k
@@ -75,6 +97,8 @@ class AgentNode:
         self.alive_agents: set[int] = set()
         self.world_seen = False
         self.world_alive = False
+        self.world_lost_at: float | None = None   # monotonic time the world's token went away
+        self.world_grace_s = rejoin_grace_s(options.lease_s)
         self.stop_reason: str | None = None
         self.last_step: int | None = None
         self.current_state = None
@@ -134,6 +158,9 @@ class AgentNode:
             self.stop_reason = "signal"
             raise Stopped
         handled = handle_next_item(self.inbox, self, timeout_s)
+        if self.world_lost_at is not None and time.monotonic() - self.world_lost_at > self.world_grace_s:
+            self.stop_reason = (f"the world's liveliness token went away and did not come back within "
+                                f"{self.world_grace_s:.1f} s")
         if self.stop_reason is not None:
             raise Stopped
         return handled
@@ -220,8 +247,12 @@ class AgentNode:
             self.world_alive = present
             if present:
                 self.world_seen = True
-            elif self.world_seen:
-                self.stop_reason = "the world's liveliness token went away"
+                if self.world_lost_at is not None:
+                    self.log.warning("the world's liveliness token is back")
+                self.world_lost_at = None
+            elif self.world_seen:       # a broken link zenoh may re-make: wait rejoin_grace_s before stopping
+                self.world_lost_at = time.monotonic()
+                self.log.warning("the world's liveliness token went away; waiting %.1f s for it", self.world_grace_s)
         elif topic == "alive/agent" and robot_id is not None:
             if present:
                 self.alive_agents.add(robot_id)

@@ -67,6 +67,7 @@ def run(
     scenario: ScenarioOption = None,
     lease_s: Annotated[Optional[float], typer.Option("--lease-s", help="Zenoh link lease [s] (dead-link detection).")] = None,
     secure: SecureOption = None,
+    faults: Annotated[Optional[Path], typer.Option("--faults", help="Fault script (TOML): every link through the seeded fault proxy (latency, jitter, bandwidth, stalls, resets).")] = None,
 ) -> None:
     """Run the swarm distributed: one world process + one process per robot, over Zenoh on loopback.
 
@@ -100,10 +101,20 @@ def run(
         raise _fail(str(error)) from None
     for name in ["world"] + [f"robot-{i}" for i in range(config.world.n_robots)]:   # every identity, up front
         secure_profile(secure, name, swarm_id, config.world.n_robots)
+    if faults is not None:
+        from deploy.fault_proxy import FaultScriptError, load_fault_script
+        try:
+            load_fault_script(faults)
+        except FaultScriptError as error:
+            raise _fail(str(error)) from None
     out_dir = prepare_run_folder(out, "run", config, events)
     started = time.perf_counter()
-    code = launch(config, out_dir, mode=mode, swarm_id=swarm_id, scenario=scenario, lease_s=lease_s,
-                  period_s=period_s, secure_dir=secure.resolve() if secure else None)
+    try:
+        code = launch(config, out_dir, mode=mode, swarm_id=swarm_id, scenario=scenario, lease_s=lease_s,
+                      period_s=period_s, secure_dir=secure.resolve() if secure else None,
+                      faults=faults.resolve() if faults else None)
+    except RuntimeError as error:      # the fault proxy did not start
+        raise _fail(str(error), code=1) from None
     if code != 0:
         raise typer.Exit(code=code)
     metrics_path = out_dir / "metrics.json"

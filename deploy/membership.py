@@ -20,6 +20,15 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 MEMBERSHIP_FILE = "membership.json"
+ZENOH_DEFAULT_LEASE_S = 10.0
+GRACE_LEASES = 3.0
+
+
+def rejoin_grace_s(lease_s: float | None) -> float:
+    """How long a process waits for a peer that vanished to come back (a broken link that zenoh
+    re-makes, a restart): three link leases. The world waits this long when every robot is gone;
+    a robot this long for the world's liveliness token before it stops."""
+    return GRACE_LEASES * (ZENOH_DEFAULT_LEASE_S if lease_s is None else lease_s)
 
 
 @dataclass

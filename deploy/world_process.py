@@ -31,14 +31,36 @@ import zenoh
 
 from deploy.config import RunConfig
 from deploy.link_events import events_of_command
-from deploy.membership import Membership
-from deploy.node_common import (SESSION_CLOSED_LINE, DropCounter, handle_next_item, install_stop_signals, make_logger,
-                                sample_pusher)
+from deploy.membership import Membership, rejoin_grace_s
+from deploy.node_common import (
+    SESSION_CLOSED_LINE,
+    DropCounter,
+    handle_next_item,
+    install_stop_signals,
+    make_logger,
+    sample_pusher,
+)
 from deploy.run_folder import default_run_dir, write_run_outputs
-from deploy.run_log import (MISSING_LABEL, RunLogBuilder, StepRecord, probs_to_label, snapshot_steps)
+from deploy.run_log import (
+    MISSING_LABEL,
+    RunLogBuilder,
+    StepRecord,
+    probs_to_label,
+    snapshot_steps,
+)
 from deploy.wire_convert import frame_from_observation
-from protocol import (EstimateMsg, GraphUpdate, LinkCommand, LinkReply, Limits, ProtocolError, SwarmKeys,
-                      WorldControl, decode, encode)
+from protocol import (
+    EstimateMsg,
+    GraphUpdate,
+    Limits,
+    LinkCommand,
+    LinkReply,
+    ProtocolError,
+    SwarmKeys,
+    WorldControl,
+    decode,
+    encode,
+)
 from protocol.zenoh_config import SecureProfile, make_zenoh_config
 
 MODES = ("lockstep", "realtime")
@@ -265,7 +287,7 @@ class WorldNode:
                 self.alive_tokens.update(readmitted)
             self.log.info("step %d: %d/%d estimates", k, len(self.estimates), len(observations))
             if not self.world.agents:
-                raise RuntimeError(f"every agent is gone after step {k}: nothing left to run")
+                self.wait_for_a_return(k)
             if self.options.progress:
                 print(f"{PROGRESS_PREFIX} {k + 1} {self.config.steps}", flush=True)
         wall_s = time.perf_counter() - started
@@ -275,6 +297,22 @@ class WorldNode:
             self.log.info("realtime, period %.3f s: %d estimates missed their step, %d arrived late; "
                           "frames skipped per agent %s", period_s, self.counters["missing_estimates"],
                           self.counters["late_estimates"], dict(sorted(self.frames_skipped.items())))
+
+    def wait_for_a_return(self, k: int) -> None:
+        """Every robot is gone after step ``k``: wait up to rejoin_grace_s for tokens to come back
+        (a link reset), readmit them, or give up (RuntimeError)."""
+        grace_s = rejoin_grace_s(self.options.lease_s)
+        deadline = time.monotonic() + grace_s
+        while not self.world.agents:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                raise RuntimeError(f"every agent is gone after step {k} and none came back within "
+                                   f"{grace_s:.1f} s: nothing left to run")
+            self.handle_next(timeout_s=min(left, 0.2))
+            _, readmitted = self.membership.end_of_step(self.world, k, self.log)
+            if readmitted:
+                self.counters["readmitted_agents"] += len(readmitted)
+                self.alive_tokens.update(readmitted)
 
     def publish_step(self, k: int, observations: dict) -> None:
         self.step = k

@@ -98,7 +98,8 @@ def make_zenoh_config(
 
     `listen` / `connect`: ``tcp/HOST:PORT`` lists; ``None`` keeps the file's (or none at all: a peer
     then opens no listening socket). `lease_s`: link lease (dead-link detection time), default zenoh's 10 s.
-    Multicast scouting is always off; gossip scouting on, single hop. `secure`: the secure profile
+    Multicast scouting is always off; gossip scouting on, single hop, unless `config_file` sets
+    ``scouting/gossip/enabled`` (the fault-proxy topology switches it off). `secure`: the secure profile
     (every endpoint must then be ``tls/``); without it, ``tls/`` endpoints are refused.
     """
     if mode not in MODES:
@@ -116,12 +117,9 @@ def make_zenoh_config(
     if mode == "client" and not (connect_endpoints or config_file):
         raise ZenohConfigError("a client needs at least one connect endpoint")
     config = _load(config_file) if config_file is not None else zenoh.Config()
-    settings: dict[str, object] = {
-        "mode": mode,
-        "scouting/multicast/enabled": False,
-        "scouting/gossip/enabled": True,
-        "scouting/gossip/multihop": False,
-    }
+    settings: dict[str, object] = {"mode": mode, "scouting/multicast/enabled": False}
+    if json.loads(config.get_json("scouting/gossip/enabled")) is None:   # a config file may switch it off
+        settings.update({"scouting/gossip/enabled": True, "scouting/gossip/multihop": False})
     if listen_endpoints is not None or config_file is None:
         settings["listen/endpoints"] = listen_endpoints or []
     if connect_endpoints is not None or config_file is None:

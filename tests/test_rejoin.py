@@ -14,11 +14,17 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers_processes import (
+    assert_no_orphans,
+    assert_sessions_closed,
+    make_untrained_model,
+    start_swarm,
+    unique_swarm_id,
+    wait_for_text,
+)
 
 from deploy.membership import Membership
 from deploy.processes import start_process, stop_processes
-from helpers_processes import (assert_no_orphans, assert_sessions_closed, make_untrained_model, start_swarm,
-                              unique_swarm_id, wait_for_text)
 
 LOG = logging.getLogger("test")
 PRELOADED = Path(__file__).with_name("preloaded_agent.py")

@@ -1,0 +1,118 @@
+"""Kill one agent with SIGKILL, restart it, and see it come back: ``python -m deploy.bench.rejoin``.
+
+Runs the default configuration (5 robots, default formation, the shipped classifier, 400 steps,
+lockstep) as real processes over Zenoh on loopback, SIGKILLs agent ``--robot`` when the world has
+made step ``--kill-at``, starts the same `swarm agent` command line again (a cold start: imports,
+classifier, session), and prints one JSON object: the membership gap of ``membership.json``
+(``readmitted_at_step - token_back_at_step`` is the readmission delay in steps), the final error of
+every robot, the restarted robot's error at its readmission and at the end, the restart's wall
+time, and the same run's in-process `swarm sim` final errors (no kill) as the reference.
+
+    python -m deploy.bench.rejoin --steps 400 --kill-at 100 --robot 2 --seed 1000
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+import signal
+import sys
+import tempfile
+import time
+import uuid
+from pathlib import Path
+
+import numpy as np
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--steps", type=int, default=400)
+    parser.add_argument("--kill-at", type=int, default=100)
+    parser.add_argument("--robot", type=int, default=2)
+    parser.add_argument("--seed", type=int, default=1000)
+    parser.add_argument("--particles", type=int, default=None)
+    parser.add_argument("--out", type=Path, default=None)
+    parser.add_argument("--no-reference", action="store_true", help="skip the in-process reference run")
+    args = parser.parse_args(argv)
+
+    from deploy.config import RunConfig
+    from deploy.launcher import (
+        agent_command,
+        plan_launch,
+        world_command,
+        write_config_toml,
+    )
+    from deploy.metrics import compute_metrics
+    from deploy.processes import start_process, stop_processes
+    from deploy.recorder import read_recording
+    from deploy.run_folder import write_run_config
+
+    config = RunConfig().replace(seed=args.seed, steps=args.steps)
+    if args.particles is not None:
+        config = config.replace(**{"agent.filter.n_particles": args.particles})
+    out = args.out or Path(tempfile.mkdtemp(prefix="rejoin_"))
+    write_run_config(out, config, [])
+    plan = plan_launch(config, out, f"rejoin-{uuid.uuid4().hex[:8]}")
+    write_config_toml(config, plan.config_path)
+    n = config.world.n_robots
+    world = start_process(world_command(plan, "lockstep", None, None), plan.log_dir / "world.log")
+    agents = [start_process(agent_command(plan, i, None), plan.log_dir / f"agent_{i}.log") for i in range(n)]
+    procs = [world] + agents
+    world_log = plan.log_dir / "world.log"
+    restart_wall_s = None
+    try:
+        _wait_for(world_log, f"step {args.kill_at}: {n}/{n} estimates", world, 3600)
+        os.kill(agents[args.robot].pid, signal.SIGKILL)
+        agents[args.robot].wait(timeout=10)
+        killed = time.monotonic()
+        procs.append(start_process(agent_command(plan, args.robot, None), plan.log_dir / f"agent_{args.robot}b.log"))
+        _wait_for(world_log, f"agent {args.robot} is back", world, 600)
+        restart_wall_s = time.monotonic() - killed
+        code = world.wait(timeout=7200)
+    finally:
+        stop_processes(procs)
+    membership = json.loads((out / "membership.json").read_text())
+    recording = read_recording(out / "run.mcap")
+    errors = np.linalg.norm(recording.est_poses[:, :, :2] - recording.true_poses[:, :, :2], axis=2)
+    gap = membership["robots"][str(args.robot)][0]
+    back = gap["readmitted_at_step"]
+    result = {
+        "steps": args.steps, "kill_at": args.kill_at, "robot": args.robot, "seed": args.seed,
+        "world_exit_code": code, "membership": membership,
+        "readmission_delay_steps": None if back is None else back - gap["token_back_at_step"],
+        "restart_wall_s": restart_wall_s,
+        "estimates_per_step_last": _last_count(world_log.read_text()),
+        "final_error_m": [float(e) for e in errors[-1]],
+        "restarted_error_at_readmission_m": None if back is None else float(errors[back, args.robot]),
+        "restarted_final_error_m": float(errors[-1, args.robot]),
+        "metrics_max_final_error_m": json.loads((out / "metrics.json").read_text())["max_final_error_m"],
+        "run_folder": str(out),
+    }
+    if not args.no_reference:
+        from deploy.sim import run_in_process
+        reference = compute_metrics(run_in_process(config, None, progress=False))
+        result["reference_final_error_m"] = [r["final_error_m"] for r in reference["robots"]]
+    print(json.dumps(result, indent=1))
+    return 0 if code == 0 else 1
+
+
+def _wait_for(path: Path, text: str, proc, timeout_s: float) -> None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if path.is_file() and text in path.read_text(errors="replace"):
+            return
+        if proc.poll() is not None:
+            raise RuntimeError(f"the world ended (code {proc.returncode}) before {text!r}; see {path}")
+        time.sleep(0.1)
+    raise RuntimeError(f"{text!r} not in {path} within {timeout_s} s")
+
+
+def _last_count(world_log: str) -> str | None:
+    found = re.findall(r"step \d+: (\d+/\d+) estimates", world_log)
+    return found[-1] if found else None
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,241 @@
+"""The userspace fault proxy: delivery times on hand-built inputs, real sockets through it, and
+real swarms through it (lockstep == `swarm sim`; realtime on time and back after a reset)."""
+from __future__ import annotations
+
+import asyncio
+import datetime as dt
+import re
+import socket
+import subprocess
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from helpers_processes import (
+    assert_no_orphans,
+    assert_sessions_closed,
+    make_untrained_model,
+    swarm_cli,
+    unique_swarm_id,
+    write_test_config,
+)
+
+from deploy.fault_proxy import (
+    FaultProxy,
+    FaultScript,
+    FaultScriptError,
+    _Direction,
+    fault_script_from_dict,
+    load_fault_script,
+    parse_route,
+)
+from protocol.zenoh_config import free_tcp_port
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+# ---- delivery times -------------------------------------------------------------------------
+def _direction(seed: int = 3, **values) -> _Direction:
+    return _Direction(FaultScript(seed=seed, **values), np.random.default_rng(seed))
+
+
+def test_latency_with_jitter_stays_in_its_band_and_never_reorders():
+    d = _direction(latency_ms=50.0, jitter_ms=20.0)
+    times = [d.delivery_time(0.001 * k, 100) for k in range(200)]
+    read = 0.001 * np.arange(200)
+    assert np.all(np.diff(times) >= 0)                              # TCP order kept
+    assert np.all(np.asarray(times) - read >= 0.030 - 1e-12)
+    first = [d.delivery_time(10.0 * k, 1) - 10.0 * k for k in range(1, 200)]   # far apart: pure latency
+    assert 0.030 <= min(first) and max(first) <= 0.070 and np.std(first) > 0.008
+    again = _direction(latency_ms=50.0, jitter_ms=20.0)
+    assert [again.delivery_time(0.001 * k, 100) for k in range(200)] == times   # seeded
+    other = _direction(seed=4, latency_ms=50.0, jitter_ms=20.0)
+    assert [other.delivery_time(0.001 * k, 100) for k in range(200)] != times
+
+
+def test_bandwidth_limit_spaces_chunks_by_their_size():
+    d = _direction(bandwidth_bytes_per_s=10_000.0)
+    times = [d.delivery_time(0.0, 1000) for _ in range(10)]
+    assert times == pytest.approx([0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0])   # 1000 B takes 0.1 s
+
+
+def test_a_stall_holds_bytes_until_it_ends():
+    script = fault_script_from_dict({"event": [{"at_s": 1.0, "action": "stall", "duration_s": 0.5}]})
+    d = _Direction(script, np.random.default_rng(0))
+    assert d.delivery_time(0.5, 10) == 0.5
+    assert d.delivery_time(1.2, 10) == 1.5
+    assert d.delivery_time(1.6, 10) == 1.6
+
+
+def test_bad_fault_scripts_are_one_clear_error(tmp_path):
+    with pytest.raises(FaultScriptError, match="jitter_ms .* must not exceed latency_ms"):
+        fault_script_from_dict({"latency_ms": 10, "jitter_ms": 20})
+    with pytest.raises(FaultScriptError, match="action must be one of"):
+        fault_script_from_dict({"event": [{"at_s": 1, "action": "explode"}]})
+    with pytest.raises(FaultScriptError, match="a stall needs duration_s > 0"):
+        fault_script_from_dict({"event": [{"at_s": 1, "action": "stall"}]})
+    with pytest.raises(FaultScriptError, match="unknown keys"):
+        fault_script_from_dict({"latency": 5})
+    with pytest.raises(FaultScriptError, match="fault script not found"):
+        load_fault_script(tmp_path / "none.toml")
+    with pytest.raises(FaultScriptError, match="must look like"):
+        parse_route("127.0.0.1:1")
+
+
+# ---- real sockets through the proxy ---------------------------------------------------------
+class _Echo:
+    """A TCP echo server on a free loopback port (one thread per connection)."""
+
+    def __init__(self) -> None:
+        self.server = socket.create_server(("127.0.0.1", 0))
+        self.port = self.server.getsockname()[1]
+        threading.Thread(target=self._serve, daemon=True).start()
+
+    def _serve(self) -> None:
+        while True:
+            try:
+                conn, _ = self.server.accept()
+            except OSError:
+                return
+            threading.Thread(target=self._echo, args=(conn,), daemon=True).start()
+
+    @staticmethod
+    def _echo(conn) -> None:
+        with conn:
+            try:
+                while data := conn.recv(65536):
+                    conn.sendall(data)
+            except OSError:
+                pass
+
+
+class _ProxyThread:
+    def __init__(self, script: FaultScript, back_port: int) -> None:
+        self.port = free_tcp_port()
+        self.proxy = FaultProxy(script, [(("127.0.0.1", self.port), ("127.0.0.1", back_port))])
+        self.ready = threading.Event()
+        self.loop = asyncio.new_event_loop()
+        self.thread = threading.Thread(target=self._run, daemon=True)
+        self.thread.start()
+        assert self.ready.wait(10)
+
+    def _run(self) -> None:
+        asyncio.set_event_loop(self.loop)
+        self.stop = asyncio.Event()
+        self.loop.run_until_complete(self.proxy.serve(self.stop, on_ready=self.ready.set))
+
+    def close(self) -> None:
+        self.loop.call_soon_threadsafe(self.stop.set)
+        self.thread.join(10)
+
+
+def _round_trip(sock, payload: bytes) -> float:
+    started = time.perf_counter()
+    sock.sendall(payload)
+    got = b""
+    while len(got) < len(payload):
+        got += sock.recv(65536)
+    assert got == payload
+    return time.perf_counter() - started
+
+
+def test_real_connection_gets_latency_bandwidth_and_a_reset():
+    echo = _Echo()
+    script = fault_script_from_dict({"seed": 1, "latency_ms": 50, "jitter_ms": 20, "bandwidth_bytes_per_s": 400_000,
+                                     "event": [{"at_s": 1.5, "action": "reset", "duration_s": 0.6}]})
+    proxy = _ProxyThread(script, echo.port)
+    try:
+        with socket.create_connection(("127.0.0.1", proxy.port)) as sock:
+            rtts = [_round_trip(sock, b"ping %d" % k) for k in range(5)]
+            assert min(rtts) >= 0.060                       # two one-way latencies of >= 30 ms
+            assert _round_trip(sock, bytes(100_000)) >= 0.25      # 100 kB at 400 kB/s (both ways pipelined)
+            time.sleep(max(0.0, 1.6 - proxy.proxy.now()))
+            with pytest.raises(OSError):                    # reset by the proxy (RST): the link broke
+                sock.sendall(b"after the reset")
+                if not sock.recv(10):
+                    raise ConnectionResetError("closed")
+        with socket.create_connection(("127.0.0.1", proxy.port)) as sock:   # link still down: refused
+            with pytest.raises(OSError):
+                sock.sendall(b"x")
+                if not sock.recv(10):
+                    raise ConnectionResetError("closed")
+        time.sleep(max(0.0, 2.2 - proxy.proxy.now()))
+        with socket.create_connection(("127.0.0.1", proxy.port)) as sock:   # back up
+            assert _round_trip(sock, b"again") >= 0.060
+    finally:
+        proxy.close()
+        echo.server.close()
+    assert proxy.proxy.resets == 1 and proxy.proxy.connections >= 2
+
+
+# ---- real swarms through the proxy ----------------------------------------------------------
+@pytest.fixture(scope="module")
+def model_path(tmp_path_factory) -> Path:
+    return make_untrained_model(tmp_path_factory.mktemp("model") / "untrained.pt")
+
+
+def _run(args: list[str], timeout_s: float = 200.0) -> subprocess.CompletedProcess:
+    return subprocess.run(swarm_cli(*args), cwd=ROOT, capture_output=True, text=True, timeout=timeout_s)
+
+
+def test_lockstep_through_latency_jitter_bandwidth_and_a_stall_equals_swarm_sim(tmp_path, model_path):
+    from deploy.config import load_config
+    from deploy.metrics import compute_metrics, metrics_json
+    from deploy.sim import run_in_process
+
+    faults = tmp_path / "faults.toml"
+    faults.write_text('seed = 11\nlatency_ms = 50.0\njitter_ms = 20.0\nbandwidth_bytes_per_s = 1000000\n'
+                      '[[event]]\nat_s = 8.0\naction = "stall"\nduration_s = 0.8\n')
+    config = write_test_config(tmp_path / "run.toml", model_path, seed=2, steps=12,
+                               **{"world.n_robots": 3, "agent.filter.n_particles": 200,
+                                  "agent.gossip_round_timeout_s": 5.0})
+    swarm_id = unique_swarm_id("fp")
+    out = tmp_path / "run"
+    result = _run(["run", "--config", str(config), "--out", str(out), "--swarm-id", swarm_id, "--faults", str(faults)])
+    assert result.returncode == 0, result.stdout + result.stderr
+    assert_no_orphans(swarm_id)
+    assert_sessions_closed(out / "logs", ["world", "agent_0", "agent_1", "agent_2"])
+    proxy_log = (out / "logs" / "fault_proxy.log").read_text()
+    assert "FAULT 8." in proxy_log and proxy_log.count("CONNECT ") >= 6, proxy_log   # 3 to the world + 3 pairs
+    reference = run_in_process(load_config(config), None, progress=False)
+    assert (out / "metrics.json").read_text() == metrics_json(compute_metrics(reference))
+
+
+def _step_times(world_log: str) -> dict[int, float]:
+    found = re.findall(r"^(\S+ \S+) world INFO step (\d+): \d+/\d+ estimates", world_log, re.M)
+    return {int(k): dt.datetime.strptime(t, "%Y-%m-%d %H:%M:%S,%f").timestamp() for t, k in found}
+
+
+def test_realtime_through_the_proxy_stays_on_time_and_recovers_from_a_reset(tmp_path, model_path):
+    from deploy.recorder import read_recording
+
+    period_s, lease_s, steps, n = 1.0, 2.0, 24, 3
+    faults = tmp_path / "faults.toml"
+    faults.write_text('seed = 5\nlatency_ms = 50.0\njitter_ms = 20.0\n'
+                      '[[event]]\nat_s = 16.0\naction = "reset"\n')
+    config = write_test_config(tmp_path / "run.toml", model_path, seed=4, steps=steps,
+                               **{"world.n_robots": n, "agent.filter.n_particles": 200,
+                                  "agent.gossip_round_timeout_s": 0.3})
+    swarm_id = unique_swarm_id("fprt")
+    out = tmp_path / "run"
+    result = _run(["run", "--config", str(config), "--out", str(out), "--swarm-id", swarm_id, "--faults", str(faults),
+                   "--mode", "realtime", "--period-s", repr(period_s), "--lease-s", repr(lease_s)])
+    assert result.returncode == 0, result.stdout + result.stderr
+    assert_no_orphans(swarm_id)
+    proxy_log = (out / "logs" / "fault_proxy.log").read_text()
+    reset = re.search(r"^FAULT (\S+) reset \S+ (\S+)$", proxy_log, re.M)
+    reset_at = float(reset.group(2))
+    after = [float(t) for t in re.findall(r"^CONNECT (\S+) ", proxy_log, re.M) if float(t) > float(reset.group(1))]
+    assert len(after) >= 6, proxy_log                          # every link made again through the proxy
+    times = _step_times((out / "logs" / "world.log").read_text())
+    reset_step = min(k for k, t in times.items() if t >= reset_at)
+    assert reset_step < steps - 4, "the reset came too late in the run to see a recovery"
+    recording = read_recording(out / "run.mcap")
+    on_time = np.isfinite(recording.est_poses[:, :, 0])        # estimates the world had before the next step
+    fraction = on_time.mean()
+    print(f"realtime through the proxy: {fraction:.3f} of estimates on time; reset at step {reset_step}")
+    assert fraction >= 0.95, on_time.astype(int).T
+    back = next(k for k in range(reset_step, steps) if on_time[k].all())
+    assert (back - reset_step) * period_s <= lease_s, on_time.astype(int).T
