@@ -26,31 +26,11 @@ import zenoh
 
 from deploy.config import RunConfig
 from deploy.membership import rejoin_grace_s
-from deploy.node_common import (
-    SESSION_CLOSED_LINE,
-    DropCounter,
-    handle_next_item,
-    install_stop_signals,
-    make_logger,
-    sample_pusher,
-)
+from deploy.node_common import (SESSION_CLOSED_LINE, DropCounter, handle_next_item, install_stop_signals, make_logger,
+                                sample_pusher)
 from deploy.run_log import snapshot_steps, subsample_particles
-from deploy.wire_convert import (
-    estimate_to_wire,
-    gossip_from_wire,
-    gossip_to_wire,
-    observation_from_frame,
-)
-from protocol import (
-    GossipWire,
-    Limits,
-    ProtocolError,
-    SensorFrame,
-    SwarmKeys,
-    WorldControl,
-    decode,
-    encode,
-)
+from deploy.wire_convert import estimate_to_wire, gossip_from_wire, gossip_to_wire, observation_from_frame
+from protocol import GossipWire, Limits, ProtocolError, SensorFrame, SwarmKeys, WorldControl, decode, encode
 from protocol.zenoh_config import SecureProfile, make_zenoh_config
 
 FUTURE_STEP_WINDOW = 2          # gossip of steps k+1 .. k+2 is kept while we are at step k

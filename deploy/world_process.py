@@ -32,35 +32,13 @@ import zenoh
 from deploy.config import RunConfig
 from deploy.link_events import events_of_command
 from deploy.membership import Membership, rejoin_grace_s
-from deploy.node_common import (
-    SESSION_CLOSED_LINE,
-    DropCounter,
-    handle_next_item,
-    install_stop_signals,
-    make_logger,
-    sample_pusher,
-)
+from deploy.node_common import (SESSION_CLOSED_LINE, DropCounter, handle_next_item, install_stop_signals, make_logger,
+                                sample_pusher)
 from deploy.run_folder import default_run_dir, write_run_outputs
-from deploy.run_log import (
-    MISSING_LABEL,
-    RunLogBuilder,
-    StepRecord,
-    probs_to_label,
-    snapshot_steps,
-)
+from deploy.run_log import (MISSING_LABEL, RunLogBuilder, StepRecord, probs_to_label, snapshot_steps)
 from deploy.wire_convert import frame_from_observation
-from protocol import (
-    EstimateMsg,
-    GraphUpdate,
-    Limits,
-    LinkCommand,
-    LinkReply,
-    ProtocolError,
-    SwarmKeys,
-    WorldControl,
-    decode,
-    encode,
-)
+from protocol import (EstimateMsg, GraphUpdate, LinkCommand, LinkReply, Limits, ProtocolError, SwarmKeys,
+                      WorldControl, decode, encode)
 from protocol.zenoh_config import SecureProfile, make_zenoh_config
 
 MODES = ("lockstep", "realtime")
