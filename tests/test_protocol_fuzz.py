@@ -1,6 +1,8 @@
 """Fuzzing the decoders: whatever the bytes, decode returns a valid message or raises ProtocolError.
 
-About 6,000 cases in total; the file runs in well under 30 s.
+About 6,000 cases in total; the file runs in well under 30 s. The nightly-sized test (marker
+``nightly``, deselected by default) runs >= 10,000 cases per decoder: ``python -m pytest -m nightly -p no:timeout
+tests/test_protocol_fuzz.py``.
 """
 from __future__ import annotations
 
@@ -167,3 +169,57 @@ def test_every_truncation_of_every_kind_is_rejected(kind):
     encoded = encode(samples.BUILDERS[kind]())
     for end in range(len(encoded)):
         assert decode_or_reject(kind, encoded[:end]) is None
+
+
+# ---- nightly size: >= 10,000 cases per decoder (pytest -m nightly tests/test_protocol_fuzz.py) --------------
+NIGHTLY_EXAMPLES = 10_000
+
+
+@st.composite
+def _hostile_encodings(draw, kind: str) -> bytes:
+    """One of the attacks above, for one kind: random bytes, msgpack garbage, a valid message with
+    garbage fields, a mutated field or a deleted one, or byte-level mutations of a valid encoding."""
+    valid = encode(samples.BUILDERS[kind]())
+    attack = draw(st.sampled_from(["bytes", "garbage", "fields", "mutate", "bytes_mutate"]))
+    if attack == "bytes":
+        return draw(st.binary(max_size=600))
+    if attack == "garbage":
+        return msgpack.packb(draw(garbage), use_bin_type=True)
+    wire = msgpack.unpackb(valid, raw=False)
+    if attack == "fields":
+        names = [name for name in wire if name not in ("schema", "kind")]
+        for name in draw(st.lists(st.sampled_from(names), min_size=1, max_size=3, unique=True)):
+            wire[name] = draw(garbage)
+        return msgpack.packb(wire, use_bin_type=True)
+    if attack == "mutate":
+        path = draw(st.sampled_from([p for p in _paths(wire) if p]))
+        node = wire
+        for key in path[:-1]:
+            node = node[key]
+        if draw(st.booleans()) and isinstance(node, dict):
+            del node[path[-1]]
+        else:
+            node[path[-1]] = draw(nasty)
+        return msgpack.packb(wire, use_bin_type=True)
+    encoded = bytearray(valid)
+    for _ in range(draw(st.integers(1, 4))):
+        if not encoded:
+            break
+        position = draw(st.integers(0, len(encoded) - 1))
+        encoded[position] = draw(st.integers(0, 255))
+    return bytes(encoded)
+
+
+@pytest.mark.nightly
+@pytest.mark.parametrize("kind", KINDS)
+def test_nightly_ten_thousand_hostile_inputs_per_decoder(kind):
+    seen = [0]
+
+    @settings(FUZZ, max_examples=NIGHTLY_EXAMPLES)
+    @given(data=_hostile_encodings(kind))
+    def run(data):
+        seen[0] += 1
+        decode_or_reject(kind, data)
+
+    run()
+    assert seen[0] >= NIGHTLY_EXAMPLES, f"hypothesis ran only {seen[0]} cases for {kind}"
