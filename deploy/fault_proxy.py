@@ -23,7 +23,8 @@ The script (TOML)::
     action = "reset"       # or "stall"
     duration_s = 0.0
 
-Latencies come from ``numpy.random.default_rng(SeedSequence([seed, connection_index, direction]))``
+``kill -USR1 <proxy pid>`` resets every connection at once (for tests and demos that want a reset at
+a given step rather than a given time). Latencies come from ``numpy.random.default_rng(SeedSequence([seed, connection_index, direction]))``
 (connections numbered in accept order), so a run's faults are reproducible. The proxy prints
 ``FAULT_PROXY READY`` on stdout when it listens, one ``FAULT <t> <action> <duration_s> <unix time>``
 line per event, ``CONNECT <t> <index> <back address>`` per connection made, and ``FAULT_PROXY STOPPED connections=.. resets=.. bytes=..`` at the end.
@@ -37,7 +38,7 @@ import struct
 import sys
 import time
 import tomllib
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -191,11 +192,20 @@ class FaultProxy:
     async def _run_events(self) -> None:
         for event in self.script.events:
             await asyncio.sleep(max(0.0, event.at_s - self.now()))
-            print(f"FAULT {self.now():.3f} {event.action} {event.duration_s:g} {time.time():.3f}", flush=True)
             if event.action == "reset":
-                self.resets += 1
-                for writer in list(self._open):
-                    _abort(writer)
+                self.reset_now(event.duration_s)
+            else:
+                print(f"FAULT {self.now():.3f} stall {event.duration_s:g} {time.time():.3f}", flush=True)
+
+    def reset_now(self, duration_s: float = 0.0) -> None:
+        """Abort every open connection with a RST (also on SIGUSR1: ``kill -USR1 <proxy pid>``)."""
+        print(f"FAULT {self.now():.3f} reset {duration_s:g} {time.time():.3f}", flush=True)
+        if duration_s > 0:
+            self.script = replace(self.script, events=self.script.events + (
+                FaultEvent(self.now(), "reset", duration_s),))
+        self.resets += 1
+        for writer in list(self._open):
+            _abort(writer)
 
     async def _accept(self, reader, writer, back) -> None:
         if self.script.link_down(self.now()):
@@ -280,6 +290,7 @@ def main(argv: list[str] | None = None) -> int:
         loop = asyncio.get_running_loop()
         for sig in (signal.SIGINT, signal.SIGTERM):
             loop.add_signal_handler(sig, stop.set)
+        loop.add_signal_handler(signal.SIGUSR1, proxy.reset_now)
         await proxy.serve(stop, on_ready=lambda: print(READY_LINE, flush=True))
 
     try:

@@ -1,10 +1,13 @@
 """The userspace fault proxy: delivery times on hand-built inputs, real sockets through it, and
-real swarms through it (lockstep == `swarm sim`; realtime on time and back after a reset)."""
+a realtime swarm through it (on time, back after a reset). The lockstep swarm through the proxy
+(== `swarm sim`) is tests/test_secure.py's process test."""
 from __future__ import annotations
 
 import asyncio
 import datetime as dt
+import os
 import re
+import signal
 import socket
 import subprocess
 import threading
@@ -13,24 +16,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from helpers_processes import (
-    assert_no_orphans,
-    assert_sessions_closed,
-    make_untrained_model,
-    swarm_cli,
-    unique_swarm_id,
-    write_test_config,
-)
 
-from deploy.fault_proxy import (
-    FaultProxy,
-    FaultScript,
-    FaultScriptError,
-    _Direction,
-    fault_script_from_dict,
-    load_fault_script,
-    parse_route,
-)
+from deploy.fault_proxy import (FaultProxy, FaultScript, FaultScriptError, _Direction, fault_script_from_dict,
+                                load_fault_script, parse_route)
+from deploy.processes import pids_with_cmdline_containing, stop_processes
+from helpers_processes import (assert_no_orphans, assert_sessions_closed, make_untrained_model, swarm_cli,
+                              unique_swarm_id, wait_for_text, write_test_config)
 from protocol.zenoh_config import free_tcp_port
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -143,15 +134,15 @@ def _round_trip(sock, payload: bytes) -> float:
 
 def test_real_connection_gets_latency_bandwidth_and_a_reset():
     echo = _Echo()
-    script = fault_script_from_dict({"seed": 1, "latency_ms": 50, "jitter_ms": 20, "bandwidth_bytes_per_s": 400_000,
-                                     "event": [{"at_s": 1.5, "action": "reset", "duration_s": 0.6}]})
+    script = fault_script_from_dict({"seed": 1, "latency_ms": 50, "jitter_ms": 20, "bandwidth_bytes_per_s": 400_000})
     proxy = _ProxyThread(script, echo.port)
     try:
         with socket.create_connection(("127.0.0.1", proxy.port)) as sock:
             rtts = [_round_trip(sock, b"ping %d" % k) for k in range(5)]
             assert min(rtts) >= 0.060                       # two one-way latencies of >= 30 ms
             assert _round_trip(sock, bytes(100_000)) >= 0.25      # 100 kB at 400 kB/s (both ways pipelined)
-            time.sleep(max(0.0, 1.6 - proxy.proxy.now()))
+            proxy.loop.call_soon_threadsafe(proxy.proxy.reset_now, 1.0)   # as on SIGUSR1: down for 1 s
+            time.sleep(0.2)
             with pytest.raises(OSError):                    # reset by the proxy (RST): the link broke
                 sock.sendall(b"after the reset")
                 if not sock.recv(10):
@@ -161,7 +152,7 @@ def test_real_connection_gets_latency_bandwidth_and_a_reset():
                 sock.sendall(b"x")
                 if not sock.recv(10):
                     raise ConnectionResetError("closed")
-        time.sleep(max(0.0, 2.2 - proxy.proxy.now()))
+        time.sleep(1.0)
         with socket.create_connection(("127.0.0.1", proxy.port)) as sock:   # back up
             assert _round_trip(sock, b"again") >= 0.060
     finally:
@@ -180,29 +171,6 @@ def _run(args: list[str], timeout_s: float = 200.0) -> subprocess.CompletedProce
     return subprocess.run(swarm_cli(*args), cwd=ROOT, capture_output=True, text=True, timeout=timeout_s)
 
 
-def test_lockstep_through_latency_jitter_bandwidth_and_a_stall_equals_swarm_sim(tmp_path, model_path):
-    from deploy.config import load_config
-    from deploy.metrics import compute_metrics, metrics_json
-    from deploy.sim import run_in_process
-
-    faults = tmp_path / "faults.toml"
-    faults.write_text('seed = 11\nlatency_ms = 50.0\njitter_ms = 20.0\nbandwidth_bytes_per_s = 1000000\n'
-                      '[[event]]\nat_s = 8.0\naction = "stall"\nduration_s = 0.8\n')
-    config = write_test_config(tmp_path / "run.toml", model_path, seed=2, steps=12,
-                               **{"world.n_robots": 3, "agent.filter.n_particles": 200,
-                                  "agent.gossip_round_timeout_s": 5.0})
-    swarm_id = unique_swarm_id("fp")
-    out = tmp_path / "run"
-    result = _run(["run", "--config", str(config), "--out", str(out), "--swarm-id", swarm_id, "--faults", str(faults)])
-    assert result.returncode == 0, result.stdout + result.stderr
-    assert_no_orphans(swarm_id)
-    assert_sessions_closed(out / "logs", ["world", "agent_0", "agent_1", "agent_2"])
-    proxy_log = (out / "logs" / "fault_proxy.log").read_text()
-    assert "FAULT 8." in proxy_log and proxy_log.count("CONNECT ") >= 6, proxy_log   # 3 to the world + 3 pairs
-    reference = run_in_process(load_config(config), None, progress=False)
-    assert (out / "metrics.json").read_text() == metrics_json(compute_metrics(reference))
-
-
 def _step_times(world_log: str) -> dict[int, float]:
     found = re.findall(r"^(\S+ \S+) world INFO step (\d+): \d+/\d+ estimates", world_log, re.M)
     return {int(k): dt.datetime.strptime(t, "%Y-%m-%d %H:%M:%S,%f").timestamp() for t, k in found}
@@ -211,19 +179,29 @@ def _step_times(world_log: str) -> dict[int, float]:
 def test_realtime_through_the_proxy_stays_on_time_and_recovers_from_a_reset(tmp_path, model_path):
     from deploy.recorder import read_recording
 
-    period_s, lease_s, steps, n = 1.0, 2.0, 24, 3
+    period_s, lease_s, steps, n, reset_after = 1.0, 2.0, 28, 3, 4   # a reset loses the step in flight (3 of 84)
     faults = tmp_path / "faults.toml"
-    faults.write_text('seed = 5\nlatency_ms = 50.0\njitter_ms = 20.0\n'
-                      '[[event]]\nat_s = 16.0\naction = "reset"\n')
+    faults.write_text('seed = 5\nlatency_ms = 50.0\njitter_ms = 20.0\n')
     config = write_test_config(tmp_path / "run.toml", model_path, seed=4, steps=steps,
                                **{"world.n_robots": n, "agent.filter.n_particles": 200,
                                   "agent.gossip_round_timeout_s": 0.3})
     swarm_id = unique_swarm_id("fprt")
     out = tmp_path / "run"
-    result = _run(["run", "--config", str(config), "--out", str(out), "--swarm-id", swarm_id, "--faults", str(faults),
-                   "--mode", "realtime", "--period-s", repr(period_s), "--lease-s", repr(lease_s)])
-    assert result.returncode == 0, result.stdout + result.stderr
+    run = subprocess.Popen(swarm_cli("run", "--config", str(config), "--out", str(out), "--swarm-id", swarm_id,
+                                     "--faults", str(faults), "--mode", "realtime", "--period-s", repr(period_s),
+                                     "--lease-s", repr(lease_s)),
+                           cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        wait_for_text(out / "logs" / "world.log", f"step {reset_after}:", 120, [run])
+        (proxy_pid,) = [pid for pid, cmd in pids_with_cmdline_containing("deploy.fault_proxy")
+                        if str(faults.resolve()) in cmd]
+        os.kill(proxy_pid, signal.SIGUSR1)                     # reset every link now
+        output, _ = run.communicate(timeout=120)
+    finally:
+        stop_processes([run])
+    assert run.returncode == 0, output
     assert_no_orphans(swarm_id)
+    assert_sessions_closed(out / "logs", ["world", "agent_0", "agent_1", "agent_2"])
     proxy_log = (out / "logs" / "fault_proxy.log").read_text()
     reset = re.search(r"^FAULT (\S+) reset \S+ (\S+)$", proxy_log, re.M)
     reset_at = float(reset.group(2))
@@ -231,7 +209,7 @@ def test_realtime_through_the_proxy_stays_on_time_and_recovers_from_a_reset(tmp_
     assert len(after) >= 6, proxy_log                          # every link made again through the proxy
     times = _step_times((out / "logs" / "world.log").read_text())
     reset_step = min(k for k, t in times.items() if t >= reset_at)
-    assert reset_step < steps - 4, "the reset came too late in the run to see a recovery"
+    assert reset_after < reset_step < steps - 4
     recording = read_recording(out / "run.mcap")
     on_time = np.isfinite(recording.est_poses[:, :, 0])        # estimates the world had before the next step
     fraction = on_time.mean()

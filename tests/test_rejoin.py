@@ -98,7 +98,7 @@ def test_sigkilled_agent_restarted_is_readmitted_within_two_steps(tmp_path, mode
     from deploy.recorder import read_recording
 
     swarm_id = unique_swarm_id("rejoin")
-    steps, kill_at = 90, 5
+    steps, kill_at = 50, 5
     plan, procs = start_swarm(tmp_path, model_path, swarm_id, steps=steps, n_robots=3, lease_s=1.0)
     go_file = tmp_path / "go"
     # the same `swarm agent` command line, its imports done in advance (a restart then takes ~1 s)

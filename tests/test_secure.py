@@ -1,6 +1,6 @@
 """The secure profile: certificates, the generated ACL, and a real secure swarm under attack.
 
-The process test runs world + 3 agents with ``--secure`` while (a) a peer holding robot 1's
+The process test runs world + 3 agents with ``--secure``, every link through the fault proxy, while (a) a peer holding robot 1's
 certificate publishes gossip and estimates as robot 2, frames for robot 0 and a world abort,
 subscribes to robot 2's frames and sends link-control partitions, (b) a plain tcp/ client and
 (c) a client with another CA's certificate subscribe to everything. The run must equal the
@@ -160,15 +160,13 @@ def _attacker(*args: str) -> subprocess.Popen:
                             stderr=subprocess.PIPE, text=True, start_new_session=True)
 
 
-def test_secure_run_under_attack_equals_swarm_sim(tmp_path, certs):
+def test_secure_run_through_the_fault_proxy_under_attack_equals_swarm_sim(tmp_path, certs):
+    """Also the fault proxy's lockstep check: every link of the swarm (not the attackers') goes
+    through 50 +- 20 ms latency, a 1 MB/s limit and a 0.8 s stall, and the results stay exact."""
     from agent.classifier.dataset import class_names_for
     from deploy.config import load_config
-    from deploy.launcher import (
-        agent_command,
-        plan_launch,
-        world_command,
-        write_config_toml,
-    )
+    from deploy.launcher import (agent_command, plan_launch, start_fault_proxy, world_command, write_config_toml,
+                                 write_fault_zenoh_config)
     from deploy.metrics import compute_metrics, metrics_json
     from deploy.processes import start_process, stop_processes
     from deploy.sim import run_in_process
@@ -182,10 +180,15 @@ def test_secure_run_under_attack_equals_swarm_sim(tmp_path, certs):
     out = tmp_path / "run"
     out.mkdir()
     token = unique_swarm_id("sec")     # in every command line (the run folder): the orphan scan's token
-    plan = plan_launch(config, out / token, "sec-demo", secure_dir=certs)
+    plan = plan_launch(config, out / token, "sec-demo", secure_dir=certs, faults=True)
     plan.out_dir.mkdir()
     write_config_toml(config, plan.config_path)
-    assert plan.world_endpoint.startswith("tls/127.0.0.1:")
+    write_fault_zenoh_config(plan)
+    faults = tmp_path / "faults.toml"
+    faults.write_text('seed = 11\nlatency_ms = 50.0\njitter_ms = 20.0\nbandwidth_bytes_per_s = 1000000\n'
+                      '[[event]]\nat_s = 8.0\naction = "stall"\nduration_s = 0.8\n')
+    assert plan.world_endpoint.startswith("tls/127.0.0.1:") and plan.front_world.startswith("tls/127.0.0.1:")
+    proxy = start_fault_proxy(plan, faults)
     world = start_process(world_command(plan, "lockstep", None, 2.0), plan.log_dir / "world.log")
     procs = [world]
     attackers = []
@@ -205,6 +208,7 @@ def test_secure_run_under_attack_equals_swarm_sim(tmp_path, certs):
         reports = [json.loads(a.communicate(timeout=30)[0].strip().splitlines()[-1]) for a in attackers]
     finally:
         codes = stop_processes(procs + attackers)
+        stop_processes([proxy])
     assert codes[1:4] == [0, 0, 0], codes
     attack, plain, other_ca = reports
     assert attack["own_frames"] >= 10 and attack["world_control"] >= 1   # connected and accepted as robot 1
@@ -215,5 +219,7 @@ def test_secure_run_under_attack_equals_swarm_sim(tmp_path, certs):
     assert_sessions_closed(plan.log_dir, ["world", "agent_0", "agent_1", "agent_2"])
     reference = run_in_process(config, None, progress=False)
     assert (plan.out_dir / "metrics.json").read_text() == metrics_json(compute_metrics(reference))
+    proxy_log = (plan.log_dir / "fault_proxy.log").read_text()
+    assert "FAULT 8." in proxy_log and proxy_log.count("CONNECT ") >= 6, proxy_log   # 3 to the world + 3 pairs
     world_log = (plan.log_dir / "world.log").read_text()
     assert "link command" not in world_log and "abort" not in world_log
