@@ -8,8 +8,9 @@ newer than the step it gossips ends that step's waiting (``gossip_cut_short_tota
 message of the round (or is done); a neighbour silent for ``gossip_round_timeout_s`` (or whose
 liveliness token disappears) is marked silent. Messages of a later step within
 ``FUTURE_STEP_WINDOW`` are kept for that step; older or farther ones are dropped and counted. Before
-the first frame (a restarted robot rejoining a running swarm) the newest step heard of is the
-current one (``gossip_before_join`` counts what is older), so the robot catches up at its first frame.
+the first frame (a restarted robot rejoining a running swarm) every message is kept (the oldest
+evicted first; ``gossip_before_join`` counts what turns out older than that frame), so the robot
+catches up at its first frame.
 Anything undecodable on our keys is counted by its ProtocolError reason and logged (rate-limited).
 The agent never receives ground truth. It stops when the world sends ``stop``/``abort``, when the
 world's liveliness token has been away for ``rejoin_grace_s`` (three leases: a link reset that zenoh
@@ -194,18 +195,16 @@ class AgentNode:
             self.future.setdefault(message.step, []).append(message)
 
     def _buffer_before_first_frame(self, message) -> None:
-        """Before our first frame (at start, or after a restart while the swarm is at step k) the
-        current step is the newest one we hear of: keep that step's and the next
-        FUTURE_STEP_WINDOW steps' messages, forget older ones (counted as ``gossip_before_join``)."""
-        newest = max([message.step] + list(self.future))
-        for old in [s for s in self.future if s < newest - FUTURE_STEP_WINDOW]:
-            self.events["gossip_before_join"] += len(self.future.pop(old))
-        if message.step < newest - FUTURE_STEP_WINDOW:
-            self.events["gossip_before_join"] += 1
-        elif sum(len(v) for v in self.future.values()) >= MAX_BUFFERED_MESSAGES:
-            self.drops.drop("buffer_full", f"gossip of step {message.step} from {message.sender}")
-        else:
-            self.future.setdefault(message.step, []).append(message)
+        """Before our first frame (at start, or after a restart while the swarm is at step k) we do
+        not know the current step: keep every message (at most MAX_BUFFERED_MESSAGES, the oldest
+        steps evicted first, counted as ``gossip_before_join``); the first frame sorts them out."""
+        if sum(len(v) for v in self.future.values()) >= MAX_BUFFERED_MESSAGES:
+            oldest = min(self.future)
+            if message.step <= oldest:
+                self.events["gossip_before_join"] += 1
+                return
+            self.events["gossip_before_join"] += len(self.future.pop(oldest))
+        self.future.setdefault(message.step, []).append(message)
 
     def on_control(self, key: str, payload: bytes, kind: str) -> None:
         try:
@@ -261,6 +260,10 @@ class AgentNode:
                         self.events["gossip_before_join"] += 1
                     else:
                         self.drops.drop("stale_gossip", f"buffered gossip of step {old} never used")
+            for far in [s for s in self.future if first_frame and s > frame.step + FUTURE_STEP_WINDOW]:
+                for message in self.future.pop(far):
+                    self.drops.drop("far_future_gossip", f"gossip of step {far} from {message.sender} "
+                                                         f"at step {frame.step}")
             self._await_neighbour_tokens(state)
             gossip_started = time.perf_counter()
             self._gossip(state)

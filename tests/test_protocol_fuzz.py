@@ -1,7 +1,7 @@
 """Fuzzing the decoders: whatever the bytes, decode returns a valid message or raises ProtocolError.
 
 About 6,000 cases in total; the file runs in well under 30 s. The nightly-sized test (marker
-``nightly``, deselected by default) runs >= 10,000 cases per decoder: ``python -m pytest -m nightly -p no:timeout
+``nightly``, deselected by default) runs >= 10,000 cases per decoder: ``python -m pytest -m nightly --timeout 0
 tests/test_protocol_fuzz.py``.
 """
 from __future__ import annotations
