@@ -223,3 +223,20 @@ def test_secure_run_through_the_fault_proxy_under_attack_equals_swarm_sim(tmp_pa
     assert "FAULT 8." in proxy_log and proxy_log.count("CONNECT ") >= 6, proxy_log   # 3 to the world + 3 pairs
     world_log = (plan.log_dir / "world.log").read_text()
     assert "link command" not in world_log and "abort" not in world_log
+
+
+def test_secure_zenoh_config_is_tls_only_with_mutual_tls_and_default_deny(certs):
+    from protocol.zenoh_config import ZenohConfigError, make_zenoh_config
+
+    profile = load_identity(certs, "world").profile()
+    config = make_zenoh_config("peer", listen=["tls/127.0.0.1:0"], secure=profile)
+    assert json.loads(config.get_json("transport/link/protocols")) == ["tls"]
+    tls = json.loads(config.get_json("transport/link/tls"))
+    assert tls["enable_mtls"] is True and tls["root_ca_certificate"] == str(certs.resolve() / "ca.pem")
+    assert tls["listen_certificate"] == str(certs.resolve() / "world.pem")
+    block = json.loads(config.get_json("access_control"))
+    assert block["enabled"] is True and block["default_permission"] == "deny"
+    with pytest.raises(ZenohConfigError, match="tls/ endpoints only"):
+        make_zenoh_config("peer", listen=["tcp/127.0.0.1:0"], secure=profile)
+    with pytest.raises(ZenohConfigError, match="needs certificates"):
+        make_zenoh_config("peer", connect=["tls/127.0.0.1:7447"])
