@@ -7,10 +7,14 @@ frames: it takes the newest frame queued (``frames_skipped_total`` counts the ot
 newer than the step it gossips ends that step's waiting (``gossip_cut_short_total``). A round ends when every neighbour of THIS step's frame has sent its
 message of the round (or is done); a neighbour silent for ``gossip_round_timeout_s`` (or whose
 liveliness token disappears) is marked silent. Messages of a later step within
-``FUTURE_STEP_WINDOW`` are kept for that step; older or farther ones are dropped and counted.
+``FUTURE_STEP_WINDOW`` are kept for that step; older or farther ones are dropped and counted. Before
+the first frame (a restarted robot rejoining a running swarm) every message is kept (the oldest
+evicted first; ``gossip_before_join`` counts what turns out older than that frame), so the robot
+catches up at its first frame.
 Anything undecodable on our keys is counted by its ProtocolError reason and logged (rate-limited).
 The agent never receives ground truth. It stops when the world sends ``stop``/``abort``, when the
-world's liveliness token goes away, or on SIGINT/SIGTERM; the exit code is then 0.
+world's liveliness token has been away for ``rejoin_grace_s`` (three leases: a link reset that zenoh
+re-makes is survived), or on SIGINT/SIGTERM; the exit code is then 0.
 """
 from __future__ import annotations
 
@@ -22,12 +26,13 @@ from dataclasses import dataclass
 import zenoh
 
 from deploy.config import RunConfig
+from deploy.membership import rejoin_grace_s
 from deploy.node_common import (SESSION_CLOSED_LINE, DropCounter, handle_next_item, install_stop_signals, make_logger,
                                 sample_pusher)
 from deploy.run_log import snapshot_steps, subsample_particles
 from deploy.wire_convert import estimate_to_wire, gossip_from_wire, gossip_to_wire, observation_from_frame
 from protocol import GossipWire, Limits, ProtocolError, SensorFrame, SwarmKeys, WorldControl, decode, encode
-from protocol.zenoh_config import make_zenoh_config
+from protocol.zenoh_config import SecureProfile, make_zenoh_config
 
 FUTURE_STEP_WINDOW = 2          # gossip of steps k+1 .. k+2 is kept while we are at step k
 MAX_BUFFERED_MESSAGES = 4096    # per agent, all future steps together
@@ -41,6 +46,7 @@ class AgentOptions:
     listen: tuple[str, ...]
     zenoh_config_file: str | None = None
     lease_s: float | None = None
+    secure: SecureProfile | None = None   # --secure DIR: mutual TLS + access control (deploy.certs)
     world_timeout_s: float = 120.0   # give up if no world token is seen for this long at start
 
 
@@ -72,6 +78,8 @@ class AgentNode:
         self.alive_agents: set[int] = set()
         self.world_seen = False
         self.world_alive = False
+        self.world_lost_at: float | None = None   # monotonic time the world's token went away
+        self.world_grace_s = rejoin_grace_s(options.lease_s)
         self.stop_reason: str | None = None
         self.last_step: int | None = None
         self.current_state = None
@@ -131,6 +139,9 @@ class AgentNode:
             self.stop_reason = "signal"
             raise Stopped
         handled = handle_next_item(self.inbox, self, timeout_s)
+        if self.world_lost_at is not None and time.monotonic() - self.world_lost_at > self.world_grace_s:
+            self.stop_reason = (f"the world's liveliness token went away and did not come back within "
+                                f"{self.world_grace_s:.1f} s")
         if self.stop_reason is not None:
             raise Stopped
         return handled
@@ -163,6 +174,9 @@ class AgentNode:
             self.drops.protocol_error(error, key)
             return
         message = gossip_from_wire(wire)
+        if self.current_state is None and self.last_step is None:
+            self._buffer_before_first_frame(message)
+            return
         current = self.current_state.step if self.current_state is not None else self.last_step
         current = -1 if current is None else current
         if self.current_state is not None and message.step == current and not self.current_state.done:
@@ -179,6 +193,18 @@ class AgentNode:
             self.drops.drop("buffer_full", f"gossip of step {message.step} from {sender}")
         else:
             self.future.setdefault(message.step, []).append(message)
+
+    def _buffer_before_first_frame(self, message) -> None:
+        """Before our first frame (at start, or after a restart while the swarm is at step k) we do
+        not know the current step: keep every message (at most MAX_BUFFERED_MESSAGES, the oldest
+        steps evicted first, counted as ``gossip_before_join``); the first frame sorts them out."""
+        if sum(len(v) for v in self.future.values()) >= MAX_BUFFERED_MESSAGES:
+            oldest = min(self.future)
+            if message.step <= oldest:
+                self.events["gossip_before_join"] += 1
+                return
+            self.events["gossip_before_join"] += len(self.future.pop(oldest))
+        self.future.setdefault(message.step, []).append(message)
 
     def on_control(self, key: str, payload: bytes, kind: str) -> None:
         try:
@@ -200,8 +226,12 @@ class AgentNode:
             self.world_alive = present
             if present:
                 self.world_seen = True
-            elif self.world_seen:
-                self.stop_reason = "the world's liveliness token went away"
+                if self.world_lost_at is not None:
+                    self.log.warning("the world's liveliness token is back")
+                self.world_lost_at = None
+            elif self.world_seen:       # a broken link zenoh may re-make: wait rejoin_grace_s before stopping
+                self.world_lost_at = time.monotonic()
+                self.log.warning("the world's liveliness token went away; waiting %.1f s for it", self.world_grace_s)
         elif topic == "alive/agent" and robot_id is not None:
             if present:
                 self.alive_agents.add(robot_id)
@@ -220,12 +250,20 @@ class AgentNode:
             self.drops.drop("bad_frame", f"frame of step {frame.step}: {error}")
             return
         self.current_state = state
+        first_frame = self.last_step is None
         try:
             for message in self.future.pop(frame.step, []):
                 self._deliver(state, message)
             for old in [s for s in self.future if s < frame.step]:
                 for _ in self.future.pop(old):
-                    self.drops.drop("stale_gossip", f"buffered gossip of step {old} never used")
+                    if first_frame:       # heard while (re)joining, before the world readmitted us
+                        self.events["gossip_before_join"] += 1
+                    else:
+                        self.drops.drop("stale_gossip", f"buffered gossip of step {old} never used")
+            for far in [s for s in self.future if first_frame and s > frame.step + FUTURE_STEP_WINDOW]:
+                for message in self.future.pop(far):
+                    self.drops.drop("far_future_gossip", f"gossip of step {far} from {message.sender} "
+                                                         f"at step {frame.step}")
             self._await_neighbour_tokens(state)
             gossip_started = time.perf_counter()
             self._gossip(state)
@@ -317,7 +355,8 @@ def run_agent(options: AgentOptions, config: RunConfig) -> int:
         log.error("cannot start robot %d: %s", options.robot_id, error)
         return 2
     zconfig = make_zenoh_config("peer", listen=list(options.listen) or None, connect=list(options.connect) or None,
-                                config_file=options.zenoh_config_file, lease_s=options.lease_s)
+                                config_file=options.zenoh_config_file, lease_s=options.lease_s,
+                                secure=options.secure)
     code = 0
     with zenoh.open(zconfig) as session:
         node = AgentNode(options, config, pipeline, session, log)

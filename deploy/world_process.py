@@ -8,7 +8,8 @@ Step order (the same as ``deploy.sim.run_in_process``)::
         publish SensorFrame k to every alive robot, then GraphUpdate k
         lockstep: wait for the EstimateMsg k of every live agent (or step_timeout_s; late ones counted)
         realtime: collect estimates until the period T ends
-        agents whose liveliness token went away: world.remove_agent (no links from the next step)
+        agents whose liveliness token went away: world.remove_agent (no links from the next step);
+        agents whose token came back (restarted): world.readmit_agent (frames from the next step)
         record the step (truth + estimates) with the shared Recorder
     publish WorldControl stop; write the run folder (metrics.json, figures, run.mcap)
 
@@ -30,6 +31,7 @@ import zenoh
 
 from deploy.config import RunConfig
 from deploy.link_events import events_of_command
+from deploy.membership import Membership, rejoin_grace_s
 from deploy.node_common import (SESSION_CLOSED_LINE, DropCounter, handle_next_item, install_stop_signals, make_logger,
                                 sample_pusher)
 from deploy.run_folder import default_run_dir, write_run_outputs
@@ -37,7 +39,7 @@ from deploy.run_log import (MISSING_LABEL, RunLogBuilder, StepRecord, probs_to_l
 from deploy.wire_convert import frame_from_observation
 from protocol import (EstimateMsg, GraphUpdate, LinkCommand, LinkReply, Limits, ProtocolError, SwarmKeys,
                       WorldControl, decode, encode)
-from protocol.zenoh_config import make_zenoh_config
+from protocol.zenoh_config import SecureProfile, make_zenoh_config
 
 MODES = ("lockstep", "realtime")
 PROGRESS_PREFIX = "PROGRESS"
@@ -58,6 +60,7 @@ class WorldOptions:
     lease_s: float | None = None
     images: bool = True               # camera frames in run.mcap (deploy.viewer.scene)
     live_port: int | None = None      # serve the recording live on ws://127.0.0.1:PORT (deploy.viewer.live)
+    secure: SecureProfile | None = None   # --secure DIR: mutual TLS + access control (deploy.certs)
 
 
 class WorldNode:
@@ -82,7 +85,7 @@ class WorldNode:
         self.drops = DropCounter(logger)
         self.counters: Counter[str] = Counter()
         self.alive_tokens: set[int] = set()
-        self.gone: set[int] = set()            # agents whose token disappeared (removed at the step's end)
+        self.membership = Membership()         # tokens lost / back: removed / readmitted at the step's end
         self.step: int | None = None           # step whose frames are out
         self.estimates: dict[int, EstimateMsg] = {}
         self.frames_skipped: dict[int, int] = {}   # robot -> frames it skipped so far (its own count)
@@ -135,14 +138,14 @@ class WorldNode:
             self.drops.protocol_error(error, key)
             return
         if kind == "PUT":
-            if robot_id in self.gone:
-                self.log.warning("agent %d came back after it was removed: ignored", robot_id)
+            if self.membership.token_back(robot_id, self.step):
+                self.log.warning("agent %d is back (new liveliness token) at step %s", robot_id, self.step)
             else:
                 self.alive_tokens.add(robot_id)
                 self.log.info("agent %d is up (%d/%d)", robot_id, len(self.alive_tokens), self.n)
-        elif robot_id in self.alive_tokens:
+        elif robot_id in self.alive_tokens or self.membership.is_waiting_to_return(robot_id):
             self.alive_tokens.discard(robot_id)
-            self.gone.add(robot_id)
+            self.membership.token_lost(robot_id, self.step)
             self.log.warning("agent %d is gone (liveliness token lost) at step %s", robot_id, self.step)
 
     def on_query(self, key: str, query, kind: str) -> None:
@@ -256,14 +259,15 @@ class WorldNode:
             record = self.step_record(observations, snapshot=k in snapshots, applied_events=applied)
             builder.add(record)
             recorder.write_step(record, {i: obs.image for i, obs in observations.items()})
-            for robot_id in sorted(self.gone):
-                if robot_id in self.world.agents:
-                    self.world.remove_agent(robot_id)
-                    self.counters["removed_agents"] += 1
-                    self.log.warning("robot %d removed from the world from step %d on", robot_id, k + 1)
+            removed, readmitted = self.membership.end_of_step(self.world, k, self.log)
+            if removed:
+                self.counters["removed_agents"] += len(removed)
+            if readmitted:
+                self.counters["readmitted_agents"] += len(readmitted)
+                self.alive_tokens.update(readmitted)
             self.log.info("step %d: %d/%d estimates", k, len(self.estimates), len(observations))
             if not self.world.agents:
-                raise RuntimeError(f"every agent is gone after step {k}: nothing left to run")
+                self.wait_for_a_return(k)
             if self.options.progress:
                 print(f"{PROGRESS_PREFIX} {k + 1} {self.config.steps}", flush=True)
         wall_s = time.perf_counter() - started
@@ -273,6 +277,22 @@ class WorldNode:
             self.log.info("realtime, period %.3f s: %d estimates missed their step, %d arrived late; "
                           "frames skipped per agent %s", period_s, self.counters["missing_estimates"],
                           self.counters["late_estimates"], dict(sorted(self.frames_skipped.items())))
+
+    def wait_for_a_return(self, k: int) -> None:
+        """Every robot is gone after step ``k``: wait up to rejoin_grace_s for tokens to come back
+        (a link reset), readmit them, or give up (RuntimeError)."""
+        grace_s = rejoin_grace_s(self.options.lease_s)
+        deadline = time.monotonic() + grace_s
+        while not self.world.agents:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                raise RuntimeError(f"every agent is gone after step {k} and none came back within "
+                                   f"{grace_s:.1f} s: nothing left to run")
+            self.handle_next(timeout_s=min(left, 0.2))
+            _, readmitted = self.membership.end_of_step(self.world, k, self.log)
+            if readmitted:
+                self.counters["readmitted_agents"] += len(readmitted)
+                self.alive_tokens.update(readmitted)
 
     def publish_step(self, k: int, observations: dict) -> None:
         self.step = k
@@ -373,7 +393,8 @@ def run_world(options: WorldOptions, config: RunConfig, events: list) -> int:
     metadata["swarm_id"] = options.swarm_id
     builder = RunLogBuilder(metadata)
     zconfig = make_zenoh_config("peer", listen=list(options.listen) or None, connect=list(options.connect) or None,
-                                config_file=options.zenoh_config_file, lease_s=options.lease_s)
+                                config_file=options.zenoh_config_file, lease_s=options.lease_s,
+                                secure=options.secure)
     code = 0
     with zenoh.open(zconfig) as session:
         node = WorldNode(options, config, world, city, events, session, log)
@@ -403,6 +424,7 @@ def run_world(options: WorldOptions, config: RunConfig, events: list) -> int:
     log.info(SESSION_CLOSED_LINE)
     if builder.records:
         write_run_outputs(builder.build(), out_dir)
+        node.membership.write(out_dir)
         log.info("run folder written: %s", out_dir)
     return code
 
