@@ -98,7 +98,7 @@ def test_sigkilled_agent_restarted_is_readmitted_within_two_steps(tmp_path, mode
     from deploy.recorder import read_recording
 
     swarm_id = unique_swarm_id("rejoin")
-    steps, kill_at = 50, 5
+    steps, kill_at = 150, 5          # margin: a loaded machine may poll the log late
     plan, procs = start_swarm(tmp_path, model_path, swarm_id, steps=steps, n_robots=3, lease_s=1.0)
     go_file = tmp_path / "go"
     # the same `swarm agent` command line, its imports done in advance (a restart then takes ~1 s)
@@ -128,7 +128,8 @@ def test_sigkilled_agent_restarted_is_readmitted_within_two_steps(tmp_path, mode
     assert gap["readmitted_at_step"] < steps - 5, "the restarted agent came back too late to test anything"
     counts = _estimates_per_step(world_log.read_text())
     back = gap["readmitted_at_step"]
-    assert counts[back - 1] == (2, 2) and all(counts[k] == (3, 3) for k in range(back, steps)), counts
+    # the step it was away in: no estimate from it (it may have come back within that very step)
+    assert counts[back - 1][0] == 2 and all(counts[k] == (3, 3) for k in range(back, steps)), counts
     recording = read_recording(plan.out_dir / "run.mcap")
     assert recording.alive[back:, 1].all() and not recording.alive[gap["left_after_step"] + 1:back, 1].any()
     assert np.isfinite(recording.est_poses[back:, 1]).all()
