@@ -1,8 +1,9 @@
 """Measurement update of the particle filter: log-likelihood of the fused vector, eqs (18)-(20).
 
-For every particle the expected measurement is the building owning the nearest facade crossed by the
+For every particle the expected measurement is the landmark owning the nearest facade crossed by the
 heading ray within camera_range_m (eqs 18-19 plus the nearest-hit rule, so an occluded building is
-never the expected one), provided the particle is on that facade's outward side. Then
+never the expected one), provided the particle is on that facade's outward side; a non-landmark
+building's facade (`city.facade_landmark` -1) expects "none". Then
 
     log-likelihood = log p~_l            (eq 20, in log space)
     p~ = (1 - likelihood_floor) * p + likelihood_floor / C      (C = length of the fused vector)
@@ -57,7 +58,7 @@ class FacadeMeasurementModel:
         facade, front = self.index.nearest_facade(np.asarray(particles, dtype=np.float64),
                                                   self.config.camera_range_m)
         seen = front & (facade >= 0)
-        return np.where(seen, self.city.facade_building[np.maximum(facade, 0)], -1)
+        return np.where(seen, self.city.facade_landmark[np.maximum(facade, 0)], -1)
 
     def log_likelihood(self, particles: np.ndarray, probs: np.ndarray) -> np.ndarray:
         """(N,) finite log p(fused vector | particle)."""
@@ -77,5 +78,5 @@ class FacadeMeasurementModel:
         particles = np.asarray(particles, dtype=np.float64)
         facade, front, inside = self.index.view(particles, self.config.camera_range_m)
         seen = front & (facade >= 0)
-        building = np.where(seen, self.city.facade_building[np.maximum(facade, 0)], -1)
+        building = np.where(seen, self.city.facade_landmark[np.maximum(facade, 0)], -1)
         return building, self.city.in_bounds(particles[:, :2]) & ~inside

@@ -33,7 +33,20 @@ def show(
         raise _fail(str(exc)) from None
     except OSError as exc:
         raise _fail(f"{out}: cannot write ({exc.strerror or exc})") from None
-    typer.echo(f"wrote {out} ({city.name}, map_id {city.map_id}, {city.n_landmarks} buildings)")
+    typer.echo(f"wrote {out} ({city.name}, map_id {city.map_id}, {len(city.buildings)} buildings, "
+               f"{city.n_landmarks} landmarks)")
+
+
+def _area(text: Optional[str]) -> Optional[tuple[float, float, float, float]]:
+    if text is None:
+        return None
+    try:
+        values = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        values = ()
+    if len(values) != 4:
+        raise _fail(f"--area {text!r}: expected xmin,ymin,xmax,ymax in metres (ENU), e.g. -300,-300,300,300")
+    return values
 
 
 @app.command("import")
@@ -42,22 +55,35 @@ def import_(
     out: Annotated[Path, typer.Option("--out", help="swarm-map JSON file to write.")],
     origin_lon: Annotated[Optional[float], typer.Option("--origin-lon", help="ENU origin longitude [deg]; default footprint centroid.")] = None,
     origin_lat: Annotated[Optional[float], typer.Option("--origin-lat", help="ENU origin latitude [deg].")] = None,
+    landmarks: Annotated[Optional[int], typer.Option("--landmarks", min=1, help="Choose this many distinctive buildings as the classifier's classes (default: all if <= 30, else 30).")] = None,
+    landmark_ids: Annotated[Optional[str], typer.Option("--landmark-ids", help="Comma-separated feature ids or names of the landmark buildings (instead of --landmarks).")] = None,
+    area: Annotated[Optional[str], typer.Option("--area", help="Route district xmin,ymin,xmax,ymax [m, ENU]; landmarks are chosen in it.")] = None,
+    route_length_m: Annotated[Optional[float], typer.Option("--route-length-m", min=1.0, help="Route around a square district of side L/4 at the map centre.")] = None,
+    clearance_m: Annotated[float, typer.Option("--clearance-m", min=0.5, help="Route clearance from every building [m].")] = 8.0,
 ) -> None:
-    """Convert OpenStreetMap-style GeoJSON building footprints into a metric swarm-map file."""
+    """Convert OpenStreetMap-style GeoJSON building footprints into a metric swarm-map file.
+
+    Defects of real data are repaired or dropped with a reason; the summary table is printed and
+    stored in the map file's metadata.
+    """
     from world.geojson_import import import_geojson_with_report
     from world.map_file import save_map
     if (origin_lon is None) != (origin_lat is None):
         raise _fail("give both --origin-lon and --origin-lat, or neither")
+    if landmarks is not None and landmark_ids is not None:
+        raise _fail("give --landmarks or --landmark-ids, not both")
+    if area is not None and route_length_m is not None:
+        raise _fail("give --area or --route-length-m, not both")
     need_file(geojson, "GeoJSON file")
     origin = None if origin_lon is None else (origin_lon, origin_lat)
+    ids = None if landmark_ids is None else [v.strip() for v in landmark_ids.split(",") if v.strip()]
     try:
-        city, report = import_geojson_with_report(geojson, origin_lonlat=origin)
+        city, report = import_geojson_with_report(
+            geojson, origin_lonlat=origin, landmarks=landmarks, landmark_ids=ids, area=_area(area),
+            route_length_m=route_length_m, clearance_m=clearance_m)
         save_map(city, out)
     except MapError as exc:
         raise _fail(str(exc)) from None
-    xmin, ymin, xmax, ymax = city.bounds
-    typer.echo(f"imported {city.n_landmarks} buildings from {geojson} -> {out}: "
-               f"{xmax - xmin:.0f} m x {ymax - ymin:.0f} m, route {len(city.route)} waypoints, "
-               f"origin lon/lat {report.origin_lonlat[0]:.6f},{report.origin_lonlat[1]:.6f}, "
-               f"skipped {report.n_skipped} non-polygon features, dropped {report.n_holes_dropped} holes "
-               f"and {report.n_parts_dropped} extra parts, map_id {city.map_id}")
+    typer.echo(report.table())
+    typer.echo(f"imported {city.n_landmarks} landmarks and {len(city.buildings)} buildings from {geojson} -> "
+               f"{out}, route {len(city.route)} waypoints, map_id {city.map_id}")

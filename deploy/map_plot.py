@@ -34,7 +34,9 @@ def render_top_view(city: CityMap, out_path: str | Path, *, n_robots: int, comm_
         rgb = np.asarray(b.appearance.base_rgb) / 255.0
         ax.add_patch(Polygon(b.footprint, closed=True, fc=rgb, ec="black", lw=0.8))
         cx, cy = np.mean(b.footprint, axis=0)
-        ax.text(cx, cy, f"{b.id}\n" + b.name.replace("_", "\n"), ha="center", va="center", fontsize=font, zorder=5,
+        if city.building_landmark[b.id] < 0:               # non-landmark occluder: no label
+            continue
+        ax.text(cx, cy, f"{city.building_landmark[b.id]}\n" + b.name.replace("_", "\n"), ha="center", va="center", fontsize=font, zorder=5,
                 bbox=dict(boxstyle="round,pad=0.15", fc="white", ec="none", alpha=0.65))
     for c in city.clutter:
         if c.kind == "tree":

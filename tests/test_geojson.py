@@ -37,19 +37,21 @@ def imported():
 
 def test_import_fixture_summary(imported):
     city, report = imported
-    assert city.n_landmarks == 4
-    assert city.landmark_names == ["Palazzo Prova", "church_way/1002", "Loggia", "Torre"]
-    assert (report.n_skipped, report.n_holes_dropped, report.n_parts_dropped) == (1, 1, 1)
+    # The MultiPolygon "Loggia" is split into its two parts; the point feature is dropped.
+    assert city.n_landmarks == 5 and city.landmark_ids is None
+    assert city.landmark_names == ["Palazzo Prova", "church_way/1002", "Loggia", "Loggia (part 2)", "Torre"]
+    assert (report.n_skipped, report.n_holes_dropped, report.n_parts_split) == (1, 1, 1)
     heights = [b.height_m for b in city.buildings]
-    assert heights == [21.0, 12.0, 10.0, 30.0]                 # "21 m", 4 levels, default, 30
+    assert heights == [21.0, 12.0, 10.0, 10.0, 30.0]           # "21 m", 4 levels, default x2, 30
     assert all(polygon_area(b.footprint) > 0 for b in city.buildings)   # CW church ring reversed
     assert abs(report.origin_lonlat[0] - 11.2503) < 3e-4 and abs(report.origin_lonlat[1] - 43.7703) < 3e-4
+    assert city.metadata["import"]["n_buildings"] == 5
 
 
 def test_vertex_distances_match_haversine(imported, fixture_doc):
     city, _ = imported
     # Every pair of vertices of the polygons that were kept (single-ring Polygon features 0 and 3).
-    for feature_index, building in ((0, city.buildings[0]), (3, city.buildings[3])):
+    for feature_index, building in ((0, city.buildings[0]), (3, city.buildings[4])):
         lonlat = np.array(fixture_doc["features"][feature_index]["geometry"]["coordinates"][0][:-1])
         enu = building.footprint
         i, j = np.triu_indices(len(lonlat), 1)
@@ -93,7 +95,7 @@ def test_imported_map_is_usable_and_route_clear(imported, tmp_path):
     # deterministic: same appearance and route twice; a saved file loads to the same map
     again = import_geojson(FIXTURE)
     assert again.map_id == city.map_id and np.array_equal(again.route, route)
-    assert len({b.appearance for b in city.buildings}) == 4
+    assert len({b.appearance for b in city.buildings}) == 4      # the two Loggia parts look alike
     assert load_map(FIXTURE).map_id == city.map_id
 
 
@@ -113,12 +115,16 @@ def _write(tmp_path, doc, name="bad.geojson"):
 @pytest.mark.parametrize("label,mutate,fragment", [
     ("lat", lambda d: d["features"][0]["geometry"]["coordinates"][0][1].__setitem__(1, 95.0), "latitude 95"),
     ("lon", lambda d: d["features"][0]["geometry"]["coordinates"][0][1].__setitem__(0, -200.0), "longitude -200"),
-    ("only_points", lambda d: d.__setitem__("features", [d["features"][4]]), "no Polygon"),
+    ("projected", lambda d: d["features"][0]["geometry"]["coordinates"][0][1].__setitem__(0, 1252345.6),
+     "projected CRS"),
+    ("only_points", lambda d: d.__setitem__("features", [d["features"][4]]), "no usable building"),
     ("not_fc", lambda d: d.__setitem__("type", "Feature"), "FeatureCollection"),
-    ("bad_ring", lambda d: d["features"][0]["geometry"].__setitem__("coordinates", [[[1, 2], "x"]]), "ring"),
-    ("two_vertices", lambda d: d["features"][0]["geometry"].__setitem__(
-        "coordinates", [[[11.25, 43.77], [11.2501, 43.77], [11.25, 43.77]]]), "at least 3"),
-    ("bad_height", lambda d: d["features"][0]["properties"].__setitem__("height", "tall"), "height"),
+    ("only_bad_rings", lambda d: d.__setitem__("features", [
+        {"type": "Feature", "properties": {}, "geometry": {"type": "Polygon", "coordinates": [[[1, 2], "x"]]}}]),
+     "malformed coordinates"),
+    ("only_two_vertices", lambda d: d.__setitem__("features", [
+        {"type": "Feature", "properties": {}, "geometry": {"type": "Polygon", "coordinates": [
+            [[11.25, 43.77], [11.2501, 43.77], [11.25, 43.77]]]}}]), "degenerate"),
 ])
 def test_bad_geojson_gives_map_error(tmp_path, fixture_doc, label, mutate, fragment):
     doc = copy.deepcopy(fixture_doc)
@@ -127,6 +133,16 @@ def test_bad_geojson_gives_map_error(tmp_path, fixture_doc, label, mutate, fragm
     with pytest.raises(MapError) as info:
         import_geojson(path)
     assert str(path) in str(info.value) and fragment in str(info.value)
+
+
+def test_bad_feature_among_good_ones_is_dropped_with_reason(tmp_path, fixture_doc):
+    doc = copy.deepcopy(fixture_doc)
+    doc["features"][0]["geometry"]["coordinates"] = [[[1, 2], "x"]]
+    doc["features"][1]["properties"]["height"] = "tall"
+    city, report = import_geojson_with_report(_write(tmp_path, doc))
+    assert report.dropped["malformed coordinates"] == 1 and len(city.buildings) == 4
+    assert report.notes["unreadable 'height' tag (used levels or default)"] == 1
+    assert city.buildings[0].height_m == 12.0                  # fell back to 4 levels x 3 m
 
 
 def test_dense_city_without_free_space_fails_clearly(tmp_path):
@@ -147,8 +163,9 @@ def test_cli_import_and_show(tmp_path):
     out = tmp_path / "florence.json"
     result = runner.invoke(app, ["map", "import", str(FIXTURE), "--out", str(out)])
     assert result.exit_code == 0, result.output
-    assert len(result.output.strip().splitlines()) == 1 and "4 buildings" in result.output
-    assert load_map(out).n_landmarks == 4
+    assert "buildings kept" in result.output and "5 buildings" in result.output
+    loaded = load_map(out)
+    assert loaded.n_landmarks == 5 and loaded.metadata["import"]["n_features"] == 5
     png = tmp_path / "florence.png"
     result = runner.invoke(app, ["map", "show", "--map", str(out), "--out", str(png)])
     assert result.exit_code == 0 and png.stat().st_size > 10_000
@@ -159,4 +176,4 @@ def test_cli_import_bad_file_exits_2_with_one_line(tmp_path):
     result = runner.invoke(app, ["map", "import", str(bad), "--out", str(tmp_path / "o.json")])
     assert result.exit_code == 2
     lines = [line for line in result.output.splitlines() if line.strip()]
-    assert len(lines) == 1 and "bad.geojson" in lines[0] and "no Polygon" in lines[0]
+    assert len(lines) == 1 and "bad.geojson" in lines[0] and "no usable building" in lines[0]

@@ -168,7 +168,8 @@ class CameraRenderer:
         return t[rows, facade], facade, s[rows, facade]
 
     def labels(self, poses: np.ndarray) -> np.ndarray:
-        """(N,) building id hit first by each pose's optical axis within range_m, else NONE_LABEL."""
+        """(N,) landmark class hit first by each pose's optical axis within range_m, else NONE_LABEL
+        (also when the first facade hit belongs to a non-landmark building)."""
         p = np.asarray(poses, dtype=float)
         if p.ndim != 2 or p.shape[1] != 3:
             raise ValueError(f"poses must be (N, 3) rows of (x, y, yaw), got shape {p.shape}")
@@ -179,11 +180,11 @@ class CameraRenderer:
             chunk = p[start:start + _LABEL_CHUNK]
             distance_m, facade, _ = self._nearest_facade(chunk[:, :2], unit_directions(chunk[:, 2]))
             seen = distance_m <= self.config.range_m
-            out[start:start + len(chunk)] = np.where(seen, self.city.facade_building[facade], NONE_LABEL)
+            out[start:start + len(chunk)] = np.where(seen, self.city.facade_landmark[facade], NONE_LABEL)
         return out
 
     def label(self, pose: np.ndarray) -> int:
-        """Building id the optical axis hits first within range_m, or NONE_LABEL (clutter ignored)."""
+        """Landmark class the optical axis hits first within range_m, or NONE_LABEL (clutter ignored)."""
         return int(self.labels(_check_pose(pose)[None, :])[0])
 
     # ---- rendering ----------------------------------------------------------------------------
@@ -194,7 +195,8 @@ class CameraRenderer:
         origin = p[:2]
         inside = bool(self.city.inside_building(origin[None, :])[0])
         if inside:
-            building = int(self.labels(p[None, :])[0])
+            distance_m, facade, _ = self._nearest_facade(p[None, :2], unit_directions(p[2:3]))
+            building = int(self.city.facade_building[facade[0]]) if distance_m[0] <= cfg.range_m else -1
             colour = self.textures.base_rgb[building] if building >= 0 else np.zeros(3)
             rgb = np.broadcast_to(colour * INSIDE_WALL_GAIN, (cfg.height_px, cfg.width_px, 3)).astype(float)
         else:

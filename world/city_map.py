@@ -1,9 +1,15 @@
-"""The city map: landmark buildings (polygons with facades), clutter, bounds and a route.
+"""The city map: buildings (polygons with facades), the landmark classes among them, clutter,
+bounds and a route.
 
 Frame: ENU, metres (REP-103): x east, y north, yaw counter-clockwise from +x.
 Footprints are stored counter-clockwise, so the outward normal of the edge a -> b is the
 right-hand normal ``(dy, -dx) / |d|``. Every polygon edge is one facade segment
 (a_ls, a_lf) of section 3.3.2.
+
+Landmarks: `landmark_ids` lists the building indices that are the classifier's classes, in class
+order (None: every building, class == building index). Every other building is a non-landmark
+occluder: it blocks rays and its views are the "none" class. `facade_landmark` maps each facade
+to its landmark class or -1; the camera's labels and the measurement model use it.
 
 Robots know this map (it is not ground truth); the world also places clutter that robots
 do not know about but that the camera sees.
@@ -15,6 +21,7 @@ import json
 from dataclasses import dataclass, field
 
 import numpy as np
+import shapely
 
 
 class MapError(ValueError):
@@ -40,7 +47,7 @@ class Appearance:
 
 @dataclass(frozen=True)
 class Building:
-    id: int                              # landmark class index, 0..m-1
+    id: int                              # building index, 0..B-1 (== landmark class if all are landmarks)
     name: str
     footprint: np.ndarray                # (K, 2) counter-clockwise, metres ENU
     height_m: float
@@ -68,12 +75,17 @@ class CityMap:
     bounds: tuple[float, float, float, float]   # xmin, ymin, xmax, ymax [m]
     route: np.ndarray                            # (P, 2) waypoints of the formation route [m]
     clutter: tuple[Clutter, ...] = ()
+    landmark_ids: tuple[int, ...] | None = None  # building indices of the classes, in class order; None = all
+    metadata: dict = field(default_factory=dict, compare=False)  # JSON-safe (e.g. the import summary)
     # Derived facade arrays, filled in __post_init__.
     facade_start: np.ndarray = field(init=False, repr=False)    # (F, 2) a_ls
     facade_end: np.ndarray = field(init=False, repr=False)      # (F, 2) a_lf
     facade_normal: np.ndarray = field(init=False, repr=False)   # (F, 2) outward unit normal
     facade_building: np.ndarray = field(init=False, repr=False)  # (F,) index into buildings
     facade_length: np.ndarray = field(init=False, repr=False)   # (F,) [m]
+    building_landmark: np.ndarray = field(init=False, repr=False)  # (B,) landmark class or -1
+    facade_landmark: np.ndarray = field(init=False, repr=False)    # (F,) landmark class or -1
+    _footprint_index: object = field(init=False, repr=False, compare=False, default=None)
 
     def __post_init__(self) -> None:
         starts, ends, owners = [], [], []
@@ -92,20 +104,38 @@ class CityMap:
         object.__setattr__(self, "facade_normal", normal)
         object.__setattr__(self, "facade_building", np.concatenate(owners) if owners else np.zeros(0, np.int64))
         object.__setattr__(self, "facade_length", length)
+        n = len(self.buildings)
+        ids = None if self.landmark_ids is None else tuple(int(i) for i in self.landmark_ids)
+        if ids == tuple(range(n)):
+            ids = None                                   # every building, in order: the plain case
+        object.__setattr__(self, "landmark_ids", ids)
+        classes = np.arange(n, dtype=np.int64)
+        if ids is not None:
+            classes = np.full(n, -1, dtype=np.int64)
+            valid = [i for i in ids if 0 <= i < n]
+            classes[valid] = np.flatnonzero(np.isin(ids, valid))   # validate_city rejects bad ids
+        object.__setattr__(self, "building_landmark", classes)
+        object.__setattr__(self, "facade_landmark", classes[self.facade_building])
 
     # ---- identity -------------------------------------------------------------------------
     @property
+    def landmark_buildings(self) -> tuple[int, ...]:
+        """Building index of each landmark class, in class order."""
+        return tuple(range(len(self.buildings))) if self.landmark_ids is None else self.landmark_ids
+
+    @property
     def n_landmarks(self) -> int:
-        return len(self.buildings)
+        return len(self.landmark_buildings)
 
     @property
     def landmark_names(self) -> list[str]:
-        return [b.name for b in self.buildings]
+        return [self.buildings[i].name for i in self.landmark_buildings]
 
     @property
     def mean_building_size_m(self) -> float:
-        """H of eq (14): mean of sqrt(footprint area)."""
-        return float(np.mean([np.sqrt(polygon_area(b.footprint)) for b in self.buildings]))
+        """H of eq (14): mean of sqrt(footprint area) over the landmarks."""
+        return float(np.mean([np.sqrt(polygon_area(self.buildings[i].footprint))
+                              for i in self.landmark_buildings]))
 
     @property
     def map_id(self) -> str:
@@ -123,6 +153,8 @@ class CityMap:
             ],
             "clutter": [sorted(vars(c).items()) for c in self.clutter],
         }
+        if self.landmark_ids is not None:            # absent for all-landmark maps: ids unchanged
+            payload["landmarks"] = list(self.landmark_ids)
         text = json.dumps(payload, sort_keys=True, default=list)
         return hashlib.sha256(text.encode()).hexdigest()[:16]
 
@@ -132,21 +164,44 @@ class CityMap:
         xmin, ymin, xmax, ymax = self.bounds
         return (p[..., 0] >= xmin) & (p[..., 0] <= xmax) & (p[..., 1] >= ymin) & (p[..., 1] <= ymax)
 
-    def inside_building(self, points: np.ndarray) -> np.ndarray:
-        """(N,) bool: point lies inside some building footprint (even-odd rule, vectorised)."""
+    def inside_building(self, points: np.ndarray, chunk: int = 65536) -> np.ndarray:
+        """(N,) bool: point lies inside some building footprint (even-odd rule per building).
+
+        Bounded memory: an STRtree of footprint bounding boxes gives the (point, building) pairs
+        whose boxes contain the point; only those pairs' facades are tested, `chunk` points at a time.
+        """
         p = np.asarray(points, dtype=float).reshape(-1, 2)
-        if len(self.facade_start) == 0:
-            return np.zeros(len(p), dtype=bool)
-        a, b = self.facade_start, self.facade_end                       # (F, 2)
-        px, py = p[:, 0:1], p[:, 1:2]                                   # (N, 1)
-        crosses = (a[:, 1] > py) != (b[:, 1] > py)                      # (N, F)
-        dy = np.where(b[:, 1] == a[:, 1], 1e-300, b[:, 1] - a[:, 1])
-        x_at = a[:, 0] + (py - a[:, 1]) * (b[:, 0] - a[:, 0]) / dy
-        hit = crosses & (px < x_at)
-        # Facades are contiguous per building: parity of crossings per building.
-        offsets = np.flatnonzero(np.r_[True, np.diff(self.facade_building) != 0])
-        counts = np.add.reduceat(hit.astype(np.int64), offsets, axis=1)
-        return np.any(counts % 2 == 1, axis=1)
+        out = np.zeros(len(p), dtype=bool)
+        if len(self.facade_start) == 0 or len(p) == 0:
+            return out
+        tree, first, count = self._footprint_tree()
+        for lo in range(0, len(p), chunk):
+            q = p[lo:lo + chunk]
+            point_idx, building = tree.query(shapely.points(q))          # bbox pairs (K,), (K,)
+            if len(point_idx) == 0:
+                continue
+            n_fac = count[building]
+            pair = np.repeat(np.arange(len(point_idx)), n_fac)            # (E,) pair of each entry
+            facade = first[building][pair] + (np.arange(len(pair)) - np.repeat(np.cumsum(n_fac) - n_fac, n_fac))
+            a, b = self.facade_start[facade], self.facade_end[facade]
+            px, py = q[point_idx[pair], 0], q[point_idx[pair], 1]
+            crosses = (a[:, 1] > py) != (b[:, 1] > py)
+            dy = np.where(b[:, 1] == a[:, 1], 1e-300, b[:, 1] - a[:, 1])
+            x_at = a[:, 0] + (py - a[:, 1]) * (b[:, 0] - a[:, 0]) / dy
+            hits = np.bincount(pair, weights=crosses & (px < x_at), minlength=len(point_idx))
+            odd = (hits.astype(np.int64) % 2) == 1
+            out[lo + point_idx[odd]] = True
+        return out
+
+    def _footprint_tree(self):
+        """(STRtree of footprint bounding boxes, first facade (B,), facade count (B,)), built once."""
+        if self._footprint_index is None:
+            boxes = [shapely.box(*np.min(b.footprint, axis=0), *np.max(b.footprint, axis=0))
+                     for b in self.buildings]
+            count = np.array([len(b.footprint) for b in self.buildings], dtype=np.int64)
+            first = np.cumsum(count) - count
+            object.__setattr__(self, "_footprint_index", (shapely.STRtree(boxes), first, count))
+        return self._footprint_index
 
     def is_free(self, points: np.ndarray) -> np.ndarray:
         p = np.asarray(points, dtype=float).reshape(-1, 2)

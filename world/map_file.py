@@ -1,16 +1,16 @@
-"""The project's metric map file (``"format": "swarm-map"``, version 1) and `load_map` / `save_map`.
+"""The project's metric map file (``"format": "swarm-map"``, versions 1 and 2) and `load_map` / `save_map`.
 
 A map file is UTF-8 JSON::
 
     {
       "format": "swarm-map",            # required, exactly this
-      "version": 1,                     # required; this reader knows version 1
+      "version": 2,                     # required; this reader knows versions 1 and 2
       "name": "default_city",
       "frame": "ENU",                   # x east, y north (REP-103); only "ENU"
       "units": "m",                     # only "m"
       "description": "...",             # optional, ignored
       "bounds": [xmin, ymin, xmax, ymax],
-      "buildings": [                    # the landmarks; id == index == classifier class
+      "buildings": [                    # every building; id == index
         {"id": 0, "name": "red_office", "height_m": 16.0,
          "footprint": [[x, y], ...],    # >= 3 vertices, simple polygon, not closed
          "appearance": {"base_rgb": [r, g, b], "window_rgb": [...], "door_rgb": [...],
@@ -21,8 +21,14 @@ A map file is UTF-8 JSON::
       "clutter": [                      # optional; seen by the camera, unknown to robots
         {"kind": "tree|car", "center": [x, y], "radius_m": 1.2, "height_m": 5.0,
          "yaw_rad": 0.0, "rgb": [r, g, b]}, ...],
-      "route": [[x, y], ...]            # closed loop: the last waypoint connects to the first
+      "route": [[x, y], ...],           # closed loop: the last waypoint connects to the first
+      "landmarks": [12, 3, ...],        # version 2, optional: building ids of the classifier's
+                                        # classes in class order; absent = every building (id order)
+      "metadata": {...}                 # version 2, optional: free JSON object (import summary)
     }
+
+Version 1 is version 2 without "landmarks" and "metadata" (every building is a landmark);
+`save_map` writes version 1 when a map uses neither, so version-1 readers still read it.
 
 Rules: ids are 0..m-1 in order; names are unique; footprints may be clockwise (they are
 reversed to counter-clockwise on load) and may repeat the first vertex at the end (dropped);
@@ -46,9 +52,11 @@ from world.city_map import Appearance, Building, CityMap, Clutter, MapError
 from world.map_validation import clean_footprint, fail, validate_city
 
 FORMAT = "swarm-map"
-VERSION = 1
-_TOP_KEYS = {"format", "version", "name", "frame", "units", "description", "bounds", "buildings",
-             "clutter", "route"}
+VERSION = 2
+VERSIONS = (1, 2)
+_TOP_KEYS_V1 = {"format", "version", "name", "frame", "units", "description", "bounds", "buildings",
+                "clutter", "route"}
+_TOP_KEYS = {1: _TOP_KEYS_V1, 2: _TOP_KEYS_V1 | {"landmarks", "metadata"}}
 _BUILDING_KEYS = {"id", "name", "footprint", "height_m", "appearance"}
 _APPEARANCE_KEYS = {"base_rgb", "window_rgb", "door_rgb", "window_spacing_m", "floor_height_m",
                     "window_width_frac", "window_height_frac", "pattern", "band_rgb"}
@@ -99,9 +107,11 @@ def city_from_document(data: object, source: str) -> CityMap:
     if data.get("format") != FORMAT:
         raise fail(source, f"unknown map format {data.get('format')!r} (expected {FORMAT!r} or a "
                            "GeoJSON FeatureCollection)")
-    if data.get("version") != VERSION:
-        raise fail(source, f"unsupported {FORMAT} version {data.get('version')!r} (this reader knows {VERSION})")
-    _check_keys(data, _TOP_KEYS, {"format", "version", "name", "bounds", "buildings", "route"}, source, "map")
+    version = data.get("version")
+    if isinstance(version, bool) or version not in VERSIONS:
+        raise fail(source, f"unsupported {FORMAT} version {version!r} (this reader knows {list(VERSIONS)})")
+    _check_keys(data, _TOP_KEYS[version], {"format", "version", "name", "bounds", "buildings", "route"},
+                source, "map")
     if data.get("frame", "ENU") != "ENU":
         raise fail(source, f"frame {data.get('frame')!r} is not supported (only 'ENU')")
     if data.get("units", "m") != "m":
@@ -121,8 +131,16 @@ def city_from_document(data: object, source: str) -> CityMap:
         raise fail(source, "clutter must be a list")
     clutter = tuple(_clutter(raw, k, source) for k, raw in enumerate(raw_clutter))
     route = _numbers(data["route"], (None, 2), source, "route")
+    landmarks = data.get("landmarks")
+    if landmarks is not None and not (isinstance(landmarks, list) and all(
+            isinstance(i, int) and not isinstance(i, bool) for i in landmarks)):
+        raise fail(source, "landmarks must be a list of building ids (integers)")
+    metadata = data.get("metadata", {})
+    if not isinstance(metadata, dict):
+        raise fail(source, "metadata must be a JSON object")
     city = CityMap(name=name, buildings=buildings, bounds=tuple(float(v) for v in bounds),
-                   route=route, clutter=clutter)
+                   route=route, clutter=clutter,
+                   landmark_ids=None if landmarks is None else tuple(landmarks), metadata=metadata)
     return validate_city(city, source)
 
 
@@ -225,10 +243,15 @@ def _clutter(raw: object, index: int, source: str) -> Clutter:
 
 # ---- saving ----------------------------------------------------------------------------------
 def city_to_document(city: CityMap) -> dict:
-    """The swarm-map document of a (valid) CityMap."""
+    """The swarm-map document of a (valid) CityMap (version 1 if it needs nothing of version 2)."""
+    extra = {}
+    if city.landmark_ids is not None:
+        extra["landmarks"] = [int(i) for i in city.landmark_ids]
+    if city.metadata:
+        extra["metadata"] = city.metadata
     return {
         "format": FORMAT,
-        "version": VERSION,
+        "version": VERSION if extra else 1,
         "name": city.name,
         "frame": "ENU",
         "units": "m",
@@ -244,6 +267,7 @@ def city_to_document(city: CityMap) -> dict:
              "yaw_rad": float(c.yaw_rad), "rgb": list(c.rgb)}
             for c in city.clutter],
         "route": np.asarray(city.route, dtype=float).tolist(),
+        **extra,
     }
 
 
@@ -260,7 +284,10 @@ def save_map(city: CityMap, path: str | os.PathLike) -> Path:
     for key in ("buildings", "clutter"):
         items = [f"    {json.dumps(item)}" for item in doc[key]]
         lines.append(f"  {json.dumps(key)}: [" + ("\n" + ",\n".join(items) + "\n  ]," if items else "],"))
-    lines.append(f"  \"route\": {json.dumps(doc['route'])}")
+    lines.append(f"  \"route\": {json.dumps(doc['route'])}" + ("," if "landmarks" in doc or "metadata" in doc else ""))
+    tail = [key for key in ("landmarks", "metadata") if key in doc]
+    for k, key in enumerate(tail):
+        lines.append(f"  {json.dumps(key)}: {json.dumps(doc[key], sort_keys=True)}" + ("," if k < len(tail) - 1 else ""))
     lines.append("}")
     tmp = path.with_name(path.name + ".tmp")
     try:

@@ -2,13 +2,16 @@
 
 `clean_footprint` checks one polygon and returns it counter-clockwise (clockwise input is
 reversed, a repeated closing vertex is dropped); `validate_city` checks a whole `CityMap`
-(ids, names, heights, appearance, bounds, clutter, route). Both are pure and vectorised.
+(ids, names, heights, appearance, bounds, landmarks, clutter, route). Polygon checks use shapely
+(`is_simple` of the ring); the whole-city checks are vectorised over all buildings and the route
+check queries an STRtree of footprints, so memory stays bounded on maps of 10,000+ buildings.
 """
 from __future__ import annotations
 
 import math
 
 import numpy as np
+import shapely
 
 from world.city_map import Appearance, CityMap, Clutter, MapError, polygon_area
 
@@ -16,7 +19,6 @@ MAX_ABS_COORD_M = 1e6          # |x|, |y| beyond this is not a city in a local E
 MIN_AREA_M2 = 0.5              # footprints smaller than this are degenerate
 MIN_EDGE_M = 1e-3              # shorter facades are duplicate vertices
 MAX_HEIGHT_M = 1000.0
-ROUTE_SAMPLE_M = 0.5           # route segments are checked at this spacing
 
 
 def fail(source: str, problem: str) -> MapError:
@@ -39,7 +41,7 @@ def clean_footprint(points: np.ndarray, source: str, what: str) -> np.ndarray:
     if np.any(edge_len < MIN_EDGE_M):
         k = int(np.argmin(edge_len))
         raise fail(source, f"{what}: footprint vertices {k} and {(k + 1) % len(poly)} coincide")
-    if _self_intersects(poly):
+    if not shapely.is_simple(shapely.linearrings(poly)):
         raise fail(source, f"{what}: footprint is self-intersecting")
     area = polygon_area(poly)
     if abs(area) < MIN_AREA_M2:
@@ -54,41 +56,6 @@ def check_coordinates(points: np.ndarray, source: str, what: str) -> None:
     if np.any(np.abs(p) > MAX_ABS_COORD_M):
         raise fail(source, f"{what}: coordinate beyond +-{MAX_ABS_COORD_M:g} m "
                            f"(max |value| {np.max(np.abs(p)):.6g})")
-
-
-def _self_intersects(poly: np.ndarray) -> bool:
-    """True if two non-adjacent edges touch, or two adjacent edges fold back on each other."""
-    a = poly
-    b = np.roll(poly, -1, axis=0)
-    k = len(poly)
-
-    def orient(p, q, r):          # sign of cross((q - p), (r - p)), broadcast (K, K)
-        return np.sign((q[..., 0] - p[..., 0]) * (r[..., 1] - p[..., 1])
-                       - (q[..., 1] - p[..., 1]) * (r[..., 0] - p[..., 0]))
-
-    a1, b1 = a[:, None, :], b[:, None, :]
-    a2, b2 = a[None, :, :], b[None, :, :]
-    o1, o2 = orient(a1, b1, a2), orient(a1, b1, b2)
-    o3, o4 = orient(a2, b2, a1), orient(a2, b2, b1)
-    proper = (o1 * o2 < 0) & (o3 * o4 < 0)
-
-    def on_segment(p, q, r):      # r on segment pq, given collinear
-        return ((np.minimum(p[..., 0], q[..., 0]) <= r[..., 0]) & (r[..., 0] <= np.maximum(p[..., 0], q[..., 0]))
-                & (np.minimum(p[..., 1], q[..., 1]) <= r[..., 1]) & (r[..., 1] <= np.maximum(p[..., 1], q[..., 1])))
-
-    touch = (((o1 == 0) & on_segment(a1, b1, a2)) | ((o2 == 0) & on_segment(a1, b1, b2))
-             | ((o3 == 0) & on_segment(a2, b2, a1)) | ((o4 == 0) & on_segment(a2, b2, b1)))
-    idx = np.arange(k)
-    gap = np.abs(idx[:, None] - idx[None, :])
-    non_adjacent = (gap > 1) & (gap < k - 1)
-    if np.any((proper | touch) & non_adjacent):
-        return True
-    # Adjacent edges: a fold-back spike (collinear, opposite directions).
-    e, e_next = b - a, np.roll(b - a, -1, axis=0)
-    cross = e[:, 0] * e_next[:, 1] - e[:, 1] * e_next[:, 0]
-    dot = np.sum(e * e_next, axis=1)
-    scale = np.hypot(e[:, 0], e[:, 1]) * np.hypot(e_next[:, 0], e_next[:, 1])
-    return bool(np.any((np.abs(cross) <= 1e-12 * scale) & (dot < 0)))
 
 
 def _check_rgb(value, source: str, what: str) -> None:
@@ -150,21 +117,62 @@ def validate_city(city: CityMap, source: str | None = None) -> CityMap:
     check_coordinates(bounds, source, "bounds")
     if not (bounds[0] < bounds[2] and bounds[1] < bounds[3]):
         raise fail(source, f"bounds {bounds.tolist()} must have xmin < xmax and ymin < ymax")
+    _check_footprints(city, source)
     for b in city.buildings:
         what = f"building {b.id} ({b.name})"
-        poly = clean_footprint(b.footprint, source, what)
-        if len(poly) != len(b.footprint) or polygon_area(b.footprint) <= 0:
-            raise fail(source, f"{what}: footprint must be counter-clockwise without a closing vertex")
         _check_positive(b.height_m, source, f"{what} height_m", MAX_HEIGHT_M)
         check_appearance(b.appearance, source, what)
-        if not np.all(city.in_bounds(poly)):
-            raise fail(source, f"{what}: footprint outside bounds {bounds.tolist()}")
+    _check_landmarks(city, source)
     for index, item in enumerate(city.clutter):
         check_clutter(item, source, f"clutter {index}")
         if not city.in_bounds(np.asarray(item.center, dtype=float)):
             raise fail(source, f"clutter {index}: center {item.center} outside bounds")
     _check_route(city, source)
     return city
+
+
+def _check_footprints(city: CityMap, source: str) -> None:
+    """Every footprint as `clean_footprint` would accept it, already counter-clockwise and in bounds;
+    vectorised over all buildings (the first bad building gets the one-building message)."""
+    counts = np.array([np.shape(b.footprint)[0] if np.ndim(b.footprint) == 2 else 0
+                       for b in city.buildings])
+    bad = [k for k, b in enumerate(city.buildings)
+           if np.ndim(b.footprint) != 2 or np.shape(b.footprint)[1] != 2 or len(b.footprint) < 3]
+    if not bad:
+        start, end = city.facade_start, city.facade_end
+        check_coordinates(start, source, "footprints")
+        edge_short = np.hypot(*(end - start).T) < MIN_EDGE_M
+        owner = city.facade_building
+        x, y = start[:, 0] - start[0, 0], start[:, 1] - start[0, 1]        # shoelace, shifted
+        xe, ye = end[:, 0] - start[0, 0], end[:, 1] - start[0, 1]
+        area = 0.5 * np.bincount(owner, weights=x * ye - xe * y, minlength=len(counts))
+        rings = shapely.linearrings(start, indices=owner)
+        simple = shapely.is_simple(rings)
+        outside = np.bincount(owner, weights=~city.in_bounds(start), minlength=len(counts)) > 0
+        closed = np.array([np.array_equal(b.footprint[0], b.footprint[-1]) for b in city.buildings])
+        flags = (np.bincount(owner, weights=edge_short, minlength=len(counts)) > 0) | ~simple \
+            | (area < MIN_AREA_M2) | outside | closed
+        bad = np.flatnonzero(flags).tolist()
+    if bad:
+        b = city.buildings[bad[0]]
+        what = f"building {b.id} ({b.name})"
+        poly = clean_footprint(b.footprint, source, what)      # raises the specific problem
+        if len(poly) != len(b.footprint) or polygon_area(b.footprint) <= 0:
+            raise fail(source, f"{what}: footprint must be counter-clockwise without a closing vertex")
+        raise fail(source, f"{what}: footprint outside bounds {list(city.bounds)}")
+
+
+def _check_landmarks(city: CityMap, source: str) -> None:
+    ids = city.landmark_ids
+    if ids is None:
+        return
+    if len(ids) == 0:
+        raise fail(source, "landmarks: the list is empty (a map needs at least one landmark)")
+    bad = [i for i in ids if not 0 <= i < len(city.buildings)]
+    if bad:
+        raise fail(source, f"landmarks: building ids {bad[:5]} do not exist (0..{len(city.buildings) - 1})")
+    if len(set(ids)) != len(ids):
+        raise fail(source, f"landmarks: duplicate building ids {sorted({i for i in ids if ids.count(i) > 1})[:5]}")
 
 
 def _check_route(city: CityMap, source: str) -> None:
@@ -184,13 +192,12 @@ def _check_route(city: CityMap, source: str) -> None:
     if np.any(inside):
         k = int(np.argmax(inside))
         raise fail(source, f"route waypoint {k} {route[k].tolist()} is inside a building")
-    # Closed loop: sample every segment, including the last -> first.
-    start, end = route, np.roll(route, -1, axis=0)
-    seg_len = np.hypot(*(end - start).T)
-    n_samples = int(max(2, np.ceil(seg_len.max() / ROUTE_SAMPLE_M) + 1))
-    t = np.linspace(0.0, 1.0, n_samples)
-    samples = start[:, None, :] + t[None, :, None] * (end - start)[:, None, :]     # (P, S, 2)
-    hit = city.inside_building(samples.reshape(-1, 2)).reshape(len(route), n_samples)
-    if np.any(hit):
-        k = int(np.argmax(hit.any(axis=1)))
+    # Closed loop: every segment, including the last -> first, against an STRtree of footprints.
+    end = np.roll(route, -1, axis=0)
+    segments = shapely.linestrings(np.stack([route, end], axis=1).reshape(-1, 2),
+                                   indices=np.repeat(np.arange(len(route)), 2))
+    tree = shapely.STRtree(shapely.polygons(shapely.linearrings(city.facade_start, indices=city.facade_building)))
+    segment, _ = tree.query(segments, predicate="intersects")
+    if len(segment):
+        k = int(segment.min())
         raise fail(source, f"route segment {k} -> {(k + 1) % len(route)} passes through a building")

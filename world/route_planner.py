@@ -18,6 +18,9 @@ import numpy as np
 
 from world.city_map import MapError
 
+GRID_MAX_CELLS = 400          # cells along the longer side of the planning area
+MAX_GIVEN_GOALS = 64          # explicit goals (landmarks) beyond this are farthest-point sampled
+
 
 @dataclass(frozen=True)
 class RouteGrid:
@@ -143,28 +146,50 @@ def _farthest_points(centroids: np.ndarray, k: int) -> np.ndarray:
 
 def plan_route(footprints: list[np.ndarray], bounds: tuple[float, float, float, float], *,
                clearance_m: float = 8.0, border_clearance_m: float = 4.0, cell_m: float | None = None,
-               max_goals: int = 24) -> np.ndarray:
-    """(P, 2) closed-loop waypoints [m] passing near many buildings, `clearance_m` from all of them."""
+               max_goals: int = 24, area: tuple[float, float, float, float] | None = None,
+               goals: np.ndarray | None = None) -> np.ndarray:
+    """(P, 2) closed-loop waypoints [m] passing near many buildings, `clearance_m` from all of them.
+
+    `area` (xmin, ymin, xmax, ymax) [m] restricts the route to a district (default: `bounds`); the
+    grid covers only the district, at most GRID_MAX_CELLS cells a side, and only footprints whose
+    bounding box meets it are rasterised, so memory does not grow with the map. `goals` (G, 2):
+    points the route passes near (e.g. the landmarks), default the building centroids in the
+    district, farthest-point sampled down to `max_goals`.
+    """
     if not footprints:
         raise MapError("cannot plan a route without buildings")
-    xmin, ymin, xmax, ymax = bounds
+    xmin, ymin, xmax, ymax = area if area is not None else bounds
     if cell_m is None:
-        cell_m = max(0.5, max(xmax - xmin, ymax - ymin) / 400.0)
-    grid = build_grid(footprints, bounds, clearance_m=clearance_m,
+        cell_m = max(0.5, max(xmax - xmin, ymax - ymin) / GRID_MAX_CELLS)
+    boxes = np.array([np.r_[np.min(p, axis=0), np.max(p, axis=0)] for p in footprints])
+    reach = clearance_m + 2.0 * cell_m
+    near = ((boxes[:, 2] >= xmin - reach) & (boxes[:, 0] <= xmax + reach)
+            & (boxes[:, 3] >= ymin - reach) & (boxes[:, 1] <= ymax + reach))
+    local = [footprints[k] for k in np.flatnonzero(near)]
+    grid = build_grid(local, (xmin, ymin, xmax, ymax), clearance_m=clearance_m,
                       border_clearance_m=border_clearance_m, cell_m=cell_m)
-    centroids = np.array([np.mean(np.asarray(p, dtype=float), axis=0) for p in footprints])
-    if len(centroids) > max_goals:
-        centroids = centroids[_farthest_points(centroids, max_goals)]
+    if goals is None:
+        centroids = np.array([np.mean(np.asarray(p, dtype=float), axis=0) for p in local]).reshape(-1, 2)
+        inside = ((centroids[:, 0] >= xmin) & (centroids[:, 0] <= xmax)
+                  & (centroids[:, 1] >= ymin) & (centroids[:, 1] <= ymax))
+        centroids = centroids[inside] if inside.sum() >= 2 else centroids
+    else:
+        centroids = np.asarray(goals, dtype=float).reshape(-1, 2)
+    if len(centroids) == 0:
+        raise MapError("no building in the route area")
+    limit = max_goals if goals is None else max(max_goals, MAX_GIVEN_GOALS)
+    if len(centroids) > limit:
+        centroids = centroids[_farthest_points(centroids, limit)]
     free_cells = np.argwhere(grid.free)                                 # (G, 2) row, col
     free_xy = grid.to_xy(free_cells)
     nearest = np.array([int(np.argmin(np.sum((free_xy - c) ** 2, axis=1))) for c in centroids])
-    goals = np.unique(free_cells[nearest], axis=0)
-    if len(goals) < 2:
+    goal_cells = np.unique(free_cells[nearest], axis=0)
+    if len(goal_cells) < 2:
         raise MapError("free space too small for a route loop (fewer than 2 distinct goals)")
-    order = _tour(grid.to_xy(goals))
+    order = _tour(grid.to_xy(goal_cells))
     pieces = []
     for k in range(len(order)):
-        a, b = goals[order[k]], goals[order[(k + 1) % len(order)]]
+        a, b = goal_cells[order[k]], goal_cells[order[(k + 1) % len(order)]]
         path = bfs_path(grid.free, tuple(a), tuple(b))
         pieces.append(simplify(grid, grid.to_xy(path))[:-1])             # end = next piece's start
     return _simplify_loop(grid, np.concatenate(pieces))

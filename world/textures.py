@@ -142,3 +142,32 @@ class FacadeTextures:
         trim = box_filtered_step(h, self.height_m[b] - trim_m, fh)
         rgb = rgb + trim[:, None] * (self.band_rgb[b] * 0.9 - rgb)
         return np.clip(rgb, 0.0, 255.0)
+
+
+# ---- look-alike facades for non-landmark buildings --------------------------------------------
+# A real city's ordinary buildings look much alike; the classifier should learn them as one class,
+# "none". Their appearance is a small jitter around a few plain palettes (no random patterns).
+OCCLUDER_PALETTE = ((196, 188, 172), (178, 176, 170), (206, 196, 178), (168, 160, 150))
+OCCLUDER_WINDOW_RGB = (92, 100, 108)
+OCCLUDER_DOOR_RGB = (80, 70, 60)
+OCCLUDER_JITTER = 8                   # +- per colour channel
+
+
+def occluder_appearance(key: str) -> Appearance:
+    """Plain, look-alike facade for a non-landmark building, deterministic in ``key`` (its feature id)."""
+    import hashlib
+    digest = hashlib.sha256(f"swarm-occluder:{key}".encode()).digest()     # no Generator: 10k+ calls
+    base = np.asarray(OCCLUDER_PALETTE[digest[0] % len(OCCLUDER_PALETTE)])
+    jitter = np.frombuffer(digest[1:4], dtype=np.uint8).astype(int) % (2 * OCCLUDER_JITTER + 1) - OCCLUDER_JITTER
+    base = np.clip(base + jitter, 0, 255)
+    return Appearance(
+        base_rgb=tuple(int(c) for c in base),
+        window_rgb=OCCLUDER_WINDOW_RGB,
+        door_rgb=OCCLUDER_DOOR_RGB,
+        window_spacing_m=3.0,
+        floor_height_m=3.0,
+        window_width_frac=0.45,
+        window_height_frac=0.45,
+        pattern="grid",
+        band_rgb=tuple(int(c) for c in np.clip(base - 40, 0, 255)),
+    )

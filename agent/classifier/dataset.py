@@ -114,10 +114,10 @@ def split_mask(points: np.ndarray, split: str, config: ViewpointConfig) -> np.nd
     return away_from_border & (parity == SPLIT_CODES[split])
 
 
-def _facade_candidates(city: CityMap, building_id: int, n: int, rng: np.random.Generator,
+def _facade_candidates(city: CityMap, landmark: int, n: int, rng: np.random.Generator,
                        config: ViewpointConfig) -> np.ndarray:
-    """(n, 3) candidate poses looking at facades of one building."""
-    facades = np.flatnonzero(city.facade_building == building_id)
+    """(n, 3) candidate poses looking at facades of one landmark class (-1: non-landmark buildings)."""
+    facades = np.flatnonzero(city.facade_landmark == landmark)
     lengths = city.facade_length[facades]
     chosen = facades[rng.choice(len(facades), size=n, p=lengths / lengths.sum())]
     length = city.facade_length[chosen]
@@ -158,8 +158,14 @@ def sample_viewpoints(city: CityMap, renderer: Renderer, class_index: int, n: in
     for _ in range(config.max_rounds):
         if count >= n:
             break
-        poses = (_none_candidates(city, config.batch_size, rng) if none
-                 else _facade_candidates(city, class_index, config.batch_size, rng, config))
+        if not none:
+            poses = _facade_candidates(city, class_index, config.batch_size, rng, config)
+        elif np.any(city.facade_landmark < 0):       # "none" = empty views and non-landmark facades
+            half = config.batch_size // 2
+            poses = np.concatenate([_none_candidates(city, config.batch_size - half, rng),
+                                    _facade_candidates(city, -1, half, rng, config)])
+        else:
+            poses = _none_candidates(city, config.batch_size, rng)
         keep = city.is_free(poses[:, :2]) & split_mask(poses, split, config)
         poses = poses[keep]
         if len(poses):
