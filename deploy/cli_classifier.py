@@ -69,6 +69,8 @@ def train(
     seed: Annotated[int, typer.Option(min=0, help="Seed of torch and of the validation split.")] = 0,
     epochs: Annotated[int, typer.Option(min=1, help="Most training epochs.")] = 60,
     patience: Annotated[int, typer.Option(min=1, help="Stop after this many epochs without a better validation loss.")] = 10,
+    map_path: Annotated[Optional[Path], typer.Option("--map", exists=True, dir_okay=False,
+                                                     help="Check that the dataset was rendered from this map (map_id).")] = None,
 ) -> None:
     """Train the CNN (early stopping on a validation split) and save weights + model card."""
     from rich.progress import Progress
@@ -83,6 +85,11 @@ def train(
         train_set = LandmarkDataset.load(resolve_dataset_file(data, "train"))
     except ValueError as error:          # no train.npz in the folder, not a dataset file
         raise fail(str(error)) from None
+    if map_path is not None:
+        city = load_map_or_default(map_path)
+        if train_set.metadata.get("map_id") != city.map_id:
+            raise fail(f"{data}: dataset was rendered from map {train_set.metadata.get('map_name')!r} "
+                       f"(map_id {train_set.metadata.get('map_id')}), not {map_path} (map_id {city.map_id})")
     config = TrainConfig(seed=seed, epochs=epochs, patience=patience)
     with Progress(console=console, transient=False) as progress:
         task = progress.add_task("training", total=epochs)
