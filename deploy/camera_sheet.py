@@ -33,11 +33,12 @@ def building_viewpoints(city: CityMap, renderer: CameraRenderer, index: int) -> 
     sees the building, any such pose at that distance is used (its tile then shows the other label);
     none at all: no pose (a blank tile).
     """
-    footprint = np.asarray(city.buildings[index].footprint, dtype=float)
+    building = city.landmark_buildings[index]              # landmark class -> building
+    footprint = np.asarray(city.buildings[building].footprint, dtype=float)
     centre = footprint.mean(axis=0)
     angles = np.linspace(0.0, 2 * np.pi, N_CANDIDATE_ANGLES, endpoint=False)
     outward = unit_directions(angles)
-    own = city.facade_building == index
+    own = city.facade_building == building
     t_exit, _ = ray_segment_hits(np.broadcast_to(centre, outward.shape), outward,
                                  city.facade_start[own], city.facade_end[own])
     exit_m = np.max(np.where(np.isfinite(t_exit), t_exit, 0.0), axis=1)       # (A,)

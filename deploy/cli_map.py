@@ -37,7 +37,7 @@ def show(
                f"{city.n_landmarks} landmarks)")
 
 
-def _area(text: Optional[str]) -> Optional[tuple[float, float, float, float]]:
+def _area(text: Optional[str], option: str = "--area") -> Optional[tuple[float, float, float, float]]:
     if text is None:
         return None
     try:
@@ -45,7 +45,7 @@ def _area(text: Optional[str]) -> Optional[tuple[float, float, float, float]]:
     except ValueError:
         values = ()
     if len(values) != 4:
-        raise _fail(f"--area {text!r}: expected xmin,ymin,xmax,ymax in metres (ENU), e.g. -300,-300,300,300")
+        raise _fail(f"{option} {text!r}: expected xmin,ymin,xmax,ymax in metres (ENU), e.g. -300,-300,300,300")
     return values
 
 
@@ -60,6 +60,7 @@ def import_(
     area: Annotated[Optional[str], typer.Option("--area", help="Route district xmin,ymin,xmax,ymax [m, ENU]; landmarks are chosen in it.")] = None,
     route_length_m: Annotated[Optional[float], typer.Option("--route-length-m", min=1.0, help="Route around a square district of side L/4 at the map centre.")] = None,
     clearance_m: Annotated[float, typer.Option("--clearance-m", min=0.5, help="Route clearance from every building [m].")] = 8.0,
+    crop: Annotated[Optional[str], typer.Option("--crop", help="Keep only buildings with their centroid in xmin,ymin,xmax,ymax [m, ENU].")] = None,
 ) -> None:
     """Convert OpenStreetMap-style GeoJSON building footprints into a metric swarm-map file.
 
@@ -80,7 +81,7 @@ def import_(
     try:
         city, report = import_geojson_with_report(
             geojson, origin_lonlat=origin, landmarks=landmarks, landmark_ids=ids, area=_area(area),
-            route_length_m=route_length_m, clearance_m=clearance_m)
+            route_length_m=route_length_m, clearance_m=clearance_m, crop=_area(crop, "--crop"))
         save_map(city, out)
     except MapError as exc:
         raise _fail(str(exc)) from None

@@ -83,6 +83,7 @@ def experiment(
     config_file: Annotated[Optional[Path], typer.Option("--config", help="Base RunConfig TOML file.")] = None,
     out: Annotated[Path, typer.Option("--out", help="Output folder (results.csv, results.md, one run folder per run).")] = Path("runs/experiment"),
     jobs: Annotated[int, typer.Option("--jobs", help="Parallel runs (spawned processes).")] = 1,
+    first_seed: Annotated[int, typer.Option("--first-seed", min=0, help="Seeds are first_seed..first_seed+N-1 (report on >= 1000).")] = 0,
 ) -> None:
     """Run seeds x fusion modes; write results.csv and results.md."""
     from rich.console import Console
@@ -110,7 +111,7 @@ def experiment(
         console.print(f"{row['fusion']:>7} seed {row['seed']:>3}: mean error {fmt(row['mean_error_m'])} m, "
                       f"converged {row['converged_count']}/{row['n_robots']} ({row['wall_time_s']} s)")
 
-    run_experiment(base, list(range(seeds)), modes, scenario, out, jobs=jobs, on_done=done)
+    run_experiment(base, list(range(first_seed, first_seed + seeds)), modes, scenario, out, jobs=jobs, on_done=done)
     console.print((out / "results.md").read_text(encoding="utf-8"))
     console.print(f"wrote {out / 'results.csv'} and {out / 'results.md'}")
 

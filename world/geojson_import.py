@@ -30,6 +30,9 @@ building left.
   metres), or a square of side `route_length_m` / 4 around the median building centroid, or the
   whole map when it is at most AUTO_DISTRICT_MAX_M across (else a AUTO_DISTRICT_M square). Goals
   are the landmarks in the district.
+- Crop: `crop` (xmin, ymin, xmax, ymax in ENU metres of the origin above) keeps only buildings
+  whose centroid is inside (a district of a big extract: the robots' map, and so the particle
+  filter's search space, is then the district).
 - Bounds: footprint bounding box + `margin_m`.
 """
 from __future__ import annotations
@@ -133,6 +136,7 @@ DROP_SLIVER_AREA = f"sliver (area < {MIN_AREA_M2:g} m^2)"
 DROP_SLIVER_WIDTH = f"sliver (mean width < {MIN_MEAN_WIDTH_M:g} m)"
 DROP_UNREPAIRABLE = "not repairable to a simple polygon"
 DROP_DUPLICATE = f"duplicate (>= {DUPLICATE_COVER:.0%} inside an earlier building)"
+DROP_OUTSIDE_CROP = "centroid outside --crop"
 
 
 # ---- geodesy ---------------------------------------------------------------------------------
@@ -454,6 +458,7 @@ def city_and_report_from_geojson(
         default_height_m: float = 10.0, margin_m: float = 20.0, clearance_m: float = 8.0,
         landmarks: int | None = None, landmark_ids: list[str] | None = None,
         area: tuple[float, float, float, float] | None = None, route_length_m: float | None = None,
+        crop: tuple[float, float, float, float] | None = None,
 ) -> tuple[CityMap, ImportReport]:
     """The CityMap of a parsed GeoJSON document and what was repaired / dropped (module docstring)."""
     if not isinstance(data, dict) or data.get("type") != "FeatureCollection":
@@ -531,6 +536,17 @@ def city_and_report_from_geojson(
     if not footprints:
         raise fail(source, f"no usable building left ({_dropped_text(report)})")
     keep = drop_duplicates(footprints, report)
+    if crop is not None:                       # keep one district of a big extract
+        x0, y0, x1, y1 = (float(v) for v in crop)
+        if not (all(math.isfinite(v) for v in (x0, y0, x1, y1)) and x0 < x1 and y0 < y1):
+            raise fail(source, f"--crop {list(crop)} must be xmin,ymin,xmax,ymax with xmin < xmax, ymin < ymax")
+        middle = shapely.get_coordinates(shapely.centroid(_polygons(footprints)))
+        inside = (middle[:, 0] >= x0) & (middle[:, 0] <= x1) & (middle[:, 1] >= y0) & (middle[:, 1] <= y1)
+        if np.any(keep & ~inside):
+            report.drop(DROP_OUTSIDE_CROP, int(np.sum(keep & ~inside)))
+        keep &= inside
+        if not np.any(keep):
+            raise fail(source, f"no building has its centroid inside --crop {list(crop)}")
     footprints = [f for f, ok in zip(footprints, keep) if ok]
     owners = [o for o, ok in zip(owners, keep) if ok]
 
