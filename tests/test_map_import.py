@@ -235,3 +235,23 @@ def test_bad_input_files_give_one_clear_error(tmp_path):
         fh.truncate(400_000_000)
     with pytest.raises(MapError, match="too large for the memory budget"):
         import_geojson(big)
+
+
+def test_cli_import_options_and_their_errors(tmp_path):
+    from typer.testing import CliRunner
+
+    from deploy.cli import app
+    extract = "tests/fixtures/osm/helsinki_small.geojson"
+    runner = CliRunner()
+    out = tmp_path / "hs.json"
+    ok = runner.invoke(app, ["map", "import", extract, "--out", str(out), "--landmarks", "2",
+                             "--area=-120,-180,160,220", "--clearance-m", "6"])
+    assert ok.exit_code == 0, ok.output
+    assert "route district [m]" in ok.output and load_map(out).n_landmarks == 2
+    for args, fragment in ((["--area", "1,2,3"], "expected xmin,ymin,xmax,ymax"),
+                           (["--landmarks", "2", "--landmark-ids", "x"], "not both"),
+                           (["--area=0,0,1,1", "--route-length-m", "500"], "not both"),
+                           (["--crop=5000,5000,6000,6000"], "no building has its centroid")):
+        bad = runner.invoke(app, ["map", "import", extract, "--out", str(tmp_path / "x.json"), *args])
+        lines = [line for line in bad.output.splitlines() if line.strip()]
+        assert bad.exit_code == 2 and len(lines) == 1 and fragment in lines[0], bad.output
