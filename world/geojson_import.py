@@ -528,7 +528,10 @@ def city_and_report_from_geojson(
     for k, (_, _, polygons) in enumerate(parsed):
         parts = []
         for rings in polygons:
-            parts += clean_parts(enu[cursor:cursor + len(rings)], report)
+            try:
+                parts += clean_parts(enu[cursor:cursor + len(rings)], report)
+            except (ValueError, shapely.errors.GEOSException):     # geometry GEOS cannot build
+                report.drop(DROP_UNREPAIRABLE)
             cursor += len(rings)
         report.n_parts_split += max(len(parts) - 1, 0)
         footprints += parts
