@@ -165,50 +165,14 @@ def world(
         raise typer.Exit(code=code)
 
 
-def agent(
-    robot_id: Annotated[int, typer.Option("--id", help="Robot id i in 0..n-1.")],
-    connect: Annotated[Optional[list[str]], typer.Option("--connect", help=f"World (or router) endpoint ({_ENDPOINT_HELP}).")] = None,
-    listen: Annotated[Optional[list[str]], typer.Option("--listen", help="Endpoint this agent listens on, for the other agents (default: a free port).")] = None,
-    swarm_id: Annotated[str, typer.Option("--swarm-id", help="Swarm id [a-z0-9_-].")] = "default",
-    config_file: Annotated[Optional[Path], typer.Option("--config", help="RunConfig TOML file (same as the world's).")] = None,
-    seed: Annotated[Optional[int], typer.Option("--seed", help="Run seed (overrides the config).")] = None,
-    model: Annotated[Optional[Path], typer.Option("--model", help="Classifier model (overrides the config).")] = None,
-    map_path: Annotated[Optional[Path], typer.Option("--map", help="Map file (overrides the config).")] = None,
-    zenoh_config: Annotated[Optional[Path], typer.Option("--zenoh-config", help="Zenoh JSON5 config file.")] = None,
-    lease_s: Annotated[Optional[float], typer.Option("--lease-s", help="Zenoh link lease [s].")] = None,
-    world_timeout_s: Annotated[float, typer.Option("--world-timeout-s", help="Give up if no world appears within this [s].")] = 120.0,
-) -> None:
-    """One robot process: classifier, gossip over Zenoh, WNBC fusion, particle filter."""
-    from deploy.agent_process import AgentOptions, run_agent
+def agent(ctx: typer.Context) -> None:
+    """One robot process: classifier, gossip over Zenoh, WNBC fusion, particle filter.
 
-    for path, what in ((model, "model file"), (map_path, "map file"), (zenoh_config, "zenoh config file")):
-        need_file(path, what)
-    config = _config(config_file, seed, None)
-    changes = {}
-    if model is not None:
-        changes["model_path"] = str(model)
-    if map_path is not None:
-        changes["map_path"] = str(map_path)
-    if changes:
-        config = config.replace(**changes)
-    if not 0 <= robot_id < config.world.n_robots:
-        raise _fail(f"--id {robot_id} is outside the swarm (0..{config.world.n_robots - 1})")
-    if not world_timeout_s > 0:
-        raise _fail(f"--world-timeout-s must be > 0, got {world_timeout_s}")
-    if not connect and not listen:
-        connect = ["tcp/127.0.0.1:7447"]
-    if not listen:
-        # other agents must be able to connect to us directly (a router does not relay between peers):
-        # listen on a port the OS picks; zenoh's gossip scouting tells the others where
-        loopback = all(e.startswith(("tcp/127.", "tcp/localhost:", "tcp/[::1]:")) for e in connect or [])
-        listen = ["tcp/127.0.0.1:0" if loopback else "tcp/0.0.0.0:0"]
-    options = AgentOptions(
-        robot_id=robot_id, swarm_id=_check_swarm_id(swarm_id),
-        connect=tuple(_check_endpoints(connect or [], "--connect", False)),
-        listen=tuple(_check_endpoints(listen or [], "--listen", True)),
-        zenoh_config_file=str(zenoh_config) if zenoh_config else None, lease_s=lease_s,
-        world_timeout_s=world_timeout_s)
-    code = run_agent(options, config)
+    Options (--id, --connect, --listen, --swarm-id, --config, ...): `swarm agent --help`; they are
+    defined in deploy/agent_cli.py, which `python -m deploy agent` runs without typer."""
+    from deploy.agent_cli import main as agent_main
+
+    code = agent_main(list(ctx.args))
     if code != 0:
         raise typer.Exit(code=code)
 
@@ -243,5 +207,6 @@ def register(app: typer.Typer) -> None:
     """Add this module's commands to the top-level app."""
     app.command("run")(run)
     app.command("world")(world)
-    app.command("agent")(agent)
+    app.command("agent", context_settings={"allow_extra_args": True, "ignore_unknown_options": True,
+                                           "help_option_names": []})(agent)
     app.command("router")(router)
