@@ -18,7 +18,6 @@ import os
 import platform
 import subprocess
 import sys
-from importlib import metadata
 from pathlib import Path
 
 _HERE = Path(__file__).resolve().parent
@@ -35,8 +34,20 @@ def module_name() -> str:
     digest = hashlib.sha256()
     for name in _SOURCES:
         digest.update((_HERE / name).read_bytes())
-    digest.update(f"{metadata.version('numba')} {sys.version_info[:2]} {platform.machine()}".encode())
+    digest.update(_numba_version_record())
+    digest.update(f"{sys.version_info[:2]} {platform.machine()}".encode())
     return f"_facade_kernels_aot_{digest.hexdigest()[:16]}"
+
+
+def _numba_version_record() -> bytes:
+    """numba's version file, found without importing numba or importlib.metadata (53 modules, ~2.7 MiB
+    of an agent's RSS for one version string, issue 9)."""
+    spec = importlib.util.find_spec("numba")
+    version_file = Path(spec.origin).parent / "_version.py" if spec is not None and spec.origin else None
+    if version_file is None or not version_file.is_file():
+        raise RuntimeError("numba (its numba/_version.py) not found: the compiled ray-cast kernel cannot be "
+                           "built or checked; install numba or set ray_cast_backend = 'numpy'")
+    return version_file.read_bytes()
 
 
 def module_path(name: str | None = None) -> Path:

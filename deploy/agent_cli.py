@@ -99,6 +99,8 @@ def resolve(args: argparse.Namespace):
 
 def main(argv: list[str]) -> int:
     """Parse, check, run one agent; the process exit code."""
+    from deploy.agent_memory import tune_malloc
+    tune_malloc()                  # before the big imports (deploy/agent_memory.py)
     try:
         options, config = resolve(build_parser().parse_args(argv))
     except AgentUsageError as error:

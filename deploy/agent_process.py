@@ -21,6 +21,7 @@ from dataclasses import dataclass
 
 import zenoh
 
+from deploy.agent_memory import TRIM_EVERY_STEPS, available as malloc_tunable, release_free_memory
 from deploy.config import RunConfig
 from deploy.node_common import (SESSION_CLOSED_LINE, DropCounter, handle_next_item, install_stop_signals, make_logger,
                                 sample_pusher)
@@ -240,6 +241,8 @@ class AgentNode:
         counters = self._counters(state)
         counters["gossip_time_us"] = gossip_time_us
         self.estimate_pub.put(encode(estimate_to_wire(self.options.swarm_id, estimate, counters, particles)))
+        if frame.step % TRIM_EVERY_STEPS == 0:
+            release_free_memory()                                # deploy/agent_memory.py (RSS, issue 9)
 
     def _deliver(self, state, message) -> None:
         """Hand a message of this step to the gossip state, which counts its own drop reasons.
@@ -302,6 +305,8 @@ def run_agent(options: AgentOptions, config: RunConfig) -> int:
 
     log = make_logger(f"agent {options.robot_id}")
     stop_signal = install_stop_signals()
+    if not malloc_tunable():
+        log.info("no glibc malloc here: the memory settings of deploy/agent_memory.py are not applied")
     if not 0 <= options.robot_id < config.world.n_robots:
         log.error("robot id %d is outside the swarm (0..%d)", options.robot_id, config.world.n_robots - 1)
         return 2
@@ -316,6 +321,7 @@ def run_agent(options: AgentOptions, config: RunConfig) -> int:
     except (ValueError, OSError) as error:     # ConfigError, MapError, a bad model file, ...
         log.error("cannot start robot %d: %s", options.robot_id, error)
         return 2
+    release_free_memory()              # the global start's temporaries (deploy/agent_memory.py)
     zconfig = make_zenoh_config("peer", listen=list(options.listen) or None, connect=list(options.connect) or None,
                                 config_file=options.zenoh_config_file, lease_s=options.lease_s)
     code = 0

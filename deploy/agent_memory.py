@@ -1,0 +1,51 @@
+"""glibc malloc settings of an agent process (its memory on a small board, issue 9).
+
+Measured on a 5-agent `swarm run` (deploy/bench/distributed.py): most of an agent's anonymous memory is
+Python objects and medium-sized blocks (numpy arrays of a few hundred particles, decoded messages) on
+the malloc heap. glibc keeps freed heap pages resident, and its dynamic mmap threshold rises to the
+largest block ever freed (the 10x particle cloud of the global start), after which arrays of that size
+land on the heap too and fragment it. Here: a fixed mmap threshold (blocks >= 64 KiB get their own
+mapping, returned to the OS when freed), a low trim threshold, and `malloc_trim(0)` after start-up and
+every few steps (returns free pages inside the heap too; ~0.3 ms). Memory only: no result changes.
+Not glibc (e.g. musl): nothing to tune; `available()` is False and the agent logs that at start.
+"""
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+
+MMAP_THRESHOLD_BYTES = 64 * 1024
+TRIM_THRESHOLD_BYTES = 128 * 1024
+TRIM_EVERY_STEPS = 20
+_M_TRIM_THRESHOLD = -1      # glibc malloc.h
+_M_MMAP_THRESHOLD = -3
+
+
+def _libc():
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+    except OSError:
+        return None
+    return libc if hasattr(libc, "mallopt") and hasattr(libc, "malloc_trim") else None
+
+
+_LIBC = _libc()
+
+
+def available() -> bool:
+    return _LIBC is not None
+
+
+def tune_malloc() -> bool:
+    """Fixed mmap and trim thresholds for this process (call first, before the big imports)."""
+    if _LIBC is None:
+        return False
+    ok_mmap = _LIBC.mallopt(_M_MMAP_THRESHOLD, MMAP_THRESHOLD_BYTES) == 1
+    ok_trim = _LIBC.mallopt(_M_TRIM_THRESHOLD, TRIM_THRESHOLD_BYTES) == 1
+    return ok_mmap and ok_trim
+
+
+def release_free_memory() -> None:
+    """Give the heap's free pages back to the OS (malloc_trim(0))."""
+    if _LIBC is not None:
+        _LIBC.malloc_trim(0)
