@@ -99,8 +99,9 @@ def resolve(args: argparse.Namespace):
 
 def main(argv: list[str]) -> int:
     """Parse, check, run one agent; the process exit code."""
-    from deploy.agent_memory import tune_malloc
-    tune_malloc()                  # before the big imports (deploy/agent_memory.py)
+    from deploy.agent_memory import builtin_hashes, tune_malloc
+    tune_malloc()                  # both before the big imports (deploy/agent_memory.py)
+    builtin_hashes()
     try:
         options, config = resolve(build_parser().parse_args(argv))
     except AgentUsageError as error:

@@ -6,13 +6,16 @@ the malloc heap. glibc keeps freed heap pages resident, and its dynamic mmap thr
 largest block ever freed (the 10x particle cloud of the global start), after which arrays of that size
 land on the heap too and fragment it. Here: a fixed mmap threshold (blocks >= 64 KiB get their own
 mapping, returned to the OS when freed), a low trim threshold, and `malloc_trim(0)` after start-up and
-every few steps (returns free pages inside the heap too; ~0.3 ms). Memory only: no result changes.
+every few steps (returns free pages inside the heap too; ~0.3 ms). And hashlib without OpenSSL:
+the agent hashes only a map (map_id) and a model file (sha256), and Python's builtin sha256 gives the
+same digests without mapping libcrypto (3.3 MiB). Memory only: no result changes.
 Not glibc (e.g. musl): nothing to tune; `available()` is False and the agent logs that at start.
 """
 from __future__ import annotations
 
 import ctypes
 import ctypes.util
+import sys
 
 MMAP_THRESHOLD_BYTES = 64 * 1024
 TRIM_THRESHOLD_BYTES = 128 * 1024
@@ -43,6 +46,15 @@ def tune_malloc() -> bool:
     ok_mmap = _LIBC.mallopt(_M_MMAP_THRESHOLD, MMAP_THRESHOLD_BYTES) == 1
     ok_trim = _LIBC.mallopt(_M_TRIM_THRESHOLD, TRIM_THRESHOLD_BYTES) == 1
     return ok_mmap and ok_trim
+
+
+def builtin_hashes() -> bool:
+    """Make `hashlib` use Python's builtin hash functions (same digests) instead of OpenSSL's libcrypto.
+    Call before anything imports hashlib; False if it is already loaded (then nothing changes)."""
+    if "_hashlib" in sys.modules or "hashlib" in sys.modules:
+        return False
+    sys.modules["_hashlib"] = None        # `import _hashlib` now fails; hashlib falls back by design
+    return True
 
 
 def release_free_memory() -> None:
