@@ -16,6 +16,9 @@ Runs `swarm run` (one world + n agent processes over Zenoh on loopback) and prin
 One run as one JSON object: ``python -m deploy.bench.distributed --agents N --rate-hz R --particles P
 --steps K --json`` (R = 0: lockstep) prints late_fraction, agent_rss_mib_max, agent_cpu_ms_per_step
 (CPU time of each agent from the world's first step to its exit, per step; mean and max over agents),
+agent_cpu_ms_per_step_steady (the same from the
+world's step STEADY_FROM_STEP on, i.e. without the global start's 10x particle cloud, which dominates
+short runs: lockstep cannot skip those expensive steps, realtime agents skip frames meanwhile),
 world_cpu_ms_per_step, gossip_ms_p50, frame_to_estimate_ms_p50, steps_per_s, real_time_factor,
 agent_torch_mapped (any agent with a torch library in /proc/<pid>/maps) and the load average.
 """
@@ -38,6 +41,7 @@ import numpy as np
 from deploy.processes import pids_with_cmdline_containing, start_process, stop_processes
 
 RSS_SAMPLE_S = 0.5
+STEADY_FROM_STEP = 20          # agent_cpu_ms_per_step_steady: CPU from this world step to the last
 GIVE_UP_LATE_FRACTION = 0.25    # (d) stops trying larger n once this many estimates are late
 HOLDS_LATE_FRACTION = 0.01      # (d) at most this many late estimates still "holds" the period
 
@@ -57,6 +61,7 @@ class SwarmRun:
     peak_rss_mib: dict[int, float] = field(default_factory=dict)
     cpu_s_per_step: dict[str, list[float]] = field(default_factory=dict)   # "agents" / "world": per process
     torch_mapped: bool = False
+    agent_cpu_s_per_step_steady: list[float] = field(default_factory=list)   # per agent, from STEADY_FROM_STEP
 
 
 def _untrained_model(path: Path) -> Path:
@@ -121,6 +126,7 @@ class StepWatcher:
         from protocol.zenoh_config import make_zenoh_config
         self.inbox: queue.Queue = queue.Queue()
         self.first_graph_at: float | None = None
+        self.graph_at: dict[int, float] = {}      # step -> arrival (perf_counter), filled by measurements()
         self.keys = SwarmKeys(swarm_id)
         self.session = zenoh.open(make_zenoh_config("peer", connect=[endpoint]))
         def push(tag):
@@ -136,7 +142,7 @@ class StepWatcher:
     def measurements(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(GraphUpdate k -> EstimateMsg k [s], gossip_time_us / 1e6 [s], gossip_rounds) of every estimate seen."""
         from protocol import EstimateMsg, GraphUpdate, decode
-        graph_at: dict[int, float] = {}
+        graph_at = self.graph_at
         estimates: list[tuple[int, float, float, int]] = []
         while not self.inbox.empty():
             tag, at, payload = self.inbox.get()
@@ -174,6 +180,7 @@ def run_swarm(work: Path, model: Path, n_robots: int, steps: int, mode: str, par
     peak: dict[int, float] = {}
     cpu_start: dict[int, float] = {}          # CPU time when the world's first step was seen
     cpu_last: dict[int, float] = {}
+    cpu_trace: dict[int, list[tuple[float, float]]] = {}   # pid -> (perf_counter, CPU s) samples
     torch_mapped = False
     world_pids: list[int] = []
     try:
@@ -192,6 +199,7 @@ def run_swarm(work: Path, model: Path, n_robots: int, steps: int, mode: str, par
                     peak[pid] = max(peak.get(pid, 0.0), rss)
                     torch_mapped = torch_mapped or _maps_torch(pid)
                 if cpu is not None:
+                    cpu_trace.setdefault(pid, []).append((time.perf_counter(), cpu))
                     if not stepping or pid not in cpu_start:
                         cpu_start[pid] = cpu
                     cpu_last[pid] = cpu
@@ -213,8 +221,26 @@ def run_swarm(work: Path, model: Path, n_robots: int, steps: int, mode: str, par
     rounds = float(np.mean([c.get("rounds", 0) for c in recording.gossip_counters]))
     per_step = {"agents": [(cpu_last[p] - cpu_start[p]) / steps for p in peak if p in cpu_last],
                 "world": [(cpu_last[p] - cpu_start[p]) / steps for p in world_pids if p in cpu_last]}
+    steady = _steady_cpu_s_per_step({p: cpu_trace[p] for p in peak if p in cpu_trace},
+                                    watcher.graph_at if watcher is not None else {})
     return SwarmRun(n_robots, steps, mode, code, float(rate.group(1)), missing, rounds, latencies, gossip_s,
-                    rounds_seen, {i: v for i, v in enumerate(sorted(peak.values()))}, per_step, torch_mapped)
+                    rounds_seen, {i: v for i, v in enumerate(sorted(peak.values()))}, per_step, torch_mapped,
+                    steady)
+
+
+def _steady_cpu_s_per_step(traces: dict[int, list[tuple[float, float]]], graph_at: dict[int, float]) -> list[float]:
+    """Per process: CPU [s] between the arrival of GraphUpdate STEADY_FROM_STEP and of the last one
+    (CPU linearly interpolated between the RSS_SAMPLE_S samples), per step; [] if the run is too short."""
+    last = max(graph_at, default=-1)
+    if STEADY_FROM_STEP not in graph_at or last < STEADY_FROM_STEP + 10:
+        return []
+    t0, t1 = graph_at[STEADY_FROM_STEP], graph_at[last]
+    out = []
+    for trace in traces.values():
+        times, cpu = np.array(trace).T
+        if times[0] <= t0 and times[-1] >= t1:
+            out.append(float(np.interp(t1, times, cpu) - np.interp(t0, times, cpu)) / (last - STEADY_FROM_STEP))
+    return out
 
 
 def _ms(values_s: np.ndarray) -> str:
@@ -257,6 +283,8 @@ def one_run(agents: int, rate_hz: float, particles: int, steps: int, model: Path
             "agent_torch_mapped": run.torch_mapped,
             "agent_cpu_ms_per_step": float(np.mean(agent_cpu) * 1e3) if agent_cpu else None,
             "agent_cpu_ms_per_step_max": float(np.max(agent_cpu) * 1e3) if agent_cpu else None,
+            "agent_cpu_ms_per_step_steady": (float(np.mean(run.agent_cpu_s_per_step_steady) * 1e3)
+                                             if run.agent_cpu_s_per_step_steady else None),
             "world_cpu_ms_per_step": float(np.mean(world_cpu) * 1e3) if world_cpu else None,
             "gossip_ms_p50": p50(run.gossip_time_s), "frame_to_estimate_ms_p50": p50(run.step_latency_s),
             "mean_gossip_rounds": run.mean_gossip_rounds, "load_average_1min": os.getloadavg()[0],
