@@ -1,7 +1,7 @@
 """`swarm agent` / `python -m deploy agent`: the command line of one robot process, without typer.
 
 An agent is meant for a small board, so its process loads only what it runs: argparse here instead of
-typer (typer pulls in click, rich and pydantic: ~15 MiB of an agent's RSS, issue 9). The typer app
+typer (typer pulls in click, rich and pydantic: 13 MiB of an agent's RSS, issue 9). The typer app
 forwards `swarm agent ARGS` here unchanged and ``python -m deploy agent`` (how the launcher starts
 agents) comes here without loading typer at all; this module is the one definition of the options.
 Bad arguments -> one ``error: ...`` line on stderr and exit code 2, like the other `swarm` commands.
