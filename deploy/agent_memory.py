@@ -8,7 +8,9 @@ land on the heap too and fragment it. Here: a fixed mmap threshold (blocks >= 64
 mapping, returned to the OS when freed), a low trim threshold, and `malloc_trim(0)` after start-up and
 every few steps (returns free pages inside the heap too; ~0.3 ms). And hashlib without OpenSSL:
 the agent hashes only a map (map_id) and a model file (sha256), and Python's builtin sha256 gives the
-same digests without mapping libcrypto (3.3 MiB). Memory only: no result changes.
+same digests without mapping libcrypto (3.3 MiB). Memory only: no result changes. Cost: the fixed
+thresholds made a 2000-particle filter step 2-8 % slower (0.03-0.14 ms; `bench.filter`, five A/B pairs
+with the same settings as environment variables), about 1 % of an agent's CPU per step, for ~2 MiB.
 Not glibc (e.g. musl): nothing to tune; `available()` is False and the agent logs that at start.
 """
 from __future__ import annotations
