@@ -7,8 +7,9 @@ import subprocess
 import sys
 from pathlib import Path
 
-from deploy.processes import start_process, stop_processes
 from helpers_processes import swarm_cli, unique_swarm_id, wait_for_text
+
+from deploy.processes import start_process, stop_processes
 
 NOT_IN_AN_AGENT = {"typer", "click", "rich", "pydantic", "pydantic_core", "torch", "numba", "llvmlite",
                    "matplotlib", "mcap", "shapely", "foxglove", "scipy", "onnx", "onnxruntime", "PIL"}
@@ -48,7 +49,7 @@ def test_swarm_agent_through_typer_and_without_it_give_the_same_errors(tmp_path)
                           (["--id", "x"], "error: argument --id: invalid int value: 'x'"),
                           (["--id", "0", "--config", str(tmp_path / "none.toml")], "config file not found")):
         for command in (swarm_cli("agent", *args), typer_cli + args):
-            done = subprocess.run(command, capture_output=True, text=True, timeout=60)
+            done = subprocess.run(command, capture_output=True, text=True, timeout=60, check=False)
             assert done.returncode == 2, (command, done.stderr)
             lines = done.stderr.strip().splitlines()
             assert len(lines) == 1 and message in lines[0], (command, done.stderr)
