@@ -31,7 +31,7 @@ import math
 import cv2
 import numpy as np
 
-from world.city_map import CityMap
+from world.city_map import Appearance, CityMap
 from world.config import CameraConfig
 from world.geometry import oriented_box_segments, ray_circle_hits, ray_segment_hits, unit_directions
 from world.textures import FacadeTextures, hash01
@@ -53,6 +53,7 @@ RANGE_FADE_FRAC = 0.25               # objects fade fully into haze over the las
 _LABEL_CHUNK = 4096
 
 _KIND_BUILDING, _KIND_CAR, _KIND_TRUNK, _KIND_CROWN = 0, 1, 2, 3
+RENDER_KERNELS = ("numba", "numpy")
 
 
 def _check_camera_config(config: CameraConfig) -> None:
@@ -91,8 +92,13 @@ def _check_pose(pose: np.ndarray) -> np.ndarray:
 class CameraRenderer:
     """Renders ``(H, W, 3)`` uint8 images and ground-truth labels for poses in one city."""
 
-    def __init__(self, city: CityMap, config: CameraConfig) -> None:
+    def __init__(self, city: CityMap, config: CameraConfig, kernel: str = "numba") -> None:
+        """``kernel``: "numba" (compiled layout and shading, world/camera_kernels.py) or "numpy" (the
+        plain twin, the reference): bit-identical images."""
         _check_camera_config(config)
+        if kernel not in RENDER_KERNELS:
+            raise ValueError(f"camera kernel must be one of {RENDER_KERNELS}, got {kernel!r}")
+        self.kernel = kernel
         if not city.buildings:
             raise ValueError(f"map {city.name!r}: the camera needs at least one building")
         self.city = city
@@ -202,36 +208,105 @@ class CameraRenderer:
             _check_pose(pose)
         cfg = self.config
         inside = self.city.inside_building(p[:, :2]) if len(p) else np.zeros(0, dtype=bool)
-        scenes = [None if inside[i] else self._scene_layout(p[i, :2], p[i, 2]) for i in range(len(p))]
-        self._shade_batch([scene for scene in scenes if scene is not None])
-        images = np.empty((len(p), cfg.height_px, cfg.width_px, 3), dtype=np.uint8)
-        for i, scene in enumerate(scenes):
-            if scene is None:
-                building = int(self.labels(p[i][None, :])[0])
-                colour = self.textures.base_rgb[building] if building >= 0 else np.zeros(3)
-                rgb = np.broadcast_to(colour * INSIDE_WALL_GAIN, (cfg.height_px, cfg.width_px, 3)).astype(float)
-            else:
-                rgb = scene["rgb"]
-            images[i] = self._sensor(rgb, rngs[i])
-        return images
+        outside = np.flatnonzero(~inside)
+        if self.kernel == "numba":
+            shaded = self._render_compiled(p[outside])
+        else:
+            scenes = [self._scene_layout(p[i, :2], p[i, 2]) for i in outside]
+            self._shade_batch(scenes)
+            shaded = [scene["rgb"] for scene in scenes]
+        rgb = np.empty((len(p), cfg.height_px, cfg.width_px, 3))
+        if len(outside):
+            rgb[outside] = shaded
+        for i in np.flatnonzero(inside):
+            building = int(self.labels(p[i][None, :])[0])
+            colour = self.textures.base_rgb[building] if building >= 0 else np.zeros(3)
+            rgb[i] = colour * INSIDE_WALL_GAIN
+        return self._sensor(rgb, rngs)
 
-    def _sensor(self, rgb: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-        """Optics blur, exposure gain and Gaussian sensor noise; float RGB -> uint8."""
+    def _render_compiled(self, poses: np.ndarray) -> np.ndarray:
+        """(R, H, W, 3) float RGB before the sensor for poses outside buildings: the numba twin of
+        _scene_layout + _shade_batch (world/camera_kernels.py), the same numbers bit for bit."""
+        from world import camera_kernels as kernels
+        cfg = self.config
+        if len(poses) == 0:
+            return np.zeros((0, cfg.height_px, cfg.width_px, 3))
+        origins = np.ascontiguousarray(poses[:, :2])
+        dirs = unit_directions(poses[:, 2:3] + self._column_angle_rad[None, :])        # (R, W, 2)
+        if len(self._prim_center):
+            offset = self._prim_center[None, :, :] - origins[:, None, :]
+            near = np.hypot(offset[..., 0], offset[..., 1]) <= cfg.range_m + self._prim_reach_m   # (R, P)
+        else:
+            near = np.zeros((len(poses), 0), dtype=bool)
+        city = self.city
+        t_b, facade, s_b, t_c, prim_c, along_c, hi_c, normal_c, layer = kernels.layout_kernel(
+            origins, dirs, self._column_cos, self._row_slope, cfg.mount_height_m, cfg.range_m,
+            city.facade_start, city.facade_end - city.facade_start, self._facade_height_m, near,
+            self._n_car_segments, self._car_start, self._car_end - self._car_start,
+            self._circle_center, self._circle_radius, self._prim_kind, self._prim_mid_m, self._prim_half_m,
+            self._prim_center, self._prim_reach_m, self._prim_normal, CLUTTER_LAYERS)
+        # Lambert factor of the clutter pixels by numpy, robot by robot, on the same arrays as _scene_layout
+        lights, light_start = [], np.zeros(len(poses), dtype=np.int64)
+        for r in range(len(poses)):
+            light_start[r] = sum(len(light) for light in lights)
+            rows, pix_cols = np.nonzero((layer[r] >= 0) & (layer[r] < CLUTTER_LAYERS))
+            if len(rows):
+                lights.append(self._lambert(normal_c[r, pix_cols, layer[r, rows, pix_cols]]))
+        light = np.concatenate(lights) if lights else np.zeros(0)
+        sky, ground_rows, t_ground, speckle_fade, darken, keep, haze_add = self._background_constants()
+        ground_row_of = np.full(cfg.height_px, -1, dtype=np.int64)
+        ground_row_of[ground_rows] = np.arange(len(ground_rows))
+        return kernels.shade_kernel(
+            origins, dirs, self._column_cos, self._row_slope, cfg.mount_height_m, self.focal_px, layer,
+            t_b, facade, s_b, self._haze_keep(t_b), t_c, prim_c, along_c, hi_c, self._haze_keep(t_c),
+            light, light_start, city.facade_building, city.facade_length, city.facade_normal,
+            self._facade_shade, *self._texture_tables(), self._prim_kind, self._prim_rgb,
+            sky, ground_row_of, t_ground, speckle_fade, darken, keep, haze_add,
+            np.asarray(cfg.haze_rgb, dtype=float), np.asarray(SIDEWALK_RGB, float), np.asarray(ASPHALT_RGB, float),
+            SIDEWALK_WIDTH_M)
+
+    def _texture_tables(self):
+        """FacadeTextures' per-building tables in the kernel's layout: (B, 5) floats, (B,) pattern, (B, 4, 3) RGB."""
+        if getattr(self, "_texture_cache", None) is None:
+            tex = self.textures
+            order = [Appearance.PATTERNS.index(k) for k in ("grid", "bands", "plain", "columns")]
+            pattern = np.array([order.index(p) for p in tex.pattern], dtype=np.int64).reshape(-1)
+            self._texture_cache = (
+                np.ascontiguousarray(np.stack([tex.spacing_m, tex.floor_m, tex.window_w, tex.window_h, tex.height_m], axis=1)),
+                pattern,
+                np.ascontiguousarray(np.stack([tex.base_rgb, tex.window_rgb, tex.door_rgb, tex.band_rgb], axis=1)))
+        return self._texture_cache
+
+    def _sensor(self, rgb: np.ndarray, rngs: list[np.random.Generator]) -> np.ndarray:
+        """Optics blur, exposure gain and Gaussian sensor noise; float RGB (R, H, W, 3) -> uint8.
+        Image i draws its gain, then its noise, from rngs[i]; the arithmetic runs on all images at once."""
         cfg = self.config
         image = rgb.astype(np.float32)
         if cfg.blur_sigma_px > 0.0:
-            image = cv2.GaussianBlur(image, (0, 0), cfg.blur_sigma_px, borderType=cv2.BORDER_REPLICATE)
-        gain = rng.uniform(1.0 - cfg.exposure_jitter, 1.0 + cfg.exposure_jitter)
-        noise = rng.normal(0.0, cfg.pixel_noise_std, size=image.shape) if cfg.pixel_noise_std > 0 else 0.0
-        image = image * gain + noise
+            for i in range(len(image)):
+                image[i] = cv2.GaussianBlur(image[i], (0, 0), cfg.blur_sigma_px, borderType=cv2.BORDER_REPLICATE)
+        gain = np.empty(len(image), dtype=np.float32)
+        noise = np.empty(image.shape) if cfg.pixel_noise_std > 0 else 0.0
+        for i, rng in enumerate(rngs):
+            gain[i] = rng.uniform(1.0 - cfg.exposure_jitter, 1.0 + cfg.exposure_jitter)   # float32, as image * gain
+            if cfg.pixel_noise_std > 0:
+                noise[i] = rng.normal(0.0, cfg.pixel_noise_std, size=image.shape[1:])
+        if self.kernel == "numba" and cfg.pixel_noise_std > 0:
+            from world.camera_kernels import sensor_kernel
+            return sensor_kernel(image, gain, noise)
+        image = image * gain[:, None, None, None] + noise
         return np.clip(np.rint(image), 0, 255).astype(np.uint8)
 
     def _haze(self, rgb: np.ndarray, distance_m: np.ndarray) -> np.ndarray:
         """Fade towards haze_rgb: exp(-d / haze_distance_m), and fully hazed at range_m (no pop-in)."""
+        keep = self._haze_keep(distance_m)[..., None]
+        return rgb * keep + np.asarray(self.config.haze_rgb, dtype=float) * (1.0 - keep)
+
+    def _haze_keep(self, distance_m: np.ndarray) -> np.ndarray:
+        """Fraction of an object's own colour left at ``distance_m`` (0 at and beyond range_m)."""
         cfg = self.config
         edge = np.clip((cfg.range_m - distance_m) / (RANGE_FADE_FRAC * cfg.range_m), 0.0, 1.0)
-        keep = (np.exp(-distance_m / cfg.haze_distance_m) * edge)[..., None]
-        return rgb * keep + np.asarray(cfg.haze_rgb, dtype=float) * (1.0 - keep)
+        return np.exp(-distance_m / cfg.haze_distance_m) * edge
 
     def _clutter_layers(self, origin: np.ndarray, dirs: np.ndarray, t_limit_m: np.ndarray):
         """The CLUTTER_LAYERS nearest clutter hits per column closer than ``t_limit_m`` (W,) and range_m.
@@ -393,8 +468,7 @@ class CameraRenderer:
             t_perp = cfg.mount_height_m / -slope[ground_rows]               # (G,)
             t_ground = t_perp[:, None] / self._column_cos[None, :]          # (G, W)
             distance_m = np.minimum(t_ground, 2.0 * cfg.range_m)
-            edge = np.clip((cfg.range_m - distance_m) / (RANGE_FADE_FRAC * cfg.range_m), 0.0, 1.0)
-            keep = (np.exp(-distance_m / cfg.haze_distance_m) * edge)[..., None]            # as _haze
+            keep = self._haze_keep(distance_m)[..., None]                   # as _haze
             self._background_cache = (sky, ground_rows, t_ground, np.exp(-t_ground / 6.0),
                                       1.0 - 0.3 * np.clip(t_ground / cfg.range_m, 0.0, 1.0), keep,
                                       haze * (1.0 - keep))
