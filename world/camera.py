@@ -215,7 +215,7 @@ class CameraRenderer:
             scenes = [self._scene_layout(p[i, :2], p[i, 2]) for i in outside]
             self._shade_batch(scenes)
             shaded = [scene["rgb"] for scene in scenes]
-        rgb = np.empty((len(p), cfg.height_px, cfg.width_px, 3))
+        rgb = np.empty((len(p), cfg.height_px, cfg.width_px, 3), dtype=np.float32)   # the sensor's input
         if len(outside):
             rgb[outside] = shaded
         for i in np.flatnonzero(inside):
@@ -225,7 +225,8 @@ class CameraRenderer:
         return self._sensor(rgb, rngs)
 
     def _render_compiled(self, poses: np.ndarray) -> np.ndarray:
-        """(R, H, W, 3) float RGB before the sensor for poses outside buildings: the numba twin of
+        """(R, H, W, 3) float32 RGB before the sensor (float64 rounded, as the sensor does) for poses
+        outside buildings: the numba twin of
         _scene_layout + _shade_batch (world/camera_kernels.py), the same numbers bit for bit."""
         from world import camera_kernels as kernels
         cfg = self.config
@@ -281,7 +282,7 @@ class CameraRenderer:
         """Optics blur, exposure gain and Gaussian sensor noise; float RGB (R, H, W, 3) -> uint8.
         Image i draws its gain, then its noise, from rngs[i]; the arithmetic runs on all images at once."""
         cfg = self.config
-        image = rgb.astype(np.float32)
+        image = rgb.astype(np.float32, copy=True)
         if cfg.blur_sigma_px > 0.0:
             for i in range(len(image)):
                 image[i] = cv2.GaussianBlur(image[i], (0, 0), cfg.blur_sigma_px, borderType=cv2.BORDER_REPLICATE)

@@ -95,38 +95,47 @@ def _step(x, edge, width):
 
 
 @njit(cache=True)
-def facade_texture(b, u, h, fu, fh, tex_f, tex_i, tex_rgb, out):
-    """world.textures.FacadeTextures.__call__ for one facade point, written into out (3,).
-    tex_f (B, 5): spacing, floor, window_w, window_h, height [m]; tex_i (B,): pattern index
-    (0 grid, 1 bands, 2 plain, 3 columns); tex_rgb (B, 4, 3): base, window, door, band."""
+def facade_columns(b, u, fu, tex_f, column):
+    """The terms of world.textures.FacadeTextures.__call__ that depend on (building, u, footprint_u)
+    only, computed once per image column into column (6,): bay, window cover along u, ribbon
+    mullions, door along u, door bay, pilaster. tex_f (B, 5): spacing, floor, window_w, window_h,
+    height [m]."""
     sp = tex_f[b, 0]
-    fl = tex_f[b, 1]
-    pattern = tex_i[b]
-    grid, bands, plain, columns = pattern == 0, pattern == 1, pattern == 2, pattern == 3
-    bay = math.floor(u / sp)
-    storey = math.floor(h / fl)
+    column[0] = math.floor(u / sp)
     win_lo_u, win_hi_u = 0.5 * (1 - tex_f[b, 2]) * sp, 0.5 * (1 + tex_f[b, 2]) * sp
-    win_lo_h, win_hi_h = 0.5 * (1 - tex_f[b, 3]) * fl, 0.5 * (1 + tex_f[b, 3]) * fl
-    cover_u = _pulse(u, sp, win_lo_u, win_hi_u, fu)
-    cover_h = _pulse(h, fl, win_lo_h, win_hi_h, fh)
-    ribbon_u = 1.0 - _pulse(u, sp, 0.0, 0.08 * sp, fu)
-    window = (ribbon_u if bands else cover_u) * cover_h
-    if plain:
-        window = 0.0
+    column[1] = _pulse(u, sp, win_lo_u, win_hi_u, fu)
+    column[2] = 1.0 - _pulse(u, sp, 0.0, 0.08 * sp, fu)                  # thin mullions
     door_period = DOOR_PERIOD_BAYS * sp
     door_w = min(DOOR_WIDTH_FRAC * sp, 2.4)
     door_lo = sp + 0.5 * (sp - door_w)
-    door_u = _pulse(u, door_period, door_lo, door_lo + door_w, fu)
+    column[3] = _pulse(u, door_period, door_lo, door_lo + door_w, fu)
+    column[4] = _pulse(u, door_period, sp, 2 * sp, fu)
+    column[5] = _pulse(u + 0.5 * PILASTER_WIDTH_FRAC * sp, sp, 0.0, PILASTER_WIDTH_FRAC * sp, fu)
+
+
+@njit(cache=True)
+def facade_texture(b, h, fh, column, tex_f, tex_i, tex_rgb, out):
+    """world.textures.FacadeTextures.__call__ for one facade point at height h [m] (footprint fh) of
+    the column whose facade_columns are ``column``, written into out (3,). tex_i (B,): pattern
+    (0 grid, 1 bands, 2 plain, 3 columns); tex_rgb (B, 4, 3): base, window, door, band."""
+    fl = tex_f[b, 1]
+    pattern = tex_i[b]
+    grid, bands, plain, columns = pattern == 0, pattern == 1, pattern == 2, pattern == 3
+    bay, cover_u, ribbon_u, door_u, door_bay, pilaster = column[0], column[1], column[2], column[3], column[4], column[5]
+    storey = math.floor(h / fl)
+    win_lo_h, win_hi_h = 0.5 * (1 - tex_f[b, 3]) * fl, 0.5 * (1 + tex_f[b, 3]) * fl
+    cover_h = _pulse(h, fl, win_lo_h, win_hi_h, fh)
+    window = (ribbon_u if bands else cover_u) * cover_h
+    if plain:
+        window = 0.0
     door_h_m = min(DOOR_HEIGHT_M, 0.85 * fl)
     door = door_u * (1.0 - _step(h, door_h_m, fh))
-    door_bay = _pulse(u, door_period, sp, 2 * sp, fu)
     ground_floor = 1.0 - _step(h, fl, fh)
     window = window * (1.0 - door_bay * ground_floor)
     glass_gain = 0.7 + 0.5 * hash01_3(b, bay, storey)
     wall_gain = 0.93 + 0.07 * _clip(h / 6.0, 0.0, 1.0)
     seams = _pulse(h, fl, 0.0, 0.12, fh) * (1.0 if plain else 0.0)
     seam_gain = 1.0 - 0.12 * seams
-    pilaster = _pulse(u + 0.5 * PILASTER_WIDTH_FRAC * sp, sp, 0.0, PILASTER_WIDTH_FRAC * sp, fu)
     spandrel = _pulse(h, fl, 0.0, SPANDREL_LINE_M, fh)
     decoration = (pilaster if columns else 0.0) + (spandrel if bands else 0.0) * (1 - window)
     decoration = _clip(decoration, 0.0, 1.0) * (0.0 if grid else 1.0)
@@ -271,25 +280,30 @@ def shade_kernel(origins, dirs, col_cos, row_slope, mount_m, focal_px, layer, t_
     factors of all clutter pixels (robot by robot, rows then columns), robot r's from light_start[r]."""
     n_robots, height, width = layer.shape
     n_layers = t_c.shape[2]
-    out = np.empty((n_robots, height, width, 3))
+    out = np.empty((n_robots, height, width, 3), dtype=np.float32)     # as CameraRenderer._sensor's astype
     tex = np.empty(3)
     colour = np.empty(3)
+    column = np.empty((width, 6))
+    footprint_h = np.empty(width)
     for r in range(n_robots):
         ox, oy = origins[r, 0], origins[r, 1]
         n_light = light_start[r]
+        for j in range(width):                                      # facade terms constant along a column
+            if t_b[r, j] < np.inf:
+                f = facade[r, j]
+                d_perp = t_b[r, j] * col_cos[j]
+                incidence = max(abs(dirs[r, j, 0] * fac_normal[f, 0] + dirs[r, j, 1] * fac_normal[f, 1]), 0.15)
+                facade_columns(fac_building[f], s_b[r, j] * fac_length[f],
+                               d_perp * col_cos[j] / (focal_px * incidence), tex_f, column[j])
+                footprint_h[j] = d_perp / focal_px
         for i in range(height):
             g = ground_row_of[i]
             for j in range(width):
                 k = layer[r, i, j]
                 if k == n_layers:                                   # facade: texture, shade, haze
                     f = facade[r, j]
-                    dx, dy = dirs[r, j, 0], dirs[r, j, 1]
-                    d_perp = t_b[r, j] * col_cos[j]
-                    h = mount_m + d_perp * row_slope[i]
-                    incidence = max(abs(dx * fac_normal[f, 0] + dy * fac_normal[f, 1]), 0.15)
-                    facade_texture(fac_building[f], s_b[r, j] * fac_length[f], h,
-                                   d_perp * col_cos[j] / (focal_px * incidence), d_perp / focal_px,
-                                   tex_f, tex_i, tex_rgb, tex)
+                    h = mount_m + (t_b[r, j] * col_cos[j]) * row_slope[i]
+                    facade_texture(fac_building[f], h, footprint_h[j], column[j], tex_f, tex_i, tex_rgb, tex)
                     keep = keep_b[r, j]
                     for c in range(3):
                         out[r, i, j, c] = tex[c] * fac_shade[f] * keep + haze_rgb[c] * (1.0 - keep)
