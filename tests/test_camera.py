@@ -240,3 +240,69 @@ def test_batched_render_equals_one_image_at_a_time():
     assert len({image.tobytes() for image in batch}) == 7
     with pytest.raises(ValueError, match="one generator each"):
         renderer.render_batch(poses, [rng])
+
+
+# ---- compiled twin -----------------------------------------------------------------------------
+def _both_kernels(c: CityMap, config: CameraConfig = CameraConfig()):
+    return CameraRenderer(c, config, kernel="numpy"), CameraRenderer(c, config, kernel="numba")
+
+
+def test_numba_kernels_equal_numpy_on_random_poses_of_default_city():
+    """world/camera_kernels.py: the scene before the sensor and the final image, bit for bit."""
+    from world.default_map import default_city
+    c = default_city()
+    plain, compiled = _both_kernels(c)
+    poses = random_free_poses(c, 160, 11)
+    poses[0, :2] = c.buildings[2].footprint.mean(axis=0)                  # inside a building
+    poses[1] = [1e4, -1e4, 0.3]                                           # far off the map: sky and ground
+    scenes = np.stack([plain._render_scene(p[:2], p[2]) for p in poses[1:]]).astype(np.float32)
+    assert np.array_equal(compiled._render_compiled(poses[1:]), scenes)
+    rngs = [np.random.default_rng(50 + i) for i in range(len(poses))]
+    images = compiled.render_batch(poses, rngs)
+    assert np.array_equal(images, plain.render_batch(poses, [np.random.default_rng(50 + i) for i in range(len(poses))]))
+    assert np.array_equal(images[3], compiled.render(poses[3], np.random.default_rng(53)))
+    clutter_pixels = sum(np.count_nonzero((layer >= 0) & (layer < 4)) for layer in
+                         [_layers(compiled, p) for p in poses[1:40]])
+    assert clutter_pixels > 500                                           # the poses see trees and cars
+
+
+def _layers(renderer: CameraRenderer, pose) -> np.ndarray:
+    from world import camera_kernels
+    from world.camera import CLUTTER_LAYERS
+    p = np.asarray(pose, dtype=float)[None, :]
+    dirs = np.stack([np.cos(p[:, 2:3] + renderer._column_angle_rad), np.sin(p[:, 2:3] + renderer._column_angle_rad)], -1)
+    near = np.ones((1, len(renderer._prim_center)), dtype=bool)
+    c = renderer.city
+    return camera_kernels.layout_kernel(
+        p[:, :2].copy(), dirs, renderer._column_cos, renderer._row_slope, renderer.config.mount_height_m,
+        renderer.config.range_m, c.facade_start, c.facade_end - c.facade_start, renderer._facade_height_m, near,
+        renderer._n_car_segments, renderer._car_start, renderer._car_end - renderer._car_start,
+        renderer._circle_center, renderer._circle_radius, renderer._prim_kind, renderer._prim_mid_m,
+        renderer._prim_half_m, renderer._prim_center, renderer._prim_reach_m, renderer._prim_normal,
+        CLUTTER_LAYERS)[-1][0]
+
+
+def test_numba_kernels_equal_numpy_on_hand_made_scenes():
+    """Every facade pattern head-on, at grazing angles and at the range edge; a row of cars and trees
+    in front (more than CLUTTER_LAYERS per column); a map without clutter; no blur, no noise."""
+    trees = [Clutter(kind="tree", center=(3.0 + 1.5 * k, 0.4 * (-1) ** k), radius_m=0.8, height_m=4.0,
+                     rgb=(40, 120, 50)) for k in range(6)]
+    cars = [Clutter(kind="car", center=(6.0, -3.0), radius_m=2.0, height_m=1.5, yaw_rad=0.3, rgb=(200, 30, 30))]
+    hand_poses = np.array([[0.0, -12.0, -math.pi / 2], [-12.0, 0.0, 0.0], [12.0, 3.0, math.pi - 0.05],
+                           [-13.0, -13.0, math.pi / 4], [0.0, 0.0, 0.0], [-6.5, -40.0, math.pi / 2],
+                           [9.5, -9.5, -1.3], [0.0, -12.0, 0.2]])
+    for clutter in ((), tuple(trees + cars)):
+        c = city([box(0, 10.0, -10.0, 12.0, 10.0, height_m=12.0)] + list(block_city().buildings), clutter)
+        for config in (CLEAN, CameraConfig()):
+            plain, compiled = _both_kernels(c, config)
+            poses = np.vstack([hand_poses, random_free_poses(c, 20, 5)])
+            poses = poses[c.is_free(poses[:, :2])]
+            image_a = plain.render_batch(poses, [np.random.default_rng(i) for i in range(len(poses))])
+            image_b = compiled.render_batch(poses, [np.random.default_rng(i) for i in range(len(poses))])
+            assert np.array_equal(image_a, image_b)
+    assert np.count_nonzero((_layers(compiled, [0.0, 0.0, 0.0]) >= 0) & (_layers(compiled, [0.0, 0.0, 0.0]) < 4)) > 50
+
+
+def test_unknown_kernel_is_one_clear_error():
+    with pytest.raises(ValueError, match="camera kernel must be one of"):
+        CameraRenderer(block_city(), CameraConfig(), kernel="cuda")
