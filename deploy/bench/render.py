@@ -1,7 +1,11 @@
-"""Camera benchmark: `python -m deploy.bench.render [--poses N] [--seed S]` on the default city.
+"""Camera benchmark: `python -m deploy.bench.render [--poses N] [--seed S] [--batch B] [--repeats K]`
+on the default city.
 
-Prints render time per image (mean, p95) over random free-space poses, and label time
-(one pose through ``label``, and per pose through the vectorised ``labels``).
+Prints render time per image over random free-space poses for both camera kernels (numba, the
+default, and its numpy twin, the old path), one image at a time (mean, p95) and in batches of B
+(``render_batch``, as the world renders all robots; median of K passes over all poses), with the
+numpy / numba ratio of the same run; the two kernels are timed in turns. Then label time (one pose
+through ``label``, and per pose through the vectorised ``labels``).
 """
 from __future__ import annotations
 
@@ -30,32 +34,50 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--poses", type=int, default=300)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--batch", type=int, default=50, help="images per render_batch call")
+    parser.add_argument("--repeats", type=int, default=3, help="batched passes per kernel (median)")
     args = parser.parse_args()
-    if args.poses < 1:
-        parser.error("--poses must be >= 1")
+    if args.poses < 1 or args.batch < 1 or args.repeats < 1:
+        parser.error("--poses, --batch and --repeats must be >= 1")
     city = default_city()
     config = CameraConfig()
-    renderer = CameraRenderer(city, config)
+    renderers = {kernel: CameraRenderer(city, config, kernel=kernel) for kernel in ("numba", "numpy")}
     rng = np.random.default_rng(args.seed)
     poses = random_free_poses(city, args.poses, rng)
-    renderer.render(poses[0], rng)                      # warm-up
-    render_ms = []
+    single_ms = {kernel: [] for kernel in renderers}
+    for renderer in renderers.values():
+        renderer.render(poses[0], rng)                  # warm-up (numba: load or compile)
     for pose in poses:
-        start = time.perf_counter()
-        renderer.render(pose, rng)
-        render_ms.append(1e3 * (time.perf_counter() - start))
+        for kernel, renderer in renderers.items():
+            start = time.perf_counter()
+            renderer.render(pose, rng)
+            single_ms[kernel].append(1e3 * (time.perf_counter() - start))
+    batch_ms = {kernel: [] for kernel in renderers}
+    rngs = [np.random.default_rng(args.seed + i) for i in range(args.batch)]
+    for _ in range(args.repeats):
+        for kernel, renderer in renderers.items():
+            start = time.perf_counter()
+            for first in range(0, len(poses), args.batch):
+                chunk = poses[first:first + args.batch]
+                renderer.render_batch(chunk, rngs[:len(chunk)])
+            batch_ms[kernel].append(1e3 * (time.perf_counter() - start) / len(poses))
     label_ms = []
     for pose in poses:
         start = time.perf_counter()
-        renderer.label(pose)
+        renderers["numba"].label(pose)
         label_ms.append(1e3 * (time.perf_counter() - start))
     many = random_free_poses(city, 10000, rng)
     start = time.perf_counter()
-    renderer.labels(many)
+    renderers["numba"].labels(many)
     labels_us = 1e6 * (time.perf_counter() - start) / len(many)
     print(f"map {city.name}: {city.n_landmarks} buildings, {len(city.facade_start)} facades, "
           f"{len(city.clutter)} clutter; image {config.width_px}x{config.height_px}; {len(poses)} poses")
-    print(f"render: mean {np.mean(render_ms):.2f} ms, p95 {np.percentile(render_ms, 95):.2f} ms per image")
+    for kernel in renderers:
+        print(f"render ({kernel}): one at a time mean {np.mean(single_ms[kernel]):.3f} ms, "
+              f"p95 {np.percentile(single_ms[kernel], 95):.3f} ms per image; batches of {args.batch}: "
+              f"{np.median(batch_ms[kernel]):.3f} ms per image (median of {args.repeats})")
+    print(f"numpy / numba: {np.mean(single_ms['numpy']) / np.mean(single_ms['numba']):.1f}x one at a time, "
+          f"{np.median(batch_ms['numpy']) / np.median(batch_ms['numba']):.1f}x batched")
     print(f"label:  mean {np.mean(label_ms):.3f} ms per pose (single); "
           f"labels: {labels_us:.2f} us per pose (vectorised, {len(many)} poses)")
 
