@@ -275,7 +275,8 @@ def _layers(renderer: CameraRenderer, pose) -> np.ndarray:
     c = renderer.city
     return camera_kernels.layout_kernel(
         p[:, :2].copy(), dirs, renderer._column_cos, renderer._row_slope, renderer.config.mount_height_m,
-        renderer.config.range_m, c.facade_start, c.facade_end - c.facade_start, renderer._facade_height_m, near,
+        renderer.config.range_m, c.facade_start, c.facade_end - c.facade_start, renderer._facade_height_m,
+        np.ones((1, len(c.facade_start)), dtype=bool), near,
         renderer._n_car_segments, renderer._car_start, renderer._car_end - renderer._car_start,
         renderer._circle_center, renderer._circle_radius, renderer._prim_kind, renderer._prim_mid_m,
         renderer._prim_half_m, renderer._prim_center, renderer._prim_reach_m, renderer._prim_normal,

@@ -51,6 +51,7 @@ CLUTTER_LAYERS = 4                    # nearest clutter primitives kept per colu
 INSIDE_WALL_GAIN = 0.35               # brightness of the wall filling the frame from inside
 RANGE_FADE_FRAC = 0.25               # objects fade fully into haze over the last quarter of range_m
 _LABEL_CHUNK = 4096
+_FACADE_CULL_MARGIN_M = 1.0           # compiled kernel: skip facades farther than range_m + this
 
 _KIND_BUILDING, _KIND_CAR, _KIND_TRUNK, _KIND_CROWN = 0, 1, 2, 3
 RENDER_KERNELS = ("numba", "numpy")
@@ -240,19 +241,26 @@ class CameraRenderer:
         else:
             near = np.zeros((len(poses), 0), dtype=bool)
         city = self.city
+        facade_vec = city.facade_end - city.facade_start
+        to_start = origins[:, None, :] - city.facade_start[None, :, :]                   # (R, F, 2)
+        along = np.clip(np.sum(to_start * facade_vec, axis=-1)
+                        / np.maximum(np.sum(facade_vec * facade_vec, axis=-1), 1e-12), 0.0, 1.0)
+        gap = to_start - along[..., None] * facade_vec
+        facade_near = np.hypot(gap[..., 0], gap[..., 1]) <= cfg.range_m + _FACADE_CULL_MARGIN_M
         t_b, facade, s_b, t_c, prim_c, along_c, hi_c, normal_c, layer = kernels.layout_kernel(
             origins, dirs, self._column_cos, self._row_slope, cfg.mount_height_m, cfg.range_m,
-            city.facade_start, city.facade_end - city.facade_start, self._facade_height_m, near,
+            city.facade_start, facade_vec, self._facade_height_m, facade_near, near,
             self._n_car_segments, self._car_start, self._car_end - self._car_start,
             self._circle_center, self._circle_radius, self._prim_kind, self._prim_mid_m, self._prim_half_m,
             self._prim_center, self._prim_reach_m, self._prim_normal, CLUTTER_LAYERS)
         # Lambert factor of the clutter pixels by numpy, robot by robot, on the same arrays as _scene_layout
         lights, light_start = [], np.zeros(len(poses), dtype=np.int64)
-        for r in range(len(poses)):
-            light_start[r] = sum(len(light) for light in lights)
-            rows, pix_cols = np.nonzero((layer[r] >= 0) & (layer[r] < CLUTTER_LAYERS))
-            if len(rows):
-                lights.append(self._lambert(normal_c[r, pix_cols, layer[r, rows, pix_cols]]))
+        is_clutter = (layer >= 0) & (layer < CLUTTER_LAYERS)
+        n_clutter = is_clutter.sum(axis=(1, 2))
+        light_start[1:] = np.cumsum(n_clutter)[:-1]
+        for r in np.flatnonzero(n_clutter):
+            rows, pix_cols = np.nonzero(is_clutter[r])
+            lights.append(self._lambert(normal_c[r, pix_cols, layer[r, rows, pix_cols]]))
         light = np.concatenate(lights) if lights else np.zeros(0)
         sky, ground_rows, t_ground, speckle_fade, darken, keep, haze_add = self._background_constants()
         ground_row_of = np.full(cfg.height_px, -1, dtype=np.int64)
@@ -282,7 +290,7 @@ class CameraRenderer:
         """Optics blur, exposure gain and Gaussian sensor noise; float RGB (R, H, W, 3) -> uint8.
         Image i draws its gain, then its noise, from rngs[i]; the arithmetic runs on all images at once."""
         cfg = self.config
-        image = rgb.astype(np.float32, copy=True)
+        image = np.asarray(rgb, dtype=np.float32)                          # render_batch's own array
         if cfg.blur_sigma_px > 0.0:
             for i in range(len(image)):
                 image[i] = cv2.GaussianBlur(image[i], (0, 0), cfg.blur_sigma_px, borderType=cv2.BORDER_REPLICATE)

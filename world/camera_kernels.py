@@ -172,14 +172,17 @@ def _segment_hit(ox, oy, dx, dy, start, vec, m):
 
 @njit(cache=True)
 def layout_kernel(origins, dirs, col_cos, row_slope, mount_m, range_m,
-                  fac_start, fac_vec, fac_height, near, n_car_seg, car_start, car_vec,
+                  fac_start, fac_vec, fac_height, fac_near, near, n_car_seg, car_start, car_vec,
                   circ_center, circ_radius, prim_kind, prim_mid, prim_half, prim_center, prim_reach,
                   prim_normal, n_layers):
     """Per robot r (origins (R, 2), dirs (R, W, 2)): nearest facade per column, its distance t_b
     (inf beyond range_m) and segment parameter; the n_layers nearest clutter hits per column
     (t inf: none), their primitive, ``along``, height band and outward normal; per pixel the
     covering layer (-1 background, 0..n_layers-1 clutter, n_layers the facade). near (R, P) bool:
-    the primitives within reach of the robot (numpy's culling)."""
+    the primitives within reach of the robot (numpy's culling); fac_near (R, F) bool: the facades
+    that come within range_m (+ a margin) of it. A farther facade can only be hit beyond range_m,
+    where nothing is drawn (t_b inf; facade and s_b are then never read), so skipping it changes no
+    pixel."""
     n_robots, width = dirs.shape[0], dirs.shape[1]
     height = row_slope.shape[0]
     t_b = np.empty((n_robots, width))
@@ -199,6 +202,8 @@ def layout_kernel(origins, dirs, col_cos, row_slope, mount_m, range_m,
             dx, dy = dirs[r, j, 0], dirs[r, j, 1]
             best_t, best_f, best_s = np.inf, 0, 0.0
             for f in range(fac_start.shape[0]):                  # ray_segment_hits + argmin
+                if not fac_near[r, f]:
+                    continue
                 t, s = _segment_hit(ox, oy, dx, dy, fac_start, fac_vec, f)
                 if t < best_t:
                     best_t, best_f, best_s = t, f, s
