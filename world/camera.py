@@ -116,6 +116,16 @@ class CameraRenderer:
         self._facade_height_m = np.array([b.height_m for b in city.buildings], dtype=float)[city.facade_building]
         self._facade_shade = self._lambert(city.facade_normal)
         self._build_clutter()
+        if kernel == "numba":
+            self._warm_up_kernels()
+
+    def _warm_up_kernels(self) -> None:
+        """Load (or, the first time for this source, compile: 20-35 s) the numba kernels now, at set-up,
+        so the first world step is not the one that pays for it."""
+        from world.camera_kernels import sensor_kernel
+        xmin, ymin, _, _ = self.city.bounds
+        self._render_compiled(np.array([[xmin, ymin, 0.0]]))
+        sensor_kernel(np.zeros((1, 1, 1, 3), dtype=np.float32), np.ones(1, dtype=np.float32), np.zeros((1, 1, 1, 3)))
 
     # ---- setup --------------------------------------------------------------------------------
     def _lambert(self, normals: np.ndarray) -> np.ndarray:
