@@ -110,7 +110,8 @@ def test_no_swarm_at_endpoint_is_one_line_and_exit_3():
 
 
 # ---- a real swarm ------------------------------------------------------------------------------
-STEPS = 400
+STEPS = 600
+PLAY_AHEAD_STEPS = 150   # the played cut's step: beyond where the world gets while `link play` starts
 GROUPS = ([0, 1, 2], [3, 4])
 
 
@@ -189,12 +190,12 @@ def test_partition_and_heal_a_running_swarm_through_the_cli(tmp_path):
         assert "overrides: none" in healed.stdout, healed.stdout
 
         scenario = tmp_path / "cut.toml"
-        scenario.write_text(f'[[event]]\nstep = {heal_step + 60}\naction = "cut"\npair = [3, 4]\n')
+        scenario.write_text(f'[[event]]\nstep = {heal_step + PLAY_AHEAD_STEPS}\naction = "cut"\npair = [3, 4]\n')
         played = _link("play", str(scenario), env=exported)
         found = re.search(r"step (\d+): cut -> applies from step (\d+)", played.stdout)
-        assert played.returncode == 0 and found and int(found.group(1)) == heal_step + 60, played.stdout + played.stderr
+        assert played.returncode == 0 and found and int(found.group(1)) == heal_step + PLAY_AHEAD_STEPS, played.stdout + played.stderr
         cut_step = int(found.group(2))
-        assert cut_step == heal_step + 60, played.stdout                 # scheduled: exactly at its step
+        assert cut_step == heal_step + PLAY_AHEAD_STEPS, played.stdout                 # scheduled: exactly at its step
 
         wrong = _link("list", "--swarm-id", "not-this-swarm", "--connect", endpoint, "--timeout-s", "1")
         assert wrong.returncode == 3 and "no swarm 'not-this-swarm' answered" in wrong.stderr, wrong.stderr
