@@ -178,7 +178,7 @@ def test_map_file_v2_round_trip_and_v1_compatible(tmp_path):
 
 
 def test_inside_building_matches_brute_force_even_odd():
-    """The STRtree version gives the same answers as the dense (points x facades) even-odd rule."""
+    """The STRtree and the chunked dense paths give the same answers as the dense (points x facades) even-odd rule."""
     rng = np.random.default_rng(3)
     city = default_city()
     points = rng.uniform(-10, 130, (5000, 2))
@@ -189,7 +189,11 @@ def test_inside_building_matches_brute_force_even_odd():
     hit = crosses & (px < a[:, 0] + (py - a[:, 1]) * (b[:, 0] - a[:, 0]) / dy)
     offsets = np.flatnonzero(np.r_[True, np.diff(city.facade_building) != 0])
     brute = np.any(np.add.reduceat(hit.astype(np.int64), offsets, axis=1) % 2 == 1, axis=1)
-    assert np.array_equal(city.inside_building(points, chunk=777), brute) and brute.sum() > 300
+    assert np.array_equal(city.inside_building(points, chunk=777, method="tree"), brute) and brute.sum() > 300
+    assert np.array_equal(city.inside_building(points, method="dense"), brute)
+    assert np.array_equal(city.inside_building(points), brute)
+    with pytest.raises(ValueError, match="method"):
+        city.inside_building(points, method="fast")
 
 
 def test_district_route_of_a_big_map_stays_in_free_space(tmp_path):

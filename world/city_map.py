@@ -21,12 +21,14 @@ import json
 from dataclasses import dataclass, field
 
 import numpy as np
-import shapely
 
 
 class MapError(ValueError):
     """A map that cannot be used; the message names the source and the problem."""
 
+
+_DENSE_MAX_FACADES = 2048        # inside_building: dense even-odd test up to this many facades
+_DENSE_ELEMENTS = 1 << 21         # (points x facades) pairs per dense chunk (~16 MiB of float64)
 
 @dataclass(frozen=True)
 class Appearance:
@@ -164,19 +166,29 @@ class CityMap:
         xmin, ymin, xmax, ymax = self.bounds
         return (p[..., 0] >= xmin) & (p[..., 0] <= xmax) & (p[..., 1] >= ymin) & (p[..., 1] <= ymax)
 
-    def inside_building(self, points: np.ndarray, chunk: int = 65536) -> np.ndarray:
+    def inside_building(self, points: np.ndarray, chunk: int = 65536, method: str = "auto") -> np.ndarray:
         """(N,) bool: point lies inside some building footprint (even-odd rule per building).
 
-        Bounded memory: an STRtree of footprint bounding boxes gives the (point, building) pairs
-        whose boxes contain the point; only those pairs' facades are tested, `chunk` points at a time.
+        Bounded memory either way. method "tree": an STRtree of footprint bounding boxes gives the
+        (point, building) pairs whose boxes contain the point; only those pairs' facades are tested,
+        `chunk` points at a time. "dense": every facade against points in chunks of at most
+        _DENSE_ELEMENTS pairs (no shapely: an agent on a small map does not load it, issue 9's RSS
+        budget). "auto": dense up to _DENSE_MAX_FACADES facades, else tree. Same answers (tested).
         """
+        if method not in ("auto", "tree", "dense"):
+            raise ValueError(f"method must be auto, tree or dense, got {method!r}")
         p = np.asarray(points, dtype=float).reshape(-1, 2)
         out = np.zeros(len(p), dtype=bool)
-        if len(self.facade_start) == 0 or len(p) == 0:
+        n_facades = len(self.facade_start)
+        if n_facades == 0 or len(p) == 0:
             return out
+        if method == "dense" or (method == "auto" and n_facades <= _DENSE_MAX_FACADES):
+            return self._inside_dense(p, out)
         tree, first, count = self._footprint_tree()
         for lo in range(0, len(p), chunk):
             q = p[lo:lo + chunk]
+            import shapely    # here, not at module level: agents load maps but not shapely (RSS, issue 9)
+
             point_idx, building = tree.query(shapely.points(q))          # bbox pairs (K,), (K,)
             if len(point_idx) == 0:
                 continue
@@ -193,9 +205,24 @@ class CityMap:
             out[lo + point_idx[odd]] = True
         return out
 
+    def _inside_dense(self, p: np.ndarray, out: np.ndarray) -> np.ndarray:
+        """inside_building by the dense (points x facades) even-odd rule, in bounded chunks."""
+        a, b = self.facade_start, self.facade_end
+        dy = np.where(b[:, 1] == a[:, 1], 1e-300, b[:, 1] - a[:, 1])
+        offsets = np.flatnonzero(np.r_[True, np.diff(self.facade_building) != 0])   # first facade per building
+        step = max(1, _DENSE_ELEMENTS // len(a))
+        for lo in range(0, len(p), step):
+            px, py = p[lo:lo + step, 0:1], p[lo:lo + step, 1:2]
+            crosses = (a[:, 1] > py) != (b[:, 1] > py)
+            hit = crosses & (px < a[:, 0] + (py - a[:, 1]) * (b[:, 0] - a[:, 0]) / dy)
+            out[lo:lo + step] = np.any(np.add.reduceat(hit.astype(np.int64), offsets, axis=1) % 2 == 1, axis=1)
+        return out
+
     def _footprint_tree(self):
         """(STRtree of footprint bounding boxes, first facade (B,), facade count (B,)), built once."""
         if self._footprint_index is None:
+            import shapely
+
             boxes = [shapely.box(*np.min(b.footprint, axis=0), *np.max(b.footprint, axis=0))
                      for b in self.buildings]
             count = np.array([len(b.footprint) for b in self.buildings], dtype=np.int64)

@@ -11,7 +11,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-import shapely
 
 from world.city_map import Appearance, CityMap, Clutter, MapError, polygon_area
 
@@ -28,6 +27,8 @@ def fail(source: str, problem: str) -> MapError:
 
 def clean_footprint(points: np.ndarray, source: str, what: str) -> np.ndarray:
     """(K, 2) float footprint, counter-clockwise; MapError if it is not a simple polygon."""
+    import shapely    # here, not at module level: an agent loading the default city never needs it
+
     poly = np.asarray(points, dtype=float)
     if poly.ndim != 2 or poly.shape[1] != 2:
         raise fail(source, f"{what}: footprint must be a list of [x, y] pairs, got shape {poly.shape}")
@@ -134,6 +135,8 @@ def validate_city(city: CityMap, source: str | None = None) -> CityMap:
 def _check_footprints(city: CityMap, source: str) -> None:
     """Every footprint as `clean_footprint` would accept it, already counter-clockwise and in bounds;
     vectorised over all buildings (the first bad building gets the one-building message)."""
+    import shapely    # here, not at module level: an agent loading the default city never needs it
+
     counts = np.array([np.shape(b.footprint)[0] if np.ndim(b.footprint) == 2 else 0
                        for b in city.buildings])
     bad = [k for k, b in enumerate(city.buildings)
@@ -176,6 +179,8 @@ def _check_landmarks(city: CityMap, source: str) -> None:
 
 
 def _check_route(city: CityMap, source: str) -> None:
+    import shapely    # here, not at module level: an agent loading the default city never needs it
+
     route = np.asarray(city.route, dtype=float)
     if route.ndim != 2 or route.shape[1] != 2 or len(route) < 2:
         raise fail(source, f"route must be at least 2 [x, y] waypoints, got shape {route.shape}")
