@@ -7,7 +7,8 @@ from dataclasses import dataclass, field
 
 @dataclass(frozen=True)
 class FusionConfig:
-    mode: str = "wnbc"                   # single | nbc | wnbc | oracle
+    # single | nbc | wnbc | oracle | coop ("coop" = wnbc vectors + neighbours' belief summaries, agent/cooperation.py)
+    mode: str = "coop"
     # eq (14), p(R | r) with rho = comm_range_m, H = mean_building_size_m (None = from the world config
     # and the map). hop_relevance (see agent/fusion.py): "power" r ** (-rho / H) (1 at one hop);
     # "exp" exp(-d / H); "overlap" 1 - d / H (two parallel cameras d apart aim at one building of
@@ -29,7 +30,8 @@ class FusionConfig:
     # every fused probability is kept >= this (then renormalised), so no class is ever ruled out for good
     probability_floor: float = 1e-9
 
-    MODES = ("single", "nbc", "wnbc", "oracle")
+    MODES = ("single", "nbc", "wnbc", "oracle", "coop")
+    COOPERATIVE_MODES = ("coop",)        # modes that share belief summaries and use the range likelihood
     HOP_RELEVANCES = ("power", "exp", "overlap")
     RELEVANCE_RULES = ("prior", "evidence")
 
@@ -81,8 +83,51 @@ class FilterConfig:
 
 
 @dataclass(frozen=True)
+class CooperationConfig:
+    """Fusion mode "coop": the communication graph as a measurement (agent/cooperation.py)."""
+
+    # a message from robot j at hops r means |x_i - x_j| <= r * comm_range; entries farther than this are unused
+    max_hops: int = 2
+    # p(in range | x) = Phi((r * rho - |x - mu_j|) / s), s^2 = (largest variance of j's summary) + softness^2
+    range_softness_m: float = 1.0
+    # a summary is used only if its confidence >= min_confidence and its largest std <= max_belief_std_m
+    min_confidence: float = 0.5
+    max_belief_std_m: float = 4.0
+    # robust mixture: p = (1 - a) + a * p(in range | x), a = (1 - outlier_probability) * confidence_j
+    outlier_probability: float = 0.1
+    # the same neighbour's summary every step is far from independent evidence: log-likelihood x this
+    likelihood_exponent: float = 0.5
+
+
+@dataclass(frozen=True)
+class RecoveryConfig:
+    """Status global|tracking|lost and re-localization (agent/recovery.py); on in fusion mode "coop"."""
+
+    enabled: bool = True
+    # view score: EMA of log(mean likelihood of the cloud / mean likelihood of random free poses), tempered
+    view_score_alpha: float = 0.05
+    lost_view_score: float = -0.05       # view score below this for lost_after_steps steps -> lost
+    lost_after_steps: int = 30
+    # a confident neighbour summary with P(my estimate within its range) below conflict_probability is a conflict
+    conflict_probability: float = 0.01
+    conflict_after_steps: int = 10       # conflicts (and no support) this many steps in a row -> lost
+    # tracking: dominant-cluster mass >= tracking_mass and largest position std <= tracking_std_m
+    tracking_mass: float = 0.8
+    tracking_std_m: float = 3.0
+    # while global or lost: this fraction of particles per step re-drawn around confident neighbours'
+    # summaries (disk of the range), and global_fraction of them uniformly in free space (lost only)
+    neighbour_sample_fraction: float = 0.1
+    global_sample_fraction: float = 0.05
+    sample_yaw_std_rad: float = 0.3      # re-drawn particles face the measured yaw +- this (magnetometer)
+    # inflate the reported covariance by this (model error of the map/classifier; in the estimate and summary)
+    covariance_floor_m2: float = 0.25
+
+
+@dataclass(frozen=True)
 class AgentConfig:
     fusion: FusionConfig = field(default_factory=FusionConfig)
     filter: FilterConfig = field(default_factory=FilterConfig)
+    cooperation: CooperationConfig = field(default_factory=CooperationConfig)
+    recovery: RecoveryConfig = field(default_factory=RecoveryConfig)
     torch_threads: int = 1
     gossip_round_timeout_s: float = 0.5  # distributed only: a neighbour silent this long counts as done

@@ -28,17 +28,22 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from agent.cooperation import BeliefSummary, check_belief
 from agent.validation import InvalidInput, check_probability_vector, check_robot_id, check_yaw
 
 
 @dataclass(frozen=True, eq=False)
 class GossipEntry:
-    """Content of S_i^j, eq (3): p(z_i|O^i), r_i^j (hops), phi_i (yaw), owner i."""
+    """Content of S_i^j, eq (3): p(z_i|O^i), r_i^j (hops), phi_i (yaw), owner i.
+
+    ``belief`` (fusion mode "coop", beyond eq 3): the owner's BeliefSummary (agent/cooperation.py), or None.
+    """
 
     owner: int
     hops: int
     yaw_rad: float
     probs: np.ndarray
+    belief: BeliefSummary | None = None
 
     def __post_init__(self) -> None:
         probs = np.array(self.probs, dtype=np.float64)
@@ -47,13 +52,13 @@ class GossipEntry:
 
     def relayed(self) -> "GossipEntry":
         """The entry as stored by a receiver: one more hop."""
-        return GossipEntry(self.owner, self.hops + 1, self.yaw_rad, self.probs)
+        return GossipEntry(self.owner, self.hops + 1, self.yaw_rad, self.probs, self.belief)
 
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, GossipEntry):
             return NotImplemented
         return (self.owner == other.owner and self.hops == other.hops and self.yaw_rad == other.yaw_rad
-                and np.array_equal(self.probs, other.probs))
+                and np.array_equal(self.probs, other.probs) and self.belief == other.belief)
 
     __hash__ = None  # type: ignore[assignment]
 
@@ -72,11 +77,13 @@ class GossipMessage:
 class GossipState:
     """Gossip state machine of one robot for one time step (no transport, no clock)."""
 
-    def __init__(self, robot_id: int, step: int, own_probs, own_yaw_rad: float, neighbours) -> None:
+    def __init__(self, robot_id: int, step: int, own_probs, own_yaw_rad: float, neighbours,
+                 own_belief: BeliefSummary | None = None) -> None:
         self.robot_id = check_robot_id(robot_id, name="robot_id")
         self.step = int(step)
         own = GossipEntry(self.robot_id, 0, check_yaw(own_yaw_rad, name="own_yaw_rad"),
-                          check_probability_vector(own_probs, name="own_probs"))
+                          check_probability_vector(own_probs, name="own_probs"),
+                          None if own_belief is None else check_belief(own_belief, name="own belief"))
         neighbour_ids = {check_robot_id(j, name="neighbour id") for j in neighbours}
         if self.robot_id in neighbour_ids:
             raise ValueError(f"robot {self.robot_id}: its own id is in its neighbour list")
@@ -148,10 +155,12 @@ class GossipState:
             self._done_neighbours.add(message.sender)
         for entry in message.entries:
             try:
+                belief = getattr(entry, "belief", None)
                 clean = GossipEntry(check_robot_id(entry.owner, name="entry owner"), int(entry.hops),
                                     check_yaw(entry.yaw_rad, name="entry yaw_rad"),
                                     check_probability_vector(entry.probs, name=f"entry of robot {entry.owner}",
-                                                             expected_length=self.own_entry.probs.size))
+                                                             expected_length=self.own_entry.probs.size),
+                                    None if belief is None else check_belief(belief, name=f"belief of {entry.owner}"))
             except (InvalidInput, AttributeError, TypeError) as error:
                 self.drops[getattr(error, "reason", "bad_entry")] += 1
                 continue

@@ -70,6 +70,7 @@ class ParticleFilter:
         self.reference_poses = np.zeros((0, 3))
         self.w_slow = self.w_fast = 1.0     # likelihood relative to random poses: 1 = no better than random
         self.stats = {"resampled": 0, "injected": 0, "weight_resets": 0}
+        self.last_view_log_ratio = 0.0      # of the last update (see _view_log_ratio)
 
     # ---- initialisation -------------------------------------------------------------------
     def sample_free_poses(self, n: int) -> np.ndarray:
@@ -106,11 +107,22 @@ class ParticleFilter:
         self.particles = self.motion_model.predict(self.particles, v_mps, eta_radps, dt_s, self.rng)
 
     # ---- measurement update ---------------------------------------------------------------
-    def update(self, probs: np.ndarray, yaw_rad: float | None = None) -> None:
-        """eqs (18)-(20) with the fused vector; optional magnetometer term; ESS resampling + injection."""
+    def update(self, probs: np.ndarray, yaw_rad: float | None = None,
+               extra_log_likelihood: np.ndarray | None = None) -> None:
+        """eqs (18)-(20) with the fused vector; optional magnetometer term; ESS resampling + injection.
+
+        ``extra_log_likelihood`` (N,): a further finite per-particle term (the range likelihood of
+        fusion mode "coop", agent/cooperation.py), added to the landmark term.
+        """
         log_like = self.measurement_model.log_likelihood(self.particles, probs)
+        self.last_view_log_ratio = self._view_log_ratio(log_like, probs)   # landmark term only
         if self.config.injection_max_fraction > 0:
-            self._track_likelihood(log_like, probs)                      # landmark term only
+            self._track_likelihood()
+        if extra_log_likelihood is not None:
+            extra = np.asarray(extra_log_likelihood, dtype=np.float64)
+            if extra.shape != log_like.shape or not np.all(np.isfinite(extra)):
+                raise ValueError(f"extra_log_likelihood must be {log_like.shape} and finite")
+            log_like = log_like + extra
         if self.config.use_magnetometer:
             if yaw_rad is None:
                 raise ValueError("use_magnetometer is on but update() got no yaw_rad")
@@ -124,13 +136,17 @@ class ParticleFilter:
         if self.resampler.needs_resampling(self.log_weights) or inject_fraction * len(self.particles) >= 1.0:
             self._resample(inject_fraction)
 
-    def _track_likelihood(self, log_like: np.ndarray, probs: np.ndarray) -> None:
-        """Augmented MCL averages of the likelihood relative to random free-space poses."""
+    def _view_log_ratio(self, log_like: np.ndarray, probs: np.ndarray) -> float:
+        """log(weighted mean likelihood of the cloud / mean likelihood of random free-space poses)."""
         log_average = _logsumexp(self.log_weights + log_like)          # weighted mean likelihood
         if len(self.reference_poses):
             reference_like = self.measurement_model.log_likelihood(self.reference_poses, probs)
             log_average -= _logsumexp(reference_like) - np.log(len(reference_like))
-        score = float(np.exp(np.clip(log_average, -50.0, 50.0)))
+        return float(log_average)
+
+    def _track_likelihood(self) -> None:
+        """Augmented MCL averages of the likelihood relative to random free-space poses."""
+        score = float(np.exp(np.clip(self.last_view_log_ratio, -50.0, 50.0)))
         self.w_slow += self.config.injection_alpha_slow * (score - self.w_slow)
         self.w_fast += self.config.injection_alpha_fast * (score - self.w_fast)
 
@@ -167,6 +183,34 @@ class ParticleFilter:
             self.stats["injected"] += n_inject
         self.particles, self.log_weights = particles, log_weights
         self.stats["resampled"] += 1
+
+    def insert_poses(self, poses: np.ndarray) -> int:
+        """Replace randomly chosen particles by `poses` (those in free space), at the mean weight.
+
+        Re-localization (agent/recovery.py): the new particles are a proposal, not posterior samples;
+        they enter with weight 1/N (the others keep their relative weights) and are judged by the
+        following measurement updates. Returns how many were inserted.
+        """
+        poses = np.asarray(poses, dtype=np.float64).reshape(-1, 3)
+        poses = poses[self.measurement_model.is_free(poses[:, :2])][:len(self.particles)]
+        if not len(poses):
+            return 0
+        n = len(self.particles)
+        slots = self.rng.choice(n, len(poses), replace=False)
+        particles = self.particles.copy()
+        particles[slots] = poses
+        particles[:, 2] = wrap_angle(particles[:, 2])
+        log_weights = self.log_weights.copy()
+        log_weights[slots] = -np.log(n)
+        self.particles, self.log_weights = particles, normalise_log_weights(log_weights)
+        self.stats["injected"] += len(poses)
+        return len(poses)
+
+    def mass_near(self, position_m: np.ndarray, radius_m: float) -> float:
+        """Weight of the particles within radius_m of position_m (xy)."""
+        delta = self.particles[:, :2] - np.asarray(position_m, dtype=np.float64)[:2]
+        near = np.hypot(delta[:, 0], delta[:, 1]) <= radius_m
+        return float(self.weights() @ near)
 
     # ---- estimate -------------------------------------------------------------------------
     def weights(self) -> np.ndarray:

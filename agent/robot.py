@@ -11,10 +11,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from agent.config import AgentConfig
+from agent.config import AgentConfig, FusionConfig
+from agent.cooperation import BeliefSummary, check_belief, range_log_likelihood, usable_neighbours
 from agent.fusion import fuse
 from agent.gossip import GossipEntry, GossipState
 from agent.particle_filter import ParticleFilter
+from agent.recovery import RecoveryMonitor
 from agent.validation import (InvalidInput, check_finite_scalar, check_probability_vector, check_robot_id,
                               check_yaw)
 from world.city_map import CityMap
@@ -31,6 +33,7 @@ class Estimate:
     fused_probs: np.ndarray        # p(O^i | Z_Phi)
     own_probs: np.ndarray          # p(z_i | O^i)
     fused_owners: tuple[int, ...]  # sorted ids whose vectors were fused ("single": own; "oracle": none)
+    status: str = "tracking"       # global | tracking | lost (agent/recovery.py)
 
 
 class RobotPipeline:
@@ -57,6 +60,9 @@ class RobotPipeline:
         rng = np.random.default_rng(np.random.SeedSequence([seed, 1, self.robot_id]))
         self.filter = ParticleFilter(city, agent_config.filter, rng)
         self.filter.initialize_global()
+        self.cooperative = fusion.mode in FusionConfig.COOPERATIVE_MODES
+        self.monitor = RecoveryMonitor(agent_config.recovery, agent_config.cooperation, self.comm_range_m)
+        self._last_estimate: tuple[np.ndarray, np.ndarray] | None = None   # pose (3,), covariance (3, 3)
         self.drops: Counter[str] = Counter()
         self._last_step: int | None = None
         self._open: dict[int, tuple[np.ndarray, float]] = {}    # step -> (own probs, yaw)
@@ -71,11 +77,26 @@ class RobotPipeline:
         except InvalidInput as error:
             self.drops[error.reason] += 1
             raise
+        dt_s = 0.0 if self._last_step is None else (step - self._last_step) * self.time_step_s
         if self._last_step is not None:
-            self.filter.predict(v, eta, (step - self._last_step) * self.time_step_s)   # eq (17)
+            self.filter.predict(v, eta, dt_s)                                           # eq (17)
         self._last_step = step
         self._open = {step: (own_probs, yaw)}
-        return GossipState(self.robot_id, step, own_probs, yaw, neighbours)
+        belief = self._belief_summary(v, eta, dt_s) if self.cooperative else None
+        return GossipState(self.robot_id, step, own_probs, yaw, neighbours, belief)
+
+    def _belief_summary(self, v: float, eta: float, dt_s: float) -> BeliefSummary | None:
+        """The last estimate moved by the odometry (eq 1, noiseless), its xy covariance, the confidence."""
+        if self._last_estimate is None:
+            return None
+        pose, covariance = self._last_estimate
+        yaw = pose[2] + eta * dt_s
+        position = pose[:2] + v * dt_s * np.array([np.cos(yaw), np.sin(yaw)])
+        xmin, ymin, xmax, ymax = self.city.bounds
+        position = np.clip(position, [xmin, ymin], [xmax, ymax])
+        xy = covariance[:2, :2]
+        xy = 0.5 * (xy + xy.T)
+        return BeliefSummary(position, xy, self.monitor.confidence)
 
     def _check_observation(self, observation):
         try:
@@ -120,9 +141,32 @@ class RobotPipeline:
             owners = (self.robot_id,)
         else:
             owners = tuple(sorted([self.robot_id] + [e.owner for e in others]))
-        self.filter.update(fused, yaw_rad=yaw)                               # eqs (18)-(20)
+        neighbours = usable_neighbours(others, self.config.cooperation) if self.cooperative else []
+        extra = (range_log_likelihood(self.filter.particles, neighbours, self.comm_range_m, self.config.cooperation)
+                 if neighbours else None)
+        self.filter.update(fused, yaw_rad=yaw, extra_log_likelihood=extra)   # eqs (18)-(20) (+ range term)
         pose, covariance = self.filter.estimate()                            # eq (21)
-        return Estimate(self.robot_id, state.step, pose, covariance, fused, own_probs, owners)
+        covariance = covariance.copy()
+        floor = self.config.recovery.covariance_floor_m2
+        covariance[0, 0] += floor
+        covariance[1, 1] += floor
+        status = self._observe(pose, covariance, neighbours, yaw)
+        self._last_estimate = (pose, covariance)
+        return Estimate(self.robot_id, state.step, pose, covariance, fused, own_probs, owners, status)
+
+    def _observe(self, pose: np.ndarray, covariance: np.ndarray, neighbours, yaw: float) -> str:
+        """Status from the recovery monitor; in mode "coop" also re-draw particles while global / lost."""
+        cfg = self.config.filter
+        mass = self.filter.mass_near(pose, cfg.cluster_radius_m)
+        largest_std_m = float(np.sqrt(max(np.linalg.eigvalsh(covariance[:2, :2])[-1], 0.0)))
+        status = self.monitor.observe(self.filter.last_view_log_ratio, mass, largest_std_m, pose[:2],
+                                      covariance[:2, :2], neighbours)
+        if self.cooperative and self.config.recovery.enabled and status != "tracking":
+            poses, _ = self.monitor.redraw_poses(neighbours, len(self.filter.particles), yaw, self.filter.rng,
+                                                 self.filter.sample_free_poses)
+            if len(poses):
+                self.filter.insert_poses(poses)
+        return status
 
     def _entry_ok(self, entry: GossipEntry) -> bool:
         try:
@@ -131,6 +175,8 @@ class RobotPipeline:
             check_yaw(entry.yaw_rad, name=f"yaw of robot {entry.owner}")
             if int(entry.hops) < 1:
                 raise InvalidInput("bad_hops", f"entry of robot {entry.owner} has hops {entry.hops} < 1")
+            if entry.belief is not None:
+                check_belief(entry.belief, self.city.bounds, name=f"belief of robot {entry.owner}")
         except InvalidInput as error:
             self.drops[error.reason] += 1
             return False

@@ -59,7 +59,7 @@ class AgentNode:
         self.keys = SwarmKeys(options.swarm_id)
         self.n_robots = config.world.n_robots
         self.limits = Limits(swarm_id=options.swarm_id, n_robots=self.n_robots,
-                             n_classes=pipeline.classifier.n_classes)
+                             n_classes=pipeline.classifier.n_classes, map_bounds=tuple(pipeline.city.bounds))
         self.round_timeout_s = config.agent.gossip_round_timeout_s
         self.snapshots = set(snapshot_steps(config.steps)) if self.robot_id == 0 else set()
         self.log = logger

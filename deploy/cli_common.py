@@ -27,6 +27,31 @@ ParticlesOption = Annotated[Optional[int], typer.Option(
 ConfigOption = Annotated[Optional[Path], typer.Option("--config", help="RunConfig TOML file (defaults if omitted).")]
 ScenarioOption = Annotated[Optional[Path], typer.Option(
     "--scenario", help="Link-event scenario TOML ([[event]] tables).")]
+FormationOption = Annotated[Optional[str], typer.Option(
+    "--formation", help="Formation preset: line | spread | split (default: config, else line).")]
+
+MAX_SEEDS = 10000
+
+
+def parse_seeds(text: str) -> list[int]:
+    """Seeds from "1000-1019", "3,5,8" or "0-3,10" (ranges inclusive, order kept, no repeats); ValueError if bad."""
+    seeds: list[int] = []
+    for item in (part.strip() for part in str(text).split(",")):
+        if not item:
+            raise ValueError(f"empty item in seed list {text!r}")
+        low, dash, high = item.partition("-")
+        try:
+            first, last = int(low), int(high) if dash else int(low)
+        except ValueError:
+            raise ValueError(f"seed item {item!r} is not an integer or a range A-B") from None
+        if first < 0 or last < first:
+            raise ValueError(f"seed range {item!r} must be 0 <= A <= B")
+        if len(seeds) + last - first + 1 > MAX_SEEDS:
+            raise ValueError(f"more than {MAX_SEEDS} seeds in {text!r}")
+        seeds.extend(range(first, last + 1))
+    if len(set(seeds)) != len(seeds):
+        raise ValueError(f"seed list {text!r} repeats a seed")
+    return seeds
 
 
 def fail(message: str, code: int = 2) -> typer.Exit:
@@ -59,9 +84,11 @@ def load_map_or_default(map_path: Optional[Path]):
 
 def build_config(config_file: Optional[Path], robots: Optional[int], steps: Optional[int], seed: Optional[int],
                  map_path: Optional[Path], model: Optional[Path], fusion: Optional[str],
-                 particles: Optional[int]) -> RunConfig:
+                 particles: Optional[int], formation: Optional[str] = None) -> RunConfig:
     """The config file (or defaults) with the CLI options on top; ConfigError on bad values."""
     config = load_config(config_file)
+    if formation is not None:
+        config = config.with_formation(formation)
     changes: dict[str, object] = {}
     for key, value in (("world.n_robots", robots), ("steps", steps), ("seed", seed),
                        ("agent.fusion.mode", fusion), ("agent.filter.n_particles", particles)):
@@ -74,14 +101,14 @@ def build_config(config_file: Optional[Path], robots: Optional[int], steps: Opti
     return config.replace(**changes) if changes else config
 
 
-def resolve_run(config_file, robots, steps, seed, map_path, model, fusion, particles, scenario):
+def resolve_run(config_file, robots, steps, seed, map_path, model, fusion, particles, scenario, formation=None):
     """(RunConfig, link events) of the run options; a missing file or bad value exits with code 2."""
     from deploy.sim import load_scenario
     for path, what in ((config_file, "config file"), (map_path, "map file"), (model, "model file"),
                        (scenario, "scenario file")):
         need_file(path, what)
     try:
-        config = build_config(config_file, robots, steps, seed, map_path, model, fusion, particles)
+        config = build_config(config_file, robots, steps, seed, map_path, model, fusion, particles, formation)
         events = load_scenario(scenario, config.world.n_robots, config.steps) if scenario else []
     except ConfigError as exc:
         raise fail(str(exc)) from None
@@ -104,14 +131,19 @@ def summary_table(metrics: dict, title: str):
     from rich.markup import escape
     from rich.table import Table
     table = Table(title=escape(title))
-    for column in ("robot", "final error [m]", "mean error [m] (2nd half)", "converged", "converged at step"):
+    for column in ("robot", "final error [m]", "mean error [m] (2nd half)", "converged", "converged at step",
+                   "final status"):
         table.add_column(escape(column), justify="right")     # "[m]" would be read as rich markup
     for robot in metrics["robots"]:
         table.add_row(f"R{robot['id']}", fmt(robot["final_error_m"]), fmt(robot["mean_error_m"]),
                       "yes" if robot["converged"] else "no",
-                      "-" if robot["convergence_step"] is None else str(robot["convergence_step"]))
+                      "-" if robot["convergence_step"] is None else str(robot["convergence_step"]),
+                      robot.get("final_status") or "-")
     ident = metrics["identification"]
     table.caption = (f"mean {fmt(metrics['mean_error_m'])} m, median {fmt(metrics['median_error_m'])} m, "
                      f"max final {fmt(metrics['max_final_error_m'])} m; identification single "
-                     f"{fmt(ident['single_accuracy'], 3)}, fused {fmt(ident['fused_accuracy'], 3)}")
+                     f"{fmt(ident['single_accuracy'], 3)}, fused {fmt(ident['fused_accuracy'], 3)}; "
+                     f"lost robots (final > {fmt(metrics.get('lost_error_threshold_m'), 0)} m) "
+                     f"{metrics.get('lost_robots', 'n/a')}; consistency (99 % ellipse) "
+                     f"{fmt(metrics.get('consistency'), 2)}")
     return table

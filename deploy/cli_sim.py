@@ -7,9 +7,9 @@ from typing import Annotated, Optional
 
 import typer
 
-from deploy.cli_common import (ConfigOption, MapOption, ModelOption, ParticlesOption, RobotsOption, ScenarioOption,
-                               SeedOption, StepsOption, build_config, fmt, need_file, prepare_run_folder,
-                               resolve_run, summary_table)
+from deploy.cli_common import (ConfigOption, FormationOption, MapOption, ModelOption, ParticlesOption, RobotsOption,
+                               ScenarioOption, SeedOption, StepsOption, build_config, fmt, need_file, parse_seeds,
+                               prepare_run_folder, resolve_run, summary_table)
 from deploy.cli_common import fail as _fail
 from deploy.config import ConfigError, RunConfig
 
@@ -28,6 +28,7 @@ def sim(
     out: Annotated[Optional[Path], typer.Option("--out", help="Run folder (default runs/sim_<fusion>_seed<S>).")] = None,
     config_file: ConfigOption = None,
     scenario: ScenarioOption = None,
+    formation: FormationOption = None,
     quiet: Annotated[bool, typer.Option("--quiet", help="No progress bar.")] = False,
 ) -> None:
     """Run the swarm in one process (lockstep reference) and write the run folder.
@@ -36,7 +37,8 @@ def sim(
     from rich.console import Console
 
     from deploy.sim import run_in_process
-    config, events = resolve_run(config_file, robots, steps, seed, map_path, model, fusion, particles, scenario)
+    config, events = resolve_run(config_file, robots, steps, seed, map_path, model, fusion, particles, scenario,
+                                 formation)
     out_dir = prepare_run_folder(out, "sim", config, events)
     started = time.perf_counter()
     try:
@@ -74,9 +76,10 @@ def report(
 
 
 def experiment(
-    seeds: Annotated[int, typer.Option("--seeds", help="Number of seeds N: runs seeds 0..N-1 per fusion mode.")] = 10,
-    fusion: Annotated[str, typer.Option("--fusion", help="Comma-separated fusion modes.")] = "single,nbc,wnbc,oracle",
-    scenario: Annotated[str, typer.Option("--scenario", help="Formation scenario: line | spread.")] = "line",
+    seeds: Annotated[str, typer.Option("--seeds", help="Seeds: a range 1000-1019, a list 3,5,8, or both (0-3,10). "
+                                                       "Tune on seeds < 1000, report on seeds >= 1000.")] = "1000-1019",
+    fusion: Annotated[str, typer.Option("--fusion", help="Comma-separated fusion modes.")] = "single,nbc,wnbc,coop,oracle",
+    formation: Annotated[str, typer.Option("--formation", help="Comma-separated formations: line, spread, split.")] = "line",
     steps: Annotated[Optional[int], typer.Option("--steps", help=f"Time steps per run (default: config, else {_DEFAULTS.steps}).")] = None,
     robots: Annotated[Optional[int], typer.Option("--robots", help=f"Robots per run (default: config, else {_DEFAULTS.world.n_robots}).")] = None,
     particles: Annotated[Optional[int], typer.Option("--particles", help=f"Particles per robot (default: config, else {_DEFAULTS.agent.filter.n_particles}).")] = None,
@@ -84,18 +87,23 @@ def experiment(
     out: Annotated[Path, typer.Option("--out", help="Output folder (results.csv, results.md, one run folder per run).")] = Path("runs/experiment"),
     jobs: Annotated[int, typer.Option("--jobs", help="Parallel runs (spawned processes).")] = 1,
 ) -> None:
-    """Run seeds x fusion modes; write results.csv and results.md."""
+    """Run formations x fusion modes x seeds; write results.csv and results.md."""
     from rich.console import Console
 
-    from deploy.experiment import SCENARIOS, run_experiment
+    from deploy.experiment import run_experiment
+    from world.config import FORMATION_PRESETS
     need_file(config_file, "config file")
     modes = [m.strip() for m in fusion.split(",") if m.strip()]
-    if seeds < 1:
-        raise _fail(f"--seeds must be >= 1, got {seeds}")
+    formations = [f.strip() for f in formation.split(",") if f.strip()]
+    try:
+        seed_list = parse_seeds(seeds)
+    except ValueError as exc:
+        raise _fail(f"--seeds: {exc}") from None
     if jobs < 1:
         raise _fail(f"--jobs must be >= 1, got {jobs}")
-    if scenario not in SCENARIOS:
-        raise _fail(f"--scenario must be one of {', '.join(SCENARIOS)}, got {scenario!r}")
+    bad = [f for f in formations if f not in FORMATION_PRESETS]
+    if bad or not formations or len(set(formations)) != len(formations):
+        raise _fail(f"--formation must list distinct formations of {', '.join(FORMATION_PRESETS)}, got {formation!r}")
     if not modes or len(set(modes)) != len(modes):
         raise _fail(f"--fusion must list distinct modes, got {fusion!r}")
     try:
@@ -105,12 +113,15 @@ def experiment(
     except ConfigError as exc:
         raise _fail(str(exc)) from None
     console = Console()
+    console.print(f"{len(formations)} formation(s) x {len(modes)} fusion mode(s) x {len(seed_list)} seed(s) "
+                  f"({seeds}) = {len(formations) * len(modes) * len(seed_list)} runs")
 
     def done(row: dict) -> None:
-        console.print(f"{row['fusion']:>7} seed {row['seed']:>3}: mean error {fmt(row['mean_error_m'])} m, "
-                      f"converged {row['converged_count']}/{row['n_robots']} ({row['wall_time_s']} s)")
+        console.print(f"{row['formation']:>6} {row['fusion']:>7} seed {row['seed']:>4}: mean error "
+                      f"{fmt(row['mean_error_m'])} m, lost {row['lost_robots']}, converged "
+                      f"{row['converged_count']}/{row['n_robots']} ({row['wall_time_s']} s)")
 
-    run_experiment(base, list(range(seeds)), modes, scenario, out, jobs=jobs, on_done=done)
+    run_experiment(base, seed_list, modes, formations, out, jobs=jobs, on_done=done)
     console.print((out / "results.md").read_text(encoding="utf-8"))
     console.print(f"wrote {out / 'results.csv'} and {out / 'results.md'}")
 

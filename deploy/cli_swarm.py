@@ -7,8 +7,8 @@ from typing import Annotated, Optional
 
 import typer
 
-from deploy.cli_common import (ConfigOption, MapOption, ModelOption, ParticlesOption, ScenarioOption, SeedOption,
-                               StepsOption, need_file, prepare_run_folder, resolve_run, summary_table)
+from deploy.cli_common import (ConfigOption, FormationOption, MapOption, ModelOption, ParticlesOption, ScenarioOption,
+                               SeedOption, StepsOption, need_file, prepare_run_folder, resolve_run, summary_table)
 from deploy.cli_common import fail as _fail
 from deploy.config import ConfigError, RunConfig, load_config
 
@@ -57,6 +57,7 @@ def run(
     period_s: PeriodOption = None,
     swarm_id: Annotated[Optional[str], typer.Option("--swarm-id", help="Swarm id [a-z0-9_-] (default: random).")] = None,
     scenario: ScenarioOption = None,
+    formation: FormationOption = None,
     lease_s: Annotated[Optional[float], typer.Option("--lease-s", help="Zenoh link lease [s] (dead-link detection).")] = None,
 ) -> None:
     """Run the swarm distributed: one world process + one process per robot, over Zenoh on loopback.
@@ -79,7 +80,8 @@ def run(
     _check_period(period_s, mode)
     if swarm_id is not None:
         _check_swarm_id(swarm_id)
-    config, events = resolve_run(config_file, robots, steps, seed, map_path, model, fusion, particles, scenario)
+    config, events = resolve_run(config_file, robots, steps, seed, map_path, model, fusion, particles, scenario,
+                                 formation)
     if config.agent.fusion.mode == "oracle":
         raise _fail("--fusion oracle needs ground truth, which robots never receive in a distributed run; "
                     "use `swarm sim --fusion oracle` for that baseline")

@@ -15,6 +15,9 @@ A TOML file mirrors the dataclasses; every table and key is optional and overrid
     [agent.filter]
     n_particles = 3000
 
+    [world.formation]
+    preset = "split"        # line | spread | split (world.config.FORMATION_PRESETS); keys below it override
+
     [agent.fusion]
     mode = "wnbc"
 
@@ -31,7 +34,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from agent.config import AgentConfig
-from world.config import WorldConfig
+from world.config import FORMATION_PRESETS, FormationConfig, WorldConfig, formation_preset
 
 
 class ConfigError(ValueError):
@@ -55,7 +58,18 @@ class RunConfig:
         result.validate()
         return result
 
+    def with_formation(self, name: str) -> "RunConfig":
+        """Copy with the named formation preset (world.config.FORMATION_PRESETS) replacing world.formation."""
+        if name not in FORMATION_PRESETS:
+            raise ConfigError(f"unknown formation {name!r} (known: {', '.join(FORMATION_PRESETS)})")
+        result = dataclasses.replace(self, world=dataclasses.replace(self.world, formation=formation_preset(name)))
+        result.validate()
+        return result
+
     def validate(self) -> None:
+        if self.world.formation.preset not in FORMATION_PRESETS:
+            raise ConfigError(f"world.formation.preset must be one of {', '.join(FORMATION_PRESETS)}, "
+                              f"got {self.world.formation.preset!r}")
         if self.steps < 1:
             raise ConfigError(f"steps must be >= 1, got {self.steps}")
         if self.seed < 0:
@@ -118,6 +132,10 @@ def _from_dict(cls: type, data: object, prefix: str):
         if key not in fields:
             raise ConfigError(f"unknown key {name!r} (known: {', '.join(sorted(fields))})")
         values[key] = _coerce(hints[key], value, name)
+    if cls is FormationConfig and "preset" in values:     # [world.formation] preset = "split": its values first
+        if values["preset"] not in FORMATION_PRESETS:
+            raise ConfigError(f"{prefix}preset must be one of {', '.join(FORMATION_PRESETS)}, got {values['preset']!r}")
+        return formation_preset(values.pop("preset"), **values)
     return cls(**values)
 
 

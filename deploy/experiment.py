@@ -1,16 +1,15 @@
-"""Experiment matrix: seeds x fusion modes on one formation scenario -> results.csv, results.md.
+"""Experiment matrix: formations x fusion modes x seeds -> results.csv, results.md.
 
-Each run is ``run_in_process`` on ``base.replace(seed=s, agent.fusion.mode=f, **scenario)``, with
-its own folder ``<out>/<fusion>_seed<s>/`` (run.mcap, metrics.json). Runs are independent, so
-they can go to a process pool (``spawn`` start method: no forked torch or zenoh state).
+Each run is ``run_in_process`` on ``base.with_formation(formation).replace(seed=s, agent.fusion.mode=f)``,
+with its own folder ``<out>/<formation>/<fusion>_seed<s>/`` (run.mcap, metrics.json). Runs are
+independent, so they can go to a process pool (``spawn`` start method: no forked torch or zenoh state).
 
-Formation scenarios (``SCENARIOS``; dotted RunConfig overrides):
-- ``line``: the default line formation, robots side by side sweeping the same way.
-- ``spread``: wider spacing and a wider heading sweep; in the formation's look phase each robot
-  turns to the facade nearer to it, so the two sides of a spread row look at different
-  buildings at the same time, and in the drive phase robot i's sweep is shifted by i x pi
-  (neighbours swing opposite ways); NBC then fuses vectors of different buildings, WNBC discounts
-  distant robots (eq 14) and different headings (eq 15).
+Formations are the presets of world.config.FORMATION_PRESETS (line | spread | split). Seeds: tune
+on seeds < 1000, report on seeds >= 1000 (README). Per cell (formation, fusion) the table gives the
+mean over runs of the run's mean error with a 95 % t-interval over seeds, the median of run medians,
+the worst final error, lost robots (final error > 5 m), converged robots, the median time to
+converge over robots (robots that never converge count as infinitely late), the identification
+accuracy of own and fused vectors, and the consistency (deploy.metrics).
 """
 from __future__ import annotations
 
@@ -23,68 +22,81 @@ from pathlib import Path
 
 from deploy.config import ConfigError, RunConfig
 from deploy.metrics import fmt
+from world.config import FORMATION_PRESETS
 
-SCENARIOS: dict[str, dict[str, object]] = {
-    "line": {},
-    "spread": {
-        "world.formation.spacing_m": 4.5,
-        "world.formation.heading_sweep_amplitude_rad": math.radians(75.0),
-        "world.formation.heading_sweep_phase_step_rad": math.pi,
-    },
-}
+CSV_COLUMNS = ("formation", "fusion", "seed", "n_robots", "steps", "mean_error_m", "median_error_m",
+               "max_final_error_m", "lost_robots", "converged_count", "convergence_step", "convergence_times_s",
+               "consistency", "single_accuracy", "fused_accuracy", "lost_fraction", "wall_time_s")
 
-CSV_COLUMNS = ("fusion", "seed", "scenario", "n_robots", "steps", "mean_error_m", "median_error_m",
-               "max_final_error_m", "converged_count", "convergence_step", "single_accuracy",
-               "fused_accuracy", "wall_time_s")
+# two-sided 95 % quantiles of Student's t for 1..30 degrees of freedom (then the normal 1.96)
+_T95 = (12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179, 2.160, 2.145,
+        2.131, 2.120, 2.110, 2.101, 2.093, 2.086, 2.080, 2.074, 2.069, 2.064, 2.060, 2.056, 2.052, 2.048,
+        2.045, 2.042)
 
 
-def scenario_config(base: RunConfig, scenario: str) -> RunConfig:
-    if scenario not in SCENARIOS:
-        raise ConfigError(f"unknown scenario {scenario!r} (known: {', '.join(SCENARIOS)})")
-    return base.replace(**SCENARIOS[scenario]) if SCENARIOS[scenario] else base
+def t_interval_95(values: list[float]) -> tuple[float, float] | None:
+    """(mean, half width) of the 95 % t-interval; half width 0 for one value; None for none."""
+    if not values:
+        return None
+    mean = statistics.fmean(values)
+    if len(values) < 2:
+        return mean, 0.0
+    df = len(values) - 1
+    t = _T95[df - 1] if df <= len(_T95) else 1.96
+    return mean, t * statistics.stdev(values) / math.sqrt(len(values))
 
 
-def run_one(config: RunConfig, run_dir: str, scenario: str) -> dict:
+def run_one(config: RunConfig, run_dir: str, formation: str) -> dict:
     """One run of the matrix (top-level so a spawned worker can call it); returns its CSV row."""
     from deploy.metrics import write_metrics
     from deploy.sim import run_in_process
 
     log = run_in_process(config, run_dir, progress=False)
     metrics = write_metrics(log, Path(run_dir) / "metrics.json")
+    times = metrics["convergence_times_s"]
     return {
-        "fusion": metrics["fusion"], "seed": metrics["seed"], "scenario": scenario,
+        "formation": formation, "fusion": metrics["fusion"], "seed": metrics["seed"],
         "n_robots": metrics["n_robots"], "steps": metrics["steps"],
         "mean_error_m": metrics["mean_error_m"], "median_error_m": metrics["median_error_m"],
-        "max_final_error_m": metrics["max_final_error_m"], "converged_count": metrics["converged_count"],
+        "max_final_error_m": metrics["max_final_error_m"], "lost_robots": metrics["lost_robots"],
+        "converged_count": metrics["converged_count"],
         "convergence_step": metrics["convergence_step"],
+        "convergence_times_s": ";".join("inf" if t is None else repr(t) for t in times),
+        "consistency": metrics["consistency"], "lost_fraction": metrics["status_fractions"]["lost"],
         "single_accuracy": metrics["identification"]["single_accuracy"],
         "fused_accuracy": metrics["identification"]["fused_accuracy"],
         "wall_time_s": round(log.metadata["wall_time_s"], 2),
     }
 
 
-def run_experiment(base: RunConfig, seeds: list[int], fusions: list[str], scenario: str,
+def run_experiment(base: RunConfig, seeds: list[int], fusions: list[str], formations: list[str],
                    out_dir: str | Path, jobs: int = 1, on_done=None) -> list[dict]:
     """Run the matrix, write results.csv and results.md in out_dir; returns the rows."""
     if jobs < 1:
         raise ConfigError(f"jobs must be >= 1, got {jobs}")
     if not seeds:
         raise ConfigError("at least one seed is needed")
-    base = scenario_config(base, scenario)
-    configs = [(base.replace(seed=seed, **{"agent.fusion.mode": fusion}), fusion, seed)
-               for fusion in fusions for seed in seeds]
+    unknown = [f for f in formations if f not in FORMATION_PRESETS]
+    if unknown or not formations:
+        raise ConfigError(f"unknown formation(s) {unknown} (known: {', '.join(FORMATION_PRESETS)})")
     out = Path(out_dir)
+    plan = []
+    for formation in formations:
+        shaped = base.with_formation(formation)
+        for fusion in fusions:
+            for seed in seeds:
+                plan.append((shaped.replace(seed=seed, **{"agent.fusion.mode": fusion}),
+                             str(out / formation / f"{fusion}_seed{seed}"), formation))
     out.mkdir(parents=True, exist_ok=True)
     rows = []
     if jobs == 1:
-        for config, fusion, seed in configs:
-            rows.append(run_one(config, str(out / f"{fusion}_seed{seed}"), scenario))
+        for config, run_dir, formation in plan:
+            rows.append(run_one(config, run_dir, formation))
             if on_done:
                 on_done(rows[-1])
     else:
         with ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
-            futures = [pool.submit(run_one, config, str(out / f"{fusion}_seed{seed}"), scenario)
-                       for config, fusion, seed in configs]
+            futures = [pool.submit(run_one, *item) for item in plan]
             for future in futures:
                 rows.append(future.result())
                 if on_done:
@@ -102,9 +114,9 @@ def write_results(rows: list[dict], fusions: list[str], out_dir: Path) -> None:
     (out_dir / "results.md").write_text(results_markdown(rows, fusions), encoding="utf-8")
 
 
-def summarize(rows: list[dict], fusion: str) -> dict:
-    """Per fusion mode: mean of run means, median of run medians, max final error, converged robots."""
-    mine = [r for r in rows if r["fusion"] == fusion]
+def summarize(rows: list[dict], formation: str, fusion: str) -> dict:
+    """One cell of the table (module docstring)."""
+    mine = [r for r in rows if r["fusion"] == fusion and r["formation"] == formation]
 
     def values(key: str) -> list[float]:
         return [r[key] for r in mine if r[key] is not None]
@@ -113,34 +125,51 @@ def summarize(rows: list[dict], fusion: str) -> dict:
         v = values(key)
         return statistics.fmean(v) if v else None
 
+    times = sorted(float(t) for r in mine for t in str(r["convergence_times_s"]).split(";") if t)
+    median_time = statistics.median(times) if times else None
     return {
-        "fusion": fusion, "runs": len(mine),
-        "mean_error_m": mean("mean_error_m"),
+        "formation": formation, "fusion": fusion, "runs": len(mine),
+        "mean_error_m": t_interval_95(values("mean_error_m")),
         "median_error_m": statistics.median(values("median_error_m")) if values("median_error_m") else None,
         "max_final_error_m": max(values("max_final_error_m")) if values("max_final_error_m") else None,
+        "lost_robots": sum(r["lost_robots"] for r in mine),
         "converged": sum(r["converged_count"] for r in mine),
         "robots": sum(r["n_robots"] for r in mine),
+        "convergence_time_s": None if median_time is None or math.isinf(median_time) else median_time,
+        "consistency": mean("consistency"),
         "single_accuracy": mean("single_accuracy"), "fused_accuracy": mean("fused_accuracy"),
     }
 
 
 def results_markdown(rows: list[dict], fusions: list[str]) -> str:
-    scenario = rows[0]["scenario"] if rows else "?"
     seeds = sorted({r["seed"] for r in rows})
+    formations = list(dict.fromkeys(r["formation"] for r in rows))
+    seed_text = (f"{seeds[0]}-{seeds[-1]}" if seeds == list(range(seeds[0], seeds[-1] + 1))
+                 else ", ".join(map(str, seeds))) if seeds else "none"
     lines = [
-        f"# Experiment: scenario `{scenario}`, {len(seeds)} seeds ({', '.join(map(str, seeds))}), "
-        f"{rows[0]['n_robots'] if rows else '?'} robots, {rows[0]['steps'] if rows else '?'} steps",
+        f"# Experiment: {len(seeds)} seeds ({seed_text}), {rows[0]['n_robots'] if rows else '?'} robots, "
+        f"{rows[0]['steps'] if rows else '?'} steps",
         "",
-        "Errors over the second half of each run; mean = mean of run means, median = median of run "
-        "medians, max = worst final error; converged = robots within 2 m over the last 10 % of the run.",
+        "Errors over the second half of each run. mean = mean of run means +- 95 % t-interval over seeds; "
+        "median = median of run medians; max final = worst final error; lost = robots with final error > 5 m; "
+        "converged = robots within 2 m over the last 10 % of the run; converge = median time over robots to "
+        "stay within 2 m; consistency = fraction of robot-steps after a robot's first error < 2 m with the "
+        "true position inside the estimate's 99 % ellipse.",
         "",
-        "| fusion | runs | mean error [m] | median error [m] | max final error [m] | converged | "
-        "single acc. | fused acc. |",
-        "|---|---|---|---|---|---|---|---|",
+        "| formation | fusion | runs | mean error [m] | median [m] | max final [m] | lost | converged | "
+        "converge [s] | single acc. | fused acc. | consistency |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
-    for fusion in fusions:
-        s = summarize(rows, fusion)
-        lines.append(f"| {fusion} | {s['runs']} | {fmt(s['mean_error_m'])} | {fmt(s['median_error_m'])} | "
-                     f"{fmt(s['max_final_error_m'])} | {s['converged']}/{s['robots']} | "
-                     f"{fmt(s['single_accuracy'], 3)} | {fmt(s['fused_accuracy'], 3)} |")
+    for formation in formations:
+        for fusion in fusions:
+            s = summarize(rows, formation, fusion)
+            if not s["runs"]:
+                continue
+            interval = s["mean_error_m"]
+            mean_text = "n/a" if interval is None else f"{interval[0]:.2f} +- {interval[1]:.2f}"
+            lines.append(
+                f"| {formation} | {fusion} | {s['runs']} | {mean_text} | {fmt(s['median_error_m'])} | "
+                f"{fmt(s['max_final_error_m'])} | {s['lost_robots']}/{s['robots']} | {s['converged']}/{s['robots']} | "
+                f"{fmt(s['convergence_time_s'], 1)} | {fmt(s['single_accuracy'], 3)} | {fmt(s['fused_accuracy'], 3)} | "
+                f"{fmt(s['consistency'], 3)} |")
     return "\n".join(lines) + "\n"

@@ -12,6 +12,14 @@ Definitions (K steps, robot i, error e_i(k) = ||estimated xy - true xy|| [m]):
 - ``identification``: the argmax of the own (``single``) / fused vector against the true label,
   over robot-steps whose true label is a landmark (``*_accuracy``) and over all robot-steps
   with an estimate, "none" included (``*_accuracy_with_none``).
+- ``lost_robots``: robots whose final error is above LOST_ERROR_M.
+- ``consistency``: over robot-steps from each robot's first estimate within CONVERGED_ERROR_M
+  on, the fraction at which the true position lies inside the estimate's own 99 % ellipse
+  (squared Mahalanobis distance of the xy error under the estimate's xy covariance <=
+  CHI2_2DOF_99); robots that never come within CONVERGED_ERROR_M count as lost instead (None
+  if no robot does). ``consistency_robot_steps``: how many robot-steps it is over.
+- ``status_fractions``: fraction of robot-steps with an estimate in each status (global,
+  tracking, lost; EstimateMsg.status).
 Floats are written with their exact repr, so equal runs give byte-identical metrics.json.
 """
 from __future__ import annotations
@@ -22,10 +30,38 @@ from pathlib import Path
 
 import numpy as np
 
-from deploy.run_log import MISSING_LABEL, RunLog
+from deploy.run_log import MISSING_LABEL, STATUSES, RunLog
 
 CONVERGED_ERROR_M = 2.0
 CONVERGED_WINDOW_FRACTION = 0.1
+LOST_ERROR_M = 5.0
+CHI2_2DOF_99 = 9.210340371976184     # 99 % quantile of chi^2 with 2 degrees of freedom (-2 ln 0.01)
+
+
+def inside_own_ellipse(log: RunLog) -> np.ndarray:
+    """(K, n) bool: true xy inside the estimate's 99 % xy ellipse (False where missing)."""
+    delta = log.est_poses[..., :2] - log.true_poses[..., :2]
+    cov = log.est_covariances[..., :2, :2]
+    a, b, d = cov[..., 0, 0], 0.5 * (cov[..., 0, 1] + cov[..., 1, 0]), cov[..., 1, 1]
+    det = a * d - b * b
+    with np.errstate(divide="ignore", invalid="ignore"):
+        mahalanobis_sq = (d * delta[..., 0] ** 2 - 2 * b * delta[..., 0] * delta[..., 1] + a * delta[..., 1] ** 2) / det
+    ok = np.isfinite(mahalanobis_sq) & (det > 0)
+    return ok & (np.where(ok, mahalanobis_sq, np.inf) <= CHI2_2DOF_99)
+
+
+def consistency(log: RunLog, errors_m: np.ndarray) -> tuple[float | None, int]:
+    """(fraction of robot-steps after each robot's first error < CONVERGED_ERROR_M inside its 99 % ellipse, count)."""
+    inside = inside_own_ellipse(log)
+    hits = total = 0
+    for i in range(errors_m.shape[1]):
+        close = np.flatnonzero(errors_m[:, i] < CONVERGED_ERROR_M)
+        if not close.size:
+            continue
+        valid = ~np.isnan(errors_m[close[0]:, i])
+        hits += int(inside[close[0]:, i][valid].sum())
+        total += int(valid.sum())
+    return (hits / total if total else None), total
 
 
 def position_errors_m(log: RunLog) -> np.ndarray:
@@ -86,9 +122,14 @@ def compute_metrics(log: RunLog) -> dict:
             "final_heading_error_rad": float(headings[valid[-1], i]) if valid.size else None,
             "converged": converged,
             "convergence_step": conv[i],
+            "final_status": (STATUSES[int(log.status[valid[-1], i])]
+                             if log.status is not None and valid.size and log.status[valid[-1], i] >= 0 else None),
         })
 
     swarm_conv = max(conv) if conv and all(c is not None for c in conv) else None
+    consistent, consistency_steps = consistency(log, errors)
+    status = log.status if log.status is not None else np.full(errors.shape, -1)
+    with_status = int((status >= 0).sum())
     return {
         "fusion": log.fusion,
         "seed": log.seed,
@@ -103,6 +144,13 @@ def compute_metrics(log: RunLog) -> dict:
         "mean_heading_error_rad": _nanmean(headings[k_steps // 2:]),
         "max_final_error_m": max(finals) if finals else None,
         "converged_count": sum(r["converged"] for r in robots),
+        "lost_error_threshold_m": LOST_ERROR_M,
+        "lost_robots": sum(1 for f in finals if f > LOST_ERROR_M),
+        "consistency": consistent,
+        "consistency_robot_steps": consistency_steps,
+        "status_fractions": {name: (float((status == code).sum() / with_status) if with_status else None)
+                             for code, name in enumerate(STATUSES)},
+        "convergence_times_s": [None if c is None else float(log.time_s[c]) for c in conv],
         "convergence_step": swarm_conv,
         "convergence_time_s": float(log.time_s[swarm_conv]) if swarm_conv is not None else None,
         "identification": identification_accuracy(log),

@@ -58,7 +58,8 @@ SCHEMAS: dict[str, dict] = {
     "/estimate": _schema("swarm.Estimate", {
         "step": _INT, "robot_id": _INT, "pose": _POSE,
         "covariance": {"type": "array", "items": _NUM, "minItems": 9, "maxItems": 9},
-        "own_label": _INT, "fused_label": _INT, "fused_owners": _IDS},
+        "own_label": _INT, "fused_label": _INT, "fused_owners": _IDS,
+        "status": {"type": "string", "enum": ["global", "tracking", "lost"]}},
         ["step", "robot_id", "pose", "covariance", "own_label", "fused_label", "fused_owners"]),
     "/gossip_counters": _schema("swarm.GossipCounters", {
         "step": _INT, "counters": {"type": "object", "additionalProperties": _INT}}, ["step", "counters"]),
@@ -123,7 +124,8 @@ class Recorder:
                 "step": k, "robot_id": i, "pose": pose.tolist(),
                 "covariance": np.asarray(record.est_covariances[i], float).reshape(9).tolist(),
                 "own_label": int(record.own_labels[i]), "fused_label": int(record.fused_labels[i]),
-                "fused_owners": [int(o) for o in record.fused_owners[i]]})
+                "fused_owners": [int(o) for o in record.fused_owners[i]],
+                "status": record.status[i] if record.status is not None else "tracking"})
         self._write("/gossip_counters", t, {"step": k, "counters": {
             str(key): int(value) for key, value in sorted(record.gossip_counters.items())}})
         self._file.flush()
@@ -183,7 +185,7 @@ def _assemble(metadata: dict, messages: list[tuple[str, dict]]) -> RunLog:
                 est_poses=np.full((n, 3), np.nan), est_covariances=np.full((n, 3, 3), np.nan),
                 own_labels=np.full(n, MISSING_LABEL, dtype=np.int64),
                 fused_labels=np.full(n, MISSING_LABEL, dtype=np.int64),
-                fused_owners=[[] for _ in range(n)], link_events=pending_events)
+                fused_owners=[[] for _ in range(n)], link_events=pending_events, status=[""] * n)
             pending_events = []
         elif current is None:
             continue
@@ -196,6 +198,7 @@ def _assemble(metadata: dict, messages: list[tuple[str, dict]]) -> RunLog:
             current.own_labels[i] = payload["own_label"]
             current.fused_labels[i] = payload["fused_label"]
             current.fused_owners[i] = payload["fused_owners"]
+            current.status[i] = payload.get("status", "tracking")
         elif topic == "/gossip_counters":
             current.gossip_counters = payload["counters"]
             builder.add(current)          # the step is whole

@@ -12,6 +12,7 @@ Shapes (K recorded steps, n robots):
                                                      building id, NONE_LABEL for the "none" class,
                                                      MISSING_LABEL where there was no estimate
     adjacency (K, n, n) bool                         communication graph actually used
+    status (K, n) int                                STATUSES index (global, tracking, lost), -1 where missing
     fused_owners[k][i], components[k]                lists of robot ids
     gossip_counters[k]                               dict of ints (rounds, messages, ...)
     link_events                                      list of {"step", "action", "pair"|"groups"}
@@ -26,6 +27,7 @@ import numpy as np
 NONE_LABEL = -1        # the camera sees no landmark (matches world.camera.NONE_LABEL)
 MISSING_LABEL = -2     # the robot produced no estimate at this step
 MAX_SNAPSHOT_PARTICLES = 1000
+STATUSES = ("global", "tracking", "lost")   # EstimateMsg.status (agent/recovery.py); index = RunLog.status code
 SNAPSHOT_FRACTIONS = (0.0, 0.25, 0.5, 0.75, 1.0)
 
 
@@ -68,6 +70,7 @@ class RunLog:
     own_labels: np.ndarray
     fused_labels: np.ndarray
     adjacency: np.ndarray
+    status: np.ndarray | None = None
     fused_owners: list = field(default_factory=list)
     components: list = field(default_factory=list)
     gossip_counters: list = field(default_factory=list)
@@ -109,6 +112,14 @@ class StepRecord:
     gossip_counters: dict = field(default_factory=dict)
     link_events: list = field(default_factory=list)   # events applied before this step
     particles: np.ndarray | None = None   # robot 0's (subsampled) particles at snapshot steps
+    status: list | None = None            # per robot: one of STATUSES, "" where missing (None: all "tracking")
+
+
+def status_codes(record: "StepRecord", n: int) -> list[int]:
+    """(n,) STATUSES index of each robot at a step; -1 without an estimate ("tracking" if not recorded)."""
+    has = ~np.isnan(np.asarray(record.est_poses, dtype=float)).any(axis=1)
+    names = record.status if record.status is not None else ["tracking"] * n
+    return [STATUSES.index(names[i]) if has[i] and names[i] in STATUSES else -1 for i in range(n)]
 
 
 class RunLogBuilder:
@@ -148,6 +159,7 @@ class RunLogBuilder:
             own_labels=stack("own_labels", (n,), np.int64),
             fused_labels=stack("fused_labels", (n,), np.int64),
             adjacency=stack("adjacency", (n, n), bool),
+            status=np.array([status_codes(r, n) for r in recs], dtype=np.int64).reshape(len(recs), n),
             fused_owners=[[list(map(int, o)) for o in r.fused_owners] for r in recs],
             components=[[list(map(int, c)) for c in r.components] for r in recs],
             gossip_counters=[dict(r.gossip_counters) for r in recs],

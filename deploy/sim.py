@@ -189,7 +189,9 @@ def sim_step(world, pipelines: dict, observations: dict, *, oracle: bool, n_land
     own = np.full(n, -2, dtype=np.int64)
     fused = np.full(n, -2, dtype=np.int64)
     owners: list[list[int]] = [[] for _ in range(n)]
+    status = [""] * n
     for i, est in estimates.items():
+        status[i] = est.status
         est_poses[i] = est.pose
         est_cov[i] = est.covariance
         own[i] = probs_to_label(est.own_probs, n_landmarks)
@@ -209,7 +211,8 @@ def sim_step(world, pipelines: dict, observations: dict, *, oracle: bool, n_land
         true_poses=np.asarray(truth.poses, dtype=float), true_labels=np.asarray(truth.labels, dtype=np.int64),
         alive=alive, adjacency=np.asarray(truth.adjacency, dtype=bool), components=truth.components,
         est_poses=est_poses, est_covariances=est_cov, own_labels=own, fused_labels=fused,
-        fused_owners=owners, gossip_counters=counters, link_events=applied_events, particles=particles)
+        fused_owners=owners, gossip_counters=counters, link_events=applied_events, particles=particles,
+        status=status)
 
 
 # ---- the whole run ----------------------------------------------------------------------------

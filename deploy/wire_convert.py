@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from agent.cooperation import BeliefSummary
 from agent.gossip import GossipEntry, GossipMessage
 from protocol import EstimateMsg, GossipEntryWire, GossipWire, SensorFrame
 from world.env import Observation
@@ -28,16 +29,29 @@ def observation_from_frame(frame: SensorFrame) -> Observation:
         yaw_rad=frame.yaw_rad, neighbours=tuple(frame.neighbours))
 
 
+def belief_to_wire(belief: BeliefSummary | None) -> np.ndarray | None:
+    """[x, y, cov_xx, cov_xy, cov_yx, cov_yy, confidence] (protocol.validation.belief), or None."""
+    if belief is None:
+        return None
+    return np.concatenate([belief.position_m, np.asarray(belief.covariance_m2).reshape(4), [belief.confidence]])
+
+
+def belief_from_wire(values: np.ndarray | None) -> BeliefSummary | None:
+    if values is None:
+        return None
+    return BeliefSummary(values[:2], np.asarray(values[2:6]).reshape(2, 2), float(values[6]))
+
+
 def gossip_to_wire(swarm_id: str, message: GossipMessage) -> GossipWire:
     entries = tuple(GossipEntryWire(owner=int(e.owner), hops=int(e.hops), yaw_rad=float(e.yaw_rad),
-                                    probs=np.asarray(e.probs, dtype=np.float64))
+                                    probs=np.asarray(e.probs, dtype=np.float64), belief=belief_to_wire(e.belief))
                     for e in message.entries)
     return GossipWire(swarm_id=swarm_id, step=int(message.step), round=int(message.round),
                       sender=int(message.sender), done=bool(message.done), entries=entries)
 
 
 def gossip_from_wire(wire: GossipWire) -> GossipMessage:
-    entries = tuple(GossipEntry(e.owner, e.hops, e.yaw_rad, e.probs) for e in wire.entries)
+    entries = tuple(GossipEntry(e.owner, e.hops, e.yaw_rad, e.probs, belief_from_wire(e.belief)) for e in wire.entries)
     return GossipMessage(sender=wire.sender, step=wire.step, round=wire.round, entries=entries, done=wire.done)
 
 
@@ -53,4 +67,5 @@ def estimate_to_wire(swarm_id: str, estimate, counters: dict[str, int],
         covariance=np.asarray(estimate.covariance, dtype=np.float64),
         fused_probs=np.asarray(estimate.fused_probs, dtype=np.float64),
         fused_owners=tuple(sorted(int(o) for o in estimate.fused_owners)),
-        counters=dict(counters), own_probs=np.asarray(estimate.own_probs, dtype=np.float64), **extra)
+        counters=dict(counters), own_probs=np.asarray(estimate.own_probs, dtype=np.float64),
+        status=str(estimate.status), **extra)

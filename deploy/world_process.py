@@ -325,8 +325,10 @@ def step_record(truth, estimates: dict[int, EstimateMsg], n: int, n_landmarks: i
     own = np.full(n, MISSING_LABEL, dtype=np.int64)
     fused = np.full(n, MISSING_LABEL, dtype=np.int64)
     owners: list[list[int]] = [[] for _ in range(n)]
+    status = [""] * n
     counters: dict[str, int] = {"rounds": 0, "entries_known": 0}
     for i, est in sorted(estimates.items()):
+        status[i] = est.status
         est_poses[i] = est.pose
         est_cov[i] = est.covariance
         own[i] = probs_to_label(est.own_probs, n_landmarks)
@@ -349,7 +351,7 @@ def step_record(truth, estimates: dict[int, EstimateMsg], n: int, n_landmarks: i
         alive=np.asarray(truth.alive, dtype=bool), adjacency=np.asarray(truth.adjacency, dtype=bool),
         components=truth.components, est_poses=est_poses, est_covariances=est_cov, own_labels=own,
         fused_labels=fused, fused_owners=owners, gossip_counters=counters, link_events=applied_events,
-        particles=particles)
+        particles=particles, status=status)
 
 
 def run_world(options: WorldOptions, config: RunConfig, events: list) -> int:

@@ -13,7 +13,7 @@ import numpy as np
 from protocol.errors import ProtocolError
 from protocol.keys import check_swarm_id
 from protocol.limits import (
-    MAX_CLASSES, MAX_COUNTERS, MAX_MESSAGE_BYTES, MAX_ROBOTS, MAX_SNAPSHOT_PARTICLES, MAX_TEXT_CHARS, Limits,
+    BELIEF_FLOATS, MAX_CLASSES, MAX_COUNTERS, MAX_MESSAGE_BYTES, MAX_ROBOTS, MAX_SNAPSHOT_PARTICLES, MAX_TEXT_CHARS, Limits,
 )
 from protocol.messages import (
     MESSAGE_TYPES,
@@ -33,7 +33,7 @@ from protocol.messages import (
 # | dict (record with exactly these fields).
 _IDS = ("list", "int")
 _PAIRS = ("list", ("list", "int"))
-_ENTRY = {"owner": "int", "hops": "int", "yaw_rad": "float", "probs": "bin"}
+_ENTRY = {"owner": "int", "hops": "int", "yaw_rad": "float", "probs": "bin", "belief": "bin?"}
 _SPECS: dict[str, dict] = {
     SensorFrame.KIND: {
         "swarm_id": "str", "step": "int", "time_s": "float", "robot_id": "int", "image": "bin",
@@ -48,7 +48,7 @@ _SPECS: dict[str, dict] = {
     EstimateMsg.KIND: {
         "swarm_id": "str", "step": "int", "robot_id": "int", "pose": "bin", "covariance": "bin",
         "fused_probs": "bin", "fused_owners": _IDS, "counters": ("map", "int"), "own_probs": "bin",
-        "particles": "bin?",
+        "particles": "bin?", "status": "str",
     },
     WorldControl.KIND: {"swarm_id": "str", "step": "int", "action": "str", "reason": "str"},
     LinkCommand.KIND: {"swarm_id": "str", "action": "str", "pairs": _PAIRS, "groups": _PAIRS, "at_step": "int?"},
@@ -94,7 +94,8 @@ _TO_WIRE = {
     GossipWire.KIND: lambda m: {
         "swarm_id": m.swarm_id, "step": m.step, "round": m.round, "sender": m.sender, "done": m.done,
         "entries": [
-            {"owner": e.owner, "hops": e.hops, "yaw_rad": e.yaw_rad, "probs": _f8(e.probs)} for e in m.entries
+            {"owner": e.owner, "hops": e.hops, "yaw_rad": e.yaw_rad, "probs": _f8(e.probs),
+             "belief": None if e.belief is None else _f8(e.belief)} for e in m.entries
         ],
     },
     GraphUpdate.KIND: lambda m: {
@@ -105,7 +106,7 @@ _TO_WIRE = {
         "swarm_id": m.swarm_id, "step": m.step, "robot_id": m.robot_id, "pose": _f8(m.pose),
         "covariance": _f8(m.covariance), "fused_probs": _f8(m.fused_probs), "fused_owners": list(m.fused_owners),
         "counters": dict(m.counters), "own_probs": _f8(m.own_probs),
-        "particles": None if m.particles is None else _f8(m.particles),
+        "particles": None if m.particles is None else _f8(m.particles), "status": m.status,
     },
     WorldControl.KIND: lambda m: {"swarm_id": m.swarm_id, "step": m.step, "action": m.action, "reason": m.reason},
     LinkCommand.KIND: lambda m: {
@@ -250,7 +251,8 @@ def _gossip(f: dict, limits: Limits) -> GossipWire:
     if len(f["entries"]) > limits.max_entries:
         raise ProtocolError("too_large", f"{len(f['entries'])} entries, more than {limits.max_entries}")
     entries = tuple(
-        GossipEntryWire(owner=e["owner"], hops=e["hops"], yaw_rad=e["yaw_rad"], probs=_floats("probs", e["probs"], MAX_CLASSES))
+        GossipEntryWire(owner=e["owner"], hops=e["hops"], yaw_rad=e["yaw_rad"], probs=_floats("probs", e["probs"], MAX_CLASSES),
+                        belief=_belief(e["belief"]))
         for e in f["entries"]
     )
     return GossipWire(swarm_id=f["swarm_id"], step=f["step"], round=f["round"], sender=f["sender"], done=f["done"], entries=entries)
@@ -262,8 +264,16 @@ def _estimate(f: dict, limits: Limits) -> EstimateMsg:
         covariance=_floats("covariance", f["covariance"], 9, exact=True).reshape(3, 3),
         fused_probs=_floats("fused_probs", f["fused_probs"], MAX_CLASSES), fused_owners=f["fused_owners"],
         counters=f["counters"], own_probs=_floats("own_probs", f["own_probs"], MAX_CLASSES),
-        particles=None if f["particles"] is None else _particles(f["particles"]),
+        particles=None if f["particles"] is None else _particles(f["particles"]), status=f["status"],
     )
+
+
+def _belief(data: bytes | None) -> np.ndarray | None:
+    if data is None:
+        return None
+    if len(data) != 8 * BELIEF_FLOATS:
+        raise ProtocolError("bad_belief", f"belief has {len(data)} bytes, expected {BELIEF_FLOATS} float64")
+    return np.frombuffer(data, dtype="<f8")
 
 
 def _particles(data: bytes) -> np.ndarray:

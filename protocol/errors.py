@@ -10,6 +10,7 @@ REASONS = (
     "bad_value",        # NaN/inf, negative, out-of-range, wrong length, inconsistent fields
     "id_out_of_range",  # a robot id not in [0, n_robots)
     "wrong_swarm",      # swarm_id differs from the expected one
+    "bad_belief",       # a gossip entry's belief summary: NaN, off the map, covariance negative/non-symmetric/absurd
 )
 
 

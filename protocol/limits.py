@@ -14,6 +14,9 @@ MAX_SNAPSHOT_PARTICLES = 4096  # EstimateMsg.particles rows (96 KiB)
 MAX_MESSAGE_BYTES = 1 << 18  # 256 KiB: a 256 x 256 x 3 image plus headroom
 PROB_SUM_ATOL = 1e-6         # |sum(probs) - 1| allowed (normalise in float64 before sending)
 ANGLE_ATOL_RAD = 1e-9        # yaw must lie in [-pi - atol, pi + atol]
+BELIEF_FLOATS = 7            # gossip belief summary: x_m, y_m, cov_xx, cov_xy, cov_yx, cov_yy [m^2], confidence
+MAX_BELIEF_ABS_M = 1e7       # |x|, |y| of a belief summary (also without map bounds)
+MAX_BELIEF_VARIANCE_M2 = 1e6  # (1 km)^2
 
 
 @dataclass(frozen=True)
@@ -23,6 +26,7 @@ class Limits:
     `swarm_id`: messages of another swarm are rejected ('wrong_swarm').
     `n_robots`: ids must be in [0, n_robots) ('id_out_of_range').
     `n_classes`: every probability vector must have this length ('bad_value').
+    `map_bounds`: (xmin, ymin, xmax, ymax) [m]; a belief summary off the map is rejected ('bad_belief').
     """
 
     swarm_id: str | None = None
@@ -31,8 +35,15 @@ class Limits:
     max_entries: int = MAX_ROBOTS
     max_image_side_px: int = MAX_IMAGE_SIDE_PX
     max_message_bytes: int = MAX_MESSAGE_BYTES
+    map_bounds: tuple[float, float, float, float] | None = None
 
     def __post_init__(self) -> None:
+        if self.map_bounds is not None:
+            bounds = tuple(float(v) for v in self.map_bounds)
+            if len(bounds) != 4 or not all(abs(v) < float("inf") for v in bounds) or not (
+                    bounds[0] < bounds[2] and bounds[1] < bounds[3]):
+                raise ValueError(f"Limits.map_bounds must be finite (xmin, ymin, xmax, ymax), got {self.map_bounds!r}")
+            object.__setattr__(self, "map_bounds", bounds)
         from protocol.keys import check_swarm_id
 
         if self.swarm_id is not None:

@@ -20,7 +20,7 @@ from protocol.errors import ProtocolError
 from protocol.keys import check_swarm_id
 from protocol.limits import MAX_COUNTERS, MAX_IMAGE_SIDE_PX, MAX_ROBOTS, MAX_ROUND, MAX_SNAPSHOT_PARTICLES, Limits
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2   # 2: gossip entries carry an optional belief summary; EstimateMsg has a status
 
 
 class _Message:
@@ -119,18 +119,25 @@ class SensorFrame(_Message):
 
 @dataclass(frozen=True, eq=False)
 class GossipEntryWire(_Message):
-    """One S_i^j of eq (3): owner i's probability vector p(z_i|O^i), its yaw phi_i and relay counter r_i^j."""
+    """One S_i^j of eq (3): owner i's probability vector p(z_i|O^i), its yaw phi_i and relay counter r_i^j.
+
+    `belief` (fusion mode "coop"): owner i's belief summary, None or (7,) float64
+    [x_m, y_m, cov_xx, cov_xy, cov_yx, cov_yy, confidence] (validation.belief; 'bad_belief' if NaN,
+    absurd, off the receiver's map, covariance negative or not symmetric, confidence outside [0, 1]).
+    """
 
     owner: int
     hops: int                    # r_i^j: relay counter, in [0, MAX_ROBOTS]
     yaw_rad: float               # phi_i, wrapped to [-pi, pi]
     probs: np.ndarray            # (C,) float64, >= 0, sums to 1
+    belief: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         self._set("owner", check.robot_id("owner", self.owner))
         self._set("hops", check.integer("hops", self.hops, 0, MAX_ROBOTS + 1))
         self._set("yaw_rad", check.yaw("yaw_rad", self.yaw_rad))
         self._set("probs", check.probabilities("probs", self.probs))
+        self._set("belief", check.belief("belief", self.belief))
 
 
 @dataclass(frozen=True, eq=False)
@@ -173,6 +180,11 @@ class GossipWire(_Message):
         for entry in self.entries:
             if entry.hops > n_robots:
                 raise ProtocolError("bad_value", f"entry of owner {entry.owner}: hops {entry.hops} > n_robots {n_robots}")
+            if entry.belief is not None and limits.map_bounds is not None:
+                xmin, ymin, xmax, ymax = limits.map_bounds
+                x, y = float(entry.belief[0]), float(entry.belief[1])
+                if not (xmin <= x <= xmax and ymin <= y <= ymax):
+                    raise ProtocolError("bad_belief", f"entry of owner {entry.owner}: belief ({x}, {y}) is off the map")
 
     def _robot_ids(self):
         return [("sender", (self.sender,)), ("entries.owner", tuple(entry.owner for entry in self.entries))]
@@ -229,8 +241,13 @@ class EstimateMsg(_Message):
     counters: Mapping[str, int]  # e.g. gossip_rounds, drop_malformed; read-only, sorted by name
     own_probs: np.ndarray        # (C,) the robot's own classifier output p(z_i | O^i)
     particles: np.ndarray | None = None  # optional (N, 3) snapshot x_m, y_m, yaw_rad, N <= MAX_SNAPSHOT_PARTICLES
+    status: str = "tracking"     # one of STATUSES (agent/recovery.py)
+
+    STATUSES: ClassVar[tuple[str, ...]] = ("global", "tracking", "lost")
 
     def __post_init__(self) -> None:
+        if check.text("status", self.status) not in self.STATUSES:
+            raise ProtocolError("bad_value", f"status {self.status!r} not in {self.STATUSES}")
         check_swarm_id(self.swarm_id)
         self._set("step", check.step("step", self.step))
         self._set("robot_id", check.robot_id("robot_id", self.robot_id))

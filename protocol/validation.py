@@ -14,7 +14,8 @@ from collections.abc import Iterable
 import numpy as np
 
 from protocol.errors import ProtocolError
-from protocol.limits import ANGLE_ATOL_RAD, MAX_CLASSES, MAX_ROBOTS, MAX_STEP, MAX_TEXT_CHARS, PROB_SUM_ATOL
+from protocol.limits import (ANGLE_ATOL_RAD, BELIEF_FLOATS, MAX_BELIEF_ABS_M, MAX_BELIEF_VARIANCE_M2, MAX_CLASSES,
+                             MAX_ROBOTS, MAX_STEP, MAX_TEXT_CHARS, PROB_SUM_ATOL)
 
 _COUNTER_NAME = re.compile(r"[a-z][a-z0-9_.]{0,47}")
 
@@ -164,3 +165,28 @@ def counters(name: str, value: object, max_items: int) -> dict[str, int]:
             raise ProtocolError("bad_value", f"{name}: bad counter name {key!r}")
         result[key] = integer(f"{name}[{key!r}]", value[key], 0, 2**63)
     return result
+
+
+def belief(name: str, value: object) -> np.ndarray | None:
+    """A gossip belief summary, None or a read-only float64 (BELIEF_FLOATS,) vector
+    [x_m, y_m, cov_xx, cov_xy, cov_yx, cov_yy, confidence]: finite, |x|, |y| <= MAX_BELIEF_ABS_M, covariance
+    symmetric and positive semi-definite with variances <= MAX_BELIEF_VARIANCE_M2, confidence in [0, 1].
+    Every failure is ProtocolError('bad_belief')."""
+    if value is None:
+        return None
+    try:
+        array = frozen_array(name, value, "float64", (BELIEF_FLOATS,))
+    except ProtocolError as error:
+        raise ProtocolError("bad_belief", error.message) from None
+    x, y, cxx, cxy, cyx, cyy, confidence = (float(v) for v in array)
+    if max(abs(x), abs(y)) > MAX_BELIEF_ABS_M:
+        raise ProtocolError("bad_belief", f"{name}: position ({x}, {y}) is absurd")
+    if cxy != cyx:
+        raise ProtocolError("bad_belief", f"{name}: covariance is not symmetric ({cxy} != {cyx})")
+    if cxx < 0.0 or cyy < 0.0 or cxx * cyy - cxy * cxy < -1e-12 * max(1.0, cxx * cyy):
+        raise ProtocolError("bad_belief", f"{name}: covariance is not positive semi-definite")
+    if max(cxx, cyy) > MAX_BELIEF_VARIANCE_M2:
+        raise ProtocolError("bad_belief", f"{name}: variance over {MAX_BELIEF_VARIANCE_M2} m^2")
+    if not 0.0 <= confidence <= 1.0:
+        raise ProtocolError("bad_belief", f"{name}: confidence {confidence} not in [0, 1]")
+    return array

@@ -36,8 +36,11 @@ def entry(**changes) -> GossipEntryWire:
     return GossipEntryWire(**{**fields, **changes})
 
 
+BELIEF = np.array([12.0, -3.0, 1.5, 0.2, 0.2, 0.8, 0.9])   # x, y, cov xx, xy, yx, yy, confidence
+
+
 def gossip(**changes) -> GossipWire:
-    entries = (entry(), entry(owner=3, hops=2, yaw_rad=-3.0, probs=np.array([1.0, 0.0, 0.0])))
+    entries = (entry(), entry(owner=3, hops=2, yaw_rad=-3.0, probs=np.array([1.0, 0.0, 0.0]), belief=BELIEF.copy()))
     fields = dict(swarm_id=SWARM, step=12, round=2, sender=1, done=False, entries=entries)
     return GossipWire(**{**fields, **changes})
 
@@ -54,6 +57,7 @@ def estimate(**changes) -> EstimateMsg:
         fused_probs=np.array([0.1, 0.6, 0.3]), fused_owners=(0, 1, 3),
         counters={"gossip_rounds": 3, "drop_malformed": 0, "drop_wrong_swarm": 2},
         own_probs=np.array([0.0, 0.9, 0.1]), particles=np.array([[10.0, -4.0, 3.0], [11.0, -5.0, -2.5]]),
+        status="lost",
     )
     return EstimateMsg(**{**fields, **changes})
 

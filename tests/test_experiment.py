@@ -8,7 +8,10 @@ from typer.testing import CliRunner
 import deploy.sim as sim
 from deploy.cli import app
 from deploy.config import ConfigError, RunConfig
-from deploy.experiment import SCENARIOS, results_markdown, scenario_config, summarize
+from deploy.cli_common import parse_seeds
+from deploy.config import load_config
+from deploy.experiment import results_markdown, summarize, t_interval_95
+from world.config import FORMATION_PRESETS
 
 
 class FakeClassifier:
@@ -23,41 +26,79 @@ class FakeClassifier:
 def test_experiment_matrix_writes_csv_and_md(tmp_path, monkeypatch):
     monkeypatch.setattr(sim, "load_classifier", lambda config, city: FakeClassifier())
     out = tmp_path / "exp"
-    result = CliRunner().invoke(app, ["experiment", "--seeds", "2", "--fusion", "single,oracle", "--steps", "4",
-                                      "--robots", "2", "--particles", "100", "--out", str(out)])
+    result = CliRunner().invoke(app, ["experiment", "--seeds", "1000-1001", "--fusion", "single,oracle", "--steps", "4",
+                                      "--robots", "2", "--particles", "100", "--formation", "line,split",
+                                      "--out", str(out)])
     assert result.exit_code == 0, result.output
     rows = list(csv.DictReader(open(out / "results.csv")))
-    assert [(r["fusion"], r["seed"]) for r in rows] == [("single", "0"), ("single", "1"), ("oracle", "0"), ("oracle", "1")]
+    assert [(r["formation"], r["fusion"], r["seed"]) for r in rows] == [
+        (f, m, s) for f in ("line", "split") for m in ("single", "oracle") for s in ("1000", "1001")]
     assert all(float(r["mean_error_m"]) >= 0 for r in rows)
     md = (out / "results.md").read_text()
-    assert "| single | 2 |" in md and "| oracle | 2 |" in md
-    assert (out / "oracle_seed1" / "metrics.json").is_file() and (out / "oracle_seed1" / "run.mcap").is_file()
+    assert "| line | single | 2 |" in md and "| split | oracle | 2 |" in md and "(1000-1001)" in md
+    assert (out / "split" / "oracle_seed1001" / "metrics.json").is_file()
+
+
+def _row(seed, error, converged, lost=0, consistency=0.9, times="10.0;inf"):
+    return {"formation": "line", "fusion": "nbc", "seed": seed, "n_robots": 5, "steps": 10, "mean_error_m": error,
+            "median_error_m": error / 2, "max_final_error_m": error * 2, "converged_count": converged,
+            "lost_robots": lost, "convergence_times_s": times, "consistency": consistency,
+            "single_accuracy": 0.5, "fused_accuracy": 0.75}
 
 
 def test_summary_numbers():
-    rows = [{"fusion": "nbc", "seed": s, "scenario": "line", "n_robots": 5, "steps": 10, "mean_error_m": e,
-             "median_error_m": e / 2, "max_final_error_m": e * 2, "converged_count": c,
-             "single_accuracy": 0.5, "fused_accuracy": 0.75} for s, e, c in [(0, 1.0, 5), (1, 3.0, 2), (2, 2.0, 4)]]
-    s = summarize(rows, "nbc")
-    assert s["mean_error_m"] == 2.0 and s["median_error_m"] == 1.0 and s["max_final_error_m"] == 6.0
-    assert s["converged"] == 11 and s["robots"] == 15
-    assert "| nbc | 3 | 2.00 | 1.00 | 6.00 | 11/15 | 0.500 | 0.750 |" in results_markdown(rows, ["nbc"])
+    rows = [_row(0, 1.0, 5), _row(1, 3.0, 2, lost=1, consistency=0.6), _row(2, 2.0, 4, times="5.0;20.0")]
+    s = summarize(rows, "line", "nbc")
+    mean, half = s["mean_error_m"]
+    assert mean == 2.0 and abs(half - 4.303 * 1.0 / 3 ** 0.5) < 1e-9      # t(0.975, 2) * sd / sqrt(n)
+    assert s["median_error_m"] == 1.0 and s["max_final_error_m"] == 6.0
+    assert s["converged"] == 11 and s["robots"] == 15 and s["lost_robots"] == 1
+    assert s["convergence_time_s"] == 15.0                                # median of 5, 10, 10, 20, inf, inf
+    assert abs(s["consistency"] - 0.8) < 1e-12
+    assert ("| line | nbc | 3 | 2.00 +- 2.48 | 1.00 | 6.00 | 1/15 | 11/15 | 15.0 | 0.500 | 0.750 | 0.800 |"
+            in results_markdown(rows, ["nbc"]))
 
 
-def test_scenarios_are_valid_configs():
+def test_t_interval():
+    assert t_interval_95([]) is None and t_interval_95([2.0]) == (2.0, 0.0)
+    mean, half = t_interval_95([1.0, 3.0])
+    assert mean == 2.0 and abs(half - 12.706 * 2 ** 0.5 / 2 ** 0.5) < 1e-9
+
+
+def test_seed_lists():
+    assert parse_seeds("1000-1003") == [1000, 1001, 1002, 1003]
+    assert parse_seeds("3,5, 8") == [3, 5, 8]
+    assert parse_seeds("0-2,10") == [0, 1, 2, 10]
+    assert parse_seeds("7") == [7]
+    for bad in ("", "a", "5-3", "-1", "1,1", "1-2,2", "0-20000"):
+        with pytest.raises(ValueError):
+            parse_seeds(bad)
+
+
+def test_formation_presets_are_valid_configs(tmp_path):
     base = RunConfig()
-    assert scenario_config(base, "line") == base
-    spread = scenario_config(base, "spread")
+    assert base.with_formation("line").world.formation == base.world.formation
+    spread = base.with_formation("spread")
     assert spread.world.formation.spacing_m > base.world.formation.spacing_m
-    assert set(SCENARIOS) == {"line", "spread"}
-    with pytest.raises(ConfigError, match="unknown scenario"):
-        scenario_config(base, "circle")
+    assert base.with_formation("split").world.formation.split_lag_m > 0
+    assert set(FORMATION_PRESETS) == {"line", "spread", "split"}
+    with pytest.raises(ConfigError, match="unknown formation"):
+        base.with_formation("circle")
+    toml = tmp_path / "c.toml"
+    toml.write_text('[world.formation]\npreset = "spread"\nspacing_m = 3.0\n')
+    loaded = load_config(toml).world.formation
+    assert loaded.preset == "spread" and loaded.spacing_m == 3.0
+    assert loaded.heading_sweep_phase_step_rad == spread.world.formation.heading_sweep_phase_step_rad
+    toml.write_text('[world.formation]\npreset = "zigzag"\n')
+    with pytest.raises(ConfigError, match="preset must be one of"):
+        load_config(toml)
 
 
 @pytest.mark.parametrize("args, message", [
     (["--fusion", "single,bogus"], "agent.fusion.mode must be one of"),
-    (["--scenario", "zigzag"], "--scenario must be one of"),
-    (["--seeds", "0"], "--seeds must be >= 1"),
+    (["--formation", "zigzag"], "--formation must list distinct formations"),
+    (["--seeds", "x"], "--seeds:"),
+    (["--seeds", "9-3"], "--seeds:"),
     (["--steps", "0"], "steps must be >= 1"),
     (["--jobs", "0"], "--jobs must be >= 1"),
 ])

@@ -72,8 +72,10 @@ def test_wire_carries_schema_kind_and_exact_fields():
     wire = wire_of(samples.gossip())
     assert wire["schema"] == SCHEMA_VERSION and wire["kind"] == "gossip"
     assert set(wire) == {"schema", "kind", "swarm_id", "step", "round", "sender", "done", "entries"}
-    assert set(wire["entries"][0]) == {"owner", "hops", "yaw_rad", "probs"}
+    assert set(wire["entries"][0]) == {"owner", "hops", "yaw_rad", "probs", "belief"}
     assert wire["entries"][0]["probs"] == np.array([0.2, 0.3, 0.5], dtype="<f8").tobytes()
+    assert wire["entries"][0]["belief"] is None
+    assert wire["entries"][1]["belief"] == samples.BELIEF.astype("<f8").tobytes()
 
 
 def test_decoded_frame_fields_and_arrays_are_read_only_views():
@@ -98,6 +100,7 @@ def test_decoded_estimate_fields():
         msg.counters["gossip_rounds"] = 4  # read-only mapping
     assert msg.own_probs.tolist() == [0.0, 0.9, 0.1]
     assert msg.particles.shape == (2, 3) and msg.particles[1].tolist() == [11.0, -5.0, -2.5]
+    assert msg.status == "lost"
     without = samples.estimate(particles=None, fused_owners=())
     assert decode("estimate", encode(without), LIMITS) == without
     assert wire_of(without)["particles"] is None
@@ -203,8 +206,8 @@ def test_bytearray_and_memoryview_payloads_are_accepted():
 
 FIELD_CASES = [
     # header
-    ("gossip", ("schema",), 2, "schema_version"),
-    ("gossip", ("schema",), 0, "schema_version"),
+    ("gossip", ("schema",), 1, "schema_version"),
+    ("gossip", ("schema",), 3, "schema_version"),
     ("gossip", ("schema",), True, "malformed"),
     ("gossip", ("schema",), "1", "malformed"),
     ("gossip", ("schema",), DELETE, "malformed"),
@@ -525,3 +528,46 @@ def test_link_command_one_group_and_at_step_round_trip():
     assert now.at_step is None and decode(LinkCommand, encode(now)).at_step is None
     with pytest.raises(ProtocolError, match="list"):
         LinkCommand(samples.SWARM, "list", at_step=3)
+
+
+# ---- belief summaries (schema 2) ---------------------------------------------------------------
+def _gossip_bytes_with_belief(values) -> bytes:
+    wire = wire_of(samples.gossip())
+    wire["entries"][1]["belief"] = np.asarray(values, dtype="<f8").tobytes()
+    return msgpack.packb(wire, use_bin_type=True)
+
+
+@pytest.mark.parametrize("values, what", [
+    ([np.nan, 0.0, 1.0, 0.0, 0.0, 1.0, 0.5], "NaN position"),
+    ([1.0, 2.0, np.inf, 0.0, 0.0, 1.0, 0.5], "infinite variance"),
+    ([1.0, 2.0, -1.0, 0.0, 0.0, 1.0, 0.5], "negative variance"),
+    ([1.0, 2.0, 1.0, 0.3, 0.1, 1.0, 0.5], "non-symmetric covariance"),
+    ([1.0, 2.0, 1.0, 2.0, 2.0, 1.0, 0.5], "not positive semi-definite"),
+    ([1.0, 2.0, 1.0, 0.0, 0.0, 1.0, 1.5], "confidence above 1"),
+    ([1.0, 2.0, 1.0, 0.0, 0.0, 1.0, -0.1], "negative confidence"),
+    ([1e9, 2.0, 1.0, 0.0, 0.0, 1.0, 0.5], "absurd position"),
+    ([1.0, 2.0, 1e7, 0.0, 0.0, 1.0, 0.5], "absurd variance"),
+    ([1.0, 2.0, 1.0, 0.0, 0.0, 1.0], "six floats"),
+])
+def test_bad_belief_is_rejected_at_decode_with_its_reason(values, what):
+    with pytest.raises(ProtocolError) as error:
+        decode("gossip", _gossip_bytes_with_belief(values), LIMITS)
+    assert error.value.reason == "bad_belief", what
+
+
+def test_belief_off_the_receivers_map_is_rejected():
+    limits = Limits(swarm_id=samples.SWARM, n_robots=samples.N_ROBOTS, n_classes=samples.N_CLASSES, map_bounds=(-10.0, -10.0, 130.0, 130.0))
+    assert decode("gossip", encode(samples.gossip()), limits) == samples.gossip()      # (12, -3) is on it
+    with pytest.raises(ProtocolError) as error:
+        decode("gossip", _gossip_bytes_with_belief([200.0, 5.0, 1.0, 0.0, 0.0, 1.0, 0.5]), limits)
+    assert error.value.reason == "bad_belief"
+
+
+def test_estimate_status_must_be_known():
+    with pytest.raises(ProtocolError) as error:
+        samples.estimate(status="confused")
+    assert error.value.reason == "bad_value"
+    wire = wire_of(samples.estimate())
+    wire["status"] = "sleeping"
+    with pytest.raises(ProtocolError):
+        decode("estimate", msgpack.packb(wire, use_bin_type=True), LIMITS)

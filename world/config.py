@@ -43,6 +43,33 @@ class FormationConfig:
     look_amplitude_rad: float = math.radians(80.0)  # look phase: pan towards the facades out to this and back
     max_turn_rate_radps: float = 1.5
     max_speed_mps: float = 1.5
+    # split (world/formation.py): robots with id >= ceil(n / 2) (group B) leave the formation: their slots fall
+    # behind group A's along the route by split_lag_m (ramped over split_ramp_s, held split_hold_s, ramped back),
+    # so B drives back along the route (another street) while A goes on, then catches up; 0 = no split
+    split_lag_m: float = 0.0
+    split_start_s: float = 20.0
+    split_ramp_s: float = 30.0
+    split_hold_s: float = 50.0
+    preset: str = "line"                 # name of the preset these values came from (FORMATION_PRESETS)
+
+
+# Named formations (`--formation`, or `preset = "..."` in [world.formation]): FormationConfig overrides.
+# line: robots side by side, sweeping together. spread: wider spacing, each robot's drive-phase sweep shifted
+# by pi from its neighbour's, so neighbours look at different buildings. split: the line divides into two
+# groups that take different streets for a while (the comm graph splits into two components) and meet again.
+FORMATION_PRESETS: dict[str, dict[str, float]] = {
+    "line": {},
+    "spread": {"spacing_m": 4.5, "heading_sweep_amplitude_rad": math.radians(75.0),
+               "heading_sweep_phase_step_rad": math.pi},
+    "split": {"split_lag_m": 50.0, "split_start_s": 20.0, "split_ramp_s": 30.0, "split_hold_s": 50.0},
+}
+
+
+def formation_preset(name: str, **overrides: float) -> FormationConfig:
+    """FormationConfig of the named preset (FORMATION_PRESETS), with `overrides` on top."""
+    if name not in FORMATION_PRESETS:
+        raise ValueError(f"unknown formation {name!r} (known: {', '.join(FORMATION_PRESETS)})")
+    return FormationConfig(**{**FORMATION_PRESETS[name], **overrides, "preset": name})
 
 
 @dataclass(frozen=True)

@@ -24,6 +24,12 @@ The mean speed of the formation is thus ``speed_mps * (1 - look_fraction)``. A s
 the linear motion of any robot whose commanded step would end in (or within
 ``safety_clearance_m`` of) a building or the bounds, or cross a facade; turning in place is always
 allowed. Everything is deterministic.
+
+Split (``split_lag_m`` > 0, the ``split`` preset): group B (ids >= ceil(n / 2)) gets slots that fall
+behind group A's along the route by up to ``split_lag_m`` and then close up again (``split_lag_m``
+docstring). On a closed route that starts near a corner (the default city: start (20, 0), the
+route's last leg comes down the x = 0 street), B turns round and drives back up the other street
+while A drives on, so the two groups are out of radio range for a while, then B catches up.
 """
 from __future__ import annotations
 
@@ -55,6 +61,12 @@ class FormationController:
         if not np.isfinite(cfg.heading_sweep_amplitude_rad) or abs(cfg.heading_sweep_amplitude_rad) >= math.pi / 2:
             raise ValueError(f"FormationConfig.heading_sweep_amplitude_rad must be in (-pi/2, pi/2), "
                              f"got {cfg.heading_sweep_amplitude_rad}")
+        for name in ("split_lag_m", "split_start_s", "split_ramp_s", "split_hold_s"):
+            value = getattr(cfg, name)
+            if not np.isfinite(value) or value < 0.0:
+                raise ValueError(f"FormationConfig.{name} must be finite and >= 0, got {value}")
+        if cfg.split_lag_m > 0.0 and cfg.split_ramp_s <= 0.0:
+            raise ValueError(f"FormationConfig.split_ramp_s must be > 0 when split_lag_m > 0, got {cfg.split_ramp_s}")
         if not np.isfinite(cfg.heading_sweep_phase_step_rad):
             raise ValueError(f"FormationConfig.heading_sweep_phase_step_rad must be finite, "
                              f"got {cfg.heading_sweep_phase_step_rad}")
@@ -88,6 +100,7 @@ class FormationController:
         row_sizes = np.bincount(self._row)
         self._nominal_offset_m = (column - (row_sizes[self._row] - 1) / 2.0) * cfg.spacing_m
         self.n_rows = int(row_sizes.size)
+        self._split_group = ids >= (self.n_robots + 1) // 2                  # group B of the split formation
         self.reset()
 
     # ---- state ----------------------------------------------------------------------------
@@ -100,7 +113,7 @@ class FormationController:
 
     def initial_poses(self) -> np.ndarray:
         """(n, 3) start formation: every robot on its slot, facing along the route."""
-        targets, tangents = self.slot_targets(self.progress_m)
+        targets, tangents = self.slot_targets(self.progress_m, self.time_s)
         return np.column_stack([targets, np.arctan2(tangents[:, 1], tangents[:, 0])])
 
     # ---- geometry -------------------------------------------------------------------------
@@ -122,33 +135,61 @@ class FormationController:
             raise ValueError("route doubles back on itself within corner_smoothing_m; cannot define a direction")
         return delta / norm[..., None]
 
-    def slot_targets(self, progress_m: float) -> tuple[np.ndarray, np.ndarray]:
-        """Slot positions (n, 2) and route tangents (n, 2) for the formation centre at progress_m."""
-        row_s = progress_m - np.arange(self.n_rows) * self.config.spacing_m
-        centre = self.route_point(row_s)                                   # (R, 2)
-        tangent = self.route_tangent(row_s)                                # (R, 2)
-        normal = np.column_stack([-tangent[:, 1], tangent[:, 0]])         # left of travel
-        free_left = _ray_free_distance(self.city, centre, normal)          # (R,)
+    def split_lag_m(self, time_s: float) -> np.ndarray:
+        """(n,) how far [m] each robot's slot falls behind the formation centre along the route (split).
+
+        Group B (ids >= ceil(n / 2)) lags by split_lag_m * ramp(t): a half-cosine up over split_ramp_s
+        from split_start_s, held for split_hold_s, and back down over split_ramp_s; group A never lags.
+        """
+        cfg = self.config
+        lag = np.zeros(self.n_robots)
+        if cfg.split_lag_m == 0.0 or self.n_robots < 2:
+            return lag
+        t = time_s - cfg.split_start_s
+        ramp = cfg.split_ramp_s
+        if t <= 0.0 or t >= 2.0 * ramp + cfg.split_hold_s:
+            return lag
+        if t < ramp:
+            level = 0.5 - 0.5 * math.cos(math.pi * t / ramp)
+        elif t <= ramp + cfg.split_hold_s:
+            level = 1.0
+        else:
+            level = 0.5 + 0.5 * math.cos(math.pi * (t - ramp - cfg.split_hold_s) / ramp)
+        lag[self._split_group] = cfg.split_lag_m * level
+        return lag
+
+    def slot_targets(self, progress_m: float, time_s: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Slot positions (n, 2) and route tangents (n, 2) for the formation centre at progress_m.
+
+        ``time_s`` (default: the controller's time) sets the split lag of group B.
+        """
+        lag = self.split_lag_m(self.time_s if time_s is None else time_s)
+        row = self._row
+        robot_s = progress_m - row * self.config.spacing_m - lag               # (n,) arc length of each slot
+        centre = self.route_point(robot_s)                                   # (n, 2)
+        tangent = self.route_tangent(robot_s)                                # (n, 2)
+        normal = np.column_stack([-tangent[:, 1], tangent[:, 0]])           # left of travel
+        free_left = _ray_free_distance(self.city, centre, normal)            # (n,)
         free_right = _ray_free_distance(self.city, centre, -normal)
-        hi = free_left - self.slot_clearance_m                             # allowed offsets [lo, hi]
+        hi = free_left - self.slot_clearance_m                               # allowed offsets [lo, hi]
         lo = -(free_right - self.slot_clearance_m)
         nominal = self._nominal_offset_m
-        row = self._row
         max_pos = np.zeros(self.n_rows)
         max_neg = np.zeros(self.n_rows)
         np.maximum.at(max_pos, row, np.maximum(nominal, 0.0))
         np.maximum.at(max_neg, row, np.maximum(-nominal, 0.0))
         with np.errstate(divide="ignore", invalid="ignore"):
-            scale = np.minimum(np.where(max_pos > 0, np.maximum(hi, 0.0) / max_pos, 1.0),
-                               np.where(max_neg > 0, np.maximum(-lo, 0.0) / max_neg, 1.0))
-        scale = np.clip(scale, 0.0, 1.0)
+            robot_scale = np.minimum(np.where(max_pos[row] > 0, np.maximum(hi, 0.0) / max_pos[row], 1.0),
+                                     np.where(max_neg[row] > 0, np.maximum(-lo, 0.0) / max_neg[row], 1.0))
+        scale = np.ones(self.n_rows)
+        np.minimum.at(scale, row, np.clip(robot_scale, 0.0, 1.0))              # the whole row shrinks alike
         offset = nominal * scale[row]
-        narrow = lo[row] > hi[row]                    # street narrower than two clearances: keep to its middle
-        offset = np.where(narrow, 0.5 * (lo[row] + hi[row]), np.clip(offset, lo[row], hi[row]))
-        targets = centre[row] + offset[:, None] * normal[row]
+        narrow = lo > hi                              # street narrower than two clearances: keep to its middle
+        offset = np.where(narrow, 0.5 * (lo + hi), np.clip(offset, lo, hi))
+        targets = centre + offset[:, None] * normal
         blocked = ~self.city.is_free(targets)
-        targets[blocked] = centre[row][blocked]       # the route itself is free (checked at construction)
-        return targets, tangent[row]
+        targets[blocked] = centre[blocked]            # the route itself is free (checked at construction)
+        return targets, tangent
 
     # ---- control --------------------------------------------------------------------------
     def is_looking(self, time_s: float) -> bool:
@@ -173,11 +214,11 @@ class FormationController:
         cfg = self.config
         next_time = self.time_s + dt_s
         looking = self.is_looking(next_time)
-        targets_now, _ = self.slot_targets(self.progress_m)
+        targets_now, _ = self.slot_targets(self.progress_m, self.time_s)
         worst_lag_m = float(np.hypot(*(targets_now - p[:, :2]).T)[alive].max()) if alive.any() else 0.0
         pace = float(np.clip(1.0 - (worst_lag_m - 2.0) / 4.0, 0.25, 1.0))   # wait for stragglers
         next_progress = self.progress_m + (0.0 if looking else pace * cfg.speed_mps * dt_s)
-        targets_next, tangents_next = self.slot_targets(next_progress)
+        targets_next, tangents_next = self.slot_targets(next_progress, next_time)
         # Desired velocity: slot velocity (feed-forward) + pull towards the slot.
         error = targets_next - p[:, :2]
         error_m = np.hypot(error[:, 0], error[:, 1])
