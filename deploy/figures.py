@@ -104,6 +104,13 @@ def plot_errors(log: RunLog, path: str | Path) -> None:
     for i in range(log.n_robots):
         ax.plot(log.time_s, np.maximum(errors[:, i], 1e-2), linewidth=1.0,
                 color=ROBOT_COLOURS(i % 10), label=f"R{i}")
+        if log.status is not None:     # EstimateMsg.status: x = lost, thin dots = still global
+            for code, marker, size, name in ((2, "x", 14, "lost"), (0, ".", 3, "global")):
+                at = log.status[:, i] == code
+                if at.any():
+                    ax.scatter(log.time_s[at], np.maximum(errors[at, i], 1e-2), marker=marker, s=size,
+                               color=ROBOT_COLOURS(i % 10), linewidths=0.8,
+                               label=f"status {name}" if i == int(np.flatnonzero((log.status == code).any(0))[0]) else None)
     ax.axhline(1.0, color="black", linestyle="--", linewidth=0.9, label="1 m")
     ax.axhline(CONVERGED_ERROR_M, color="grey", linestyle=":", linewidth=0.9,
                label=f"{CONVERGED_ERROR_M:g} m (converged)")

@@ -102,3 +102,16 @@ def test_metrics_json_is_deterministic_and_exact():
 def test_empty_log_is_a_clear_error():
     with pytest.raises(ValueError, match="no recorded step"):
         compute_metrics(RunLogBuilder({"n_robots": 1, "fusion": "nbc", "seed": 0}).build())
+
+
+def test_lost_robots_and_consistency():
+    """Covariance = identity: the 99 % ellipse is a circle of radius sqrt(9.21) = 3.03 m."""
+    errors = np.zeros((6, 3))
+    errors[:, 0] = [9, 1.0, 2.5, 3.5, 1.0, 1.0]       # converged (first < 2 m) at step 1: 4 of 5 steps inside
+    errors[:, 1] = [8, 7, 6, 6, 6, 6]                 # never within 2 m: not in consistency; lost (> 5 m)
+    errors[:, 2] = [0.5, 0.5, 0.5, 0.5, 0.5, 5.5]     # 5 of 6 inside; final 5.5 m: lost
+    m = compute_metrics(make_log(errors))
+    assert m["lost_robots"] == 2 and m["lost_error_threshold_m"] == 5.0
+    assert m["consistency_robot_steps"] == 5 + 6
+    assert m["consistency"] == pytest.approx((4 + 5) / 11)
+    assert m["status_fractions"]["tracking"] == 1.0     # no status recorded: "tracking"

@@ -1,0 +1,135 @@
+"""Root-cause numbers and figures for docs/estimation.md, from recorded runs (run.mcap) only.
+
+    python -m deploy.estimation_analysis RUN_DIR [RUN_DIR ...] --out docs/figures/NAME
+
+For every run: per-robot signed bias (estimate - truth, along x and y) over time, the error with
+the robot's own 1-sigma / 99 % radius, and its status; printed numbers (JSON lines):
+  - lock_ons: robots whose error exceeds LOCK_ON_ERROR_M for >= 20 consecutive steps, with the
+    (true label -> fused label) confusions of the 30 steps before the lock-on started;
+  - tight_offsets: robot-steps with error in [3, 10) m while the estimate's largest std < 1.5 m
+    (a confident cloud in the wrong place) and the longest such stretch [s];
+  - other_building: fraction of robot-steps at which a robot and at least one radio neighbour
+    see a landmark and the neighbour's true label differs (the neighbour's vector describes
+    another building); also the fraction at which the neighbour's *fused* label is wrong.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+
+from deploy.metrics import position_errors_m
+from deploy.recorder import read_recording
+
+LOCK_ON_ERROR_M = 10.0
+TIGHT_STD_M = 1.5
+
+
+def analyse(log) -> dict:
+    errors = position_errors_m(log)
+    k_steps, n = errors.shape
+    cov = log.est_covariances[..., :2, :2]
+    largest_std = np.sqrt(np.clip(np.linalg.eigvalsh(np.nan_to_num(cov))[..., -1], 0.0, None))
+    names = {b["id"]: b["name"] for b in log.metadata["map"]["buildings"]}
+    name = lambda label: names.get(int(label), "none")      # noqa: E731
+    lock_ons = []
+    for i in range(n):
+        far = errors[:, i] > LOCK_ON_ERROR_M
+        k = 0
+        while k < k_steps:
+            if far[k]:
+                end = k
+                while end < k_steps and far[end]:
+                    end += 1
+                if end - k >= 20:
+                    window = slice(max(0, k - 30), k)
+                    wrong = [(name(t), name(f)) for t, f in zip(log.true_labels[window, i], log.fused_labels[window, i])
+                             if t != f]
+                    lock_ons.append({"robot": i, "from_step": int(log.step[k]), "steps": int(end - k),
+                                     "error_at_end_m": round(float(errors[end - 1, i]), 1),
+                                     "confusions_before": Counter(f"{a}->{b}" for a, b in wrong).most_common(4)})
+                k = end
+            else:
+                k += 1
+    tight = (errors >= 3.0) & (errors < 10.0) & (largest_std < TIGHT_STD_M)
+    longest = 0
+    for i in range(n):
+        run = 0
+        for flag in tight[:, i]:
+            run = run + 1 if flag else 0
+            longest = max(longest, run)
+    other = other_wrong = both = 0
+    for k in range(k_steps):
+        adjacency = log.adjacency[k]
+        for i in range(n):
+            if log.true_labels[k, i] < 0:
+                continue
+            for j in np.flatnonzero(adjacency[i]):
+                if log.true_labels[k, j] < 0:
+                    continue
+                both += 1
+                other += int(log.true_labels[k, j] != log.true_labels[k, i])
+                other_wrong += int(log.fused_labels[k, j] != log.true_labels[k, i])
+    half = k_steps // 2
+    bias = log.est_poses[half:, :, :2] - log.true_poses[half:, :, :2]
+    return {
+        "fusion": log.fusion, "seed": log.seed, "formation": log.metadata["config"]["world"]["formation"].get("preset"),
+        "mean_bias_second_half_m": [[round(float(v), 2) for v in np.nanmean(bias[:, i], axis=0)] for i in range(n)],
+        "lock_ons": lock_ons,
+        "tight_offset_fraction": round(float(tight.mean()), 3),
+        "tight_offset_longest_s": round(longest * float(log.metadata["time_step_s"]), 1),
+        "neighbour_sees_other_building": round(other / both, 3) if both else None,
+        "neighbour_fused_label_not_mine": round(other_wrong / both, 3) if both else None,
+    }
+
+
+def plot(log, path: Path) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from deploy.figures import ROBOT_COLOURS
+    errors = position_errors_m(log)
+    cov = log.est_covariances[..., :2, :2]
+    sigma = np.sqrt(np.clip(np.trace(np.nan_to_num(cov), axis1=-2, axis2=-1) / 2.0, 0.0, None))
+    fig, axes = plt.subplots(3, 1, figsize=(9, 8), sharex=True)
+    t = log.time_s
+    for i in range(log.n_robots):
+        colour = ROBOT_COLOURS(i % 10)
+        bias = log.est_poses[:, i, :2] - log.true_poses[:, i, :2]
+        axes[0].plot(t, bias[:, 0], color=colour, lw=1, label=f"R{i} x")
+        axes[0].plot(t, bias[:, 1], color=colour, lw=1, ls="--")
+        axes[1].semilogy(t, np.maximum(errors[:, i], 1e-2), color=colour, lw=1.2, label=f"R{i}")
+        axes[1].semilogy(t, np.maximum(3.03 * sigma[:, i], 1e-2), color=colour, lw=0.6, ls=":")
+        if log.status is not None:
+            axes[2].plot(t, log.status[:, i] + 0.06 * i, color=colour, lw=1.5, drawstyle="steps-post")
+    axes[0].set_ylabel("bias x (solid), y (dashed) [m]")
+    axes[0].set_ylim(-15, 15)
+    axes[0].legend(ncol=5, fontsize=7)
+    axes[1].set_ylabel("error [m]; dotted: 99 % radius")
+    axes[2].set_yticks([0, 1, 2], ["global", "tracking", "lost"])
+    axes[2].set_xlabel("time [s]")
+    axes[0].set_title(f"{log.metadata['config']['world']['formation'].get('preset')} / {log.fusion} / seed {log.seed}")
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("runs", nargs="+", type=Path)
+    parser.add_argument("--out", type=Path, default=None, help="folder for one PNG per run")
+    args = parser.parse_args(argv)
+    for run in args.runs:
+        log = read_recording(run / "run.mcap" if run.is_dir() else run)
+        print(json.dumps(analyse(log)))
+        if args.out is not None:
+            plot(log, args.out / f"{run.parent.name}_{run.name}.png")
+
+
+if __name__ == "__main__":
+    main()
