@@ -96,8 +96,11 @@ class CooperationConfig:
     max_belief_std_m: float = 4.0
     # robust mixture: p = (1 - a) + a * p(in range | x), a = (1 - outlier_probability) * confidence_j
     outlier_probability: float = 0.1
-    # the same neighbour's summary every step is far from independent evidence: log-likelihood x this
+    # the same neighbour's summary every step is far from independent evidence: log-likelihood x this, while
+    # global or lost; x tracking_likelihood_exponent while tracking (there a full-strength term chains the
+    # neighbours' small biases along the row: spread seed 0, R0..R2 y-bias +5.8/+3.0/+2.3 m at 0.5 for all)
     likelihood_exponent: float = 0.5
+    tracking_likelihood_exponent: float = 0.05
 
 
 @dataclass(frozen=True)
@@ -121,7 +124,7 @@ class RecoveryConfig:
     global_sample_fraction: float = 0.05
     sample_yaw_std_rad: float = 0.3      # re-drawn particles face the measured yaw +- this (magnetometer)
     # inflate the reported covariance by this (model error of the map/classifier; in the estimate and summary)
-    covariance_floor_m2: float = 0.25
+    covariance_floor_m2: float = 1.0
 
 
 @dataclass(frozen=True)

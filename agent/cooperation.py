@@ -16,7 +16,9 @@ CDF), robustly:
     so a summary lowers a particle by at most a factor 1 - a; a neighbour whose belief is far from
     all of my particles multiplies every particle by about the same 1 - a: no pull at all;
   - tempered by likelihood_exponent: the same neighbour's summary, step after step, is far from
-    independent evidence (and partly made of what I told it before).
+    independent evidence (and partly made of what I told it before); a robot that is tracking uses
+    the much weaker tracking_likelihood_exponent, which still wears down far-away modes of its
+    cloud but does not pull its main mode towards the neighbours' (slightly biased) estimates.
 
 A lost robot therefore cannot drag a neighbour that is tracking; it is re-localized by its own
 recovery (agent/recovery.py), which samples around the confident neighbours' summaries.
@@ -141,8 +143,11 @@ def in_range_probability(points_xy: np.ndarray, belief: BeliefSummary, range_m: 
 
 
 def range_log_likelihood(particles: np.ndarray, neighbours: list[RangeNeighbour], comm_range_m: float,
-                         config: CooperationConfig) -> np.ndarray:
-    """(N,) finite log-likelihood of "these neighbours reached me" (module docstring), 0 with none."""
+                         config: CooperationConfig, exponent: float | None = None) -> np.ndarray:
+    """(N,) finite log-likelihood of "these neighbours reached me" (module docstring), 0 with none.
+
+    ``exponent``: tempering (default config.likelihood_exponent; tracking robots use
+    config.tracking_likelihood_exponent, see CooperationConfig)."""
     log_like = np.zeros(len(particles))
     keep = 1.0 - config.outlier_probability
     for neighbour in neighbours:
@@ -150,7 +155,7 @@ def range_log_likelihood(particles: np.ndarray, neighbours: list[RangeNeighbour]
         p_in = in_range_probability(particles, neighbour.belief, neighbour.hops * comm_range_m,
                                     config.range_softness_m)
         log_like += np.log((1.0 - weight) + weight * p_in)                     # robust mixture, >= log(outlier)
-    return config.likelihood_exponent * log_like
+    return (config.likelihood_exponent if exponent is None else exponent) * log_like
 
 
 def support_probability(position_m: np.ndarray, covariance_m2: np.ndarray, neighbour: RangeNeighbour,

@@ -81,7 +81,7 @@ class RecoveryMonitor:
                 self.status = "global"
         elif concentrated and self.view_score >= cfg.lost_view_score and not disagreed:
             self.status = "tracking"
-        self.confidence = my_confidence if self.status == "tracking" else 0.0
+        self.confidence = min(max(my_confidence, 0.0), 1.0) if self.status == "tracking" else 0.0
         return self.status
 
     def redraw_poses(self, neighbours: list[RangeNeighbour], n_particles: int, yaw_rad: float,

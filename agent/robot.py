@@ -142,8 +142,10 @@ class RobotPipeline:
         else:
             owners = tuple(sorted([self.robot_id] + [e.owner for e in others]))
         neighbours = usable_neighbours(others, self.config.cooperation) if self.cooperative else []
-        extra = (range_log_likelihood(self.filter.particles, neighbours, self.comm_range_m, self.config.cooperation)
-                 if neighbours else None)
+        coop = self.config.cooperation
+        exponent = coop.tracking_likelihood_exponent if self.monitor.status == "tracking" else coop.likelihood_exponent
+        extra = (range_log_likelihood(self.filter.particles, neighbours, self.comm_range_m, coop, exponent)
+                 if neighbours and exponent > 0 else None)
         self.filter.update(fused, yaw_rad=yaw, extra_log_likelihood=extra)   # eqs (18)-(20) (+ range term)
         pose, covariance = self.filter.estimate()                            # eq (21)
         covariance = covariance.copy()

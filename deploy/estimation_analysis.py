@@ -45,12 +45,16 @@ def analyse(log) -> dict:
                 while end < k_steps and far[end]:
                     end += 1
                 if end - k >= 20:
-                    window = slice(max(0, k - 30), k)
+                    window = slice(max(0, k - 30), min(k + 30, end))      # 30 steps before and after it began
                     wrong = [(name(t), name(f)) for t, f in zip(log.true_labels[window, i], log.fused_labels[window, i])
-                             if t != f]
+                             if t != f and t >= 0]
+                    locked = np.nanmean(log.est_poses[k:end, i, :2], axis=0)
+                    centres = {b["name"]: np.mean(b["footprint"], axis=0) for b in log.metadata["map"]["buildings"]}
+                    nearest = min(centres, key=lambda b: float(np.hypot(*(centres[b] - locked))))
                     lock_ons.append({"robot": i, "from_step": int(log.step[k]), "steps": int(end - k),
                                      "error_at_end_m": round(float(errors[end - 1, i]), 1),
-                                     "confusions_before": Counter(f"{a}->{b}" for a, b in wrong).most_common(4)})
+                                     "locked_near": nearest,
+                                     "confusions": Counter(f"{a}->{b}" for a, b in wrong).most_common(4)})
                 k = end
             else:
                 k += 1

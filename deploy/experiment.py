@@ -17,7 +17,7 @@ import csv
 import math
 import multiprocessing
 import statistics
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
 from deploy.config import ConfigError, RunConfig
@@ -80,29 +80,38 @@ def run_experiment(base: RunConfig, seeds: list[int], fusions: list[str], format
     if unknown or not formations:
         raise ConfigError(f"unknown formation(s) {unknown} (known: {', '.join(FORMATION_PRESETS)})")
     out = Path(out_dir)
-    plan = []
-    for formation in formations:
-        shaped = base.with_formation(formation)
-        for fusion in fusions:
-            for seed in seeds:
-                plan.append((shaped.replace(seed=seed, **{"agent.fusion.mode": fusion}),
+    shaped = {formation: base.with_formation(formation) for formation in formations}
+    plan = []               # fusion-major, then seed, then formation: a cut-short matrix still has whole seeds
+    for fusion in fusions:
+        for seed in seeds:
+            for formation in formations:
+                plan.append((shaped[formation].replace(seed=seed, **{"agent.fusion.mode": fusion}),
                              str(out / formation / f"{fusion}_seed{seed}"), formation))
     out.mkdir(parents=True, exist_ok=True)
     rows = []
+
+    def finished(row: dict) -> None:
+        rows.append(row)
+        write_results(sorted(rows, key=_row_order(plan)), fusions, out)      # results so far, after every run
+        if on_done:
+            on_done(row)
+
     if jobs == 1:
         for config, run_dir, formation in plan:
-            rows.append(run_one(config, run_dir, formation))
-            if on_done:
-                on_done(rows[-1])
+            finished(run_one(config, run_dir, formation))
     else:
         with ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
             futures = [pool.submit(run_one, *item) for item in plan]
-            for future in futures:
-                rows.append(future.result())
-                if on_done:
-                    on_done(rows[-1])
+            for future in as_completed(futures):
+                finished(future.result())
+    rows = sorted(rows, key=_row_order(plan))
     write_results(rows, fusions, out)
     return rows
+
+
+def _row_order(plan: list) -> callable:
+    index = {(formation, config.agent.fusion.mode, config.seed): k for k, (config, _, formation) in enumerate(plan)}
+    return lambda row: index[(row["formation"], row["fusion"], row["seed"])]
 
 
 def write_results(rows: list[dict], fusions: list[str], out_dir: Path) -> None:
