@@ -29,11 +29,15 @@ class FusionConfig:
     yaw_concentration: float = 2.0
     # every fused probability is kept >= this (then renormalised), so no class is ever ruled out for good
     probability_floor: float = 1e-9
+    # mode "coop": how the landmark vectors are fused ("wnbc" as above, or "single": own vector only, the
+    # robots then cooperate through their belief summaries alone)
+    coop_vectors: str = "wnbc"
 
     MODES = ("single", "nbc", "wnbc", "oracle", "coop")
     COOPERATIVE_MODES = ("coop",)        # modes that share belief summaries and use the range likelihood
     HOP_RELEVANCES = ("power", "exp", "overlap")
     RELEVANCE_RULES = ("prior", "evidence")
+    COOP_VECTORS = ("wnbc", "single")
 
 
 @dataclass(frozen=True)

@@ -132,7 +132,8 @@ def fuse(own: GossipEntry, others: Iterable[GossipEntry], fusion_config: FusionC
     """Fused vector p(O^i | Z_Phi) of robot `own.owner` (eqs 12-16), according to fusion_config.mode.
 
     "single": own vector only; "nbc": P(R) = 1 for all (eq 7, untempered: the paper's baseline);
-    "wnbc": P(R) from eq (16), neighbour_exponent and relevance_rule as configured; "oracle":
+    "wnbc" (and "coop" with coop_vectors "wnbc"): P(R) from eq (16), neighbour_exponent and
+    relevance_rule as configured; "coop" with coop_vectors "single": own vector only; "oracle":
     one-hot on `oracle_label` (in-process baseline only; needs `n_landmarks`; -1 = "none" -> last
     index if the vector has the "none" class, else the uniform vector: a perfect classifier without
     a "none" class cannot say more). Raises InvalidInput (ValueError) on a bad vector or yaw.
@@ -146,7 +147,9 @@ def fuse(own: GossipEntry, others: Iterable[GossipEntry], fusion_config: FusionC
     if mode == "oracle":
         return _oracle_vector(oracle_label, own_probs.size, n_landmarks)
     fused = _floor_and_normalise(own_probs, floor)
-    if mode == "single":
+    if mode == "coop" and fusion_config.coop_vectors not in FusionConfig.COOP_VECTORS:
+        raise ValueError(f"unknown coop_vectors {fusion_config.coop_vectors!r}; expected one of {FusionConfig.COOP_VECTORS}")
+    if mode == "single" or (mode == "coop" and fusion_config.coop_vectors == "single"):
         return fused
     ordered = sorted(others, key=lambda e: (e.hops, e.owner))                 # canonical order
     owners = [e.owner for e in ordered]

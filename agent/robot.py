@@ -137,7 +137,7 @@ class RobotPipeline:
                      oracle_label=oracle_label, n_landmarks=self.city.n_landmarks)
         if fusion.mode == "oracle":
             owners: tuple[int, ...] = ()
-        elif fusion.mode == "single":
+        elif fusion.mode == "single" or (fusion.mode == "coop" and fusion.coop_vectors == "single"):
             owners = (self.robot_id,)
         else:
             owners = tuple(sorted([self.robot_id] + [e.owner for e in others]))

@@ -81,10 +81,10 @@ def run_experiment(base: RunConfig, seeds: list[int], fusions: list[str], format
         raise ConfigError(f"unknown formation(s) {unknown} (known: {', '.join(FORMATION_PRESETS)})")
     out = Path(out_dir)
     shaped = {formation: base.with_formation(formation) for formation in formations}
-    plan = []               # fusion-major, then seed, then formation: a cut-short matrix still has whole seeds
-    for fusion in fusions:
-        for seed in seeds:
-            for formation in formations:
+    plan = []               # seed-major: a matrix cut short still has every cell on the same whole seeds
+    for seed in seeds:
+        for formation in formations:
+            for fusion in fusions:
                 plan.append((shaped[formation].replace(seed=seed, **{"agent.fusion.mode": fusion}),
                              str(out / formation / f"{fusion}_seed{seed}"), formation))
     out.mkdir(parents=True, exist_ok=True)

@@ -43,9 +43,15 @@ def test_swarm_run_equals_swarm_sim_bit_for_bit(tmp_path, model_path):
     swarm_id = unique_swarm_id("eq")
     # a generous round timeout: on a loaded 2-core machine a slow neighbour must not be marked silent
     # (the in-process reference never times out; any timeout would show in the counters compared below)
+    # fusion mode "coop" (the default) with every robot "tracking" from step 0, so belief summaries travel
+    # on the wire and the range likelihood weighs particles in every step
     config_file = write_test_config(tmp_path / "run.toml", model_path, seed=3, steps=15,
                                     **{"world.n_robots": 5, "agent.filter.n_particles": 300,
-                                       "agent.gossip_round_timeout_s": 5.0})
+                                       "agent.gossip_round_timeout_s": 5.0, "agent.fusion.mode": "coop",
+                                       "agent.recovery.tracking_mass": 0.0, "agent.recovery.tracking_std_m": 10000.0,
+                                       "agent.cooperation.max_belief_std_m": 10000.0,
+                                       "agent.cooperation.min_confidence": 0.0,
+                                       "agent.cooperation.tracking_likelihood_exponent": 0.5})
     out = tmp_path / "run"
     started = time.perf_counter()
     result = run_cli(["run", "--config", str(config_file), "--out", str(out), "--swarm-id", swarm_id])

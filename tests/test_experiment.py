@@ -32,7 +32,7 @@ def test_experiment_matrix_writes_csv_and_md(tmp_path, monkeypatch):
     assert result.exit_code == 0, result.output
     rows = list(csv.DictReader(open(out / "results.csv")))
     assert [(r["formation"], r["fusion"], r["seed"]) for r in rows] == [
-        (f, m, s) for m in ("single", "oracle") for s in ("1000", "1001") for f in ("line", "split")]
+        (f, m, s) for s in ("1000", "1001") for f in ("line", "split") for m in ("single", "oracle")]
     assert all(float(r["mean_error_m"]) >= 0 for r in rows)
     md = (out / "results.md").read_text()
     assert "| line | single | 2 |" in md and "| split | oracle | 2 |" in md and "(1000-1001)" in md

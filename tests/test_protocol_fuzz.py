@@ -167,3 +167,23 @@ def test_every_truncation_of_every_kind_is_rejected(kind):
     encoded = encode(samples.BUILDERS[kind]())
     for end in range(len(encoded)):
         assert decode_or_reject(kind, encoded[:end]) is None
+
+
+_belief_floats = st.one_of(st.floats(allow_nan=True, allow_infinity=True),
+                           st.sampled_from([0.0, -0.0, 1.0, -1.0, 0.5, 1.0 + 1e-12, 1e6, 1e7 + 1, -1e-300]))
+
+
+@settings(max_examples=400, deadline=None)
+@given(values=st.lists(_belief_floats, min_size=7, max_size=7))
+def test_fuzzed_belief_summaries_are_valid_or_rejected_as_bad_belief(values):
+    """Any 7 float64 as a belief: decoded only if finite, bounded, symmetric PSD covariance, confidence in [0, 1]."""
+    wire = msgpack.unpackb(encode(samples.gossip()), raw=False)
+    wire["entries"][1]["belief"] = np.asarray(values, dtype="<f8").tobytes()
+    try:
+        msg = decode("gossip", msgpack.packb(wire, use_bin_type=True))
+    except ProtocolError as error:
+        assert error.reason == "bad_belief"
+        return
+    x, y, cxx, cxy, cyx, cyy, confidence = msg.entries[1].belief
+    assert np.all(np.isfinite(msg.entries[1].belief)) and cxy == cyx and cxx >= 0 and cyy >= 0
+    assert 0.0 <= confidence <= 1.0 and max(abs(x), abs(y)) <= 1e7 and max(cxx, cyy) <= 1e6
