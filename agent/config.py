@@ -30,8 +30,9 @@ class FusionConfig:
     # every fused probability is kept >= this (then renormalised), so no class is ever ruled out for good
     probability_floor: float = 1e-9
     # mode "coop": how the landmark vectors are fused ("wnbc" as above, or "single": own vector only, the
-    # robots then cooperate through their belief summaries alone)
-    coop_vectors: str = "wnbc"
+    # robots then cooperate through their belief summaries alone). Measured (seeds 0-1, 400 steps), coop mean
+    # error with wnbc / single vectors: line 1.62 / 1.45 m, spread 1.76 / 1.60 m (docs/estimation.md)
+    coop_vectors: str = "single"
 
     MODES = ("single", "nbc", "wnbc", "oracle", "coop")
     COOPERATIVE_MODES = ("coop",)        # modes that share belief summaries and use the range likelihood
@@ -127,8 +128,9 @@ class RecoveryConfig:
     neighbour_sample_fraction: float = 0.1
     global_sample_fraction: float = 0.05
     sample_yaw_std_rad: float = 0.3      # re-drawn particles face the measured yaw +- this (magnetometer)
-    # inflate the reported covariance by this (model error of the map/classifier; in the estimate and summary)
-    covariance_floor_m2: float = 1.0
+    # inflate the reported covariance by this (model error of the map/classifier; in the estimate and summary):
+    # consistency (99 % ellipse) of coop spread seed 0: 0.60 with 0.25, 0.86 with 1.25, 0.95 with 2.25 m^2
+    covariance_floor_m2: float = 2.0
 
 
 @dataclass(frozen=True)
