@@ -23,7 +23,7 @@ def sim(
     seed: SeedOption = None,
     map_path: MapOption = None,
     model: ModelOption = None,
-    fusion: Annotated[Optional[str], typer.Option("--fusion", help=f"single | nbc | wnbc | oracle (default: config, else {_DEFAULTS.agent.fusion.mode}).")] = None,
+    fusion: Annotated[Optional[str], typer.Option("--fusion", help=f"single | nbc | wnbc | coop | oracle (default: config, else {_DEFAULTS.agent.fusion.mode}).")] = None,
     particles: ParticlesOption = None,
     out: Annotated[Optional[Path], typer.Option("--out", help="Run folder (default runs/sim_<fusion>_seed<S>).")] = None,
     config_file: ConfigOption = None,

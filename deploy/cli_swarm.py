@@ -47,7 +47,7 @@ def run(
     robots: Annotated[Optional[int], typer.Option("--robots", help="Number of robots n (one OS process each).")] = None,
     steps: StepsOption = None,
     seed: SeedOption = None,
-    fusion: Annotated[Optional[str], typer.Option("--fusion", help="single | nbc | wnbc (default: config, else wnbc; oracle: `swarm sim` only).")] = None,
+    fusion: Annotated[Optional[str], typer.Option("--fusion", help="single | nbc | wnbc | coop (default: config, else coop; oracle: `swarm sim` only).")] = None,
     particles: ParticlesOption = None,
     map_path: MapOption = None,
     model: ModelOption = None,

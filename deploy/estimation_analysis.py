@@ -132,7 +132,7 @@ def main(argv: list[str] | None = None) -> None:
         log = read_recording(run / "run.mcap" if run.is_dir() else run)
         print(json.dumps(analyse(log)))
         if args.out is not None:
-            plot(log, args.out / f"{run.parent.name}_{run.name}.png")
+            plot(log, args.out / f"{run.parent.parent.name}_{run.parent.name}_{run.name}.png".strip("_"))
 
 
 if __name__ == "__main__":
