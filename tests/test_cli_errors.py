@@ -121,7 +121,7 @@ def test_known_bad_inputs_stay_one_line(files, args, needle):
     (["camera"], ["X Y YAW [m, m, rad]"]),
     (["link", "cut"], ["reply [s]"]),
     (["run"], ["Swarm id [a-z0-9_-]", "([[event]] tables)", "step period [s]"]),
-    (["sim"], ["else 5)", "else 400)", "else 2000)", "else wnbc)", "metrics.json"]),
+    (["sim"], ["else 5)", "else 400)", "else 2000)", "else coop)", "else line)", "metrics.json"]),
     (["classifier", "train"], ["Most training epochs", "without a better validation loss"]),
 ])
 def test_help_shows_units_and_defaults(command, needles):
