@@ -32,7 +32,8 @@ class Estimate:
     covariance: np.ndarray         # (3, 3)
     fused_probs: np.ndarray        # p(O^i | Z_Phi)
     own_probs: np.ndarray          # p(z_i | O^i)
-    fused_owners: tuple[int, ...]  # sorted ids whose vectors were fused ("single": own; "oracle": none)
+    fused_owners: tuple[int, ...]  # sorted ids whose gossip entries were used: vectors fused or, in mode "coop",
+                                   # vectors and/or belief summaries ("single": own; "oracle": none)
     status: str = "tracking"       # global | tracking | lost (agent/recovery.py)
 
 
@@ -137,7 +138,7 @@ class RobotPipeline:
                      oracle_label=oracle_label, n_landmarks=self.city.n_landmarks)
         if fusion.mode == "oracle":
             owners: tuple[int, ...] = ()
-        elif fusion.mode == "single" or (fusion.mode == "coop" and fusion.coop_vectors == "single"):
+        elif fusion.mode == "single":
             owners = (self.robot_id,)
         else:
             owners = tuple(sorted([self.robot_id] + [e.owner for e in others]))
