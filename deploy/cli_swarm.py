@@ -7,7 +7,7 @@ from typing import Annotated, Optional
 
 import typer
 
-from deploy.cli_common import (ConfigOption, MapOption, ModelOption, ParticlesOption, ScenarioOption, SecureOption,
+from deploy.cli_common import (ConfigOption, FormationOption, MapOption, ModelOption, ParticlesOption, ScenarioOption, SecureOption,
                                SeedOption, StepsOption, need_file, prepare_run_folder, resolve_run, secure_profile,
                                secure_swarm_id, summary_table)
 from deploy.cli_common import fail as _fail
@@ -56,7 +56,7 @@ def run(
     robots: Annotated[Optional[int], typer.Option("--robots", help="Number of robots n (one OS process each).")] = None,
     steps: StepsOption = None,
     seed: SeedOption = None,
-    fusion: Annotated[Optional[str], typer.Option("--fusion", help="single | nbc | wnbc (default: config, else wnbc; oracle: `swarm sim` only).")] = None,
+    fusion: Annotated[Optional[str], typer.Option("--fusion", help="single | nbc | wnbc | coop (default: config, else coop; oracle: `swarm sim` only).")] = None,
     particles: ParticlesOption = None,
     map_path: MapOption = None,
     model: ModelOption = None,
@@ -66,6 +66,7 @@ def run(
     period_s: PeriodOption = None,
     swarm_id: Annotated[Optional[str], typer.Option("--swarm-id", help="Swarm id [a-z0-9_-] (default: random).")] = None,
     scenario: ScenarioOption = None,
+    formation: FormationOption = None,
     lease_s: Annotated[Optional[float], typer.Option("--lease-s", help="Zenoh link lease [s] (dead-link detection).")] = None,
     live: LiveOption = None,
     no_images: NoImagesOption = False,
@@ -94,7 +95,8 @@ def run(
     if swarm_id is not None:
         _check_swarm_id(swarm_id)
     swarm_id = secure_swarm_id(secure, swarm_id)
-    config, events = resolve_run(config_file, robots, steps, seed, map_path, model, fusion, particles, scenario)
+    config, events = resolve_run(config_file, robots, steps, seed, map_path, model, fusion, particles, scenario,
+                                 formation)
     if config.agent.fusion.mode == "oracle":
         raise _fail("--fusion oracle needs ground truth, which robots never receive in a distributed run; "
                     "use `swarm sim --fusion oracle` for that baseline")
