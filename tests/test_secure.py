@@ -173,7 +173,7 @@ def test_secure_run_through_the_fault_proxy_under_attack_equals_swarm_sim(tmp_pa
     from world.default_map import default_city
 
     model = make_untrained_model(tmp_path / "model.pt")
-    config_file = write_test_config(tmp_path / "run.toml", model, seed=5, steps=12,
+    config_file = write_test_config(tmp_path / "run.toml", model, seed=5, steps=30,
                                     **{"world.n_robots": 3, "agent.filter.n_particles": 200,
                                        "agent.gossip_round_timeout_s": 5.0})
     config = load_config(config_file)
@@ -186,7 +186,7 @@ def test_secure_run_through_the_fault_proxy_under_attack_equals_swarm_sim(tmp_pa
     write_fault_zenoh_config(plan)
     faults = tmp_path / "faults.toml"
     faults.write_text('seed = 11\nlatency_ms = 50.0\njitter_ms = 20.0\nbandwidth_bytes_per_s = 1000000\n'
-                      '[[event]]\nat_s = 8.0\naction = "stall"\nduration_s = 0.8\n')
+                      '[[event]]\nat_s = 5.0\naction = "stall"\nduration_s = 0.8\n')   # 30 steps at >= 0.3 s: mid-run
     assert plan.world_endpoint.startswith("tls/127.0.0.1:") and plan.front_world.startswith("tls/127.0.0.1:")
     proxy = start_fault_proxy(plan, faults)
     world = start_process(world_command(plan, "lockstep", None, 2.0), plan.log_dir / "world.log")
@@ -220,7 +220,7 @@ def test_secure_run_through_the_fault_proxy_under_attack_equals_swarm_sim(tmp_pa
     reference = run_in_process(config, None, progress=False)
     assert (plan.out_dir / "metrics.json").read_text() == metrics_json(compute_metrics(reference))
     proxy_log = (plan.log_dir / "fault_proxy.log").read_text()
-    assert "FAULT 8." in proxy_log and proxy_log.count("CONNECT ") >= 6, proxy_log   # 3 to the world + 3 pairs
+    assert "FAULT 5." in proxy_log and proxy_log.count("CONNECT ") >= 6, proxy_log   # 3 to the world + 3 pairs
     world_log = (plan.log_dir / "world.log").read_text()
     assert "link command" not in world_log and "abort" not in world_log
 
