@@ -95,7 +95,7 @@ def test_view_contents_are_the_run(sim_run):
         assert sum(len(line.points) for e in update.entities for line in e.lines) == 2 * n_edges
     logs = [m.message for _, m in messages["/log"]]
     assert any("link event cut [0, 1]" in line for line in logs), logs
-    assert sum("status start -> estimating" in line for line in logs) == N
+    assert sum("status start -> global" in line for line in logs) == N      # every filter starts with global localization
 
 
 def test_no_images_leaves_only_the_camera_frames_out(tmp_path, sim_run):
