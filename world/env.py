@@ -109,13 +109,17 @@ class SwarmWorld:
         v_bar, eta_bar = sensors.odometry(v, eta, self.config.noise, self._odometry_rng)
         return self._sense(v_bar, eta_bar)
 
-    def remove_agent(self, robot_id: int) -> None:
-        """Robot dies now: no more observations, no links (from the next step), it stops moving."""
+    def _check_robot_id(self, robot_id: int, caller: str) -> None:
+        """After reset(), an int id in 0..n-1, else one clear error (remove_agent, readmit_agent)."""
         if self._step is None:
-            raise RuntimeError("call reset(seed) before remove_agent()")
+            raise RuntimeError(f"call reset(seed) before {caller}()")
         if isinstance(robot_id, bool) or not isinstance(robot_id, (int, np.integer)) \
                 or not 0 <= robot_id < self.n_robots:
             raise ValueError(f"robot id {robot_id!r} is outside the swarm (0..{self.n_robots - 1})")
+
+    def remove_agent(self, robot_id: int) -> None:
+        """Robot dies now: no more observations, no links (from the next step), it stops moving."""
+        self._check_robot_id(robot_id, "remove_agent")
         if not self._alive[robot_id]:
             raise ValueError(f"robot {robot_id} was already removed")
         self._alive[robot_id] = False
@@ -123,11 +127,7 @@ class SwarmWorld:
 
     def readmit_agent(self, robot_id: int) -> None:
         """A removed robot is back (its process restarted): observations and links from the next step."""
-        if self._step is None:
-            raise RuntimeError("call reset(seed) before readmit_agent()")
-        if isinstance(robot_id, bool) or not isinstance(robot_id, (int, np.integer)) \
-                or not 0 <= robot_id < self.n_robots:
-            raise ValueError(f"robot id {robot_id!r} is outside the swarm (0..{self.n_robots - 1})")
+        self._check_robot_id(robot_id, "readmit_agent")
         if self._alive[robot_id]:
             raise ValueError(f"robot {robot_id} is in the world already")
         self._alive[robot_id] = True
