@@ -106,6 +106,8 @@ class CooperationConfig:
     # neighbours' small biases along the row: spread seed 0, R0..R2 y-bias +5.8/+3.0/+2.3 m at 0.5 for all)
     likelihood_exponent: float = 0.5
     tracking_likelihood_exponent: float = 0.05
+    # a summary that reached me over >= 2 hops also says "j is not within rho of me" (no direct link)
+    out_of_range: bool = True
 
 
 @dataclass(frozen=True)

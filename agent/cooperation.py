@@ -107,12 +107,13 @@ class RangeNeighbour:
     belief: BeliefSummary
 
 
-def usable_neighbours(entries, config: CooperationConfig) -> list[RangeNeighbour]:
-    """Entries (GossipEntry, own excluded) whose summaries are confident enough, in (hops, owner) order."""
+def usable_neighbours(entries, config: CooperationConfig, *, any_hops: bool = False) -> list[RangeNeighbour]:
+    """Entries (GossipEntry, own excluded) whose summaries are confident enough, in (hops, owner) order;
+    within config.max_hops hops, or at any hop count with ``any_hops`` (for the out-of-range term)."""
     out = []
     for entry in sorted(entries, key=lambda e: (e.hops, e.owner)):
         belief = getattr(entry, "belief", None)
-        if belief is None or not 1 <= entry.hops <= config.max_hops:
+        if belief is None or entry.hops < 1 or (entry.hops > config.max_hops and not any_hops):
             continue
         if belief.confidence < config.min_confidence or belief.largest_std_m() > config.max_belief_std_m:
             continue
@@ -152,8 +153,18 @@ def range_log_likelihood(particles: np.ndarray, neighbours: list[RangeNeighbour]
     keep = 1.0 - config.outlier_probability
     for neighbour in neighbours:
         weight = keep * neighbour.belief.confidence                              # a in [0, 1 - outlier]
-        p_in = in_range_probability(particles, neighbour.belief, neighbour.hops * comm_range_m,
-                                    config.range_softness_m)
+        if neighbour.hops <= config.max_hops:
+            p_in = in_range_probability(particles, neighbour.belief, neighbour.hops * comm_range_m,
+                                        config.range_softness_m)
+        elif config.out_of_range:
+            p_in = np.ones(len(particles))                 # too many hops to bound the distance from above
+        else:
+            continue
+        if neighbour.hops >= 2 and config.out_of_range:
+            # the message did not come directly: j is farther than rho (the missing link is a measurement
+            # too; a cut link breaks this, which the robust mixture below bounds like any outlier)
+            p_in = p_in * (1.0 - in_range_probability(particles, neighbour.belief, comm_range_m,
+                                                      config.range_softness_m))
         log_like += np.log((1.0 - weight) + weight * p_in)                     # robust mixture, >= log(outlier)
     return (config.likelihood_exponent if exponent is None else exponent) * log_like
 

@@ -145,8 +145,10 @@ class RobotPipeline:
         neighbours = usable_neighbours(others, self.config.cooperation) if self.cooperative else []
         coop = self.config.cooperation
         exponent = coop.tracking_likelihood_exponent if self.monitor.status == "tracking" else coop.likelihood_exponent
-        extra = (range_log_likelihood(self.filter.particles, neighbours, self.comm_range_m, coop, exponent)
-                 if neighbours and exponent > 0 else None)
+        # the range term also uses summaries from beyond max_hops ("not within rho of me", out_of_range)
+        ranged = usable_neighbours(others, coop, any_hops=coop.out_of_range) if self.cooperative else []
+        extra = (range_log_likelihood(self.filter.particles, ranged, self.comm_range_m, coop, exponent)
+                 if ranged and exponent > 0 else None)
         self.filter.update(fused, yaw_rad=yaw, extra_log_likelihood=extra)   # eqs (18)-(20) (+ range term)
         pose, covariance = self.filter.estimate()                            # eq (21)
         covariance = covariance.copy()

@@ -57,6 +57,24 @@ def test_only_confident_narrow_summaries_within_max_hops_are_used():
     assert [n.owner for n in usable_neighbours(entries, COOP)] == [1]
 
 
+def test_a_neighbour_heard_only_through_others_is_farther_than_the_range():
+    """hops >= 2: j is within hops * rho but not within rho (no direct link); beyond max_hops only the latter."""
+    particles = np.array([[2.0, 0.0, 0.0], [9.0, 0.0, 0.0], [30.0, 0.0, 0.0]])
+    two_hops = RangeNeighbour(1, 2, belief(0.0, 0.0, var=0.0))
+    on = range_log_likelihood(particles, [two_hops], 6.0, COOP)
+    off = range_log_likelihood(particles, [two_hops], 6.0, CooperationConfig(out_of_range=False))
+    assert off[0] == pytest.approx(off[1], abs=1e-3)                     # both well inside 12 m: about the same
+    assert on[1] > on[0] + 0.5 * COOP.likelihood_exponent               # 2 m from j is implausible, 9 m is not
+    assert on[1] == pytest.approx(off[1], abs=1e-3)
+    far = RangeNeighbour(1, COOP.max_hops + 1, belief(0.0, 0.0, var=0.0))
+    only_out = range_log_likelihood(particles, [far], 6.0, COOP)
+    assert only_out[2] == pytest.approx(0.0, abs=1e-9) and only_out[0] < -0.5 * COOP.likelihood_exponent
+    assert np.all(range_log_likelihood(particles, [far], 6.0, CooperationConfig(out_of_range=False)) == 0.0)
+    entries = [GossipEntry(1, COOP.max_hops + 1, 0.0, np.array([0.5, 0.5]), belief(0, 0))]
+    assert usable_neighbours(entries, COOP) == []
+    assert [n.hops for n in usable_neighbours(entries, COOP, any_hops=True)] == [COOP.max_hops + 1]
+
+
 @pytest.mark.parametrize("position, covariance, confidence", [
     ([np.nan, 0.0], np.eye(2), 0.5), ([0.0, 0.0], -np.eye(2), 0.5), ([0.0, 0.0], [[1.0, 0.5], [0.2, 1.0]], 0.5),
     ([500.0, 0.0], np.eye(2), 0.5), ([0.0, 0.0], np.eye(2), 1.5), ([0.0, 0.0], [[1.0, 3.0], [3.0, 1.0]], 0.5),

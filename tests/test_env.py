@@ -6,7 +6,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from world.config import WorldConfig
+from world.config import FormationConfig, WorldConfig
 from world.default_map import default_city
 from world.env import GroundTruth, Observation, SwarmWorld
 from world.robots import unicycle_step
@@ -45,7 +45,16 @@ def test_different_seed_different_observations(city):
     assert not np.array_equal(a[0].image, b[0].image)
     assert a[0].odometry_v_mps != b[0].odometry_v_mps
     assert a[0].yaw_rad != b[0].yaw_rad
-    # true motion does not depend on the noise seed
+    # the seed picks the start point on the route (FormationConfig.start = "seeded", the default) ...
+    assert not np.allclose(first.ground_truth().poses[:, :2], second.ground_truth().poses[:, :2], atol=1.0)
+    # ... and nothing else of the true motion: from the route's first point both drive the same path
+    fixed = WorldConfig(formation=FormationConfig(start="route"))
+    first, second = SwarmWorld(city, fixed), SwarmWorld(city, fixed)
+    first.reset(seed=1)
+    second.reset(seed=2)
+    for _ in range(5):
+        first.step()
+        second.step()
     np.testing.assert_array_equal(first.ground_truth().poses, second.ground_truth().poses)
 
 

@@ -51,6 +51,12 @@ class FormationConfig:
     split_ramp_s: float = 30.0
     split_hold_s: float = 50.0
     preset: str = "line"                 # name of the preset these values came from (FORMATION_PRESETS)
+    # where on the closed route the formation starts: "seeded" = an arc length drawn uniformly from the
+    # world's seed (every seed drives its own path past its own buildings: seeds are scenes, not only
+    # noise), "route" = the route's first point, the same path for every seed
+    start: str = "seeded"
+
+    STARTS = ("seeded", "route")
 
 
 # Named formations (`--formation`, or `preset = "..."` in [world.formation]): FormationConfig overrides.

@@ -79,14 +79,19 @@ class SwarmWorld:
         """Start formation at step 0 (zero odometry), fresh noise streams, all robots alive, links healed."""
         if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
             raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
-        children = np.random.SeedSequence(int(seed)).spawn(2 + self.n_robots)
+        seed_sequence = np.random.SeedSequence(int(seed))
+        children = seed_sequence.spawn(2 + self.n_robots)
         self._odometry_rng = np.random.default_rng(children[0])
         self._magnetometer_rng = np.random.default_rng(children[1])
         self._camera_rngs = [np.random.default_rng(child) for child in children[2:]]
+        # the start point: a stream of its own (spawned after the others, which it leaves unchanged)
+        start_rng = np.random.default_rng(seed_sequence.spawn(1)[0])
+        start_progress_m = (start_rng.uniform(0.0, self.controller.route_length_m)
+                            if self.config.formation.start == "seeded" else 0.0)
         self._alive = np.ones(self.n_robots, dtype=bool)
         self.agents = list(self.possible_agents)
         self.links.heal()
-        self.controller.reset()
+        self.controller.reset(start_progress_m)
         self._poses = self.controller.initial_poses()
         self._step = 0
         zero = np.zeros(self.n_robots)

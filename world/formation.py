@@ -72,6 +72,8 @@ class FormationController:
                              f"got {cfg.heading_sweep_phase_step_rad}")
         if not np.isfinite(cfg.look_amplitude_rad) or not 0.0 <= cfg.look_amplitude_rad < math.pi:
             raise ValueError(f"FormationConfig.look_amplitude_rad must be in [0, pi), got {cfg.look_amplitude_rad}")
+        if cfg.start not in cfg.STARTS:
+            raise ValueError(f"FormationConfig.start must be one of {', '.join(cfg.STARTS)}, got {cfg.start!r}")
         if cfg.speed_mps >= cfg.max_speed_mps:
             raise ValueError(f"FormationConfig.speed_mps ({cfg.speed_mps}) must be below max_speed_mps "
                              f"({cfg.max_speed_mps}) so robots can catch up with their slots")
@@ -104,10 +106,12 @@ class FormationController:
         self.reset()
 
     # ---- state ----------------------------------------------------------------------------
-    def reset(self) -> None:
-        """Back to the start of the route at time 0."""
+    def reset(self, start_progress_m: float = 0.0) -> None:
+        """Back to time 0 with the formation centre at arc length ``start_progress_m`` of the route."""
+        if not np.isfinite(start_progress_m):
+            raise ValueError(f"start_progress_m must be finite, got {start_progress_m}")
         self.time_s = 0.0
-        self.progress_m = 0.0
+        self.progress_m = float(np.mod(start_progress_m, self.route_length_m))
         self._was_looking = False
         self._look_side = np.ones(self.n_robots)
 
