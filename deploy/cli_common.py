@@ -105,7 +105,7 @@ def build_config(config_file: Optional[Path], robots: Optional[int], steps: Opti
 
 def resolve_run(config_file, robots, steps, seed, map_path, model, fusion, particles, scenario, formation=None):
     """(RunConfig, link events) of the run options; a missing file or bad value exits with code 2."""
-    from deploy.sim import load_scenario
+    from deploy.config import load_scenario
     for path, what in ((config_file, "config file"), (map_path, "map file"), (model, "model file"),
                        (scenario, "scenario file")):
         need_file(path, what)

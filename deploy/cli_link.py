@@ -191,7 +191,7 @@ def play(scenario: Annotated[Path, typer.Argument(help="Scenario TOML ([[event]]
     from rich.markup import escape
 
     from deploy.config import ConfigError
-    from deploy.sim import load_scenario
+    from deploy.config import load_scenario
     from protocol.limits import MAX_ROBOTS, MAX_STEP
 
     target = _Target(swarm_id, connect, timeout_s, zenoh_config, secure)

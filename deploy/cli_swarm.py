@@ -184,7 +184,7 @@ def world(
     profile = secure_profile(secure, "world", _check_swarm_id(swarm_id), config.world.n_robots)
     listen = listen or [_default_endpoint("127.0.0.1:7447", secure)]
     try:
-        from deploy.sim import load_scenario
+        from deploy.config import load_scenario
         events = load_scenario(scenario, config.world.n_robots, config.steps) if scenario else []
     except ConfigError as error:
         raise _fail(str(error)) from None

@@ -35,6 +35,7 @@ from pathlib import Path
 
 from agent.config import AgentConfig
 from world.config import FORMATION_PRESETS, FormationConfig, WorldConfig, formation_preset
+from world.link_events import LinkEvent, LinkEventError, parse_link_events
 
 
 class ConfigError(ValueError):
@@ -91,6 +92,34 @@ class RunConfig:
         return dataclasses.asdict(self)
 
 
+def read_toml_file(path: str | Path, what: str, error: type[Exception] = ConfigError) -> dict:
+    """The table of the TOML file at ``path``; ``error(one line naming the file)`` if it cannot be read.
+
+    ``what`` names the file's role in the message ("config file", "scenario file", "fault script").
+    """
+    path = Path(path)
+    try:
+        return tomllib.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise error(f"{path}: {what} not found") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise error(f"{path}: cannot read {what}: {exc}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise error(f"{path}: {what} is not valid TOML: {exc}") from None
+
+
+def load_scenario(path: str | Path, n_robots: int, steps: int) -> list[LinkEvent]:
+    """Link events of a scenario TOML file (``[[event]] step = 50, action = "partition", ...``)."""
+    data = read_toml_file(path, "scenario file")
+    unknown = set(data) - {"event", "description"}
+    if unknown:
+        raise ConfigError(f"{path}: unknown key(s) {', '.join(sorted(unknown))} (expected [[event]] tables)")
+    try:
+        return parse_link_events(data.get("event", []), str(path), n_robots, steps)
+    except LinkEventError as exc:
+        raise ConfigError(str(exc)) from None
+
+
 def load_config(path: str | Path | None) -> RunConfig:
     """Defaults, overridden by the TOML file at ``path`` (if given)."""
     if path is None:
@@ -98,14 +127,7 @@ def load_config(path: str | Path | None) -> RunConfig:
         config.validate()
         return config
     path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise ConfigError(f"{path}: config file not found") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ConfigError(f"{path}: cannot read config file: {exc}") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{path}: not valid TOML: {exc}") from None
+    data = read_toml_file(path, "config file")
     try:
         config = _from_dict(RunConfig, data, prefix="")
         config.validate()

@@ -37,11 +37,12 @@ import socket
 import struct
 import sys
 import time
-import tomllib
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
+
+from deploy.config import read_toml_file
 
 ACTIONS = ("reset", "stall")
 READY_LINE = "FAULT_PROXY READY"
@@ -79,13 +80,7 @@ class FaultScript:
 
 
 def load_fault_script(path: Path) -> FaultScript:
-    path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise FaultScriptError(f"{path}: fault script not found") from None
-    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as error:
-        raise FaultScriptError(f"{path}: not a readable TOML fault script ({error})") from None
+    data = read_toml_file(path, "fault script", FaultScriptError)
     return fault_script_from_dict(data, str(path))
 
 

@@ -2,17 +2,16 @@
 
 ``swarm link partition 0,1,2 3,4`` and a scenario's ``[[event]] action = "partition", groups = [[0, 1, 2],
 [3, 4]]`` are the same event: the command-line words become the scenario table (``pair`` / ``groups``)
-and go through ``deploy.sim.parse_link_events``, so both accept and reject exactly the same things.
+and go through ``world.link_events.parse_link_events``, so both accept and reject exactly the same things.
 ``link_command`` turns a checked event into the wire ``LinkCommand`` the world's queryable applies.
 """
 from __future__ import annotations
 
 import re
 
-from deploy.config import ConfigError
-from deploy.sim import LINK_ACTIONS, LinkEvent, parse_link_events
 from protocol import LinkCommand
 from protocol.limits import MAX_ROBOTS, MAX_STEP
+from world.link_events import LINK_ACTIONS, LinkEvent, LinkEventError, parse_link_events
 
 #: What `swarm link` can send: the scenario actions plus `list` (reads the link state, changes nothing).
 CLI_ACTIONS = LINK_ACTIONS + ("list",)
@@ -65,7 +64,7 @@ def check_event_table(table: dict, step: int = 1) -> LinkEvent:
     """Validate one table with the scenario parser (robot ids up to the wire cap; the world checks its n)."""
     try:
         (event,) = parse_link_events([{"step": step, **table}], _SOURCE, MAX_ROBOTS, MAX_STEP)
-    except ConfigError as error:
+    except LinkEventError as error:
         raise LinkSyntaxError(str(error).removeprefix(f"{_SOURCE}: event 0: ")) from None
     return event
 

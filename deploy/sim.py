@@ -21,8 +21,6 @@ Link events apply from the next world step (``LinkOverrides``), so an event has 
 from __future__ import annotations
 
 import time
-import tomllib
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -30,100 +28,7 @@ import numpy as np
 from deploy.config import ConfigError, RunConfig
 from deploy.run_log import (RunLog, RunLogBuilder, StepRecord, probs_to_label, snapshot_steps,
                             subsample_particles)
-
-LINK_ACTIONS = ("cut", "restore", "partition", "heal")
-
-
-@dataclass(frozen=True)
-class LinkEvent:
-    step: int
-    action: str                                  # cut | restore | partition | heal
-    pair: tuple[int, int] | None = None          # cut / restore
-    groups: tuple[tuple[int, ...], ...] | None = None   # partition
-
-    def to_dict(self) -> dict:
-        out: dict = {"step": self.step, "action": self.action}
-        if self.pair is not None:
-            out["pair"] = list(self.pair)
-        if self.groups is not None:
-            out["groups"] = [list(g) for g in self.groups]
-        return out
-
-    def apply(self, links) -> None:
-        """Apply to a world's ``LinkOverrides``."""
-        if self.action == "cut":
-            links.cut(*self.pair)
-        elif self.action == "restore":
-            links.restore(*self.pair)
-        elif self.action == "partition":
-            links.partition([list(g) for g in self.groups])
-        else:
-            links.heal()
-
-
-def parse_link_events(raw: object, source: str, n_robots: int, steps: int) -> list[LinkEvent]:
-    """Validate ``[[event]]`` tables into LinkEvents sorted by step (stable for equal steps)."""
-    if not isinstance(raw, list):
-        raise ConfigError(f"{source}: 'event' must be an array of tables ([[event]])")
-    events = []
-    for index, item in enumerate(raw):
-        where = f"{source}: event {index}"
-        if not isinstance(item, dict):
-            raise ConfigError(f"{where} must be a table")
-        unknown = set(item) - {"step", "action", "pair", "groups"}
-        if unknown:
-            raise ConfigError(f"{where}: unknown key(s) {', '.join(sorted(unknown))}")
-        step, action = item.get("step"), item.get("action")
-        if not isinstance(step, int) or isinstance(step, bool) or not 1 <= step < steps:
-            raise ConfigError(f"{where}: step must be an integer in 1..{steps - 1} "
-                              f"(links change from the next world step), got {step!r}")
-        if action not in LINK_ACTIONS:
-            raise ConfigError(f"{where}: action must be one of {', '.join(LINK_ACTIONS)}, got {action!r}")
-        pair = groups = None
-        if action in ("cut", "restore"):
-            pair_raw = item.get("pair")
-            if (not isinstance(pair_raw, list) or len(pair_raw) != 2
-                    or not all(_robot_id_ok(r, n_robots) for r in pair_raw) or pair_raw[0] == pair_raw[1]):
-                raise ConfigError(f"{where}: {action} needs pair = [i, j], two different robot ids "
-                                  f"in 0..{n_robots - 1}, got {pair_raw!r}")
-            pair = (int(pair_raw[0]), int(pair_raw[1]))
-        elif action == "partition":
-            groups_raw = item.get("groups")
-            if (not isinstance(groups_raw, list) or not groups_raw
-                    or not all(isinstance(g, list) and g and all(_robot_id_ok(r, n_robots) for r in g)
-                               for g in groups_raw)):
-                raise ConfigError(f"{where}: partition needs groups = [[ids...], ...] with robot ids "
-                                  f"in 0..{n_robots - 1}, got {groups_raw!r}")
-            flat = [r for g in groups_raw for r in g]
-            if len(flat) != len(set(flat)):
-                raise ConfigError(f"{where}: a robot appears in two partition groups: {groups_raw!r}")
-            groups = tuple(tuple(int(r) for r in g) for g in groups_raw)
-        takes = {"cut": {"pair"}, "restore": {"pair"}, "partition": {"groups"}, "heal": set()}[action]
-        extra = set(item) - {"step", "action"} - takes
-        if extra:
-            raise ConfigError(f"{where}: {action} takes no {', '.join(sorted(extra))}")
-        events.append(LinkEvent(step, action, pair, groups))
-    return sorted(events, key=lambda e: e.step)
-
-
-def load_scenario(path: str | Path, n_robots: int, steps: int) -> list[LinkEvent]:
-    """Link events of a scenario TOML file (``[[event]] step = 50, action = "partition", ...``)."""
-    path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise ConfigError(f"{path}: scenario file not found") from None
-    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
-        raise ConfigError(f"{path}: cannot read scenario: {exc}") from None
-    unknown = set(data) - {"event", "description"}
-    if unknown:
-        raise ConfigError(f"{path}: unknown key(s) {', '.join(sorted(unknown))} (expected [[event]] tables)")
-    return parse_link_events(data.get("event", []), str(path), n_robots, steps)
-
-
-def _robot_id_ok(value: object, n_robots: int) -> bool:
-    return isinstance(value, int) and not isinstance(value, bool) and 0 <= value < n_robots
-
+from world.link_events import LinkEvent
 
 # ---- building the swarm -----------------------------------------------------------------------
 def load_city(config: RunConfig):

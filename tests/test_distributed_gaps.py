@@ -23,7 +23,8 @@ from deploy.link_client import LinkClientError, send_link_command
 from deploy.link_events import events_of_command, link_command
 from deploy.processes import stop_processes
 from deploy.recorder import read_recording
-from deploy.sim import load_scenario, run_in_process
+from deploy.config import load_scenario
+from deploy.sim import run_in_process
 from helpers_processes import (assert_no_orphans, assert_sessions_closed, make_untrained_model, start_agents,
                                start_swarm, unique_swarm_id, wait_for_text)
 from protocol import LinkCommand

@@ -18,7 +18,8 @@ from deploy.cli import app
 from deploy.config import RunConfig
 from deploy.recorder import read_recording
 from deploy.run_log import snapshot_steps
-from deploy.sim import LinkEvent, run_in_process
+from deploy.sim import run_in_process
+from world.link_events import LinkEvent
 from deploy.viewer.live import DEFAULT_LIVE_PORT, expand_live_flag
 from deploy.viewer.scene import ELLIPSE_CHI2_95, covariance_ellipse_xy
 

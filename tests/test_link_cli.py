@@ -20,7 +20,8 @@ from deploy.link_client import LinkClientError, send_link_command
 from deploy.link_events import CLI_ACTIONS, LinkSyntaxError, link_command, parse_cli_event
 from deploy.processes import pids_with_cmdline_containing, start_process, stop_processes
 from deploy.recorder import read_recording
-from deploy.sim import LINK_ACTIONS, load_scenario
+from deploy.config import load_scenario
+from world.link_events import LINK_ACTIONS
 from helpers_processes import assert_no_orphans, make_untrained_model, swarm_cli, unique_swarm_id
 from protocol import LinkCommand
 from protocol.zenoh_config import free_tcp_port

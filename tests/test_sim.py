@@ -9,7 +9,9 @@ import deploy.sim as sim
 from deploy.cli import app
 from deploy.config import ConfigError, RunConfig
 from deploy.recorder import read_recording
-from deploy.sim import LinkEvent, load_scenario, run_in_process
+from deploy.config import load_scenario
+from deploy.sim import run_in_process
+from world.link_events import LinkEvent
 
 REQUIRED_KEYS = {"fusion", "seed", "steps", "robots", "mean_error_m", "median_error_m", "max_final_error_m",
                  "convergence_step", "identification"}
