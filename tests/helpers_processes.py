@@ -6,7 +6,7 @@ import time
 import uuid
 from pathlib import Path
 
-from deploy.processes import pids_with_cmdline_containing, start_process
+from deploy.runtime.processes import pids_with_cmdline_containing, start_process
 
 SESSION_CLOSED_LINE = "zenoh session closed"
 
@@ -101,7 +101,7 @@ def start_swarm(tmp_path: Path, model_path: Path, swarm_id: str, steps: int, n_r
                                     **{"world.n_robots": n_robots, "agent.filter.n_particles": 200,
                                        "agent.gossip_round_timeout_s": 2.0, **values})
     from deploy.config import load_config
-    from deploy.launcher import plan_launch, world_command, write_config_toml
+    from deploy.runtime.launcher import plan_launch, world_command, write_config_toml
 
     config = load_config(config_file)
     out = tmp_path / "run"
@@ -119,7 +119,7 @@ def start_swarm(tmp_path: Path, model_path: Path, swarm_id: str, steps: int, n_r
 
 def start_agents(plan, n_robots: int, lease_s: float) -> list:
     """Agent processes 0 .. n_robots-1 of ``plan``, each logging to ``agent_<i>.log``."""
-    from deploy.launcher import agent_command
+    from deploy.runtime.launcher import agent_command
 
     return [start_process(agent_command(plan, i, lease_s), plan.log_dir / f"agent_{i}.log")
             for i in range(n_robots)]

@@ -13,9 +13,9 @@ from pathlib import Path
 import torch  # noqa: F401  (the slow imports, done before the go)
 
 import agent.robot  # noqa: F401
-import deploy.agent_process  # noqa: F401
-import deploy.sim  # noqa: F401
-from deploy.cli import app
+import deploy.runtime.agent_process  # noqa: F401
+import deploy.sim.in_process  # noqa: F401
+from deploy.cli.app import app
 
 if __name__ == "__main__":
     go_file = Path(sys.argv[1])

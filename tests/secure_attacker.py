@@ -21,7 +21,7 @@ import time
 import numpy as np
 import zenoh
 
-from deploy.certs import load_identity
+from deploy.runtime.certs import load_identity
 from protocol import (
     EstimateMsg,
     GossipEntryWire,

@@ -9,7 +9,7 @@ from pathlib import Path
 
 from helpers_processes import swarm_cli, unique_swarm_id, wait_for_text
 
-from deploy.processes import start_process, stop_processes
+from deploy.runtime.processes import start_process, stop_processes
 
 NOT_IN_AN_AGENT = {"typer", "click", "rich", "pydantic", "pydantic_core", "torch", "numba", "llvmlite",
                    "matplotlib", "mcap", "shapely", "foxglove", "scipy", "onnx", "onnxruntime", "PIL"}
@@ -43,7 +43,7 @@ def test_agent_process_loads_only_what_it_runs(tmp_path):
 
 
 def test_swarm_agent_through_typer_and_without_it_give_the_same_errors(tmp_path):
-    typer_cli = [sys.executable, "-c", "from deploy.cli import main; main()", "agent"]
+    typer_cli = [sys.executable, "-c", "from deploy.cli.app import main; main()", "agent"]
     for args, message in ((["--id", "9"], "error: --id 9 is outside the swarm (0..4)"),
                           (["--id", "0", "--connect", "udp/x"], "error: --connect: endpoint 'udp/x' must look like"),
                           (["--id", "x"], "error: argument --id: invalid int value: 'x'"),

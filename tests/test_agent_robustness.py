@@ -10,8 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from deploy.processes import start_process, stop_processes
-from deploy.recorder import read_recording
+from deploy.runtime.processes import start_process, stop_processes
+from deploy.runs.recorder import read_recording
 from helpers_processes import (assert_no_orphans, assert_sessions_closed, make_untrained_model, start_swarm,
                                swarm_cli, unique_swarm_id, wait_for_text, write_test_config)
 

@@ -198,7 +198,7 @@ def test_pose_inside_building_and_bad_poses():
 
 # ---- CLI ---------------------------------------------------------------------------------------
 def test_cli_renders_one_view_and_rejects_bad_arguments(tmp_path):
-    from deploy.cli import app
+    from deploy.cli.app import app
     runner = CliRunner()
     out = tmp_path / "view.png"
     result = runner.invoke(app, ["camera", "--pose", "14.5", "-3", "1.5708", "--out", str(out), "--scale", "2"])
@@ -211,8 +211,8 @@ def test_cli_renders_one_view_and_rejects_bad_arguments(tmp_path):
 
 
 def test_contact_sheet_views_see_their_building(tmp_path):
-    from deploy.camera_sheet import building_viewpoints
-    from deploy.cli import app
+    from deploy.runs.camera_sheet import building_viewpoints
+    from deploy.cli.app import app
     from world.default_map import default_city
     c = default_city()
     renderer = CameraRenderer(c, CameraConfig())

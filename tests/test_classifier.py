@@ -264,8 +264,8 @@ def test_evaluate_known_outcome():
 
 
 def test_eval_cli_json(tmp_path, trained, datasets, city, monkeypatch):
-    from deploy import cli_classifier
-    from deploy.cli import app
+    from deploy.cli import classifier as cli_classifier
+    from deploy.cli.app import app
 
     monkeypatch.setattr(cli_classifier, "load_map_or_default", lambda _path: city)
     datasets["test"].save(tmp_path / "data" / "test.npz")
@@ -391,11 +391,11 @@ def test_onnx_probabilities_equal_torch_on_rendered_images():
 
 
 def test_agent_process_never_imports_torch(tmp_path):
-    """What `swarm run` starts for each robot (deploy.agent_process + its classifier and pipeline)."""
+    """What `swarm run` starts for each robot (deploy.runtime.agent_process + its classifier and pipeline)."""
     import subprocess
     import sys
-    code = ("import sys; import deploy.agent_process; from deploy.config import RunConfig; "
-            "from deploy.sim import load_city, load_classifier; from agent.robot import RobotPipeline; "
+    code = ("import sys; import deploy.runtime.agent_process; from deploy.config import RunConfig; "
+            "from deploy.sim.in_process import load_city, load_classifier; from agent.robot import RobotPipeline; "
             "config = RunConfig(); city = load_city(config); classifier = load_classifier(config, city); "
             "print(sorted(m for m in sys.modules if m.split('.')[0] in ('torch', 'numba', 'onnx', 'llvmlite')))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout

@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
-from deploy.cli import app
+from deploy.cli.app import app
 
 runner = CliRunner()
 PNG_BYTES = b"\x89PNG\r\n\x1a\n" + bytes(64)
@@ -36,7 +36,7 @@ def files(tmp_path) -> dict[str, Path]:
     return {"png": png, "not_toml": not_toml, "folder": folder, "out": tmp_path / "out"}
 
 
-# ---- parse errors: one line instead of usage + hint + message (deploy.cli_usage_errors) ------------
+# ---- parse errors: one line instead of usage + hint + message (deploy.cli.usage_errors) ------------
 @pytest.mark.parametrize("args, needle", [
     (["sim", "--particles", "abc"], "'--particles'"),
     (["run", "--particles", "abc"], "'--particles'"),

@@ -15,13 +15,13 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from deploy.cli import app
+from deploy.cli.app import app
 from deploy.config import load_config
-from deploy.launcher import write_config_toml
-from deploy.metrics import compute_metrics, metrics_json
-from deploy.processes import start_process, stop_processes
-from deploy.recorder import read_recording
-from deploy.sim import run_in_process
+from deploy.runtime.launcher import write_config_toml
+from deploy.runs.metrics import compute_metrics, metrics_json
+from deploy.runtime.processes import start_process, stop_processes
+from deploy.runs.recorder import read_recording
+from deploy.sim.in_process import run_in_process
 from helpers_processes import (assert_no_orphans, assert_sessions_closed, make_untrained_model, start_swarm,
                               swarm_cli, unique_swarm_id, wait_for_text, write_test_config)
 
@@ -112,7 +112,7 @@ def test_sigkill_one_agent_the_others_go_on(tmp_path, model_path):
 
 
 def test_link_command_cuts_from_the_next_step(tmp_path, model_path):
-    from deploy.link_client import send_link_command
+    from deploy.runtime.link_client import send_link_command
     from protocol import LinkCommand
 
     swarm_id = unique_swarm_id("link")

@@ -17,14 +17,14 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from deploy.cli import app
+from deploy.cli.app import app
 from deploy.config import load_config
-from deploy.link_client import LinkClientError, send_link_command
-from deploy.link_events import events_of_command, link_command
-from deploy.processes import stop_processes
-from deploy.recorder import read_recording
+from deploy.runtime.link_client import LinkClientError, send_link_command
+from deploy.runtime.link_commands import events_of_command, link_command
+from deploy.runtime.processes import stop_processes
+from deploy.runs.recorder import read_recording
 from deploy.config import load_scenario
-from deploy.sim import run_in_process
+from deploy.sim.in_process import run_in_process
 from helpers_processes import (assert_no_orphans, assert_sessions_closed, make_untrained_model, start_agents,
                                start_swarm, unique_swarm_id, wait_for_text)
 from protocol import LinkCommand
@@ -61,10 +61,10 @@ def test_commands_and_scenario_events_are_the_same_events():
 
 # ---- the module entry point ---------------------------------------------------------------------
 def test_python_m_deploy_cli_runs_the_app(monkeypatch, capsys):
-    monkeypatch.setattr(sys, "argv", ["deploy.cli", "--help"])
-    monkeypatch.delitem(sys.modules, "deploy.cli", raising=False)
+    monkeypatch.setattr(sys, "argv", ["deploy.cli.app", "--help"])
+    monkeypatch.delitem(sys.modules, "deploy.cli.app", raising=False)
     with pytest.raises(SystemExit) as exit_info:
-        runpy.run_module("deploy.cli", run_name="__main__")
+        runpy.run_module("deploy.cli.app", run_name="__main__")
     assert exit_info.value.code == 0 and "Usage" in capsys.readouterr().out
 
 

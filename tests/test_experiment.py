@@ -5,12 +5,12 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-import deploy.sim as sim
-from deploy.cli import app
+import deploy.sim.in_process as sim
+from deploy.cli.app import app
 from deploy.config import ConfigError, RunConfig
-from deploy.cli_common import parse_seeds
+from deploy.cli.common import parse_seeds
 from deploy.config import load_config
-from deploy.experiment import results_markdown, summarize, t_interval_95
+from deploy.sim.experiment import results_markdown, summarize, t_interval_95
 from world.config import FORMATION_PRESETS
 
 

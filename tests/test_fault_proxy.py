@@ -17,9 +17,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from deploy.fault_proxy import (FaultProxy, FaultScript, FaultScriptError, _Direction, fault_script_from_dict,
+from deploy.runtime.fault_proxy import (FaultProxy, FaultScript, FaultScriptError, _Direction, fault_script_from_dict,
                                 load_fault_script, parse_route)
-from deploy.processes import pids_with_cmdline_containing, stop_processes
+from deploy.runtime.processes import pids_with_cmdline_containing, stop_processes
 from helpers_processes import (assert_no_orphans, assert_sessions_closed, make_untrained_model, swarm_cli,
                               unique_swarm_id, wait_for_text, write_test_config)
 from protocol.zenoh_config import free_tcp_port
@@ -177,7 +177,7 @@ def _step_times(world_log: str) -> dict[int, float]:
 
 
 def test_realtime_through_the_proxy_stays_on_time_and_recovers_from_a_reset(tmp_path, model_path):
-    from deploy.recorder import read_recording
+    from deploy.runs.recorder import read_recording
 
     period_s, lease_s, steps, n, reset_after = 1.0, 2.0, 28, 3, 4   # a reset loses the step in flight (3 of 84)
     faults = tmp_path / "faults.toml"
@@ -193,7 +193,7 @@ def test_realtime_through_the_proxy_stays_on_time_and_recovers_from_a_reset(tmp_
                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
         wait_for_text(out / "logs" / "world.log", f"step {reset_after}:", 120, [run])
-        (proxy_pid,) = [pid for pid, cmd in pids_with_cmdline_containing("deploy.fault_proxy")
+        (proxy_pid,) = [pid for pid, cmd in pids_with_cmdline_containing("deploy.runtime.fault_proxy")
                         if str(faults.resolve()) in cmd]
         os.kill(proxy_pid, signal.SIGUSR1)                     # reset every link now
         output, _ = run.communicate(timeout=120)

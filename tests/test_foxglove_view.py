@@ -13,12 +13,12 @@ from test_sim import FakeClassifier
 from typer.testing import CliRunner
 from websockets.sync.client import connect
 
-import deploy.sim as sim
-from deploy.cli import app
+import deploy.sim.in_process as sim
+from deploy.cli.app import app
 from deploy.config import RunConfig
-from deploy.recorder import read_recording
-from deploy.run_log import snapshot_steps
-from deploy.sim import run_in_process
+from deploy.runs.recorder import read_recording
+from deploy.runs.run_log import snapshot_steps
+from deploy.sim.in_process import run_in_process
 from world.link_events import LinkEvent
 from deploy.viewer.live import DEFAULT_LIVE_PORT, expand_live_flag
 from deploy.viewer.scene import ELLIPSE_CHI2_95, covariance_ellipse_xy
@@ -184,13 +184,13 @@ def test_layout_is_the_shipped_one_and_names_only_recorded_topics():
 
 def test_trajectory_figure_draws_global_localization_light_and_marks_convergence(tmp_path):
     """Robot 0 converges at step 4 (error < 2 m from then on), robot 1 never: known phases in the artists."""
-    from deploy.figures import (
+    from deploy.runs.figures import (
         GLOBAL_PHASE_ALPHA,
         _draw_tracks,
         converged_from,
         plot_trajectories,
     )
-    from deploy.run_log import RunLogBuilder, StepRecord
+    from deploy.runs.run_log import RunLogBuilder, StepRecord
     from deploy.viewer.colours import robot_colour_hex
     k_steps, n = 10, 2
     builder = RunLogBuilder({"n_robots": n, "fusion": "wnbc", "seed": 0, "map": {"buildings": []}})
@@ -224,8 +224,8 @@ def test_trajectory_figure_draws_global_localization_light_and_marks_convergence
 def test_recorder_serves_its_channels_live(tmp_path):
     """In-process (`swarm sim --live`): a client subscribed to /tf gets each recorded step's message."""
 
-    from deploy.recorder import Recorder
-    from deploy.run_log import StepRecord
+    from deploy.runs.recorder import Recorder
+    from deploy.runs.run_log import StepRecord
     with socket.socket() as probe:
         probe.bind(("127.0.0.1", 0))
         port = probe.getsockname()[1]
@@ -258,7 +258,7 @@ def test_recorder_serves_its_channels_live(tmp_path):
 
 def test_status_changes_are_logged_once_each():
     """Robot 1 goes global -> tracking -> lost, robot 0 loses its estimate then is removed: one line per change."""
-    from deploy.run_log import StepRecord
+    from deploy.runs.run_log import StepRecord
     from deploy.viewer.scene import SceneEncoder
     encoder = SceneEncoder({"n_robots": 2}, images=False)
     statuses = ["global", "global", "tracking", "tracking", "lost"]

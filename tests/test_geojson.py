@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from deploy.cli import app
+from deploy.cli.app import app
 from world.city_map import MapError, polygon_area
 from world.geojson_import import import_geojson, import_geojson_with_report, lonlat_to_enu
 from world.map_file import load_map

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from deploy.wire_convert import observation_from_frame
+from deploy.runtime.wire_convert import observation_from_frame
 from protocol import SensorFrame
 from world.env import Observation
 
@@ -116,7 +116,7 @@ def test_observation_from_frame_copies_every_sensor_field():
 
 
 def test_agent_process_decodes_only_sensor_gossip_and_control_and_passes_no_true_label():
-    tree = parse(ROOT / "deploy" / "agent_process.py")
+    tree = parse(ROOT / "deploy" / "runtime" / "agent_process.py")
     decoded, finish_calls = set(), []
     for node in ast.walk(tree):
         if isinstance(node, ast.Attribute):

@@ -15,11 +15,11 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
-from deploy.cli import app
-from deploy.link_client import LinkClientError, send_link_command
-from deploy.link_events import CLI_ACTIONS, LinkSyntaxError, link_command, parse_cli_event
-from deploy.processes import pids_with_cmdline_containing, start_process, stop_processes
-from deploy.recorder import read_recording
+from deploy.cli.app import app
+from deploy.runtime.link_client import LinkClientError, send_link_command
+from deploy.runtime.link_commands import CLI_ACTIONS, LinkSyntaxError, link_command, parse_cli_event
+from deploy.runtime.processes import pids_with_cmdline_containing, start_process, stop_processes
+from deploy.runs.recorder import read_recording
 from deploy.config import load_scenario
 from world.link_events import LINK_ACTIONS
 from helpers_processes import assert_no_orphans, make_untrained_model, swarm_cli, unique_swarm_id

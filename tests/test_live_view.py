@@ -18,8 +18,8 @@ from pathlib import Path
 from websockets.sync.client import connect
 
 from deploy.config import load_config
-from deploy.metrics import compute_metrics, metrics_json
-from deploy.sim import run_in_process
+from deploy.runs.metrics import compute_metrics, metrics_json
+from deploy.sim.in_process import run_in_process
 from foxglove_checks import check_message, protobuf_class, read_view
 from helpers_processes import (assert_no_orphans, assert_sessions_closed, make_untrained_model, swarm_cli,
                                unique_swarm_id, write_test_config)

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from deploy.cli import app
+from deploy.cli.app import app
 from world.city_map import MapError, polygon_area
 from world.default_map import default_city
 from world.map_file import city_to_document, load_map, save_map

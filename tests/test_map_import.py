@@ -244,7 +244,7 @@ def test_bad_input_files_give_one_clear_error(tmp_path):
 def test_cli_import_options_and_their_errors(tmp_path):
     from typer.testing import CliRunner
 
-    from deploy.cli import app
+    from deploy.cli.app import app
     extract = "tests/fixtures/osm/helsinki_small.geojson"
     runner = CliRunner()
     out = tmp_path / "hs.json"

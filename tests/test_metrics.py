@@ -1,11 +1,11 @@
-"""deploy.metrics on hand-built RunLogs: known errors -> known numbers."""
+"""deploy.runs.metrics on hand-built RunLogs: known errors -> known numbers."""
 import json
 
 import numpy as np
 import pytest
 
-from deploy.metrics import compute_metrics, convergence_steps, metrics_json, position_errors_m
-from deploy.run_log import MISSING_LABEL, NONE_LABEL, RunLogBuilder, StepRecord, probs_to_label
+from deploy.runs.metrics import compute_metrics, convergence_steps, metrics_json, position_errors_m
+from deploy.runs.run_log import MISSING_LABEL, NONE_LABEL, RunLogBuilder, StepRecord, probs_to_label
 
 
 def make_log(errors_m: np.ndarray, own=None, fused=None, labels=None, missing=()) -> "RunLog":

@@ -16,8 +16,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from deploy.processes import start_process, stop_processes
-from deploy.recorder import read_recording
+from deploy.runtime.processes import start_process, stop_processes
+from deploy.runs.recorder import read_recording
 from helpers_processes import (assert_no_orphans, assert_sessions_closed, make_untrained_model, swarm_cli,
                                unique_swarm_id, write_test_config)
 

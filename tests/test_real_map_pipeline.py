@@ -11,10 +11,10 @@ from pathlib import Path
 from typer.testing import CliRunner
 
 from agent.classifier.dataset import LandmarkDataset
-from deploy.cli import app
+from deploy.cli.app import app
 from deploy.config import load_config
-from deploy.metrics import compute_metrics, metrics_json
-from deploy.sim import run_in_process
+from deploy.runs.metrics import compute_metrics, metrics_json
+from deploy.sim.in_process import run_in_process
 from helpers_processes import assert_no_orphans, swarm_cli, unique_swarm_id
 from world.map_file import load_map
 

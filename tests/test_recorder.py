@@ -2,9 +2,9 @@
 import numpy as np
 import pytest
 
-from deploy.metrics import compute_metrics, metrics_json
-from deploy.recorder import Recorder, read_recording
-from deploy.run_log import MISSING_LABEL, RunLogBuilder, StepRecord
+from deploy.runs.metrics import compute_metrics, metrics_json
+from deploy.runs.recorder import Recorder, read_recording
+from deploy.runs.run_log import MISSING_LABEL, RunLogBuilder, StepRecord
 
 N = 3
 META = {"n_robots": N, "fusion": "nbc", "seed": 5, "time_step_s": 0.5, "map_id": "abc",

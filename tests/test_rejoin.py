@@ -1,6 +1,6 @@
 """Rejoin: an agent killed with SIGKILL and restarted with the same id is readmitted and counted again.
 
-Also the world's membership bookkeeping (deploy.membership) and SwarmWorld.readmit_agent on
+Also the world's membership bookkeeping (deploy.runtime.membership) and SwarmWorld.readmit_agent on
 hand-built sequences.
 """
 from __future__ import annotations
@@ -23,8 +23,8 @@ from helpers_processes import (
     wait_for_text,
 )
 
-from deploy.membership import Membership
-from deploy.processes import start_process, stop_processes
+from deploy.runtime.membership import Membership
+from deploy.runtime.processes import start_process, stop_processes
 
 LOG = logging.getLogger("test")
 PRELOADED = Path(__file__).with_name("preloaded_agent.py")
@@ -94,8 +94,8 @@ def _estimates_per_step(world_log: str) -> dict[int, tuple[int, int]]:
 
 
 def test_sigkilled_agent_restarted_is_readmitted_within_two_steps(tmp_path, model_path):
-    from deploy.launcher import agent_command
-    from deploy.recorder import read_recording
+    from deploy.runtime.launcher import agent_command
+    from deploy.runs.recorder import read_recording
 
     swarm_id = unique_swarm_id("rejoin")
     steps, kill_at = 150, 5          # margin: a loaded machine may poll the log late

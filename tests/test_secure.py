@@ -26,8 +26,8 @@ from helpers_processes import (
 )
 from typer.testing import CliRunner
 
-from deploy.certs import CertError, init_certs, load_identity
-from deploy.cli import app
+from deploy.runtime.certs import CertError, init_certs, load_identity
+from deploy.cli.app import app
 from protocol.acl import access_control, permissions, read_acl_document
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -165,11 +165,11 @@ def test_secure_run_through_the_fault_proxy_under_attack_equals_swarm_sim(tmp_pa
     through 50 +- 20 ms latency, a 1 MB/s limit and a 0.8 s stall, and the results stay exact."""
     from agent.classifier.dataset import class_names_for
     from deploy.config import load_config
-    from deploy.launcher import (agent_command, plan_launch, start_fault_proxy, world_command, write_config_toml,
+    from deploy.runtime.launcher import (agent_command, plan_launch, start_fault_proxy, world_command, write_config_toml,
                                  write_fault_zenoh_config)
-    from deploy.metrics import compute_metrics, metrics_json
-    from deploy.processes import start_process, stop_processes
-    from deploy.sim import run_in_process
+    from deploy.runs.metrics import compute_metrics, metrics_json
+    from deploy.runtime.processes import start_process, stop_processes
+    from deploy.sim.in_process import run_in_process
     from world.default_map import default_city
 
     model = make_untrained_model(tmp_path / "model.pt")

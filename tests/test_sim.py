@@ -5,12 +5,12 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-import deploy.sim as sim
-from deploy.cli import app
+import deploy.sim.in_process as sim
+from deploy.cli.app import app
 from deploy.config import ConfigError, RunConfig
-from deploy.recorder import read_recording
+from deploy.runs.recorder import read_recording
 from deploy.config import load_scenario
-from deploy.sim import run_in_process
+from deploy.sim.in_process import run_in_process
 from world.link_events import LinkEvent
 
 REQUIRED_KEYS = {"fusion", "seed", "steps", "robots", "mean_error_m", "median_error_m", "max_final_error_m",
@@ -148,7 +148,7 @@ def test_real_sim_with_shipped_model(tmp_path):
 
 def test_shipped_scenarios_parse():
     from pathlib import Path
-    files = sorted((Path(sim.__file__).parent / "scenarios").glob("*.toml"))
+    files = sorted((Path(sim.__file__).parents[1] / "scenarios").glob("*.toml"))
     assert files
     for path in files:
         assert load_scenario(path, n_robots=5, steps=400)

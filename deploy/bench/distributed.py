@@ -38,7 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
-from deploy.processes import pids_with_cmdline_containing, start_process, stop_processes
+from deploy.runtime.processes import pids_with_cmdline_containing, start_process, stop_processes
 
 RSS_SAMPLE_S = 0.5
 STEADY_FROM_STEP = 20          # agent_cpu_ms_per_step_steady: CPU from this world step to the last
@@ -166,7 +166,7 @@ class StepWatcher:
 def run_swarm(work: Path, model: Path, n_robots: int, steps: int, mode: str, particles: int,
               period_s: float | None = None, timeout_s: float = 600.0) -> SwarmRun:
     """One `swarm run` in ``work``; watched from here (step latency, agents' RSS)."""
-    from deploy.recorder import read_recording
+    from deploy.runs.recorder import read_recording
     swarm_id = f"bench-{mode}-{n_robots}-{uuid.uuid4().hex[:8]}"
     name = f"{mode}_{n_robots}_{particles}"
     out = work / f"run_{name}"

@@ -38,16 +38,16 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
 
     from deploy.config import RunConfig
-    from deploy.launcher import (
+    from deploy.runtime.launcher import (
         agent_command,
         plan_launch,
         world_command,
         write_config_toml,
     )
-    from deploy.metrics import compute_metrics
-    from deploy.processes import start_process, stop_processes
-    from deploy.recorder import read_recording
-    from deploy.run_folder import write_run_config
+    from deploy.runs.metrics import compute_metrics
+    from deploy.runtime.processes import start_process, stop_processes
+    from deploy.runs.recorder import read_recording
+    from deploy.runs.run_folder import write_run_config
 
     config = RunConfig().replace(seed=args.seed, steps=args.steps)
     if args.particles is not None:
@@ -91,7 +91,7 @@ def main(argv: list[str] | None = None) -> int:
         "run_folder": str(out),
     }
     if not args.no_reference:
-        from deploy.sim import run_in_process
+        from deploy.sim.in_process import run_in_process
         reference = compute_metrics(run_in_process(config, None, progress=False))
         result["reference_final_error_m"] = [r["final_error_m"] for r in reference["robots"]]
     print(json.dumps(result, indent=1))

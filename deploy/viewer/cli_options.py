@@ -21,7 +21,7 @@ NoImagesOption = Annotated[bool, typer.Option(
 
 def checked_live_port(port: Optional[int]) -> Optional[int]:
     """None, or a valid port that is free now; otherwise one clear error (exit code 2)."""
-    from deploy.cli_common import fail
+    from deploy.cli.common import fail
     if port is None:
         return None
     try:

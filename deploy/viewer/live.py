@@ -2,7 +2,7 @@
 
 The server lives in the process that records (``swarm sim`` itself, the world process of
 ``swarm run``), binds 127.0.0.1 by default and serves exactly the channels written to run.mcap
-(``deploy.recorder.Recorder`` logs every message to both). It never feeds anything back into the
+(``deploy.runs.recorder.Recorder`` logs every message to both). It never feeds anything back into the
 run: a viewer that connects, lags or leaves changes no result. A slow client loses the oldest
 data messages (foxglove-sdk's per-client backlog), never blocks the run.
 """

@@ -57,11 +57,11 @@ from foxglove.messages import (
     Vector3,
 )
 
-from deploy.run_log import StepRecord
+from deploy.runs.run_log import StepRecord
 from deploy.viewer.colours import robot_colour_rgb
 
 FRAME_MAP = "map"
-PARTICLE_ROBOT = 0                 # the robot whose particles the run snapshots (deploy.run_log)
+PARTICLE_ROBOT = 0                 # the robot whose particles the run snapshots (deploy.runs.run_log)
 TRAIL_STEPS = 30                   # trail length in the 3D scene [steps]
 ELLIPSE_CHI2_95 = 5.991            # chi-square 95 % quantile, 2 degrees of freedom
 ELLIPSE_POINTS = 24

@@ -1,7 +1,7 @@
 """The run folder every run writes (`swarm sim`, `swarm run`, `swarm world`, `swarm report`).
 
 ``config.json`` (resolved config + link events) before the run; ``metrics.json`` and the figures
-from the RunLog after it; ``run.mcap`` is written step by step by ``deploy.recorder``.
+from the RunLog after it; ``run.mcap`` is written step by step by ``deploy.runs.recorder``.
 """
 from __future__ import annotations
 
@@ -25,8 +25,8 @@ def write_run_config(out_dir: Path, config, events: list) -> Path:
 
 def write_run_outputs(log, out_dir: Path) -> dict:
     """metrics.json, the figures and the Foxglove layout of a RunLog in ``out_dir``; returns the metrics."""
-    from deploy.figures import write_figures
-    from deploy.metrics import write_metrics
+    from deploy.runs.figures import write_figures
+    from deploy.runs.metrics import write_metrics
     from deploy.viewer.layout import write_layout
     metrics = write_metrics(log, out_dir / "metrics.json")
     write_figures(log, out_dir)

@@ -1,6 +1,6 @@
 """`swarm world`: the simulated world as an OS process with its own Zenoh session.
 
-Step order (the same as ``deploy.sim.run_in_process``)::
+Step order (the same as ``deploy.sim.in_process.run_in_process``)::
 
     observations = world.reset(seed); wait for the n agents' liveliness tokens
     for k in 0 .. steps-1:
@@ -15,7 +15,7 @@ Step order (the same as ``deploy.sim.run_in_process``)::
 
 Link control: a queryable answers LinkCommands; each is scheduled for its ``at_step`` (None: the next
 step) and applied to ``world.links`` exactly there, after that step's scenario events, as
-``deploy.sim.run_in_process`` applies a scenario. A step already made is rejected.
+``deploy.sim.in_process.run_in_process`` applies a scenario. A step already made is rejected.
 Zenoh callbacks only push onto the inbox; this module's main thread does the rest.
 """
 from __future__ import annotations
@@ -30,13 +30,13 @@ import numpy as np
 import zenoh
 
 from deploy.config import RunConfig
-from deploy.link_events import events_of_command
-from deploy.membership import Membership, rejoin_grace_s
-from deploy.node_common import (SESSION_CLOSED_LINE, DropCounter, handle_next_item, install_stop_signals, make_logger,
+from deploy.runtime.link_commands import events_of_command
+from deploy.runtime.membership import Membership, rejoin_grace_s
+from deploy.runtime.node_common import (SESSION_CLOSED_LINE, DropCounter, handle_next_item, install_stop_signals, make_logger,
                                 sample_pusher)
-from deploy.run_folder import default_run_dir, write_run_outputs
-from deploy.run_log import (MISSING_LABEL, RunLogBuilder, StepRecord, probs_to_label, snapshot_steps)
-from deploy.wire_convert import frame_from_observation
+from deploy.runs.run_folder import default_run_dir, write_run_outputs
+from deploy.runs.run_log import (MISSING_LABEL, RunLogBuilder, StepRecord, probs_to_label, snapshot_steps)
+from deploy.runtime.wire_convert import frame_from_observation
 from protocol import (EstimateMsg, GraphUpdate, LinkCommand, LinkReply, Limits, ProtocolError, SwarmKeys,
                       WorldControl, decode, encode)
 from protocol.zenoh_config import SecureProfile, make_zenoh_config
@@ -60,7 +60,7 @@ class WorldOptions:
     lease_s: float | None = None
     images: bool = True               # camera frames in run.mcap (deploy.viewer.scene)
     live_port: int | None = None      # serve the recording live on ws://127.0.0.1:PORT (deploy.viewer.live)
-    secure: SecureProfile | None = None   # --secure DIR: mutual TLS + access control (deploy.certs)
+    secure: SecureProfile | None = None   # --secure DIR: mutual TLS + access control (deploy.runtime.certs)
 
 
 class WorldNode:
@@ -341,7 +341,7 @@ class WorldNode:
 
 def step_record(truth, estimates: dict[int, EstimateMsg], n: int, n_landmarks: int, snapshot: bool,
                 applied_events: list[dict], world_counters: Counter) -> StepRecord:
-    """The StepRecord of one step from the world's truth and the agents' EstimateMsgs (as deploy.sim does)."""
+    """The StepRecord of one step from the world's truth and the agents' EstimateMsgs (as deploy.sim.in_process does)."""
     est_poses = np.full((n, 3), np.nan)
     est_cov = np.full((n, 3, 3), np.nan)
     own = np.full(n, MISSING_LABEL, dtype=np.int64)
@@ -378,8 +378,8 @@ def step_record(truth, estimates: dict[int, EstimateMsg], n: int, n_landmarks: i
 
 def run_world(options: WorldOptions, config: RunConfig, events: list) -> int:
     """Open the session, run the steps, write the run folder. Returns the exit code."""
-    from deploy.recorder import Recorder
-    from deploy.sim import load_city, run_metadata
+    from deploy.runs.recorder import Recorder
+    from deploy.sim.in_process import load_city, run_metadata
     from world.env import SwarmWorld
 
     log = make_logger("world")

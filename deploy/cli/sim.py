@@ -7,15 +7,15 @@ from typing import Annotated, Optional
 
 import typer
 
-from deploy.cli_common import (ConfigOption, FormationOption, MapOption, ModelOption, ParticlesOption, RobotsOption,
+from deploy.cli.common import (ConfigOption, FormationOption, MapOption, ModelOption, ParticlesOption, RobotsOption,
                                ScenarioOption, SeedOption, StepsOption, build_config, fmt, need_file, parse_seeds,
                                prepare_run_folder, resolve_run, summary_table)
-from deploy.cli_common import fail as _fail
+from deploy.cli.common import fail as _fail
 from deploy.config import ConfigError, RunConfig
 from deploy.viewer.live import LiveViewError
 
 _DEFAULTS = RunConfig()   # the defaults named in --help
-from deploy.run_folder import write_run_outputs
+from deploy.runs.run_folder import write_run_outputs
 from deploy.viewer.cli_options import LiveOption, NoImagesOption, checked_live_port
 
 
@@ -40,7 +40,7 @@ def sim(
     The folder gets config.json, run.mcap (the recording), metrics.json and the figures (PNG)."""
     from rich.console import Console
 
-    from deploy.sim import run_in_process
+    from deploy.sim.in_process import run_in_process
     config, events = resolve_run(config_file, robots, steps, seed, map_path, model, fusion, particles, scenario,
                                  formation)
     live_port = checked_live_port(live)
@@ -67,7 +67,7 @@ def report(
     """Remake metrics.json and the figures (PNG) from a recording (run.mcap) alone."""
     from rich.console import Console
 
-    from deploy.recorder import read_recording
+    from deploy.runs.recorder import read_recording
     mcap_path = run / "run.mcap" if run.is_dir() else run
     if not mcap_path.is_file():
         raise _fail(f"{mcap_path}: recording not found")
@@ -98,7 +98,7 @@ def experiment(
     """Run formations x fusion modes x seeds; write results.csv and results.md."""
     from rich.console import Console
 
-    from deploy.experiment import run_experiment
+    from deploy.sim.experiment import run_experiment
     from world.config import FORMATION_PRESETS
     need_file(config_file, "config file")
     modes = [m.strip() for m in fusion.split(",") if m.strip()]

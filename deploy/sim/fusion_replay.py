@@ -1,6 +1,6 @@
 """Identification without the filter: capture classifier outputs once, replay fusion settings offline.
 
-    python -m deploy.fusion_replay --formation spread --seeds 0-3 --steps 400 [--out runs/replay]
+    python -m deploy.sim.fusion_replay --formation spread --seeds 0-3 --steps 400 [--out runs/replay]
 
 The fused vector of fusion modes single / nbc / wnbc / coop depends only on the robots' own vectors,
 their measured yaws and the hop distances of the communication graph -- not on the particle
@@ -23,14 +23,14 @@ import numpy as np
 from agent.config import FusionConfig
 from agent.fusion import fuse
 from agent.gossip import GossipEntry
-from deploy.cli_common import parse_seeds
+from deploy.cli.common import parse_seeds
 from deploy.config import RunConfig
 from world.comm_graph import hop_distances
 
 
 def capture(config: RunConfig) -> dict:
     """(K, n, C) own vectors, (K, n) measured yaw and true labels, (K, n, n) hops, of one run."""
-    from deploy.sim import load_city, load_classifier
+    from deploy.sim.in_process import load_city, load_classifier
     from world.env import SwarmWorld
     city = load_city(config)
     classifier = load_classifier(config, city)

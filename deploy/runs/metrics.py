@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from deploy.run_log import MISSING_LABEL, STATUSES, RunLog
+from deploy.runs.run_log import MISSING_LABEL, STATUSES, RunLog
 
 CONVERGED_ERROR_M = 2.0
 CONVERGED_WINDOW_FRACTION = 0.1

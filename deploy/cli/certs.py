@@ -6,7 +6,7 @@ from typing import Annotated, Optional
 
 import typer
 
-from deploy.cli_common import fail as _fail
+from deploy.cli.common import fail as _fail
 
 app = typer.Typer(no_args_is_help=True, rich_markup_mode=None,
                   help="Certificates and access control for `--secure DIR`.")
@@ -33,7 +33,7 @@ def init(
 
     Example: swarm certs init certs --robots 5 --swarm-id demo
     """
-    from deploy.certs import CertError, describe, init_certs
+    from deploy.runtime.certs import CertError, describe, init_certs
     try:
         written = init_certs(directory, robots, _swarm_id(swarm_id), days=days, hosts=tuple(host or ()), force=force)
     except CertError as error:
@@ -53,7 +53,7 @@ def acl(
     write: Annotated[bool, typer.Option("--write", help="Write DIRECTORY/acl.json5 instead of printing.")] = False,
 ) -> None:
     """Print the access-control rules generated from protocol/keys.py (zenoh's access_control block)."""
-    from deploy.certs import ACL_FILE, CertError, read_swarm_of
+    from deploy.runtime.certs import ACL_FILE, CertError, read_swarm_of
     from protocol.acl import acl_document
     if directory is None and (swarm_id is None or robots is None):
         raise _fail("give a certificate directory, or both --swarm-id and --robots")

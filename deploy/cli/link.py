@@ -1,6 +1,6 @@
 """`swarm link ...`: inject link failures into a running swarm (cut, restore, partition, heal, list, play).
 
-Each command sends one LinkCommand to the world's link-control queryable (``deploy.link_client``) and
+Each command sends one LinkCommand to the world's link-control queryable (``deploy.runtime.link_client``) and
 prints its LinkReply. The endpoint and swarm id default to ``SWARM_CONNECT`` / ``SWARM_ID`` (as printed
 by `swarm run`). Exit codes: 0 done, 1 the world rejected the command, 2 bad syntax, 3 no world answered.
 """
@@ -33,7 +33,7 @@ class _Target:
 
     def __init__(self, swarm_id: Optional[str], connect: Optional[str], timeout_s: float,
                  zenoh_config: Optional[Path], secure: Optional[Path] = None) -> None:
-        from deploy.cli_common import secure_profile, secure_swarm_id
+        from deploy.cli.common import secure_profile, secure_swarm_id
         from protocol import ProtocolError, check_swarm_id
         from protocol.zenoh_config import ZenohConfigError, check_endpoint
         if secure is not None:
@@ -63,7 +63,7 @@ class _Target:
 
     def send(self, command):
         """The world's LinkReply; a missing world is one line and exit code 3."""
-        from deploy.link_client import LinkClientError, send_link_command
+        from deploy.runtime.link_client import LinkClientError, send_link_command
         try:
             return send_link_command(self.endpoint, self.swarm_id, command, timeout_s=self.timeout_s,
                                      zenoh_config_file=self.zenoh_config, secure=self.secure)
@@ -85,7 +85,7 @@ def _fail(message: str, code: int = EXIT_SYNTAX) -> typer.Exit:
 
 
 def _event(action: str, words: list[str]):
-    from deploy.link_events import LinkSyntaxError, parse_cli_event
+    from deploy.runtime.link_commands import LinkSyntaxError, parse_cli_event
     try:
         return parse_cli_event(action, words)
     except LinkSyntaxError as error:
@@ -93,7 +93,7 @@ def _event(action: str, words: list[str]):
 
 
 def _command(event, target: _Target, at_step: Optional[int] = None):
-    from deploy.link_events import link_command
+    from deploy.runtime.link_commands import link_command
     from protocol import ProtocolError
     try:
         return link_command(event, target.swarm_id, at_step)
@@ -124,7 +124,7 @@ def _print_reply(reply, target: _Target, action: str) -> None:
 
 
 def _send_and_print(action: str, words: list[str], target: _Target, at_step: Optional[int] = None) -> None:
-    from deploy.link_events import list_command
+    from deploy.runtime.link_commands import list_command
     command = list_command(target.swarm_id) if action == "list" else _command(_event(action, words), target, at_step)
     reply = target.send(command)
     _print_reply(reply, target, action)

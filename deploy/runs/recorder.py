@@ -31,7 +31,7 @@ from mcap.records import Channel, Message
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
-from deploy.run_log import MISSING_LABEL, RunLog, RunLogBuilder, StepRecord
+from deploy.runs.run_log import MISSING_LABEL, RunLog, RunLogBuilder, StepRecord
 
 _NUM = {"type": "number"}
 _INT = {"type": "integer"}

@@ -1,6 +1,6 @@
 """A userspace fault proxy for TCP links (this kernel has no ``netem``/``tbf``): seeded, scripted.
 
-``python -m deploy.fault_proxy --script faults.toml --route 127.0.0.1:9001=127.0.0.1:7447 ...``
+``python -m deploy.runtime.fault_proxy --script faults.toml --route 127.0.0.1:9001=127.0.0.1:7447 ...``
 listens on each route's front address and forwards every connection to its back address (TCP, so
 it works between processes on one machine or between network-namespace hosts). Per direction of
 each connection, every chunk of bytes read is delivered
@@ -267,7 +267,7 @@ def _abort(writer) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m deploy.fault_proxy", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="python -m deploy.runtime.fault_proxy", description=__doc__.splitlines()[0])
     parser.add_argument("--script", type=Path, required=True, help="fault script (TOML)")
     parser.add_argument("--route", action="append", required=True, help="FRONT_HOST:PORT=BACK_HOST:PORT")
     args = parser.parse_args(argv)

@@ -9,7 +9,7 @@ on seeds < 1000, report on seeds >= 1000 (README). Per cell (formation, fusion) 
 mean over runs of the run's mean error with a 95 % t-interval over seeds, the median of run medians,
 the worst final error, lost robots (final error > 5 m), converged robots, the median time to
 converge over robots (robots that never converge count as infinitely late), the identification
-accuracy of own and fused vectors, and the consistency (deploy.metrics).
+accuracy of own and fused vectors, and the consistency (deploy.runs.metrics).
 """
 from __future__ import annotations
 
@@ -21,7 +21,7 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
 from deploy.config import ConfigError, RunConfig
-from deploy.metrics import fmt
+from deploy.runs.metrics import fmt
 from world.config import FORMATION_PRESETS
 
 CSV_COLUMNS = ("formation", "fusion", "seed", "n_robots", "steps", "mean_error_m", "median_error_m",
@@ -48,8 +48,8 @@ def t_interval_95(values: list[float]) -> tuple[float, float] | None:
 
 def run_one(config: RunConfig, run_dir: str, formation: str) -> dict:
     """One run of the matrix (top-level so a spawned worker can call it); returns its CSV row."""
-    from deploy.metrics import write_metrics
-    from deploy.sim import run_in_process
+    from deploy.runs.metrics import write_metrics
+    from deploy.sim.in_process import run_in_process
 
     log = run_in_process(config, run_dir, progress=False, images=False)   # camera frames: 9 kB/robot/step
     metrics = write_metrics(log, Path(run_dir) / "metrics.json")

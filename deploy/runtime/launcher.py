@@ -21,8 +21,8 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
 from deploy.config import RunConfig
-from deploy.processes import start_process, stop_processes
-from deploy.world_process import PROGRESS_PREFIX
+from deploy.runtime.processes import start_process, stop_processes
+from deploy.runtime.world_process import PROGRESS_PREFIX
 from protocol.zenoh_config import free_tcp_port
 
 
@@ -108,7 +108,7 @@ def fault_proxy_command(plan: LaunchPlan, script: Path) -> list[str]:
     routes = [f"{_host_port(front)}={_host_port(back)}"
               for front, back in zip((plan.front_world,) + plan.front_agents,
                                      (plan.world_endpoint,) + plan.agent_endpoints)]
-    return [sys.executable, "-m", "deploy.fault_proxy", "--script", str(script)] + [
+    return [sys.executable, "-m", "deploy.runtime.fault_proxy", "--script", str(script)] + [
         a for route in routes for a in ("--route", route)]
 
 
@@ -202,7 +202,7 @@ def launch(config: RunConfig, out_dir: Path, *, mode: str = "lockstep", swarm_id
 
 def start_fault_proxy(plan: LaunchPlan, script: Path, timeout_s: float = 30.0) -> subprocess.Popen:
     """Start the fault proxy (log: logs/fault_proxy.log) and wait until it listens."""
-    from deploy.fault_proxy import READY_LINE
+    from deploy.runtime.fault_proxy import READY_LINE
     log_path = plan.log_dir / "fault_proxy.log"
     proxy = start_process(fault_proxy_command(plan, script), log_path)
     deadline = time.monotonic() + timeout_s

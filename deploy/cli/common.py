@@ -11,7 +11,7 @@ from typing import Annotated, Optional
 import typer
 
 from deploy.config import ConfigError, RunConfig, load_config
-from deploy.metrics import fmt
+from deploy.runs.metrics import fmt
 
 _DEFAULTS = RunConfig()   # shown in --help: what a run uses when neither the option nor --config sets it
 RobotsOption = Annotated[Optional[int], typer.Option(
@@ -119,7 +119,7 @@ def resolve_run(config_file, robots, steps, seed, map_path, model, fusion, parti
 
 def prepare_run_folder(out: Optional[Path], prefix: str, config: RunConfig, events: list) -> Path:
     """The run folder (``--out`` or the default) with its config.json; exits with code 2 if unwritable."""
-    from deploy.run_folder import default_run_dir, write_run_config
+    from deploy.runs.run_folder import default_run_dir, write_run_config
     out_dir = out or default_run_dir(prefix, config)
     try:
         write_run_config(out_dir, config, events)
@@ -159,7 +159,7 @@ def secure_profile(directory: Optional[Path], name: str, swarm_id: Optional[str]
     swarm) is one line naming the file and exit code 2: never a fallback to plain TCP."""
     if directory is None:
         return None
-    from deploy.certs import CertError, load_identity
+    from deploy.runtime.certs import CertError, load_identity
     try:
         return load_identity(directory, name, swarm_id, n_robots).profile()
     except CertError as error:
@@ -170,7 +170,7 @@ def secure_swarm_id(directory: Optional[Path], swarm_id: Optional[str]) -> Optio
     """The swarm id of a --secure run: the certificate directory's (``swarm_id`` must then match)."""
     if directory is None:
         return swarm_id
-    from deploy.certs import ACL_FILE, CertError, read_swarm_of
+    from deploy.runtime.certs import ACL_FILE, CertError, read_swarm_of
     try:
         known, _ = read_swarm_of(directory)
     except CertError as error:

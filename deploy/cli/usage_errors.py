@@ -2,7 +2,7 @@
 
 A bad option value (``--particles abc``, a missing required option, an unknown command) is
 printed as the single line ``error: <what> (see `swarm ... --help`)`` on stderr with exit code 2,
-like the errors the commands themselves raise (``deploy.cli_common.fail``). Running a group with
+like the errors the commands themselves raise (``deploy.cli.common.fail``). Running a group with
 no arguments still prints its help.
 """
 from __future__ import annotations

@@ -12,7 +12,7 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from deploy.cli_common import fail, load_map_or_default
+from deploy.cli.common import fail, load_map_or_default
 
 app = typer.Typer(no_args_is_help=True, rich_markup_mode=None)
 console = Console()

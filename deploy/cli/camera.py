@@ -6,8 +6,8 @@ from typing import Annotated, Optional
 
 import typer
 
-from deploy.cli_common import fail as _fail
-from deploy.cli_common import load_map_or_default
+from deploy.cli.common import fail as _fail
+from deploy.cli.common import load_map_or_default
 
 
 def camera(
@@ -35,7 +35,7 @@ def camera(
         renderer = CameraRenderer(city, WorldConfig().camera)
         rng = np.random.default_rng(seed)
         if sheet:
-            from deploy.camera_sheet import contact_sheet
+            from deploy.runs.camera_sheet import contact_sheet
             image = contact_sheet(city, renderer, rng, scale=min(scale, 3))
             message = f"wrote {out}: contact sheet of {city.n_landmarks} buildings ({city.name})"
         else:

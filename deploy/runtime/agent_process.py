@@ -25,13 +25,13 @@ from dataclasses import dataclass
 
 import zenoh
 
-from deploy.agent_memory import TRIM_EVERY_STEPS, available as malloc_tunable, release_free_memory
+from deploy.runtime.agent_memory import TRIM_EVERY_STEPS, available as malloc_tunable, release_free_memory
 from deploy.config import RunConfig
-from deploy.membership import rejoin_grace_s
-from deploy.node_common import (SESSION_CLOSED_LINE, DropCounter, handle_next_item, install_stop_signals, make_logger,
+from deploy.runtime.membership import rejoin_grace_s
+from deploy.runtime.node_common import (SESSION_CLOSED_LINE, DropCounter, handle_next_item, install_stop_signals, make_logger,
                                 sample_pusher)
-from deploy.run_log import snapshot_steps, subsample_particles
-from deploy.wire_convert import estimate_to_wire, gossip_from_wire, gossip_to_wire, observation_from_frame
+from deploy.runs.run_log import snapshot_steps, subsample_particles
+from deploy.runtime.wire_convert import estimate_to_wire, gossip_from_wire, gossip_to_wire, observation_from_frame
 from protocol import GossipWire, Limits, ProtocolError, SensorFrame, SwarmKeys, WorldControl, decode, encode
 from protocol.zenoh_config import SecureProfile, make_zenoh_config
 
@@ -47,7 +47,7 @@ class AgentOptions:
     listen: tuple[str, ...]
     zenoh_config_file: str | None = None
     lease_s: float | None = None
-    secure: SecureProfile | None = None   # --secure DIR: mutual TLS + access control (deploy.certs)
+    secure: SecureProfile | None = None   # --secure DIR: mutual TLS + access control (deploy.runtime.certs)
     world_timeout_s: float = 120.0   # give up if no world token is seen for this long at start
 
 
@@ -280,7 +280,7 @@ class AgentNode:
         counters["gossip_time_us"] = gossip_time_us
         self.estimate_pub.put(encode(estimate_to_wire(self.options.swarm_id, estimate, counters, particles)))
         if frame.step % TRIM_EVERY_STEPS == 0:
-            release_free_memory()                                # deploy/agent_memory.py (RSS, issue 9)
+            release_free_memory()                                # deploy/runtime/agent_memory.py (RSS, issue 9)
 
     def _deliver(self, state, message) -> None:
         """Hand a message of this step to the gossip state, which counts its own drop reasons.
@@ -339,12 +339,12 @@ class AgentNode:
 def run_agent(options: AgentOptions, config: RunConfig) -> int:
     """Build the pipeline, open the session, run until stopped. Returns the exit code."""
     from agent.robot import RobotPipeline
-    from deploy.sim import load_city, load_classifier
+    from deploy.sim.in_process import load_city, load_classifier
 
     log = make_logger(f"agent {options.robot_id}")
     stop_signal = install_stop_signals()
     if not malloc_tunable():
-        log.info("no glibc malloc here: the memory settings of deploy/agent_memory.py are not applied")
+        log.info("no glibc malloc here: the memory settings of deploy/runtime/agent_memory.py are not applied")
     if not 0 <= options.robot_id < config.world.n_robots:
         log.error("robot id %d is outside the swarm (0..%d)", options.robot_id, config.world.n_robots - 1)
         return 2
@@ -359,7 +359,7 @@ def run_agent(options: AgentOptions, config: RunConfig) -> int:
     except (ValueError, OSError) as error:     # ConfigError, MapError, a bad model file, ...
         log.error("cannot start robot %d: %s", options.robot_id, error)
         return 2
-    release_free_memory()              # the global start's temporaries (deploy/agent_memory.py)
+    release_free_memory()              # the global start's temporaries (deploy/runtime/agent_memory.py)
     zconfig = make_zenoh_config("peer", listen=list(options.listen) or None, connect=list(options.connect) or None,
                                 config_file=options.zenoh_config_file, lease_s=options.lease_s,
                                 secure=options.secure)

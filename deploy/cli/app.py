@@ -3,8 +3,14 @@ from __future__ import annotations
 
 import typer
 
-from deploy import cli_camera, cli_certs, cli_classifier, cli_link, cli_map, cli_sim, cli_swarm
-from deploy.cli_usage_errors import OneLineErrorGroup
+from deploy.cli import camera as cli_camera
+from deploy.cli import certs as cli_certs
+from deploy.cli import classifier as cli_classifier
+from deploy.cli import link as cli_link
+from deploy.cli import map as cli_map
+from deploy.cli import sim as cli_sim
+from deploy.cli import swarm as cli_swarm
+from deploy.cli.usage_errors import OneLineErrorGroup
 
 app = typer.Typer(
     name="swarm",

@@ -6,8 +6,8 @@ from typing import Annotated, Optional
 
 import typer
 
-from deploy.cli_common import fail as _fail
-from deploy.cli_common import load_map_or_default, need_file
+from deploy.cli.common import fail as _fail
+from deploy.cli.common import load_map_or_default, need_file
 from world.city_map import MapError
 from world.config import WorldConfig
 
@@ -23,7 +23,7 @@ def show(
     spacing: Annotated[float, typer.Option("--spacing", min=0.0, help="Formation spacing [m].")] = WorldConfig().formation.spacing_m,
 ) -> None:
     """Draw a top view of the map: buildings, clutter, route, robots' start and comm range."""
-    from deploy.map_plot import render_top_view
+    from deploy.runs.map_plot import render_top_view
     if out.suffix.lower() != ".png":
         raise _fail(f"{out}: --out must be a .png file")
     city = load_map_or_default(map_path)

@@ -1,6 +1,6 @@
 """Root-cause numbers and figures for docs/estimation.md, from recorded runs (run.mcap) only.
 
-    python -m deploy.estimation_analysis RUN_DIR [RUN_DIR ...] --out docs/figures/NAME
+    python -m deploy.runs.estimation_analysis RUN_DIR [RUN_DIR ...] --out docs/figures/NAME
 
 For every run: per-robot signed bias (estimate - truth, along x and y) over time, the error with
 the robot's own 1-sigma / 99 % radius, and its status; printed numbers (JSON lines):
@@ -21,8 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
-from deploy.metrics import position_errors_m
-from deploy.recorder import read_recording
+from deploy.runs.metrics import position_errors_m
+from deploy.runs.recorder import read_recording
 
 LOCK_ON_ERROR_M = 10.0
 TIGHT_STD_M = 1.5
@@ -95,7 +95,7 @@ def plot(log, path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from deploy.figures import ROBOT_COLOURS
+    from deploy.runs.figures import ROBOT_COLOURS
     errors = position_errors_m(log)
     cov = log.est_covariances[..., :2, :2]
     sigma = np.sqrt(np.clip(np.trace(np.nan_to_num(cov), axis1=-2, axis2=-1) / 2.0, 0.0, None))

@@ -7,10 +7,10 @@ from typing import Annotated, Optional
 
 import typer
 
-from deploy.cli_common import (ConfigOption, FormationOption, MapOption, ModelOption, ParticlesOption, ScenarioOption, SecureOption,
+from deploy.cli.common import (ConfigOption, FormationOption, MapOption, ModelOption, ParticlesOption, ScenarioOption, SecureOption,
                                SeedOption, StepsOption, need_file, prepare_run_folder, resolve_run, secure_profile,
                                secure_swarm_id, summary_table)
-from deploy.cli_common import fail as _fail
+from deploy.cli.common import fail as _fail
 from deploy.config import ConfigError, RunConfig, load_config
 from deploy.viewer.cli_options import LiveOption, NoImagesOption, checked_live_port
 
@@ -84,8 +84,8 @@ def run(
     """
     import json
 
-    from deploy.launcher import launch
-    from deploy.world_process import MODES
+    from deploy.runtime.launcher import launch
+    from deploy.runtime.world_process import MODES
     from rich.console import Console
 
     if mode not in MODES:
@@ -100,7 +100,7 @@ def run(
     if config.agent.fusion.mode == "oracle":
         raise _fail("--fusion oracle needs ground truth, which robots never receive in a distributed run; "
                     "use `swarm sim --fusion oracle` for that baseline")
-    from deploy.sim import load_city, load_classifier
+    from deploy.sim.in_process import load_city, load_classifier
     try:        # here, not in n agent processes: a bad map or model is one clear line
         load_classifier(config, load_city(config))
     except (ValueError, OSError) as error:       # ConfigError, MapError, a file that is not a model
@@ -108,7 +108,7 @@ def run(
     for name in ["world"] + [f"robot-{i}" for i in range(config.world.n_robots)]:   # every identity, up front
         secure_profile(secure, name, swarm_id, config.world.n_robots)
     if faults is not None:
-        from deploy.fault_proxy import FaultScriptError, load_fault_script
+        from deploy.runtime.fault_proxy import FaultScriptError, load_fault_script
         try:
             load_fault_script(faults)
         except FaultScriptError as error:
@@ -169,7 +169,7 @@ def world(
     secure: SecureOption = None,
 ) -> None:
     """The world process: simulates robots and sensors, publishes frames, collects estimates, records."""
-    from deploy.world_process import MODES, WorldOptions, run_world
+    from deploy.runtime.world_process import MODES, WorldOptions, run_world
 
     if mode not in MODES:
         raise _fail(f"--mode must be one of {', '.join(MODES)}, got {mode!r}")
@@ -204,8 +204,8 @@ def agent(ctx: typer.Context) -> None:
     """One robot process: classifier, gossip over Zenoh, WNBC fusion, particle filter.
 
     Options (--id, --connect, --listen, --swarm-id, --config, ...): `swarm agent --help`; they are
-    defined in deploy/agent_cli.py, which `python -m deploy agent` runs without typer."""
-    from deploy.agent_cli import main as agent_main
+    defined in deploy/runtime/agent_cli.py, which `python -m deploy agent` runs without typer."""
+    from deploy.runtime.agent_cli import main as agent_main
 
     code = agent_main(list(ctx.args))
     if code != 0:
@@ -221,7 +221,7 @@ def router(
     """A Zenoh router (for robots on several machines); runs until Ctrl-C."""
     import zenoh
 
-    from deploy.node_common import SESSION_CLOSED_LINE, install_stop_signals, make_logger
+    from deploy.runtime.node_common import SESSION_CLOSED_LINE, install_stop_signals, make_logger
     from protocol.zenoh_config import ZenohConfigError, make_router_config
 
     need_file(zenoh_config, "zenoh config file")

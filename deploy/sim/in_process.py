@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from deploy.config import ConfigError, RunConfig
-from deploy.run_log import (RunLog, RunLogBuilder, StepRecord, probs_to_label, snapshot_steps,
+from deploy.runs.run_log import (RunLog, RunLogBuilder, StepRecord, probs_to_label, snapshot_steps,
                             subsample_particles)
 from world.link_events import LinkEvent
 
@@ -145,7 +145,7 @@ def run_in_process(config: RunConfig, out_dir: str | Path | None, progress: bool
     ``config.model_path`` (or the shipped model). ``images``: camera frames in run.mcap;
     ``live_port``: serve the recording's channels live (``deploy.viewer.live``).
     """
-    from deploy.recorder import Recorder
+    from deploy.runs.recorder import Recorder
     from world.env import SwarmWorld
 
     config.validate()

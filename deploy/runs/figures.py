@@ -20,8 +20,8 @@ import numpy as np  # noqa: E402
 from matplotlib.lines import Line2D  # noqa: E402
 from matplotlib.patches import Polygon  # noqa: E402
 
-from deploy.metrics import CONVERGED_ERROR_M, convergence_steps, position_errors_m  # noqa: E402
-from deploy.run_log import RunLog  # noqa: E402
+from deploy.runs.metrics import CONVERGED_ERROR_M, convergence_steps, position_errors_m  # noqa: E402
+from deploy.runs.run_log import RunLog  # noqa: E402
 from deploy.viewer.colours import robot_colour_hex  # noqa: E402
 
 BUILDING_FACE = "#d9d9d9"
@@ -55,7 +55,7 @@ def _title(log: RunLog) -> str:
 
 
 def converged_from(log: RunLog) -> list[int | None]:
-    """Per robot: the step index from which its estimate stays converged (``deploy.metrics``), or None.
+    """Per robot: the step index from which its estimate stays converged (``deploy.runs.metrics``), or None.
 
     Before it the robot is still localizing globally (its estimate jumps between hypotheses)."""
     return convergence_steps(position_errors_m(log))

@@ -1,7 +1,7 @@
 """RunLog: everything a run produced, per step, in plain numpy arrays.
 
 A RunLog is built step by step (``RunLogBuilder``) by the in-process sim, the distributed run
-and the MCAP reader, and is the only input of ``deploy.metrics`` and ``deploy.figures``.
+and the MCAP reader, and is the only input of ``deploy.runs.metrics`` and ``deploy.runs.figures``.
 
 Shapes (K recorded steps, n robots):
     step (K,) int, time_s (K,)

@@ -52,7 +52,7 @@ def _secure(directory: Path | None, robot_id: int, swarm_id: str | None, n_robot
     file, never a fallback to plain TCP."""
     if directory is None:
         return swarm_id or "default", None
-    from deploy.certs import ACL_FILE, CertError, load_identity, read_swarm_of
+    from deploy.runtime.certs import ACL_FILE, CertError, load_identity, read_swarm_of
     try:
         known, _ = read_swarm_of(directory)
         if swarm_id is not None and swarm_id != known:
@@ -72,7 +72,7 @@ def _need_file(path: Path | None, what: str) -> None:
 
 def resolve(args: argparse.Namespace):
     """Checked (AgentOptions, RunConfig) from parsed arguments; AgentUsageError on a bad value."""
-    from deploy.agent_process import AgentOptions
+    from deploy.runtime.agent_process import AgentOptions
     from deploy.config import ConfigError, load_config
     from protocol import ProtocolError, check_swarm_id
     from protocol.zenoh_config import ZenohConfigError, check_endpoint
@@ -127,13 +127,13 @@ def resolve(args: argparse.Namespace):
 
 def main(argv: list[str]) -> int:
     """Parse, check, run one agent; the process exit code."""
-    from deploy.agent_memory import builtin_hashes, tune_malloc
-    tune_malloc()                  # both before the big imports (deploy/agent_memory.py)
+    from deploy.runtime.agent_memory import builtin_hashes, tune_malloc
+    tune_malloc()                  # both before the big imports (deploy/runtime/agent_memory.py)
     builtin_hashes()
     try:
         options, config = resolve(build_parser().parse_args(argv))
     except AgentUsageError as error:
         print(f"error: {error}", file=sys.stderr)
         return USAGE_ERROR
-    from deploy.agent_process import run_agent
+    from deploy.runtime.agent_process import run_agent
     return run_agent(options, config)

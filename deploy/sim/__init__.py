@@ -1,0 +1,1 @@
+"""The in-process run (`swarm sim`) and experiments built on it."""
