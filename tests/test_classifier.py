@@ -395,7 +395,7 @@ def test_agent_process_never_imports_torch(tmp_path):
     import subprocess
     import sys
     code = ("import sys; import deploy.runtime.agent_process; from deploy.config import RunConfig; "
-            "from deploy.sim.in_process import load_city, load_classifier; from agent.robot import RobotPipeline; "
+            "from deploy.run_setup import load_city, load_classifier; from agent.robot import RobotPipeline; "
             "config = RunConfig(); city = load_city(config); classifier = load_classifier(config, city); "
             "print(sorted(m for m in sys.modules if m.split('.')[0] in ('torch', 'numba', 'onnx', 'llvmlite')))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout

@@ -30,7 +30,7 @@ def records(k_steps: int, rng: np.random.Generator) -> list[StepRecord]:
             est_poses=est, est_covariances=np.where(np.isnan(est)[:, :, None], np.nan, np.tile(np.eye(3) * 0.3, (N, 1, 1))),
             own_labels=own, fused_labels=own.copy(),
             fused_owners=[[0, 1], [0, 1], [] if k == 3 else [2]],
-            gossip_counters={"rounds": k % 3 + 1, "entries_known": 4},
+            gossip_counters={"gossip_rounds": k % 3 + 1, "entries_known": 4},
             link_events=[{"step": k, "action": "cut", "pair": [0, 1]}] if k == 5 else [],
             particles=rng.normal(size=(7, 3)) if k in (0, 10, 19) else None))
     return out

@@ -218,7 +218,7 @@ def run_swarm(work: Path, model: Path, n_robots: int, steps: int, mode: str, par
         raise RuntimeError(f"`swarm run` with {n_robots} robots failed (code {code}); see {out / 'logs'}")
     recording = read_recording(out / "run.mcap")
     missing = float(np.isnan(recording.est_poses[:, :, 0]).mean())
-    rounds = float(np.mean([c.get("rounds", 0) for c in recording.gossip_counters]))
+    rounds = float(np.mean([c.get("gossip_rounds", 0) for c in recording.gossip_counters]))
     per_step = {"agents": [(cpu_last[p] - cpu_start[p]) / steps for p in peak if p in cpu_last],
                 "world": [(cpu_last[p] - cpu_start[p]) / steps for p in world_pids if p in cpu_last]}
     steady = _steady_cpu_s_per_step({p: cpu_trace[p] for p in peak if p in cpu_trace},

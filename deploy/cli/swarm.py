@@ -100,7 +100,7 @@ def run(
     if config.agent.fusion.mode == "oracle":
         raise _fail("--fusion oracle needs ground truth, which robots never receive in a distributed run; "
                     "use `swarm sim --fusion oracle` for that baseline")
-    from deploy.sim.in_process import load_city, load_classifier
+    from deploy.run_setup import load_city, load_classifier
     try:        # here, not in n agent processes: a bad map or model is one clear line
         load_classifier(config, load_city(config))
     except (ValueError, OSError) as error:       # ConfigError, MapError, a file that is not a model

@@ -14,7 +14,7 @@ Shapes (K recorded steps, n robots):
     adjacency (K, n, n) bool                         communication graph actually used
     status (K, n) int                                STATUSES index (global, tracking, lost), -1 where missing
     fused_owners[k][i], components[k]                lists of robot ids
-    gossip_counters[k]                               dict of ints (rounds, messages, ...)
+    gossip_counters[k]                               dict of ints (deploy.step: gossip_rounds, entries_known, ...)
     link_events                                      list of {"step", "action", "pair"|"groups"}
     particle_snapshots                               {step: (M, 3)} robot 0's particles, M <= 1000
 """

@@ -30,7 +30,9 @@ from deploy.config import RunConfig
 from deploy.runtime.membership import rejoin_grace_s
 from deploy.runtime.node_common import (SESSION_CLOSED_LINE, DropCounter, handle_next_item, install_stop_signals, make_logger,
                                 sample_pusher)
+from deploy.run_setup import load_city, load_classifier
 from deploy.runs.run_log import snapshot_steps, subsample_particles
+from deploy.step import robot_counters
 from deploy.runtime.wire_convert import estimate_to_wire, gossip_from_wire, gossip_to_wire, observation_from_frame
 from protocol import GossipWire, Limits, ProtocolError, SensorFrame, SwarmKeys, WorldControl, decode, encode
 from protocol.zenoh_config import SecureProfile, make_zenoh_config
@@ -326,9 +328,7 @@ class AgentNode:
             state.advance()
 
     def _counters(self, state) -> dict[str, int]:
-        counters = {"gossip_rounds": int(state.round + 1), "entries_known": len(state.known_entries())}
-        for reason, count in state.drops.items():
-            counters[f"gossip_drop_{reason}"] = int(count)
+        counters = robot_counters(state)
         for name, count in self.events.items():
             counters[f"{name}_total"] = int(count)
         for reason, count in self.drops.counts.items():
@@ -339,7 +339,6 @@ class AgentNode:
 def run_agent(options: AgentOptions, config: RunConfig) -> int:
     """Build the pipeline, open the session, run until stopped. Returns the exit code."""
     from agent.robot import RobotPipeline
-    from deploy.sim.in_process import load_city, load_classifier
 
     log = make_logger(f"agent {options.robot_id}")
     stop_signal = install_stop_signals()

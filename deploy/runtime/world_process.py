@@ -1,6 +1,6 @@
 """`swarm world`: the simulated world as an OS process with its own Zenoh session.
 
-Step order (the same as ``deploy.sim.in_process.run_in_process``)::
+Step order (deploy.step's, as ``deploy.sim.in_process.run_in_process`` runs it)::
 
     observations = world.reset(seed); wait for the n agents' liveliness tokens
     for k in 0 .. steps-1:
@@ -15,7 +15,7 @@ Step order (the same as ``deploy.sim.in_process.run_in_process``)::
 
 Link control: a queryable answers LinkCommands; each is scheduled for its ``at_step`` (None: the next
 step) and applied to ``world.links`` exactly there, after that step's scenario events, as
-``deploy.sim.in_process.run_in_process`` applies a scenario. A step already made is rejected.
+``deploy.step.advance_world`` applies a scenario. A step already made is rejected.
 Zenoh callbacks only push onto the inbox; this module's main thread does the rest.
 """
 from __future__ import annotations
@@ -35,11 +35,15 @@ from deploy.runtime.membership import Membership, rejoin_grace_s
 from deploy.runtime.node_common import (SESSION_CLOSED_LINE, DropCounter, handle_next_item, install_stop_signals, make_logger,
                                 sample_pusher)
 from deploy.runs.run_folder import default_run_dir, write_run_outputs
-from deploy.runs.run_log import (MISSING_LABEL, RunLogBuilder, StepRecord, probs_to_label, snapshot_steps)
+from deploy.run_setup import load_city, run_metadata
+from deploy.runs.recorder import Recorder
+from deploy.runs.run_log import RunLogBuilder, StepRecord, snapshot_steps
+from deploy.step import advance_world, events_by_step, step_record
 from deploy.runtime.wire_convert import frame_from_observation
 from protocol import (EstimateMsg, GraphUpdate, LinkCommand, LinkReply, Limits, ProtocolError, SwarmKeys,
                       WorldControl, decode, encode)
 from protocol.zenoh_config import SecureProfile, make_zenoh_config
+from world.env import SwarmWorld
 
 MODES = ("lockstep", "realtime")
 PROGRESS_PREFIX = "PROGRESS"
@@ -73,9 +77,8 @@ class WorldNode:
         self.config = config
         self.world = world
         self.city = city
-        self.events_by_step: dict[int, list] = {}
-        for event in events:                   # scenario events first, then link commands in arrival order
-            self.events_by_step.setdefault(event.step, []).append(event)
+        # scenario events first, then link commands in arrival order
+        self.events_by_step: dict[int, list] = events_by_step(events)
         self.session = session
         self.log = logger
         self.keys = SwarmKeys(options.swarm_id)
@@ -245,10 +248,7 @@ class WorldNode:
         for k in range(self.config.steps):
             applied = []
             if k > 0:
-                for event in self.events_by_step.get(k, []):
-                    event.apply(self.world.links)
-                    applied.append(event.to_dict())
-                observations = self.world.step()
+                observations, applied = advance_world(self.world, k, self.events_by_step)
             self.publish_step(k, observations)
             if self.options.mode == "lockstep":
                 self.collect_lockstep(observations)
@@ -330,8 +330,13 @@ class WorldNode:
         self.counters["missing_estimates"] += len(self._waiting(observations))
 
     def step_record(self, observations: dict, snapshot: bool, applied_events: list[dict]) -> StepRecord:
-        return step_record(self.world.ground_truth(), self.estimates, self.n, self.city.n_landmarks,
-                           snapshot, applied_events, self.counters)
+        """The step's record (deploy.step.step_record) from the agents' EstimateMsgs."""
+        particles = None
+        if snapshot and 0 in self.estimates and self.estimates[0].particles is not None:
+            particles = self.estimates[0].particles
+        counters = {i: est.counters for i, est in self.estimates.items()}
+        return step_record(self.world.ground_truth(), self.estimates, counters, self.city.n_landmarks,
+                           particles, applied_events, self.counters)
 
     def stop_agents(self, action: str, reason: str = "") -> None:
         step = 0 if self.step is None else self.step
@@ -339,49 +344,8 @@ class WorldNode:
                                                  reason=reason[:1000])))
 
 
-def step_record(truth, estimates: dict[int, EstimateMsg], n: int, n_landmarks: int, snapshot: bool,
-                applied_events: list[dict], world_counters: Counter) -> StepRecord:
-    """The StepRecord of one step from the world's truth and the agents' EstimateMsgs (as deploy.sim.in_process does)."""
-    est_poses = np.full((n, 3), np.nan)
-    est_cov = np.full((n, 3, 3), np.nan)
-    own = np.full(n, MISSING_LABEL, dtype=np.int64)
-    fused = np.full(n, MISSING_LABEL, dtype=np.int64)
-    owners: list[list[int]] = [[] for _ in range(n)]
-    status = [""] * n
-    counters: dict[str, int] = {"rounds": 0, "entries_known": 0}
-    for i, est in sorted(estimates.items()):
-        status[i] = est.status
-        est_poses[i] = est.pose
-        est_cov[i] = est.covariance
-        own[i] = probs_to_label(est.own_probs, n_landmarks)
-        fused[i] = probs_to_label(est.fused_probs, n_landmarks)
-        owners[i] = [int(o) for o in est.fused_owners]
-        counters["rounds"] = max(counters["rounds"], int(est.counters.get("gossip_rounds", 0)))
-        counters["entries_known"] += int(est.counters.get("entries_known", 0))
-        for name, value in est.counters.items():
-            if name.startswith("gossip_drop_"):
-                key = "drops_" + name[len("gossip_drop_"):]
-                counters[key] = counters.get(key, 0) + int(value)
-    for name, value in world_counters.items():
-        counters[f"world_{name}"] = int(value)
-    particles = None
-    if snapshot and 0 in estimates and estimates[0].particles is not None:
-        particles = np.asarray(estimates[0].particles, dtype=float)
-    return StepRecord(
-        step=int(truth.step), time_s=float(truth.time_s),
-        true_poses=np.asarray(truth.poses, dtype=float), true_labels=np.asarray(truth.labels, dtype=np.int64),
-        alive=np.asarray(truth.alive, dtype=bool), adjacency=np.asarray(truth.adjacency, dtype=bool),
-        components=truth.components, est_poses=est_poses, est_covariances=est_cov, own_labels=own,
-        fused_labels=fused, fused_owners=owners, gossip_counters=counters, link_events=applied_events,
-        particles=particles, status=status)
-
-
 def run_world(options: WorldOptions, config: RunConfig, events: list) -> int:
     """Open the session, run the steps, write the run folder. Returns the exit code."""
-    from deploy.runs.recorder import Recorder
-    from deploy.sim.in_process import load_city, run_metadata
-    from world.env import SwarmWorld
-
     log = make_logger("world")
     stop_signal = install_stop_signals()
     if config.agent.fusion.mode == "oracle":
