@@ -22,16 +22,28 @@ A TOML file mirrors the dataclasses; every table and key is optional and overrid
     mode = "wnbc"
 
 Unknown keys, wrong types and out-of-range values are one clear ``ConfigError`` naming the file
-and the key. Both ``swarm sim`` and ``swarm run`` read the same file, so a run is reproducible
-from (config, seed).
+and the dotted key (``world.camera.haze_rgb: expected 3 integers, got [200, 210]``). Both
+``swarm sim`` and ``swarm run`` read the same file, so a run is reproducible from (config, seed).
+
+TOML is read with tomllib and written with tomli-w; the nested frozen dataclasses are
+(un)structured by one cattrs converter with strict hooks: no silent coercion (``1.5`` is not an
+int, ``true`` is not a number), tuples from TOML arrays of the right length, finite floats only.
+``write_config`` writes every value, so ``load_config(write_config(c)) == c`` exactly.
 """
 from __future__ import annotations
 
 import dataclasses
+import math
 import tomllib
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
+
+import cattrs
+import tomli_w
+from cattrs.errors import (AttributeValidationNote, ClassValidationError, ForbiddenExtraKeysError,
+                           IterableValidationError, IterableValidationNote)
+from cattrs.gen import make_dict_structure_fn
 
 from agent.config import AgentConfig
 from world.config import FORMATION_PRESETS, FormationConfig, WorldConfig, formation_preset
@@ -51,47 +63,50 @@ class RunConfig:
     world: WorldConfig = field(default_factory=WorldConfig)
     agent: AgentConfig = field(default_factory=AgentConfig)
 
-    def replace(self, **changes: object) -> "RunConfig":
-        """Copy with top-level or dotted changes, e.g. ``replace(**{"agent.fusion.mode": "nbc"})``."""
-        result = self
-        for dotted, value in changes.items():
-            result = _replace_dotted(result, dotted.split("."), value, dotted)
-        result.validate()
-        return result
-
-    def with_formation(self, name: str) -> "RunConfig":
-        """Copy with the named formation preset (world.config.FORMATION_PRESETS) replacing world.formation."""
-        if name not in FORMATION_PRESETS:
-            raise ConfigError(f"unknown formation {name!r} (known: {', '.join(FORMATION_PRESETS)})")
-        result = dataclasses.replace(self, world=dataclasses.replace(self.world, formation=formation_preset(name)))
-        result.validate()
-        return result
-
-    def validate(self) -> None:
-        if self.world.formation.preset not in FORMATION_PRESETS:
-            raise ConfigError(f"world.formation.preset must be one of {', '.join(FORMATION_PRESETS)}, "
-                              f"got {self.world.formation.preset!r}")
+    def __post_init__(self) -> None:
         if self.steps < 1:
             raise ConfigError(f"steps must be >= 1, got {self.steps}")
         if self.seed < 0:
             raise ConfigError(f"seed must be >= 0, got {self.seed}")
-        if self.world.n_robots < 1:
-            raise ConfigError(f"world.n_robots must be >= 1, got {self.world.n_robots}")
-        if self.world.time_step_s <= 0:
-            raise ConfigError(f"world.time_step_s must be > 0, got {self.world.time_step_s}")
-        if self.world.comm_range_m <= 0:
-            raise ConfigError(f"world.comm_range_m must be > 0, got {self.world.comm_range_m}")
-        if self.agent.filter.n_particles < 10:
-            raise ConfigError(f"agent.filter.n_particles must be >= 10, got {self.agent.filter.n_particles}")
-        if self.agent.fusion.mode not in self.agent.fusion.MODES:
-            raise ConfigError(
-                f"agent.fusion.mode must be one of {', '.join(self.agent.fusion.MODES)}, got {self.agent.fusion.mode!r}"
-            )
+        _check_fields_of_agent_and_world(self)
+
+    def replace(self, **changes: object) -> RunConfig:
+        """Copy with top-level or dotted changes, e.g. ``replace(**{"agent.fusion.mode": "nbc"})``."""
+        result = self
+        for dotted, value in changes.items():
+            result = _replace_dotted(result, dotted.split("."), value, dotted)
+        return result
+
+    def with_formation(self, name: str) -> RunConfig:
+        """Copy with the named formation preset (world.config.FORMATION_PRESETS) replacing world.formation."""
+        if name not in FORMATION_PRESETS:
+            raise ConfigError(f"unknown formation {name!r} (known: {', '.join(FORMATION_PRESETS)})")
+        return dataclasses.replace(self, world=dataclasses.replace(self.world, formation=formation_preset(name)))
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
 
 
+def _check_fields_of_agent_and_world(config: RunConfig) -> None:
+    """Checks of agent/world fields that no dataclass of theirs makes yet (issue 12: they move into
+    the __post_init__ of WorldConfig / FilterConfig / FusionConfig; then this function goes)."""
+    if config.world.formation.preset not in FORMATION_PRESETS:
+        raise ConfigError(f"world.formation.preset must be one of {', '.join(FORMATION_PRESETS)}, "
+                          f"got {config.world.formation.preset!r}")
+    if config.world.n_robots < 1:
+        raise ConfigError(f"world.n_robots must be >= 1, got {config.world.n_robots}")
+    if config.world.time_step_s <= 0:
+        raise ConfigError(f"world.time_step_s must be > 0, got {config.world.time_step_s}")
+    if config.world.comm_range_m <= 0:
+        raise ConfigError(f"world.comm_range_m must be > 0, got {config.world.comm_range_m}")
+    if config.agent.filter.n_particles < 10:
+        raise ConfigError(f"agent.filter.n_particles must be >= 10, got {config.agent.filter.n_particles}")
+    if config.agent.fusion.mode not in config.agent.fusion.MODES:
+        raise ConfigError(f"agent.fusion.mode must be one of {', '.join(config.agent.fusion.MODES)}, "
+                          f"got {config.agent.fusion.mode!r}")
+
+
+# ---- files ----------------------------------------------------------------------------------
 def read_toml_file(path: str | Path, what: str, error: type[Exception] = ConfigError) -> dict:
     """The table of the TOML file at ``path``; ``error(one line naming the file)`` if it cannot be read.
 
@@ -123,63 +138,145 @@ def load_scenario(path: str | Path, n_robots: int, steps: int) -> list[LinkEvent
 def load_config(path: str | Path | None) -> RunConfig:
     """Defaults, overridden by the TOML file at ``path`` (if given)."""
     if path is None:
-        config = RunConfig()
-        config.validate()
-        return config
-    path = Path(path)
+        return RunConfig()
     data = read_toml_file(path, "config file")
     try:
-        config = _from_dict(RunConfig, data, prefix="")
-        config.validate()
+        return config_from_dict(data)
     except ConfigError as exc:
         raise ConfigError(f"{path}: {exc}") from None
-    return config
 
 
 def config_from_dict(data: dict) -> RunConfig:
-    """Rebuild a RunConfig from ``to_dict()`` output (e.g. a recorded run's metadata)."""
-    config = _from_dict(RunConfig, data, prefix="")
-    config.validate()
-    return config
+    """A RunConfig from a TOML table or ``to_dict()`` output (e.g. a recorded run's metadata)."""
+    return _structure(data, RunConfig, "")
 
 
-def _from_dict(cls: type, data: object, prefix: str):
-    if not isinstance(data, dict):
-        raise ConfigError(f"{prefix.rstrip('.') or 'config'} must be a table")
-    hints = typing.get_type_hints(cls)
-    fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
-    values = {}
-    for key, value in data.items():
-        name = f"{prefix}{key}"
-        if key not in fields:
-            raise ConfigError(f"unknown key {name!r} (known: {', '.join(sorted(fields))})")
-        values[key] = _coerce(hints[key], value, name)
-    if cls is FormationConfig and "preset" in values:     # [world.formation] preset = "split": its values first
-        if values["preset"] not in FORMATION_PRESETS:
-            raise ConfigError(f"{prefix}preset must be one of {', '.join(FORMATION_PRESETS)}, got {values['preset']!r}")
-        return formation_preset(values.pop("preset"), **values)
-    return cls(**values)
+def config_to_toml(config: RunConfig) -> str:
+    """Every value of ``config`` as TOML (``None`` values are left out: they are the defaults)."""
+    return tomli_w.dumps(_without_none(_CONVERTER.unstructure(config)))
 
 
-def _coerce(hint: object, value: object, name: str):
-    if dataclasses.is_dataclass(hint):
-        return _from_dict(hint, value, prefix=f"{name}.")
-    options = typing.get_args(hint) if typing.get_origin(hint) in (typing.Union, type(int | None)) else (hint,)
-    if value is None and type(None) in options:
-        return None
-    for option in options:
-        if option is bool and isinstance(value, bool):
-            return value
-        if option is int and isinstance(value, int) and not isinstance(value, bool):
-            return value
-        if option is float and isinstance(value, (int, float)) and not isinstance(value, bool):
-            if value != value or value in (float("inf"), float("-inf")):
-                raise ConfigError(f"{name} must be finite, got {value}")
-            return float(value)
-        if option is str and isinstance(value, str):
-            return value
-    expected = " or ".join(getattr(o, "__name__", str(o)) for o in options)
-    raise ConfigError(f"{name} must be {expected}, got {type(value).__name__} {value!r}")
+def write_config(config: RunConfig, path: str | Path) -> None:
+    """``config`` as a TOML file that ``load_config`` reads back equal."""
+    Path(path).write_text(config_to_toml(config), encoding="utf-8")
+
+
+def _without_none(table: dict) -> dict:
+    return {key: _without_none(value) if isinstance(value, dict) else value
+            for key, value in table.items() if value is not None}
+
+
+# ---- the converter: strict types, errors naming the dotted key ------------------------------
+class _ValueError(ValueError):
+    """A leaf value of the wrong type or range (the message names no key: the path is added)."""
+
+
+def _structure_int(value: object, _type: type) -> int:
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise _ValueError(f"expected an integer, got {type(value).__name__} {value!r}")
+    return value
+
+
+def _structure_float(value: object, _type: type) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise _ValueError(f"expected a number, got {type(value).__name__} {value!r}")
+    if not math.isfinite(value):
+        raise _ValueError(f"expected a finite number, got {value}")
+    return float(value)
+
+
+def _structure_str(value: object, _type: type) -> str:
+    if not isinstance(value, str):
+        raise _ValueError(f"expected a string, got {type(value).__name__} {value!r}")
+    return value
+
+
+def _structure_bool(value: object, _type: type) -> bool:
+    if not isinstance(value, bool):
+        raise _ValueError(f"expected true or false, got {type(value).__name__} {value!r}")
+    return value
+
+
+_ELEMENT_WORDS = {int: "integers", float: "numbers", str: "strings", bool: "booleans"}
+
+
+def _is_fixed_tuple(hint: object) -> bool:
+    args = typing.get_args(hint)
+    return typing.get_origin(hint) is tuple and bool(args) and Ellipsis not in args
+
+
+def _tuple_hook(hint: object):
+    """tuple[int, int, int] from a TOML array (or JSON list) of exactly that many elements."""
+    args = typing.get_args(hint)
+    same = all(a is args[0] for a in args)
+    words = f"{len(args)} {_ELEMENT_WORDS.get(args[0], 'values')}" if same else f"{len(args)} values"
+
+    def structure(value: object, _type: type) -> tuple:
+        if not isinstance(value, (list, tuple)) or len(value) != len(args):
+            raise _ValueError(f"expected {words}, got {value!r}")
+        try:
+            return tuple(_CONVERTER.structure(v, a) for v, a in zip(value, args))
+        except _ValueError:
+            raise _ValueError(f"expected {words}, got {value!r}") from None
+
+    return structure
+
+
+def _dataclass_hook(cls: type):
+    """A table into ``cls``: unknown keys rejected; [world.formation] preset = "x" applies the preset first."""
+    generated = make_dict_structure_fn(cls, _CONVERTER, _cattrs_forbid_extra_keys=True)
+
+    def structure(value: object, _type: type):
+        if not isinstance(value, dict):
+            raise _ValueError(f"expected a table, got {type(value).__name__} {value!r}")
+        if cls is FormationConfig and "preset" in value:
+            name = value["preset"]
+            if name not in FORMATION_PRESETS:
+                raise _ValueError(f"preset must be one of {', '.join(FORMATION_PRESETS)}, got {name!r}")
+            given = generated(value, cls)
+            return formation_preset(name, **{key: getattr(given, key) for key in value if key != "preset"})
+        return generated(value, cls)
+
+    return structure
+
+
+_CONVERTER = cattrs.Converter(forbid_extra_keys=True, detailed_validation=True)
+_CONVERTER.register_structure_hook(int, _structure_int)
+_CONVERTER.register_structure_hook(float, _structure_float)
+_CONVERTER.register_structure_hook(str, _structure_str)
+_CONVERTER.register_structure_hook(bool, _structure_bool)
+_CONVERTER.register_structure_hook_factory(_is_fixed_tuple, _tuple_hook)
+_CONVERTER.register_structure_hook_factory(dataclasses.is_dataclass, _dataclass_hook)
+
+
+def _structure(value: object, hint: object, dotted: str):
+    """``_CONVERTER.structure`` with any failure as one ConfigError line naming the dotted key."""
+    try:
+        return _CONVERTER.structure(value, hint)
+    except Exception as exc:   # cattrs wraps every failure (ours and the dataclasses' own checks)
+        raise ConfigError(_describe(exc, dotted)) from None
+
+
+def _describe(exc: BaseException, dotted: str) -> str:
+    """The first failure inside a cattrs error tree, as ``dotted.key: message``."""
+    if isinstance(exc, ForbiddenExtraKeysError):
+        known = ", ".join(f.name for f in dataclasses.fields(exc.cl))
+        names = ", ".join(repr(_join(dotted, key)) for key in sorted(exc.extra_fields))
+        return f"unknown key {names} (known: {known})"
+    if isinstance(exc, (ClassValidationError, IterableValidationError)):
+        inner = exc.exceptions[0]
+        for note in getattr(inner, "__notes__", []):
+            if isinstance(note, AttributeValidationNote):
+                return _describe(inner, _join(dotted, note.name))
+            if isinstance(note, IterableValidationNote):
+                return _describe(inner, f"{dotted}[{note.index}]")
+        return _describe(inner, dotted)
+    message = str(exc) if isinstance(exc, ValueError) else f"{type(exc).__name__}: {exc}"
+    return f"{dotted}: {message}" if dotted else message
+
+
+def _join(prefix: str, key: str) -> str:
+    return f"{prefix}.{key}" if prefix else key
 
 
 def _replace_dotted(obj, parts: list[str], value: object, dotted: str):
@@ -188,6 +285,12 @@ def _replace_dotted(obj, parts: list[str], value: object, dotted: str):
         raise ConfigError(f"unknown key {dotted!r}")
     if len(parts) == 1:
         hint = typing.get_type_hints(type(obj))[parts[0]]
-        return dataclasses.replace(obj, **{parts[0]: _coerce(hint, value, dotted)})
-    inner = _replace_dotted(getattr(obj, parts[0]), parts[1:], value, dotted)
-    return dataclasses.replace(obj, **{parts[0]: inner})
+        new = _structure(value, hint, dotted)
+    else:
+        new = _replace_dotted(getattr(obj, parts[0]), parts[1:], value, dotted)
+    try:
+        return dataclasses.replace(obj, **{parts[0]: new})
+    except ConfigError:
+        raise
+    except ValueError as exc:      # a dataclass's own check
+        raise ConfigError(f"{dotted}: {exc}") from None

@@ -101,13 +101,14 @@ def start_swarm(tmp_path: Path, model_path: Path, swarm_id: str, steps: int, n_r
                                     **{"world.n_robots": n_robots, "agent.filter.n_particles": 200,
                                        "agent.gossip_round_timeout_s": 2.0, **values})
     from deploy.config import load_config
-    from deploy.runtime.launcher import plan_launch, world_command, write_config_toml
+    from deploy.config import write_config
+    from deploy.runtime.launcher import plan_launch, world_command
 
     config = load_config(config_file)
     out = tmp_path / "run"
     out.mkdir()
     plan = plan_launch(config, out, swarm_id)
-    write_config_toml(config, plan.config_path)
+    write_config(config, plan.config_path)
     agents = [] if world_first or not with_agents else start_agents(plan, n_robots, lease_s)
     time.sleep(world_delay_s)
     world = start_process(world_command(plan, mode, None, lease_s, period_s) + list(world_args),

@@ -16,8 +16,7 @@ import pytest
 from typer.testing import CliRunner
 
 from deploy.cli.app import app
-from deploy.config import load_config
-from deploy.runtime.launcher import write_config_toml
+from deploy.config import load_config, write_config
 from deploy.runs.metrics import compute_metrics, metrics_json
 from deploy.runtime.processes import start_process, stop_processes
 from deploy.runs.recorder import read_recording
@@ -181,7 +180,7 @@ def test_resolved_config_round_trips_through_toml(tmp_path):
     from deploy.config import RunConfig
     config = RunConfig().replace(**{"seed": 9, "world.n_robots": 4, "agent.fusion.mode": "nbc",
                                     "world.comm_range_m": 0.1 + 0.2, "agent.filter.n_particles": 321})
-    write_config_toml(config, tmp_path / "c.toml")
+    write_config(config, tmp_path / "c.toml")
     assert load_config(tmp_path / "c.toml") == config
 
 

@@ -164,9 +164,9 @@ def test_secure_run_through_the_fault_proxy_under_attack_equals_swarm_sim(tmp_pa
     """Also the fault proxy's lockstep check: every link of the swarm (not the attackers') goes
     through 50 +- 20 ms latency, a 1 MB/s limit and a 0.8 s stall, and the results stay exact."""
     from agent.classifier.dataset import class_names_for
-    from deploy.config import load_config
-    from deploy.runtime.launcher import (agent_command, plan_launch, start_fault_proxy, world_command, write_config_toml,
-                                 write_fault_zenoh_config)
+    from deploy.config import load_config, write_config
+    from deploy.runtime.launcher import (agent_command, plan_launch, start_fault_proxy, world_command,
+                                         write_fault_zenoh_config)
     from deploy.runs.metrics import compute_metrics, metrics_json
     from deploy.runtime.processes import start_process, stop_processes
     from deploy.sim.in_process import run_in_process
@@ -182,7 +182,7 @@ def test_secure_run_through_the_fault_proxy_under_attack_equals_swarm_sim(tmp_pa
     token = unique_swarm_id("sec")     # in every command line (the run folder): the orphan scan's token
     plan = plan_launch(config, out / token, "sec-demo", secure_dir=certs, faults=True)
     plan.out_dir.mkdir()
-    write_config_toml(config, plan.config_path)
+    write_config(config, plan.config_path)
     write_fault_zenoh_config(plan)
     faults = tmp_path / "faults.toml"
     faults.write_text('seed = 11\nlatency_ms = 50.0\njitter_ms = 20.0\nbandwidth_bytes_per_s = 1000000\n'

@@ -37,13 +37,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--no-reference", action="store_true", help="skip the in-process reference run")
     args = parser.parse_args(argv)
 
-    from deploy.config import RunConfig
-    from deploy.runtime.launcher import (
-        agent_command,
-        plan_launch,
-        world_command,
-        write_config_toml,
-    )
+    from deploy.config import RunConfig, write_config
+    from deploy.runtime.launcher import agent_command, plan_launch, world_command
     from deploy.runs.metrics import compute_metrics
     from deploy.runtime.processes import start_process, stop_processes
     from deploy.runs.recorder import read_recording
@@ -55,7 +50,7 @@ def main(argv: list[str] | None = None) -> int:
     out = args.out or Path(tempfile.mkdtemp(prefix="rejoin_"))
     write_run_config(out, config, [])
     plan = plan_launch(config, out, f"rejoin-{uuid.uuid4().hex[:8]}")
-    write_config_toml(config, plan.config_path)
+    write_config(config, plan.config_path)
     n = config.world.n_robots
     world = start_process(world_command(plan, "lockstep", None, None), plan.log_dir / "world.log")
     agents = [start_process(agent_command(plan, i, None), plan.log_dir / f"agent_{i}.log") for i in range(n)]

@@ -7,7 +7,6 @@ and every process loads that file, so they all run the same (config, seed). The 
 """
 from __future__ import annotations
 
-import math
 import signal
 import subprocess
 import sys
@@ -20,7 +19,7 @@ from pathlib import Path
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-from deploy.config import RunConfig
+from deploy.config import RunConfig, write_config
 from deploy.runtime.processes import start_process, stop_processes
 from deploy.runtime.world_process import PROGRESS_PREFIX
 from protocol.zenoh_config import free_tcp_port
@@ -149,7 +148,7 @@ def launch(config: RunConfig, out_dir: Path, *, mode: str = "lockstep", swarm_id
     out_dir.mkdir(parents=True, exist_ok=True)
     plan = plan_launch(config, out_dir, swarm_id or new_swarm_id(), secure_dir=secure_dir,
                        faults=faults is not None)
-    write_config_toml(config, plan.config_path)
+    write_config(config, plan.config_path)
     if faults is not None:
         write_fault_zenoh_config(plan)
     console.print(f"swarm id [bold]{plan.swarm_id}[/]  world endpoint [bold]{plan.world_endpoint}[/]")
@@ -260,50 +259,3 @@ def _read_progress(world: subprocess.Popen, done: list[int]) -> None:
         parts = raw.decode(errors="replace").split()
         if len(parts) == 3 and parts[0] == PROGRESS_PREFIX and parts[1].isdigit():
             done[0] = int(parts[1])
-
-
-def write_config_toml(config: RunConfig, path: Path) -> None:
-    """The resolved configuration as TOML that ``deploy.config.load_config`` reads back identically.
-
-    Only values that differ from the defaults are written (the file stays short and readable).
-    """
-    lines: list[str] = []
-    _toml_table(_differences(config.to_dict(), RunConfig().to_dict()), [], lines)
-    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
-
-
-def _differences(values: dict, defaults: dict) -> dict:
-    out = {}
-    for key, value in values.items():
-        if isinstance(value, dict):
-            inner = _differences(value, defaults[key])
-            if inner:
-                out[key] = inner
-        elif value != defaults[key]:
-            out[key] = value
-    return out
-
-
-def _toml_table(table: dict, prefix: list[str], lines: list[str]) -> None:
-    scalars = {k: v for k, v in table.items() if not isinstance(v, dict) and v is not None}
-    if prefix and scalars:
-        lines.append(f"[{'.'.join(prefix)}]")
-    for key, value in scalars.items():
-        lines.append(f"{key} = {_toml_value(value, '.'.join(prefix + [key]))}")
-    for key, value in table.items():
-        if isinstance(value, dict):
-            _toml_table(value, prefix + [key], lines)
-
-
-def _toml_value(value: object, name: str) -> str:
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, int):
-        return str(value)
-    if isinstance(value, float):
-        if not math.isfinite(value):
-            raise ValueError(f"config value {name} = {value} cannot be written to TOML")
-        return repr(value)
-    if isinstance(value, str):
-        return '"' + value.replace("\\", "\\\\").replace('"', '\\"') + '"'
-    raise ValueError(f"config value {name} has unsupported type {type(value).__name__}")

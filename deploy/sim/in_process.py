@@ -48,7 +48,6 @@ def run_in_process(config: RunConfig, out_dir: str | Path | None, progress: bool
     ``config.model_path`` (or the shipped model). ``images``: camera frames in run.mcap;
     ``live_port``: serve the recording's channels live (``deploy.viewer.live``).
     """
-    config.validate()
     if live_port is not None and (out_dir is None or not record):
         raise ValueError("the live view serves the recording: it needs out_dir and record=True")
     events = list(events or [])
