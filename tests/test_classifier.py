@@ -279,6 +279,19 @@ def test_eval_cli_json(tmp_path, trained, datasets, city, monkeypatch):
     assert png.stat().st_size > 1000
 
 
+def test_eval_cli_uses_the_shipped_model_without_model(tmp_path, trained, datasets, city, monkeypatch):
+    import agent.classifier.inference as inference
+    from deploy.cli import classifier as cli_classifier
+    from deploy.cli.app import app
+
+    monkeypatch.setattr(cli_classifier, "load_map_or_default", lambda _path: city)
+    monkeypatch.setattr(inference, "default_model_path", lambda: trained[0])   # "shipped" for this city
+    datasets["test"].save(tmp_path / "data" / "test.npz")
+    result = CliRunner().invoke(app, ["classifier", "eval", "--data", str(tmp_path / "data"), "--json"])
+    assert result.exit_code == 0, result.output
+    assert json.loads(result.output)["n"] == len(datasets["test"].labels)
+
+
 # ---- shipped model ----------------------------------------------------------------------------
 def test_shipped_model_matches_default_map():
     from world.default_map import default_city

@@ -188,8 +188,9 @@ def calibrate(
 
 @app.command("eval")
 def evaluate(
-    model: Annotated[Path, typer.Option(exists=True, dir_okay=False, help="Model weights (.pt).")],
     data: Annotated[Path, typer.Option(exists=True, help="Dataset directory (uses test.npz) or a .npz.")],
+    model: Annotated[Optional[Path], typer.Option(exists=True, dir_okay=False,
+                                                  help="Model weights (.pt) (default: the shipped model).")] = None,
     map_path: MapOption = None,
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
     confusion: Annotated[Optional[Path], typer.Option(help="Write the confusion matrix PNG here.")] = None,
@@ -197,8 +198,9 @@ def evaluate(
     """Accuracy, per-class accuracy and confusion matrix of a model on a test set."""
     from agent.classifier.dataset import LandmarkDataset, resolve_dataset_file
     from agent.classifier.evaluate import evaluate_classifier, plot_confusion
-    from agent.classifier.inference import LandmarkClassifier
+    from agent.classifier.inference import LandmarkClassifier, default_model_path
 
+    model = default_model_path() if model is None else model
     try:
         classifier = LandmarkClassifier.load(model, load_map_or_default(map_path))
         result = evaluate_classifier(classifier, LandmarkDataset.load(resolve_dataset_file(data, "test")))
