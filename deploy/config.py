@@ -41,8 +41,13 @@ from pathlib import Path
 
 import cattrs
 import tomli_w
-from cattrs.errors import (AttributeValidationNote, ClassValidationError, ForbiddenExtraKeysError,
-                           IterableValidationError, IterableValidationNote)
+from cattrs.errors import (
+    AttributeValidationNote,
+    ClassValidationError,
+    ForbiddenExtraKeysError,
+    IterableValidationError,
+    IterableValidationNote,
+)
 from cattrs.gen import make_dict_structure_fn
 
 from agent.config import AgentConfig

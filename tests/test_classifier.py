@@ -280,12 +280,11 @@ def test_eval_cli_json(tmp_path, trained, datasets, city, monkeypatch):
 
 
 def test_eval_cli_uses_the_shipped_model_without_model(tmp_path, trained, datasets, city, monkeypatch):
-    import agent.classifier.inference as inference
     from deploy.cli import classifier as cli_classifier
     from deploy.cli.app import app
 
     monkeypatch.setattr(cli_classifier, "load_map_or_default", lambda _path: city)
-    monkeypatch.setattr(inference, "default_model_path", lambda: trained[0])   # "shipped" for this city
+    monkeypatch.setattr(cli_classifier, "default_model_path", lambda: trained[0])   # "shipped" for this city
     datasets["test"].save(tmp_path / "data" / "test.npz")
     result = CliRunner().invoke(app, ["classifier", "eval", "--data", str(tmp_path / "data"), "--json"])
     assert result.exit_code == 0, result.output

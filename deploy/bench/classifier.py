@@ -14,6 +14,14 @@ from pathlib import Path
 
 import numpy as np
 
+from agent.classifier.inference import (
+    LandmarkClassifier,
+    default_model_path,
+    normalise_images,
+    onnx_path,
+)
+from world.default_map import default_city
+
 
 def rss_mb() -> float:
     """Resident set size of this process [MB] (Linux /proc)."""
@@ -24,8 +32,6 @@ def rss_mb() -> float:
 
 
 def main(argv: list[str] | None = None) -> None:
-    from agent.classifier.inference import LandmarkClassifier, default_model_path
-    from world.default_map import default_city
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--model", type=Path, default=default_model_path())
@@ -63,7 +69,7 @@ def _median_ms(function, images: np.ndarray, n: int) -> float:
 
 
 def _compare(args, classifier, images: np.ndarray, cv2_ms: float) -> None:
-    from agent.classifier.inference import LandmarkClassifier, normalise_images, onnx_path
+    # lazy import: loads torch only when needed
     from agent.classifier.model import load_model
     torch_clf = LandmarkClassifier.from_torch(load_model(args.model)[0], classifier.card, threads=args.threads)
     torch_ms = _median_ms(torch_clf.predict, images, args.n)

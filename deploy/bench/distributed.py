@@ -38,7 +38,12 @@ from pathlib import Path
 
 import numpy as np
 
+from agent.classifier import default_model_path
+from agent.classifier.dataset import class_names_for
+from deploy.config import RunConfig
 from deploy.runtime.processes import pids_with_cmdline_containing, start_process, stop_processes
+from protocol import EstimateMsg, GraphUpdate, SwarmKeys, decode
+from world.default_map import default_city
 
 RSS_SAMPLE_S = 0.5
 STEADY_FROM_STEP = 20          # agent_cpu_ms_per_step_steady: CPU from this world step to the last
@@ -68,9 +73,8 @@ def _untrained_model(path: Path) -> Path:
     """A seeded untrained CNN: the same architecture, so the same cost, as a trained one."""
     import torch
 
-    from agent.classifier.dataset import class_names_for
+    # lazy import: loads torch only when needed
     from agent.classifier.model import CnnArchitecture, LandmarkCnn, save_model
-    from world.default_map import default_city
     city = default_city()
     names = class_names_for(city)
     torch.manual_seed(0)
@@ -122,7 +126,7 @@ class StepWatcher:
     def __init__(self, endpoint: str, swarm_id: str) -> None:
         import zenoh
 
-        from protocol import SwarmKeys
+        # lazy import: loads zenoh only when needed
         from protocol.zenoh_config import make_zenoh_config
         self.inbox: queue.Queue = queue.Queue()
         self.first_graph_at: float | None = None
@@ -141,7 +145,6 @@ class StepWatcher:
 
     def measurements(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(GraphUpdate k -> EstimateMsg k [s], gossip_time_us / 1e6 [s], gossip_rounds) of every estimate seen."""
-        from protocol import EstimateMsg, GraphUpdate, decode
         graph_at = self.graph_at
         estimates: list[tuple[int, float, float, int]] = []
         while not self.inbox.empty():
@@ -166,6 +169,7 @@ class StepWatcher:
 def run_swarm(work: Path, model: Path, n_robots: int, steps: int, mode: str, particles: int,
               period_s: float | None = None, timeout_s: float = 600.0) -> SwarmRun:
     """One `swarm run` in ``work``; watched from here (step latency, agents' RSS)."""
+    # lazy import: loads mcap only when needed
     from deploy.runs.recorder import read_recording
     swarm_id = f"bench-{mode}-{n_robots}-{uuid.uuid4().hex[:8]}"
     name = f"{mode}_{n_robots}_{particles}"
@@ -251,7 +255,6 @@ def _ms(values_s: np.ndarray) -> str:
 
 
 def _default_model(work: Path) -> Path:
-    from agent.classifier import default_model_path
     model = Path(default_model_path())
     if not model.is_file():
         model = _untrained_model(work / "untrained.pt")
@@ -263,7 +266,6 @@ def one_run(agents: int, rate_hz: float, particles: int, steps: int, model: Path
     """One `swarm run`, summarised as the JSON object of the module docstring."""
     import os
 
-    from deploy.config import RunConfig
     work = Path(tempfile.mkdtemp(prefix="swarm-bench-"))
     try:
         model = model or _default_model(work)
@@ -292,8 +294,8 @@ def one_run(agents: int, rate_hz: float, particles: int, steps: int, model: Path
 
 
 def main() -> None:
+    # lazy import: loads zenoh only when needed
     from deploy.bench.zenoh_latency import measure_one_hop_s
-    from deploy.config import RunConfig
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--agents", type=int, help="one run with this many agents (with --json)")
     parser.add_argument("--rate-hz", type=float, default=10.0, help="one run: step rate, 0 = lockstep")

@@ -28,6 +28,7 @@ from agent.config import FilterConfig
 from agent.facade_index import make_facade_index
 from agent.particle_filter import ParticleFilter
 from deploy.bench.synthetic_city import grid_city
+from world.default_map import default_city
 
 
 def _best_of(function, repeats: int) -> float:
@@ -83,7 +84,6 @@ def step_profile(city, config: FilterConfig, repeats: int, seed: int) -> dict:
 
 
 def run(n_particles: int, repeats: int, seed: int) -> dict:
-    from world.default_map import default_city
     city = default_city()
     fixed = FilterConfig(n_particles=n_particles, kld_max_factor=1.0)
     step_s, count = bench_step(city, fixed, repeats, seed)
@@ -118,7 +118,6 @@ def threads_under_load(n_particles: int, repeats: int, seed: int) -> dict:
 
     from threadpoolctl import threadpool_limits
 
-    from world.default_map import default_city
     city = default_city()
     busy = multiprocessing.get_context("spawn").Process(target=_spin, daemon=True)
     busy.start()

@@ -33,6 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
+from deploy.runs.run_log import StepRecord
 from protocol.zenoh_config import free_tcp_port
 
 SUBPROTOCOL = "foxglove.sdk.v1"
@@ -118,7 +119,6 @@ def one_run(command: str, args: list[str], out: Path, way: str) -> dict:
 
 
 def _step_records(log) -> list:
-    from deploy.runs.run_log import StepRecord
     return [StepRecord(step=int(log.step[k]), time_s=float(log.time_s[k]), true_poses=log.true_poses[k],
                        true_labels=log.true_labels[k], alive=log.alive[k], adjacency=log.adjacency[k],
                        components=log.components[k], est_poses=log.est_poses[k],
@@ -130,6 +130,7 @@ def _step_records(log) -> list:
 
 def replay(recording: Path, scratch: Path, repeats: int) -> dict:
     """Per-step cost of writing the recorded steps through Recorder: without live, live, live + client."""
+    # lazy import: loads mcap only when needed
     from deploy.runs.recorder import Recorder, read_recording
     log = read_recording(recording)
     records = _step_records(log)

@@ -25,6 +25,11 @@ from pathlib import Path
 
 import numpy as np
 
+from deploy.config import RunConfig, write_config
+from deploy.runs.metrics import compute_metrics
+from deploy.runs.run_folder import write_run_config
+from deploy.runtime.processes import start_process, stop_processes
+
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -37,12 +42,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--no-reference", action="store_true", help="skip the in-process reference run")
     args = parser.parse_args(argv)
 
-    from deploy.config import RunConfig, write_config
-    from deploy.runtime.launcher import agent_command, plan_launch, world_command
-    from deploy.runs.metrics import compute_metrics
-    from deploy.runtime.processes import start_process, stop_processes
+    # lazy import: loads cv2, mcap, zenoh only when needed
     from deploy.runs.recorder import read_recording
-    from deploy.runs.run_folder import write_run_config
+    from deploy.runtime.launcher import agent_command, plan_launch, world_command
 
     config = RunConfig().replace(seed=args.seed, steps=args.steps)
     if args.particles is not None:

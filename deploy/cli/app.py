@@ -11,6 +11,7 @@ from deploy.cli import map as cli_map
 from deploy.cli import sim as cli_sim
 from deploy.cli import swarm as cli_swarm
 from deploy.cli.usage_errors import OneLineErrorGroup
+from deploy.viewer.live import expand_live_flag
 
 app = typer.Typer(
     name="swarm",
@@ -33,7 +34,6 @@ cli_swarm.register(app)
 def main() -> None:
     import sys
 
-    from deploy.viewer.live import expand_live_flag
     app(args=expand_live_flag(sys.argv[1:]))
 
 

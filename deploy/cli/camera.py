@@ -8,6 +8,7 @@ import typer
 
 from deploy.cli.common import fail as _fail
 from deploy.cli.common import load_map_or_default
+from world.config import WorldConfig
 
 
 def camera(
@@ -23,8 +24,8 @@ def camera(
     import cv2
     import numpy as np
 
+    # lazy import: loads cv2 only when this command runs (swarm start-up time)
     from world.camera import NONE_LABEL, CameraRenderer
-    from world.config import WorldConfig
 
     if out.suffix.lower() != ".png":
         raise _fail(f"{out}: --out must be a .png file")

@@ -7,13 +7,15 @@ from typing import Annotated, Optional
 import typer
 
 from deploy.cli.common import fail as _fail
+from deploy.runtime.certs import ACL_FILE, CertError, describe, init_certs, read_swarm_of
+from protocol import ProtocolError, check_swarm_id
+from protocol.acl import acl_document
 
 app = typer.Typer(no_args_is_help=True, rich_markup_mode=None,
                   help="Certificates and access control for `--secure DIR`.")
 
 
 def _swarm_id(swarm_id: str) -> str:
-    from protocol import ProtocolError, check_swarm_id
     try:
         return check_swarm_id(swarm_id)
     except ProtocolError as error:
@@ -33,7 +35,6 @@ def init(
 
     Example: swarm certs init certs --robots 5 --swarm-id demo
     """
-    from deploy.runtime.certs import CertError, describe, init_certs
     try:
         written = init_certs(directory, robots, _swarm_id(swarm_id), days=days, hosts=tuple(host or ()), force=force)
     except CertError as error:
@@ -53,8 +54,6 @@ def acl(
     write: Annotated[bool, typer.Option("--write", help="Write DIRECTORY/acl.json5 instead of printing.")] = False,
 ) -> None:
     """Print the access-control rules generated from protocol/keys.py (zenoh's access_control block)."""
-    from deploy.runtime.certs import ACL_FILE, CertError, read_swarm_of
-    from protocol.acl import acl_document
     if directory is None and (swarm_id is None or robots is None):
         raise _fail("give a certificate directory, or both --swarm-id and --robots")
     if directory is not None and (swarm_id is None or robots is None):

@@ -12,7 +12,21 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
+from agent.classifier.calibration import (
+    calibration_report,
+    fit_temperature,
+    training_validation_indices,
+)
+from agent.classifier.dataset import (
+    LandmarkDataset,
+    dataset_path,
+    make_dataset,
+    resolve_dataset_file,
+)
+from agent.classifier.evaluate import evaluate_classifier, evaluate_probabilities, plot_confusion
+from agent.classifier.inference import LandmarkClassifier, default_model_path
 from deploy.cli.common import fail, load_map_or_default
+from world.config import WorldConfig
 
 app = typer.Typer(no_args_is_help=True, rich_markup_mode=None)
 console = Console()
@@ -43,9 +57,8 @@ def dataset(
     split: Annotated[SplitChoice, typer.Option(help="Which split(s) to render.")] = SplitChoice.both,
 ) -> None:
     """Render a landmark dataset from the camera model."""
-    from agent.classifier.dataset import dataset_path, make_dataset
+    # lazy import: loads cv2 only when this command runs (swarm start-up time)
     from world.camera import CameraRenderer
-    from world.config import WorldConfig
 
     city = load_map_or_default(map_path)
     if out.exists() and not out.is_dir():
@@ -75,9 +88,7 @@ def train(
     """Train the CNN (early stopping on a validation split) and save weights + model card."""
     from rich.progress import Progress
 
-    from agent.classifier.dataset import LandmarkDataset, dataset_path, resolve_dataset_file
-    from agent.classifier.evaluate import evaluate_probabilities
-    from agent.classifier.inference import LandmarkClassifier
+    # lazy import: loads torch only when this command runs (swarm start-up time)
     from agent.classifier.model import save_model
     from agent.classifier.train import TrainConfig, train_classifier
 
@@ -135,6 +146,7 @@ def export(
     model: Annotated[Path, typer.Option(exists=True, dir_okay=False, help="Model weights (.pt); X.onnx is written beside it.")],
 ) -> None:
     """Export the CNN to ONNX beside its weights (what agents run, without torch) and record it in the card."""
+    # lazy import: loads torch only when this command runs (swarm start-up time)
     from agent.classifier.model import export_saved_model
     try:
         path = export_saved_model(model)
@@ -151,9 +163,7 @@ def calibrate(
     map_path: MapOption = None,
 ) -> None:
     """Fit the softmax temperature on the training run's validation split; store it in the model card."""
-    from agent.classifier.calibration import calibration_report, fit_temperature, training_validation_indices
-    from agent.classifier.dataset import LandmarkDataset, resolve_dataset_file
-    from agent.classifier.inference import LandmarkClassifier
+    # lazy import: loads torch only when this command runs (swarm start-up time)
     from agent.classifier.model import card_path
 
     try:
@@ -196,9 +206,6 @@ def evaluate(
     confusion: Annotated[Optional[Path], typer.Option(help="Write the confusion matrix PNG here.")] = None,
 ) -> None:
     """Accuracy, per-class accuracy and confusion matrix of a model on a test set."""
-    from agent.classifier.dataset import LandmarkDataset, resolve_dataset_file
-    from agent.classifier.evaluate import evaluate_classifier, plot_confusion
-    from agent.classifier.inference import LandmarkClassifier, default_model_path
 
     model = default_model_path() if model is None else model
     try:

@@ -10,8 +10,13 @@ from typing import Annotated, Optional
 
 import typer
 
-from deploy.config import ConfigError, RunConfig, load_config
+from deploy.config import ConfigError, RunConfig, load_config, load_scenario
 from deploy.runs.metrics import fmt
+from deploy.runs.run_folder import default_run_dir, write_run_config
+from deploy.runtime.certs import ACL_FILE, CertError, load_identity, read_swarm_of
+from world.city_map import MapError
+from world.default_map import default_city
+from world.map_file import load_map
 
 _DEFAULTS = RunConfig()   # shown in --help: what a run uses when neither the option nor --config sets it
 RobotsOption = Annotated[Optional[int], typer.Option(
@@ -72,9 +77,6 @@ def need_file(path: Optional[Path], what: str) -> None:
 
 def load_map_or_default(map_path: Optional[Path]):
     """The CityMap of ``--map`` (the default city if None); a bad map file exits with code 2."""
-    from world.city_map import MapError
-    from world.default_map import default_city
-    from world.map_file import load_map
     if map_path is None:
         return default_city()
     need_file(map_path, "map file")
@@ -105,7 +107,6 @@ def build_config(config_file: Optional[Path], robots: Optional[int], steps: Opti
 
 def resolve_run(config_file, robots, steps, seed, map_path, model, fusion, particles, scenario, formation=None):
     """(RunConfig, link events) of the run options; a missing file or bad value exits with code 2."""
-    from deploy.config import load_scenario
     for path, what in ((config_file, "config file"), (map_path, "map file"), (model, "model file"),
                        (scenario, "scenario file")):
         need_file(path, what)
@@ -119,7 +120,6 @@ def resolve_run(config_file, robots, steps, seed, map_path, model, fusion, parti
 
 def prepare_run_folder(out: Optional[Path], prefix: str, config: RunConfig, events: list) -> Path:
     """The run folder (``--out`` or the default) with its config.json; exits with code 2 if unwritable."""
-    from deploy.runs.run_folder import default_run_dir, write_run_config
     out_dir = out or default_run_dir(prefix, config)
     try:
         write_run_config(out_dir, config, events)
@@ -159,7 +159,6 @@ def secure_profile(directory: Optional[Path], name: str, swarm_id: Optional[str]
     swarm) is one line naming the file and exit code 2: never a fallback to plain TCP."""
     if directory is None:
         return None
-    from deploy.runtime.certs import CertError, load_identity
     try:
         return load_identity(directory, name, swarm_id, n_robots).profile()
     except CertError as error:
@@ -170,7 +169,6 @@ def secure_swarm_id(directory: Optional[Path], swarm_id: Optional[str]) -> Optio
     """The swarm id of a --secure run: the certificate directory's (``swarm_id`` must then match)."""
     if directory is None:
         return swarm_id
-    from deploy.runtime.certs import ACL_FILE, CertError, read_swarm_of
     try:
         known, _ = read_swarm_of(directory)
     except CertError as error:

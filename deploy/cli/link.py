@@ -11,6 +11,17 @@ from typing import Annotated, Optional
 
 import typer
 
+from deploy.cli.common import secure_profile, secure_swarm_id
+from deploy.config import ConfigError, load_scenario
+from deploy.runtime.link_commands import (
+    LinkSyntaxError,
+    link_command,
+    list_command,
+    parse_cli_event,
+)
+from protocol import ProtocolError, check_swarm_id
+from protocol.limits import MAX_ROBOTS, MAX_STEP
+
 app = typer.Typer(no_args_is_help=True, rich_markup_mode=None, help="Inject link failures into a running swarm.")
 
 EXIT_REJECTED, EXIT_SYNTAX, EXIT_NO_ANSWER = 1, 2, 3
@@ -33,8 +44,7 @@ class _Target:
 
     def __init__(self, swarm_id: Optional[str], connect: Optional[str], timeout_s: float,
                  zenoh_config: Optional[Path], secure: Optional[Path] = None) -> None:
-        from deploy.cli.common import secure_profile, secure_swarm_id
-        from protocol import ProtocolError, check_swarm_id
+        # lazy import: loads zenoh only when this command runs (swarm start-up time)
         from protocol.zenoh_config import ZenohConfigError, check_endpoint
         if secure is not None:
             swarm_id = secure_swarm_id(secure, swarm_id)
@@ -63,6 +73,7 @@ class _Target:
 
     def send(self, command):
         """The world's LinkReply; a missing world is one line and exit code 3."""
+        # lazy import: loads zenoh only when this command runs (swarm start-up time)
         from deploy.runtime.link_client import LinkClientError, send_link_command
         try:
             return send_link_command(self.endpoint, self.swarm_id, command, timeout_s=self.timeout_s,
@@ -85,7 +96,6 @@ def _fail(message: str, code: int = EXIT_SYNTAX) -> typer.Exit:
 
 
 def _event(action: str, words: list[str]):
-    from deploy.runtime.link_commands import LinkSyntaxError, parse_cli_event
     try:
         return parse_cli_event(action, words)
     except LinkSyntaxError as error:
@@ -93,8 +103,6 @@ def _event(action: str, words: list[str]):
 
 
 def _command(event, target: _Target, at_step: Optional[int] = None):
-    from deploy.runtime.link_commands import link_command
-    from protocol import ProtocolError
     try:
         return link_command(event, target.swarm_id, at_step)
     except ProtocolError as error:
@@ -124,7 +132,6 @@ def _print_reply(reply, target: _Target, action: str) -> None:
 
 
 def _send_and_print(action: str, words: list[str], target: _Target, at_step: Optional[int] = None) -> None:
-    from deploy.runtime.link_commands import list_command
     command = list_command(target.swarm_id) if action == "list" else _command(_event(action, words), target, at_step)
     reply = target.send(command)
     _print_reply(reply, target, action)
@@ -190,9 +197,6 @@ def play(scenario: Annotated[Path, typer.Argument(help="Scenario TOML ([[event]]
     from rich.console import Console
     from rich.markup import escape
 
-    from deploy.config import ConfigError
-    from deploy.config import load_scenario
-    from protocol.limits import MAX_ROBOTS, MAX_STEP
 
     target = _Target(swarm_id, connect, timeout_s, zenoh_config, secure)
     try:

@@ -8,8 +8,10 @@ import typer
 
 from deploy.cli.common import fail as _fail
 from deploy.cli.common import load_map_or_default, need_file
+from deploy.runs.map_plot import render_top_view
 from world.city_map import MapError
 from world.config import WorldConfig
+from world.map_file import save_map
 
 app = typer.Typer(no_args_is_help=True, rich_markup_mode=None)
 
@@ -23,7 +25,6 @@ def show(
     spacing: Annotated[float, typer.Option("--spacing", min=0.0, help="Formation spacing [m].")] = WorldConfig().formation.spacing_m,
 ) -> None:
     """Draw a top view of the map: buildings, clutter, route, robots' start and comm range."""
-    from deploy.runs.map_plot import render_top_view
     if out.suffix.lower() != ".png":
         raise _fail(f"{out}: --out must be a .png file")
     city = load_map_or_default(map_path)
@@ -67,8 +68,8 @@ def import_(
     Defects of real data are repaired or dropped with a reason; the summary table is printed and
     stored in the map file's metadata.
     """
+    # lazy import: loads cv2, shapely only when this command runs (swarm start-up time)
     from world.geojson_import import import_geojson_with_report
-    from world.map_file import save_map
     if (origin_lon is None) != (origin_lat is None):
         raise _fail("give both --origin-lon and --origin-lat, or neither")
     if landmarks is not None and landmark_ids is not None:

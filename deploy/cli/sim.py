@@ -7,16 +7,33 @@ from typing import Annotated, Optional
 
 import typer
 
-from deploy.cli.common import (ConfigOption, FormationOption, MapOption, ModelOption, ParticlesOption, RobotsOption,
-                               ScenarioOption, SeedOption, StepsOption, build_config, fmt, need_file, parse_seeds,
-                               prepare_run_folder, resolve_run, summary_table)
+from deploy.cli.common import (
+    ConfigOption,
+    FormationOption,
+    MapOption,
+    ModelOption,
+    ParticlesOption,
+    RobotsOption,
+    ScenarioOption,
+    SeedOption,
+    StepsOption,
+    build_config,
+    fmt,
+    need_file,
+    parse_seeds,
+    prepare_run_folder,
+    resolve_run,
+    summary_table,
+)
 from deploy.cli.common import fail as _fail
 from deploy.config import ConfigError, RunConfig
 from deploy.viewer.live import LiveViewError
 
 _DEFAULTS = RunConfig()   # the defaults named in --help
+from deploy.cli.live_options import LiveOption, NoImagesOption, checked_live_port
 from deploy.runs.run_folder import write_run_outputs
-from deploy.viewer.cli_options import LiveOption, NoImagesOption, checked_live_port
+from deploy.sim.experiment import run_experiment
+from world.config import FORMATION_PRESETS
 
 
 def sim(
@@ -40,6 +57,7 @@ def sim(
     The folder gets config.json, run.mcap (the recording), metrics.json and the figures (PNG)."""
     from rich.console import Console
 
+    # lazy import: loads cv2, mcap only when this command runs (swarm start-up time)
     from deploy.sim.in_process import run_in_process
     config, events = resolve_run(config_file, robots, steps, seed, map_path, model, fusion, particles, scenario,
                                  formation)
@@ -67,6 +85,7 @@ def report(
     """Remake metrics.json and the figures (PNG) from a recording (run.mcap) alone."""
     from rich.console import Console
 
+    # lazy import: loads mcap only when this command runs (swarm start-up time)
     from deploy.runs.recorder import read_recording
     mcap_path = run / "run.mcap" if run.is_dir() else run
     if not mcap_path.is_file():
@@ -98,8 +117,6 @@ def experiment(
     """Run formations x fusion modes x seeds; write results.csv and results.md."""
     from rich.console import Console
 
-    from deploy.sim.experiment import run_experiment
-    from world.config import FORMATION_PRESETS
     need_file(config_file, "config file")
     modes = [m.strip() for m in fusion.split(",") if m.strip()]
     formations = [f.strip() for f in formation.split(",") if f.strip()]

@@ -7,12 +7,29 @@ from typing import Annotated, Optional
 
 import typer
 
-from deploy.cli.common import (ConfigOption, FormationOption, MapOption, ModelOption, ParticlesOption, ScenarioOption, SecureOption,
-                               SeedOption, StepsOption, need_file, prepare_run_folder, resolve_run, secure_profile,
-                               secure_swarm_id, summary_table)
+from deploy.cli.common import (
+    ConfigOption,
+    FormationOption,
+    MapOption,
+    ModelOption,
+    ParticlesOption,
+    ScenarioOption,
+    SecureOption,
+    SeedOption,
+    StepsOption,
+    need_file,
+    prepare_run_folder,
+    resolve_run,
+    secure_profile,
+    secure_swarm_id,
+    summary_table,
+)
 from deploy.cli.common import fail as _fail
-from deploy.config import ConfigError, RunConfig, load_config
-from deploy.viewer.cli_options import LiveOption, NoImagesOption, checked_live_port
+from deploy.cli.live_options import LiveOption, NoImagesOption, checked_live_port
+from deploy.config import ConfigError, RunConfig, load_config, load_scenario
+from deploy.runtime.agent_cli import main as agent_main
+from deploy.runtime.fault_proxy import FaultScriptError, load_fault_script
+from protocol import ProtocolError, check_swarm_id
 
 _ENDPOINT_HELP = "tcp/HOST:PORT"
 PeriodOption = Annotated[Optional[float], typer.Option(
@@ -20,7 +37,6 @@ PeriodOption = Annotated[Optional[float], typer.Option(
 
 
 def _check_swarm_id(swarm_id: str) -> str:
-    from protocol import ProtocolError, check_swarm_id
     try:
         return check_swarm_id(swarm_id)
     except ProtocolError as error:
@@ -29,6 +45,7 @@ def _check_swarm_id(swarm_id: str) -> str:
 
 def _check_endpoints(endpoints: list[str], option: str, listen: bool, secure: Optional[Path] = None) -> list[str]:
     """Valid endpoints; ``tls/`` exactly when --secure is given (no silent plain-TCP fallback)."""
+    # lazy import: loads zenoh only when this command runs (swarm start-up time)
     from protocol.zenoh_config import ZenohConfigError, check_endpoint
     try:
         checked = [check_endpoint(e, listen=listen) for e in endpoints]
@@ -84,9 +101,11 @@ def run(
     """
     import json
 
+    from rich.console import Console
+
+    # lazy import: loads cv2, mcap, zenoh only when this command runs (swarm start-up time)
     from deploy.runtime.launcher import launch
     from deploy.runtime.world_process import MODES
-    from rich.console import Console
 
     if mode not in MODES:
         raise _fail(f"--mode must be one of {', '.join(MODES)}, got {mode!r}")
@@ -108,7 +127,6 @@ def run(
     for name in ["world"] + [f"robot-{i}" for i in range(config.world.n_robots)]:   # every identity, up front
         secure_profile(secure, name, swarm_id, config.world.n_robots)
     if faults is not None:
-        from deploy.runtime.fault_proxy import FaultScriptError, load_fault_script
         try:
             load_fault_script(faults)
         except FaultScriptError as error:
@@ -169,6 +187,7 @@ def world(
     secure: SecureOption = None,
 ) -> None:
     """The world process: simulates robots and sensors, publishes frames, collects estimates, records."""
+    # lazy import: loads cv2, mcap, zenoh only when this command runs (swarm start-up time)
     from deploy.runtime.world_process import MODES, WorldOptions, run_world
 
     if mode not in MODES:
@@ -184,7 +203,6 @@ def world(
     profile = secure_profile(secure, "world", _check_swarm_id(swarm_id), config.world.n_robots)
     listen = listen or [_default_endpoint("127.0.0.1:7447", secure)]
     try:
-        from deploy.config import load_scenario
         events = load_scenario(scenario, config.world.n_robots, config.steps) if scenario else []
     except ConfigError as error:
         raise _fail(str(error)) from None
@@ -205,7 +223,6 @@ def agent(ctx: typer.Context) -> None:
 
     Options (--id, --connect, --listen, --swarm-id, --config, ...): `swarm agent --help`; they are
     defined in deploy/runtime/agent_cli.py, which `python -m deploy agent` runs without typer."""
-    from deploy.runtime.agent_cli import main as agent_main
 
     code = agent_main(list(ctx.args))
     if code != 0:
@@ -221,6 +238,7 @@ def router(
     """A Zenoh router (for robots on several machines); runs until Ctrl-C."""
     import zenoh
 
+    # lazy import: loads zenoh only when this command runs (swarm start-up time)
     from deploy.runtime.node_common import SESSION_CLOSED_LINE, install_stop_signals, make_logger
     from protocol.zenoh_config import ZenohConfigError, make_router_config
 

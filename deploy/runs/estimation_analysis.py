@@ -95,6 +95,7 @@ def plot(log, path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    # lazy import: loads matplotlib only when needed
     from deploy.runs.figures import ROBOT_COLOURS
     errors = position_errors_m(log)
     cov = log.est_covariances[..., :2, :2]

@@ -32,6 +32,7 @@ from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
 from deploy.runs.run_log import MISSING_LABEL, RunLog, RunLogBuilder, StepRecord
+from deploy.viewer.live import LiveView
 
 _NUM = {"type": "number"}
 _INT = {"type": "integer"}
@@ -85,6 +86,7 @@ class Recorder:
     """
 
     def __init__(self, path: str | Path, metadata: dict, *, images: bool = True, live_port: int | None = None) -> None:
+        # lazy import: loads foxglove only when needed
         from deploy.viewer.scene import TOPIC_BUILDINGS, SceneEncoder, ViewChannel
 
         self.path = Path(path)
@@ -92,7 +94,6 @@ class Recorder:
         self.scene = SceneEncoder(self.metadata, images=images)
         self.live = None
         if live_port is not None:
-            from deploy.viewer.live import LiveView
             self.live = LiveView(live_port, static_topics=(TOPIC_BUILDINGS,))
         self._file = open(self.path, "wb")
         self._writer = Writer(self._file, compression=CompressionType.NONE, use_chunking=False)

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from deploy.runs.metrics import write_metrics
 
 
 def default_run_dir(prefix: str, config) -> Path:
@@ -25,8 +26,8 @@ def write_run_config(out_dir: Path, config, events: list) -> Path:
 
 def write_run_outputs(log, out_dir: Path) -> dict:
     """metrics.json, the figures and the Foxglove layout of a RunLog in ``out_dir``; returns the metrics."""
+    # lazy import: loads foxglove, matplotlib only when needed
     from deploy.runs.figures import write_figures
-    from deploy.runs.metrics import write_metrics
     from deploy.viewer.layout import write_layout
     metrics = write_metrics(log, out_dir / "metrics.json")
     write_figures(log, out_dir)

@@ -52,6 +52,7 @@ def _secure(directory: Path | None, robot_id: int, swarm_id: str | None, n_robot
     file, never a fallback to plain TCP."""
     if directory is None:
         return swarm_id or "default", None
+    # lazy import: before the big imports: malloc is tuned first (deploy/runtime/agent_memory.py)
     from deploy.runtime.certs import ACL_FILE, CertError, load_identity, read_swarm_of
     try:
         known, _ = read_swarm_of(directory)
@@ -72,8 +73,9 @@ def _need_file(path: Path | None, what: str) -> None:
 
 def resolve(args: argparse.Namespace):
     """Checked (AgentOptions, RunConfig) from parsed arguments; AgentUsageError on a bad value."""
-    from deploy.runtime.agent_process import AgentOptions
+    # lazy import: before the big imports: malloc is tuned first (deploy/runtime/agent_memory.py)
     from deploy.config import ConfigError, load_config
+    from deploy.runtime.agent_process import AgentOptions
     from protocol import ProtocolError, check_swarm_id
     from protocol.zenoh_config import ZenohConfigError, check_endpoint
 
@@ -127,6 +129,7 @@ def resolve(args: argparse.Namespace):
 
 def main(argv: list[str]) -> int:
     """Parse, check, run one agent; the process exit code."""
+    # lazy import: before the big imports: malloc is tuned first (deploy/runtime/agent_memory.py)
     from deploy.runtime.agent_memory import builtin_hashes, tune_malloc
     tune_malloc()                  # both before the big imports (deploy/runtime/agent_memory.py)
     builtin_hashes()

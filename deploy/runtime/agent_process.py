@@ -25,16 +25,38 @@ from dataclasses import dataclass
 
 import zenoh
 
-from deploy.runtime.agent_memory import TRIM_EVERY_STEPS, available as malloc_tunable, release_free_memory
+from agent.robot import RobotPipeline
 from deploy.config import RunConfig
-from deploy.runtime.membership import rejoin_grace_s
-from deploy.runtime.node_common import (SESSION_CLOSED_LINE, DropCounter, handle_next_item, install_stop_signals, make_logger,
-                                sample_pusher)
 from deploy.run_setup import load_city, load_classifier
 from deploy.runs.run_log import snapshot_steps, subsample_particles
+from deploy.runtime.agent_memory import TRIM_EVERY_STEPS, release_free_memory
+from deploy.runtime.agent_memory import available as malloc_tunable
+from deploy.runtime.membership import rejoin_grace_s
+from deploy.runtime.node_common import (
+    SESSION_CLOSED_LINE,
+    DropCounter,
+    handle_next_item,
+    install_stop_signals,
+    make_logger,
+    sample_pusher,
+)
+from deploy.runtime.wire_convert import (
+    estimate_to_wire,
+    gossip_from_wire,
+    gossip_to_wire,
+    observation_from_frame,
+)
 from deploy.step import robot_counters
-from deploy.runtime.wire_convert import estimate_to_wire, gossip_from_wire, gossip_to_wire, observation_from_frame
-from protocol import GossipWire, Limits, ProtocolError, SensorFrame, SwarmKeys, WorldControl, decode, encode
+from protocol import (
+    GossipWire,
+    Limits,
+    ProtocolError,
+    SensorFrame,
+    SwarmKeys,
+    WorldControl,
+    decode,
+    encode,
+)
 from protocol.zenoh_config import SecureProfile, make_zenoh_config
 
 FUTURE_STEP_WINDOW = 2          # gossip of steps k+1 .. k+2 is kept while we are at step k
@@ -338,7 +360,6 @@ class AgentNode:
 
 def run_agent(options: AgentOptions, config: RunConfig) -> int:
     """Build the pipeline, open the session, run until stopped. Returns the exit code."""
-    from agent.robot import RobotPipeline
 
     log = make_logger(f"agent {options.robot_id}")
     stop_signal = install_stop_signals()

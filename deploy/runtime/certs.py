@@ -26,6 +26,10 @@ import stat
 from dataclasses import dataclass
 from pathlib import Path
 
+from protocol.acl import AclError, acl_document, read_acl_document
+from protocol.keys import check_swarm_id
+from protocol.limits import MAX_ROBOTS
+
 CA_NAME = "ca"
 WORLD = "world"
 OPERATOR = "operator"
@@ -61,6 +65,7 @@ class Identity:
 
     def profile(self):
         """The zenoh secure profile of this identity."""
+        # lazy import: loads zenoh only when needed
         from protocol.zenoh_config import SecureProfile
         return SecureProfile(self.ca_path, self.cert_path, self.key_path, self.access_control)
 
@@ -83,9 +88,6 @@ def init_certs(directory: Path, n_robots: int, swarm_id: str, *, days: int = DEF
     addresses put in every certificate's subjectAltName (``localhost`` and ``127.0.0.1`` always are).
     ``now`` (tests): the certificates' start of validity.
     """
-    from protocol.acl import acl_document
-    from protocol.keys import check_swarm_id
-    from protocol.limits import MAX_ROBOTS
 
     check_swarm_id(swarm_id)
     if isinstance(n_robots, bool) or not isinstance(n_robots, int) or not 1 <= n_robots <= MAX_ROBOTS:
@@ -181,7 +183,6 @@ def load_identity(directory: Path, name: str, swarm_id: str | None = None, n_rob
 
     ``swarm_id`` / ``n_robots``: what this run uses (None: take them from the ACL file).
     """
-    from protocol.acl import AclError, read_acl_document
 
     directory = Path(directory)
     if not directory.is_dir():
@@ -216,7 +217,6 @@ def load_identity(directory: Path, name: str, swarm_id: str | None = None, n_rob
 
 def read_swarm_of(directory: Path) -> tuple[str, int]:
     """(swarm id, number of robots) recorded in ``directory``'s ACL file; CertError if unreadable."""
-    from protocol.acl import AclError, read_acl_document
     try:
         swarm_id, n_robots, _ = read_acl_document(Path(directory) / ACL_FILE)
     except AclError as error:

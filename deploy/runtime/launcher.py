@@ -20,6 +20,7 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
 from deploy.config import RunConfig, write_config
+from deploy.runtime.fault_proxy import READY_LINE
 from deploy.runtime.processes import start_process, stop_processes
 from deploy.runtime.world_process import PROGRESS_PREFIX
 from protocol.zenoh_config import free_tcp_port
@@ -201,7 +202,6 @@ def launch(config: RunConfig, out_dir: Path, *, mode: str = "lockstep", swarm_id
 
 def start_fault_proxy(plan: LaunchPlan, script: Path, timeout_s: float = 30.0) -> subprocess.Popen:
     """Start the fault proxy (log: logs/fault_proxy.log) and wait until it listens."""
-    from deploy.runtime.fault_proxy import READY_LINE
     log_path = plan.log_dir / "fault_proxy.log"
     proxy = start_process(fault_proxy_command(plan, script), log_path)
     deadline = time.monotonic() + timeout_s

@@ -30,19 +30,36 @@ import numpy as np
 import zenoh
 
 from deploy.config import RunConfig
-from deploy.runtime.link_commands import events_of_command
-from deploy.runtime.membership import Membership, rejoin_grace_s
-from deploy.runtime.node_common import (SESSION_CLOSED_LINE, DropCounter, handle_next_item, install_stop_signals, make_logger,
-                                sample_pusher)
-from deploy.runs.run_folder import default_run_dir, write_run_outputs
 from deploy.run_setup import load_city, run_metadata
 from deploy.runs.recorder import Recorder
+from deploy.runs.run_folder import default_run_dir, write_run_outputs
 from deploy.runs.run_log import RunLogBuilder, StepRecord, snapshot_steps
-from deploy.step import advance_world, events_by_step, step_record
+from deploy.runtime.link_commands import events_of_command
+from deploy.runtime.membership import Membership, rejoin_grace_s
+from deploy.runtime.node_common import (
+    SESSION_CLOSED_LINE,
+    DropCounter,
+    handle_next_item,
+    install_stop_signals,
+    make_logger,
+    sample_pusher,
+)
 from deploy.runtime.wire_convert import frame_from_observation
-from protocol import (EstimateMsg, GraphUpdate, LinkCommand, LinkReply, Limits, ProtocolError, SwarmKeys,
-                      WorldControl, decode, encode)
+from deploy.step import advance_world, events_by_step, step_record
+from protocol import (
+    EstimateMsg,
+    GraphUpdate,
+    Limits,
+    LinkCommand,
+    LinkReply,
+    ProtocolError,
+    SwarmKeys,
+    WorldControl,
+    decode,
+    encode,
+)
 from protocol.zenoh_config import SecureProfile, make_zenoh_config
+from world.comm_graph import LinkOverrides
 from world.env import SwarmWorld
 
 MODES = ("lockstep", "realtime")
@@ -192,7 +209,6 @@ class WorldNode:
 
     def check_event(self, event) -> None:
         """Reject now (ValueError) what LinkOverrides would reject when the event applies."""
-        from world.comm_graph import LinkOverrides
         event.apply(LinkOverrides(self.n))
 
     def link_reply(self, ok: bool, message: str, applies_from_step: int | None = None) -> LinkReply:
@@ -211,7 +227,6 @@ class WorldNode:
 
     def overrides_at(self, step: int):
         """The LinkOverrides in force at ``step``: the current ones plus every event scheduled up to it."""
-        from world.comm_graph import LinkOverrides
         now = self.world.links
         future = LinkOverrides(self.n)
         if now.partition_groups():

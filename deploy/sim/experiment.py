@@ -21,7 +21,7 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
 from deploy.config import ConfigError, RunConfig
-from deploy.runs.metrics import fmt
+from deploy.runs.metrics import fmt, write_metrics
 from world.config import FORMATION_PRESETS
 
 CSV_COLUMNS = ("formation", "fusion", "seed", "n_robots", "steps", "mean_error_m", "median_error_m",
@@ -48,7 +48,7 @@ def t_interval_95(values: list[float]) -> tuple[float, float] | None:
 
 def run_one(config: RunConfig, run_dir: str, formation: str) -> dict:
     """One run of the matrix (top-level so a spawned worker can call it); returns its CSV row."""
-    from deploy.runs.metrics import write_metrics
+    # lazy import: loads cv2, mcap only when needed
     from deploy.sim.in_process import run_in_process
 
     log = run_in_process(config, run_dir, progress=False, images=False)   # camera frames: 9 kB/robot/step

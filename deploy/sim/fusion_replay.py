@@ -30,6 +30,7 @@ from world.comm_graph import hop_distances
 
 def capture(config: RunConfig) -> dict:
     """(K, n, C) own vectors, (K, n) measured yaw and true labels, (K, n, n) hops, of one run."""
+    # lazy import: loads cv2 only when needed
     from deploy.run_setup import load_city, load_classifier
     from world.env import SwarmWorld
     city = load_city(config)

@@ -5,6 +5,7 @@ from typing import Annotated, Optional
 
 import typer
 
+from deploy.cli.common import fail
 from deploy.viewer.live import (
     DEFAULT_LIVE_HOST,
     DEFAULT_LIVE_PORT,
@@ -21,7 +22,6 @@ NoImagesOption = Annotated[bool, typer.Option(
 
 def checked_live_port(port: Optional[int]) -> Optional[int]:
     """None, or a valid port that is free now; otherwise one clear error (exit code 2)."""
-    from deploy.cli.common import fail
     if port is None:
         return None
     try:
