@@ -16,7 +16,8 @@ A TOML file mirrors the dataclasses; every table and key is optional and overrid
     n_particles = 3000
 
     [world.formation]
-    preset = "split"        # line | spread | split (world.config.FORMATION_PRESETS); keys below it override
+    preset = "split"        # line | spread | split (world.config.FORMATION_PRESETS); keys below it
+                            override
 
     [agent.fusion]
     mode = "wnbc"
@@ -30,6 +31,7 @@ TOML is read with tomllib and written with tomli-w; the nested frozen dataclasse
 int, ``true`` is not a number), tuples from TOML arrays of the right length, finite floats only.
 ``write_config`` writes every value, so ``load_config(write_config(c)) == c`` exactly.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -63,8 +65,8 @@ class ConfigError(ValueError):
 class RunConfig:
     seed: int = 0
     steps: int = 400
-    map_path: str | None = None          # None: the shipped default city
-    model_path: str | None = None        # None: the shipped default model
+    map_path: str | None = None  # None: the shipped default city
+    model_path: str | None = None  # None: the shipped default model
     world: WorldConfig = field(default_factory=WorldConfig)
     agent: AgentConfig = field(default_factory=AgentConfig)
 
@@ -76,17 +78,21 @@ class RunConfig:
         _check_fields_of_agent_and_world(self)
 
     def replace(self, **changes: object) -> RunConfig:
-        """Copy with top-level or dotted changes, e.g. ``replace(**{"agent.fusion.mode": "nbc"})``."""
+        """Copy with top-level or dotted changes, e.g. ``replace(**{"agent.fusion.mode":
+        "nbc"})``."""
         result = self
         for dotted, value in changes.items():
             result = _replace_dotted(result, dotted.split("."), value, dotted)
         return result
 
     def with_formation(self, name: str) -> RunConfig:
-        """Copy with the named formation preset (world.config.FORMATION_PRESETS) replacing world.formation."""
+        """Copy with the named formation preset (world.config.FORMATION_PRESETS) replacing
+        world.formation."""
         if name not in FORMATION_PRESETS:
             raise ConfigError(f"unknown formation {name!r} (known: {', '.join(FORMATION_PRESETS)})")
-        return dataclasses.replace(self, world=dataclasses.replace(self.world, formation=formation_preset(name)))
+        return dataclasses.replace(
+            self, world=dataclasses.replace(self.world, formation=formation_preset(name))
+        )
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -96,8 +102,10 @@ def _check_fields_of_agent_and_world(config: RunConfig) -> None:
     """Checks of agent/world fields that no dataclass of theirs makes yet (issue 12: they move into
     the __post_init__ of WorldConfig / FilterConfig / FusionConfig; then this function goes)."""
     if config.world.formation.preset not in FORMATION_PRESETS:
-        raise ConfigError(f"world.formation.preset must be one of {', '.join(FORMATION_PRESETS)}, "
-                          f"got {config.world.formation.preset!r}")
+        raise ConfigError(
+            f"world.formation.preset must be one of {', '.join(FORMATION_PRESETS)}, "
+            f"got {config.world.formation.preset!r}"
+        )
     if config.world.n_robots < 1:
         raise ConfigError(f"world.n_robots must be >= 1, got {config.world.n_robots}")
     if config.world.time_step_s <= 0:
@@ -105,15 +113,20 @@ def _check_fields_of_agent_and_world(config: RunConfig) -> None:
     if config.world.comm_range_m <= 0:
         raise ConfigError(f"world.comm_range_m must be > 0, got {config.world.comm_range_m}")
     if config.agent.filter.n_particles < 10:
-        raise ConfigError(f"agent.filter.n_particles must be >= 10, got {config.agent.filter.n_particles}")
+        raise ConfigError(
+            f"agent.filter.n_particles must be >= 10, got {config.agent.filter.n_particles}"
+        )
     if config.agent.fusion.mode not in config.agent.fusion.MODES:
-        raise ConfigError(f"agent.fusion.mode must be one of {', '.join(config.agent.fusion.MODES)}, "
-                          f"got {config.agent.fusion.mode!r}")
+        raise ConfigError(
+            f"agent.fusion.mode must be one of {', '.join(config.agent.fusion.MODES)}, "
+            f"got {config.agent.fusion.mode!r}"
+        )
 
 
 # ---- files ----------------------------------------------------------------------------------
 def read_toml_file(path: str | Path, what: str, error: type[Exception] = ConfigError) -> dict:
-    """The table of the TOML file at ``path``; ``error(one line naming the file)`` if it cannot be read.
+    """The table of the TOML file at ``path``; ``error(one line naming the file)`` if it cannot be
+    read.
 
     ``what`` names the file's role in the message ("config file", "scenario file", "fault script").
     """
@@ -133,7 +146,9 @@ def load_scenario(path: str | Path, n_robots: int, steps: int) -> list[LinkEvent
     data = read_toml_file(path, "scenario file")
     unknown = set(data) - {"event", "description"}
     if unknown:
-        raise ConfigError(f"{path}: unknown key(s) {', '.join(sorted(unknown))} (expected [[event]] tables)")
+        raise ConfigError(
+            f"{path}: unknown key(s) {', '.join(sorted(unknown))} (expected [[event]] tables)"
+        )
     try:
         return parse_link_events(data.get("event", []), str(path), n_robots, steps)
     except LinkEventError as exc:
@@ -167,8 +182,11 @@ def write_config(config: RunConfig, path: str | Path) -> None:
 
 
 def _without_none(table: dict) -> dict:
-    return {key: _without_none(value) if isinstance(value, dict) else value
-            for key, value in table.items() if value is not None}
+    return {
+        key: _without_none(value) if isinstance(value, dict) else value
+        for key, value in table.items()
+        if value is not None
+    }
 
 
 # ---- the converter: strict types, errors naming the dotted key ------------------------------
@@ -214,7 +232,9 @@ def _tuple_hook(hint: object):
     """tuple[int, int, int] from a TOML array (or JSON list) of exactly that many elements."""
     args = typing.get_args(hint)
     same = all(a is args[0] for a in args)
-    words = f"{len(args)} {_ELEMENT_WORDS.get(args[0], 'values')}" if same else f"{len(args)} values"
+    words = (
+        f"{len(args)} {_ELEMENT_WORDS.get(args[0], 'values')}" if same else f"{len(args)} values"
+    )
 
     def structure(value: object, _type: type) -> tuple:
         if not isinstance(value, (list, tuple)) or len(value) != len(args):
@@ -228,7 +248,8 @@ def _tuple_hook(hint: object):
 
 
 def _dataclass_hook(cls: type):
-    """A table into ``cls``: unknown keys rejected; [world.formation] preset = "x" applies the preset first."""
+    """A table into ``cls``: unknown keys rejected; [world.formation] preset = "x" applies the
+    preset first."""
     generated = make_dict_structure_fn(cls, _CONVERTER, _cattrs_forbid_extra_keys=True)
 
     def structure(value: object, _type: type):
@@ -237,9 +258,13 @@ def _dataclass_hook(cls: type):
         if cls is FormationConfig and "preset" in value:
             name = value["preset"]
             if name not in FORMATION_PRESETS:
-                raise _ValueError(f"preset must be one of {', '.join(FORMATION_PRESETS)}, got {name!r}")
+                raise _ValueError(
+                    f"preset must be one of {', '.join(FORMATION_PRESETS)}, got {name!r}"
+                )
             given = generated(value, cls)
-            return formation_preset(name, **{key: getattr(given, key) for key in value if key != "preset"})
+            return formation_preset(
+                name, **{key: getattr(given, key) for key in value if key != "preset"}
+            )
         return generated(value, cls)
 
     return structure
@@ -258,7 +283,7 @@ def _structure(value: object, hint: object, dotted: str):
     """``_CONVERTER.structure`` with any failure as one ConfigError line naming the dotted key."""
     try:
         return _CONVERTER.structure(value, hint)
-    except Exception as exc:   # cattrs wraps every failure (ours and the dataclasses' own checks)
+    except Exception as exc:  # cattrs wraps every failure (ours and the dataclasses' own checks)
         raise ConfigError(_describe(exc, dotted)) from None
 
 
@@ -297,5 +322,5 @@ def _replace_dotted(obj, parts: list[str], value: object, dotted: str):
         return dataclasses.replace(obj, **{parts[0]: new})
     except ConfigError:
         raise
-    except ValueError as exc:      # a dataclass's own check
+    except ValueError as exc:  # a dataclass's own check
         raise ConfigError(f"{dotted}: {exc}") from None

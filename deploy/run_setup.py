@@ -2,6 +2,7 @@
 and the run's metadata. Used by `swarm sim` (deploy.sim.in_process) and by the world and agent
 processes of `swarm run` (deploy.runtime), so both start from the same objects.
 """
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -33,24 +34,44 @@ def pin_compute_threads(n_threads: int) -> None:
 
 
 def load_classifier(config: RunConfig, city):
-    """The CNN (ONNX via cv2.dnn, no torch); pins this process to config.agent.torch_threads threads first
-    (both `swarm sim` and every agent process of `swarm run` load their classifier here)."""
+    """The CNN (ONNX via cv2.dnn, no torch); pins this process to config.agent.torch_threads
+    threads first (both `swarm sim` and every agent process of `swarm run` load their classifier
+    here)."""
     pin_compute_threads(config.agent.torch_threads)
-    model_path = Path(config.model_path) if config.model_path is not None else Path(default_model_path())
+    model_path = (
+        Path(config.model_path) if config.model_path is not None else Path(default_model_path())
+    )
     if not (model_path.is_file() or model_path.with_suffix(".onnx").is_file()):
-        raise ConfigError(f"{model_path}: classifier model not found (train one with `swarm classifier train`)")
-    return LandmarkClassifier.load(model_path, city, threads=config.agent.torch_threads,   # ONNX via cv2.dnn
-                                   camera=config.world.camera)
+        raise ConfigError(
+            f"{model_path}: classifier model not found (train one with `swarm classifier train`)"
+        )
+    return LandmarkClassifier.load(
+        model_path,
+        city,
+        threads=config.agent.torch_threads,  # ONNX via cv2.dnn
+        camera=config.world.camera,
+    )
 
 
 def make_pipelines(config: RunConfig, city, classifier) -> dict:
     """One RobotPipeline per robot id (the in-process run; an agent process builds its own one)."""
-    return {i: RobotPipeline(i, city, config.agent, classifier, config.seed, config.world.time_step_s,
-                             config.world.comm_range_m)
-            for i in range(config.world.n_robots)}
+    return {
+        i: RobotPipeline(
+            i,
+            city,
+            config.agent,
+            classifier,
+            config.seed,
+            config.world.time_step_s,
+            config.world.comm_range_m,
+        )
+        for i in range(config.world.n_robots)
+    }
 
 
-def run_metadata(config: RunConfig, city, events: list[LinkEvent], mode: str = "in_process") -> dict:
+def run_metadata(
+    config: RunConfig, city, events: list[LinkEvent], mode: str = "in_process"
+) -> dict:
     """Everything a RunLog / recording needs besides the per-step data (JSON-safe)."""
     return {
         "config": config.to_dict(),
@@ -62,11 +83,19 @@ def run_metadata(config: RunConfig, city, events: list[LinkEvent], mode: str = "
         "map_id": city.map_id,
         "map_name": city.name,
         "map": {
-            "id": city.map_id, "name": city.name, "bounds": [float(v) for v in city.bounds],
-            "buildings": [{"id": int(b.id), "name": b.name,
-                           "footprint": np.asarray(b.footprint, dtype=float).tolist(),
-                           "height_m": float(b.height_m), "rgb": [int(c) for c in b.appearance.base_rgb]}
-                          for b in city.buildings],
+            "id": city.map_id,
+            "name": city.name,
+            "bounds": [float(v) for v in city.bounds],
+            "buildings": [
+                {
+                    "id": int(b.id),
+                    "name": b.name,
+                    "footprint": np.asarray(b.footprint, dtype=float).tolist(),
+                    "height_m": float(b.height_m),
+                    "rgb": [int(c) for c in b.appearance.base_rgb],
+                }
+                for b in city.buildings
+            ],
         },
         "link_events": [e.to_dict() for e in events],
         "mode": mode,

@@ -5,7 +5,8 @@ Step order (the distributed run reproduces the in-process one bit for bit)::
     observations = world.reset(seed)                               # step 0
     for k in 0 .. steps-1:
         if k > 0:
-            observations, applied = advance_world(world, k, events)  # link events of step k, world.step()
+            observations, applied = advance_world(world, k, events)  # link events of step k,
+                                                                     world.step()
         for alive i, ascending id:   states[i] = pipelines[i].begin_step(observations[i])
         gossip until every state is done   (agent.gossip.run_lockstep_gossip | Zenoh, same rounds)
         for alive i, ascending id:   estimates[i] = pipelines[i].finish_step(states[i])
@@ -19,6 +20,7 @@ Counters of one robot's step (``robot_counters``; the agent process sends them i
 ``gossip_drop_<reason>`` (messages its GossipState refused). The step record sums them over the
 robots (``gossip_rounds``: the maximum); the world process adds its own as ``world_<name>``.
 """
+
 from __future__ import annotations
 
 from collections.abc import Iterable, Mapping
@@ -41,7 +43,9 @@ def events_by_step(events: Iterable[LinkEvent]) -> dict[int, list[LinkEvent]]:
     return by_step
 
 
-def advance_world(world, step: int, scheduled: Mapping[int, list[LinkEvent]]) -> tuple[dict, list[dict]]:
+def advance_world(
+    world, step: int, scheduled: Mapping[int, list[LinkEvent]]
+) -> tuple[dict, list[dict]]:
     """Apply the link events of ``step`` to ``world.links``, then ``world.step()`` (step >= 1).
 
     Returns the robots' observations and the applied events (as recorded)."""
@@ -61,7 +65,8 @@ def robot_counters(state) -> dict[str, int]:
 
 
 def step_counters(per_robot: Mapping[int, Mapping[str, int]]) -> dict[str, int]:
-    """The step's gossip counters: ``gossip_rounds`` is the maximum over robots, the rest are sums."""
+    """The step's gossip counters: ``gossip_rounds`` is the maximum over robots, the rest are
+    sums."""
     counters = {GOSSIP_ROUNDS: 0, ENTRIES_KNOWN: 0}
     for _, robot in sorted(per_robot.items()):
         counters[GOSSIP_ROUNDS] = max(counters[GOSSIP_ROUNDS], int(robot.get(GOSSIP_ROUNDS, 0)))

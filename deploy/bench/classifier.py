@@ -6,6 +6,7 @@ Times the run-time classifier (the ONNX export on cv2.dnn); with --compare also,
 process and on the same images, torch (the .pt, what agents ran before) and onnxruntime (if
 installed) on one thread, after the RSS of the cv2.dnn classifier alone was read.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -40,18 +41,26 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--compare", action="store_true", help="also time torch and onnxruntime")
     args = parser.parse_args(argv)
     classifier = LandmarkClassifier.load(args.model, default_city(), threads=args.threads)
-    images = np.random.default_rng(0).integers(0, 256, (64, *classifier.image_shape), dtype=np.uint8)
-    for image in images:                                   # warm-up
+    images = np.random.default_rng(0).integers(
+        0, 256, (64, *classifier.image_shape), dtype=np.uint8
+    )
+    for image in images:  # warm-up
         classifier.predict(image)
     times_ms = np.empty(args.n)
     for i in range(args.n):
         start = time.perf_counter()
         classifier.predict(images[i % len(images)])
         times_ms[i] = (time.perf_counter() - start) * 1e3
-    print(f"model {args.model} ({args.model.stat().st_size / 1e3:.0f} kB), {classifier.n_classes} classes, "
-          f"{args.threads} thread(s), {args.n} images {classifier.image_shape}")
-    print(f"inference per image: mean {times_ms.mean():.3f} ms, p95 {np.percentile(times_ms, 95):.3f} ms, "
-          f"max {times_ms.max():.3f} ms")
+    print(
+        f"model {args.model} ({args.model.stat().st_size / 1e3:.0f} kB), "
+        f"{classifier.n_classes} classes, "
+        f"{args.threads} thread(s), {args.n} images {classifier.image_shape}"
+    )
+    print(
+        f"inference per image: mean {times_ms.mean():.3f} ms, "
+        f"p95 {np.percentile(times_ms, 95):.3f} ms, "
+        f"max {times_ms.max():.3f} ms"
+    )
     print(f"RSS with model loaded: {rss_mb():.1f} MB")
     if args.compare:
         _compare(args, classifier, images, float(np.median(times_ms)))
@@ -71,9 +80,15 @@ def _median_ms(function, images: np.ndarray, n: int) -> float:
 def _compare(args, classifier, images: np.ndarray, cv2_ms: float) -> None:
     # lazy import: loads torch only when needed
     from agent.classifier.model import load_model
-    torch_clf = LandmarkClassifier.from_torch(load_model(args.model)[0], classifier.card, threads=args.threads)
+
+    torch_clf = LandmarkClassifier.from_torch(
+        load_model(args.model)[0], classifier.card, threads=args.threads
+    )
     torch_ms = _median_ms(torch_clf.predict, images, args.n)
-    line = f"median per image, same images: cv2.dnn {cv2_ms:.3f} ms, torch {torch_ms:.3f} ms ({torch_ms / cv2_ms:.1f}x)"
+    line = (
+        f"median per image, same images: cv2.dnn {cv2_ms:.3f} ms, torch {torch_ms:.3f} ms "
+        f"({torch_ms / cv2_ms:.1f}x)"
+    )
     try:
         import onnxruntime
     except ImportError:
@@ -81,8 +96,12 @@ def _compare(args, classifier, images: np.ndarray, cv2_ms: float) -> None:
         return
     options = onnxruntime.SessionOptions()
     options.intra_op_num_threads = options.inter_op_num_threads = args.threads
-    session = onnxruntime.InferenceSession(str(onnx_path(args.model)), options, providers=["CPUExecutionProvider"])
-    ort_ms = _median_ms(lambda image: session.run(None, {"images": normalise_images(image[None])}), images, args.n)
+    session = onnxruntime.InferenceSession(
+        str(onnx_path(args.model)), options, providers=["CPUExecutionProvider"]
+    )
+    ort_ms = _median_ms(
+        lambda image: session.run(None, {"images": normalise_images(image[None])}), images, args.n
+    )
     print(line + f", onnxruntime {ort_ms:.3f} ms")
 
 

@@ -13,15 +13,17 @@ Runs `swarm run` (one world + n agent processes over Zenoh on loopback) and prin
     before step k+1); the largest n with at most 1 % late holds 10 Hz (larger n are tried until
     more than a quarter are late).
 
-One run as one JSON object: ``python -m deploy.bench.distributed --agents N --rate-hz R --particles P
---steps K --json`` (R = 0: lockstep) prints late_fraction, agent_rss_mib_max, agent_cpu_ms_per_step
-(CPU time of each agent from the world's first step to its exit, per step; mean and max over agents),
-agent_cpu_ms_per_step_steady (the same from the
-world's step STEADY_FROM_STEP on, i.e. without the global start's 10x particle cloud, which dominates
-short runs: lockstep cannot skip those expensive steps, realtime agents skip frames meanwhile),
-world_cpu_ms_per_step, gossip_ms_p50, frame_to_estimate_ms_p50, steps_per_s, real_time_factor,
-agent_torch_mapped (any agent with a torch library in /proc/<pid>/maps) and the load average.
+One run as one JSON object: ``python -m deploy.bench.distributed --agents N --rate-hz R --particles
+P --steps K --json`` (R = 0: lockstep) prints late_fraction, agent_rss_mib_max,
+agent_cpu_ms_per_step (CPU time of each agent from the world's first step to its exit, per step;
+mean and max over agents), agent_cpu_ms_per_step_steady (the same from the
+world's step STEADY_FROM_STEP on, i.e. without the global start's 10x particle cloud, which
+dominates short runs: lockstep cannot skip those expensive steps, realtime agents skip frames
+meanwhile), world_cpu_ms_per_step, gossip_ms_p50, frame_to_estimate_ms_p50, steps_per_s,
+real_time_factor, agent_torch_mapped (any agent with a torch library in /proc/<pid>/maps) and the
+load average.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -46,9 +48,9 @@ from protocol import EstimateMsg, GraphUpdate, SwarmKeys, decode
 from world.default_map import default_city
 
 RSS_SAMPLE_S = 0.5
-STEADY_FROM_STEP = 20          # agent_cpu_ms_per_step_steady: CPU from this world step to the last
-GIVE_UP_LATE_FRACTION = 0.25    # (d) stops trying larger n once this many estimates are late
-HOLDS_LATE_FRACTION = 0.01      # (d) at most this many late estimates still "holds" the period
+STEADY_FROM_STEP = 20  # agent_cpu_ms_per_step_steady: CPU from this world step to the last
+GIVE_UP_LATE_FRACTION = 0.25  # (d) stops trying larger n once this many estimates are late
+HOLDS_LATE_FRACTION = 0.01  # (d) at most this many late estimates still "holds" the period
 
 
 @dataclass
@@ -57,16 +59,20 @@ class SwarmRun:
     steps: int
     mode: str
     exit_code: int
-    steps_per_s: float                          # the world's own count, agents' start-up excluded
-    missing_fraction: float                     # estimates absent from run.mcap / (n * steps)
+    steps_per_s: float  # the world's own count, agents' start-up excluded
+    missing_fraction: float  # estimates absent from run.mcap / (n * steps)
     mean_gossip_rounds: float
-    step_latency_s: np.ndarray                  # GraphUpdate k -> EstimateMsg k, every (k, i) seen
-    gossip_time_s: np.ndarray                   # the agents' own gossip_time_us, every (k, i) seen
-    gossip_rounds: np.ndarray                   # the agents' gossip_rounds, every (k, i) seen
+    step_latency_s: np.ndarray  # GraphUpdate k -> EstimateMsg k, every (k, i) seen
+    gossip_time_s: np.ndarray  # the agents' own gossip_time_us, every (k, i) seen
+    gossip_rounds: np.ndarray  # the agents' gossip_rounds, every (k, i) seen
     peak_rss_mib: dict[int, float] = field(default_factory=dict)
-    cpu_s_per_step: dict[str, list[float]] = field(default_factory=dict)   # "agents" / "world": per process
+    cpu_s_per_step: dict[str, list[float]] = field(
+        default_factory=dict
+    )  # "agents" / "world": per process
     torch_mapped: bool = False
-    agent_cpu_s_per_step_steady: list[float] = field(default_factory=list)   # per agent, from STEADY_FROM_STEP
+    agent_cpu_s_per_step_steady: list[float] = field(
+        default_factory=list
+    )  # per agent, from STEADY_FROM_STEP
 
 
 def _untrained_model(path: Path) -> Path:
@@ -75,17 +81,28 @@ def _untrained_model(path: Path) -> Path:
 
     # lazy import: loads torch only when needed
     from agent.classifier.model import CnnArchitecture, LandmarkCnn, save_model
+
     city = default_city()
     names = class_names_for(city)
     torch.manual_seed(0)
-    save_model(LandmarkCnn(CnnArchitecture(n_classes=len(names))),
-               {"map_id": city.map_id, "map_name": city.name, "class_names": names}, path)
+    save_model(
+        LandmarkCnn(CnnArchitecture(n_classes=len(names))),
+        {"map_id": city.map_id, "map_name": city.name, "class_names": names},
+        path,
+    )
     return path
 
 
 def _write_config(path: Path, model: Path, n_robots: int, steps: int, particles: int):
-    lines = [f'model_path = "{model}"', f"steps = {steps}", "seed = 1", "[world]", f"n_robots = {n_robots}",
-             "[agent.filter]", f"n_particles = {particles}"]
+    lines = [
+        f'model_path = "{model}"',
+        f"steps = {steps}",
+        "seed = 1",
+        "[world]",
+        f"n_robots = {n_robots}",
+        "[agent.filter]",
+        f"n_particles = {particles}",
+    ]
     path.write_text("\n".join(lines) + "\n", encoding="utf-8")
 
 
@@ -96,6 +113,7 @@ def _agent_pids(swarm_id: str) -> list[int]:
 def _cpu_s(pid: int) -> float | None:
     """utime + stime of a process [s] (/proc/<pid>/stat)."""
     import os
+
     try:
         fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
     except OSError:
@@ -114,37 +132,47 @@ def _rss_mib(pid: int) -> float | None:
     try:
         for line in Path(f"/proc/{pid}/status").read_text().splitlines():
             if line.startswith("VmRSS:"):
-                return int(line.split()[1]) / 1024.0          # kB -> MiB
+                return int(line.split()[1]) / 1024.0  # kB -> MiB
     except OSError:
         return None
     return None
 
 
 class StepWatcher:
-    """A passive peer: arrival times of GraphUpdate k and EstimateMsg (k, i) (callbacks only queue)."""
+    """A passive peer: arrival times of GraphUpdate k and EstimateMsg (k, i) (callbacks only
+    queue)."""
 
     def __init__(self, endpoint: str, swarm_id: str) -> None:
         import zenoh
 
         # lazy import: loads zenoh only when needed
         from protocol.zenoh_config import make_zenoh_config
+
         self.inbox: queue.Queue = queue.Queue()
         self.first_graph_at: float | None = None
-        self.graph_at: dict[int, float] = {}      # step -> arrival (perf_counter), filled by measurements()
+        self.graph_at: dict[
+            int, float
+        ] = {}  # step -> arrival (perf_counter), filled by measurements()
         self.keys = SwarmKeys(swarm_id)
         self.session = zenoh.open(make_zenoh_config("peer", connect=[endpoint]))
+
         def push(tag):
             def callback(sample) -> None:
                 now = time.perf_counter()
                 if tag == "graph" and self.first_graph_at is None:
                     self.first_graph_at = now
                 self.inbox.put((tag, now, sample.payload.to_bytes()))
+
             return callback
-        self.entities = [self.session.declare_subscriber(self.keys.graph(), push("graph")),
-                         self.session.declare_subscriber(self.keys.all_estimates(), push("estimate"))]
+
+        self.entities = [
+            self.session.declare_subscriber(self.keys.graph(), push("graph")),
+            self.session.declare_subscriber(self.keys.all_estimates(), push("estimate")),
+        ]
 
     def measurements(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(GraphUpdate k -> EstimateMsg k [s], gossip_time_us / 1e6 [s], gossip_rounds) of every estimate seen."""
+        """(GraphUpdate k -> EstimateMsg k [s], gossip_time_us / 1e6 [s], gossip_rounds) of every
+        estimate seen."""
         graph_at = self.graph_at
         estimates: list[tuple[int, float, float, int]] = []
         while not self.inbox.empty():
@@ -153,8 +181,14 @@ class StepWatcher:
                 graph_at[decode(GraphUpdate, payload).step] = at
             else:
                 msg = decode(EstimateMsg, payload)
-                estimates.append((msg.step, at, msg.counters.get("gossip_time_us", -1) / 1e6,
-                                  msg.counters.get("gossip_rounds", 0)))
+                estimates.append(
+                    (
+                        msg.step,
+                        at,
+                        msg.counters.get("gossip_time_us", -1) / 1e6,
+                        msg.counters.get("gossip_rounds", 0),
+                    )
+                )
         latency = np.array([at - graph_at[k] for k, at, _, _ in estimates if k in graph_at])
         gossip = np.array([g for _, _, g, _ in estimates if g >= 0])
         rounds = np.array([r for _, _, g, r in estimates if g >= 0])
@@ -166,11 +200,20 @@ class StepWatcher:
         self.session.close()
 
 
-def run_swarm(work: Path, model: Path, n_robots: int, steps: int, mode: str, particles: int,
-              period_s: float | None = None, timeout_s: float = 600.0) -> SwarmRun:
+def run_swarm(
+    work: Path,
+    model: Path,
+    n_robots: int,
+    steps: int,
+    mode: str,
+    particles: int,
+    period_s: float | None = None,
+    timeout_s: float = 600.0,
+) -> SwarmRun:
     """One `swarm run` in ``work``; watched from here (step latency, agents' RSS)."""
     # lazy import: loads mcap only when needed
     from deploy.runs.recorder import read_recording
+
     swarm_id = f"bench-{mode}-{n_robots}-{uuid.uuid4().hex[:8]}"
     name = f"{mode}_{n_robots}_{particles}"
     out = work / f"run_{name}"
@@ -178,13 +221,29 @@ def run_swarm(work: Path, model: Path, n_robots: int, steps: int, mode: str, par
     _write_config(config, model, n_robots, steps, particles)
     log = work / f"launcher_{name}.log"
     period = [] if period_s is None else ["--period-s", repr(period_s)]
-    proc = start_process([sys.executable, "-m", "deploy", "run", "--config", str(config), "--mode", mode,
-                          "--swarm-id", swarm_id, "--out", str(out), *period], log)
+    proc = start_process(
+        [
+            sys.executable,
+            "-m",
+            "deploy",
+            "run",
+            "--config",
+            str(config),
+            "--mode",
+            mode,
+            "--swarm-id",
+            swarm_id,
+            "--out",
+            str(out),
+            *period,
+        ],
+        log,
+    )
     watcher = None
     peak: dict[int, float] = {}
-    cpu_start: dict[int, float] = {}          # CPU time when the world's first step was seen
+    cpu_start: dict[int, float] = {}  # CPU time when the world's first step was seen
     cpu_last: dict[int, float] = {}
-    cpu_trace: dict[int, list[tuple[float, float]]] = {}   # pid -> (perf_counter, CPU s) samples
+    cpu_trace: dict[int, list[tuple[float, float]]] = {}  # pid -> (perf_counter, CPU s) samples
     torch_mapped = False
     world_pids: list[int] = []
     try:
@@ -195,8 +254,11 @@ def run_swarm(work: Path, model: Path, n_robots: int, steps: int, mode: str, par
                 if found:
                     watcher = StepWatcher(found.group(1), swarm_id)
             stepping = watcher is not None and watcher.first_graph_at is not None
-            world_pids = world_pids or [pid for pid, cmd in pids_with_cmdline_containing(swarm_id)
-                                        if " world " in f" {cmd} " and " agent --id " not in cmd]
+            world_pids = world_pids or [
+                pid
+                for pid, cmd in pids_with_cmdline_containing(swarm_id)
+                if " world " in f" {cmd} " and " agent --id " not in cmd
+            ]
             for pid in _agent_pids(swarm_id) + world_pids:
                 rss, cpu = _rss_mib(pid), _cpu_s(pid)
                 if rss is not None and pid not in world_pids:
@@ -216,25 +278,49 @@ def run_swarm(work: Path, model: Path, n_robots: int, steps: int, mode: str, par
         latencies, gossip_s, rounds_seen = watcher.measurements() if watcher is not None else empty
         if watcher is not None:
             watcher.close()
-    world_log = (out / "logs" / "world.log").read_text(errors="replace") if (out / "logs").is_dir() else ""
+    world_log = (
+        (out / "logs" / "world.log").read_text(errors="replace") if (out / "logs").is_dir() else ""
+    )
     rate = re.search(r"\(([0-9.]+) steps/s\)", world_log)
     if code != 0 or rate is None:
-        raise RuntimeError(f"`swarm run` with {n_robots} robots failed (code {code}); see {out / 'logs'}")
+        raise RuntimeError(
+            f"`swarm run` with {n_robots} robots failed (code {code}); see {out / 'logs'}"
+        )
     recording = read_recording(out / "run.mcap")
     missing = float(np.isnan(recording.est_poses[:, :, 0]).mean())
     rounds = float(np.mean([c.get("gossip_rounds", 0) for c in recording.gossip_counters]))
-    per_step = {"agents": [(cpu_last[p] - cpu_start[p]) / steps for p in peak if p in cpu_last],
-                "world": [(cpu_last[p] - cpu_start[p]) / steps for p in world_pids if p in cpu_last]}
-    steady = _steady_cpu_s_per_step({p: cpu_trace[p] for p in peak if p in cpu_trace},
-                                    watcher.graph_at if watcher is not None else {})
-    return SwarmRun(n_robots, steps, mode, code, float(rate.group(1)), missing, rounds, latencies, gossip_s,
-                    rounds_seen, {i: v for i, v in enumerate(sorted(peak.values()))}, per_step, torch_mapped,
-                    steady)
+    per_step = {
+        "agents": [(cpu_last[p] - cpu_start[p]) / steps for p in peak if p in cpu_last],
+        "world": [(cpu_last[p] - cpu_start[p]) / steps for p in world_pids if p in cpu_last],
+    }
+    steady = _steady_cpu_s_per_step(
+        {p: cpu_trace[p] for p in peak if p in cpu_trace},
+        watcher.graph_at if watcher is not None else {},
+    )
+    return SwarmRun(
+        n_robots,
+        steps,
+        mode,
+        code,
+        float(rate.group(1)),
+        missing,
+        rounds,
+        latencies,
+        gossip_s,
+        rounds_seen,
+        {i: v for i, v in enumerate(sorted(peak.values()))},
+        per_step,
+        torch_mapped,
+        steady,
+    )
 
 
-def _steady_cpu_s_per_step(traces: dict[int, list[tuple[float, float]]], graph_at: dict[int, float]) -> list[float]:
+def _steady_cpu_s_per_step(
+    traces: dict[int, list[tuple[float, float]]], graph_at: dict[int, float]
+) -> list[float]:
     """Per process: CPU [s] between the arrival of GraphUpdate STEADY_FROM_STEP and of the last one
-    (CPU linearly interpolated between the RSS_SAMPLE_S samples), per step; [] if the run is too short."""
+    (CPU linearly interpolated between the RSS_SAMPLE_S samples), per step; [] if the run is too
+    short."""
     last = max(graph_at, default=-1)
     if STEADY_FROM_STEP not in graph_at or last < STEADY_FROM_STEP + 10:
         return []
@@ -243,26 +329,37 @@ def _steady_cpu_s_per_step(traces: dict[int, list[tuple[float, float]]], graph_a
     for trace in traces.values():
         times, cpu = np.array(trace).T
         if times[0] <= t0 and times[-1] >= t1:
-            out.append(float(np.interp(t1, times, cpu) - np.interp(t0, times, cpu)) / (last - STEADY_FROM_STEP))
+            out.append(
+                float(np.interp(t1, times, cpu) - np.interp(t0, times, cpu))
+                / (last - STEADY_FROM_STEP)
+            )
     return out
 
 
 def _ms(values_s: np.ndarray) -> str:
     if values_s.size == 0:
         return "n/a"
-    return (f"median {np.median(values_s) * 1e3:.1f} ms, p95 {np.percentile(values_s, 95) * 1e3:.1f} ms, "
-            f"max {values_s.max() * 1e3:.1f} ms")
+    return (
+        f"median {np.median(values_s) * 1e3:.1f} ms, p95 {np.percentile(values_s, 95) * 1e3:.1f} "
+        f"ms, "
+        f"max {values_s.max() * 1e3:.1f} ms"
+    )
 
 
 def _default_model(work: Path) -> Path:
     model = Path(default_model_path())
     if not model.is_file():
         model = _untrained_model(work / "untrained.pt")
-        print("(no trained model shipped: an untrained CNN of the same architecture is used)", file=sys.stderr)
+        print(
+            "(no trained model shipped: an untrained CNN of the same architecture is used)",
+            file=sys.stderr,
+        )
     return model
 
 
-def one_run(agents: int, rate_hz: float, particles: int, steps: int, model: Path | None, keep: bool) -> dict:
+def one_run(
+    agents: int, rate_hz: float, particles: int, steps: int, model: Path | None, keep: bool
+) -> dict:
     """One `swarm run`, summarised as the JSON object of the module docstring."""
     import os
 
@@ -270,90 +367,152 @@ def one_run(agents: int, rate_hz: float, particles: int, steps: int, model: Path
     try:
         model = model or _default_model(work)
         mode = "lockstep" if rate_hz == 0 else "realtime"
-        run = run_swarm(work, model, agents, steps, mode, particles,
-                        period_s=None if rate_hz == 0 else 1.0 / rate_hz)
+        run = run_swarm(
+            work,
+            model,
+            agents,
+            steps,
+            mode,
+            particles,
+            period_s=None if rate_hz == 0 else 1.0 / rate_hz,
+        )
     finally:
         if not keep:
             shutil.rmtree(work, ignore_errors=True)
     agent_cpu = run.cpu_s_per_step.get("agents", [])
     world_cpu = run.cpu_s_per_step.get("world", [])
-    p50 = lambda v: float(np.median(v) * 1e3) if np.size(v) else None
-    return {"agents": agents, "rate_hz": rate_hz, "mode": mode, "particles": particles, "steps": steps,
-            "late_fraction": run.missing_fraction, "steps_per_s": run.steps_per_s,
-            "real_time_factor": RunConfig().world.time_step_s * run.steps_per_s,
-            "agent_rss_mib_max": max(run.peak_rss_mib.values(), default=None),
-            "agent_torch_mapped": run.torch_mapped,
-            "agent_cpu_ms_per_step": float(np.mean(agent_cpu) * 1e3) if agent_cpu else None,
-            "agent_cpu_ms_per_step_max": float(np.max(agent_cpu) * 1e3) if agent_cpu else None,
-            "agent_cpu_ms_per_step_steady": (float(np.mean(run.agent_cpu_s_per_step_steady) * 1e3)
-                                             if run.agent_cpu_s_per_step_steady else None),
-            "world_cpu_ms_per_step": float(np.mean(world_cpu) * 1e3) if world_cpu else None,
-            "gossip_ms_p50": p50(run.gossip_time_s), "frame_to_estimate_ms_p50": p50(run.step_latency_s),
-            "mean_gossip_rounds": run.mean_gossip_rounds, "load_average_1min": os.getloadavg()[0],
-            "cpus": os.cpu_count()}
+
+    def p50(v):
+        return float(np.median(v) * 1e3) if np.size(v) else None
+
+    return {
+        "agents": agents,
+        "rate_hz": rate_hz,
+        "mode": mode,
+        "particles": particles,
+        "steps": steps,
+        "late_fraction": run.missing_fraction,
+        "steps_per_s": run.steps_per_s,
+        "real_time_factor": RunConfig().world.time_step_s * run.steps_per_s,
+        "agent_rss_mib_max": max(run.peak_rss_mib.values(), default=None),
+        "agent_torch_mapped": run.torch_mapped,
+        "agent_cpu_ms_per_step": float(np.mean(agent_cpu) * 1e3) if agent_cpu else None,
+        "agent_cpu_ms_per_step_max": float(np.max(agent_cpu) * 1e3) if agent_cpu else None,
+        "agent_cpu_ms_per_step_steady": (
+            float(np.mean(run.agent_cpu_s_per_step_steady) * 1e3)
+            if run.agent_cpu_s_per_step_steady
+            else None
+        ),
+        "world_cpu_ms_per_step": float(np.mean(world_cpu) * 1e3) if world_cpu else None,
+        "gossip_ms_p50": p50(run.gossip_time_s),
+        "frame_to_estimate_ms_p50": p50(run.step_latency_s),
+        "mean_gossip_rounds": run.mean_gossip_rounds,
+        "load_average_1min": os.getloadavg()[0],
+        "cpus": os.cpu_count(),
+    }
 
 
 def main() -> None:
     # lazy import: loads zenoh only when needed
     from deploy.bench.zenoh_latency import measure_one_hop_s
+
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--agents", type=int, help="one run with this many agents (with --json)")
-    parser.add_argument("--rate-hz", type=float, default=10.0, help="one run: step rate, 0 = lockstep")
+    parser.add_argument(
+        "--rate-hz", type=float, default=10.0, help="one run: step rate, 0 = lockstep"
+    )
     parser.add_argument("--json", action="store_true", help="one run: print one JSON object")
-    parser.add_argument("--steps", type=int, default=100, help="steps of the lockstep run (a)-(c) / of one run")
-    parser.add_argument("--realtime-steps", type=int, default=100, help="steps of each 10 Hz run (d)")
+    parser.add_argument(
+        "--steps", type=int, default=100, help="steps of the lockstep run (a)-(c) / of one run"
+    )
+    parser.add_argument(
+        "--realtime-steps", type=int, default=100, help="steps of each 10 Hz run (d)"
+    )
     parser.add_argument("--particles", type=int, default=RunConfig().agent.filter.n_particles)
-    parser.add_argument("--robots", type=int, nargs="+", default=[5, 10, 15, 20], help="n tried in (d)")
-    parser.add_argument("--realtime-particles", type=int, nargs="+", default=[2000, 500],
-                        help="particle counts tried in (d)")
-    parser.add_argument("--model", type=Path, help="classifier model (default: the shipped one, else untrained)")
+    parser.add_argument(
+        "--robots", type=int, nargs="+", default=[5, 10, 15, 20], help="n tried in (d)"
+    )
+    parser.add_argument(
+        "--realtime-particles",
+        type=int,
+        nargs="+",
+        default=[2000, 500],
+        help="particle counts tried in (d)",
+    )
+    parser.add_argument(
+        "--model", type=Path, help="classifier model (default: the shipped one, else untrained)"
+    )
     parser.add_argument("--keep", action="store_true", help="keep the run folders")
     args = parser.parse_args()
     if args.agents is not None:
         if args.agents < 1 or args.rate_hz < 0 or args.steps < 1 or args.particles < 1:
             parser.error("--agents, --steps, --particles must be >= 1 and --rate-hz >= 0")
-        result = one_run(args.agents, args.rate_hz, args.particles, args.steps, args.model, args.keep)
-        print(json.dumps(result) if args.json else "\n".join(f"{k}: {v}" for k, v in result.items()))
+        result = one_run(
+            args.agents, args.rate_hz, args.particles, args.steps, args.model, args.keep
+        )
+        print(
+            json.dumps(result) if args.json else "\n".join(f"{k}: {v}" for k, v in result.items())
+        )
         return
     work = Path(tempfile.mkdtemp(prefix="swarm-bench-"))
     try:
         model = args.model or _default_model(work)
         time_step_s = RunConfig().world.time_step_s
         one_hop_s = measure_one_hop_s(count=1000)
-        print(f"one-hop zenoh latency (RTT/2): median {np.median(one_hop_s) * 1e6:.0f} us, "
-              f"p95 {np.percentile(one_hop_s, 95) * 1e6:.0f} us")
+        print(
+            f"one-hop zenoh latency (RTT/2): median {np.median(one_hop_s) * 1e6:.0f} us, "
+            f"p95 {np.percentile(one_hop_s, 95) * 1e6:.0f} us"
+        )
 
         lock = run_swarm(work, model, 5, args.steps, "lockstep", args.particles)
-        print(f"(a) lockstep, 5 agents, {args.particles} particles: {lock.steps_per_s:.1f} steps/s = "
-              f"{1e3 / lock.steps_per_s:.0f} ms per step; real-time factor T/step = "
-              f"{time_step_s * lock.steps_per_s:.1f}x (T = {time_step_s} s)")
+        print(
+            f"(a) lockstep, 5 agents, {args.particles} particles: {lock.steps_per_s:.1f} steps/s = "
+            f"{1e3 / lock.steps_per_s:.0f} ms per step; real-time factor T/step = "
+            f"{time_step_s * lock.steps_per_s:.1f}x (T = {time_step_s} s)"
+        )
         hop_s = float(np.median(one_hop_s))
-        print(f"(b) gossip completion per step and agent (gossip_time_us): {_ms(lock.gossip_time_s)}; "
-              f"{np.mean(lock.gossip_rounds):.1f} rounds on average -> "
-              f"{np.median(lock.gossip_time_s) / hop_s:.0f} one-hop latencies ({hop_s * 1e3:.3f} ms each), "
-              f"{np.median(lock.gossip_time_s / np.maximum(lock.gossip_rounds, 1)) * 1e3:.2f} ms per round "
-              f"(rounds x hop = {np.mean(lock.gossip_rounds) * hop_s * 1e3:.2f} ms of pure transport)")
-        print(f"    GraphUpdate k -> EstimateMsg k (classifier + gossip + filter + transport): "
-              f"{_ms(lock.step_latency_s)} ({lock.step_latency_s.size} estimates)")
+        print(
+            f"(b) gossip completion per step and agent (gossip_time_us): "
+            f"{_ms(lock.gossip_time_s)}; "
+            f"{np.mean(lock.gossip_rounds):.1f} rounds on average -> "
+            f"{np.median(lock.gossip_time_s) / hop_s:.0f} one-hop latencies ({hop_s * 1e3:.3f} ms "
+            f"each), "
+            f"{np.median(lock.gossip_time_s / np.maximum(lock.gossip_rounds, 1)) * 1e3:.2f} ms "
+            f"per round "
+            f"(rounds x hop = {np.mean(lock.gossip_rounds) * hop_s * 1e3:.2f} ms of pure transport)"
+        )
+        print(
+            f"    GraphUpdate k -> EstimateMsg k (classifier + gossip + filter + transport): "
+            f"{_ms(lock.step_latency_s)} ({lock.step_latency_s.size} estimates)"
+        )
         rss = ", ".join(f"{v:.0f}" for v in lock.peak_rss_mib.values())
         print(f"(c) peak RSS per agent process [MiB]: {rss or 'n/a'}")
 
         for particles in args.realtime_particles:
             held = None
             for n in args.robots:
-                run = run_swarm(work, model, n, args.realtime_steps, "realtime", particles, period_s=0.1)
+                run = run_swarm(
+                    work, model, n, args.realtime_steps, "realtime", particles, period_s=0.1
+                )
                 ok = run.missing_fraction <= HOLDS_LATE_FRACTION
-                print(f"(d) realtime 10 Hz, {particles} particles, n = {n:2d}: late estimates "
-                      f"{run.missing_fraction:.1%}; frame -> estimate {_ms(run.step_latency_s)}; gossip "
-                      f"{_ms(run.gossip_time_s)}; peak RSS max "
-                      f"{max(run.peak_rss_mib.values(), default=float('nan')):.0f} MiB"
-                      + ("" if ok else "  <- misses 10 Hz"), flush=True)
+                print(
+                    f"(d) realtime 10 Hz, {particles} particles, n = {n:2d}: late estimates "
+                    f"{run.missing_fraction:.1%}; frame -> estimate {_ms(run.step_latency_s)}; "
+                    f"gossip "
+                    f"{_ms(run.gossip_time_s)}; peak RSS max "
+                    f"{max(run.peak_rss_mib.values(), default=float('nan')):.0f} MiB"
+                    + ("" if ok else "  <- misses 10 Hz"),
+                    flush=True,
+                )
                 if ok:
                     held = n
                 elif run.missing_fraction > GIVE_UP_LATE_FRACTION:
                     break
-            print(f"(d) {particles} particles: largest n tried that holds 10 Hz here: "
-                  f"{held if held is not None else 'none'}", flush=True)
+            print(
+                f"(d) {particles} particles: largest n tried that holds 10 Hz here: "
+                f"{held if held is not None else 'none'}",
+                flush=True,
+            )
     finally:
         if args.keep:
             print(f"run folders kept in {work}")

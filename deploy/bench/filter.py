@@ -1,4 +1,5 @@
-"""Filter benchmark: `python -m deploy.bench.filter [--particles N] [--repeats R] [--seed S] [--json]`.
+"""Filter benchmark: `python -m deploy.bench.filter [--particles N] [--repeats R] [--seed S]
+[--json]`.
 
 Measures, in one run (so ratios hold on a shared machine; best of R repeats, perf_counter):
   - `step_ms`: one filter step (predict + update + estimate) with exactly N particles
@@ -6,21 +7,23 @@ Measures, in one run (so ratios hold on a shared machine; best of R repeats, per
     same step's CPU time of this thread (less sensitive to other processes on a shared machine);
   - `global_start_step_ms`: the same step in the default configuration's global start
     (kld_max_factor * N particles, `global_start_particles`);
-  - `rays_per_s` / `reference_rays_per_s`: first-facade ray casts (measurement-model view) per second
+  - `rays_per_s` / `reference_rays_per_s`: first-facade ray casts (measurement-model view) per
+  second
     on the same N particles, compiled kernel (ahead-of-time build, the agents' default) vs the
     pure-numpy path, and `speedup` = their ratio; `jit_rays_per_s`: the same kernel JIT-compiled;
-  - `rays_per_s_large_map`: the kernel on a 10,000-building synthetic city (grid index), N particles;
+  - `rays_per_s_large_map`: the kernel on a 10,000-building synthetic city (grid index), N
+  particles;
   - `step_profile_ms`: where a step's time goes (predict, view, rest of update, estimate);
   - with --busy-other-core: `global_start_step_ms_by_blas_threads`, the global-start step with
     BLAS limited to 1 and to 2 threads while a busy loop runs beside it (an agent's pinning).
 Without --json it prints the same numbers as text.
 """
+
 from __future__ import annotations
 
 import argparse
 import json
 import time
-from dataclasses import replace
 
 import numpy as np
 
@@ -48,10 +51,11 @@ def _filter(city, config: FilterConfig, seed: int) -> tuple[ParticleFilter, np.n
     return pf, probs
 
 
-def bench_step(city, config: FilterConfig, repeats: int, seed: int, clock=time.perf_counter
-               ) -> tuple[float, int]:
-    """Best time of predict + update + estimate from a fresh global start (each repeat its own filter,
-    so every repeat times the same step), and the particle count it ran on."""
+def bench_step(
+    city, config: FilterConfig, repeats: int, seed: int, clock=time.perf_counter
+) -> tuple[float, int]:
+    """Best time of predict + update + estimate from a fresh global start (each repeat its own
+    filter, so every repeat times the same step), and the particle count it ran on."""
     times, count = [], 0
     for r in range(repeats):
         pf, probs = _filter(city, config, seed + r)
@@ -64,23 +68,33 @@ def bench_step(city, config: FilterConfig, repeats: int, seed: int, clock=time.p
     return min(times), count
 
 
-def bench_rays(city, config: FilterConfig, particles: np.ndarray, backend: str, repeats: int) -> float:
+def bench_rays(
+    city, config: FilterConfig, particles: np.ndarray, backend: str, repeats: int
+) -> float:
     cell_m = config.grid_cell_size_m or config.camera_range_m / 4.0
-    index = make_facade_index(city, config.facade_index, config.facade_index_min_facades, cell_m, backend)
-    index.view(particles[:8], config.camera_range_m)               # compile / load the kernel first
+    index = make_facade_index(
+        city, config.facade_index, config.facade_index_min_facades, cell_m, backend
+    )
+    index.view(particles[:8], config.camera_range_m)  # compile / load the kernel first
     return len(particles) / _best_of(lambda: index.view(particles, config.camera_range_m), repeats)
 
 
 def step_profile(city, config: FilterConfig, repeats: int, seed: int) -> dict:
-    pf, probs = _filter(city, config, seed)
+    pf, _probs = _filter(city, config, seed)
     model = pf.measurement_model
     pf.predict(0.8, 0.1, 0.5)
     view_s = _best_of(lambda: model.view(pf.particles), repeats)
-    predict_s = _best_of(lambda: pf.motion_model.predict(pf.particles, 0.8, 0.1, 0.5, pf.rng), repeats)
+    predict_s = _best_of(
+        lambda: pf.motion_model.predict(pf.particles, 0.8, 0.1, 0.5, pf.rng), repeats
+    )
     estimate_s = _best_of(pf.estimate, repeats)
     step_s, _ = bench_step(city, config, repeats, seed)
-    return {"predict": 1e3 * predict_s, "view": 1e3 * view_s, "estimate": 1e3 * estimate_s,
-            "update_rest": 1e3 * max(step_s - predict_s - view_s - estimate_s, 0.0)}
+    return {
+        "predict": 1e3 * predict_s,
+        "view": 1e3 * view_s,
+        "estimate": 1e3 * estimate_s,
+        "update_rest": 1e3 * max(step_s - predict_s - view_s - estimate_s, 0.0),
+    }
 
 
 def run(n_particles: int, repeats: int, seed: int) -> dict:
@@ -98,13 +112,24 @@ def run(n_particles: int, repeats: int, seed: int) -> dict:
     big_pf, _ = _filter(big, fixed, seed)
     big_rays = bench_rays(big, fixed, big_pf.particles, "aot", repeats)
     import os
-    return {"map": city.name, "particles": count, "step_ms": 1e3 * step_s, "step_cpu_ms": 1e3 * step_cpu_s,
-            "global_start_particles": global_count, "global_start_step_ms": 1e3 * global_s,
-            "rays_per_s": rays, "reference_rays_per_s": reference, "speedup": rays / reference,
-            "jit_rays_per_s": jit_rays,
-            "large_map_buildings": big.n_landmarks, "rays_per_s_large_map": big_rays,
-            "step_profile_ms": step_profile(city, fixed, repeats, seed), "repeats": repeats,
-            "load_average_1min": os.getloadavg()[0]}
+
+    return {
+        "map": city.name,
+        "particles": count,
+        "step_ms": 1e3 * step_s,
+        "step_cpu_ms": 1e3 * step_cpu_s,
+        "global_start_particles": global_count,
+        "global_start_step_ms": 1e3 * global_s,
+        "rays_per_s": rays,
+        "reference_rays_per_s": reference,
+        "speedup": rays / reference,
+        "jit_rays_per_s": jit_rays,
+        "large_map_buildings": big.n_landmarks,
+        "rays_per_s_large_map": big_rays,
+        "step_profile_ms": step_profile(city, fixed, repeats, seed),
+        "repeats": repeats,
+        "load_average_1min": os.getloadavg()[0],
+    }
 
 
 def _spin() -> None:
@@ -125,7 +150,9 @@ def threads_under_load(n_particles: int, repeats: int, seed: int) -> dict:
         result = {}
         for threads in (2, 1):
             with threadpool_limits(limits=threads):
-                result[str(threads)] = 1e3 * bench_step(city, FilterConfig(n_particles=n_particles), repeats, seed)[0]
+                result[str(threads)] = (
+                    1e3 * bench_step(city, FilterConfig(n_particles=n_particles), repeats, seed)[0]
+                )
         return result
     finally:
         busy.terminate()
@@ -138,13 +165,17 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--repeats", type=int, default=20)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--json", action="store_true", help="print one JSON object")
-    parser.add_argument("--busy-other-core", action="store_true", help="also time 1 vs 2 BLAS threads under load")
+    parser.add_argument(
+        "--busy-other-core", action="store_true", help="also time 1 vs 2 BLAS threads under load"
+    )
     args = parser.parse_args(argv)
     if args.particles < 1 or args.repeats < 1:
         parser.error("--particles and --repeats must be >= 1")
     result = run(args.particles, args.repeats, args.seed)
     if args.busy_other_core:
-        result["global_start_step_ms_by_blas_threads"] = threads_under_load(args.particles, args.repeats, args.seed)
+        result["global_start_step_ms_by_blas_threads"] = threads_under_load(
+            args.particles, args.repeats, args.seed
+        )
     if args.json:
         print(json.dumps(result))
         return

@@ -12,6 +12,7 @@ measurement so the maximum is that run's). The same run also imports the small r
 
 Targets (issue 10): <= 60 s and <= 2 GB peak RSS for 10,000 buildings over 5 km x 5 km.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -27,7 +28,9 @@ from pathlib import Path
 import numpy as np
 
 LON0, LAT0 = 24.94, 60.17
-REFERENCE = Path(__file__).resolve().parents[2] / "tests" / "fixtures" / "osm" / "helsinki_centre.geojson"
+REFERENCE = (
+    Path(__file__).resolve().parents[2] / "tests" / "fixtures" / "osm" / "helsinki_centre.geojson"
+)
 
 
 def synthetic_osm(n_buildings: int, size_m: float, seed: int = 0) -> dict:
@@ -47,12 +50,26 @@ def synthetic_osm(n_buildings: int, size_m: float, seed: int = 0) -> dict:
         i, j = divmod(k, per_side)
         centre = np.array([(i + 0.5) * plot_m, (j + 0.5) * plot_m])
         half = rng.uniform(0.2, 0.3, 2) * plot_m
-        if rng.uniform() < 0.4:                                   # L-shape, 6 vertices
+        if rng.uniform() < 0.4:  # L-shape, 6 vertices
             cut = rng.uniform(0.3, 0.7, 2)
-            local = np.array([[-1, -1], [1, -1], [1, -1 + 2 * cut[1]], [-1 + 2 * cut[0], -1 + 2 * cut[1]],
-                              [-1 + 2 * cut[0], 1], [-1, 1]], dtype=float) * half
-        else:                                                     # rectangle with mid-edge vertices
-            local = np.array([[-1, -1], [0, -1], [1, -1], [1, 1], [0, 1], [-1, 1]], dtype=float) * half
+            local = (
+                np.array(
+                    [
+                        [-1, -1],
+                        [1, -1],
+                        [1, -1 + 2 * cut[1]],
+                        [-1 + 2 * cut[0], -1 + 2 * cut[1]],
+                        [-1 + 2 * cut[0], 1],
+                        [-1, 1],
+                    ],
+                    dtype=float,
+                )
+                * half
+            )
+        else:  # rectangle with mid-edge vertices
+            local = (
+                np.array([[-1, -1], [0, -1], [1, -1], [1, 1], [0, 1], [-1, 1]], dtype=float) * half
+            )
         angle = rng.uniform(-0.2, 0.2)
         rot = np.array([[math.cos(angle), -math.sin(angle)], [math.sin(angle), math.cos(angle)]])
         ring = local @ rot.T + centre
@@ -66,25 +83,42 @@ def synthetic_osm(n_buildings: int, size_m: float, seed: int = 0) -> dict:
             props["height"] = f"{rng.uniform(4, 40):.1f} m"
         geometry: dict = {"type": "Polygon", "coordinates": [to_lonlat(ring)]}
         d = rng.uniform()
-        if d < 0.025:                                             # bow-tie: swap two vertices
+        if d < 0.025:  # bow-tie: swap two vertices
             ring[[1, 2]] = ring[[2, 1]]
             geometry = {"type": "Polygon", "coordinates": [to_lonlat(ring)]}
-        elif d < 0.045:                                           # two-part MultiPolygon
+        elif d < 0.045:  # two-part MultiPolygon
             shrink = 0.45
             left = (ring - centre) * shrink + centre - np.array([half[0] * 0.5, 0])
             right = (ring - centre) * shrink + centre + np.array([half[0] * 0.5, 0])
-            geometry = {"type": "MultiPolygon", "coordinates": [[to_lonlat(left)], [to_lonlat(right)]]}
-        elif d < 0.075:                                           # courtyard
+            geometry = {
+                "type": "MultiPolygon",
+                "coordinates": [[to_lonlat(left)], [to_lonlat(right)]],
+            }
+        elif d < 0.075:  # courtyard
             hole = (ring - centre) * 0.3 + centre
             geometry = {"type": "Polygon", "coordinates": [to_lonlat(ring), to_lonlat(hole[::-1])]}
-        features.append({"type": "Feature", "id": f"way/{k}", "properties": props, "geometry": geometry})
-        if d > 0.99:                                              # duplicate of this building
-            features.append({"type": "Feature", "id": f"way/{k}d", "properties": dict(props),
-                             "geometry": geometry})
-        elif 0.98 < d <= 0.99:                                    # sliver next to it
+        features.append(
+            {"type": "Feature", "id": f"way/{k}", "properties": props, "geometry": geometry}
+        )
+        if d > 0.99:  # duplicate of this building
+            features.append(
+                {
+                    "type": "Feature",
+                    "id": f"way/{k}d",
+                    "properties": dict(props),
+                    "geometry": geometry,
+                }
+            )
+        elif 0.98 < d <= 0.99:  # sliver next to it
             sliver = np.array([[0, 0], [3, 0], [3, 0.05], [0, 0.05]]) + ring[0] - np.array([0, 1.0])
-            features.append({"type": "Feature", "id": f"way/{k}s", "properties": {"building": "yes"},
-                             "geometry": {"type": "Polygon", "coordinates": [to_lonlat(sliver)]}})
+            features.append(
+                {
+                    "type": "Feature",
+                    "id": f"way/{k}s",
+                    "properties": {"building": "yes"},
+                    "geometry": {"type": "Polygon", "coordinates": [to_lonlat(sliver)]},
+                }
+            )
     return {"type": "FeatureCollection", "features": features}
 
 
@@ -92,16 +126,22 @@ def run_import(geojson: Path, out: Path) -> dict:
     """One `swarm map import` in a child process: wall time [s], peak RSS [MB], summary lines."""
     before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
     start = time.perf_counter()
-    done = subprocess.run([sys.executable, "-m", "deploy", "map", "import", str(geojson), "--out", str(out)],
-                          capture_output=True, text=True)
+    done = subprocess.run(
+        [sys.executable, "-m", "deploy", "map", "import", str(geojson), "--out", str(out)],
+        capture_output=True,
+        text=True,
+    )
     wall_s = time.perf_counter() - start
     peak_kb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
     if done.returncode != 0:
         raise SystemExit(f"import of {geojson} failed: {done.stdout}{done.stderr}")
-    return {"file": geojson.name, "wall_s": round(wall_s, 2),
-            # ru_maxrss of children is the max over all children so far: valid when it grew.
-            "peak_rss_mb": round(peak_kb / 1024.0, 1) if peak_kb > before else None,
-            "summary": done.stdout.strip().splitlines()[-1]}
+    return {
+        "file": geojson.name,
+        "wall_s": round(wall_s, 2),
+        # ru_maxrss of children is the max over all children so far: valid when it grew.
+        "peak_rss_mb": round(peak_kb / 1024.0, 1) if peak_kb > before else None,
+        "summary": done.stdout.strip().splitlines()[-1],
+    }
 
 
 def main() -> None:
@@ -114,15 +154,31 @@ def main() -> None:
         big = Path(tmp) / f"synthetic_{args.buildings}.geojson"
         start = time.perf_counter()
         big.write_text(json.dumps(synthetic_osm(args.buildings, args.size_m)))
-        print(json.dumps({"generated": big.name, "mb": round(big.stat().st_size / 1e6, 1),
-                          "gen_s": round(time.perf_counter() - start, 1)}), flush=True)
+        print(
+            json.dumps(
+                {
+                    "generated": big.name,
+                    "mb": round(big.stat().st_size / 1e6, 1),
+                    "gen_s": round(time.perf_counter() - start, 1),
+                }
+            ),
+            flush=True,
+        )
         # The reference goes first: a child's ru_maxrss only shows when it exceeds earlier children.
         if REFERENCE.is_file():
-            print(json.dumps({"reference": True, **run_import(REFERENCE, Path(tmp) / "ref.json")}), flush=True)
+            print(
+                json.dumps({"reference": True, **run_import(REFERENCE, Path(tmp) / "ref.json")}),
+                flush=True,
+            )
         for repeat in range(args.repeats):
             result = run_import(big, Path(tmp) / "big.json")
-            result.update(buildings=args.buildings, size_m=args.size_m, repeat=repeat,
-                          target_wall_s=60.0, target_peak_rss_mb=2048.0)
+            result.update(
+                buildings=args.buildings,
+                size_m=args.size_m,
+                repeat=repeat,
+                target_wall_s=60.0,
+                target_peak_rss_mb=2048.0,
+            )
             print(json.dumps(result), flush=True)
 
 

@@ -10,6 +10,7 @@ time, and the same run's in-process `swarm sim` final errors (no kill) as the re
 
     python -m deploy.bench.rejoin --steps 400 --kill-at 100 --robot 2 --seed 1000
 """
+
 from __future__ import annotations
 
 import argparse
@@ -39,7 +40,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=1000)
     parser.add_argument("--particles", type=int, default=None)
     parser.add_argument("--out", type=Path, default=None)
-    parser.add_argument("--no-reference", action="store_true", help="skip the in-process reference run")
+    parser.add_argument(
+        "--no-reference", action="store_true", help="skip the in-process reference run"
+    )
     args = parser.parse_args(argv)
 
     # lazy import: loads cv2, mcap, zenoh only when needed
@@ -55,8 +58,11 @@ def main(argv: list[str] | None = None) -> int:
     write_config(config, plan.config_path)
     n = config.world.n_robots
     world = start_process(world_command(plan, "lockstep", None, None), plan.log_dir / "world.log")
-    agents = [start_process(agent_command(plan, i, None), plan.log_dir / f"agent_{i}.log") for i in range(n)]
-    procs = [world] + agents
+    agents = [
+        start_process(agent_command(plan, i, None), plan.log_dir / f"agent_{i}.log")
+        for i in range(n)
+    ]
+    procs = [world, *agents]
     world_log = plan.log_dir / "world.log"
     restart_wall_s = None
     try:
@@ -64,7 +70,11 @@ def main(argv: list[str] | None = None) -> int:
         os.kill(agents[args.robot].pid, signal.SIGKILL)
         agents[args.robot].wait(timeout=10)
         killed = time.monotonic()
-        procs.append(start_process(agent_command(plan, args.robot, None), plan.log_dir / f"agent_{args.robot}b.log"))
+        procs.append(
+            start_process(
+                agent_command(plan, args.robot, None), plan.log_dir / f"agent_{args.robot}b.log"
+            )
+        )
         _wait_for(world_log, f"agent {args.robot} is back", world, 600)
         restart_wall_s = time.monotonic() - killed
         code = world.wait(timeout=7200)
@@ -76,19 +86,28 @@ def main(argv: list[str] | None = None) -> int:
     gap = membership["robots"][str(args.robot)][0]
     back = gap["readmitted_at_step"]
     result = {
-        "steps": args.steps, "kill_at": args.kill_at, "robot": args.robot, "seed": args.seed,
-        "world_exit_code": code, "membership": membership,
+        "steps": args.steps,
+        "kill_at": args.kill_at,
+        "robot": args.robot,
+        "seed": args.seed,
+        "world_exit_code": code,
+        "membership": membership,
         "readmission_delay_steps": None if back is None else back - gap["token_back_at_step"],
         "restart_wall_s": restart_wall_s,
         "estimates_per_step_last": _last_count(world_log.read_text()),
         "final_error_m": [float(e) for e in errors[-1]],
-        "restarted_error_at_readmission_m": None if back is None else float(errors[back, args.robot]),
+        "restarted_error_at_readmission_m": None
+        if back is None
+        else float(errors[back, args.robot]),
         "restarted_final_error_m": float(errors[-1, args.robot]),
-        "metrics_max_final_error_m": json.loads((out / "metrics.json").read_text())["max_final_error_m"],
+        "metrics_max_final_error_m": json.loads((out / "metrics.json").read_text())[
+            "max_final_error_m"
+        ],
         "run_folder": str(out),
     }
     if not args.no_reference:
         from deploy.sim.in_process import run_in_process
+
         reference = compute_metrics(run_in_process(config, None, progress=False))
         result["reference_final_error_m"] = [r["final_error_m"] for r in reference["robots"]]
     print(json.dumps(result, indent=1))
@@ -101,7 +120,9 @@ def _wait_for(path: Path, text: str, proc, timeout_s: float) -> None:
         if path.is_file() and text in path.read_text(errors="replace"):
             return
         if proc.poll() is not None:
-            raise RuntimeError(f"the world ended (code {proc.returncode}) before {text!r}; see {path}")
+            raise RuntimeError(
+                f"the world ended (code {proc.returncode}) before {text!r}; see {path}"
+            )
         time.sleep(0.1)
     raise RuntimeError(f"{text!r} not in {path} within {timeout_s} s")
 

@@ -1,5 +1,5 @@
-"""Camera benchmark: `python -m deploy.bench.render [--poses N] [--seed S] [--batch B] [--repeats K]`
-on the default city.
+"""Camera benchmark: `python -m deploy.bench.render [--poses N] [--seed S] [--batch B] [--repeats
+K]` on the default city.
 
 Prints render time per image over random free-space poses for both camera kernels (numba, the
 default, and its numpy twin, the old path), one image at a time (mean, p95) and in batches of B
@@ -7,6 +7,7 @@ default, and its numpy twin, the old path), one image at a time (mean, p95) and 
 numpy / numba ratio of the same run; the two kernels are timed in turns. Then label time (one pose
 through ``label``, and per pose through the vectorised ``labels``).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -26,7 +27,9 @@ def random_free_poses(city, n: int, rng: np.random.Generator) -> np.ndarray:
     while len(poses) < n:
         points = rng.uniform([xmin, ymin], [xmax, ymax], size=(2 * n, 2))
         points = points[city.is_free(points)]
-        poses = np.vstack([poses, np.column_stack([points, rng.uniform(-np.pi, np.pi, len(points))])])
+        poses = np.vstack(
+            [poses, np.column_stack([points, rng.uniform(-np.pi, np.pi, len(points))])]
+        )
     return poses[:n]
 
 
@@ -41,12 +44,14 @@ def main() -> None:
         parser.error("--poses, --batch and --repeats must be >= 1")
     city = default_city()
     config = CameraConfig()
-    renderers = {kernel: CameraRenderer(city, config, kernel=kernel) for kernel in ("numba", "numpy")}
+    renderers = {
+        kernel: CameraRenderer(city, config, kernel=kernel) for kernel in ("numba", "numpy")
+    }
     rng = np.random.default_rng(args.seed)
     poses = random_free_poses(city, args.poses, rng)
     single_ms = {kernel: [] for kernel in renderers}
     for renderer in renderers.values():
-        renderer.render(poses[0], rng)                  # warm-up (numba: load or compile)
+        renderer.render(poses[0], rng)  # warm-up (numba: load or compile)
     for pose in poses:
         for kernel, renderer in renderers.items():
             start = time.perf_counter()
@@ -58,8 +63,8 @@ def main() -> None:
         for kernel, renderer in renderers.items():
             start = time.perf_counter()
             for first in range(0, len(poses), args.batch):
-                chunk = poses[first:first + args.batch]
-                renderer.render_batch(chunk, rngs[:len(chunk)])
+                chunk = poses[first : first + args.batch]
+                renderer.render_batch(chunk, rngs[: len(chunk)])
             batch_ms[kernel].append(1e3 * (time.perf_counter() - start) / len(poses))
     label_ms = []
     for pose in poses:
@@ -70,16 +75,27 @@ def main() -> None:
     start = time.perf_counter()
     renderers["numba"].labels(many)
     labels_us = 1e6 * (time.perf_counter() - start) / len(many)
-    print(f"map {city.name}: {city.n_landmarks} buildings, {len(city.facade_start)} facades, "
-          f"{len(city.clutter)} clutter; image {config.width_px}x{config.height_px}; {len(poses)} poses")
+    print(
+        f"map {city.name}: {city.n_landmarks} buildings, {len(city.facade_start)} facades, "
+        f"{len(city.clutter)} clutter; image {config.width_px}x{config.height_px}; {len(poses)} "
+        f"poses"
+    )
     for kernel in renderers:
-        print(f"render ({kernel}): one at a time mean {np.mean(single_ms[kernel]):.3f} ms, "
-              f"p95 {np.percentile(single_ms[kernel], 95):.3f} ms per image; batches of {args.batch}: "
-              f"{np.median(batch_ms[kernel]):.3f} ms per image (median of {args.repeats})")
-    print(f"numpy / numba: {np.mean(single_ms['numpy']) / np.mean(single_ms['numba']):.1f}x one at a time, "
-          f"{np.median(batch_ms['numpy']) / np.median(batch_ms['numba']):.1f}x batched")
-    print(f"label:  mean {np.mean(label_ms):.3f} ms per pose (single); "
-          f"labels: {labels_us:.2f} us per pose (vectorised, {len(many)} poses)")
+        print(
+            f"render ({kernel}): one at a time mean {np.mean(single_ms[kernel]):.3f} ms, "
+            f"p95 {np.percentile(single_ms[kernel], 95):.3f} ms per image; batches of "
+            f"{args.batch}: "
+            f"{np.median(batch_ms[kernel]):.3f} ms per image (median of {args.repeats})"
+        )
+    print(
+        f"numpy / numba: {np.mean(single_ms['numpy']) / np.mean(single_ms['numba']):.1f}x one at "
+        f"a time, "
+        f"{np.median(batch_ms['numpy']) / np.median(batch_ms['numba']):.1f}x batched"
+    )
+    print(
+        f"label:  mean {np.mean(label_ms):.3f} ms per pose (single); "
+        f"labels: {labels_us:.2f} us per pose (vectorised, {len(many)} poses)"
+    )
 
 
 if __name__ == "__main__":

@@ -9,6 +9,7 @@ alike; the figures are medians over the repeats (wall time, and this process's C
 loaded machine inflates less), and ``speedup`` is numpy / numba wall time of the same run.
 Robots drive as the formation controller arranges them (50 robots: rows of 5 following each other).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -50,7 +51,7 @@ def make_world(n_robots: int, renderer: str, seed: int = 0) -> SwarmWorld:
         camera = CameraRenderer(city, config.camera, kernel=renderer)
     world = SwarmWorld(city, config, renderer=camera)
     world.reset(seed=seed)
-    world.step()                                   # warm-up (and the kernels' first call)
+    world.step()  # warm-up (and the kernels' first call)
     return world
 
 
@@ -59,14 +60,18 @@ def time_steps_ms(world: SwarmWorld, steps: int) -> tuple[float, float]:
     start, start_cpu = time.perf_counter(), time.process_time()
     for _ in range(steps):
         world.step()
-    return (time.perf_counter() - start) / steps * 1e3, (time.process_time() - start_cpu) / steps * 1e3
+    return (time.perf_counter() - start) / steps * 1e3, (
+        time.process_time() - start_cpu
+    ) / steps * 1e3
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--robots", type=int, nargs="+", default=[5, 50])
     parser.add_argument("--steps", type=int, default=10, help="world steps per timing")
-    parser.add_argument("--repeats", type=int, default=5, help="timings per renderer (median reported)")
+    parser.add_argument(
+        "--repeats", type=int, default=5, help="timings per renderer (median reported)"
+    )
     parser.add_argument("--json", action="store_true", help="one JSON object per robot count")
     args = parser.parse_args()
     if min(args.robots) < 1 or args.steps < 1 or args.repeats < 1:
@@ -77,20 +82,35 @@ def main() -> None:
         for _ in range(args.repeats):
             for name, world in worlds.items():
                 times[name].append(time_steps_ms(world, args.steps))
-        ms = {name: float(np.median([wall for wall, _ in values])) for name, values in times.items()}
-        cpu = {name: float(np.median([used for _, used in values])) for name, values in times.items()}
-        result = {"robots": n_robots, "steps": args.steps, "repeats": args.repeats,
-                  "step_ms_numba": ms["numba"], "step_ms_numpy": ms["numpy"], "step_ms_blank": ms["blank"],
-                  "cpu_ms_numba": cpu["numba"], "cpu_ms_numpy": cpu["numpy"], "cpu_ms_blank": cpu["blank"],
-                  "speedup": ms["numpy"] / ms["numba"]}
+        ms = {
+            name: float(np.median([wall for wall, _ in values])) for name, values in times.items()
+        }
+        cpu = {
+            name: float(np.median([used for _, used in values])) for name, values in times.items()
+        }
+        result = {
+            "robots": n_robots,
+            "steps": args.steps,
+            "repeats": args.repeats,
+            "step_ms_numba": ms["numba"],
+            "step_ms_numpy": ms["numpy"],
+            "step_ms_blank": ms["blank"],
+            "cpu_ms_numba": cpu["numba"],
+            "cpu_ms_numpy": cpu["numpy"],
+            "cpu_ms_blank": cpu["blank"],
+            "speedup": ms["numpy"] / ms["numba"],
+        }
         if args.json:
             print(json.dumps(result))
         else:
-            print(f"{n_robots:3d} robots: {ms['numba']:8.2f} ms/step with images (numba), "
-                  f"{ms['numpy']:8.2f} ms/step (numpy, old path) -> {result['speedup']:.1f}x; "
-                  f"{ms['blank']:7.2f} ms/step without rendering "
-                  f"(median of {args.repeats} x {args.steps} steps); CPU ms/step numba {cpu['numba']:.2f}, "
-                  f"numpy {cpu['numpy']:.2f}, blank {cpu['blank']:.2f}")
+            print(
+                f"{n_robots:3d} robots: {ms['numba']:8.2f} ms/step with images (numba), "
+                f"{ms['numpy']:8.2f} ms/step (numpy, old path) -> {result['speedup']:.1f}x; "
+                f"{ms['blank']:7.2f} ms/step without rendering "
+                f"(median of {args.repeats} x {args.steps} steps); CPU ms/step numba "
+                f"{cpu['numba']:.2f}, "
+                f"numpy {cpu['numpy']:.2f}, blank {cpu['blank']:.2f}"
+            )
 
 
 if __name__ == "__main__":

@@ -5,6 +5,7 @@ Two OS processes, one peer session each, on 127.0.0.1: this one publishes a goss
 zenoh's thread to their main thread through a queue, as the swarm's nodes do, so the numbers
 include that hop. Prints the median and p95 one-way latency (RTT / 2) over ``--count`` pings.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -26,6 +27,7 @@ STOP_PAYLOAD = b"stop"
 def _pusher(inbox: queue.Queue):
     def push(sample) -> None:
         inbox.put(sample.payload.to_bytes())
+
     return push
 
 
@@ -36,7 +38,9 @@ def echo(port: int) -> None:
     config = make_zenoh_config("peer", listen=[f"tcp/127.0.0.1:{port}"])
     with zenoh.open(config) as session:
         subscriber = session.declare_subscriber(keys.gossip(0), _pusher(inbox))
-        publisher = session.declare_publisher(keys.gossip(1), congestion_control=zenoh.CongestionControl.BLOCK)
+        publisher = session.declare_publisher(
+            keys.gossip(1), congestion_control=zenoh.CongestionControl.BLOCK
+        )
         print("ready", flush=True)
         while True:
             payload = inbox.get(timeout=60.0)
@@ -56,9 +60,11 @@ def ping(port: int, count: int, payload_bytes: int, warmup: int) -> np.ndarray:
     rtts_s = np.empty(count)
     with zenoh.open(config) as session:
         subscriber = session.declare_subscriber(keys.gossip(1), _pusher(inbox))
-        publisher = session.declare_publisher(keys.gossip(0), congestion_control=zenoh.CongestionControl.BLOCK)
+        publisher = session.declare_publisher(
+            keys.gossip(0), congestion_control=zenoh.CongestionControl.BLOCK
+        )
         deadline = time.monotonic() + 20.0
-        while True:                                  # until the route exists both ways
+        while True:  # until the route exists both ways
             publisher.put(payload)
             try:
                 inbox.get(timeout=0.1)
@@ -84,8 +90,11 @@ def ping(port: int, count: int, payload_bytes: int, warmup: int) -> np.ndarray:
 def measure_one_hop_s(count: int = 2000, payload_bytes: int = 200, warmup: int = 200) -> np.ndarray:
     """One-way latencies [s] (RTT / 2) against an echo process started here (and stopped)."""
     port = free_tcp_port()
-    far = subprocess.Popen([sys.executable, "-m", "deploy.bench.zenoh_latency", "--echo", str(port)],
-                           stdout=subprocess.PIPE, text=True)
+    far = subprocess.Popen(
+        [sys.executable, "-m", "deploy.bench.zenoh_latency", "--echo", str(port)],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
     try:
         if far.stdout.readline().strip() != "ready":
             raise RuntimeError("the echo process did not start")
@@ -111,9 +120,12 @@ def main() -> None:
         parser.error("--count must be >= 1 and --payload-bytes in [1, 65536]")
     one_way_s = measure_one_hop_s(args.count, args.payload_bytes)
     us = one_way_s * 1e6
-    print(f"zenoh one-hop latency, 127.0.0.1, {args.payload_bytes} B payload, {args.count} pings "
-          f"(RTT/2, queue hand-off included): median {np.median(us):.0f} us, p95 {np.percentile(us, 95):.0f} us, "
-          f"min {us.min():.0f} us")
+    print(
+        f"zenoh one-hop latency, 127.0.0.1, {args.payload_bytes} B payload, {args.count} pings "
+        f"(RTT/2, queue hand-off included): median {np.median(us):.0f} us, p95 "
+        f"{np.percentile(us, 95):.0f} us, "
+        f"min {us.min():.0f} us"
+    )
 
 
 if __name__ == "__main__":

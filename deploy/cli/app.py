@@ -1,4 +1,5 @@
 """The `swarm` command line: one sub-app per area, each in its own small module."""
+
 from __future__ import annotations
 
 import typer
@@ -20,10 +21,12 @@ app = typer.Typer(
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
-    rich_markup_mode=None,   # help texts are plain: "[m]", "[s]" are units, not rich markup
+    rich_markup_mode=None,  # help texts are plain: "[m]", "[s]" are units, not rich markup
 )
 app.add_typer(cli_map.app, name="map", help="Show or import city maps.")
-app.add_typer(cli_classifier.app, name="classifier", help="Landmark classifier: dataset, train, eval.")
+app.add_typer(
+    cli_classifier.app, name="classifier", help="Landmark classifier: dataset, train, eval."
+)
 app.add_typer(cli_link.app, name="link", help="Inject link failures into a running swarm.")
 app.add_typer(cli_certs.app, name="certs", help="Certificates and access control (--secure DIR).")
 cli_camera.register(app)

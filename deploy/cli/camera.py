@@ -1,8 +1,9 @@
 """`swarm camera`: render one camera view (or a contact sheet of all buildings) to PNG."""
+
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated, Optional
+from typing import Annotated
 
 import typer
 
@@ -13,14 +14,24 @@ from world.config import WorldConfig
 
 def camera(
     out: Annotated[Path, typer.Option("--out", help="PNG file to write.")],
-    pose: Annotated[Optional[tuple[float, float, float]], typer.Option(
-        "--pose", help="Camera pose X Y YAW [m, m, rad] (ENU, yaw CCW from east).")] = None,
-    sheet: Annotated[bool, typer.Option("--sheet", help="Contact sheet of every building instead of one view.")] = False,
-    map_path: Annotated[Optional[Path], typer.Option("--map", help="Map file (.json or .geojson); default city if omitted.")] = None,
+    pose: Annotated[
+        tuple[float, float, float] | None,
+        typer.Option("--pose", help="Camera pose X Y YAW [m, m, rad] (ENU, yaw CCW from east)."),
+    ] = None,
+    sheet: Annotated[
+        bool, typer.Option("--sheet", help="Contact sheet of every building instead of one view.")
+    ] = False,
+    map_path: Annotated[
+        Path | None,
+        typer.Option("--map", help="Map file (.json or .geojson); default city if omitted."),
+    ] = None,
     seed: Annotated[int, typer.Option("--seed", min=0, help="Seed of the sensor noise.")] = 0,
-    scale: Annotated[int, typer.Option("--scale", min=1, max=32, help="Nearest-neighbour upscale factor.")] = 4,
+    scale: Annotated[
+        int, typer.Option("--scale", min=1, max=32, help="Nearest-neighbour upscale factor.")
+    ] = 4,
 ) -> None:
-    """Render what a robot camera sees at --pose and print the label, or a --sheet of all buildings."""
+    """Render what a robot camera sees at --pose and print the label, or a --sheet of all
+    buildings."""
     import cv2
     import numpy as np
 
@@ -37,22 +48,32 @@ def camera(
         rng = np.random.default_rng(seed)
         if sheet:
             from deploy.runs.camera_sheet import contact_sheet
+
             image = contact_sheet(city, renderer, rng, scale=min(scale, 3))
             message = f"wrote {out}: contact sheet of {city.n_landmarks} buildings ({city.name})"
         else:
             pose_array = np.asarray(pose, dtype=float)
             if not np.all(np.isfinite(pose_array)):
-                raise ValueError(f"--pose must be finite numbers, got {' '.join(f'{v:g}' for v in pose)}")
+                raise ValueError(
+                    f"--pose must be finite numbers, got {' '.join(f'{v:g}' for v in pose)}"
+                )
             if not city.in_bounds(pose_array[:2]):
                 xmin, ymin, xmax, ymax = city.bounds
-                raise ValueError(f"--pose {pose[0]:g} {pose[1]:g} is outside the map {city.name!r} "
-                                 f"(x in [{xmin:g}, {xmax:g}] m, y in [{ymin:g}, {ymax:g}] m)")
+                raise ValueError(
+                    f"--pose {pose[0]:g} {pose[1]:g} is outside the map {city.name!r} "
+                    f"(x in [{xmin:g}, {xmax:g}] m, y in [{ymin:g}, {ymax:g}] m)"
+                )
             label = renderer.label(pose_array)
-            image = cv2.resize(renderer.render(pose_array, rng), None, fx=scale, fy=scale,
-                               interpolation=cv2.INTER_NEAREST)
+            image = cv2.resize(
+                renderer.render(pose_array, rng),
+                None,
+                fx=scale,
+                fy=scale,
+                interpolation=cv2.INTER_NEAREST,
+            )
             name = "none" if label == NONE_LABEL else city.landmark_names[label]
             message = f"label {label} {name}\nwrote {out}"
-    except ValueError as exc:            # MapError included: a pose the renderer refuses
+    except ValueError as exc:  # MapError included: a pose the renderer refuses
         raise _fail(str(exc)) from None
     if not cv2.imwrite(str(out), image[..., ::-1]):
         raise _fail(f"{out}: cannot write")

@@ -1,8 +1,10 @@
-"""`swarm certs ...`: make the swarm's identities (`init`) and show or rewrite its access control (`acl`)."""
+"""`swarm certs ...`: make the swarm's identities (`init`) and show or rewrite its access control
+(`acl`)."""
+
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated, Optional
+from typing import Annotated
 
 import typer
 
@@ -11,8 +13,11 @@ from deploy.runtime.certs import ACL_FILE, CertError, describe, init_certs, read
 from protocol import ProtocolError, check_swarm_id
 from protocol.acl import acl_document
 
-app = typer.Typer(no_args_is_help=True, rich_markup_mode=None,
-                  help="Certificates and access control for `--secure DIR`.")
+app = typer.Typer(
+    no_args_is_help=True,
+    rich_markup_mode=None,
+    help="Certificates and access control for `--secure DIR`.",
+)
 
 
 def _swarm_id(swarm_id: str) -> str:
@@ -24,19 +29,38 @@ def _swarm_id(swarm_id: str) -> str:
 
 @app.command("init")
 def init(
-    directory: Annotated[Path, typer.Argument(help="Directory to create (keys are written with mode 0600).")],
-    robots: Annotated[int, typer.Option("--robots", min=1, max=256, help="Number of robots n (robot-0 .. robot-<n-1>).")],
-    swarm_id: Annotated[str, typer.Option("--swarm-id", help="Swarm id the ACL is made for [a-z0-9_-].")] = "default",
-    days: Annotated[int, typer.Option("--days", min=1, max=3650, help="Validity of every certificate [days].")] = 365,
-    host: Annotated[Optional[list[str]], typer.Option("--host", help="Extra DNS name / IP for the certificates' subjectAltName.")] = None,
-    force: Annotated[bool, typer.Option("--force", help="Replace existing keys and certificates.")] = False,
+    directory: Annotated[
+        Path, typer.Argument(help="Directory to create (keys are written with mode 0600).")
+    ],
+    robots: Annotated[
+        int,
+        typer.Option(
+            "--robots", min=1, max=256, help="Number of robots n (robot-0 .. robot-<n-1>)."
+        ),
+    ],
+    swarm_id: Annotated[
+        str, typer.Option("--swarm-id", help="Swarm id the ACL is made for [a-z0-9_-].")
+    ] = "default",
+    days: Annotated[
+        int, typer.Option("--days", min=1, max=3650, help="Validity of every certificate [days].")
+    ] = 365,
+    host: Annotated[
+        list[str] | None,
+        typer.Option("--host", help="Extra DNS name / IP for the certificates' subjectAltName."),
+    ] = None,
+    force: Annotated[
+        bool, typer.Option("--force", help="Replace existing keys and certificates.")
+    ] = False,
 ) -> None:
-    """A CA, one certificate per robot (CN robot-<i>), the world, the operator and a router, and acl.json5.
+    """A CA, one certificate per robot (CN robot-<i>), the world, the operator and a router, and
+    acl.json5.
 
     Example: swarm certs init certs --robots 5 --swarm-id demo
     """
     try:
-        written = init_certs(directory, robots, _swarm_id(swarm_id), days=days, hosts=tuple(host or ()), force=force)
+        written = init_certs(
+            directory, robots, _swarm_id(swarm_id), days=days, hosts=tuple(host or ()), force=force
+        )
     except CertError as error:
         raise _fail(str(error)) from None
     except OSError as error:
@@ -48,12 +72,24 @@ def init(
 
 @app.command("acl")
 def acl(
-    directory: Annotated[Optional[Path], typer.Argument(help="Certificate directory (its acl.json5).")] = None,
-    swarm_id: Annotated[Optional[str], typer.Option("--swarm-id", help="Swarm id (default: the directory's).")] = None,
-    robots: Annotated[Optional[int], typer.Option("--robots", min=1, max=256, help="Number of robots (default: the directory's).")] = None,
-    write: Annotated[bool, typer.Option("--write", help="Write DIRECTORY/acl.json5 instead of printing.")] = False,
+    directory: Annotated[
+        Path | None, typer.Argument(help="Certificate directory (its acl.json5).")
+    ] = None,
+    swarm_id: Annotated[
+        str | None, typer.Option("--swarm-id", help="Swarm id (default: the directory's).")
+    ] = None,
+    robots: Annotated[
+        int | None,
+        typer.Option(
+            "--robots", min=1, max=256, help="Number of robots (default: the directory's)."
+        ),
+    ] = None,
+    write: Annotated[
+        bool, typer.Option("--write", help="Write DIRECTORY/acl.json5 instead of printing.")
+    ] = False,
 ) -> None:
-    """Print the access-control rules generated from protocol/keys.py (zenoh's access_control block)."""
+    """Print the access-control rules generated from protocol/keys.py (zenoh's access_control
+    block)."""
     if directory is None and (swarm_id is None or robots is None):
         raise _fail("give a certificate directory, or both --swarm-id and --robots")
     if directory is not None and (swarm_id is None or robots is None):

@@ -1,12 +1,14 @@
-"""What `swarm sim` and `swarm run` share: option types (Annotated), config resolution, run folder, summary.
+"""What `swarm sim` and `swarm run` share: option types (Annotated), config resolution, run folder,
+summary.
 
 Both commands take the same run options and resolve them the same way (``resolve_run``), so a
 distributed run and the in-process reference start from the identical (config, events).
 """
+
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated, Optional
+from typing import Annotated
 
 import typer
 
@@ -18,30 +20,64 @@ from world.city_map import MapError
 from world.default_map import default_city
 from world.map_file import load_map
 
-_DEFAULTS = RunConfig()   # shown in --help: what a run uses when neither the option nor --config sets it
-RobotsOption = Annotated[Optional[int], typer.Option(
-    "--robots", help=f"Number of robots n (default: config, else {_DEFAULTS.world.n_robots}).")]
-StepsOption = Annotated[Optional[int], typer.Option(
-    "--steps", help=f"Time steps K (default: config, else {_DEFAULTS.steps}).")]
-SeedOption = Annotated[Optional[int], typer.Option(
-    "--seed", help=f"Run seed (default: config, else {_DEFAULTS.seed}).")]
-MapOption = Annotated[Optional[Path], typer.Option("--map", help="Map file (.json or .geojson); default city if omitted.")]
-ModelOption = Annotated[Optional[Path], typer.Option("--model", help="Classifier model (.pt); shipped default if omitted.")]
-ParticlesOption = Annotated[Optional[int], typer.Option(
-    "--particles", help=f"Particles per robot (default: config, else {_DEFAULTS.agent.filter.n_particles}).")]
-ConfigOption = Annotated[Optional[Path], typer.Option("--config", help="RunConfig TOML file (defaults if omitted).")]
-ScenarioOption = Annotated[Optional[Path], typer.Option(
-    "--scenario", help="Link-event scenario TOML ([[event]] tables).")]
-SecureOption = Annotated[Optional[Path], typer.Option(
-    "--secure", help="Certificate directory of `swarm certs init`: tls/ only, mutual TLS, access control.")]
-FormationOption = Annotated[Optional[str], typer.Option(
-    "--formation", help="Formation preset: line | spread | split (default: config, else line).")]
+_DEFAULTS = (
+    RunConfig()
+)  # shown in --help: what a run uses when neither the option nor --config sets it
+RobotsOption = Annotated[
+    int | None,
+    typer.Option(
+        "--robots", help=f"Number of robots n (default: config, else {_DEFAULTS.world.n_robots})."
+    ),
+]
+StepsOption = Annotated[
+    int | None,
+    typer.Option("--steps", help=f"Time steps K (default: config, else {_DEFAULTS.steps})."),
+]
+SeedOption = Annotated[
+    int | None,
+    typer.Option("--seed", help=f"Run seed (default: config, else {_DEFAULTS.seed})."),
+]
+MapOption = Annotated[
+    Path | None,
+    typer.Option("--map", help="Map file (.json or .geojson); default city if omitted."),
+]
+ModelOption = Annotated[
+    Path | None,
+    typer.Option("--model", help="Classifier model (.pt); shipped default if omitted."),
+]
+ParticlesOption = Annotated[
+    int | None,
+    typer.Option(
+        "--particles",
+        help=f"Particles per robot (default: config, else {_DEFAULTS.agent.filter.n_particles}).",
+    ),
+]
+ConfigOption = Annotated[
+    Path | None, typer.Option("--config", help="RunConfig TOML file (defaults if omitted).")
+]
+ScenarioOption = Annotated[
+    Path | None, typer.Option("--scenario", help="Link-event scenario TOML ([[event]] tables).")
+]
+SecureOption = Annotated[
+    Path | None,
+    typer.Option(
+        "--secure",
+        help="Certificate directory of `swarm certs init`: tls/ only, mutual TLS, access control.",
+    ),
+]
+FormationOption = Annotated[
+    str | None,
+    typer.Option(
+        "--formation", help="Formation preset: line | spread | split (default: config, else line)."
+    ),
+]
 
 MAX_SEEDS = 10000
 
 
 def parse_seeds(text: str) -> list[int]:
-    """Seeds from "1000-1019", "3,5,8" or "0-3,10" (ranges inclusive, order kept, no repeats); ValueError if bad."""
+    """Seeds from "1000-1019", "3,5,8" or "0-3,10" (ranges inclusive, order kept, no repeats);
+    ValueError if bad."""
     seeds: list[int] = []
     for item in (part.strip() for part in str(text).split(",")):
         if not item:
@@ -67,15 +103,16 @@ def fail(message: str, code: int = 2) -> typer.Exit:
     return typer.Exit(code=code)
 
 
-def need_file(path: Optional[Path], what: str) -> None:
-    """Exit with code 2 unless ``path`` is None or an existing file (a directory is named as such)."""
+def need_file(path: Path | None, what: str) -> None:
+    """Exit with code 2 unless ``path`` is None or an existing file (a directory is named as
+    such)."""
     if path is not None and path.is_dir():
         raise fail(f"{path}: {what} expected, got a directory")
     if path is not None and not path.is_file():
         raise fail(f"{path}: {what} not found")
 
 
-def load_map_or_default(map_path: Optional[Path]):
+def load_map_or_default(map_path: Path | None):
     """The CityMap of ``--map`` (the default city if None); a bad map file exits with code 2."""
     if map_path is None:
         return default_city()
@@ -86,16 +123,29 @@ def load_map_or_default(map_path: Optional[Path]):
         raise fail(str(exc)) from None
 
 
-def build_config(config_file: Optional[Path], robots: Optional[int], steps: Optional[int], seed: Optional[int],
-                 map_path: Optional[Path], model: Optional[Path], fusion: Optional[str],
-                 particles: Optional[int], formation: Optional[str] = None) -> RunConfig:
+def build_config(
+    config_file: Path | None,
+    robots: int | None,
+    steps: int | None,
+    seed: int | None,
+    map_path: Path | None,
+    model: Path | None,
+    fusion: str | None,
+    particles: int | None,
+    formation: str | None = None,
+) -> RunConfig:
     """The config file (or defaults) with the CLI options on top; ConfigError on bad values."""
     config = load_config(config_file)
     if formation is not None:
         config = config.with_formation(formation)
     changes: dict[str, object] = {}
-    for key, value in (("world.n_robots", robots), ("steps", steps), ("seed", seed),
-                       ("agent.fusion.mode", fusion), ("agent.filter.n_particles", particles)):
+    for key, value in (
+        ("world.n_robots", robots),
+        ("steps", steps),
+        ("seed", seed),
+        ("agent.fusion.mode", fusion),
+        ("agent.filter.n_particles", particles),
+    ):
         if value is not None:
             changes[key] = value
     if map_path is not None:
@@ -105,21 +155,31 @@ def build_config(config_file: Optional[Path], robots: Optional[int], steps: Opti
     return config.replace(**changes) if changes else config
 
 
-def resolve_run(config_file, robots, steps, seed, map_path, model, fusion, particles, scenario, formation=None):
-    """(RunConfig, link events) of the run options; a missing file or bad value exits with code 2."""
-    for path, what in ((config_file, "config file"), (map_path, "map file"), (model, "model file"),
-                       (scenario, "scenario file")):
+def resolve_run(
+    config_file, robots, steps, seed, map_path, model, fusion, particles, scenario, formation=None
+):
+    """(RunConfig, link events) of the run options; a missing file or bad value exits with code
+    2."""
+    for path, what in (
+        (config_file, "config file"),
+        (map_path, "map file"),
+        (model, "model file"),
+        (scenario, "scenario file"),
+    ):
         need_file(path, what)
     try:
-        config = build_config(config_file, robots, steps, seed, map_path, model, fusion, particles, formation)
+        config = build_config(
+            config_file, robots, steps, seed, map_path, model, fusion, particles, formation
+        )
         events = load_scenario(scenario, config.world.n_robots, config.steps) if scenario else []
     except ConfigError as exc:
         raise fail(str(exc)) from None
     return config, events
 
 
-def prepare_run_folder(out: Optional[Path], prefix: str, config: RunConfig, events: list) -> Path:
-    """The run folder (``--out`` or the default) with its config.json; exits with code 2 if unwritable."""
+def prepare_run_folder(out: Path | None, prefix: str, config: RunConfig, events: list) -> Path:
+    """The run folder (``--out`` or the default) with its config.json; exits with code 2 if
+    unwritable."""
     out_dir = out or default_run_dir(prefix, config)
     try:
         write_run_config(out_dir, config, events)
@@ -132,27 +192,44 @@ def summary_table(metrics: dict, title: str):
     """A rich table of the per-robot errors and identification accuracy in ``metrics``."""
     from rich.markup import escape
     from rich.table import Table
+
     table = Table(title=escape(title))
-    for column in ("robot", "final error [m]", "mean error [m] (2nd half)", "converged", "converged at step",
-                   "final status"):
-        table.add_column(escape(column), justify="right")     # "[m]" would be read as rich markup
+    for column in (
+        "robot",
+        "final error [m]",
+        "mean error [m] (2nd half)",
+        "converged",
+        "converged at step",
+        "final status",
+    ):
+        table.add_column(escape(column), justify="right")  # "[m]" would be read as rich markup
     for robot in metrics["robots"]:
-        table.add_row(f"R{robot['id']}", fmt(robot["final_error_m"]), fmt(robot["mean_error_m"]),
-                      "yes" if robot["converged"] else "no",
-                      "-" if robot["convergence_step"] is None else str(robot["convergence_step"]),
-                      robot.get("final_status") or "-")
+        table.add_row(
+            f"R{robot['id']}",
+            fmt(robot["final_error_m"]),
+            fmt(robot["mean_error_m"]),
+            "yes" if robot["converged"] else "no",
+            "-" if robot["convergence_step"] is None else str(robot["convergence_step"]),
+            robot.get("final_status") or "-",
+        )
     ident = metrics["identification"]
-    table.caption = (f"mean {fmt(metrics['mean_error_m'])} m, median {fmt(metrics['median_error_m'])} m, "
-                     f"max final {fmt(metrics['max_final_error_m'])} m; identification single "
-                     f"{fmt(ident['single_accuracy'], 3)}, fused {fmt(ident['fused_accuracy'], 3)}; "
-                     f"lost robots (final > {fmt(metrics.get('lost_error_threshold_m'), 0)} m) "
-                     f"{metrics.get('lost_robots', 'n/a')}; consistency (99 % ellipse) "
-                     f"{fmt(metrics.get('consistency'), 2)}")
+    table.caption = (
+        f"mean {fmt(metrics['mean_error_m'])} m, median {fmt(metrics['median_error_m'])} m, "
+        f"max final {fmt(metrics['max_final_error_m'])} m; identification single "
+        f"{fmt(ident['single_accuracy'], 3)}, fused {fmt(ident['fused_accuracy'], 3)}; "
+        f"lost robots (final > {fmt(metrics.get('lost_error_threshold_m'), 0)} m) "
+        f"{metrics.get('lost_robots', 'n/a')}; consistency (99 % ellipse) "
+        f"{fmt(metrics.get('consistency'), 2)}"
+    )
     return table
 
 
-def secure_profile(directory: Optional[Path], name: str, swarm_id: Optional[str] = None,
-                   n_robots: Optional[int] = None):
+def secure_profile(
+    directory: Path | None,
+    name: str,
+    swarm_id: str | None = None,
+    n_robots: int | None = None,
+):
     """The SecureProfile of identity ``name`` in ``directory`` (None without --secure).
 
     Any problem (missing, expired or wrong-CA certificate, loose key permissions, an ACL of another
@@ -165,8 +242,9 @@ def secure_profile(directory: Optional[Path], name: str, swarm_id: Optional[str]
         raise fail(f"--secure: {error}") from None
 
 
-def secure_swarm_id(directory: Optional[Path], swarm_id: Optional[str]) -> Optional[str]:
-    """The swarm id of a --secure run: the certificate directory's (``swarm_id`` must then match)."""
+def secure_swarm_id(directory: Path | None, swarm_id: str | None) -> str | None:
+    """The swarm id of a --secure run: the certificate directory's (``swarm_id`` must then
+    match)."""
     if directory is None:
         return swarm_id
     try:
@@ -174,6 +252,9 @@ def secure_swarm_id(directory: Optional[Path], swarm_id: Optional[str]) -> Optio
     except CertError as error:
         raise fail(f"--secure: {error}") from None
     if swarm_id is not None and swarm_id != known:
-        raise fail(f"--secure: {Path(directory) / ACL_FILE}: the ACL is for swarm {known!r}, not --swarm-id "
-                   f"{swarm_id!r}")
+        raise fail(
+            f"--secure: {Path(directory) / ACL_FILE}: the ACL is for swarm {known!r}, not "
+            f"--swarm-id "
+            f"{swarm_id!r}"
+        )
     return known

@@ -1,13 +1,16 @@
-"""`swarm link ...`: inject link failures into a running swarm (cut, restore, partition, heal, list, play).
+"""`swarm link ...`: inject link failures into a running swarm (cut, restore, partition, heal,
+list, play).
 
-Each command sends one LinkCommand to the world's link-control queryable (``deploy.runtime.link_client``) and
-prints its LinkReply. The endpoint and swarm id default to ``SWARM_CONNECT`` / ``SWARM_ID`` (as printed
-by `swarm run`). Exit codes: 0 done, 1 the world rejected the command, 2 bad syntax, 3 no world answered.
+Each command sends one LinkCommand to the world's link-control queryable
+(``deploy.runtime.link_client``) and prints its LinkReply. The endpoint and swarm id default to
+``SWARM_CONNECT`` / ``SWARM_ID`` (as printed by `swarm run`). Exit codes: 0 done, 1 the world
+rejected the command, 2 bad syntax, 3 no world answered.
 """
+
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated, Optional
+from typing import Annotated
 
 import typer
 
@@ -22,30 +25,70 @@ from deploy.runtime.link_commands import (
 from protocol import ProtocolError, check_swarm_id
 from protocol.limits import MAX_ROBOTS, MAX_STEP
 
-app = typer.Typer(no_args_is_help=True, rich_markup_mode=None, help="Inject link failures into a running swarm.")
+app = typer.Typer(
+    no_args_is_help=True, rich_markup_mode=None, help="Inject link failures into a running swarm."
+)
 
 EXIT_REJECTED, EXIT_SYNTAX, EXIT_NO_ANSWER = 1, 2, 3
-_WORDS = {"ignore_unknown_options": True}   # so that `cut -1 2` reaches our parser (clear message) as words
+_WORDS = {
+    "ignore_unknown_options": True
+}  # so that `cut -1 2` reaches our parser (clear message) as words
 
-SwarmIdOption = Annotated[Optional[str], typer.Option(
-    "--swarm-id", envvar="SWARM_ID", help="Swarm id (default: $SWARM_ID, printed by `swarm run`).")]
-ConnectOption = Annotated[Optional[str], typer.Option(
-    "--connect", envvar="SWARM_CONNECT", help="World endpoint tcp/HOST:PORT (default: $SWARM_CONNECT).")]
-TimeoutOption = Annotated[float, typer.Option("--timeout-s", help="Wait this long for the world's reply [s].")]
-ZenohConfigOption = Annotated[Optional[Path], typer.Option("--zenoh-config", help="Zenoh JSON5 config file.")]
-SecureDirOption = Annotated[Optional[Path], typer.Option(
-    "--secure", envvar="SWARM_SECURE", help="Certificate directory (the operator identity; tls/ endpoint).")]
-AtStepOption = Annotated[Optional[int], typer.Option(
-    "--at-step", min=1, help="World step the change applies from (default: the next step; a past step is rejected).")]
+SwarmIdOption = Annotated[
+    str | None,
+    typer.Option(
+        "--swarm-id",
+        envvar="SWARM_ID",
+        help="Swarm id (default: $SWARM_ID, printed by `swarm run`).",
+    ),
+]
+ConnectOption = Annotated[
+    str | None,
+    typer.Option(
+        "--connect",
+        envvar="SWARM_CONNECT",
+        help="World endpoint tcp/HOST:PORT (default: $SWARM_CONNECT).",
+    ),
+]
+TimeoutOption = Annotated[
+    float, typer.Option("--timeout-s", help="Wait this long for the world's reply [s].")
+]
+ZenohConfigOption = Annotated[
+    Path | None, typer.Option("--zenoh-config", help="Zenoh JSON5 config file.")
+]
+SecureDirOption = Annotated[
+    Path | None,
+    typer.Option(
+        "--secure",
+        envvar="SWARM_SECURE",
+        help="Certificate directory (the operator identity; tls/ endpoint).",
+    ),
+]
+AtStepOption = Annotated[
+    int | None,
+    typer.Option(
+        "--at-step",
+        min=1,
+        help="World step the change applies from (default: the next step; a past step is "
+        "rejected).",
+    ),
+]
 
 
 class _Target:
     """Where to send: checked swarm id, endpoint, timeout, zenoh config file."""
 
-    def __init__(self, swarm_id: Optional[str], connect: Optional[str], timeout_s: float,
-                 zenoh_config: Optional[Path], secure: Optional[Path] = None) -> None:
+    def __init__(
+        self,
+        swarm_id: str | None,
+        connect: str | None,
+        timeout_s: float,
+        zenoh_config: Path | None,
+        secure: Path | None = None,
+    ) -> None:
         # lazy import: loads zenoh only when this command runs (swarm start-up time)
         from protocol.zenoh_config import ZenohConfigError, check_endpoint
+
         if secure is not None:
             swarm_id = secure_swarm_id(secure, swarm_id)
         if swarm_id is None:
@@ -65,8 +108,14 @@ class _Target:
         if zenoh_config is not None and not zenoh_config.is_file():
             raise _fail(f"{zenoh_config}: zenoh config file not found")
         if (secure is not None) != self.endpoint.startswith("tls/"):
-            raise _fail(f"--connect {self.endpoint}: " + ("--secure uses tls/ endpoints only" if secure is not None
-                                                          else "a tls/ endpoint needs --secure DIR"))
+            raise _fail(
+                f"--connect {self.endpoint}: "
+                + (
+                    "--secure uses tls/ endpoints only"
+                    if secure is not None
+                    else "a tls/ endpoint needs --secure DIR"
+                )
+            )
         self.secure = secure_profile(secure, "operator", self.swarm_id)
         self.timeout_s = timeout_s
         self.zenoh_config = str(zenoh_config) if zenoh_config else None
@@ -75,19 +124,32 @@ class _Target:
         """The world's LinkReply; a missing world is one line and exit code 3."""
         # lazy import: loads zenoh only when this command runs (swarm start-up time)
         from deploy.runtime.link_client import LinkClientError, send_link_command
+
         try:
-            return send_link_command(self.endpoint, self.swarm_id, command, timeout_s=self.timeout_s,
-                                     zenoh_config_file=self.zenoh_config, secure=self.secure)
+            return send_link_command(
+                self.endpoint,
+                self.swarm_id,
+                command,
+                timeout_s=self.timeout_s,
+                zenoh_config_file=self.zenoh_config,
+                secure=self.secure,
+            )
         except LinkClientError as error:
-            raise _fail(f"no swarm {self.swarm_id!r} answered at {self.endpoint} within {self.timeout_s:g} s "
-                        f"({_reason(error)})", EXIT_NO_ANSWER) from None
+            raise _fail(
+                f"no swarm {self.swarm_id!r} answered at {self.endpoint} within "
+                f"{self.timeout_s:g} s "
+                f"({_reason(error)})",
+                EXIT_NO_ANSWER,
+            ) from None
 
 
 def _reason(error: Exception) -> str:
     text = str(error)
     if text.startswith("no world"):
         return "is `swarm run` / `swarm world` running with that --swarm-id?"
-    return text.splitlines()[0].split(" at /", 1)[0].strip()[:300]   # zenoh appends its source location
+    return (
+        text.splitlines()[0].split(" at /", 1)[0].strip()[:300]
+    )  # zenoh appends its source location
 
 
 def _fail(message: str, code: int = EXIT_SYNTAX) -> typer.Exit:
@@ -102,7 +164,7 @@ def _event(action: str, words: list[str]):
         raise _fail(f"swarm link {action}: {error}") from None
 
 
-def _command(event, target: _Target, at_step: Optional[int] = None):
+def _command(event, target: _Target, at_step: int | None = None):
     try:
         return link_command(event, target.swarm_id, at_step)
     except ProtocolError as error:
@@ -112,27 +174,40 @@ def _command(event, target: _Target, at_step: Optional[int] = None):
 def _print_reply(reply, target: _Target, action: str) -> None:
     from rich.console import Console
     from rich.markup import escape
+
     console = Console()
     groups = " | ".join(str(list(g)) for g in reply.partition_groups)
     cuts = ", ".join(f"{i}-{j}" for i, j in reply.cut_pairs)
-    overrides = "; ".join(p for p in (f"cuts {cuts}" if cuts else "", f"partition {groups}" if groups else "") if p)
+    overrides = "; ".join(
+        p for p in (f"cuts {cuts}" if cuts else "", f"partition {groups}" if groups else "") if p
+    )
     now = reply.applies_from_step - 1
     if action == "list":
         where = f"world at step {now}" if reply.components else "world not stepping yet"
         console.print(f"swarm [bold]{reply.swarm_id}[/] at {target.endpoint}: {where}")
     else:
-        console.print(f"[bold]{action}[/] applies from step [bold]{reply.applies_from_step}[/] "
-                      f"(swarm {reply.swarm_id} at {target.endpoint})")
-    console.print(f"  components (step {max(now, 0)}): "
-                  + (" ".join(str(list(c)) for c in reply.components) or "- (the world has not started)"))
+        console.print(
+            f"[bold]{action}[/] applies from step [bold]{reply.applies_from_step}[/] "
+            f"(swarm {reply.swarm_id} at {target.endpoint})"
+        )
+    console.print(
+        f"  components (step {max(now, 0)}): "
+        + (" ".join(str(list(c)) for c in reply.components) or "- (the world has not started)")
+    )
     console.print(f"  links: {', '.join(f'{i}-{j}' for i, j in reply.edges) or 'none'}")
     console.print(f"  overrides: {overrides or 'none'}")
     if not reply.ok:
         console.print(f"  [red]{escape(reply.message)}[/]")
 
 
-def _send_and_print(action: str, words: list[str], target: _Target, at_step: Optional[int] = None) -> None:
-    command = list_command(target.swarm_id) if action == "list" else _command(_event(action, words), target, at_step)
+def _send_and_print(
+    action: str, words: list[str], target: _Target, at_step: int | None = None
+) -> None:
+    command = (
+        list_command(target.swarm_id)
+        if action == "list"
+        else _command(_event(action, words), target, at_step)
+    )
     reply = target.send(command)
     _print_reply(reply, target, action)
     if not reply.ok:
@@ -140,55 +215,95 @@ def _send_and_print(action: str, words: list[str], target: _Target, at_step: Opt
 
 
 @app.command("cut", context_settings=_WORDS)
-def cut(i: Annotated[str, typer.Argument(help="Robot id I.")], j: Annotated[str, typer.Argument(help="Robot id J.")],
-        swarm_id: SwarmIdOption = None, connect: ConnectOption = None, timeout_s: TimeoutOption = 5.0,
-        zenoh_config: ZenohConfigOption = None, at_step: AtStepOption = None,
-        secure: SecureDirOption = None) -> None:
+def cut(
+    i: Annotated[str, typer.Argument(help="Robot id I.")],
+    j: Annotated[str, typer.Argument(help="Robot id J.")],
+    swarm_id: SwarmIdOption = None,
+    connect: ConnectOption = None,
+    timeout_s: TimeoutOption = 5.0,
+    zenoh_config: ZenohConfigOption = None,
+    at_step: AtStepOption = None,
+    secure: SecureDirOption = None,
+) -> None:
     """Cut the link I-J (down whatever the distance) from the world's next step."""
     target = _Target(swarm_id, connect, timeout_s, zenoh_config, secure)
     _send_and_print("cut", [i, j], target, at_step)
 
 
 @app.command("restore", context_settings=_WORDS)
-def restore(i: Annotated[str, typer.Argument(help="Robot id I.")], j: Annotated[str, typer.Argument(help="Robot id J.")],
-            swarm_id: SwarmIdOption = None, connect: ConnectOption = None, timeout_s: TimeoutOption = 5.0,
-            zenoh_config: ZenohConfigOption = None, at_step: AtStepOption = None,
-        secure: SecureDirOption = None) -> None:
+def restore(
+    i: Annotated[str, typer.Argument(help="Robot id I.")],
+    j: Annotated[str, typer.Argument(help="Robot id J.")],
+    swarm_id: SwarmIdOption = None,
+    connect: ConnectOption = None,
+    timeout_s: TimeoutOption = 5.0,
+    zenoh_config: ZenohConfigOption = None,
+    at_step: AtStepOption = None,
+    secure: SecureDirOption = None,
+) -> None:
     """Restore the link I-J (it follows the range graph again, also across a partition)."""
     target = _Target(swarm_id, connect, timeout_s, zenoh_config, secure)
     _send_and_print("restore", [i, j], target, at_step)
 
 
 @app.command("partition", context_settings=_WORDS)
-def partition(groups: Annotated[list[str], typer.Argument(help="Groups of robot ids, e.g. 0,1,2 3,4 "
-                                                                 "(one group: the rest form the other).")],
-              swarm_id: SwarmIdOption = None, connect: ConnectOption = None, timeout_s: TimeoutOption = 5.0,
-              zenoh_config: ZenohConfigOption = None, at_step: AtStepOption = None,
-        secure: SecureDirOption = None) -> None:
+def partition(
+    groups: Annotated[
+        list[str],
+        typer.Argument(
+            help="Groups of robot ids, e.g. 0,1,2 3,4 (one group: the rest form the other)."
+        ),
+    ],
+    swarm_id: SwarmIdOption = None,
+    connect: ConnectOption = None,
+    timeout_s: TimeoutOption = 5.0,
+    zenoh_config: ZenohConfigOption = None,
+    at_step: AtStepOption = None,
+    secure: SecureDirOption = None,
+) -> None:
     """Split the swarm: links between different groups go down from the next step."""
     target = _Target(swarm_id, connect, timeout_s, zenoh_config, secure)
     _send_and_print("partition", groups, target, at_step)
 
 
 @app.command("heal")
-def heal(swarm_id: SwarmIdOption = None, connect: ConnectOption = None, timeout_s: TimeoutOption = 5.0,
-         zenoh_config: ZenohConfigOption = None, at_step: AtStepOption = None,
-        secure: SecureDirOption = None) -> None:
+def heal(
+    swarm_id: SwarmIdOption = None,
+    connect: ConnectOption = None,
+    timeout_s: TimeoutOption = 5.0,
+    zenoh_config: ZenohConfigOption = None,
+    at_step: AtStepOption = None,
+    secure: SecureDirOption = None,
+) -> None:
     """Drop every cut and partition from the next step."""
-    _send_and_print("heal", [], _Target(swarm_id, connect, timeout_s, zenoh_config, secure), at_step)
+    _send_and_print(
+        "heal", [], _Target(swarm_id, connect, timeout_s, zenoh_config, secure), at_step
+    )
 
 
 @app.command("list")
-def list_links(swarm_id: SwarmIdOption = None, connect: ConnectOption = None, timeout_s: TimeoutOption = 5.0,
-               zenoh_config: ZenohConfigOption = None, secure: SecureDirOption = None) -> None:
+def list_links(
+    swarm_id: SwarmIdOption = None,
+    connect: ConnectOption = None,
+    timeout_s: TimeoutOption = 5.0,
+    zenoh_config: ZenohConfigOption = None,
+    secure: SecureDirOption = None,
+) -> None:
     """Show the world's step, comm graph, components and active overrides (changes nothing)."""
     _send_and_print("list", [], _Target(swarm_id, connect, timeout_s, zenoh_config, secure))
 
 
 @app.command("play")
-def play(scenario: Annotated[Path, typer.Argument(help="Scenario TOML ([[event]] step = k, action = ...).")],
-         swarm_id: SwarmIdOption = None, connect: ConnectOption = None, timeout_s: TimeoutOption = 5.0,
-         zenoh_config: ZenohConfigOption = None, secure: SecureDirOption = None) -> None:
+def play(
+    scenario: Annotated[
+        Path, typer.Argument(help="Scenario TOML ([[event]] step = k, action = ...).")
+    ],
+    swarm_id: SwarmIdOption = None,
+    connect: ConnectOption = None,
+    timeout_s: TimeoutOption = 5.0,
+    zenoh_config: ZenohConfigOption = None,
+    secure: SecureDirOption = None,
+) -> None:
     """Send a scenario's events to a running world, each scheduled for its own step.
 
     The world applies each event exactly at its step, as `swarm sim --scenario` and `swarm run
@@ -196,7 +311,6 @@ def play(scenario: Annotated[Path, typer.Argument(help="Scenario TOML ([[event]]
     """
     from rich.console import Console
     from rich.markup import escape
-
 
     target = _Target(swarm_id, connect, timeout_s, zenoh_config, secure)
     try:
@@ -206,8 +320,10 @@ def play(scenario: Annotated[Path, typer.Argument(help="Scenario TOML ([[event]]
     console = Console()
     for event in events:
         reply = target.send(_command(event, target, at_step=event.step))
-        console.print(f"step {event.step}: {event.action} -> applies from step {reply.applies_from_step}"
-                      + ("" if reply.ok else f" [red]{escape(reply.message)}[/]"))
+        console.print(
+            f"step {event.step}: {event.action} -> applies from step {reply.applies_from_step}"
+            + ("" if reply.ok else f" [red]{escape(reply.message)}[/]")
+        )
         if not reply.ok:
             raise typer.Exit(code=EXIT_REJECTED)
     typer.echo(f"{len(events)} event(s) scheduled")

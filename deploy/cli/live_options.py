@@ -1,7 +1,8 @@
 """The view's command-line options, shared by `swarm sim`, `swarm run` and `swarm world`."""
+
 from __future__ import annotations
 
-from typing import Annotated, Optional
+from typing import Annotated
 
 import typer
 
@@ -13,14 +14,24 @@ from deploy.viewer.live import (
     check_live_port,
 )
 
-LiveOption = Annotated[Optional[int], typer.Option(
-    "--live", metavar="[PORT]",
-    help=f"Serve the run live to Foxglove (WebSocket on {DEFAULT_LIVE_HOST}:PORT, default {DEFAULT_LIVE_PORT}).")]
-NoImagesOption = Annotated[bool, typer.Option(
-    "--no-images", help="Leave the robots' camera frames out of run.mcap and the live view.")]
+LiveOption = Annotated[
+    int | None,
+    typer.Option(
+        "--live",
+        metavar="[PORT]",
+        help=f"Serve the run live to Foxglove (WebSocket on {DEFAULT_LIVE_HOST}:PORT, default "
+        f"{DEFAULT_LIVE_PORT}).",
+    ),
+]
+NoImagesOption = Annotated[
+    bool,
+    typer.Option(
+        "--no-images", help="Leave the robots' camera frames out of run.mcap and the live view."
+    ),
+]
 
 
-def checked_live_port(port: Optional[int]) -> Optional[int]:
+def checked_live_port(port: int | None) -> int | None:
     """None, or a valid port that is free now; otherwise one clear error (exit code 2)."""
     if port is None:
         return None

@@ -1,9 +1,10 @@
 """Top-level `swarm` commands of this area: `sim` (in-process swarm), `report`, `experiment`."""
+
 from __future__ import annotations
 
 import time
 from pathlib import Path
-from typing import Annotated, Optional
+from typing import Annotated
 
 import typer
 
@@ -26,14 +27,14 @@ from deploy.cli.common import (
     summary_table,
 )
 from deploy.cli.common import fail as _fail
-from deploy.config import ConfigError, RunConfig
-from deploy.viewer.live import LiveViewError
-
-_DEFAULTS = RunConfig()   # the defaults named in --help
 from deploy.cli.live_options import LiveOption, NoImagesOption, checked_live_port
+from deploy.config import ConfigError, RunConfig
 from deploy.runs.run_folder import write_run_outputs
 from deploy.sim.experiment import run_experiment
+from deploy.viewer.live import LiveViewError
 from world.config import FORMATION_PRESETS
+
+_DEFAULTS = RunConfig()  # the defaults named in --help
 
 
 def sim(
@@ -42,9 +43,19 @@ def sim(
     seed: SeedOption = None,
     map_path: MapOption = None,
     model: ModelOption = None,
-    fusion: Annotated[Optional[str], typer.Option("--fusion", help=f"single | nbc | wnbc | coop | oracle (default: config, else {_DEFAULTS.agent.fusion.mode}).")] = None,
+    fusion: Annotated[
+        str | None,
+        typer.Option(
+            "--fusion",
+            help=f"single | nbc | wnbc | coop | oracle (default: config, else "
+            f"{_DEFAULTS.agent.fusion.mode}).",
+        ),
+    ] = None,
     particles: ParticlesOption = None,
-    out: Annotated[Optional[Path], typer.Option("--out", help="Run folder (default runs/sim_<fusion>_seed<S>).")] = None,
+    out: Annotated[
+        Path | None,
+        typer.Option("--out", help="Run folder (default runs/sim_<fusion>_seed<S>)."),
+    ] = None,
     config_file: ConfigOption = None,
     scenario: ScenarioOption = None,
     formation: FormationOption = None,
@@ -59,34 +70,52 @@ def sim(
 
     # lazy import: loads cv2, mcap only when this command runs (swarm start-up time)
     from deploy.sim.in_process import run_in_process
-    config, events = resolve_run(config_file, robots, steps, seed, map_path, model, fusion, particles, scenario,
-                                 formation)
+
+    config, events = resolve_run(
+        config_file, robots, steps, seed, map_path, model, fusion, particles, scenario, formation
+    )
     live_port = checked_live_port(live)
     out_dir = prepare_run_folder(out, "sim", config, events)
     if live_port is not None:
-        typer.echo(f"live view: Foxglove -> Open connection -> ws://127.0.0.1:{live_port}", err=True)
+        typer.echo(
+            f"live view: Foxglove -> Open connection -> ws://127.0.0.1:{live_port}", err=True
+        )
     started = time.perf_counter()
     try:
-        log = run_in_process(config, out_dir, progress=not quiet, events=events, images=not no_images,
-                             live_port=live_port)
+        log = run_in_process(
+            config,
+            out_dir,
+            progress=not quiet,
+            events=events,
+            images=not no_images,
+            live_port=live_port,
+        )
     except (ConfigError, ValueError, FileNotFoundError, LiveViewError) as exc:
         raise _fail(str(exc)) from None
     metrics = write_run_outputs(log, out_dir)
     console = Console()
-    console.print(summary_table(metrics, f"swarm sim: {config.agent.fusion.mode}, seed {config.seed}, "
-                                         f"{log.n_robots} robots, {log.n_steps} steps"))
+    console.print(
+        summary_table(
+            metrics,
+            f"swarm sim: {config.agent.fusion.mode}, seed {config.seed}, "
+            f"{log.n_robots} robots, {log.n_steps} steps",
+        )
+    )
     console.print(f"wall time {time.perf_counter() - started:.1f} s; run folder {out_dir}")
 
 
 def report(
     run: Annotated[Path, typer.Argument(help="Run folder (with run.mcap) or an .mcap file.")],
-    out: Annotated[Optional[Path], typer.Option("--out", help="Output folder (default: the run folder).")] = None,
+    out: Annotated[
+        Path | None, typer.Option("--out", help="Output folder (default: the run folder).")
+    ] = None,
 ) -> None:
     """Remake metrics.json and the figures (PNG) from a recording (run.mcap) alone."""
     from rich.console import Console
 
     # lazy import: loads mcap only when this command runs (swarm start-up time)
     from deploy.runs.recorder import read_recording
+
     mcap_path = run / "run.mcap" if run.is_dir() else run
     if not mcap_path.is_file():
         raise _fail(f"{mcap_path}: recording not found")
@@ -103,15 +132,49 @@ def report(
 
 
 def experiment(
-    seeds: Annotated[str, typer.Option("--seeds", help="Seeds: a range 1000-1019, a list 3,5,8, or both (0-3,10). "
-                                                       "Tune on seeds < 1000, report on seeds >= 1000.")] = "1000-1019",
-    fusion: Annotated[str, typer.Option("--fusion", help="Comma-separated fusion modes.")] = "single,nbc,wnbc,coop,oracle",
-    formation: Annotated[str, typer.Option("--formation", help="Comma-separated formations: line, spread, split.")] = "line",
-    steps: Annotated[Optional[int], typer.Option("--steps", help=f"Time steps per run (default: config, else {_DEFAULTS.steps}).")] = None,
-    robots: Annotated[Optional[int], typer.Option("--robots", help=f"Robots per run (default: config, else {_DEFAULTS.world.n_robots}).")] = None,
-    particles: Annotated[Optional[int], typer.Option("--particles", help=f"Particles per robot (default: config, else {_DEFAULTS.agent.filter.n_particles}).")] = None,
-    config_file: Annotated[Optional[Path], typer.Option("--config", help="Base RunConfig TOML file.")] = None,
-    out: Annotated[Path, typer.Option("--out", help="Output folder (results.csv, results.md, one run folder per run).")] = Path("runs/experiment"),
+    seeds: Annotated[
+        str,
+        typer.Option(
+            "--seeds",
+            help="Seeds: a range 1000-1019, a list 3,5,8, or both (0-3,10). "
+            "Tune on seeds < 1000, report on seeds >= 1000.",
+        ),
+    ] = "1000-1019",
+    fusion: Annotated[
+        str, typer.Option("--fusion", help="Comma-separated fusion modes.")
+    ] = "single,nbc,wnbc,coop,oracle",
+    formation: Annotated[
+        str, typer.Option("--formation", help="Comma-separated formations: line, spread, split.")
+    ] = "line",
+    steps: Annotated[
+        int | None,
+        typer.Option(
+            "--steps", help=f"Time steps per run (default: config, else {_DEFAULTS.steps})."
+        ),
+    ] = None,
+    robots: Annotated[
+        int | None,
+        typer.Option(
+            "--robots", help=f"Robots per run (default: config, else {_DEFAULTS.world.n_robots})."
+        ),
+    ] = None,
+    particles: Annotated[
+        int | None,
+        typer.Option(
+            "--particles",
+            help=f"Particles per robot (default: config, else "
+            f"{_DEFAULTS.agent.filter.n_particles}).",
+        ),
+    ] = None,
+    config_file: Annotated[
+        Path | None, typer.Option("--config", help="Base RunConfig TOML file.")
+    ] = None,
+    out: Annotated[
+        Path,
+        typer.Option(
+            "--out", help="Output folder (results.csv, results.md, one run folder per run)."
+        ),
+    ] = Path("runs/experiment"),
     jobs: Annotated[int, typer.Option("--jobs", help="Parallel runs (spawned processes).")] = 1,
 ) -> None:
     """Run formations x fusion modes x seeds; write results.csv and results.md."""
@@ -128,7 +191,10 @@ def experiment(
         raise _fail(f"--jobs must be >= 1, got {jobs}")
     bad = [f for f in formations if f not in FORMATION_PRESETS]
     if bad or not formations or len(set(formations)) != len(formations):
-        raise _fail(f"--formation must list distinct formations of {', '.join(FORMATION_PRESETS)}, got {formation!r}")
+        raise _fail(
+            f"--formation must list distinct formations of {', '.join(FORMATION_PRESETS)}, got "
+            f"{formation!r}"
+        )
     if not modes or len(set(modes)) != len(modes):
         raise _fail(f"--fusion must list distinct modes, got {fusion!r}")
     try:
@@ -138,13 +204,17 @@ def experiment(
     except ConfigError as exc:
         raise _fail(str(exc)) from None
     console = Console()
-    console.print(f"{len(formations)} formation(s) x {len(modes)} fusion mode(s) x {len(seed_list)} seed(s) "
-                  f"({seeds}) = {len(formations) * len(modes) * len(seed_list)} runs")
+    console.print(
+        f"{len(formations)} formation(s) x {len(modes)} fusion mode(s) x {len(seed_list)} seed(s) "
+        f"({seeds}) = {len(formations) * len(modes) * len(seed_list)} runs"
+    )
 
     def done(row: dict) -> None:
-        console.print(f"{row['formation']:>6} {row['fusion']:>7} seed {row['seed']:>4}: mean error "
-                      f"{fmt(row['mean_error_m'])} m, lost {row['lost_robots']}, converged "
-                      f"{row['converged_count']}/{row['n_robots']} ({row['wall_time_s']} s)")
+        console.print(
+            f"{row['formation']:>6} {row['fusion']:>7} seed {row['seed']:>4}: mean error "
+            f"{fmt(row['mean_error_m'])} m, lost {row['lost_robots']}, converged "
+            f"{row['converged_count']}/{row['n_robots']} ({row['wall_time_s']} s)"
+        )
 
     run_experiment(base, seed_list, modes, formations, out, jobs=jobs, on_done=done)
     console.print((out / "results.md").read_text(encoding="utf-8"))

@@ -5,6 +5,7 @@ printed as the single line ``error: <what> (see `swarm ... --help`)`` on stderr 
 like the errors the commands themselves raise (``deploy.cli.common.fail``). Running a group with
 no arguments still prints its help.
 """
+
 from __future__ import annotations
 
 import sys
@@ -12,9 +13,9 @@ import sys
 import typer
 from typer.core import TyperGroup
 
-try:                                    # typer >= 0.26 vendors click
+try:  # typer >= 0.26 vendors click
     from typer._click.exceptions import ClickException, NoArgsIsHelpError
-except ImportError:                     # older typer depends on click itself
+except ImportError:  # older typer depends on click itself
     from click.exceptions import ClickException, NoArgsIsHelpError
 
 
@@ -37,4 +38,4 @@ class OneLineErrorGroup(TyperGroup):
         except typer.Abort:
             typer.echo("aborted", err=True)
             sys.exit(1)
-        sys.exit(result if isinstance(result, int) else 0)   # an Exit(code) comes back as its code
+        sys.exit(result if isinstance(result, int) else 0)  # an Exit(code) comes back as its code

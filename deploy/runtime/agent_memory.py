@@ -1,18 +1,21 @@
 """glibc malloc settings of an agent process (its memory on a small board, issue 9).
 
-Measured on a 5-agent `swarm run` (deploy/bench/distributed.py): most of an agent's anonymous memory is
-Python objects and medium-sized blocks (numpy arrays of a few hundred particles, decoded messages) on
-the malloc heap. glibc keeps freed heap pages resident, and its dynamic mmap threshold rises to the
-largest block ever freed (the 10x particle cloud of the global start), after which arrays of that size
-land on the heap too and fragment it. Here: a fixed mmap threshold (blocks >= 64 KiB get their own
-mapping, returned to the OS when freed), a low trim threshold, and `malloc_trim(0)` after start-up and
-every few steps (returns free pages inside the heap too; ~0.3 ms). And hashlib without OpenSSL:
-the agent hashes only a map (map_id) and a model file (sha256), and Python's builtin sha256 gives the
-same digests without mapping libcrypto (3.3 MiB). Memory only: no result changes. Cost: the fixed
-thresholds made a 2000-particle filter step 2-8 % slower (0.03-0.14 ms; `bench.filter`, five A/B pairs
-with the same settings as environment variables), about 1 % of an agent's CPU per step, for ~2 MiB.
-Not glibc (e.g. musl): nothing to tune; `available()` is False and the agent logs that at start.
+Measured on a 5-agent `swarm run` (deploy/bench/distributed.py): most of an agent's anonymous
+memory is Python objects and medium-sized blocks (numpy arrays of a few hundred particles, decoded
+messages) on the malloc heap. glibc keeps freed heap pages resident, and its dynamic mmap threshold
+rises to the largest block ever freed (the 10x particle cloud of the global start), after which
+arrays of that size land on the heap too and fragment it. Here: a fixed mmap threshold (blocks >=
+64 KiB get their own mapping, returned to the OS when freed), a low trim threshold, and
+`malloc_trim(0)` after start-up and every few steps (returns free pages inside the heap too; ~0.3
+ms). And hashlib without OpenSSL:
+the agent hashes only a map (map_id) and a model file (sha256), and Python's builtin sha256 gives
+the same digests without mapping libcrypto (3.3 MiB). Memory only: no result changes. Cost: the
+fixed thresholds made a 2000-particle filter step 2-8 % slower (0.03-0.14 ms; `bench.filter`, five
+A/B pairs with the same settings as environment variables), about 1 % of an agent's CPU per step,
+for ~2 MiB. Not glibc (e.g. musl): nothing to tune; `available()` is False and the agent logs that
+at start.
 """
+
 from __future__ import annotations
 
 import ctypes
@@ -22,7 +25,7 @@ import sys
 MMAP_THRESHOLD_BYTES = 64 * 1024
 TRIM_THRESHOLD_BYTES = 128 * 1024
 TRIM_EVERY_STEPS = 20
-_M_TRIM_THRESHOLD = -1      # glibc malloc.h
+_M_TRIM_THRESHOLD = -1  # glibc malloc.h
 _M_MMAP_THRESHOLD = -3
 
 
@@ -51,11 +54,12 @@ def tune_malloc() -> bool:
 
 
 def builtin_hashes() -> bool:
-    """Make `hashlib` use Python's builtin hash functions (same digests) instead of OpenSSL's libcrypto.
-    Call before anything imports hashlib; False if it is already loaded (then nothing changes)."""
+    """Make `hashlib` use Python's builtin hash functions (same digests) instead of OpenSSL's
+    libcrypto. Call before anything imports hashlib; False if it is already loaded (then nothing
+    changes)."""
     if "_hashlib" in sys.modules or "hashlib" in sys.modules:
         return False
-    sys.modules["_hashlib"] = None        # `import _hashlib` now fails; hashlib falls back by design
+    sys.modules["_hashlib"] = None  # `import _hashlib` now fails; hashlib falls back by design
     return True
 
 

@@ -4,18 +4,19 @@ Per SensorFrame k: ``RobotPipeline.begin_step`` -> gossip rounds over Zenoh -> `
 publish an EstimateMsg, whose counters carry ``gossip_rounds`` and ``gossip_time_us`` (first gossip
 message of the step to done, wall clock). An agent that falls behind (realtime mode) skips stale
 frames: it takes the newest frame queued (``frames_skipped_total`` counts the others), and a frame
-newer than the step it gossips ends that step's waiting (``gossip_cut_short_total``). A round ends when every neighbour of THIS step's frame has sent its
-message of the round (or is done); a neighbour silent for ``gossip_round_timeout_s`` (or whose
-liveliness token disappears) is marked silent. Messages of a later step within
-``FUTURE_STEP_WINDOW`` are kept for that step; older or farther ones are dropped and counted. Before
-the first frame (a restarted robot rejoining a running swarm) every message is kept (the oldest
-evicted first; ``gossip_before_join`` counts what turns out older than that frame), so the robot
-catches up at its first frame.
+newer than the step it gossips ends that step's waiting (``gossip_cut_short_total``). A round ends
+when every neighbour of THIS step's frame has sent its message of the round (or is done); a
+neighbour silent for ``gossip_round_timeout_s`` (or whose liveliness token disappears) is marked
+silent. Messages of a later step within ``FUTURE_STEP_WINDOW`` are kept for that step; older or
+farther ones are dropped and counted. Before the first frame (a restarted robot rejoining a running
+swarm) every message is kept (the oldest evicted first; ``gossip_before_join`` counts what turns
+out older than that frame), so the robot catches up at its first frame.
 Anything undecodable on our keys is counted by its ProtocolError reason and logged (rate-limited).
 The agent never receives ground truth. It stops when the world sends ``stop``/``abort``, when the
 world's liveliness token has been away for ``rejoin_grace_s`` (three leases: a link reset that zenoh
 re-makes is survived), or on SIGINT/SIGTERM; the exit code is then 0.
 """
+
 from __future__ import annotations
 
 import queue
@@ -59,8 +60,8 @@ from protocol import (
 )
 from protocol.zenoh_config import SecureProfile, make_zenoh_config
 
-FUTURE_STEP_WINDOW = 2          # gossip of steps k+1 .. k+2 is kept while we are at step k
-MAX_BUFFERED_MESSAGES = 4096    # per agent, all future steps together
+FUTURE_STEP_WINDOW = 2  # gossip of steps k+1 .. k+2 is kept while we are at step k
+MAX_BUFFERED_MESSAGES = 4096  # per agent, all future steps together
 
 
 @dataclass(frozen=True)
@@ -71,8 +72,10 @@ class AgentOptions:
     listen: tuple[str, ...]
     zenoh_config_file: str | None = None
     lease_s: float | None = None
-    secure: SecureProfile | None = None   # --secure DIR: mutual TLS + access control (deploy.runtime.certs)
-    world_timeout_s: float = 120.0   # give up if no world token is seen for this long at start
+    secure: SecureProfile | None = (
+        None  # --secure DIR: mutual TLS + access control (deploy.runtime.certs)
+    )
+    world_timeout_s: float = 120.0  # give up if no world token is seen for this long at start
 
 
 class Stopped(Exception):
@@ -89,21 +92,27 @@ class AgentNode:
         self.robot_id = options.robot_id
         self.keys = SwarmKeys(options.swarm_id)
         self.n_robots = config.world.n_robots
-        self.limits = Limits(swarm_id=options.swarm_id, n_robots=self.n_robots,
-                             n_classes=pipeline.classifier.n_classes, map_bounds=tuple(pipeline.city.bounds))
+        self.limits = Limits(
+            swarm_id=options.swarm_id,
+            n_robots=self.n_robots,
+            n_classes=pipeline.classifier.n_classes,
+            map_bounds=tuple(pipeline.city.bounds),
+        )
         self.round_timeout_s = config.agent.gossip_round_timeout_s
         self.snapshots = set(snapshot_steps(config.steps)) if self.robot_id == 0 else set()
         self.log = logger
         self.session = session
         self.inbox: queue.Queue = queue.Queue()
         self.drops = DropCounter(logger)
-        self.events: Counter[str] = Counter()     # step-level counters (late frames, buffered gossip, ...)
-        self.future: dict[int, list] = {}         # step -> GossipMessages received early
+        self.events: Counter[str] = (
+            Counter()
+        )  # step-level counters (late frames, buffered gossip, ...)
+        self.future: dict[int, list] = {}  # step -> GossipMessages received early
         self.pending_frames: list[SensorFrame] = []
         self.alive_agents: set[int] = set()
         self.world_seen = False
         self.world_alive = False
-        self.world_lost_at: float | None = None   # monotonic time the world's token went away
+        self.world_lost_at: float | None = None  # monotonic time the world's token went away
         self.world_grace_s = rejoin_grace_s(options.lease_s)
         self.stop_reason: str | None = None
         self.last_step: int | None = None
@@ -112,19 +121,28 @@ class AgentNode:
     # ---- zenoh declarations ---------------------------------------------------------------
     def declare(self):
         """Subscribers first, then publishers, then our liveliness token (so whoever sees the token
-        can already reach our subscribers). Returns the declared entities (kept alive by the caller)."""
+        can already reach our subscribers). Returns the declared entities (kept alive by the
+        caller)."""
         s, k = self.session, self.keys
         entities = [
             s.declare_subscriber(k.frame(self.robot_id), sample_pusher(self.inbox, "frame")),
             s.declare_subscriber(k.all_gossip(), sample_pusher(self.inbox, "gossip")),
             s.declare_subscriber(k.world_control(), sample_pusher(self.inbox, "control")),
-            s.liveliness().declare_subscriber(k.all_alive(), sample_pusher(self.inbox, "alive"), history=True),
+            s.liveliness().declare_subscriber(
+                k.all_alive(), sample_pusher(self.inbox, "alive"), history=True
+            ),
         ]
-        self.gossip_pub = s.declare_publisher(k.gossip(self.robot_id), congestion_control=zenoh.CongestionControl.BLOCK)
-        self.estimate_pub = s.declare_publisher(k.estimate(self.robot_id),
-                                                congestion_control=zenoh.CongestionControl.BLOCK)
-        entities += [self.gossip_pub, self.estimate_pub,
-                     s.liveliness().declare_token(k.alive_agent(self.robot_id))]
+        self.gossip_pub = s.declare_publisher(
+            k.gossip(self.robot_id), congestion_control=zenoh.CongestionControl.BLOCK
+        )
+        self.estimate_pub = s.declare_publisher(
+            k.estimate(self.robot_id), congestion_control=zenoh.CongestionControl.BLOCK
+        )
+        entities += [
+            self.gossip_pub,
+            self.estimate_pub,
+            s.liveliness().declare_token(k.alive_agent(self.robot_id)),
+        ]
         return entities
 
     # ---- main loop ------------------------------------------------------------------------
@@ -134,18 +152,27 @@ class AgentNode:
         try:
             while True:
                 if self.pending_frames:
-                    self.drain_inbox()                      # what else has arrived: maybe a newer frame
-                    if len(self.pending_frames) > 1:        # realtime and behind: only the newest frame counts
+                    self.drain_inbox()  # what else has arrived: maybe a newer frame
+                    if (
+                        len(self.pending_frames) > 1
+                    ):  # realtime and behind: only the newest frame counts
                         self.events["frames_skipped"] += len(self.pending_frames) - 1
-                        self.log.warning("behind the world: skipping frames of steps %s",
-                                         [f.step for f in self.pending_frames[:-1]])
+                        self.log.warning(
+                            "behind the world: skipping frames of steps %s",
+                            [f.step for f in self.pending_frames[:-1]],
+                        )
                     frame = self.pending_frames[-1]
                     self.pending_frames = []
                     self.run_step(frame)
                     continue
-                if not self.world_seen and time.monotonic() - started > self.options.world_timeout_s:
-                    raise RuntimeError(f"no world process seen on swarm {self.options.swarm_id!r} "
-                                       f"within {self.options.world_timeout_s:.0f} s")
+                if (
+                    not self.world_seen
+                    and time.monotonic() - started > self.options.world_timeout_s
+                ):
+                    raise RuntimeError(
+                        f"no world process seen on swarm {self.options.swarm_id!r} "
+                        f"within {self.options.world_timeout_s:.0f} s"
+                    )
                 self.handle_next(timeout_s=0.2)
         except Stopped:
             self.log.info("stopping: %s", self.stop_reason)
@@ -164,9 +191,14 @@ class AgentNode:
             self.stop_reason = "signal"
             raise Stopped
         handled = handle_next_item(self.inbox, self, timeout_s)
-        if self.world_lost_at is not None and time.monotonic() - self.world_lost_at > self.world_grace_s:
-            self.stop_reason = (f"the world's liveliness token went away and did not come back within "
-                                f"{self.world_grace_s:.1f} s")
+        if (
+            self.world_lost_at is not None
+            and time.monotonic() - self.world_lost_at > self.world_grace_s
+        ):
+            self.stop_reason = (
+                f"the world's liveliness token went away and did not come back within "
+                f"{self.world_grace_s:.1f} s"
+            )
         if self.stop_reason is not None:
             raise Stopped
         return handled
@@ -176,12 +208,16 @@ class AgentNode:
         try:
             frame = decode(SensorFrame, payload, self.limits)
             if frame.robot_id != self.robot_id:
-                raise ProtocolError("bad_value", f"frame for robot {frame.robot_id} on robot {self.robot_id}'s key")
+                raise ProtocolError(
+                    "bad_value", f"frame for robot {frame.robot_id} on robot {self.robot_id}'s key"
+                )
         except ProtocolError as error:
             self.drops.protocol_error(error, key)
             return
-        newest = max([self.last_step if self.last_step is not None else -1]
-                     + [f.step for f in self.pending_frames])
+        newest = max(
+            [self.last_step if self.last_step is not None else -1]
+            + [f.step for f in self.pending_frames]
+        )
         if frame.step <= newest:
             self.drops.drop("stale_frame", f"frame of step {frame.step} after step {newest}")
             return
@@ -191,10 +227,12 @@ class AgentNode:
         try:
             sender = self.keys.robot_id_from_key(key, "gossip", self.n_robots)
             if sender == self.robot_id:
-                return                                           # our own message, looped back
+                return  # our own message, looped back
             wire = decode(GossipWire, payload, self.limits)
             if wire.sender != sender:
-                raise ProtocolError("bad_value", f"gossip of sender {wire.sender} on robot {sender}'s key")
+                raise ProtocolError(
+                    "bad_value", f"gossip of sender {wire.sender} on robot {sender}'s key"
+                )
         except ProtocolError as error:
             self.drops.protocol_error(error, key)
             return
@@ -204,16 +242,26 @@ class AgentNode:
             return
         current = self.current_state.step if self.current_state is not None else self.last_step
         current = -1 if current is None else current
-        if self.current_state is not None and message.step == current and not self.current_state.done:
+        if (
+            self.current_state is not None
+            and message.step == current
+            and not self.current_state.done
+        ):
             self._deliver(self.current_state, message)
             return
         if message.step == current:
-            # a neighbour's last rounds after we finished this step: lockstep would not deliver them either
+            # a neighbour's last rounds after we finished this step: lockstep would not deliver
+            # them either
             self.events["gossip_after_done"] += 1
         elif message.step < current:
-            self.drops.drop("stale_gossip", f"gossip of step {message.step} from {sender} at step {current}")
+            self.drops.drop(
+                "stale_gossip", f"gossip of step {message.step} from {sender} at step {current}"
+            )
         elif message.step > current + FUTURE_STEP_WINDOW:
-            self.drops.drop("far_future_gossip", f"gossip of step {message.step} from {sender} at step {current}")
+            self.drops.drop(
+                "far_future_gossip",
+                f"gossip of step {message.step} from {sender} at step {current}",
+            )
         elif sum(len(v) for v in self.future.values()) >= MAX_BUFFERED_MESSAGES:
             self.drops.drop("buffer_full", f"gossip of step {message.step} from {sender}")
         else:
@@ -238,7 +286,8 @@ class AgentNode:
             self.drops.protocol_error(error, key)
             return
         self.stop_reason = f"world sent {control.action} after step {control.step}" + (
-            f" ({control.reason})" if control.reason else "")
+            f" ({control.reason})" if control.reason else ""
+        )
 
     def on_alive(self, key: str, payload: bytes, kind: str) -> None:
         try:
@@ -254,9 +303,14 @@ class AgentNode:
                 if self.world_lost_at is not None:
                     self.log.warning("the world's liveliness token is back")
                 self.world_lost_at = None
-            elif self.world_seen:       # a broken link zenoh may re-make: wait rejoin_grace_s before stopping
+            elif (
+                self.world_seen
+            ):  # a broken link zenoh may re-make: wait rejoin_grace_s before stopping
                 self.world_lost_at = time.monotonic()
-                self.log.warning("the world's liveliness token went away; waiting %.1f s for it", self.world_grace_s)
+                self.log.warning(
+                    "the world's liveliness token went away; waiting %.1f s for it",
+                    self.world_grace_s,
+                )
         elif topic == "alive/agent" and robot_id is not None:
             if present:
                 self.alive_agents.add(robot_id)
@@ -271,7 +325,9 @@ class AgentNode:
         observation = observation_from_frame(frame)
         try:
             state = self.pipeline.begin_step(observation)
-        except ValueError as error:       # agent.validation.InvalidInput, or an image the classifier refuses
+        except (
+            ValueError
+        ) as error:  # agent.validation.InvalidInput, or an image the classifier refuses
             self.drops.drop("bad_frame", f"frame of step {frame.step}: {error}")
             return
         self.current_state = state
@@ -281,14 +337,18 @@ class AgentNode:
                 self._deliver(state, message)
             for old in [s for s in self.future if s < frame.step]:
                 for _ in self.future.pop(old):
-                    if first_frame:       # heard while (re)joining, before the world readmitted us
+                    if first_frame:  # heard while (re)joining, before the world readmitted us
                         self.events["gossip_before_join"] += 1
                     else:
                         self.drops.drop("stale_gossip", f"buffered gossip of step {old} never used")
-            for far in [s for s in self.future if first_frame and s > frame.step + FUTURE_STEP_WINDOW]:
+            for far in [
+                s for s in self.future if first_frame and s > frame.step + FUTURE_STEP_WINDOW
+            ]:
                 for message in self.future.pop(far):
-                    self.drops.drop("far_future_gossip", f"gossip of step {far} from {message.sender} "
-                                                         f"at step {frame.step}")
+                    self.drops.drop(
+                        "far_future_gossip",
+                        f"gossip of step {far} from {message.sender} at step {frame.step}",
+                    )
             self._await_neighbour_tokens(state)
             gossip_started = time.perf_counter()
             self._gossip(state)
@@ -302,9 +362,11 @@ class AgentNode:
             particles = subsample_particles(self.pipeline.filter.particles)
         counters = self._counters(state)
         counters["gossip_time_us"] = gossip_time_us
-        self.estimate_pub.put(encode(estimate_to_wire(self.options.swarm_id, estimate, counters, particles)))
+        self.estimate_pub.put(
+            encode(estimate_to_wire(self.options.swarm_id, estimate, counters, particles))
+        )
         if frame.step % TRIM_EVERY_STEPS == 0:
-            release_free_memory()                                # deploy/runtime/agent_memory.py (RSS, issue 9)
+            release_free_memory()  # deploy/runtime/agent_memory.py (RSS, issue 9)
 
     def _deliver(self, state, message) -> None:
         """Hand a message of this step to the gossip state, which counts its own drop reasons.
@@ -317,34 +379,35 @@ class AgentNode:
             state.receive(message)
 
     def _await_neighbour_tokens(self, state) -> None:
-        """Before round 0: wait (at most one round timeout) until every neighbour's token is visible,
-        i.e. its subscribers are declared and our first message cannot be lost on the way."""
+        """Before round 0: wait (at most one round timeout) until every neighbour's token is
+        visible, i.e. its subscribers are declared and our first message cannot be lost on the
+        way."""
         deadline = time.monotonic() + self.round_timeout_s
         while not set(state.neighbours) <= self.alive_agents:
             left = deadline - time.monotonic()
-            if left <= 0 or not self.handle_next(timeout_s=left):
-                if time.monotonic() >= deadline:
-                    return
+            timed_out = left <= 0 or not self.handle_next(timeout_s=left)
+            if timed_out and time.monotonic() >= deadline:
+                return
 
     def _gossip(self, state) -> None:
         """Rounds until done: publish outgoing(), wait until the round is complete or timed out."""
         while not state.done:
             self.gossip_pub.put(encode(gossip_to_wire(self.options.swarm_id, state.outgoing())))
             if state.done:
-                break                                           # that was our final message
+                break  # that was our final message
             waiting = len(state.waiting_for())
             deadline = time.monotonic() + self.round_timeout_s
             while not state.round_complete():
                 left = deadline - time.monotonic()
                 if left <= 0 or self.newer_frame_waiting(state.step):
-                    if left > 0:          # the world has moved on: this step's estimate is late already
+                    if left > 0:  # the world has moved on: this step's estimate is late already
                         self.events["gossip_cut_short"] += 1
                     for neighbour in state.waiting_for():
                         state.mark_neighbour_silent(neighbour)
                     break
                 if self.handle_next(timeout_s=left):
                     now_waiting = len(state.waiting_for())
-                    if now_waiting < waiting:                    # progress: a neighbour spoke
+                    if now_waiting < waiting:  # progress: a neighbour spoke
                         waiting = now_waiting
                         deadline = time.monotonic() + self.round_timeout_s
             state.advance()
@@ -364,30 +427,53 @@ def run_agent(options: AgentOptions, config: RunConfig) -> int:
     log = make_logger(f"agent {options.robot_id}")
     stop_signal = install_stop_signals()
     if not malloc_tunable():
-        log.info("no glibc malloc here: the memory settings of deploy/runtime/agent_memory.py are not applied")
+        log.info(
+            "no glibc malloc here: the memory settings of deploy/runtime/agent_memory.py are not "
+            "applied"
+        )
     if not 0 <= options.robot_id < config.world.n_robots:
-        log.error("robot id %d is outside the swarm (0..%d)", options.robot_id, config.world.n_robots - 1)
+        log.error(
+            "robot id %d is outside the swarm (0..%d)", options.robot_id, config.world.n_robots - 1
+        )
         return 2
     if config.agent.fusion.mode == "oracle":
-        log.error("fusion 'oracle' needs ground truth: it exists only in the in-process `swarm sim`")
+        log.error(
+            "fusion 'oracle' needs ground truth: it exists only in the in-process `swarm sim`"
+        )
         return 2
     try:
         city = load_city(config)
         classifier = load_classifier(config, city)
-        pipeline = RobotPipeline(options.robot_id, city, config.agent, classifier, config.seed,
-                                 config.world.time_step_s, config.world.comm_range_m)
-    except (ValueError, OSError) as error:     # ConfigError, MapError, a bad model file, ...
+        pipeline = RobotPipeline(
+            options.robot_id,
+            city,
+            config.agent,
+            classifier,
+            config.seed,
+            config.world.time_step_s,
+            config.world.comm_range_m,
+        )
+    except (ValueError, OSError) as error:  # ConfigError, MapError, a bad model file, ...
         log.error("cannot start robot %d: %s", options.robot_id, error)
         return 2
-    release_free_memory()              # the global start's temporaries (deploy/runtime/agent_memory.py)
-    zconfig = make_zenoh_config("peer", listen=list(options.listen) or None, connect=list(options.connect) or None,
-                                config_file=options.zenoh_config_file, lease_s=options.lease_s,
-                                secure=options.secure)
+    release_free_memory()  # the global start's temporaries (deploy/runtime/agent_memory.py)
+    zconfig = make_zenoh_config(
+        "peer",
+        listen=list(options.listen) or None,
+        connect=list(options.connect) or None,
+        config_file=options.zenoh_config_file,
+        lease_s=options.lease_s,
+        secure=options.secure,
+    )
     code = 0
     with zenoh.open(zconfig) as session:
         node = AgentNode(options, config, pipeline, session, log)
         entities = node.declare()
-        log.info("zenoh session open (zid %s), swarm %s, waiting for frames", session.zid(), options.swarm_id)
+        log.info(
+            "zenoh session open (zid %s), swarm %s, waiting for frames",
+            session.zid(),
+            options.swarm_id,
+        )
         try:
             node.run(stop_signal)
         except RuntimeError as error:

@@ -1,8 +1,8 @@
 """A userspace fault proxy for TCP links (this kernel has no ``netem``/``tbf``): seeded, scripted.
 
-``python -m deploy.runtime.fault_proxy --script faults.toml --route 127.0.0.1:9001=127.0.0.1:7447 ...``
-listens on each route's front address and forwards every connection to its back address (TCP, so
-it works between processes on one machine or between network-namespace hosts). Per direction of
+``python -m deploy.runtime.fault_proxy --script faults.toml --route 127.0.0.1:9001=127.0.0.1:7447
+...`` listens on each route's front address and forwards every connection to its back address (TCP,
+so it works between processes on one machine or between network-namespace hosts). Per direction of
 each connection, every chunk of bytes read is delivered
 
 * after a latency drawn uniformly from ``latency_ms +- jitter_ms`` (clipped at 0), never before
@@ -24,15 +24,19 @@ The script (TOML)::
     duration_s = 0.0
 
 ``kill -USR1 <proxy pid>`` resets every connection at once (for tests and demos that want a reset at
-a given step rather than a given time). Latencies come from ``numpy.random.default_rng(SeedSequence([seed, connection_index, direction]))``
-(connections numbered in accept order), so a run's faults are reproducible. The proxy prints
-``FAULT_PROXY READY`` on stdout when it listens, one ``FAULT <t> <action> <duration_s> <unix time>``
-line per event, ``CONNECT <t> <index> <back address>`` per connection made, and ``FAULT_PROXY STOPPED connections=.. resets=.. bytes=..`` at the end.
+a given step rather than a given time). Latencies come from
+``numpy.random.default_rng(SeedSequence([seed, connection_index, direction]))`` (connections
+numbered in accept order), so a run's faults are reproducible. The proxy prints ``FAULT_PROXY
+READY`` on stdout when it listens, one ``FAULT <t> <action> <duration_s> <unix time>`` line per
+event, ``CONNECT <t> <index> <back address>`` per connection made, and ``FAULT_PROXY STOPPED
+connections=.. resets=.. bytes=..`` at the end.
 """
+
 from __future__ import annotations
 
 import argparse
 import asyncio
+import contextlib
 import socket
 import struct
 import sys
@@ -76,7 +80,9 @@ class FaultScript:
         return t_s
 
     def link_down(self, t_s: float) -> bool:
-        return any(e.action == "reset" and e.at_s <= t_s < e.at_s + e.duration_s for e in self.events)
+        return any(
+            e.action == "reset" and e.at_s <= t_s < e.at_s + e.duration_s for e in self.events
+        )
 
 
 def load_fault_script(path: Path) -> FaultScript:
@@ -99,19 +105,31 @@ def fault_script_from_dict(data: dict, where: str = "fault script") -> FaultScri
             raise FaultScriptError(f"{where}: {name} must be a number >= 0, got {value!r}")
         values[name] = float(value)
     if values["jitter_ms"] > values["latency_ms"]:
-        raise FaultScriptError(f"{where}: jitter_ms ({values['jitter_ms']}) must not exceed latency_ms "
-                               f"({values['latency_ms']})")
+        raise FaultScriptError(
+            f"{where}: jitter_ms ({values['jitter_ms']}) must not exceed latency_ms "
+            f"({values['latency_ms']})"
+        )
     events = []
     for k, event in enumerate(data.get("event", [])):
         if not isinstance(event, dict) or set(event) - {"at_s", "action", "duration_s"}:
-            raise FaultScriptError(f"{where}: event {k} must be a table with at_s, action, duration_s")
+            raise FaultScriptError(
+                f"{where}: event {k} must be a table with at_s, action, duration_s"
+            )
         action = event.get("action")
         if action not in ACTIONS:
-            raise FaultScriptError(f"{where}: event {k}: action must be one of {ACTIONS}, got {action!r}")
+            raise FaultScriptError(
+                f"{where}: event {k}: action must be one of {ACTIONS}, got {action!r}"
+            )
         at_s, duration_s = event.get("at_s"), event.get("duration_s", 0.0)
         for name, value in (("at_s", at_s), ("duration_s", duration_s)):
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0 <= value < 1e6:
-                raise FaultScriptError(f"{where}: event {k}: {name} must be a number of seconds >= 0, got {value!r}")
+            if (
+                isinstance(value, bool)
+                or not isinstance(value, (int, float))
+                or not 0 <= value < 1e6
+            ):
+                raise FaultScriptError(
+                    f"{where}: event {k}: {name} must be a number of seconds >= 0, got {value!r}"
+                )
         if action == "stall" and duration_s <= 0:
             raise FaultScriptError(f"{where}: event {k}: a stall needs duration_s > 0")
         events.append(FaultEvent(float(at_s), action, float(duration_s)))
@@ -128,12 +146,15 @@ def parse_route(text: str) -> tuple[tuple[str, int], tuple[str, int]]:
             pair.append((host.strip("[]"), int(port)))
         return pair[0], pair[1]
     except ValueError:
-        raise FaultScriptError(f"route {text!r} must look like 127.0.0.1:9001=127.0.0.1:7447") from None
+        raise FaultScriptError(
+            f"route {text!r} must look like 127.0.0.1:9001=127.0.0.1:7447"
+        ) from None
 
 
 @dataclass
 class _Direction:
-    """Delivery times of one direction of one connection (eq: t = max(prev, read + latency, stall end))."""
+    """Delivery times of one direction of one connection (eq: t = max(prev, read + latency, stall
+    end))."""
 
     script: FaultScript
     rng: np.random.Generator
@@ -167,8 +188,10 @@ class FaultProxy:
         return time.monotonic() - self._start
 
     async def serve(self, stop: asyncio.Event, on_ready=None) -> None:
-        servers = [await asyncio.start_server(lambda r, w, back=back: self._accept(r, w, back), host, port)
-                   for (host, port), back in self.routes]
+        servers = [
+            await asyncio.start_server(lambda r, w, back=back: self._accept(r, w, back), host, port)
+            for (host, port), back in self.routes
+        ]
         self._start = time.monotonic()
         if on_ready is not None:
             on_ready()
@@ -190,14 +213,19 @@ class FaultProxy:
             if event.action == "reset":
                 self.reset_now(event.duration_s)
             else:
-                print(f"FAULT {self.now():.3f} stall {event.duration_s:g} {time.time():.3f}", flush=True)
+                print(
+                    f"FAULT {self.now():.3f} stall {event.duration_s:g} {time.time():.3f}",
+                    flush=True,
+                )
 
     def reset_now(self, duration_s: float = 0.0) -> None:
         """Abort every open connection with a RST (also on SIGUSR1: ``kill -USR1 <proxy pid>``)."""
         print(f"FAULT {self.now():.3f} reset {duration_s:g} {time.time():.3f}", flush=True)
         if duration_s > 0:
-            self.script = replace(self.script, events=self.script.events + (
-                FaultEvent(self.now(), "reset", duration_s),))
+            self.script = replace(
+                self.script,
+                events=(*self.script.events, FaultEvent(self.now(), "reset", duration_s)),
+            )
         self.resets += 1
         for writer in list(self._open):
             _abort(writer)
@@ -215,11 +243,17 @@ class FaultProxy:
             return
         self._open |= {writer, back_writer}
         print(f"CONNECT {self.now():.3f} {index} {back[0]}:{back[1]}", flush=True)
-        directions = [_Direction(self.script, np.random.default_rng(np.random.SeedSequence([self.script.seed,
-                                                                                               index, d])))
-                      for d in (0, 1)]
-        pumps = [asyncio.ensure_future(self._pump(reader, back_writer, directions[0])),
-                 asyncio.ensure_future(self._pump(back_reader, writer, directions[1]))]
+        directions = [
+            _Direction(
+                self.script,
+                np.random.default_rng(np.random.SeedSequence([self.script.seed, index, d])),
+            )
+            for d in (0, 1)
+        ]
+        pumps = [
+            asyncio.ensure_future(self._pump(reader, back_writer, directions[0])),
+            asyncio.ensure_future(self._pump(back_reader, writer, directions[1])),
+        ]
         await asyncio.wait(pumps, return_when=asyncio.FIRST_COMPLETED)
         for pump in pumps:
             pump.cancel()
@@ -259,17 +293,19 @@ def _abort(writer) -> None:
     """Close with a TCP RST (SO_LINGER 0), as a link that breaks, not one that says goodbye."""
     sock = writer.get_extra_info("socket")
     if sock is not None:
-        try:
+        with contextlib.suppress(OSError):
             sock.setsockopt(socket.SOL_SOCKET, socket.SO_LINGER, struct.pack("ii", 1, 0))
-        except OSError:
-            pass
     writer.transport.abort()
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m deploy.runtime.fault_proxy", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        prog="python -m deploy.runtime.fault_proxy", description=__doc__.splitlines()[0]
+    )
     parser.add_argument("--script", type=Path, required=True, help="fault script (TOML)")
-    parser.add_argument("--route", action="append", required=True, help="FRONT_HOST:PORT=BACK_HOST:PORT")
+    parser.add_argument(
+        "--route", action="append", required=True, help="FRONT_HOST:PORT=BACK_HOST:PORT"
+    )
     args = parser.parse_args(argv)
     try:
         script = load_fault_script(args.script)
@@ -281,6 +317,7 @@ def main(argv: list[str] | None = None) -> int:
 
     async def run() -> None:
         import signal
+
         stop = asyncio.Event()
         loop = asyncio.get_running_loop()
         for sig in (signal.SIGINT, signal.SIGTERM):
@@ -293,8 +330,11 @@ def main(argv: list[str] | None = None) -> int:
     except OSError as error:
         print(f"error: cannot listen: {error}", file=sys.stderr)
         return 2
-    print(f"FAULT_PROXY STOPPED connections={proxy.connections} resets={proxy.resets} "
-          f"bytes={proxy.bytes_forwarded}", flush=True)
+    print(
+        f"FAULT_PROXY STOPPED connections={proxy.connections} resets={proxy.resets} "
+        f"bytes={proxy.bytes_forwarded}",
+        flush=True,
+    )
     return 0
 
 

@@ -5,6 +5,7 @@ endpoints picked here). The resolved run configuration is written once to ``<out
 and every process loads that file, so they all run the same (config, seed). The world prints one
 ``PROGRESS <step> <steps>`` line per step on stdout; everything else goes to ``<out>/logs/*.log``.
 """
+
 from __future__ import annotations
 
 import signal
@@ -34,8 +35,11 @@ class LaunchPlan:
     out_dir: Path
     config_path: Path
     log_dir: Path
-    secure_dir: Path | None = None    # --secure DIR: every process uses its identity in DIR, tls/ endpoints
-    # --faults: every link goes through the fault proxy; front[x] is where the others connect to reach x
+    secure_dir: Path | None = (
+        None  # --secure DIR: every process uses its identity in DIR, tls/ endpoints
+    )
+    # --faults: every link goes through the fault proxy; front[x] is where the others connect to
+    # reach x
     front_world: str | None = None
     front_agents: tuple[str, ...] = ()
     zenoh_config_path: Path | None = None
@@ -45,8 +49,14 @@ def new_swarm_id() -> str:
     return f"swarm-{uuid.uuid4().hex[:8]}"
 
 
-def plan_launch(config: RunConfig, out_dir: Path, swarm_id: str, host: str = "127.0.0.1",
-                secure_dir: Path | None = None, faults: bool = False) -> LaunchPlan:
+def plan_launch(
+    config: RunConfig,
+    out_dir: Path,
+    swarm_id: str,
+    host: str = "127.0.0.1",
+    secure_dir: Path | None = None,
+    faults: bool = False,
+) -> LaunchPlan:
     """Free loopback ports for the world and every agent; the config file path; the log folder.
 
     ``faults``: also one front port per process for the fault proxy, and a zenoh config file that
@@ -55,16 +65,24 @@ def plan_launch(config: RunConfig, out_dir: Path, swarm_id: str, host: str = "12
     ports = free_tcp_ports((2 if faults else 1) * (1 + n), host)
     protocol = "tcp" if secure_dir is None else "tls"
     endpoints = [f"{protocol}/{host}:{p}" for p in ports]
-    fronts = endpoints[1 + n:]
+    fronts = endpoints[1 + n :]
     return LaunchPlan(
-        swarm_id=swarm_id, world_endpoint=endpoints[0], agent_endpoints=tuple(endpoints[1:1 + n]),
-        out_dir=out_dir, config_path=out_dir / "config.toml", log_dir=out_dir / "logs", secure_dir=secure_dir,
-        front_world=fronts[0] if faults else None, front_agents=tuple(fronts[1:]),
-        zenoh_config_path=out_dir / "zenoh_faults.json5" if faults else None)
+        swarm_id=swarm_id,
+        world_endpoint=endpoints[0],
+        agent_endpoints=tuple(endpoints[1 : 1 + n]),
+        out_dir=out_dir,
+        config_path=out_dir / "config.toml",
+        log_dir=out_dir / "logs",
+        secure_dir=secure_dir,
+        front_world=fronts[0] if faults else None,
+        front_agents=tuple(fronts[1:]),
+        zenoh_config_path=out_dir / "zenoh_faults.json5" if faults else None,
+    )
 
 
 def free_tcp_ports(count: int, host: str) -> list[int]:
-    """``count`` distinct free ports (asked one by one; distinct because each is checked against the others)."""
+    """``count`` distinct free ports (asked one by one; distinct because each is checked against
+    the others)."""
     ports: list[int] = []
     while len(ports) < count:
         port = free_tcp_port(host)
@@ -73,11 +91,32 @@ def free_tcp_ports(count: int, host: str) -> list[int]:
     return ports
 
 
-def world_command(plan: LaunchPlan, mode: str, scenario: Path | None, lease_s: float | None,
-                  period_s: float | None = None, live_port: int | None = None, images: bool = True) -> list[str]:
-    args = [sys.executable, "-m", "deploy", "world", "--listen", plan.world_endpoint,
-            "--swarm-id", plan.swarm_id, "--config", str(plan.config_path), "--mode", mode,
-            "--out", str(plan.out_dir), "--progress"]
+def world_command(
+    plan: LaunchPlan,
+    mode: str,
+    scenario: Path | None,
+    lease_s: float | None,
+    period_s: float | None = None,
+    live_port: int | None = None,
+    images: bool = True,
+) -> list[str]:
+    args = [
+        sys.executable,
+        "-m",
+        "deploy",
+        "world",
+        "--listen",
+        plan.world_endpoint,
+        "--swarm-id",
+        plan.swarm_id,
+        "--config",
+        str(plan.config_path),
+        "--mode",
+        mode,
+        "--out",
+        str(plan.out_dir),
+        "--progress",
+    ]
     if scenario is not None:
         args += ["--scenario", str(scenario)]
     if lease_s is not None:
@@ -105,11 +144,15 @@ def world_connect_endpoint(plan: LaunchPlan) -> str:
 
 def fault_proxy_command(plan: LaunchPlan, script: Path) -> list[str]:
     """The fault proxy with one route per process: its front port -> the process's own port."""
-    routes = [f"{_host_port(front)}={_host_port(back)}"
-              for front, back in zip((plan.front_world,) + plan.front_agents,
-                                     (plan.world_endpoint,) + plan.agent_endpoints)]
+    routes = [
+        f"{_host_port(front)}={_host_port(back)}"
+        for front, back in zip(
+            (plan.front_world, *plan.front_agents), (plan.world_endpoint, *plan.agent_endpoints)
+        )
+    ]
     return [sys.executable, "-m", "deploy.runtime.fault_proxy", "--script", str(script)] + [
-        a for route in routes for a in ("--route", route)]
+        a for route in routes for a in ("--route", route)
+    ]
 
 
 def _host_port(endpoint: str) -> str:
@@ -117,50 +160,91 @@ def _host_port(endpoint: str) -> str:
 
 
 def write_fault_zenoh_config(plan: LaunchPlan) -> None:
-    """Gossip scouting off (peers connect only where told: through the proxy); quick reconnection."""
+    """Gossip scouting off (peers connect only where told: through the proxy); quick
+    reconnection."""
     assert plan.zenoh_config_path is not None
     plan.zenoh_config_path.write_text(
         "// written by `swarm run --faults`: every link through the fault proxy\n"
         "{ scouting: { gossip: { enabled: false } },\n"
-        "  connect: { retry: { period_init_ms: 100, period_max_ms: 500, period_increase_factor: 1.5 } } }\n",
-        encoding="utf-8")
+        "  connect: { retry: { period_init_ms: 100, period_max_ms: 500, period_increase_factor: "
+        "1.5 } } }\n",
+        encoding="utf-8",
+    )
 
 
 def agent_command(plan: LaunchPlan, robot_id: int, lease_s: float | None) -> list[str]:
-    args = [sys.executable, "-m", "deploy", "agent", "--id", str(robot_id),
-            "--connect", world_connect_endpoint(plan), "--listen", plan.agent_endpoints[robot_id],
-            "--swarm-id", plan.swarm_id, "--config", str(plan.config_path)]
-    for front in plan.front_agents[:robot_id]:       # no gossip scouting behind the proxy: a full mesh
+    args = [
+        sys.executable,
+        "-m",
+        "deploy",
+        "agent",
+        "--id",
+        str(robot_id),
+        "--connect",
+        world_connect_endpoint(plan),
+        "--listen",
+        plan.agent_endpoints[robot_id],
+        "--swarm-id",
+        plan.swarm_id,
+        "--config",
+        str(plan.config_path),
+    ]
+    for front in plan.front_agents[:robot_id]:  # no gossip scouting behind the proxy: a full mesh
         args += ["--connect", front]
     if lease_s is not None:
         args += ["--lease-s", repr(lease_s)]
     return args + _secure_args(plan)
 
 
-def launch(config: RunConfig, out_dir: Path, *, mode: str = "lockstep", swarm_id: str | None = None,
-           scenario: Path | None = None, lease_s: float | None = None, period_s: float | None = None,
-           console: Console | None = None, secure_dir: Path | None = None, faults: Path | None = None,
-           live_port: int | None = None, images: bool = True) -> int:
+def launch(
+    config: RunConfig,
+    out_dir: Path,
+    *,
+    mode: str = "lockstep",
+    swarm_id: str | None = None,
+    scenario: Path | None = None,
+    lease_s: float | None = None,
+    period_s: float | None = None,
+    console: Console | None = None,
+    secure_dir: Path | None = None,
+    faults: Path | None = None,
+    live_port: int | None = None,
+    images: bool = True,
+) -> int:
     """Run the swarm as OS processes until the world finishes; returns the world's exit code.
 
     Ctrl-C (SIGINT) or SIGTERM stops every child: SIGINT, then SIGTERM, then SIGKILL.
     """
     console = console or Console(stderr=True)
     out_dir.mkdir(parents=True, exist_ok=True)
-    plan = plan_launch(config, out_dir, swarm_id or new_swarm_id(), secure_dir=secure_dir,
-                       faults=faults is not None)
+    plan = plan_launch(
+        config,
+        out_dir,
+        swarm_id or new_swarm_id(),
+        secure_dir=secure_dir,
+        faults=faults is not None,
+    )
     write_config(config, plan.config_path)
     if faults is not None:
         write_fault_zenoh_config(plan)
-    console.print(f"swarm id [bold]{plan.swarm_id}[/]  world endpoint [bold]{plan.world_endpoint}[/]")
+    console.print(
+        f"swarm id [bold]{plan.swarm_id}[/]  world endpoint [bold]{plan.world_endpoint}[/]"
+    )
     console.print("  link control from another terminal:")
     secure = "" if secure_dir is None else f" SWARM_SECURE={secure_dir}"
-    console.print(f"    export SWARM_CONNECT={world_connect_endpoint(plan)} SWARM_ID={plan.swarm_id}{secure}",
-                  soft_wrap=True)
-    console.print("    swarm link list   (or: swarm link cut 0 1, partition ..., heal)", soft_wrap=True)
+    console.print(
+        f"    export SWARM_CONNECT={world_connect_endpoint(plan)} SWARM_ID={plan.swarm_id}{secure}",
+        soft_wrap=True,
+    )
+    console.print(
+        "    swarm link list   (or: swarm link cut 0 1, partition ..., heal)", soft_wrap=True
+    )
     console.print(f"  logs: {plan.log_dir}")
     if live_port is not None:
-        console.print(f"  live view: Foxglove -> Open connection -> ws://127.0.0.1:{live_port}", soft_wrap=True)
+        console.print(
+            f"  live view: Foxglove -> Open connection -> ws://127.0.0.1:{live_port}",
+            soft_wrap=True,
+        )
 
     stop_requested = threading.Event()
     previous = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
@@ -175,11 +259,16 @@ def launch(config: RunConfig, out_dir: Path, *, mode: str = "lockstep", swarm_id
             signal.signal(sig, on_signal)
         if faults is not None:
             proxy.append(start_fault_proxy(plan, faults))
-        world = start_process(world_command(plan, mode, scenario, lease_s, period_s, live_port, images), plan.log_dir / "world.log",
-                              stdout_pipe=True)
+        world = start_process(
+            world_command(plan, mode, scenario, lease_s, period_s, live_port, images),
+            plan.log_dir / "world.log",
+            stdout_pipe=True,
+        )
         procs.append(world)
         for i in range(config.world.n_robots):
-            procs.append(start_process(agent_command(plan, i, lease_s), plan.log_dir / f"agent_{i}.log"))
+            procs.append(
+                start_process(agent_command(plan, i, lease_s), plan.log_dir / f"agent_{i}.log")
+            )
         world_code = _watch(world, procs, config.steps, stop_requested, console, plan.log_dir)
     finally:
         codes = stop_processes(procs)
@@ -192,9 +281,12 @@ def launch(config: RunConfig, out_dir: Path, *, mode: str = "lockstep", swarm_id
     names = ["world"] + [f"agent_{i}" for i in range(len(codes) - 1)]
     bad = {name: code for name, code in zip(names, codes) if code != 0}
     if bad:
-        # a dead robot is part of what the swarm survives: the run still counts if the world finished
+        # a dead robot is part of what the swarm survives: the run still counts if the world
+        # finished
         colour = "red" if world_code != 0 else "yellow"
-        console.print(f"[{colour}]processes with a non-zero exit code: {bad}; see {plan.log_dir}[/]")
+        console.print(
+            f"[{colour}]processes with a non-zero exit code: {bad}; see {plan.log_dir}[/]"
+        )
     if world_code == 0:
         console.print(f"run folder: [bold]{out_dir}[/]")
     return world_code
@@ -213,14 +305,26 @@ def start_fault_proxy(plan: LaunchPlan, script: Path, timeout_s: float = 30.0) -
     return proxy
 
 
-def _watch(world: subprocess.Popen, procs: list[subprocess.Popen], steps: int,
-           stop_requested: threading.Event, console: Console, log_dir: Path) -> int:
-    """Follow the world's progress lines until it exits (or a stop is requested); returns its code."""
+def _watch(
+    world: subprocess.Popen,
+    procs: list[subprocess.Popen],
+    steps: int,
+    stop_requested: threading.Event,
+    console: Console,
+    log_dir: Path,
+) -> int:
+    """Follow the world's progress lines until it exits (or a stop is requested); returns its
+    code."""
     done = [0]
     reader = threading.Thread(target=_read_progress, args=(world, done), daemon=True)
     reader.start()
-    columns = (TextColumn("[bold]swarm run"), BarColumn(), MofNCompleteColumn(), TextColumn("steps"),
-               TimeElapsedColumn())
+    columns = (
+        TextColumn("[bold]swarm run"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TextColumn("steps"),
+        TimeElapsedColumn(),
+    )
     with Progress(*columns, console=console, transient=False) as progress:
         task = progress.add_task("run", total=steps)
         reported: set[int] = set()
@@ -231,7 +335,7 @@ def _watch(world: subprocess.Popen, procs: list[subprocess.Popen], steps: int,
                 if p.poll() is not None and p.returncode != 0 and i not in reported:
                     reported.add(i)
                     console.print(f"[yellow]agent {i} exited with code {p.returncode}[/]")
-                    if done[0] == 0:       # before the first step: the world would wait in vain
+                    if done[0] == 0:  # before the first step: the world would wait in vain
                         console.print(f"[red]agent {i} failed to start; stopping the swarm[/]")
                         console.print(f"  {_last_error_line(Path(log_dir) / f'agent_{i}.log')}")
                         return 1

@@ -13,6 +13,7 @@ scratch (a fresh particle filter). The run folder's ``membership.json`` records 
 Nothing here touches zenoh; the world process calls ``token_lost`` / ``token_back`` from its
 liveliness handler and ``end_of_step`` once per step.
 """
+
 from __future__ import annotations
 
 import json
@@ -33,16 +34,24 @@ def rejoin_grace_s(lease_s: float | None) -> float:
 
 @dataclass
 class Gap:
-    left_after_step: int | None                 # last step the robot was part of (None: before step 0)
+    left_after_step: int | None  # last step the robot was part of (None: before step 0)
     token_back_at_step: int | None = None
-    readmitted_at_step: int | None = None       # first step it gets a frame again
+    readmitted_at_step: int | None = None  # first step it gets a frame again
 
     def to_dict(self) -> dict:
         gap = None
         if self.readmitted_at_step is not None:
-            gap = self.readmitted_at_step - (-1 if self.left_after_step is None else self.left_after_step) - 1
-        return {"left_after_step": self.left_after_step, "token_back_at_step": self.token_back_at_step,
-                "readmitted_at_step": self.readmitted_at_step, "gap_steps": gap}
+            gap = (
+                self.readmitted_at_step
+                - (-1 if self.left_after_step is None else self.left_after_step)
+                - 1
+            )
+        return {
+            "left_after_step": self.left_after_step,
+            "token_back_at_step": self.token_back_at_step,
+            "readmitted_at_step": self.readmitted_at_step,
+            "gap_steps": gap,
+        }
 
 
 @dataclass
@@ -82,7 +91,9 @@ class Membership:
                 readmitted.append(robot_id)
                 gap = self.gaps.setdefault(robot_id, [Gap(left_after_step=None)])[-1]
                 gap.token_back_at_step, gap.readmitted_at_step = step, step + 1
-                log.warning("robot %d readmitted: back in the world from step %d on", robot_id, step + 1)
+                log.warning(
+                    "robot %d readmitted: back in the world from step %d on", robot_id, step + 1
+                )
         self.returning.clear()
         return removed, readmitted
 
@@ -90,11 +101,19 @@ class Membership:
         return robot_id in self.returning
 
     def to_dict(self) -> dict:
-        return {"robots": {str(i): [g.to_dict() for g in gaps] for i, gaps in sorted(self.gaps.items())},
-                "left": sum(len(g) for g in self.gaps.values()),
-                "rejoined": sum(1 for gaps in self.gaps.values() for g in gaps if g.readmitted_at_step is not None)}
+        return {
+            "robots": {
+                str(i): [g.to_dict() for g in gaps] for i, gaps in sorted(self.gaps.items())
+            },
+            "left": sum(len(g) for g in self.gaps.values()),
+            "rejoined": sum(
+                1 for gaps in self.gaps.values() for g in gaps if g.readmitted_at_step is not None
+            ),
+        }
 
     def write(self, out_dir: Path) -> Path:
         path = Path(out_dir) / MEMBERSHIP_FILE
-        path.write_text(json.dumps(self.to_dict(), indent=2, sort_keys=True) + "\n", encoding="utf-8")
+        path.write_text(
+            json.dumps(self.to_dict(), indent=2, sort_keys=True) + "\n", encoding="utf-8"
+        )
         return path

@@ -3,6 +3,7 @@
 Zenoh callbacks only push onto a ``queue.Queue`` (never block, never call zenoh); the main thread
 of each process does all decoding and publishing.
 """
+
 from __future__ import annotations
 
 import logging
@@ -44,7 +45,8 @@ def install_stop_signals() -> threading.Event:
 
 
 def sample_pusher(inbox: queue.Queue, tag: str):
-    """A zenoh callback that copies (tag, key, payload bytes, kind name) onto ``inbox`` and returns."""
+    """A zenoh callback that copies (tag, key, payload bytes, kind name) onto ``inbox`` and
+    returns."""
 
     def push(sample) -> None:
         kind = "PUT" if sample.kind == zenoh.SampleKind.PUT else "DELETE"
@@ -78,7 +80,9 @@ class DropCounter:
         now = time.monotonic()
         if now - self._last_log.get(reason, -1e9) >= self._interval_s:
             self._last_log[reason] = now
-            self._logger.warning("dropped message (%s, %d so far): %s", reason, self.counts[reason], detail[:200])
+            self._logger.warning(
+                "dropped message (%s, %d so far): %s", reason, self.counts[reason], detail[:200]
+            )
 
     def protocol_error(self, error: ProtocolError, where: str) -> None:
         self.drop(error.reason, f"{where}: {error.message}")

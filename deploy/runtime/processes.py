@@ -4,8 +4,10 @@ Every child runs in its own session/process group (``start_new_session=True``) s
 group reaches the child and anything it spawned, and a Ctrl-C in the launcher's terminal reaches
 only the launcher, which then stops the children in order: SIGINT -> SIGTERM -> SIGKILL.
 """
+
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import subprocess
@@ -13,12 +15,13 @@ import time
 from pathlib import Path
 
 
-def start_process(args: list[str], log_path: Path, *, stdout_pipe: bool = False,
-                  env: dict | None = None) -> subprocess.Popen:
-    """Start ``args`` in its own process group; stderr (and stdout unless piped) go to ``log_path``."""
+def start_process(
+    args: list[str], log_path: Path, *, stdout_pipe: bool = False, env: dict | None = None
+) -> subprocess.Popen:
+    """Start ``args`` in its own process group; stderr (and stdout unless piped) go to
+    ``log_path``."""
     log_path.parent.mkdir(parents=True, exist_ok=True)
-    log_file = open(log_path, "ab", buffering=0)
-    try:
+    with open(log_path, "ab", buffering=0) as log_file:  # the child holds its own descriptor
         return subprocess.Popen(
             args,
             stdin=subprocess.DEVNULL,
@@ -27,21 +30,21 @@ def start_process(args: list[str], log_path: Path, *, stdout_pipe: bool = False,
             start_new_session=True,
             env=env,
         )
-    finally:
-        log_file.close()   # the child holds its own descriptor
 
 
 def _signal_group(proc: subprocess.Popen, sig: int) -> None:
-    try:
+    with contextlib.suppress(ProcessLookupError, PermissionError):
         os.killpg(proc.pid, sig)
-    except (ProcessLookupError, PermissionError):
-        pass
 
 
-def stop_processes(procs: list[subprocess.Popen], *, grace_s: float = 5.0, term_s: float = 3.0) -> list[int]:
-    """Stop every process (and its group): SIGINT, wait ``grace_s``; SIGTERM, wait ``term_s``; SIGKILL.
+def stop_processes(
+    procs: list[subprocess.Popen], *, grace_s: float = 5.0, term_s: float = 3.0
+) -> list[int]:
+    """Stop every process (and its group): SIGINT, wait ``grace_s``; SIGTERM, wait ``term_s``;
+    SIGKILL.
 
-    Returns the exit codes (negative: killed by that signal). Processes already gone are just reaped.
+    Returns the exit codes (negative: killed by that signal). Processes already gone are just
+    reaped.
     """
     for sig, wait_s in ((signal.SIGINT, grace_s), (signal.SIGTERM, term_s), (signal.SIGKILL, 5.0)):
         alive = [p for p in procs if p.poll() is None]
@@ -51,17 +54,16 @@ def stop_processes(procs: list[subprocess.Popen], *, grace_s: float = 5.0, term_
             _signal_group(p, sig)
         deadline = time.monotonic() + wait_s
         for p in alive:
-            try:
+            with contextlib.suppress(subprocess.TimeoutExpired):
                 p.wait(timeout=max(0.0, deadline - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                pass
-    for p in procs:   # members of the groups that outlived their leader
+    for p in procs:  # members of the groups that outlived their leader
         _signal_group(p, signal.SIGKILL)
     return [p.wait() for p in procs]
 
 
 def pids_with_cmdline_containing(token: str) -> list[tuple[int, str]]:
-    """(pid, cmdline) of every live process whose command line contains ``token`` (Linux /proc scan)."""
+    """(pid, cmdline) of every live process whose command line contains ``token`` (Linux /proc
+    scan)."""
     found = []
     own = os.getpid()
     for entry in Path("/proc").iterdir():
@@ -72,7 +74,7 @@ def pids_with_cmdline_containing(token: str) -> list[tuple[int, str]]:
             state = (entry / "stat").read_text().rsplit(")", 1)[1].split()[0]
         except OSError:
             continue
-        if state == "Z":   # a zombie is already dead; its parent has not reaped it yet
+        if state == "Z":  # a zombie is already dead; its parent has not reaped it yet
             continue
         cmdline = raw.replace(b"\0", b" ").decode(errors="replace").strip()
         if token in cmdline:

@@ -6,18 +6,19 @@ Step order (deploy.step's, as ``deploy.sim.in_process.run_in_process`` runs it):
     for k in 0 .. steps-1:
         if k > 0: apply link events / link commands of step k; observations = world.step()
         publish SensorFrame k to every alive robot, then GraphUpdate k
-        lockstep: wait for the EstimateMsg k of every live agent (or step_timeout_s; late ones counted)
-        realtime: collect estimates until the period T ends
+        lockstep: wait for the EstimateMsg k of every live agent (or step_timeout_s; late ones
+        counted) realtime: collect estimates until the period T ends
         agents whose liveliness token went away: world.remove_agent (no links from the next step);
         agents whose token came back (restarted): world.readmit_agent (frames from the next step)
         record the step (truth + estimates) with the shared Recorder
     publish WorldControl stop; write the run folder (metrics.json, figures, run.mcap)
 
-Link control: a queryable answers LinkCommands; each is scheduled for its ``at_step`` (None: the next
-step) and applied to ``world.links`` exactly there, after that step's scenario events, as
+Link control: a queryable answers LinkCommands; each is scheduled for its ``at_step`` (None: the
+next step) and applied to ``world.links`` exactly there, after that step's scenario events, as
 ``deploy.step.advance_world`` applies a scenario. A step already made is rejected.
 Zenoh callbacks only push onto the inbox; this module's main thread does the rest.
 """
+
 from __future__ import annotations
 
 import queue
@@ -72,22 +73,28 @@ class WorldOptions:
     listen: tuple[str, ...]
     connect: tuple[str, ...] = ()
     mode: str = "lockstep"
-    step_timeout_s: float = 30.0      # lockstep: longest wait for the estimates of one step
-    period_s: float | None = None     # realtime: wall-clock period (default: world.time_step_s)
-    start_timeout_s: float = 120.0    # wait this long for the n agents' liveliness tokens
+    step_timeout_s: float = 30.0  # lockstep: longest wait for the estimates of one step
+    period_s: float | None = None  # realtime: wall-clock period (default: world.time_step_s)
+    start_timeout_s: float = 120.0  # wait this long for the n agents' liveliness tokens
     out_dir: Path | None = None
-    progress: bool = False            # print "PROGRESS k steps" lines on stdout (for the launcher)
+    progress: bool = False  # print "PROGRESS k steps" lines on stdout (for the launcher)
     zenoh_config_file: str | None = None
     lease_s: float | None = None
-    images: bool = True               # camera frames in run.mcap (deploy.viewer.scene)
-    live_port: int | None = None      # serve the recording live on ws://127.0.0.1:PORT (deploy.viewer.live)
-    secure: SecureProfile | None = None   # --secure DIR: mutual TLS + access control (deploy.runtime.certs)
+    images: bool = True  # camera frames in run.mcap (deploy.viewer.scene)
+    live_port: int | None = (
+        None  # serve the recording live on ws://127.0.0.1:PORT (deploy.viewer.live)
+    )
+    secure: SecureProfile | None = (
+        None  # --secure DIR: mutual TLS + access control (deploy.runtime.certs)
+    )
 
 
 class WorldNode:
     """The world's main-thread logic; zenoh callbacks only fill ``self.inbox``."""
 
-    def __init__(self, options: WorldOptions, config: RunConfig, world, city, events, session, logger) -> None:
+    def __init__(
+        self, options: WorldOptions, config: RunConfig, world, city, events, session, logger
+    ) -> None:
         if options.mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {options.mode!r}")
         self.options = options
@@ -105,24 +112,36 @@ class WorldNode:
         self.drops = DropCounter(logger)
         self.counters: Counter[str] = Counter()
         self.alive_tokens: set[int] = set()
-        self.membership = Membership()         # tokens lost / back: removed / readmitted at the step's end
-        self.step: int | None = None           # step whose frames are out
+        self.membership = Membership()  # tokens lost / back: removed / readmitted at the step's end
+        self.step: int | None = None  # step whose frames are out
         self.estimates: dict[int, EstimateMsg] = {}
-        self.frames_skipped: dict[int, int] = {}   # robot -> frames it skipped so far (its own count)
+        self.frames_skipped: dict[
+            int, int
+        ] = {}  # robot -> frames it skipped so far (its own count)
 
     def declare(self):
         s, k = self.session, self.keys
         entities = [
             s.declare_subscriber(k.all_estimates(), sample_pusher(self.inbox, "estimate")),
-            s.liveliness().declare_subscriber(k.all_alive_agents(), sample_pusher(self.inbox, "alive"), history=True),
-            s.declare_queryable(k.link_control(), lambda query: self.inbox.put(("query", "", query, ""))),
+            s.liveliness().declare_subscriber(
+                k.all_alive_agents(), sample_pusher(self.inbox, "alive"), history=True
+            ),
+            s.declare_queryable(
+                k.link_control(), lambda query: self.inbox.put(("query", "", query, ""))
+            ),
         ]
         block = zenoh.CongestionControl.BLOCK
-        self.frame_pubs = {i: s.declare_publisher(k.frame(i), congestion_control=block) for i in range(self.n)}
+        self.frame_pubs = {
+            i: s.declare_publisher(k.frame(i), congestion_control=block) for i in range(self.n)
+        }
         self.graph_pub = s.declare_publisher(k.graph(), congestion_control=block)
         self.control_pub = s.declare_publisher(k.world_control(), congestion_control=block)
-        entities += list(self.frame_pubs.values()) + [self.graph_pub, self.control_pub,
-                                                     s.liveliness().declare_token(k.alive_world())]
+        entities += [
+            *list(self.frame_pubs.values()),
+            self.graph_pub,
+            self.control_pub,
+            s.liveliness().declare_token(k.alive_world()),
+        ]
         return entities
 
     # ---- inbox ----------------------------------------------------------------------------
@@ -137,15 +156,21 @@ class WorldNode:
             robot_id = self.keys.robot_id_from_key(key, "estimate", self.n)
             msg = decode(EstimateMsg, payload, self.limits)
             if msg.robot_id != robot_id:
-                raise ProtocolError("bad_value", f"estimate of robot {msg.robot_id} on robot {robot_id}'s key")
+                raise ProtocolError(
+                    "bad_value", f"estimate of robot {msg.robot_id} on robot {robot_id}'s key"
+                )
         except ProtocolError as error:
             self.drops.protocol_error(error, key)
             return
         self.frames_skipped[msg.robot_id] = int(msg.counters.get("frames_skipped_total", 0))
         if self.step is None or msg.step != self.step:
             self.counters["late_estimates"] += 1
-            self.log.warning("estimate of robot %d for step %d arrived at step %s (late, not recorded)",
-                             msg.robot_id, msg.step, self.step)
+            self.log.warning(
+                "estimate of robot %d for step %d arrived at step %s (late, not recorded)",
+                msg.robot_id,
+                msg.step,
+                self.step,
+            )
         elif msg.robot_id in self.estimates:
             self.drops.drop("duplicate_estimate", f"robot {msg.robot_id} step {msg.step}")
         else:
@@ -159,14 +184,18 @@ class WorldNode:
             return
         if kind == "PUT":
             if self.membership.token_back(robot_id, self.step):
-                self.log.warning("agent %d is back (new liveliness token) at step %s", robot_id, self.step)
+                self.log.warning(
+                    "agent %d is back (new liveliness token) at step %s", robot_id, self.step
+                )
             else:
                 self.alive_tokens.add(robot_id)
                 self.log.info("agent %d is up (%d/%d)", robot_id, len(self.alive_tokens), self.n)
         elif robot_id in self.alive_tokens or self.membership.is_waiting_to_return(robot_id):
             self.alive_tokens.discard(robot_id)
             self.membership.token_lost(robot_id, self.step)
-            self.log.warning("agent %d is gone (liveliness token lost) at step %s", robot_id, self.step)
+            self.log.warning(
+                "agent %d is gone (liveliness token lost) at step %s", robot_id, self.step
+            )
 
     def on_query(self, key: str, query, kind: str) -> None:
         try:
@@ -177,7 +206,7 @@ class WorldNode:
             except (ProtocolError, ValueError) as error:
                 reply = self.link_reply(False, f"rejected: {error}")
             query.reply(self.keys.link_control(), encode(reply))
-        except Exception as error:   # a bad query must never stop the world
+        except Exception as error:  # a bad query must never stop the world
             self.log.warning("link query failed: %s", error)
         finally:
             query.drop()
@@ -195,17 +224,25 @@ class WorldNode:
         at_step = earliest if command.at_step is None else command.at_step
         if at_step < earliest:
             where = "has not started" if self.step is None else f"is at step {self.step}"
-            return self.link_reply(False, f"rejected: {command.action} at step {at_step} is in the past "
-                                          f"(the world {where}; the earliest is step {earliest})")
+            return self.link_reply(
+                False,
+                f"rejected: {command.action} at step {at_step} is in the past "
+                f"(the world {where}; the earliest is step {earliest})",
+            )
         if at_step >= self.config.steps:
-            return self.link_reply(False, f"rejected: {command.action} at step {at_step} is after the run's "
-                                          f"last step {self.config.steps - 1}")
+            return self.link_reply(
+                False,
+                f"rejected: {command.action} at step {at_step} is after the run's "
+                f"last step {self.config.steps - 1}",
+            )
         events = events_of_command(command, at_step)
         for event in events:
             self.check_event(event)
         self.events_by_step.setdefault(at_step, []).extend(events)
         self.log.info("link command %s scheduled for step %d", command.action, at_step)
-        return self.link_reply(True, f"{command.action} applies from step {at_step}", applies_from_step=at_step)
+        return self.link_reply(
+            True, f"{command.action} applies from step {at_step}", applies_from_step=at_step
+        )
 
     def check_event(self, event) -> None:
         """Reject now (ValueError) what LinkOverrides would reject when the event applies."""
@@ -221,12 +258,20 @@ class WorldNode:
             components = tuple(tuple(int(r) for r in c) for c in truth.components)
         at_step = self.next_step() if applies_from_step is None else applies_from_step
         links = self.overrides_at(at_step)
-        return LinkReply(swarm_id=self.options.swarm_id, ok=ok, message=message[:1000], edges=edges,
-                         components=components, cut_pairs=links.cut_pairs(),
-                         partition_groups=links.partition_groups(), applies_from_step=at_step)
+        return LinkReply(
+            swarm_id=self.options.swarm_id,
+            ok=ok,
+            message=message[:1000],
+            edges=edges,
+            components=components,
+            cut_pairs=links.cut_pairs(),
+            partition_groups=links.partition_groups(),
+            applies_from_step=at_step,
+        )
 
     def overrides_at(self, step: int):
-        """The LinkOverrides in force at ``step``: the current ones plus every event scheduled up to it."""
+        """The LinkOverrides in force at ``step``: the current ones plus every event scheduled up
+        to it."""
         now = self.world.links
         future = LinkOverrides(self.n)
         if now.partition_groups():
@@ -247,8 +292,10 @@ class WorldNode:
             left = deadline - time.monotonic()
             if left <= 0:
                 missing = sorted(set(range(self.n)) - self.alive_tokens)
-                raise RuntimeError(f"only {len(self.alive_tokens)} of {self.n} agents came up within "
-                                   f"{self.options.start_timeout_s:.0f} s; missing robot ids {missing}")
+                raise RuntimeError(
+                    f"only {len(self.alive_tokens)} of {self.n} agents came up within "
+                    f"{self.options.start_timeout_s:.0f} s; missing robot ids {missing}"
+                )
             self.handle_next(timeout_s=min(left, 0.2))
         self.log.info("all %d agents are up", self.n)
 
@@ -286,12 +333,21 @@ class WorldNode:
             if self.options.progress:
                 print(f"{PROGRESS_PREFIX} {k + 1} {self.config.steps}", flush=True)
         wall_s = time.perf_counter() - started
-        self.log.info("run finished: %d steps in %.2f s (%.2f steps/s)", self.config.steps, wall_s,
-                      self.config.steps / wall_s)
+        self.log.info(
+            "run finished: %d steps in %.2f s (%.2f steps/s)",
+            self.config.steps,
+            wall_s,
+            self.config.steps / wall_s,
+        )
         if self.options.mode == "realtime":
-            self.log.info("realtime, period %.3f s: %d estimates missed their step, %d arrived late; "
-                          "frames skipped per agent %s", period_s, self.counters["missing_estimates"],
-                          self.counters["late_estimates"], dict(sorted(self.frames_skipped.items())))
+            self.log.info(
+                "realtime, period %.3f s: %d estimates missed their step, %d arrived late; "
+                "frames skipped per agent %s",
+                period_s,
+                self.counters["missing_estimates"],
+                self.counters["late_estimates"],
+                dict(sorted(self.frames_skipped.items())),
+            )
 
     def wait_for_a_return(self, k: int) -> None:
         """Every robot is gone after step ``k``: wait up to rejoin_grace_s for tokens to come back
@@ -301,8 +357,10 @@ class WorldNode:
         while not self.world.agents:
             left = deadline - time.monotonic()
             if left <= 0:
-                raise RuntimeError(f"every agent is gone after step {k} and none came back within "
-                                   f"{grace_s:.1f} s: nothing left to run")
+                raise RuntimeError(
+                    f"every agent is gone after step {k} and none came back within "
+                    f"{grace_s:.1f} s: nothing left to run"
+                )
             self.handle_next(timeout_s=min(left, 0.2))
             _, readmitted = self.membership.end_of_step(self.world, k, self.log)
             if readmitted:
@@ -314,12 +372,23 @@ class WorldNode:
         self.estimates = {}
         for i in sorted(observations):
             if i in self.alive_tokens:
-                self.frame_pubs[i].put(encode(frame_from_observation(self.options.swarm_id, observations[i])))
+                self.frame_pubs[i].put(
+                    encode(frame_from_observation(self.options.swarm_id, observations[i]))
+                )
         truth = self.world.ground_truth()
         upper = np.triu(truth.adjacency, k=1)
         edges = tuple((int(i), int(j)) for i, j in zip(*np.nonzero(upper)))
-        self.graph_pub.put(encode(GraphUpdate(swarm_id=self.options.swarm_id, step=k, n_robots=self.n,
-                                              edges=edges, alive=tuple(int(i) for i in self.world.agents))))
+        self.graph_pub.put(
+            encode(
+                GraphUpdate(
+                    swarm_id=self.options.swarm_id,
+                    step=k,
+                    n_robots=self.n,
+                    edges=edges,
+                    alive=tuple(int(i) for i in self.world.agents),
+                )
+            )
+        )
 
     def _waiting(self, observations: dict) -> set[int]:
         return {i for i in observations if i in self.alive_tokens} - set(self.estimates)
@@ -331,8 +400,12 @@ class WorldNode:
             if left <= 0:
                 late = sorted(self._waiting(observations))
                 self.counters["missing_estimates"] += len(late)
-                self.log.warning("step %d: no estimate from %s within %.1f s", self.step, late,
-                                 self.options.step_timeout_s)
+                self.log.warning(
+                    "step %d: no estimate from %s within %.1f s",
+                    self.step,
+                    late,
+                    self.options.step_timeout_s,
+                )
                 return
             self.handle_next(timeout_s=min(left, 0.5))
 
@@ -344,19 +417,33 @@ class WorldNode:
             self.handle_next(timeout_s=left)
         self.counters["missing_estimates"] += len(self._waiting(observations))
 
-    def step_record(self, observations: dict, snapshot: bool, applied_events: list[dict]) -> StepRecord:
+    def step_record(
+        self, observations: dict, snapshot: bool, applied_events: list[dict]
+    ) -> StepRecord:
         """The step's record (deploy.step.step_record) from the agents' EstimateMsgs."""
         particles = None
         if snapshot and 0 in self.estimates and self.estimates[0].particles is not None:
             particles = self.estimates[0].particles
         counters = {i: est.counters for i, est in self.estimates.items()}
-        return step_record(self.world.ground_truth(), self.estimates, counters, self.city.n_landmarks,
-                           particles, applied_events, self.counters)
+        return step_record(
+            self.world.ground_truth(),
+            self.estimates,
+            counters,
+            self.city.n_landmarks,
+            particles,
+            applied_events,
+            self.counters,
+        )
 
     def stop_agents(self, action: str, reason: str = "") -> None:
         step = 0 if self.step is None else self.step
-        self.control_pub.put(encode(WorldControl(swarm_id=self.options.swarm_id, step=step, action=action,
-                                                 reason=reason[:1000])))
+        self.control_pub.put(
+            encode(
+                WorldControl(
+                    swarm_id=self.options.swarm_id, step=step, action=action, reason=reason[:1000]
+                )
+            )
+        )
 
 
 def run_world(options: WorldOptions, config: RunConfig, events: list) -> int:
@@ -364,7 +451,9 @@ def run_world(options: WorldOptions, config: RunConfig, events: list) -> int:
     log = make_logger("world")
     stop_signal = install_stop_signals()
     if config.agent.fusion.mode == "oracle":
-        log.error("fusion 'oracle' needs ground truth: it exists only in the in-process `swarm sim`")
+        log.error(
+            "fusion 'oracle' needs ground truth: it exists only in the in-process `swarm sim`"
+        )
         return 2
     out_dir = options.out_dir or default_run_dir("run", config)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -373,20 +462,33 @@ def run_world(options: WorldOptions, config: RunConfig, events: list) -> int:
     metadata = run_metadata(config, city, events, mode=f"distributed_{options.mode}")
     metadata["swarm_id"] = options.swarm_id
     builder = RunLogBuilder(metadata)
-    zconfig = make_zenoh_config("peer", listen=list(options.listen) or None, connect=list(options.connect) or None,
-                                config_file=options.zenoh_config_file, lease_s=options.lease_s,
-                                secure=options.secure)
+    zconfig = make_zenoh_config(
+        "peer",
+        listen=list(options.listen) or None,
+        connect=list(options.connect) or None,
+        config_file=options.zenoh_config_file,
+        lease_s=options.lease_s,
+        secure=options.secure,
+    )
     code = 0
     with zenoh.open(zconfig) as session:
         node = WorldNode(options, config, world, city, events, session, log)
         entities = node.declare()
-        log.info("zenoh session open (zid %s), swarm %s, listening on %s", session.zid(), options.swarm_id,
-                 ", ".join(options.listen) or "-")
+        log.info(
+            "zenoh session open (zid %s), swarm %s, listening on %s",
+            session.zid(),
+            options.swarm_id,
+            ", ".join(options.listen) or "-",
+        )
         try:
-            with Recorder(out_dir / "run.mcap", metadata, images=options.images,
-                          live_port=options.live_port) as recorder:
+            with Recorder(
+                out_dir / "run.mcap", metadata, images=options.images, live_port=options.live_port
+            ) as recorder:
                 if recorder.live is not None:
-                    log.info("live view on %s (Foxglove: open connection, Foxglove WebSocket)", recorder.live.url)
+                    log.info(
+                        "live view on %s (Foxglove: open connection, Foxglove WebSocket)",
+                        recorder.live.url,
+                    )
                 node.run(stop_signal, recorder, builder)
             node.stop_agents("stop", "run finished")
         except KeyboardInterrupt:
@@ -397,7 +499,7 @@ def run_world(options: WorldOptions, config: RunConfig, events: list) -> int:
             log.error("%s", error)
             node.stop_agents("abort", str(error))
             code = 1
-        time.sleep(0.2)   # let the control message leave before the session closes
+        time.sleep(0.2)  # let the control message leave before the session closes
         for entity in reversed(entities):
             entity.undeclare()
         if node.drops.counts:
@@ -408,5 +510,3 @@ def run_world(options: WorldOptions, config: RunConfig, events: list) -> int:
         node.membership.write(out_dir)
         log.info("run folder written: %s", out_dir)
     return code
-
-

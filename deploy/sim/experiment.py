@@ -1,8 +1,9 @@
 """Experiment matrix: formations x fusion modes x seeds -> results.csv, results.md.
 
-Each run is ``run_in_process`` on ``base.with_formation(formation).replace(seed=s, agent.fusion.mode=f)``,
-with its own folder ``<out>/<formation>/<fusion>_seed<s>/`` (run.mcap, metrics.json). Runs are
-independent, so they can go to a process pool (``spawn`` start method: no forked torch or zenoh state).
+Each run is ``run_in_process`` on ``base.with_formation(formation).replace(seed=s,
+agent.fusion.mode=f)``, with its own folder ``<out>/<formation>/<fusion>_seed<s>/`` (run.mcap,
+metrics.json). Runs are independent, so they can go to a process pool (``spawn`` start method: no
+forked torch or zenoh state).
 
 Formations are the presets of world.config.FORMATION_PRESETS (line | spread | split). Seeds: tune
 on seeds < 1000, report on seeds >= 1000 (README). Per cell (formation, fusion) the table gives the
@@ -11,6 +12,7 @@ the worst final error, lost robots (final error > 5 m), converged robots, the me
 converge over robots (robots that never converge count as infinitely late), the identification
 accuracy of own and fused vectors, and the consistency (deploy.runs.metrics).
 """
+
 from __future__ import annotations
 
 import csv
@@ -24,14 +26,59 @@ from deploy.config import ConfigError, RunConfig
 from deploy.runs.metrics import fmt, write_metrics
 from world.config import FORMATION_PRESETS
 
-CSV_COLUMNS = ("formation", "fusion", "seed", "n_robots", "steps", "mean_error_m", "median_error_m",
-               "max_final_error_m", "lost_robots", "converged_count", "convergence_step", "convergence_times_s",
-               "consistency", "single_accuracy", "fused_accuracy", "lost_fraction", "wall_time_s")
+CSV_COLUMNS = (
+    "formation",
+    "fusion",
+    "seed",
+    "n_robots",
+    "steps",
+    "mean_error_m",
+    "median_error_m",
+    "max_final_error_m",
+    "lost_robots",
+    "converged_count",
+    "convergence_step",
+    "convergence_times_s",
+    "consistency",
+    "single_accuracy",
+    "fused_accuracy",
+    "lost_fraction",
+    "wall_time_s",
+)
 
 # two-sided 95 % quantiles of Student's t for 1..30 degrees of freedom (then the normal 1.96)
-_T95 = (12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179, 2.160, 2.145,
-        2.131, 2.120, 2.110, 2.101, 2.093, 2.086, 2.080, 2.074, 2.069, 2.064, 2.060, 2.056, 2.052, 2.048,
-        2.045, 2.042)
+_T95 = (
+    12.706,
+    4.303,
+    3.182,
+    2.776,
+    2.571,
+    2.447,
+    2.365,
+    2.306,
+    2.262,
+    2.228,
+    2.201,
+    2.179,
+    2.160,
+    2.145,
+    2.131,
+    2.120,
+    2.110,
+    2.101,
+    2.093,
+    2.086,
+    2.080,
+    2.074,
+    2.069,
+    2.064,
+    2.060,
+    2.056,
+    2.052,
+    2.048,
+    2.045,
+    2.042,
+)
 
 
 def t_interval_95(values: list[float]) -> tuple[float, float] | None:
@@ -51,26 +98,41 @@ def run_one(config: RunConfig, run_dir: str, formation: str) -> dict:
     # lazy import: loads cv2, mcap only when needed
     from deploy.sim.in_process import run_in_process
 
-    log = run_in_process(config, run_dir, progress=False, images=False)   # camera frames: 9 kB/robot/step
+    log = run_in_process(
+        config, run_dir, progress=False, images=False
+    )  # camera frames: 9 kB/robot/step
     metrics = write_metrics(log, Path(run_dir) / "metrics.json")
     times = metrics["convergence_times_s"]
     return {
-        "formation": formation, "fusion": metrics["fusion"], "seed": metrics["seed"],
-        "n_robots": metrics["n_robots"], "steps": metrics["steps"],
-        "mean_error_m": metrics["mean_error_m"], "median_error_m": metrics["median_error_m"],
-        "max_final_error_m": metrics["max_final_error_m"], "lost_robots": metrics["lost_robots"],
+        "formation": formation,
+        "fusion": metrics["fusion"],
+        "seed": metrics["seed"],
+        "n_robots": metrics["n_robots"],
+        "steps": metrics["steps"],
+        "mean_error_m": metrics["mean_error_m"],
+        "median_error_m": metrics["median_error_m"],
+        "max_final_error_m": metrics["max_final_error_m"],
+        "lost_robots": metrics["lost_robots"],
         "converged_count": metrics["converged_count"],
         "convergence_step": metrics["convergence_step"],
         "convergence_times_s": ";".join("inf" if t is None else repr(t) for t in times),
-        "consistency": metrics["consistency"], "lost_fraction": metrics["status_fractions"]["lost"],
+        "consistency": metrics["consistency"],
+        "lost_fraction": metrics["status_fractions"]["lost"],
         "single_accuracy": metrics["identification"]["single_accuracy"],
         "fused_accuracy": metrics["identification"]["fused_accuracy"],
         "wall_time_s": round(log.metadata["wall_time_s"], 2),
     }
 
 
-def run_experiment(base: RunConfig, seeds: list[int], fusions: list[str], formations: list[str],
-                   out_dir: str | Path, jobs: int = 1, on_done=None) -> list[dict]:
+def run_experiment(
+    base: RunConfig,
+    seeds: list[int],
+    fusions: list[str],
+    formations: list[str],
+    out_dir: str | Path,
+    jobs: int = 1,
+    on_done=None,
+) -> list[dict]:
     """Run the matrix, write results.csv and results.md in out_dir; returns the rows."""
     if jobs < 1:
         raise ConfigError(f"jobs must be >= 1, got {jobs}")
@@ -81,18 +143,25 @@ def run_experiment(base: RunConfig, seeds: list[int], fusions: list[str], format
         raise ConfigError(f"unknown formation(s) {unknown} (known: {', '.join(FORMATION_PRESETS)})")
     out = Path(out_dir)
     shaped = {formation: base.with_formation(formation) for formation in formations}
-    plan = []               # seed-major: a matrix cut short still has every cell on the same whole seeds
+    plan = []  # seed-major: a matrix cut short still has every cell on the same whole seeds
     for seed in seeds:
         for formation in formations:
             for fusion in fusions:
-                plan.append((shaped[formation].replace(seed=seed, **{"agent.fusion.mode": fusion}),
-                             str(out / formation / f"{fusion}_seed{seed}"), formation))
+                plan.append(
+                    (
+                        shaped[formation].replace(seed=seed, **{"agent.fusion.mode": fusion}),
+                        str(out / formation / f"{fusion}_seed{seed}"),
+                        formation,
+                    )
+                )
     out.mkdir(parents=True, exist_ok=True)
     rows = []
 
     def finished(row: dict) -> None:
         rows.append(row)
-        write_results(sorted(rows, key=_row_order(plan)), fusions, out)      # results so far, after every run
+        write_results(
+            sorted(rows, key=_row_order(plan)), fusions, out
+        )  # results so far, after every run
         if on_done:
             on_done(row)
 
@@ -100,7 +169,9 @@ def run_experiment(base: RunConfig, seeds: list[int], fusions: list[str], format
         for config, run_dir, formation in plan:
             finished(run_one(config, run_dir, formation))
     else:
-        with ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
+        with ProcessPoolExecutor(
+            max_workers=jobs, mp_context=multiprocessing.get_context("spawn")
+        ) as pool:
             futures = [pool.submit(run_one, *item) for item in plan]
             for future in as_completed(futures):
                 finished(future.result())
@@ -110,7 +181,10 @@ def run_experiment(base: RunConfig, seeds: list[int], fusions: list[str], format
 
 
 def _row_order(plan: list) -> callable:
-    index = {(formation, config.agent.fusion.mode, config.seed): k for k, (config, _, formation) in enumerate(plan)}
+    index = {
+        (formation, config.agent.fusion.mode, config.seed): k
+        for k, (config, _, formation) in enumerate(plan)
+    }
     return lambda row: index[(row["formation"], row["fusion"], row["seed"])]
 
 
@@ -137,35 +211,57 @@ def summarize(rows: list[dict], formation: str, fusion: str) -> dict:
     times = sorted(float(t) for r in mine for t in str(r["convergence_times_s"]).split(";") if t)
     median_time = statistics.median(times) if times else None
     return {
-        "formation": formation, "fusion": fusion, "runs": len(mine),
+        "formation": formation,
+        "fusion": fusion,
+        "runs": len(mine),
         "mean_error_m": t_interval_95(values("mean_error_m")),
-        "median_error_m": statistics.median(values("median_error_m")) if values("median_error_m") else None,
-        "max_final_error_m": max(values("max_final_error_m")) if values("max_final_error_m") else None,
+        "median_error_m": statistics.median(values("median_error_m"))
+        if values("median_error_m")
+        else None,
+        "max_final_error_m": max(values("max_final_error_m"))
+        if values("max_final_error_m")
+        else None,
         "lost_robots": sum(r["lost_robots"] for r in mine),
         "converged": sum(r["converged_count"] for r in mine),
         "robots": sum(r["n_robots"] for r in mine),
-        "convergence_time_s": None if median_time is None or math.isinf(median_time) else median_time,
+        "convergence_time_s": None
+        if median_time is None or math.isinf(median_time)
+        else median_time,
         "consistency": mean("consistency"),
-        "single_accuracy": mean("single_accuracy"), "fused_accuracy": mean("fused_accuracy"),
+        "single_accuracy": mean("single_accuracy"),
+        "fused_accuracy": mean("fused_accuracy"),
     }
 
 
 def results_markdown(rows: list[dict], fusions: list[str]) -> str:
     seeds = sorted({r["seed"] for r in rows})
     formations = list(dict.fromkeys(r["formation"] for r in rows))
-    seed_text = (f"{seeds[0]}-{seeds[-1]}" if seeds == list(range(seeds[0], seeds[-1] + 1))
-                 else ", ".join(map(str, seeds))) if seeds else "none"
+    seed_text = (
+        (
+            f"{seeds[0]}-{seeds[-1]}"
+            if seeds == list(range(seeds[0], seeds[-1] + 1))
+            else ", ".join(map(str, seeds))
+        )
+        if seeds
+        else "none"
+    )
     lines = [
-        f"# Experiment: {len(seeds)} seeds ({seed_text}), {rows[0]['n_robots'] if rows else '?'} robots, "
+        f"# Experiment: {len(seeds)} seeds ({seed_text}), {rows[0]['n_robots'] if rows else '?'} "
+        f"robots, "
         f"{rows[0]['steps'] if rows else '?'} steps",
         "",
-        "Errors over the second half of each run. mean = mean of run means +- 95 % t-interval over seeds; "
-        "median = median of run medians; max final = worst final error; lost = robots with final error > 5 m; "
-        "converged = robots within 2 m over the last 10 % of the run; converge = median time over robots to "
-        "stay within 2 m; consistency = fraction of robot-steps after a robot's first error < 2 m with the "
+        "Errors over the second half of each run. mean = mean of run means +- 95 % t-interval "
+        "over seeds; "
+        "median = median of run medians; max final = worst final error; lost = robots with final "
+        "error > 5 m; "
+        "converged = robots within 2 m over the last 10 % of the run; converge = median time over "
+        "robots to "
+        "stay within 2 m; consistency = fraction of robot-steps after a robot's first error < 2 m "
+        "with the "
         "true position inside the estimate's 99 % ellipse.",
         "",
-        "| formation | fusion | runs | mean error [m] | median [m] | max final [m] | lost | converged | "
+        "| formation | fusion | runs | mean error [m] | median [m] | max final [m] | lost | "
+        "converged | "
         "converge [s] | single acc. | fused acc. | consistency |",
         "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
@@ -177,8 +273,12 @@ def results_markdown(rows: list[dict], fusions: list[str]) -> str:
             interval = s["mean_error_m"]
             mean_text = "n/a" if interval is None else f"{interval[0]:.2f} +- {interval[1]:.2f}"
             lines.append(
-                f"| {formation} | {fusion} | {s['runs']} | {mean_text} | {fmt(s['median_error_m'])} | "
-                f"{fmt(s['max_final_error_m'])} | {s['lost_robots']}/{s['robots']} | {s['converged']}/{s['robots']} | "
-                f"{fmt(s['convergence_time_s'], 1)} | {fmt(s['single_accuracy'], 3)} | {fmt(s['fused_accuracy'], 3)} | "
-                f"{fmt(s['consistency'], 3)} |")
+                f"| {formation} | {fusion} | {s['runs']} | {mean_text} | "
+                f"{fmt(s['median_error_m'])} | "
+                f"{fmt(s['max_final_error_m'])} | {s['lost_robots']}/{s['robots']} | "
+                f"{s['converged']}/{s['robots']} | "
+                f"{fmt(s['convergence_time_s'], 1)} | {fmt(s['single_accuracy'], 3)} | "
+                f"{fmt(s['fused_accuracy'], 3)} | "
+                f"{fmt(s['consistency'], 3)} |"
+            )
     return "\n".join(lines) + "\n"

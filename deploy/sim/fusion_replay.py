@@ -1,6 +1,8 @@
-"""Identification without the filter: capture classifier outputs once, replay fusion settings offline.
+"""Identification without the filter: capture classifier outputs once, replay fusion settings
+offline.
 
-    python -m deploy.sim.fusion_replay --formation spread --seeds 0-3 --steps 400 [--out runs/replay]
+    python -m deploy.sim.fusion_replay --formation spread --seeds 0-3 --steps 400 [--out
+    runs/replay]
 
 The fused vector of fusion modes single / nbc / wnbc / coop depends only on the robots' own vectors,
 their measured yaws and the hop distances of the communication graph -- not on the particle
@@ -11,6 +13,7 @@ same function the robots call). Printed: one JSON line per (setting, formation) 
 accuracy over robot-steps whose true label is a landmark, over all seeds, and the mean log
 probability of the true class.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -33,6 +36,7 @@ def capture(config: RunConfig) -> dict:
     # lazy import: loads cv2 only when needed
     from deploy.run_setup import load_city, load_classifier
     from world.env import SwarmWorld
+
     city = load_city(config)
     classifier = load_classifier(config, city)
     world = SwarmWorld(city, config.world)
@@ -47,9 +51,15 @@ def capture(config: RunConfig) -> dict:
         yaws.append([observations[i].yaw_rad for i in ids])
         labels.append(np.asarray(truth.labels))
         hops.append(hop_distances(np.asarray(truth.adjacency, dtype=bool)))
-    return {"probs": np.asarray(probs), "yaws": np.asarray(yaws), "labels": np.asarray(labels),
-            "hops": np.asarray(hops), "n_landmarks": city.n_landmarks, "comm_range_m": config.world.comm_range_m,
-            "mean_building_size_m": city.mean_building_size_m}
+    return {
+        "probs": np.asarray(probs),
+        "yaws": np.asarray(yaws),
+        "labels": np.asarray(labels),
+        "hops": np.asarray(hops),
+        "n_landmarks": city.n_landmarks,
+        "comm_range_m": config.world.comm_range_m,
+        "mean_building_size_m": city.mean_building_size_m,
+    }
 
 
 def replay(data: dict, fusion: FusionConfig) -> tuple[int, int, float]:
@@ -63,8 +73,11 @@ def replay(data: dict, fusion: FusionConfig) -> tuple[int, int, float]:
             if labels[k, i] < 0:
                 continue
             own = GossipEntry(i, 0, float(yaws[k, i]), probs[k, i])
-            others = [GossipEntry(j, int(hops[k, i, j]), float(yaws[k, j]), probs[k, j])
-                      for j in range(n) if j != i and 0 < hops[k, i, j] < n + 1]
+            others = [
+                GossipEntry(j, int(hops[k, i, j]), float(yaws[k, j]), probs[k, j])
+                for j in range(n)
+                if j != i and 0 < hops[k, i, j] < n + 1
+            ]
             fused = fuse(own, others, fusion, data["comm_range_m"], data["mean_building_size_m"])
             total += 1
             correct += int(np.argmax(fused) == labels[k, i])
@@ -76,7 +89,12 @@ SETTINGS = {
     "single": {"mode": "single"},
     "nbc": {"mode": "nbc"},
     "wnbc": {"mode": "wnbc"},
-    "wnbc_prior_power": {"mode": "wnbc", "relevance_rule": "prior", "hop_relevance": "power", "neighbour_exponent": 1.0},
+    "wnbc_prior_power": {
+        "mode": "wnbc",
+        "relevance_rule": "prior",
+        "hop_relevance": "power",
+        "neighbour_exponent": 1.0,
+    },
     "wnbc_exp0.3": {"mode": "wnbc", "neighbour_exponent": 0.3},
     "wnbc_exp0.5": {"mode": "wnbc", "neighbour_exponent": 0.5},
     "wnbc_exp1": {"mode": "wnbc", "neighbour_exponent": 1.0},
@@ -102,8 +120,11 @@ def main(argv: list[str] | None = None) -> None:
         if path.is_file():
             loaded = np.load(path)
             data = {key: loaded[key] for key in loaded.files}
-            data = {**data, **{k: float(data[k]) for k in ("comm_range_m", "mean_building_size_m")},
-                    "n_landmarks": int(data["n_landmarks"])}
+            data = {
+                **data,
+                **{k: float(data[k]) for k in ("comm_range_m", "mean_building_size_m")},
+                "n_landmarks": int(data["n_landmarks"]),
+            }
         else:
             data = capture(base.replace(seed=seed))
             path.parent.mkdir(parents=True, exist_ok=True)
@@ -116,9 +137,19 @@ def main(argv: list[str] | None = None) -> None:
         for data in captured:
             c, t, lt = replay(data, fusion)
             correct, total, log_true = correct + c, total + t, log_true + lt
-        print(json.dumps({"setting": name, "formation": args.formation, "seeds": args.seeds,
-                          "fused_accuracy": round(correct / total, 4), "mean_log_p_true": round(log_true / total, 4),
-                          "landmark_robot_steps": total}), flush=True)
+        print(
+            json.dumps(
+                {
+                    "setting": name,
+                    "formation": args.formation,
+                    "seeds": args.seeds,
+                    "fused_accuracy": round(correct / total, 4),
+                    "mean_log_p_true": round(log_true / total, 4),
+                    "landmark_robot_steps": total,
+                }
+            ),
+            flush=True,
+        )
 
 
 if __name__ == "__main__":

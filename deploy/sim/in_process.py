@@ -6,6 +6,7 @@ them bit for bit); ``sim_step`` runs the robots' part of a step in this process.
 ``oracle_label`` is the true label of robot i, and only in ``oracle`` fusion mode: the one place
 ground truth reaches a pipeline (an in-process baseline, never in the distributed run).
 """
+
 from __future__ import annotations
 
 import time
@@ -36,15 +37,28 @@ from world.env import SwarmWorld
 from world.link_events import LinkEvent
 
 
-def sim_step(world, pipelines: dict, observations: dict, *, oracle: bool, n_landmarks: int,
-             snapshot: bool, applied_events: list[dict]) -> StepRecord:
-    """One time step in process: begin_step -> lockstep gossip -> finish_step -> StepRecord (deploy.step)."""
+def sim_step(
+    world,
+    pipelines: dict,
+    observations: dict,
+    *,
+    oracle: bool,
+    n_landmarks: int,
+    snapshot: bool,
+    applied_events: list[dict],
+) -> StepRecord:
+    """One time step in process: begin_step -> lockstep gossip -> finish_step -> StepRecord
+    (deploy.step)."""
     truth = world.ground_truth()
     alive_ids = sorted(int(i) for i in observations)
     states = {i: pipelines[i].begin_step(observations[i]) for i in alive_ids}
     run_lockstep_gossip(states)
-    estimates = {i: pipelines[i].finish_step(states[i], oracle_label=int(truth.labels[i]) if oracle else None)
-                 for i in alive_ids}
+    estimates = {
+        i: pipelines[i].finish_step(
+            states[i], oracle_label=int(truth.labels[i]) if oracle else None
+        )
+        for i in alive_ids
+    }
     particles = None
     if snapshot and 0 in pipelines and 0 in estimates:
         particles = subsample_particles(pipelines[0].filter.particles)
@@ -52,9 +66,16 @@ def sim_step(world, pipelines: dict, observations: dict, *, oracle: bool, n_land
     return step_record(truth, estimates, counters, n_landmarks, particles, applied_events)
 
 
-def run_in_process(config: RunConfig, out_dir: str | Path | None, progress: bool = True,
-                   events: list[LinkEvent] | None = None, record: bool = True, classifier=None,
-                   images: bool = True, live_port: int | None = None) -> RunLog:
+def run_in_process(
+    config: RunConfig,
+    out_dir: str | Path | None,
+    progress: bool = True,
+    events: list[LinkEvent] | None = None,
+    record: bool = True,
+    classifier=None,
+    images: bool = True,
+    live_port: int | None = None,
+) -> RunLog:
     """Run the swarm; with out_dir, record ``run.mcap`` there step by step. Returns the RunLog.
 
     ``classifier``: an object with ``predict(image)`` and ``n_classes`` (tests); None loads
@@ -76,7 +97,9 @@ def run_in_process(config: RunConfig, out_dir: str | Path | None, progress: bool
     recorder = None
     if out_dir is not None and record:
         Path(out_dir).mkdir(parents=True, exist_ok=True)
-        recorder = Recorder(Path(out_dir) / "run.mcap", metadata, images=images, live_port=live_port)
+        recorder = Recorder(
+            Path(out_dir) / "run.mcap", metadata, images=images, live_port=live_port
+        )
     scheduled = events_by_step(events)
 
     bar = _progress_bar(progress, config.steps)
@@ -87,9 +110,15 @@ def run_in_process(config: RunConfig, out_dir: str | Path | None, progress: bool
             applied = []
             if k > 0:
                 observations, applied = advance_world(world, k, scheduled)
-            record_k = sim_step(world, pipelines, observations, oracle=oracle,
-                                   n_landmarks=city.n_landmarks, snapshot=k in snapshots,
-                                   applied_events=applied)
+            record_k = sim_step(
+                world,
+                pipelines,
+                observations,
+                oracle=oracle,
+                n_landmarks=city.n_landmarks,
+                snapshot=k in snapshots,
+                applied_events=applied,
+            )
             builder.add(record_k)
             if recorder is not None:
                 recorder.write_step(record_k, {i: obs.image for i, obs in observations.items()})
@@ -109,8 +138,13 @@ class _progress_bar:
     def __init__(self, enabled: bool, total: int) -> None:
         self._progress = None
         if enabled:
-            self._progress = Progress(TextColumn("sim"), BarColumn(), MofNCompleteColumn(),
-                                      TimeElapsedColumn(), TimeRemainingColumn())
+            self._progress = Progress(
+                TextColumn("sim"),
+                BarColumn(),
+                MofNCompleteColumn(),
+                TimeElapsedColumn(),
+                TimeRemainingColumn(),
+            )
             self._progress.start()
             self._task = self._progress.add_task("steps", total=total)
 

@@ -1,8 +1,19 @@
 """One colour per robot, the same in every figure and in the Foxglove scene (matplotlib's tab10)."""
+
 from __future__ import annotations
 
-ROBOT_PALETTE_HEX = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd",
-                     "#8c564b", "#e377c2", "#7f7f7f", "#bcbd22", "#17becf")
+ROBOT_PALETTE_HEX = (
+    "#1f77b4",
+    "#ff7f0e",
+    "#2ca02c",
+    "#d62728",
+    "#9467bd",
+    "#8c564b",
+    "#e377c2",
+    "#7f7f7f",
+    "#bcbd22",
+    "#17becf",
+)
 
 
 def robot_colour_hex(robot_id: int) -> str:
@@ -12,4 +23,4 @@ def robot_colour_hex(robot_id: int) -> str:
 def robot_colour_rgb(robot_id: int) -> tuple[float, float, float]:
     """(r, g, b) in [0, 1]."""
     code = robot_colour_hex(robot_id)
-    return tuple(int(code[k:k + 2], 16) / 255.0 for k in (1, 3, 5))
+    return tuple(int(code[k : k + 2], 16) / 255.0 for k in (1, 3, 5))
