@@ -247,6 +247,23 @@ def _tuple_hook(hint: object):
     return structure
 
 
+def _is_literal(hint: object) -> bool:
+    return typing.get_origin(hint) is typing.Literal
+
+
+def _literal_hook(hint: object):
+    """A mode named by a ``Literal[...]`` field: one of its values, exactly."""
+    allowed = typing.get_args(hint)
+
+    def structure(value: object, _type: type):
+        if isinstance(value, bool) or value not in allowed:
+            names = ", ".join(repr(a) for a in allowed)
+            raise _ValueError(f"expected one of {names}, got {value!r}")
+        return value
+
+    return structure
+
+
 def _dataclass_hook(cls: type):
     """A table into ``cls``: unknown keys rejected; [world.formation] preset = "x" applies the
     preset first."""
@@ -276,6 +293,7 @@ _CONVERTER.register_structure_hook(float, _structure_float)
 _CONVERTER.register_structure_hook(str, _structure_str)
 _CONVERTER.register_structure_hook(bool, _structure_bool)
 _CONVERTER.register_structure_hook_factory(_is_fixed_tuple, _tuple_hook)
+_CONVERTER.register_structure_hook_factory(_is_literal, _literal_hook)
 _CONVERTER.register_structure_hook_factory(dataclasses.is_dataclass, _dataclass_hook)
 
 
