@@ -116,9 +116,10 @@ def _check_fields_of_agent_and_world(config: RunConfig) -> None:
         raise ConfigError(
             f"agent.filter.n_particles must be >= 10, got {config.agent.filter.n_particles}"
         )
-    if config.agent.fusion.mode not in config.agent.fusion.MODES:
+    modes = config.agent.fusion.MODES
+    if config.agent.fusion.mode not in modes:
         raise ConfigError(
-            f"agent.fusion.mode must be one of {', '.join(config.agent.fusion.MODES)}, "
+            f"agent.fusion.mode: expected one of {', '.join(map(repr, modes))}, "
             f"got {config.agent.fusion.mode!r}"
         )
 

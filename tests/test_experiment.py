@@ -95,7 +95,7 @@ def test_formation_presets_are_valid_configs(tmp_path):
 
 
 @pytest.mark.parametrize("args, message", [
-    (["--fusion", "single,bogus"], "agent.fusion.mode must be one of"),
+    (["--fusion", "single,bogus"], "agent.fusion.mode: expected one of"),
     (["--formation", "zigzag"], "--formation must list distinct formations"),
     (["--seeds", "x"], "--seeds:"),
     (["--seeds", "9-3"], "--seeds:"),

@@ -117,7 +117,7 @@ def test_cli_sim_writes_run_folder_and_report_matches(tmp_path, fake_classifier)
 
 
 @pytest.mark.parametrize("args, message", [
-    (["--fusion", "magic"], "agent.fusion.mode must be one of"),
+    (["--fusion", "magic"], "agent.fusion.mode: expected one of"),
     (["--steps", "0"], "steps must be >= 1"),
     (["--robots", "0"], "n_robots must be >= 1"),
     (["--map", "/nonexistent/map.json"], "map file not found"),
