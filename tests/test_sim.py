@@ -5,11 +5,13 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-import deploy.sim as sim
-from deploy.cli import app
+import deploy.sim.in_process as sim
+from deploy.cli.app import app
 from deploy.config import ConfigError, RunConfig
-from deploy.recorder import read_recording
-from deploy.sim import LinkEvent, load_scenario, run_in_process
+from deploy.runs.recorder import read_recording
+from deploy.config import load_scenario
+from deploy.sim.in_process import run_in_process
+from world.link_events import LinkEvent
 
 REQUIRED_KEYS = {"fusion", "seed", "steps", "robots", "mean_error_m", "median_error_m", "max_final_error_m",
                  "convergence_step", "identification"}
@@ -115,7 +117,7 @@ def test_cli_sim_writes_run_folder_and_report_matches(tmp_path, fake_classifier)
 
 
 @pytest.mark.parametrize("args, message", [
-    (["--fusion", "magic"], "agent.fusion.mode must be one of"),
+    (["--fusion", "magic"], "agent.fusion.mode: expected one of"),
     (["--steps", "0"], "steps must be >= 1"),
     (["--robots", "0"], "n_robots must be >= 1"),
     (["--map", "/nonexistent/map.json"], "map file not found"),
@@ -146,7 +148,7 @@ def test_real_sim_with_shipped_model(tmp_path):
 
 def test_shipped_scenarios_parse():
     from pathlib import Path
-    files = sorted((Path(sim.__file__).parent / "scenarios").glob("*.toml"))
+    files = sorted((Path(sim.__file__).parents[1] / "scenarios").glob("*.toml"))
     assert files
     for path in files:
         assert load_scenario(path, n_robots=5, steps=400)
