@@ -34,6 +34,7 @@ def module_name() -> str:
     digest = hashlib.sha256()
     for name in _SOURCES:
         digest.update((_HERE / name).read_bytes())
+    digest.update((_HERE.parent / "world" / "geometry.py").read_bytes())   # the hit rule's constants
     digest.update(_numba_version_record())
     digest.update(f"{sys.version_info[:2]} {platform.machine()}".encode())
     return f"_facade_kernels_aot_{digest.hexdigest()[:16]}"

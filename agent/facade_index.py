@@ -19,10 +19,9 @@ import math
 import numpy as np
 
 from world.city_map import CityMap, MapError
+from world.geometry import MIN_HIT_DISTANCE_M, PARALLEL_EPS
 
 _PAIR_BUDGET = 1 << 18          # particle x candidate pairs per chunk (bounds temporary memory, cache-sized)
-_MIN_HIT_DISTANCE_M = 1e-9      # as world.geometry: a ray starting on a wall does not hit it at t = 0
-_PARALLEL_EPS = 1e-12
 BACKENDS = ("aot", "numba", "numpy")
 # A box or cell skip must never drop a facade the numpy path would hit: the hit point lies in the
 # facade's box, so a box grown by this margin is entered at least this far before the hit (rounding
@@ -87,11 +86,11 @@ def first_hits(x: np.ndarray, y: np.ndarray, yaw: np.ndarray, candidates: np.nda
     cos_yaw, sin_yaw = np.cos(yaw)[:, None], np.sin(yaw)[:, None]              # heading d
     wx, wy = start[..., 0] - x[:, None], start[..., 1] - y[:, None]            # w = a_s - q
     denom = cos_yaw * ey - sin_yaw * ex                                        # cross(d, e), eqs (18)-(19)
-    nonparallel = np.abs(denom) > _PARALLEL_EPS
+    nonparallel = np.abs(denom) > PARALLEL_EPS
     safe_denom = np.where(nonparallel, denom, 1.0)
     t = (wx * ey - wy * ex) / safe_denom                                       # distance along the axis [m]
     s = (wx * sin_yaw - wy * cos_yaw) / safe_denom                             # position on the facade
-    hit = nonparallel & (t > _MIN_HIT_DISTANCE_M) & (s >= 0.0) & (s <= 1.0) & (t <= range_m)
+    hit = nonparallel & (t > MIN_HIT_DISTANCE_M) & (s >= 0.0) & (s <= 1.0) & (t <= range_m)
     if valid is not None:
         hit &= valid
     distance = np.where(hit, t, np.inf)

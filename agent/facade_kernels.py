@@ -23,7 +23,8 @@ import math
 import numpy as np
 from numba import njit
 
-from agent.facade_index import _MIN_HIT_DISTANCE_M, _PARALLEL_EPS, INSIDE_BACK_FACE, INSIDE_PARITY
+from agent.facade_index import INSIDE_BACK_FACE, INSIDE_PARITY
+from world.geometry import MIN_HIT_DISTANCE_M, PARALLEL_EPS
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -36,13 +37,13 @@ def _facade_hit(px, py, c, s, seg, f, best_t, range_m):
     wx = seg[f, 0] - px
     wy = seg[f, 1] - py
     denom = c * ey - s * ex                                  # cross(d, e), eqs (18)-(19)
-    if not abs(denom) > _PARALLEL_EPS:
+    if not abs(denom) > PARALLEL_EPS:
         return math.inf, 0.0
     numer = wx * ey - wy * ex
     if (numer > 0.0) != (denom > 0.0) or numer == 0.0:      # t <= 0 (or -0.0): no hit, skip the divisions
         return math.inf, 0.0
     t = numer / denom                                        # distance along the axis [m]
-    if not (t > _MIN_HIT_DISTANCE_M and t <= range_m and t <= best_t):
+    if not (t > MIN_HIT_DISTANCE_M and t <= range_m and t <= best_t):
         return math.inf, 0.0
     u = (wx * s - wy * c) / denom                            # position on the facade
     if u >= 0.0 and u <= 1.0:

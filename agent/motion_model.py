@@ -10,7 +10,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from agent.validation import check_finite_scalar, wrap_angle
+from agent.validation import check_finite_scalar
+from world.geometry import wrap_angle
 
 
 class UnicycleMotionModel:

@@ -31,8 +31,9 @@ from agent.config import FilterConfig
 from agent.measurement_model import FacadeMeasurementModel
 from agent.motion_model import UnicycleMotionModel
 from agent.resampling import ESSResampler, SystematicResampler, kld_sample_size, normalise_log_weights
-from agent.validation import check_yaw, wrap_angle
+from agent.validation import check_yaw
 from world.city_map import CityMap, MapError
+from world.geometry import wrap_angle
 
 _MAX_REJECTION_ROUNDS = 100
 _MEAN_SHIFT_STEPS = 3

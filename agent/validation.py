@@ -9,6 +9,8 @@ import math
 
 import numpy as np
 
+from world.geometry import wrap_angle
+
 PROBABILITY_SUM_TOLERANCE = 1e-3   # |sum - 1| above this is "far from 1" (float32 softmax is ~1e-6 off)
 
 
@@ -71,7 +73,3 @@ def check_robot_id(value, *, name: str = "robot id") -> int:
     return int(value)
 
 
-def wrap_angle(angle_rad):
-    """Wrap angles to (-pi, pi] (scalars or arrays)."""
-    wrapped = np.pi - np.mod(np.pi - np.asarray(angle_rad, dtype=np.float64), 2.0 * np.pi)
-    return wrapped if wrapped.ndim else float(wrapped)

@@ -8,11 +8,12 @@ import numpy as np
 import pytest
 
 from agent.config import FilterConfig
-from agent.facade_index import BruteForceFacadeIndex, GridFacadeIndex
+from agent.facade_index import BruteForceFacadeIndex, GridFacadeIndex, first_hits
 from agent.measurement_model import FacadeMeasurementModel
 from deploy.bench.synthetic_city import city_from_footprints, grid_city, square
 from world.city_map import MapError
 from world.default_map import default_city
+from world.geometry import first_ray_segment_hit, unit_directions
 
 
 def _index(kind: str, city, backend: str, cell_m: float):
@@ -103,3 +104,38 @@ def test_ahead_of_time_kernel_runs_without_numba_in_the_process():
             "print(int(b[0]), bool(f[0]), 'numba' in sys.modules, 'llvmlite' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
     assert out[2:] == ["False", "False"]
+
+
+def _geometry_first_facade(city, particles: np.ndarray, range_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """The particle ray cast's answer from world.geometry: nearest facade within range_m (-1 if none)."""
+    distance, facade = first_ray_segment_hit(particles[:, :2], unit_directions(particles[:, 2]),
+                                             city.facade_start, city.facade_end)
+    return np.where(distance <= range_m, facade, -1), np.where(distance <= range_m, distance, np.inf)
+
+
+def test_particle_ray_cast_equals_the_geometry_module_by_hand():
+    city = city_from_footprints("row", [square(15, 0, 5), square(30, 0, 5)], (-20.0, -20.0, 50.0, 20.0))
+    particles = np.array([[0.0, 0.0, 0.0], [22.5, 0.0, math.pi], [22.5, 0.0, 0.0], [0.0, 10.0, 0.0],
+                          [10.0, 0.0, 0.0], [0.0, 5.0, 0.0]])   # on a facade: t = 0 is no hit; along an edge
+    facade, distance = _geometry_first_facade(city, particles, 40.0)
+    assert list(distance[:3]) == [10.0, 2.5, 2.5] and distance[3] == np.inf
+    west = int(facade[0])
+    assert np.allclose(city.facade_start[west][0], 10.0) and np.allclose(city.facade_end[west][0], 10.0)
+    for backend in ("numpy", "aot"):
+        got, _ = BruteForceFacadeIndex(city, backend).nearest_facade(particles, 40.0)
+        assert np.array_equal(got, facade)
+
+
+@pytest.mark.parametrize("city_name, cell_m", [("default", 10.0), ("grid60", 7.0)])
+def test_particle_ray_cast_equals_the_geometry_module_on_random_rays(city_name, cell_m):
+    city = default_city() if city_name == "default" else grid_city(int(city_name[4:]))
+    particles = _hard_poses(city, np.random.default_rng(7), 600, cell_m)
+    for range_m in (5.0, 40.0):
+        want_facade, want_distance = _geometry_first_facade(city, particles, range_m)
+        facade, _, distance = first_hits(particles[:, 0], particles[:, 1], particles[:, 2], None,
+                                         city.facade_start, city.facade_end, range_m)
+        assert np.array_equal(facade, want_facade) and np.array_equal(distance, want_distance)
+        for kind in ("brute", "grid"):
+            for backend in ("numpy", "aot"):
+                got, _ = _index(kind, city, backend, cell_m).nearest_facade(particles, range_m)
+                assert np.array_equal(got, want_facade), (kind, backend)

@@ -11,7 +11,8 @@ from agent.config import AgentConfig, FilterConfig, FusionConfig
 from agent.gossip import run_lockstep_gossip
 from agent.measurement_model import FacadeMeasurementModel
 from agent.robot import RobotPipeline
-from agent.validation import InvalidInput, wrap_angle
+from agent.validation import InvalidInput
+from world.geometry import wrap_angle
 from deploy.bench.synthetic_city import city_from_footprints, square
 
 

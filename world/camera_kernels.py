@@ -29,7 +29,7 @@ import math
 import numpy as np
 from numba import njit
 
-from world.geometry import _PARALLEL_EPS, MIN_HIT_DISTANCE_M
+from world.geometry import MIN_HIT_DISTANCE_M, PARALLEL_EPS
 from world.textures import (DOOR_HEIGHT_M, DOOR_PERIOD_BAYS, DOOR_WIDTH_FRAC, MIN_FOOTPRINT_M,
                             PILASTER_WIDTH_FRAC, PLINTH_HEIGHT_M, ROOF_TRIM_HEIGHT_M, SPANDREL_LINE_M)
 
@@ -161,7 +161,7 @@ def _segment_hit(ox, oy, dx, dy, start, vec, m):
     ex, ey = vec[m, 0], vec[m, 1]
     wx, wy = start[m, 0] - ox, start[m, 1] - oy
     denom = dx * ey - dy * ex
-    if not abs(denom) > _PARALLEL_EPS:
+    if not abs(denom) > PARALLEL_EPS:
         return np.inf, 0.0
     t = (wx * ey - wy * ex) / denom
     s = (wx * dy - wy * dx) / denom

@@ -39,7 +39,8 @@ import numpy as np
 
 from world.city_map import CityMap
 from world.config import FormationConfig
-from world.robots import unicycle_step, wrap_angle
+from world.geometry import wrap_angle_shifted as wrap_angle
+from world.robots import unicycle_step
 
 
 class FormationController:

@@ -1,7 +1,12 @@
-"""Vectorised 2-D ray intersection helpers (ENU metres).
+"""Angles and 2-D rays (ENU metres, radians): the one geometry module of world/ and agent/.
 
-Rays are ``origin + t * direction`` with unit ``direction`` and ``t > 0`` metres. Every helper
-takes ``N`` rays and ``M`` primitives and returns ``(N, M)`` arrays; a miss is ``inf``.
+Angles: `wrap_angle` (to (-pi, pi]).
+Rays are ``origin + t * direction`` with unit ``direction``. The hit rule, everywhere (this module,
+the camera kernels, the particle ray cast of agent/facade_index.py and its compiled kernel): a ray
+hits a segment when ``|cross(d, e)| > PARALLEL_EPS``, ``t > MIN_HIT_DISTANCE_M`` and ``0 <= s <= 1``.
+Every helper takes ``N`` rays and ``M`` primitives and returns ``(N, M)`` arrays; a miss is ``inf``.
+The particle ray cast (agent/facade_index.py) is a hot path of its own (grid index, compiled
+kernel); a test holds it equal to `ray_segment_hits`.
 """
 from __future__ import annotations
 
@@ -9,7 +14,25 @@ import numpy as np
 
 # Hits closer than this are ignored, so a ray starting on a wall does not hit that wall at t = 0.
 MIN_HIT_DISTANCE_M = 1e-9
-_PARALLEL_EPS = 1e-12
+PARALLEL_EPS = 1e-12     # |cross(d, e)| at or below this: the ray is parallel to the segment (no hit)
+
+
+def wrap_angle(angle_rad):
+    """Wrap angles to (-pi, pi] (scalars -> float, arrays -> arrays): pi - ((pi - a) mod 2 pi)."""
+    wrapped = np.pi - np.mod(np.pi - np.asarray(angle_rad, dtype=np.float64), 2.0 * np.pi)
+    return wrapped if wrapped.ndim else float(wrapped)
+
+
+def wrap_angle_shifted(angle_rad: np.ndarray | float) -> np.ndarray:
+    """Wrap angles to (-pi, pi] as ((a + pi) mod 2 pi) - pi, with -pi moved to +pi (always an array).
+
+    The same interval as `wrap_angle` but other rounding (the two differ in the last bit for ~20 % of
+    inputs of magnitude ~1); the simulated world (eq 1, world/robots.py, world/sensors.py,
+    world/formation.py) uses this one, and its recorded trajectories depend on those bits.
+    """
+    a = np.asarray(angle_rad, dtype=float)
+    wrapped = np.mod(a + np.pi, 2.0 * np.pi) - np.pi        # [-pi, pi)
+    return np.where(wrapped <= -np.pi, wrapped + 2.0 * np.pi, wrapped)
 
 
 def unit_directions(yaws_rad: np.ndarray) -> np.ndarray:
@@ -33,11 +56,25 @@ def ray_segment_hits(
     e = np.asarray(seg_end, dtype=float)[None, :, :] - a      # (1, M, 2) segment vector
     w = a - o                                                 # (N, M, 2)
     denom = d[..., 0] * e[..., 1] - d[..., 1] * e[..., 0]     # cross(d, e)
-    safe = np.where(np.abs(denom) > _PARALLEL_EPS, denom, 1.0)
+    safe = np.where(np.abs(denom) > PARALLEL_EPS, denom, 1.0)
     t = (w[..., 0] * e[..., 1] - w[..., 1] * e[..., 0]) / safe  # cross(w, e) / cross(d, e)
     s = (w[..., 0] * d[..., 1] - w[..., 1] * d[..., 0]) / safe  # cross(w, d) / cross(d, e)
-    hit = (np.abs(denom) > _PARALLEL_EPS) & (t > MIN_HIT_DISTANCE_M) & (s >= 0.0) & (s <= 1.0)
+    hit = (np.abs(denom) > PARALLEL_EPS) & (t > MIN_HIT_DISTANCE_M) & (s >= 0.0) & (s <= 1.0)
     return np.where(hit, t, np.inf), np.clip(s, 0.0, 1.0)
+
+
+def first_ray_segment_hit(
+    origins: np.ndarray, directions: np.ndarray, seg_start: np.ndarray, seg_end: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """(N,) distance to the nearest segment hit by each ray (``inf`` if none) and (N,) its index
+    (-1 if none; ties: the smaller index). Same rule as `ray_segment_hits`."""
+    n = len(np.asarray(origins))
+    if len(np.asarray(seg_start)) == 0:
+        return np.full(n, np.inf), np.full(n, -1, dtype=np.int64)
+    t, _ = ray_segment_hits(origins, directions, seg_start, seg_end)
+    index = np.argmin(t, axis=1)
+    distance = t[np.arange(n), index]
+    return distance, np.where(np.isfinite(distance), index, -1)
 
 
 def ray_circle_hits(

@@ -7,12 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
-
-def wrap_angle(angle_rad: np.ndarray | float) -> np.ndarray:
-    """Wrap angles to (-pi, pi] (element-wise; +pi stays +pi, -pi becomes +pi)."""
-    a = np.asarray(angle_rad, dtype=float)
-    wrapped = np.mod(a + np.pi, 2.0 * np.pi) - np.pi        # [-pi, pi)
-    return np.where(wrapped <= -np.pi, wrapped + 2.0 * np.pi, wrapped)
+from world.geometry import wrap_angle_shifted
 
 
 def unicycle_step(poses: np.ndarray, v_mps: np.ndarray, eta_radps: np.ndarray, dt_s: float) -> np.ndarray:
@@ -35,7 +30,7 @@ def unicycle_step(poses: np.ndarray, v_mps: np.ndarray, eta_radps: np.ndarray, d
     out = np.empty_like(p)
     out[:, 0] = p[:, 0] + dt_s * np.cos(phi) * v               # eq (1): x(k) = x(k-1) + T cos(phi(k)) v(k)
     out[:, 1] = p[:, 1] + dt_s * np.sin(phi) * v               # eq (1): y(k) = y(k-1) + T sin(phi(k)) v(k)
-    out[:, 2] = wrap_angle(phi)
+    out[:, 2] = wrap_angle_shifted(phi)
     return out
 
 

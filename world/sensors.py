@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 
 from world.config import NoiseConfig
-from world.robots import wrap_angle
+from world.geometry import wrap_angle_shifted
 
 
 def odometry(v_mps: np.ndarray, eta_radps: np.ndarray, noise: NoiseConfig,
@@ -32,7 +32,7 @@ def magnetometer(yaw_rad: np.ndarray, noise: NoiseConfig, rng: np.random.Generat
     if yaw.ndim != 1:
         raise ValueError(f"yaw_rad must be an (n,) array, got shape {yaw.shape}")
     _check_std(noise.magnetometer_yaw_std_rad, "magnetometer_yaw_std_rad")
-    return wrap_angle(yaw + noise.magnetometer_yaw_std_rad * rng.standard_normal(yaw.shape[0]))
+    return wrap_angle_shifted(yaw + noise.magnetometer_yaw_std_rad * rng.standard_normal(yaw.shape[0]))
 
 
 def _check_std(value: float, name: str) -> None:
