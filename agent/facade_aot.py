@@ -92,7 +92,7 @@ def _build(name: str, path: Path) -> None:
 def _compile(name: str, out_dir: str) -> None:
     from numba.pycc import CC
 
-    from agent import facade_kernels
+    from agent import facade_kernels   # lazy: numba, only in the build's child process
     cc = CC(name)
     cc.output_dir = out_dir
     cc.verbose = False

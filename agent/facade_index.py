@@ -18,6 +18,7 @@ import math
 
 import numpy as np
 
+from agent import facade_aot
 from world.city_map import CityMap, MapError
 from world.geometry import MIN_HIT_DISTANCE_M, PARALLEL_EPS
 
@@ -42,9 +43,8 @@ def _load_kernels(backend: str):
     """The module with the compiled cast_rays: "numba" = JIT in this process (imports numba/LLVM),
     "aot" = the same source compiled ahead of time (agent/facade_aot.py; no numba at run time)."""
     if backend == "numba":
-        from agent import facade_kernels
+        from agent import facade_kernels   # lazy: numba and LLVM (~115 MiB), backend "numba" only
         return facade_kernels
-    from agent import facade_aot
     return facade_aot.load()
 
 

@@ -6,7 +6,8 @@ The message types re-exported here are those listed in ``protocol.messages.__all
 from protocol import messages
 from protocol.codec import decode, encode
 from protocol.errors import REASONS, ProtocolError
-from protocol.keys import SwarmKeys, check_swarm_id
+from protocol.ids import check_swarm_id
+from protocol.keys import SwarmKeys
 from protocol.limits import Limits
 from protocol.messages import *  # noqa: F403  (SensorFrame, GossipWire, ...: one list, in messages.__all__)
 

@@ -26,7 +26,8 @@ from collections import defaultdict
 from dataclasses import dataclass
 from pathlib import Path
 
-from protocol.keys import SwarmKeys, check_swarm_id
+from protocol.ids import check_swarm_id
+from protocol.keys import SwarmKeys
 
 WORLD, OPERATOR, ROUTER = "world", "operator", "router"
 ROBOT_PREFIX = "robot-"

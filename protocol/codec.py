@@ -11,7 +11,7 @@ import msgpack
 import numpy as np
 
 from protocol.errors import ProtocolError
-from protocol.keys import check_swarm_id
+from protocol.ids import check_swarm_id
 from protocol.limits import (
     BELIEF_FLOATS, MAX_CLASSES, MAX_COUNTERS, MAX_MESSAGE_BYTES, MAX_ROBOTS, MAX_SNAPSHOT_PARTICLES, MAX_TEXT_CHARS, Limits,
 )

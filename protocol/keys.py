@@ -25,22 +25,15 @@ import re
 from dataclasses import dataclass
 
 from protocol.errors import ProtocolError
+from protocol.ids import check_swarm_id
 from protocol.limits import MAX_ROBOTS
 
-SWARM_ID_PATTERN = re.compile(r"[a-z0-9_-]{1,32}")
 _ROBOT_ID_PATTERN = re.compile(r"0|[1-9][0-9]{0,2}")
 ROOT = "swarm"
 
 #: Topics whose last chunk is a robot id, and topics without one.
 ROBOT_TOPICS = ("frame", "gossip", "estimate", "alive/agent")
 PLAIN_TOPICS = ("graph", "control/world", "control/link", "alive/world")
-
-
-def check_swarm_id(swarm_id: object) -> str:
-    """Return `swarm_id` if it matches ``[a-z0-9_-]{1,32}``, else raise ProtocolError('bad_value')."""
-    if type(swarm_id) is not str or SWARM_ID_PATTERN.fullmatch(swarm_id) is None:
-        raise ProtocolError("bad_value", f"swarm_id {swarm_id!r} must match [a-z0-9_-]{{1,32}}")
-    return swarm_id
 
 
 def _check_robot_id(robot_id: object) -> int:

@@ -3,6 +3,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from protocol.ids import check_swarm_id
+
 MAX_ROBOTS = 256             # robot ids are in [0, MAX_ROBOTS) whatever the deployment
 MAX_CLASSES = 64             # longest probability vector
 MAX_IMAGE_SIDE_PX = 256      # images are at most 256 x 256 x 3
@@ -44,8 +46,6 @@ class Limits:
                     bounds[0] < bounds[2] and bounds[1] < bounds[3]):
                 raise ValueError(f"Limits.map_bounds must be finite (xmin, ymin, xmax, ymax), got {self.map_bounds!r}")
             object.__setattr__(self, "map_bounds", bounds)
-        from protocol.keys import check_swarm_id
-
         if self.swarm_id is not None:
             try:
                 check_swarm_id(self.swarm_id)

@@ -17,7 +17,7 @@ import numpy as np
 
 from protocol import validation as check
 from protocol.errors import ProtocolError
-from protocol.keys import check_swarm_id
+from protocol.ids import check_swarm_id
 from protocol.limits import MAX_COUNTERS, MAX_IMAGE_SIDE_PX, MAX_ROBOTS, MAX_ROUND, MAX_SNAPSHOT_PARTICLES, Limits
 
 SCHEMA_VERSION = 2   # 2: gossip entries carry an optional belief summary; EstimateMsg has a status

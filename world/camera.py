@@ -122,7 +122,7 @@ class CameraRenderer:
     def _warm_up_kernels(self) -> None:
         """Load (or, the first time for this source, compile: 20-35 s) the numba kernels now, at set-up,
         so the first world step is not the one that pays for it."""
-        from world.camera_kernels import sensor_kernel
+        from world.camera_kernels import sensor_kernel   # lazy: numba (kernel "numba" only)
         xmin, ymin, _, _ = self.city.bounds
         self._render_compiled(np.array([[xmin, ymin, 0.0]]))
         sensor_kernel(np.zeros((1, 1, 1, 3), dtype=np.float32), np.ones(1, dtype=np.float32), np.zeros((1, 1, 1, 3)))
@@ -241,7 +241,7 @@ class CameraRenderer:
         """(R, H, W, 3) float32 RGB before the sensor (float64 rounded, as the sensor does) for poses
         outside buildings: the numba twin of
         _scene_layout + _shade_batch (world/camera_kernels.py), the same numbers bit for bit."""
-        from world import camera_kernels as kernels
+        from world import camera_kernels as kernels   # lazy: numba (kernel "numba" only)
         cfg = self.config
         if len(poses) == 0:
             return np.zeros((0, cfg.height_px, cfg.width_px, 3))
@@ -313,7 +313,7 @@ class CameraRenderer:
             if cfg.pixel_noise_std > 0:
                 noise[i] = rng.normal(0.0, cfg.pixel_noise_std, size=image.shape[1:])
         if self.kernel == "numba" and cfg.pixel_noise_std > 0:
-            from world.camera_kernels import sensor_kernel
+            from world.camera_kernels import sensor_kernel   # lazy: numba (kernel "numba" only)
             return sensor_kernel(image, gain, noise)
         image = image * gain[:, None, None, None] + noise
         return np.clip(np.rint(image), 0, 255).astype(np.uint8)

@@ -49,7 +49,7 @@ import pymap3d
 import shapely
 
 from world.city_map import Appearance, Building, CityMap, MapError
-from world.map_validation import MIN_AREA_M2, fail, validate_city
+from world.map_validation import MIN_AREA_M2, fail, read_json, validate_city
 from world.route_planner import plan_route
 from world.textures import occluder_appearance
 
@@ -624,7 +624,6 @@ def _dropped_text(report: ImportReport) -> str:
 
 
 def import_geojson_with_report(path: str | os.PathLike, **options) -> tuple[CityMap, ImportReport]:
-    from world.map_file import read_json
     path = Path(path)
     if path.suffix.lower() not in (".geojson", ".json"):
         raise fail(str(path), f"unknown GeoJSON extension {path.suffix!r} (expected .geojson or .json)")

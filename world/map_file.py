@@ -49,7 +49,7 @@ from pathlib import Path
 import numpy as np
 
 from world.city_map import Appearance, Building, CityMap, Clutter, MapError
-from world.map_validation import clean_footprint, fail, validate_city
+from world.map_validation import clean_footprint, fail, read_json, validate_city
 
 FORMAT = "swarm-map"
 VERSION = 2
@@ -73,31 +73,13 @@ def load_map(path: str | os.PathLike) -> CityMap:
         raise fail(source, f"unknown map file extension {path.suffix!r} (expected .json or .geojson)")
     data = read_json(path)
     if isinstance(data, dict) and data.get("type") == "FeatureCollection":
+        # here, not at module level: the GeoJSON importer pulls in shapely and pymap3d, which a
+        # process loading a swarm-map file (every agent) never needs
         from world.geojson_import import city_from_geojson
         return city_from_geojson(data, source)
     if suffix == ".geojson":
         raise fail(source, "GeoJSON file must be a FeatureCollection")
     return city_from_document(data, source)
-
-
-def read_json(path: Path) -> object:
-    source = str(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise fail(source, "file not found") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise fail(source, f"cannot read file ({exc.__class__.__name__}: {exc})") from None
-    try:
-        return json.loads(text, parse_constant=_reject_constant)
-    except json.JSONDecodeError as exc:
-        raise fail(source, f"not valid JSON (line {exc.lineno}, column {exc.colno}: {exc.msg})") from None
-    except ValueError as exc:
-        raise fail(source, str(exc)) from None
-
-
-def _reject_constant(name: str) -> float:
-    raise ValueError(f"non-finite number {name} in JSON")
 
 
 def city_from_document(data: object, source: str) -> CityMap:

@@ -8,7 +8,9 @@ check queries an STRtree of footprints, so memory stays bounded on maps of 10,00
 """
 from __future__ import annotations
 
+import json
 import math
+from pathlib import Path
 
 import numpy as np
 
@@ -23,6 +25,27 @@ MAX_HEIGHT_M = 1000.0
 def fail(source: str, problem: str) -> MapError:
     """The one error type of map handling; raise the result."""
     return MapError(f"{source}: {problem}")
+
+
+def read_json(path: Path) -> object:
+    """The parsed JSON document at `path`; MapError (naming the file) if unreadable, invalid or non-finite."""
+    source = str(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise fail(source, "file not found") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise fail(source, f"cannot read file ({exc.__class__.__name__}: {exc})") from None
+    try:
+        return json.loads(text, parse_constant=_reject_constant)
+    except json.JSONDecodeError as exc:
+        raise fail(source, f"not valid JSON (line {exc.lineno}, column {exc.colno}: {exc.msg})") from None
+    except ValueError as exc:
+        raise fail(source, str(exc)) from None
+
+
+def _reject_constant(name: str) -> float:
+    raise ValueError(f"non-finite number {name} in JSON")
 
 
 def clean_footprint(points: np.ndarray, source: str, what: str) -> np.ndarray:

@@ -89,7 +89,8 @@ def training_validation_indices(labels: np.ndarray, card: dict) -> np.ndarray:
     SeedSequence((seed, 7)), first draw = the stratified split), so the temperature is fitted on
     images the weights were not trained on.
     """
-    from agent.classifier.train import stratified_split
+    from agent.classifier.train import stratified_split   # lazy: train imports torch
+
 
     try:
         seed = int(card["train_config"]["seed"])

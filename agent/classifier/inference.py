@@ -129,7 +129,7 @@ class LandmarkClassifier:
         """Run a torch LandmarkCnn directly (training and evaluation code only: imports torch)."""
         import torch
 
-        from agent.classifier.model import images_to_tensor
+        from agent.classifier.model import images_to_tensor   # lazy: imports torch
         if threads < 1:
             raise ValueError(f"threads must be >= 1, got {threads}")
         torch.set_num_threads(threads)
