@@ -3,6 +3,9 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Literal
+
+from world.config_checks import check_literals, check_nested, check_number
 
 
 @dataclass(frozen=True)
@@ -41,19 +44,30 @@ class FusionConfig:
     COOP_VECTORS = ("wnbc", "single")
 
 
+HeadingRule = Literal["new", "mid"]
+FacadeIndexKind = Literal["auto", "grid", "brute"]
+RayCastBackend = Literal["aot", "numba", "numpy"]
+EstimatorKind = Literal["cluster", "mean"]
+
+
 @dataclass(frozen=True)
-class FilterConfig:
-    n_particles: int = 2000              # (minimum) number of particles
-    # KLD-sampling (Fox 2003) when kld_max_factor > 1: the global start uses kld_max_factor * n_particles and
-    # every resampling keeps as many as the occupied (x, y, yaw) bins need, within [n_particles, that max]
-    kld_max_factor: float = 10.0         # 1 = fixed size n_particles (no KLD-sampling)
-    kld_epsilon: float = 0.05
-    kld_z_quantile: float = 2.33         # upper 1 % quantile of the standard normal
-    kld_bin_m: float = 2.0
-    kld_bin_yaw_rad: float = 0.35
+class MotionConfig:
+    """Time update, eq (17) (agent/motion_model.py)."""
+
     odometry_v_std_mps: float = 0.08     # motion-model noise of eq (17) (a bit above the true one)
     odometry_eta_std_radps: float = 0.05
-    motion_heading_rule: str = "new"     # "new": move along phi_k as eq (1) does; "mid": eq (17)'s mid-angle
+    heading_rule: HeadingRule = "new"    # "new": move along phi_k as eq (1) does; "mid": eq (17)'s mid-angle
+
+    def __post_init__(self) -> None:
+        check_literals(self)
+        check_number(self, "odometry_v_std_mps", low=0.0)
+        check_number(self, "odometry_eta_std_radps", low=0.0)
+
+
+@dataclass(frozen=True)
+class MeasurementConfig:
+    """Measurement update, eqs (18)-(20) (agent/measurement_model.py), and the optional magnetometer term."""
+
     camera_range_m: float = 40.0         # expected measurement: nearest facade hit within this range
     no_building_likelihood: float = 1e-3  # "very low weight" for particles associated to no building
     # tempering p~ ** exponent (1 = eq 20 as printed): the CNN misreads one view for many steps in a
@@ -63,29 +77,119 @@ class FilterConfig:
     likelihood_floor: float = 0.02       # mixes a uniform floor into p_l so one misidentification cannot kill
     # particles off the map or inside a building: "~0 weight" as a finite log-likelihood
     outside_free_space_log_likelihood: float = -30.0
-    resample_ess_fraction: float = 0.5   # resample when N_eff < fraction * N
-    roughening_position_std_m: float = 0.2   # jitter added to resampled particles (against impoverishment)
-    roughening_yaw_std_rad: float = 0.02
-    # augmented MCL (Thrun et al., as nav2_amcl): random-particle injection; gentle by default (see particle_filter)
-    injection_alpha_slow: float = 0.001
-    injection_alpha_fast: float = 0.05
-    injection_max_fraction: float = 0.05  # at most this fraction of particles replaced per resampling; 0 = off
-    injection_min_score: float = 1.0     # smoothed likelihood / random-pose likelihood below this -> inject
-    injection_reference_poses: int = 256  # free-space poses that give the "random guess" likelihood scale
-    facade_index: str = "auto"           # auto | grid | brute: uniform-grid spatial index over facades
-    facade_index_min_facades: int = 400  # "auto" uses the grid from this many facades on
-    grid_cell_size_m: float | None = None  # None = camera_range_m / 4
-    ray_cast_backend: str = "aot"        # aot (compiled ahead) | numba (JIT) | numpy (the plain twin): same answers
     use_magnetometer: bool = False       # paper: yaw is used by the WNBC only, not in the filter
     magnetometer_yaw_std_rad: float = math.radians(5.0)  # von Mises kappa = 1 / std^2 when on
 
-    # estimate: "cluster" = weighted mean of the dominant mode (deviation from eq 21), "mean" = eq (21)
-    estimator: str = "cluster"
+    def __post_init__(self) -> None:
+        check_number(self, "camera_range_m", low=0.0, low_open=True)
+        check_number(self, "no_building_likelihood", low=0.0, high=1.0, low_open=True)
+        check_number(self, "likelihood_exponent", low=0.0, high=1.0, low_open=True)
+        check_number(self, "likelihood_floor", low=0.0, high=1.0, high_open=True)
+        check_number(self, "outside_free_space_log_likelihood")
+        check_number(self, "magnetometer_yaw_std_rad", low=0.0, low_open=True)
+
+
+@dataclass(frozen=True)
+class RayCastConfig:
+    """The first-facade ray cast of eqs (18)-(19) (agent/facade_index.py)."""
+
+    facade_index: FacadeIndexKind = "auto"  # uniform-grid spatial index over facades, or every facade
+    facade_index_min_facades: int = 400  # "auto" uses the grid from this many facades on
+    grid_cell_size_m: float | None = None  # None = camera_range_m / 4
+    backend: RayCastBackend = "aot"      # aot (compiled ahead) | numba (JIT) | numpy (the plain twin): same answers
+
+    def __post_init__(self) -> None:
+        check_literals(self)
+        check_number(self, "facade_index_min_facades", low=0, integer=True)
+        check_number(self, "grid_cell_size_m", low=0.0, low_open=True, optional=True)
+
+
+@dataclass(frozen=True)
+class ResamplingConfig:
+    """When and how many (agent/resampling.py): ESS trigger, systematic resampling, KLD-sampling."""
+
+    ess_fraction: float = 0.5            # resample when N_eff < fraction * N
+    # KLD-sampling (Fox 2003) when kld_max_factor > 1: the global start uses kld_max_factor * n_particles and
+    # every resampling keeps as many as the occupied (x, y, yaw) bins need, within [n_particles, that max]
+    kld_max_factor: float = 10.0         # 1 = fixed size n_particles (no KLD-sampling)
+    kld_epsilon: float = 0.05
+    kld_z_quantile: float = 2.33         # upper 1 % quantile of the standard normal
+    kld_bin_m: float = 2.0
+    kld_bin_yaw_rad: float = 0.35
+
+    def __post_init__(self) -> None:
+        check_number(self, "ess_fraction", low=0.0, high=1.0)
+        check_number(self, "kld_max_factor", low=1.0)
+        check_number(self, "kld_epsilon", low=0.0, low_open=True)
+        check_number(self, "kld_z_quantile")
+        check_number(self, "kld_bin_m", low=0.0, low_open=True)
+        check_number(self, "kld_bin_yaw_rad", low=0.0, low_open=True)
+
+
+@dataclass(frozen=True)
+class RougheningConfig:
+    """Jitter added to resampled particles (against sample impoverishment), agent/resampling.py."""
+
+    position_std_m: float = 0.2
+    yaw_std_rad: float = 0.02
+
+    def __post_init__(self) -> None:
+        check_number(self, "position_std_m", low=0.0)
+        check_number(self, "yaw_std_rad", low=0.0)
+
+
+@dataclass(frozen=True)
+class InjectionConfig:
+    """Augmented MCL (Thrun et al., as nav2_amcl): random-particle injection, agent/injection.py; gentle by
+    default (see agent/particle_filter.py)."""
+
+    alpha_slow: float = 0.001
+    alpha_fast: float = 0.05
+    max_fraction: float = 0.05           # at most this fraction of particles replaced per resampling; 0 = off
+    min_score: float = 1.0               # smoothed likelihood / random-pose likelihood below this -> inject
+    reference_poses: int = 256           # free-space poses that give the "random guess" likelihood scale
+
+    def __post_init__(self) -> None:
+        check_number(self, "alpha_slow", low=0.0, high=1.0)
+        check_number(self, "alpha_fast", low=0.0, high=1.0)
+        check_number(self, "max_fraction", low=0.0, high=1.0)
+        check_number(self, "min_score", low=0.0)
+        check_number(self, "reference_poses", low=0, integer=True)
+
+
+@dataclass(frozen=True)
+class EstimatorConfig:
+    """The pose estimate (agent/estimators.py): "cluster" = weighted mean of the dominant mode (a deviation
+    from eq 21), "mean" = eq (21)."""
+
+    kind: EstimatorKind = "cluster"
     cluster_cell_m: float = 2.0          # grid cell that seeds the dominant mode (3 x 3 cells window)
     cluster_radius_m: float = 4.0        # mean-shift radius of the dominant mode
 
-    FACADE_INDEXES = ("auto", "grid", "brute")
-    ESTIMATORS = ("cluster", "mean")
+    def __post_init__(self) -> None:
+        check_literals(self)
+        check_number(self, "cluster_cell_m", low=0.0, low_open=True)
+        check_number(self, "cluster_radius_m", low=0.0, low_open=True)
+
+
+@dataclass(frozen=True)
+class FilterConfig:
+    """The particle filter (agent/particle_filter.py), one nested config per part."""
+
+    # (minimum) number of particles; >= 1: every part is exact for any N (a hand-built test uses 2), and
+    # how many a good estimate needs is a tuning question, not a validity one
+    n_particles: int = 2000
+    motion: MotionConfig = field(default_factory=MotionConfig)
+    measurement: MeasurementConfig = field(default_factory=MeasurementConfig)
+    ray_cast: RayCastConfig = field(default_factory=RayCastConfig)
+    resampling: ResamplingConfig = field(default_factory=ResamplingConfig)
+    roughening: RougheningConfig = field(default_factory=RougheningConfig)
+    injection: InjectionConfig = field(default_factory=InjectionConfig)
+    estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
+
+    def __post_init__(self) -> None:
+        check_number(self, "n_particles", low=1, integer=True)
+        check_nested(self)
 
 
 @dataclass(frozen=True)

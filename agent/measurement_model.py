@@ -22,29 +22,22 @@ import math
 
 import numpy as np
 
-from agent.config import FilterConfig
+from agent.config import MeasurementConfig, RayCastConfig
 from agent.facade_index import make_facade_index
-from agent.validation import check_probability_vector
+from agent.validation import check_probability_vector, check_yaw
 from world.city_map import CityMap
 
 
 class FacadeMeasurementModel:
     """Log-likelihood of a fused landmark vector for (N, 3) particles."""
 
-    def __init__(self, city: CityMap, filter_config: FilterConfig) -> None:
-        if not filter_config.camera_range_m > 0:
-            raise ValueError(f"camera_range_m must be > 0, got {filter_config.camera_range_m}")
-        if not 0.0 <= filter_config.likelihood_floor < 1.0:
-            raise ValueError(f"likelihood_floor must be in [0, 1), got {filter_config.likelihood_floor}")
-        if not 0.0 < filter_config.likelihood_exponent <= 1.0:
-            raise ValueError(f"likelihood_exponent must be in (0, 1], got {filter_config.likelihood_exponent}")
-        if not 0.0 < filter_config.no_building_likelihood <= 1.0:
-            raise ValueError(f"no_building_likelihood must be in (0, 1], got {filter_config.no_building_likelihood}")
+    def __init__(self, city: CityMap, config: MeasurementConfig,
+                 ray_cast: RayCastConfig = RayCastConfig()) -> None:
         self.city = city
-        self.config = filter_config
-        cell_m = filter_config.grid_cell_size_m or filter_config.camera_range_m / 4.0
-        self.index = make_facade_index(city, filter_config.facade_index, filter_config.facade_index_min_facades,
-                                       cell_m, filter_config.ray_cast_backend)
+        self.config = config
+        cell_m = ray_cast.grid_cell_size_m or config.camera_range_m / 4.0
+        self.index = make_facade_index(city, ray_cast.facade_index, ray_cast.facade_index_min_facades,
+                                       cell_m, ray_cast.backend)
 
     def is_free(self, points: np.ndarray) -> np.ndarray:
         """(N,) bool: in the map bounds and outside every building."""
@@ -80,3 +73,15 @@ class FacadeMeasurementModel:
         seen = front & (facade >= 0)
         building = np.where(seen, self.city.facade_landmark[np.maximum(facade, 0)], -1)
         return building, self.city.in_bounds(particles[:, :2]) & ~inside
+
+
+class MagnetometerModel:
+    """Log-likelihood of a measured yaw for (N, 3) particles: von Mises, kappa = 1 / std^2 (beyond the
+    paper, off by default: MeasurementConfig.use_magnetometer)."""
+
+    def __init__(self, yaw_std_rad: float) -> None:
+        self.kappa = 1.0 / yaw_std_rad ** 2
+
+    def log_likelihood(self, particles: np.ndarray, yaw_rad: float) -> np.ndarray:
+        """(N,) kappa (cos(yaw_particle - yaw_measured) - 1), 0 at the measured yaw."""
+        return self.kappa * (np.cos(particles[:, 2] - check_yaw(yaw_rad)) - 1.0)

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from agent.config import MotionConfig
 from agent.validation import check_finite_scalar
 from world.geometry import wrap_angle
 
@@ -17,16 +18,10 @@ from world.geometry import wrap_angle
 class UnicycleMotionModel:
     """Particles (N, 3) = (x [m], y [m], yaw [rad]) moved by noisy odometry (v [m/s], eta [rad/s])."""
 
-    HEADING_RULES = ("new", "mid")
-
-    def __init__(self, v_std_mps: float, eta_std_radps: float, heading_rule: str = "new") -> None:
-        if v_std_mps < 0 or eta_std_radps < 0:
-            raise ValueError(f"odometry noise std must be >= 0, got {v_std_mps}, {eta_std_radps}")
-        if heading_rule not in self.HEADING_RULES:
-            raise ValueError(f"unknown heading_rule {heading_rule!r}; expected one of {self.HEADING_RULES}")
-        self.heading_rule = heading_rule
-        self.v_std_mps = float(v_std_mps)
-        self.eta_std_radps = float(eta_std_radps)
+    def __init__(self, config: MotionConfig) -> None:
+        self.heading_rule = config.heading_rule
+        self.v_std_mps = float(config.odometry_v_std_mps)
+        self.eta_std_radps = float(config.odometry_eta_std_radps)
 
     def predict(self, particles: np.ndarray, v_mps: float, eta_radps: float, dt_s: float,
                 rng: np.random.Generator) -> np.ndarray:

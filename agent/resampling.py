@@ -1,7 +1,17 @@
-"""Resamplers (Stone Soup style): `resample(particles, log_weights, rng) -> (particles, log_weights)`."""
+"""Resamplers (Stone Soup style): `resample(particles, log_weights, rng) -> (particles, log_weights)`.
+
+`SystematicResampler` draws; `KLDResampler` wraps it and sizes the result (KLD-sampling, Fox 2003);
+`ESSResampler` wraps either and resamples only when the effective sample size is low. `Roughening`
+jitters resampled particles (against sample impoverishment).
+"""
 from __future__ import annotations
 
+from typing import Protocol
+
 import numpy as np
+
+from agent.config import ResamplingConfig, RougheningConfig
+from world.geometry import wrap_angle
 
 
 def normalise_log_weights(log_weights: np.ndarray) -> np.ndarray:
@@ -69,20 +79,60 @@ def _bin_codes(keys: np.ndarray) -> np.ndarray:
     return code
 
 
-class ESSResampler:
-    """Resample with the wrapped resampler only when N_eff < threshold_fraction * N."""
+class Resampler(Protocol):
+    def resample(self, particles: np.ndarray, log_weights: np.ndarray,
+                 rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]: ...
 
-    def __init__(self, resampler: SystematicResampler, threshold_fraction: float = 0.5) -> None:
-        if not 0.0 <= threshold_fraction <= 1.0:
-            raise ValueError(f"threshold_fraction must be in [0, 1], got {threshold_fraction}")
+
+class KLDResampler:
+    """KLD-sampling (Fox 2003) around a systematic resampler: draw max_particles, shuffle, and keep the
+    shortest prefix whose occupied (x, y, yaw) bins it covers well enough (kld_sample_size), at least
+    min_particles."""
+
+    def __init__(self, resampler: SystematicResampler, min_particles: int, max_particles: int,
+                 config: ResamplingConfig) -> None:
+        self.resampler = resampler
+        self.min_particles = int(min_particles)
+        self.max_particles = int(max_particles)
+        self.bin_size = (config.kld_bin_m, config.kld_bin_m, config.kld_bin_yaw_rad)
+        self.epsilon = config.kld_epsilon
+        self.z_quantile = config.kld_z_quantile
+
+    def resample(self, particles: np.ndarray, log_weights: np.ndarray,
+                 rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        drawn, _ = self.resampler.resample(particles, log_weights, rng, n_out=self.max_particles)
+        drawn = drawn[rng.permutation(len(drawn))]                  # a random-order posterior sample
+        n = kld_sample_size(drawn, self.bin_size, self.epsilon, self.z_quantile, self.min_particles)
+        return drawn[:n], np.full(n, -np.log(n))
+
+
+class ESSResampler:
+    """Resample with the wrapped resampler only when N_eff < threshold_fraction * N (or when forced)."""
+
+    def __init__(self, resampler: Resampler, threshold_fraction: float = 0.5) -> None:
         self.resampler = resampler
         self.threshold_fraction = float(threshold_fraction)
 
     def needs_resampling(self, log_weights: np.ndarray) -> bool:
         return effective_sample_size(log_weights) < self.threshold_fraction * len(log_weights)
 
-    def resample(self, particles: np.ndarray, log_weights: np.ndarray,
-                 rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-        if not self.needs_resampling(log_weights):
+    def resample(self, particles: np.ndarray, log_weights: np.ndarray, rng: np.random.Generator,
+                 force: bool = False) -> tuple[np.ndarray, np.ndarray]:
+        """`force`: resample whatever N_eff is (the filter does so when it injects particles)."""
+        if not force and not self.needs_resampling(log_weights):
             return particles, normalise_log_weights(log_weights)
         return self.resampler.resample(particles, log_weights, rng)
+
+
+class Roughening:
+    """Gaussian jitter (position_std_m, position_std_m, yaw_std_rad) added to resampled particles."""
+
+    def __init__(self, config: RougheningConfig) -> None:
+        self.std = [config.position_std_m, config.position_std_m, config.yaw_std_rad]
+
+    def roughen(self, particles: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """New (N, 3) particles, yaw wrapped to (-pi, pi]."""
+        jitter = rng.normal(0.0, 1.0, (len(particles), 3)) * self.std
+        roughened = particles + jitter
+        roughened[:, 2] = wrap_angle(roughened[:, 2])
+        return roughened

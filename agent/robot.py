@@ -59,7 +59,7 @@ class RobotPipeline:
         self.mean_building_size_m = float(fusion.mean_building_size_m if fusion.mean_building_size_m is not None
                                           else city.mean_building_size_m)
         rng = np.random.default_rng(np.random.SeedSequence([seed, 1, self.robot_id]))
-        self.filter = ParticleFilter(city, agent_config.filter, rng)
+        self.filter = ParticleFilter.from_config(city, agent_config.filter, rng)
         self.filter.initialize_global()
         self.cooperative = fusion.mode in FusionConfig.COOPERATIVE_MODES
         self.monitor = RecoveryMonitor(agent_config.recovery, agent_config.cooperation, self.comm_range_m)
@@ -159,8 +159,7 @@ class RobotPipeline:
 
     def _observe(self, pose: np.ndarray, covariance: np.ndarray, neighbours, yaw: float) -> str:
         """Status from the recovery monitor; in mode "coop" also re-draw particles while global / lost."""
-        cfg = self.config.filter
-        mass = self.filter.mass_near(pose, cfg.cluster_radius_m)
+        mass = self.filter.mass_near(pose, self.config.filter.estimator.cluster_radius_m)
         largest_std_m = float(np.sqrt(max(np.linalg.eigvalsh(covariance[:2, :2])[-1], 0.0)))
         status = self.monitor.observe(self.filter.last_view_log_ratio, mass, largest_std_m, pose[:2],
                                       covariance[:2, :2], neighbours)

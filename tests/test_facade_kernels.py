@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from agent.config import FilterConfig
+from agent.config import MeasurementConfig, RayCastConfig
 from agent.facade_index import BruteForceFacadeIndex, GridFacadeIndex, first_hits
 from agent.measurement_model import FacadeMeasurementModel
 from deploy.bench.synthetic_city import city_from_footprints, grid_city, square
@@ -68,8 +68,8 @@ def test_kernel_equals_numpy_on_random_and_degenerate_poses(kind, city_name, cel
 def test_hand_cases_on_both_backends(backend, index):
     # building 0 = [10, 20] x [-5, 5]; building 1 = [25, 35] x [-5, 5] right behind it
     city = city_from_footprints("row", [square(15, 0, 5), square(30, 0, 5)], (-20.0, -20.0, 50.0, 20.0))
-    model = FacadeMeasurementModel(city, FilterConfig(camera_range_m=40.0, facade_index=index,
-                                                      grid_cell_size_m=4.0, ray_cast_backend=backend))
+    model = FacadeMeasurementModel(city, MeasurementConfig(camera_range_m=40.0),
+                                   RayCastConfig(facade_index=index, grid_cell_size_m=4.0, backend=backend))
     particles = np.array([
         [0.0, 0.0, 0.0],             # faces building 0's west facade
         [0.0, 0.0, math.pi],         # facing away
@@ -98,9 +98,9 @@ def test_unknown_backend_and_grid_over_memory_budget_are_clear_errors():
 def test_ahead_of_time_kernel_runs_without_numba_in_the_process():
     import subprocess
     import sys
-    code = ("import sys, numpy as np; from agent.config import FilterConfig; "
+    code = ("import sys, numpy as np; from agent.config import MeasurementConfig; "
             "from agent.measurement_model import FacadeMeasurementModel; from world.default_map import default_city; "
-            "m = FacadeMeasurementModel(default_city(), FilterConfig()); b, f = m.view(np.array([[0.0, 0.0, 0.3]])); "
+            "m = FacadeMeasurementModel(default_city(), MeasurementConfig()); b, f = m.view(np.array([[0.0, 0.0, 0.3]])); "
             "print(int(b[0]), bool(f[0]), 'numba' in sys.modules, 'llvmlite' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
     assert out[2:] == ["False", "False"]

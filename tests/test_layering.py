@@ -95,7 +95,7 @@ def test_agent_imports_no_middleware_no_cli_and_no_ground_truth_modules(path):
     top = {m.split(".")[0] for m in modules}
     assert not top & {"zenoh", "typer", "rich", "msgpack", "protocol", "deploy"}, sorted(top)
     world = {m for m in modules if m.split(".")[0] == "world"}
-    assert world <= {"world.city_map", "world.config", "world.geometry"}, sorted(world)   # maps, configs, maths
+    assert world <= {"world.city_map", "world.config", "world.config_checks", "world.geometry"}, sorted(world)
 
 
 # ---- robots never see ground truth -----------------------------------------------------------------

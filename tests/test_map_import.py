@@ -133,7 +133,7 @@ def _two_building_city(landmark_ids):
 
 
 def test_ray_hitting_a_non_landmark_first_is_none_for_camera_and_filter():
-    from agent.config import FilterConfig
+    from agent.config import MeasurementConfig
     from agent.measurement_model import FacadeMeasurementModel
     city = _two_building_city((1,))                 # only the far building is a landmark (class 0)
     assert city.n_landmarks == 1 and city.landmark_names == ["far"]
@@ -142,7 +142,7 @@ def test_ray_hitting_a_non_landmark_first_is_none_for_camera_and_filter():
                       [0.0, 8.0, 0.0],            # passes north of the occluder -> far (class 0)
                       [0.0, 0.0, math.pi]])       # looks away -> none
     assert camera.labels(poses).tolist() == [NONE_LABEL, 0, NONE_LABEL]
-    model = FacadeMeasurementModel(city, FilterConfig(camera_range_m=40.0))
+    model = FacadeMeasurementModel(city, MeasurementConfig(camera_range_m=40.0))
     building, free = model.view(poses)
     assert building.tolist() == [-1, 0, -1] and free.all()
     # Same geometry, both landmarks: the occluder is class 0, the far building class 1.

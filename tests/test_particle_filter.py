@@ -6,11 +6,13 @@ import math
 import numpy as np
 import pytest
 
-from agent.config import FilterConfig
+from agent.config import (EstimatorConfig, FilterConfig, InjectionConfig, MeasurementConfig, MotionConfig,
+                          ResamplingConfig)
 from agent.facade_index import BruteForceFacadeIndex, GridFacadeIndex
 from agent.measurement_model import FacadeMeasurementModel
 from agent.motion_model import UnicycleMotionModel
 from agent.particle_filter import ParticleFilter
+from agent.estimators import ClusterEstimator
 from agent.resampling import ESSResampler, SystematicResampler, effective_sample_size, normalise_log_weights
 from deploy.bench.synthetic_city import city_from_footprints, grid_city, square
 
@@ -22,7 +24,7 @@ def row_city():
 
 
 def test_eq17_zero_noise_by_hand():
-    model = UnicycleMotionModel(0.0, 0.0, heading_rule="mid")
+    model = UnicycleMotionModel(MotionConfig(0.0, 0.0, heading_rule="mid"))
     particles = np.array([[1.0, 2.0, 0.0], [0.0, 0.0, math.pi - 0.05]])
     moved = model.predict(particles, 2.0, 0.2, 0.5, np.random.default_rng(0))
     # yaw += 0.5 * 0.2 = 0.1; step 1 m along the mid-angle yaw_prev + 0.05
@@ -34,21 +36,21 @@ def test_eq17_zero_noise_by_hand():
 def test_default_heading_rule_reproduces_the_world_eq1_exactly():
     from world.robots import unicycle_step
     particles = np.array([[1.0, 2.0, 0.3], [-4.0, 0.5, math.pi - 0.05]])
-    moved = UnicycleMotionModel(0.0, 0.0).predict(particles, 0.8, 1.2, 0.5, np.random.default_rng(0))
+    moved = UnicycleMotionModel(MotionConfig(0.0, 0.0)).predict(particles, 0.8, 1.2, 0.5, np.random.default_rng(0))
     assert np.allclose(moved, unicycle_step(particles, 0.8, 1.2, 0.5), atol=1e-12)
     with pytest.raises(ValueError, match="heading_rule"):
-        UnicycleMotionModel(0.0, 0.0, heading_rule="end")
+        MotionConfig(0.0, 0.0, heading_rule="end")
 
 
 def test_eq17_noise_statistics():
-    model = UnicycleMotionModel(0.1, 0.0)
+    model = UnicycleMotionModel(MotionConfig(0.1, 0.0))
     moved = model.predict(np.zeros((20000, 3)), 1.0, 0.0, 1.0, np.random.default_rng(1))
     assert moved[:, 0].mean() == pytest.approx(1.0, abs=0.005)
     assert moved[:, 0].std() == pytest.approx(0.1, rel=0.05)
 
 
 def test_expected_building_front_behind_away_and_occluded(row_city):
-    model = FacadeMeasurementModel(row_city, FilterConfig(camera_range_m=40.0))
+    model = FacadeMeasurementModel(row_city, MeasurementConfig(camera_range_m=40.0))
     particles = np.array([
         [0.0, 0.0, 0.0],            # faces building 0's west facade from the front
         [0.0, 3.0, 0.1],            # slightly up-angled, still hits building 0 (x=10, y=4)
@@ -61,15 +63,15 @@ def test_expected_building_front_behind_away_and_occluded(row_city):
         [0.0, 10.0, 0.0],           # ray passes above both buildings
     ])
     assert list(model.expected_building(particles)) == [0, 0, -1, 0, 1, 1, 0, -1, -1]
-    short = FacadeMeasurementModel(row_city, FilterConfig(camera_range_m=20.0))
+    short = FacadeMeasurementModel(row_city, MeasurementConfig(camera_range_m=20.0))
     assert short.expected_building(particles[6:7])[0] == -1                         # beyond range
 
 
 def test_log_likelihood_values(row_city):
     floor = 0.1
-    model = FacadeMeasurementModel(row_city, FilterConfig(likelihood_floor=floor, no_building_likelihood=1e-3,
-                                                          outside_free_space_log_likelihood=-30.0,
-                                                          likelihood_exponent=1.0))   # untempered eq (20)
+    model = FacadeMeasurementModel(row_city, MeasurementConfig(likelihood_floor=floor, no_building_likelihood=1e-3,
+                                                               outside_free_space_log_likelihood=-30.0,
+                                                               likelihood_exponent=1.0))   # untempered eq (20)
     particles = np.array([[0.0, 0.0, 0.0], [22.5, 0.0, 0.0], [0.0, 0.0, math.pi], [15.0, 0.0, 0.0],
                           [60.0, 0.0, math.pi]])
     probs = np.array([0.9, 0.1])
@@ -132,8 +134,8 @@ def test_normalise_all_minus_inf_gives_uniform():
     assert np.allclose(np.exp(normalise_log_weights(np.array([np.nan, 0.0]))), [0.0, 1.0])
 
 
-def make_filter(city, n=2000, **config):
-    pf = ParticleFilter(city, FilterConfig(n_particles=n, **config), np.random.default_rng(5))
+def make_filter(city, n=2000, **parts):
+    pf = ParticleFilter.from_config(city, FilterConfig(n_particles=n, **parts), np.random.default_rng(5))
     pf.initialize_global()
     return pf
 
@@ -182,8 +184,9 @@ def test_estimate_circular_mean_across_pi(row_city):
 
 
 def test_magnetometer_term_prefers_matching_yaw(row_city):
-    pf = make_filter(row_city, n=2, use_magnetometer=True, magnetometer_yaw_std_rad=0.1,
-                     resample_ess_fraction=0.0, injection_alpha_fast=0.0, injection_alpha_slow=0.0)
+    pf = make_filter(row_city, n=2, measurement=MeasurementConfig(use_magnetometer=True, magnetometer_yaw_std_rad=0.1),
+                     resampling=ResamplingConfig(ess_fraction=0.0),
+                     injection=InjectionConfig(alpha_fast=0.0, alpha_slow=0.0))
     pf.particles = np.array([[0.0, 10.0, 0.0], [0.0, 10.0, 1.0]])     # both see nothing
     pf.log_weights = np.log([0.5, 0.5])
     pf.update(np.array([0.5, 0.5]), yaw_rad=0.0)
@@ -200,7 +203,7 @@ def test_expected_building_matches_camera_label_and_free_space_on_default_city()
     from world.config import CameraConfig
     from world.default_map import default_city
     city = default_city()
-    model = FacadeMeasurementModel(city, FilterConfig(camera_range_m=CameraConfig().range_m))
+    model = FacadeMeasurementModel(city, MeasurementConfig(camera_range_m=CameraConfig().range_m))
     rng = np.random.default_rng(3)
     xmin, ymin, xmax, ymax = city.bounds
     poses = np.column_stack([rng.uniform(xmin - 5, xmax + 5, 6000), rng.uniform(ymin - 5, ymax + 5, 6000),
@@ -222,7 +225,7 @@ def test_kld_sample_size_grows_with_spread():
 
 
 def test_kld_filter_starts_large_and_shrinks(row_city):
-    pf = ParticleFilter(row_city, FilterConfig(n_particles=200, kld_max_factor=20.0), np.random.default_rng(2))
+    pf = make_filter(row_city, n=200, resampling=ResamplingConfig(kld_max_factor=20.0))
     pf.initialize_global()
     assert len(pf.particles) == 4000
     pf.log_weights = normalise_log_weights(np.where(np.arange(4000) == 7, 0.0, -np.inf))   # one survivor
@@ -236,39 +239,41 @@ def test_cluster_estimator_picks_the_heavier_mode_mean_lies_between(row_city):
     light = np.column_stack([rng.normal(40.0, 0.3, 400), rng.normal(10.0, 0.3, 400), np.zeros(400)])
     estimates = {}
     for estimator in ("cluster", "mean"):
-        pf = ParticleFilter(row_city, FilterConfig(n_particles=1000, estimator=estimator), rng)
+        pf = ParticleFilter.from_config(row_city, FilterConfig(n_particles=1000, estimator=EstimatorConfig(estimator)),
+                                        rng)
         pf.particles = np.concatenate([heavy, light])
         pf.log_weights = np.full(1000, -np.log(1000))
         estimates[estimator] = pf.estimate()
     assert estimates["cluster"][0][:2] == pytest.approx(heavy[:, :2].mean(axis=0), abs=1e-9)
     assert estimates["mean"][0][0] == pytest.approx(16.0, abs=0.2)             # eq (21): between the modes
     assert estimates["cluster"][1][0, 0] > 300.0                               # covariance shows both modes
-    with pytest.raises(ValueError, match="estimator"):
-        ParticleFilter(row_city, FilterConfig(estimator="median"), rng)
+    with pytest.raises(ValueError, match="EstimatorConfig.kind must be one of 'cluster', 'mean'"):
+        EstimatorConfig(kind="median")
 
 
 def test_likelihood_exponent_tempers_free_particles_only(row_city):
     particles = np.array([[0.0, 0.0, 0.0], [22.5, 0.0, 0.0], [15.0, 0.0, 0.0]])     # last: inside building 0
     probs = np.array([0.9, 0.1])
-    full = FacadeMeasurementModel(row_city, FilterConfig(likelihood_exponent=1.0)).log_likelihood(particles, probs)
-    half = FacadeMeasurementModel(row_city, FilterConfig(likelihood_exponent=0.5)).log_likelihood(particles, probs)
+    full = FacadeMeasurementModel(row_city, MeasurementConfig(likelihood_exponent=1.0)).log_likelihood(particles, probs)
+    half = FacadeMeasurementModel(row_city, MeasurementConfig(likelihood_exponent=0.5)).log_likelihood(particles, probs)
     assert half[:2] == pytest.approx(0.5 * full[:2]) and half[2] == full[2] == -30.0
     with pytest.raises(ValueError, match="likelihood_exponent"):
-        FacadeMeasurementModel(row_city, FilterConfig(likelihood_exponent=0.0))
+        MeasurementConfig(likelihood_exponent=0.0)
 
 
 def test_dominant_cluster_sparse_path_equals_dense(monkeypatch):
-    import agent.particle_filter as particle_filter
+    import agent.estimators as estimators
     city = grid_city(17)
     rng = np.random.default_rng(11)
-    pf = make_filter(city, n=3000, kld_max_factor=1.0)
+    pf = make_filter(city, n=3000, resampling=ResamplingConfig(kld_max_factor=1.0))
+    assert isinstance(pf.estimator, ClusterEstimator)
     modes = np.array([[20.0, 30.0], [80.0, 95.0], [60.0, 10.0]])
     pf.particles[:, :2] = modes[rng.integers(0, 3, 3000)] + rng.normal(0.0, 2.5, (3000, 2))
     pf.log_weights = np.log(rng.dirichlet(np.ones(3000)))
     w = pf.weights() / pf.weights().sum()
-    dense_members, dense_estimate = pf._dominant_cluster(w), pf.estimate()
-    monkeypatch.setattr(particle_filter, "_DENSE_CLUSTER_CELLS", 0)
-    assert np.array_equal(pf._dominant_cluster(w), dense_members)
+    dense_members, dense_estimate = pf.estimator.dominant_cluster(pf.particles, w), pf.estimate()
+    monkeypatch.setattr(estimators, "DENSE_CLUSTER_CELLS", 0)
+    assert np.array_equal(pf.estimator.dominant_cluster(pf.particles, w), dense_members)
     for got, want in zip(pf.estimate(), dense_estimate):
         assert np.array_equal(got, want)
 

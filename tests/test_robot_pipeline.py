@@ -7,7 +7,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 import pytest
 
-from agent.config import AgentConfig, FilterConfig, FusionConfig
+from agent.config import AgentConfig, FilterConfig, FusionConfig, InjectionConfig, MeasurementConfig
 from agent.gossip import run_lockstep_gossip
 from agent.measurement_model import FacadeMeasurementModel
 from agent.robot import RobotPipeline
@@ -35,7 +35,7 @@ class PoseOracleClassifier:
         self.city = city
         self.n_classes = city.n_landmarks + 1
         self.hit_prob = hit_prob
-        self.model = FacadeMeasurementModel(city, FilterConfig())
+        self.model = FacadeMeasurementModel(city, MeasurementConfig())
 
     def predict(self, image):
         label = int(self.model.expected_building(np.asarray(image, dtype=float)[None, :])[0])
@@ -51,8 +51,8 @@ def block_city():
                                           square(12, -12, 5)], (-30.0, -30.0, 30.0, 30.0))
 
 
-def pipeline(city, robot_id=0, seed=3, n_particles=1500, mode="wnbc", **filter_options):
-    config = AgentConfig(fusion=FusionConfig(mode=mode), filter=FilterConfig(n_particles=n_particles, **filter_options))
+def pipeline(city, robot_id=0, seed=3, n_particles=1500, mode="wnbc", **filter_parts):
+    config = AgentConfig(fusion=FusionConfig(mode=mode), filter=FilterConfig(n_particles=n_particles, **filter_parts))
     return RobotPipeline(robot_id, city, config, PoseOracleClassifier(city), seed, 0.5, 6.0)
 
 
@@ -139,9 +139,10 @@ def test_closed_loop_error_shrinks(block_city):
 
 
 def test_recovers_from_a_filter_collapsed_on_a_wrong_place(block_city):
-    # augmented-MCL injection is off by default (see FilterConfig.injection_max_fraction): turned on here
+    # augmented-MCL injection is off by default (see FilterConfig.injection.max_fraction): turned on here
     # untempered likelihood (eq 20 as printed): tempering (the default 0.3) slows this recovery down
-    robot = pipeline(block_city, 0, seed=2, n_particles=1500, injection_max_fraction=0.1, likelihood_exponent=1.0)
+    robot = pipeline(block_city, 0, seed=2, n_particles=1500, injection=InjectionConfig(max_fraction=0.1),
+                     measurement=MeasurementConfig(likelihood_exponent=1.0))
     robot.classifier.hit_prob = 0.6                       # a mediocre classifier
     robot.filter.particles[:] = [20.0, 0.0, 1.0]          # every particle at one wrong pose
     errors = drive_loop(block_city, robot, 220, np.random.default_rng(2))

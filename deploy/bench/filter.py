@@ -24,7 +24,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from agent.config import FilterConfig
+from agent.config import FilterConfig, ResamplingConfig
 from agent.facade_index import make_facade_index
 from agent.particle_filter import ParticleFilter
 from deploy.bench.synthetic_city import grid_city
@@ -41,7 +41,7 @@ def _best_of(function, repeats: int) -> float:
 
 def _filter(city, config: FilterConfig, seed: int) -> tuple[ParticleFilter, np.ndarray]:
     rng = np.random.default_rng(seed)
-    pf = ParticleFilter(city, config, rng)
+    pf = ParticleFilter.from_config(city, config, rng)
     pf.initialize_global()
     probs = rng.dirichlet(np.ones(city.n_landmarks + 1))
     return pf, probs
@@ -64,10 +64,11 @@ def bench_step(city, config: FilterConfig, repeats: int, seed: int, clock=time.p
 
 
 def bench_rays(city, config: FilterConfig, particles: np.ndarray, backend: str, repeats: int) -> float:
-    cell_m = config.grid_cell_size_m or config.camera_range_m / 4.0
-    index = make_facade_index(city, config.facade_index, config.facade_index_min_facades, cell_m, backend)
-    index.view(particles[:8], config.camera_range_m)               # compile / load the kernel first
-    return len(particles) / _best_of(lambda: index.view(particles, config.camera_range_m), repeats)
+    ray_cast, range_m = config.ray_cast, config.measurement.camera_range_m
+    cell_m = ray_cast.grid_cell_size_m or range_m / 4.0
+    index = make_facade_index(city, ray_cast.facade_index, ray_cast.facade_index_min_facades, cell_m, backend)
+    index.view(particles[:8], range_m)               # compile / load the kernel first
+    return len(particles) / _best_of(lambda: index.view(particles, range_m), repeats)
 
 
 def step_profile(city, config: FilterConfig, repeats: int, seed: int) -> dict:
@@ -85,7 +86,7 @@ def step_profile(city, config: FilterConfig, repeats: int, seed: int) -> dict:
 def run(n_particles: int, repeats: int, seed: int) -> dict:
     from world.default_map import default_city
     city = default_city()
-    fixed = FilterConfig(n_particles=n_particles, kld_max_factor=1.0)
+    fixed = FilterConfig(n_particles=n_particles, resampling=ResamplingConfig(kld_max_factor=1.0))
     step_s, count = bench_step(city, fixed, repeats, seed)
     step_cpu_s, _ = bench_step(city, fixed, repeats, seed, clock=time.thread_time)
     global_s, global_count = bench_step(city, FilterConfig(n_particles=n_particles), repeats, seed)
