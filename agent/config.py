@@ -3,26 +3,32 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Literal, get_args
 
 from world.config_checks import check_literals, check_nested, check_number
+
+
+FusionMode = Literal["single", "nbc", "wnbc", "oracle", "coop"]
+HopRelevance = Literal["power", "exp", "overlap"]
+RelevanceRule = Literal["prior", "evidence"]
+CoopVectors = Literal["wnbc", "single"]
 
 
 @dataclass(frozen=True)
 class FusionConfig:
     # single | nbc | wnbc | oracle | coop ("coop" = wnbc vectors + neighbours' belief summaries, agent/cooperation.py)
-    mode: str = "coop"
+    mode: FusionMode = "coop"
     # eq (14), p(R | r) with rho = comm_range_m, H = mean_building_size_m (None = from the world config
     # and the map). hop_relevance (see agent/fusion.py): "power" r ** (-rho / H) (1 at one hop);
     # "exp" exp(-d / H); "overlap" 1 - d / H (two parallel cameras d apart aim at one building of
     # size H); d = r * hop_distance_fraction * rho; "exp"/"overlap" are kept >= min_hop_relevance.
     comm_range_m: float | None = None
     mean_building_size_m: float | None = None
-    hop_relevance: str = "overlap"
+    hop_relevance: HopRelevance = "overlap"
     hop_distance_fraction: float = 0.5
     min_hop_relevance: float = 0.05
     # eq (12): "prior" = as printed; "evidence" = P(R) as the prior of a mixture likelihood (fusion.py)
-    relevance_rule: str = "evidence"
+    relevance_rule: RelevanceRule = "evidence"
     # eq (6) assumes independent measurements; neighbours 2-8 m apart see the same view with the same
     # confusion, so each other robot's vector enters as p(z_h | O) ** neighbour_exponent (1 = eq 6).
     # Measured (line, seeds 0-3, with the defaults above and likelihood_exponent 0.3), wnbc mean error:
@@ -35,13 +41,23 @@ class FusionConfig:
     # mode "coop": how the landmark vectors are fused ("wnbc" as above, or "single": own vector only, the
     # robots then cooperate through their belief summaries alone). Measured (seeds 0-1, 400 steps), coop mean
     # error with wnbc / single vectors: line 1.62 / 1.45 m, spread 1.76 / 1.60 m (docs/estimation.md)
-    coop_vectors: str = "single"
+    coop_vectors: CoopVectors = "single"
 
-    MODES = ("single", "nbc", "wnbc", "oracle", "coop")
+    MODES = get_args(FusionMode)
     COOPERATIVE_MODES = ("coop",)        # modes that share belief summaries and use the range likelihood
-    HOP_RELEVANCES = ("power", "exp", "overlap")
-    RELEVANCE_RULES = ("prior", "evidence")
-    COOP_VECTORS = ("wnbc", "single")
+    HOP_RELEVANCES = get_args(HopRelevance)
+    RELEVANCE_RULES = get_args(RelevanceRule)
+    COOP_VECTORS = get_args(CoopVectors)
+
+    def __post_init__(self) -> None:
+        check_literals(self)
+        check_number(self, "comm_range_m", low=0.0, low_open=True, optional=True)
+        check_number(self, "mean_building_size_m", low=0.0, low_open=True, optional=True)
+        check_number(self, "hop_distance_fraction", low=0.0, high=1.0, low_open=True)
+        check_number(self, "min_hop_relevance", low=0.0, high=1.0)
+        check_number(self, "neighbour_exponent", low=0.0, high=1.0, low_open=True)
+        check_number(self, "yaw_concentration", low=0.0)
+        check_number(self, "probability_floor", low=0.0, high=1.0, high_open=True)
 
 
 HeadingRule = Literal["new", "mid"]
@@ -211,6 +227,15 @@ class CooperationConfig:
     likelihood_exponent: float = 0.5
     tracking_likelihood_exponent: float = 0.05
 
+    def __post_init__(self) -> None:
+        check_number(self, "max_hops", low=1, integer=True)
+        check_number(self, "range_softness_m", low=0.0, low_open=True)
+        check_number(self, "min_confidence", low=0.0, high=1.0)
+        check_number(self, "max_belief_std_m", low=0.0, low_open=True)
+        check_number(self, "outlier_probability", low=0.0, high=1.0)
+        check_number(self, "likelihood_exponent", low=0.0)
+        check_number(self, "tracking_likelihood_exponent", low=0.0)
+
 
 @dataclass(frozen=True)
 class RecoveryConfig:
@@ -236,6 +261,17 @@ class RecoveryConfig:
     # consistency (99 % ellipse) of coop spread seed 0: 0.60 with 0.25, 0.86 with 1.25, 0.95 with 2.25 m^2
     covariance_floor_m2: float = 2.0
 
+    def __post_init__(self) -> None:
+        check_number(self, "view_score_alpha", low=0.0, high=1.0, low_open=True)
+        check_number(self, "lost_view_score")
+        check_number(self, "lost_after_steps", low=1, integer=True)
+        check_number(self, "conflict_after_steps", low=1, integer=True)
+        for name in ("neighbour_sample_fraction", "global_sample_fraction", "tracking_mass", "conflict_probability"):
+            check_number(self, name, low=0.0, high=1.0)
+        check_number(self, "tracking_std_m", low=0.0, low_open=True)
+        check_number(self, "sample_yaw_std_rad", low=0.0)
+        check_number(self, "covariance_floor_m2", low=0.0)
+
 
 @dataclass(frozen=True)
 class AgentConfig:
@@ -245,3 +281,8 @@ class AgentConfig:
     recovery: RecoveryConfig = field(default_factory=RecoveryConfig)
     torch_threads: int = 1
     gossip_round_timeout_s: float = 0.5  # distributed only: a neighbour silent this long counts as done
+
+    def __post_init__(self) -> None:
+        check_nested(self)
+        check_number(self, "torch_threads", low=1, integer=True)
+        check_number(self, "gossip_round_timeout_s", low=0.0, low_open=True)

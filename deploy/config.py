@@ -67,25 +67,11 @@ class RunConfig:
         return result
 
     def validate(self) -> None:
-        if self.world.formation.preset not in FORMATION_PRESETS:
-            raise ConfigError(f"world.formation.preset must be one of {', '.join(FORMATION_PRESETS)}, "
-                              f"got {self.world.formation.preset!r}")
         if self.steps < 1:
             raise ConfigError(f"steps must be >= 1, got {self.steps}")
         if self.seed < 0:
             raise ConfigError(f"seed must be >= 0, got {self.seed}")
-        if self.world.n_robots < 1:
-            raise ConfigError(f"world.n_robots must be >= 1, got {self.world.n_robots}")
-        if self.world.time_step_s <= 0:
-            raise ConfigError(f"world.time_step_s must be > 0, got {self.world.time_step_s}")
-        if self.world.comm_range_m <= 0:
-            raise ConfigError(f"world.comm_range_m must be > 0, got {self.world.comm_range_m}")
-        if self.agent.filter.n_particles < 10:
-            raise ConfigError(f"agent.filter.n_particles must be >= 10, got {self.agent.filter.n_particles}")
-        if self.agent.fusion.mode not in self.agent.fusion.MODES:
-            raise ConfigError(
-                f"agent.fusion.mode must be one of {', '.join(self.agent.fusion.MODES)}, got {self.agent.fusion.mode!r}"
-            )
+        # world and agent values check themselves (WorldConfig, AgentConfig __post_init__)
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -135,13 +121,27 @@ def _from_dict(cls: type, data: object, prefix: str):
     if cls is FormationConfig and "preset" in values:     # [world.formation] preset = "split": its values first
         if values["preset"] not in FORMATION_PRESETS:
             raise ConfigError(f"{prefix}preset must be one of {', '.join(FORMATION_PRESETS)}, got {values['preset']!r}")
-        return formation_preset(values.pop("preset"), **values)
-    return cls(**values)
+        return _checked(formation_preset, values.pop("preset"), **values)
+    return _checked(cls, **values)
+
+
+def _checked(build, *args, **kwargs):
+    """build(...), its ValueError (a config's own check) as a ConfigError."""
+    try:
+        return build(*args, **kwargs)
+    except ConfigError:
+        raise
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from None
 
 
 def _coerce(hint: object, value: object, name: str):
     if dataclasses.is_dataclass(hint):
         return _from_dict(hint, value, prefix=f"{name}.")
+    if typing.get_origin(hint) is typing.Literal:
+        if value not in typing.get_args(hint):
+            raise ConfigError(f"{name} must be one of {', '.join(map(str, typing.get_args(hint)))}, got {value!r}")
+        return value
     options = typing.get_args(hint) if typing.get_origin(hint) in (typing.Union, type(int | None)) else (hint,)
     if value is None and type(None) in options:
         return None
@@ -166,6 +166,6 @@ def _replace_dotted(obj, parts: list[str], value: object, dotted: str):
         raise ConfigError(f"unknown key {dotted!r}")
     if len(parts) == 1:
         hint = typing.get_type_hints(type(obj))[parts[0]]
-        return dataclasses.replace(obj, **{parts[0]: _coerce(hint, value, dotted)})
+        return _checked(dataclasses.replace, obj, **{parts[0]: _coerce(hint, value, dotted)})
     inner = _replace_dotted(getattr(obj, parts[0]), parts[1:], value, dotted)
-    return dataclasses.replace(obj, **{parts[0]: inner})
+    return _checked(dataclasses.replace, obj, **{parts[0]: inner})

@@ -57,30 +57,6 @@ _KIND_BUILDING, _KIND_CAR, _KIND_TRUNK, _KIND_CROWN = 0, 1, 2, 3
 RENDER_KERNELS = ("numba", "numpy")
 
 
-def _check_camera_config(config: CameraConfig) -> None:
-    checks = [
-        (config.width_px >= 1 and config.height_px >= 1, "width_px and height_px must be >= 1"),
-        (0.0 < config.horizontal_fov_rad < math.pi, "horizontal_fov_rad must be in (0, pi)"),
-        (config.mount_height_m > 0.0, "mount_height_m must be > 0"),
-        (abs(config.pitch_rad) < math.radians(60.0), "pitch_rad must be within +-60 deg"),
-        (config.range_m > 0.0, "range_m must be > 0"),
-        (config.haze_distance_m > 0.0, "haze_distance_m must be > 0"),
-        (config.pixel_noise_std >= 0.0, "pixel_noise_std must be >= 0"),
-        (0.0 <= config.exposure_jitter < 1.0, "exposure_jitter must be in [0, 1)"),
-        (0.0 <= config.ambient_fraction <= 1.0, "ambient_fraction must be in [0, 1]"),
-        (config.blur_sigma_px >= 0.0, "blur_sigma_px must be >= 0"),
-        (len(config.haze_rgb) == 3, "haze_rgb must have 3 components"),
-    ]
-    values = [config.horizontal_fov_rad, config.mount_height_m, config.pitch_rad, config.range_m,
-              config.haze_distance_m, config.pixel_noise_std, config.exposure_jitter,
-              config.sun_azimuth_rad, config.ambient_fraction, config.blur_sigma_px]
-    if not all(math.isfinite(v) for v in values):
-        raise ValueError("camera config: all values must be finite")
-    for ok, message in checks:
-        if not ok:
-            raise ValueError(f"camera config: {message}")
-
-
 def _check_pose(pose: np.ndarray) -> np.ndarray:
     p = np.asarray(pose, dtype=float)
     if p.shape != (3,):
@@ -96,7 +72,6 @@ class CameraRenderer:
     def __init__(self, city: CityMap, config: CameraConfig, kernel: str = "numba") -> None:
         """``kernel``: "numba" (compiled layout and shading, world/camera_kernels.py) or "numpy" (the
         plain twin, the reference): bit-identical images."""
-        _check_camera_config(config)
         if kernel not in RENDER_KERNELS:
             raise ValueError(f"camera kernel must be one of {RENDER_KERNELS}, got {kernel!r}")
         self.kernel = kernel

@@ -44,11 +44,17 @@ def check_number(config: object, name: str, *, low: float | None = None, high: f
     kind = numbers.Integral if integer else numbers.Real
     if isinstance(value, bool) or not isinstance(value, kind):
         raise ValueError(f"{label} must be {'an integer' if integer else 'a number'}, got {value!r}")
-    interval = (f"{'(' if low_open else '['}{'-inf' if low is None else low}, "
-                f"{'inf' if high is None else high}{')' if high_open else ']'}")
+    if low is not None and high is not None:
+        allowed = f"in {'(' if low_open else '['}{low}, {high}{')' if high_open else ']'}"
+    elif low is not None:
+        allowed = f"{'>' if low_open else '>='} {low}"
+    elif high is not None:
+        allowed = f"{'<' if high_open else '<='} {high}"
+    else:
+        allowed = "finite"
     if not math.isfinite(value) or (low is not None and (value <= low if low_open else value < low)) or (
             high is not None and (value >= high if high_open else value > high)):
-        raise ValueError(f"{label} must be finite and in {interval}, got {value!r}")
+        raise ValueError(f"{label} must be {allowed}, got {value!r}")
 
 
 def check_nested(config: object) -> None:

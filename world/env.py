@@ -56,12 +56,6 @@ class SwarmWorld:
 
     def __init__(self, city: CityMap, world_config: WorldConfig, renderer=None) -> None:
         cfg = world_config
-        if int(cfg.n_robots) != cfg.n_robots or cfg.n_robots < 1:
-            raise ValueError(f"WorldConfig.n_robots must be a positive integer, got {cfg.n_robots}")
-        if not np.isfinite(cfg.time_step_s) or cfg.time_step_s <= 0.0:
-            raise ValueError(f"WorldConfig.time_step_s must be positive and finite, got {cfg.time_step_s}")
-        if not np.isfinite(cfg.comm_range_m) or cfg.comm_range_m < 0.0:
-            raise ValueError(f"WorldConfig.comm_range_m must be non-negative and finite, got {cfg.comm_range_m}")
         if renderer is None:
             renderer = CameraRenderer(city, cfg.camera)
         self.city = city

@@ -46,47 +46,21 @@ from world.robots import unicycle_step
 class FormationController:
     """Commands (v [m/s], eta [rad/s]) for n robots; call ``command`` once per world step."""
 
-    def __init__(self, city: CityMap, formation_config: FormationConfig, n_robots: int, *,
-                 max_per_row: int = 5, slot_clearance_m: float = 1.5, safety_clearance_m: float = 0.3,
-                 tracking_gain_per_s: float = 0.6, corner_smoothing_m: float = 3.0,
-                 look_fraction: float = 0.5, look_tolerance_m: float = 0.5) -> None:
+    def __init__(self, city: CityMap, formation_config: FormationConfig, n_robots: int) -> None:
+        """formation_config checks itself (world/config.py); n_robots > 0 is WorldConfig's check."""
         if int(n_robots) != n_robots or n_robots < 1:
             raise ValueError(f"n_robots must be a positive integer, got {n_robots}")
-        if int(max_per_row) != max_per_row or max_per_row < 1:
-            raise ValueError(f"max_per_row must be a positive integer, got {max_per_row}")
         cfg = formation_config
-        for name in ("speed_mps", "spacing_m", "heading_sweep_period_s", "max_turn_rate_radps", "max_speed_mps"):
-            value = getattr(cfg, name)
-            if not np.isfinite(value) or value <= 0.0:
-                raise ValueError(f"FormationConfig.{name} must be positive and finite, got {value}")
-        if not np.isfinite(cfg.heading_sweep_amplitude_rad) or abs(cfg.heading_sweep_amplitude_rad) >= math.pi / 2:
-            raise ValueError(f"FormationConfig.heading_sweep_amplitude_rad must be in (-pi/2, pi/2), "
-                             f"got {cfg.heading_sweep_amplitude_rad}")
-        for name in ("split_lag_m", "split_start_s", "split_ramp_s", "split_hold_s"):
-            value = getattr(cfg, name)
-            if not np.isfinite(value) or value < 0.0:
-                raise ValueError(f"FormationConfig.{name} must be finite and >= 0, got {value}")
-        if cfg.split_lag_m > 0.0 and cfg.split_ramp_s <= 0.0:
-            raise ValueError(f"FormationConfig.split_ramp_s must be > 0 when split_lag_m > 0, got {cfg.split_ramp_s}")
-        if not np.isfinite(cfg.heading_sweep_phase_step_rad):
-            raise ValueError(f"FormationConfig.heading_sweep_phase_step_rad must be finite, "
-                             f"got {cfg.heading_sweep_phase_step_rad}")
-        if not np.isfinite(cfg.look_amplitude_rad) or not 0.0 <= cfg.look_amplitude_rad < math.pi:
-            raise ValueError(f"FormationConfig.look_amplitude_rad must be in [0, pi), got {cfg.look_amplitude_rad}")
-        if cfg.speed_mps >= cfg.max_speed_mps:
-            raise ValueError(f"FormationConfig.speed_mps ({cfg.speed_mps}) must be below max_speed_mps "
-                             f"({cfg.max_speed_mps}) so robots can catch up with their slots")
+        max_per_row = cfg.max_per_row
         self.city = city
         self.config = cfg
         self.n_robots = int(n_robots)
-        self.slot_clearance_m = float(slot_clearance_m)
-        self.safety_clearance_m = float(safety_clearance_m)
-        self.tracking_gain_per_s = float(tracking_gain_per_s)
-        self.corner_smoothing_m = float(corner_smoothing_m)
-        if not np.isfinite(look_fraction) or not 0.0 <= look_fraction < 1.0:
-            raise ValueError(f"look_fraction must be in [0, 1), got {look_fraction}")
-        self.look_fraction = float(look_fraction)
-        self.look_tolerance_m = float(look_tolerance_m)
+        self.slot_clearance_m = float(cfg.slot_clearance_m)
+        self.safety_clearance_m = float(cfg.safety_clearance_m)
+        self.tracking_gain_per_s = float(cfg.tracking_gain_per_s)
+        self.corner_smoothing_m = float(cfg.corner_smoothing_m)
+        self.look_fraction = float(cfg.look_fraction)
+        self.look_tolerance_m = float(cfg.look_tolerance_m)
         self._route = _closed_route(city)
         seg = np.roll(self._route, -1, axis=0) - self._route
         self._seg_length_m = np.hypot(seg[:, 0], seg[:, 1])
