@@ -11,7 +11,10 @@ import numpy as np
 
 from world.geometry import wrap_angle
 
-PROBABILITY_SUM_TOLERANCE = 1e-3   # |sum - 1| above this is "far from 1" (float32 softmax is ~1e-6 off)
+# |sum - 1| above this is "far from 1": the one tolerance of the project (agent inputs and the wire,
+# protocol/validation.py). Every vector is made in float64 (classifier softmax, fusion) and is ~1e-16
+# off; a float32 softmax of <= 64 classes is < 64 * 6e-8 ~ 4e-6 off worst case, ~1e-7 typically.
+PROBABILITY_SUM_TOLERANCE = 1e-6
 
 
 class InvalidInput(ValueError):

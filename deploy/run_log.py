@@ -24,9 +24,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-NONE_LABEL = -1        # the camera sees no landmark (matches world.camera.NONE_LABEL)
+from protocol.limits import MAX_SNAPSHOT_PARTICLES
+from world.camera import NONE_LABEL
+
 MISSING_LABEL = -2     # the robot produced no estimate at this step
-MAX_SNAPSHOT_PARTICLES = 1000
 STATUSES = ("global", "tracking", "lost")   # EstimateMsg.status (agent/recovery.py); index = RunLog.status code
 SNAPSHOT_FRACTIONS = (0.0, 0.25, 0.5, 0.75, 1.0)
 

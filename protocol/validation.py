@@ -13,9 +13,10 @@ from collections.abc import Iterable
 
 import numpy as np
 
+from agent.validation import PROBABILITY_SUM_TOLERANCE
 from protocol.errors import ProtocolError
 from protocol.limits import (ANGLE_ATOL_RAD, BELIEF_FLOATS, MAX_BELIEF_ABS_M, MAX_BELIEF_VARIANCE_M2, MAX_CLASSES,
-                             MAX_ROBOTS, MAX_STEP, MAX_TEXT_CHARS, PROB_SUM_ATOL)
+                             MAX_ROBOTS, MAX_STEP, MAX_TEXT_CHARS)
 
 _COUNTER_NAME = re.compile(r"[a-z][a-z0-9_.]{0,47}")
 
@@ -148,8 +149,8 @@ def probabilities(name: str, value: object) -> np.ndarray:
     if (probs < 0.0).any():
         raise ProtocolError("bad_value", f"{name} has negative probabilities")
     total = float(probs.sum())
-    if abs(total - 1.0) > PROB_SUM_ATOL:
-        raise ProtocolError("bad_value", f"{name} sums to {total!r}, not 1 (atol {PROB_SUM_ATOL})")
+    if abs(total - 1.0) > PROBABILITY_SUM_TOLERANCE:
+        raise ProtocolError("bad_value", f"{name} sums to {total!r}, not 1 (atol {PROBABILITY_SUM_TOLERANCE})")
     return probs
 
 
