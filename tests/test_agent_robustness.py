@@ -12,15 +12,10 @@ import pytest
 
 from deploy.processes import start_process, stop_processes
 from deploy.recorder import read_recording
-from helpers_processes import (assert_no_orphans, assert_sessions_closed, make_untrained_model, start_swarm,
+from helpers_processes import (assert_no_orphans, assert_sessions_closed, start_swarm,
                                swarm_cli, unique_swarm_id, wait_for_text, write_test_config)
 
 HERE = Path(__file__).resolve().parent
-
-
-@pytest.fixture(scope="module")
-def model_path(tmp_path_factory) -> Path:
-    return make_untrained_model(tmp_path_factory.mktemp("model") / "untrained.pt")
 
 
 def test_agent_fed_garbage_keeps_running_and_counts_drops(tmp_path, model_path):

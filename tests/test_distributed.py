@@ -12,7 +12,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-import pytest
 from typer.testing import CliRunner
 
 from deploy.cli import app
@@ -22,17 +21,12 @@ from deploy.metrics import compute_metrics, metrics_json
 from deploy.processes import start_process, stop_processes
 from deploy.recorder import read_recording
 from deploy.sim import run_in_process
-from helpers_processes import (assert_no_orphans, assert_sessions_closed, make_untrained_model, start_swarm,
+from helpers_processes import (assert_no_orphans, assert_sessions_closed, start_swarm,
                               swarm_cli, unique_swarm_id, wait_for_text, write_test_config)
 
 ROOT = Path(__file__).resolve().parents[1]
 LOCALIZATION_KEYS = {"mean_error_m", "median_error_m", "max_final_error_m", "convergence_step", "robots",
                      "identification", "converged_count"}
-
-
-@pytest.fixture(scope="module")
-def model_path(tmp_path_factory) -> Path:
-    return make_untrained_model(tmp_path_factory.mktemp("model") / "untrained.pt")
 
 
 def run_cli(args: list[str], timeout_s: float = 150.0) -> subprocess.CompletedProcess:

@@ -24,17 +24,12 @@ from deploy.link_events import events_of_command, link_command
 from deploy.processes import stop_processes
 from deploy.recorder import read_recording
 from deploy.sim import load_scenario, run_in_process
-from helpers_processes import (assert_no_orphans, assert_sessions_closed, make_untrained_model, start_agents,
+from helpers_processes import (assert_no_orphans, assert_sessions_closed, start_agents,
                                start_swarm, unique_swarm_id, wait_for_text)
 from protocol import LinkCommand
 from world.comm_graph import LinkOverrides
 
 runner = CliRunner()
-
-
-@pytest.fixture(scope="module")
-def model_path(tmp_path_factory) -> Path:
-    return make_untrained_model(tmp_path_factory.mktemp("model") / "untrained.pt")
 
 
 # ---- LinkOverrides accessors --------------------------------------------------------------------

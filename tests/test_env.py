@@ -7,14 +7,8 @@ import numpy as np
 import pytest
 
 from world.config import WorldConfig
-from world.default_map import default_city
 from world.env import GroundTruth, Observation, SwarmWorld
 from world.robots import unicycle_step
-
-
-@pytest.fixture(scope="module")
-def city():
-    return default_city()
 
 
 def _observations_equal(a: dict, b: dict) -> bool:

@@ -1,7 +1,6 @@
 """`swarm experiment`: seeds x fusion modes -> results.csv and results.md."""
 import csv
 
-import numpy as np
 import pytest
 from typer.testing import CliRunner
 
@@ -12,15 +11,7 @@ from deploy.cli_common import parse_seeds
 from deploy.config import load_config
 from deploy.experiment import results_markdown, summarize, t_interval_95
 from world.config import FORMATION_PRESETS
-
-
-class FakeClassifier:
-    n_classes = 18
-
-    def predict(self, image):
-        p = np.full(self.n_classes, 0.02)
-        p[int(image.mean()) % self.n_classes] = 1.0
-        return p / p.sum()
+from fakes import FakeClassifier
 
 
 def test_experiment_matrix_writes_csv_and_md(tmp_path, monkeypatch):

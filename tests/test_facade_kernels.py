@@ -10,7 +10,7 @@ import pytest
 from agent.config import MeasurementConfig, RayCastConfig
 from agent.facade_index import BruteForceFacadeIndex, GridFacadeIndex, first_hits
 from agent.measurement_model import FacadeMeasurementModel
-from deploy.bench.synthetic_city import city_from_footprints, grid_city, square
+from deploy.bench.synthetic_city import grid_city
 from world.city_map import MapError
 from world.default_map import default_city
 from world.geometry import first_ray_segment_hit, unit_directions
@@ -65,9 +65,8 @@ def test_kernel_equals_numpy_on_random_and_degenerate_poses(kind, city_name, cel
 
 @pytest.mark.parametrize("backend", ["aot", "numba", "numpy"])
 @pytest.mark.parametrize("index", ["brute", "grid"])
-def test_hand_cases_on_both_backends(backend, index):
-    # building 0 = [10, 20] x [-5, 5]; building 1 = [25, 35] x [-5, 5] right behind it
-    city = city_from_footprints("row", [square(15, 0, 5), square(30, 0, 5)], (-20.0, -20.0, 50.0, 20.0))
+def test_hand_cases_on_both_backends(backend, index, row_city):
+    city = row_city     # building 0 = [10, 20] x [-5, 5]; building 1 = [25, 35] x [-5, 5] right behind it
     model = FacadeMeasurementModel(city, MeasurementConfig(camera_range_m=40.0),
                                    RayCastConfig(facade_index=index, grid_cell_size_m=4.0, backend=backend))
     particles = np.array([
@@ -113,8 +112,8 @@ def _geometry_first_facade(city, particles: np.ndarray, range_m: float) -> tuple
     return np.where(distance <= range_m, facade, -1), np.where(distance <= range_m, distance, np.inf)
 
 
-def test_particle_ray_cast_equals_the_geometry_module_by_hand():
-    city = city_from_footprints("row", [square(15, 0, 5), square(30, 0, 5)], (-20.0, -20.0, 50.0, 20.0))
+def test_particle_ray_cast_equals_the_geometry_module_by_hand(row_city):
+    city = row_city
     particles = np.array([[0.0, 0.0, 0.0], [22.5, 0.0, math.pi], [22.5, 0.0, 0.0], [0.0, 10.0, 0.0],
                           [10.0, 0.0, 0.0], [0.0, 5.0, 0.0]])   # on a facade: t = 0 is no hit; along an edge
     facade, distance = _geometry_first_facade(city, particles, 40.0)

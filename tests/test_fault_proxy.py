@@ -20,7 +20,7 @@ import pytest
 from deploy.fault_proxy import (FaultProxy, FaultScript, FaultScriptError, _Direction, fault_script_from_dict,
                                 load_fault_script, parse_route)
 from deploy.processes import pids_with_cmdline_containing, stop_processes
-from helpers_processes import (assert_no_orphans, assert_sessions_closed, make_untrained_model, swarm_cli,
+from helpers_processes import (assert_no_orphans, assert_sessions_closed, swarm_cli,
                               unique_swarm_id, wait_for_text, write_test_config)
 from protocol.zenoh_config import free_tcp_port
 
@@ -162,11 +162,6 @@ def test_real_connection_gets_latency_bandwidth_and_a_reset():
 
 
 # ---- real swarms through the proxy ----------------------------------------------------------
-@pytest.fixture(scope="module")
-def model_path(tmp_path_factory) -> Path:
-    return make_untrained_model(tmp_path_factory.mktemp("model") / "untrained.pt")
-
-
 def _run(args: list[str], timeout_s: float = 200.0) -> subprocess.CompletedProcess:
     return subprocess.run(swarm_cli(*args), cwd=ROOT, capture_output=True, text=True, timeout=timeout_s)
 

@@ -9,7 +9,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pytest
 from foxglove_checks import check_message, cloud_points, quaternion_yaw, read_view
-from test_sim import FakeClassifier
+from fakes import FakeClassifier
 from typer.testing import CliRunner
 from websockets.sync.client import connect
 

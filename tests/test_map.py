@@ -19,11 +19,6 @@ from world.route_planner import plan_route
 SHIPPED = Path(__file__).resolve().parents[1] / "world" / "maps" / "default.json"
 
 
-@pytest.fixture(scope="module")
-def city():
-    return default_city()
-
-
 def point_segment_distance(points: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """(N, S) distance of N points to S segments a -> b."""
     d = b - a

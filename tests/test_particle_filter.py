@@ -14,13 +14,7 @@ from agent.motion_model import UnicycleMotionModel
 from agent.particle_filter import ParticleFilter
 from agent.estimators import ClusterEstimator
 from agent.resampling import ESSResampler, SystematicResampler, effective_sample_size, normalise_log_weights
-from deploy.bench.synthetic_city import city_from_footprints, grid_city, square
-
-
-@pytest.fixture(scope="module")
-def row_city():
-    # building 0 = [10, 20] x [-5, 5]; building 1 = [25, 35] x [-5, 5] right behind it
-    return city_from_footprints("row", [square(15, 0, 5), square(30, 0, 5)], (-20.0, -20.0, 50.0, 20.0))
+from deploy.bench.synthetic_city import grid_city
 
 
 def test_eq17_zero_noise_by_hand():

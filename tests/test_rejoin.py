@@ -17,7 +17,6 @@ import pytest
 from helpers_processes import (
     assert_no_orphans,
     assert_sessions_closed,
-    make_untrained_model,
     start_swarm,
     unique_swarm_id,
     wait_for_text,
@@ -82,11 +81,6 @@ def test_swarm_world_readmit_agent_restores_observations_and_links():
     observations = world.step()
     assert sorted(observations) == [0, 1, 2]
     assert world.ground_truth().alive.tolist() == [True, True, True]
-
-
-@pytest.fixture(scope="module")
-def model_path(tmp_path_factory) -> Path:
-    return make_untrained_model(tmp_path_factory.mktemp("model") / "untrained.pt")
 
 
 def _estimates_per_step(world_log: str) -> dict[int, tuple[int, int]]:

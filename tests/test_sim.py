@@ -10,19 +10,10 @@ from deploy.cli import app
 from deploy.config import ConfigError, RunConfig
 from deploy.recorder import read_recording
 from deploy.sim import LinkEvent, load_scenario, run_in_process
+from fakes import FakeClassifier
 
 REQUIRED_KEYS = {"fusion", "seed", "steps", "robots", "mean_error_m", "median_error_m", "max_final_error_m",
                  "convergence_step", "identification"}
-
-
-class FakeClassifier:
-    """Deterministic stand-in for the CNN: 17 landmarks + none, picks a class from the image mean."""
-    n_classes = 18
-
-    def predict(self, image):
-        p = np.full(self.n_classes, 0.02)
-        p[int(image.mean()) % self.n_classes] = 1.0
-        return p / p.sum()
 
 
 @pytest.fixture

@@ -1,0 +1,32 @@
+"""Shared fixtures: small hand-built cities and the untrained model that process tests start agents with.
+
+Shared fakes that tests construct themselves (not fixtures) live in tests/fakes.py.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from deploy.bench.synthetic_city import city_from_footprints, square
+from helpers_processes import make_untrained_model
+from world.default_map import default_city
+
+
+@pytest.fixture(scope="session")
+def row_city():
+    """Building 0 = [10, 20] x [-5, 5]; building 1 = [25, 35] x [-5, 5] right behind it; bounds
+    [-20, 50] x [-20, 20]."""
+    return city_from_footprints("row", [square(15, 0, 5), square(30, 0, 5)], (-20.0, -20.0, 50.0, 20.0))
+
+
+@pytest.fixture(scope="module")
+def city():
+    """The shipped default city (a test module may override `city` with a city of its own)."""
+    return default_city()
+
+
+@pytest.fixture(scope="module")
+def model_path(tmp_path_factory) -> Path:
+    """An untrained classifier checkpoint (right shapes, no learning) for agent processes."""
+    return make_untrained_model(tmp_path_factory.mktemp("model") / "untrained.pt")
