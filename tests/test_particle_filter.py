@@ -7,13 +7,15 @@ import numpy as np
 import pytest
 
 from agent.config import (EstimatorConfig, FilterConfig, InjectionConfig, MeasurementConfig, MotionConfig,
-                          ResamplingConfig)
+                          ResamplingConfig, RougheningConfig)
 from agent.facade_index import BruteForceFacadeIndex, GridFacadeIndex
 from agent.measurement_model import FacadeMeasurementModel
 from agent.motion_model import UnicycleMotionModel
 from agent.particle_filter import ParticleFilter
 from agent.estimators import ClusterEstimator
-from agent.resampling import ESSResampler, SystematicResampler, effective_sample_size, normalise_log_weights
+from agent.injection import AugmentedMCLInjector
+from agent.resampling import (ESSResampler, KLDResampler, Roughening, SystematicResampler, effective_sample_size,
+                              normalise_log_weights)
 from deploy.bench.synthetic_city import grid_city
 
 
@@ -280,3 +282,30 @@ def test_kld_bin_codes_count_bins_like_rows():
     particles = np.tile(np.array([[0.5, 0.5, 0.1], [10.5, 0.5, 0.1]]), (50, 1))     # bins A, B, A, B, ...
     # k = 2 from n = 2 on: bound = 1 / (2 * 0.05) * (1 - 2/9 + sqrt(2/9) * 2.33) ** 3 = 66.04
     assert kld_sample_size(particles, (2.0, 2.0, 0.35), 0.05, 2.33, 2) == 67
+
+
+# ---- the parts on their own ------------------------------------------------------------------
+def test_ess_resampler_force_resamples_an_even_cloud():
+    particles = np.arange(12.0).reshape(4, 3)
+    even = np.log(np.full(4, 0.25))
+    out, log_w = ESSResampler(SystematicResampler(), 0.5).resample(particles, even, np.random.default_rng(0),
+                                                                   force=True)
+    assert out is not particles and np.array_equal(out, particles) and np.allclose(np.exp(log_w), 0.25)
+
+
+def test_kld_resampler_one_survivor_gives_the_minimum_size():
+    particles = np.column_stack([np.arange(50.0), np.zeros(50), np.zeros(50)])
+    log_w = np.where(np.arange(50) == 7, 0.0, -np.inf)
+    resampler = KLDResampler(SystematicResampler(), 20, 400, ResamplingConfig())
+    out, log_w = resampler.resample(particles, log_w, np.random.default_rng(1))
+    assert len(out) == 20 and np.all(out == particles[7]) and np.allclose(np.exp(log_w), 1 / 20)
+
+
+def test_injector_fraction_by_hand_and_roughening_without_noise():
+    injector = AugmentedMCLInjector(InjectionConfig(alpha_slow=0.5, alpha_fast=1.0, max_fraction=0.3))
+    injector.track(math.log(0.5))                 # score 0.5: w_slow 0.75, w_fast 0.5
+    assert (injector.w_slow, injector.w_fast) == (0.75, 0.5)
+    assert injector.fraction() == pytest.approx(0.3)          # 1 - 0.5 / max(0.75, 1.0) = 0.5, capped
+    particles = np.array([[1.0, 2.0, math.pi], [0.0, 0.0, 3 * math.pi]])
+    rough = Roughening(RougheningConfig(0.0, 0.0)).roughen(particles, np.random.default_rng(0))
+    assert np.allclose(rough, [[1.0, 2.0, math.pi], [0.0, 0.0, math.pi]]) and rough is not particles
