@@ -55,6 +55,11 @@ class FacadeMeasurementModel:
 
     def log_likelihood(self, particles: np.ndarray, probs: np.ndarray) -> np.ndarray:
         """(N,) finite log p(fused vector | particle)."""
+        return self.log_likelihood_of_view(self.view(particles), probs)
+
+    def log_likelihood_of_view(self, view: tuple[np.ndarray, np.ndarray], probs: np.ndarray) -> np.ndarray:
+        """log_likelihood for particles whose `view(particles)` is given (poses that do not move, such
+        as the filter's reference poses, are cast once)."""
         m = self.city.n_landmarks
         vector = check_probability_vector(probs, m, name="fused vector")
         floor = self.config.likelihood_floor
@@ -62,7 +67,7 @@ class FacadeMeasurementModel:
         log_mixed = np.log(np.maximum(mixed, 1e-300))
         log_none = log_mixed[m] if vector.size == m + 1 else math.log(self.config.no_building_likelihood)
         table = np.append(log_mixed[:m], log_none)            # index -1 -> "none"
-        building, free = self.view(particles)
+        building, free = view
         log_like = self.config.likelihood_exponent * table[building]   # eq (20): w_k = w_{k-1} * p_l (tempered)
         return np.where(free, log_like, self.config.outside_free_space_log_likelihood)
 

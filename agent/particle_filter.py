@@ -79,6 +79,7 @@ class ParticleFilter:
         self.particles = np.zeros((n, 3))
         self.log_weights = np.full(n, -np.log(n))
         self.reference_poses = np.zeros((0, 3))
+        self._reference_view = (np.zeros(0, dtype=np.int64), np.zeros(0, dtype=bool))
         self.stats = {"resampled": 0, "injected": 0, "weight_resets": 0}
         self.last_view_log_ratio = 0.0      # of the last update (see _view_log_ratio)
 
@@ -127,6 +128,7 @@ class ParticleFilter:
         self.particles = self.sample_free_poses(n)
         self.log_weights = np.full(n, -np.log(n))
         self.reference_poses = self.sample_free_poses(self.n_reference_poses)
+        self._reference_view = self.measurement_model.view(self.reference_poses)   # they never move
         self.injector.reset()
 
     # ---- time update ----------------------------------------------------------------------
@@ -167,7 +169,7 @@ class ParticleFilter:
         """log(weighted mean likelihood of the cloud / mean likelihood of random free-space poses)."""
         log_average = _logsumexp(self.log_weights + log_like)          # weighted mean likelihood
         if len(self.reference_poses):
-            reference_like = self.measurement_model.log_likelihood(self.reference_poses, probs)
+            reference_like = self.measurement_model.log_likelihood_of_view(self._reference_view, probs)
             log_average -= _logsumexp(reference_like) - np.log(len(reference_like))
         return float(log_average)
 
