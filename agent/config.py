@@ -1,4 +1,5 @@
 """Agent (robot-side) configuration. Units in names; defaults documented here only."""
+
 from __future__ import annotations
 
 import math
@@ -6,7 +7,6 @@ from dataclasses import dataclass, field
 from typing import Literal, get_args
 
 from world.config_checks import check_literals, check_nested, check_number
-
 
 FusionMode = Literal["single", "nbc", "wnbc", "oracle", "coop"]
 HopRelevance = Literal["power", "exp", "overlap"]
@@ -16,9 +16,11 @@ CoopVectors = Literal["wnbc", "single"]
 
 @dataclass(frozen=True)
 class FusionConfig:
-    # single | nbc | wnbc | oracle | coop ("coop" = wnbc vectors + neighbours' belief summaries, agent/cooperation.py)
+    # single | nbc | wnbc | oracle | coop ("coop" = wnbc vectors + neighbours' belief summaries,
+    # agent/cooperation.py)
     mode: FusionMode = "coop"
-    # eq (14), p(R | r) with rho = comm_range_m, H = mean_building_size_m (None = from the world config
+    # eq (14), p(R | r) with rho = comm_range_m, H = mean_building_size_m (None = from the world
+    # config
     # and the map). hop_relevance (see agent/fusion.py): "power" r ** (-rho / H) (1 at one hop);
     # "exp" exp(-d / H); "overlap" 1 - d / H (two parallel cameras d apart aim at one building of
     # size H); d = r * hop_distance_fraction * rho; "exp"/"overlap" are kept >= min_hop_relevance.
@@ -27,24 +29,31 @@ class FusionConfig:
     hop_relevance: HopRelevance = "overlap"
     hop_distance_fraction: float = 0.5
     min_hop_relevance: float = 0.05
-    # eq (12): "prior" = as printed; "evidence" = P(R) as the prior of a mixture likelihood (fusion.py)
+    # eq (12): "prior" = as printed; "evidence" = P(R) as the prior of a mixture likelihood
+    # (fusion.py)
     relevance_rule: RelevanceRule = "evidence"
-    # eq (6) assumes independent measurements; neighbours 2-8 m apart see the same view with the same
+    # eq (6) assumes independent measurements; neighbours 2-8 m apart see the same view with the
+    # same
     # confusion, so each other robot's vector enters as p(z_h | O) ** neighbour_exponent (1 = eq 6).
-    # Measured (line, seeds 0-3, with the defaults above and likelihood_exponent 0.3), wnbc mean error:
+    # Measured (line, seeds 0-3, with the defaults above and likelihood_exponent 0.3), wnbc mean
+    # error:
     # 0.3 -> 1.95 m, 0.15 -> 1.68 m, 0.1 -> 1.54 m, 0.05 -> 1.52 m (single: 1.36 m)
     neighbour_exponent: float = 0.1
     # eq (15): p(R | dphi) = ((1 + cos dphi) / 2) ** yaw_concentration
     yaw_concentration: float = 2.0
-    # every fused probability is kept >= this (then renormalised), so no class is ever ruled out for good
+    # every fused probability is kept >= this (then renormalised), so no class is ever ruled out for
+    # good
     probability_floor: float = 1e-9
-    # mode "coop": how the landmark vectors are fused ("wnbc" as above, or "single": own vector only, the
-    # robots then cooperate through their belief summaries alone). Measured (seeds 0-1, 400 steps), coop mean
-    # error with wnbc / single vectors: line 1.62 / 1.45 m, spread 1.76 / 1.60 m (docs/estimation.md)
+    # mode "coop": how the landmark vectors are fused ("wnbc" as above, or "single": own vector
+    # only, the
+    # robots then cooperate through their belief summaries alone). Measured (seeds 0-1, 400 steps),
+    # coop mean
+    # error with wnbc / single vectors: line 1.62 / 1.45 m, spread 1.76 / 1.60 m
+    # (docs/estimation.md)
     coop_vectors: CoopVectors = "single"
 
     MODES = get_args(FusionMode)
-    COOPERATIVE_MODES = ("coop",)        # modes that share belief summaries and use the range likelihood
+    COOPERATIVE_MODES = ("coop",)  # modes that share belief summaries and use the range likelihood
     HOP_RELEVANCES = get_args(HopRelevance)
     RELEVANCE_RULES = get_args(RelevanceRule)
     COOP_VECTORS = get_args(CoopVectors)
@@ -70,9 +79,11 @@ EstimatorKind = Literal["cluster", "mean"]
 class MotionConfig:
     """Time update, eq (17) (agent/motion_model.py)."""
 
-    odometry_v_std_mps: float = 0.08     # motion-model noise of eq (17) (a bit above the true one)
+    odometry_v_std_mps: float = 0.08  # motion-model noise of eq (17) (a bit above the true one)
     odometry_eta_std_radps: float = 0.05
-    heading_rule: HeadingRule = "new"    # "new": move along phi_k as eq (1) does; "mid": eq (17)'s mid-angle
+    heading_rule: HeadingRule = (
+        "new"  # "new": move along phi_k as eq (1) does; "mid": eq (17)'s mid-angle
+    )
 
     def __post_init__(self) -> None:
         check_literals(self)
@@ -82,18 +93,24 @@ class MotionConfig:
 
 @dataclass(frozen=True)
 class MeasurementConfig:
-    """Measurement update, eqs (18)-(20) (agent/measurement_model.py), and the optional magnetometer term."""
+    """Measurement update, eqs (18)-(20) (agent/measurement_model.py), and the optional magnetometer
+    term."""
 
-    camera_range_m: float = 40.0         # expected measurement: nearest facade hit within this range
-    no_building_likelihood: float = 1e-3  # "very low weight" for particles associated to no building
+    camera_range_m: float = 40.0  # expected measurement: nearest facade hit within this range
+    no_building_likelihood: float = (
+        1e-3  # "very low weight" for particles associated to no building
+    )
     # tempering p~ ** exponent (1 = eq 20 as printed): the CNN misreads one view for many steps in a
-    # row, so consecutive updates are far from independent; 0.3 measured best (line, seeds 0-3, calibrated
+    # row, so consecutive updates are far from independent; 0.3 measured best (line, seeds 0-3,
+    # calibrated
     # CNN: single 3.19 m at 1.0 -> 1.47 at 0.5 -> 1.36 at 0.3 -> 1.36 at 0.2)
     likelihood_exponent: float = 0.3
-    likelihood_floor: float = 0.02       # mixes a uniform floor into p_l so one misidentification cannot kill
+    likelihood_floor: float = (
+        0.02  # mixes a uniform floor into p_l so one misidentification cannot kill
+    )
     # particles off the map or inside a building: "~0 weight" as a finite log-likelihood
     outside_free_space_log_likelihood: float = -30.0
-    use_magnetometer: bool = False       # paper: yaw is used by the WNBC only, not in the filter
+    use_magnetometer: bool = False  # paper: yaw is used by the WNBC only, not in the filter
     magnetometer_yaw_std_rad: float = math.radians(5.0)  # von Mises kappa = 1 / std^2 when on
 
     def __post_init__(self) -> None:
@@ -109,10 +126,14 @@ class MeasurementConfig:
 class RayCastConfig:
     """The first-facade ray cast of eqs (18)-(19) (agent/facade_index.py)."""
 
-    facade_index: FacadeIndexKind = "auto"  # uniform-grid spatial index over facades, or every facade
+    facade_index: FacadeIndexKind = (
+        "auto"  # uniform-grid spatial index over facades, or every facade
+    )
     facade_index_min_facades: int = 400  # "auto" uses the grid from this many facades on
     grid_cell_size_m: float | None = None  # None = camera_range_m / 4
-    backend: RayCastBackend = "aot"      # aot (compiled ahead) | numba (JIT) | numpy (the plain twin): same answers
+    backend: RayCastBackend = (
+        "aot"  # aot (compiled ahead) | numba (JIT) | numpy (the plain twin): same answers
+    )
 
     def __post_init__(self) -> None:
         check_literals(self)
@@ -124,12 +145,14 @@ class RayCastConfig:
 class ResamplingConfig:
     """When and how many (agent/resampling.py): ESS trigger, systematic resampling, KLD-sampling."""
 
-    ess_fraction: float = 0.5            # resample when N_eff < fraction * N
-    # KLD-sampling (Fox 2003) when kld_max_factor > 1: the global start uses kld_max_factor * n_particles and
-    # every resampling keeps as many as the occupied (x, y, yaw) bins need, within [n_particles, that max]
-    kld_max_factor: float = 10.0         # 1 = fixed size n_particles (no KLD-sampling)
+    ess_fraction: float = 0.5  # resample when N_eff < fraction * N
+    # KLD-sampling (Fox 2003) when kld_max_factor > 1: the global start uses kld_max_factor *
+    # n_particles and
+    # every resampling keeps as many as the occupied (x, y, yaw) bins need, within [n_particles,
+    # that max]
+    kld_max_factor: float = 10.0  # 1 = fixed size n_particles (no KLD-sampling)
     kld_epsilon: float = 0.05
-    kld_z_quantile: float = 2.33         # upper 1 % quantile of the standard normal
+    kld_z_quantile: float = 2.33  # upper 1 % quantile of the standard normal
     kld_bin_m: float = 2.0
     kld_bin_yaw_rad: float = 0.35
 
@@ -156,14 +179,17 @@ class RougheningConfig:
 
 @dataclass(frozen=True)
 class InjectionConfig:
-    """Augmented MCL (Thrun et al., as nav2_amcl): random-particle injection, agent/injection.py; gentle by
+    """Augmented MCL (Thrun et al., as nav2_amcl): random-particle injection, agent/injection.py;
+    gentle by
     default (see agent/particle_filter.py)."""
 
     alpha_slow: float = 0.001
     alpha_fast: float = 0.05
-    max_fraction: float = 0.05           # at most this fraction of particles replaced per resampling; 0 = off
-    min_score: float = 1.0               # smoothed likelihood / random-pose likelihood below this -> inject
-    reference_poses: int = 256           # free-space poses that give the "random guess" likelihood scale
+    max_fraction: float = (
+        0.05  # at most this fraction of particles replaced per resampling; 0 = off
+    )
+    min_score: float = 1.0  # smoothed likelihood / random-pose likelihood below this -> inject
+    reference_poses: int = 256  # free-space poses that give the "random guess" likelihood scale
 
     def __post_init__(self) -> None:
         check_number(self, "alpha_slow", low=0.0, high=1.0)
@@ -175,12 +201,13 @@ class InjectionConfig:
 
 @dataclass(frozen=True)
 class EstimatorConfig:
-    """The pose estimate (agent/estimators.py): "cluster" = weighted mean of the dominant mode (a deviation
+    """The pose estimate (agent/estimators.py): "cluster" = weighted mean of the dominant mode (a
+    deviation
     from eq 21), "mean" = eq (21)."""
 
     kind: EstimatorKind = "cluster"
-    cluster_cell_m: float = 2.0          # grid cell that seeds the dominant mode (3 x 3 cells window)
-    cluster_radius_m: float = 4.0        # mean-shift radius of the dominant mode
+    cluster_cell_m: float = 2.0  # grid cell that seeds the dominant mode (3 x 3 cells window)
+    cluster_radius_m: float = 4.0  # mean-shift radius of the dominant mode
 
     def __post_init__(self) -> None:
         check_literals(self)
@@ -192,7 +219,8 @@ class EstimatorConfig:
 class FilterConfig:
     """The particle filter (agent/particle_filter.py), one nested config per part."""
 
-    # (minimum) number of particles; >= 1: every part is exact for any N (a hand-built test uses 2), and
+    # (minimum) number of particles; >= 1: every part is exact for any N (a hand-built test uses 2),
+    # and
     # how many a good estimate needs is a tuning question, not a validity one
     n_particles: int = 2000
     motion: MotionConfig = field(default_factory=MotionConfig)
@@ -212,18 +240,25 @@ class FilterConfig:
 class CooperationConfig:
     """Fusion mode "coop": the communication graph as a measurement (agent/cooperation.py)."""
 
-    # a message from robot j at hops r means |x_i - x_j| <= r * comm_range; entries farther than this are unused
+    # a message from robot j at hops r means |x_i - x_j| <= r * comm_range; entries farther than
+    # this are unused
     max_hops: int = 2
-    # p(in range | x) = Phi((r * rho - |x - mu_j|) / s), s^2 = (largest variance of j's summary) + softness^2
+    # p(in range | x) = Phi((r * rho - |x - mu_j|) / s), s^2 = (largest variance of j's summary) +
+    # softness^2
     range_softness_m: float = 1.0
-    # a summary is used only if its confidence >= min_confidence and its largest std <= max_belief_std_m
+    # a summary is used only if its confidence >= min_confidence and its largest std <=
+    # max_belief_std_m
     min_confidence: float = 0.5
     max_belief_std_m: float = 4.0
-    # robust mixture: p = (1 - a) + a * p(in range | x), a = (1 - outlier_probability) * confidence_j
+    # robust mixture: p = (1 - a) + a * p(in range | x), a = (1 - outlier_probability) *
+    # confidence_j
     outlier_probability: float = 0.1
-    # the same neighbour's summary every step is far from independent evidence: log-likelihood x this, while
-    # global or lost; x tracking_likelihood_exponent while tracking (there a full-strength term chains the
-    # neighbours' small biases along the row: spread seed 0, R0..R2 y-bias +5.8/+3.0/+2.3 m at 0.5 for all)
+    # the same neighbour's summary every step is far from independent evidence: log-likelihood x
+    # this, while
+    # global or lost; x tracking_likelihood_exponent while tracking (there a full-strength term
+    # chains the
+    # neighbours' small biases along the row: spread seed 0, R0..R2 y-bias +5.8/+3.0/+2.3 m at 0.5
+    # for all)
     likelihood_exponent: float = 0.5
     tracking_likelihood_exponent: float = 0.05
 
@@ -239,26 +274,34 @@ class CooperationConfig:
 
 @dataclass(frozen=True)
 class RecoveryConfig:
-    """Status global|tracking|lost and re-localization (agent/recovery.py); on in fusion mode "coop"."""
+    """Status global|tracking|lost and re-localization (agent/recovery.py); on in fusion mode
+    "coop"."""
 
     enabled: bool = True
-    # view score: EMA of log(mean likelihood of the cloud / mean likelihood of random free poses), tempered
+    # view score: EMA of log(mean likelihood of the cloud / mean likelihood of random free poses),
+    # tempered
     view_score_alpha: float = 0.05
-    lost_view_score: float = -0.05       # view score below this for lost_after_steps steps -> lost
+    lost_view_score: float = -0.05  # view score below this for lost_after_steps steps -> lost
     lost_after_steps: int = 30
-    # a confident neighbour summary with P(my estimate within its range) below conflict_probability is a conflict
+    # a confident neighbour summary with P(my estimate within its range) below conflict_probability
+    # is a conflict
     conflict_probability: float = 0.01
-    conflict_after_steps: int = 10       # conflicts (and no support) this many steps in a row -> lost
+    conflict_after_steps: int = 10  # conflicts (and no support) this many steps in a row -> lost
     # tracking: dominant-cluster mass >= tracking_mass and largest position std <= tracking_std_m
     tracking_mass: float = 0.8
     tracking_std_m: float = 3.0
-    # while global or lost: this fraction of particles per step re-drawn around confident neighbours'
+    # while global or lost: this fraction of particles per step re-drawn around confident
+    # neighbours'
     # summaries (disk of the range), and global_fraction of them uniformly in free space (lost only)
     neighbour_sample_fraction: float = 0.1
     global_sample_fraction: float = 0.05
-    sample_yaw_std_rad: float = 0.3      # re-drawn particles face the measured yaw +- this (magnetometer)
-    # inflate the reported covariance by this (model error of the map/classifier; in the estimate and summary):
-    # consistency (99 % ellipse) of coop spread seed 0: 0.60 with 0.25, 0.86 with 1.25, 0.95 with 2.25 m^2
+    sample_yaw_std_rad: float = (
+        0.3  # re-drawn particles face the measured yaw +- this (magnetometer)
+    )
+    # inflate the reported covariance by this (model error of the map/classifier; in the estimate
+    # and summary):
+    # consistency (99 % ellipse) of coop spread seed 0: 0.60 with 0.25, 0.86 with 1.25, 0.95 with
+    # 2.25 m^2
     covariance_floor_m2: float = 2.0
 
     def __post_init__(self) -> None:
@@ -266,7 +309,12 @@ class RecoveryConfig:
         check_number(self, "lost_view_score")
         check_number(self, "lost_after_steps", low=1, integer=True)
         check_number(self, "conflict_after_steps", low=1, integer=True)
-        for name in ("neighbour_sample_fraction", "global_sample_fraction", "tracking_mass", "conflict_probability"):
+        for name in (
+            "neighbour_sample_fraction",
+            "global_sample_fraction",
+            "tracking_mass",
+            "conflict_probability",
+        ):
             check_number(self, name, low=0.0, high=1.0)
         check_number(self, "tracking_std_m", low=0.0, low_open=True)
         check_number(self, "sample_yaw_std_rad", low=0.0)
@@ -280,7 +328,9 @@ class AgentConfig:
     cooperation: CooperationConfig = field(default_factory=CooperationConfig)
     recovery: RecoveryConfig = field(default_factory=RecoveryConfig)
     torch_threads: int = 1
-    gossip_round_timeout_s: float = 0.5  # distributed only: a neighbour silent this long counts as done
+    gossip_round_timeout_s: float = (
+        0.5  # distributed only: a neighbour silent this long counts as done
+    )
 
     def __post_init__(self) -> None:
         check_nested(self)

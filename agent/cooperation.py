@@ -1,16 +1,20 @@
-"""Fusion mode "coop": the communication graph as a measurement (beyond the paper, keeping its premise).
+"""Fusion mode "coop": the communication graph as a measurement (beyond the paper, keeping its
+premise).
 
-The paper's robots measure nothing about each other. But a message S_i^j of eq (3) that reaches robot
+The paper's robots measure nothing about each other. But a message S_i^j of eq (3) that reaches
+robot
 i after r hops says that j is at most r * rho away (rho = communication range). In mode "coop" every
 gossip entry also carries a compact, bounded summary of its owner's belief (``BeliefSummary``:
 position, 2 x 2 covariance, confidence in [0, 1]) and robot i weights its particles x by
 
-    p(j within r * rho | x) ~= Phi((r * rho - |x - mu_j|) / s),  s^2 = lambda_max(Sigma_j) + softness^2
+    p(j within r * rho | x) ~= Phi((r * rho - |x - mu_j|) / s),  s^2 = lambda_max(Sigma_j) +
+    softness^2
 
 (the chance that the neighbour, distributed about mu_j, is inside the disk; Phi = standard normal
 CDF), robustly:
 
-  - only confident summaries are used (confidence >= min_confidence, largest std <= max_belief_std_m);
+  - only confident summaries are used (confidence >= min_confidence, largest std <=
+  max_belief_std_m);
     a robot that is lost or still global sends confidence 0 (agent/recovery.py);
   - a robust mixture, not a hard gate: p = (1 - a) + a * p(in range | x), a = (1 - outlier) * c_j,
     so a summary lowers a particle by at most a factor 1 - a; a neighbour whose belief is far from
@@ -23,6 +27,7 @@ CDF), robustly:
 A lost robot therefore cannot drag a neighbour that is tracking; it is re-localized by its own
 recovery (agent/recovery.py), which samples around the confident neighbours' summaries.
 """
+
 from __future__ import annotations
 
 import math
@@ -33,12 +38,13 @@ import numpy as np
 from agent.config import CooperationConfig
 from agent.validation import InvalidInput
 
-MAX_BELIEF_VARIANCE_M2 = 1e6        # a summary claiming more than (1 km)^2 is absurd (rejected)
+MAX_BELIEF_VARIANCE_M2 = 1e6  # a summary claiming more than (1 km)^2 is absurd (rejected)
 
 
 @dataclass(frozen=True, eq=False)
 class BeliefSummary:
-    """What robot j tells about its own position: mean [m], 2 x 2 covariance [m^2], confidence in [0, 1]."""
+    """What robot j tells about its own position: mean [m], 2 x 2 covariance [m^2], confidence in
+    [0, 1]."""
 
     position_m: np.ndarray
     covariance_m2: np.ndarray
@@ -56,8 +62,11 @@ class BeliefSummary:
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, BeliefSummary):
             return NotImplemented
-        return (np.array_equal(self.position_m, other.position_m)
-                and np.array_equal(self.covariance_m2, other.covariance_m2) and self.confidence == other.confidence)
+        return (
+            np.array_equal(self.position_m, other.position_m)
+            and np.array_equal(self.covariance_m2, other.covariance_m2)
+            and self.confidence == other.confidence
+        )
 
     __hash__ = None  # type: ignore[assignment]
 
@@ -65,9 +74,11 @@ class BeliefSummary:
         return math.sqrt(max(float(np.linalg.eigvalsh(self.covariance_m2)[-1]), 0.0))
 
 
-def check_belief(belief, bounds: tuple[float, float, float, float] | None = None, *,
-                 name: str = "belief summary") -> BeliefSummary:
-    """A clean BeliefSummary or InvalidInput("bad_belief"): finite, in `bounds` (xmin, ymin, xmax, ymax),
+def check_belief(
+    belief, bounds: tuple[float, float, float, float] | None = None, *, name: str = "belief summary"
+) -> BeliefSummary:
+    """A clean BeliefSummary or InvalidInput("bad_belief"): finite, in `bounds` (xmin, ymin, xmax,
+    ymax),
     covariance 2 x 2 symmetric positive semi-definite and bounded, confidence in [0, 1]."""
     try:
         position = np.asarray(belief.position_m, dtype=np.float64)
@@ -76,11 +87,20 @@ def check_belief(belief, bounds: tuple[float, float, float, float] | None = None
     except (AttributeError, TypeError, ValueError) as error:
         raise InvalidInput("bad_belief", f"{name}: not a belief summary ({error})") from None
     if position.shape != (2,) or covariance.shape != (2, 2):
-        raise InvalidInput("bad_belief", f"{name}: shapes {position.shape}, {covariance.shape}, expected (2,), (2, 2)")
-    if isinstance(confidence, bool) or not isinstance(confidence, (int, float, np.integer, np.floating)):
+        raise InvalidInput(
+            "bad_belief",
+            f"{name}: shapes {position.shape}, {covariance.shape}, expected (2,), (2, 2)",
+        )
+    if isinstance(confidence, bool) or not isinstance(
+        confidence, (int, float, np.integer, np.floating)
+    ):
         raise InvalidInput("bad_belief", f"{name}: confidence is not a number")
     confidence = float(confidence)
-    if not (np.all(np.isfinite(position)) and np.all(np.isfinite(covariance)) and math.isfinite(confidence)):
+    if not (
+        np.all(np.isfinite(position))
+        and np.all(np.isfinite(covariance))
+        and math.isfinite(confidence)
+    ):
         raise InvalidInput("bad_belief", f"{name}: contains NaN or inf")
     if not 0.0 <= confidence <= 1.0:
         raise InvalidInput("bad_belief", f"{name}: confidence {confidence} not in [0, 1]")
@@ -90,8 +110,12 @@ def check_belief(belief, bounds: tuple[float, float, float, float] | None = None
             raise InvalidInput("bad_belief", f"{name}: position {position.tolist()} is off the map")
     if covariance[0, 1] != covariance[1, 0]:
         raise InvalidInput("bad_belief", f"{name}: covariance is not symmetric")
-    if (covariance[0, 0] < 0.0 or covariance[1, 1] < 0.0
-            or covariance[0, 0] * covariance[1, 1] - covariance[0, 1] ** 2 < -1e-12 * max(1.0, covariance.max() ** 2)):
+    if (
+        covariance[0, 0] < 0.0
+        or covariance[1, 1] < 0.0
+        or covariance[0, 0] * covariance[1, 1] - covariance[0, 1] ** 2
+        < -1e-12 * max(1.0, covariance.max() ** 2)
+    ):
         raise InvalidInput("bad_belief", f"{name}: covariance is not positive semi-definite")
     if covariance[0, 0] > MAX_BELIEF_VARIANCE_M2 or covariance[1, 1] > MAX_BELIEF_VARIANCE_M2:
         raise InvalidInput("bad_belief", f"{name}: variance above {MAX_BELIEF_VARIANCE_M2} m^2")
@@ -108,13 +132,17 @@ class RangeNeighbour:
 
 
 def usable_neighbours(entries, config: CooperationConfig) -> list[RangeNeighbour]:
-    """Entries (GossipEntry, own excluded) whose summaries are confident enough, in (hops, owner) order."""
+    """Entries (GossipEntry, own excluded) whose summaries are confident enough, in (hops, owner)
+    order."""
     out = []
     for entry in sorted(entries, key=lambda e: (e.hops, e.owner)):
         belief = getattr(entry, "belief", None)
         if belief is None or not 1 <= entry.hops <= config.max_hops:
             continue
-        if belief.confidence < config.min_confidence or belief.largest_std_m() > config.max_belief_std_m:
+        if (
+            belief.confidence < config.min_confidence
+            or belief.largest_std_m() > config.max_belief_std_m
+        ):
             continue
         out.append(RangeNeighbour(int(entry.owner), int(entry.hops), belief))
     return out
@@ -122,6 +150,7 @@ def usable_neighbours(entries, config: CooperationConfig) -> list[RangeNeighbour
 
 def _normal_cdf(z: np.ndarray) -> np.ndarray:
     from math import erf  # noqa: F401  (vectorised below through np.vectorize would be slow)
+
     return 0.5 * (1.0 + _erf(z / math.sqrt(2.0)))
 
 
@@ -130,20 +159,29 @@ def _erf(x: np.ndarray) -> np.ndarray:
     sign = np.sign(x)
     a = np.abs(x)
     t = 1.0 / (1.0 + 0.3275911 * a)
-    poly = t * (0.254829592 + t * (-0.284496736 + t * (1.421413741 + t * (-1.453152027 + t * 1.061405429))))
+    poly = t * (
+        0.254829592 + t * (-0.284496736 + t * (1.421413741 + t * (-1.453152027 + t * 1.061405429)))
+    )
     return sign * (1.0 - poly * np.exp(-a * a))
 
 
-def in_range_probability(points_xy: np.ndarray, belief: BeliefSummary, range_m: float, softness_m: float) -> np.ndarray:
+def in_range_probability(
+    points_xy: np.ndarray, belief: BeliefSummary, range_m: float, softness_m: float
+) -> np.ndarray:
     """(N,) p(the neighbour is within range_m of each point): Phi((range - |x - mu|) / s)."""
     delta = np.asarray(points_xy, dtype=np.float64)[:, :2] - belief.position_m
     distance = np.hypot(delta[:, 0], delta[:, 1])
-    spread = math.sqrt(belief.largest_std_m() ** 2 + softness_m ** 2)
+    spread = math.sqrt(belief.largest_std_m() ** 2 + softness_m**2)
     return _normal_cdf((range_m - distance) / spread)
 
 
-def range_log_likelihood(particles: np.ndarray, neighbours: list[RangeNeighbour], comm_range_m: float,
-                         config: CooperationConfig, exponent: float | None = None) -> np.ndarray:
+def range_log_likelihood(
+    particles: np.ndarray,
+    neighbours: list[RangeNeighbour],
+    comm_range_m: float,
+    config: CooperationConfig,
+    exponent: float | None = None,
+) -> np.ndarray:
     """(N,) finite log-likelihood of "these neighbours reached me" (module docstring), 0 with none.
 
     ``exponent``: tempering (default config.likelihood_exponent; tracking robots use
@@ -151,18 +189,32 @@ def range_log_likelihood(particles: np.ndarray, neighbours: list[RangeNeighbour]
     log_like = np.zeros(len(particles))
     keep = 1.0 - config.outlier_probability
     for neighbour in neighbours:
-        weight = keep * neighbour.belief.confidence                              # a in [0, 1 - outlier]
-        p_in = in_range_probability(particles, neighbour.belief, neighbour.hops * comm_range_m,
-                                    config.range_softness_m)
-        log_like += np.log((1.0 - weight) + weight * p_in)                     # robust mixture, >= log(outlier)
+        weight = keep * neighbour.belief.confidence  # a in [0, 1 - outlier]
+        p_in = in_range_probability(
+            particles, neighbour.belief, neighbour.hops * comm_range_m, config.range_softness_m
+        )
+        log_like += np.log((1.0 - weight) + weight * p_in)  # robust mixture, >= log(outlier)
     return (config.likelihood_exponent if exponent is None else exponent) * log_like
 
 
-def support_probability(position_m: np.ndarray, covariance_m2: np.ndarray, neighbour: RangeNeighbour,
-                        comm_range_m: float, config: CooperationConfig) -> float:
+def support_probability(
+    position_m: np.ndarray,
+    covariance_m2: np.ndarray,
+    neighbour: RangeNeighbour,
+    comm_range_m: float,
+    config: CooperationConfig,
+) -> float:
     """p(my estimate is within the neighbour's range), both uncertainties included."""
-    combined = BeliefSummary(neighbour.belief.position_m,
-                             np.asarray(neighbour.belief.covariance_m2) + np.asarray(covariance_m2)[:2, :2],
-                             neighbour.belief.confidence)
-    return float(in_range_probability(np.asarray(position_m, dtype=np.float64)[None, :2], combined,
-                                      neighbour.hops * comm_range_m, config.range_softness_m)[0])
+    combined = BeliefSummary(
+        neighbour.belief.position_m,
+        np.asarray(neighbour.belief.covariance_m2) + np.asarray(covariance_m2)[:2, :2],
+        neighbour.belief.confidence,
+    )
+    return float(
+        in_range_probability(
+            np.asarray(position_m, dtype=np.float64)[None, :2],
+            combined,
+            neighbour.hops * comm_range_m,
+            config.range_softness_m,
+        )[0]
+    )

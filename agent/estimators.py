@@ -1,10 +1,13 @@
-"""Pose estimate of a particle cloud: `estimate(particles, log_weights) -> (pose (3,), covariance (3, 3))`.
+"""Pose estimate of a particle cloud: `estimate(particles, log_weights) -> (pose (3,), covariance
+(3, 3))`.
 
-`MeanEstimator`: eq (21), the weighted mean (circular mean for yaw). `ClusterEstimator` (the default,
+`MeanEstimator`: eq (21), the weighted mean (circular mean for yaw). `ClusterEstimator` (the
+default,
 a documented deviation from eq 21): the weighted mean of the dominant mode only, so a multimodal
 cloud does not give a pose between its modes (inside a building). Either way the covariance is taken
 over the whole cloud about that pose (yaw residuals wrapped), so it shows the other modes.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -13,15 +16,17 @@ from agent.config import EstimatorConfig
 from world.geometry import wrap_angle
 
 _MEAN_SHIFT_STEPS = 3
-DENSE_CLUSTER_CELLS = 1 << 16     # a dense mode-seeking grid up to this many cells
+DENSE_CLUSTER_CELLS = 1 << 16  # a dense mode-seeking grid up to this many cells
 
 
-def _pose_and_covariance(particles: np.ndarray, w: np.ndarray, wm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _pose_and_covariance(
+    particles: np.ndarray, w: np.ndarray, wm: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """Pose from the normalised weights wm, covariance of the whole cloud (weights w) about it."""
     x, y, yaw = particles[:, 0], particles[:, 1], particles[:, 2]
     wm = wm / wm.sum()
     # sums of elementwise products, not BLAS `@`: the same bits on any BLAS and thread count
-    mean_x, mean_y = float(np.sum(wm * x)), float(np.sum(wm * y))           # eq (21) (over the cluster)
+    mean_x, mean_y = float(np.sum(wm * x)), float(np.sum(wm * y))  # eq (21) (over the cluster)
     mean_yaw = float(np.arctan2(np.sum(wm * np.sin(yaw)), np.sum(wm * np.cos(yaw))))
     pose = np.array([mean_x, mean_y, mean_yaw])
     residual = (x - mean_x, y - mean_y, wrap_angle(yaw - mean_yaw))
@@ -41,7 +46,9 @@ def _normalised_weights(log_weights: np.ndarray) -> np.ndarray:
 class MeanEstimator:
     """eq (21): the weighted mean of the whole cloud."""
 
-    def estimate(self, particles: np.ndarray, log_weights: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def estimate(
+        self, particles: np.ndarray, log_weights: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
         w = _normalised_weights(log_weights)
         return _pose_and_covariance(particles, w, w)
 
@@ -54,7 +61,9 @@ class ClusterEstimator:
         self.cell_m = config.cluster_cell_m
         self.radius_m = config.cluster_radius_m
 
-    def estimate(self, particles: np.ndarray, log_weights: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def estimate(
+        self, particles: np.ndarray, log_weights: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
         w = _normalised_weights(log_weights)
         return _pose_and_covariance(particles, w, w * self.dominant_cluster(particles, w))
 
@@ -62,7 +71,8 @@ class ClusterEstimator:
         """(N,) bool: particles within radius_m of the heaviest mode of the xy cloud.
 
         The mode is seeded at the grid cell (cell_m) whose 3 x 3 neighbourhood holds most weight
-        (ties: the first cell in x-major order), then moved by a few mean-shift steps (flat kernel of
+        (ties: the first cell in x-major order), then moved by a few mean-shift steps (flat kernel
+        of
         radius radius_m). On large maps only occupied cells and their neighbours are looked at (same
         sums, same answer), so the cost does not grow with the map's area.
         """
@@ -74,21 +84,22 @@ class ClusterEstimator:
         ix = np.clip(((x - xmin) // cell_m).astype(np.int64), 0, nx - 1)
         iy = np.clip(((y - ymin) // cell_m).astype(np.int64), 0, ny - 1)
         offsets = [(dx, dy) for dx in (-1, 0, 1) for dy in (-1, 0, 1)]
-        if nx * ny <= DENSE_CLUSTER_CELLS:      # small map: one dense grid
+        if nx * ny <= DENSE_CLUSTER_CELLS:  # small map: one dense grid
             mass = np.bincount(ix * ny + iy, weights=w, minlength=nx * ny).reshape(nx, ny)
             padded = np.pad(mass, 1)
-            box = sum(padded[1 + dx:1 + dx + nx, 1 + dy:1 + dy + ny] for dx, dy in offsets)
+            box = sum(padded[1 + dx : 1 + dx + nx, 1 + dy : 1 + dy + ny] for dx, dy in offsets)
             best = int(np.argmax(box))
-        else:                                   # large map: occupied cells and their neighbours only
+        else:  # large map: occupied cells and their neighbours only
             occupied, inverse = np.unique(ix * ny + iy, return_inverse=True)
-            mass = np.bincount(inverse, weights=w, minlength=len(occupied))   # same sums as the dense grid
+            # same sums as the dense grid
+            mass = np.bincount(inverse, weights=w, minlength=len(occupied))
             ox, oy = occupied // ny, occupied % ny
             cx = (ox[:, None] + np.array([d[0] for d in offsets])).ravel()
             cy = (oy[:, None] + np.array([d[1] for d in offsets])).ravel()
             keep = (cx >= 0) & (cx < nx) & (cy >= 0) & (cy < ny)
-            candidates = np.unique(cx[keep] * ny + cy[keep])                  # sorted: argmax ties as dense
+            candidates = np.unique(cx[keep] * ny + cy[keep])  # sorted: argmax ties as dense
             box = 0
-            for dx, dy in offsets:                                            # 3 x 3 window, same order
+            for dx, dy in offsets:  # 3 x 3 window, same order
                 nb_x, nb_y = candidates // ny + dx, candidates % ny + dy
                 inside = (nb_x >= 0) & (nb_x < nx) & (nb_y >= 0) & (nb_y < ny)
                 code = np.where(inside, nb_x * ny + nb_y, -1)
@@ -107,11 +118,14 @@ class ClusterEstimator:
         return members
 
 
-def _weighted_centre(particles: np.ndarray, w: np.ndarray, members: np.ndarray) -> tuple[float, float]:
+def _weighted_centre(
+    particles: np.ndarray, w: np.ndarray, members: np.ndarray
+) -> tuple[float, float]:
     wm = w[members]
     total = max(float(np.sum(wm)), 1e-300)
-    return float(np.sum(wm * particles[members, 0])) / total, \
-        float(np.sum(wm * particles[members, 1])) / total
+    return float(np.sum(wm * particles[members, 0])) / total, float(
+        np.sum(wm * particles[members, 1])
+    ) / total
 
 
 def make_estimator(bounds: tuple[float, float, float, float], config: EstimatorConfig):

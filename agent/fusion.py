@@ -7,11 +7,13 @@ other robot h's vector with eq (12):
 
 where normalise() is the alpha of eq (11) and P(R) is the relevance of eq (16).
 
-Readings of the paper (its typesetting of eq (14) is garbled, "1 / r_i^(r/H)"); FusionConfig chooses:
+Readings of the paper (its typesetting of eq (14) is garbled, "1 / r_i^(r/H)"); FusionConfig
+chooses:
   eq (14)  p(R | r), r = hops (communication distance, >= 1), rho = communication range [m],
            H = mean building size [m]; hop_relevance:
            "power"   r ** (-rho / H): exactly 1 at one hop, so in a one-hop group WNBC == NBC.
-           "overlap" max(min, 1 - d / H), d = r * hop_distance_fraction * rho: two parallel cameras d
+           "overlap" max(min, 1 - d / H), d = r * hop_distance_fraction * rho: two parallel cameras
+           d
                      apart, the first aiming at a uniform point of a facade of width H, aim at the
                      same building with probability 1 - d / H; a hop covers about rho / 2 on
                      average. rho = 6 m, H = 10.5 m: one hop 0.71, two hops 0.43. (Measured in the
@@ -36,9 +38,10 @@ the result does not depend on the arrival order of gossip messages.
 
 Vectors have m entries, or m+1 with the "none" class last; "none" is treated as one more class.
 """
+
 from __future__ import annotations
 
-from typing import Iterable
+from collections.abc import Iterable
 
 import numpy as np
 
@@ -47,47 +50,75 @@ from agent.gossip import GossipEntry
 from agent.validation import InvalidInput, check_probability_vector, check_yaw
 
 
-def relevance_from_hops(hops, comm_range_m: float, mean_building_size_m: float, reading: str = "power",
-                        hop_distance_fraction: float = 0.5, min_relevance: float = 0.05) -> np.ndarray:
-    """eq (14), p(R | r) for r >= 1 hops, in one of FusionConfig.HOP_RELEVANCES (module docstring)."""
+def relevance_from_hops(
+    hops,
+    comm_range_m: float,
+    mean_building_size_m: float,
+    reading: str = "power",
+    hop_distance_fraction: float = 0.5,
+    min_relevance: float = 0.05,
+) -> np.ndarray:
+    """eq (14), p(R | r) for r >= 1 hops, in one of FusionConfig.HOP_RELEVANCES (module
+    docstring)."""
     r = np.asarray(hops, dtype=np.float64)
     if np.any(r < 1):
         raise ValueError(f"eq (14) needs hops >= 1, got {r.min()}")
     if not (comm_range_m > 0 and mean_building_size_m > 0):
-        raise ValueError(f"eq (14) needs comm_range_m > 0 and mean_building_size_m > 0, "
-                         f"got {comm_range_m}, {mean_building_size_m}")
+        raise ValueError(
+            f"eq (14) needs comm_range_m > 0 and mean_building_size_m > 0, "
+            f"got {comm_range_m}, {mean_building_size_m}"
+        )
     if not (0 < hop_distance_fraction <= 1 and 0 <= min_relevance <= 1):
-        raise ValueError(f"eq (14) needs hop_distance_fraction in (0, 1] and min_relevance in [0, 1], "
-                         f"got {hop_distance_fraction}, {min_relevance}")
+        raise ValueError(
+            f"eq (14) needs hop_distance_fraction in (0, 1] and min_relevance in [0, 1], "
+            f"got {hop_distance_fraction}, {min_relevance}"
+        )
     ratio = comm_range_m / mean_building_size_m
     if reading == "power":
-        return r ** (-ratio)                                                 # eq (14), power reading
-    distance_over_size = r * hop_distance_fraction * ratio                   # d / H, d = r * f * rho
+        return r ** (-ratio)  # eq (14), power reading
+    distance_over_size = r * hop_distance_fraction * ratio  # d / H, d = r * f * rho
     if reading == "exp":
-        return np.maximum(np.exp(-distance_over_size), min_relevance)       # eq (14), exp reading
+        return np.maximum(np.exp(-distance_over_size), min_relevance)  # eq (14), exp reading
     if reading == "overlap":
-        return np.maximum(1.0 - distance_over_size, min_relevance)          # eq (14), overlap reading
-    raise ValueError(f"unknown hop relevance reading {reading!r}; expected one of {FusionConfig.HOP_RELEVANCES}")
+        return np.maximum(1.0 - distance_over_size, min_relevance)  # eq (14), overlap reading
+    raise ValueError(
+        f"unknown hop relevance reading {reading!r}; expected one of {FusionConfig.HOP_RELEVANCES}"
+    )
 
 
 def relevance_from_yaw(delta_yaw_rad, yaw_concentration: float) -> np.ndarray:
     """eq (15): p(R | phi_i - phi_h) = ((1 + cos dphi) / 2) ** yaw_concentration."""
     if yaw_concentration < 0:
         raise ValueError(f"yaw_concentration must be >= 0, got {yaw_concentration}")
-    return ((1.0 + np.cos(np.asarray(delta_yaw_rad, dtype=np.float64))) / 2.0) ** yaw_concentration  # eq (15)
+    return (
+        (1.0 + np.cos(np.asarray(delta_yaw_rad, dtype=np.float64))) / 2.0
+    ) ** yaw_concentration  # eq (15)
 
 
-def relevance(hops, delta_yaw_rad, comm_range_m: float, mean_building_size_m: float,
-              yaw_concentration: float, hop_reading: str = "power", hop_distance_fraction: float = 0.5,
-              min_relevance: float = 0.05) -> np.ndarray:
+def relevance(
+    hops,
+    delta_yaw_rad,
+    comm_range_m: float,
+    mean_building_size_m: float,
+    yaw_concentration: float,
+    hop_reading: str = "power",
+    hop_distance_fraction: float = 0.5,
+    min_relevance: float = 0.05,
+) -> np.ndarray:
     """eq (16): P(R) = p(R | dphi) * p(R | r)."""
-    return (relevance_from_yaw(delta_yaw_rad, yaw_concentration)
-            * relevance_from_hops(hops, comm_range_m, mean_building_size_m, hop_reading,
-                                  hop_distance_fraction, min_relevance))  # eq (16)
+    # eq (16)
+    return relevance_from_yaw(delta_yaw_rad, yaw_concentration) * relevance_from_hops(
+        hops, comm_range_m, mean_building_size_m, hop_reading, hop_distance_fraction, min_relevance
+    )
 
 
-def wnbc_update(prior: np.ndarray, likelihood: np.ndarray, relevance_prob: float,
-                probability_floor: float, rule: str = "prior") -> np.ndarray:
+def wnbc_update(
+    prior: np.ndarray,
+    likelihood: np.ndarray,
+    relevance_prob: float,
+    probability_floor: float,
+    rule: str = "prior",
+) -> np.ndarray:
     """eq (12) with alpha of eq (11); never NaN (a zero normaliser keeps the prior).
 
     rule "prior": eq (12) as printed, P(R) is not updated by z_h. rule "evidence": P(R) is the
@@ -97,19 +128,23 @@ def wnbc_update(prior: np.ndarray, likelihood: np.ndarray, relevance_prob: float
     disagrees with the current estimate also lowers the belief that both robots see one object.
     """
     if rule == "evidence":
-        mixed = relevance_prob * likelihood + (1.0 - relevance_prob) * likelihood.mean()  # eqs (9), (13)
+        # eqs (9), (13)
+        mixed = relevance_prob * likelihood + (1.0 - relevance_prob) * likelihood.mean()
         product = prior * mixed
-        total = product.sum()                                                # eq (11)
+        total = product.sum()  # eq (11)
         if not np.isfinite(total) or total <= 0.0:
             return prior.copy()
         return _floor_and_normalise(product / total, probability_floor)
     if rule != "prior":
-        raise ValueError(f"unknown relevance rule {rule!r}; expected one of {FusionConfig.RELEVANCE_RULES}")
+        raise ValueError(
+            f"unknown relevance rule {rule!r}; expected one of {FusionConfig.RELEVANCE_RULES}"
+        )
     product = prior * likelihood
-    alpha_inverse = product.sum()                                            # eq (11): p(z_h)
+    alpha_inverse = product.sum()  # eq (11): p(z_h)
     if not np.isfinite(alpha_inverse) or alpha_inverse <= 0.0:
         return prior.copy()
-    posterior = relevance_prob * (product / alpha_inverse) + (1.0 - relevance_prob) * prior  # eq (12), (13)
+    # eq (12), (13)
+    posterior = relevance_prob * (product / alpha_inverse) + (1.0 - relevance_prob) * prior
     return _floor_and_normalise(posterior, probability_floor)
 
 
@@ -126,10 +161,18 @@ def _floor_and_normalise(probs: np.ndarray, probability_floor: float) -> np.ndar
     return floored / floored.sum()
 
 
-def fuse(own: GossipEntry, others: Iterable[GossipEntry], fusion_config: FusionConfig,
-         comm_range_m: float, mean_building_size_m: float, *, oracle_label: int | None = None,
-         n_landmarks: int | None = None) -> np.ndarray:
-    """Fused vector p(O^i | Z_Phi) of robot `own.owner` (eqs 12-16), according to fusion_config.mode.
+def fuse(
+    own: GossipEntry,
+    others: Iterable[GossipEntry],
+    fusion_config: FusionConfig,
+    comm_range_m: float,
+    mean_building_size_m: float,
+    *,
+    oracle_label: int | None = None,
+    n_landmarks: int | None = None,
+) -> np.ndarray:
+    """Fused vector p(O^i | Z_Phi) of robot `own.owner` (eqs 12-16), according to
+    fusion_config.mode.
 
     "single": own vector only; "nbc": P(R) = 1 for all (eq 7, untempered: the paper's baseline);
     "wnbc" (and "coop" with coop_vectors "wnbc"): P(R) from eq (16), neighbour_exponent and
@@ -148,28 +191,42 @@ def fuse(own: GossipEntry, others: Iterable[GossipEntry], fusion_config: FusionC
         return _oracle_vector(oracle_label, own_probs.size, n_landmarks)
     fused = _floor_and_normalise(own_probs, floor)
     if mode == "coop" and fusion_config.coop_vectors not in FusionConfig.COOP_VECTORS:
-        raise ValueError(f"unknown coop_vectors {fusion_config.coop_vectors!r}; expected one of {FusionConfig.COOP_VECTORS}")
+        raise ValueError(
+            f"unknown coop_vectors {fusion_config.coop_vectors!r}; expected one of "
+            f"{FusionConfig.COOP_VECTORS}"
+        )
     if mode == "single" or (mode == "coop" and fusion_config.coop_vectors == "single"):
         return fused
-    ordered = sorted(others, key=lambda e: (e.hops, e.owner))                 # canonical order
+    ordered = sorted(others, key=lambda e: (e.hops, e.owner))  # canonical order
     owners = [e.owner for e in ordered]
     if own.owner in owners or len(set(owners)) != len(owners):
-        raise InvalidInput("duplicate_owner", f"robot {own.owner}: duplicate owners in fused entries {owners}")
+        raise InvalidInput(
+            "duplicate_owner", f"robot {own.owner}: duplicate owners in fused entries {owners}"
+        )
     exponent = fusion_config.neighbour_exponent
     if not 0.0 < exponent <= 1.0:
         raise ValueError(f"neighbour_exponent must be in (0, 1], got {exponent}")
     for entry in ordered:
-        likelihood = check_probability_vector(entry.probs, name=f"vector of robot {entry.owner}",
-                                              expected_length=own_probs.size)
+        likelihood = check_probability_vector(
+            entry.probs, name=f"vector of robot {entry.owner}", expected_length=own_probs.size
+        )
         yaw = check_yaw(entry.yaw_rad, name=f"yaw of robot {entry.owner}")
-        if mode == "nbc":                                                     # eq (7), as published
+        if mode == "nbc":  # eq (7), as published
             fused = wnbc_update(fused, likelihood, 1.0, floor)
             continue
         likelihood = temper(likelihood, exponent)
-        relevance_prob = float(relevance(max(int(entry.hops), 1), own_yaw - yaw, comm_range_m,
-                                         mean_building_size_m, fusion_config.yaw_concentration,
-                                         fusion_config.hop_relevance, fusion_config.hop_distance_fraction,
-                                         fusion_config.min_hop_relevance))
+        relevance_prob = float(
+            relevance(
+                max(int(entry.hops), 1),
+                own_yaw - yaw,
+                comm_range_m,
+                mean_building_size_m,
+                fusion_config.yaw_concentration,
+                fusion_config.hop_relevance,
+                fusion_config.hop_distance_fraction,
+                fusion_config.min_hop_relevance,
+            )
+        )
         fused = wnbc_update(fused, likelihood, relevance_prob, floor, fusion_config.relevance_rule)
     return fused
 
@@ -178,7 +235,9 @@ def _oracle_vector(oracle_label: int | None, n_classes: int, n_landmarks: int | 
     if oracle_label is None or n_landmarks is None:
         raise ValueError("fusion mode 'oracle' needs the true label (oracle_label) and n_landmarks")
     if n_classes not in (n_landmarks, n_landmarks + 1):
-        raise InvalidInput("bad_length", f"vector length {n_classes} does not fit {n_landmarks} landmarks")
+        raise InvalidInput(
+            "bad_length", f"vector length {n_classes} does not fit {n_landmarks} landmarks"
+        )
     has_none_class = n_classes == n_landmarks + 1
     if isinstance(oracle_label, bool) or not isinstance(oracle_label, (int, np.integer)):
         raise ValueError(f"oracle_label must be an int, got {oracle_label!r}")

@@ -21,6 +21,7 @@ Why hops are BFS distances and why a quiet round means the component is known (i
 `mark_neighbour_silent(j)` handles the distributed timeout case: j is then treated as done (the
 distance guarantee holds for the robots reachable without j).
 """
+
 from __future__ import annotations
 
 from collections import Counter
@@ -36,7 +37,8 @@ from agent.validation import InvalidInput, check_probability_vector, check_robot
 class GossipEntry:
     """Content of S_i^j, eq (3): p(z_i|O^i), r_i^j (hops), phi_i (yaw), owner i.
 
-    ``belief`` (fusion mode "coop", beyond eq 3): the owner's BeliefSummary (agent/cooperation.py), or None.
+    ``belief`` (fusion mode "coop", beyond eq 3): the owner's BeliefSummary (agent/cooperation.py),
+    or None.
     """
 
     owner: int
@@ -50,15 +52,20 @@ class GossipEntry:
         probs.setflags(write=False)
         object.__setattr__(self, "probs", probs)
 
-    def relayed(self) -> "GossipEntry":
+    def relayed(self) -> GossipEntry:
         """The entry as stored by a receiver: one more hop."""
         return GossipEntry(self.owner, self.hops + 1, self.yaw_rad, self.probs, self.belief)
 
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, GossipEntry):
             return NotImplemented
-        return (self.owner == other.owner and self.hops == other.hops and self.yaw_rad == other.yaw_rad
-                and np.array_equal(self.probs, other.probs) and self.belief == other.belief)
+        return (
+            self.owner == other.owner
+            and self.hops == other.hops
+            and self.yaw_rad == other.yaw_rad
+            and np.array_equal(self.probs, other.probs)
+            and self.belief == other.belief
+        )
 
     __hash__ = None  # type: ignore[assignment]
 
@@ -77,13 +84,24 @@ class GossipMessage:
 class GossipState:
     """Gossip state machine of one robot for one time step (no transport, no clock)."""
 
-    def __init__(self, robot_id: int, step: int, own_probs, own_yaw_rad: float, neighbours,
-                 own_belief: BeliefSummary | None = None) -> None:
+    def __init__(
+        self,
+        robot_id: int,
+        step: int,
+        own_probs,
+        own_yaw_rad: float,
+        neighbours,
+        own_belief: BeliefSummary | None = None,
+    ) -> None:
         self.robot_id = check_robot_id(robot_id, name="robot_id")
         self.step = int(step)
-        own = GossipEntry(self.robot_id, 0, check_yaw(own_yaw_rad, name="own_yaw_rad"),
-                          check_probability_vector(own_probs, name="own_probs"),
-                          None if own_belief is None else check_belief(own_belief, name="own belief"))
+        own = GossipEntry(
+            self.robot_id,
+            0,
+            check_yaw(own_yaw_rad, name="own_yaw_rad"),
+            check_probability_vector(own_probs, name="own_probs"),
+            None if own_belief is None else check_belief(own_belief, name="own belief"),
+        )
         neighbour_ids = {check_robot_id(j, name="neighbour id") for j in neighbours}
         if self.robot_id in neighbour_ids:
             raise ValueError(f"robot {self.robot_id}: its own id is in its neighbour list")
@@ -92,12 +110,12 @@ class GossipState:
         self.round = 0
         self.drops: Counter[str] = Counter()
         self._known: dict[int, GossipEntry] = {self.robot_id: own}
-        self._to_send: tuple[GossipEntry, ...] = (own,)      # learned in the previous round
+        self._to_send: tuple[GossipEntry, ...] = (own,)  # learned in the previous round
         self._learned_this_round: list[GossipEntry] = []
         self._received_this_round: set[int] = set()
         self._done_neighbours: set[int] = set()
-        self._pending: dict[int, list[GossipMessage]] = {}   # early messages by round
-        self._finishing = False                              # next message is the final one
+        self._pending: dict[int, list[GossipMessage]] = {}  # early messages by round
+        self._finishing = False  # next message is the final one
         self._sent_round: int | None = None
         self._sent_message: GossipMessage | None = None
         self.done = False
@@ -109,7 +127,9 @@ class GossipState:
             return self._sent_message
         if self._sent_round != self.round:
             entries = () if self._finishing else self._to_send
-            self._sent_message = GossipMessage(self.robot_id, self.step, self.round, entries, self._finishing)
+            self._sent_message = GossipMessage(
+                self.robot_id, self.step, self.round, entries, self._finishing
+            )
             self._sent_round = self.round
             if self._finishing:
                 self.done = True
@@ -118,7 +138,8 @@ class GossipState:
 
     # ---- receiving -----------------------------------------------------------------------
     def receive(self, message: GossipMessage) -> str | None:
-        """Take in a neighbour's message; returns None if accepted (or buffered), else a drop reason."""
+        """Take in a neighbour's message; returns None if accepted (or buffered), else a drop
+        reason."""
         reason = self._drop_reason(message)
         if reason is not None:
             self.drops[reason] += 1
@@ -144,8 +165,9 @@ class GossipState:
             return "stale_round"
         if message.round == self.round and message.sender in self._received_this_round:
             return "duplicate"
-        if message.round > self.round and any(m.sender == message.sender
-                                              for m in self._pending.get(message.round, ())):
+        if message.round > self.round and any(
+            m.sender == message.sender for m in self._pending.get(message.round, ())
+        ):
             return "duplicate"
         return None
 
@@ -156,16 +178,24 @@ class GossipState:
         for entry in message.entries:
             try:
                 belief = getattr(entry, "belief", None)
-                clean = GossipEntry(check_robot_id(entry.owner, name="entry owner"), int(entry.hops),
-                                    check_yaw(entry.yaw_rad, name="entry yaw_rad"),
-                                    check_probability_vector(entry.probs, name=f"entry of robot {entry.owner}",
-                                                             expected_length=self.own_entry.probs.size),
-                                    None if belief is None else check_belief(belief, name=f"belief of {entry.owner}"))
+                clean = GossipEntry(
+                    check_robot_id(entry.owner, name="entry owner"),
+                    int(entry.hops),
+                    check_yaw(entry.yaw_rad, name="entry yaw_rad"),
+                    check_probability_vector(
+                        entry.probs,
+                        name=f"entry of robot {entry.owner}",
+                        expected_length=self.own_entry.probs.size,
+                    ),
+                    None
+                    if belief is None
+                    else check_belief(belief, name=f"belief of {entry.owner}"),
+                )
             except (InvalidInput, AttributeError, TypeError) as error:
                 self.drops[getattr(error, "reason", "bad_entry")] += 1
                 continue
             if clean.owner in self._known:
-                continue                                  # already known at no more hops
+                continue  # already known at no more hops
             stored = clean.relayed()
             self._known[clean.owner] = stored
             self._learned_this_round.append(stored)
@@ -173,8 +203,11 @@ class GossipState:
     # ---- rounds --------------------------------------------------------------------------
     def waiting_for(self) -> tuple[int, ...]:
         """Neighbours whose message of the current round has not arrived and that are not done."""
-        return tuple(j for j in self.neighbours
-                     if j not in self._received_this_round and j not in self._done_neighbours)
+        return tuple(
+            j
+            for j in self.neighbours
+            if j not in self._received_this_round and j not in self._done_neighbours
+        )
 
     def round_complete(self) -> bool:
         return not self.done and not self.waiting_for()
@@ -193,9 +226,11 @@ class GossipState:
         if self._sent_round != self.round:
             raise RuntimeError(f"robot {self.robot_id}: round {self.round} advanced before sending")
         if not self.round_complete():
-            raise RuntimeError(f"robot {self.robot_id}: round {self.round} still waiting for {self.waiting_for()}")
+            raise RuntimeError(
+                f"robot {self.robot_id}: round {self.round} still waiting for {self.waiting_for()}"
+            )
         if not self._learned_this_round:
-            self._finishing = True                        # quiet round: whole component known
+            self._finishing = True  # quiet round: whole component known
         self._to_send = tuple(self._learned_this_round)
         self._learned_this_round = []
         self._received_this_round = set()

@@ -10,12 +10,15 @@ building's facade (`city.facade_landmark` -1) expects "none". Then
 
 likelihood_exponent (default 1 = the paper) tempers the likelihood, p~ ** exponent: consecutive
 views of one facade are far from independent, and the classifier's errors are correlated over
-time (the same view is misread for many steps). The floor is a robust mixture: with probability likelihood_floor the vector is treated as noise
-(uniform), so one misidentification lowers the right particles by at most a bounded factor instead of
+time (the same view is misread for many steps). The floor is a robust mixture: with probability
+likelihood_floor the vector is treated as noise
+(uniform), so one misidentification lowers the right particles by at most a bounded factor instead
+of
 annihilating them. No building within range: log p~(none) if the vector has the "none" class, else
 log(no_building_likelihood) (the paper's "very low weight"). Particles off the map or inside a
 building: outside_free_space_log_likelihood (finite, ~0 weight).
 """
+
 from __future__ import annotations
 
 import math
@@ -31,13 +34,17 @@ from world.city_map import CityMap
 class FacadeMeasurementModel:
     """Log-likelihood of a fused landmark vector for (N, 3) particles."""
 
-    def __init__(self, city: CityMap, config: MeasurementConfig,
-                 ray_cast: RayCastConfig = RayCastConfig()) -> None:
+    def __init__(
+        self, city: CityMap, config: MeasurementConfig, ray_cast: RayCastConfig | None = None
+    ) -> None:
+        """`ray_cast`: the ray-cast config (None = the defaults)."""
+        ray_cast = RayCastConfig() if ray_cast is None else ray_cast
         self.city = city
         self.config = config
         cell_m = ray_cast.grid_cell_size_m or config.camera_range_m / 4.0
-        self.index = make_facade_index(city, ray_cast.facade_index, ray_cast.facade_index_min_facades,
-                                       cell_m, ray_cast.backend)
+        self.index = make_facade_index(
+            city, ray_cast.facade_index, ray_cast.facade_index_min_facades, cell_m, ray_cast.backend
+        )
 
     def is_free(self, points: np.ndarray) -> np.ndarray:
         """(N,) bool: in the map bounds and outside every building."""
@@ -47,9 +54,11 @@ class FacadeMeasurementModel:
         return free
 
     def expected_building(self, particles: np.ndarray) -> np.ndarray:
-        """(N,) building id seen from each particle, -1 if none (eqs 18-19, nearest front-facing hit)."""
-        facade, front = self.index.nearest_facade(np.asarray(particles, dtype=np.float64),
-                                                  self.config.camera_range_m)
+        """(N,) building id seen from each particle, -1 if none (eqs 18-19, nearest front-facing
+        hit)."""
+        facade, front = self.index.nearest_facade(
+            np.asarray(particles, dtype=np.float64), self.config.camera_range_m
+        )
         seen = front & (facade >= 0)
         return np.where(seen, self.city.facade_landmark[np.maximum(facade, 0)], -1)
 
@@ -57,22 +66,28 @@ class FacadeMeasurementModel:
         """(N,) finite log p(fused vector | particle)."""
         return self.log_likelihood_of_view(self.view(particles), probs)
 
-    def log_likelihood_of_view(self, view: tuple[np.ndarray, np.ndarray], probs: np.ndarray) -> np.ndarray:
-        """log_likelihood for particles whose `view(particles)` is given (poses that do not move, such
-        as the filter's reference poses, are cast once)."""
+    def log_likelihood_of_view(
+        self, view: tuple[np.ndarray, np.ndarray], probs: np.ndarray
+    ) -> np.ndarray:
+        """log_likelihood for particles whose `view(particles)` is given (poses that do not move,
+        such as the filter's reference poses, are cast once)."""
         m = self.city.n_landmarks
         vector = check_probability_vector(probs, m, name="fused vector")
         floor = self.config.likelihood_floor
         mixed = (1.0 - floor) * vector + floor / vector.size
         log_mixed = np.log(np.maximum(mixed, 1e-300))
-        log_none = log_mixed[m] if vector.size == m + 1 else math.log(self.config.no_building_likelihood)
-        table = np.append(log_mixed[:m], log_none)            # index -1 -> "none"
+        log_none = (
+            log_mixed[m] if vector.size == m + 1 else math.log(self.config.no_building_likelihood)
+        )
+        table = np.append(log_mixed[:m], log_none)  # index -1 -> "none"
         building, free = view
-        log_like = self.config.likelihood_exponent * table[building]   # eq (20): w_k = w_{k-1} * p_l (tempered)
+        # eq (20): w_k = w_{k-1} * p_l (tempered)
+        log_like = self.config.likelihood_exponent * table[building]
         return np.where(free, log_like, self.config.outside_free_space_log_likelihood)
 
     def view(self, particles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(expected building id or -1 (N,), in free space (N,) bool) in one pass over the facades."""
+        """(expected building id or -1 (N,), in free space (N,) bool) in one pass over the
+        facades."""
         particles = np.asarray(particles, dtype=np.float64)
         facade, front, inside = self.index.view(particles, self.config.camera_range_m)
         seen = front & (facade >= 0)
@@ -81,11 +96,12 @@ class FacadeMeasurementModel:
 
 
 class MagnetometerModel:
-    """Log-likelihood of a measured yaw for (N, 3) particles: von Mises, kappa = 1 / std^2 (beyond the
+    """Log-likelihood of a measured yaw for (N, 3) particles: von Mises, kappa = 1 / std^2 (beyond
+    the
     paper, off by default: MeasurementConfig.use_magnetometer)."""
 
     def __init__(self, yaw_std_rad: float) -> None:
-        self.kappa = 1.0 / yaw_std_rad ** 2
+        self.kappa = 1.0 / yaw_std_rad**2
 
     def log_likelihood(self, particles: np.ndarray, yaw_rad: float) -> np.ndarray:
         """(N,) kappa (cos(yaw_particle - yaw_measured) - 1), 0 at the measured yaw."""

@@ -1,4 +1,5 @@
-"""Particle filter of section 3.3: time update eq (17), measurement update eqs (18)-(20), estimate eq (21).
+"""Particle filter of section 3.3: time update eq (17), measurement update eqs (18)-(20), estimate
+eq (21).
 
 Assembled from parts, each with one job and replaceable (Stone Soup style), by
 `ParticleFilter.from_config(city, filter_config, rng)`:
@@ -12,17 +13,22 @@ Assembled from parts, each with one job and replaceable (Stone Soup style), by
   estimator         agent/estimators.py         ClusterEstimator | MeanEstimator (eq 21)
 
 Robustness beyond the paper (each a documented FilterConfig number):
-  - likelihood floor in the measurement model (a single misidentification cannot kill good particles);
+  - likelihood floor in the measurement model (a single misidentification cannot kill good
+  particles);
   - resampling only when N_eff < resampling.ess_fraction * N (the paper: "not every update"), then
     roughening (small Gaussian jitter) against sample impoverishment;
-  - KLD-sampling (Fox 2003) when resampling.kld_max_factor > 1: the global start has kld_max_factor * n_particles
-    (20000 by default: with 2000 uniform particles, ~0.5 fall within 1.5 m and 0.1 rad of the true pose, so the
+  - KLD-sampling (Fox 2003) when resampling.kld_max_factor > 1: the global start has kld_max_factor
+  * n_particles
+    (20000 by default: with 2000 uniform particles, ~0.5 fall within 1.5 m and 0.1 rad of the true
+    pose, so the
     first views often locked the cloud on a wrong mode); each resampling keeps as many particles as
     the occupied (x, y, yaw) bins need, down to n_particles once converged;
   - the estimate is the weighted mean of the dominant mode (estimator "cluster", a deviation from
-    eq 21, which stays available as estimator kind "mean"), so a multimodal cloud does not give a pose
+    eq 21, which stays available as estimator kind "mean"), so a multimodal cloud does not give a
+    pose
     between its modes, inside a building;
-  - augmented MCL (Thrun, Burgard & Fox, Probabilistic Robotics 8.3.5; as nav2_amcl): w_slow / w_fast
+  - augmented MCL (Thrun, Burgard & Fox, Probabilistic Robotics 8.3.5; as nav2_amcl): w_slow /
+  w_fast
     are slow / fast averages of the measurement likelihood, and at resampling a fraction
     max(0, 1 - w_fast / w_slow) (capped) of particles is replaced by uniform free-space poses. The
     likelihood is taken relative to that of random free-space reference poses, so a view that is
@@ -34,6 +40,7 @@ Robustness beyond the paper (each a documented FilterConfig number):
   - log-weights renormalised by logsumexp after every update; all -inf/NaN -> uniform (never happens
     with finite likelihoods, but the filter never returns NaN).
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -43,7 +50,13 @@ from agent.estimators import make_estimator
 from agent.injection import AugmentedMCLInjector
 from agent.measurement_model import FacadeMeasurementModel, MagnetometerModel
 from agent.motion_model import UnicycleMotionModel
-from agent.resampling import ESSResampler, KLDResampler, Roughening, SystematicResampler, normalise_log_weights
+from agent.resampling import (
+    ESSResampler,
+    KLDResampler,
+    Roughening,
+    SystematicResampler,
+    normalise_log_weights,
+)
 from world.city_map import CityMap, MapError
 from world.geometry import wrap_angle
 
@@ -58,11 +71,24 @@ def _logsumexp(values: np.ndarray) -> float:
 class ParticleFilter:
     """Particles (N, 3) = (x [m], y [m], yaw [rad]) with normalised log-weights (N,)."""
 
-    def __init__(self, city: CityMap, rng: np.random.Generator, *, n_particles: int, initial_particles: int,
-                 n_reference_poses: int, motion_model: UnicycleMotionModel,
-                 measurement_model: FacadeMeasurementModel, resampler: ESSResampler, roughening: Roughening,
-                 injector: AugmentedMCLInjector, estimator, magnetometer: MagnetometerModel | None = None) -> None:
-        """The parts as given; `initial_particles` (>= n_particles) are drawn by initialize_global, and
+    def __init__(
+        self,
+        city: CityMap,
+        rng: np.random.Generator,
+        *,
+        n_particles: int,
+        initial_particles: int,
+        n_reference_poses: int,
+        motion_model: UnicycleMotionModel,
+        measurement_model: FacadeMeasurementModel,
+        resampler: ESSResampler,
+        roughening: Roughening,
+        injector: AugmentedMCLInjector,
+        estimator,
+        magnetometer: MagnetometerModel | None = None,
+    ) -> None:
+        """The parts as given; `initial_particles` (>= n_particles) are drawn by initialize_global,
+        and
         `n_reference_poses` random free-space poses give the "random guess" likelihood scale."""
         self.city = city
         self.rng = rng
@@ -81,25 +107,37 @@ class ParticleFilter:
         self.reference_poses = np.zeros((0, 3))
         self._reference_view = (np.zeros(0, dtype=np.int64), np.zeros(0, dtype=bool))
         self.stats = {"resampled": 0, "injected": 0, "weight_resets": 0}
-        self.last_view_log_ratio = 0.0      # of the last update (see _view_log_ratio)
+        self.last_view_log_ratio = 0.0  # of the last update (see _view_log_ratio)
 
     @classmethod
-    def from_config(cls, city: CityMap, filter_config: FilterConfig, rng: np.random.Generator) -> ParticleFilter:
+    def from_config(
+        cls, city: CityMap, filter_config: FilterConfig, rng: np.random.Generator
+    ) -> ParticleFilter:
         """The default assembly of the parts (module docstring) from a FilterConfig."""
         cfg = filter_config
         n = cfg.n_particles
         initial = int(round(cfg.resampling.kld_max_factor * n))
         systematic = SystematicResampler()
         sizing = KLDResampler(systematic, n, initial, cfg.resampling) if initial > n else systematic
-        magnetometer = (MagnetometerModel(cfg.measurement.magnetometer_yaw_std_rad)
-                        if cfg.measurement.use_magnetometer else None)
-        return cls(city, rng, n_particles=n, initial_particles=initial,
-                   n_reference_poses=max(cfg.injection.reference_poses, 1),
-                   motion_model=UnicycleMotionModel(cfg.motion),
-                   measurement_model=FacadeMeasurementModel(city, cfg.measurement, cfg.ray_cast),
-                   resampler=ESSResampler(sizing, cfg.resampling.ess_fraction),
-                   roughening=Roughening(cfg.roughening), injector=AugmentedMCLInjector(cfg.injection),
-                   estimator=make_estimator(city.bounds, cfg.estimator), magnetometer=magnetometer)
+        magnetometer = (
+            MagnetometerModel(cfg.measurement.magnetometer_yaw_std_rad)
+            if cfg.measurement.use_magnetometer
+            else None
+        )
+        return cls(
+            city,
+            rng,
+            n_particles=n,
+            initial_particles=initial,
+            n_reference_poses=max(cfg.injection.reference_poses, 1),
+            motion_model=UnicycleMotionModel(cfg.motion),
+            measurement_model=FacadeMeasurementModel(city, cfg.measurement, cfg.ray_cast),
+            resampler=ESSResampler(sizing, cfg.resampling.ess_fraction),
+            roughening=Roughening(cfg.roughening),
+            injector=AugmentedMCLInjector(cfg.injection),
+            estimator=make_estimator(city.bounds, cfg.estimator),
+            magnetometer=magnetometer,
+        )
 
     # ---- initialisation -------------------------------------------------------------------
     def sample_free_poses(self, n: int) -> np.ndarray:
@@ -111,7 +149,9 @@ class ParticleFilter:
             if total >= n:
                 break
             batch = max(2 * (n - total), 64)
-            xy = np.column_stack([self.rng.uniform(xmin, xmax, batch), self.rng.uniform(ymin, ymax, batch)])
+            xy = np.column_stack(
+                [self.rng.uniform(xmin, xmax, batch), self.rng.uniform(ymin, ymax, batch)]
+            )
             keep = xy[self.measurement_model.is_free(xy)]
             accepted.append(keep)
             total += len(keep)
@@ -128,7 +168,7 @@ class ParticleFilter:
         self.particles = self.sample_free_poses(n)
         self.log_weights = np.full(n, -np.log(n))
         self.reference_poses = self.sample_free_poses(self.n_reference_poses)
-        self._reference_view = self.measurement_model.view(self.reference_poses)   # they never move
+        self._reference_view = self.measurement_model.view(self.reference_poses)  # they never move
         self.injector.reset()
 
     # ---- time update ----------------------------------------------------------------------
@@ -137,15 +177,20 @@ class ParticleFilter:
         self.particles = self.motion_model.predict(self.particles, v_mps, eta_radps, dt_s, self.rng)
 
     # ---- measurement update ---------------------------------------------------------------
-    def update(self, probs: np.ndarray, yaw_rad: float | None = None,
-               extra_log_likelihood: np.ndarray | None = None) -> None:
-        """eqs (18)-(20) with the fused vector; optional magnetometer term; ESS resampling + injection.
+    def update(
+        self,
+        probs: np.ndarray,
+        yaw_rad: float | None = None,
+        extra_log_likelihood: np.ndarray | None = None,
+    ) -> None:
+        """eqs (18)-(20) with the fused vector; optional magnetometer term; ESS resampling +
+        injection.
 
         ``extra_log_likelihood`` (N,): a further finite per-particle term (the range likelihood of
         fusion mode "coop", agent/cooperation.py), added to the landmark term.
         """
         log_like = self.measurement_model.log_likelihood(self.particles, probs)
-        self.last_view_log_ratio = self._view_log_ratio(log_like, probs)   # landmark term only
+        self.last_view_log_ratio = self._view_log_ratio(log_like, probs)  # landmark term only
         if self.injector.enabled:
             self.injector.track(self.last_view_log_ratio)
         if extra_log_likelihood is not None:
@@ -156,40 +201,52 @@ class ParticleFilter:
         if self.magnetometer is not None:
             if yaw_rad is None:
                 raise ValueError("use_magnetometer is on but update() got no yaw_rad")
-            log_like = log_like + self.magnetometer.log_likelihood(self.particles, yaw_rad)   # von Mises
-        log_posterior = self.log_weights + log_like                      # eq (20) in log space
-        if not np.isfinite(log_posterior).any():                         # cannot happen with finite likelihoods
+            # von Mises
+            log_like = log_like + self.magnetometer.log_likelihood(self.particles, yaw_rad)
+        log_posterior = self.log_weights + log_like  # eq (20) in log space
+        if not np.isfinite(log_posterior).any():  # cannot happen with finite likelihoods
             self.stats["weight_resets"] += 1
-        self.log_weights = normalise_log_weights(log_posterior)          # all -inf -> uniform
+        self.log_weights = normalise_log_weights(log_posterior)  # all -inf -> uniform
         inject_fraction = self.injector.fraction()
-        if self.resampler.needs_resampling(self.log_weights) or inject_fraction * len(self.particles) >= 1.0:
+        if (
+            self.resampler.needs_resampling(self.log_weights)
+            or inject_fraction * len(self.particles) >= 1.0
+        ):
             self._resample(inject_fraction)
 
     def _view_log_ratio(self, log_like: np.ndarray, probs: np.ndarray) -> float:
-        """log(weighted mean likelihood of the cloud / mean likelihood of random free-space poses)."""
-        log_average = _logsumexp(self.log_weights + log_like)          # weighted mean likelihood
+        """log(weighted mean likelihood of the cloud / mean likelihood of random free-space
+        poses)."""
+        log_average = _logsumexp(self.log_weights + log_like)  # weighted mean likelihood
         if len(self.reference_poses):
-            reference_like = self.measurement_model.log_likelihood_of_view(self._reference_view, probs)
+            reference_like = self.measurement_model.log_likelihood_of_view(
+                self._reference_view, probs
+            )
             log_average -= _logsumexp(reference_like) - np.log(len(reference_like))
         return float(log_average)
 
     def _resample(self, inject_fraction: float) -> None:
         """Resample (sized by the resampler), roughen, inject."""
-        particles, log_weights = self.resampler.resample(self.particles, self.log_weights, self.rng, force=True)
+        particles, log_weights = self.resampler.resample(
+            self.particles, self.log_weights, self.rng, force=True
+        )
         particles = self.roughening.roughen(particles, self.rng)
-        self.stats["injected"] += self.injector.inject(particles, inject_fraction, self.rng, self.sample_free_poses)
+        self.stats["injected"] += self.injector.inject(
+            particles, inject_fraction, self.rng, self.sample_free_poses
+        )
         self.particles, self.log_weights = particles, log_weights
         self.stats["resampled"] += 1
 
     def insert_poses(self, poses: np.ndarray) -> int:
         """Replace randomly chosen particles by `poses` (those in free space), at the mean weight.
 
-        Re-localization (agent/recovery.py): the new particles are a proposal, not posterior samples;
+        Re-localization (agent/recovery.py): the new particles are a proposal, not posterior
+        samples;
         they enter with weight 1/N (the others keep their relative weights) and are judged by the
         following measurement updates. Returns how many were inserted.
         """
         poses = np.asarray(poses, dtype=np.float64).reshape(-1, 3)
-        poses = poses[self.measurement_model.is_free(poses[:, :2])][:len(self.particles)]
+        poses = poses[self.measurement_model.is_free(poses[:, :2])][: len(self.particles)]
         if not len(poses):
             return 0
         n = len(self.particles)
@@ -218,6 +275,7 @@ class ParticleFilter:
         return float(1.0 / np.sum(w * w))
 
     def estimate(self) -> tuple[np.ndarray, np.ndarray]:
-        """Pose (3,) and covariance (3, 3) of the cloud about that pose (yaw residuals wrapped), by the
+        """Pose (3,) and covariance (3, 3) of the cloud about that pose (yaw residuals wrapped), by
+        the
         estimator part (agent/estimators.py: "cluster" by default, "mean" = eq 21)."""
         return self.estimator.estimate(self.particles, self.log_weights)

@@ -22,6 +22,7 @@ wrong neighbour cannot move it; a lost robot says so (confidence 0) and is ignor
 
 Confidence sent in the belief summary: the dominant mass when tracking, else 0.
 """
+
 from __future__ import annotations
 
 import math
@@ -37,10 +38,17 @@ STATUSES = ("global", "tracking", "lost")
 class RecoveryMonitor:
     """Per-robot status machine; ``observe`` once per step after the measurement update."""
 
-    def __init__(self, config: RecoveryConfig, cooperation: CooperationConfig, comm_range_m: float) -> None:
+    def __init__(
+        self, config: RecoveryConfig, cooperation: CooperationConfig, comm_range_m: float
+    ) -> None:
         if not 0.0 < config.view_score_alpha <= 1.0:
             raise ValueError(f"view_score_alpha must be in (0, 1], got {config.view_score_alpha}")
-        for name in ("neighbour_sample_fraction", "global_sample_fraction", "tracking_mass", "conflict_probability"):
+        for name in (
+            "neighbour_sample_fraction",
+            "global_sample_fraction",
+            "tracking_mass",
+            "conflict_probability",
+        ):
             value = getattr(config, name)
             if not 0.0 <= value <= 1.0:
                 raise ValueError(f"RecoveryConfig.{name} must be in [0, 1], got {value}")
@@ -54,18 +62,29 @@ class RecoveryMonitor:
         self._conflict_steps = 0
         self.stats = {"lost_events": 0, "redrawn": 0}
 
-    def observe(self, view_log_ratio: float, mass: float, largest_std_m: float, position_m: np.ndarray,
-                covariance_m2: np.ndarray, neighbours: list[RangeNeighbour]) -> str:
+    def observe(
+        self,
+        view_log_ratio: float,
+        mass: float,
+        largest_std_m: float,
+        position_m: np.ndarray,
+        covariance_m2: np.ndarray,
+        neighbours: list[RangeNeighbour],
+    ) -> str:
         """Update the status from this step's view evidence, cloud shape and neighbour summaries."""
         cfg = self.config
         if math.isfinite(view_log_ratio):
             self.view_score += cfg.view_score_alpha * (view_log_ratio - self.view_score)
-        self._low_view_steps = self._low_view_steps + 1 if self.view_score < cfg.lost_view_score else 0
+        self._low_view_steps = (
+            self._low_view_steps + 1 if self.view_score < cfg.lost_view_score else 0
+        )
         concentrated = mass >= cfg.tracking_mass and largest_std_m <= cfg.tracking_std_m
         my_confidence = mass if concentrated else 0.0
         conflict = support = 0.0
         for neighbour in neighbours:
-            p = support_probability(position_m, covariance_m2, neighbour, self.comm_range_m, self.cooperation)
+            p = support_probability(
+                position_m, covariance_m2, neighbour, self.comm_range_m, self.cooperation
+            )
             if p < cfg.conflict_probability:
                 conflict += neighbour.belief.confidence
             else:
@@ -73,7 +92,10 @@ class RecoveryMonitor:
         disagreed = conflict > my_confidence and support == 0.0
         self._conflict_steps = self._conflict_steps + 1 if disagreed else 0
         if self.status == "tracking":
-            if self._low_view_steps >= cfg.lost_after_steps or self._conflict_steps >= cfg.conflict_after_steps:
+            if (
+                self._low_view_steps >= cfg.lost_after_steps
+                or self._conflict_steps >= cfg.conflict_after_steps
+            ):
                 self.status = "lost"
                 self.stats["lost_events"] += 1
                 self._low_view_steps = self._conflict_steps = 0
@@ -84,11 +106,19 @@ class RecoveryMonitor:
         self.confidence = min(max(my_confidence, 0.0), 1.0) if self.status == "tracking" else 0.0
         return self.status
 
-    def redraw_poses(self, neighbours: list[RangeNeighbour], n_particles: int, yaw_rad: float,
-                     rng: np.random.Generator, sample_free) -> tuple[np.ndarray, int]:
-        """Poses to put into the cloud this step (global / lost only): (M, 3) and how many are global.
+    def redraw_poses(
+        self,
+        neighbours: list[RangeNeighbour],
+        n_particles: int,
+        yaw_rad: float,
+        rng: np.random.Generator,
+        sample_free,
+    ) -> tuple[np.ndarray, int]:
+        """Poses to put into the cloud this step (global / lost only): (M, 3) and how many are
+        global.
 
-        ``sample_free(n)`` draws n free-space poses (ParticleFilter.sample_free_poses); neighbour samples
+        ``sample_free(n)`` draws n free-space poses (ParticleFilter.sample_free_poses); neighbour
+        samples
         off free space are dropped. Yaw ~ measured yaw + N(0, sample_yaw_std_rad).
         """
         cfg = self.config
@@ -99,9 +129,14 @@ class RecoveryMonitor:
                 radius = neighbour.hops * self.comm_range_m
                 r = radius * np.sqrt(rng.uniform(0.0, 1.0, per))
                 angle = rng.uniform(-np.pi, np.pi, per)
-                blur = rng.multivariate_normal(np.zeros(2), np.asarray(neighbour.belief.covariance_m2), per,
-                                               method="eigh")
-                xy = neighbour.belief.position_m + np.column_stack([r * np.cos(angle), r * np.sin(angle)]) + blur
+                blur = rng.multivariate_normal(
+                    np.zeros(2), np.asarray(neighbour.belief.covariance_m2), per, method="eigh"
+                )
+                xy = (
+                    neighbour.belief.position_m
+                    + np.column_stack([r * np.cos(angle), r * np.sin(angle)])
+                    + blur
+                )
                 parts.append(xy)
         n_global = 0
         if self.status == "lost" and cfg.global_sample_fraction > 0:

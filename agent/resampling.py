@@ -1,9 +1,11 @@
-"""Resamplers (Stone Soup style): `resample(particles, log_weights, rng) -> (particles, log_weights)`.
+"""Resamplers (Stone Soup style): `resample(particles, log_weights, rng) -> (particles,
+log_weights)`.
 
 `SystematicResampler` draws; `KLDResampler` wraps it and sizes the result (KLD-sampling, Fox 2003);
 `ESSResampler` wraps either and resamples only when the effective sample size is low. `Roughening`
 jitters resampled particles (against sample impoverishment).
 """
+
 from __future__ import annotations
 
 from typing import Protocol
@@ -34,34 +36,49 @@ def effective_sample_size(log_weights: np.ndarray) -> float:
 class SystematicResampler:
     """One uniform offset, N evenly spaced positions on the cumulative weights."""
 
-    def resample(self, particles: np.ndarray, log_weights: np.ndarray, rng: np.random.Generator,
-                 n_out: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+    def resample(
+        self,
+        particles: np.ndarray,
+        log_weights: np.ndarray,
+        rng: np.random.Generator,
+        n_out: int | None = None,
+    ) -> tuple[np.ndarray, np.ndarray]:
         """n_out (default: as many as given) equally weighted particles."""
         n = len(particles) if n_out is None else int(n_out)
         if n < 1:
             raise ValueError(f"n_out must be >= 1, got {n_out}")
         weights = np.exp(normalise_log_weights(log_weights))
         cumulative = np.cumsum(weights)
-        cumulative[-1] = 1.0                                   # guard against round-off below 1
+        cumulative[-1] = 1.0  # guard against round-off below 1
         positions = (rng.uniform(0.0, 1.0) + np.arange(n)) / n
-        chosen = np.minimum(np.searchsorted(cumulative, positions, side="right"), len(particles) - 1)
+        chosen = np.minimum(
+            np.searchsorted(cumulative, positions, side="right"), len(particles) - 1
+        )
         return particles[chosen].copy(), np.full(n, -np.log(n))
 
 
-def kld_sample_size(particles: np.ndarray, bin_size: tuple[float, float, float], epsilon: float,
-                    z_quantile: float, n_min: int) -> int:
+def kld_sample_size(
+    particles: np.ndarray,
+    bin_size: tuple[float, float, float],
+    epsilon: float,
+    z_quantile: float,
+    n_min: int,
+) -> int:
     """KLD-sampling (Fox 2003): the smallest prefix n of `particles` (a random-order sample of the
     posterior) with n >= (k - 1) / (2 epsilon) * (1 - 2 / (9 (k - 1)) + sqrt(2 / (9 (k - 1))) z)^3,
-    k = number of (x, y, yaw) bins occupied by the first n particles; at least n_min, at most all."""
+    k = number of (x, y, yaw) bins occupied by the first n particles; at least n_min, at most
+    all."""
     keys = np.floor(particles / np.asarray(bin_size, dtype=np.float64)).astype(np.int64)
-    _, first = np.unique(_bin_codes(keys), return_index=True)      # first particle of each occupied bin
+    _, first = np.unique(_bin_codes(keys), return_index=True)  # first particle of each occupied bin
     is_new = np.zeros(len(particles), dtype=bool)
     is_new[first] = True
-    k = np.cumsum(is_new)                                       # occupied bins among the first n
+    k = np.cumsum(is_new)  # occupied bins among the first n
     km1 = np.maximum(k - 1, 1).astype(np.float64)
     a = 2.0 / (9.0 * km1)
     bound = np.where(k > 1, km1 / (2.0 * epsilon) * (1.0 - a + np.sqrt(a) * z_quantile) ** 3, 1.0)
-    enough = (np.arange(1, len(particles) + 1) >= bound) & (np.arange(1, len(particles) + 1) >= n_min)
+    enough = (np.arange(1, len(particles) + 1) >= bound) & (
+        np.arange(1, len(particles) + 1) >= n_min
+    )
     return int(np.argmax(enough)) + 1 if enough.any() else len(particles)
 
 
@@ -70,7 +87,7 @@ def _bin_codes(keys: np.ndarray) -> np.ndarray:
     ~20x faster than np.unique(axis=0)); rows as a void view when the mixed radix would overflow."""
     low = keys.min(axis=0) if len(keys) else np.zeros(keys.shape[1], dtype=np.int64)
     span = (keys.max(axis=0) - low + 1) if len(keys) else np.ones(keys.shape[1], dtype=np.int64)
-    if float(np.prod(span.astype(np.float64))) >= 2.0 ** 62:
+    if float(np.prod(span.astype(np.float64))) >= 2.0**62:
         rows = np.ascontiguousarray(keys)
         return rows.view(np.dtype((np.void, rows.dtype.itemsize * rows.shape[1]))).ravel()
     code = np.zeros(len(keys), dtype=np.int64)
@@ -80,17 +97,25 @@ def _bin_codes(keys: np.ndarray) -> np.ndarray:
 
 
 class Resampler(Protocol):
-    def resample(self, particles: np.ndarray, log_weights: np.ndarray,
-                 rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]: ...
+    def resample(
+        self, particles: np.ndarray, log_weights: np.ndarray, rng: np.random.Generator
+    ) -> tuple[np.ndarray, np.ndarray]: ...
 
 
 class KLDResampler:
-    """KLD-sampling (Fox 2003) around a systematic resampler: draw max_particles, shuffle, and keep the
-    shortest prefix whose occupied (x, y, yaw) bins it covers well enough (kld_sample_size), at least
+    """KLD-sampling (Fox 2003) around a systematic resampler: draw max_particles, shuffle, and keep
+    the
+    shortest prefix whose occupied (x, y, yaw) bins it covers well enough (kld_sample_size), at
+    least
     min_particles."""
 
-    def __init__(self, resampler: SystematicResampler, min_particles: int, max_particles: int,
-                 config: ResamplingConfig) -> None:
+    def __init__(
+        self,
+        resampler: SystematicResampler,
+        min_particles: int,
+        max_particles: int,
+        config: ResamplingConfig,
+    ) -> None:
         self.resampler = resampler
         self.min_particles = int(min_particles)
         self.max_particles = int(max_particles)
@@ -98,16 +123,18 @@ class KLDResampler:
         self.epsilon = config.kld_epsilon
         self.z_quantile = config.kld_z_quantile
 
-    def resample(self, particles: np.ndarray, log_weights: np.ndarray,
-                 rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    def resample(
+        self, particles: np.ndarray, log_weights: np.ndarray, rng: np.random.Generator
+    ) -> tuple[np.ndarray, np.ndarray]:
         drawn, _ = self.resampler.resample(particles, log_weights, rng, n_out=self.max_particles)
-        drawn = drawn[rng.permutation(len(drawn))]                  # a random-order posterior sample
+        drawn = drawn[rng.permutation(len(drawn))]  # a random-order posterior sample
         n = kld_sample_size(drawn, self.bin_size, self.epsilon, self.z_quantile, self.min_particles)
         return drawn[:n], np.full(n, -np.log(n))
 
 
 class ESSResampler:
-    """Resample with the wrapped resampler only when N_eff < threshold_fraction * N (or when forced)."""
+    """Resample with the wrapped resampler only when N_eff < threshold_fraction * N (or when
+    forced)."""
 
     def __init__(self, resampler: Resampler, threshold_fraction: float = 0.5) -> None:
         self.resampler = resampler
@@ -116,8 +143,13 @@ class ESSResampler:
     def needs_resampling(self, log_weights: np.ndarray) -> bool:
         return effective_sample_size(log_weights) < self.threshold_fraction * len(log_weights)
 
-    def resample(self, particles: np.ndarray, log_weights: np.ndarray, rng: np.random.Generator,
-                 force: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    def resample(
+        self,
+        particles: np.ndarray,
+        log_weights: np.ndarray,
+        rng: np.random.Generator,
+        force: bool = False,
+    ) -> tuple[np.ndarray, np.ndarray]:
         """`force`: resample whatever N_eff is (the filter does so when it injects particles)."""
         if not force and not self.needs_resampling(log_weights):
             return particles, normalise_log_weights(log_weights)
@@ -125,7 +157,8 @@ class ESSResampler:
 
 
 class Roughening:
-    """Gaussian jitter (position_std_m, position_std_m, yaw_std_rad) added to resampled particles."""
+    """Gaussian jitter (position_std_m, position_std_m, yaw_std_rad) added to resampled
+    particles."""
 
     def __init__(self, config: RougheningConfig) -> None:
         self.std = [config.position_std_m, config.position_std_m, config.yaw_std_rad]

@@ -1,9 +1,10 @@
 """The per-robot pipeline shared by the in-process simulation and the distributed (Zenoh) agent.
 
-    state = pipeline.begin_step(observation)   # classify, time update (eq 17), open the gossip (eq 3)
-    ... drive `state` (run_lockstep_gossip in-process, or messages over the network) ...
-    estimate = pipeline.finish_step(state)     # fuse (eqs 12-16), measurement update (18-20), eq (21)
+state = pipeline.begin_step(observation)   # classify, time update (eq 17), open the gossip (eq 3)
+... drive `state` (run_lockstep_gossip in-process, or messages over the network) ...
+estimate = pipeline.finish_step(state)     # fuse (eqs 12-16), measurement update (18-20), eq (21)
 """
+
 from __future__ import annotations
 
 from collections import Counter
@@ -17,8 +18,13 @@ from agent.fusion import fuse
 from agent.gossip import GossipEntry, GossipState
 from agent.particle_filter import ParticleFilter
 from agent.recovery import RecoveryMonitor
-from agent.validation import (InvalidInput, check_finite_scalar, check_probability_vector, check_robot_id,
-                              check_yaw)
+from agent.validation import (
+    InvalidInput,
+    check_finite_scalar,
+    check_probability_vector,
+    check_robot_id,
+    check_yaw,
+)
 from world.city_map import CityMap
 
 
@@ -28,25 +34,37 @@ class Estimate:
 
     robot_id: int
     step: int
-    pose: np.ndarray               # (3,) x [m], y [m], yaw [rad]
-    covariance: np.ndarray         # (3, 3)
-    fused_probs: np.ndarray        # p(O^i | Z_Phi)
-    own_probs: np.ndarray          # p(z_i | O^i)
-    fused_owners: tuple[int, ...]  # sorted ids whose gossip entries were used: vectors fused or, in mode "coop",
-                                   # vectors and/or belief summaries ("single": own; "oracle": none)
-    status: str = "tracking"       # global | tracking | lost (agent/recovery.py)
+    pose: np.ndarray  # (3,) x [m], y [m], yaw [rad]
+    covariance: np.ndarray  # (3, 3)
+    fused_probs: np.ndarray  # p(O^i | Z_Phi)
+    own_probs: np.ndarray  # p(z_i | O^i)
+    fused_owners: tuple[
+        int, ...
+    ]  # sorted ids whose gossip entries were used: vectors fused or, in mode "coop",
+    # vectors and/or belief summaries ("single": own; "oracle": none)
+    status: str = "tracking"  # global | tracking | lost (agent/recovery.py)
 
 
 class RobotPipeline:
     """Classifier -> gossip state -> WNBC -> particle filter, for robot `robot_id`."""
 
-    def __init__(self, robot_id: int, city: CityMap, agent_config: AgentConfig, classifier, seed: int,
-                 time_step_s: float, comm_range_m: float) -> None:
+    def __init__(
+        self,
+        robot_id: int,
+        city: CityMap,
+        agent_config: AgentConfig,
+        classifier,
+        seed: int,
+        time_step_s: float,
+        comm_range_m: float,
+    ) -> None:
         if not hasattr(classifier, "predict") or not hasattr(classifier, "n_classes"):
             raise TypeError("classifier must have .predict(image) and .n_classes")
         if classifier.n_classes not in (city.n_landmarks, city.n_landmarks + 1):
-            raise ValueError(f"classifier has {classifier.n_classes} classes; map {city.name!r} has "
-                             f"{city.n_landmarks} landmarks (expected m or m+1 with 'none')")
+            raise ValueError(
+                f"classifier has {classifier.n_classes} classes; map {city.name!r} has "
+                f"{city.n_landmarks} landmarks (expected m or m+1 with 'none')"
+            )
         if not time_step_s > 0:
             raise ValueError(f"time_step_s must be > 0, got {time_step_s}")
         self.robot_id = check_robot_id(robot_id, name="robot_id")
@@ -55,39 +73,51 @@ class RobotPipeline:
         self.classifier = classifier
         self.time_step_s = float(time_step_s)
         fusion = agent_config.fusion
-        self.comm_range_m = float(fusion.comm_range_m if fusion.comm_range_m is not None else comm_range_m)
-        self.mean_building_size_m = float(fusion.mean_building_size_m if fusion.mean_building_size_m is not None
-                                          else city.mean_building_size_m)
+        self.comm_range_m = float(
+            fusion.comm_range_m if fusion.comm_range_m is not None else comm_range_m
+        )
+        self.mean_building_size_m = float(
+            fusion.mean_building_size_m
+            if fusion.mean_building_size_m is not None
+            else city.mean_building_size_m
+        )
         rng = np.random.default_rng(np.random.SeedSequence([seed, 1, self.robot_id]))
         self.filter = ParticleFilter.from_config(city, agent_config.filter, rng)
         self.filter.initialize_global()
         self.cooperative = fusion.mode in FusionConfig.COOPERATIVE_MODES
-        self.monitor = RecoveryMonitor(agent_config.recovery, agent_config.cooperation, self.comm_range_m)
-        self._last_estimate: tuple[np.ndarray, np.ndarray] | None = None   # pose (3,), covariance (3, 3)
+        self.monitor = RecoveryMonitor(
+            agent_config.recovery, agent_config.cooperation, self.comm_range_m
+        )
+        self._last_estimate: tuple[np.ndarray, np.ndarray] | None = (
+            None  # pose (3,), covariance (3, 3)
+        )
         self.drops: Counter[str] = Counter()
         self._last_step: int | None = None
-        self._open: dict[int, tuple[np.ndarray, float]] = {}    # step -> (own probs, yaw)
+        self._open: dict[int, tuple[np.ndarray, float]] = {}  # step -> (own probs, yaw)
 
     def begin_step(self, observation) -> GossipState:
         """Validate, classify, predict with odometry, and open this step's gossip."""
         try:
             step, yaw, v, eta, neighbours = self._check_observation(observation)
-            own_probs = check_probability_vector(self.classifier.predict(observation.image),
-                                                 expected_length=self.classifier.n_classes,
-                                                 name="classifier output")
+            own_probs = check_probability_vector(
+                self.classifier.predict(observation.image),
+                expected_length=self.classifier.n_classes,
+                name="classifier output",
+            )
         except InvalidInput as error:
             self.drops[error.reason] += 1
             raise
         dt_s = 0.0 if self._last_step is None else (step - self._last_step) * self.time_step_s
         if self._last_step is not None:
-            self.filter.predict(v, eta, dt_s)                                           # eq (17)
+            self.filter.predict(v, eta, dt_s)  # eq (17)
         self._last_step = step
         self._open = {step: (own_probs, yaw)}
         belief = self._belief_summary(v, eta, dt_s) if self.cooperative else None
         return GossipState(self.robot_id, step, own_probs, yaw, neighbours, belief)
 
     def _belief_summary(self, v: float, eta: float, dt_s: float) -> BeliefSummary | None:
-        """The last estimate moved by the odometry (eq 1, noiseless), its xy covariance, the confidence."""
+        """The last estimate moved by the odometry (eq 1, noiseless), its xy covariance, the
+        confidence."""
         if self._last_estimate is None:
             return None
         pose, covariance = self._last_estimate
@@ -103,15 +133,25 @@ class RobotPipeline:
         try:
             robot_id, step = observation.robot_id, observation.step
             image, neighbours = observation.image, observation.neighbours
-            yaw_raw, v_raw, eta_raw = observation.yaw_rad, observation.odometry_v_mps, observation.odometry_eta_radps
+            yaw_raw, v_raw, eta_raw = (
+                observation.yaw_rad,
+                observation.odometry_v_mps,
+                observation.odometry_eta_radps,
+            )
         except AttributeError as error:
             raise InvalidInput("bad_observation", f"observation lacks a field: {error}") from None
         if robot_id != self.robot_id:
-            raise InvalidInput("wrong_robot", f"observation for robot {robot_id} given to robot {self.robot_id}")
+            raise InvalidInput(
+                "wrong_robot", f"observation for robot {robot_id} given to robot {self.robot_id}"
+            )
         if isinstance(step, bool) or not isinstance(step, (int, np.integer)) or step < 0:
-            raise InvalidInput("bad_observation", f"observation step must be a non-negative int, got {step!r}")
+            raise InvalidInput(
+                "bad_observation", f"observation step must be a non-negative int, got {step!r}"
+            )
         if self._last_step is not None and step <= self._last_step:
-            raise InvalidInput("stale_step", f"robot {self.robot_id}: step {step} after step {self._last_step}")
+            raise InvalidInput(
+                "stale_step", f"robot {self.robot_id}: step {step} after step {self._last_step}"
+            )
         if image is None or not hasattr(image, "shape"):
             raise InvalidInput("bad_observation", "observation image is not an array")
         yaw = check_yaw(yaw_raw, name="observation yaw_rad")
@@ -120,22 +160,35 @@ class RobotPipeline:
         try:
             neighbour_ids = tuple(int(j) for j in neighbours if int(j) != self.robot_id)
         except (TypeError, ValueError):
-            raise InvalidInput("bad_observation", f"neighbours must be robot ids, got {neighbours!r}") from None
+            raise InvalidInput(
+                "bad_observation", f"neighbours must be robot ids, got {neighbours!r}"
+            ) from None
         return int(step), yaw, v, eta, neighbour_ids
 
     def finish_step(self, state: GossipState, oracle_label: int | None = None) -> Estimate:
         """Fuse the gossiped entries (bad ones dropped and counted), update the filter, estimate."""
         if state.robot_id != self.robot_id or state.step not in self._open:
-            raise ValueError(f"robot {self.robot_id}: gossip state of robot {state.robot_id} step {state.step} "
-                             f"does not belong to the open step {sorted(self._open)}")
+            raise ValueError(
+                f"robot {self.robot_id}: gossip state of robot {state.robot_id} step {state.step} "
+                f"does not belong to the open step {sorted(self._open)}"
+            )
         own_probs, yaw = self._open.pop(state.step)
         for reason, count in state.drops.items():
             self.drops[f"gossip_{reason}"] += count
         own = GossipEntry(self.robot_id, 0, yaw, own_probs)
-        others = [e for e in state.known_entries() if e.owner != self.robot_id and self._entry_ok(e)]
+        others = [
+            e for e in state.known_entries() if e.owner != self.robot_id and self._entry_ok(e)
+        ]
         fusion = self.config.fusion
-        fused = fuse(own, others, fusion, self.comm_range_m, self.mean_building_size_m,
-                     oracle_label=oracle_label, n_landmarks=self.city.n_landmarks)
+        fused = fuse(
+            own,
+            others,
+            fusion,
+            self.comm_range_m,
+            self.mean_building_size_m,
+            oracle_label=oracle_label,
+            n_landmarks=self.city.n_landmarks,
+        )
         if fusion.mode == "oracle":
             owners: tuple[int, ...] = ()
         elif fusion.mode == "single":
@@ -144,39 +197,68 @@ class RobotPipeline:
             owners = tuple(sorted([self.robot_id] + [e.owner for e in others]))
         neighbours = usable_neighbours(others, self.config.cooperation) if self.cooperative else []
         coop = self.config.cooperation
-        exponent = coop.tracking_likelihood_exponent if self.monitor.status == "tracking" else coop.likelihood_exponent
-        extra = (range_log_likelihood(self.filter.particles, neighbours, self.comm_range_m, coop, exponent)
-                 if neighbours and exponent > 0 else None)
-        self.filter.update(fused, yaw_rad=yaw, extra_log_likelihood=extra)   # eqs (18)-(20) (+ range term)
-        pose, covariance = self.filter.estimate()                            # eq (21)
+        exponent = (
+            coop.tracking_likelihood_exponent
+            if self.monitor.status == "tracking"
+            else coop.likelihood_exponent
+        )
+        extra = (
+            range_log_likelihood(
+                self.filter.particles, neighbours, self.comm_range_m, coop, exponent
+            )
+            if neighbours and exponent > 0
+            else None
+        )
+        # eqs (18)-(20) (+ range term)
+        self.filter.update(fused, yaw_rad=yaw, extra_log_likelihood=extra)
+        pose, covariance = self.filter.estimate()  # eq (21)
         covariance = covariance.copy()
         floor = self.config.recovery.covariance_floor_m2
         covariance[0, 0] += floor
         covariance[1, 1] += floor
         status = self._observe(pose, covariance, neighbours, yaw)
         self._last_estimate = (pose, covariance)
-        return Estimate(self.robot_id, state.step, pose, covariance, fused, own_probs, owners, status)
+        return Estimate(
+            self.robot_id, state.step, pose, covariance, fused, own_probs, owners, status
+        )
 
     def _observe(self, pose: np.ndarray, covariance: np.ndarray, neighbours, yaw: float) -> str:
-        """Status from the recovery monitor; in mode "coop" also re-draw particles while global / lost."""
+        """Status from the recovery monitor; in mode "coop" also re-draw particles while global /
+        lost."""
         mass = self.filter.mass_near(pose, self.config.filter.estimator.cluster_radius_m)
         largest_std_m = float(np.sqrt(max(np.linalg.eigvalsh(covariance[:2, :2])[-1], 0.0)))
-        status = self.monitor.observe(self.filter.last_view_log_ratio, mass, largest_std_m, pose[:2],
-                                      covariance[:2, :2], neighbours)
+        status = self.monitor.observe(
+            self.filter.last_view_log_ratio,
+            mass,
+            largest_std_m,
+            pose[:2],
+            covariance[:2, :2],
+            neighbours,
+        )
         if self.cooperative and self.config.recovery.enabled and status != "tracking":
-            poses, _ = self.monitor.redraw_poses(neighbours, len(self.filter.particles), yaw, self.filter.rng,
-                                                 self.filter.sample_free_poses)
+            poses, _ = self.monitor.redraw_poses(
+                neighbours,
+                len(self.filter.particles),
+                yaw,
+                self.filter.rng,
+                self.filter.sample_free_poses,
+            )
             if len(poses):
                 self.filter.insert_poses(poses)
         return status
 
     def _entry_ok(self, entry: GossipEntry) -> bool:
         try:
-            check_probability_vector(entry.probs, expected_length=self.classifier.n_classes,
-                                     name=f"vector of robot {entry.owner}")
+            check_probability_vector(
+                entry.probs,
+                expected_length=self.classifier.n_classes,
+                name=f"vector of robot {entry.owner}",
+            )
             check_yaw(entry.yaw_rad, name=f"yaw of robot {entry.owner}")
             if int(entry.hops) < 1:
-                raise InvalidInput("bad_hops", f"entry of robot {entry.owner} has hops {entry.hops} < 1")
+                raise InvalidInput(
+                    "bad_hops", f"entry of robot {entry.owner} has hops {entry.hops} < 1"
+                )
             if entry.belief is not None:
                 check_belief(entry.belief, self.city.bounds, name=f"belief of robot {entry.owner}")
         except InvalidInput as error:

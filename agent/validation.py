@@ -3,6 +3,7 @@
 Each check returns a clean float64 value or raises `InvalidInput` (a ValueError) whose message names
 the input and the problem and whose `reason` is a short tag callers use to count drops.
 """
+
 from __future__ import annotations
 
 import math
@@ -12,7 +13,8 @@ import numpy as np
 from world.geometry import wrap_angle
 
 # |sum - 1| above this is "far from 1": the one tolerance of the project (agent inputs and the wire,
-# protocol/validation.py). Every vector is made in float64 (classifier softmax, fusion) and is ~1e-16
+# protocol/validation.py). Every vector is made in float64 (classifier softmax, fusion) and is
+# ~1e-16
 # off; a float32 softmax of <= 64 classes is < 64 * 6e-8 ~ 4e-6 off worst case, ~1e-7 typically.
 PROBABILITY_SUM_TOLERANCE = 1e-6
 
@@ -25,8 +27,13 @@ class InvalidInput(ValueError):
         self.reason = reason
 
 
-def check_probability_vector(probs, n_landmarks: int | None = None, *, name: str = "probability vector",
-                             expected_length: int | None = None) -> np.ndarray:
+def check_probability_vector(
+    probs,
+    n_landmarks: int | None = None,
+    *,
+    name: str = "probability vector",
+    expected_length: int | None = None,
+) -> np.ndarray:
     """Validate a class-probability vector; returns a renormalised float64 copy.
 
     With `n_landmarks` the length must be m or m+1 ("none" class last); with `expected_length`
@@ -37,16 +44,25 @@ def check_probability_vector(probs, n_landmarks: int | None = None, *, name: str
     except (TypeError, ValueError) as error:
         raise InvalidInput("bad_probs", f"{name}: not a numeric vector ({error})") from None
     if vector.ndim != 1 or vector.size == 0:
-        raise InvalidInput("bad_probs", f"{name}: expected a non-empty 1-D vector, got shape {vector.shape}")
+        raise InvalidInput(
+            "bad_probs", f"{name}: expected a non-empty 1-D vector, got shape {vector.shape}"
+        )
     if expected_length is not None and vector.size != expected_length:
-        raise InvalidInput("bad_length", f"{name}: length {vector.size}, expected {expected_length}")
+        raise InvalidInput(
+            "bad_length", f"{name}: length {vector.size}, expected {expected_length}"
+        )
     if n_landmarks is not None and vector.size not in (n_landmarks, n_landmarks + 1):
-        raise InvalidInput("bad_length", f"{name}: length {vector.size}, expected {n_landmarks} landmarks "
-                                         f"or {n_landmarks + 1} (with the 'none' class)")
+        raise InvalidInput(
+            "bad_length",
+            f"{name}: length {vector.size}, expected {n_landmarks} landmarks "
+            f"or {n_landmarks + 1} (with the 'none' class)",
+        )
     if not np.all(np.isfinite(vector)):
         raise InvalidInput("bad_probs", f"{name}: contains NaN or inf")
     if np.any(vector < 0.0):
-        raise InvalidInput("bad_probs", f"{name}: contains negative entries (min {vector.min():.3g})")
+        raise InvalidInput(
+            "bad_probs", f"{name}: contains negative entries (min {vector.min():.3g})"
+        )
     total = float(vector.sum())
     if abs(total - 1.0) > PROBABILITY_SUM_TOLERANCE:
         raise InvalidInput("bad_probs", f"{name}: sums to {total:.6g}, expected 1")
@@ -74,5 +90,3 @@ def check_robot_id(value, *, name: str = "robot id") -> int:
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 0:
         raise InvalidInput("bad_id", f"{name}: expected a non-negative integer, got {value!r}")
     return int(value)
-
-

@@ -3,6 +3,7 @@
 `protocol.zenoh_config` (the only module here that imports zenoh) is imported explicitly.
 The message types re-exported here are those listed in ``protocol.messages.__all__``.
 """
+
 from protocol import messages
 from protocol.codec import decode, encode
 from protocol.errors import REASONS, ProtocolError
@@ -11,5 +12,13 @@ from protocol.keys import SwarmKeys
 from protocol.limits import Limits
 from protocol.messages import *  # noqa: F403  (SensorFrame, GossipWire, ...: one list, in messages.__all__)
 
-__all__ = ["decode", "encode", "REASONS", "ProtocolError", "SwarmKeys", "check_swarm_id", "Limits",
-           *messages.__all__]
+__all__ = [
+    "REASONS",
+    "Limits",
+    "ProtocolError",
+    "SwarmKeys",
+    "check_swarm_id",
+    "decode",
+    "encode",
+]
+__all__ += messages.__all__

@@ -1,16 +1,18 @@
 """The one exception of the protocol package and its machine-readable reasons."""
+
 from __future__ import annotations
 
 #: Every reason a `ProtocolError` may carry. Callers count dropped messages by these.
 REASONS = (
-    "malformed",        # not msgpack, not a map, missing/extra fields, wrong wire type
-    "schema_version",   # `schema` is not SCHEMA_VERSION
-    "wrong_kind",       # a valid message of another kind (e.g. a frame on the gossip key)
-    "too_large",        # byte size, entry count, image size or vector length over a limit
-    "bad_value",        # NaN/inf, negative, out-of-range, wrong length, inconsistent fields
+    "malformed",  # not msgpack, not a map, missing/extra fields, wrong wire type
+    "schema_version",  # `schema` is not SCHEMA_VERSION
+    "wrong_kind",  # a valid message of another kind (e.g. a frame on the gossip key)
+    "too_large",  # byte size, entry count, image size or vector length over a limit
+    "bad_value",  # NaN/inf, negative, out-of-range, wrong length, inconsistent fields
     "id_out_of_range",  # a robot id not in [0, n_robots)
-    "wrong_swarm",      # swarm_id differs from the expected one
-    "bad_belief",       # a gossip entry's belief summary: NaN, off the map, covariance negative/non-symmetric/absurd
+    "wrong_swarm",  # swarm_id differs from the expected one
+    # a gossip entry's belief summary: NaN, off the map, covariance negative/non-symmetric/absurd
+    "bad_belief",
 )
 
 

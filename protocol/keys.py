@@ -3,21 +3,24 @@
 Every key lives under ``swarm/<swarm_id>/`` so two swarms on one network never mix.
 ``swarm_id`` matches ``[a-z0-9_-]{1,32}``; robot ids are decimal without leading zeros.
 
-| key expression                       | payload (protocol.messages)  | publisher -> subscriber       |
-|--------------------------------------|------------------------------|-------------------------------|
-| ``swarm/<sid>/frame/<robot_id>``     | ``SensorFrame``              | world -> robot ``robot_id``   |
-| ``swarm/<sid>/graph``                | ``GraphUpdate``              | world -> recorder, CLI        |
-| ``swarm/<sid>/gossip/<sender_id>``   | ``GossipWire``               | robot -> every robot (receivers keep only their neighbours) |
-| ``swarm/<sid>/estimate/<robot_id>``  | ``EstimateMsg``              | robot -> world (step report), recorder |
-| ``swarm/<sid>/control/world``        | ``WorldControl``             | world -> robots (stop / abort) |
-| ``swarm/<sid>/control/link``         | query ``LinkCommand``, reply ``LinkReply`` | CLI -> world (queryable) |
-| ``swarm/<sid>/alive/agent/<id>``     | liveliness token             | robot process ``id``          |
-| ``swarm/<sid>/alive/world``          | liveliness token             | world process                 |
+| key expression                      | payload (protocol.messages) | publisher -> subscriber    |
+|-------------------------------------|-----------------------------|----------------------------|
+| ``swarm/<sid>/frame/<robot_id>``    | ``SensorFrame``             | world -> robot ``robot_id`` |
+| ``swarm/<sid>/graph``               | ``GraphUpdate``             | world -> recorder, CLI     |
+| ``swarm/<sid>/gossip/<sender_id>``  | ``GossipWire``              | robot -> every robot (1)   |
+| ``swarm/<sid>/estimate/<robot_id>`` | ``EstimateMsg``             | robot -> world, recorder (2) |
+| ``swarm/<sid>/control/world``       | ``WorldControl``            | world -> robots: stop/abort |
+| ``swarm/<sid>/control/link``        | query ``LinkCommand`` (3)   | CLI -> world (queryable)   |
+| ``swarm/<sid>/alive/agent/<id>``    | liveliness token            | robot process ``id``       |
+| ``swarm/<sid>/alive/world``         | liveliness token            | world process              |
+
+(1) receivers keep only their neighbours; (2) the world's step report; (3) reply ``LinkReply``.
 
 Wildcards for subscribers: ``swarm/<sid>/frame/*``, ``swarm/<sid>/gossip/*``,
 ``swarm/<sid>/estimate/*``, ``swarm/<sid>/alive/agent/*``, ``swarm/<sid>/alive/**``.
 Ground truth is never published on the network (the recorder runs inside the world process).
 """
+
 from __future__ import annotations
 
 import numbers
@@ -39,10 +42,14 @@ PLAIN_TOPICS = ("graph", "control/world", "control/link", "alive/world")
 def _check_robot_id(robot_id: object) -> int:
     """An int id (numpy ints accepted, bool not) in [0, MAX_ROBOTS)."""
     if isinstance(robot_id, bool) or not isinstance(robot_id, numbers.Integral):
-        raise ProtocolError("id_out_of_range", f"robot id {robot_id!r} must be an int in [0, {MAX_ROBOTS})")
+        raise ProtocolError(
+            "id_out_of_range", f"robot id {robot_id!r} must be an int in [0, {MAX_ROBOTS})"
+        )
     robot_id = int(robot_id)
     if not 0 <= robot_id < MAX_ROBOTS:
-        raise ProtocolError("id_out_of_range", f"robot id {robot_id!r} must be an int in [0, {MAX_ROBOTS})")
+        raise ProtocolError(
+            "id_out_of_range", f"robot id {robot_id!r} must be an int in [0, {MAX_ROBOTS})"
+        )
     return robot_id
 
 
@@ -129,7 +136,9 @@ class SwarmKeys:
         robot_id = int(id_text)
         limit = MAX_ROBOTS if n_robots is None else n_robots
         if not robot_id < limit:
-            raise ProtocolError("id_out_of_range", f"key {key!r}: robot id {robot_id} not in [0, {limit})")
+            raise ProtocolError(
+                "id_out_of_range", f"key {key!r}: robot id {robot_id} not in [0, {limit})"
+            )
         return topic, robot_id
 
     def robot_id_from_key(self, key: object, topic: str, n_robots: int | None = None) -> int:

@@ -1,22 +1,27 @@
 """Hard caps of the wire format and the per-deployment `Limits` that decoding checks against."""
+
 from __future__ import annotations
 
 from dataclasses import dataclass
 
 from protocol.ids import check_swarm_id
 
-MAX_ROBOTS = 256             # robot ids are in [0, MAX_ROBOTS) whatever the deployment
-MAX_CLASSES = 64             # longest probability vector
-MAX_IMAGE_SIDE_PX = 256      # images are at most 256 x 256 x 3
-MAX_STEP = 2**31             # steps are in [0, MAX_STEP)
-MAX_ROUND = 2**16            # gossip rounds are in [0, MAX_ROUND)
-MAX_TEXT_CHARS = 1024        # free-text fields (LinkReply.message, WorldControl.reason)
-MAX_COUNTERS = 64            # EstimateMsg.counters entries
-MAX_SNAPSHOT_PARTICLES = 1000  # EstimateMsg.particles rows (24 KiB): what a robot sends and the recorder keeps
+MAX_ROBOTS = 256  # robot ids are in [0, MAX_ROBOTS) whatever the deployment
+MAX_CLASSES = 64  # longest probability vector
+MAX_IMAGE_SIDE_PX = 256  # images are at most 256 x 256 x 3
+MAX_STEP = 2**31  # steps are in [0, MAX_STEP)
+MAX_ROUND = 2**16  # gossip rounds are in [0, MAX_ROUND)
+MAX_TEXT_CHARS = 1024  # free-text fields (LinkReply.message, WorldControl.reason)
+MAX_COUNTERS = 64  # EstimateMsg.counters entries
+MAX_SNAPSHOT_PARTICLES = (
+    1000  # EstimateMsg.particles rows (24 KiB): what a robot sends and the recorder keeps
+)
 MAX_MESSAGE_BYTES = 1 << 18  # 256 KiB: a 256 x 256 x 3 image plus headroom
-ANGLE_ATOL_RAD = 1e-9        # yaw must lie in [-pi - atol, pi + atol]
-BELIEF_FLOATS = 7            # gossip belief summary: x_m, y_m, cov_xx, cov_xy, cov_yx, cov_yy [m^2], confidence
-MAX_BELIEF_ABS_M = 1e7       # |x|, |y| of a belief summary (also without map bounds)
+ANGLE_ATOL_RAD = 1e-9  # yaw must lie in [-pi - atol, pi + atol]
+BELIEF_FLOATS = (
+    7  # gossip belief summary: x_m, y_m, cov_xx, cov_xy, cov_yx, cov_yy [m^2], confidence
+)
+MAX_BELIEF_ABS_M = 1e7  # |x|, |y| of a belief summary (also without map bounds)
 MAX_BELIEF_VARIANCE_M2 = 1e6  # (1 km)^2
 
 
@@ -27,7 +32,8 @@ class Limits:
     `swarm_id`: messages of another swarm are rejected ('wrong_swarm').
     `n_robots`: ids must be in [0, n_robots) ('id_out_of_range').
     `n_classes`: every probability vector must have this length ('bad_value').
-    `map_bounds`: (xmin, ymin, xmax, ymax) [m]; a belief summary off the map is rejected ('bad_belief').
+    `map_bounds`: (xmin, ymin, xmax, ymax) [m]; a belief summary off the map is rejected
+    ('bad_belief').
     """
 
     swarm_id: str | None = None
@@ -41,9 +47,15 @@ class Limits:
     def __post_init__(self) -> None:
         if self.map_bounds is not None:
             bounds = tuple(float(v) for v in self.map_bounds)
-            if len(bounds) != 4 or not all(abs(v) < float("inf") for v in bounds) or not (
-                    bounds[0] < bounds[2] and bounds[1] < bounds[3]):
-                raise ValueError(f"Limits.map_bounds must be finite (xmin, ymin, xmax, ymax), got {self.map_bounds!r}")
+            if (
+                len(bounds) != 4
+                or not all(abs(v) < float("inf") for v in bounds)
+                or not (bounds[0] < bounds[2] and bounds[1] < bounds[3])
+            ):
+                raise ValueError(
+                    "Limits.map_bounds must be finite (xmin, ymin, xmax, ymax), got "
+                    f"{self.map_bounds!r}"
+                )
             object.__setattr__(self, "map_bounds", bounds)
         if self.swarm_id is not None:
             try:

@@ -4,6 +4,7 @@ Constructors accept Python or numpy scalars (``np.int64`` ids from ``np.argwhere
 ``bool`` where a number is meant; arrays are frozen (read-only) and copied only when the caller's
 array is writeable or of another dtype.
 """
+
 from __future__ import annotations
 
 import math
@@ -15,8 +16,16 @@ import numpy as np
 
 from agent.validation import PROBABILITY_SUM_TOLERANCE
 from protocol.errors import ProtocolError
-from protocol.limits import (ANGLE_ATOL_RAD, BELIEF_FLOATS, MAX_BELIEF_ABS_M, MAX_BELIEF_VARIANCE_M2, MAX_CLASSES,
-                             MAX_ROBOTS, MAX_STEP, MAX_TEXT_CHARS)
+from protocol.limits import (
+    ANGLE_ATOL_RAD,
+    BELIEF_FLOATS,
+    MAX_BELIEF_ABS_M,
+    MAX_BELIEF_VARIANCE_M2,
+    MAX_CLASSES,
+    MAX_ROBOTS,
+    MAX_STEP,
+    MAX_TEXT_CHARS,
+)
 
 _COUNTER_NAME = re.compile(r"[a-z][a-z0-9_.]{0,47}")
 
@@ -81,7 +90,9 @@ def sequence(name: str, value: object, max_len: int) -> list:
     return items
 
 
-def id_set(name: str, value: object, n_robots: int = MAX_ROBOTS, exclude: int | None = None) -> tuple[int, ...]:
+def id_set(
+    name: str, value: object, n_robots: int = MAX_ROBOTS, exclude: int | None = None
+) -> tuple[int, ...]:
     """Distinct robot ids, returned sorted."""
     ids = [robot_id(f"{name}[]", item, n_robots) for item in sequence(name, value, MAX_ROBOTS)]
     if len(set(ids)) != len(ids):
@@ -91,8 +102,11 @@ def id_set(name: str, value: object, n_robots: int = MAX_ROBOTS, exclude: int | 
     return tuple(sorted(ids))
 
 
-def pair_set(name: str, value: object, n_robots: int = MAX_ROBOTS, ordered: bool = True) -> tuple[tuple[int, int], ...]:
-    """Distinct pairs (i, j), i != j, returned sorted. `ordered`: each pair must already have i < j."""
+def pair_set(
+    name: str, value: object, n_robots: int = MAX_ROBOTS, ordered: bool = True
+) -> tuple[tuple[int, int], ...]:
+    """Distinct pairs (i, j), i != j, returned sorted. `ordered`: each pair must already have i <
+    j."""
     max_pairs = MAX_ROBOTS * (MAX_ROBOTS - 1) // 2
     pairs = []
     for item in sequence(name, value, max_pairs):
@@ -130,7 +144,9 @@ def frozen_array(name: str, value: object, dtype: str, shape: tuple[int | None, 
     kinds = "u" if want.kind == "u" else "fiu"
     if array.dtype.kind not in kinds or (want.kind == "u" and array.dtype != want):
         raise ProtocolError("malformed", f"{name} must be {want.name}, got dtype {array.dtype}")
-    if array.ndim != len(shape) or any(s is not None and s != n for s, n in zip(shape, array.shape)):
+    if array.ndim != len(shape) or any(
+        s is not None and s != n for s, n in zip(shape, array.shape)
+    ):
         raise ProtocolError("bad_value", f"{name} must have shape {shape}, got {array.shape}")
     if array.dtype != want or array.flags.writeable:
         array = array.astype(want, copy=True)
@@ -150,7 +166,9 @@ def probabilities(name: str, value: object) -> np.ndarray:
         raise ProtocolError("bad_value", f"{name} has negative probabilities")
     total = float(probs.sum())
     if abs(total - 1.0) > PROBABILITY_SUM_TOLERANCE:
-        raise ProtocolError("bad_value", f"{name} sums to {total!r}, not 1 (atol {PROBABILITY_SUM_TOLERANCE})")
+        raise ProtocolError(
+            "bad_value", f"{name} sums to {total!r}, not 1 (atol {PROBABILITY_SUM_TOLERANCE})"
+        )
     return probs
 
 
@@ -170,8 +188,10 @@ def counters(name: str, value: object, max_items: int) -> dict[str, int]:
 
 def belief(name: str, value: object) -> np.ndarray | None:
     """A gossip belief summary, None or a read-only float64 (BELIEF_FLOATS,) vector
-    [x_m, y_m, cov_xx, cov_xy, cov_yx, cov_yy, confidence]: finite, |x|, |y| <= MAX_BELIEF_ABS_M, covariance
-    symmetric and positive semi-definite with variances <= MAX_BELIEF_VARIANCE_M2, confidence in [0, 1].
+    [x_m, y_m, cov_xx, cov_xy, cov_yx, cov_yy, confidence]: finite, |x|, |y| <= MAX_BELIEF_ABS_M,
+    covariance
+    symmetric and positive semi-definite with variances <= MAX_BELIEF_VARIANCE_M2, confidence in [0,
+    1].
     Every failure is ProtocolError('bad_belief')."""
     if value is None:
         return None

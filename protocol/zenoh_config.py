@@ -8,6 +8,7 @@ The secure profile (``secure=SecureProfile(...)``): ``tls/HOST:PORT`` endpoints 
 protocol is switched off, so nothing can fall back to it), mutual TLS against the swarm's CA, and
 the access-control block of ``protocol.acl`` (subjects by certificate common name, default deny).
 """
+
 from __future__ import annotations
 
 import ipaddress
@@ -21,8 +22,12 @@ from pathlib import Path
 import zenoh
 
 MODES = ("peer", "router", "client")
-_ENDPOINT = re.compile(r"(?P<proto>tcp|tls)/(?P<host>\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9.-]+):(?P<port>[0-9]{1,5})")
-_HOSTNAME = re.compile(r"[A-Za-z0-9]([A-Za-z0-9-]{0,61}[A-Za-z0-9])?(\.[A-Za-z0-9]([A-Za-z0-9-]{0,61}[A-Za-z0-9])?)*")
+_ENDPOINT = re.compile(
+    r"(?P<proto>tcp|tls)/(?P<host>\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9.-]+):(?P<port>[0-9]{1,5})"
+)
+_HOSTNAME = re.compile(
+    r"[A-Za-z0-9]([A-Za-z0-9-]{0,61}[A-Za-z0-9])?(\.[A-Za-z0-9]([A-Za-z0-9-]{0,61}[A-Za-z0-9])?)*"
+)
 
 
 class ZenohConfigError(ValueError):
@@ -41,24 +46,31 @@ class SecureProfile:
 
 
 def check_endpoint(endpoint: object, *, listen: bool) -> str:
-    """Return `endpoint` if it is ``tcp/HOST:PORT`` or ``tls/HOST:PORT`` (HOST: IPv4, [IPv6] or hostname).
+    """Return `endpoint` if it is ``tcp/HOST:PORT`` or ``tls/HOST:PORT`` (HOST: IPv4, [IPv6] or
+    hostname).
 
     Port 0 (the OS picks one) is allowed for listening only.
     """
     match = _ENDPOINT.fullmatch(endpoint) if type(endpoint) is str else None
     if match is None:
-        raise ZenohConfigError(f"endpoint {endpoint!r} must look like tcp/127.0.0.1:7447 (or tls/...)")
+        raise ZenohConfigError(
+            f"endpoint {endpoint!r} must look like tcp/127.0.0.1:7447 (or tls/...)"
+        )
     host, port = match["host"], int(match["port"])
     if host.startswith("["):
         try:
             ipaddress.IPv6Address(host[1:-1])
         except ValueError:
-            raise ZenohConfigError(f"endpoint {endpoint!r}: {host} is not an IPv6 address") from None
+            raise ZenohConfigError(
+                f"endpoint {endpoint!r}: {host} is not an IPv6 address"
+            ) from None
     elif re.fullmatch(r"[0-9.]+", host):
         try:
             ipaddress.IPv4Address(host)
         except ValueError:
-            raise ZenohConfigError(f"endpoint {endpoint!r}: {host} is not an IPv4 address") from None
+            raise ZenohConfigError(
+                f"endpoint {endpoint!r}: {host} is not an IPv4 address"
+            ) from None
     elif _HOSTNAME.fullmatch(host) is None:
         raise ZenohConfigError(f"endpoint {endpoint!r}: {host!r} is not a host name")
     low = 0 if listen else 1
@@ -97,9 +109,11 @@ def make_zenoh_config(
     """A `zenoh.Config`: `config_file` (JSON5) first, then these settings on top.
 
     `listen` / `connect`: ``tcp/HOST:PORT`` lists; ``None`` keeps the file's (or none at all: a peer
-    then opens no listening socket). `lease_s`: link lease (dead-link detection time), default zenoh's 10 s.
+    then opens no listening socket). `lease_s`: link lease (dead-link detection time), default
+    zenoh's 10 s.
     Multicast scouting is always off; gossip scouting on, single hop, unless `config_file` sets
-    ``scouting/gossip/enabled`` (the fault-proxy topology switches it off). `secure`: the secure profile
+    ``scouting/gossip/enabled`` (the fault-proxy topology switches it off). `secure`: the secure
+    profile
     (every endpoint must then be ``tls/``); without it, ``tls/`` endpoints are refused.
     """
     if mode not in MODES:
@@ -108,8 +122,10 @@ def make_zenoh_config(
     connect_endpoints = _endpoints("connect", connect, listen=False)
     for endpoint in (listen_endpoints or []) + (connect_endpoints or []):
         if secure is not None and not endpoint.startswith("tls/"):
-            raise ZenohConfigError(f"endpoint {endpoint!r}: the secure profile uses tls/ endpoints only "
-                                   f"(write tls/{endpoint.split('/', 1)[1]})")
+            raise ZenohConfigError(
+                f"endpoint {endpoint!r}: the secure profile uses tls/ endpoints only "
+                f"(write tls/{endpoint.split('/', 1)[1]})"
+            )
         if secure is None and endpoint.startswith("tls/"):
             raise ZenohConfigError(f"endpoint {endpoint!r}: tls/ needs certificates (--secure DIR)")
     if mode == "router" and not (listen_endpoints or config_file):
@@ -120,19 +136,28 @@ def make_zenoh_config(
     settings: dict[str, object] = {
         "mode": mode,
         "scouting/multicast/enabled": False,
-        # zenoh's shared-memory transport maps two 16 MiB pools into every process (32 MiB of an agent's
+        # zenoh's shared-memory transport maps two 16 MiB pools into every process (32 MiB of an
+        # agent's
         # RSS, issue 9); swarm messages are small and most links are between machines anyway
         "transport/shared_memory/enabled": False,
     }
-    if json.loads(config.get_json("scouting/gossip/enabled")) is None:   # a config file may switch it off
+    if (
+        json.loads(config.get_json("scouting/gossip/enabled")) is None
+    ):  # a config file may switch it off
         settings.update({"scouting/gossip/enabled": True, "scouting/gossip/multihop": False})
     if listen_endpoints is not None or config_file is None:
         settings["listen/endpoints"] = listen_endpoints or []
     if connect_endpoints is not None or config_file is None:
         settings["connect/endpoints"] = connect_endpoints or []
     if lease_s is not None:
-        if isinstance(lease_s, bool) or not isinstance(lease_s, (int, float)) or not 0.1 <= lease_s <= 3600:
-            raise ZenohConfigError(f"lease_s = {lease_s!r} must be a number of seconds in [0.1, 3600]")
+        if (
+            isinstance(lease_s, bool)
+            or not isinstance(lease_s, (int, float))
+            or not 0.1 <= lease_s <= 3600
+        ):
+            raise ZenohConfigError(
+                f"lease_s = {lease_s!r} must be a number of seconds in [0.1, 3600]"
+            )
         settings["transport/link/tx/lease"] = int(round(lease_s * 1000))  # [ms]
     if secure is not None:
         settings.update(secure_settings(secure))
@@ -152,8 +177,14 @@ def make_router_config(
     secure: SecureProfile | None = None,
 ) -> zenoh.Config:
     """Config for ``swarm router``: a zenoh router (zenoh-python opens in router mode itself)."""
-    return make_zenoh_config("router", listen=listen, connect=connect, config_file=config_file, lease_s=lease_s,
-                             secure=secure)
+    return make_zenoh_config(
+        "router",
+        listen=listen,
+        connect=connect,
+        config_file=config_file,
+        lease_s=lease_s,
+        secure=secure,
+    )
 
 
 def secure_settings(secure: SecureProfile) -> dict[str, object]:
@@ -169,7 +200,10 @@ def secure_settings(secure: SecureProfile) -> dict[str, object]:
         # other's addresses by gossip scouting, and a robot's address changes with its network
         "verify_name_on_connect": False,
     }
-    settings: dict[str, object] = {"transport/link/protocols": ["tls"], "access_control": secure.access_control}
+    settings: dict[str, object] = {
+        "transport/link/protocols": ["tls"],
+        "access_control": secure.access_control,
+    }
     settings.update({f"transport/link/tls/{key}": value for key, value in tls.items()})
     return settings
 
@@ -194,4 +228,6 @@ def _load(config_file: str | Path) -> zenoh.Config:
     try:
         return zenoh.Config.from_json5(text)
     except zenoh.ZError as error:
-        raise ZenohConfigError(f"zenoh config file {str(path)!r} is not a valid JSON5 zenoh config: {error}") from None
+        raise ZenohConfigError(
+            f"zenoh config file {str(path)!r} is not a valid JSON5 zenoh config: {error}"
+        ) from None

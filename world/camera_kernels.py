@@ -22,6 +22,7 @@ two primitives at one distance to the bit, which random poses never produced).
 Only the world process imports this module (numba's LLVM costs ~100 MiB; agents never render).
 ``cache=True`` keeps the machine code in __pycache__, so only the first process compiles.
 """
+
 from __future__ import annotations
 
 import math
@@ -30,14 +31,26 @@ import numpy as np
 from numba import njit
 
 from world.geometry import MIN_HIT_DISTANCE_M, PARALLEL_EPS
-from world.textures import (DOOR_HEIGHT_M, DOOR_PERIOD_BAYS, DOOR_WIDTH_FRAC, MIN_FOOTPRINT_M,
-                            PILASTER_WIDTH_FRAC, PLINTH_HEIGHT_M, ROOF_TRIM_HEIGHT_M, SPANDREL_LINE_M)
+from world.textures import (
+    DOOR_HEIGHT_M,
+    DOOR_PERIOD_BAYS,
+    DOOR_WIDTH_FRAC,
+    MIN_FOOTPRINT_M,
+    PILASTER_WIDTH_FRAC,
+    PLINTH_HEIGHT_M,
+    ROOF_TRIM_HEIGHT_M,
+    SPANDREL_LINE_M,
+)
 
-_KIND_CAR, _KIND_CROWN = 1, 3          # as world/camera.py (_KIND_BUILDING 0, _KIND_TRUNK 2)
+_KIND_CAR, _KIND_CROWN = 1, 3  # as world/camera.py (_KIND_BUILDING 0, _KIND_TRUNK 2)
 
 _U64_MASK24 = np.uint64(0xFFFFFF)
 _HASH_MUL = np.uint64(0xBF58476D1CE4E5B9)
-_HASH_KEY = (np.uint64(0x9E3779B97F4A7C15 + 1), np.uint64(0x9E3779B97F4A7C15 + 3), np.uint64(0x9E3779B97F4A7C15 + 5))
+_HASH_KEY = (
+    np.uint64(0x9E3779B97F4A7C15 + 1),
+    np.uint64(0x9E3779B97F4A7C15 + 3),
+    np.uint64(0x9E3779B97F4A7C15 + 5),
+)
 _K0, _K1, _K2 = _HASH_KEY
 _S29, _S32 = np.uint64(29), np.uint64(32)
 
@@ -104,7 +117,7 @@ def facade_columns(b, u, fu, tex_f, column):
     column[0] = math.floor(u / sp)
     win_lo_u, win_hi_u = 0.5 * (1 - tex_f[b, 2]) * sp, 0.5 * (1 + tex_f[b, 2]) * sp
     column[1] = _pulse(u, sp, win_lo_u, win_hi_u, fu)
-    column[2] = 1.0 - _pulse(u, sp, 0.0, 0.08 * sp, fu)                  # thin mullions
+    column[2] = 1.0 - _pulse(u, sp, 0.0, 0.08 * sp, fu)  # thin mullions
     door_period = DOOR_PERIOD_BAYS * sp
     door_w = min(DOOR_WIDTH_FRAC * sp, 2.4)
     door_lo = sp + 0.5 * (sp - door_w)
@@ -121,7 +134,14 @@ def facade_texture(b, h, fh, column, tex_f, tex_i, tex_rgb, out):
     fl = tex_f[b, 1]
     pattern = tex_i[b]
     grid, bands, plain, columns = pattern == 0, pattern == 1, pattern == 2, pattern == 3
-    bay, cover_u, ribbon_u, door_u, door_bay, pilaster = column[0], column[1], column[2], column[3], column[4], column[5]
+    bay, cover_u, ribbon_u, door_u, door_bay, pilaster = (
+        column[0],
+        column[1],
+        column[2],
+        column[3],
+        column[4],
+        column[5],
+    )
     storey = math.floor(h / fl)
     win_lo_h, win_hi_h = 0.5 * (1 - tex_f[b, 3]) * fl, 0.5 * (1 + tex_f[b, 3]) * fl
     cover_h = _pulse(h, fl, win_lo_h, win_hi_h, fh)
@@ -171,10 +191,31 @@ def _segment_hit(ox, oy, dx, dy, start, vec, m):
 
 
 @njit(cache=True)
-def layout_kernel(origins, dirs, col_cos, row_slope, mount_m, range_m,
-                  fac_start, fac_vec, fac_height, fac_near, near, n_car_seg, car_start, car_vec,
-                  circ_center, circ_radius, prim_kind, prim_mid, prim_half, prim_center, prim_reach,
-                  prim_normal, n_layers):
+def layout_kernel(
+    origins,
+    dirs,
+    col_cos,
+    row_slope,
+    mount_m,
+    range_m,
+    fac_start,
+    fac_vec,
+    fac_height,
+    fac_near,
+    near,
+    n_car_seg,
+    car_start,
+    car_vec,
+    circ_center,
+    circ_radius,
+    prim_kind,
+    prim_mid,
+    prim_half,
+    prim_center,
+    prim_reach,
+    prim_normal,
+    n_layers,
+):
     """Per robot r (origins (R, 2), dirs (R, W, 2)): nearest facade per column, its distance t_b
     (inf beyond range_m) and segment parameter; the n_layers nearest clutter hits per column
     (t inf: none), their primitive, ``along``, height band and outward normal; per pixel the
@@ -201,7 +242,7 @@ def layout_kernel(origins, dirs, col_cos, row_slope, mount_m, range_m,
         for j in range(width):
             dx, dy = dirs[r, j, 0], dirs[r, j, 1]
             best_t, best_f, best_s = np.inf, 0, 0.0
-            for f in range(fac_start.shape[0]):                  # ray_segment_hits + argmin
+            for f in range(fac_start.shape[0]):  # ray_segment_hits + argmin
                 if not fac_near[r, f]:
                     continue
                 t, s = _segment_hit(ox, oy, dx, dy, fac_start, fac_vec, f)
@@ -214,12 +255,12 @@ def layout_kernel(origins, dirs, col_cos, row_slope, mount_m, range_m,
             for p in range(n_prim):
                 if not near[r, p]:
                     continue
-                if p < n_car_seg:                                 # ray_segment_hits
+                if p < n_car_seg:  # ray_segment_hits
                     t, s = _segment_hit(ox, oy, dx, dy, car_start, car_vec, p)
                     if t == np.inf:
                         continue
                     along = _clip(s, 0.0, 1.0)
-                else:                                             # ray_circle_hits
+                else:  # ray_circle_hits
                     q = p - n_car_seg
                     rad = circ_radius[q]
                     ocx, ocy = ox - circ_center[q, 0], oy - circ_center[q, 1]
@@ -250,7 +291,10 @@ def layout_kernel(origins, dirs, col_cos, row_slope, mount_m, range_m,
                 lo_c[r, j, k] = prim_mid[p] - prim_half[p] * shrink
                 hi_c[r, j, k] = prim_mid[p] + prim_half[p] * shrink
                 if prim_kind[p] == _KIND_CAR:
-                    normal_c[r, j, k, 0], normal_c[r, j, k, 1] = prim_normal[p, 0], prim_normal[p, 1]
+                    normal_c[r, j, k, 0], normal_c[r, j, k, 1] = (
+                        prim_normal[p, 0],
+                        prim_normal[p, 1],
+                    )
                 else:
                     radius = max(prim_reach[p], 1e-9)
                     normal_c[r, j, k, 0] = (ox + t * dx - prim_center[p, 0]) / radius
@@ -275,17 +319,54 @@ def layout_kernel(origins, dirs, col_cos, row_slope, mount_m, range_m,
 
 
 @njit(cache=True)
-def shade_kernel(origins, dirs, col_cos, row_slope, mount_m, focal_px, layer, t_b, facade, s_b,
-                 keep_b, t_c, prim_c, along_c, hi_c, keep_c, light, light_start,
-                 fac_building, fac_length, fac_normal, fac_shade, tex_f, tex_i, tex_rgb,
-                 prim_kind, prim_rgb, sky, ground_row_of, t_ground, speckle_fade, darken, keep_g,
-                 haze_add, haze_rgb, sidewalk_rgb, asphalt_rgb, sidewalk_width_m):
+def shade_kernel(
+    origins,
+    dirs,
+    col_cos,
+    row_slope,
+    mount_m,
+    focal_px,
+    layer,
+    t_b,
+    facade,
+    s_b,
+    keep_b,
+    t_c,
+    prim_c,
+    along_c,
+    hi_c,
+    keep_c,
+    light,
+    light_start,
+    fac_building,
+    fac_length,
+    fac_normal,
+    fac_shade,
+    tex_f,
+    tex_i,
+    tex_rgb,
+    prim_kind,
+    prim_rgb,
+    sky,
+    ground_row_of,
+    t_ground,
+    speckle_fade,
+    darken,
+    keep_g,
+    haze_add,
+    haze_rgb,
+    sidewalk_rgb,
+    asphalt_rgb,
+    sidewalk_width_m,
+):
     """(R, H, W, 3) float RGB before the sensor: sky, ground, facade texture or clutter colour,
     shaded and hazed, per pixel as CameraRenderer._background / _shade_batch. light: the Lambert
-    factors of all clutter pixels (robot by robot, rows then columns), robot r's from light_start[r]."""
+    factors of all clutter pixels (robot by robot, rows then columns), robot r's from
+    light_start[r]."""
     n_robots, height, width = layer.shape
     n_layers = t_c.shape[2]
-    out = np.empty((n_robots, height, width, 3), dtype=np.float32)     # as CameraRenderer._sensor's astype
+    # as CameraRenderer._sensor's astype
+    out = np.empty((n_robots, height, width, 3), dtype=np.float32)
     tex = np.empty(3)
     colour = np.empty(3)
     column = np.empty((width, 6))
@@ -293,26 +374,35 @@ def shade_kernel(origins, dirs, col_cos, row_slope, mount_m, focal_px, layer, t_
     for r in range(n_robots):
         ox, oy = origins[r, 0], origins[r, 1]
         n_light = light_start[r]
-        for j in range(width):                                      # facade terms constant along a column
+        for j in range(width):  # facade terms constant along a column
             if t_b[r, j] < np.inf:
                 f = facade[r, j]
                 d_perp = t_b[r, j] * col_cos[j]
-                incidence = max(abs(dirs[r, j, 0] * fac_normal[f, 0] + dirs[r, j, 1] * fac_normal[f, 1]), 0.15)
-                facade_columns(fac_building[f], s_b[r, j] * fac_length[f],
-                               d_perp * col_cos[j] / (focal_px * incidence), tex_f, column[j])
+                incidence = max(
+                    abs(dirs[r, j, 0] * fac_normal[f, 0] + dirs[r, j, 1] * fac_normal[f, 1]), 0.15
+                )
+                facade_columns(
+                    fac_building[f],
+                    s_b[r, j] * fac_length[f],
+                    d_perp * col_cos[j] / (focal_px * incidence),
+                    tex_f,
+                    column[j],
+                )
                 footprint_h[j] = d_perp / focal_px
         for i in range(height):
             g = ground_row_of[i]
             for j in range(width):
                 k = layer[r, i, j]
-                if k == n_layers:                                   # facade: texture, shade, haze
+                if k == n_layers:  # facade: texture, shade, haze
                     f = facade[r, j]
                     h = mount_m + (t_b[r, j] * col_cos[j]) * row_slope[i]
-                    facade_texture(fac_building[f], h, footprint_h[j], column[j], tex_f, tex_i, tex_rgb, tex)
+                    facade_texture(
+                        fac_building[f], h, footprint_h[j], column[j], tex_f, tex_i, tex_rgb, tex
+                    )
                     keep = keep_b[r, j]
                     for c in range(3):
                         out[r, i, j, c] = tex[c] * fac_shade[f] * keep + haze_rgb[c] * (1.0 - keep)
-                elif k >= 0:                                        # clutter: _clutter_colour
+                elif k >= 0:  # clutter: _clutter_colour
                     p = prim_c[r, j, k]
                     h = mount_m + (t_c[r, j, k] * col_cos[j]) * row_slope[i]
                     top = hi_c[r, j, k]
@@ -322,7 +412,9 @@ def shade_kernel(origins, dirs, col_cos, row_slope, mount_m, focal_px, layer, t_
                         colour[c] = prim_rgb[p, c]
                     kind = prim_kind[p]
                     if kind == _KIND_CAR:
-                        wheel_zone = (along > 0.12 and along < 0.3) or (along > 0.7 and along < 0.88)
+                        wheel_zone = (along > 0.12 and along < 0.3) or (
+                            along > 0.7 and along < 0.88
+                        )
                         if (rel < 0.32 and wheel_zone) or rel < 0.1:
                             colour[0], colour[1], colour[2] = 38.0, 38.0, 40.0
                         elif rel > 0.62 and rel < 0.95:
@@ -330,8 +422,9 @@ def shade_kernel(origins, dirs, col_cos, row_slope, mount_m, focal_px, layer, t_
                             colour[1] = 0.35 * colour[1] + 0.65 * 60.0
                             colour[2] = 0.35 * colour[2] + 0.65 * 70.0
                     elif kind == _KIND_CROWN:
-                        mottle = 0.8 + 0.4 * hash01_3(math.floor(h / 0.3), math.floor(along * 5.0),
-                                                      math.floor(top * 10.0))
+                        mottle = 0.8 + 0.4 * hash01_3(
+                            math.floor(h / 0.3), math.floor(along * 5.0), math.floor(top * 10.0)
+                        )
                         for c in range(3):
                             colour[c] *= mottle
                     lit = light[n_light]
@@ -339,15 +432,21 @@ def shade_kernel(origins, dirs, col_cos, row_slope, mount_m, focal_px, layer, t_
                     keep = keep_c[r, j, k]
                     for c in range(3):
                         out[r, i, j, c] = colour[c] * lit * keep + haze_rgb[c] * (1.0 - keep)
-                elif g >= 0:                                        # ground: speckled asphalt / sidewalk
+                elif g >= 0:  # ground: speckled asphalt / sidewalk
                     tg = t_ground[g, j]
                     px = ox + tg * dirs[r, j, 0]
                     py = oy + tg * dirs[r, j, 1]
                     sidewalk = (t_b[r, j] - tg) < sidewalk_width_m
-                    speckle = (hash01_2(math.floor(px / 0.4), math.floor(py / 0.4)) - 0.5) * 30.0 * speckle_fade[g, j]
+                    speckle = (
+                        (hash01_2(math.floor(px / 0.4), math.floor(py / 0.4)) - 0.5)
+                        * 30.0
+                        * speckle_fade[g, j]
+                    )
                     for c in range(3):
                         base = sidewalk_rgb[c] if sidewalk else asphalt_rgb[c]
-                        out[r, i, j, c] = ((base + speckle) * darken[g, j]) * keep_g[g, j, 0] + haze_add[g, j, c]
+                        out[r, i, j, c] = ((base + speckle) * darken[g, j]) * keep_g[
+                            g, j, 0
+                        ] + haze_add[g, j, c]
                 else:
                     for c in range(3):
                         out[r, i, j, c] = sky[i, j, c]
@@ -357,7 +456,8 @@ def shade_kernel(origins, dirs, col_cos, row_slope, mount_m, focal_px, layer, t_
 @njit(cache=True)
 def sensor_kernel(image, gain, noise):
     """uint8 of clip(rint(image * gain + noise), 0, 255) per pixel, as CameraRenderer._sensor:
-    image (R, H, W, 3) float32 times the robot's float32 gain (a float32 product), plus float64 noise."""
+    image (R, H, W, 3) float32 times the robot's float32 gain (a float32 product), plus float64
+    noise."""
     out = np.empty(image.shape, dtype=np.uint8)
     for r in range(image.shape[0]):
         for i in range(image.shape[1]):

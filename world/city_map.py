@@ -14,6 +14,7 @@ to its landmark class or -1; the camera's labels and the measurement model use i
 Robots know this map (it is not ground truth); the world also places clutter that robots
 do not know about but that the camera sees.
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -27,8 +28,9 @@ class MapError(ValueError):
     """A map that cannot be used; the message names the source and the problem."""
 
 
-_DENSE_MAX_FACADES = 2048        # inside_building: dense even-odd test up to this many facades
-_DENSE_ELEMENTS = 1 << 21         # (points x facades) pairs per dense chunk (~16 MiB of float64)
+_DENSE_MAX_FACADES = 2048  # inside_building: dense even-odd test up to this many facades
+_DENSE_ELEMENTS = 1 << 21  # (points x facades) pairs per dense chunk (~16 MiB of float64)
+
 
 @dataclass(frozen=True)
 class Appearance:
@@ -37,11 +39,11 @@ class Appearance:
     base_rgb: tuple[int, int, int]
     window_rgb: tuple[int, int, int]
     door_rgb: tuple[int, int, int]
-    window_spacing_m: float = 3.0        # horizontal period of the window grid
-    floor_height_m: float = 3.0          # vertical period of the window grid
-    window_width_frac: float = 0.5       # window width / spacing
-    window_height_frac: float = 0.5      # window height / floor height
-    pattern: str = "grid"                # grid | bands | plain | columns
+    window_spacing_m: float = 3.0  # horizontal period of the window grid
+    floor_height_m: float = 3.0  # vertical period of the window grid
+    window_width_frac: float = 0.5  # window width / spacing
+    window_height_frac: float = 0.5  # window height / floor height
+    pattern: str = "grid"  # grid | bands | plain | columns
     band_rgb: tuple[int, int, int] = (90, 90, 90)  # second colour for bands/columns/roof trim
 
     PATTERNS = ("grid", "bands", "plain", "columns")
@@ -49,9 +51,9 @@ class Appearance:
 
 @dataclass(frozen=True)
 class Building:
-    id: int                              # building index, 0..B-1 (== landmark class if all are landmarks)
+    id: int  # building index, 0..B-1 (== landmark class if all are landmarks)
     name: str
-    footprint: np.ndarray                # (K, 2) counter-clockwise, metres ENU
+    footprint: np.ndarray  # (K, 2) counter-clockwise, metres ENU
     height_m: float
     appearance: Appearance
 
@@ -60,11 +62,11 @@ class Building:
 class Clutter:
     """Small non-landmark object the camera sees but the robots' map does not list."""
 
-    kind: str                            # "tree" | "car"
+    kind: str  # "tree" | "car"
     center: tuple[float, float]
-    radius_m: float                      # trees: crown radius; cars: half length
+    radius_m: float  # trees: crown radius; cars: half length
     height_m: float
-    yaw_rad: float = 0.0                 # cars only
+    yaw_rad: float = 0.0  # cars only
     rgb: tuple[int, int, int] = (60, 120, 50)
 
     KINDS = ("tree", "car")
@@ -74,19 +76,22 @@ class Clutter:
 class CityMap:
     name: str
     buildings: tuple[Building, ...]
-    bounds: tuple[float, float, float, float]   # xmin, ymin, xmax, ymax [m]
-    route: np.ndarray                            # (P, 2) waypoints of the formation route [m]
+    bounds: tuple[float, float, float, float]  # xmin, ymin, xmax, ymax [m]
+    route: np.ndarray  # (P, 2) waypoints of the formation route [m]
     clutter: tuple[Clutter, ...] = ()
-    landmark_ids: tuple[int, ...] | None = None  # building indices of the classes, in class order; None = all
-    metadata: dict = field(default_factory=dict, compare=False)  # JSON-safe (e.g. the import summary)
+    landmark_ids: tuple[int, ...] | None = (
+        None  # building indices of the classes, in class order; None = all
+    )
+    # JSON-safe (e.g. the import summary)
+    metadata: dict = field(default_factory=dict, compare=False)
     # Derived facade arrays, filled in __post_init__.
-    facade_start: np.ndarray = field(init=False, repr=False)    # (F, 2) a_ls
-    facade_end: np.ndarray = field(init=False, repr=False)      # (F, 2) a_lf
-    facade_normal: np.ndarray = field(init=False, repr=False)   # (F, 2) outward unit normal
+    facade_start: np.ndarray = field(init=False, repr=False)  # (F, 2) a_ls
+    facade_end: np.ndarray = field(init=False, repr=False)  # (F, 2) a_lf
+    facade_normal: np.ndarray = field(init=False, repr=False)  # (F, 2) outward unit normal
     facade_building: np.ndarray = field(init=False, repr=False)  # (F,) index into buildings
-    facade_length: np.ndarray = field(init=False, repr=False)   # (F,) [m]
+    facade_length: np.ndarray = field(init=False, repr=False)  # (F,) [m]
     building_landmark: np.ndarray = field(init=False, repr=False)  # (B,) landmark class or -1
-    facade_landmark: np.ndarray = field(init=False, repr=False)    # (F,) landmark class or -1
+    facade_landmark: np.ndarray = field(init=False, repr=False)  # (F,) landmark class or -1
     _footprint_index: object = field(init=False, repr=False, compare=False, default=None)
 
     def __post_init__(self) -> None:
@@ -104,18 +109,20 @@ class CityMap:
         object.__setattr__(self, "facade_start", start)
         object.__setattr__(self, "facade_end", end)
         object.__setattr__(self, "facade_normal", normal)
-        object.__setattr__(self, "facade_building", np.concatenate(owners) if owners else np.zeros(0, np.int64))
+        object.__setattr__(
+            self, "facade_building", np.concatenate(owners) if owners else np.zeros(0, np.int64)
+        )
         object.__setattr__(self, "facade_length", length)
         n = len(self.buildings)
         ids = None if self.landmark_ids is None else tuple(int(i) for i in self.landmark_ids)
         if ids == tuple(range(n)):
-            ids = None                                   # every building, in order: the plain case
+            ids = None  # every building, in order: the plain case
         object.__setattr__(self, "landmark_ids", ids)
         classes = np.arange(n, dtype=np.int64)
         if ids is not None:
             classes = np.full(n, -1, dtype=np.int64)
             valid = [i for i in ids if 0 <= i < n]
-            classes[valid] = np.flatnonzero(np.isin(ids, valid))   # validate_city rejects bad ids
+            classes[valid] = np.flatnonzero(np.isin(ids, valid))  # validate_city rejects bad ids
         object.__setattr__(self, "building_landmark", classes)
         object.__setattr__(self, "facade_landmark", classes[self.facade_building])
 
@@ -136,12 +143,19 @@ class CityMap:
     @property
     def mean_building_size_m(self) -> float:
         """H of eq (14): mean of sqrt(footprint area) over the landmarks."""
-        return float(np.mean([np.sqrt(polygon_area(self.buildings[i].footprint))
-                              for i in self.landmark_buildings]))
+        return float(
+            np.mean(
+                [
+                    np.sqrt(polygon_area(self.buildings[i].footprint))
+                    for i in self.landmark_buildings
+                ]
+            )
+        )
 
     @property
     def map_id(self) -> str:
-        """Content hash of the city's appearance (buildings, bounds, clutter); models are tied to it.
+        """Content hash of the city's appearance (buildings, bounds, clutter); models are tied to
+        it.
 
         Clutter is included because it changes what the camera sees (a classifier trained with one
         set of trees and cars is another model); the route is not, it only steers simulated robots.
@@ -149,13 +163,18 @@ class CityMap:
         payload = {
             "bounds": [round(v, 6) for v in self.bounds],
             "buildings": [
-                [b.id, b.name, round(b.height_m, 6), np.round(b.footprint, 6).tolist(),
-                 sorted(vars(b.appearance).items())]
+                [
+                    b.id,
+                    b.name,
+                    round(b.height_m, 6),
+                    np.round(b.footprint, 6).tolist(),
+                    sorted(vars(b.appearance).items()),
+                ]
                 for b in self.buildings
             ],
             "clutter": [sorted(vars(c).items()) for c in self.clutter],
         }
-        if self.landmark_ids is not None:            # absent for all-landmark maps: ids unchanged
+        if self.landmark_ids is not None:  # absent for all-landmark maps: ids unchanged
             payload["landmarks"] = list(self.landmark_ids)
         text = json.dumps(payload, sort_keys=True, default=list)
         return hashlib.sha256(text.encode()).hexdigest()[:16]
@@ -166,7 +185,9 @@ class CityMap:
         xmin, ymin, xmax, ymax = self.bounds
         return (p[..., 0] >= xmin) & (p[..., 0] <= xmax) & (p[..., 1] >= ymin) & (p[..., 1] <= ymax)
 
-    def inside_building(self, points: np.ndarray, chunk: int = 65536, method: str = "auto") -> np.ndarray:
+    def inside_building(
+        self, points: np.ndarray, chunk: int = 65536, method: str = "auto"
+    ) -> np.ndarray:
         """(N,) bool: point lies inside some building footprint (even-odd rule per building).
 
         Bounded memory either way. method "tree": an STRtree of footprint bounding boxes gives the
@@ -186,15 +207,18 @@ class CityMap:
             return self._inside_dense(p, out)
         tree, first, count = self._footprint_tree()
         for lo in range(0, len(p), chunk):
-            q = p[lo:lo + chunk]
-            import shapely    # here, not at module level: agents load maps but not shapely (RSS, issue 9)
+            q = p[lo : lo + chunk]
+            # here, not at module level: agents load maps but not shapely (RSS, issue 9)
+            import shapely
 
-            point_idx, building = tree.query(shapely.points(q))          # bbox pairs (K,), (K,)
+            point_idx, building = tree.query(shapely.points(q))  # bbox pairs (K,), (K,)
             if len(point_idx) == 0:
                 continue
             n_fac = count[building]
-            pair = np.repeat(np.arange(len(point_idx)), n_fac)            # (E,) pair of each entry
-            facade = first[building][pair] + (np.arange(len(pair)) - np.repeat(np.cumsum(n_fac) - n_fac, n_fac))
+            pair = np.repeat(np.arange(len(point_idx)), n_fac)  # (E,) pair of each entry
+            facade = first[building][pair] + (
+                np.arange(len(pair)) - np.repeat(np.cumsum(n_fac) - n_fac, n_fac)
+            )
             a, b = self.facade_start[facade], self.facade_end[facade]
             px, py = q[point_idx[pair], 0], q[point_idx[pair], 1]
             crosses = (a[:, 1] > py) != (b[:, 1] > py)
@@ -209,22 +233,28 @@ class CityMap:
         """inside_building by the dense (points x facades) even-odd rule, in bounded chunks."""
         a, b = self.facade_start, self.facade_end
         dy = np.where(b[:, 1] == a[:, 1], 1e-300, b[:, 1] - a[:, 1])
-        offsets = np.flatnonzero(np.r_[True, np.diff(self.facade_building) != 0])   # first facade per building
+        # first facade per building
+        offsets = np.flatnonzero(np.r_[True, np.diff(self.facade_building) != 0])
         step = max(1, _DENSE_ELEMENTS // len(a))
         for lo in range(0, len(p), step):
-            px, py = p[lo:lo + step, 0:1], p[lo:lo + step, 1:2]
+            px, py = p[lo : lo + step, 0:1], p[lo : lo + step, 1:2]
             crosses = (a[:, 1] > py) != (b[:, 1] > py)
             hit = crosses & (px < a[:, 0] + (py - a[:, 1]) * (b[:, 0] - a[:, 0]) / dy)
-            out[lo:lo + step] = np.any(np.add.reduceat(hit.astype(np.int64), offsets, axis=1) % 2 == 1, axis=1)
+            out[lo : lo + step] = np.any(
+                np.add.reduceat(hit.astype(np.int64), offsets, axis=1) % 2 == 1, axis=1
+            )
         return out
 
     def _footprint_tree(self):
-        """(STRtree of footprint bounding boxes, first facade (B,), facade count (B,)), built once."""
+        """(STRtree of footprint bounding boxes, first facade (B,), facade count (B,)), built
+        once."""
         if self._footprint_index is None:
             import shapely
 
-            boxes = [shapely.box(*np.min(b.footprint, axis=0), *np.max(b.footprint, axis=0))
-                     for b in self.buildings]
+            boxes = [
+                shapely.box(*np.min(b.footprint, axis=0), *np.max(b.footprint, axis=0))
+                for b in self.buildings
+            ]
             count = np.array([len(b.footprint) for b in self.buildings], dtype=np.int64)
             first = np.cumsum(count) - count
             object.__setattr__(self, "_footprint_index", (shapely.STRtree(boxes), first, count))

@@ -4,6 +4,7 @@ The range graph links robots closer than r (recomputed every step, so G(k) is ti
 ``LinkOverrides`` then removes links: explicit cuts, and partitions of the swarm into groups.
 Adjacency matrices are (n, n) bool, symmetric, with a False diagonal.
 """
+
 from __future__ import annotations
 
 import threading
@@ -38,7 +39,8 @@ def _check_adjacency(adj: np.ndarray) -> np.ndarray:
 
 
 def hop_distances(adj: np.ndarray) -> np.ndarray:
-    """(n, n) int: shortest-path hop count between robots (BFS from all sources at once); -1 if unreachable."""
+    """(n, n) int: shortest-path hop count between robots (BFS from all sources at once); -1 if
+    unreachable."""
     a = _check_adjacency(adj)
     n = a.shape[0]
     dist = np.full((n, n), -1, dtype=np.int64)
@@ -49,7 +51,9 @@ def hop_distances(adj: np.ndarray) -> np.ndarray:
     hops = 0
     while frontier.any():
         hops += 1
-        reached = (frontier.astype(np.float64) @ a_float) > 0.0   # row s: nodes adjacent to s's frontier
+        reached = (
+            frontier.astype(np.float64) @ a_float
+        ) > 0.0  # row s: nodes adjacent to s's frontier
         frontier = reached & ~visited
         dist[frontier] = hops
         visited |= frontier
@@ -88,8 +92,8 @@ class LinkOverrides:
         self.n_robots = int(n_robots)
         self._lock = threading.Lock()
         self._cuts: set[tuple[int, int]] = set()
-        self._restored: set[tuple[int, int]] = set()   # exemptions from the partition
-        self._group_of: np.ndarray | None = None       # (n,) group label per robot
+        self._restored: set[tuple[int, int]] = set()  # exemptions from the partition
+        self._group_of: np.ndarray | None = None  # (n,) group label per robot
 
     # ---- edits ----------------------------------------------------------------------------
     def cut(self, i: int, j: int) -> None:
@@ -132,7 +136,8 @@ class LinkOverrides:
             return tuple(sorted(self._cuts))
 
     def partition_groups(self) -> tuple[tuple[int, ...], ...]:
-        """The current partition as sorted id groups ordered by smallest id, "the rest" included; () if none."""
+        """The current partition as sorted id groups ordered by smallest id, "the rest" included; ()
+        if none."""
         with self._lock:
             labels = None if self._group_of is None else self._group_of.copy()
         if labels is None:
@@ -162,7 +167,9 @@ class LinkOverrides:
         """The range graph with the overridden links removed (a new array)."""
         a = _check_adjacency(adj)
         if a.shape[0] != self.n_robots:
-            raise ValueError(f"adjacency is {a.shape[0]}x{a.shape[0]} but the swarm has {self.n_robots} robots")
+            raise ValueError(
+                f"adjacency is {a.shape[0]}x{a.shape[0]} but the swarm has {self.n_robots} robots"
+            )
         return a & ~self.down_mask()
 
     def describe(self) -> str:
@@ -176,7 +183,9 @@ class LinkOverrides:
                 groups = [np.flatnonzero(labels == g).tolist() for g in np.unique(labels)]
                 parts.append("partition: " + " | ".join(str(g) for g in groups))
                 if self._restored:
-                    parts.append("restored: " + ", ".join(f"{i}-{j}" for i, j in sorted(self._restored)))
+                    parts.append(
+                        "restored: " + ", ".join(f"{i}-{j}" for i, j in sorted(self._restored))
+                    )
             return "; ".join(parts) if parts else "no overrides"
 
     # ---- validation -----------------------------------------------------------------------
@@ -189,7 +198,9 @@ class LinkOverrides:
         if not integral:
             raise ValueError(f"{what}: robot id must be an integer, got {robot_id!r}")
         if not 0 <= rid < self.n_robots:
-            raise ValueError(f"{what}: robot id {rid} is outside the swarm (0..{self.n_robots - 1})")
+            raise ValueError(
+                f"{what}: robot id {rid} is outside the swarm (0..{self.n_robots - 1})"
+            )
         return rid
 
     def _pair(self, i: int, j: int) -> tuple[int, int]:
@@ -200,22 +211,28 @@ class LinkOverrides:
 
     def _groups_to_labels(self, groups) -> np.ndarray:
         if isinstance(groups, (str, bytes)) or not hasattr(groups, "__iter__"):
-            raise ValueError(f"partition: groups must be a list of lists of robot ids, got {groups!r}")
+            raise ValueError(
+                f"partition: groups must be a list of lists of robot ids, got {groups!r}"
+            )
         groups = list(groups)
         if not groups:
             raise ValueError("partition: at least one group is needed")
-        labels = np.full(self.n_robots, len(groups), dtype=np.int64)   # unlisted: "the rest"
+        labels = np.full(self.n_robots, len(groups), dtype=np.int64)  # unlisted: "the rest"
         seen: dict[int, int] = {}
         for g_index, group in enumerate(groups):
             if isinstance(group, (str, bytes)) or not hasattr(group, "__iter__"):
-                raise ValueError(f"partition: group {g_index} must be a list of robot ids, got {group!r}")
+                raise ValueError(
+                    f"partition: group {g_index} must be a list of robot ids, got {group!r}"
+                )
             members = list(group)
             if not members:
                 raise ValueError(f"partition: group {g_index} is empty")
             for robot_id in members:
                 rid = self._check_id(robot_id, f"partition group {g_index}")
                 if rid in seen:
-                    raise ValueError(f"partition: robot {rid} is in group {seen[rid]} and group {g_index}")
+                    raise ValueError(
+                        f"partition: robot {rid} is in group {seen[rid]} and group {g_index}"
+                    )
                 seen[rid] = g_index
                 labels[rid] = g_index
         return labels

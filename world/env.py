@@ -9,6 +9,7 @@ Randomness: ``reset(seed)`` spawns independent streams from ``numpy.random.SeedS
 child 0 odometry noise, child 1 magnetometer noise, child 2 + i robot i's camera noise. Noise is
 drawn for every robot (alive or not), so results never depend on iteration order or on removals.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -31,11 +32,11 @@ class Observation:
     robot_id: int
     step: int
     time_s: float
-    image: np.ndarray                # (H, W, 3) uint8, read-only
-    odometry_v_mps: float            # v_bar_i(k)
-    odometry_eta_radps: float        # eta_bar_i(k)
-    yaw_rad: float                   # phi_bar_i(k), magnetometer
-    neighbours: tuple[int, ...]      # sorted ids of the robots it can talk to in G(k)
+    image: np.ndarray  # (H, W, 3) uint8, read-only
+    odometry_v_mps: float  # v_bar_i(k)
+    odometry_eta_radps: float  # eta_bar_i(k)
+    yaw_rad: float  # phi_bar_i(k), magnetometer
+    neighbours: tuple[int, ...]  # sorted ids of the robots it can talk to in G(k)
 
 
 @dataclass(frozen=True)
@@ -44,11 +45,11 @@ class GroundTruth:
 
     step: int
     time_s: float
-    poses: np.ndarray                # (n, 3) true (x_m, y_m, yaw_rad) of every robot (dead ones frozen)
-    labels: np.ndarray               # (n,) building id each camera sees, or NONE_LABEL
-    adjacency: np.ndarray            # (n, n) bool G(k) after overrides; dead robots have no links
-    components: list[list[int]]      # connected components of the alive robots
-    alive: np.ndarray                # (n,) bool
+    poses: np.ndarray  # (n, 3) true (x_m, y_m, yaw_rad) of every robot (dead ones frozen)
+    labels: np.ndarray  # (n,) building id each camera sees, or NONE_LABEL
+    adjacency: np.ndarray  # (n, n) bool G(k) after overrides; dead robots have no links
+    components: list[list[int]]  # connected components of the alive robots
+    alive: np.ndarray  # (n,) bool
 
 
 class SwarmWorld:
@@ -70,7 +71,8 @@ class SwarmWorld:
 
     # ---- environment API ------------------------------------------------------------------
     def reset(self, seed: int) -> dict[int, Observation]:
-        """Start formation at step 0 (zero odometry), fresh noise streams, all robots alive, links healed."""
+        """Start formation at step 0 (zero odometry), fresh noise streams, all robots alive, links
+        healed."""
         if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
             raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
         children = np.random.SeedSequence(int(seed)).spawn(2 + self.n_robots)
@@ -89,8 +91,10 @@ class SwarmWorld:
     def step(self, actions: dict[int, tuple[float, float]] | None = None) -> dict[int, Observation]:
         """Advance one time step T; returns observations of the alive robots.
 
-        ``actions`` (optional): ``{robot_id: (v_mps, eta_radps)}`` replaces the formation's command for
-        those robots (the safety check still stops motion into buildings). None: the formation drives.
+        ``actions`` (optional): ``{robot_id: (v_mps, eta_radps)}`` replaces the formation's command
+        for
+        those robots (the safety check still stops motion into buildings). None: the formation
+        drives.
         """
         if self._step is None:
             raise RuntimeError("call reset(seed) before step()")
@@ -98,17 +102,21 @@ class SwarmWorld:
         v, eta = self.controller.command(self._poses, dt_s, active=self._alive)
         if actions:
             v, eta = self._override(actions, v, eta, dt_s)
-        self._poses = unicycle_step(self._poses, v, eta, dt_s)                 # eq (1)
+        self._poses = unicycle_step(self._poses, v, eta, dt_s)  # eq (1)
         self._step += 1
         v_bar, eta_bar = sensors.odometry(v, eta, self.config.noise, self._odometry_rng)
         return self._sense(v_bar, eta_bar)
 
     def _check_robot_id(self, robot_id: int, caller: str) -> None:
-        """After reset(), an int id in 0..n-1, else one clear error (remove_agent, readmit_agent)."""
+        """After reset(), an int id in 0..n-1, else one clear error (remove_agent,
+        readmit_agent)."""
         if self._step is None:
             raise RuntimeError(f"call reset(seed) before {caller}()")
-        if isinstance(robot_id, bool) or not isinstance(robot_id, (int, np.integer)) \
-                or not 0 <= robot_id < self.n_robots:
+        if (
+            isinstance(robot_id, bool)
+            or not isinstance(robot_id, (int, np.integer))
+            or not 0 <= robot_id < self.n_robots
+        ):
             raise ValueError(f"robot id {robot_id!r} is outside the swarm (0..{self.n_robots - 1})")
 
     def remove_agent(self, robot_id: int) -> None:
@@ -120,7 +128,8 @@ class SwarmWorld:
         self.agents = [i for i in self.possible_agents if self._alive[i]]
 
     def readmit_agent(self, robot_id: int) -> None:
-        """A removed robot is back (its process restarted): observations and links from the next step."""
+        """A removed robot is back (its process restarted): observations and links from the next
+        step."""
         self._check_robot_id(robot_id, "readmit_agent")
         if self._alive[robot_id]:
             raise ValueError(f"robot {robot_id} is in the world already")
@@ -133,9 +142,15 @@ class SwarmWorld:
             raise RuntimeError("call reset(seed) before ground_truth()")
         if self._labels is None:
             self._labels = np.asarray(self.renderer.labels(self._poses), dtype=np.int64)
-        return GroundTruth(step=self._step, time_s=self._time_s(), poses=self._poses.copy(),
-                           labels=self._labels.copy(), adjacency=self._adjacency.copy(),
-                           components=[list(c) for c in self._components], alive=self._alive.copy())
+        return GroundTruth(
+            step=self._step,
+            time_s=self._time_s(),
+            poses=self._poses.copy(),
+            labels=self._labels.copy(),
+            adjacency=self._adjacency.copy(),
+            components=[list(c) for c in self._components],
+            alive=self._alive.copy(),
+        )
 
     # ---- internals ------------------------------------------------------------------------
     def _time_s(self) -> float:
@@ -149,32 +164,49 @@ class SwarmWorld:
         adjacency[:, ~self._alive] = False
         self._adjacency = adjacency
         alive_ids = np.flatnonzero(self._alive)
-        self._components = [[int(alive_ids[m]) for m in c]
-                            for c in connected_components(adjacency[np.ix_(alive_ids, alive_ids)])]
+        self._components = [
+            [int(alive_ids[m]) for m in c]
+            for c in connected_components(adjacency[np.ix_(alive_ids, alive_ids)])
+        ]
         self._labels = None
         time_s = self._time_s()
         observations = {}
-        images = self.renderer.render_batch(self._poses[alive_ids], [self._camera_rngs[i] for i in alive_ids])
+        images = self.renderer.render_batch(
+            self._poses[alive_ids], [self._camera_rngs[i] for i in alive_ids]
+        )
         for slot, i in enumerate(alive_ids.tolist()):
-            image = np.array(images[slot])                  # its own (read-only) buffer per observation
+            image = np.array(images[slot])  # its own (read-only) buffer per observation
             image.setflags(write=False)
             observations[i] = Observation(
-                robot_id=i, step=self._step, time_s=time_s, image=image,
-                odometry_v_mps=float(v_bar[i]), odometry_eta_radps=float(eta_bar[i]),
-                yaw_rad=float(yaw_bar[i]), neighbours=tuple(np.flatnonzero(adjacency[i]).tolist()))
+                robot_id=i,
+                step=self._step,
+                time_s=time_s,
+                image=image,
+                odometry_v_mps=float(v_bar[i]),
+                odometry_eta_radps=float(eta_bar[i]),
+                yaw_rad=float(yaw_bar[i]),
+                neighbours=tuple(np.flatnonzero(adjacency[i]).tolist()),
+            )
         return observations
 
-    def _override(self, actions, v: np.ndarray, eta: np.ndarray, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
+    def _override(
+        self, actions, v: np.ndarray, eta: np.ndarray, dt_s: float
+    ) -> tuple[np.ndarray, np.ndarray]:
         v, eta = v.copy(), eta.copy()
         for robot_id, command in actions.items():
             if robot_id not in self.agents:
-                raise ValueError(f"action for robot {robot_id!r}, which is not an alive agent {self.agents}")
+                raise ValueError(
+                    f"action for robot {robot_id!r}, which is not an alive agent {self.agents}"
+                )
             try:
                 values = np.asarray(command, dtype=float)
             except (TypeError, ValueError):
                 values = np.full(1, np.nan)
             if values.shape != (2,) or not np.all(np.isfinite(values)):
-                raise ValueError(f"action for robot {robot_id} must be finite (v_mps, eta_radps), got {command!r}")
+                raise ValueError(
+                    f"action for robot {robot_id} must be finite (v_mps, eta_radps), got "
+                    f"{command!r}"
+                )
             v[robot_id], eta[robot_id] = values
         safe = self.controller.motion_is_safe(self._poses, v, eta, dt_s)
         return np.where(safe, v, 0.0), eta

@@ -35,6 +35,7 @@ building left.
   filter's search space, is then the district).
 - Bounds: footprint bounding box + `margin_m`.
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -54,14 +55,14 @@ from world.route_planner import plan_route
 from world.textures import occluder_appearance
 
 METRES_PER_LEVEL = 3.0
-MIN_MEAN_WIDTH_M = 0.5          # 2 * area / perimeter below this: a sliver
-MERGE_VERTICES_M = 0.01         # vertices closer than this are one vertex
-DUPLICATE_COVER = 0.9           # a part this much inside an earlier part is a duplicate
+MIN_MEAN_WIDTH_M = 0.5  # 2 * area / perimeter below this: a sliver
+MERGE_VERTICES_M = 0.01  # vertices closer than this are one vertex
+DUPLICATE_COVER = 0.9  # a part this much inside an earlier part is a duplicate
 DEFAULT_LANDMARKS = 30
-AUTO_DISTRICT_MAX_M = 1800.0    # maps at most this wide get a route over the whole map
-AUTO_DISTRICT_M = 1000.0        # else the route covers a square district of this side
-MAX_FILE_BYTES = 300_000_000    # JSON parsing takes ~10x the file size in memory
-MAX_BUILDINGS = 200_000         # memory budget of the import (~2 GB at ~30 vertices each)
+AUTO_DISTRICT_MAX_M = 1800.0  # maps at most this wide get a route over the whole map
+AUTO_DISTRICT_M = 1000.0  # else the route covers a square district of this side
+MAX_FILE_BYTES = 300_000_000  # JSON parsing takes ~10x the file size in memory
+MAX_BUILDINGS = 200_000  # memory budget of the import (~2 GB at ~30 vertices each)
 MAX_VERTICES = 6_000_000
 
 
@@ -71,17 +72,17 @@ class ImportReport:
 
     source: str
     n_features: int = 0
-    n_buildings: int = 0           # buildings in the map (after splitting and dropping)
-    n_repaired: int = 0            # features whose geometry make_valid repaired
-    n_parts_split: int = 0         # extra buildings from MultiPolygons / split repairs
-    n_holes_filled: int = 0        # inner rings (courtyards) filled in
-    dropped: dict = field(default_factory=dict)   # reason -> count (features or parts)
-    notes: dict = field(default_factory=dict)     # e.g. unreadable height tags -> count
+    n_buildings: int = 0  # buildings in the map (after splitting and dropping)
+    n_repaired: int = 0  # features whose geometry make_valid repaired
+    n_parts_split: int = 0  # extra buildings from MultiPolygons / split repairs
+    n_holes_filled: int = 0  # inner rings (courtyards) filled in
+    dropped: dict = field(default_factory=dict)  # reason -> count (features or parts)
+    notes: dict = field(default_factory=dict)  # e.g. unreadable height tags -> count
     origin_lonlat: tuple[float, float] = (0.0, 0.0)
     extent_m: tuple[float, float] = (0.0, 0.0)
     n_landmarks: int = 0
-    landmarks: list = field(default_factory=list)   # names, in class order
-    route_area_m: tuple = ()        # (xmin, ymin, xmax, ymax) of the route district
+    landmarks: list = field(default_factory=list)  # names, in class order
+    route_area_m: tuple = ()  # (xmin, ymin, xmax, ymax) of the route district
     route_length_m: float = 0.0
 
     # Backward-compatible counters of the first importer.
@@ -101,7 +102,7 @@ class ImportReport:
 
     def to_dict(self) -> dict:
         out = asdict(self)
-        out["source"] = Path(self.source).name          # not the importing machine's path
+        out["source"] = Path(self.source).name  # not the importing machine's path
         out["origin_lonlat"] = list(self.origin_lonlat)
         out["extent_m"] = [round(v, 1) for v in self.extent_m]
         out["route_area_m"] = [round(v, 1) for v in self.route_area_m]
@@ -110,17 +111,22 @@ class ImportReport:
 
     def table(self) -> str:
         """Plain-text summary table (what `swarm map import` prints)."""
-        rows = [("features read", self.n_features), ("buildings kept", self.n_buildings),
-                ("  repaired (make_valid)", self.n_repaired),
-                ("  extra parts split off", self.n_parts_split),
-                ("  holes filled", self.n_holes_filled)]
+        rows = [
+            ("features read", self.n_features),
+            ("buildings kept", self.n_buildings),
+            ("  repaired (make_valid)", self.n_repaired),
+            ("  extra parts split off", self.n_parts_split),
+            ("  holes filled", self.n_holes_filled),
+        ]
         rows += [(f"dropped: {reason}", count) for reason, count in sorted(self.dropped.items())]
         rows += [(f"note: {what}", count) for what, count in sorted(self.notes.items())]
-        rows += [("extent [m]", f"{self.extent_m[0]:.0f} x {self.extent_m[1]:.0f}"),
-                 ("origin lon, lat [deg]", f"{self.origin_lonlat[0]:.6f}, {self.origin_lonlat[1]:.6f}"),
-                 ("route district [m]", ", ".join(f"{v:.0f}" for v in self.route_area_m)),
-                 ("route length [m]", f"{self.route_length_m:.0f}"),
-                 ("landmarks", self.n_landmarks)]
+        rows += [
+            ("extent [m]", f"{self.extent_m[0]:.0f} x {self.extent_m[1]:.0f}"),
+            ("origin lon, lat [deg]", f"{self.origin_lonlat[0]:.6f}, {self.origin_lonlat[1]:.6f}"),
+            ("route district [m]", ", ".join(f"{v:.0f}" for v in self.route_area_m)),
+            ("route length [m]", f"{self.route_length_m:.0f}"),
+            ("landmarks", self.n_landmarks),
+        ]
         width = max(len(name) for name, _ in rows)
         lines = [f"{name:<{width}}  {value}" for name, value in rows]
         shown = ", ".join(self.landmarks[:12]) + (", ..." if len(self.landmarks) > 12 else "")
@@ -143,8 +149,9 @@ DROP_OUTSIDE_CROP = "centroid outside --crop"
 def lonlat_to_enu(lonlat_deg: np.ndarray, origin_lonlat: tuple[float, float]) -> np.ndarray:
     """(..., 2) lon/lat degrees -> (..., 2) east/north metres in the tangent plane at the origin."""
     lonlat = np.asarray(lonlat_deg, dtype=float)
-    east, north, _ = pymap3d.geodetic2enu(lonlat[..., 1], lonlat[..., 0], 0.0,
-                                          origin_lonlat[1], origin_lonlat[0], 0.0)
+    east, north, _ = pymap3d.geodetic2enu(
+        lonlat[..., 1], lonlat[..., 0], 0.0, origin_lonlat[1], origin_lonlat[0], 0.0
+    )
     return np.stack([np.asarray(east, dtype=float), np.asarray(north, dtype=float)], axis=-1)
 
 
@@ -154,11 +161,11 @@ def _ring(raw: object) -> np.ndarray | None:
     if not isinstance(raw, list):
         return None
     try:
-        ring = np.array(raw)                                   # fast path: one C call per ring
-    except (ValueError, TypeError):                            # ragged positions
+        ring = np.array(raw)  # fast path: one C call per ring
+    except (ValueError, TypeError):  # ragged positions
         return None
     if ring.dtype.kind not in "if" or ring.ndim != 2 or not 2 <= ring.shape[1] <= 3:
-        return None                                            # strings, nested lists, bools
+        return None  # strings, nested lists, bools
     return ring[:, :2].astype(float)
 
 
@@ -174,9 +181,13 @@ def _check_lonlat(ring: np.ndarray, source: str, what: str) -> None:
     bad_lat = ~(np.abs(ring[:, 1]) <= 90.0)
     hint = " (GeoJSON must be WGS84 lon/lat degrees; is the file in a projected CRS?)"
     if np.any(bad_lon):
-        raise fail(source, f"{what}: longitude {ring[np.argmax(bad_lon), 0]:g} outside [-180, 180]{hint}")
+        raise fail(
+            source, f"{what}: longitude {ring[np.argmax(bad_lon), 0]:g} outside [-180, 180]{hint}"
+        )
     if np.any(bad_lat):
-        raise fail(source, f"{what}: latitude {ring[np.argmax(bad_lat), 1]:g} outside [-90, 90]{hint}")
+        raise fail(
+            source, f"{what}: latitude {ring[np.argmax(bad_lat), 1]:g} outside [-90, 90]{hint}"
+        )
 
 
 def _feature_id(feature: dict, props: dict, index: int) -> str:
@@ -186,7 +197,9 @@ def _feature_id(feature: dict, props: dict, index: int) -> str:
     return str(index)
 
 
-_NUMBER = re.compile(r"^\s*([0-9]+(?:[.,][0-9]+)?)\s*(m|meters?|metres?)?\s*(?:;.*)?$", re.IGNORECASE)
+_NUMBER = re.compile(
+    r"^\s*([0-9]+(?:[.,][0-9]+)?)\s*(m|meters?|metres?)?\s*(?:;.*)?$", re.IGNORECASE
+)
 
 
 def _tag_number(props: dict, key: str) -> tuple[float | None, bool]:
@@ -276,17 +289,17 @@ def appearance_from_id(feature_id: str) -> Appearance:
 def _centroid_lonlat(rings: list[np.ndarray]) -> tuple[float, float]:
     """Area-weighted centroid of exterior rings (planar in lon * cos(lat), lat; city scale)."""
     points = np.concatenate(rings)
-    reference = np.mean(points, axis=0)                             # shoelace on small numbers
+    reference = np.mean(points, axis=0)  # shoelace on small numbers
     scale = np.array([math.cos(math.radians(reference[1])), 1.0])
     sizes = np.array([len(r) for r in rings])
     starts = np.cumsum(sizes) - sizes
     p = (points - reference) * scale
     following = np.arange(len(p)) + 1
-    following[starts + sizes - 1] = starts                          # wrap within each ring
+    following[starts + sizes - 1] = starts  # wrap within each ring
     q = p[following]
     cross = p[:, 0] * q[:, 1] - q[:, 0] * p[:, 1]
     ring_cross = np.add.reduceat(cross, starts)
-    sign = np.where(ring_cross >= 0, 1.0, -1.0)                     # clockwise rings count positive
+    sign = np.where(ring_cross >= 0, 1.0, -1.0)  # clockwise rings count positive
     weight = np.repeat(sign, sizes)
     total_area = float(np.sum(0.5 * ring_cross * sign))
     if total_area == 0.0:
@@ -352,8 +365,11 @@ def clean_parts(rings_enu: list[np.ndarray], report: ImportReport) -> list[np.nd
 def _polygons(footprints: list[np.ndarray]) -> np.ndarray:
     """(n,) shapely Polygons of (K_i, 2) rings of different lengths (one vectorised call)."""
     sizes = [len(f) for f in footprints]
-    return shapely.polygons(shapely.linearrings(np.concatenate(footprints),
-                                                indices=np.repeat(np.arange(len(footprints)), sizes)))
+    return shapely.polygons(
+        shapely.linearrings(
+            np.concatenate(footprints), indices=np.repeat(np.arange(len(footprints)), sizes)
+        )
+    )
 
 
 def drop_duplicates(footprints: list[np.ndarray], report: ImportReport) -> np.ndarray:
@@ -362,14 +378,14 @@ def drop_duplicates(footprints: list[np.ndarray], report: ImportReport) -> np.nd
     areas = shapely.area(polygons)
     tree = shapely.STRtree(polygons)
     left, right = tree.query(polygons, predicate="intersects")
-    pairs = left > right                                   # (later, earlier)
+    pairs = left > right  # (later, earlier)
     later, earlier = left[pairs], right[pairs]
     keep = np.ones(len(footprints), dtype=bool)
     if len(later):
         overlap = shapely.area(shapely.intersection(polygons[later], polygons[earlier]))
         cover = overlap / np.maximum(np.minimum(areas[later], areas[earlier]), 1e-12)
         for j, i in zip(later[cover >= DUPLICATE_COVER], earlier[cover >= DUPLICATE_COVER]):
-            if keep[i] and keep[j]:                        # in index order: the later one goes
+            if keep[i] and keep[j]:  # in index order: the later one goes
                 keep[j] = False
     if np.any(~keep):
         report.drop(DROP_DUPLICATE, int(np.sum(~keep)))
@@ -380,15 +396,25 @@ def drop_duplicates(footprints: list[np.ndarray], report: ImportReport) -> np.nd
 DISTINCTIVE_TAGS = ("amenity", "tourism", "historic", "shop", "office")
 
 
-def landmark_scores(props_list: list[dict], footprints: list[np.ndarray], heights_m: np.ndarray) -> np.ndarray:
+def landmark_scores(
+    props_list: list[dict], footprints: list[np.ndarray], heights_m: np.ndarray
+) -> np.ndarray:
     """(B,) distinctiveness: named (+2), tagged (+1: a building type or an amenity/tourism/... tag),
     height and footprint area as percentile ranks (+0..1 each)."""
-    named = np.array([isinstance(p.get("name"), str) and bool(p["name"].strip()) for p in props_list], float)
-    tagged = np.array([(str(p.get("building", "yes")).lower() not in ("yes", "true"))
-                       or any(k in p for k in DISTINCTIVE_TAGS) for p in props_list], float)
+    named = np.array(
+        [isinstance(p.get("name"), str) and bool(p["name"].strip()) for p in props_list], float
+    )
+    tagged = np.array(
+        [
+            (str(p.get("building", "yes")).lower() not in ("yes", "true"))
+            or any(k in p for k in DISTINCTIVE_TAGS)
+            for p in props_list
+        ],
+        float,
+    )
     area = shapely.area(_polygons(footprints))
 
-    def rank(v: np.ndarray) -> np.ndarray:           # percentile rank, ties share their mean rank
+    def rank(v: np.ndarray) -> np.ndarray:  # percentile rank, ties share their mean rank
         ordered = np.sort(v)
         low, high = np.searchsorted(ordered, v, "left"), np.searchsorted(ordered, v, "right") - 1
         return 0.5 * (low + high) / max(len(v) - 1, 1)
@@ -396,8 +422,13 @@ def landmark_scores(props_list: list[dict], footprints: list[np.ndarray], height
     return 2.0 * named + tagged + rank(np.asarray(heights_m, float)) + rank(area)
 
 
-def choose_landmarks(scores: np.ndarray, centroids: np.ndarray, n: int, candidates: np.ndarray,
-                     min_area_ok: np.ndarray) -> list[int]:
+def choose_landmarks(
+    scores: np.ndarray,
+    centroids: np.ndarray,
+    n: int,
+    candidates: np.ndarray,
+    min_area_ok: np.ndarray,
+) -> list[int]:
     """Greedy choice of `n` distinctive buildings spread over the candidates' extent.
 
     Each step takes the candidate maximising score * min(1, d / spacing), with d its distance to
@@ -417,7 +448,9 @@ def choose_landmarks(scores: np.ndarray, centroids: np.ndarray, n: int, candidat
     chosen: list[int] = []
     available = np.ones(len(pool), dtype=bool)
     for _ in range(n):
-        gain = np.where(available, (scores[pool] + 1e-3) * np.minimum(1.0, nearest_m / spacing_m), -np.inf)
+        gain = np.where(
+            available, (scores[pool] + 1e-3) * np.minimum(1.0, nearest_m / spacing_m), -np.inf
+        )
         k = int(np.argmax(gain))
         chosen.append(int(pool[k]))
         available[k] = False
@@ -435,11 +468,17 @@ def _district(centroids: np.ndarray, bounds: tuple, area, route_length_m, source
     if area is not None:
         ax0, ay0, ax1, ay1 = (float(v) for v in area)
         if not (all(math.isfinite(v) for v in area) and ax0 < ax1 and ay0 < ay1):
-            raise fail(source, f"--area {list(area)} must be xmin,ymin,xmax,ymax with xmin < xmax, ymin < ymax")
+            raise fail(
+                source,
+                f"--area {list(area)} must be xmin,ymin,xmax,ymax with xmin < xmax, ymin < ymax",
+            )
         box = (max(ax0, xmin), max(ay0, ymin), min(ax1, xmax), min(ay1, ymax))
         if not (box[0] < box[2] and box[1] < box[3]):
-            raise fail(source, f"--area {list(area)} does not overlap the map bounds "
-                               f"{[round(v, 1) for v in bounds]}")
+            raise fail(
+                source,
+                f"--area {list(area)} does not overlap the map bounds "
+                f"{[round(v, 1) for v in bounds]}",
+            )
         return box
     if route_length_m is None and max(xmax - xmin, ymax - ymin) <= AUTO_DISTRICT_MAX_M:
         return tuple(bounds)
@@ -454,15 +493,26 @@ def _district(centroids: np.ndarray, bounds: tuple, area, route_length_m, source
 
 
 def city_and_report_from_geojson(
-        data: object, source: str, *, origin_lonlat=None, name: str | None = None,
-        default_height_m: float = 10.0, margin_m: float = 20.0, clearance_m: float = 8.0,
-        landmarks: int | None = None, landmark_ids: list[str] | None = None,
-        area: tuple[float, float, float, float] | None = None, route_length_m: float | None = None,
-        crop: tuple[float, float, float, float] | None = None,
+    data: object,
+    source: str,
+    *,
+    origin_lonlat=None,
+    name: str | None = None,
+    default_height_m: float = 10.0,
+    margin_m: float = 20.0,
+    clearance_m: float = 8.0,
+    landmarks: int | None = None,
+    landmark_ids: list[str] | None = None,
+    area: tuple[float, float, float, float] | None = None,
+    route_length_m: float | None = None,
+    crop: tuple[float, float, float, float] | None = None,
 ) -> tuple[CityMap, ImportReport]:
-    """The CityMap of a parsed GeoJSON document and what was repaired / dropped (module docstring)."""
+    """The CityMap of a parsed GeoJSON document and what was repaired / dropped (module
+    docstring)."""
     if not isinstance(data, dict) or data.get("type") != "FeatureCollection":
-        raise fail(source, "GeoJSON must be a FeatureCollection (top-level \"type\": \"FeatureCollection\")")
+        raise fail(
+            source, 'GeoJSON must be a FeatureCollection (top-level "type": "FeatureCollection")'
+        )
     features = data.get("features")
     if not isinstance(features, list):
         raise fail(source, "FeatureCollection has no 'features' list")
@@ -471,7 +521,7 @@ def city_and_report_from_geojson(
     report = ImportReport(source=source, n_features=len(features))
 
     # 1. Parse: polygon rings in lon/lat per feature (malformed features are dropped).
-    parsed = []                                 # (feature id, props, [rings per polygon])
+    parsed = []  # (feature id, props, [rings per polygon])
     n_vertices = 0
     for index, feature in enumerate(features):
         if not isinstance(feature, dict) or feature.get("type") != "Feature":
@@ -494,20 +544,28 @@ def city_and_report_from_geojson(
         if any(p is None for p in polygons) or any(len(r) == 0 for p in polygons for r in p):
             report.drop(DROP_MALFORMED)
             continue
-        for k, rings in enumerate(polygons):
+        for rings in polygons:
             for ring in rings:
                 _check_lonlat(ring, source, f"feature {index}")
                 n_vertices += len(ring)
         parsed.append((_feature_id(feature, props, index), props, polygons))
         if len(parsed) > MAX_BUILDINGS or n_vertices > MAX_VERTICES:
-            raise fail(source, f"too large for the memory budget: more than {MAX_BUILDINGS} buildings "
-                               f"or {MAX_VERTICES} vertices; import a smaller extract")
+            raise fail(
+                source,
+                f"too large for the memory budget: more than {MAX_BUILDINGS} buildings "
+                f"or {MAX_VERTICES} vertices; import a smaller extract",
+            )
     if not parsed:
-        raise fail(source, f"no usable building: no Polygon or MultiPolygon features "
-                           f"({_dropped_text(report)})")
+        raise fail(
+            source,
+            f"no usable building: no Polygon or MultiPolygon features ({_dropped_text(report)})",
+        )
     outers = [rings[0] for _, _, polygons in parsed for rings in polygons]
     if np.ptp(np.concatenate(outers)[:, 0]) > 180.0:
-        raise fail(source, "footprints span more than 180 degrees of longitude (antimeridian not supported)")
+        raise fail(
+            source,
+            "footprints span more than 180 degrees of longitude (antimeridian not supported)",
+        )
     if origin_lonlat is None:
         origin_lonlat = _centroid_lonlat(outers)
     else:
@@ -523,14 +581,14 @@ def city_and_report_from_geojson(
     all_rings = [ring for _, _, polygons in parsed for rings in polygons for ring in rings]
     sizes = np.array([len(r) for r in all_rings])
     enu = np.split(lonlat_to_enu(np.concatenate(all_rings), origin_lonlat), np.cumsum(sizes)[:-1])
-    footprints, owners = [], []                 # per part: (K, 2), index into parsed
+    footprints, owners = [], []  # per part: (K, 2), index into parsed
     cursor = 0
     for k, (_, _, polygons) in enumerate(parsed):
         parts = []
         for rings in polygons:
             try:
-                parts += clean_parts(enu[cursor:cursor + len(rings)], report)
-            except (ValueError, shapely.errors.GEOSException):     # geometry GEOS cannot build
+                parts += clean_parts(enu[cursor : cursor + len(rings)], report)
+            except (ValueError, shapely.errors.GEOSException):  # geometry GEOS cannot build
                 report.drop(DROP_UNREPAIRABLE)
             cursor += len(rings)
         report.n_parts_split += max(len(parts) - 1, 0)
@@ -539,12 +597,20 @@ def city_and_report_from_geojson(
     if not footprints:
         raise fail(source, f"no usable building left ({_dropped_text(report)})")
     keep = drop_duplicates(footprints, report)
-    if crop is not None:                       # keep one district of a big extract
+    if crop is not None:  # keep one district of a big extract
         x0, y0, x1, y1 = (float(v) for v in crop)
         if not (all(math.isfinite(v) for v in (x0, y0, x1, y1)) and x0 < x1 and y0 < y1):
-            raise fail(source, f"--crop {list(crop)} must be xmin,ymin,xmax,ymax with xmin < xmax, ymin < ymax")
+            raise fail(
+                source,
+                f"--crop {list(crop)} must be xmin,ymin,xmax,ymax with xmin < xmax, ymin < ymax",
+            )
         middle = shapely.get_coordinates(shapely.centroid(_polygons(footprints)))
-        inside = (middle[:, 0] >= x0) & (middle[:, 0] <= x1) & (middle[:, 1] >= y0) & (middle[:, 1] <= y1)
+        inside = (
+            (middle[:, 0] >= x0)
+            & (middle[:, 0] <= x1)
+            & (middle[:, 1] >= y0)
+            & (middle[:, 1] <= y1)
+        )
         if np.any(keep & ~inside):
             report.drop(DROP_OUTSIDE_CROP, int(np.sum(keep & ~inside)))
         keep &= inside
@@ -559,7 +625,9 @@ def city_and_report_from_geojson(
     for owner in owners:
         part_number[owner] += 1
         fid, props, _ = parsed[owner]
-        base_names.append(_name(props, fid) + ("" if part_number[owner] == 1 else f" (part {part_number[owner]})"))
+        base_names.append(
+            _name(props, fid) + ("" if part_number[owner] == 1 else f" (part {part_number[owner]})")
+        )
     names = _unique(base_names)
     heights = np.array([_height_m(parsed[o][1], default_height_m, report) for o in owners])
     points = np.concatenate(footprints)
@@ -568,8 +636,12 @@ def city_and_report_from_geojson(
     report.extent_m = (float(hi[0] - lo[0] - 2 * margin_m), float(hi[1] - lo[1] - 2 * margin_m))
     centroids = np.array(shapely.get_coordinates(shapely.centroid(_polygons(footprints))))
     district = _district(centroids, bounds, area, route_length_m, source)
-    in_district = ((centroids[:, 0] >= district[0]) & (centroids[:, 0] <= district[2])
-                   & (centroids[:, 1] >= district[1]) & (centroids[:, 1] <= district[3]))
+    in_district = (
+        (centroids[:, 0] >= district[0])
+        & (centroids[:, 0] <= district[2])
+        & (centroids[:, 1] >= district[1])
+        & (centroids[:, 1] <= district[3])
+    )
     props_list = [parsed[o][1] for o in owners]
     if landmark_ids is not None:
         wanted = [str(v) for v in landmark_ids]
@@ -587,17 +659,33 @@ def city_and_report_from_geojson(
             chosen = list(range(len(footprints)))
         else:
             area_m2 = shapely.area(_polygons(footprints))
-            chosen = choose_landmarks(landmark_scores(props_list, footprints, heights), centroids, count,
-                                      in_district, area_m2 >= 50.0)
+            chosen = choose_landmarks(
+                landmark_scores(props_list, footprints, heights),
+                centroids,
+                count,
+                in_district,
+                area_m2 >= 50.0,
+            )
             if len(chosen) < count:
-                report.note(f"only {len(chosen)} buildings in the route district for {count} landmarks")
+                report.note(
+                    f"only {len(chosen)} buildings in the route district for {count} landmarks"
+                )
     is_landmark = np.zeros(len(footprints), dtype=bool)
     is_landmark[chosen] = True
     buildings = tuple(
-        Building(id=k, name=names[k], footprint=footprints[k], height_m=float(heights[k]),
-                 appearance=(appearance_from_id(parsed[owners[k]][0]) if is_landmark[k]
-                             else occluder_appearance(parsed[owners[k]][0])))
-        for k in range(len(footprints)))
+        Building(
+            id=k,
+            name=names[k],
+            footprint=footprints[k],
+            height_m=float(heights[k]),
+            appearance=(
+                appearance_from_id(parsed[owners[k]][0])
+                if is_landmark[k]
+                else occluder_appearance(parsed[owners[k]][0])
+            ),
+        )
+        for k in range(len(footprints))
+    )
     report.n_buildings = len(buildings)
     report.n_landmarks = len(chosen)
     report.landmarks = [names[k] for k in chosen]
@@ -605,28 +693,44 @@ def city_and_report_from_geojson(
     # 4. Route through the district's free space, past the landmarks in it.
     goals = centroids[[k for k in chosen if in_district[k]]]
     try:
-        route = plan_route(footprints, bounds, clearance_m=clearance_m,
-                           border_clearance_m=min(margin_m / 2.0, clearance_m / 2.0),
-                           area=district, goals=goals if len(goals) >= 2 else None)
+        route = plan_route(
+            footprints,
+            bounds,
+            clearance_m=clearance_m,
+            border_clearance_m=min(margin_m / 2.0, clearance_m / 2.0),
+            area=district,
+            goals=goals if len(goals) >= 2 else None,
+        )
     except MapError as exc:
         raise fail(source, f"route planning failed: {exc}") from None
     report.route_area_m = tuple(float(v) for v in district)
     report.route_length_m = float(np.sum(np.hypot(*(np.roll(route, -1, axis=0) - route).T)))
-    city = CityMap(name=name or Path(source).stem, buildings=buildings, bounds=bounds, route=route,
-                   clutter=(), landmark_ids=tuple(chosen), metadata={"import": report.to_dict()})
+    city = CityMap(
+        name=name or Path(source).stem,
+        buildings=buildings,
+        bounds=bounds,
+        route=route,
+        clutter=(),
+        landmark_ids=tuple(chosen),
+        metadata={"import": report.to_dict()},
+    )
     return validate_city(city, source), report
 
 
 def _dropped_text(report: ImportReport) -> str:
     if not report.dropped:
         return "the feature list is empty" if report.n_features == 0 else "nothing dropped"
-    return "dropped: " + ", ".join(f"{count} {reason}" for reason, count in sorted(report.dropped.items()))
+    return "dropped: " + ", ".join(
+        f"{count} {reason}" for reason, count in sorted(report.dropped.items())
+    )
 
 
 def import_geojson_with_report(path: str | os.PathLike, **options) -> tuple[CityMap, ImportReport]:
     path = Path(path)
     if path.suffix.lower() not in (".geojson", ".json"):
-        raise fail(str(path), f"unknown GeoJSON extension {path.suffix!r} (expected .geojson or .json)")
+        raise fail(
+            str(path), f"unknown GeoJSON extension {path.suffix!r} (expected .geojson or .json)"
+        )
     try:
         size = path.stat().st_size
     except FileNotFoundError:
@@ -634,11 +738,15 @@ def import_geojson_with_report(path: str | os.PathLike, **options) -> tuple[City
     except OSError as exc:
         raise fail(str(path), f"cannot read file ({exc})") from None
     if size > MAX_FILE_BYTES:
-        raise fail(str(path), f"too large for the memory budget: {size / 1e6:.0f} MB > "
-                              f"{MAX_FILE_BYTES / 1e6:.0f} MB of GeoJSON; import a smaller extract")
+        raise fail(
+            str(path),
+            f"too large for the memory budget: {size / 1e6:.0f} MB > "
+            f"{MAX_FILE_BYTES / 1e6:.0f} MB of GeoJSON; import a smaller extract",
+        )
     return city_and_report_from_geojson(read_json(path), str(path), **options)
 
 
 def import_geojson(path: str | os.PathLike, **options) -> CityMap:
-    """Read a GeoJSON FeatureCollection of building footprints as a CityMap (see module docstring)."""
+    """Read a GeoJSON FeatureCollection of building footprints as a CityMap (see module
+    docstring)."""
     return import_geojson_with_report(path, **options)[0]

@@ -3,18 +3,20 @@
 Angles: `wrap_angle` (to (-pi, pi]).
 Rays are ``origin + t * direction`` with unit ``direction``. The hit rule, everywhere (this module,
 the camera kernels, the particle ray cast of agent/facade_index.py and its compiled kernel): a ray
-hits a segment when ``|cross(d, e)| > PARALLEL_EPS``, ``t > MIN_HIT_DISTANCE_M`` and ``0 <= s <= 1``.
+hits a segment when ``|cross(d, e)| > PARALLEL_EPS``, ``t > MIN_HIT_DISTANCE_M`` and ``0 <= s <=
+1``.
 Every helper takes ``N`` rays and ``M`` primitives and returns ``(N, M)`` arrays; a miss is ``inf``.
 The particle ray cast (agent/facade_index.py) is a hot path of its own (grid index, compiled
 kernel); a test holds it equal to `ray_segment_hits`.
 """
+
 from __future__ import annotations
 
 import numpy as np
 
 # Hits closer than this are ignored, so a ray starting on a wall does not hit that wall at t = 0.
 MIN_HIT_DISTANCE_M = 1e-9
-PARALLEL_EPS = 1e-12     # |cross(d, e)| at or below this: the ray is parallel to the segment (no hit)
+PARALLEL_EPS = 1e-12  # |cross(d, e)| at or below this: the ray is parallel to the segment (no hit)
 
 
 def wrap_angle(angle_rad):
@@ -24,14 +26,16 @@ def wrap_angle(angle_rad):
 
 
 def wrap_angle_shifted(angle_rad: np.ndarray | float) -> np.ndarray:
-    """Wrap angles to (-pi, pi] as ((a + pi) mod 2 pi) - pi, with -pi moved to +pi (always an array).
+    """Wrap angles to (-pi, pi] as ((a + pi) mod 2 pi) - pi, with -pi moved to +pi (always an
+    array).
 
-    The same interval as `wrap_angle` but other rounding (the two differ in the last bit for ~20 % of
+    The same interval as `wrap_angle` but other rounding (the two differ in the last bit for ~20 %
+    of
     inputs of magnitude ~1); the simulated world (eq 1, world/robots.py, world/sensors.py,
     world/formation.py) uses this one, and its recorded trajectories depend on those bits.
     """
     a = np.asarray(angle_rad, dtype=float)
-    wrapped = np.mod(a + np.pi, 2.0 * np.pi) - np.pi        # [-pi, pi)
+    wrapped = np.mod(a + np.pi, 2.0 * np.pi) - np.pi  # [-pi, pi)
     return np.where(wrapped <= -np.pi, wrapped + 2.0 * np.pi, wrapped)
 
 
@@ -50,12 +54,12 @@ def ray_segment_hits(
     Returns ``(t_m, s)``, both (N, M): distance along each ray (``inf`` on a miss) and the
     segment parameter ``s`` in [0, 1] of the hit point ``start + s * (end - start)``.
     """
-    o = np.asarray(origins, dtype=float)[:, None, :]          # (N, 1, 2)
-    d = np.asarray(directions, dtype=float)[:, None, :]       # (N, 1, 2)
-    a = np.asarray(seg_start, dtype=float)[None, :, :]        # (1, M, 2)
-    e = np.asarray(seg_end, dtype=float)[None, :, :] - a      # (1, M, 2) segment vector
-    w = a - o                                                 # (N, M, 2)
-    denom = d[..., 0] * e[..., 1] - d[..., 1] * e[..., 0]     # cross(d, e)
+    o = np.asarray(origins, dtype=float)[:, None, :]  # (N, 1, 2)
+    d = np.asarray(directions, dtype=float)[:, None, :]  # (N, 1, 2)
+    a = np.asarray(seg_start, dtype=float)[None, :, :]  # (1, M, 2)
+    e = np.asarray(seg_end, dtype=float)[None, :, :] - a  # (1, M, 2) segment vector
+    w = a - o  # (N, M, 2)
+    denom = d[..., 0] * e[..., 1] - d[..., 1] * e[..., 0]  # cross(d, e)
     safe = np.where(np.abs(denom) > PARALLEL_EPS, denom, 1.0)
     t = (w[..., 0] * e[..., 1] - w[..., 1] * e[..., 0]) / safe  # cross(w, e) / cross(d, e)
     s = (w[..., 0] * d[..., 1] - w[..., 1] * d[..., 0]) / safe  # cross(w, d) / cross(d, e)
@@ -91,8 +95,8 @@ def ray_circle_hits(
     d = np.asarray(directions, dtype=float)[:, None, :]
     c = np.asarray(centers, dtype=float)[None, :, :]
     r = np.asarray(radii_m, dtype=float)[None, :]
-    oc = o - c                                                # (N, M, 2)
-    b = np.sum(d * oc, axis=-1)                               # d . (o - c)
+    oc = o - c  # (N, M, 2)
+    b = np.sum(d * oc, axis=-1)  # d . (o - c)
     cc = np.sum(oc * oc, axis=-1) - r * r
     disc = b * b - cc
     t = -b - np.sqrt(np.maximum(disc, 0.0))
@@ -110,7 +114,7 @@ def oriented_box_segments(
     hw = np.asarray(half_width_m, dtype=float).reshape(-1)
     yaw = np.asarray(yaws_rad, dtype=float).reshape(-1)
     local = np.array([[1.0, -1.0], [1.0, 1.0], [-1.0, 1.0], [-1.0, -1.0]])  # CCW corners
-    lx = local[None, :, 0] * hl[:, None]                      # (M, 4)
+    lx = local[None, :, 0] * hl[:, None]  # (M, 4)
     ly = local[None, :, 1] * hw[:, None]
     cos, sin = np.cos(yaw)[:, None], np.sin(yaw)[:, None]
     corners = np.stack([c[:, 0:1] + cos * lx - sin * ly, c[:, 1:2] + sin * lx + cos * ly], axis=-1)

@@ -1,4 +1,5 @@
-"""The project's metric map file (``"format": "swarm-map"``, versions 1 and 2) and `load_map` / `save_map`.
+"""The project's metric map file (``"format": "swarm-map"``, versions 1 and 2) and `load_map` /
+`save_map`.
 
 A map file is UTF-8 JSON::
 
@@ -39,6 +40,7 @@ problem raises one `MapError` "<file>: <problem>".
 `load_map` also reads GeoJSON (``.geojson``, or ``.json`` holding a ``FeatureCollection``)
 through `world.geojson_import`.
 """
+
 from __future__ import annotations
 
 import json
@@ -48,18 +50,37 @@ from pathlib import Path
 
 import numpy as np
 
-from world.city_map import Appearance, Building, CityMap, Clutter, MapError
+from world.city_map import Appearance, Building, CityMap, Clutter
 from world.map_validation import clean_footprint, fail, read_json, validate_city
 
 FORMAT = "swarm-map"
 VERSION = 2
 VERSIONS = (1, 2)
-_TOP_KEYS_V1 = {"format", "version", "name", "frame", "units", "description", "bounds", "buildings",
-                "clutter", "route"}
+_TOP_KEYS_V1 = {
+    "format",
+    "version",
+    "name",
+    "frame",
+    "units",
+    "description",
+    "bounds",
+    "buildings",
+    "clutter",
+    "route",
+}
 _TOP_KEYS = {1: _TOP_KEYS_V1, 2: _TOP_KEYS_V1 | {"landmarks", "metadata"}}
 _BUILDING_KEYS = {"id", "name", "footprint", "height_m", "appearance"}
-_APPEARANCE_KEYS = {"base_rgb", "window_rgb", "door_rgb", "window_spacing_m", "floor_height_m",
-                    "window_width_frac", "window_height_frac", "pattern", "band_rgb"}
+_APPEARANCE_KEYS = {
+    "base_rgb",
+    "window_rgb",
+    "door_rgb",
+    "window_spacing_m",
+    "floor_height_m",
+    "window_width_frac",
+    "window_height_frac",
+    "pattern",
+    "band_rgb",
+}
 _CLUTTER_KEYS = {"kind", "center", "radius_m", "height_m", "yaw_rad", "rgb"}
 
 
@@ -70,12 +91,15 @@ def load_map(path: str | os.PathLike) -> CityMap:
     source = str(path)
     suffix = path.suffix.lower()
     if suffix not in (".json", ".geojson"):
-        raise fail(source, f"unknown map file extension {path.suffix!r} (expected .json or .geojson)")
+        raise fail(
+            source, f"unknown map file extension {path.suffix!r} (expected .json or .geojson)"
+        )
     data = read_json(path)
     if isinstance(data, dict) and data.get("type") == "FeatureCollection":
         # here, not at module level: the GeoJSON importer pulls in shapely and pymap3d, which a
         # process loading a swarm-map file (every agent) never needs
         from world.geojson_import import city_from_geojson
+
         return city_from_geojson(data, source)
     if suffix == ".geojson":
         raise fail(source, "GeoJSON file must be a FeatureCollection")
@@ -87,13 +111,23 @@ def city_from_document(data: object, source: str) -> CityMap:
     if not isinstance(data, dict):
         raise fail(source, "top level must be a JSON object")
     if data.get("format") != FORMAT:
-        raise fail(source, f"unknown map format {data.get('format')!r} (expected {FORMAT!r} or a "
-                           "GeoJSON FeatureCollection)")
+        raise fail(
+            source,
+            f"unknown map format {data.get('format')!r} (expected {FORMAT!r} or a "
+            "GeoJSON FeatureCollection)",
+        )
     version = data.get("version")
     if isinstance(version, bool) or version not in VERSIONS:
-        raise fail(source, f"unsupported {FORMAT} version {version!r} (this reader knows {list(VERSIONS)})")
-    _check_keys(data, _TOP_KEYS[version], {"format", "version", "name", "bounds", "buildings", "route"},
-                source, "map")
+        raise fail(
+            source, f"unsupported {FORMAT} version {version!r} (this reader knows {list(VERSIONS)})"
+        )
+    _check_keys(
+        data,
+        _TOP_KEYS[version],
+        {"format", "version", "name", "bounds", "buildings", "route"},
+        source,
+        "map",
+    )
     if data.get("frame", "ENU") != "ENU":
         raise fail(source, f"frame {data.get('frame')!r} is not supported (only 'ENU')")
     if data.get("units", "m") != "m":
@@ -114,15 +148,23 @@ def city_from_document(data: object, source: str) -> CityMap:
     clutter = tuple(_clutter(raw, k, source) for k, raw in enumerate(raw_clutter))
     route = _numbers(data["route"], (None, 2), source, "route")
     landmarks = data.get("landmarks")
-    if landmarks is not None and not (isinstance(landmarks, list) and all(
-            isinstance(i, int) and not isinstance(i, bool) for i in landmarks)):
+    if landmarks is not None and not (
+        isinstance(landmarks, list)
+        and all(isinstance(i, int) and not isinstance(i, bool) for i in landmarks)
+    ):
         raise fail(source, "landmarks must be a list of building ids (integers)")
     metadata = data.get("metadata", {})
     if not isinstance(metadata, dict):
         raise fail(source, "metadata must be a JSON object")
-    city = CityMap(name=name, buildings=buildings, bounds=tuple(float(v) for v in bounds),
-                   route=route, clutter=clutter,
-                   landmark_ids=None if landmarks is None else tuple(landmarks), metadata=metadata)
+    city = CityMap(
+        name=name,
+        buildings=buildings,
+        bounds=tuple(float(v) for v in bounds),
+        route=route,
+        clutter=clutter,
+        landmark_ids=None if landmarks is None else tuple(landmarks),
+        metadata=metadata,
+    )
     return validate_city(city, source)
 
 
@@ -149,11 +191,16 @@ def _numbers(value: object, shape: tuple, source: str, what: str) -> np.ndarray:
     else:
         ok = isinstance(value, list) and all(
             isinstance(row, list) and len(row) == shape[1] and all(_is_number(v) for v in row)
-            for row in value)
+            for row in value
+        )
     if not ok:
-        want = f"{shape[0]} numbers" if len(shape) == 1 else f"a list of [x, y] number pairs"
+        want = f"{shape[0]} numbers" if len(shape) == 1 else "a list of [x, y] number pairs"
         raise fail(source, f"{what} must be {want}")
-    arr = np.asarray(value, dtype=float).reshape(-1, *shape[1:]) if value else np.zeros((0, *shape[1:]))
+    arr = (
+        np.asarray(value, dtype=float).reshape(-1, *shape[1:])
+        if value
+        else np.zeros((0, *shape[1:]))
+    )
     if not np.all(np.isfinite(arr)):
         raise fail(source, f"{what}: non-finite number")
     return arr
@@ -167,8 +214,11 @@ def _number(obj: dict, key: str, source: str, what: str, default: float | None =
 
 
 def _rgb(value: object, source: str, what: str) -> tuple[int, int, int]:
-    if not (isinstance(value, list) and len(value) == 3
-            and all(isinstance(c, int) and not isinstance(c, bool) and 0 <= c <= 255 for c in value)):
+    if not (
+        isinstance(value, list)
+        and len(value) == 3
+        and all(isinstance(c, int) and not isinstance(c, bool) and 0 <= c <= 255 for c in value)
+    ):
         raise fail(source, f"{what}: colour must be [r, g, b] integers 0..255, got {value!r}")
     return (value[0], value[1], value[2])
 
@@ -182,11 +232,16 @@ def _building(raw: object, index: int, source: str) -> Building:
     what = f"building {bid} ({raw['name']!r})"
     if not isinstance(raw["name"], str) or not raw["name"].strip():
         raise fail(source, f"{what}: name must be a non-empty string")
-    footprint = clean_footprint(_numbers(raw["footprint"], (None, 2), source, f"{what} footprint"),
-                                source, what)
-    return Building(id=bid, name=raw["name"], footprint=footprint,
-                    height_m=_number(raw, "height_m", source, what),
-                    appearance=appearance_from_dict(raw["appearance"], source, what))
+    footprint = clean_footprint(
+        _numbers(raw["footprint"], (None, 2), source, f"{what} footprint"), source, what
+    )
+    return Building(
+        id=bid,
+        name=raw["name"],
+        footprint=footprint,
+        height_m=_number(raw, "height_m", source, what),
+        appearance=appearance_from_dict(raw["appearance"], source, what),
+    )
 
 
 def appearance_from_dict(raw: object, source: str, what: str) -> Appearance:
@@ -195,16 +250,23 @@ def appearance_from_dict(raw: object, source: str, what: str) -> Appearance:
     defaults = Appearance((0, 0, 0), (0, 0, 0), (0, 0, 0))
     pattern = raw.get("pattern", defaults.pattern)
     if pattern not in Appearance.PATTERNS:
-        raise fail(source, f"{what}: unknown appearance pattern {pattern!r} "
-                           f"(known: {', '.join(Appearance.PATTERNS)})")
+        raise fail(
+            source,
+            f"{what}: unknown appearance pattern {pattern!r} "
+            f"(known: {', '.join(Appearance.PATTERNS)})",
+        )
     return Appearance(
         base_rgb=_rgb(raw["base_rgb"], source, f"{what} base_rgb"),
         window_rgb=_rgb(raw["window_rgb"], source, f"{what} window_rgb"),
         door_rgb=_rgb(raw["door_rgb"], source, f"{what} door_rgb"),
         window_spacing_m=_number(raw, "window_spacing_m", source, what, defaults.window_spacing_m),
         floor_height_m=_number(raw, "floor_height_m", source, what, defaults.floor_height_m),
-        window_width_frac=_number(raw, "window_width_frac", source, what, defaults.window_width_frac),
-        window_height_frac=_number(raw, "window_height_frac", source, what, defaults.window_height_frac),
+        window_width_frac=_number(
+            raw, "window_width_frac", source, what, defaults.window_width_frac
+        ),
+        window_height_frac=_number(
+            raw, "window_height_frac", source, what, defaults.window_height_frac
+        ),
         pattern=pattern,
         band_rgb=_rgb(raw.get("band_rgb", list(defaults.band_rgb)), source, f"{what} band_rgb"),
     )
@@ -215,12 +277,14 @@ def _clutter(raw: object, index: int, source: str) -> Clutter:
     _check_keys(raw, _CLUTTER_KEYS, {"kind", "center", "radius_m", "height_m"}, source, what)
     center = _numbers(raw["center"], (2,), source, f"{what} center")
     defaults = Clutter("tree", (0.0, 0.0), 1.0, 1.0)
-    return Clutter(kind=raw["kind"] if isinstance(raw["kind"], str) else repr(raw["kind"]),
-                   center=(float(center[0]), float(center[1])),
-                   radius_m=_number(raw, "radius_m", source, what),
-                   height_m=_number(raw, "height_m", source, what),
-                   yaw_rad=_number(raw, "yaw_rad", source, what, defaults.yaw_rad),
-                   rgb=_rgb(raw.get("rgb", list(defaults.rgb)), source, f"{what} rgb"))
+    return Clutter(
+        kind=raw["kind"] if isinstance(raw["kind"], str) else repr(raw["kind"]),
+        center=(float(center[0]), float(center[1])),
+        radius_m=_number(raw, "radius_m", source, what),
+        height_m=_number(raw, "height_m", source, what),
+        yaw_rad=_number(raw, "yaw_rad", source, what, defaults.yaw_rad),
+        rgb=_rgb(raw.get("rgb", list(defaults.rgb)), source, f"{what} rgb"),
+    )
 
 
 # ---- saving ----------------------------------------------------------------------------------
@@ -239,22 +303,37 @@ def city_to_document(city: CityMap) -> dict:
         "units": "m",
         "bounds": [float(v) for v in city.bounds],
         "buildings": [
-            {"id": b.id, "name": b.name, "height_m": float(b.height_m),
-             "footprint": np.asarray(b.footprint, dtype=float).tolist(),
-             "appearance": {k: (list(v) if isinstance(v, tuple) else v) for k, v in vars(b.appearance).items()}}
-            for b in city.buildings],
+            {
+                "id": b.id,
+                "name": b.name,
+                "height_m": float(b.height_m),
+                "footprint": np.asarray(b.footprint, dtype=float).tolist(),
+                "appearance": {
+                    k: (list(v) if isinstance(v, tuple) else v)
+                    for k, v in vars(b.appearance).items()
+                },
+            }
+            for b in city.buildings
+        ],
         "clutter": [
-            {"kind": c.kind, "center": [float(c.center[0]), float(c.center[1])],
-             "radius_m": float(c.radius_m), "height_m": float(c.height_m),
-             "yaw_rad": float(c.yaw_rad), "rgb": list(c.rgb)}
-            for c in city.clutter],
+            {
+                "kind": c.kind,
+                "center": [float(c.center[0]), float(c.center[1])],
+                "radius_m": float(c.radius_m),
+                "height_m": float(c.height_m),
+                "yaw_rad": float(c.yaw_rad),
+                "rgb": list(c.rgb),
+            }
+            for c in city.clutter
+        ],
         "route": np.asarray(city.route, dtype=float).tolist(),
         **extra,
     }
 
 
 def save_map(city: CityMap, path: str | os.PathLike) -> Path:
-    """Validate `city` and write it as a swarm-map JSON file (one building / clutter item per line)."""
+    """Validate `city` and write it as a swarm-map JSON file (one building / clutter item per
+    line)."""
     path = Path(path)
     if path.suffix.lower() != ".json":
         raise fail(str(path), "swarm-map files must end in .json")
@@ -265,11 +344,19 @@ def save_map(city: CityMap, path: str | os.PathLike) -> Path:
         lines.append(f"  {json.dumps(key)}: {json.dumps(doc[key])},")
     for key in ("buildings", "clutter"):
         items = [f"    {json.dumps(item)}" for item in doc[key]]
-        lines.append(f"  {json.dumps(key)}: [" + ("\n" + ",\n".join(items) + "\n  ]," if items else "],"))
-    lines.append(f"  \"route\": {json.dumps(doc['route'])}" + ("," if "landmarks" in doc or "metadata" in doc else ""))
+        lines.append(
+            f"  {json.dumps(key)}: [" + ("\n" + ",\n".join(items) + "\n  ]," if items else "],")
+        )
+    lines.append(
+        f'  "route": {json.dumps(doc["route"])}'
+        + ("," if "landmarks" in doc or "metadata" in doc else "")
+    )
     tail = [key for key in ("landmarks", "metadata") if key in doc]
     for k, key in enumerate(tail):
-        lines.append(f"  {json.dumps(key)}: {json.dumps(doc[key], sort_keys=True)}" + ("," if k < len(tail) - 1 else ""))
+        lines.append(
+            f"  {json.dumps(key)}: {json.dumps(doc[key], sort_keys=True)}"
+            + ("," if k < len(tail) - 1 else "")
+        )
     lines.append("}")
     tmp = path.with_name(path.name + ".tmp")
     try:

@@ -6,6 +6,7 @@ reversed, a repeated closing vertex is dropped); `validate_city` checks a whole 
 (`is_simple` of the ring); the whole-city checks are vectorised over all buildings and the route
 check queries an STRtree of footprints, so memory stays bounded on maps of 10,000+ buildings.
 """
+
 from __future__ import annotations
 
 import json
@@ -16,9 +17,9 @@ import numpy as np
 
 from world.city_map import Appearance, CityMap, Clutter, MapError, polygon_area
 
-MAX_ABS_COORD_M = 1e6          # |x|, |y| beyond this is not a city in a local ENU frame
-MIN_AREA_M2 = 0.5              # footprints smaller than this are degenerate
-MIN_EDGE_M = 1e-3              # shorter facades are duplicate vertices
+MAX_ABS_COORD_M = 1e6  # |x|, |y| beyond this is not a city in a local ENU frame
+MIN_AREA_M2 = 0.5  # footprints smaller than this are degenerate
+MIN_EDGE_M = 1e-3  # shorter facades are duplicate vertices
 MAX_HEIGHT_M = 1000.0
 
 
@@ -28,7 +29,8 @@ def fail(source: str, problem: str) -> MapError:
 
 
 def read_json(path: Path) -> object:
-    """The parsed JSON document at `path`; MapError (naming the file) if unreadable, invalid or non-finite."""
+    """The parsed JSON document at `path`; MapError (naming the file) if unreadable, invalid or
+    non-finite."""
     source = str(path)
     try:
         text = path.read_text(encoding="utf-8")
@@ -39,7 +41,9 @@ def read_json(path: Path) -> object:
     try:
         return json.loads(text, parse_constant=_reject_constant)
     except json.JSONDecodeError as exc:
-        raise fail(source, f"not valid JSON (line {exc.lineno}, column {exc.colno}: {exc.msg})") from None
+        raise fail(
+            source, f"not valid JSON (line {exc.lineno}, column {exc.colno}: {exc.msg})"
+        ) from None
     except ValueError as exc:
         raise fail(source, str(exc)) from None
 
@@ -50,13 +54,15 @@ def _reject_constant(name: str) -> float:
 
 def clean_footprint(points: np.ndarray, source: str, what: str) -> np.ndarray:
     """(K, 2) float footprint, counter-clockwise; MapError if it is not a simple polygon."""
-    import shapely    # here, not at module level: an agent loading the default city never needs it
+    import shapely  # here, not at module level: an agent loading the default city never needs it
 
     poly = np.asarray(points, dtype=float)
     if poly.ndim != 2 or poly.shape[1] != 2:
-        raise fail(source, f"{what}: footprint must be a list of [x, y] pairs, got shape {poly.shape}")
+        raise fail(
+            source, f"{what}: footprint must be a list of [x, y] pairs, got shape {poly.shape}"
+        )
     if len(poly) >= 2 and np.array_equal(poly[0], poly[-1]):
-        poly = poly[:-1]                                  # closed ring as in GeoJSON
+        poly = poly[:-1]  # closed ring as in GeoJSON
     if len(poly) < 3:
         raise fail(source, f"{what}: footprint has {len(poly)} vertices, needs at least 3")
     check_coordinates(poly, source, f"{what} footprint")
@@ -78,27 +84,40 @@ def check_coordinates(points: np.ndarray, source: str, what: str) -> None:
     if not np.all(np.isfinite(p)):
         raise fail(source, f"{what}: non-finite coordinate")
     if np.any(np.abs(p) > MAX_ABS_COORD_M):
-        raise fail(source, f"{what}: coordinate beyond +-{MAX_ABS_COORD_M:g} m "
-                           f"(max |value| {np.max(np.abs(p)):.6g})")
+        raise fail(
+            source,
+            f"{what}: coordinate beyond +-{MAX_ABS_COORD_M:g} m "
+            f"(max |value| {np.max(np.abs(p)):.6g})",
+        )
 
 
 def _check_rgb(value, source: str, what: str) -> None:
-    ok = (isinstance(value, tuple) and len(value) == 3
-          and all(isinstance(c, int) and not isinstance(c, bool) and 0 <= c <= 255 for c in value))
+    ok = (
+        isinstance(value, tuple)
+        and len(value) == 3
+        and all(isinstance(c, int) and not isinstance(c, bool) and 0 <= c <= 255 for c in value)
+    )
     if not ok:
         raise fail(source, f"{what}: colour must be 3 integers 0..255, got {value!r}")
 
 
 def _check_positive(value, source: str, what: str, upper: float = math.inf) -> None:
-    if not (isinstance(value, (int, float)) and not isinstance(value, bool)
-            and math.isfinite(value) and 0 < value <= upper):
+    if not (
+        isinstance(value, (int, float))
+        and not isinstance(value, bool)
+        and math.isfinite(value)
+        and 0 < value <= upper
+    ):
         raise fail(source, f"{what} must be a finite number in (0, {upper:g}], got {value!r}")
 
 
 def check_appearance(app: Appearance, source: str, what: str) -> None:
     if app.pattern not in Appearance.PATTERNS:
-        raise fail(source, f"{what}: unknown appearance pattern {app.pattern!r} "
-                           f"(known: {', '.join(Appearance.PATTERNS)})")
+        raise fail(
+            source,
+            f"{what}: unknown appearance pattern {app.pattern!r} "
+            f"(known: {', '.join(Appearance.PATTERNS)})",
+        )
     for name in ("base_rgb", "window_rgb", "door_rgb", "band_rgb"):
         _check_rgb(getattr(app, name), source, f"{what} {name}")
     _check_positive(app.window_spacing_m, source, f"{what} window_spacing_m", 100.0)
@@ -109,7 +128,10 @@ def check_appearance(app: Appearance, source: str, what: str) -> None:
 
 def check_clutter(item: Clutter, source: str, what: str) -> None:
     if item.kind not in Clutter.KINDS:
-        raise fail(source, f"{what}: unknown clutter kind {item.kind!r} (known: {', '.join(Clutter.KINDS)})")
+        raise fail(
+            source,
+            f"{what}: unknown clutter kind {item.kind!r} (known: {', '.join(Clutter.KINDS)})",
+        )
     check_coordinates(np.asarray(item.center, dtype=float), source, f"{what} center")
     _check_positive(item.radius_m, source, f"{what} radius_m", 100.0)
     _check_positive(item.height_m, source, f"{what} height_m", MAX_HEIGHT_M)
@@ -119,7 +141,8 @@ def check_clutter(item: Clutter, source: str, what: str) -> None:
 
 
 def validate_city(city: CityMap, source: str | None = None) -> CityMap:
-    """Return `city` unchanged if it is usable, else raise MapError naming `source` and the problem."""
+    """Return `city` unchanged if it is usable, else raise MapError naming `source` and the
+    problem."""
     source = source or f"map {city.name!r}"
     if not city.buildings:
         raise fail(source, "map has no buildings (landmarks)")
@@ -156,35 +179,47 @@ def validate_city(city: CityMap, source: str | None = None) -> CityMap:
 
 
 def _check_footprints(city: CityMap, source: str) -> None:
-    """Every footprint as `clean_footprint` would accept it, already counter-clockwise and in bounds;
+    """Every footprint as `clean_footprint` would accept it, already counter-clockwise and in
+    bounds;
     vectorised over all buildings (the first bad building gets the one-building message)."""
-    import shapely    # here, not at module level: an agent loading the default city never needs it
+    import shapely  # here, not at module level: an agent loading the default city never needs it
 
-    counts = np.array([np.shape(b.footprint)[0] if np.ndim(b.footprint) == 2 else 0
-                       for b in city.buildings])
-    bad = [k for k, b in enumerate(city.buildings)
-           if np.ndim(b.footprint) != 2 or np.shape(b.footprint)[1] != 2 or len(b.footprint) < 3]
+    counts = np.array(
+        [np.shape(b.footprint)[0] if np.ndim(b.footprint) == 2 else 0 for b in city.buildings]
+    )
+    bad = [
+        k
+        for k, b in enumerate(city.buildings)
+        if np.ndim(b.footprint) != 2 or np.shape(b.footprint)[1] != 2 or len(b.footprint) < 3
+    ]
     if not bad:
         start, end = city.facade_start, city.facade_end
         check_coordinates(start, source, "footprints")
         edge_short = np.hypot(*(end - start).T) < MIN_EDGE_M
         owner = city.facade_building
-        x, y = start[:, 0] - start[0, 0], start[:, 1] - start[0, 1]        # shoelace, shifted
+        x, y = start[:, 0] - start[0, 0], start[:, 1] - start[0, 1]  # shoelace, shifted
         xe, ye = end[:, 0] - start[0, 0], end[:, 1] - start[0, 1]
         area = 0.5 * np.bincount(owner, weights=x * ye - xe * y, minlength=len(counts))
         rings = shapely.linearrings(start, indices=owner)
         simple = shapely.is_simple(rings)
         outside = np.bincount(owner, weights=~city.in_bounds(start), minlength=len(counts)) > 0
         closed = np.array([np.array_equal(b.footprint[0], b.footprint[-1]) for b in city.buildings])
-        flags = (np.bincount(owner, weights=edge_short, minlength=len(counts)) > 0) | ~simple \
-            | (area < MIN_AREA_M2) | outside | closed
+        flags = (
+            (np.bincount(owner, weights=edge_short, minlength=len(counts)) > 0)
+            | ~simple
+            | (area < MIN_AREA_M2)
+            | outside
+            | closed
+        )
         bad = np.flatnonzero(flags).tolist()
     if bad:
         b = city.buildings[bad[0]]
         what = f"building {b.id} ({b.name})"
-        poly = clean_footprint(b.footprint, source, what)      # raises the specific problem
+        poly = clean_footprint(b.footprint, source, what)  # raises the specific problem
         if len(poly) != len(b.footprint) or polygon_area(b.footprint) <= 0:
-            raise fail(source, f"{what}: footprint must be counter-clockwise without a closing vertex")
+            raise fail(
+                source, f"{what}: footprint must be counter-clockwise without a closing vertex"
+            )
         raise fail(source, f"{what}: footprint outside bounds {list(city.bounds)}")
 
 
@@ -196,13 +231,18 @@ def _check_landmarks(city: CityMap, source: str) -> None:
         raise fail(source, "landmarks: the list is empty (a map needs at least one landmark)")
     bad = [i for i in ids if not 0 <= i < len(city.buildings)]
     if bad:
-        raise fail(source, f"landmarks: building ids {bad[:5]} do not exist (0..{len(city.buildings) - 1})")
+        raise fail(
+            source, f"landmarks: building ids {bad[:5]} do not exist (0..{len(city.buildings) - 1})"
+        )
     if len(set(ids)) != len(ids):
-        raise fail(source, f"landmarks: duplicate building ids {sorted({i for i in ids if ids.count(i) > 1})[:5]}")
+        raise fail(
+            source,
+            f"landmarks: duplicate building ids {sorted({i for i in ids if ids.count(i) > 1})[:5]}",
+        )
 
 
 def _check_route(city: CityMap, source: str) -> None:
-    import shapely    # here, not at module level: an agent loading the default city never needs it
+    import shapely  # here, not at module level: an agent loading the default city never needs it
 
     route = np.asarray(city.route, dtype=float)
     if route.ndim != 2 or route.shape[1] != 2 or len(route) < 2:
@@ -215,16 +255,21 @@ def _check_route(city: CityMap, source: str) -> None:
     outside = ~city.in_bounds(route)
     if np.any(outside):
         k = int(np.argmax(outside))
-        raise fail(source, f"route waypoint {k} {route[k].tolist()} is outside bounds {list(city.bounds)}")
+        raise fail(
+            source, f"route waypoint {k} {route[k].tolist()} is outside bounds {list(city.bounds)}"
+        )
     inside = city.inside_building(route)
     if np.any(inside):
         k = int(np.argmax(inside))
         raise fail(source, f"route waypoint {k} {route[k].tolist()} is inside a building")
     # Closed loop: every segment, including the last -> first, against an STRtree of footprints.
     end = np.roll(route, -1, axis=0)
-    segments = shapely.linestrings(np.stack([route, end], axis=1).reshape(-1, 2),
-                                   indices=np.repeat(np.arange(len(route)), 2))
-    tree = shapely.STRtree(shapely.polygons(shapely.linearrings(city.facade_start, indices=city.facade_building)))
+    segments = shapely.linestrings(
+        np.stack([route, end], axis=1).reshape(-1, 2), indices=np.repeat(np.arange(len(route)), 2)
+    )
+    tree = shapely.STRtree(
+        shapely.polygons(shapely.linearrings(city.facade_start, indices=city.facade_building))
+    )
     segment, _ = tree.query(segments, predicate="intersects")
     if len(segment):
         k = int(segment.min())

@@ -3,6 +3,7 @@
 Poses are ``(n, 3)`` arrays ``(x_m, y_m, yaw_rad)`` in ENU; yaw is wrapped to (-pi, pi].
 The formation controller that produces the commands lives in ``world.formation``.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -10,7 +11,9 @@ import numpy as np
 from world.geometry import wrap_angle_shifted
 
 
-def unicycle_step(poses: np.ndarray, v_mps: np.ndarray, eta_radps: np.ndarray, dt_s: float) -> np.ndarray:
+def unicycle_step(
+    poses: np.ndarray, v_mps: np.ndarray, eta_radps: np.ndarray, dt_s: float
+) -> np.ndarray:
     """One step of eq (1) for n robots: the heading is updated first and the NEW heading moves x, y.
 
     poses: (n, 3); v_mps, eta_radps: (n,) (or scalars, broadcast); dt_s: T > 0.
@@ -26,10 +29,10 @@ def unicycle_step(poses: np.ndarray, v_mps: np.ndarray, eta_radps: np.ndarray, d
         raise ValueError(f"dt_s must be a positive finite number, got {dt_s}")
     if not np.all(np.isfinite(p)):
         raise ValueError("poses contain NaN or infinite values")
-    phi = p[:, 2] + dt_s * eta                                 # eq (1): phi(k) = phi(k-1) + T eta(k)
+    phi = p[:, 2] + dt_s * eta  # eq (1): phi(k) = phi(k-1) + T eta(k)
     out = np.empty_like(p)
-    out[:, 0] = p[:, 0] + dt_s * np.cos(phi) * v               # eq (1): x(k) = x(k-1) + T cos(phi(k)) v(k)
-    out[:, 1] = p[:, 1] + dt_s * np.sin(phi) * v               # eq (1): y(k) = y(k-1) + T sin(phi(k)) v(k)
+    out[:, 0] = p[:, 0] + dt_s * np.cos(phi) * v  # eq (1): x(k) = x(k-1) + T cos(phi(k)) v(k)
+    out[:, 1] = p[:, 1] + dt_s * np.sin(phi) * v  # eq (1): y(k) = y(k-1) + T sin(phi(k)) v(k)
     out[:, 2] = wrap_angle_shifted(phi)
     return out
 

@@ -12,23 +12,26 @@ plinth and a roof trim in ``band_rgb``):
 Every periodic feature is box-filtered over the pixel footprint (``footprint_u_m``,
 ``footprint_h_m``) analytically, so distant window grids blur to a mean colour instead of aliasing.
 """
+
 from __future__ import annotations
 
 import numpy as np
 
 from world.city_map import Appearance, CityMap
 
-DOOR_PERIOD_BAYS = 4                  # one door every this many bays, in bay 1, 5, 9, ...
+DOOR_PERIOD_BAYS = 4  # one door every this many bays, in bay 1, 5, 9, ...
 DOOR_HEIGHT_M = 2.3
-DOOR_WIDTH_FRAC = 0.7                 # door width / window spacing
+DOOR_WIDTH_FRAC = 0.7  # door width / window spacing
 PLINTH_HEIGHT_M = 0.5
 ROOF_TRIM_HEIGHT_M = 0.8
-PILASTER_WIDTH_FRAC = 0.22            # pilaster width / window spacing ("columns")
-SPANDREL_LINE_M = 0.35                # band line thickness at each floor ("bands")
+PILASTER_WIDTH_FRAC = 0.22  # pilaster width / window spacing ("columns")
+SPANDREL_LINE_M = 0.35  # band line thickness at each floor ("bands")
 MIN_FOOTPRINT_M = 1e-3
 
 
-def _pulse_integral(x: np.ndarray, period: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+def _pulse_integral(
+    x: np.ndarray, period: np.ndarray, lo: np.ndarray, hi: np.ndarray
+) -> np.ndarray:
     """Integral from 0 to x of the indicator of [lo, hi) repeated with ``period``."""
     n_periods = np.floor(x / period)
     rest = x - n_periods * period
@@ -52,10 +55,14 @@ def box_filtered_step(x: np.ndarray, edge: np.ndarray, width: np.ndarray) -> np.
 
 
 def hash01(*keys: np.ndarray) -> np.ndarray:
-    """Deterministic pseudo-random value in [0, 1) per integer key tuple (no rng: part of the scene)."""
+    """Deterministic pseudo-random value in [0, 1) per integer key tuple (no rng: part of the
+    scene)."""
     h = np.zeros(np.broadcast(*keys).shape, dtype=np.uint64)
     for i, key in enumerate(keys):
-        h = h ^ (np.asarray(key).astype(np.int64).astype(np.uint64) * np.uint64(0x9E3779B97F4A7C15 + 2 * i + 1))
+        h = h ^ (
+            np.asarray(key).astype(np.int64).astype(np.uint64)
+            * np.uint64(0x9E3779B97F4A7C15 + 2 * i + 1)
+        )
         h = (h ^ (h >> np.uint64(29))) * np.uint64(0xBF58476D1CE4E5B9)
     h = h ^ (h >> np.uint64(32))
     return (h & np.uint64(0xFFFFFF)).astype(np.float64) / float(0x1000000)
@@ -68,7 +75,9 @@ class FacadeTextures:
         looks: list[Appearance] = [b.appearance for b in city.buildings]
         for b in city.buildings:
             if b.appearance.pattern not in Appearance.PATTERNS:
-                raise ValueError(f"building {b.name!r}: unknown facade pattern {b.appearance.pattern!r}")
+                raise ValueError(
+                    f"building {b.name!r}: unknown facade pattern {b.appearance.pattern!r}"
+                )
         self.base_rgb = np.array([a.base_rgb for a in looks], dtype=float).reshape(-1, 3)
         self.window_rgb = np.array([a.window_rgb for a in looks], dtype=float).reshape(-1, 3)
         self.door_rgb = np.array([a.door_rgb for a in looks], dtype=float).reshape(-1, 3)
@@ -77,7 +86,9 @@ class FacadeTextures:
         self.floor_m = np.array([max(a.floor_height_m, 1.0) for a in looks], dtype=float)
         self.window_w = np.clip([a.window_width_frac for a in looks], 0.0, 1.0).astype(float)
         self.window_h = np.clip([a.window_height_frac for a in looks], 0.0, 1.0).astype(float)
-        self.pattern = np.array([Appearance.PATTERNS.index(a.pattern) for a in looks], dtype=np.int64)
+        self.pattern = np.array(
+            [Appearance.PATTERNS.index(a.pattern) for a in looks], dtype=np.int64
+        )
         self.height_m = np.array([b.height_m for b in city.buildings], dtype=float)
 
     def __call__(
@@ -96,8 +107,9 @@ class FacadeTextures:
         fh = np.broadcast_to(np.asarray(footprint_h_m, dtype=float).reshape(-1), b.shape)
         sp, fl = self.spacing_m[b], self.floor_m[b]
         pattern = self.pattern[b]
-        grid, bands, plain, columns = (pattern == Appearance.PATTERNS.index(k)
-                                       for k in ("grid", "bands", "plain", "columns"))
+        grid, bands, plain, columns = (
+            pattern == Appearance.PATTERNS.index(k) for k in ("grid", "bands", "plain", "columns")
+        )
 
         bay = np.floor(u / sp)
         storey = np.floor(h / fl)
@@ -106,7 +118,7 @@ class FacadeTextures:
         win_lo_h, win_hi_h = 0.5 * (1 - self.window_h[b]) * fl, 0.5 * (1 + self.window_h[b]) * fl
         cover_u = box_filtered_pulse(u, sp, win_lo_u, win_hi_u, fu)
         cover_h = box_filtered_pulse(h, fl, win_lo_h, win_hi_h, fh)
-        ribbon_u = 1.0 - box_filtered_pulse(u, sp, 0.0, 0.08 * sp, fu)        # thin mullions
+        ribbon_u = 1.0 - box_filtered_pulse(u, sp, 0.0, 0.08 * sp, fu)  # thin mullions
         window = np.where(bands, ribbon_u, cover_u) * cover_h
         window = np.where(plain, 0.0, window)
 
@@ -129,9 +141,13 @@ class FacadeTextures:
 
         rgb = wall + window[:, None] * (self.window_rgb[b] * glass_gain[:, None] - wall)
         # Pattern decorations in band colour.
-        pilaster = box_filtered_pulse(u + 0.5 * PILASTER_WIDTH_FRAC * sp, sp, 0.0, PILASTER_WIDTH_FRAC * sp, fu)
+        pilaster = box_filtered_pulse(
+            u + 0.5 * PILASTER_WIDTH_FRAC * sp, sp, 0.0, PILASTER_WIDTH_FRAC * sp, fu
+        )
         spandrel = box_filtered_pulse(h, fl, 0.0, SPANDREL_LINE_M, fh)
-        decoration = np.where(columns, pilaster, 0.0) + np.where(bands, spandrel, 0.0) * (1 - window)
+        decoration = np.where(columns, pilaster, 0.0) + np.where(bands, spandrel, 0.0) * (
+            1 - window
+        )
         decoration = np.clip(decoration, 0.0, 1.0) * (~grid)
         rgb = rgb + decoration[:, None] * (self.band_rgb[b] - rgb)
         rgb = rgb + door[:, None] * (self.door_rgb[b] - rgb)
@@ -150,15 +166,20 @@ class FacadeTextures:
 OCCLUDER_PALETTE = ((196, 188, 172), (178, 176, 170), (206, 196, 178), (168, 160, 150))
 OCCLUDER_WINDOW_RGB = (92, 100, 108)
 OCCLUDER_DOOR_RGB = (80, 70, 60)
-OCCLUDER_JITTER = 8                   # +- per colour channel
+OCCLUDER_JITTER = 8  # +- per colour channel
 
 
 def occluder_appearance(key: str) -> Appearance:
-    """Plain, look-alike facade for a non-landmark building, deterministic in ``key`` (its feature id)."""
+    """Plain, look-alike facade for a non-landmark building, deterministic in ``key`` (its feature
+    id)."""
     import hashlib
-    digest = hashlib.sha256(f"swarm-occluder:{key}".encode()).digest()     # no Generator: 10k+ calls
+
+    digest = hashlib.sha256(f"swarm-occluder:{key}".encode()).digest()  # no Generator: 10k+ calls
     base = np.asarray(OCCLUDER_PALETTE[digest[0] % len(OCCLUDER_PALETTE)])
-    jitter = np.frombuffer(digest[1:4], dtype=np.uint8).astype(int) % (2 * OCCLUDER_JITTER + 1) - OCCLUDER_JITTER
+    jitter = (
+        np.frombuffer(digest[1:4], dtype=np.uint8).astype(int) % (2 * OCCLUDER_JITTER + 1)
+        - OCCLUDER_JITTER
+    )
     base = np.clip(base + jitter, 0, 255)
     return Appearance(
         base_rgb=tuple(int(c) for c in base),

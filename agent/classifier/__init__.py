@@ -1,16 +1,35 @@
 """Landmark classifier: the paper's shallow CNN giving p(z_i | O^i) from one camera image.
 
-Imports are lazy, so that agents (which only need `LandmarkClassifier`, run from ONNX) never load torch.
+Imports are lazy, so that agents (which only need `LandmarkClassifier`, run from ONNX) never load
+torch.
 """
+
 from __future__ import annotations
 
 import importlib
 
-_EXPORTS = {"LandmarkDataset": "dataset", "NONE_CLASS_NAME": "dataset", "ViewpointConfig": "dataset",
-            "make_dataset": "dataset", "LandmarkClassifier": "inference", "default_model_path": "inference",
-            "CnnArchitecture": "model", "LandmarkCnn": "model"}
+_EXPORTS = {
+    "LandmarkDataset": "dataset",
+    "NONE_CLASS_NAME": "dataset",
+    "ViewpointConfig": "dataset",
+    "make_dataset": "dataset",
+    "LandmarkClassifier": "inference",
+    "default_model_path": "inference",
+    "CnnArchitecture": "model",
+    "LandmarkCnn": "model",
+}
 
-__all__ = sorted(_EXPORTS)
+__all__ = [
+    "NONE_CLASS_NAME",
+    "CnnArchitecture",
+    "LandmarkClassifier",
+    "LandmarkCnn",
+    "LandmarkDataset",
+    "ViewpointConfig",
+    "default_model_path",
+    "make_dataset",
+]
+assert sorted(__all__) == sorted(_EXPORTS)
 
 
 def __getattr__(name: str):

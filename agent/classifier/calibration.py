@@ -5,6 +5,7 @@ log-likelihood on a held-out validation split; argmax (accuracy) is unchanged. T
 overconfident network, which matters here because the vectors are multiplied (NBC/WNBC, eq 12)
 and then weight particles (eq 20).
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -18,8 +19,14 @@ def _check(logits: np.ndarray, labels: np.ndarray) -> tuple[np.ndarray, np.ndarr
     logits = np.asarray(logits, dtype=np.float64)
     labels = np.asarray(labels)
     if logits.ndim != 2 or labels.shape != (logits.shape[0],) or logits.shape[0] == 0:
-        raise ValueError(f"need (N, C) logits and (N,) labels with N > 0, got {logits.shape} and {labels.shape}")
-    if not np.issubdtype(labels.dtype, np.integer) or labels.min() < 0 or labels.max() >= logits.shape[1]:
+        raise ValueError(
+            f"need (N, C) logits and (N,) labels with N > 0, got {logits.shape} and {labels.shape}"
+        )
+    if (
+        not np.issubdtype(labels.dtype, np.integer)
+        or labels.min() < 0
+        or labels.max() >= logits.shape[1]
+    ):
         raise ValueError(f"labels must be integers in [0, {logits.shape[1] - 1}]")
     if not np.all(np.isfinite(logits)):
         raise ValueError("logits must be finite")
@@ -66,7 +73,6 @@ def expected_calibration_error(probs: np.ndarray, labels: np.ndarray, n_bins: in
     confidence = probs.max(axis=1)
     correct = (probs.argmax(axis=1) == labels).astype(np.float64)
     bins = np.clip(np.ceil(confidence * n_bins).astype(np.int64) - 1, 0, n_bins - 1)
-    count = np.bincount(bins, minlength=n_bins)
     gap = np.bincount(bins, weights=correct - confidence, minlength=n_bins)
     return float(np.abs(gap).sum() / len(labels))
 
@@ -75,32 +81,38 @@ def calibration_report(logits: np.ndarray, labels: np.ndarray, temperature: floa
     """NLL and ECE at T = 1 and at `temperature` (for the model card)."""
     before = softmax_float64(np.asarray(logits, dtype=np.float64))
     after = softmax_float64(np.asarray(logits, dtype=np.float64) / temperature)
-    return {"n": int(len(labels)),
-            "nll_before": negative_log_likelihood(logits, labels, 1.0),
-            "nll_after": negative_log_likelihood(logits, labels, temperature),
-            "ece_before": expected_calibration_error(before, labels),
-            "ece_after": expected_calibration_error(after, labels)}
+    return {
+        "n": int(len(labels)),
+        "nll_before": negative_log_likelihood(logits, labels, 1.0),
+        "nll_after": negative_log_likelihood(logits, labels, temperature),
+        "ece_before": expected_calibration_error(before, labels),
+        "ece_after": expected_calibration_error(after, labels),
+    }
 
 
 def training_validation_indices(labels: np.ndarray, card: dict) -> np.ndarray:
-    """Indices of the validation split that `train_classifier` carved from the train set of this card.
+    """Indices of the validation split that `train_classifier` carved from the train set of this
+    card.
 
     Same generator and call as `agent.classifier.train._train` (seed from the card's train_config,
     SeedSequence((seed, 7)), first draw = the stratified split), so the temperature is fitted on
     images the weights were not trained on.
     """
-    from agent.classifier.train import stratified_split   # lazy: train imports torch
-
+    from agent.classifier.train import stratified_split  # lazy: train imports torch
 
     try:
         seed = int(card["train_config"]["seed"])
         fraction = float(card["train_config"]["validation_fraction"])
     except (KeyError, TypeError, ValueError):
-        raise ValueError("model card lacks train_config.seed / train_config.validation_fraction") from None
+        raise ValueError(
+            "model card lacks train_config.seed / train_config.validation_fraction"
+        ) from None
     rng = np.random.default_rng(np.random.SeedSequence((seed, 7)))
     _, val_idx = stratified_split(np.asarray(labels), fraction, rng)
     expected = card.get("dataset_sizes", {}).get("validation")
     if expected is not None and len(val_idx) != int(expected):
-        raise ValueError(f"rebuilt validation split has {len(val_idx)} images, the card says {expected}: "
-                         f"not the train set this model was trained on")
+        raise ValueError(
+            f"rebuilt validation split has {len(val_idx)} images, the card says {expected}: "
+            f"not the train set this model was trained on"
+        )
     return val_idx

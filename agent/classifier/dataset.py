@@ -15,6 +15,7 @@ Each split draws from its own seed sequence ``SeedSequence((seed, split_code))``
 
 Stored as .npz: uint8 images, int64 labels, float64 poses, and a JSON metadata string.
 """
+
 from __future__ import annotations
 
 import json
@@ -48,20 +49,20 @@ class ViewpointConfig:
     min_distance_m: float = 3.0
     max_distance_m: float = 35.0
     max_off_normal_rad: float = math.radians(70.0)
-    edge_view_fraction: float = 0.3      # share of targets within edge_band_m of a facade end
+    edge_view_fraction: float = 0.3  # share of targets within edge_band_m of a facade end
     edge_band_m: float = 1.5
     yaw_jitter_rad: float = math.radians(4.0)
-    split_cell_m: float = 8.0            # checkerboard cell separating train from test regions
-    split_margin_m: float = 1.0          # test cameras >= 2 * margin from every train camera
-    batch_size: int = 2048               # candidates per rejection round
+    split_cell_m: float = 8.0  # checkerboard cell separating train from test regions
+    split_margin_m: float = 1.0  # test cameras >= 2 * margin from every train camera
+    batch_size: int = 2048  # candidates per rejection round
     max_rounds: int = 200
 
 
 @dataclass(frozen=True)
 class LandmarkDataset:
-    images: np.ndarray                   # (N, H, W, 3) uint8
-    labels: np.ndarray                   # (N,) int64, class index (none = last)
-    poses: np.ndarray                    # (N, 3) float64 x [m], y [m], yaw [rad]
+    images: np.ndarray  # (N, H, W, 3) uint8
+    labels: np.ndarray  # (N,) int64, class index (none = last)
+    poses: np.ndarray  # (N, 3) float64 x [m], y [m], yaw [rad]
     metadata: dict
 
     @property
@@ -75,12 +76,17 @@ class LandmarkDataset:
     def save(self, path: str | Path) -> Path:
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
-        np.savez_compressed(path, images=self.images, labels=self.labels, poses=self.poses,
-                            metadata=np.array(json.dumps(self.metadata, sort_keys=True)))
+        np.savez_compressed(
+            path,
+            images=self.images,
+            labels=self.labels,
+            poses=self.poses,
+            metadata=np.array(json.dumps(self.metadata, sort_keys=True)),
+        )
         return path
 
     @classmethod
-    def load(cls, path: str | Path) -> "LandmarkDataset":
+    def load(cls, path: str | Path) -> LandmarkDataset:
         path = Path(path)
         try:
             with np.load(path, allow_pickle=False) as data:
@@ -89,7 +95,9 @@ class LandmarkDataset:
         except (OSError, KeyError, ValueError) as error:
             raise ValueError(f"{path}: not a landmark dataset ({error})") from None
         if images.dtype != np.uint8 or images.ndim != 4 or images.shape[-1] != 3:
-            raise ValueError(f"{path}: images must be (N, H, W, 3) uint8, got {images.shape} {images.dtype}")
+            raise ValueError(
+                f"{path}: images must be (N, H, W, 3) uint8, got {images.shape} {images.dtype}"
+            )
         if not (len(images) == len(labels) == len(poses)):
             raise ValueError(f"{path}: images, labels and poses differ in length")
         if metadata.get("format") != DATASET_FORMAT:
@@ -114,9 +122,11 @@ def split_mask(points: np.ndarray, split: str, config: ViewpointConfig) -> np.nd
     return away_from_border & (parity == SPLIT_CODES[split])
 
 
-def _facade_candidates(city: CityMap, landmark: int, n: int, rng: np.random.Generator,
-                       config: ViewpointConfig) -> np.ndarray:
-    """(n, 3) candidate poses looking at facades of one landmark class (-1: non-landmark buildings)."""
+def _facade_candidates(
+    city: CityMap, landmark: int, n: int, rng: np.random.Generator, config: ViewpointConfig
+) -> np.ndarray:
+    """(n, 3) candidate poses looking at facades of one landmark class (-1: non-landmark
+    buildings)."""
     facades = np.flatnonzero(city.facade_landmark == landmark)
     lengths = city.facade_length[facades]
     chosen = facades[rng.choice(len(facades), size=n, p=lengths / lengths.sum())]
@@ -133,23 +143,33 @@ def _facade_candidates(city: CityMap, landmark: int, n: int, rng: np.random.Gene
     target = start + (end - start) * (along_m / np.maximum(length, 1e-12))[:, None]
     off_normal = rng.uniform(-config.max_off_normal_rad, config.max_off_normal_rad, n)
     cos_a, sin_a = np.cos(off_normal), np.sin(off_normal)
-    direction = np.stack([cos_a * normal[:, 0] - sin_a * normal[:, 1],
-                          sin_a * normal[:, 0] + cos_a * normal[:, 1]], axis=1)
+    direction = np.stack(
+        [cos_a * normal[:, 0] - sin_a * normal[:, 1], sin_a * normal[:, 0] + cos_a * normal[:, 1]],
+        axis=1,
+    )
     distance_m = rng.uniform(config.min_distance_m, config.max_distance_m, n)
     position = target + direction * distance_m[:, None]
     yaw = np.arctan2(-direction[:, 1], -direction[:, 0]) + rng.normal(0.0, config.yaw_jitter_rad, n)
-    yaw = np.angle(np.exp(1j * yaw))                                  # wrap to (-pi, pi]
+    yaw = np.angle(np.exp(1j * yaw))  # wrap to (-pi, pi]
     return np.column_stack([position, yaw])
 
 
 def _none_candidates(city: CityMap, n: int, rng: np.random.Generator) -> np.ndarray:
     xmin, ymin, xmax, ymax = city.bounds
-    return np.column_stack([rng.uniform(xmin, xmax, n), rng.uniform(ymin, ymax, n),
-                            rng.uniform(-math.pi, math.pi, n)])
+    return np.column_stack(
+        [rng.uniform(xmin, xmax, n), rng.uniform(ymin, ymax, n), rng.uniform(-math.pi, math.pi, n)]
+    )
 
 
-def sample_viewpoints(city: CityMap, renderer: Renderer, class_index: int, n: int, split: str,
-                      rng: np.random.Generator, config: ViewpointConfig = ViewpointConfig()) -> np.ndarray:
+def sample_viewpoints(
+    city: CityMap,
+    renderer: Renderer,
+    class_index: int,
+    n: int,
+    split: str,
+    rng: np.random.Generator,
+    config: ViewpointConfig = ViewpointConfig(),
+) -> np.ndarray:
     """(n, 3) accepted poses of one class (``class_index == n_landmarks`` is "none")."""
     none = class_index == city.n_landmarks
     wanted_label = -1 if none else class_index
@@ -160,10 +180,14 @@ def sample_viewpoints(city: CityMap, renderer: Renderer, class_index: int, n: in
             break
         if not none:
             poses = _facade_candidates(city, class_index, config.batch_size, rng, config)
-        elif np.any(city.facade_landmark < 0):       # "none" = empty views and non-landmark facades
+        elif np.any(city.facade_landmark < 0):  # "none" = empty views and non-landmark facades
             half = config.batch_size // 2
-            poses = np.concatenate([_none_candidates(city, config.batch_size - half, rng),
-                                    _facade_candidates(city, -1, half, rng, config)])
+            poses = np.concatenate(
+                [
+                    _none_candidates(city, config.batch_size - half, rng),
+                    _facade_candidates(city, -1, half, rng, config),
+                ]
+            )
         else:
             poses = _none_candidates(city, config.batch_size, rng)
         keep = city.is_free(poses[:, :2]) & split_mask(poses, split, config)
@@ -174,13 +198,22 @@ def sample_viewpoints(city: CityMap, renderer: Renderer, class_index: int, n: in
         count += len(poses)
     if count < n:
         name = class_names_for(city)[class_index]
-        raise ValueError(f"could only sample {count} of {n} {split} viewpoints of class {name!r} "
-                         f"in {config.max_rounds} rounds; relax the ViewpointConfig")
+        raise ValueError(
+            f"could only sample {count} of {n} {split} viewpoints of class {name!r} "
+            f"in {config.max_rounds} rounds; relax the ViewpointConfig"
+        )
     return np.concatenate(accepted)[:n]
 
 
-def make_dataset(city: CityMap, renderer: Renderer, per_class: int, seed: int, split: str,
-                 camera_summary: dict, config: ViewpointConfig = ViewpointConfig()) -> LandmarkDataset:
+def make_dataset(
+    city: CityMap,
+    renderer: Renderer,
+    per_class: int,
+    seed: int,
+    split: str,
+    camera_summary: dict,
+    config: ViewpointConfig = ViewpointConfig(),
+) -> LandmarkDataset:
     """Render ``per_class`` images of every class (landmarks, then "none") for one split."""
     if per_class < 1:
         raise ValueError(f"per_class must be >= 1, got {per_class}")
@@ -189,15 +222,25 @@ def make_dataset(city: CityMap, renderer: Renderer, per_class: int, seed: int, s
     pose_seq, render_seq = np.random.SeedSequence((seed, SPLIT_CODES[split])).spawn(2)
     pose_rng, render_rng = np.random.default_rng(pose_seq), np.random.default_rng(render_seq)
     names = class_names_for(city)
-    poses = np.concatenate([sample_viewpoints(city, renderer, c, per_class, split, pose_rng, config)
-                            for c in range(len(names))])
+    poses = np.concatenate(
+        [
+            sample_viewpoints(city, renderer, c, per_class, split, pose_rng, config)
+            for c in range(len(names))
+        ]
+    )
     labels = np.repeat(np.arange(len(names), dtype=np.int64), per_class)
     images = np.stack([renderer.render(pose, render_rng) for pose in poses]).astype(np.uint8)
     metadata = {
-        "format": DATASET_FORMAT, "map_id": city.map_id, "map_name": city.name,
-        "class_names": names, "seed": int(seed), "split": split,
-        "seed_sequence": [int(seed), SPLIT_CODES[split]], "per_class": int(per_class),
-        "camera": camera_summary, "viewpoints": asdict(config),
+        "format": DATASET_FORMAT,
+        "map_id": city.map_id,
+        "map_name": city.name,
+        "class_names": names,
+        "seed": int(seed),
+        "split": split,
+        "seed_sequence": [int(seed), SPLIT_CODES[split]],
+        "per_class": int(per_class),
+        "camera": camera_summary,
+        "viewpoints": asdict(config),
         "image_shape": list(images.shape[1:]),
     }
     return LandmarkDataset(images, labels, poses, metadata)

@@ -1,15 +1,20 @@
 """Onboard inference: image -> p(z_i | O^i), the m-vector (+ "none") of the paper's section 3.1.
 
-No torch at run time: training (agent/classifier/model.py) exports the CNN to ONNX beside its weights
-(``X.onnx`` beside ``X.pt``, its sha256 in the card ``X.json``), and agents run that file with OpenCV's
+No torch at run time: training (agent/classifier/model.py) exports the CNN to ONNX beside its
+weights
+(``X.onnx`` beside ``X.pt``, its sha256 in the card ``X.json``), and agents run that file with
+OpenCV's
 dnn module (cv2 is already a dependency). Measured against torch and onnxruntime on this machine
 (deploy/bench/classifier.py): per image on one thread torch 0.42 ms, onnxruntime 0.105 ms, cv2.dnn
 0.18 ms; RSS added to a numpy process: torch +198 MiB, onnxruntime +33 MiB, cv2.dnn +25 MiB; both
-runtimes have aarch64 wheels. cv2.dnn: smallest memory, no new dependency, far below a step's budget.
+runtimes have aarch64 wheels. cv2.dnn: smallest memory, no new dependency, far below a step's
+budget.
 The per-image normalisation runs in float64 before the network (in float32 inside the graph it moved
-logits by 1e-4); probabilities then equal torch's within 1e-5 on rendered images (tests/test_classifier.py).
+logits by 1e-4); probabilities then equal torch's within 1e-5 on rendered images
+(tests/test_classifier.py).
 `LandmarkClassifier.from_torch` (training and evaluation only) runs the torch module itself.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -25,7 +30,8 @@ from world.config import CameraConfig
 
 
 def default_model_path() -> Path:
-    """The shipped model for the default map (``agent/models/default.pt``; its ONNX export beside it)."""
+    """The shipped model for the default map (``agent/models/default.pt``; its ONNX export beside
+    it)."""
     return Path(__file__).resolve().parent.parent / "models" / "default.pt"
 
 
@@ -42,7 +48,8 @@ def file_sha256(path: str | Path) -> str:
 
 
 def read_card(model_path: str | Path) -> dict:
-    """The model card beside ``model_path``; missing / not JSON / not an object -> ValueError naming it."""
+    """The model card beside ``model_path``; missing / not JSON / not an object -> ValueError naming
+    it."""
     card_file = card_path(model_path)
     if not card_file.is_file():
         raise ValueError(f"model card {card_file} (beside {Path(model_path).name}) does not exist")
@@ -80,24 +87,35 @@ class OnnxCnn:
 
     def __init__(self, path: Path, card: dict, threads: int = 1) -> None:
         import cv2
+
         self.path = Path(path)
         card_file = card_path(path)
         if not self.path.is_file():
-            raise ValueError(f"model file {self.path} (the ONNX export beside the weights) does not exist; "
-                             f"export it with `swarm classifier export --model {self.path.with_suffix('.pt')}`")
-        recorded = card.get("onnx", {}).get("sha256") if isinstance(card.get("onnx"), dict) else None
+            raise ValueError(
+                f"model file {self.path} (the ONNX export beside the weights) does not exist; "
+                f"export it with `swarm classifier export --model {self.path.with_suffix('.pt')}`"
+            )
+        recorded = (
+            card.get("onnx", {}).get("sha256") if isinstance(card.get("onnx"), dict) else None
+        )
         if recorded is None:
-            raise ValueError(f"model card {card_file} has no 'onnx' record (sha256 of {self.path.name}): "
-                             f"export the model again")
+            raise ValueError(
+                f"model card {card_file} has no 'onnx' record (sha256 of {self.path.name}): "
+                f"export the model again"
+            )
         if file_sha256(self.path) != recorded:
-            raise ValueError(f"model file {self.path} does not match its card {card_file} (sha256 differs): "
-                             f"the ONNX export and the card disagree; export the model again")
+            raise ValueError(
+                f"model file {self.path} does not match its card {card_file} (sha256 differs): "
+                f"the ONNX export and the card disagree; export the model again"
+            )
         cv2.setNumThreads(threads)
         try:
             self._net = cv2.dnn.readNetFromONNX(str(self.path))
         except cv2.error as error:
-            raise ValueError(f"model file {self.path} is not a readable ONNX network "
-                             f"({str(error).strip().splitlines()[-1][:200]})") from None
+            raise ValueError(
+                f"model file {self.path} is not a readable ONNX network "
+                f"({str(error).strip().splitlines()[-1][:200]})"
+            ) from None
         self._cv2 = cv2
 
     def __call__(self, images: np.ndarray) -> np.ndarray:
@@ -105,15 +123,20 @@ class OnnxCnn:
         try:
             out = self._net.forward()
         except self._cv2.error as error:
-            raise ValueError(f"model file {self.path} failed on a {images.shape} batch "
-                             f"({str(error).strip().splitlines()[-1][:200]})") from None
+            raise ValueError(
+                f"model file {self.path} failed on a {images.shape} batch "
+                f"({str(error).strip().splitlines()[-1][:200]})"
+            ) from None
         return np.asarray(out, dtype=np.float64).reshape(len(images), -1)
 
 
 class LandmarkClassifier:
-    """A trained CNN tied to one map (its ``map_id``); `logits` maps (N, H, W, 3) uint8 to (N, C) logits."""
+    """A trained CNN tied to one map (its ``map_id``); `logits` maps (N, H, W, 3) uint8 to (N, C)
+    logits."""
 
-    def __init__(self, logits, card: dict, image_shape: tuple[int, int, int], n_classes: int) -> None:
+    def __init__(
+        self, logits, card: dict, image_shape: tuple[int, int, int], n_classes: int
+    ) -> None:
         self._logits = logits
         self.card = card
         self.class_names: list[str] = list(card["class_names"])
@@ -121,15 +144,17 @@ class LandmarkClassifier:
         self.image_shape = tuple(int(v) for v in image_shape)
         self.temperature = _card_temperature(card)
         if len(self.class_names) != n_classes:
-            raise ValueError(f"model card lists {len(self.class_names)} classes, "
-                             f"weights have {n_classes}")
+            raise ValueError(
+                f"model card lists {len(self.class_names)} classes, weights have {n_classes}"
+            )
 
     @classmethod
-    def from_torch(cls, model, card: dict, threads: int = 1) -> "LandmarkClassifier":
+    def from_torch(cls, model, card: dict, threads: int = 1) -> LandmarkClassifier:
         """Run a torch LandmarkCnn directly (training and evaluation code only: imports torch)."""
         import torch
 
-        from agent.classifier.model import images_to_tensor   # lazy: imports torch
+        from agent.classifier.model import images_to_tensor  # lazy: imports torch
+
         if threads < 1:
             raise ValueError(f"threads must be >= 1, got {threads}")
         torch.set_num_threads(threads)
@@ -138,14 +163,22 @@ class LandmarkClassifier:
         def logits(images: np.ndarray) -> np.ndarray:
             with torch.inference_mode():
                 return model(images_to_tensor(images)).numpy().astype(np.float64)
+
         arch = model.arch
         return cls(logits, card, (arch.height_px, arch.width_px, 3), arch.n_classes)
 
     @classmethod
-    def load(cls, model_path: str | Path, city: CityMap, threads: int = 1,
-             camera: CameraConfig | None = None) -> "LandmarkClassifier":
-        """Load the ONNX export beside ``model_path`` (X.pt -> X.onnx, card X.json) for ``city``; with
-        ``camera``, also refuse a model trained with other camera settings (the map_id does not cover
+    def load(
+        cls,
+        model_path: str | Path,
+        city: CityMap,
+        threads: int = 1,
+        camera: CameraConfig | None = None,
+    ) -> LandmarkClassifier:
+        """Load the ONNX export beside ``model_path`` (X.pt -> X.onnx, card X.json) for ``city``;
+        with
+        ``camera``, also refuse a model trained with other camera settings (the map_id does not
+        cover
         the camera, and a changed camera changes every image). No torch."""
         if threads < 1:
             raise ValueError(f"threads must be >= 1, got {threads}")
@@ -154,25 +187,36 @@ class LandmarkClassifier:
             if key not in card:
                 raise ValueError(f"model card {card_path(model_path)} lacks {key!r}")
         if card["map_id"] != city.map_id:
-            raise ValueError(f"model {model_path} was trained for map_id {card['map_id']} "
-                             f"({card.get('map_name', '?')}), but the map {city.name!r} has map_id "
-                             f"{city.map_id}")
+            raise ValueError(
+                f"model {model_path} was trained for map_id {card['map_id']} "
+                f"({card.get('map_name', '?')}), but the map {city.name!r} has map_id "
+                f"{city.map_id}"
+            )
         expected = class_names_for(city)
         if list(card["class_names"]) not in (expected, expected[:-1]):
-            raise ValueError(f"model {model_path} class names {card['class_names']} do not match "
-                             f"the map's landmarks {city.landmark_names}")
+            raise ValueError(
+                f"model {model_path} class names {card['class_names']} do not match "
+                f"the map's landmarks {city.landmark_names}"
+            )
         if camera is not None and "camera" in card:
             _check_camera(model_path, card["camera"], camera)
         try:
             arch = card["architecture"]
-            shape, n_classes = (int(arch["height_px"]), int(arch["width_px"]), 3), int(arch["n_classes"])
+            shape, n_classes = (
+                (int(arch["height_px"]), int(arch["width_px"]), 3),
+                int(arch["n_classes"]),
+            )
         except (KeyError, TypeError, ValueError):
-            raise ValueError(f"model card {card_path(model_path)}: bad 'architecture' {card['architecture']!r}") from None
+            raise ValueError(
+                f"model card {card_path(model_path)}: bad 'architecture' {card['architecture']!r}"
+            ) from None
         net = OnnxCnn(onnx_path(model_path), card, threads)
         probe = net(np.zeros((1, *shape), dtype=np.uint8))
         if probe.shape != (1, n_classes):
-            raise ValueError(f"model file {net.path} gives {probe.shape[1]} logits for a {shape} image, but its "
-                             f"card {card_path(model_path)} lists {n_classes} classes: they disagree")
+            raise ValueError(
+                f"model file {net.path} gives {probe.shape[1]} logits for a {shape} image, but its "
+                f"card {card_path(model_path)} lists {n_classes} classes: they disagree"
+            )
         return cls(net, card, shape, n_classes)
 
     @property
@@ -193,8 +237,10 @@ class LandmarkClassifier:
         expected = ((-1,) if batched else ()) + self.image_shape
         if images.ndim != len(expected) or images.shape[-3:] != self.image_shape:
             what = "images" if batched else "image"
-            raise ValueError(f"{what} must have shape {'(N, ' if batched else '('}"
-                             f"{', '.join(map(str, self.image_shape))}), got {images.shape}")
+            raise ValueError(
+                f"{what} must have shape {'(N, ' if batched else '('}"
+                f"{', '.join(map(str, self.image_shape))}), got {images.shape}"
+            )
         return images
 
     def logits_batch(self, images: np.ndarray) -> np.ndarray:
@@ -203,7 +249,8 @@ class LandmarkClassifier:
         return self._logits(images)
 
     def predict_batch(self, images: np.ndarray) -> np.ndarray:
-        """(N, H, W, 3) uint8 -> (N, C) float64 probability vectors softmax(logits / T), T from the card."""
+        """(N, H, W, 3) uint8 -> (N, C) float64 probability vectors softmax(logits / T), T from the
+        card."""
         return softmax_float64(self.logits_batch(images) / self.temperature)
 
     def predict(self, image: np.ndarray) -> np.ndarray:
@@ -220,16 +267,24 @@ def _card_temperature(card: dict) -> float:
     try:
         temperature = float(calibration["temperature"])
     except (KeyError, TypeError, ValueError):
-        raise ValueError(f"model card calibration must hold a number 'temperature', got {calibration!r}") from None
+        raise ValueError(
+            f"model card calibration must hold a number 'temperature', got {calibration!r}"
+        ) from None
     if not (np.isfinite(temperature) and temperature > 0):
-        raise ValueError(f"model card calibration temperature must be finite and > 0, got {temperature}")
+        raise ValueError(
+            f"model card calibration temperature must be finite and > 0, got {temperature}"
+        )
     return temperature
 
 
 def _check_camera(model_path: str | Path, trained: dict, camera: CameraConfig) -> None:
-    current = json.loads(json.dumps(dataclasses.asdict(camera)))    # tuples -> lists, as in the card
+    current = json.loads(json.dumps(dataclasses.asdict(camera)))  # tuples -> lists, as in the card
     differing = sorted(k for k in set(trained) | set(current) if trained.get(k) != current.get(k))
     if differing:
-        detail = ", ".join(f"{k}: model {trained.get(k)!r} vs now {current.get(k)!r}" for k in differing)
-        raise ValueError(f"model {model_path} was trained with other camera settings ({detail}); "
-                         f"retrain it (agent/models/README.md) or use the camera it was trained for")
+        detail = ", ".join(
+            f"{k}: model {trained.get(k)!r} vs now {current.get(k)!r}" for k in differing
+        )
+        raise ValueError(
+            f"model {model_path} was trained with other camera settings ({detail}); "
+            f"retrain it (agent/models/README.md) or use the camera it was trained for"
+        )

@@ -5,6 +5,7 @@ so it loads with ``torch.load(weights_only=True)``); its model card is ``X.json`
 ONNX export ``X.onnx`` (what agents run, without torch: agent/classifier/inference.py) too, the
 card's "onnx" record holding its sha256. Training code only: this module imports torch.
 """
+
 from __future__ import annotations
 
 import io
@@ -32,11 +33,15 @@ class CnnArchitecture:
     hidden: int = 64
 
     @classmethod
-    def from_dict(cls, data: dict) -> "CnnArchitecture":
+    def from_dict(cls, data: dict) -> CnnArchitecture:
         try:
-            return cls(n_classes=int(data["n_classes"]), height_px=int(data["height_px"]),
-                       width_px=int(data["width_px"]),
-                       channels=tuple(int(c) for c in data["channels"]), hidden=int(data["hidden"]))
+            return cls(
+                n_classes=int(data["n_classes"]),
+                height_px=int(data["height_px"]),
+                width_px=int(data["width_px"]),
+                channels=tuple(int(c) for c in data["channels"]),
+                hidden=int(data["hidden"]),
+            )
         except (KeyError, TypeError, ValueError) as error:
             raise ValueError(f"bad CNN architecture record {data!r}: {error}") from None
 
@@ -47,17 +52,29 @@ class LandmarkCnn(nn.Module):
     def __init__(self, arch: CnnArchitecture) -> None:
         super().__init__()
         if arch.height_px % 8 or arch.width_px % 8:
-            raise ValueError(f"image size must be a multiple of 8, got {arch.width_px}x{arch.height_px}")
+            raise ValueError(
+                f"image size must be a multiple of 8, got {arch.width_px}x{arch.height_px}"
+            )
         c1, c2, c3 = arch.channels
         self.arch = arch
         self.features = nn.Sequential(
-            nn.Conv2d(3, c1, 3, padding=1), nn.ReLU(), nn.MaxPool2d(2),
-            nn.Conv2d(c1, c2, 3, padding=1), nn.ReLU(), nn.MaxPool2d(2),
-            nn.Conv2d(c2, c3, 3, padding=1), nn.ReLU(), nn.MaxPool2d(2),
+            nn.Conv2d(3, c1, 3, padding=1),
+            nn.ReLU(),
+            nn.MaxPool2d(2),
+            nn.Conv2d(c1, c2, 3, padding=1),
+            nn.ReLU(),
+            nn.MaxPool2d(2),
+            nn.Conv2d(c2, c3, 3, padding=1),
+            nn.ReLU(),
+            nn.MaxPool2d(2),
         )
         flat = c3 * (arch.height_px // 8) * (arch.width_px // 8)
-        self.head = nn.Sequential(nn.Flatten(), nn.Linear(flat, arch.hidden), nn.ReLU(),
-                                  nn.Linear(arch.hidden, arch.n_classes))
+        self.head = nn.Sequential(
+            nn.Flatten(),
+            nn.Linear(flat, arch.hidden),
+            nn.ReLU(),
+            nn.Linear(arch.hidden, arch.n_classes),
+        )
 
     def forward(self, images_hwc: torch.Tensor) -> torch.Tensor:
         x = images_hwc.permute(0, 3, 1, 2).to(torch.float32) * (1.0 / 255.0)
@@ -76,7 +93,8 @@ def images_to_tensor(images: np.ndarray) -> torch.Tensor:
 
 
 class _ConvolutionalCore(nn.Module):
-    """features + head: what the ONNX export holds (the input normalisation runs in float64 in numpy,
+    """features + head: what the ONNX export holds (the input normalisation runs in float64 in
+    numpy,
     agent.classifier.inference.normalise_images: in float32 inside the graph it alone moved the
     logits by up to 1e-4 against torch)."""
 
@@ -96,18 +114,32 @@ def export_onnx(model: LandmarkCnn, path: str | Path) -> dict:
     example = torch.zeros((1, 3, model.arch.height_px, model.arch.width_px), dtype=torch.float32)
     buffer = io.BytesIO()
     with warnings.catch_warnings():
-        warnings.simplefilter("ignore")          # the TorchScript exporter's deprecation notice
-        torch.onnx.export(core, (example,), buffer, input_names=["images"], output_names=["logits"],
-                          dynamic_axes={"images": {0: "n"}, "logits": {0: "n"}}, opset_version=ONNX_OPSET,
-                          dynamo=False)
+        warnings.simplefilter("ignore")  # the TorchScript exporter's deprecation notice
+        torch.onnx.export(
+            core,
+            (example,),
+            buffer,
+            input_names=["images"],
+            output_names=["logits"],
+            dynamic_axes={"images": {0: "n"}, "logits": {0: "n"}},
+            opset_version=ONNX_OPSET,
+            dynamo=False,
+        )
     path.write_bytes(buffer.getvalue())
-    return {"file": path.name, "sha256": file_sha256(path), "opset": ONNX_OPSET,
-            "input": "images float32 (N, 3, H, W): RGB / 255, minus the per-image mean, over the per-image "
-                     "std (agent.classifier.inference.normalise_images)", "output": "logits (N, C)"}
+    return {
+        "file": path.name,
+        "sha256": file_sha256(path),
+        "opset": ONNX_OPSET,
+        "input": "images float32 (N, 3, H, W): RGB / 255, minus the per-image mean, over the "
+        "per-image "
+        "std (agent.classifier.inference.normalise_images)",
+        "output": "logits (N, C)",
+    }
 
 
 def save_model(model: LandmarkCnn, card: dict, model_path: str | Path) -> tuple[Path, Path]:
-    """Write weights (``.pt``), their ONNX export (``.onnx``) and model card (``.json``); returns the
+    """Write weights (``.pt``), their ONNX export (``.onnx``) and model card (``.json``); returns
+    the
     weights and card paths."""
     model_path = Path(model_path)
     model_path.parent.mkdir(parents=True, exist_ok=True)
@@ -117,15 +149,20 @@ def save_model(model: LandmarkCnn, card: dict, model_path: str | Path) -> tuple[
     torch.save({"format": MODEL_FORMAT, "arch": arch, "state_dict": state}, model_path)
     record = export_onnx(model, onnx_path(model_path))
     card_file = card_path(model_path)
-    card_file.write_text(json.dumps({**card, "architecture": arch, "onnx": record}, indent=2, sort_keys=True) + "\n")
+    card_file.write_text(
+        json.dumps({**card, "architecture": arch, "onnx": record}, indent=2, sort_keys=True) + "\n"
+    )
     return model_path, card_file
 
 
 def export_saved_model(model_path: str | Path) -> Path:
-    """(Re-)export the ONNX beside an existing ``.pt`` and record it in the card; returns its path."""
+    """(Re-)export the ONNX beside an existing ``.pt`` and record it in the card; returns its
+    path."""
     model, card = load_model(model_path)
     record = export_onnx(model, onnx_path(model_path))
-    card_path(model_path).write_text(json.dumps({**card, "onnx": record}, indent=2, sort_keys=True) + "\n")
+    card_path(model_path).write_text(
+        json.dumps({**card, "onnx": record}, indent=2, sort_keys=True) + "\n"
+    )
     return onnx_path(model_path)
 
 
@@ -137,17 +174,23 @@ def load_model(model_path: str | Path) -> tuple[LandmarkCnn, dict]:
     card = read_card(model_path)
     try:
         blob = torch.load(model_path, map_location="cpu", weights_only=True)
-    except Exception as error:  # torch raises RuntimeError/UnpicklingError/EOFError/... on corruption
-        raise ValueError(f"model file {model_path} is corrupt or truncated "
-                         f"({type(error).__name__}: {str(error).splitlines()[0][:200] if str(error) else ''})") from None
+    except (
+        Exception
+    ) as error:  # torch raises RuntimeError/UnpicklingError/EOFError/... on corruption
+        raise ValueError(
+            f"model file {model_path} is corrupt or truncated "
+            f"({type(error).__name__}: {str(error).splitlines()[0][:200] if str(error) else ''})"
+        ) from None
     if not isinstance(blob, dict) or blob.get("format") != MODEL_FORMAT:
         raise ValueError(f"model file {model_path} is not a {MODEL_FORMAT} file")
     model = LandmarkCnn(CnnArchitecture.from_dict(blob.get("arch", {})))
     try:
         model.load_state_dict(blob["state_dict"])
     except (KeyError, RuntimeError, TypeError) as error:
-        raise ValueError(f"model file {model_path}: weights do not fit the architecture "
-                         f"({str(error).splitlines()[0][:200]})") from None
+        raise ValueError(
+            f"model file {model_path}: weights do not fit the architecture "
+            f"({str(error).splitlines()[0][:200]})"
+        ) from None
     if any(not torch.isfinite(p).all() for p in model.parameters()):
         raise ValueError(f"model file {model_path} has non-finite weights")
     model.eval()
