@@ -75,7 +75,6 @@ class RunConfig:
             raise ConfigError(f"steps must be >= 1, got {self.steps}")
         if self.seed < 0:
             raise ConfigError(f"seed must be >= 0, got {self.seed}")
-        _check_fields_of_agent_and_world(self)
 
     def replace(self, **changes: object) -> RunConfig:
         """Copy with top-level or dotted changes, e.g. ``replace(**{"agent.fusion.mode":
@@ -96,32 +95,6 @@ class RunConfig:
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
-
-
-def _check_fields_of_agent_and_world(config: RunConfig) -> None:
-    """Checks of agent/world fields that no dataclass of theirs makes yet (issue 12: they move into
-    the __post_init__ of WorldConfig / FilterConfig / FusionConfig; then this function goes)."""
-    if config.world.formation.preset not in FORMATION_PRESETS:
-        raise ConfigError(
-            f"world.formation.preset must be one of {', '.join(FORMATION_PRESETS)}, "
-            f"got {config.world.formation.preset!r}"
-        )
-    if config.world.n_robots < 1:
-        raise ConfigError(f"world.n_robots must be >= 1, got {config.world.n_robots}")
-    if config.world.time_step_s <= 0:
-        raise ConfigError(f"world.time_step_s must be > 0, got {config.world.time_step_s}")
-    if config.world.comm_range_m <= 0:
-        raise ConfigError(f"world.comm_range_m must be > 0, got {config.world.comm_range_m}")
-    if config.agent.filter.n_particles < 10:
-        raise ConfigError(
-            f"agent.filter.n_particles must be >= 10, got {config.agent.filter.n_particles}"
-        )
-    modes = config.agent.fusion.MODES
-    if config.agent.fusion.mode not in modes:
-        raise ConfigError(
-            f"agent.fusion.mode: expected one of {', '.join(map(repr, modes))}, "
-            f"got {config.agent.fusion.mode!r}"
-        )
 
 
 # ---- files ----------------------------------------------------------------------------------

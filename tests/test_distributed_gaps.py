@@ -25,17 +25,12 @@ from deploy.runtime.processes import stop_processes
 from deploy.runs.recorder import read_recording
 from deploy.config import load_scenario
 from deploy.sim.in_process import run_in_process
-from helpers_processes import (assert_no_orphans, assert_sessions_closed, make_untrained_model, start_agents,
+from helpers_processes import (assert_no_orphans, assert_sessions_closed, start_agents,
                                start_swarm, unique_swarm_id, wait_for_text)
 from protocol import LinkCommand
 from world.comm_graph import LinkOverrides
 
 runner = CliRunner()
-
-
-@pytest.fixture(scope="module")
-def model_path(tmp_path_factory) -> Path:
-    return make_untrained_model(tmp_path_factory.mktemp("model") / "untrained.pt")
 
 
 # ---- LinkOverrides accessors --------------------------------------------------------------------

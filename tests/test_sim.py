@@ -12,19 +12,10 @@ from deploy.runs.recorder import read_recording
 from deploy.config import load_scenario
 from deploy.sim.in_process import run_in_process
 from world.link_events import LinkEvent
+from fakes import FakeClassifier
 
 REQUIRED_KEYS = {"fusion", "seed", "steps", "robots", "mean_error_m", "median_error_m", "max_final_error_m",
                  "convergence_step", "identification"}
-
-
-class FakeClassifier:
-    """Deterministic stand-in for the CNN: 17 landmarks + none, picks a class from the image mean."""
-    n_classes = 18
-
-    def predict(self, image):
-        p = np.full(self.n_classes, 0.02)
-        p[int(image.mean()) % self.n_classes] = 1.0
-        return p / p.sum()
 
 
 @pytest.fixture
@@ -55,7 +46,7 @@ def test_same_seed_same_run_and_snapshots():
     np.testing.assert_array_equal(a.est_poses, b.est_poses)
     np.testing.assert_array_equal(a.true_poses, b.true_poses)
     assert sorted(a.particle_snapshots) == [0, 3, 6, 8, 11]         # 0/25/50/75/100 % of 12 steps
-    # KLD-sampling (FilterConfig.kld_max_factor): the cloud starts at 10 x n_particles and shrinks to n_particles
+    # KLD-sampling (FilterConfig.resampling.kld_max_factor): the cloud starts at 10 x n_particles and shrinks to n_particles
     assert all(p.shape[1] == 3 and len(p) >= 200 for p in a.particle_snapshots.values())
     c = run_in_process(small_config(seed=1), None, progress=False, classifier=FakeClassifier())
     assert not np.array_equal(a.est_poses, c.est_poses)

@@ -5,6 +5,7 @@ so an event has step >= 1. ``parse_link_events`` checks the ``[[event]]`` tables
 file (or one table typed on the ``swarm link`` command line) into LinkEvents; reading the file
 itself is the caller's (deploy.config.load_scenario).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -19,9 +20,9 @@ class LinkEventError(ValueError):
 @dataclass(frozen=True)
 class LinkEvent:
     step: int
-    action: str                                  # cut | restore | partition | heal
-    pair: tuple[int, int] | None = None          # cut / restore
-    groups: tuple[tuple[int, ...], ...] | None = None   # partition
+    action: str  # cut | restore | partition | heal
+    pair: tuple[int, int] | None = None  # cut / restore
+    groups: tuple[tuple[int, ...], ...] | None = None  # partition
 
     def to_dict(self) -> dict:
         out: dict = {"step": self.step, "action": self.action}
