@@ -10,7 +10,7 @@ from world.camera import NONE_LABEL, CameraRenderer
 from world.config import FormationConfig, WorldConfig
 from world.default_map import default_city
 from world.formation import FormationController
-from world.geometry import wrap_angle_shifted as wrap_angle
+from world.geometry import wrap_angle
 from world.robots import unicycle_step
 from world_test_city import grid_city
 

@@ -32,12 +32,10 @@ import math
 import cv2
 import numpy as np
 
-from world.city_map import Appearance, CityMap
+from world.city_map import NONE_LABEL, Appearance, CityMap
 from world.config import CameraConfig
 from world.geometry import oriented_box_segments, ray_circle_hits, ray_segment_hits, unit_directions
 from world.textures import FacadeTextures, hash01
-
-NONE_LABEL = -1
 
 SKY_ZENITH_RGB = (88, 136, 204)  # sky colour ~35 deg above the horizon
 ASPHALT_RGB = (84, 84, 88)

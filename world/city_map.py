@@ -32,6 +32,10 @@ _DENSE_MAX_FACADES = 2048  # inside_building: dense even-odd test up to this man
 _DENSE_ELEMENTS = 1 << 21  # (points x facades) pairs per dense chunk (~16 MiB of float64)
 
 
+# The label of a view whose optical axis hits no landmark building (within range): "none".
+NONE_LABEL = -1
+
+
 @dataclass(frozen=True)
 class Appearance:
     """Procedural facade texture parameters (the renderer turns them into pixels)."""

@@ -42,8 +42,7 @@ import numpy as np
 
 from world.city_map import CityMap
 from world.config import FormationConfig
-from world.geometry import first_ray_segment_hit
-from world.geometry import wrap_angle_shifted as wrap_angle
+from world.geometry import first_ray_segment_hit, wrap_angle
 from world.robots import unicycle_step
 
 

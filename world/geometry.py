@@ -25,20 +25,6 @@ def wrap_angle(angle_rad):
     return wrapped if wrapped.ndim else float(wrapped)
 
 
-def wrap_angle_shifted(angle_rad: np.ndarray | float) -> np.ndarray:
-    """Wrap angles to (-pi, pi] as ((a + pi) mod 2 pi) - pi, with -pi moved to +pi (always an
-    array).
-
-    The same interval as `wrap_angle` but other rounding (the two differ in the last bit for ~20 %
-    of
-    inputs of magnitude ~1); the simulated world (eq 1, world/robots.py, world/sensors.py,
-    world/formation.py) uses this one, and its recorded trajectories depend on those bits.
-    """
-    a = np.asarray(angle_rad, dtype=float)
-    wrapped = np.mod(a + np.pi, 2.0 * np.pi) - np.pi  # [-pi, pi)
-    return np.where(wrapped <= -np.pi, wrapped + 2.0 * np.pi, wrapped)
-
-
 def unit_directions(yaws_rad: np.ndarray) -> np.ndarray:
     """(N,) yaw angles -> (N, 2) unit direction vectors."""
     yaw = np.asarray(yaws_rad, dtype=float)

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from world.geometry import wrap_angle_shifted
+from world.geometry import wrap_angle
 
 
 def unicycle_step(
@@ -33,7 +33,7 @@ def unicycle_step(
     out = np.empty_like(p)
     out[:, 0] = p[:, 0] + dt_s * np.cos(phi) * v  # eq (1): x(k) = x(k-1) + T cos(phi(k)) v(k)
     out[:, 1] = p[:, 1] + dt_s * np.sin(phi) * v  # eq (1): y(k) = y(k-1) + T sin(phi(k)) v(k)
-    out[:, 2] = wrap_angle_shifted(phi)
+    out[:, 2] = wrap_angle(phi)
     return out
 
 

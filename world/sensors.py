@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from world.config import NoiseConfig
-from world.geometry import wrap_angle_shifted
+from world.geometry import wrap_angle
 
 
 def odometry(
@@ -37,9 +37,7 @@ def magnetometer(yaw_rad: np.ndarray, noise: NoiseConfig, rng: np.random.Generat
     if yaw.ndim != 1:
         raise ValueError(f"yaw_rad must be an (n,) array, got shape {yaw.shape}")
     _check_std(noise.magnetometer_yaw_std_rad, "magnetometer_yaw_std_rad")
-    return wrap_angle_shifted(
-        yaw + noise.magnetometer_yaw_std_rad * rng.standard_normal(yaw.shape[0])
-    )
+    return wrap_angle(yaw + noise.magnetometer_yaw_std_rad * rng.standard_normal(yaw.shape[0]))
 
 
 def _check_std(value: float, name: str) -> None:

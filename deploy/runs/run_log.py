@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from protocol.limits import MAX_SNAPSHOT_PARTICLES
-from world.camera import NONE_LABEL
+from world.city_map import NONE_LABEL
 
 MISSING_LABEL = -2     # the robot produced no estimate at this step
 STATUSES = ("global", "tracking", "lost")   # EstimateMsg.status (agent/recovery.py); index = RunLog.status code
