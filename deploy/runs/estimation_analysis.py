@@ -12,6 +12,7 @@ the robot's own 1-sigma / 99 % radius, and its status; printed numbers (JSON lin
     see a landmark and the neighbour's true label differs (the neighbour's vector describes
     another building); also the fraction at which the neighbour's *fused* label is wrong.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -23,6 +24,7 @@ import numpy as np
 
 from deploy.runs.metrics import position_errors_m
 from deploy.runs.recorder import read_recording
+from deploy.viewer.colours import robot_colour_rgb
 
 LOCK_ON_ERROR_M = 10.0
 TIGHT_STD_M = 1.5
@@ -34,7 +36,7 @@ def analyse(log) -> dict:
     cov = log.est_covariances[..., :2, :2]
     largest_std = np.sqrt(np.clip(np.linalg.eigvalsh(np.nan_to_num(cov))[..., -1], 0.0, None))
     names = {b["id"]: b["name"] for b in log.metadata["map"]["buildings"]}
-    name = lambda label: names.get(int(label), "none")      # noqa: E731
+    name = lambda label: names.get(int(label), "none")  # noqa: E731
     lock_ons = []
     for i in range(n):
         far = errors[:, i] > LOCK_ON_ERROR_M
@@ -45,16 +47,30 @@ def analyse(log) -> dict:
                 while end < k_steps and far[end]:
                     end += 1
                 if end - k >= 20:
-                    window = slice(max(0, k - 30), min(k + 30, end))      # 30 steps before and after it began
-                    wrong = [(name(t), name(f)) for t, f in zip(log.true_labels[window, i], log.fused_labels[window, i])
-                             if t != f and t >= 0]
+                    window = slice(
+                        max(0, k - 30), min(k + 30, end)
+                    )  # 30 steps before and after it began
+                    wrong = [
+                        (name(t), name(f))
+                        for t, f in zip(log.true_labels[window, i], log.fused_labels[window, i])
+                        if t != f and t >= 0
+                    ]
                     locked = np.nanmean(log.est_poses[k:end, i, :2], axis=0)
-                    centres = {b["name"]: np.mean(b["footprint"], axis=0) for b in log.metadata["map"]["buildings"]}
+                    centres = {
+                        b["name"]: np.mean(b["footprint"], axis=0)
+                        for b in log.metadata["map"]["buildings"]
+                    }
                     nearest = min(centres, key=lambda b: float(np.hypot(*(centres[b] - locked))))
-                    lock_ons.append({"robot": i, "from_step": int(log.step[k]), "steps": int(end - k),
-                                     "error_at_end_m": round(float(errors[end - 1, i]), 1),
-                                     "locked_near": nearest,
-                                     "confusions": Counter(f"{a}->{b}" for a, b in wrong).most_common(4)})
+                    lock_ons.append(
+                        {
+                            "robot": i,
+                            "from_step": int(log.step[k]),
+                            "steps": int(end - k),
+                            "error_at_end_m": round(float(errors[end - 1, i]), 1),
+                            "locked_near": nearest,
+                            "confusions": Counter(f"{a}->{b}" for a, b in wrong).most_common(4),
+                        }
+                    )
                 k = end
             else:
                 k += 1
@@ -80,8 +96,12 @@ def analyse(log) -> dict:
     half = k_steps // 2
     bias = log.est_poses[half:, :, :2] - log.true_poses[half:, :, :2]
     return {
-        "fusion": log.fusion, "seed": log.seed, "formation": log.metadata["config"]["world"]["formation"].get("preset"),
-        "mean_bias_second_half_m": [[round(float(v), 2) for v in np.nanmean(bias[:, i], axis=0)] for i in range(n)],
+        "fusion": log.fusion,
+        "seed": log.seed,
+        "formation": log.metadata["config"]["world"]["formation"].get("preset"),
+        "mean_bias_second_half_m": [
+            [round(float(v), 2) for v in np.nanmean(bias[:, i], axis=0)] for i in range(n)
+        ],
         "lock_ons": lock_ons,
         "tight_offset_fraction": round(float(tight.mean()), 3),
         "tight_offset_longest_s": round(longest * float(log.metadata["time_step_s"]), 1),
@@ -92,32 +112,34 @@ def analyse(log) -> dict:
 
 def plot(log, path: Path) -> None:
     import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    # lazy import: loads matplotlib only when needed
-    from deploy.runs.figures import ROBOT_COLOURS
     errors = position_errors_m(log)
     cov = log.est_covariances[..., :2, :2]
     sigma = np.sqrt(np.clip(np.trace(np.nan_to_num(cov), axis1=-2, axis2=-1) / 2.0, 0.0, None))
     fig, axes = plt.subplots(3, 1, figsize=(9, 8), sharex=True)
     t = log.time_s
     for i in range(log.n_robots):
-        colour = ROBOT_COLOURS(i % 10)
+        colour = robot_colour_rgb(i)  # one colour per robot, as in every figure and the viewer
         bias = log.est_poses[:, i, :2] - log.true_poses[:, i, :2]
         axes[0].plot(t, bias[:, 0], color=colour, lw=1, label=f"R{i} x")
         axes[0].plot(t, bias[:, 1], color=colour, lw=1, ls="--")
         axes[1].semilogy(t, np.maximum(errors[:, i], 1e-2), color=colour, lw=1.2, label=f"R{i}")
         axes[1].semilogy(t, np.maximum(3.03 * sigma[:, i], 1e-2), color=colour, lw=0.6, ls=":")
         if log.status is not None:
-            axes[2].plot(t, log.status[:, i] + 0.06 * i, color=colour, lw=1.5, drawstyle="steps-post")
+            axes[2].plot(
+                t, log.status[:, i] + 0.06 * i, color=colour, lw=1.5, drawstyle="steps-post"
+            )
     axes[0].set_ylabel("bias x (solid), y (dashed) [m]")
     axes[0].set_ylim(-15, 15)
     axes[0].legend(ncol=5, fontsize=7)
     axes[1].set_ylabel("error [m]; dotted: 99 % radius")
     axes[2].set_yticks([0, 1, 2], ["global", "tracking", "lost"])
     axes[2].set_xlabel("time [s]")
-    axes[0].set_title(f"{log.metadata['config']['world']['formation'].get('preset')} / {log.fusion} / seed {log.seed}")
+    preset = log.metadata["config"]["world"]["formation"].get("preset")
+    axes[0].set_title(f"{preset} / {log.fusion} / seed {log.seed}")
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=90)
@@ -133,7 +155,10 @@ def main(argv: list[str] | None = None) -> None:
         log = read_recording(run / "run.mcap" if run.is_dir() else run)
         print(json.dumps(analyse(log)))
         if args.out is not None:
-            plot(log, args.out / f"{run.parent.parent.name}_{run.parent.name}_{run.name}.png".strip("_"))
+            plot(
+                log,
+                args.out / f"{run.parent.parent.name}_{run.parent.name}_{run.name}.png".strip("_"),
+            )
 
 
 if __name__ == "__main__":

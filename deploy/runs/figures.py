@@ -8,6 +8,7 @@
 - ``errors.png``: position error vs time per robot (log scale), 1 m and convergence lines.
 The map drawn is the one recorded in the run metadata (``metadata["map"]["buildings"]``).
 """
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -15,30 +16,46 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-from matplotlib.lines import Line2D  # noqa: E402
-from matplotlib.patches import Polygon  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
+from matplotlib.lines import Line2D
+from matplotlib.patches import Polygon
 
-from deploy.runs.metrics import CONVERGED_ERROR_M, convergence_steps, position_errors_m  # noqa: E402
-from deploy.runs.run_log import RunLog  # noqa: E402
-from deploy.viewer.colours import robot_colour_hex  # noqa: E402
+from deploy.runs.metrics import CONVERGED_ERROR_M, convergence_steps, position_errors_m
+from deploy.runs.run_log import RunLog
+from deploy.viewer.colours import robot_colour_hex
 
 BUILDING_FACE = "#d9d9d9"
 BUILDING_EDGE = "#a6a6a6"
-GLOBAL_PHASE_ALPHA = 0.3      # estimate before convergence (global localization)
+GLOBAL_PHASE_ALPHA = 0.3  # estimate before convergence (global localization)
 
 
 def _draw_map(ax, log: RunLog, names: bool = True) -> None:
     city = log.metadata.get("map", {})
     for building in city.get("buildings", []):
         poly = np.asarray(building["footprint"], dtype=float)
-        ax.add_patch(Polygon(poly, closed=True, facecolor=BUILDING_FACE, edgecolor=BUILDING_EDGE,
-                             linewidth=0.8, zorder=1))
+        ax.add_patch(
+            Polygon(
+                poly,
+                closed=True,
+                facecolor=BUILDING_FACE,
+                edgecolor=BUILDING_EDGE,
+                linewidth=0.8,
+                zorder=1,
+            )
+        )
         if names:
             cx, cy = poly.mean(axis=0)
-            ax.text(cx, cy, f"{building['id']}", ha="center", va="center", fontsize=7,
-                    color="#666666", zorder=2)
+            ax.text(
+                cx,
+                cy,
+                f"{building['id']}",
+                ha="center",
+                va="center",
+                fontsize=7,
+                color="#666666",
+                zorder=2,
+            )
     bounds = city.get("bounds")
     if bounds:
         ax.set_xlim(bounds[0], bounds[2])
@@ -50,12 +67,15 @@ def _draw_map(ax, log: RunLog, names: bool = True) -> None:
 
 def _title(log: RunLog) -> str:
     m = log.metadata
-    return (f"{m.get('map', {}).get('name', 'map')}: {log.n_robots} robots, {log.n_steps} steps, "
-            f"fusion {log.fusion}, seed {log.seed}")
+    return (
+        f"{m.get('map', {}).get('name', 'map')}: {log.n_robots} robots, {log.n_steps} steps, "
+        f"fusion {log.fusion}, seed {log.seed}"
+    )
 
 
 def converged_from(log: RunLog) -> list[int | None]:
-    """Per robot: the step index from which its estimate stays converged (``deploy.runs.metrics``), or None.
+    """Per robot: the step index from which its estimate stays converged (``deploy.runs.metrics``),
+    or None.
 
     Before it the robot is still localizing globally (its estimate jumps between hypotheses)."""
     return convergence_steps(position_errors_m(log))
@@ -69,37 +89,96 @@ def _draw_tracks(ax, log: RunLog, converged: list[int | None]) -> None:
         ax.plot(truth[:, 0], truth[:, 1], "-", color=colour, linewidth=1.6, zorder=3)
         start = converged[i] if converged[i] is not None else len(est)
         # the global-localization part, light; it ends where the converged track starts
-        ax.plot(est[:start + 1, 0], est[:start + 1, 1], "--", color=colour, alpha=GLOBAL_PHASE_ALPHA,
-                linewidth=0.9, zorder=4)
+        ax.plot(
+            est[: start + 1, 0],
+            est[: start + 1, 1],
+            "--",
+            color=colour,
+            alpha=GLOBAL_PHASE_ALPHA,
+            linewidth=0.9,
+            zorder=4,
+        )
         ax.plot(est[start:, 0], est[start:, 1], "--", color=colour, linewidth=1.3, zorder=4)
         if converged[i] is not None:
-            ax.plot(*est[converged[i]], "o", color=colour, markeredgecolor="black", markersize=6, zorder=6)
+            ax.plot(
+                *est[converged[i]],
+                "o",
+                color=colour,
+                markeredgecolor="black",
+                markersize=6,
+                zorder=6,
+            )
         gone = np.flatnonzero(~log.alive[:, i])
         if gone.size:
-            ax.plot(*truth[gone[0]], "x", color="black", markersize=8, markeredgewidth=2.0, zorder=6)
+            ax.plot(
+                *truth[gone[0]], "x", color="black", markersize=8, markeredgewidth=2.0, zorder=6
+            )
         ax.plot(*truth[0], "s", color=colour, markeredgecolor="black", markersize=4, zorder=5)
-        ax.annotate(f"R{i}", truth[-1], xytext=(4, 4), textcoords="offset points", fontsize=8,
-                    color=colour, fontweight="bold", zorder=7)
+        ax.annotate(
+            f"R{i}",
+            truth[-1],
+            xytext=(4, 4),
+            textcoords="offset points",
+            fontsize=8,
+            color=colour,
+            fontweight="bold",
+            zorder=7,
+        )
 
 
 def _legend_handles(log: RunLog) -> list:
-    handles = [Line2D([], [], color="black", linewidth=1.6, label="ground truth (robot colour)"),
-               Line2D([], [], color="black", linestyle="--", linewidth=1.3, label="estimate, converged"),
-               Line2D([], [], color="black", linestyle="--", linewidth=0.9, alpha=GLOBAL_PHASE_ALPHA,
-                      label="estimate, global localization"),
-               Line2D([], [], color="grey", marker="o", markeredgecolor="black", linestyle="",
-                      label=f"converged (error < {CONVERGED_ERROR_M:g} m from here on)"),
-               Line2D([], [], color="grey", marker="s", markeredgecolor="black", linestyle="", markersize=4,
-                      label="start")]
+    handles = [
+        Line2D([], [], color="black", linewidth=1.6, label="ground truth (robot colour)"),
+        Line2D([], [], color="black", linestyle="--", linewidth=1.3, label="estimate, converged"),
+        Line2D(
+            [],
+            [],
+            color="black",
+            linestyle="--",
+            linewidth=0.9,
+            alpha=GLOBAL_PHASE_ALPHA,
+            label="estimate, global localization",
+        ),
+        Line2D(
+            [],
+            [],
+            color="grey",
+            marker="o",
+            markeredgecolor="black",
+            linestyle="",
+            label=f"converged (error < {CONVERGED_ERROR_M:g} m from here on)",
+        ),
+        Line2D(
+            [],
+            [],
+            color="grey",
+            marker="s",
+            markeredgecolor="black",
+            linestyle="",
+            markersize=4,
+            label="start",
+        ),
+    ]
     if (~log.alive).any():
-        handles.append(Line2D([], [], color="black", marker="x", linestyle="", markeredgewidth=2.0,
-                              label="robot removed"))
+        handles.append(
+            Line2D(
+                [],
+                [],
+                color="black",
+                marker="x",
+                linestyle="",
+                markeredgewidth=2.0,
+                label="robot removed",
+            )
+        )
     return handles
 
 
 def plot_trajectories(log: RunLog, path: str | Path) -> None:
     """The whole city (left) and a zoom on where the robots truly drove (right)."""
-    fig, (whole, zoom) = plt.subplots(1, 2, figsize=(15, 7.2), dpi=120, gridspec_kw={"width_ratios": [1, 1]})
+    fig, (whole, zoom) = plt.subplots(
+        1, 2, figsize=(15, 7.2), dpi=120, gridspec_kw={"width_ratios": [1, 1]}
+    )
     converged = converged_from(log)
     for ax in (whole, zoom):
         _draw_map(ax, log, names=ax is whole)
@@ -129,8 +208,15 @@ def plot_particles(log: RunLog, path: str | Path) -> None:
         _draw_map(ax, log, names=False)
         particles = log.particle_snapshots[step]
         ax.plot(truth[:, 0], truth[:, 1], "-", color="black", linewidth=1.0, zorder=3)
-        ax.scatter(particles[:, 0], particles[:, 1], s=3.0, color=robot_colour_hex(0), alpha=0.5,
-                   linewidths=0, zorder=4)
+        ax.scatter(
+            particles[:, 0],
+            particles[:, 1],
+            s=3.0,
+            color=robot_colour_hex(0),
+            alpha=0.5,
+            linewidths=0,
+            zorder=4,
+        )
         k = step_index.get(int(step))
         if k is not None:
             ax.plot(*truth[k], "o", color="black", markerfacecolor="white", markersize=5, zorder=5)
@@ -149,23 +235,46 @@ def plot_errors(log: RunLog, path: str | Path) -> None:
     errors = position_errors_m(log)
     fig, ax = plt.subplots(figsize=(9, 4.5), dpi=120)
     for i in range(log.n_robots):
-        ax.plot(log.time_s, np.maximum(errors[:, i], 1e-2), linewidth=1.0,
-                color=robot_colour_hex(i), label=f"R{i}")
-        if log.status is not None:     # EstimateMsg.status: x = lost, thin dots = still global
+        ax.plot(
+            log.time_s,
+            np.maximum(errors[:, i], 1e-2),
+            linewidth=1.0,
+            color=robot_colour_hex(i),
+            label=f"R{i}",
+        )
+        if log.status is not None:  # EstimateMsg.status: x = lost, thin dots = still global
             for code, marker, size, name in ((2, "x", 14, "lost"), (0, ".", 3, "global")):
                 at = log.status[:, i] == code
                 if at.any():
-                    ax.scatter(log.time_s[at], np.maximum(errors[at, i], 1e-2), marker=marker, s=size,
-                               color=robot_colour_hex(i), linewidths=0.8,
-                               label=f"status {name}" if i == int(np.flatnonzero((log.status == code).any(0))[0]) else None)
+                    ax.scatter(
+                        log.time_s[at],
+                        np.maximum(errors[at, i], 1e-2),
+                        marker=marker,
+                        s=size,
+                        color=robot_colour_hex(i),
+                        linewidths=0.8,
+                        label=f"status {name}"
+                        if i == int(np.flatnonzero((log.status == code).any(0))[0])
+                        else None,
+                    )
     ax.axhline(1.0, color="black", linestyle="--", linewidth=0.9, label="1 m")
-    ax.axhline(CONVERGED_ERROR_M, color="grey", linestyle=":", linewidth=0.9,
-               label=f"{CONVERGED_ERROR_M:g} m (converged)")
+    ax.axhline(
+        CONVERGED_ERROR_M,
+        color="grey",
+        linestyle=":",
+        linewidth=0.9,
+        label=f"{CONVERGED_ERROR_M:g} m (converged)",
+    )
     step_time = dict(zip(log.step.tolist(), log.time_s.tolist()))
     for n_event, event in enumerate(log.link_events):
         if event["step"] in step_time:
-            ax.axvline(step_time[event["step"]], color="#9467bd", linewidth=0.8, alpha=0.7,
-                       label="link event" if n_event == 0 else None)
+            ax.axvline(
+                step_time[event["step"]],
+                color="#9467bd",
+                linewidth=0.8,
+                alpha=0.7,
+                label="link event" if n_event == 0 else None,
+            )
     ax.set_yscale("log")
     ax.set_xlabel("time [s]")
     ax.set_ylabel("position error [m]")

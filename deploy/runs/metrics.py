@@ -22,6 +22,7 @@ Definitions (K steps, robot i, error e_i(k) = ||estimated xy - true xy|| [m]):
   tracking, lost; EstimateMsg.status).
 Floats are written with their exact repr, so equal runs give byte-identical metrics.json.
 """
+
 from __future__ import annotations
 
 import json
@@ -35,7 +36,7 @@ from deploy.runs.run_log import MISSING_LABEL, STATUSES, RunLog
 CONVERGED_ERROR_M = 2.0
 CONVERGED_WINDOW_FRACTION = 0.1
 LOST_ERROR_M = 5.0
-CHI2_2DOF_99 = 9.210340371976184     # 99 % quantile of chi^2 with 2 degrees of freedom (-2 ln 0.01)
+CHI2_2DOF_99 = 9.210340371976184  # 99 % quantile of chi^2 with 2 degrees of freedom (-2 ln 0.01)
 
 
 def inside_own_ellipse(log: RunLog) -> np.ndarray:
@@ -45,21 +46,24 @@ def inside_own_ellipse(log: RunLog) -> np.ndarray:
     a, b, d = cov[..., 0, 0], 0.5 * (cov[..., 0, 1] + cov[..., 1, 0]), cov[..., 1, 1]
     det = a * d - b * b
     with np.errstate(divide="ignore", invalid="ignore"):
-        mahalanobis_sq = (d * delta[..., 0] ** 2 - 2 * b * delta[..., 0] * delta[..., 1] + a * delta[..., 1] ** 2) / det
+        mahalanobis_sq = (
+            d * delta[..., 0] ** 2 - 2 * b * delta[..., 0] * delta[..., 1] + a * delta[..., 1] ** 2
+        ) / det
     ok = np.isfinite(mahalanobis_sq) & (det > 0)
     return ok & (np.where(ok, mahalanobis_sq, np.inf) <= CHI2_2DOF_99)
 
 
 def consistency(log: RunLog, errors_m: np.ndarray) -> tuple[float | None, int]:
-    """(fraction of robot-steps after each robot's first error < CONVERGED_ERROR_M inside its 99 % ellipse, count)."""
+    """(fraction of robot-steps after each robot's first error < CONVERGED_ERROR_M inside its 99 %
+    ellipse, count)."""
     inside = inside_own_ellipse(log)
     hits = total = 0
     for i in range(errors_m.shape[1]):
         close = np.flatnonzero(errors_m[:, i] < CONVERGED_ERROR_M)
         if not close.size:
             continue
-        valid = ~np.isnan(errors_m[close[0]:, i])
-        hits += int(inside[close[0]:, i][valid].sum())
+        valid = ~np.isnan(errors_m[close[0] :, i])
+        hits += int(inside[close[0] :, i][valid].sum())
         total += int(valid.sum())
     return (hits / total if total else None), total
 
@@ -76,8 +80,11 @@ def heading_errors_rad(log: RunLog) -> np.ndarray:
     return np.abs(np.arctan2(np.sin(delta), np.cos(delta)))
 
 
-def convergence_steps(errors_m: np.ndarray, threshold_m: float = CONVERGED_ERROR_M) -> list[int | None]:
-    """Per robot: first step index from which every estimate is below threshold_m (None if never)."""
+def convergence_steps(
+    errors_m: np.ndarray, threshold_m: float = CONVERGED_ERROR_M
+) -> list[int | None]:
+    """Per robot: first step index from which every estimate is below threshold_m (None if
+    never)."""
     result: list[int | None] = []
     for column in errors_m.T:
         valid = ~np.isnan(column)
@@ -101,7 +108,7 @@ def compute_metrics(log: RunLog) -> dict:
     errors = position_errors_m(log)
     headings = heading_errors_rad(log)
     k_steps = log.n_steps
-    half = errors[k_steps // 2:]
+    half = errors[k_steps // 2 :]
     window = max(1, int(math.ceil(CONVERGED_WINDOW_FRACTION * k_steps)))
     conv = convergence_steps(errors)
 
@@ -112,19 +119,24 @@ def compute_metrics(log: RunLog) -> dict:
         valid = np.flatnonzero(~np.isnan(column))
         final = float(column[valid[-1]]) if valid.size else None
         tail = column[-window:]
-        converged = bool(np.all(tail < CONVERGED_ERROR_M))   # NaN (missing) compares False
+        converged = bool(np.all(tail < CONVERGED_ERROR_M))  # NaN (missing) compares False
         if final is not None:
             finals.append(final)
-        robots.append({
-            "id": i,
-            "final_error_m": final,
-            "mean_error_m": _nanmean(half[:, i]),
-            "final_heading_error_rad": float(headings[valid[-1], i]) if valid.size else None,
-            "converged": converged,
-            "convergence_step": conv[i],
-            "final_status": (STATUSES[int(log.status[valid[-1], i])]
-                             if log.status is not None and valid.size and log.status[valid[-1], i] >= 0 else None),
-        })
+        robots.append(
+            {
+                "id": i,
+                "final_error_m": final,
+                "mean_error_m": _nanmean(half[:, i]),
+                "final_heading_error_rad": float(headings[valid[-1], i]) if valid.size else None,
+                "converged": converged,
+                "convergence_step": conv[i],
+                "final_status": (
+                    STATUSES[int(log.status[valid[-1], i])]
+                    if log.status is not None and valid.size and log.status[valid[-1], i] >= 0
+                    else None
+                ),
+            }
+        )
 
     swarm_conv = max(conv) if conv and all(c is not None for c in conv) else None
     consistent, consistency_steps = consistency(log, errors)
@@ -141,15 +153,17 @@ def compute_metrics(log: RunLog) -> dict:
         "robots": robots,
         "mean_error_m": _nanmean(half),
         "median_error_m": _nanmedian(half),
-        "mean_heading_error_rad": _nanmean(headings[k_steps // 2:]),
+        "mean_heading_error_rad": _nanmean(headings[k_steps // 2 :]),
         "max_final_error_m": max(finals) if finals else None,
         "converged_count": sum(r["converged"] for r in robots),
         "lost_error_threshold_m": LOST_ERROR_M,
         "lost_robots": sum(1 for f in finals if f > LOST_ERROR_M),
         "consistency": consistent,
         "consistency_robot_steps": consistency_steps,
-        "status_fractions": {name: (float((status == code).sum() / with_status) if with_status else None)
-                             for code, name in enumerate(STATUSES)},
+        "status_fractions": {
+            name: (float((status == code).sum() / with_status) if with_status else None)
+            for code, name in enumerate(STATUSES)
+        },
         "convergence_times_s": [None if c is None else float(log.time_s[c]) for c in conv],
         "convergence_step": swarm_conv,
         "convergence_time_s": float(log.time_s[swarm_conv]) if swarm_conv is not None else None,
@@ -160,7 +174,8 @@ def compute_metrics(log: RunLog) -> dict:
 
 
 def identification_accuracy(log: RunLog) -> dict:
-    """Argmax accuracy of own and fused vectors vs the true label (landmarks only, and with none)."""
+    """Argmax accuracy of own and fused vectors vs the true label (landmarks only, and with
+    none)."""
     has_estimate = log.own_labels != MISSING_LABEL
     landmark = has_estimate & (log.true_labels >= 0)
     return {
@@ -202,5 +217,6 @@ def _fraction(hits: np.ndarray, mask: np.ndarray) -> float | None:
 
 
 def fmt(value: float | None, digits: int = 2) -> str:
-    """A metric for a table: ``digits`` decimals, or ``n/a`` for None (no estimate, no landmark seen)."""
+    """A metric for a table: ``digits`` decimals, or ``n/a`` for None (no estimate, no landmark
+    seen)."""
     return "n/a" if value is None else f"{value:.{digits}f}"

@@ -3,10 +3,12 @@
 ``config.json`` (resolved config + link events) before the run; ``metrics.json`` and the figures
 from the RunLog after it; ``run.mcap`` is written step by step by ``deploy.runs.recorder``.
 """
+
 from __future__ import annotations
 
 import json
 from pathlib import Path
+
 from deploy.runs.metrics import write_metrics
 
 
@@ -19,16 +21,25 @@ def write_run_config(out_dir: Path, config, events: list) -> Path:
     """Create ``out_dir`` and write ``config.json`` there (OSError if it cannot)."""
     out_dir.mkdir(parents=True, exist_ok=True)
     path = out_dir / "config.json"
-    path.write_text(json.dumps({"config": config.to_dict(), "link_events": [e.to_dict() for e in events]},
-                               sort_keys=True, indent=2) + "\n", encoding="utf-8")
+    path.write_text(
+        json.dumps(
+            {"config": config.to_dict(), "link_events": [e.to_dict() for e in events]},
+            sort_keys=True,
+            indent=2,
+        )
+        + "\n",
+        encoding="utf-8",
+    )
     return path
 
 
 def write_run_outputs(log, out_dir: Path) -> dict:
-    """metrics.json, the figures and the Foxglove layout of a RunLog in ``out_dir``; returns the metrics."""
+    """metrics.json, the figures and the Foxglove layout of a RunLog in ``out_dir``; returns the
+    metrics."""
     # lazy import: loads foxglove, matplotlib only when needed
     from deploy.runs.figures import write_figures
     from deploy.viewer.layout import write_layout
+
     metrics = write_metrics(log, out_dir / "metrics.json")
     write_figures(log, out_dir)
     write_layout(out_dir / "foxglove_layout.json", log.n_robots)

@@ -5,19 +5,22 @@ and the MCAP reader, and is the only input of ``deploy.runs.metrics`` and ``depl
 
 Shapes (K recorded steps, n robots):
     step (K,) int, time_s (K,)
-    true_poses (K, n, 3), true_labels (K, n)         ground truth (x, y, yaw), building id or -1 (none)
+    true_poses (K, n, 3), true_labels (K, n)         ground truth (x, y, yaw), building id or -1
     alive (K, n) bool                                robot was in the swarm at that step
     est_poses (K, n, 3), est_covariances (K, n, 3, 3)   NaN where a robot had no estimate
     own_labels, fused_labels (K, n)                  argmax of own / fused probabilities as a
                                                      building id, NONE_LABEL for the "none" class,
                                                      MISSING_LABEL where there was no estimate
     adjacency (K, n, n) bool                         communication graph actually used
-    status (K, n) int                                STATUSES index (global, tracking, lost), -1 where missing
+    status (K, n) int                                STATUSES index (global, tracking, lost), -1
+                                                     where missing
     fused_owners[k][i], components[k]                lists of robot ids
-    gossip_counters[k]                               dict of ints (deploy.step: gossip_rounds, entries_known, ...)
+    gossip_counters[k]                               dict of ints (deploy.step: gossip_rounds,
+                                                     entries_known, ...)
     link_events                                      list of {"step", "action", "pair"|"groups"}
     particle_snapshots                               {step: (M, 3)} robot 0's particles, M <= 1000
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -27,8 +30,12 @@ import numpy as np
 from protocol.limits import MAX_SNAPSHOT_PARTICLES
 from world.city_map import NONE_LABEL
 
-MISSING_LABEL = -2     # the robot produced no estimate at this step
-STATUSES = ("global", "tracking", "lost")   # EstimateMsg.status (agent/recovery.py); index = RunLog.status code
+MISSING_LABEL = -2  # the robot produced no estimate at this step
+STATUSES = (
+    "global",
+    "tracking",
+    "lost",
+)  # EstimateMsg.status (agent/recovery.py); index = RunLog.status code
 SNAPSHOT_FRACTIONS = (0.0, 0.25, 0.5, 0.75, 1.0)
 
 
@@ -98,26 +105,30 @@ class RunLog:
 @dataclass
 class StepRecord:
     """What one lockstep step produced (ground truth + every robot's estimate)."""
+
     step: int
     time_s: float
-    true_poses: np.ndarray                 # (n, 3)
-    true_labels: np.ndarray                # (n,)
-    alive: np.ndarray                      # (n,) bool
-    adjacency: np.ndarray                  # (n, n) bool
-    components: list                       # list of lists of ids
-    est_poses: np.ndarray                  # (n, 3) NaN where missing
-    est_covariances: np.ndarray            # (n, 3, 3) NaN where missing
-    own_labels: np.ndarray                 # (n,)
-    fused_labels: np.ndarray               # (n,)
-    fused_owners: list                     # per robot: list of ids ([] where missing)
+    true_poses: np.ndarray  # (n, 3)
+    true_labels: np.ndarray  # (n,)
+    alive: np.ndarray  # (n,) bool
+    adjacency: np.ndarray  # (n, n) bool
+    components: list  # list of lists of ids
+    est_poses: np.ndarray  # (n, 3) NaN where missing
+    est_covariances: np.ndarray  # (n, 3, 3) NaN where missing
+    own_labels: np.ndarray  # (n,)
+    fused_labels: np.ndarray  # (n,)
+    fused_owners: list  # per robot: list of ids ([] where missing)
     gossip_counters: dict = field(default_factory=dict)
-    link_events: list = field(default_factory=list)   # events applied before this step
-    particles: np.ndarray | None = None   # robot 0's (subsampled) particles at snapshot steps
-    status: list | None = None            # per robot: one of STATUSES, "" where missing (None: all "tracking")
+    link_events: list = field(default_factory=list)  # events applied before this step
+    particles: np.ndarray | None = None  # robot 0's (subsampled) particles at snapshot steps
+    status: list | None = (
+        None  # per robot: one of STATUSES, "" where missing (None: all "tracking")
+    )
 
 
-def status_codes(record: "StepRecord", n: int) -> list[int]:
-    """(n,) STATUSES index of each robot at a step; -1 without an estimate ("tracking" if not recorded)."""
+def status_codes(record: StepRecord, n: int) -> list[int]:
+    """(n,) STATUSES index of each robot at a step; -1 without an estimate ("tracking" if not
+    recorded)."""
     has = ~np.isnan(np.asarray(record.est_poses, dtype=float)).any(axis=1)
     names = record.status if record.status is not None else ["tracking"] * n
     return [STATUSES.index(names[i]) if has[i] and names[i] in STATUSES else -1 for i in range(n)]
@@ -160,10 +171,16 @@ class RunLogBuilder:
             own_labels=stack("own_labels", (n,), np.int64),
             fused_labels=stack("fused_labels", (n,), np.int64),
             adjacency=stack("adjacency", (n, n), bool),
-            status=np.array([status_codes(r, n) for r in recs], dtype=np.int64).reshape(len(recs), n),
+            status=np.array([status_codes(r, n) for r in recs], dtype=np.int64).reshape(
+                len(recs), n
+            ),
             fused_owners=[[list(map(int, o)) for o in r.fused_owners] for r in recs],
             components=[[list(map(int, c)) for c in r.components] for r in recs],
             gossip_counters=[dict(r.gossip_counters) for r in recs],
             link_events=[dict(e) for r in recs for e in r.link_events],
-            particle_snapshots={r.step: np.asarray(r.particles, dtype=float) for r in recs if r.particles is not None},
+            particle_snapshots={
+                r.step: np.asarray(r.particles, dtype=float)
+                for r in recs
+                if r.particles is not None
+            },
         )
