@@ -2,6 +2,7 @@
 
 Shared fakes that tests construct themselves (not fixtures) live in tests/fakes.py.
 """
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -17,7 +18,9 @@ from world.default_map import default_city
 def row_city():
     """Building 0 = [10, 20] x [-5, 5]; building 1 = [25, 35] x [-5, 5] right behind it; bounds
     [-20, 50] x [-20, 20]."""
-    return city_from_footprints("row", [square(15, 0, 5), square(30, 0, 5)], (-20.0, -20.0, 50.0, 20.0))
+    return city_from_footprints(
+        "row", [square(15, 0, 5), square(30, 0, 5)], (-20.0, -20.0, 50.0, 20.0)
+    )
 
 
 @pytest.fixture(scope="module")

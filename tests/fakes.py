@@ -1,4 +1,5 @@
 """Fakes that several test modules construct (not a test module)."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -6,6 +7,7 @@ import numpy as np
 
 class FakeClassifier:
     """Deterministic stand-in for the CNN: 17 landmarks + none, picks a class from the image mean."""
+
     n_classes = 18
 
     def predict(self, image):

@@ -4,6 +4,7 @@ Protobuf messages are decoded with the FileDescriptorSet stored in the MCAP sche
 does), so a message that does not parse with its own schema fails here. ``check_message`` then checks
 what Foxglove needs of each schema to draw it (frames, unit quaternions, sizes that match the data).
 """
+
 from __future__ import annotations
 
 import json
@@ -38,16 +39,20 @@ def read_view(path) -> tuple[dict, dict]:
                     schema_of[channel.topic] = schema.name
                     messages[channel.topic].append((message.log_time, json.loads(message.data)))
                 continue
-            assert schema.encoding == "protobuf" and channel.message_encoding == "protobuf", channel.topic
+            assert schema.encoding == "protobuf" and channel.message_encoding == "protobuf", (
+                channel.topic
+            )
             if schema.id not in classes:
                 classes[schema.id] = protobuf_class(schema.name, schema.data)
             schema_of[channel.topic] = schema.name
-            messages[channel.topic].append((message.log_time, classes[schema.id].FromString(message.data)))
+            messages[channel.topic].append(
+                (message.log_time, classes[schema.id].FromString(message.data))
+            )
     return schema_of, dict(messages)
 
 
 def _unit_quaternion(q) -> bool:
-    return math.isclose(q.x ** 2 + q.y ** 2 + q.z ** 2 + q.w ** 2, 1.0, rel_tol=1e-9)
+    return math.isclose(q.x**2 + q.y**2 + q.z**2 + q.w**2, 1.0, rel_tol=1e-9)
 
 
 def _colour_ok(c) -> bool:
@@ -60,22 +65,37 @@ def _finite(*values) -> bool:
 
 def check_scene_update(msg) -> None:
     for entity in msg.entities:
-        assert entity.id and (entity.frame_id == "map" or ROBOT_FRAME.fullmatch(entity.frame_id)), entity.id
-        primitives = (len(entity.lines) + len(entity.triangles) + len(entity.texts) + len(entity.arrows)
-                      + len(entity.cubes))
+        assert entity.id and (entity.frame_id == "map" or ROBOT_FRAME.fullmatch(entity.frame_id)), (
+            entity.id
+        )
+        primitives = (
+            len(entity.lines)
+            + len(entity.triangles)
+            + len(entity.texts)
+            + len(entity.arrows)
+            + len(entity.cubes)
+        )
         assert primitives > 0, f"entity {entity.id} draws nothing"
         for line in entity.lines:
-            assert len(line.points) >= 2 and line.thickness > 0 and _colour_ok(line.color), entity.id
-            if line.type == 2:       # LINE_LIST: pairs of points
+            assert len(line.points) >= 2 and line.thickness > 0 and _colour_ok(line.color), (
+                entity.id
+            )
+            if line.type == 2:  # LINE_LIST: pairs of points
                 assert len(line.points) % 2 == 0, entity.id
             assert all(_finite(p.x, p.y, p.z) for p in line.points), entity.id
         for triangles in entity.triangles:
             assert len(triangles.points) >= 3 and len(triangles.points) % 3 == 0, entity.id
-            assert _colour_ok(triangles.color) and all(_finite(p.x, p.y, p.z) for p in triangles.points)
+            assert _colour_ok(triangles.color) and all(
+                _finite(p.x, p.y, p.z) for p in triangles.points
+            )
         for text in entity.texts:
             assert text.text and text.font_size > 0 and _colour_ok(text.color), entity.id
         for arrow in entity.arrows:
-            assert arrow.shaft_length > 0 and arrow.head_length > 0 and _unit_quaternion(arrow.pose.orientation)
+            assert (
+                arrow.shaft_length > 0
+                and arrow.head_length > 0
+                and _unit_quaternion(arrow.pose.orientation)
+            )
         for cube in entity.cubes:
             assert min(cube.size.x, cube.size.y, cube.size.z) > 0 and _colour_ok(cube.color)
 
@@ -88,16 +108,20 @@ def check_message(schema_name: str, msg) -> None:
         assert msg.transforms
         for tf in msg.transforms:
             assert tf.parent_frame_id == "map" and ROBOT_FRAME.fullmatch(tf.child_frame_id), tf
-            assert _unit_quaternion(tf.rotation) and _finite(tf.translation.x, tf.translation.y, tf.translation.z)
+            assert _unit_quaternion(tf.rotation) and _finite(
+                tf.translation.x, tf.translation.y, tf.translation.z
+            )
     elif schema_name == "foxglove.PoseInFrame":
         assert msg.frame_id == "map" and _unit_quaternion(msg.pose.orientation)
         assert _finite(msg.pose.position.x, msg.pose.position.y, msg.pose.position.z)
     elif schema_name == "foxglove.PointCloud":
-        assert msg.frame_id == "map" and msg.point_stride > 0 and len(msg.data) % msg.point_stride == 0
+        assert (
+            msg.frame_id == "map" and msg.point_stride > 0 and len(msg.data) % msg.point_stride == 0
+        )
         names = {f.name: f for f in msg.fields}
         assert {"x", "y", "z"} <= set(names)
         for field in msg.fields:
-            assert field.type == 7 and field.offset + 4 <= msg.point_stride      # FLOAT32
+            assert field.type == 7 and field.offset + 4 <= msg.point_stride  # FLOAT32
         assert len(msg.data) > 0
     elif schema_name == "foxglove.RawImage":
         assert ROBOT_FRAME.fullmatch(msg.frame_id) and msg.encoding == "rgb8"

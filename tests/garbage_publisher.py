@@ -8,6 +8,7 @@ the wrong kind, a valid message of another swarm and a stale frame (step 1). Mea
 estimates; after the garbage it waits for one more estimate and prints ``SENT <n>`` and
 ``COUNTERS <json>`` (that estimate's counters), then exits 0 (1 if no estimate came).
 """
+
 from __future__ import annotations
 
 import json
@@ -18,20 +19,56 @@ import time
 import numpy as np
 import zenoh
 
-from protocol import EstimateMsg, GossipEntryWire, GossipWire, SensorFrame, SwarmKeys, decode, encode
+from protocol import (
+    EstimateMsg,
+    GossipEntryWire,
+    GossipWire,
+    SensorFrame,
+    SwarmKeys,
+    decode,
+    encode,
+)
 from protocol.zenoh_config import make_zenoh_config
 
 
 def garbage_payloads(swarm_id: str, rng: np.random.Generator) -> list[bytes]:
-    other = SensorFrame(swarm_id="someone-else", step=1, time_s=0.5, robot_id=1,
-                        image=np.zeros((4, 4, 3), np.uint8), odometry_v_mps=0.0, odometry_eta_radps=0.0,
-                        yaw_rad=0.0, neighbours=())
-    gossip = GossipWire(swarm_id=swarm_id, step=10**6, round=0, sender=0, done=False,
-                        entries=(GossipEntryWire(owner=0, hops=0, yaw_rad=0.0, probs=np.array([1.0])),))
-    stale = SensorFrame(swarm_id=swarm_id, step=1, time_s=0.5, robot_id=1, image=np.zeros((4, 4, 3), np.uint8),
-                       odometry_v_mps=0.0, odometry_eta_radps=0.0, yaw_rad=0.0, neighbours=())
-    return [rng.bytes(int(rng.integers(0, 300))), encode(other), encode(gossip), b"\x81\xa6schema\x07",
-            encode(stale)]
+    other = SensorFrame(
+        swarm_id="someone-else",
+        step=1,
+        time_s=0.5,
+        robot_id=1,
+        image=np.zeros((4, 4, 3), np.uint8),
+        odometry_v_mps=0.0,
+        odometry_eta_radps=0.0,
+        yaw_rad=0.0,
+        neighbours=(),
+    )
+    gossip = GossipWire(
+        swarm_id=swarm_id,
+        step=10**6,
+        round=0,
+        sender=0,
+        done=False,
+        entries=(GossipEntryWire(owner=0, hops=0, yaw_rad=0.0, probs=np.array([1.0])),),
+    )
+    stale = SensorFrame(
+        swarm_id=swarm_id,
+        step=1,
+        time_s=0.5,
+        robot_id=1,
+        image=np.zeros((4, 4, 3), np.uint8),
+        odometry_v_mps=0.0,
+        odometry_eta_radps=0.0,
+        yaw_rad=0.0,
+        neighbours=(),
+    )
+    return [
+        rng.bytes(int(rng.integers(0, 300))),
+        encode(other),
+        encode(gossip),
+        b"\x81\xa6schema\x07",
+        encode(stale),
+    ]
 
 
 def main(endpoint: str, swarm_id: str, target: int, duration_s: float, seed: int) -> int:
@@ -40,9 +77,10 @@ def main(endpoint: str, swarm_id: str, target: int, duration_s: float, seed: int
     sent = 0
     estimates: queue.Queue = queue.Queue()
     with zenoh.open(make_zenoh_config("peer", connect=[endpoint])) as session:
-        subscriber = session.declare_subscriber(keys.estimate(target),
-                                                lambda sample: estimates.put(sample.payload.to_bytes()))
-        time.sleep(0.5)   # let gossip scouting connect us to the agents
+        subscriber = session.declare_subscriber(
+            keys.estimate(target), lambda sample: estimates.put(sample.payload.to_bytes())
+        )
+        time.sleep(0.5)  # let gossip scouting connect us to the agents
         targets = [keys.frame(target), keys.gossip(0), keys.gossip(target + 1), keys.gossip(99)]
         deadline = time.monotonic() + duration_s
         while time.monotonic() < deadline:

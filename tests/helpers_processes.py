@@ -1,4 +1,5 @@
 """Test helpers for multi-process runs: unique swarm ids, orphan checks, log checks."""
+
 from __future__ import annotations
 
 import sys
@@ -35,7 +36,9 @@ def assert_sessions_closed(log_dir: Path, names: list[str]) -> None:
     """Every named process log (``<name>.log``) reports that its zenoh session closed."""
     for name in names:
         text = (log_dir / f"{name}.log").read_text(errors="replace")
-        assert SESSION_CLOSED_LINE in text, f"{name}.log has no '{SESSION_CLOSED_LINE}' line:\n{text[-2000:]}"
+        assert SESSION_CLOSED_LINE in text, (
+            f"{name}.log has no '{SESSION_CLOSED_LINE}' line:\n{text[-2000:]}"
+        )
 
 
 def make_untrained_model(path: Path, seed: int = 0) -> Path:
@@ -69,7 +72,9 @@ def write_test_config(path: Path, model_path: Path, **values) -> Path:
         if table:
             lines.append(f"[{table}]")
         for key, value in items.items():
-            lines.append(f"{key} = {value!r}" if not isinstance(value, str) else f'{key} = "{value}"')
+            lines.append(
+                f"{key} = {value!r}" if not isinstance(value, str) else f'{key} = "{value}"'
+            )
     path.write_text("\n".join(lines) + "\n", encoding="utf-8")
     return path
 
@@ -87,9 +92,21 @@ def wait_for_text(path: Path, text: str, timeout_s: float, procs=()) -> None:
     raise AssertionError(f"{text!r} not in {path} after {timeout_s} s:\n{content}")
 
 
-def start_swarm(tmp_path: Path, model_path: Path, swarm_id: str, steps: int, n_robots: int, lease_s: float = 1.0,
-                world_delay_s: float = 0.0, world_args: tuple[str, ...] = (), world_first: bool = False,
-                with_agents: bool = True, mode: str = "lockstep", period_s: float | None = None, **values):
+def start_swarm(
+    tmp_path: Path,
+    model_path: Path,
+    swarm_id: str,
+    steps: int,
+    n_robots: int,
+    lease_s: float = 1.0,
+    world_delay_s: float = 0.0,
+    world_args: tuple[str, ...] = (),
+    world_first: bool = False,
+    with_agents: bool = True,
+    mode: str = "lockstep",
+    period_s: float | None = None,
+    **values,
+):
     """World + agents as OS processes (no launcher), for tests that need to poke at single processes.
 
     ``values`` are config keys (dotted ``table.key`` names) on top of the small defaults below.
@@ -97,9 +114,17 @@ def start_swarm(tmp_path: Path, model_path: Path, swarm_id: str, steps: int, n_r
     Agents start first (after them, the world waits ``world_delay_s``) unless ``world_first``: then
     the world's link queryable answers while it waits, and ``with_agents=False`` leaves the agents
     to ``start_agents``."""
-    config_file = write_test_config(tmp_path / "swarm.toml", model_path, steps=steps,
-                                    **{"world.n_robots": n_robots, "agent.filter.n_particles": 200,
-                                       "agent.gossip_round_timeout_s": 2.0, **values})
+    config_file = write_test_config(
+        tmp_path / "swarm.toml",
+        model_path,
+        steps=steps,
+        **{
+            "world.n_robots": n_robots,
+            "agent.filter.n_particles": 200,
+            "agent.gossip_round_timeout_s": 2.0,
+            **values,
+        },
+    )
     from deploy.config import load_config
     from deploy.config import write_config
     from deploy.runtime.launcher import plan_launch, world_command
@@ -111,8 +136,10 @@ def start_swarm(tmp_path: Path, model_path: Path, swarm_id: str, steps: int, n_r
     write_config(config, plan.config_path)
     agents = [] if world_first or not with_agents else start_agents(plan, n_robots, lease_s)
     time.sleep(world_delay_s)
-    world = start_process(world_command(plan, mode, None, lease_s, period_s) + list(world_args),
-                          plan.log_dir / "world.log")
+    world = start_process(
+        world_command(plan, mode, None, lease_s, period_s) + list(world_args),
+        plan.log_dir / "world.log",
+    )
     if world_first and with_agents:
         agents = start_agents(plan, n_robots, lease_s)
     return plan, [world] + agents
@@ -122,5 +149,7 @@ def start_agents(plan, n_robots: int, lease_s: float) -> list:
     """Agent processes 0 .. n_robots-1 of ``plan``, each logging to ``agent_<i>.log``."""
     from deploy.runtime.launcher import agent_command
 
-    return [start_process(agent_command(plan, i, lease_s), plan.log_dir / f"agent_{i}.log")
-            for i in range(n_robots)]
+    return [
+        start_process(agent_command(plan, i, lease_s), plan.log_dir / f"agent_{i}.log")
+        for i in range(n_robots)
+    ]

@@ -4,6 +4,7 @@ the ~10 s that importing torch and friends takes on a loaded machine.
 
     python tests/preloaded_agent.py GO_FILE -- <swarm agent arguments...>
 """
+
 from __future__ import annotations
 
 import sys

@@ -1,4 +1,5 @@
 """Agent processes under bad conditions: garbage on their keys, a late or missing world, signals."""
+
 from __future__ import annotations
 
 import json
@@ -12,8 +13,15 @@ import pytest
 
 from deploy.runtime.processes import start_process, stop_processes
 from deploy.runs.recorder import read_recording
-from helpers_processes import (assert_no_orphans, assert_sessions_closed, start_swarm,
-                               swarm_cli, unique_swarm_id, wait_for_text, write_test_config)
+from helpers_processes import (
+    assert_no_orphans,
+    assert_sessions_closed,
+    start_swarm,
+    swarm_cli,
+    unique_swarm_id,
+    wait_for_text,
+    write_test_config,
+)
 
 HERE = Path(__file__).resolve().parent
 
@@ -21,13 +29,26 @@ HERE = Path(__file__).resolve().parent
 def test_agent_fed_garbage_keeps_running_and_counts_drops(tmp_path, model_path):
     swarm_id = unique_swarm_id("junk")
     # realtime, 0.1 s period: the run lasts ~6 s whatever the machine, long enough for the garbage
-    plan, procs = start_swarm(tmp_path, model_path, swarm_id, steps=60, n_robots=3,
-                              mode="realtime", period_s=0.1)
+    plan, procs = start_swarm(
+        tmp_path, model_path, swarm_id, steps=60, n_robots=3, mode="realtime", period_s=0.1
+    )
     try:
         wait_for_text(plan.log_dir / "world.log", "step 2:", 90.0, procs)
         publisher = subprocess.run(
-            [sys.executable, str(HERE / "garbage_publisher.py"), plan.world_endpoint, swarm_id, "1", "1.5", "7"],
-            capture_output=True, text=True, timeout=60, cwd=HERE.parent)
+            [
+                sys.executable,
+                str(HERE / "garbage_publisher.py"),
+                plan.world_endpoint,
+                swarm_id,
+                "1",
+                "1.5",
+                "7",
+            ],
+            capture_output=True,
+            text=True,
+            timeout=60,
+            cwd=HERE.parent,
+        )
         assert publisher.returncode == 0, publisher.stdout + publisher.stderr
         assert procs[0].wait(timeout=90) == 0
     finally:
@@ -38,25 +59,31 @@ def test_agent_fed_garbage_keeps_running_and_counts_drops(tmp_path, model_path):
 
     lines = dict(line.split(" ", 1) for line in publisher.stdout.splitlines())
     sent = int(lines["SENT"])
-    counters = json.loads(lines["COUNTERS"])          # robot 1's first estimate after the garbage
+    counters = json.loads(lines["COUNTERS"])  # robot 1's first estimate after the garbage
     dropped = {name: value for name, value in counters.items() if name.startswith("drop_")}
     assert sent > 100
-    assert dropped.get("drop_malformed_total", 0) > 0          # random bytes, on the frame and gossip keys
-    assert dropped.get("drop_wrong_swarm_total", 0) > 0        # a valid frame of another swarm
-    assert dropped.get("drop_id_out_of_range_total", 0) > 0    # gossip/99 in a 3-robot swarm
-    assert dropped.get("drop_stale_frame_total", 0) > 0        # a well-formed frame of step 1, long past
-    assert sum(dropped.values()) >= sent // 4                   # roughly: everything it got is accounted for
+    assert dropped.get("drop_malformed_total", 0) > 0  # random bytes, on the frame and gossip keys
+    assert dropped.get("drop_wrong_swarm_total", 0) > 0  # a valid frame of another swarm
+    assert dropped.get("drop_id_out_of_range_total", 0) > 0  # gossip/99 in a 3-robot swarm
+    assert dropped.get("drop_stale_frame_total", 0) > 0  # a well-formed frame of step 1, long past
+    assert sum(dropped.values()) >= sent // 4  # roughly: everything it got is accounted for
     log_text = (plan.log_dir / "agent_1.log").read_text()
     assert "dropped message (malformed" in log_text
-    assert log_text.count("dropped message (malformed") < 20      # rate-limited, not one line per message
+    assert (
+        log_text.count("dropped message (malformed") < 20
+    )  # rate-limited, not one line per message
     log = read_recording(plan.out_dir / "run.mcap")
     assert log.n_steps == 60
-    assert np.isnan(log.est_poses).mean() < 0.1    # realtime: an estimate may miss its period now and then
+    assert (
+        np.isnan(log.est_poses).mean() < 0.1
+    )  # realtime: an estimate may miss its period now and then
 
 
 def test_agents_wait_for_a_late_world(tmp_path, model_path):
     swarm_id = unique_swarm_id("late")
-    plan, procs = start_swarm(tmp_path, model_path, swarm_id, steps=5, n_robots=2, world_delay_s=4.0)
+    plan, procs = start_swarm(
+        tmp_path, model_path, swarm_id, steps=5, n_robots=2, world_delay_s=4.0
+    )
     try:
         assert procs[0].wait(timeout=90) == 0
     finally:
@@ -71,8 +98,22 @@ def test_agent_without_world_gives_up_with_a_clear_error(tmp_path, model_path):
     swarm_id = unique_swarm_id("alone")
     config_file = write_test_config(tmp_path / "c.toml", model_path, **{"world.n_robots": 2})
     log_path = tmp_path / "agent.log"
-    agent = start_process(swarm_cli("agent", "--id", "1", "--swarm-id", swarm_id, "--config", str(config_file),
-                                    "--connect", "tcp/127.0.0.1:9", "--world-timeout-s", "2"), log_path)
+    agent = start_process(
+        swarm_cli(
+            "agent",
+            "--id",
+            "1",
+            "--swarm-id",
+            swarm_id,
+            "--config",
+            str(config_file),
+            "--connect",
+            "tcp/127.0.0.1:9",
+            "--world-timeout-s",
+            "2",
+        ),
+        log_path,
+    )
     try:
         assert agent.wait(timeout=60) == 1
     finally:
@@ -87,8 +128,20 @@ def test_agent_stops_cleanly_on_a_signal(tmp_path, model_path, sig):
     swarm_id = unique_swarm_id("sig")
     config_file = write_test_config(tmp_path / "c.toml", model_path, **{"world.n_robots": 2})
     log_path = tmp_path / "agent.log"
-    agent = start_process(swarm_cli("agent", "--id", "0", "--swarm-id", swarm_id, "--config", str(config_file),
-                                    "--connect", "tcp/127.0.0.1:9"), log_path)
+    agent = start_process(
+        swarm_cli(
+            "agent",
+            "--id",
+            "0",
+            "--swarm-id",
+            swarm_id,
+            "--config",
+            str(config_file),
+            "--connect",
+            "tcp/127.0.0.1:9",
+        ),
+        log_path,
+    )
     try:
         wait_for_text(log_path, "waiting for frames", 60.0, [agent])
         agent.send_signal(sig)

@@ -1,4 +1,5 @@
 """Landmark classifier: dataset, model file, inference wrapper, training, evaluation CLI."""
+
 from __future__ import annotations
 
 import json
@@ -26,9 +27,11 @@ def _square(x0: float, y0: float, size: float) -> np.ndarray:
 
 def tiny_city(name: str = "tiny") -> CityMap:
     app = Appearance((150, 60, 60), (30, 30, 60), (80, 50, 20))
-    buildings = (Building(0, "red", _square(10, 10, 8), 10.0, app),
-                 Building(1, "green", _square(40, 10, 8), 10.0, app),
-                 Building(2, "blue", _square(25, 35, 8), 10.0, app))
+    buildings = (
+        Building(0, "red", _square(10, 10, 8), 10.0, app),
+        Building(1, "green", _square(40, 10, 8), 10.0, app),
+        Building(2, "blue", _square(25, 35, 8), 10.0, app),
+    )
     return CityMap(name, buildings, (0.0, 0.0, 60.0, 55.0), np.array([[5.0, 5.0], [55.0, 5.0]]))
 
 
@@ -41,8 +44,11 @@ class FakeRenderer:
     def labels(self, poses: np.ndarray) -> np.ndarray:
         poses = np.asarray(poses, dtype=float).reshape(-1, 3)
         origin, yaw = poses[:, None, :2], poses[:, 2:3]
-        d = np.stack([np.cos(yaw), np.sin(yaw)], axis=-1)                      # (N, 1, 2)
-        a, e = self.city.facade_start[None], self.city.facade_end[None] - self.city.facade_start[None]
+        d = np.stack([np.cos(yaw), np.sin(yaw)], axis=-1)  # (N, 1, 2)
+        a, e = (
+            self.city.facade_start[None],
+            self.city.facade_end[None] - self.city.facade_start[None],
+        )
         denom = d[..., 0] * e[..., 1] - d[..., 1] * e[..., 0]
         rel = a - origin
         with np.errstate(divide="ignore", invalid="ignore"):
@@ -74,15 +80,24 @@ def city() -> CityMap:
 @pytest.fixture(scope="module")
 def datasets(city):
     renderer = FakeRenderer(city)
-    return {split: make_dataset(city, renderer, 12, 3, split, {"fake": True}, FAST) for split in ("train", "test")}
+    return {
+        split: make_dataset(city, renderer, 12, 3, split, {"fake": True}, FAST)
+        for split in ("train", "test")
+    }
 
 
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory, city, datasets):
-    result = train_classifier(datasets["train"], TrainConfig(seed=1, epochs=15, patience=15,
-                                                             channels=(4, 8, 8), hidden=16))
+    result = train_classifier(
+        datasets["train"],
+        TrainConfig(seed=1, epochs=15, patience=15, channels=(4, 8, 8), hidden=16),
+    )
     path = tmp_path_factory.mktemp("model") / "tiny.pt"
-    card = {"map_id": city.map_id, "map_name": city.name, "class_names": datasets["train"].class_names}
+    card = {
+        "map_id": city.map_id,
+        "map_name": city.name,
+        "class_names": datasets["train"].class_names,
+    }
     save_model(result.model, card, path)
     return path, result
 
@@ -113,7 +128,10 @@ def test_train_test_disjoint(datasets):
     assert train.metadata["seed_sequence"] != test.metadata["seed_sequence"]
     gap_m = np.linalg.norm(train.poses[:, None, :2] - test.poses[None, :, :2], axis=-1).min()
     assert gap_m >= 2 * FAST.split_margin_m - 1e-9
-    assert split_mask(train.poses, "train", FAST).all() and not split_mask(train.poses, "test", FAST).any()
+    assert (
+        split_mask(train.poses, "train", FAST).all()
+        and not split_mask(train.poses, "test", FAST).any()
+    )
 
 
 def test_dataset_roundtrip_npz(tmp_path, datasets):
@@ -136,8 +154,9 @@ def test_predict_valid_probability_vectors(trained, city):
         assert p.dtype == np.float64 and p.shape == (4,)
         assert np.all(np.isfinite(p)) and np.all(p >= 0) and abs(p.sum() - 1.0) < 1e-12
     image = rng.integers(0, 256, (H, W, 3), dtype=np.uint8)
-    assert np.array_equal(clf.predict(image), clf.predict(image))                 # deterministic
+    assert np.array_equal(clf.predict(image), clf.predict(image))  # deterministic
     import cv2
+
     assert cv2.getNumThreads() == 1
 
 
@@ -147,13 +166,16 @@ def test_softmax_rejects_non_finite():
         softmax_float64(np.array([np.nan, 0.0]))
 
 
-@pytest.mark.parametrize("image, message", [
-    (np.zeros((H, W), np.uint8), "shape"),
-    (np.zeros((H + 1, W, 3), np.uint8), "shape"),
-    (np.zeros((H, W, 3), np.float32), "uint8"),
-    (np.zeros((0, W, 3), np.uint8), "empty"),
-    ([[1, 2, 3]], "numpy array"),
-])
+@pytest.mark.parametrize(
+    "image, message",
+    [
+        (np.zeros((H, W), np.uint8), "shape"),
+        (np.zeros((H + 1, W, 3), np.uint8), "shape"),
+        (np.zeros((H, W, 3), np.float32), "uint8"),
+        (np.zeros((0, W, 3), np.uint8), "empty"),
+        ([[1, 2, 3]], "numpy array"),
+    ],
+)
 def test_bad_images_raise(trained, city, image, message):
     clf = LandmarkClassifier.load(trained[0], city)
     with pytest.raises(ValueError, match=message):
@@ -169,23 +191,34 @@ def test_map_mismatch_raises_naming_both_ids(trained):
 
 def test_missing_corrupt_or_disagreeing_onnx_raise_naming_the_file(tmp_path, trained, city):
     from agent.classifier.inference import file_sha256
+
     good_onnx = trained[0].with_suffix(".onnx").read_bytes()
     card = json.loads(trained[0].with_suffix(".json").read_text())
-    for name, content in [("truncated", good_onnx[: len(good_onnx) // 2]), ("garbage", b"\x00garbage" * 50)]:
+    for name, content in [
+        ("truncated", good_onnx[: len(good_onnx) // 2]),
+        ("garbage", b"\x00garbage" * 50),
+    ]:
         path = tmp_path / f"{name}.pt"
         path.with_suffix(".onnx").write_bytes(content)
-        path.with_suffix(".json").write_text(json.dumps({**card, "onnx": {
-            **card["onnx"], "sha256": file_sha256(path.with_suffix(".onnx"))}}))    # the card vouches for it
-        with pytest.raises(ValueError, match=f"model file {path.with_suffix('.onnx')} is not a readable ONNX"):
+        path.with_suffix(".json").write_text(
+            json.dumps(
+                {**card, "onnx": {**card["onnx"], "sha256": file_sha256(path.with_suffix(".onnx"))}}
+            )
+        )  # the card vouches for it
+        with pytest.raises(
+            ValueError, match=f"model file {path.with_suffix('.onnx')} is not a readable ONNX"
+        ):
             LandmarkClassifier.load(path, city)
-    swapped = tmp_path / "swapped.pt"                    # another model's export under this card
+    swapped = tmp_path / "swapped.pt"  # another model's export under this card
     swapped.with_suffix(".onnx").write_bytes(good_onnx + b"\x00")
     swapped.with_suffix(".json").write_text(json.dumps(card))
     with pytest.raises(ValueError, match=r"swapped.onnx does not match its card .*swapped.json"):
         LandmarkClassifier.load(swapped, city)
     no_record = tmp_path / "old.pt"
     no_record.with_suffix(".onnx").write_bytes(good_onnx)
-    no_record.with_suffix(".json").write_text(json.dumps({k: v for k, v in card.items() if k != "onnx"}))
+    no_record.with_suffix(".json").write_text(
+        json.dumps({k: v for k, v in card.items() if k != "onnx"})
+    )
     with pytest.raises(ValueError, match=r"old.json has no 'onnx' record"):
         LandmarkClassifier.load(no_record, city)
     missing = tmp_path / "missing.pt"
@@ -201,10 +234,19 @@ def test_onnx_card_disagreeing_on_classes_raises(tmp_path, trained, city):
     path = tmp_path / "m.pt"
     path.with_suffix(".onnx").write_bytes(trained[0].with_suffix(".onnx").read_bytes())
     from agent.classifier.dataset import class_names_for
+
     other = tiny_city_with_extra()
     arch = {**card["architecture"], "n_classes": 5}
-    path.with_suffix(".json").write_text(json.dumps({**card, "architecture": arch, "map_id": other.map_id,
-                                                     "class_names": class_names_for(other)}))
+    path.with_suffix(".json").write_text(
+        json.dumps(
+            {
+                **card,
+                "architecture": arch,
+                "map_id": other.map_id,
+                "class_names": class_names_for(other),
+            }
+        )
+    )
     with pytest.raises(ValueError, match=r"gives 4 logits .* lists 5 classes: they disagree"):
         LandmarkClassifier.load(path, other)
 
@@ -217,9 +259,13 @@ def tiny_city_with_extra() -> CityMap:
 
 
 def test_wrong_architecture_in_file_raises(tmp_path, city):
-    model = LandmarkCnn(CnnArchitecture(n_classes=3, height_px=H, width_px=W, channels=(4, 8, 8), hidden=16))
+    model = LandmarkCnn(
+        CnnArchitecture(n_classes=3, height_px=H, width_px=W, channels=(4, 8, 8), hidden=16)
+    )
     path = tmp_path / "m.pt"
-    save_model(model, {"map_id": city.map_id, "class_names": ["red", "green", "blue", "none"]}, path)
+    save_model(
+        model, {"map_id": city.map_id, "class_names": ["red", "green", "blue", "none"]}, path
+    )
     with pytest.raises(ValueError, match="classes"):
         LandmarkClassifier.load(path, city)
 
@@ -229,9 +275,10 @@ def test_training_lowers_loss_and_learns(trained, datasets, city):
     history = trained[1].history
     assert history[-1]["train_loss"] < 0.5 * history[0]["train_loss"]
     clf = LandmarkClassifier.load(trained[0], city)
-    result = evaluate_probabilities(clf.predict_batch(datasets["test"].images), datasets["test"].labels,
-                                    clf.class_names, True)
-    assert result.accuracy > 0.9                        # colour-coded images are easy
+    result = evaluate_probabilities(
+        clf.predict_batch(datasets["test"].images), datasets["test"].labels, clf.class_names, True
+    )
+    assert result.accuracy > 0.9  # colour-coded images are easy
 
 
 def test_training_deterministic(datasets):
@@ -243,13 +290,17 @@ def test_training_deterministic(datasets):
 
 def test_augment_shift_and_gain():
     images = np.tile(np.arange(W, dtype=np.uint8)[None, None, :, None], (2, H, 1, 3)) * 5
-    out = augment_batch(images, np.random.default_rng(0), TrainConfig(max_shift_px=0, gain_jitter=0.0))
+    out = augment_batch(
+        images, np.random.default_rng(0), TrainConfig(max_shift_px=0, gain_jitter=0.0)
+    )
     assert np.array_equal(out, images)
-    shifted = augment_batch(images, np.random.default_rng(0), TrainConfig(max_shift_px=3, gain_jitter=0.0))
+    shifted = augment_batch(
+        images, np.random.default_rng(0), TrainConfig(max_shift_px=3, gain_jitter=0.0)
+    )
     assert shifted.shape == images.shape
     columns = shifted[:, 0, :, 0].astype(int)
     steps = np.diff(columns, axis=1)
-    assert np.all((steps == 0) | (steps == 5))          # still a shifted copy of the ramp
+    assert np.all((steps == 0) | (steps == 5))  # still a shifted copy of the ramp
 
 
 # ---- evaluation -------------------------------------------------------------------------------
@@ -258,7 +309,7 @@ def test_evaluate_known_outcome():
     labels = np.array([0, 1, 1, 2])
     result = evaluate_probabilities(probs, labels, ["a", "b", "none"], has_none_class=True)
     assert result.accuracy == 0.75
-    assert result.accuracy_landmarks_only == 1.0        # sample 1: b beats a once none is dropped
+    assert result.accuracy_landmarks_only == 1.0  # sample 1: b beats a once none is dropped
     assert result.accuracy_landmark_images == pytest.approx(2 / 3)
     assert result.per_class == {"a": 1.0, "b": 0.5, "none": 1.0}
 
@@ -270,23 +321,46 @@ def test_eval_cli_json(tmp_path, trained, datasets, city, monkeypatch):
     monkeypatch.setattr(cli_classifier, "load_map_or_default", lambda _path: city)
     datasets["test"].save(tmp_path / "data" / "test.npz")
     png = tmp_path / "confusion.png"
-    result = CliRunner().invoke(app, ["classifier", "eval", "--model", str(trained[0]), "--data",
-                                      str(tmp_path / "data"), "--json", "--confusion", str(png)])
+    result = CliRunner().invoke(
+        app,
+        [
+            "classifier",
+            "eval",
+            "--model",
+            str(trained[0]),
+            "--data",
+            str(tmp_path / "data"),
+            "--json",
+            "--confusion",
+            str(png),
+        ],
+    )
     assert result.exit_code == 0, result.output
     report = json.loads(result.output)
     assert {"accuracy", "per_class", "n", "accuracy_landmarks_only"} <= report.keys()
-    assert report["n"] == len(datasets["test"].labels) and set(report["per_class"]) == {"red", "green", "blue", "none"}
+    assert report["n"] == len(datasets["test"].labels) and set(report["per_class"]) == {
+        "red",
+        "green",
+        "blue",
+        "none",
+    }
     assert png.stat().st_size > 1000
 
 
-def test_eval_cli_uses_the_shipped_model_without_model(tmp_path, trained, datasets, city, monkeypatch):
+def test_eval_cli_uses_the_shipped_model_without_model(
+    tmp_path, trained, datasets, city, monkeypatch
+):
     from deploy.cli import classifier as cli_classifier
     from deploy.cli.app import app
 
     monkeypatch.setattr(cli_classifier, "load_map_or_default", lambda _path: city)
-    monkeypatch.setattr(cli_classifier, "default_model_path", lambda: trained[0])   # "shipped" for this city
+    monkeypatch.setattr(
+        cli_classifier, "default_model_path", lambda: trained[0]
+    )  # "shipped" for this city
     datasets["test"].save(tmp_path / "data" / "test.npz")
-    result = CliRunner().invoke(app, ["classifier", "eval", "--data", str(tmp_path / "data"), "--json"])
+    result = CliRunner().invoke(
+        app, ["classifier", "eval", "--data", str(tmp_path / "data"), "--json"]
+    )
     assert result.exit_code == 0, result.output
     assert json.loads(result.output)["n"] == len(datasets["test"].labels)
 
@@ -312,8 +386,11 @@ def test_shipped_model_refuses_other_camera_settings():
 
     from world.config import CameraConfig
     from world.default_map import default_city
+
     city = default_city()
-    LandmarkClassifier.load(default_model_path(), city, camera=CameraConfig())   # the camera it was trained for
+    LandmarkClassifier.load(
+        default_model_path(), city, camera=CameraConfig()
+    )  # the camera it was trained for
     other = dataclasses.replace(CameraConfig(), pixel_noise_std=9.0)
     with pytest.raises(ValueError, match="pixel_noise_std: model 6.0 vs now 9.0"):
         LandmarkClassifier.load(default_model_path(), city, camera=other)
@@ -329,6 +406,7 @@ def test_shipped_model_accuracy_on_fresh_test_set_near_paper():
     from world.camera import CameraRenderer
     from world.config import CameraConfig
     from world.default_map import default_city
+
     city = default_city()
     clf = LandmarkClassifier.load(default_model_path(), city, camera=CameraConfig())
     data = make_dataset(city, CameraRenderer(city, CameraConfig()), 30, 987_654, "test", {})
@@ -339,39 +417,52 @@ def test_shipped_model_accuracy_on_fresh_test_set_near_paper():
 # ---- calibration (temperature scaling) ---------------------------------------------------------
 def test_fit_temperature_recovers_known_temperature():
     from agent.classifier.calibration import fit_temperature, negative_log_likelihood
+
     rng = np.random.default_rng(5)
     logits = rng.normal(0.0, 3.0, (4000, 6))
-    true_t = 2.0                                             # labels drawn from softmax(logits / 2)
+    true_t = 2.0  # labels drawn from softmax(logits / 2)
     probs = softmax_float64(logits / true_t)
     labels = (probs.cumsum(axis=1) > rng.uniform(size=(4000, 1))).argmax(axis=1)
     fitted = fit_temperature(logits, labels)
     assert fitted == pytest.approx(true_t, rel=0.1)
-    assert negative_log_likelihood(logits, labels, fitted) < negative_log_likelihood(logits, labels, 1.0)
+    assert negative_log_likelihood(logits, labels, fitted) < negative_log_likelihood(
+        logits, labels, 1.0
+    )
 
 
 def test_expected_calibration_error_by_hand():
     from agent.classifier.calibration import expected_calibration_error
+
     # 4 bins: (0.75, 1] holds 0.9, 0.9 (one right): |0.5 - 0.9| * 2/4; (0.5, 0.75] holds 0.6, 0.6 (both right): 0.4 * 2/4
     probs = np.array([[0.9, 0.1], [0.9, 0.1], [0.6, 0.4], [0.4, 0.6]])
     labels = np.array([0, 1, 0, 1])
-    assert expected_calibration_error(probs, labels, n_bins=4) == pytest.approx(0.5 * 0.4 + 0.5 * 0.4)
-    assert expected_calibration_error(probs, labels, n_bins=1) == pytest.approx(0.0)   # acc 0.75, conf 0.75
+    assert expected_calibration_error(probs, labels, n_bins=4) == pytest.approx(
+        0.5 * 0.4 + 0.5 * 0.4
+    )
+    assert expected_calibration_error(probs, labels, n_bins=1) == pytest.approx(
+        0.0
+    )  # acc 0.75, conf 0.75
     with pytest.raises(ValueError, match="labels"):
         expected_calibration_error(probs, np.array([0, 1, 2, 0]))
 
 
 def test_card_temperature_applied_in_predict(tmp_path, trained, city):
     from agent.classifier.model import card_path
+
     path, _ = trained
     card = json.loads(card_path(path).read_text())
     plain = LandmarkClassifier.load(path, city)
     image = np.random.default_rng(2).integers(0, 256, (H, W, 3), dtype=np.uint8)
     logits = plain.logits_batch(image[None])[0]
-    assert plain.temperature == 1.0 and plain.predict(image) == pytest.approx(softmax_float64(logits))
+    assert plain.temperature == 1.0 and plain.predict(image) == pytest.approx(
+        softmax_float64(logits)
+    )
     for temperature, ok in ((2.5, True), (0.0, False), ("hot", False)):
         copy = tmp_path / f"t{temperature}.pt"
         copy.with_suffix(".onnx").write_bytes(path.with_suffix(".onnx").read_bytes())
-        card_path(copy).write_text(json.dumps({**card, "calibration": {"temperature": temperature}}))
+        card_path(copy).write_text(
+            json.dumps({**card, "calibration": {"temperature": temperature}})
+        )
         if ok:
             hot = LandmarkClassifier.load(copy, city)
             assert hot.predict(image) == pytest.approx(softmax_float64(logits / 2.5))
@@ -393,6 +484,7 @@ def test_onnx_probabilities_equal_torch_on_rendered_images():
     from world.camera import CameraRenderer
     from world.config import CameraConfig
     from world.default_map import default_city
+
     city = default_city()
     onnx = LandmarkClassifier.load(default_model_path(), city, camera=CameraConfig())
     reference = LandmarkClassifier.from_torch(load_model(default_model_path())[0], onnx.card)
@@ -406,9 +498,14 @@ def test_agent_process_never_imports_torch(tmp_path):
     """What `swarm run` starts for each robot (deploy.runtime.agent_process + its classifier and pipeline)."""
     import subprocess
     import sys
-    code = ("import sys; import deploy.runtime.agent_process; from deploy.config import RunConfig; "
-            "from deploy.run_setup import load_city, load_classifier; from agent.robot import RobotPipeline; "
-            "config = RunConfig(); city = load_city(config); classifier = load_classifier(config, city); "
-            "print(sorted(m for m in sys.modules if m.split('.')[0] in ('torch', 'numba', 'onnx', 'llvmlite')))")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+
+    code = (
+        "import sys; import deploy.runtime.agent_process; from deploy.config import RunConfig; "
+        "from deploy.run_setup import load_city, load_classifier; from agent.robot import RobotPipeline; "
+        "config = RunConfig(); city = load_city(config); classifier = load_classifier(config, city); "
+        "print(sorted(m for m in sys.modules if m.split('.')[0] in ('torch', 'numba', 'onnx', 'llvmlite')))"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, check=True
+    ).stdout
     assert out.strip() == "[]"

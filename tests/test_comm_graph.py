@@ -1,4 +1,5 @@
 """Communication graph: range graph, hop distances, components, link overrides."""
+
 from __future__ import annotations
 
 from collections import deque
@@ -6,7 +7,12 @@ from collections import deque
 import numpy as np
 import pytest
 
-from world.comm_graph import LinkOverrides, adjacency_from_positions, connected_components, hop_distances
+from world.comm_graph import (
+    LinkOverrides,
+    adjacency_from_positions,
+    connected_components,
+    hop_distances,
+)
 
 
 def _adjacency(n, edges):
@@ -41,7 +47,7 @@ def test_range_graph_from_positions():
     expected = _adjacency(4, [(0, 1), (0, 3)])
     expected[1, 3] = expected[3, 1] = np.hypot(5.0, 5.999) < 6.0
     np.testing.assert_array_equal(adj, expected)
-    assert not adj[1, 2]                                  # exactly 6 m apart: not "closer than" r
+    assert not adj[1, 2]  # exactly 6 m apart: not "closer than" r
 
 
 def test_hop_distances_on_hand_made_layout():
@@ -81,7 +87,7 @@ def test_cut_bridge_splits_and_restore_merges():
     assert "2-3" in links.describe()
     assert links.restore(2, 3) is True
     assert connected_components(links.apply(LAYOUT)) == [[0, 1, 2, 3, 4, 5], [6]]
-    assert links.restore(2, 3) is False                   # nothing left to restore
+    assert links.restore(2, 3) is False  # nothing left to restore
     assert links.describe() == "no overrides"
 
 
@@ -97,12 +103,12 @@ def test_partition_gives_exactly_the_groups_and_heal_restores():
     full = np.ones((6, 6), dtype=bool)
     np.fill_diagonal(full, False)
     links = LinkOverrides(6)
-    links.partition([[0, 4], [2]])                        # 1, 3, 5 form "the rest"
+    links.partition([[0, 4], [2]])  # 1, 3, 5 form "the rest"
     assert connected_components(links.apply(full)) == [[0, 4], [1, 3, 5], [2]]
     assert links.describe() == "partition: [0, 4] | [2] | [1, 3, 5]"
-    links.restore(0, 2)                                   # exempt one cross-group link
+    links.restore(0, 2)  # exempt one cross-group link
     assert connected_components(links.apply(full)) == [[0, 2, 4], [1, 3, 5]]
-    links.partition([[0, 1, 2], [3, 4, 5]])               # replaces the previous partition
+    links.partition([[0, 1, 2], [3, 4, 5]])  # replaces the previous partition
     assert connected_components(links.apply(full)) == [[0, 1, 2], [3, 4, 5]]
     links.cut(0, 1)
     links.heal()
@@ -110,19 +116,22 @@ def test_partition_gives_exactly_the_groups_and_heal_restores():
     assert not links.active
 
 
-@pytest.mark.parametrize("call, match", [
-    (lambda links: links.cut(0, 7), "outside the swarm"),
-    (lambda links: links.cut(-1, 2), "outside the swarm"),
-    (lambda links: links.cut(2, 2), "itself"),
-    (lambda links: links.restore(1.5, 2), "integer"),
-    (lambda links: links.cut("a", 2), "integer"),
-    (lambda links: links.partition([]), "at least one group"),
-    (lambda links: links.partition([[0, 1], []]), "empty"),
-    (lambda links: links.partition([[0, 1], [1, 2]]), "robot 1 is in group 0 and group 1"),
-    (lambda links: links.partition([[0, 9]]), "outside the swarm"),
-    (lambda links: links.partition([0, 1]), "list of robot ids"),
-    (lambda links: links.apply(np.zeros((3, 3), bool)), "swarm has 7"),
-])
+@pytest.mark.parametrize(
+    "call, match",
+    [
+        (lambda links: links.cut(0, 7), "outside the swarm"),
+        (lambda links: links.cut(-1, 2), "outside the swarm"),
+        (lambda links: links.cut(2, 2), "itself"),
+        (lambda links: links.restore(1.5, 2), "integer"),
+        (lambda links: links.cut("a", 2), "integer"),
+        (lambda links: links.partition([]), "at least one group"),
+        (lambda links: links.partition([[0, 1], []]), "empty"),
+        (lambda links: links.partition([[0, 1], [1, 2]]), "robot 1 is in group 0 and group 1"),
+        (lambda links: links.partition([[0, 9]]), "outside the swarm"),
+        (lambda links: links.partition([0, 1]), "list of robot ids"),
+        (lambda links: links.apply(np.zeros((3, 3), bool)), "swarm has 7"),
+    ],
+)
 def test_overrides_validate_ids(call, match):
     with pytest.raises(ValueError, match=match):
         call(LinkOverrides(7))

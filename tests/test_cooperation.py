@@ -1,12 +1,19 @@
 """Fusion mode "coop": belief summaries, the range likelihood and recovery, on hand-built inputs."""
+
 import math
 
 import numpy as np
 import pytest
 
 from agent.config import CooperationConfig, RecoveryConfig
-from agent.cooperation import (BeliefSummary, RangeNeighbour, check_belief, in_range_probability,
-                               range_log_likelihood, usable_neighbours)
+from agent.cooperation import (
+    BeliefSummary,
+    RangeNeighbour,
+    check_belief,
+    in_range_probability,
+    range_log_likelihood,
+    usable_neighbours,
+)
 from agent.gossip import GossipEntry
 from agent.recovery import RecoveryMonitor
 from agent.validation import InvalidInput
@@ -23,7 +30,9 @@ def test_in_range_probability_is_half_on_the_disk_edge_and_falls_off():
     points = np.array([[0.0, 0.0], [6.0, 0.0], [0.0, 7.0], [20.0, 0.0]])
     p = in_range_probability(points, b, 6.0, softness_m=1.0)
     assert p[0] == pytest.approx(1.0, abs=1e-6) and p[1] == pytest.approx(0.5, abs=1e-7)
-    assert p[2] == pytest.approx(0.5 * (1 + math.erf(-1 / math.sqrt(2))), abs=1e-6)   # Phi(-1) = 0.1587
+    assert p[2] == pytest.approx(
+        0.5 * (1 + math.erf(-1 / math.sqrt(2))), abs=1e-6
+    )  # Phi(-1) = 0.1587
     assert p[3] < 1e-12
 
 
@@ -32,9 +41,13 @@ def test_range_likelihood_is_a_bounded_robust_mixture():
     near = RangeNeighbour(1, 1, belief(0.0, 0.0))
     log_like = range_log_likelihood(particles, [near], 6.0, COOP)
     assert log_like[0] == pytest.approx(0.0, abs=1e-5)
-    floor = COOP.likelihood_exponent * math.log(COOP.outlier_probability)     # confidence 1: a = 1 - outlier
+    floor = COOP.likelihood_exponent * math.log(
+        COOP.outlier_probability
+    )  # confidence 1: a = 1 - outlier
     assert log_like[1] == pytest.approx(floor, abs=1e-9)
-    half = range_log_likelihood(particles, [RangeNeighbour(1, 1, belief(0.0, 0.0, confidence=0.5))], 6.0, COOP)
+    half = range_log_likelihood(
+        particles, [RangeNeighbour(1, 1, belief(0.0, 0.0, confidence=0.5))], 6.0, COOP
+    )
     assert half[1] == pytest.approx(COOP.likelihood_exponent * math.log(1 - 0.5 * 0.9), abs=1e-9)
 
 
@@ -49,11 +62,13 @@ def test_a_far_wrong_neighbour_does_not_reshape_my_cloud():
 
 def test_only_confident_narrow_summaries_within_max_hops_are_used():
     probs = np.array([0.5, 0.5])
-    entries = [GossipEntry(1, 1, 0.0, probs, belief(0, 0)),
-               GossipEntry(2, 1, 0.0, probs, belief(0, 0, confidence=0.2)),        # not confident
-               GossipEntry(3, 1, 0.0, probs, belief(0, 0, var=100.0)),            # 10 m std: too wide
-               GossipEntry(4, 3, 0.0, probs, belief(0, 0)),                       # 3 hops > max_hops
-               GossipEntry(5, 2, 0.0, probs, None)]
+    entries = [
+        GossipEntry(1, 1, 0.0, probs, belief(0, 0)),
+        GossipEntry(2, 1, 0.0, probs, belief(0, 0, confidence=0.2)),  # not confident
+        GossipEntry(3, 1, 0.0, probs, belief(0, 0, var=100.0)),  # 10 m std: too wide
+        GossipEntry(4, 3, 0.0, probs, belief(0, 0)),  # 3 hops > max_hops
+        GossipEntry(5, 2, 0.0, probs, None),
+    ]
     assert [n.owner for n in usable_neighbours(entries, COOP)] == [1]
 
 
@@ -63,25 +78,40 @@ def test_a_neighbour_heard_only_through_others_is_farther_than_the_range():
     two_hops = RangeNeighbour(1, 2, belief(0.0, 0.0, var=0.0))
     on = range_log_likelihood(particles, [two_hops], 6.0, COOP)
     off = range_log_likelihood(particles, [two_hops], 6.0, CooperationConfig(out_of_range=False))
-    assert off[0] == pytest.approx(off[1], abs=1e-3)                     # both well inside 12 m: about the same
-    assert on[1] > on[0] + 0.5 * COOP.likelihood_exponent               # 2 m from j is implausible, 9 m is not
+    assert off[0] == pytest.approx(off[1], abs=1e-3)  # both well inside 12 m: about the same
+    assert on[1] > on[0] + 0.5 * COOP.likelihood_exponent  # 2 m from j is implausible, 9 m is not
     assert on[1] == pytest.approx(off[1], abs=1e-3)
     far = RangeNeighbour(1, COOP.max_hops + 1, belief(0.0, 0.0, var=0.0))
     only_out = range_log_likelihood(particles, [far], 6.0, COOP)
-    assert only_out[2] == pytest.approx(0.0, abs=1e-9) and only_out[0] < -0.5 * COOP.likelihood_exponent
-    assert np.all(range_log_likelihood(particles, [far], 6.0, CooperationConfig(out_of_range=False)) == 0.0)
+    assert (
+        only_out[2] == pytest.approx(0.0, abs=1e-9)
+        and only_out[0] < -0.5 * COOP.likelihood_exponent
+    )
+    assert np.all(
+        range_log_likelihood(particles, [far], 6.0, CooperationConfig(out_of_range=False)) == 0.0
+    )
     entries = [GossipEntry(1, COOP.max_hops + 1, 0.0, np.array([0.5, 0.5]), belief(0, 0))]
     assert usable_neighbours(entries, COOP) == []
     assert [n.hops for n in usable_neighbours(entries, COOP, any_hops=True)] == [COOP.max_hops + 1]
 
 
-@pytest.mark.parametrize("position, covariance, confidence", [
-    ([np.nan, 0.0], np.eye(2), 0.5), ([0.0, 0.0], -np.eye(2), 0.5), ([0.0, 0.0], [[1.0, 0.5], [0.2, 1.0]], 0.5),
-    ([500.0, 0.0], np.eye(2), 0.5), ([0.0, 0.0], np.eye(2), 1.5), ([0.0, 0.0], [[1.0, 3.0], [3.0, 1.0]], 0.5),
-])
+@pytest.mark.parametrize(
+    "position, covariance, confidence",
+    [
+        ([np.nan, 0.0], np.eye(2), 0.5),
+        ([0.0, 0.0], -np.eye(2), 0.5),
+        ([0.0, 0.0], [[1.0, 0.5], [0.2, 1.0]], 0.5),
+        ([500.0, 0.0], np.eye(2), 0.5),
+        ([0.0, 0.0], np.eye(2), 1.5),
+        ([0.0, 0.0], [[1.0, 3.0], [3.0, 1.0]], 0.5),
+    ],
+)
 def test_bad_beliefs_are_rejected(position, covariance, confidence):
     with pytest.raises(InvalidInput) as error:
-        check_belief(BeliefSummary(np.array(position), np.array(covariance), confidence), (-10, -10, 130, 130))
+        check_belief(
+            BeliefSummary(np.array(position), np.array(covariance), confidence),
+            (-10, -10, 130, 130),
+        )
     assert error.value.reason == "bad_belief"
 
 
@@ -110,7 +140,14 @@ def test_confident_disagreeing_neighbours_make_a_less_confident_robot_lost_but_n
     assert weak.status == "lost"
     strong = _monitor()
     for _ in range(50):
-        strong.observe(1.0, 1.0, 1.0, np.zeros(2), np.eye(2), [RangeNeighbour(1, 1, belief(100.0, 100.0, confidence=0.9))])
+        strong.observe(
+            1.0,
+            1.0,
+            1.0,
+            np.zeros(2),
+            np.eye(2),
+            [RangeNeighbour(1, 1, belief(100.0, 100.0, confidence=0.9))],
+        )
     assert strong.status == "tracking"
 
 
@@ -118,7 +155,7 @@ def test_redraw_samples_around_neighbours_only_when_not_tracking():
     rng = np.random.default_rng(1)
     monitor = _monitor()
     neighbours = [RangeNeighbour(1, 1, belief(50.0, 20.0, var=0.0))]
-    free = lambda n: np.zeros((n, 3))                            # noqa: E731
+    free = lambda n: np.zeros((n, 3))  # noqa: E731
     poses, n_global = monitor.redraw_poses(neighbours, 1000, 0.5, rng, free)
     assert n_global == 0 and len(poses) == 100
     assert np.all(np.hypot(poses[:, 0] - 50.0, poses[:, 1] - 20.0) <= 6.0 + 1e-9)

@@ -3,6 +3,7 @@
 Each test uses its own swarm id (the token the orphan scan looks for) and free 127.0.0.1 ports, and
 checks that every process exited with code 0 and logged its zenoh session closing.
 """
+
 from __future__ import annotations
 
 import json
@@ -20,16 +21,32 @@ from deploy.runs.metrics import compute_metrics, metrics_json
 from deploy.runtime.processes import start_process, stop_processes
 from deploy.runs.recorder import read_recording
 from deploy.sim.in_process import run_in_process
-from helpers_processes import (assert_no_orphans, assert_sessions_closed, start_swarm,
-                              swarm_cli, unique_swarm_id, wait_for_text, write_test_config)
+from helpers_processes import (
+    assert_no_orphans,
+    assert_sessions_closed,
+    start_swarm,
+    swarm_cli,
+    unique_swarm_id,
+    wait_for_text,
+    write_test_config,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
-LOCALIZATION_KEYS = {"mean_error_m", "median_error_m", "max_final_error_m", "convergence_step", "robots",
-                     "identification", "converged_count"}
+LOCALIZATION_KEYS = {
+    "mean_error_m",
+    "median_error_m",
+    "max_final_error_m",
+    "convergence_step",
+    "robots",
+    "identification",
+    "converged_count",
+}
 
 
 def run_cli(args: list[str], timeout_s: float = 150.0) -> subprocess.CompletedProcess:
-    return subprocess.run(swarm_cli(*args), cwd=ROOT, capture_output=True, text=True, timeout=timeout_s)
+    return subprocess.run(
+        swarm_cli(*args), cwd=ROOT, capture_output=True, text=True, timeout=timeout_s
+    )
 
 
 def test_swarm_run_equals_swarm_sim_bit_for_bit(tmp_path, model_path):
@@ -38,22 +55,43 @@ def test_swarm_run_equals_swarm_sim_bit_for_bit(tmp_path, model_path):
     # (the in-process reference never times out; any timeout would show in the counters compared below)
     # fusion mode "coop" (the default) with every robot "tracking" from step 0, so belief summaries travel
     # on the wire and the range likelihood weighs particles in every step
-    config_file = write_test_config(tmp_path / "run.toml", model_path, seed=3, steps=15,
-                                    **{"world.n_robots": 5, "agent.filter.n_particles": 300,
-                                       "agent.gossip_round_timeout_s": 5.0, "agent.fusion.mode": "coop",
-                                       "agent.recovery.tracking_mass": 0.0, "agent.recovery.tracking_std_m": 10000.0,
-                                       "agent.cooperation.max_belief_std_m": 10000.0,
-                                       "agent.cooperation.min_confidence": 0.0,
-                                       "agent.cooperation.tracking_likelihood_exponent": 0.5})
+    config_file = write_test_config(
+        tmp_path / "run.toml",
+        model_path,
+        seed=3,
+        steps=15,
+        **{
+            "world.n_robots": 5,
+            "agent.filter.n_particles": 300,
+            "agent.gossip_round_timeout_s": 5.0,
+            "agent.fusion.mode": "coop",
+            "agent.recovery.tracking_mass": 0.0,
+            "agent.recovery.tracking_std_m": 10000.0,
+            "agent.cooperation.max_belief_std_m": 10000.0,
+            "agent.cooperation.min_confidence": 0.0,
+            "agent.cooperation.tracking_likelihood_exponent": 0.5,
+        },
+    )
     out = tmp_path / "run"
     started = time.perf_counter()
-    result = run_cli(["run", "--config", str(config_file), "--out", str(out), "--swarm-id", swarm_id])
+    result = run_cli(
+        ["run", "--config", str(config_file), "--out", str(out), "--swarm-id", swarm_id]
+    )
     wall_s = time.perf_counter() - started
     assert result.returncode == 0, result.stdout + result.stderr
     assert_no_orphans(swarm_id)
     assert_sessions_closed(out / "logs", ["world"] + [f"agent_{i}" for i in range(5)])
-    assert swarm_id in result.stderr and "tcp/127.0.0.1:" in result.stderr   # printed for `swarm link`
-    for name in ("metrics.json", "run.mcap", "trajectories.png", "particles.png", "errors.png", "config.json"):
+    assert (
+        swarm_id in result.stderr and "tcp/127.0.0.1:" in result.stderr
+    )  # printed for `swarm link`
+    for name in (
+        "metrics.json",
+        "run.mcap",
+        "trajectories.png",
+        "particles.png",
+        "errors.png",
+        "config.json",
+    ):
         assert (out / name).is_file(), name
     metrics_text = (out / "metrics.json").read_text()
     assert LOCALIZATION_KEYS <= set(json.loads(metrics_text))
@@ -65,8 +103,18 @@ def test_swarm_run_equals_swarm_sim_bit_for_bit(tmp_path, model_path):
     assert metrics_text == metrics_json(compute_metrics(reference))
     distributed = read_recording(out / "run.mcap")
     assert distributed.n_steps == reference.n_steps == 15
-    for name in ("est_poses", "est_covariances", "true_poses", "own_labels", "fused_labels", "adjacency", "alive"):
-        np.testing.assert_array_equal(getattr(distributed, name), getattr(reference, name), err_msg=name)
+    for name in (
+        "est_poses",
+        "est_covariances",
+        "true_poses",
+        "own_labels",
+        "fused_labels",
+        "adjacency",
+        "alive",
+    ):
+        np.testing.assert_array_equal(
+            getattr(distributed, name), getattr(reference, name), err_msg=name
+        )
     assert distributed.fused_owners == reference.fused_owners
     assert distributed.gossip_counters == reference.gossip_counters
     assert sorted(distributed.particle_snapshots) == sorted(reference.particle_snapshots)
@@ -88,19 +136,23 @@ def test_sigkill_one_agent_the_others_go_on(tmp_path, model_path):
     assert codes[1 + victim] == -signal.SIGKILL
     assert [c for i, c in enumerate(codes) if i != 1 + victim] == [0] * 4, codes
     assert_no_orphans(swarm_id)
-    assert_sessions_closed(plan.log_dir, ["world"] + [f"agent_{i}" for i in range(4) if i != victim])
+    assert_sessions_closed(
+        plan.log_dir, ["world"] + [f"agent_{i}" for i in range(4) if i != victim]
+    )
     log = read_recording(plan.out_dir / "run.mcap")
     assert log.n_steps == 30 and (plan.out_dir / "metrics.json").is_file()
     has_estimate = ~np.isnan(log.est_poses[..., 0])
     others = [i for i in range(4) if i != victim]
-    assert has_estimate[:, others].all()                   # nobody else missed a step
+    assert has_estimate[:, others].all()  # nobody else missed a step
     last_seen = int(np.flatnonzero(has_estimate[:, victim])[-1])
     assert 7 <= last_seen < 29
-    assert not log.alive[last_seen + 2:, victim].any()     # removed from the world
+    assert not log.alive[last_seen + 2 :, victim].any()  # removed from the world
     for k in range(last_seen + 2, 30):
         for i in others:
             assert victim not in log.fused_owners[k][i], (k, i, log.fused_owners[k][i])
-    assert any(victim in log.fused_owners[k][i] for k in range(3) for i in others)   # it was fused before
+    assert any(
+        victim in log.fused_owners[k][i] for k in range(3) for i in others
+    )  # it was fused before
     assert "agent 2 is gone" in (plan.log_dir / "world.log").read_text()
 
 
@@ -110,17 +162,26 @@ def test_link_command_cuts_from_the_next_step(tmp_path, model_path):
 
     swarm_id = unique_swarm_id("link")
     # comm range 100 m: every robot hears every other, so a cut is visible in the graph
-    plan, procs = start_swarm(tmp_path, model_path, swarm_id, steps=25, n_robots=3,
-                              **{"world.comm_range_m": 100.0})
+    plan, procs = start_swarm(
+        tmp_path, model_path, swarm_id, steps=25, n_robots=3, **{"world.comm_range_m": 100.0}
+    )
     try:
         wait_for_text(plan.log_dir / "world.log", "step 3:", 90.0, procs)
-        listed = send_link_command(plan.world_endpoint, swarm_id, LinkCommand(swarm_id=swarm_id, action="list"))
+        listed = send_link_command(
+            plan.world_endpoint, swarm_id, LinkCommand(swarm_id=swarm_id, action="list")
+        )
         assert listed.ok and (0, 1) in listed.edges and listed.components == ((0, 1, 2),)
-        reply = send_link_command(plan.world_endpoint, swarm_id,
-                                  LinkCommand(swarm_id=swarm_id, action="cut", pairs=((1, 0),)))
+        reply = send_link_command(
+            plan.world_endpoint,
+            swarm_id,
+            LinkCommand(swarm_id=swarm_id, action="cut", pairs=((1, 0),)),
+        )
         assert reply.ok and reply.cut_pairs == ((0, 1),) and reply.applies_from_step >= 4
-        bad = send_link_command(plan.world_endpoint, swarm_id,
-                                LinkCommand(swarm_id=swarm_id, action="cut", pairs=((0, 7),)))
+        bad = send_link_command(
+            plan.world_endpoint,
+            swarm_id,
+            LinkCommand(swarm_id=swarm_id, action="cut", pairs=((0, 7),)),
+        )
         assert not bad.ok and "7" in bad.message
         assert procs[0].wait(timeout=90) == 0
     finally:
@@ -130,18 +191,28 @@ def test_link_command_cuts_from_the_next_step(tmp_path, model_path):
     log = read_recording(plan.out_dir / "run.mcap")
     first = reply.applies_from_step
     assert log.adjacency[first - 1, 0, 1] and not log.adjacency[first:, 0, 1].any()
-    assert log.fused_owners[first][0] == [0, 1, 2]          # 0 still hears 1 through 2 (two hops)
-    assert [e for e in log.link_events if e["action"] == "cut"] == [{"step": first, "action": "cut", "pair": [0, 1]}]
+    assert log.fused_owners[first][0] == [0, 1, 2]  # 0 still hears 1 through 2 (two hops)
+    assert [e for e in log.link_events if e["action"] == "cut"] == [
+        {"step": first, "action": "cut", "pair": [0, 1]}
+    ]
 
 
 def test_ctrl_c_in_the_launcher_stops_everything(tmp_path, model_path):
     swarm_id = unique_swarm_id("int")
-    config_file = write_test_config(tmp_path / "run.toml", model_path, steps=400,
-                                    **{"world.n_robots": 3, "agent.filter.n_particles": 200})
+    config_file = write_test_config(
+        tmp_path / "run.toml",
+        model_path,
+        steps=400,
+        **{"world.n_robots": 3, "agent.filter.n_particles": 200},
+    )
     out = tmp_path / "run"
-    launcher = subprocess.Popen(swarm_cli("run", "--config", str(config_file), "--out", str(out),
-                                          "--swarm-id", swarm_id),
-                                cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    launcher = subprocess.Popen(
+        swarm_cli("run", "--config", str(config_file), "--out", str(out), "--swarm-id", swarm_id),
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         wait_for_text(out / "logs" / "world.log", "step 3:", 90.0, [launcher])
         launcher.send_signal(signal.SIGINT)
@@ -154,7 +225,7 @@ def test_ctrl_c_in_the_launcher_stops_everything(tmp_path, model_path):
     assert "interrupted" in stderr
     assert_no_orphans(swarm_id)
     assert_sessions_closed(out / "logs", ["world", "agent_0", "agent_1", "agent_2"])
-    partial = read_recording(out / "run.mcap")                # the steps done so far are kept
+    partial = read_recording(out / "run.mcap")  # the steps done so far are kept
     assert 3 <= partial.n_steps < 400
 
 
@@ -172,20 +243,30 @@ def test_cli_refuses_oracle_and_explains_the_commands(model_path):
 
 def test_resolved_config_round_trips_through_toml(tmp_path):
     from deploy.config import RunConfig
-    config = RunConfig().replace(**{"seed": 9, "world.n_robots": 4, "agent.fusion.mode": "nbc",
-                                    "world.comm_range_m": 0.1 + 0.2, "agent.filter.n_particles": 321})
+
+    config = RunConfig().replace(
+        **{
+            "seed": 9,
+            "world.n_robots": 4,
+            "agent.fusion.mode": "nbc",
+            "world.comm_range_m": 0.1 + 0.2,
+            "agent.filter.n_particles": 321,
+        }
+    )
     write_config(config, tmp_path / "c.toml")
     assert load_config(tmp_path / "c.toml") == config
-
 
 
 def test_world_and_agents_meet_through_a_router(tmp_path, model_path):
     from protocol.zenoh_config import free_tcp_port
 
     swarm_id = unique_swarm_id("router")
-    config_file = write_test_config(tmp_path / "c.toml", model_path, steps=6,
-                                    **{"world.n_robots": 2, "agent.filter.n_particles": 200,
-                                       "world.comm_range_m": 100.0})
+    config_file = write_test_config(
+        tmp_path / "c.toml",
+        model_path,
+        steps=6,
+        **{"world.n_robots": 2, "agent.filter.n_particles": 200, "world.comm_range_m": 100.0},
+    )
     router_at = f"tcp/127.0.0.1:{free_tcp_port()}"
     logs = tmp_path / "logs"
     common = ["--swarm-id", swarm_id, "--config", str(config_file)]
@@ -193,11 +274,29 @@ def test_world_and_agents_meet_through_a_router(tmp_path, model_path):
     procs = []
     try:
         wait_for_text(logs / "router.log", "listening on", 60.0, [router])
-        procs = [start_process(swarm_cli("agent", "--id", str(i), "--connect", router_at, *common),
-                               logs / f"agent_{i}.log") for i in range(2)]
-        procs.insert(0, start_process(swarm_cli("world", "--listen", f"tcp/127.0.0.1:{free_tcp_port()}",
-                                                "--connect", router_at, "--out", str(tmp_path / "run"), *common),
-                                      logs / "world.log"))
+        procs = [
+            start_process(
+                swarm_cli("agent", "--id", str(i), "--connect", router_at, *common),
+                logs / f"agent_{i}.log",
+            )
+            for i in range(2)
+        ]
+        procs.insert(
+            0,
+            start_process(
+                swarm_cli(
+                    "world",
+                    "--listen",
+                    f"tcp/127.0.0.1:{free_tcp_port()}",
+                    "--connect",
+                    router_at,
+                    "--out",
+                    str(tmp_path / "run"),
+                    *common,
+                ),
+                logs / "world.log",
+            ),
+        )
         assert procs[0].wait(timeout=90) == 0
     finally:
         codes = stop_processes(procs)
@@ -205,6 +304,8 @@ def test_world_and_agents_meet_through_a_router(tmp_path, model_path):
     assert codes == [0, 0, 0] and router_code == 0, (codes, router_code)
     assert_sessions_closed(logs, ["router", "world", "agent_0", "agent_1"])
     assert_no_orphans(swarm_id)
-    assert not Path(f"/proc/{router.pid}").exists()            # the router has no swarm id in its command line
+    assert not Path(
+        f"/proc/{router.pid}"
+    ).exists()  # the router has no swarm id in its command line
     log = read_recording(tmp_path / "run" / "run.mcap")
-    assert log.fused_owners[-1] == [[0, 1], [0, 1]]          # the agents gossiped with each other
+    assert log.fused_owners[-1] == [[0, 1], [0, 1]]  # the agents gossiped with each other

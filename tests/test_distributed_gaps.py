@@ -3,6 +3,7 @@
 Swarm tests start real OS processes over Zenoh on loopback (unique swarm id, free ports) and check
 that every process exits with code 0 and nothing is left running.
 """
+
 from __future__ import annotations
 
 import ast
@@ -25,8 +26,14 @@ from deploy.runtime.processes import stop_processes
 from deploy.runs.recorder import read_recording
 from deploy.config import load_scenario
 from deploy.sim.in_process import run_in_process
-from helpers_processes import (assert_no_orphans, assert_sessions_closed, start_agents,
-                               start_swarm, unique_swarm_id, wait_for_text)
+from helpers_processes import (
+    assert_no_orphans,
+    assert_sessions_closed,
+    start_agents,
+    start_swarm,
+    unique_swarm_id,
+    wait_for_text,
+)
 from protocol import LinkCommand
 from world.comm_graph import LinkOverrides
 
@@ -39,18 +46,26 @@ def test_link_overrides_accessors_report_cuts_and_groups_with_the_rest():
     assert links.cut_pairs() == () and links.partition_groups() == ()
     links.cut(4, 1)
     links.cut(0, 2)
-    links.partition([[3]])                        # one group: the rest is the other
+    links.partition([[3]])  # one group: the rest is the other
     assert links.cut_pairs() == ((0, 2), (1, 4))
     assert links.partition_groups() == ((0, 1, 2, 4), (3,))
     links.restore(3, 0)
     assert links.restored_pairs() == ((0, 3),)
     links.heal()
-    assert links.cut_pairs() == () and links.partition_groups() == () and links.restored_pairs() == ()
+    assert (
+        links.cut_pairs() == () and links.partition_groups() == () and links.restored_pairs() == ()
+    )
 
 
 def test_commands_and_scenario_events_are_the_same_events():
-    events = load_scenario(Path(__file__).parents[1] / "deploy/scenarios/partition_heal.toml", 5, 400)
-    again = [e for event in events for e in events_of_command(link_command(event, "demo", event.step), event.step)]
+    events = load_scenario(
+        Path(__file__).parents[1] / "deploy/scenarios/partition_heal.toml", 5, 400
+    )
+    again = [
+        e
+        for event in events
+        for e in events_of_command(link_command(event, "demo", event.step), event.step)
+    ]
     assert again == events
 
 
@@ -66,13 +81,20 @@ def test_python_m_deploy_cli_runs_the_app(monkeypatch, capsys):
 def test_period_needs_realtime_mode(model_path):
     result = runner.invoke(app, ["run", "--period-s", "0.2", "--model", str(model_path)])
     assert result.exit_code == 2 and "--mode realtime" in result.output
-    result = runner.invoke(app, ["run", "--mode", "realtime", "--period-s", "-1", "--model", str(model_path)])
+    result = runner.invoke(
+        app, ["run", "--mode", "realtime", "--period-s", "-1", "--model", str(model_path)]
+    )
     assert result.exit_code == 2 and "--period-s" in result.output
 
 
 # ---- swarms -------------------------------------------------------------------------------------
 # the world first (its link queryable answers while it waits for the agents); a 5 s lease and round timeout
-GAPS_RUN = {"lease_s": 5.0, "world_first": True, "agent.filter.n_particles": 100, "agent.gossip_round_timeout_s": 5.0}
+GAPS_RUN = {
+    "lease_s": 5.0,
+    "world_first": True,
+    "agent.filter.n_particles": 100,
+    "agent.gossip_round_timeout_s": 5.0,
+}
 
 
 def _ask(plan, swarm_id, command, procs, timeout_s=60.0):
@@ -81,7 +103,9 @@ def _ask(plan, swarm_id, command, procs, timeout_s=60.0):
         try:
             return send_link_command(plan.world_endpoint, swarm_id, command, timeout_s=2.0)
         except LinkClientError:
-            assert procs[0].poll() is None and time.monotonic() < deadline, "the world never answered"
+            assert procs[0].poll() is None and time.monotonic() < deadline, (
+                "the world never answered"
+            )
             time.sleep(0.2)
 
 
@@ -89,16 +113,36 @@ def _ask(plan, swarm_id, command, procs, timeout_s=60.0):
 def test_played_scenario_applies_at_its_steps_like_the_in_process_scenario(tmp_path, model_path):
     swarm_id = unique_swarm_id("play")
     scenario = tmp_path / "scenario.toml"
-    scenario.write_text('[[event]]\nstep = 3\naction = "partition"\ngroups = [[0]]\n'       # one group
-                        '[[event]]\nstep = 5\naction = "cut"\npair = [1, 2]\n'
-                        '[[event]]\nstep = 8\naction = "heal"\n')
-    plan, procs = start_swarm(tmp_path, model_path, swarm_id, steps=30, n_robots=3, with_agents=False,
-                              **GAPS_RUN, **{"world.comm_range_m": 100.0})
+    scenario.write_text(
+        '[[event]]\nstep = 3\naction = "partition"\ngroups = [[0]]\n'  # one group
+        '[[event]]\nstep = 5\naction = "cut"\npair = [1, 2]\n'
+        '[[event]]\nstep = 8\naction = "heal"\n'
+    )
+    plan, procs = start_swarm(
+        tmp_path,
+        model_path,
+        swarm_id,
+        steps=30,
+        n_robots=3,
+        with_agents=False,
+        **GAPS_RUN,
+        **{"world.comm_range_m": 100.0},
+    )
     config = load_config(tmp_path / "swarm.toml")
     try:
         _ask(plan, swarm_id, LinkCommand(swarm_id, "list"), procs)
-        played = runner.invoke(app, ["link", "play", str(scenario), "--swarm-id", swarm_id,
-                                     "--connect", plan.world_endpoint])
+        played = runner.invoke(
+            app,
+            [
+                "link",
+                "play",
+                str(scenario),
+                "--swarm-id",
+                swarm_id,
+                "--connect",
+                plan.world_endpoint,
+            ],
+        )
         assert played.exit_code == 0, played.output
         assert "step 3: partition -> applies from step 3" in played.output
         procs += start_agents(plan, 3, GAPS_RUN["lease_s"])
@@ -114,7 +158,11 @@ def test_played_scenario_applies_at_its_steps_like_the_in_process_scenario(tmp_p
     distributed = read_recording(plan.out_dir / "run.mcap")
     reference = run_in_process(config, None, progress=False, events=load_scenario(scenario, 3, 30))
     assert distributed.components == reference.components
-    assert distributed.components[3] == [[0], [1, 2]] and distributed.components[5] == [[0], [1], [2]]
+    assert distributed.components[3] == [[0], [1, 2]] and distributed.components[5] == [
+        [0],
+        [1],
+        [2],
+    ]
     assert distributed.components[8] == [[0, 1, 2]]
     assert distributed.link_events == reference.link_events
     assert distributed.fused_owners == reference.fused_owners
@@ -125,12 +173,20 @@ def test_played_scenario_applies_at_its_steps_like_the_in_process_scenario(tmp_p
 def test_realtime_run_keeps_up_and_a_stalled_agent_skips_stale_frames(tmp_path, model_path):
     swarm_id = unique_swarm_id("rt")
     steps, period_s = 40, 0.2
-    plan, procs = start_swarm(tmp_path, model_path, swarm_id, steps=steps, n_robots=5, mode="realtime",
-                              period_s=period_s, **GAPS_RUN)
+    plan, procs = start_swarm(
+        tmp_path,
+        model_path,
+        swarm_id,
+        steps=steps,
+        n_robots=5,
+        mode="realtime",
+        period_s=period_s,
+        **GAPS_RUN,
+    )
     victim = 3
     try:
         wait_for_text(plan.log_dir / "world.log", "step 15:", 60.0, procs)
-        procs[1 + victim].send_signal(signal.SIGSTOP)         # the robot's computer stalls for ~5 periods
+        procs[1 + victim].send_signal(signal.SIGSTOP)  # the robot's computer stalls for ~5 periods
         time.sleep(5 * period_s)
         procs[1 + victim].send_signal(signal.SIGCONT)
         assert procs[0].wait(timeout=60) == 0
@@ -142,9 +198,17 @@ def test_realtime_run_keeps_up_and_a_stalled_agent_skips_stale_frames(tmp_path, 
     log = read_recording(plan.out_dir / "run.mcap")
     assert log.n_steps == steps
     has_estimate = ~np.isnan(log.est_poses[..., 0])
-    assert (~has_estimate[:12]).sum() <= 2, has_estimate.astype(int)     # before the stall: (almost) on time
-    assert has_estimate[steps - 10:].all(), has_estimate.astype(int)     # after it: everyone caught up
-    assert has_estimate.mean() > 0.75          # the stall costs its own ~5 periods (its neighbours wait), no more
+    assert (~has_estimate[:12]).sum() <= 2, has_estimate.astype(
+        int
+    )  # before the stall: (almost) on time
+    assert has_estimate[steps - 10 :].all(), has_estimate.astype(
+        int
+    )  # after it: everyone caught up
+    assert (
+        has_estimate.mean() > 0.75
+    )  # the stall costs its own ~5 periods (its neighbours wait), no more
     assert log.gossip_counters[-1]["world_agent_frames_skipped"] >= 2, log.gossip_counters[-1]
-    per_agent = re.search(r"frames skipped per agent (\{.*\})", (plan.log_dir / "world.log").read_text())
+    per_agent = re.search(
+        r"frames skipped per agent (\{.*\})", (plan.log_dir / "world.log").read_text()
+    )
     assert per_agent and ast.literal_eval(per_agent.group(1))[victim] >= 2, per_agent

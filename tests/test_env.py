@@ -1,4 +1,5 @@
 """SwarmWorld: seeds, observations without ground truth, dead robots, link overrides."""
+
 from __future__ import annotations
 
 import dataclasses
@@ -40,7 +41,9 @@ def test_different_seed_different_observations(city):
     assert a[0].odometry_v_mps != b[0].odometry_v_mps
     assert a[0].yaw_rad != b[0].yaw_rad
     # the seed picks the start point on the route (FormationConfig.start = "seeded", the default) ...
-    assert not np.allclose(first.ground_truth().poses[:, :2], second.ground_truth().poses[:, :2], atol=1.0)
+    assert not np.allclose(
+        first.ground_truth().poses[:, :2], second.ground_truth().poses[:, :2], atol=1.0
+    )
     # ... and nothing else of the true motion: from the route's first point both drive the same path
     fixed = WorldConfig(formation=FormationConfig(start="route"))
     first, second = SwarmWorld(city, fixed), SwarmWorld(city, fixed)
@@ -59,11 +62,13 @@ def test_step_zero_and_one(city):
     assert sorted(obs) == world.agents == world.possible_agents == [0, 1, 2, 3, 4]
     o = obs[2]
     assert (o.step, o.time_s, o.odometry_v_mps, o.odometry_eta_radps) == (0, 0.0, 0.0, 0.0)
-    assert o.image.shape == (48, 64, 3) and o.image.dtype == np.uint8 and not o.image.flags.writeable
+    assert (
+        o.image.shape == (48, 64, 3) and o.image.dtype == np.uint8 and not o.image.flags.writeable
+    )
     assert abs(o.yaw_rad - truth.poses[2, 2]) < np.radians(15)
     assert o.neighbours == tuple(sorted(o.neighbours)) and 2 not in o.neighbours
     assert o.neighbours == tuple(np.flatnonzero(truth.adjacency[2]).tolist())
-    assert truth.components == [[0, 1, 2, 3, 4]]          # 2 m spacing, 6 m range: connected
+    assert truth.components == [[0, 1, 2, 3, 4]]  # 2 m spacing, 6 m range: connected
     # one step is eq (1) applied to the true poses
     before = truth.poses
     obs = world.step()
@@ -75,8 +80,16 @@ def test_step_zero_and_one(city):
 
 def test_observation_has_no_ground_truth_fields():
     names = {f.name for f in dataclasses.fields(Observation)}
-    assert names == {"robot_id", "step", "time_s", "image", "odometry_v_mps", "odometry_eta_radps",
-                     "yaw_rad", "neighbours"}
+    assert names == {
+        "robot_id",
+        "step",
+        "time_s",
+        "image",
+        "odometry_v_mps",
+        "odometry_eta_radps",
+        "yaw_rad",
+        "neighbours",
+    }
     assert "poses" in {f.name for f in dataclasses.fields(GroundTruth)}
 
 
@@ -94,7 +107,7 @@ def test_removed_agent_disappears(city):
     assert [1] not in truth.components and sum(len(c) for c in truth.components) == 4
     frozen = truth.poses[1].copy()
     world.step()
-    np.testing.assert_array_equal(world.ground_truth().poses[1], frozen)   # a dead robot stops
+    np.testing.assert_array_equal(world.ground_truth().poses[1], frozen)  # a dead robot stops
     with pytest.raises(ValueError, match="already removed"):
         world.remove_agent(1)
     with pytest.raises(ValueError, match="outside the swarm"):
@@ -106,7 +119,7 @@ def test_link_overrides_apply_from_next_step(city):
     world.reset(seed=4)
     world.step()
     world.links.partition([[0, 1], [2, 3, 4]])
-    assert len(world.ground_truth().components) == 1       # not yet: applied at the next step
+    assert len(world.ground_truth().components) == 1  # not yet: applied at the next step
     obs = world.step()
     assert world.ground_truth().components == [[0, 1], [2, 3, 4]]
     assert obs[1].neighbours == (0,) and 1 not in obs[2].neighbours
@@ -114,7 +127,7 @@ def test_link_overrides_apply_from_next_step(city):
     world.step()
     assert world.ground_truth().components == [[0, 1, 2, 3, 4]]
     world.links.cut(0, 1)
-    world.reset(seed=4)                                     # reset heals the links
+    world.reset(seed=4)  # reset heals the links
     assert not world.links.active
 
 
@@ -136,14 +149,20 @@ def test_actions_override_and_seed_validation(city):
 def test_sensor_noise_statistics_and_wrap():
     from world import sensors
     from world.config import NoiseConfig
+
     rng = np.random.default_rng(0)
-    noise = NoiseConfig(odometry_v_std_mps=0.1, odometry_eta_std_radps=0.02, magnetometer_yaw_std_rad=0.05)
+    noise = NoiseConfig(
+        odometry_v_std_mps=0.1, odometry_eta_std_radps=0.02, magnetometer_yaw_std_rad=0.05
+    )
     v_bar, eta_bar = sensors.odometry(np.full(20000, 0.8), np.full(20000, -0.3), noise, rng)
     assert abs(v_bar.mean() - 0.8) < 0.005 and abs(v_bar.std() - 0.1) < 0.005
     assert abs(eta_bar.mean() + 0.3) < 0.001 and abs(eta_bar.std() - 0.02) < 0.001
     yaw = sensors.magnetometer(np.full(20000, np.pi), noise, rng)
-    assert np.all((yaw > -np.pi) & (yaw <= np.pi)) and (yaw < 0).any()     # wrapped across +-pi
+    assert np.all((yaw > -np.pi) & (yaw <= np.pi)) and (yaw < 0).any()  # wrapped across +-pi
     exact = NoiseConfig(0.0, 0.0, 0.0)
-    assert sensors.odometry(np.array([1.0]), np.array([2.0]), exact, rng) == (np.array([1.0]), np.array([2.0]))
+    assert sensors.odometry(np.array([1.0]), np.array([2.0]), exact, rng) == (
+        np.array([1.0]),
+        np.array([2.0]),
+    )
     with pytest.raises(ValueError, match="odometry_v_std_mps"):
         sensors.odometry(np.zeros(2), np.zeros(2), NoiseConfig(odometry_v_std_mps=-1.0), rng)

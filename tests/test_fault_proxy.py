@@ -1,6 +1,7 @@
 """The userspace fault proxy: delivery times on hand-built inputs, real sockets through it, and
 a realtime swarm through it (on time, back after a reset). The lockstep swarm through the proxy
 (== `swarm sim`) is tests/test_secure.py's process test."""
+
 from __future__ import annotations
 
 import asyncio
@@ -17,11 +18,24 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from deploy.runtime.fault_proxy import (FaultProxy, FaultScript, FaultScriptError, _Direction, fault_script_from_dict,
-                                load_fault_script, parse_route)
+from deploy.runtime.fault_proxy import (
+    FaultProxy,
+    FaultScript,
+    FaultScriptError,
+    _Direction,
+    fault_script_from_dict,
+    load_fault_script,
+    parse_route,
+)
 from deploy.runtime.processes import pids_with_cmdline_containing, stop_processes
-from helpers_processes import (assert_no_orphans, assert_sessions_closed, swarm_cli,
-                              unique_swarm_id, wait_for_text, write_test_config)
+from helpers_processes import (
+    assert_no_orphans,
+    assert_sessions_closed,
+    swarm_cli,
+    unique_swarm_id,
+    wait_for_text,
+    write_test_config,
+)
 from protocol.zenoh_config import free_tcp_port
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -36,12 +50,14 @@ def test_latency_with_jitter_stays_in_its_band_and_never_reorders():
     d = _direction(latency_ms=50.0, jitter_ms=20.0)
     times = [d.delivery_time(0.001 * k, 100) for k in range(200)]
     read = 0.001 * np.arange(200)
-    assert np.all(np.diff(times) >= 0)                              # TCP order kept
+    assert np.all(np.diff(times) >= 0)  # TCP order kept
     assert np.all(np.asarray(times) - read >= 0.030 - 1e-12)
-    first = [d.delivery_time(10.0 * k, 1) - 10.0 * k for k in range(1, 200)]   # far apart: pure latency
+    first = [
+        d.delivery_time(10.0 * k, 1) - 10.0 * k for k in range(1, 200)
+    ]  # far apart: pure latency
     assert 0.030 <= min(first) and max(first) <= 0.070 and np.std(first) > 0.008
     again = _direction(latency_ms=50.0, jitter_ms=20.0)
-    assert [again.delivery_time(0.001 * k, 100) for k in range(200)] == times   # seeded
+    assert [again.delivery_time(0.001 * k, 100) for k in range(200)] == times  # seeded
     other = _direction(seed=4, latency_ms=50.0, jitter_ms=20.0)
     assert [other.delivery_time(0.001 * k, 100) for k in range(200)] != times
 
@@ -49,11 +65,15 @@ def test_latency_with_jitter_stays_in_its_band_and_never_reorders():
 def test_bandwidth_limit_spaces_chunks_by_their_size():
     d = _direction(bandwidth_bytes_per_s=10_000.0)
     times = [d.delivery_time(0.0, 1000) for _ in range(10)]
-    assert times == pytest.approx([0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0])   # 1000 B takes 0.1 s
+    assert times == pytest.approx(
+        [0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0]
+    )  # 1000 B takes 0.1 s
 
 
 def test_a_stall_holds_bytes_until_it_ends():
-    script = fault_script_from_dict({"event": [{"at_s": 1.0, "action": "stall", "duration_s": 0.5}]})
+    script = fault_script_from_dict(
+        {"event": [{"at_s": 1.0, "action": "stall", "duration_s": 0.5}]}
+    )
     d = _Direction(script, np.random.default_rng(0))
     assert d.delivery_time(0.5, 10) == 0.5
     assert d.delivery_time(1.2, 10) == 1.5
@@ -134,26 +154,34 @@ def _round_trip(sock, payload: bytes) -> float:
 
 def test_real_connection_gets_latency_bandwidth_and_a_reset():
     echo = _Echo()
-    script = fault_script_from_dict({"seed": 1, "latency_ms": 50, "jitter_ms": 20, "bandwidth_bytes_per_s": 400_000})
+    script = fault_script_from_dict(
+        {"seed": 1, "latency_ms": 50, "jitter_ms": 20, "bandwidth_bytes_per_s": 400_000}
+    )
     proxy = _ProxyThread(script, echo.port)
     try:
         with socket.create_connection(("127.0.0.1", proxy.port)) as sock:
             rtts = [_round_trip(sock, b"ping %d" % k) for k in range(5)]
-            assert min(rtts) >= 0.060                       # two one-way latencies of >= 30 ms
-            assert _round_trip(sock, bytes(100_000)) >= 0.25      # 100 kB at 400 kB/s (both ways pipelined)
-            proxy.loop.call_soon_threadsafe(proxy.proxy.reset_now, 1.0)   # as on SIGUSR1: down for 1 s
+            assert min(rtts) >= 0.060  # two one-way latencies of >= 30 ms
+            assert (
+                _round_trip(sock, bytes(100_000)) >= 0.25
+            )  # 100 kB at 400 kB/s (both ways pipelined)
+            proxy.loop.call_soon_threadsafe(
+                proxy.proxy.reset_now, 1.0
+            )  # as on SIGUSR1: down for 1 s
             time.sleep(0.2)
-            with pytest.raises(OSError):                    # reset by the proxy (RST): the link broke
+            with pytest.raises(OSError):  # reset by the proxy (RST): the link broke
                 sock.sendall(b"after the reset")
                 if not sock.recv(10):
                     raise ConnectionResetError("closed")
-        with socket.create_connection(("127.0.0.1", proxy.port)) as sock:   # link still down: refused
+        with socket.create_connection(
+            ("127.0.0.1", proxy.port)
+        ) as sock:  # link still down: refused
             with pytest.raises(OSError):
                 sock.sendall(b"x")
                 if not sock.recv(10):
                     raise ConnectionResetError("closed")
         time.sleep(1.0)
-        with socket.create_connection(("127.0.0.1", proxy.port)) as sock:   # back up
+        with socket.create_connection(("127.0.0.1", proxy.port)) as sock:  # back up
             assert _round_trip(sock, b"again") >= 0.060
     finally:
         proxy.close()
@@ -163,7 +191,9 @@ def test_real_connection_gets_latency_bandwidth_and_a_reset():
 
 # ---- real swarms through the proxy ----------------------------------------------------------
 def _run(args: list[str], timeout_s: float = 200.0) -> subprocess.CompletedProcess:
-    return subprocess.run(swarm_cli(*args), cwd=ROOT, capture_output=True, text=True, timeout=timeout_s)
+    return subprocess.run(
+        swarm_cli(*args), cwd=ROOT, capture_output=True, text=True, timeout=timeout_s
+    )
 
 
 def _step_times(world_log: str) -> dict[int, float]:
@@ -174,23 +204,59 @@ def _step_times(world_log: str) -> dict[int, float]:
 def test_realtime_through_the_proxy_stays_on_time_and_recovers_from_a_reset(tmp_path, model_path):
     from deploy.runs.recorder import read_recording
 
-    period_s, lease_s, steps, n, reset_after = 1.0, 2.0, 28, 3, 4   # a reset loses the step in flight (3 of 84)
+    period_s, lease_s, steps, n, reset_after = (
+        1.0,
+        2.0,
+        28,
+        3,
+        4,
+    )  # a reset loses the step in flight (3 of 84)
     faults = tmp_path / "faults.toml"
-    faults.write_text('seed = 5\nlatency_ms = 50.0\njitter_ms = 20.0\n')
-    config = write_test_config(tmp_path / "run.toml", model_path, seed=4, steps=steps,
-                               **{"world.n_robots": n, "agent.filter.n_particles": 200,
-                                  "agent.gossip_round_timeout_s": 0.3})
+    faults.write_text("seed = 5\nlatency_ms = 50.0\njitter_ms = 20.0\n")
+    config = write_test_config(
+        tmp_path / "run.toml",
+        model_path,
+        seed=4,
+        steps=steps,
+        **{
+            "world.n_robots": n,
+            "agent.filter.n_particles": 200,
+            "agent.gossip_round_timeout_s": 0.3,
+        },
+    )
     swarm_id = unique_swarm_id("fprt")
     out = tmp_path / "run"
-    run = subprocess.Popen(swarm_cli("run", "--config", str(config), "--out", str(out), "--swarm-id", swarm_id,
-                                     "--faults", str(faults), "--mode", "realtime", "--period-s", repr(period_s),
-                                     "--lease-s", repr(lease_s)),
-                           cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    run = subprocess.Popen(
+        swarm_cli(
+            "run",
+            "--config",
+            str(config),
+            "--out",
+            str(out),
+            "--swarm-id",
+            swarm_id,
+            "--faults",
+            str(faults),
+            "--mode",
+            "realtime",
+            "--period-s",
+            repr(period_s),
+            "--lease-s",
+            repr(lease_s),
+        ),
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
     try:
         wait_for_text(out / "logs" / "world.log", f"step {reset_after}:", 120, [run])
-        (proxy_pid,) = [pid for pid, cmd in pids_with_cmdline_containing("deploy.runtime.fault_proxy")
-                        if str(faults.resolve()) in cmd]
-        os.kill(proxy_pid, signal.SIGUSR1)                     # reset every link now
+        (proxy_pid,) = [
+            pid
+            for pid, cmd in pids_with_cmdline_containing("deploy.runtime.fault_proxy")
+            if str(faults.resolve()) in cmd
+        ]
+        os.kill(proxy_pid, signal.SIGUSR1)  # reset every link now
         output, _ = run.communicate(timeout=120)
     finally:
         stop_processes([run])
@@ -200,15 +266,23 @@ def test_realtime_through_the_proxy_stays_on_time_and_recovers_from_a_reset(tmp_
     proxy_log = (out / "logs" / "fault_proxy.log").read_text()
     reset = re.search(r"^FAULT (\S+) reset \S+ (\S+)$", proxy_log, re.M)
     reset_at = float(reset.group(2))
-    after = [float(t) for t in re.findall(r"^CONNECT (\S+) ", proxy_log, re.M) if float(t) > float(reset.group(1))]
-    assert len(after) >= 6, proxy_log                          # every link made again through the proxy
+    after = [
+        float(t)
+        for t in re.findall(r"^CONNECT (\S+) ", proxy_log, re.M)
+        if float(t) > float(reset.group(1))
+    ]
+    assert len(after) >= 6, proxy_log  # every link made again through the proxy
     times = _step_times((out / "logs" / "world.log").read_text())
     reset_step = min(k for k, t in times.items() if t >= reset_at)
     assert reset_after < reset_step < steps - 4
     recording = read_recording(out / "run.mcap")
-    on_time = np.isfinite(recording.est_poses[:, :, 0])        # estimates the world had before the next step
+    on_time = np.isfinite(
+        recording.est_poses[:, :, 0]
+    )  # estimates the world had before the next step
     fraction = on_time.mean()
-    print(f"realtime through the proxy: {fraction:.3f} of estimates on time; reset at step {reset_step}")
+    print(
+        f"realtime through the proxy: {fraction:.3f} of estimates on time; reset at step {reset_step}"
+    )
     assert fraction >= 0.95, on_time.astype(int).T
     back = next(k for k in range(reset_step, steps) if on_time[k].all())
     assert (back - reset_step) * period_s <= lease_s, on_time.astype(int).T

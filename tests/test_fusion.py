@@ -1,4 +1,5 @@
 """WNBC fusion, eqs (12)-(16), and input validation."""
+
 from __future__ import annotations
 
 import math
@@ -9,12 +10,23 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from agent.config import FusionConfig
-from agent.fusion import fuse, relevance, relevance_from_hops, relevance_from_yaw, temper, wnbc_update
+from agent.fusion import (
+    fuse,
+    relevance,
+    relevance_from_hops,
+    relevance_from_yaw,
+    temper,
+    wnbc_update,
+)
 from agent.gossip import GossipEntry
 from agent.validation import InvalidInput, check_probability_vector, check_yaw
 
 FLOOR = 1e-12
-PRINTED = {"hop_relevance": "power", "relevance_rule": "prior", "neighbour_exponent": 1.0}   # the paper's formulas
+PRINTED = {
+    "hop_relevance": "power",
+    "relevance_rule": "prior",
+    "neighbour_exponent": 1.0,
+}  # the paper's formulas
 
 
 def test_eq14_values_by_hand():
@@ -64,7 +76,9 @@ def test_modes():
     product = own.probs * other.probs
     assert nbc == pytest.approx(product / product.sum())
     # wnbc: hops 1 -> p(R|r) = 1, dphi = pi/2 -> p(R|dphi) = 0.25 (concentration 2)
-    wnbc = fuse(own, [other], FusionConfig(mode="wnbc", probability_floor=FLOOR, **PRINTED), 6.0, 6.0)
+    wnbc = fuse(
+        own, [other], FusionConfig(mode="wnbc", probability_floor=FLOOR, **PRINTED), 6.0, 6.0
+    )
     assert wnbc == pytest.approx(0.25 * product / product.sum() + 0.75 * own.probs)
 
 
@@ -74,8 +88,9 @@ def test_nbc_of_many_equals_normalised_product():
     own = entry(0, 0, 0.0, vectors[0])
     others = [entry(i, 1 + i % 3, 0.3 * i, vectors[i]) for i in range(1, 6)]
     product = np.prod(vectors, axis=0)
-    assert fuse(own, others, FusionConfig(mode="nbc", probability_floor=FLOOR), 6, 6) == pytest.approx(
-        product / product.sum())
+    assert fuse(
+        own, others, FusionConfig(mode="nbc", probability_floor=FLOOR), 6, 6
+    ) == pytest.approx(product / product.sum())
 
 
 def test_oracle_mode_with_and_without_none_class():
@@ -91,12 +106,18 @@ def test_oracle_mode_with_and_without_none_class():
 
 
 @settings(max_examples=60, deadline=None)
-@given(st.integers(min_value=0, max_value=2**32 - 1), st.integers(min_value=1, max_value=7), st.randoms())
+@given(
+    st.integers(min_value=0, max_value=2**32 - 1),
+    st.integers(min_value=1, max_value=7),
+    st.randoms(),
+)
 def test_wnbc_independent_of_arrival_order(seed, n_others, shuffler):
     rng = np.random.default_rng(seed)
     own = entry(0, 0, 0.2, rng.dirichlet(np.ones(4)))
-    others = [entry(i, int(rng.integers(1, 4)), float(rng.uniform(-3, 3)), rng.dirichlet(np.ones(4)))
-              for i in range(1, n_others + 1)]
+    others = [
+        entry(i, int(rng.integers(1, 4)), float(rng.uniform(-3, 3)), rng.dirichlet(np.ones(4)))
+        for i in range(1, n_others + 1)
+    ]
     shuffled = list(others)
     shuffler.shuffle(shuffled)
     config = FusionConfig(mode="wnbc")
@@ -106,10 +127,18 @@ def test_wnbc_independent_of_arrival_order(seed, n_others, shuffler):
     assert np.all(np.isfinite(a)) and a.sum() == pytest.approx(1.0)
 
 
-@pytest.mark.parametrize("bad, reason", [
-    ([np.nan, 1.0], "bad_probs"), ([np.inf, 0.0], "bad_probs"), ([-0.1, 1.1], "bad_probs"),
-    ([0.2, 0.2], "bad_probs"), ([0.5, 0.5, 0.0], "bad_length"), ([], "bad_probs"), ("abc", "bad_probs"),
-])
+@pytest.mark.parametrize(
+    "bad, reason",
+    [
+        ([np.nan, 1.0], "bad_probs"),
+        ([np.inf, 0.0], "bad_probs"),
+        ([-0.1, 1.1], "bad_probs"),
+        ([0.2, 0.2], "bad_probs"),
+        ([0.5, 0.5, 0.0], "bad_length"),
+        ([], "bad_probs"),
+        ("abc", "bad_probs"),
+    ],
+)
 def test_bad_vectors_rejected(bad, reason):
     with pytest.raises(InvalidInput) as error:
         check_probability_vector(bad, expected_length=2, name="vector of robot 3")
@@ -140,10 +169,15 @@ def test_extreme_vectors_never_nan():
 def test_eq14_exp_and_overlap_readings_by_hand():
     # rho = 6 m, H = 12 m, hop_distance_fraction 0.5 -> d / H = 0.25 r
     assert relevance_from_hops([1, 2, 3], 6.0, 12.0, "exp") == pytest.approx(
-        [math.exp(-0.25), math.exp(-0.5), math.exp(-0.75)])
+        [math.exp(-0.25), math.exp(-0.5), math.exp(-0.75)]
+    )
     assert relevance_from_hops([1, 2, 3, 4, 8], 6.0, 12.0, "overlap") == pytest.approx(
-        [0.75, 0.5, 0.25, 0.05, 0.05])                               # floored at min_relevance 0.05
-    assert relevance_from_hops(1, 6.0, 12.0, "overlap", hop_distance_fraction=1.0, min_relevance=0.0) == 0.5
+        [0.75, 0.5, 0.25, 0.05, 0.05]
+    )  # floored at min_relevance 0.05
+    assert (
+        relevance_from_hops(1, 6.0, 12.0, "overlap", hop_distance_fraction=1.0, min_relevance=0.0)
+        == 0.5
+    )
     with pytest.raises(ValueError, match="unknown hop relevance"):
         relevance_from_hops(1, 6.0, 12.0, "cubic")
     with pytest.raises(ValueError, match="hop_distance_fraction"):
@@ -156,12 +190,13 @@ def test_eq16_with_overlap_reading():
 
 def test_eq12_evidence_rule_by_hand():
     prior, likelihood = np.array([0.5, 0.3, 0.2]), np.array([0.1, 0.6, 0.3])
-    mixed = 0.5 * likelihood + 0.5 * likelihood.mean()               # mean = 1/3
+    mixed = 0.5 * likelihood + 0.5 * likelihood.mean()  # mean = 1/3
     expected = prior * mixed / np.sum(prior * mixed)
     assert wnbc_update(prior, likelihood, 0.5, FLOOR, "evidence") == pytest.approx(expected)
     # P(R) = 1: the NBC product; P(R) = 0: the prior
     assert wnbc_update(prior, likelihood, 1.0, FLOOR, "evidence") == pytest.approx(
-        prior * likelihood / np.sum(prior * likelihood))
+        prior * likelihood / np.sum(prior * likelihood)
+    )
     assert wnbc_update(prior, likelihood, 0.0, FLOOR, "evidence") == pytest.approx(prior)
     with pytest.raises(ValueError, match="unknown relevance rule"):
         wnbc_update(prior, likelihood, 0.5, FLOOR, "posterior")
@@ -178,9 +213,14 @@ def test_evidence_rule_lets_a_disagreeing_vector_weigh_less_than_eq12():
 def test_fuse_uses_configured_reading_and_rule():
     own = entry(0, 0, 0.0, [0.6, 0.3, 0.1])
     other = entry(1, 1, 0.0, [0.2, 0.7, 0.1])
-    config = FusionConfig(mode="wnbc", probability_floor=FLOOR, hop_relevance="overlap", relevance_rule="evidence",
-                          neighbour_exponent=1.0)
-    p_r = 1.0 - 0.5 * 6.0 / 12.0                                     # one hop, same yaw: 0.75
+    config = FusionConfig(
+        mode="wnbc",
+        probability_floor=FLOOR,
+        hop_relevance="overlap",
+        relevance_rule="evidence",
+        neighbour_exponent=1.0,
+    )
+    p_r = 1.0 - 0.5 * 6.0 / 12.0  # one hop, same yaw: 0.75
     mixed = p_r * other.probs + (1 - p_r) * other.probs.mean()
     expected = own.probs * mixed / np.sum(own.probs * mixed)
     assert fuse(own, [other], config, 6.0, 12.0) == pytest.approx(expected)
@@ -195,15 +235,20 @@ def test_temper_by_hand():
 def test_neighbour_exponent_tempers_only_the_others():
     own = entry(0, 0, 0.0, [0.6, 0.3, 0.1])
     other = entry(1, 1, 0.0, [0.04, 0.81, 0.15])
-    config = FusionConfig(mode="wnbc", probability_floor=FLOOR, hop_relevance="power",
-                          neighbour_exponent=0.5)                   # power reading, one hop, same yaw: P(R) = 1
+    config = FusionConfig(
+        mode="wnbc", probability_floor=FLOOR, hop_relevance="power", neighbour_exponent=0.5
+    )  # power reading, one hop, same yaw: P(R) = 1
     tempered = np.sqrt(other.probs) / np.sqrt(other.probs).sum()
     expected = own.probs * tempered / np.sum(own.probs * tempered)
     assert fuse(own, [other], config, 6.0, 12.0) == pytest.approx(expected)
     single = FusionConfig(mode="single", probability_floor=FLOOR, neighbour_exponent=0.5)
     assert fuse(own, [other], single, 6.0, 12.0) == pytest.approx(own.probs)
-    nbc = FusionConfig(mode="nbc", probability_floor=FLOOR, neighbour_exponent=0.5)      # the paper's NBC: untempered
-    assert fuse(own, [other], nbc, 6.0, 12.0) == pytest.approx(own.probs * other.probs / np.sum(own.probs * other.probs))
+    nbc = FusionConfig(
+        mode="nbc", probability_floor=FLOOR, neighbour_exponent=0.5
+    )  # the paper's NBC: untempered
+    assert fuse(own, [other], nbc, 6.0, 12.0) == pytest.approx(
+        own.probs * other.probs / np.sum(own.probs * other.probs)
+    )
     with pytest.raises(ValueError, match="neighbour_exponent"):
         fuse(own, [other], FusionConfig(mode="wnbc", neighbour_exponent=0.0), 6.0, 12.0)
 

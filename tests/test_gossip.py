@@ -1,4 +1,5 @@
 """Gossip state machine: hop counts are BFS distances, termination, drops."""
+
 from __future__ import annotations
 
 from collections import deque
@@ -21,10 +22,16 @@ def bfs(adjacency: dict[int, set[int]], source: int) -> dict[int, int]:
     return distance
 
 
-def states_for(adjacency: dict[int, set[int]], n_classes: int = 4, step: int = 3) -> dict[int, GossipState]:
+def states_for(
+    adjacency: dict[int, set[int]], n_classes: int = 4, step: int = 3
+) -> dict[int, GossipState]:
     rng = np.random.default_rng(7)
-    return {i: GossipState(i, step, rng.dirichlet(np.ones(n_classes)), float(rng.uniform(-3, 3)), adjacency[i])
-            for i in adjacency}
+    return {
+        i: GossipState(
+            i, step, rng.dirichlet(np.ones(n_classes)), float(rng.uniform(-3, 3)), adjacency[i]
+        )
+        for i in adjacency
+    }
 
 
 def random_graph(rng: np.random.Generator, n: int, p: float) -> dict[int, set[int]]:
@@ -50,7 +57,7 @@ def test_hops_equal_bfs_distances_and_component_on_random_graphs(seed):
         assert {e.owner: e.hops for e in state.known_entries()} == expected
         assert sum(state.drops.values()) == 0
     eccentricity = max(max(bfs(adjacency, i).values()) for i in adjacency)
-    assert rounds == eccentricity + 2        # learn up to the farthest, one quiet round, one final send
+    assert rounds == eccentricity + 2  # learn up to the farthest, one quiet round, one final send
 
 
 def test_disconnected_graph_each_robot_knows_exactly_its_component():
@@ -70,7 +77,12 @@ def test_path_graph_hops_and_payload_are_the_owners():
     for j in range(4):
         assert np.array_equal(entries[j].probs, states[j].own_entry.probs)
         assert entries[j].yaw_rad == states[j].own_entry.yaw_rad
-    assert [e.owner for e in states[2].known_entries()] == [2, 1, 3, 0]   # canonical (hops, owner) order
+    assert [e.owner for e in states[2].known_entries()] == [
+        2,
+        1,
+        3,
+        0,
+    ]  # canonical (hops, owner) order
 
 
 def test_receive_drop_reasons():
@@ -88,8 +100,14 @@ def test_receive_drop_reasons():
     state.advance()
     assert state.receive(GossipMessage(1, 5, 0, ())) == "stale_round"
     assert state.receive(GossipMessage(2, 5, 1, ())) == "sender_done"
-    assert state.drops == {"not_neighbour": 1, "wrong_step": 1, "duplicate": 1, "stale_round": 1,
-                           "sender_done": 1, "silent_neighbour": 1}
+    assert state.drops == {
+        "not_neighbour": 1,
+        "wrong_step": 1,
+        "duplicate": 1,
+        "stale_round": 1,
+        "sender_done": 1,
+        "silent_neighbour": 1,
+    }
 
 
 def test_bad_entry_is_dropped_but_message_counts_for_the_round():
@@ -108,7 +126,9 @@ def test_early_message_is_buffered_until_its_round():
     a.outgoing()
     early = GossipMessage(1, 0, 1, (GossipEntry(2, 1, 0.0, np.array([0.1, 0.9])),))
     assert a.receive(early) is None
-    assert a.receive(GossipMessage(1, 0, 0, (GossipEntry(1, 0, 0.0, np.array([0.6, 0.4])),))) is None
+    assert (
+        a.receive(GossipMessage(1, 0, 0, (GossipEntry(1, 0, 0.0, np.array([0.6, 0.4])),))) is None
+    )
     a.advance()
     assert {e.owner: e.hops for e in a.known_entries()} == {0: 0, 1: 1, 2: 2}
 
@@ -121,7 +141,7 @@ def test_isolated_robot_terminates_alone():
 
 
 def test_one_way_link_is_timed_out_not_deadlocked():
-    states = states_for({0: {1}, 1: set()})      # 0 lists 1, 1 does not list 0
+    states = states_for({0: {1}, 1: set()})  # 0 lists 1, 1 does not list 0
     run_lockstep_gossip(states)
     assert [e.owner for e in states[0].known_entries()] == [0]
     assert states[0].drops["silent_neighbour"] == 1

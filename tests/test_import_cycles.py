@@ -5,6 +5,7 @@ to a.b, or to a.b.c when c is a submodule; not to the importer's own packages, w
 always started to initialise before it. An import inside a function or class body is not an
 edge: it runs later, when the importer is complete (such imports are kept only where deliberate).
 """
+
 from __future__ import annotations
 
 import ast
@@ -29,7 +30,7 @@ def _resolve(module: str, current: str, level: int, is_package: bool) -> str:
     if not level:
         return module
     base = current.split(".") if is_package else current.split(".")[:-1]
-    base = base[:len(base) - (level - 1)]
+    base = base[: len(base) - (level - 1)]
     return ".".join(base + ([module] if module else []))
 
 
@@ -46,22 +47,26 @@ def module_imports(name: str, path: Path, known: set[str]) -> set[str]:
             targets = [alias.name for alias in node.names]
         elif isinstance(node, ast.ImportFrom):
             base = _resolve(node.module or "", name, node.level, path.name == "__init__.py")
-            submodules = [f"{base}.{alias.name}" for alias in node.names if f"{base}.{alias.name}" in known]
+            submodules = [
+                f"{base}.{alias.name}" for alias in node.names if f"{base}.{alias.name}" in known
+            ]
             targets = submodules + ([base] if len(submodules) < len(node.names) else [])
         else:
-            pending.extend(child for child in ast.iter_child_nodes(node) if isinstance(child, ast.stmt))
+            pending.extend(
+                child for child in ast.iter_child_nodes(node) if isinstance(child, ast.stmt)
+            )
             continue
         for target in targets:
-            while target and target not in known:       # `import a.b.c` of a non-module -> its module
+            while target and target not in known:  # `import a.b.c` of a non-module -> its module
                 target = target.rpartition(".")[0]
-            if target and not (name == target or name.startswith(target + ".")):   # own packages
+            if target and not (name == target or name.startswith(target + ".")):  # own packages
                 edges.add(target)
     return edges
 
 
 def find_cycle(graph: dict[str, set[str]]) -> list[str] | None:
     """One cycle (a list of modules, first == last) or None; iterative depth-first search."""
-    state: dict[str, int] = {}                            # 1 = on the stack, 2 = done
+    state: dict[str, int] = {}  # 1 = on the stack, 2 = done
     for root in sorted(graph):
         if state.get(root):
             continue
@@ -76,7 +81,7 @@ def find_cycle(graph: dict[str, set[str]]) -> list[str] | None:
                 stack.pop()
                 path.pop()
             elif state.get(child) == 1:
-                return path[path.index(child):] + [child]
+                return path[path.index(child) :] + [child]
             elif not state.get(child):
                 state[child] = 1
                 stack.append((child, iter(sorted(graph.get(child, ())))))
@@ -98,14 +103,16 @@ def test_finder_reports_a_hand_built_cycle():
 def test_submodule_imports_count_as_edges(tmp_path):
     known = {"world", "world.city_map", "world.config", "world.env"}
     path = tmp_path / "probe.py"
-    path.write_text("from world import city_map\nimport world.config\nfrom world.env import SwarmWorld\n"
-                    "def later():\n    import world.robots\n")
+    path.write_text(
+        "from world import city_map\nimport world.config\nfrom world.env import SwarmWorld\n"
+        "def later():\n    import world.robots\n"
+    )
     assert module_imports("probe", path, known) == {"world.city_map", "world.config", "world.env"}
     assert module_imports("world.env", path, known) == {"world.city_map", "world.config"}
 
 
 def test_no_import_cycle_among_our_modules():
     graph = import_graph()
-    assert len(graph) > 50                                # every package was read
+    assert len(graph) > 50  # every package was read
     cycle = find_cycle(graph)
     assert cycle is None, "import cycle: " + " -> ".join(cycle)

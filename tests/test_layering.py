@@ -6,6 +6,7 @@
 - Robots never see ground truth: SensorFrame and Observation carry exactly the sensor fields, and
   the agent process decodes only frames, gossip and world control and never passes a true label.
 """
+
 from __future__ import annotations
 
 import ast
@@ -20,8 +21,16 @@ from protocol import SensorFrame
 from world.env import Observation
 
 ROOT = Path(__file__).resolve().parents[1]
-SENSOR_FIELDS = ("robot_id", "step", "time_s", "image", "odometry_v_mps", "odometry_eta_radps", "yaw_rad",
-                 "neighbours")
+SENSOR_FIELDS = (
+    "robot_id",
+    "step",
+    "time_s",
+    "image",
+    "odometry_v_mps",
+    "odometry_eta_radps",
+    "yaw_rad",
+    "neighbours",
+)
 
 
 def sources(*packages: str) -> list[Path]:
@@ -44,7 +53,10 @@ def imported_modules(tree: ast.AST) -> set[str]:
 def docstring_nodes(tree: ast.AST) -> set[int]:
     ids = set()
     for node in ast.walk(tree):
-        if isinstance(node, (ast.Module, ast.ClassDef, ast.FunctionDef, ast.AsyncFunctionDef)) and node.body:
+        if (
+            isinstance(node, (ast.Module, ast.ClassDef, ast.FunctionDef, ast.AsyncFunctionDef))
+            and node.body
+        ):
             first = node.body[0]
             if isinstance(first, ast.Expr) and isinstance(first.value, ast.Constant):
                 ids.add(id(first.value))
@@ -56,10 +68,16 @@ def key_strings(tree: ast.AST) -> list[tuple[int, str]]:
     skip = docstring_nodes(tree)
     found = []
     for node in ast.walk(tree):
-        if isinstance(node, ast.JoinedStr) and node.values and isinstance(node.values[0], ast.Constant):
+        if (
+            isinstance(node, ast.JoinedStr)
+            and node.values
+            and isinstance(node.values[0], ast.Constant)
+        ):
             skip.add(id(node.values[0]))
             text = node.values[0].value
-        elif isinstance(node, ast.Constant) and isinstance(node.value, str) and id(node) not in skip:
+        elif (
+            isinstance(node, ast.Constant) and isinstance(node.value, str) and id(node) not in skip
+        ):
             text = node.value
         else:
             continue
@@ -74,17 +92,23 @@ def parse(path: Path) -> ast.AST:
 
 # ---- the scanners themselves find what they look for ---------------------------------------------
 def test_scanners_find_imports_and_key_strings():
-    tree = ast.parse('"""Doc swarm/x."""\nimport msgpack\ndef f(i):\n    from zenoh import open\n'
-                     '    return f"swarm/{i}/frame", "swarm/all"\n')
+    tree = ast.parse(
+        '"""Doc swarm/x."""\nimport msgpack\ndef f(i):\n    from zenoh import open\n'
+        '    return f"swarm/{i}/frame", "swarm/all"\n'
+    )
     assert imported_modules(tree) == {"msgpack", "zenoh"}
     assert [text for _, text in key_strings(tree)] == ["swarm/", "swarm/all"]
 
 
 # ---- one place knows the wire ----------------------------------------------------------------------
-@pytest.mark.parametrize("path", sources("agent", "world", "deploy"), ids=lambda p: str(p.relative_to(ROOT)))
+@pytest.mark.parametrize(
+    "path", sources("agent", "world", "deploy"), ids=lambda p: str(p.relative_to(ROOT))
+)
 def test_only_protocol_knows_the_wire(path):
     tree = parse(path)
-    assert not {m for m in imported_modules(tree) if m.split(".")[0] == "msgpack"}, "imports msgpack"
+    assert not {m for m in imported_modules(tree) if m.split(".")[0] == "msgpack"}, (
+        "imports msgpack"
+    )
     assert key_strings(tree) == [], "builds key strings (use protocol.SwarmKeys)"
 
 
@@ -95,7 +119,9 @@ def test_agent_imports_no_middleware_no_cli_and_no_ground_truth_modules(path):
     top = {m.split(".")[0] for m in modules}
     assert not top & {"zenoh", "typer", "rich", "msgpack", "protocol", "deploy"}, sorted(top)
     world = {m for m in modules if m.split(".")[0] == "world"}
-    assert world <= {"world.city_map", "world.config", "world.config_checks", "world.geometry"}, sorted(world)
+    assert world <= {"world.city_map", "world.config", "world.config_checks", "world.geometry"}, (
+        sorted(world)
+    )
 
 
 # ---- robots never see ground truth -----------------------------------------------------------------
@@ -103,12 +129,21 @@ def test_sensor_frame_and_observation_carry_exactly_the_sensor_fields():
     observation = [f.name for f in dataclasses.fields(Observation)]
     frame = [f.name for f in dataclasses.fields(SensorFrame)]
     assert sorted(observation) == sorted(SENSOR_FIELDS)
-    assert sorted(frame) == sorted(("swarm_id", *SENSOR_FIELDS))      # + the swarm it belongs to
+    assert sorted(frame) == sorted(("swarm_id", *SENSOR_FIELDS))  # + the swarm it belongs to
 
 
 def test_observation_from_frame_copies_every_sensor_field():
-    frame = SensorFrame(swarm_id="s", step=3, time_s=1.5, robot_id=2, image=np.zeros((4, 5, 3), np.uint8),
-                        odometry_v_mps=0.5, odometry_eta_radps=-0.25, yaw_rad=1.0, neighbours=(0, 4))
+    frame = SensorFrame(
+        swarm_id="s",
+        step=3,
+        time_s=1.5,
+        robot_id=2,
+        image=np.zeros((4, 5, 3), np.uint8),
+        odometry_v_mps=0.5,
+        odometry_eta_radps=-0.25,
+        yaw_rad=1.0,
+        neighbours=(0, 4),
+    )
     observation = observation_from_frame(frame)
     for name in SENSOR_FIELDS:
         got, sent = getattr(observation, name), getattr(frame, name)
@@ -121,9 +156,19 @@ def test_agent_process_decodes_only_sensor_gossip_and_control_and_passes_no_true
     for node in ast.walk(tree):
         if isinstance(node, ast.Attribute):
             assert node.attr not in {"ground_truth", "true_poses", "true_labels"}, node.attr
-        if isinstance(node, ast.Call) and isinstance(node.func, ast.Name) and node.func.id == "decode":
+        if (
+            isinstance(node, ast.Call)
+            and isinstance(node.func, ast.Name)
+            and node.func.id == "decode"
+        ):
             decoded.add(ast.unparse(node.args[0]))
-        if isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute) and node.func.attr == "finish_step":
+        if (
+            isinstance(node, ast.Call)
+            and isinstance(node.func, ast.Attribute)
+            and node.func.attr == "finish_step"
+        ):
             finish_calls.append(node)
     assert decoded == {"SensorFrame", "GossipWire", "WorldControl"}
-    assert finish_calls and all(len(c.args) == 1 and not c.keywords for c in finish_calls)   # no oracle_label
+    assert finish_calls and all(
+        len(c.args) == 1 and not c.keywords for c in finish_calls
+    )  # no oracle_label

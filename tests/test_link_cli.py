@@ -4,6 +4,7 @@ The swarm test starts `swarm run` (5 agents, lockstep) as OS processes, partitio
 `swarm` console script mid-run, heals it, and checks in run.mcap that every robot fused exactly the
 robots of its connected component: split while partitioned, all five again after the heal.
 """
+
 from __future__ import annotations
 
 import os
@@ -39,24 +40,32 @@ def test_cli_actions_are_the_scenario_actions_plus_list():
 
 def test_cli_words_give_the_same_events_as_the_shipped_scenario():
     from_file = load_scenario(SCENARIOS / "partition_heal.toml", 5, 400)
-    typed = [parse_cli_event("partition", ["0,1,2", "3,4"]), parse_cli_event("cut", ["3", "4"]),
-             parse_cli_event("heal", [])]
-    assert [(e.action, e.pair, e.groups) for e in typed] == [(e.action, e.pair, e.groups) for e in from_file]
+    typed = [
+        parse_cli_event("partition", ["0,1,2", "3,4"]),
+        parse_cli_event("cut", ["3", "4"]),
+        parse_cli_event("heal", []),
+    ]
+    assert [(e.action, e.pair, e.groups) for e in typed] == [
+        (e.action, e.pair, e.groups) for e in from_file
+    ]
 
 
-@pytest.mark.parametrize("action, words, message", [
-    ("cut", ["1", "1"], "two different robot ids"),
-    ("cut", ["-1", "2"], "non-negative integer"),
-    ("cut", ["0"], "two robot ids"),
-    ("restore", ["0", "x"], "non-negative integer"),
-    ("partition", [], "at least one group"),
-    ("partition", ["0,1", "1,2"], "two partition groups"),
-    ("partition", ["0,,1"], "comma-separated"),
-    ("partition", ["0,1", ""], "comma-separated"),
-    ("partition", ["0;1"], "non-negative integer"),
-    ("heal", ["now"], "takes no arguments"),
-    ("cut", ["0", "999"], "too large"),
-])
+@pytest.mark.parametrize(
+    "action, words, message",
+    [
+        ("cut", ["1", "1"], "two different robot ids"),
+        ("cut", ["-1", "2"], "non-negative integer"),
+        ("cut", ["0"], "two robot ids"),
+        ("restore", ["0", "x"], "non-negative integer"),
+        ("partition", [], "at least one group"),
+        ("partition", ["0,1", "1,2"], "two partition groups"),
+        ("partition", ["0,,1"], "comma-separated"),
+        ("partition", ["0,1", ""], "comma-separated"),
+        ("partition", ["0;1"], "non-negative integer"),
+        ("heal", ["now"], "takes no arguments"),
+        ("cut", ["0", "999"], "too large"),
+    ],
+)
 def test_bad_words_are_one_clear_error(action, words, message):
     with pytest.raises(LinkSyntaxError, match=message):
         parse_cli_event(action, words)
@@ -64,7 +73,9 @@ def test_bad_words_are_one_clear_error(action, words, message):
 
 def test_link_command_of_events():
     sid = "demo"
-    assert link_command(parse_cli_event("cut", ["4", "1"]), sid) == LinkCommand(sid, "cut", pairs=((1, 4),))
+    assert link_command(parse_cli_event("cut", ["4", "1"]), sid) == LinkCommand(
+        sid, "cut", pairs=((1, 4),)
+    )
     assert link_command(parse_cli_event("heal", []), sid) == LinkCommand(sid, "heal")
     two = link_command(parse_cli_event("partition", ["3,4", "0,1,2"]), sid)
     assert set(two.groups) == {(0, 1, 2), (3, 4)}
@@ -74,15 +85,18 @@ def test_link_command_of_events():
     assert link_command(parse_cli_event("heal", []), sid, at_step=7).at_step == 7
 
 
-@pytest.mark.parametrize("args, message", [
-    (["cut", "2", "2"], "two different robot ids"),
-    (["cut", "-1", "2"], "I must be a non-negative integer, got '-1'"),
-    (["partition", "0,1,2", "2,3"], "a robot appears in two partition groups"),
-    (["partition", "0,a"], "robot id must be a non-negative integer"),
-    (["heal", "--swarm-id", "Bad Id"], "--swarm-id"),
-    (["heal", "--connect", "127.0.0.1:7447"], "--connect"),
-    (["heal", "--timeout-s", "0"], "--timeout-s"),
-])
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["cut", "2", "2"], "two different robot ids"),
+        (["cut", "-1", "2"], "I must be a non-negative integer, got '-1'"),
+        (["partition", "0,1,2", "2,3"], "a robot appears in two partition groups"),
+        (["partition", "0,a"], "robot id must be a non-negative integer"),
+        (["heal", "--swarm-id", "Bad Id"], "--swarm-id"),
+        (["heal", "--connect", "127.0.0.1:7447"], "--connect"),
+        (["heal", "--timeout-s", "0"], "--timeout-s"),
+    ],
+)
 def test_cli_bad_syntax_exits_2_with_one_line(args, message):
     env = {"SWARM_ID": "demo", "SWARM_CONNECT": "tcp/127.0.0.1:7447"}
     result = runner.invoke(app, ["link", *args], env=env)
@@ -100,25 +114,37 @@ def test_cli_without_swarm_id_or_endpoint_says_what_to_export():
 
 
 def test_no_swarm_at_endpoint_is_one_line_and_exit_3():
-    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"     # nothing listens there
+    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"  # nothing listens there
     started = time.monotonic()
-    result = runner.invoke(app, ["link", "heal", "--swarm-id", "nobody", "--connect", endpoint, "--timeout-s", "2"])
+    result = runner.invoke(
+        app, ["link", "heal", "--swarm-id", "nobody", "--connect", endpoint, "--timeout-s", "2"]
+    )
     assert time.monotonic() - started < 10
     assert result.exit_code == 3, result.output
     lines = result.stderr.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith(f"error: no swarm 'nobody' answered at {endpoint}"), result.stderr
+    assert len(lines) == 1 and lines[0].startswith(
+        f"error: no swarm 'nobody' answered at {endpoint}"
+    ), result.stderr
     assert "Traceback" not in result.output
 
 
 # ---- a real swarm ------------------------------------------------------------------------------
 STEPS = 600
-PLAY_AHEAD_STEPS = 150   # the played cut's step: beyond where the world gets while `link play` starts
+PLAY_AHEAD_STEPS = (
+    150  # the played cut's step: beyond where the world gets while `link play` starts
+)
 GROUPS = ([0, 1, 2], [3, 4])
 
 
 def _link(*args: str, env: dict | None = None) -> subprocess.CompletedProcess:
-    return subprocess.run(swarm_cli("link", *args), cwd=ROOT, capture_output=True, text=True, timeout=60,
-                          env={**os.environ, **(env or {})})
+    return subprocess.run(
+        swarm_cli("link", *args),
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=60,
+        env={**os.environ, **(env or {})},
+    )
 
 
 def _applies_from(result: subprocess.CompletedProcess) -> int:
@@ -128,10 +154,17 @@ def _applies_from(result: subprocess.CompletedProcess) -> int:
 
 
 def _world_step(endpoint: str, swarm_id: str) -> int:
-    return send_link_command(endpoint, swarm_id, LinkCommand(swarm_id, "list"), timeout_s=5.0).applies_from_step - 1
+    return (
+        send_link_command(
+            endpoint, swarm_id, LinkCommand(swarm_id, "list"), timeout_s=5.0
+        ).applies_from_step
+        - 1
+    )
 
 
-def _wait_for_step(endpoint: str, swarm_id: str, step: int, proc: subprocess.Popen, timeout_s: float) -> int:
+def _wait_for_step(
+    endpoint: str, swarm_id: str, step: int, proc: subprocess.Popen, timeout_s: float
+) -> int:
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         assert proc.poll() is None, f"`swarm run` ended (code {proc.returncode}) before step {step}"
@@ -140,7 +173,7 @@ def _wait_for_step(endpoint: str, swarm_id: str, step: int, proc: subprocess.Pop
             if now >= step:
                 return now
         except LinkClientError:
-            pass                        # the world is not up yet
+            pass  # the world is not up yet
         time.sleep(0.1)
     raise AssertionError(f"the world did not reach step {step} within {timeout_s} s")
 
@@ -148,8 +181,11 @@ def _wait_for_step(endpoint: str, swarm_id: str, step: int, proc: subprocess.Pop
 def _endpoint_from_log(log: Path, proc: subprocess.Popen, timeout_s: float = 30.0) -> str:
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
-        match = re.search(r"world endpoint (tcp/127\.0\.0\.1:\d+)", log.read_text(errors="replace")) \
-            if log.is_file() else None
+        match = (
+            re.search(r"world endpoint (tcp/127\.0\.0\.1:\d+)", log.read_text(errors="replace"))
+            if log.is_file()
+            else None
+        )
         if match:
             return match.group(1)
         assert proc.poll() is None, log.read_text(errors="replace")[-2000:]
@@ -162,7 +198,8 @@ def _check_owners_are_components(log, steps: range) -> None:
         for component in log.components[k]:
             for i in component:
                 assert sorted(log.fused_owners[k][i]) == component, (
-                    f"step {k}: robot {i} fused {log.fused_owners[k][i]}, its component is {component}")
+                    f"step {k}: robot {i} fused {log.fused_owners[k][i]}, its component is {component}"
+                )
 
 
 @pytest.mark.timeout(150)
@@ -171,16 +208,37 @@ def test_partition_and_heal_a_running_swarm_through_the_cli(tmp_path):
     swarm_id = unique_swarm_id("link")
     out = tmp_path / "run"
     launcher_log = tmp_path / "launcher.log"
-    proc = start_process(swarm_cli("run", "--robots", "5", "--steps", str(STEPS), "--particles", "100",
-                                   "--model", str(model), "--swarm-id", swarm_id, "--out", str(out)),
-                         launcher_log, env={**os.environ, "COLUMNS": "200"})
+    proc = start_process(
+        swarm_cli(
+            "run",
+            "--robots",
+            "5",
+            "--steps",
+            str(STEPS),
+            "--particles",
+            "100",
+            "--model",
+            str(model),
+            "--swarm-id",
+            swarm_id,
+            "--out",
+            str(out),
+        ),
+        launcher_log,
+        env={**os.environ, "COLUMNS": "200"},
+    )
     try:
         endpoint = _endpoint_from_log(launcher_log, proc)
-        exported = {"SWARM_ID": swarm_id, "SWARM_CONNECT": endpoint}     # as a user in another terminal would
+        exported = {
+            "SWARM_ID": swarm_id,
+            "SWARM_CONNECT": endpoint,
+        }  # as a user in another terminal would
         _wait_for_step(endpoint, swarm_id, 3, proc, timeout_s=90)
 
-        rejected = _link("cut", "0", "7", env=exported)                  # robot 7 is not in this 5-robot swarm
-        assert rejected.returncode == 1 and "rejected" in rejected.stdout, rejected.stdout + rejected.stderr
+        rejected = _link("cut", "0", "7", env=exported)  # robot 7 is not in this 5-robot swarm
+        assert rejected.returncode == 1 and "rejected" in rejected.stdout, (
+            rejected.stdout + rejected.stderr
+        )
 
         parted = _link("partition", "0,1,2", "3,4", env=exported)
         partition_step = _applies_from(parted)
@@ -191,21 +249,33 @@ def test_partition_and_heal_a_running_swarm_through_the_cli(tmp_path):
         assert "overrides: none" in healed.stdout, healed.stdout
 
         scenario = tmp_path / "cut.toml"
-        scenario.write_text(f'[[event]]\nstep = {heal_step + PLAY_AHEAD_STEPS}\naction = "cut"\npair = [3, 4]\n')
+        scenario.write_text(
+            f'[[event]]\nstep = {heal_step + PLAY_AHEAD_STEPS}\naction = "cut"\npair = [3, 4]\n'
+        )
         played = _link("play", str(scenario), env=exported)
         found = re.search(r"step (\d+): cut -> applies from step (\d+)", played.stdout)
-        assert played.returncode == 0 and found and int(found.group(1)) == heal_step + PLAY_AHEAD_STEPS, played.stdout + played.stderr
+        assert (
+            played.returncode == 0 and found and int(found.group(1)) == heal_step + PLAY_AHEAD_STEPS
+        ), played.stdout + played.stderr
         cut_step = int(found.group(2))
-        assert cut_step == heal_step + PLAY_AHEAD_STEPS, played.stdout                 # scheduled: exactly at its step
+        assert cut_step == heal_step + PLAY_AHEAD_STEPS, (
+            played.stdout
+        )  # scheduled: exactly at its step
 
-        wrong = _link("list", "--swarm-id", "not-this-swarm", "--connect", endpoint, "--timeout-s", "1")
-        assert wrong.returncode == 3 and "no swarm 'not-this-swarm' answered" in wrong.stderr, wrong.stderr
+        wrong = _link(
+            "list", "--swarm-id", "not-this-swarm", "--connect", endpoint, "--timeout-s", "1"
+        )
+        assert wrong.returncode == 3 and "no swarm 'not-this-swarm' answered" in wrong.stderr, (
+            wrong.stderr
+        )
         assert cut_step + 5 < STEPS, f"the run was too fast: the cut applied at step {cut_step}"
 
         assert proc.wait(timeout=120) == 0, launcher_log.read_text(errors="replace")[-3000:]
     finally:
         stop_processes([proc])
-        for pid, _ in pids_with_cmdline_containing(swarm_id):      # our own children, if the launcher died
+        for pid, _ in pids_with_cmdline_containing(
+            swarm_id
+        ):  # our own children, if the launcher died
             os.kill(pid, 9)
     assert_no_orphans(swarm_id)
     after = _link("list", "--swarm-id", swarm_id, "--connect", endpoint, "--timeout-s", "1")
@@ -214,14 +284,25 @@ def test_partition_and_heal_a_running_swarm_through_the_cli(tmp_path):
     log = read_recording(out / "run.mcap")
     assert log.n_steps == STEPS
     events = [(e["step"], e["action"]) for e in log.link_events]
-    assert events == [(partition_step, "partition"), (heal_step, "heal"), (cut_step, "cut")], log.link_events
-    before, split, merged = range(1, partition_step), range(partition_step, heal_step), range(heal_step, STEPS)
+    assert events == [(partition_step, "partition"), (heal_step, "heal"), (cut_step, "cut")], (
+        log.link_events
+    )
+    before, split, merged = (
+        range(1, partition_step),
+        range(partition_step, heal_step),
+        range(heal_step, STEPS),
+    )
     for k in split:
-        assert all(set(c) <= set(GROUPS[0]) or set(c) <= set(GROUPS[1]) for c in log.components[k]), (
-            f"step {k}: components {log.components[k]} cross the partition")
-    assert [sorted(c) for c in log.components[heal_step]] == [[0, 1, 2, 3, 4]]   # the range graph is connected
+        assert all(
+            set(c) <= set(GROUPS[0]) or set(c) <= set(GROUPS[1]) for c in log.components[k]
+        ), f"step {k}: components {log.components[k]} cross the partition"
+    assert [sorted(c) for c in log.components[heal_step]] == [
+        [0, 1, 2, 3, 4]
+    ]  # the range graph is connected
     assert [sorted(c) for c in log.components[partition_step - 1]] == [[0, 1, 2, 3, 4]]
     _check_owners_are_components(log, before)
     _check_owners_are_components(log, split)
     _check_owners_are_components(log, merged)
-    print(f"partition from step {partition_step}, heal from {heal_step}, played cut from {cut_step} of {STEPS}")
+    print(
+        f"partition from step {partition_step}, heal from {heal_step}, played cut from {cut_step} of {STEPS}"
+    )

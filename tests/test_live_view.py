@@ -6,6 +6,7 @@ subscribes to the estimates, and receives them while the run is still going. Aft
 recording carries the foxglove.* schemas with valid messages, the live messages equal the recorded
 ones, and the results equal the in-process reference (the same as a run without --live).
 """
+
 from __future__ import annotations
 
 import base64
@@ -21,16 +22,22 @@ from deploy.config import load_config
 from deploy.runs.metrics import compute_metrics, metrics_json
 from deploy.sim.in_process import run_in_process
 from foxglove_checks import check_message, protobuf_class, read_view
-from helpers_processes import (assert_no_orphans, assert_sessions_closed, make_untrained_model, swarm_cli,
-                               unique_swarm_id, write_test_config)
+from helpers_processes import (
+    assert_no_orphans,
+    assert_sessions_closed,
+    make_untrained_model,
+    swarm_cli,
+    unique_swarm_id,
+    write_test_config,
+)
 from protocol.zenoh_config import free_tcp_port
 from test_foxglove_view import FOXGLOVE_SCHEMAS
 
 ROOT = Path(__file__).resolve().parents[1]
-SUBPROTOCOL = "foxglove.sdk.v1"       # the Foxglove WebSocket protocol as foxglove-sdk 0.30 serves it
+SUBPROTOCOL = "foxglove.sdk.v1"  # the Foxglove WebSocket protocol as foxglove-sdk 0.30 serves it
 N = 3
 STEPS = 12
-MESSAGE_DATA = 0x01                   # server binary opcode: subscription id u32, log time u64, payload
+MESSAGE_DATA = 0x01  # server binary opcode: subscription id u32, log time u64, payload
 
 
 def _connect(url: str, deadline: float, proc: subprocess.Popen):
@@ -46,15 +53,37 @@ def _connect(url: str, deadline: float, proc: subprocess.Popen):
 def test_live_view_of_a_distributed_run(tmp_path):
     model_path = make_untrained_model(tmp_path / "untrained.pt")
     swarm_id = unique_swarm_id("live")
-    config_file = write_test_config(tmp_path / "run.toml", model_path, seed=4, steps=STEPS,
-                                    **{"world.n_robots": N, "agent.filter.n_particles": 200,
-                                       "agent.gossip_round_timeout_s": 5.0})
+    config_file = write_test_config(
+        tmp_path / "run.toml",
+        model_path,
+        seed=4,
+        steps=STEPS,
+        **{
+            "world.n_robots": N,
+            "agent.filter.n_particles": 200,
+            "agent.gossip_round_timeout_s": 5.0,
+        },
+    )
     out = tmp_path / "run"
     port = free_tcp_port("127.0.0.1")
     started = time.perf_counter()
-    proc = subprocess.Popen(swarm_cli("run", "--config", str(config_file), "--out", str(out), "--swarm-id",
-                                      swarm_id, "--live", str(port)),
-                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        swarm_cli(
+            "run",
+            "--config",
+            str(config_file),
+            "--out",
+            str(out),
+            "--swarm-id",
+            swarm_id,
+            "--live",
+            str(port),
+        ),
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         deadline = time.monotonic() + 90.0
         with _connect(f"ws://127.0.0.1:{port}", deadline, proc) as ws:
@@ -72,16 +101,26 @@ def test_live_view_of_a_distributed_run(tmp_path):
             assert channels["/estimate"]["schemaName"] == "swarm.Estimate"
             assert {f"/robot_{i}/image" for i in range(N)} <= set(channels)
             subscriptions = {1: "/robot_0/estimate", 2: "/estimate", 3: "/scene/buildings"}
-            ws.send(json.dumps({"op": "subscribe", "subscriptions": [
-                {"id": sid, "channelId": channels[topic]["id"]} for sid, topic in subscriptions.items()]}))
-            pose_class = protobuf_class("foxglove.PoseInFrame",
-                                        base64.b64decode(channels["/robot_0/estimate"]["schema"]))
+            ws.send(
+                json.dumps(
+                    {
+                        "op": "subscribe",
+                        "subscriptions": [
+                            {"id": sid, "channelId": channels[topic]["id"]}
+                            for sid, topic in subscriptions.items()
+                        ],
+                    }
+                )
+            )
+            pose_class = protobuf_class(
+                "foxglove.PoseInFrame", base64.b64decode(channels["/robot_0/estimate"]["schema"])
+            )
             live: dict[str, list] = {topic: [] for topic in subscriptions.values()}
             during_run = 0
             while len(live["/robot_0/estimate"]) < 3:
                 frame = ws.recv(timeout=60.0)
                 if isinstance(frame, str):
-                    continue                  # status, advertise of later channels, ...
+                    continue  # status, advertise of later channels, ...
                 assert frame[0] == MESSAGE_DATA
                 sid, log_time = struct.unpack_from("<IQ", frame, 1)
                 live[subscriptions[sid]].append((log_time, frame[13:]))
@@ -107,7 +146,9 @@ def test_live_view_of_a_distributed_run(tmp_path):
     assert len(recorded["/tf"]) == STEPS
     by_time = {stamp: msg for stamp, msg in recorded["/robot_0/estimate"]}
     for log_time, payload in live["/robot_0/estimate"]:
-        assert str(pose_class.FromString(payload)) == str(by_time[log_time])     # two protobuf pools: by text
+        assert str(pose_class.FromString(payload)) == str(
+            by_time[log_time]
+        )  # two protobuf pools: by text
     assert live["/scene/buildings"], "a viewer that joins late gets the city again"
     assert live["/estimate"] and all(json.loads(p)["step"] >= 0 for _, p in live["/estimate"])
 

@@ -1,4 +1,5 @@
 """Default city, map file format, validation errors, `swarm map` CLI."""
+
 from __future__ import annotations
 
 import copy
@@ -22,21 +23,27 @@ SHIPPED = Path(__file__).resolve().parents[1] / "world" / "maps" / "default.json
 def point_segment_distance(points: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """(N, S) distance of N points to S segments a -> b."""
     d = b - a
-    t = np.clip(np.einsum("nsk,sk->ns", points[:, None, :] - a[None], d) / np.sum(d * d, axis=1), 0, 1)
+    t = np.clip(
+        np.einsum("nsk,sk->ns", points[:, None, :] - a[None], d) / np.sum(d * d, axis=1), 0, 1
+    )
     closest = a[None] + t[..., None] * d[None]
     return np.linalg.norm(points[:, None, :] - closest, axis=2)
 
 
 def densify_loop(route: np.ndarray, step_m: float = 0.25) -> np.ndarray:
     ends = np.roll(route, -1, axis=0)
-    pieces = [a + np.linspace(0, 1, int(np.ceil(np.hypot(*(b - a)) / step_m)) + 1)[:, None] * (b - a)
-              for a, b in zip(route, ends)]
+    pieces = [
+        a + np.linspace(0, 1, int(np.ceil(np.hypot(*(b - a)) / step_m)) + 1)[:, None] * (b - a)
+        for a, b in zip(route, ends)
+    ]
     return np.concatenate(pieces)
 
 
 def route_clearance_m(city, route=None) -> float:
     route = city.route if route is None else route
-    return float(point_segment_distance(densify_loop(route), city.facade_start, city.facade_end).min())
+    return float(
+        point_segment_distance(densify_loop(route), city.facade_start, city.facade_end).min()
+    )
 
 
 # ---- default city ------------------------------------------------------------------------------
@@ -48,8 +55,8 @@ def test_default_city_has_17_landmarks_of_gazebo_size(city):
         extent = np.ptp(b.footprint, axis=0)
         assert np.all((extent >= 6.0) & (extent <= 30.0)), b.name
         assert 4.0 <= b.height_m <= 25.0
-        assert polygon_area(b.footprint) > 0                   # counter-clockwise
-    assert {len(b.footprint) for b in city.buildings} > {4}     # some non-rectangles
+        assert polygon_area(b.footprint) > 0  # counter-clockwise
+    assert {len(b.footprint) for b in city.buildings} > {4}  # some non-rectangles
     validate_city(city)
 
 
@@ -59,11 +66,18 @@ def test_default_city_appearances_distinct_but_some_alike(city):
     base = np.array([a.base_rgb for a in looks], dtype=float)
     dist = np.linalg.norm(base[:, None] - base[None], axis=2) + np.eye(17) * 1e9
     names = city.landmark_names
-    for pair in [("red_office", "brick_house"), ("blue_tower", "navy_police"), ("cream_villa", "beige_library")]:
+    for pair in [
+        ("red_office", "brick_house"),
+        ("blue_tower", "navy_police"),
+        ("cream_villa", "beige_library"),
+    ]:
         i, j = names.index(pair[0]), names.index(pair[1])
-        assert dist[i, j] < 60                                  # same colour family
-        assert (looks[i].window_spacing_m, looks[i].floor_height_m) != (looks[j].window_spacing_m, looks[j].floor_height_m)
-    assert np.sum(dist < 60) // 2 <= 4                          # only the deliberate pairs are close
+        assert dist[i, j] < 60  # same colour family
+        assert (looks[i].window_spacing_m, looks[i].floor_height_m) != (
+            looks[j].window_spacing_m,
+            looks[j].floor_height_m,
+        )
+    assert np.sum(dist < 60) // 2 <= 4  # only the deliberate pairs are close
     assert len({a.pattern for a in looks}) == 4
 
 
@@ -82,8 +96,9 @@ def test_buildings_do_not_overlap(city):
         sub = type(city)(name="x", buildings=tuple(others), bounds=city.bounds, route=city.route)
         assert not sub.inside_building(b.footprint).any(), b.name
     # Vertex-free overlaps are impossible here: footprints are >= 2 m apart.
-    gaps = point_segment_distance(np.concatenate([b.footprint for b in city.buildings]),
-                                  city.facade_start, city.facade_end)
+    gaps = point_segment_distance(
+        np.concatenate([b.footprint for b in city.buildings]), city.facade_start, city.facade_end
+    )
     owner = np.concatenate([np.full(len(b.footprint), b.id) for b in city.buildings])
     other = owner[:, None] != city.facade_building[None, :]
     assert gaps[other].min() >= 2.0
@@ -93,9 +108,11 @@ def test_route_is_a_closed_loop_with_clearance(city):
     route = city.route
     assert route.shape[1] == 2 and len(route) >= 8
     assert city.in_bounds(densify_loop(route)).all()
-    assert route_clearance_m(city) >= 8.0                      # 5 robots x 2 m line + margin
+    assert route_clearance_m(city) >= 8.0  # 5 robots x 2 m line + margin
     # passes near every building (within camera range) along the way
-    near = point_segment_distance(densify_loop(route, 1.0), city.facade_start, city.facade_end) < 15.0
+    near = (
+        point_segment_distance(densify_loop(route, 1.0), city.facade_start, city.facade_end) < 15.0
+    )
     assert set(city.facade_building[near.any(axis=0)]) == set(range(17))
 
 
@@ -104,13 +121,15 @@ def test_clutter_on_sidewalks_not_on_route(city):
     assert kinds == {"tree", "car"}
     centers = np.array([c.center for c in city.clutter])
     radius = np.array([c.radius_m for c in city.clutter])
-    to_route = point_segment_distance(centers, city.route, np.roll(city.route, -1, axis=0)).min(axis=1)
-    assert np.all(to_route - radius >= 5.0)                    # formation half-width 4 m + margin
+    to_route = point_segment_distance(centers, city.route, np.roll(city.route, -1, axis=0)).min(
+        axis=1
+    )
+    assert np.all(to_route - radius >= 5.0)  # formation half-width 4 m + margin
     assert not city.inside_building(centers).any()
     to_building = point_segment_distance(centers, city.facade_start, city.facade_end).min(axis=1)
     trees = np.array([c.kind == "tree" for c in city.clutter])
     assert np.all(to_building[trees] > radius[trees])
-    assert np.all(to_building[~trees] > 1.0)                    # car half-width
+    assert np.all(to_building[~trees] > 1.0)  # car half-width
     for c in city.clutter:
         if c.kind == "tree":
             assert 1.0 <= c.radius_m <= 2.0 and 4.0 <= c.height_m <= 6.0
@@ -131,9 +150,11 @@ def test_shipped_file_equals_default_city(city):
 
 def test_route_planner_finds_a_clear_loop_in_the_default_city(city):
     route = plan_route([b.footprint for b in city.buildings], city.bounds, clearance_m=8.0)
-    assert route_clearance_m(city, route) >= 7.5               # grid resolution 0.5 m
+    assert route_clearance_m(city, route) >= 7.5  # grid resolution 0.5 m
     assert city.in_bounds(densify_loop(route)).all()
-    near = point_segment_distance(densify_loop(route, 1.0), city.facade_start, city.facade_end) < 15.0
+    near = (
+        point_segment_distance(densify_loop(route, 1.0), city.facade_start, city.facade_end) < 15.0
+    )
     assert len(set(city.facade_building[near.any(axis=0)])) >= 12
 
 
@@ -151,33 +172,40 @@ def test_round_trip(tmp_path, city):
 def test_clockwise_footprint_is_reoriented(tmp_path, city):
     doc = city_to_document(city)
     doc["buildings"][3]["footprint"] = doc["buildings"][3]["footprint"][::-1]
-    doc["buildings"][4]["footprint"].append(doc["buildings"][4]["footprint"][0])   # closed ring
+    doc["buildings"][4]["footprint"].append(doc["buildings"][4]["footprint"][0])  # closed ring
     path = tmp_path / "cw.json"
     path.write_text(json.dumps(doc))
     loaded = load_map(path)
     assert polygon_area(loaded.buildings[3].footprint) > 0
     assert len(loaded.buildings[4].footprint) == 4
-    assert abs(polygon_area(loaded.buildings[3].footprint) - polygon_area(city.buildings[3].footprint)) < 1e-9
+    assert (
+        abs(polygon_area(loaded.buildings[3].footprint) - polygon_area(city.buildings[3].footprint))
+        < 1e-9
+    )
 
 
 def _mutations():
     """(label, mutate(doc) -> doc or raw text, expected message fragment)."""
+
     def b(k, key, value):
         def f(doc):
             doc["buildings"][k][key] = value
             return doc
+
         return f
 
     def top(key, value):
         def f(doc):
             doc[key] = value
             return doc
+
         return f
 
     def app(key, value):
         def f(doc):
             doc["buildings"][0]["appearance"][key] = value
             return doc
+
         return f
 
     return [
@@ -185,7 +213,11 @@ def _mutations():
         ("version", top("version", 7), "version"),
         ("empty", top("buildings", []), "no buildings"),
         ("two_vertices", b(0, "footprint", [[10, 10], [19, 10]]), "at least 3"),
-        ("bowtie", b(0, "footprint", [[10, 10], [19, 23], [19, 10], [10, 23]]), "self-intersecting"),
+        (
+            "bowtie",
+            b(0, "footprint", [[10, 10], [19, 23], [19, 10], [10, 23]]),
+            "self-intersecting",
+        ),
         ("zero_area", b(0, "footprint", [[10, 10], [15, 10], [19, 10]]), "area"),
         ("nan", lambda d: json.dumps(d).replace("[10.0, 10.0]", "[NaN, 10.0]", 1), "non-finite"),
         ("huge", b(0, "footprint", [[10, 10], [2e6, 10], [10, 23]]), "beyond"),
@@ -197,9 +229,17 @@ def _mutations():
         ("height_str", b(0, "height_m", "tall"), "height_m"),
         ("pattern", app("pattern", "zigzag"), "unknown appearance pattern"),
         ("colour", app("base_rgb", [300, 0, 0]), "colour"),
-        ("route_in_building", top("route", [[15.0, 15.0], [120.0, 0.0], [0.0, 120.0]]), "inside a building"),
+        (
+            "route_in_building",
+            top("route", [[15.0, 15.0], [120.0, 0.0], [0.0, 120.0]]),
+            "inside a building",
+        ),
         ("route_out", top("route", [[0.0, 0.0], [500.0, 0.0], [0.0, 120.0]]), "outside bounds"),
-        ("route_through", top("route", [[0.0, 0.0], [40.0, 40.0], [0.0, 40.0]]), "passes through a building"),
+        (
+            "route_through",
+            top("route", [[0.0, 0.0], [40.0, 40.0], [0.0, 40.0]]),
+            "passes through a building",
+        ),
         ("unknown_key", b(0, "colour", "red"), "unknown key"),
         ("bounds", top("bounds", [0, 0, -1, 5]), "xmin < xmax"),
         ("not_json", lambda d: "{ this is not json", "not valid JSON"),
@@ -233,7 +273,9 @@ runner = CliRunner()
 
 def test_cli_show_default_and_file(tmp_path):
     out = tmp_path / "city.png"
-    result = runner.invoke(app, ["map", "show", "--out", str(out), "--robots", "5", "--comm-range", "6"])
+    result = runner.invoke(
+        app, ["map", "show", "--out", str(out), "--robots", "5", "--comm-range", "6"]
+    )
     assert result.exit_code == 0, result.output
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     out2 = tmp_path / "shipped.png"
@@ -245,7 +287,9 @@ def test_cli_show_default_and_file(tmp_path):
 def test_cli_show_bad_file_one_line_exit_2(tmp_path):
     bad = tmp_path / "bad.json"
     bad.write_text('{"format": "swarm-map", "version": 1')
-    result = runner.invoke(app, ["map", "show", "--map", str(bad), "--out", str(tmp_path / "x.png")])
+    result = runner.invoke(
+        app, ["map", "show", "--map", str(bad), "--out", str(tmp_path / "x.png")]
+    )
     assert result.exit_code == 2
     lines = [line for line in result.output.splitlines() if line.strip()]
     assert len(lines) == 1 and "bad.json" in lines[0] and "not valid JSON" in lines[0]

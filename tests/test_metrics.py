@@ -1,4 +1,5 @@
 """deploy.runs.metrics on hand-built RunLogs: known errors -> known numbers."""
+
 import json
 
 import numpy as np
@@ -11,8 +12,15 @@ from deploy.runs.run_log import MISSING_LABEL, NONE_LABEL, RunLogBuilder, StepRe
 def make_log(errors_m: np.ndarray, own=None, fused=None, labels=None, missing=()) -> "RunLog":
     """K x n run: robot i's estimate is offset by errors_m[k, i] metres along +x."""
     k_steps, n = errors_m.shape
-    builder = RunLogBuilder({"n_robots": n, "fusion": "wnbc", "seed": 3, "time_step_s": 0.5,
-                             "map": {"buildings": [], "bounds": [0, 0, 10, 10]}})
+    builder = RunLogBuilder(
+        {
+            "n_robots": n,
+            "fusion": "wnbc",
+            "seed": 3,
+            "time_step_s": 0.5,
+            "map": {"buildings": [], "bounds": [0, 0, 10, 10]},
+        }
+    )
     for k in range(k_steps):
         truth = np.column_stack([np.full(n, float(k)), np.arange(n, dtype=float), np.zeros(n)])
         est = truth.copy()
@@ -21,22 +29,34 @@ def make_log(errors_m: np.ndarray, own=None, fused=None, labels=None, missing=()
         lab = np.zeros(n, dtype=np.int64) if labels is None else np.asarray(labels[k])
         own_k = lab.copy() if own is None else np.asarray(own[k])
         fused_k = lab.copy() if fused is None else np.asarray(fused[k])
-        for (mk, mi) in missing:
+        for mk, mi in missing:
             if mk == k:
                 est[mi] = np.nan
                 own_k[mi] = fused_k[mi] = MISSING_LABEL
-        builder.add(StepRecord(step=k, time_s=0.5 * k, true_poses=truth, true_labels=lab,
-                               alive=np.ones(n, bool), adjacency=np.zeros((n, n), bool), components=[[i] for i in range(n)],
-                               est_poses=est, est_covariances=np.tile(np.eye(3), (n, 1, 1)),
-                               own_labels=own_k, fused_labels=fused_k, fused_owners=[[i] for i in range(n)]))
+        builder.add(
+            StepRecord(
+                step=k,
+                time_s=0.5 * k,
+                true_poses=truth,
+                true_labels=lab,
+                alive=np.ones(n, bool),
+                adjacency=np.zeros((n, n), bool),
+                components=[[i] for i in range(n)],
+                est_poses=est,
+                est_covariances=np.tile(np.eye(3), (n, 1, 1)),
+                own_labels=own_k,
+                fused_labels=fused_k,
+                fused_owners=[[i] for i in range(n)],
+            )
+        )
     return builder.build()
 
 
 def test_errors_and_summary_numbers():
     k_steps = 10
     errors = np.zeros((k_steps, 2))
-    errors[:, 0] = [5, 5, 5, 3, 1.5, 1, 1, 1, 1, 1]      # converges at step 4
-    errors[:, 1] = [0.5] * 9 + [4.0]                      # ends above 2 m: not converged
+    errors[:, 0] = [5, 5, 5, 3, 1.5, 1, 1, 1, 1, 1]  # converges at step 4
+    errors[:, 1] = [0.5] * 9 + [4.0]  # ends above 2 m: not converged
     m = compute_metrics(make_log(errors))
     np.testing.assert_allclose(position_errors_m(make_log(errors)), errors)
     assert m["steps"] == 10 and m["fusion"] == "wnbc" and m["seed"] == 3
@@ -44,10 +64,10 @@ def test_errors_and_summary_numbers():
     assert r0["final_error_m"] == pytest.approx(1.0) and r1["final_error_m"] == pytest.approx(4.0)
     assert r0["converged"] and not r1["converged"]
     assert r0["convergence_step"] == 4 and r1["convergence_step"] is None
-    assert r0["mean_error_m"] == pytest.approx(1.0)                # steps 5..9
+    assert r0["mean_error_m"] == pytest.approx(1.0)  # steps 5..9
     assert r1["mean_error_m"] == pytest.approx((0.5 * 4 + 4.0) / 5)
     assert m["mean_error_m"] == pytest.approx((5 * 1.0 + 4 * 0.5 + 4.0) / 10)
-    assert m["median_error_m"] == pytest.approx(1.0)          # 0.5 x4, 1.0 x5, 4.0
+    assert m["median_error_m"] == pytest.approx(1.0)  # 0.5 x4, 1.0 x5, 4.0
     assert m["max_final_error_m"] == pytest.approx(4.0)
     assert m["convergence_step"] is None and m["converged_count"] == 1
     assert m["robots"][0]["final_heading_error_rad"] == pytest.approx(0.1)
@@ -63,15 +83,15 @@ def test_missing_estimates_are_left_out():
     errors = np.ones((4, 2))
     m = compute_metrics(make_log(errors, missing=[(3, 1), (2, 1)]))
     assert m["robots"][1]["final_error_m"] == pytest.approx(1.0)
-    assert not m["robots"][1]["converged"]          # last 10 % (1 step) has no estimate
+    assert not m["robots"][1]["converged"]  # last 10 % (1 step) has no estimate
     assert convergence_steps(np.array([[np.nan], [3.0], [1.0], [np.nan]])) == [2]
     assert convergence_steps(np.array([[np.nan], [np.nan]])) == [None]
 
 
 def test_identification_accuracy_landmarks_and_none():
     labels = np.array([[0, 1], [NONE_LABEL, 2]])
-    own = np.array([[0, 0], [NONE_LABEL, 2]])         # 2/3 on landmarks, 3/4 with none
-    fused = np.array([[0, 1], [3, 2]])                # 3/3 on landmarks, 3/4 with none
+    own = np.array([[0, 0], [NONE_LABEL, 2]])  # 2/3 on landmarks, 3/4 with none
+    fused = np.array([[0, 1], [3, 2]])  # 3/3 on landmarks, 3/4 with none
     m = compute_metrics(make_log(np.ones((2, 2)), own=own, fused=fused, labels=labels))
     ident = m["identification"]
     assert ident["single_accuracy"] == pytest.approx(2 / 3)
@@ -94,8 +114,17 @@ def test_metrics_json_is_deterministic_and_exact():
     data = json.loads(text)
     assert list(data) == sorted(data)
     assert data["robots"][2]["final_error_m"] == float(position_errors_m(log)[-1, 2])
-    for key in ("fusion", "seed", "steps", "robots", "mean_error_m", "median_error_m", "max_final_error_m",
-                "convergence_step", "identification"):
+    for key in (
+        "fusion",
+        "seed",
+        "steps",
+        "robots",
+        "mean_error_m",
+        "median_error_m",
+        "max_final_error_m",
+        "convergence_step",
+        "identification",
+    ):
         assert key in data
 
 
@@ -107,11 +136,18 @@ def test_empty_log_is_a_clear_error():
 def test_lost_robots_and_consistency():
     """Covariance = identity: the 99 % ellipse is a circle of radius sqrt(9.21) = 3.03 m."""
     errors = np.zeros((6, 3))
-    errors[:, 0] = [9, 1.0, 2.5, 3.5, 1.0, 1.0]       # converged (first < 2 m) at step 1: 4 of 5 steps inside
-    errors[:, 1] = [8, 7, 6, 6, 6, 6]                 # never within 2 m: not in consistency; lost (> 5 m)
-    errors[:, 2] = [0.5, 0.5, 0.5, 0.5, 0.5, 5.5]     # 5 of 6 inside; final 5.5 m: lost
+    errors[:, 0] = [
+        9,
+        1.0,
+        2.5,
+        3.5,
+        1.0,
+        1.0,
+    ]  # converged (first < 2 m) at step 1: 4 of 5 steps inside
+    errors[:, 1] = [8, 7, 6, 6, 6, 6]  # never within 2 m: not in consistency; lost (> 5 m)
+    errors[:, 2] = [0.5, 0.5, 0.5, 0.5, 0.5, 5.5]  # 5 of 6 inside; final 5.5 m: lost
     m = compute_metrics(make_log(errors))
     assert m["lost_robots"] == 2 and m["lost_error_threshold_m"] == 5.0
     assert m["consistency_robot_steps"] == 5 + 6
     assert m["consistency"] == pytest.approx((4 + 5) / 11)
-    assert m["status_fractions"]["tracking"] == 1.0     # no status recorded: "tracking"
+    assert m["status_fractions"]["tracking"] == 1.0  # no status recorded: "tracking"

@@ -1,4 +1,5 @@
 """Particle filter pieces: eq (17), eqs (18)-(20), grid index, resampling, estimate (eq 21)."""
+
 from __future__ import annotations
 
 import math
@@ -6,16 +7,29 @@ import math
 import numpy as np
 import pytest
 
-from agent.config import (EstimatorConfig, FilterConfig, InjectionConfig, MeasurementConfig, MotionConfig,
-                          ResamplingConfig, RougheningConfig)
+from agent.config import (
+    EstimatorConfig,
+    FilterConfig,
+    InjectionConfig,
+    MeasurementConfig,
+    MotionConfig,
+    ResamplingConfig,
+    RougheningConfig,
+)
 from agent.facade_index import BruteForceFacadeIndex, GridFacadeIndex
 from agent.measurement_model import FacadeMeasurementModel
 from agent.motion_model import UnicycleMotionModel
 from agent.particle_filter import ParticleFilter
 from agent.estimators import ClusterEstimator
 from agent.injection import AugmentedMCLInjector
-from agent.resampling import (ESSResampler, KLDResampler, Roughening, SystematicResampler, effective_sample_size,
-                              normalise_log_weights)
+from agent.resampling import (
+    ESSResampler,
+    KLDResampler,
+    Roughening,
+    SystematicResampler,
+    effective_sample_size,
+    normalise_log_weights,
+)
 from deploy.bench.synthetic_city import grid_city
 
 
@@ -25,14 +39,19 @@ def test_eq17_zero_noise_by_hand():
     moved = model.predict(particles, 2.0, 0.2, 0.5, np.random.default_rng(0))
     # yaw += 0.5 * 0.2 = 0.1; step 1 m along the mid-angle yaw_prev + 0.05
     assert moved[0] == pytest.approx([1.0 + math.cos(0.05), 2.0 + math.sin(0.05), 0.1])
-    assert moved[1] == pytest.approx([math.cos(math.pi), math.sin(math.pi), -math.pi + 0.05])   # wrapped
-    assert particles[0, 2] == 0.0                                                                  # not modified
+    assert moved[1] == pytest.approx(
+        [math.cos(math.pi), math.sin(math.pi), -math.pi + 0.05]
+    )  # wrapped
+    assert particles[0, 2] == 0.0  # not modified
 
 
 def test_default_heading_rule_reproduces_the_world_eq1_exactly():
     from world.robots import unicycle_step
+
     particles = np.array([[1.0, 2.0, 0.3], [-4.0, 0.5, math.pi - 0.05]])
-    moved = UnicycleMotionModel(MotionConfig(0.0, 0.0)).predict(particles, 0.8, 1.2, 0.5, np.random.default_rng(0))
+    moved = UnicycleMotionModel(MotionConfig(0.0, 0.0)).predict(
+        particles, 0.8, 1.2, 0.5, np.random.default_rng(0)
+    )
     assert np.allclose(moved, unicycle_step(particles, 0.8, 1.2, 0.5), atol=1e-12)
     with pytest.raises(ValueError, match="heading_rule"):
         MotionConfig(0.0, 0.0, heading_rule="end")
@@ -47,29 +66,44 @@ def test_eq17_noise_statistics():
 
 def test_expected_building_front_behind_away_and_occluded(row_city):
     model = FacadeMeasurementModel(row_city, MeasurementConfig(camera_range_m=40.0))
-    particles = np.array([
-        [0.0, 0.0, 0.0],            # faces building 0's west facade from the front
-        [0.0, 3.0, 0.1],            # slightly up-angled, still hits building 0 (x=10, y=4)
-        [0.0, 0.0, math.pi],        # facing away
-        [22.5, 0.0, math.pi],       # between the two, facing building 0's east facade
-        [22.5, 0.0, 0.0],           # between, facing building 1
-        [40.0, 0.0, math.pi],       # behind building 1: sees 1, building 0 occluded
-        [-19.0, 0.0, 0.0],          # 29 m away, range 40 -> building 0
-        [15.0, 0.0, 0.0],           # inside building 0: the first hit is a back facade -> none
-        [0.0, 10.0, 0.0],           # ray passes above both buildings
-    ])
+    particles = np.array(
+        [
+            [0.0, 0.0, 0.0],  # faces building 0's west facade from the front
+            [0.0, 3.0, 0.1],  # slightly up-angled, still hits building 0 (x=10, y=4)
+            [0.0, 0.0, math.pi],  # facing away
+            [22.5, 0.0, math.pi],  # between the two, facing building 0's east facade
+            [22.5, 0.0, 0.0],  # between, facing building 1
+            [40.0, 0.0, math.pi],  # behind building 1: sees 1, building 0 occluded
+            [-19.0, 0.0, 0.0],  # 29 m away, range 40 -> building 0
+            [15.0, 0.0, 0.0],  # inside building 0: the first hit is a back facade -> none
+            [0.0, 10.0, 0.0],  # ray passes above both buildings
+        ]
+    )
     assert list(model.expected_building(particles)) == [0, 0, -1, 0, 1, 1, 0, -1, -1]
     short = FacadeMeasurementModel(row_city, MeasurementConfig(camera_range_m=20.0))
-    assert short.expected_building(particles[6:7])[0] == -1                         # beyond range
+    assert short.expected_building(particles[6:7])[0] == -1  # beyond range
 
 
 def test_log_likelihood_values(row_city):
     floor = 0.1
-    model = FacadeMeasurementModel(row_city, MeasurementConfig(likelihood_floor=floor, no_building_likelihood=1e-3,
-                                                               outside_free_space_log_likelihood=-30.0,
-                                                               likelihood_exponent=1.0))   # untempered eq (20)
-    particles = np.array([[0.0, 0.0, 0.0], [22.5, 0.0, 0.0], [0.0, 0.0, math.pi], [15.0, 0.0, 0.0],
-                          [60.0, 0.0, math.pi]])
+    model = FacadeMeasurementModel(
+        row_city,
+        MeasurementConfig(
+            likelihood_floor=floor,
+            no_building_likelihood=1e-3,
+            outside_free_space_log_likelihood=-30.0,
+            likelihood_exponent=1.0,
+        ),
+    )  # untempered eq (20)
+    particles = np.array(
+        [
+            [0.0, 0.0, 0.0],
+            [22.5, 0.0, 0.0],
+            [0.0, 0.0, math.pi],
+            [15.0, 0.0, 0.0],
+            [60.0, 0.0, math.pi],
+        ]
+    )
     probs = np.array([0.9, 0.1])
     mixed = (1 - floor) * probs + floor / 2
     expected = [math.log(mixed[0]), math.log(mixed[1]), math.log(1e-3), -30.0, -30.0]
@@ -87,16 +121,25 @@ def test_grid_index_equals_brute_force(n_buildings, cell_m):
     rng = np.random.default_rng(n_buildings)
     xmin, ymin, xmax, ymax = city.bounds
     n = 6000
-    particles = np.column_stack([rng.uniform(xmin - 10, xmax + 10, n), rng.uniform(ymin - 10, ymax + 10, n),
-                                 rng.uniform(-math.pi, math.pi, n)])
-    particles[:50, 2] = rng.choice([0.0, math.pi / 2, math.pi, -math.pi / 2], 50)   # axis-aligned rays
+    particles = np.column_stack(
+        [
+            rng.uniform(xmin - 10, xmax + 10, n),
+            rng.uniform(ymin - 10, ymax + 10, n),
+            rng.uniform(-math.pi, math.pi, n),
+        ]
+    )
+    particles[:50, 2] = rng.choice(
+        [0.0, math.pi / 2, math.pi, -math.pi / 2], 50
+    )  # axis-aligned rays
     brute, grid = BruteForceFacadeIndex(city), GridFacadeIndex(city, cell_m)
     for range_m in (5.0, 40.0):
         facade_b, front_b = brute.nearest_facade(particles, range_m)
         facade_g, front_g = grid.nearest_facade(particles, range_m)
         assert np.array_equal(facade_b, facade_g) and np.array_equal(front_b, front_g)
-    assert np.array_equal(brute.inside_building(particles[:, :2]), grid.inside_building(particles[:, :2]))
-    assert 0.1 < brute.inside_building(particles[:, :2]).mean() < 0.6   # the test sees both cases
+    assert np.array_equal(
+        brute.inside_building(particles[:, :2]), grid.inside_building(particles[:, :2])
+    )
+    assert 0.1 < brute.inside_building(particles[:, :2]).mean() < 0.6  # the test sees both cases
 
 
 def test_systematic_single_nonzero_weight():
@@ -131,7 +174,9 @@ def test_normalise_all_minus_inf_gives_uniform():
 
 
 def make_filter(city, n=2000, **parts):
-    pf = ParticleFilter.from_config(city, FilterConfig(n_particles=n, **parts), np.random.default_rng(5))
+    pf = ParticleFilter.from_config(
+        city, FilterConfig(n_particles=n, **parts), np.random.default_rng(5)
+    )
     pf.initialize_global()
     return pf
 
@@ -159,8 +204,8 @@ def test_weights_stay_normalised_through_updates_and_resampling(row_city):
 
 def test_many_zero_likelihood_updates_leave_finite_normalised_weights(row_city):
     pf = make_filter(row_city, n=500)
-    zero_like = np.array([1.0, 0.0, 0.0])                 # with none class: "building 0" certain...
-    pf.particles[:, :2] = [[60.0, 0.0]]                  # ...but every particle is off the map
+    zero_like = np.array([1.0, 0.0, 0.0])  # with none class: "building 0" certain...
+    pf.particles[:, :2] = [[60.0, 0.0]]  # ...but every particle is off the map
     for _ in range(1000):
         pf.update(zero_like)
     assert np.all(np.isfinite(pf.log_weights))
@@ -176,14 +221,20 @@ def test_estimate_circular_mean_across_pi(row_city):
     pose, covariance = pf.estimate()
     assert abs(abs(pose[2]) - math.pi) < 1e-9
     assert pose[:2] == pytest.approx([1.0, 2.0])
-    assert covariance == pytest.approx(np.array([[1.0, 2.0, 0.1], [2.0, 4.0, 0.2], [0.1, 0.2, 0.01]]))
+    assert covariance == pytest.approx(
+        np.array([[1.0, 2.0, 0.1], [2.0, 4.0, 0.2], [0.1, 0.2, 0.01]])
+    )
 
 
 def test_magnetometer_term_prefers_matching_yaw(row_city):
-    pf = make_filter(row_city, n=2, measurement=MeasurementConfig(use_magnetometer=True, magnetometer_yaw_std_rad=0.1),
-                     resampling=ResamplingConfig(ess_fraction=0.0),
-                     injection=InjectionConfig(alpha_fast=0.0, alpha_slow=0.0))
-    pf.particles = np.array([[0.0, 10.0, 0.0], [0.0, 10.0, 1.0]])     # both see nothing
+    pf = make_filter(
+        row_city,
+        n=2,
+        measurement=MeasurementConfig(use_magnetometer=True, magnetometer_yaw_std_rad=0.1),
+        resampling=ResamplingConfig(ess_fraction=0.0),
+        injection=InjectionConfig(alpha_fast=0.0, alpha_slow=0.0),
+    )
+    pf.particles = np.array([[0.0, 10.0, 0.0], [0.0, 10.0, 1.0]])  # both see nothing
     pf.log_weights = np.log([0.5, 0.5])
     pf.update(np.array([0.5, 0.5]), yaw_rad=0.0)
     assert pf.weights()[0] > 0.99
@@ -198,33 +249,46 @@ def test_expected_building_matches_camera_label_and_free_space_on_default_city()
     from world.camera import CameraRenderer
     from world.config import CameraConfig
     from world.default_map import default_city
+
     city = default_city()
     model = FacadeMeasurementModel(city, MeasurementConfig(camera_range_m=CameraConfig().range_m))
     rng = np.random.default_rng(3)
     xmin, ymin, xmax, ymax = city.bounds
-    poses = np.column_stack([rng.uniform(xmin - 5, xmax + 5, 6000), rng.uniform(ymin - 5, ymax + 5, 6000),
-                             rng.uniform(-math.pi, math.pi, 6000)])
+    poses = np.column_stack(
+        [
+            rng.uniform(xmin - 5, xmax + 5, 6000),
+            rng.uniform(ymin - 5, ymax + 5, 6000),
+            rng.uniform(-math.pi, math.pi, 6000),
+        ]
+    )
     building, free = model.view(poses)
     assert np.array_equal(free, city.is_free(poses[:, :2]))
     labels = CameraRenderer(city, CameraConfig()).labels(poses[free])
     assert np.array_equal(building[free], labels)
-    assert (labels >= 0).mean() > 0.2 and (labels < 0).mean() > 0.2          # both cases exercised
+    assert (labels >= 0).mean() > 0.2 and (labels < 0).mean() > 0.2  # both cases exercised
 
 
 def test_kld_sample_size_grows_with_spread():
     from agent.resampling import kld_sample_size
+
     rng = np.random.default_rng(0)
     tight = np.column_stack([rng.normal(10, 0.1, (5000, 2)), rng.normal(0, 0.01, 5000)])
     wide = np.column_stack([rng.uniform(0, 100, (5000, 2)), rng.uniform(-3, 3, 5000)])
-    assert kld_sample_size(tight, (2.0, 2.0, 0.35), 0.05, 2.33, 300) == 300      # few bins -> the minimum
-    assert kld_sample_size(wide, (2.0, 2.0, 0.35), 0.05, 2.33, 300) == 5000      # every sample a new bin
+    assert (
+        kld_sample_size(tight, (2.0, 2.0, 0.35), 0.05, 2.33, 300) == 300
+    )  # few bins -> the minimum
+    assert (
+        kld_sample_size(wide, (2.0, 2.0, 0.35), 0.05, 2.33, 300) == 5000
+    )  # every sample a new bin
 
 
 def test_kld_filter_starts_large_and_shrinks(row_city):
     pf = make_filter(row_city, n=200, resampling=ResamplingConfig(kld_max_factor=20.0))
     pf.initialize_global()
     assert len(pf.particles) == 4000
-    pf.log_weights = normalise_log_weights(np.where(np.arange(4000) == 7, 0.0, -np.inf))   # one survivor
+    pf.log_weights = normalise_log_weights(
+        np.where(np.arange(4000) == 7, 0.0, -np.inf)
+    )  # one survivor
     pf._resample(0.0)
     assert len(pf.particles) == 200 and len(pf.log_weights) == 200
 
@@ -235,23 +299,30 @@ def test_cluster_estimator_picks_the_heavier_mode_mean_lies_between(row_city):
     light = np.column_stack([rng.normal(40.0, 0.3, 400), rng.normal(10.0, 0.3, 400), np.zeros(400)])
     estimates = {}
     for estimator in ("cluster", "mean"):
-        pf = ParticleFilter.from_config(row_city, FilterConfig(n_particles=1000, estimator=EstimatorConfig(estimator)),
-                                        rng)
+        pf = ParticleFilter.from_config(
+            row_city, FilterConfig(n_particles=1000, estimator=EstimatorConfig(estimator)), rng
+        )
         pf.particles = np.concatenate([heavy, light])
         pf.log_weights = np.full(1000, -np.log(1000))
         estimates[estimator] = pf.estimate()
     assert estimates["cluster"][0][:2] == pytest.approx(heavy[:, :2].mean(axis=0), abs=1e-9)
-    assert estimates["mean"][0][0] == pytest.approx(16.0, abs=0.2)             # eq (21): between the modes
-    assert estimates["cluster"][1][0, 0] > 300.0                               # covariance shows both modes
+    assert estimates["mean"][0][0] == pytest.approx(16.0, abs=0.2)  # eq (21): between the modes
+    assert estimates["cluster"][1][0, 0] > 300.0  # covariance shows both modes
     with pytest.raises(ValueError, match="EstimatorConfig.kind must be one of 'cluster', 'mean'"):
         EstimatorConfig(kind="median")
 
 
 def test_likelihood_exponent_tempers_free_particles_only(row_city):
-    particles = np.array([[0.0, 0.0, 0.0], [22.5, 0.0, 0.0], [15.0, 0.0, 0.0]])     # last: inside building 0
+    particles = np.array(
+        [[0.0, 0.0, 0.0], [22.5, 0.0, 0.0], [15.0, 0.0, 0.0]]
+    )  # last: inside building 0
     probs = np.array([0.9, 0.1])
-    full = FacadeMeasurementModel(row_city, MeasurementConfig(likelihood_exponent=1.0)).log_likelihood(particles, probs)
-    half = FacadeMeasurementModel(row_city, MeasurementConfig(likelihood_exponent=0.5)).log_likelihood(particles, probs)
+    full = FacadeMeasurementModel(
+        row_city, MeasurementConfig(likelihood_exponent=1.0)
+    ).log_likelihood(particles, probs)
+    half = FacadeMeasurementModel(
+        row_city, MeasurementConfig(likelihood_exponent=0.5)
+    ).log_likelihood(particles, probs)
     assert half[:2] == pytest.approx(0.5 * full[:2]) and half[2] == full[2] == -30.0
     with pytest.raises(ValueError, match="likelihood_exponent"):
         MeasurementConfig(likelihood_exponent=0.0)
@@ -259,6 +330,7 @@ def test_likelihood_exponent_tempers_free_particles_only(row_city):
 
 def test_dominant_cluster_sparse_path_equals_dense(monkeypatch):
     import agent.estimators as estimators
+
     city = grid_city(17)
     rng = np.random.default_rng(11)
     pf = make_filter(city, n=3000, resampling=ResamplingConfig(kld_max_factor=1.0))
@@ -276,10 +348,13 @@ def test_dominant_cluster_sparse_path_equals_dense(monkeypatch):
 
 def test_kld_bin_codes_count_bins_like_rows():
     from agent.resampling import _bin_codes, kld_sample_size
-    keys = np.array([[0, 0, 0], [2 ** 40, -(2 ** 40), 5], [0, 0, 0], [1, 0, 0]], dtype=np.int64)
-    assert len(np.unique(_bin_codes(keys))) == 3                         # huge spans: row view, same answer
+
+    keys = np.array([[0, 0, 0], [2**40, -(2**40), 5], [0, 0, 0], [1, 0, 0]], dtype=np.int64)
+    assert len(np.unique(_bin_codes(keys))) == 3  # huge spans: row view, same answer
     assert len(np.unique(_bin_codes(keys[[0, 2, 3]]))) == 2
-    particles = np.tile(np.array([[0.5, 0.5, 0.1], [10.5, 0.5, 0.1]]), (50, 1))     # bins A, B, A, B, ...
+    particles = np.tile(
+        np.array([[0.5, 0.5, 0.1], [10.5, 0.5, 0.1]]), (50, 1)
+    )  # bins A, B, A, B, ...
     # k = 2 from n = 2 on: bound = 1 / (2 * 0.05) * (1 - 2/9 + sqrt(2/9) * 2.33) ** 3 = 66.04
     assert kld_sample_size(particles, (2.0, 2.0, 0.35), 0.05, 2.33, 2) == 67
 
@@ -288,9 +363,12 @@ def test_kld_bin_codes_count_bins_like_rows():
 def test_ess_resampler_force_resamples_an_even_cloud():
     particles = np.arange(12.0).reshape(4, 3)
     even = np.log(np.full(4, 0.25))
-    out, log_w = ESSResampler(SystematicResampler(), 0.5).resample(particles, even, np.random.default_rng(0),
-                                                                   force=True)
-    assert out is not particles and np.array_equal(out, particles) and np.allclose(np.exp(log_w), 0.25)
+    out, log_w = ESSResampler(SystematicResampler(), 0.5).resample(
+        particles, even, np.random.default_rng(0), force=True
+    )
+    assert (
+        out is not particles and np.array_equal(out, particles) and np.allclose(np.exp(log_w), 0.25)
+    )
 
 
 def test_kld_resampler_one_survivor_gives_the_minimum_size():
@@ -302,10 +380,12 @@ def test_kld_resampler_one_survivor_gives_the_minimum_size():
 
 
 def test_injector_fraction_by_hand_and_roughening_without_noise():
-    injector = AugmentedMCLInjector(InjectionConfig(alpha_slow=0.5, alpha_fast=1.0, max_fraction=0.3))
-    injector.track(math.log(0.5))                 # score 0.5: w_slow 0.75, w_fast 0.5
+    injector = AugmentedMCLInjector(
+        InjectionConfig(alpha_slow=0.5, alpha_fast=1.0, max_fraction=0.3)
+    )
+    injector.track(math.log(0.5))  # score 0.5: w_slow 0.75, w_fast 0.5
     assert (injector.w_slow, injector.w_fast) == (0.75, 0.5)
-    assert injector.fraction() == pytest.approx(0.3)          # 1 - 0.5 / max(0.75, 1.0) = 0.5, capped
+    assert injector.fraction() == pytest.approx(0.3)  # 1 - 0.5 / max(0.75, 1.0) = 0.5, capped
     particles = np.array([[1.0, 2.0, math.pi], [0.0, 0.0, 3 * math.pi]])
     rough = Roughening(RougheningConfig(0.0, 0.0)).roughen(particles, np.random.default_rng(0))
     assert np.allclose(rough, [[1.0, 2.0, math.pi], [0.0, 0.0, math.pi]]) and rough is not particles

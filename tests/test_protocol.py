@@ -1,4 +1,5 @@
 """protocol: round trips of every message, every validation rule with its reason, key layout."""
+
 from __future__ import annotations
 
 import copy
@@ -81,10 +82,17 @@ def test_wire_carries_schema_kind_and_exact_fields():
 def test_decoded_frame_fields_and_arrays_are_read_only_views():
     msg = decode("frame", encode(samples.frame()), LIMITS)
     assert (msg.swarm_id, msg.step, msg.time_s, msg.robot_id) == (samples.SWARM, 12, 6.0, 1)
-    assert (msg.odometry_v_mps, msg.odometry_eta_radps, msg.yaw_rad, msg.neighbours) == (0.8, -0.1, 1.25, (0, 3))
+    assert (msg.odometry_v_mps, msg.odometry_eta_radps, msg.yaw_rad, msg.neighbours) == (
+        0.8,
+        -0.1,
+        1.25,
+        (0, 3),
+    )
     assert msg.image.dtype == np.uint8 and msg.image.shape == (4, 5, 3)
     assert np.array_equal(msg.image, samples.image())
-    assert not msg.image.flags.writeable and not msg.image.flags.owndata  # a view on the payload bytes
+    assert (
+        not msg.image.flags.writeable and not msg.image.flags.owndata
+    )  # a view on the payload bytes
     with pytest.raises(ValueError):
         msg.image[0, 0, 0] = 1
 
@@ -114,8 +122,11 @@ def test_decoded_gossip_entries():
 
 
 def test_empty_gossip_and_defaults_round_trip():
-    for msg in (samples.gossip(entries=(), done=True), LinkCommand(samples.SWARM, "list"),
-                protocol.LinkReply(samples.SWARM, ok=False, message="no such robot 9")):
+    for msg in (
+        samples.gossip(entries=(), done=True),
+        LinkCommand(samples.SWARM, "list"),
+        protocol.LinkReply(samples.SWARM, ok=False, message="no such robot 9"),
+    ):
         assert decode(type(msg), encode(msg)) == msg
 
 
@@ -163,13 +174,24 @@ def test_encode_rejects_non_messages_and_decode_unknown_kinds():
 
 def test_protocol_error_reason_is_checked():
     error = ProtocolError("too_large", "x")
-    assert isinstance(error, ValueError) and error.reason == "too_large" and str(error) == "too_large: x"
+    assert (
+        isinstance(error, ValueError)
+        and error.reason == "too_large"
+        and str(error) == "too_large: x"
+    )
     with pytest.raises(ValueError, match="unknown ProtocolError reason"):
         ProtocolError("oops", "x")
 
 
 @pytest.mark.parametrize(
-    "changes", [dict(n_robots=0), dict(n_robots=1000), dict(n_classes=True), dict(swarm_id="Bad"), dict(max_entries=0)]
+    "changes",
+    [
+        dict(n_robots=0),
+        dict(n_robots=1000),
+        dict(n_classes=True),
+        dict(swarm_id="Bad"),
+        dict(max_entries=0),
+    ],
 )
 def test_limits_are_validated(changes):
     with pytest.raises(ValueError, match="Limits"):
@@ -179,15 +201,15 @@ def test_limits_are_validated(changes):
 # ------------------------------------------------------------------------- decode-side rejections
 ENVELOPE_CASES = [
     (b"", "malformed"),
-    (b"\xc1", "malformed"),                                     # never-used msgpack byte
-    (msgpack.packb([1, 2, 3]), "malformed"),                    # not a map
-    (msgpack.packb({1: 2}), "malformed"),                       # int keys (strict_map_key)
-    (encode(samples.frame()) + b"\x00", "malformed"),           # trailing bytes
-    (msgpack.packb(msgpack.ExtType(5, b"abc")), "malformed"),   # extension types
-    (b"\x91" * 5000, "malformed"),                              # nesting deeper than any message
-    (b"\xdd\xff\xff\xff\xff", "malformed"),                     # declares a 4-billion-item array
-    (b"\xc6\x7f\xff\xff\xff", "malformed"),                     # declares a 2 GiB bin
-    (bytes(300_000), "too_large"),                              # over max_message_bytes
+    (b"\xc1", "malformed"),  # never-used msgpack byte
+    (msgpack.packb([1, 2, 3]), "malformed"),  # not a map
+    (msgpack.packb({1: 2}), "malformed"),  # int keys (strict_map_key)
+    (encode(samples.frame()) + b"\x00", "malformed"),  # trailing bytes
+    (msgpack.packb(msgpack.ExtType(5, b"abc")), "malformed"),  # extension types
+    (b"\x91" * 5000, "malformed"),  # nesting deeper than any message
+    (b"\xdd\xff\xff\xff\xff", "malformed"),  # declares a 4-billion-item array
+    (b"\xc6\x7f\xff\xff\xff", "malformed"),  # declares a 2 GiB bin
+    (bytes(300_000), "too_large"),  # over max_message_bytes
     ("not bytes", "malformed"),
     (None, "malformed"),
 ]
@@ -235,15 +257,25 @@ FIELD_CASES = [
     ("gossip", ("entries",), {}, "malformed"),
     ("gossip", ("entries", 0), [1, 0, 0.5, b""], "malformed"),
     ("gossip", ("entries", 0, "extra"), 1, "malformed"),
-    ("gossip", ("entries", 0, "owner"), 3, "bad_value"),            # repeated owner
+    ("gossip", ("entries", 0, "owner"), 3, "bad_value"),  # repeated owner
     ("gossip", ("entries", 0, "owner"), 9, "id_out_of_range"),
     ("gossip", ("entries", 0, "hops"), -1, "bad_value"),
-    ("gossip", ("entries", 0, "hops"), 5, "bad_value"),             # more than n_robots relays
+    ("gossip", ("entries", 0, "hops"), 5, "bad_value"),  # more than n_robots relays
     ("gossip", ("entries", 0, "yaw_rad"), 4.0, "bad_value"),
     ("gossip", ("entries", 0, "yaw_rad"), math.nan, "bad_value"),
-    ("gossip", ("entries", 0, "yaw_rad"), 0, "malformed"),          # int is not float
-    ("gossip", ("entries", 0, "probs"), np.array([0.5, 0.5]).tobytes(), "bad_value"),  # != n_classes; mixed
-    ("gossip", ("entries", 0, "probs"), np.array([0.5, 0.4, 0.0]).tobytes(), "bad_value"),  # sum 0.9
+    ("gossip", ("entries", 0, "yaw_rad"), 0, "malformed"),  # int is not float
+    (
+        "gossip",
+        ("entries", 0, "probs"),
+        np.array([0.5, 0.5]).tobytes(),
+        "bad_value",
+    ),  # != n_classes; mixed
+    (
+        "gossip",
+        ("entries", 0, "probs"),
+        np.array([0.5, 0.4, 0.0]).tobytes(),
+        "bad_value",
+    ),  # sum 0.9
     ("gossip", ("entries", 0, "probs"), np.array([1.5, -0.5, 0.0]).tobytes(), "bad_value"),
     ("gossip", ("entries", 0, "probs"), np.array([math.nan, 0.5, 0.5]).tobytes(), "bad_value"),
     ("gossip", ("entries", 0, "probs"), np.array([math.inf, 0.0, 0.0]).tobytes(), "bad_value"),
@@ -268,18 +300,18 @@ FIELD_CASES = [
     ("frame", ("image_shape",), [300, 300], "too_large"),
     ("frame", ("image_shape",), [2**40, 2**40], "too_large"),
     ("frame", ("image_shape",), [4.0, 5.0], "malformed"),
-    ("frame", ("neighbours",), [0, 1], "bad_value"),                # itself
+    ("frame", ("neighbours",), [0, 1], "bad_value"),  # itself
     ("frame", ("neighbours",), [0, 0], "bad_value"),
     ("frame", ("neighbours",), [0, 7], "id_out_of_range"),
     ("frame", ("neighbours",), [True], "malformed"),
     ("frame", ("neighbours",), 3, "malformed"),
     # graph
-    ("graph", ("n_robots",), 5, "bad_value"),                       # != limits.n_robots
+    ("graph", ("n_robots",), 5, "bad_value"),  # != limits.n_robots
     ("graph", ("n_robots",), 0, "bad_value"),
-    ("graph", ("edges",), [[1, 0]], "bad_value"),                   # i < j
+    ("graph", ("edges",), [[1, 0]], "bad_value"),  # i < j
     ("graph", ("edges",), [[1, 1]], "bad_value"),
     ("graph", ("edges",), [[0, 1], [0, 1]], "bad_value"),
-    ("graph", ("edges",), [[0, 2]], "bad_value"),                   # robot 2 is not alive
+    ("graph", ("edges",), [[0, 2]], "bad_value"),  # robot 2 is not alive
     ("graph", ("edges",), [[0, 1, 3]], "malformed"),
     ("graph", ("edges",), [[0]], "malformed"),
     ("graph", ("edges",), [[0, 9]], "id_out_of_range"),
@@ -291,8 +323,8 @@ FIELD_CASES = [
     ("estimate", ("pose",), np.array([0.0, math.nan, 0.0]).tobytes(), "bad_value"),
     ("estimate", ("pose",), np.array([0.0, 0.0, 7.0]).tobytes(), "bad_value"),
     ("estimate", ("covariance",), np.eye(3).ravel()[:8].tobytes(), "bad_value"),
-    ("estimate", ("covariance",), np.arange(9.0).tobytes(), "bad_value"),           # not symmetric
-    ("estimate", ("covariance",), (-np.eye(3)).tobytes(), "bad_value"),             # negative variance
+    ("estimate", ("covariance",), np.arange(9.0).tobytes(), "bad_value"),  # not symmetric
+    ("estimate", ("covariance",), (-np.eye(3)).tobytes(), "bad_value"),  # negative variance
     ("estimate", ("covariance",), np.full(9, math.inf).tobytes(), "bad_value"),
     ("estimate", ("fused_probs",), np.array([0.5, 0.5]).tobytes(), "bad_value"),
     ("estimate", ("fused_owners",), [0, 0], "bad_value"),
@@ -303,10 +335,15 @@ FIELD_CASES = [
     ("estimate", ("counters",), {"drops": 1.0}, "malformed"),
     ("estimate", ("counters",), [1, 2], "malformed"),
     ("estimate", ("counters",), {f"c{i}": 1 for i in range(65)}, "too_large"),
-    ("estimate", ("own_probs",), np.array([0.5, 0.5]).tobytes(), "bad_value"),     # != fused_probs length
+    (
+        "estimate",
+        ("own_probs",),
+        np.array([0.5, 0.5]).tobytes(),
+        "bad_value",
+    ),  # != fused_probs length
     ("estimate", ("own_probs",), np.array([0.5, 0.6, -0.1]).tobytes(), "bad_value"),
     ("estimate", ("own_probs",), None, "malformed"),
-    ("estimate", ("particles",), np.zeros(5).tobytes(), "bad_value"),              # not (N, 3)
+    ("estimate", ("particles",), np.zeros(5).tobytes(), "bad_value"),  # not (N, 3)
     ("estimate", ("particles",), b"", "bad_value"),
     ("estimate", ("particles",), np.array([[0.0, math.nan, 0.0]]).tobytes(), "bad_value"),
     ("estimate", ("particles",), np.zeros((4097, 3)).tobytes(), "too_large"),
@@ -317,12 +354,12 @@ FIELD_CASES = [
     ("world_control", ("reason",), "x" * 2000, "too_large"),
     # link command
     ("link_command", ("action",), "explode", "bad_value"),
-    ("link_command", ("pairs",), [], "bad_value"),                  # cut needs pairs
+    ("link_command", ("pairs",), [], "bad_value"),  # cut needs pairs
     ("link_command", ("pairs",), [[2, 2]], "bad_value"),
-    ("link_command", ("pairs",), [[0, 1], [1, 0]], "bad_value"),    # same pair twice
+    ("link_command", ("pairs",), [[0, 1], [1, 0]], "bad_value"),  # same pair twice
     ("link_command", ("pairs",), [[0, 4]], "id_out_of_range"),
-    ("link_command", ("groups",), [[0], [1]], "bad_value"),         # cut takes no groups
-    ("link_command", ("at_step",), 0, "bad_value"),                  # step 0 is made before any command
+    ("link_command", ("groups",), [[0], [1]], "bad_value"),  # cut takes no groups
+    ("link_command", ("at_step",), 0, "bad_value"),  # step 0 is made before any command
     ("link_command", ("at_step",), -3, "bad_value"),
     ("link_command", ("at_step",), 1.5, "malformed"),
     ("link_command", ("at_step",), True, "malformed"),
@@ -333,7 +370,7 @@ FIELD_CASES = [
     ("link_reply", ("cut_pairs",), [[3, 1]], "bad_value"),
     ("link_reply", ("edges",), [[0, 4]], "id_out_of_range"),
     ("link_reply", ("applies_from_step",), -1, "bad_value"),
-    ("link_reply", ("message",), "m" * 5000, "malformed"),          # over msgpack's string cap
+    ("link_reply", ("message",), "m" * 5000, "malformed"),  # over msgpack's string cap
 ]
 
 
@@ -346,9 +383,9 @@ def test_field_rejections(kind, path, value, reason):
 @pytest.mark.parametrize(
     "kind, groups, pairs, reason",
     [
-        ("partition", [[]], [], "bad_value"),               # an empty group
-        ("partition", [[0, 1], [1, 2]], [], "bad_value"),   # overlap
-        ("partition", [[0], [1]], [[0, 1]], "bad_value"),   # pairs with partition
+        ("partition", [[]], [], "bad_value"),  # an empty group
+        ("partition", [[0, 1], [1, 2]], [], "bad_value"),  # overlap
+        ("partition", [[0], [1]], [[0, 1]], "bad_value"),  # pairs with partition
         ("heal", [], [[0, 1]], "bad_value"),
         ("list", [[0], [1]], [], "bad_value"),
         ("partition", [[0], [5]], [], "id_out_of_range"),
@@ -371,9 +408,14 @@ def test_limits_tighten_the_caps():
 
 def test_probability_sum_tolerance():
     nearly = np.array([0.2, 0.3, 0.5 + 5e-7])
-    assert decode("gossip", mutated(samples.gossip(), ("entries", 0, "probs"), nearly.tobytes()), LIMITS)
+    assert decode(
+        "gossip", mutated(samples.gossip(), ("entries", 0, "probs"), nearly.tobytes()), LIMITS
+    )
     off = np.array([0.2, 0.3, 0.5 + 5e-6])
-    assert reason_of("gossip", mutated(samples.gossip(), ("entries", 0, "probs"), off.tobytes())) == "bad_value"
+    assert (
+        reason_of("gossip", mutated(samples.gossip(), ("entries", 0, "probs"), off.tobytes()))
+        == "bad_value"
+    )
 
 
 def test_biggest_allowed_frame_round_trips_under_the_size_cap():
@@ -472,9 +514,9 @@ def test_parse_keys_back():
         ("other/demo/graph", "malformed"),
         ("swarm/demo", "malformed"),
         ("swarm/other/graph", "wrong_swarm"),
-        ("swarm/demo/estimate/3", "id_out_of_range"),    # n_robots = 3
+        ("swarm/demo/estimate/3", "id_out_of_range"),  # n_robots = 3
         ("swarm/demo/estimate/999", "id_out_of_range"),
-        ("swarm/demo/estimate/1000", "malformed"),       # more digits than any id
+        ("swarm/demo/estimate/1000", "malformed"),  # more digits than any id
         (b"swarm/demo/graph", "malformed"),
     ],
 )
@@ -511,7 +553,11 @@ def test_key_builders_accept_numpy_ints():
 
 def test_readme_and_module_docstring_show_the_same_key_table():
     def rows(text: str) -> list[str]:
-        return [re.sub(r"\s+", " ", line.strip()) for line in text.splitlines() if line.strip().startswith("| ``swarm/")]
+        return [
+            re.sub(r"\s+", " ", line.strip())
+            for line in text.splitlines()
+            if line.strip().startswith("| ``swarm/")
+        ]
 
     readme = (Path(protocol.__file__).parent / "README.md").read_text()
     from protocol import keys as keys_module
@@ -537,18 +583,21 @@ def _gossip_bytes_with_belief(values) -> bytes:
     return msgpack.packb(wire, use_bin_type=True)
 
 
-@pytest.mark.parametrize("values, what", [
-    ([np.nan, 0.0, 1.0, 0.0, 0.0, 1.0, 0.5], "NaN position"),
-    ([1.0, 2.0, np.inf, 0.0, 0.0, 1.0, 0.5], "infinite variance"),
-    ([1.0, 2.0, -1.0, 0.0, 0.0, 1.0, 0.5], "negative variance"),
-    ([1.0, 2.0, 1.0, 0.3, 0.1, 1.0, 0.5], "non-symmetric covariance"),
-    ([1.0, 2.0, 1.0, 2.0, 2.0, 1.0, 0.5], "not positive semi-definite"),
-    ([1.0, 2.0, 1.0, 0.0, 0.0, 1.0, 1.5], "confidence above 1"),
-    ([1.0, 2.0, 1.0, 0.0, 0.0, 1.0, -0.1], "negative confidence"),
-    ([1e9, 2.0, 1.0, 0.0, 0.0, 1.0, 0.5], "absurd position"),
-    ([1.0, 2.0, 1e7, 0.0, 0.0, 1.0, 0.5], "absurd variance"),
-    ([1.0, 2.0, 1.0, 0.0, 0.0, 1.0], "six floats"),
-])
+@pytest.mark.parametrize(
+    "values, what",
+    [
+        ([np.nan, 0.0, 1.0, 0.0, 0.0, 1.0, 0.5], "NaN position"),
+        ([1.0, 2.0, np.inf, 0.0, 0.0, 1.0, 0.5], "infinite variance"),
+        ([1.0, 2.0, -1.0, 0.0, 0.0, 1.0, 0.5], "negative variance"),
+        ([1.0, 2.0, 1.0, 0.3, 0.1, 1.0, 0.5], "non-symmetric covariance"),
+        ([1.0, 2.0, 1.0, 2.0, 2.0, 1.0, 0.5], "not positive semi-definite"),
+        ([1.0, 2.0, 1.0, 0.0, 0.0, 1.0, 1.5], "confidence above 1"),
+        ([1.0, 2.0, 1.0, 0.0, 0.0, 1.0, -0.1], "negative confidence"),
+        ([1e9, 2.0, 1.0, 0.0, 0.0, 1.0, 0.5], "absurd position"),
+        ([1.0, 2.0, 1e7, 0.0, 0.0, 1.0, 0.5], "absurd variance"),
+        ([1.0, 2.0, 1.0, 0.0, 0.0, 1.0], "six floats"),
+    ],
+)
 def test_bad_belief_is_rejected_at_decode_with_its_reason(values, what):
     with pytest.raises(ProtocolError) as error:
         decode("gossip", _gossip_bytes_with_belief(values), LIMITS)
@@ -556,8 +605,15 @@ def test_bad_belief_is_rejected_at_decode_with_its_reason(values, what):
 
 
 def test_belief_off_the_receivers_map_is_rejected():
-    limits = Limits(swarm_id=samples.SWARM, n_robots=samples.N_ROBOTS, n_classes=samples.N_CLASSES, map_bounds=(-10.0, -10.0, 130.0, 130.0))
-    assert decode("gossip", encode(samples.gossip()), limits) == samples.gossip()      # (12, -3) is on it
+    limits = Limits(
+        swarm_id=samples.SWARM,
+        n_robots=samples.N_ROBOTS,
+        n_classes=samples.N_CLASSES,
+        map_bounds=(-10.0, -10.0, 130.0, 130.0),
+    )
+    assert (
+        decode("gossip", encode(samples.gossip()), limits) == samples.gossip()
+    )  # (12, -3) is on it
     with pytest.raises(ProtocolError) as error:
         decode("gossip", _gossip_bytes_with_belief([200.0, 5.0, 1.0, 0.0, 0.0, 1.0, 0.5]), limits)
     assert error.value.reason == "bad_belief"

@@ -4,6 +4,7 @@ About 6,000 cases in total; the file runs in well under 30 s. The nightly-sized 
 ``nightly``, deselected by default) runs >= 10,000 cases per decoder: ``python -m pytest -m nightly --timeout 0
 tests/test_protocol_fuzz.py``.
 """
+
 from __future__ import annotations
 
 import math
@@ -16,11 +17,24 @@ from hypothesis import strategies as st
 
 import protocol_samples as samples
 from protocol.codec import INTERNAL_ERROR
-from protocol import MESSAGE_TYPES, REASONS, GossipEntryWire, GossipWire, Limits, ProtocolError, decode, encode
+from protocol import (
+    MESSAGE_TYPES,
+    REASONS,
+    GossipEntryWire,
+    GossipWire,
+    Limits,
+    ProtocolError,
+    decode,
+    encode,
+)
 
 KINDS = sorted(MESSAGE_TYPES)
 LIMITS = Limits(swarm_id=samples.SWARM, n_robots=samples.N_ROBOTS, n_classes=samples.N_CLASSES)
-FUZZ = settings(deadline=None, database=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
+FUZZ = settings(
+    deadline=None,
+    database=None,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
+)
 
 
 def decode_or_reject(kind: str, data, limits: Limits = LIMITS):
@@ -29,7 +43,9 @@ def decode_or_reject(kind: str, data, limits: Limits = LIMITS):
         msg = decode(kind, data, limits)
     except ProtocolError as error:
         assert error.reason in REASONS
-        assert INTERNAL_ERROR not in error.message, error.message  # the decode guard must never fire
+        assert INTERNAL_ERROR not in error.message, (
+            error.message
+        )  # the decode guard must never fire
         return None
     assert type(msg) is MESSAGE_TYPES[kind]
     again = encode(msg)
@@ -39,10 +55,22 @@ def decode_or_reject(kind: str, data, limits: Limits = LIMITS):
 
 
 # msgpack-representable garbage, nested a few levels
-_ints = st.one_of(st.integers(-5, 300), st.integers(-(2**63), 2**64 - 1), st.sampled_from([2**31, 2**31 - 1, 2**16]))
-_floats = st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.sampled_from([math.nan, math.inf, -0.0, 1e308]))
+_ints = st.one_of(
+    st.integers(-5, 300),
+    st.integers(-(2**63), 2**64 - 1),
+    st.sampled_from([2**31, 2**31 - 1, 2**16]),
+)
+_floats = st.one_of(
+    st.floats(allow_nan=True, allow_infinity=True),
+    st.sampled_from([math.nan, math.inf, -0.0, 1e308]),
+)
 _leaves = st.one_of(
-    st.none(), st.booleans(), _ints, _floats, st.text(max_size=20), st.binary(max_size=80),
+    st.none(),
+    st.booleans(),
+    _ints,
+    _floats,
+    st.text(max_size=20),
+    st.binary(max_size=80),
     st.sampled_from(["test-swarm", "frame", "gossip", "cut", "partition", "stop"]),
 )
 garbage = st.recursive(
@@ -89,7 +117,25 @@ def _paths(node, prefix=()):
 
 
 nasty = st.one_of(
-    st.sampled_from([math.nan, math.inf, -math.inf, -1, -1.0, 0, 2**31, 2**63, 2**64 - 1, True, False, None, "", [], {}]),
+    st.sampled_from(
+        [
+            math.nan,
+            math.inf,
+            -math.inf,
+            -1,
+            -1.0,
+            0,
+            2**31,
+            2**63,
+            2**64 - 1,
+            True,
+            False,
+            None,
+            "",
+            [],
+            {},
+        ]
+    ),
     st.binary(min_size=0, max_size=64),
     st.builds(lambda n: np.full(n, 1.0 / max(n, 1)).tobytes(), st.integers(0, 70)),
     st.builds(lambda n: b"\x00" * n, st.sampled_from([7, 24, 71, 72, 73, 60, 600])),
@@ -139,19 +185,32 @@ def test_byte_level_mutations_of_valid_encodings(kind, data):
 @st.composite
 def gossip_messages(draw):
     n_classes = draw(st.integers(1, 8))
-    owners = draw(st.lists(st.integers(0, samples.N_ROBOTS - 1), unique=True, max_size=samples.N_ROBOTS))
+    owners = draw(
+        st.lists(st.integers(0, samples.N_ROBOTS - 1), unique=True, max_size=samples.N_ROBOTS)
+    )
     entries = []
     for owner in owners:
-        weights = np.array(draw(st.lists(st.floats(0.0, 1e6), min_size=n_classes, max_size=n_classes)))
-        probs = np.full(n_classes, 1.0 / n_classes) if weights.sum() == 0 else weights / weights.sum()
-        entries.append(GossipEntryWire(
-            owner=owner, hops=draw(st.integers(0, samples.N_ROBOTS)),
-            yaw_rad=draw(st.floats(-math.pi, math.pi)), probs=probs,
-        ))
+        weights = np.array(
+            draw(st.lists(st.floats(0.0, 1e6), min_size=n_classes, max_size=n_classes))
+        )
+        probs = (
+            np.full(n_classes, 1.0 / n_classes) if weights.sum() == 0 else weights / weights.sum()
+        )
+        entries.append(
+            GossipEntryWire(
+                owner=owner,
+                hops=draw(st.integers(0, samples.N_ROBOTS)),
+                yaw_rad=draw(st.floats(-math.pi, math.pi)),
+                probs=probs,
+            )
+        )
     return GossipWire(
-        swarm_id=draw(st.from_regex(r"[a-z0-9_-]{1,32}", fullmatch=True)), step=draw(st.integers(0, 2**31 - 1)),
-        round=draw(st.integers(0, 2**16 - 1)), sender=draw(st.integers(0, samples.N_ROBOTS - 1)),
-        done=draw(st.booleans()), entries=tuple(entries),
+        swarm_id=draw(st.from_regex(r"[a-z0-9_-]{1,32}", fullmatch=True)),
+        step=draw(st.integers(0, 2**31 - 1)),
+        round=draw(st.integers(0, 2**16 - 1)),
+        sender=draw(st.integers(0, samples.N_ROBOTS - 1)),
+        done=draw(st.booleans()),
+        entries=tuple(entries),
     )
 
 
@@ -171,8 +230,10 @@ def test_every_truncation_of_every_kind_is_rejected(kind):
         assert decode_or_reject(kind, encoded[:end]) is None
 
 
-_belief_floats = st.one_of(st.floats(allow_nan=True, allow_infinity=True),
-                           st.sampled_from([0.0, -0.0, 1.0, -1.0, 0.5, 1.0 + 1e-12, 1e6, 1e7 + 1, -1e-300]))
+_belief_floats = st.one_of(
+    st.floats(allow_nan=True, allow_infinity=True),
+    st.sampled_from([0.0, -0.0, 1.0, -1.0, 0.5, 1.0 + 1e-12, 1e6, 1e7 + 1, -1e-300]),
+)
 
 
 @settings(max_examples=400, deadline=None)

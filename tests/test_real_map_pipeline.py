@@ -2,6 +2,7 @@
 GeoJSON -> `swarm map import --landmarks` -> `swarm classifier dataset --map` -> `swarm classifier
 train --map` -> `swarm run --map --model` and the in-process `swarm sim` run with the same files
 (bit-identical metrics)."""
+
 from __future__ import annotations
 
 import json
@@ -37,19 +38,50 @@ def test_geojson_to_localizing_swarm_end_to_end(tmp_path):
     assert city.n_landmarks == 3 and len(city.buildings) == 21
     assert city.metadata["import"]["n_features"] == 22
 
-    invoke(["classifier", "dataset", "--map", str(city_file), "--out", str(data), "--per-class", "6"])
+    invoke(
+        ["classifier", "dataset", "--map", str(city_file), "--out", str(data), "--per-class", "6"]
+    )
     meta = LandmarkDataset.load(data / "train.npz").metadata
     assert meta["class_names"] == [*city.landmark_names, "none"] and meta["map_id"] == city.map_id
-    invoke(["classifier", "train", "--data", str(data), "--map", str(city_file), "--out", str(model),
-            "--epochs", "1"])
+    invoke(
+        [
+            "classifier",
+            "train",
+            "--data",
+            str(data),
+            "--map",
+            str(city_file),
+            "--out",
+            str(model),
+            "--epochs",
+            "1",
+        ]
+    )
     card = json.loads(model.with_suffix(".json").read_text())
     assert card["map_id"] == city.map_id and len(card["class_names"]) == 4
 
-    common = ["--map", str(city_file), "--model", str(model), "--robots", "2", "--steps", "6",
-              "--particles", "200", "--seed", "0"]
+    common = [
+        "--map",
+        str(city_file),
+        "--model",
+        str(model),
+        "--robots",
+        "2",
+        "--steps",
+        "6",
+        "--particles",
+        "200",
+        "--seed",
+        "0",
+    ]
     swarm_id = unique_swarm_id("osm")
-    done = subprocess.run(swarm_cli("run", *common, "--out", str(tmp_path / "run"), "--swarm-id", swarm_id),
-                          cwd=ROOT, capture_output=True, text=True, timeout=150)
+    done = subprocess.run(
+        swarm_cli("run", *common, "--out", str(tmp_path / "run"), "--swarm-id", swarm_id),
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=150,
+    )
     assert done.returncode == 0, done.stdout + done.stderr
     assert_no_orphans(swarm_id)
     # `swarm sim` with the same files is run_in_process on the same config (without the figures).

@@ -1,4 +1,5 @@
 """MCAP recorder: exact round trip, and a truncated file reads up to its last whole step."""
+
 import numpy as np
 import pytest
 
@@ -7,10 +8,20 @@ from deploy.runs.recorder import Recorder, read_recording
 from deploy.runs.run_log import MISSING_LABEL, RunLogBuilder, StepRecord
 
 N = 3
-META = {"n_robots": N, "fusion": "nbc", "seed": 5, "time_step_s": 0.5, "map_id": "abc",
-        "map": {"id": "abc", "name": "toy", "bounds": [0.0, 0.0, 50.0, 50.0],
-                "buildings": [{"id": 0, "name": "b0", "footprint": [[1, 1], [4, 1], [4, 4], [1, 4]]}]},
-        "config": {"steps": 20, "world": {"n_robots": N}}}
+META = {
+    "n_robots": N,
+    "fusion": "nbc",
+    "seed": 5,
+    "time_step_s": 0.5,
+    "map_id": "abc",
+    "map": {
+        "id": "abc",
+        "name": "toy",
+        "bounds": [0.0, 0.0, 50.0, 50.0],
+        "buildings": [{"id": 0, "name": "b0", "footprint": [[1, 1], [4, 1], [4, 4], [1, 4]]}],
+    },
+    "config": {"steps": 20, "world": {"n_robots": N}},
+}
 
 
 def records(k_steps: int, rng: np.random.Generator) -> list[StepRecord]:
@@ -23,16 +34,27 @@ def records(k_steps: int, rng: np.random.Generator) -> list[StepRecord]:
         if k == 3:
             est[2] = np.nan
             own[2] = MISSING_LABEL
-        out.append(StepRecord(
-            step=k, time_s=0.5 * k, true_poses=rng.normal(size=(N, 3)), true_labels=rng.integers(-1, 2, size=N),
-            alive=np.array([True, True, k < 15]), adjacency=adj,
-            components=[[0, 1], [2]] if k % 2 == 0 else [[0], [1], [2]],
-            est_poses=est, est_covariances=np.where(np.isnan(est)[:, :, None], np.nan, np.tile(np.eye(3) * 0.3, (N, 1, 1))),
-            own_labels=own, fused_labels=own.copy(),
-            fused_owners=[[0, 1], [0, 1], [] if k == 3 else [2]],
-            gossip_counters={"gossip_rounds": k % 3 + 1, "entries_known": 4},
-            link_events=[{"step": k, "action": "cut", "pair": [0, 1]}] if k == 5 else [],
-            particles=rng.normal(size=(7, 3)) if k in (0, 10, 19) else None))
+        out.append(
+            StepRecord(
+                step=k,
+                time_s=0.5 * k,
+                true_poses=rng.normal(size=(N, 3)),
+                true_labels=rng.integers(-1, 2, size=N),
+                alive=np.array([True, True, k < 15]),
+                adjacency=adj,
+                components=[[0, 1], [2]] if k % 2 == 0 else [[0], [1], [2]],
+                est_poses=est,
+                est_covariances=np.where(
+                    np.isnan(est)[:, :, None], np.nan, np.tile(np.eye(3) * 0.3, (N, 1, 1))
+                ),
+                own_labels=own,
+                fused_labels=own.copy(),
+                fused_owners=[[0, 1], [0, 1], [] if k == 3 else [2]],
+                gossip_counters={"gossip_rounds": k % 3 + 1, "entries_known": 4},
+                link_events=[{"step": k, "action": "cut", "pair": [0, 1]}] if k == 5 else [],
+                particles=rng.normal(size=(7, 3)) if k in (0, 10, 19) else None,
+            )
+        )
     return out
 
 
@@ -45,8 +67,18 @@ def build(recs):
 
 def assert_logs_equal(a, b):
     assert a.metadata == b.metadata
-    for name in ("step", "time_s", "true_poses", "true_labels", "alive", "est_poses", "est_covariances",
-                 "own_labels", "fused_labels", "adjacency"):
+    for name in (
+        "step",
+        "time_s",
+        "true_poses",
+        "true_labels",
+        "alive",
+        "est_poses",
+        "est_covariances",
+        "own_labels",
+        "fused_labels",
+        "adjacency",
+    ):
         np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
     assert a.fused_owners == b.fused_owners and a.components == b.components
     assert a.gossip_counters == b.gossip_counters and a.link_events == b.link_events
@@ -71,6 +103,7 @@ def test_round_trip_is_exact(tmp_path):
 
 def test_file_is_readable_by_the_mcap_reader_with_schemas(tmp_path):
     from mcap.reader import make_reader
+
     write(tmp_path / "run.mcap", records(4, np.random.default_rng(1)))
     with open(tmp_path / "run.mcap", "rb") as f:
         reader = make_reader(f)
@@ -78,8 +111,19 @@ def test_file_is_readable_by_the_mcap_reader_with_schemas(tmp_path):
         topics = {c.topic for c in summary.channels.values()}
         encodings = {s.encoding for s in summary.schemas.values()}
         counts = summary.statistics.channel_message_counts
-    assert {"/truth", "/estimate", "/graph", "/link_event", "/gossip_counters", "/particles", "/metadata"} <= topics
-    assert encodings == {"jsonschema", "protobuf"}     # swarm.* JSON + the Foxglove view (deploy.viewer)
+    assert {
+        "/truth",
+        "/estimate",
+        "/graph",
+        "/link_event",
+        "/gossip_counters",
+        "/particles",
+        "/metadata",
+    } <= topics
+    assert encodings == {
+        "jsonschema",
+        "protobuf",
+    }  # swarm.* JSON + the Foxglove view (deploy.viewer)
     truth_id = next(i for i, c in summary.channels.items() if c.topic == "/truth")
     assert counts[truth_id] == 4
 
@@ -100,7 +144,7 @@ def test_truncated_file_gives_whole_steps(tmp_path, seed):
     path.write_bytes(data[:cut])
     log = read_recording(path)
     assert 11 <= log.n_steps <= 20
-    assert_logs_equal(build(recs[:log.n_steps]), log)
+    assert_logs_equal(build(recs[: log.n_steps]), log)
 
 
 def test_killed_writer_leaves_readable_steps(tmp_path):

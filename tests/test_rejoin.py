@@ -3,6 +3,7 @@
 Also the world's membership bookkeeping (deploy.runtime.membership) and SwarmWorld.readmit_agent on
 hand-built sequences.
 """
+
 from __future__ import annotations
 
 import json
@@ -46,12 +47,23 @@ def test_membership_removes_then_readmits_at_the_next_step():
     assert members.end_of_step(world, 9, LOG) == ([1], [])
     assert world.agents == [0, 2]
     assert members.token_back(1, 12) is True
-    assert members.token_back(0, 12) is False          # a token that never went away is no return
+    assert members.token_back(0, 12) is False  # a token that never went away is no return
     assert members.end_of_step(world, 12, LOG) == ([], [1])
     assert world.agents == [0, 1, 2]
-    assert members.to_dict() == {"robots": {"1": [{"left_after_step": 9, "token_back_at_step": 12,
-                                                   "readmitted_at_step": 13, "gap_steps": 3}]},
-                                 "left": 1, "rejoined": 1}
+    assert members.to_dict() == {
+        "robots": {
+            "1": [
+                {
+                    "left_after_step": 9,
+                    "token_back_at_step": 12,
+                    "readmitted_at_step": 13,
+                    "gap_steps": 3,
+                }
+            ]
+        },
+        "left": 1,
+        "rejoined": 1,
+    }
 
 
 def test_membership_a_return_that_dies_again_is_not_readmitted():
@@ -84,7 +96,10 @@ def test_swarm_world_readmit_agent_restores_observations_and_links():
 
 
 def _estimates_per_step(world_log: str) -> dict[int, tuple[int, int]]:
-    return {int(k): (int(a), int(b)) for k, a, b in re.findall(r"step (\d+): (\d+)/(\d+) estimates", world_log)}
+    return {
+        int(k): (int(a), int(b))
+        for k, a, b in re.findall(r"step (\d+): (\d+)/(\d+) estimates", world_log)
+    }
 
 
 def test_sigkilled_agent_restarted_is_readmitted_within_two_steps(tmp_path, model_path):
@@ -92,20 +107,22 @@ def test_sigkilled_agent_restarted_is_readmitted_within_two_steps(tmp_path, mode
     from deploy.runs.recorder import read_recording
 
     swarm_id = unique_swarm_id("rejoin")
-    steps, kill_at = 150, 5          # margin: a loaded machine may poll the log late
+    steps, kill_at = 150, 5  # margin: a loaded machine may poll the log late
     plan, procs = start_swarm(tmp_path, model_path, swarm_id, steps=steps, n_robots=3, lease_s=1.0)
     go_file = tmp_path / "go"
     # the same `swarm agent` command line, its imports done in advance (a restart then takes ~1 s)
     restart = agent_command(plan, 1, 1.0)
     assert restart[1:3] == ["-m", "deploy"]
-    restarted = start_process([restart[0], str(PRELOADED), str(go_file), "--", *restart[3:]],
-                              plan.log_dir / "agent_1b.log")
+    restarted = start_process(
+        [restart[0], str(PRELOADED), str(go_file), "--", *restart[3:]],
+        plan.log_dir / "agent_1b.log",
+    )
     procs.append(restarted)
     try:
         world_log = plan.log_dir / "world.log"
         wait_for_text(plan.log_dir / "agent_1b.log", "PRELOADED", 120, [restarted])
         wait_for_text(world_log, f"step {kill_at}: 3/3 estimates", 120, procs[:1])
-        os.kill(procs[2].pid, signal.SIGKILL)                     # agent 1
+        os.kill(procs[2].pid, signal.SIGKILL)  # agent 1
         procs[2].wait(timeout=10)
         wait_for_text(world_log, "agent 1 is gone", 20, procs[:1])
         go_file.touch()
@@ -118,14 +135,19 @@ def test_sigkilled_agent_restarted_is_readmitted_within_two_steps(tmp_path, mode
     membership = json.loads((plan.out_dir / "membership.json").read_text())
     (gap,) = membership["robots"]["1"]
     assert gap["left_after_step"] >= kill_at
-    assert gap["readmitted_at_step"] - gap["token_back_at_step"] == 1      # the next step
-    assert gap["readmitted_at_step"] < steps - 5, "the restarted agent came back too late to test anything"
+    assert gap["readmitted_at_step"] - gap["token_back_at_step"] == 1  # the next step
+    assert gap["readmitted_at_step"] < steps - 5, (
+        "the restarted agent came back too late to test anything"
+    )
     counts = _estimates_per_step(world_log.read_text())
     back = gap["readmitted_at_step"]
     # the step it was away in: no estimate from it (it may have come back within that very step)
     assert counts[back - 1][0] == 2 and all(counts[k] == (3, 3) for k in range(back, steps)), counts
     recording = read_recording(plan.out_dir / "run.mcap")
-    assert recording.alive[back:, 1].all() and not recording.alive[gap["left_after_step"] + 1:back, 1].any()
+    assert (
+        recording.alive[back:, 1].all()
+        and not recording.alive[gap["left_after_step"] + 1 : back, 1].any()
+    )
     assert np.isfinite(recording.est_poses[back:, 1]).all()
     log_b = (plan.log_dir / "agent_1b.log").read_text()
     assert "far_future_gossip" not in log_b and "stale_gossip" not in log_b, log_b[-2000:]

@@ -1,4 +1,5 @@
 """RobotPipeline: per-step contract, drop counting, seeds, and a closed-loop sanity run."""
+
 from __future__ import annotations
 
 import math
@@ -40,38 +41,55 @@ class PoseOracleClassifier:
     def predict(self, image):
         label = int(self.model.expected_building(np.asarray(image, dtype=float)[None, :])[0])
         probs = np.full(self.n_classes, (1.0 - self.hit_prob) / (self.n_classes - 1))
-        probs[label] = self.hit_prob              # -1 -> "none" (last)
+        probs[label] = self.hit_prob  # -1 -> "none" (last)
         return probs
 
 
 @pytest.fixture(scope="module")
 def block_city():
     """Four 10 m buildings around a crossroads, streets 14 m wide, outer ring to +-30 m."""
-    return city_from_footprints("block", [square(12, 12, 5), square(-12, 12, 5), square(-12, -12, 5),
-                                          square(12, -12, 5)], (-30.0, -30.0, 30.0, 30.0))
+    return city_from_footprints(
+        "block",
+        [square(12, 12, 5), square(-12, 12, 5), square(-12, -12, 5), square(12, -12, 5)],
+        (-30.0, -30.0, 30.0, 30.0),
+    )
 
 
 def pipeline(city, robot_id=0, seed=3, n_particles=1500, mode="wnbc", **filter_parts):
-    config = AgentConfig(fusion=FusionConfig(mode=mode), filter=FilterConfig(n_particles=n_particles, **filter_parts))
+    config = AgentConfig(
+        fusion=FusionConfig(mode=mode), filter=FilterConfig(n_particles=n_particles, **filter_parts)
+    )
     return RobotPipeline(robot_id, city, config, PoseOracleClassifier(city), seed, 0.5, 6.0)
 
 
 def observation(robot_id, step, pose, v=0.0, eta=0.0, neighbours=()):
-    return FakeObservation(robot_id, step, 0.5 * step, np.asarray(pose, float), v, eta, float(pose[2]),
-                           tuple(neighbours))
+    return FakeObservation(
+        robot_id,
+        step,
+        0.5 * step,
+        np.asarray(pose, float),
+        v,
+        eta,
+        float(pose[2]),
+        tuple(neighbours),
+    )
 
 
 def test_one_step_with_three_robots_fuses_component(block_city):
     robots = {i: pipeline(block_city, i) for i in range(3)}
     poses = {0: (0.0, 0.0, 0.0), 1: (0.0, 2.0, 0.0), 2: (0.0, 4.0, 0.0)}
     links = {0: (1,), 1: (0, 2), 2: (1,)}
-    states = {i: robots[i].begin_step(observation(i, 0, poses[i], neighbours=links[i])) for i in robots}
+    states = {
+        i: robots[i].begin_step(observation(i, 0, poses[i], neighbours=links[i])) for i in robots
+    }
     run_lockstep_gossip(states)
     estimates = {i: robots[i].finish_step(states[i]) for i in robots}
     assert estimates[0].fused_owners == (0, 1, 2)
     assert estimates[0].pose.shape == (3,) and estimates[0].covariance.shape == (3, 3)
     assert estimates[0].fused_probs.sum() == pytest.approx(1.0)
-    assert np.argmax(estimates[0].own_probs) == block_city.n_landmarks    # looking down the street: none
+    assert (
+        np.argmax(estimates[0].own_probs) == block_city.n_landmarks
+    )  # looking down the street: none
 
 
 def test_same_seed_same_estimates_different_robot_different(block_city):
@@ -80,6 +98,7 @@ def test_same_seed_same_estimates_different_robot_different(block_city):
         state = robot.begin_step(observation(robot_id, 0, (0.0, 0.0, 0.7)))
         run_lockstep_gossip({robot_id: state})
         return robot.finish_step(state).pose
+
     assert np.array_equal(run(1, 9), run(1, 9))
     assert not np.array_equal(run(1, 9), run(2, 9))
 
@@ -115,13 +134,18 @@ def drive_loop(city, robot, n_steps, rng, dt=0.5, speed=1.2):
         if np.hypot(*(corners[target] - pose[:2])) < 2.0:
             target = (target + 1) % 4
         bearing = math.atan2(*(corners[target] - pose[:2])[::-1])
-        desired = bearing + 1.0 * math.sin(0.6 * step)            # sweep the camera over the facades
+        desired = bearing + 1.0 * math.sin(0.6 * step)  # sweep the camera over the facades
         eta = float(np.clip(wrap_angle(desired - pose[2]) / dt, -2.0, 2.0))
         if step:
-            yaw_next = pose[2] + dt * eta                          # eq (1), no noise on the truth
+            yaw_next = pose[2] + dt * eta  # eq (1), no noise on the truth
             mid = 0.5 * (yaw_next + pose[2])
-            pose = np.array([pose[0] + dt * speed * math.cos(mid), pose[1] + dt * speed * math.sin(mid),
-                             wrap_angle(yaw_next)])
+            pose = np.array(
+                [
+                    pose[0] + dt * speed * math.cos(mid),
+                    pose[1] + dt * speed * math.sin(mid),
+                    wrap_angle(yaw_next),
+                ]
+            )
         odometry_v, odometry_eta = speed + rng.normal(0, 0.05), eta + rng.normal(0, 0.03)
         state = robot.begin_step(observation(0, step, pose, odometry_v, odometry_eta))
         run_lockstep_gossip({0: state})
@@ -133,7 +157,7 @@ def drive_loop(city, robot, n_steps, rng, dt=0.5, speed=1.2):
 def test_closed_loop_error_shrinks(block_city):
     robot = pipeline(block_city, 0, seed=11, n_particles=1500)
     errors = drive_loop(block_city, robot, 160, np.random.default_rng(4))
-    assert errors[:5].mean() > 5.0                 # starts lost (global initialisation)
+    assert errors[:5].mean() > 5.0  # starts lost (global initialisation)
     assert np.median(errors[-40:]) < 3.0
     assert errors[-40:].max() < 8.0
 
@@ -141,10 +165,16 @@ def test_closed_loop_error_shrinks(block_city):
 def test_recovers_from_a_filter_collapsed_on_a_wrong_place(block_city):
     # augmented-MCL injection is off by default (see FilterConfig.injection.max_fraction): turned on here
     # untempered likelihood (eq 20 as printed): tempering (the default 0.3) slows this recovery down
-    robot = pipeline(block_city, 0, seed=2, n_particles=1500, injection=InjectionConfig(max_fraction=0.1),
-                     measurement=MeasurementConfig(likelihood_exponent=1.0))
-    robot.classifier.hit_prob = 0.6                       # a mediocre classifier
-    robot.filter.particles[:] = [20.0, 0.0, 1.0]          # every particle at one wrong pose
+    robot = pipeline(
+        block_city,
+        0,
+        seed=2,
+        n_particles=1500,
+        injection=InjectionConfig(max_fraction=0.1),
+        measurement=MeasurementConfig(likelihood_exponent=1.0),
+    )
+    robot.classifier.hit_prob = 0.6  # a mediocre classifier
+    robot.filter.particles[:] = [20.0, 0.0, 1.0]  # every particle at one wrong pose
     errors = drive_loop(block_city, robot, 220, np.random.default_rng(2))
     assert errors[0] > 30.0
     assert np.median(errors[-50:]) < 3.0

@@ -1,4 +1,5 @@
 """Unicycle model, eq (1), and the formation controller."""
+
 from __future__ import annotations
 
 import math
@@ -18,7 +19,7 @@ from world_test_city import grid_city
 def test_eq1_uses_the_new_heading():
     pose = np.array([[1.0, 2.0, 0.0]])
     out = unicycle_step(pose, np.array([1.0]), np.array([math.pi / 2]), 0.5)
-    phi = math.pi / 4                                   # 0 + 0.5 * pi/2
+    phi = math.pi / 4  # 0 + 0.5 * pi/2
     expected = [1.0 + 0.5 * math.cos(phi), 2.0 + 0.5 * math.sin(phi), phi]
     np.testing.assert_allclose(out[0], expected, atol=1e-12)
 
@@ -34,9 +35,9 @@ def test_eq1_vectorised_and_pure():
 
 def test_yaw_wraps_across_pi():
     pose = np.array([[0.0, 0.0, math.pi - 0.1]])
-    out = unicycle_step(pose, np.array([1.0]), np.array([0.4]), 1.0)     # phi = pi + 0.3
+    out = unicycle_step(pose, np.array([1.0]), np.array([0.4]), 1.0)  # phi = pi + 0.3
     assert out[0, 2] == pytest.approx(-math.pi + 0.3)
-    assert out[0, 0] == pytest.approx(math.cos(math.pi + 0.3))           # moved with the new heading
+    assert out[0, 0] == pytest.approx(math.cos(math.pi + 0.3))  # moved with the new heading
     back = unicycle_step(out, np.array([0.0]), np.array([-0.4]), 1.0)
     assert back[0, 2] == pytest.approx(math.pi - 0.1)
 
@@ -50,12 +51,18 @@ def test_wrap_angle_range():
     np.testing.assert_allclose(np.sin(wrapped), np.sin(angles), atol=1e-12)
 
 
-@pytest.mark.parametrize("kwargs, match", [
-    (dict(poses=np.zeros((2, 2)), v=np.zeros(2), eta=np.zeros(2), dt=0.5), "shape"),
-    (dict(poses=np.zeros((2, 3)), v=np.zeros(3), eta=np.zeros(2), dt=0.5), "v_mps"),
-    (dict(poses=np.zeros((2, 3)), v=np.zeros(2), eta=np.array([0.0, np.nan]), dt=0.5), "eta_radps"),
-    (dict(poses=np.zeros((2, 3)), v=np.zeros(2), eta=np.zeros(2), dt=0.0), "dt_s"),
-])
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        (dict(poses=np.zeros((2, 2)), v=np.zeros(2), eta=np.zeros(2), dt=0.5), "shape"),
+        (dict(poses=np.zeros((2, 3)), v=np.zeros(3), eta=np.zeros(2), dt=0.5), "v_mps"),
+        (
+            dict(poses=np.zeros((2, 3)), v=np.zeros(2), eta=np.array([0.0, np.nan]), dt=0.5),
+            "eta_radps",
+        ),
+        (dict(poses=np.zeros((2, 3)), v=np.zeros(2), eta=np.zeros(2), dt=0.0), "dt_s"),
+    ],
+)
 def test_unicycle_rejects_bad_input(kwargs, match):
     with pytest.raises(ValueError, match=match):
         unicycle_step(kwargs["poses"], kwargs["v"], kwargs["eta"], kwargs["dt"])
@@ -79,18 +86,18 @@ def test_formation_stays_free_on_default_map_and_looks_at_facades():
     controller, trajectory = _run(city, 5, 3000)
     points = trajectory[:, :, :2].reshape(-1, 2)
     assert city.is_free(points).all()
-    assert controller.progress_m > 0.8 * controller.route_length_m        # it really goes round
+    assert controller.progress_m > 0.8 * controller.route_length_m  # it really goes round
     labels = CameraRenderer(city, WorldConfig().camera).labels(trajectory[1:].reshape(-1, 3))
     seen = labels != NONE_LABEL
     assert seen.mean() > 0.40
-    assert len(np.unique(labels[seen])) >= 12                            # many different landmarks
+    assert len(np.unique(labels[seen])) >= 12  # many different landmarks
     # roughly a line: robots stay near their slots
     targets, _ = controller.slot_targets(controller.progress_m)
     assert np.max(np.hypot(*(targets - trajectory[-1, :, :2]).T)) < 2.5
 
 
 def test_formation_stays_free_in_narrow_streets_with_many_robots():
-    city = grid_city("figure")                        # 10 m streets, six corners
+    city = grid_city("figure")  # 10 m streets, six corners
     controller, trajectory = _run(city, 50, 1200)
     assert city.is_free(trajectory[:, :, :2].reshape(-1, 2)).all()
     assert controller.progress_m > 0.5 * controller.route_length_m
@@ -98,15 +105,19 @@ def test_formation_stays_free_in_narrow_streets_with_many_robots():
 
 def test_initial_formation_is_a_line_across_the_route():
     grid = grid_city("outer")
-    route = np.array([[38.0, 5.0], [71.0, 5.0], [71.0, 71.0], [5.0, 71.0], [5.0, 5.0]])  # mid-street, east
+    route = np.array(
+        [[38.0, 5.0], [71.0, 5.0], [71.0, 71.0], [5.0, 71.0], [5.0, 5.0]]
+    )  # mid-street, east
     city = type(grid)(grid.name, grid.buildings, grid.bounds, route)
     poses = FormationController(city, FormationConfig(spacing_m=2.0), 3).initial_poses()
-    np.testing.assert_allclose(poses, [[38.0, 3.0, 0.0], [38.0, 5.0, 0.0], [38.0, 7.0, 0.0]], atol=1e-9)
+    np.testing.assert_allclose(
+        poses, [[38.0, 3.0, 0.0], [38.0, 5.0, 0.0], [38.0, 7.0, 0.0]], atol=1e-9
+    )
 
 
 def test_rows_are_shrunk_to_fit_the_street():
-    city = grid_city("inner")                          # 10 m streets: free half-width 5 m
-    controller = FormationController(city, FormationConfig(spacing_m=3.0), 5)   # nominal +-6 m
+    city = grid_city("inner")  # 10 m streets: free half-width 5 m
+    controller = FormationController(city, FormationConfig(spacing_m=3.0), 5)  # nominal +-6 m
     targets, tangents = controller.slot_targets(11.0)  # mid-street on y = 27 heading east
     np.testing.assert_allclose(tangents, [[1.0, 0.0]] * 5, atol=1e-9)
     np.testing.assert_allclose(targets[:, 0], 27.0 + 11.0)
@@ -122,7 +133,9 @@ def test_formation_is_deterministic():
 
 def test_route_through_a_building_is_rejected():
     city = grid_city("inner")
-    bad = type(city)(city.name, city.buildings, city.bounds, np.array([[27.0, 27.0], [49.0, 27.0], [16.0, 16.0]]))
+    bad = type(city)(
+        city.name, city.buildings, city.bounds, np.array([[27.0, 27.0], [49.0, 27.0], [16.0, 16.0]])
+    )
     with pytest.raises(ValueError, match="route"):
         FormationController(bad, FormationConfig(), 3)
 
@@ -134,7 +147,7 @@ def test_heading_sweep_phase_step_makes_neighbours_sweep_opposite_ways():
         cfg = FormationConfig(heading_sweep_phase_step_rad=step_rad)
         controller = FormationController(city, cfg, 2)
         poses = controller.initial_poses()
-        for _ in range(3):                                   # drive phase: t = 0.5 .. 1.5 s of 12 s
+        for _ in range(3):  # drive phase: t = 0.5 .. 1.5 s of 12 s
             v, eta = controller.command(poses, 0.5)
             poses = unicycle_step(poses, v, eta, 0.5)
         headings[step_rad] = eta
@@ -154,7 +167,7 @@ def test_look_phase_pans_instead_of_holding():
     poses = controller.initial_poses()
     path_yaw = float(poses[0, 2])
     yaws = []
-    for k in range(24):                                      # one 12 s sweep period at T = 0.5 s
+    for k in range(24):  # one 12 s sweep period at T = 0.5 s
         looking = controller.is_looking(controller.time_s + 0.5)
         v, eta = controller.command(poses, 0.5)
         poses = unicycle_step(poses, v, eta, 0.5)
@@ -162,4 +175,4 @@ def test_look_phase_pans_instead_of_holding():
             yaws.append(float(wrap_angle(poses[0, 2] - path_yaw)))
     offsets = np.abs(np.array(yaws))
     assert offsets.max() == pytest.approx(cfg.look_amplitude_rad, abs=0.15)
-    assert np.all(np.abs(np.diff(yaws)) > 1e-3)             # every look step sees from a new angle
+    assert np.all(np.abs(np.diff(yaws)) > 1e-3)  # every look step sees from a new angle

@@ -6,6 +6,7 @@ subscribes to robot 2's frames and sends link-control partitions, (b) a plain tc
 (c) a client with another CA's certificate subscribe to everything. The run must equal the
 in-process `swarm sim` bit for bit (so: equal to the plain run, and as if nobody had attacked).
 """
+
 from __future__ import annotations
 
 import datetime as dt
@@ -50,7 +51,9 @@ def test_init_writes_private_keys_and_never_overwrites_them(certs):
     with pytest.raises(CertError, match="already exists"):
         init_certs(certs, 3, "sec-demo")
     assert (certs / "robot-1.key").read_bytes() == before
-    result = CliRunner().invoke(app, ["certs", "init", str(certs), "--robots", "3", "--swarm-id", "sec-demo"])
+    result = CliRunner().invoke(
+        app, ["certs", "init", str(certs), "--robots", "3", "--swarm-id", "sec-demo"]
+    )
     assert result.exit_code == 2 and "already exists" in result.output
     identity = load_identity(certs, "robot-1", "sec-demo", 3)
     assert identity.cert_path.name == "robot-1.pem" and identity.swarm_id == "sec-demo"
@@ -70,15 +73,21 @@ def test_bad_certificate_directories_name_the_file(certs, tmp_path):
     with pytest.raises(CertError, match="robot-7.pem: certificate not found"):
         load_identity(broken, "robot-7")
     os.chmod(broken / "robot-1.key", 0o644)
-    with pytest.raises(CertError, match=r"robot-1.key: private key is readable by others \(mode 0644\)"):
+    with pytest.raises(
+        CertError, match=r"robot-1.key: private key is readable by others \(mode 0644\)"
+    ):
         load_identity(broken, "robot-1")
     os.chmod(broken / "robot-1.key", 0o600)
-    with pytest.raises(CertError, match="acl.json5: the ACL is for swarm 'sec-demo', this run is swarm 'other'"):
+    with pytest.raises(
+        CertError, match="acl.json5: the ACL is for swarm 'sec-demo', this run is swarm 'other'"
+    ):
         load_identity(broken, "robot-1", "other")
     with pytest.raises(CertError, match="the ACL is for 3 robots, this run has 5"):
         load_identity(broken, "robot-1", "sec-demo", 5)
     (broken / "robot-2.pem").write_bytes((broken / "robot-1.pem").read_bytes())
-    with pytest.raises(CertError, match="robot-2.pem: certificate is for 'robot-1', expected 'robot-2'"):
+    with pytest.raises(
+        CertError, match="robot-2.pem: certificate is for 'robot-1', expected 'robot-2'"
+    ):
         load_identity(broken, "robot-2")
     (broken / "robot-2.pem").write_bytes((certs / "robot-2.pem").read_bytes())
     (broken / "robot-2.key").write_bytes((broken / "robot-0.key").read_bytes())
@@ -109,16 +118,45 @@ def test_cli_refuses_bad_secure_setups_with_one_line(certs, tmp_path):
     runner = CliRunner()
     config = tmp_path / "c.toml"
     config.write_text("[world]\nn_robots = 3\n")
-    result = runner.invoke(app, ["agent", "--id", "1", "--config", str(config), "--secure", str(certs),
-                                 "--swarm-id", "other"])
-    assert result.exit_code == 2 and "acl.json5: the ACL is for swarm 'sec-demo', not --swarm-id 'other'" in result.output
-    result = runner.invoke(app, ["world", "--config", str(config), "--secure", str(certs),
-                                 "--listen", "tcp/127.0.0.1:7447"])
+    result = runner.invoke(
+        app,
+        [
+            "agent",
+            "--id",
+            "1",
+            "--config",
+            str(config),
+            "--secure",
+            str(certs),
+            "--swarm-id",
+            "other",
+        ],
+    )
+    assert (
+        result.exit_code == 2
+        and "acl.json5: the ACL is for swarm 'sec-demo', not --swarm-id 'other'" in result.output
+    )
+    result = runner.invoke(
+        app,
+        [
+            "world",
+            "--config",
+            str(config),
+            "--secure",
+            str(certs),
+            "--listen",
+            "tcp/127.0.0.1:7447",
+        ],
+    )
     assert result.exit_code == 2 and "--secure uses tls/ endpoints only" in result.output
-    result = runner.invoke(app, ["world", "--config", str(config), "--listen", "tls/127.0.0.1:7447"])
+    result = runner.invoke(
+        app, ["world", "--config", str(config), "--listen", "tls/127.0.0.1:7447"]
+    )
     assert result.exit_code == 2 and "needs --secure DIR" in result.output
-    result = runner.invoke(app, ["link", "list", "--secure", str(tmp_path / "missing"), "--connect",
-                                 "tls/127.0.0.1:7447"])
+    result = runner.invoke(
+        app,
+        ["link", "list", "--secure", str(tmp_path / "missing"), "--connect", "tls/127.0.0.1:7447"],
+    )
     assert result.exit_code == 2 and "missing/acl.json5: ACL file not found" in result.output
     result = runner.invoke(app, ["run", "--robots", "4", "--secure", str(certs), "--steps", "2"])
     assert result.exit_code == 2 and "the ACL is for 3 robots, this run has 4" in result.output
@@ -129,22 +167,40 @@ def test_acl_lets_robot_1_publish_only_its_own_keys():
     table = permissions("demo", 3)
     robot = table["robot-1"]
     assert robot["ingress", "put"] == {"swarm/demo/gossip/1", "swarm/demo/estimate/1"}
-    assert robot["ingress", "declare_subscriber"] == {"swarm/demo/frame/1", "swarm/demo/gossip/*",
-                                                      "swarm/demo/control/world"}
+    assert robot["ingress", "declare_subscriber"] == {
+        "swarm/demo/frame/1",
+        "swarm/demo/gossip/*",
+        "swarm/demo/control/world",
+    }
     assert robot["ingress", "liveliness_token"] == {"swarm/demo/alive/agent/1"}
     assert ("ingress", "query") not in robot
     world = table["world"]
-    assert world["ingress", "put"] == {"swarm/demo/frame/0", "swarm/demo/frame/1", "swarm/demo/frame/2",
-                                       "swarm/demo/graph", "swarm/demo/control/world"}
+    assert world["ingress", "put"] == {
+        "swarm/demo/frame/0",
+        "swarm/demo/frame/1",
+        "swarm/demo/frame/2",
+        "swarm/demo/graph",
+        "swarm/demo/control/world",
+    }
     assert table["operator"]["ingress", "query"] == {"swarm/demo/control/link"}
-    for subject, rules in table.items():    # nobody else may query link control or publish world control
+    for (
+        subject,
+        rules,
+    ) in table.items():  # nobody else may query link control or publish world control
         if subject not in ("operator", "router"):
             assert ("ingress", "query") not in rules, subject
         if subject not in ("world", "router"):
             assert "swarm/demo/control/world" not in rules.get(("ingress", "put"), set()), subject
     block = access_control("demo", 3)
     assert block["default_permission"] == "deny" and block["enabled"] is True
-    assert {s["id"] for s in block["subjects"]} == {"robot-0", "robot-1", "robot-2", "world", "operator", "router"}
+    assert {s["id"] for s in block["subjects"]} == {
+        "robot-0",
+        "robot-1",
+        "robot-2",
+        "world",
+        "operator",
+        "router",
+    }
 
 
 def test_certs_acl_command_prints_the_file_that_init_wrote(certs):
@@ -156,8 +212,14 @@ def test_certs_acl_command_prints_the_file_that_init_wrote(certs):
 
 # ---- a real secure swarm under attack -------------------------------------------------------
 def _attacker(*args: str) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, str(ATTACKER), *args], cwd=ROOT, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+    return subprocess.Popen(
+        [sys.executable, str(ATTACKER), *args],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+    )
 
 
 def test_secure_run_through_the_fault_proxy_under_attack_equals_swarm_sim(tmp_path, certs):
@@ -165,29 +227,48 @@ def test_secure_run_through_the_fault_proxy_under_attack_equals_swarm_sim(tmp_pa
     through 50 +- 20 ms latency, a 1 MB/s limit and a 0.8 s stall, and the results stay exact."""
     from agent.classifier.dataset import class_names_for
     from deploy.config import load_config, write_config
-    from deploy.runtime.launcher import (agent_command, plan_launch, start_fault_proxy, world_command,
-                                         write_fault_zenoh_config)
+    from deploy.runtime.launcher import (
+        agent_command,
+        plan_launch,
+        start_fault_proxy,
+        world_command,
+        write_fault_zenoh_config,
+    )
     from deploy.runs.metrics import compute_metrics, metrics_json
     from deploy.runtime.processes import start_process, stop_processes
     from deploy.sim.in_process import run_in_process
     from world.default_map import default_city
 
     model = make_untrained_model(tmp_path / "model.pt")
-    config_file = write_test_config(tmp_path / "run.toml", model, seed=5, steps=30,
-                                    **{"world.n_robots": 3, "agent.filter.n_particles": 200,
-                                       "agent.gossip_round_timeout_s": 5.0})
+    config_file = write_test_config(
+        tmp_path / "run.toml",
+        model,
+        seed=5,
+        steps=30,
+        **{
+            "world.n_robots": 3,
+            "agent.filter.n_particles": 200,
+            "agent.gossip_round_timeout_s": 5.0,
+        },
+    )
     config = load_config(config_file)
     out = tmp_path / "run"
     out.mkdir()
-    token = unique_swarm_id("sec")     # in every command line (the run folder): the orphan scan's token
+    token = unique_swarm_id(
+        "sec"
+    )  # in every command line (the run folder): the orphan scan's token
     plan = plan_launch(config, out / token, "sec-demo", secure_dir=certs, faults=True)
     plan.out_dir.mkdir()
     write_config(config, plan.config_path)
     write_fault_zenoh_config(plan)
     faults = tmp_path / "faults.toml"
-    faults.write_text('seed = 11\nlatency_ms = 50.0\njitter_ms = 20.0\nbandwidth_bytes_per_s = 1000000\n'
-                      '[[event]]\nat_s = 5.0\naction = "stall"\nduration_s = 0.8\n')   # 30 steps at >= 0.3 s: mid-run
-    assert plan.world_endpoint.startswith("tls/127.0.0.1:") and plan.front_world.startswith("tls/127.0.0.1:")
+    faults.write_text(
+        "seed = 11\nlatency_ms = 50.0\njitter_ms = 20.0\nbandwidth_bytes_per_s = 1000000\n"
+        '[[event]]\nat_s = 5.0\naction = "stall"\nduration_s = 0.8\n'
+    )  # 30 steps at >= 0.3 s: mid-run
+    assert plan.world_endpoint.startswith("tls/127.0.0.1:") and plan.front_world.startswith(
+        "tls/127.0.0.1:"
+    )
     proxy = start_fault_proxy(plan, faults)
     world = start_process(world_command(plan, "lockstep", None, 2.0), plan.log_dir / "world.log")
     procs = [world]
@@ -197,21 +278,37 @@ def test_secure_run_through_the_fault_proxy_under_attack_equals_swarm_sim(tmp_pa
         port = plan.world_endpoint.rsplit(":", 1)[1]
         foreign = tmp_path / "foreign"
         init_certs(foreign, 3, "sec-demo")
-        robot_1 = _attacker("as-robot", str(certs), plan.world_endpoint, "sec-demo", "2",
-                            str(len(class_names_for(default_city()))), "120")
+        robot_1 = _attacker(
+            "as-robot",
+            str(certs),
+            plan.world_endpoint,
+            "sec-demo",
+            "2",
+            str(len(class_names_for(default_city()))),
+            "120",
+        )
         attackers.append(robot_1)
         assert robot_1.stdout.readline().strip() == "READY", robot_1.stderr.read()
-        attackers += [_attacker("plain", f"tcp/127.0.0.1:{port}", "sec-demo", "6"),
-                      _attacker("foreign-ca", str(foreign), plan.world_endpoint, "sec-demo", "6")]
-        procs += [start_process(agent_command(plan, i, 2.0), plan.log_dir / f"agent_{i}.log") for i in range(3)]
+        attackers += [
+            _attacker("plain", f"tcp/127.0.0.1:{port}", "sec-demo", "6"),
+            _attacker("foreign-ca", str(foreign), plan.world_endpoint, "sec-demo", "6"),
+        ]
+        procs += [
+            start_process(agent_command(plan, i, 2.0), plan.log_dir / f"agent_{i}.log")
+            for i in range(3)
+        ]
         assert world.wait(timeout=150) == 0, (plan.log_dir / "world.log").read_text()[-3000:]
-        reports = [json.loads(a.communicate(timeout=30)[0].strip().splitlines()[-1]) for a in attackers]
+        reports = [
+            json.loads(a.communicate(timeout=30)[0].strip().splitlines()[-1]) for a in attackers
+        ]
     finally:
         codes = stop_processes(procs + attackers)
         stop_processes([proxy])
     assert codes[1:4] == [0, 0, 0], codes
     attack, plain, other_ca = reports
-    assert attack["own_frames"] >= 10 and attack["world_control"] >= 1   # connected and accepted as robot 1
+    assert (
+        attack["own_frames"] >= 10 and attack["world_control"] >= 1
+    )  # connected and accepted as robot 1
     assert attack["sent"] > 100 and attack["victim_frames"] == 0 and attack["link_replies"] == 0
     assert plain == {"connected": False, "samples": 0} or plain["samples"] == 0, plain
     assert other_ca == {"connected": False, "samples": 0} or other_ca["samples"] == 0, other_ca
@@ -220,7 +317,9 @@ def test_secure_run_through_the_fault_proxy_under_attack_equals_swarm_sim(tmp_pa
     reference = run_in_process(config, None, progress=False)
     assert (plan.out_dir / "metrics.json").read_text() == metrics_json(compute_metrics(reference))
     proxy_log = (plan.log_dir / "fault_proxy.log").read_text()
-    assert "FAULT 5." in proxy_log and proxy_log.count("CONNECT ") >= 6, proxy_log   # 3 to the world + 3 pairs
+    assert "FAULT 5." in proxy_log and proxy_log.count("CONNECT ") >= 6, (
+        proxy_log
+    )  # 3 to the world + 3 pairs
     world_log = (plan.log_dir / "world.log").read_text()
     assert "link command" not in world_log and "abort" not in world_log
 
@@ -232,7 +331,9 @@ def test_secure_zenoh_config_is_tls_only_with_mutual_tls_and_default_deny(certs)
     config = make_zenoh_config("peer", listen=["tls/127.0.0.1:0"], secure=profile)
     assert json.loads(config.get_json("transport/link/protocols")) == ["tls"]
     tls = json.loads(config.get_json("transport/link/tls"))
-    assert tls["enable_mtls"] is True and tls["root_ca_certificate"] == str(certs.resolve() / "ca.pem")
+    assert tls["enable_mtls"] is True and tls["root_ca_certificate"] == str(
+        certs.resolve() / "ca.pem"
+    )
     assert tls["listen_certificate"] == str(certs.resolve() / "world.pem")
     block = json.loads(config.get_json("access_control"))
     assert block["enabled"] is True and block["default_permission"] == "deny"

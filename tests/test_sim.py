@@ -1,4 +1,5 @@
 """In-process reference swarm and the `swarm sim` / `swarm report` commands."""
+
 import json
 
 import numpy as np
@@ -14,8 +15,17 @@ from deploy.sim.in_process import run_in_process
 from world.link_events import LinkEvent
 from fakes import FakeClassifier
 
-REQUIRED_KEYS = {"fusion", "seed", "steps", "robots", "mean_error_m", "median_error_m", "max_final_error_m",
-                 "convergence_step", "identification"}
+REQUIRED_KEYS = {
+    "fusion",
+    "seed",
+    "steps",
+    "robots",
+    "mean_error_m",
+    "median_error_m",
+    "max_final_error_m",
+    "convergence_step",
+    "identification",
+}
 
 
 @pytest.fixture
@@ -31,7 +41,9 @@ def small_config(**changes) -> RunConfig:
 
 def test_link_events_apply_from_their_step(tmp_path):
     events = [LinkEvent(4, "partition", groups=((0,), (1, 2))), LinkEvent(8, "heal")]
-    log = run_in_process(small_config(), None, progress=False, events=events, classifier=FakeClassifier())
+    log = run_in_process(
+        small_config(), None, progress=False, events=events, classifier=FakeClassifier()
+    )
     assert log.components[3] == [[0, 1, 2]]
     assert log.components[4] == [[0], [1, 2]] and log.components[7] == [[0], [1, 2]]
     assert log.components[8] == [[0, 1, 2]]
@@ -45,7 +57,7 @@ def test_same_seed_same_run_and_snapshots():
     b = run_in_process(small_config(), None, progress=False, classifier=FakeClassifier())
     np.testing.assert_array_equal(a.est_poses, b.est_poses)
     np.testing.assert_array_equal(a.true_poses, b.true_poses)
-    assert sorted(a.particle_snapshots) == [0, 3, 6, 8, 11]         # 0/25/50/75/100 % of 12 steps
+    assert sorted(a.particle_snapshots) == [0, 3, 6, 8, 11]  # 0/25/50/75/100 % of 12 steps
     # KLD-sampling (FilterConfig.resampling.kld_max_factor): the cloud starts at 10 x n_particles and shrinks to n_particles
     assert all(p.shape[1] == 3 and len(p) >= 200 for p in a.particle_snapshots.values())
     c = run_in_process(small_config(seed=1), None, progress=False, classifier=FakeClassifier())
@@ -53,8 +65,12 @@ def test_same_seed_same_run_and_snapshots():
 
 
 def test_oracle_mode_fuses_the_true_label():
-    log = run_in_process(small_config(**{"agent.fusion.mode": "oracle"}), None, progress=False,
-                         classifier=FakeClassifier())
+    log = run_in_process(
+        small_config(**{"agent.fusion.mode": "oracle"}),
+        None,
+        progress=False,
+        classifier=FakeClassifier(),
+    )
     landmark = log.true_labels >= 0
     assert landmark.any()
     np.testing.assert_array_equal(log.fused_labels[landmark], log.true_labels[landmark])
@@ -62,17 +78,21 @@ def test_oracle_mode_fuses_the_true_label():
 
 def test_scenario_files(tmp_path):
     good = tmp_path / "s.toml"
-    good.write_text('[[event]]\nstep = 5\naction = "cut"\npair = [0, 1]\n'
-                    '[[event]]\nstep = 3\naction = "partition"\ngroups = [[0], [1, 2]]\n'
-                    '[[event]]\nstep = 9\naction = "heal"\n')
+    good.write_text(
+        '[[event]]\nstep = 5\naction = "cut"\npair = [0, 1]\n'
+        '[[event]]\nstep = 3\naction = "partition"\ngroups = [[0], [1, 2]]\n'
+        '[[event]]\nstep = 9\naction = "heal"\n'
+    )
     events = load_scenario(good, n_robots=3, steps=10)
     assert [(e.step, e.action) for e in events] == [(3, "partition"), (5, "cut"), (9, "heal")]
-    for body, message in [('[[event]]\nstep = 0\naction = "heal"\n', "step must be"),
-                          ('[[event]]\nstep = 2\naction = "explode"\n', "action must be"),
-                          ('[[event]]\nstep = 2\naction = "cut"\npair = [0, 7]\n', "pair"),
-                          ('[[event]]\nstep = 2\naction = "partition"\ngroups = [[0, 1], [1]]\n', "two partition"),
-                          ('[[event]]\nstep = 2\naction = "heal"\npair = [0, 1]\n', "takes no pair"),
-                          ('step = 3\n', "unknown key")]:
+    for body, message in [
+        ('[[event]]\nstep = 0\naction = "heal"\n', "step must be"),
+        ('[[event]]\nstep = 2\naction = "explode"\n', "action must be"),
+        ('[[event]]\nstep = 2\naction = "cut"\npair = [0, 7]\n', "pair"),
+        ('[[event]]\nstep = 2\naction = "partition"\ngroups = [[0, 1], [1]]\n', "two partition"),
+        ('[[event]]\nstep = 2\naction = "heal"\npair = [0, 1]\n', "takes no pair"),
+        ("step = 3\n", "unknown key"),
+    ]:
         bad = tmp_path / "bad.toml"
         bad.write_text(body)
         with pytest.raises(ConfigError, match=message):
@@ -83,8 +103,24 @@ def test_scenario_files(tmp_path):
 
 def _sim(tmp_path, name, *extra):
     out = tmp_path / name
-    result = CliRunner().invoke(app, ["sim", "--robots", "3", "--steps", "15", "--particles", "300",
-                                      "--seed", "2", "--out", str(out), "--quiet", *extra])
+    result = CliRunner().invoke(
+        app,
+        [
+            "sim",
+            "--robots",
+            "3",
+            "--steps",
+            "15",
+            "--particles",
+            "300",
+            "--seed",
+            "2",
+            "--out",
+            str(out),
+            "--quiet",
+            *extra,
+        ],
+    )
     assert result.exit_code == 0, result.output
     return out
 
@@ -93,12 +129,21 @@ def test_cli_sim_writes_run_folder_and_report_matches(tmp_path, fake_classifier)
     scenario = tmp_path / "cut.toml"
     scenario.write_text('[[event]]\nstep = 6\naction = "cut"\npair = [0, 1]\n')
     out = _sim(tmp_path, "a", "--scenario", str(scenario), "--fusion", "nbc")
-    for name in ("metrics.json", "trajectories.png", "particles.png", "errors.png", "run.mcap", "config.json"):
+    for name in (
+        "metrics.json",
+        "trajectories.png",
+        "particles.png",
+        "errors.png",
+        "run.mcap",
+        "config.json",
+    ):
         assert (out / name).is_file() and (out / name).stat().st_size > 0, name
     metrics = json.loads((out / "metrics.json").read_text())
     assert REQUIRED_KEYS <= set(metrics) and metrics["fusion"] == "nbc" and metrics["steps"] == 15
     assert {"id", "final_error_m", "mean_error_m", "converged"} <= set(metrics["robots"][0])
-    assert read_recording(out / "run.mcap").link_events == [{"step": 6, "action": "cut", "pair": [0, 1]}]
+    assert read_recording(out / "run.mcap").link_events == [
+        {"step": 6, "action": "cut", "pair": [0, 1]}
+    ]
     again = _sim(tmp_path, "b", "--scenario", str(scenario), "--fusion", "nbc")
     assert (again / "metrics.json").read_text() == (out / "metrics.json").read_text()
     result = CliRunner().invoke(app, ["report", str(out), "--out", str(tmp_path / "r")])
@@ -107,14 +152,17 @@ def test_cli_sim_writes_run_folder_and_report_matches(tmp_path, fake_classifier)
     assert (tmp_path / "r" / "particles.png").is_file()
 
 
-@pytest.mark.parametrize("args, message", [
-    (["--fusion", "magic"], "agent.fusion.mode: expected one of"),
-    (["--steps", "0"], "steps must be >= 1"),
-    (["--robots", "0"], "n_robots must be >= 1"),
-    (["--map", "/nonexistent/map.json"], "map file not found"),
-    (["--model", "/nonexistent/m.pt"], "model file not found"),
-    (["--scenario", "/nonexistent/s.toml"], "scenario file not found"),
-])
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--fusion", "magic"], "agent.fusion.mode: expected one of"),
+        (["--steps", "0"], "steps must be >= 1"),
+        (["--robots", "0"], "n_robots must be >= 1"),
+        (["--map", "/nonexistent/map.json"], "map file not found"),
+        (["--model", "/nonexistent/m.pt"], "model file not found"),
+        (["--scenario", "/nonexistent/s.toml"], "scenario file not found"),
+    ],
+)
 def test_cli_sim_bad_arguments(tmp_path, args, message):
     result = CliRunner().invoke(app, ["sim", "--out", str(tmp_path / "x"), "--quiet", *args])
     assert result.exit_code == 2
@@ -129,6 +177,7 @@ def test_cli_report_missing_recording(tmp_path):
 
 def test_real_sim_with_shipped_model(tmp_path):
     from agent.classifier import default_model_path
+
     if not default_model_path().is_file():
         pytest.skip(f"shipped classifier {default_model_path()} not trained yet")
     out = _sim(tmp_path, "real", "--fusion", "wnbc")
@@ -139,6 +188,7 @@ def test_real_sim_with_shipped_model(tmp_path):
 
 def test_shipped_scenarios_parse():
     from pathlib import Path
+
     files = sorted((Path(sim.__file__).parents[1] / "scenarios").glob("*.toml"))
     assert files
     for path in files:

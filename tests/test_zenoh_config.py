@@ -1,4 +1,5 @@
 """protocol.zenoh_config: config contents, clear errors, and one real pub/sub between two processes."""
+
 from __future__ import annotations
 
 import json
@@ -30,7 +31,9 @@ def _get(config, key):
 
 
 def test_peer_config_has_explicit_endpoints_and_no_multicast():
-    config = make_zenoh_config(listen=["tcp/127.0.0.1:7501"], connect=["tcp/127.0.0.1:7502", "tcp/localhost:7503"])
+    config = make_zenoh_config(
+        listen=["tcp/127.0.0.1:7501"], connect=["tcp/127.0.0.1:7502", "tcp/localhost:7503"]
+    )
     assert _get(config, "mode") == "peer"
     assert _get(config, "listen/endpoints") == ["tcp/127.0.0.1:7501"]
     assert _get(config, "connect/endpoints") == ["tcp/127.0.0.1:7502", "tcp/localhost:7503"]
@@ -66,15 +69,28 @@ def test_router_config():
 def test_client_needs_connect_endpoint():
     with pytest.raises(ZenohConfigError, match="client needs"):
         make_zenoh_config(mode="client")
-    assert _get(make_zenoh_config(mode="client", connect=["tcp/127.0.0.1:7447"]), "mode") == "client"
+    assert (
+        _get(make_zenoh_config(mode="client", connect=["tcp/127.0.0.1:7447"]), "mode") == "client"
+    )
 
 
 @pytest.mark.parametrize(
     "endpoint",
     [
-        "127.0.0.1:7447", "udp/127.0.0.1:7447", "tcp/127.0.0.1", "tcp/127.0.0.1:", "tcp/127.0.0.1:70000",
-        "tcp/999.0.0.1:7447", "tcp/[::g]:7447", "tcp/-bad-:7447", "tcp/127.0.0.1:7447?x=1", " tcp/127.0.0.1:7447",
-        "tcp/127.0.0.1:7447#iface=lo", "", 7447, None,
+        "127.0.0.1:7447",
+        "udp/127.0.0.1:7447",
+        "tcp/127.0.0.1",
+        "tcp/127.0.0.1:",
+        "tcp/127.0.0.1:70000",
+        "tcp/999.0.0.1:7447",
+        "tcp/[::g]:7447",
+        "tcp/-bad-:7447",
+        "tcp/127.0.0.1:7447?x=1",
+        " tcp/127.0.0.1:7447",
+        "tcp/127.0.0.1:7447#iface=lo",
+        "",
+        7447,
+        None,
     ],
 )
 def test_bad_endpoint_is_rejected_with_the_endpoint_named(endpoint):
@@ -144,20 +160,31 @@ def _readline(process: subprocess.Popen, timeout_s: float) -> str:
 
 def test_gossip_message_crosses_two_zenoh_processes():
     endpoint = tcp_endpoint("127.0.0.1", free_tcp_port())
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(REPO_ROOT), os.environ.get("PYTHONPATH", "")])}
+    env = {
+        **os.environ,
+        "PYTHONPATH": os.pathsep.join([str(REPO_ROOT), os.environ.get("PYTHONPATH", "")]),
+    }
     command = [sys.executable, str(HELPER)]
     started = time.monotonic()
     processes = []
     try:
         subscriber = subprocess.Popen(
-            [*command, "sub", endpoint, "test-swarm", "6"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-            text=True, env=env, cwd=REPO_ROOT,
+            [*command, "sub", endpoint, "test-swarm", "6"],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            env=env,
+            cwd=REPO_ROOT,
         )
         processes.append(subscriber)
         assert _readline(subscriber, 6.0).strip() == "READY"
         publisher = subprocess.Popen(
-            [*command, "pub", endpoint, "test-swarm", "6"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-            text=True, env=env, cwd=REPO_ROOT,
+            [*command, "pub", endpoint, "test-swarm", "6"],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            env=env,
+            cwd=REPO_ROOT,
         )
         processes.append(publisher)
         received, sub_err = subscriber.communicate(timeout=7.0)
@@ -173,6 +200,10 @@ def test_gossip_message_crosses_two_zenoh_processes():
     assert time.monotonic() - started < 10.0
     decoded = json.loads(received.strip().splitlines()[-1])
     assert decoded == {
-        "key_sender": 2, "step": 7, "round": 1, "sender": 2, "done": False,
+        "key_sender": 2,
+        "step": 7,
+        "round": 1,
+        "sender": 2,
+        "done": False,
         "entries": [[2, 0, 0.25, [0.5, 0.25, 0.25]], [0, 1, -3.0, [0.0, 0.0, 1.0]]],
     }

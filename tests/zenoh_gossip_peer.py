@@ -6,6 +6,7 @@
         connect to ENDPOINT, publish a fixed GossipWire until the subscriber has come and gone, exit 0.
 Both exit 1 after TIMEOUT_S without success.
 """
+
 from __future__ import annotations
 
 import json
@@ -33,7 +34,9 @@ def subscribe(endpoint: str, swarm_id: str, timeout_s: float) -> int:
     inbox: queue.Queue = queue.Queue()
     with zenoh.open(make_zenoh_config(listen=[endpoint], lease_s=1.0)) as session:
         # the callback runs on a zenoh thread: only hand the bytes over
-        with session.declare_subscriber(keys.all_gossip(), lambda s: inbox.put((str(s.key_expr), s.payload.to_bytes()))):
+        with session.declare_subscriber(
+            keys.all_gossip(), lambda s: inbox.put((str(s.key_expr), s.payload.to_bytes()))
+        ):
             print("READY", flush=True)
             try:
                 key, payload = inbox.get(timeout=timeout_s)
@@ -41,10 +44,19 @@ def subscribe(endpoint: str, swarm_id: str, timeout_s: float) -> int:
                 return 1
     msg = decode(GossipWire, payload, Limits(swarm_id=swarm_id, n_robots=3, n_classes=3))
     sender = keys.robot_id_from_key(key, "gossip", n_robots=3)
-    print(json.dumps({
-        "key_sender": sender, "step": msg.step, "round": msg.round, "sender": msg.sender, "done": msg.done,
-        "entries": [[e.owner, e.hops, e.yaw_rad, e.probs.tolist()] for e in msg.entries],
-    }), flush=True)
+    print(
+        json.dumps(
+            {
+                "key_sender": sender,
+                "step": msg.step,
+                "round": msg.round,
+                "sender": msg.sender,
+                "done": msg.done,
+                "entries": [[e.owner, e.hops, e.yaw_rad, e.probs.tolist()] for e in msg.entries],
+            }
+        ),
+        flush=True,
+    )
     return 0
 
 
@@ -55,7 +67,9 @@ def publish(endpoint: str, swarm_id: str, timeout_s: float) -> int:
     deadline = time.monotonic() + timeout_s
     seen_subscriber = False
     with zenoh.open(make_zenoh_config(connect=[endpoint], lease_s=1.0)) as session:
-        with session.declare_publisher(keys.gossip(message.sender), congestion_control=zenoh.CongestionControl.BLOCK) as publisher:
+        with session.declare_publisher(
+            keys.gossip(message.sender), congestion_control=zenoh.CongestionControl.BLOCK
+        ) as publisher:
             while time.monotonic() < deadline:
                 matching = publisher.matching_status.matching
                 if matching:
