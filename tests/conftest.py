@@ -8,9 +8,9 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
+from helpers_processes import make_untrained_model
 
 from deploy.bench.synthetic_city import city_from_footprints, square
-from helpers_processes import make_untrained_model
 from world.default_map import default_city
 
 

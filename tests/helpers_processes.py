@@ -125,8 +125,7 @@ def start_swarm(
             **values,
         },
     )
-    from deploy.config import load_config
-    from deploy.config import write_config
+    from deploy.config import load_config, write_config
     from deploy.runtime.launcher import plan_launch, world_command
 
     config = load_config(config_file)

@@ -14,7 +14,7 @@ from pathlib import Path
 import torch  # noqa: F401  (the slow imports, done before the go)
 
 import agent.robot  # noqa: F401
-import deploy.runtime.agent_process  # noqa: F401
+import deploy.runtime.agent_process
 import deploy.sim.in_process  # noqa: F401
 from deploy.cli.app import app
 

@@ -10,9 +10,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-from deploy.runtime.processes import start_process, stop_processes
-from deploy.runs.recorder import read_recording
 from helpers_processes import (
     assert_no_orphans,
     assert_sessions_closed,
@@ -22,6 +19,9 @@ from helpers_processes import (
     wait_for_text,
     write_test_config,
 )
+
+from deploy.runs.recorder import read_recording
+from deploy.runtime.processes import start_process, stop_processes
 
 HERE = Path(__file__).resolve().parent
 

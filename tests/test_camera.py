@@ -263,8 +263,8 @@ def test_cli_renders_one_view_and_rejects_bad_arguments(tmp_path):
 
 
 def test_contact_sheet_views_see_their_building(tmp_path):
-    from deploy.runs.camera_sheet import building_viewpoints
     from deploy.cli.app import app
+    from deploy.runs.camera_sheet import building_viewpoints
     from world.default_map import default_city
 
     c = default_city()

@@ -13,14 +13,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-from typer.testing import CliRunner
-
-from deploy.cli.app import app
-from deploy.config import load_config, write_config
-from deploy.runs.metrics import compute_metrics, metrics_json
-from deploy.runtime.processes import start_process, stop_processes
-from deploy.runs.recorder import read_recording
-from deploy.sim.in_process import run_in_process
 from helpers_processes import (
     assert_no_orphans,
     assert_sessions_closed,
@@ -30,6 +22,14 @@ from helpers_processes import (
     wait_for_text,
     write_test_config,
 )
+from typer.testing import CliRunner
+
+from deploy.cli.app import app
+from deploy.config import load_config, write_config
+from deploy.runs.metrics import compute_metrics, metrics_json
+from deploy.runs.recorder import read_recording
+from deploy.runtime.processes import start_process, stop_processes
+from deploy.sim.in_process import run_in_process
 
 ROOT = Path(__file__).resolve().parents[1]
 LOCALIZATION_KEYS = {
@@ -94,7 +94,7 @@ def test_swarm_run_equals_swarm_sim_bit_for_bit(tmp_path, model_path):
     ):
         assert (out / name).is_file(), name
     metrics_text = (out / "metrics.json").read_text()
-    assert LOCALIZATION_KEYS <= set(json.loads(metrics_text))
+    assert set(json.loads(metrics_text)) >= LOCALIZATION_KEYS
 
     config = load_config(out / "config.toml")
     assert config == load_config(config_file)

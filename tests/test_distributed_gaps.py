@@ -16,16 +16,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from typer.testing import CliRunner
-
-from deploy.cli.app import app
-from deploy.config import load_config
-from deploy.runtime.link_client import LinkClientError, send_link_command
-from deploy.runtime.link_commands import events_of_command, link_command
-from deploy.runtime.processes import stop_processes
-from deploy.runs.recorder import read_recording
-from deploy.config import load_scenario
-from deploy.sim.in_process import run_in_process
 from helpers_processes import (
     assert_no_orphans,
     assert_sessions_closed,
@@ -34,6 +24,15 @@ from helpers_processes import (
     unique_swarm_id,
     wait_for_text,
 )
+from typer.testing import CliRunner
+
+from deploy.cli.app import app
+from deploy.config import load_config, load_scenario
+from deploy.runs.recorder import read_recording
+from deploy.runtime.link_client import LinkClientError, send_link_command
+from deploy.runtime.link_commands import events_of_command, link_command
+from deploy.runtime.processes import stop_processes
+from deploy.sim.in_process import run_in_process
 from protocol import LinkCommand
 from world.comm_graph import LinkOverrides
 

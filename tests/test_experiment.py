@@ -3,16 +3,15 @@
 import csv
 
 import pytest
+from fakes import FakeClassifier
 from typer.testing import CliRunner
 
 import deploy.sim.in_process as sim
 from deploy.cli.app import app
-from deploy.config import ConfigError, RunConfig
 from deploy.cli.common import parse_seeds
-from deploy.config import load_config
+from deploy.config import ConfigError, RunConfig, load_config
 from deploy.sim.experiment import results_markdown, summarize, t_interval_95
 from world.config import FORMATION_PRESETS
-from fakes import FakeClassifier
 
 
 def test_experiment_matrix_writes_csv_and_md(tmp_path, monkeypatch):

@@ -17,6 +17,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers_processes import (
+    assert_no_orphans,
+    assert_sessions_closed,
+    swarm_cli,
+    unique_swarm_id,
+    wait_for_text,
+    write_test_config,
+)
 
 from deploy.runtime.fault_proxy import (
     FaultProxy,
@@ -28,14 +36,6 @@ from deploy.runtime.fault_proxy import (
     parse_route,
 )
 from deploy.runtime.processes import pids_with_cmdline_containing, stop_processes
-from helpers_processes import (
-    assert_no_orphans,
-    assert_sessions_closed,
-    swarm_cli,
-    unique_swarm_id,
-    wait_for_text,
-    write_test_config,
-)
 from protocol.zenoh_config import free_tcp_port
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -55,7 +55,7 @@ def test_latency_with_jitter_stays_in_its_band_and_never_reorders():
     first = [
         d.delivery_time(10.0 * k, 1) - 10.0 * k for k in range(1, 200)
     ]  # far apart: pure latency
-    assert 0.030 <= min(first) and max(first) <= 0.070 and np.std(first) > 0.008
+    assert min(first) >= 0.030 and max(first) <= 0.070 and np.std(first) > 0.008
     again = _direction(latency_ms=50.0, jitter_ms=20.0)
     assert [again.delivery_time(0.001 * k, 100) for k in range(200)] == times  # seeded
     other = _direction(seed=4, latency_ms=50.0, jitter_ms=20.0)

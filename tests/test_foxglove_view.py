@@ -9,8 +9,8 @@ import time
 import matplotlib.pyplot as plt
 import numpy as np
 import pytest
-from foxglove_checks import check_message, cloud_points, quaternion_yaw, read_view
 from fakes import FakeClassifier
+from foxglove_checks import check_message, cloud_points, quaternion_yaw, read_view
 from typer.testing import CliRunner
 from websockets.sync.client import connect
 
@@ -20,9 +20,9 @@ from deploy.config import RunConfig
 from deploy.runs.recorder import read_recording
 from deploy.runs.run_log import snapshot_steps
 from deploy.sim.in_process import run_in_process
-from world.link_events import LinkEvent
 from deploy.viewer.live import DEFAULT_LIVE_PORT, expand_live_flag
 from deploy.viewer.scene import ELLIPSE_CHI2_95, covariance_ellipse_xy
+from world.link_events import LinkEvent
 
 N = 3
 STEPS = 12
@@ -55,7 +55,7 @@ def sim_run(tmp_path_factory):
 def test_sim_recording_has_valid_foxglove_schemas(sim_run):
     path, log = sim_run
     schema_of, messages = read_view(path)
-    assert FOXGLOVE_SCHEMAS <= set(schema_of.values())
+    assert set(schema_of.values()) >= FOXGLOVE_SCHEMAS
     for topic, items in messages.items():
         for _, msg in items:
             check_message(schema_of[topic], msg)

@@ -14,18 +14,18 @@ import time
 from pathlib import Path
 
 import pytest
+from helpers_processes import assert_no_orphans, make_untrained_model, swarm_cli, unique_swarm_id
 from typer.testing import CliRunner
 
 from deploy.cli.app import app
+from deploy.config import load_scenario
+from deploy.runs.recorder import read_recording
 from deploy.runtime.link_client import LinkClientError, send_link_command
 from deploy.runtime.link_commands import CLI_ACTIONS, LinkSyntaxError, link_command, parse_cli_event
 from deploy.runtime.processes import pids_with_cmdline_containing, start_process, stop_processes
-from deploy.runs.recorder import read_recording
-from deploy.config import load_scenario
-from world.link_events import LINK_ACTIONS
-from helpers_processes import assert_no_orphans, make_untrained_model, swarm_cli, unique_swarm_id
 from protocol import LinkCommand
 from protocol.zenoh_config import free_tcp_port
+from world.link_events import LINK_ACTIONS
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIOS = ROOT / "deploy" / "scenarios"

@@ -16,11 +16,6 @@ import subprocess
 import time
 from pathlib import Path
 
-from websockets.sync.client import connect
-
-from deploy.config import load_config
-from deploy.runs.metrics import compute_metrics, metrics_json
-from deploy.sim.in_process import run_in_process
 from foxglove_checks import check_message, protobuf_class, read_view
 from helpers_processes import (
     assert_no_orphans,
@@ -30,8 +25,13 @@ from helpers_processes import (
     unique_swarm_id,
     write_test_config,
 )
-from protocol.zenoh_config import free_tcp_port
 from test_foxglove_view import FOXGLOVE_SCHEMAS
+from websockets.sync.client import connect
+
+from deploy.config import load_config
+from deploy.runs.metrics import compute_metrics, metrics_json
+from deploy.sim.in_process import run_in_process
+from protocol.zenoh_config import free_tcp_port
 
 ROOT = Path(__file__).resolve().parents[1]
 SUBPROTOCOL = "foxglove.sdk.v1"  # the Foxglove WebSocket protocol as foxglove-sdk 0.30 serves it
@@ -139,7 +139,7 @@ def test_live_view_of_a_distributed_run(tmp_path):
 
     # the recording of `swarm run` carries the Foxglove view, valid, with what the live view sent
     schema_of, recorded = read_view(out / "run.mcap")
-    assert FOXGLOVE_SCHEMAS <= set(schema_of.values())
+    assert set(schema_of.values()) >= FOXGLOVE_SCHEMAS
     for topic, items in recorded.items():
         for _, msg in items:
             check_message(schema_of[topic], msg)

@@ -21,7 +21,7 @@ from world.geojson_import import (
     choose_landmarks,
     import_geojson_with_report,
 )
-from world.map_file import city_to_document, city_from_document, load_map, save_map
+from world.map_file import city_from_document, city_to_document, load_map, save_map
 from world.textures import occluder_appearance
 
 LON0, LAT0 = 24.94, 60.17

@@ -16,9 +16,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-from deploy.runtime.processes import start_process, stop_processes
-from deploy.runs.recorder import read_recording
 from helpers_processes import (
     assert_no_orphans,
     assert_sessions_closed,
@@ -27,6 +24,9 @@ from helpers_processes import (
     unique_swarm_id,
     write_test_config,
 )
+
+from deploy.runs.recorder import read_recording
+from deploy.runtime.processes import start_process, stop_processes
 
 ROOT = Path(__file__).resolve().parents[1]
 STEPS = 6

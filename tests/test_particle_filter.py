@@ -16,12 +16,12 @@ from agent.config import (
     ResamplingConfig,
     RougheningConfig,
 )
+from agent.estimators import ClusterEstimator
 from agent.facade_index import BruteForceFacadeIndex, GridFacadeIndex
+from agent.injection import AugmentedMCLInjector
 from agent.measurement_model import FacadeMeasurementModel
 from agent.motion_model import UnicycleMotionModel
 from agent.particle_filter import ParticleFilter
-from agent.estimators import ClusterEstimator
-from agent.injection import AugmentedMCLInjector
 from agent.resampling import (
     ESSResampler,
     KLDResampler,

@@ -10,23 +10,23 @@ from pathlib import Path
 
 import msgpack  # tests craft raw wire data; production code leaves msgpack to protocol/
 import numpy as np
+import protocol_samples as samples
 import pytest
 
 import protocol
-import protocol_samples as samples
-from protocol.codec import INTERNAL_ERROR
 from protocol import (
     MESSAGE_TYPES,
     REASONS,
     SCHEMA_VERSION,
     GossipWire,
-    LinkCommand,
     Limits,
+    LinkCommand,
     ProtocolError,
     SwarmKeys,
     decode,
     encode,
 )
+from protocol.codec import INTERNAL_ERROR
 
 LIMITS = Limits(swarm_id=samples.SWARM, n_robots=samples.N_ROBOTS, n_classes=samples.N_CLASSES)
 DELETE = object()

@@ -11,12 +11,11 @@ import math
 
 import msgpack  # tests craft raw wire data
 import numpy as np
+import protocol_samples as samples
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-import protocol_samples as samples
-from protocol.codec import INTERNAL_ERROR
 from protocol import (
     MESSAGE_TYPES,
     REASONS,
@@ -27,6 +26,7 @@ from protocol import (
     decode,
     encode,
 )
+from protocol.codec import INTERNAL_ERROR
 
 KINDS = sorted(MESSAGE_TYPES)
 LIMITS = Limits(swarm_id=samples.SWARM, n_robots=samples.N_ROBOTS, n_classes=samples.N_CLASSES)

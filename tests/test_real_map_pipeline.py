@@ -9,6 +9,7 @@ import json
 import subprocess
 from pathlib import Path
 
+from helpers_processes import assert_no_orphans, swarm_cli, unique_swarm_id
 from typer.testing import CliRunner
 
 from agent.classifier.dataset import LandmarkDataset
@@ -16,7 +17,6 @@ from deploy.cli.app import app
 from deploy.config import load_config
 from deploy.runs.metrics import compute_metrics, metrics_json
 from deploy.sim.in_process import run_in_process
-from helpers_processes import assert_no_orphans, swarm_cli, unique_swarm_id
 from world.map_file import load_map
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -103,8 +103,8 @@ def _estimates_per_step(world_log: str) -> dict[int, tuple[int, int]]:
 
 
 def test_sigkilled_agent_restarted_is_readmitted_within_two_steps(tmp_path, model_path):
-    from deploy.runtime.launcher import agent_command
     from deploy.runs.recorder import read_recording
+    from deploy.runtime.launcher import agent_command
 
     swarm_id = unique_swarm_id("rejoin")
     steps, kill_at = 150, 5  # margin: a loaded machine may poll the log late

@@ -13,8 +13,8 @@ from agent.gossip import run_lockstep_gossip
 from agent.measurement_model import FacadeMeasurementModel
 from agent.robot import RobotPipeline
 from agent.validation import InvalidInput
-from world.geometry import wrap_angle
 from deploy.bench.synthetic_city import city_from_footprints, square
+from world.geometry import wrap_angle
 
 
 @dataclass(frozen=True)

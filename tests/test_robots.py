@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 import pytest
+from world_test_city import grid_city
 
 from world.camera import NONE_LABEL, CameraRenderer
 from world.config import FormationConfig, WorldConfig
@@ -13,7 +14,6 @@ from world.default_map import default_city
 from world.formation import FormationController
 from world.geometry import wrap_angle
 from world.robots import unicycle_step
-from world_test_city import grid_city
 
 
 def test_eq1_uses_the_new_heading():

@@ -27,8 +27,8 @@ from helpers_processes import (
 )
 from typer.testing import CliRunner
 
-from deploy.runtime.certs import CertError, init_certs, load_identity
 from deploy.cli.app import app
+from deploy.runtime.certs import CertError, init_certs, load_identity
 from protocol.acl import access_control, permissions, read_acl_document
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -98,7 +98,7 @@ def test_bad_certificate_directories_name_the_file(certs, tmp_path):
     (broken / "world.pem").write_bytes((foreign / "world.pem").read_bytes())
     with pytest.raises(CertError, match="world.pem: certificate was not signed by the CA"):
         load_identity(broken, "world")
-    later = dt.datetime.now(dt.timezone.utc) + dt.timedelta(days=400)
+    later = dt.datetime.now(dt.UTC) + dt.timedelta(days=400)
     with pytest.raises(CertError, match="robot-1.pem: certificate expired on"):
         load_identity(certs, "robot-1", now=later)
     acl = broken / "acl.json5"
@@ -108,7 +108,7 @@ def test_bad_certificate_directories_name_the_file(certs, tmp_path):
 
 
 def test_expired_certificates_are_refused(tmp_path):
-    old = dt.datetime.now(dt.timezone.utc) - dt.timedelta(days=10)
+    old = dt.datetime.now(dt.UTC) - dt.timedelta(days=10)
     init_certs(tmp_path / "old", 2, "sec-demo", days=2, now=old)
     with pytest.raises(CertError, match="robot-0.pem: certificate expired"):
         load_identity(tmp_path / "old", "robot-0", "sec-demo", 2)
@@ -227,6 +227,7 @@ def test_secure_run_through_the_fault_proxy_under_attack_equals_swarm_sim(tmp_pa
     through 50 +- 20 ms latency, a 1 MB/s limit and a 0.8 s stall, and the results stay exact."""
     from agent.classifier.dataset import class_names_for
     from deploy.config import load_config, write_config
+    from deploy.runs.metrics import compute_metrics, metrics_json
     from deploy.runtime.launcher import (
         agent_command,
         plan_launch,
@@ -234,7 +235,6 @@ def test_secure_run_through_the_fault_proxy_under_attack_equals_swarm_sim(tmp_pa
         world_command,
         write_fault_zenoh_config,
     )
-    from deploy.runs.metrics import compute_metrics, metrics_json
     from deploy.runtime.processes import start_process, stop_processes
     from deploy.sim.in_process import run_in_process
     from world.default_map import default_city

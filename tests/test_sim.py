@@ -4,16 +4,15 @@ import json
 
 import numpy as np
 import pytest
+from fakes import FakeClassifier
 from typer.testing import CliRunner
 
 import deploy.sim.in_process as sim
 from deploy.cli.app import app
-from deploy.config import ConfigError, RunConfig
+from deploy.config import ConfigError, RunConfig, load_scenario
 from deploy.runs.recorder import read_recording
-from deploy.config import load_scenario
 from deploy.sim.in_process import run_in_process
 from world.link_events import LinkEvent
-from fakes import FakeClassifier
 
 REQUIRED_KEYS = {
     "fusion",
@@ -139,7 +138,7 @@ def test_cli_sim_writes_run_folder_and_report_matches(tmp_path, fake_classifier)
     ):
         assert (out / name).is_file() and (out / name).stat().st_size > 0, name
     metrics = json.loads((out / "metrics.json").read_text())
-    assert REQUIRED_KEYS <= set(metrics) and metrics["fusion"] == "nbc" and metrics["steps"] == 15
+    assert set(metrics) >= REQUIRED_KEYS and metrics["fusion"] == "nbc" and metrics["steps"] == 15
     assert {"id", "final_error_m", "mean_error_m", "converged"} <= set(metrics["robots"][0])
     assert read_recording(out / "run.mcap").link_events == [
         {"step": 6, "action": "cut", "pair": [0, 1]}
@@ -182,7 +181,7 @@ def test_real_sim_with_shipped_model(tmp_path):
         pytest.skip(f"shipped classifier {default_model_path()} not trained yet")
     out = _sim(tmp_path, "real", "--fusion", "wnbc")
     metrics = json.loads((out / "metrics.json").read_text())
-    assert REQUIRED_KEYS <= set(metrics) and len(metrics["robots"]) == 3
+    assert set(metrics) >= REQUIRED_KEYS and len(metrics["robots"]) == 3
     assert metrics["identification"]["single_accuracy"] is not None
 
 
