@@ -1,4 +1,5 @@
-"""Shared fixtures: small hand-built cities and the untrained model that process tests start agents with.
+"""Shared fixtures: small hand-built cities and the untrained model that process tests start agents
+with.
 
 Shared fakes that tests construct themselves (not fixtures) live in tests/fakes.py.
 """

@@ -6,7 +6,8 @@ import numpy as np
 
 
 class FakeClassifier:
-    """Deterministic stand-in for the CNN: 17 landmarks + none, picks a class from the image mean."""
+    """Deterministic stand-in for the CNN: 17 landmarks + none, picks a class from the image
+    mean."""
 
     n_classes = 18
 

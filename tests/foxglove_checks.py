@@ -1,8 +1,10 @@
-"""Read the Foxglove view of a recording and check its messages against the schemas' required fields.
+"""Read the Foxglove view of a recording and check its messages against the schemas' required
+fields.
 
-Protobuf messages are decoded with the FileDescriptorSet stored in the MCAP schema record (as Foxglove
-does), so a message that does not parse with its own schema fails here. ``check_message`` then checks
-what Foxglove needs of each schema to draw it (frames, unit quaternions, sizes that match the data).
+Protobuf messages are decoded with the FileDescriptorSet stored in the MCAP schema record (as
+Foxglove does), so a message that does not parse with its own schema fails here. ``check_message``
+then checks what Foxglove needs of each schema to draw it (frames, unit quaternions, sizes that
+match the data).
 """
 
 from __future__ import annotations
@@ -28,7 +30,8 @@ def protobuf_class(schema_name: str, schema_data: bytes):
 
 
 def read_view(path) -> tuple[dict, dict]:
-    """({topic: schema name}, {topic: [(log_time_ns, decoded message)]}) of every non-swarm channel."""
+    """({topic: schema name}, {topic: [(log_time_ns, decoded message)]}) of every non-swarm
+    channel."""
     schema_of: dict[str, str] = {}
     messages: dict[str, list] = defaultdict(list)
     classes: dict[int, object] = {}

@@ -4,9 +4,9 @@
 
 Connects (peer) to ENDPOINT and, every 20 ms for DURATION_S, publishes on TARGET_ROBOT's frame key
 and on the gossip keys of robots 0, TARGET_ROBOT + 1 and 99: random bytes, a valid message of
-the wrong kind, a valid message of another swarm and a stale frame (step 1). Meanwhile it listens to TARGET_ROBOT's
-estimates; after the garbage it waits for one more estimate and prints ``SENT <n>`` and
-``COUNTERS <json>`` (that estimate's counters), then exits 0 (1 if no estimate came).
+the wrong kind, a valid message of another swarm and a stale frame (step 1). Meanwhile it listens to
+TARGET_ROBOT's estimates; after the garbage it waits for one more estimate and prints ``SENT <n>``
+and ``COUNTERS <json>`` (that estimate's counters), then exits 0 (1 if no estimate came).
 """
 
 from __future__ import annotations

@@ -13,7 +13,8 @@ SESSION_CLOSED_LINE = "zenoh session closed"
 
 
 def unique_swarm_id(prefix: str = "t") -> str:
-    """A swarm id no other test (or stray process) uses: it is also the token the orphan scan looks for."""
+    """A swarm id no other test (or stray process) uses: it is also the token the orphan scan looks
+    for."""
     return f"{prefix}-{uuid.uuid4().hex[:12]}"
 
 
@@ -23,7 +24,8 @@ def swarm_cli(*args: str) -> list[str]:
 
 
 def assert_no_orphans(token: str, timeout_s: float = 10.0) -> None:
-    """Fail if a process whose command line contains ``token`` is still alive after ``timeout_s``."""
+    """Fail if a process whose command line contains ``token`` is still alive after
+    ``timeout_s``."""
     deadline = time.monotonic() + timeout_s
     left = pids_with_cmdline_containing(token)
     while left and time.monotonic() < deadline:
@@ -42,7 +44,8 @@ def assert_sessions_closed(log_dir: Path, names: list[str]) -> None:
 
 
 def make_untrained_model(path: Path, seed: int = 0) -> Path:
-    """A real (untrained, seeded) landmark CNN for the default city, saved where ``--model`` can load it.
+    """A real (untrained, seeded) landmark CNN for the default city, saved where ``--model`` can
+    load it.
 
     The distributed tests need the agents' subprocesses to run the true classifier code path
     without waiting for `swarm classifier train`.
@@ -62,7 +65,8 @@ def make_untrained_model(path: Path, seed: int = 0) -> Path:
 
 
 def write_test_config(path: Path, model_path: Path, **values) -> Path:
-    """A small RunConfig TOML (top-level keys and dotted ``table.key`` names) using ``model_path``."""
+    """A small RunConfig TOML (top-level keys and dotted ``table.key`` names) using
+    ``model_path``."""
     tables: dict[str, dict] = {"": {"model_path": str(model_path)}}
     for dotted, value in values.items():
         table, _, key = dotted.rpartition(".")
@@ -80,7 +84,8 @@ def write_test_config(path: Path, model_path: Path, **values) -> Path:
 
 
 def wait_for_text(path: Path, text: str, timeout_s: float, procs=()) -> None:
-    """Wait until ``text`` appears in the file at ``path`` (fail early if a watched process died)."""
+    """Wait until ``text`` appears in the file at ``path`` (fail early if a watched process
+    died)."""
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         if path.is_file() and text in path.read_text(errors="replace"):
@@ -107,7 +112,8 @@ def start_swarm(
     period_s: float | None = None,
     **values,
 ):
-    """World + agents as OS processes (no launcher), for tests that need to poke at single processes.
+    """World + agents as OS processes (no launcher), for tests that need to poke at single
+    processes.
 
     ``values`` are config keys (dotted ``table.key`` names) on top of the small defaults below.
     Returns (LaunchPlan, [world, agent 0, ...]); the config is ``tmp_path / "swarm.toml"``.
@@ -141,7 +147,7 @@ def start_swarm(
     )
     if world_first and with_agents:
         agents = start_agents(plan, n_robots, lease_s)
-    return plan, [world] + agents
+    return plan, [world, *agents]
 
 
 def start_agents(plan, n_robots: int, lease_s: float) -> list:

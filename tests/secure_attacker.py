@@ -127,7 +127,9 @@ def as_robot(
             if time.monotonic() - last_query > 2.0:
                 last_query = time.monotonic()
                 command = LinkCommand(swarm_id=swarm_id, action="partition", groups=((0,),))
-                for reply in session.get(keys.link_control(), payload=encode(command), timeout=0.5):
+                for _reply in session.get(
+                    keys.link_control(), payload=encode(command), timeout=0.5
+                ):
                     replies += 1
             time.sleep(0.05)
         for entity in entities:

@@ -1,4 +1,5 @@
-"""Camera renderer: images, labels against a brute-force ray test, occlusion, noise, shading, CLI."""
+"""Camera renderer: images, labels against a brute-force ray test, occlusion, noise, shading,
+CLI."""
 
 from __future__ import annotations
 
@@ -299,7 +300,8 @@ def test_batched_render_equals_one_image_at_a_time():
 
 
 # ---- compiled twin -----------------------------------------------------------------------------
-def _both_kernels(c: CityMap, config: CameraConfig = CameraConfig()):
+def _both_kernels(c: CityMap, config: CameraConfig | None = None):
+    config = CameraConfig() if config is None else config
     return CameraRenderer(c, config, kernel="numpy"), CameraRenderer(c, config, kernel="numba")
 
 
@@ -370,8 +372,9 @@ def _layers(renderer: CameraRenderer, pose) -> np.ndarray:
 
 
 def test_numba_kernels_equal_numpy_on_hand_made_scenes():
-    """Every facade pattern head-on, at grazing angles and at the range edge; a row of cars and trees
-    in front (more than CLUTTER_LAYERS per column); a map without clutter; no blur, no noise."""
+    """Every facade pattern head-on, at grazing angles and at the range edge; a row of cars and
+    trees in front (more than CLUTTER_LAYERS per column); a map without clutter; no blur, no
+    noise."""
     trees = [
         Clutter(
             kind="tree",
@@ -405,9 +408,7 @@ def test_numba_kernels_equal_numpy_on_hand_made_scenes():
         ]
     )
     for clutter in ((), tuple(trees + cars)):
-        c = city(
-            [box(0, 10.0, -10.0, 12.0, 10.0, height_m=12.0)] + list(block_city().buildings), clutter
-        )
+        c = city([box(0, 10.0, -10.0, 12.0, 10.0, height_m=12.0), *block_city().buildings], clutter)
         for config in (CLEAN, CameraConfig()):
             plain, compiled = _both_kernels(c, config)
             poses = np.vstack([hand_poses, random_free_poses(c, 20, 5)])

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 
 import numpy as np
 import pytest
@@ -254,7 +255,7 @@ def tiny_city_with_extra() -> CityMap:
     base = tiny_city()
     app = Appearance((150, 60, 60), (30, 30, 60), (80, 50, 20))
     extra = Building(len(base.buildings), "extra", _square(40, 40, 8), 10.0, app)
-    return CityMap(base.name, base.buildings + (extra,), base.bounds, base.route)
+    return CityMap(base.name, (*base.buildings, extra), base.bounds, base.route)
 
 
 def test_wrong_architecture_in_file_raises(tmp_path, city):
@@ -391,7 +392,7 @@ def test_shipped_model_refuses_other_camera_settings():
         default_model_path(), city, camera=CameraConfig()
     )  # the camera it was trained for
     other = dataclasses.replace(CameraConfig(), pixel_noise_std=9.0)
-    with pytest.raises(ValueError, match="pixel_noise_std: model 6.0 vs now 9.0"):
+    with pytest.raises(ValueError, match=re.escape("pixel_noise_std: model 6.0 vs now 9.0")):
         LandmarkClassifier.load(default_model_path(), city, camera=other)
 
 
@@ -432,7 +433,8 @@ def test_fit_temperature_recovers_known_temperature():
 def test_expected_calibration_error_by_hand():
     from agent.classifier.calibration import expected_calibration_error
 
-    # 4 bins: (0.75, 1] holds 0.9, 0.9 (one right): |0.5 - 0.9| * 2/4; (0.5, 0.75] holds 0.6, 0.6 (both right): 0.4 * 2/4
+    # 4 bins: (0.75, 1] holds 0.9, 0.9 (one right): |0.5 - 0.9| * 2/4; (0.5, 0.75] holds 0.6, 0.6
+    # (both right): 0.4 * 2/4
     probs = np.array([[0.9, 0.1], [0.9, 0.1], [0.6, 0.4], [0.4, 0.6]])
     labels = np.array([0, 1, 0, 1])
     assert expected_calibration_error(probs, labels, n_bins=4) == pytest.approx(
@@ -494,15 +496,19 @@ def test_onnx_probabilities_equal_torch_on_rendered_images():
 
 
 def test_agent_process_never_imports_torch(tmp_path):
-    """What `swarm run` starts for each robot (deploy.runtime.agent_process + its classifier and pipeline)."""
+    """What `swarm run` starts for each robot (deploy.runtime.agent_process + its classifier and
+    pipeline)."""
     import subprocess
     import sys
 
     code = (
         "import sys; import deploy.runtime.agent_process; from deploy.config import RunConfig; "
-        "from deploy.run_setup import load_city, load_classifier; from agent.robot import RobotPipeline; "
-        "config = RunConfig(); city = load_city(config); classifier = load_classifier(config, city); "
-        "print(sorted(m for m in sys.modules if m.split('.')[0] in ('torch', 'numba', 'onnx', 'llvmlite')))"
+        "from deploy.run_setup import load_city, load_classifier; "
+        "from agent.robot import RobotPipeline; "
+        "config = RunConfig(); city = load_city(config); "
+        "classifier = load_classifier(config, city); "
+        "print(sorted(m for m in sys.modules "
+        "if m.split('.')[0] in ('torch', 'numba', 'onnx', 'llvmlite')))"
     )
     out = subprocess.run(
         [sys.executable, "-c", code], capture_output=True, text=True, check=True

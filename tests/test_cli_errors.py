@@ -17,7 +17,8 @@ PNG_BYTES = b"\x89PNG\r\n\x1a\n" + bytes(64)
 
 
 def one_error_line(args: list[str], code: int = 2) -> str:
-    """Run ``swarm ARGS``; assert exit ``code``, no exception, and exactly one ``error:`` line; return it."""
+    """Run ``swarm ARGS``; assert exit ``code``, no exception, and exactly one ``error:`` line;
+    return it."""
     result = runner.invoke(app, args)
     assert result.exit_code == code, result.output
     assert result.exception is None or isinstance(result.exception, SystemExit), repr(
@@ -39,7 +40,7 @@ def files(tmp_path) -> dict[str, Path]:
     return {"png": png, "not_toml": not_toml, "folder": folder, "out": tmp_path / "out"}
 
 
-# ---- parse errors: one line instead of usage + hint + message (deploy.cli.usage_errors) ------------
+# ---- parse errors: one line instead of usage + hint + message (deploy.cli.usage_errors) ----------
 @pytest.mark.parametrize(
     "args, needle",
     [
@@ -61,7 +62,7 @@ def test_a_group_without_arguments_still_prints_its_help():
     assert "Usage: swarm map" in result.output and "show" in result.output
 
 
-# ---- files of the wrong kind ------------------------------------------------------------------------
+# ---- files of the wrong kind ---------------------------------------------------------------------
 def test_a_directory_where_a_config_file_is_expected(files):
     line = one_error_line(["sim", "--config", str(files["folder"]), "--quiet"])
     assert "config file expected, got a directory" in line
@@ -117,7 +118,7 @@ def test_classifier_eval_error_is_one_line(files):
     assert "model card" in line
 
 
-# ---- the inputs of the brief that already failed cleanly: keep them so --------------------------------
+# ---- the inputs of the brief that already failed cleanly: keep them so ---------------------------
 @pytest.mark.parametrize(
     "args, needle",
     [
@@ -144,7 +145,7 @@ def test_known_bad_inputs_stay_one_line(files, args, needle):
     assert needle in one_error_line(args)
 
 
-# ---- help texts -----------------------------------------------------------------------------------
+# ---- help texts ----------------------------------------------------------------------------------
 @pytest.mark.parametrize(
     "command, needles",
     [

@@ -1,8 +1,10 @@
-"""RunConfig and its TOML files: tuples and nesting read by cattrs, written by tomli-w, errors naming the key."""
+"""RunConfig and its TOML files: tuples and nesting read by cattrs, written by tomli-w, errors
+naming the key."""
 
 from __future__ import annotations
 
 import dataclasses
+import re
 
 import pytest
 from typer.testing import CliRunner
@@ -91,7 +93,7 @@ def test_bad_values_name_their_dotted_key(tmp_path, body, message):
 def test_dotted_replace_checks_like_the_file():
     with pytest.raises(ConfigError, match=r"^world.camera.haze_rgb: expected 3 integers"):
         RunConfig().replace(**{"world.camera.haze_rgb": [1, 2]})
-    with pytest.raises(ConfigError, match="unknown key 'world.nope'"):
+    with pytest.raises(ConfigError, match=re.escape("unknown key 'world.nope'")):
         RunConfig().replace(**{"world.nope": 1})
     with pytest.raises(ConfigError, match="seed must be >= 0"):
         dataclasses.replace(RunConfig(), seed=-1)

@@ -57,7 +57,8 @@ def test_defaults_pass_and_configs_stay_frozen(cls):
     [
         (
             lambda: FusionConfig(mode="magic"),
-            "FusionConfig.mode must be one of 'single', 'nbc', 'wnbc', 'oracle', 'coop'; got 'magic'",
+            "FusionConfig.mode must be one of 'single', 'nbc', 'wnbc', 'oracle', 'coop'; "
+            "got 'magic'",
         ),
         (
             lambda: FusionConfig(hop_relevance="linear"),

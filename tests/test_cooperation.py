@@ -52,7 +52,8 @@ def test_range_likelihood_is_a_bounded_robust_mixture():
 
 
 def test_a_far_wrong_neighbour_does_not_reshape_my_cloud():
-    """All my particles far from a (wrong) neighbour: every one gets the same factor, the weights keep their shape."""
+    """All my particles far from a (wrong) neighbour: every one gets the same factor, the weights
+    keep their shape."""
     rng = np.random.default_rng(0)
     cloud = np.column_stack([rng.normal(20.0, 2.0, 500), rng.normal(0.0, 2.0, 500), np.zeros(500)])
     wrong = RangeNeighbour(4, 1, belief(110.0, 100.0))
@@ -73,7 +74,8 @@ def test_only_confident_narrow_summaries_within_max_hops_are_used():
 
 
 def test_a_neighbour_heard_only_through_others_is_farther_than_the_range():
-    """hops >= 2: j is within hops * rho but not within rho (no direct link); beyond max_hops only the latter."""
+    """hops >= 2: j is within hops * rho but not within rho (no direct link); beyond max_hops only
+    the latter."""
     particles = np.array([[2.0, 0.0, 0.0], [9.0, 0.0, 0.0], [30.0, 0.0, 0.0]])
     two_hops = RangeNeighbour(1, 2, belief(0.0, 0.0, var=0.0))
     on = range_log_likelihood(particles, [two_hops], 6.0, COOP)
@@ -131,7 +133,7 @@ def test_status_goes_global_tracking_lost_on_persistent_bad_views():
     assert monitor.status == "lost" and monitor.confidence == 0.0 and steps < 200
 
 
-def test_confident_disagreeing_neighbours_make_a_less_confident_robot_lost_but_not_a_more_confident_one():
+def test_confident_disagreeing_neighbours_make_a_less_confident_robot_lost_not_a_more_confident():
     far = [RangeNeighbour(1, 1, belief(100.0, 100.0, confidence=1.0))]
     weak = _monitor()
     weak.observe(1.0, 0.85, 1.0, np.zeros(2), np.eye(2), [])

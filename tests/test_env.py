@@ -40,7 +40,8 @@ def test_different_seed_different_observations(city):
     assert not np.array_equal(a[0].image, b[0].image)
     assert a[0].odometry_v_mps != b[0].odometry_v_mps
     assert a[0].yaw_rad != b[0].yaw_rad
-    # the seed picks the start point on the route (FormationConfig.start = "seeded", the default) ...
+    # the seed picks the start point on the route (FormationConfig.start = "seeded", the
+    # default) ...
     assert not np.allclose(
         first.ground_truth().poses[:, :2], second.ground_truth().poses[:, :2], atol=1.0
     )

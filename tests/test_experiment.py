@@ -38,7 +38,8 @@ def test_experiment_matrix_writes_csv_and_md(tmp_path, monkeypatch):
         ],
     )
     assert result.exit_code == 0, result.output
-    rows = list(csv.DictReader(open(out / "results.csv")))
+    with open(out / "results.csv") as f:
+        rows = list(csv.DictReader(f))
     assert [(r["formation"], r["fusion"], r["seed"]) for r in rows] == [
         (f, m, s) for s in ("1000", "1001") for f in ("line", "split") for m in ("single", "oracle")
     ]
@@ -81,8 +82,8 @@ def test_summary_numbers():
     assert s["convergence_time_s"] == 15.0  # median of 5, 10, 10, 20, inf, inf
     assert abs(s["consistency"] - 0.8) < 1e-12
     assert (
-        "| line | nbc | 3 | 2.00 +- 2.48 | 1.00 | 6.00 | 1/15 | 11/15 | 15.0 | 0.500 | 0.750 | 0.800 |"
-        in results_markdown(rows, ["nbc"])
+        "| line | nbc | 3 | 2.00 +- 2.48 | 1.00 | 6.00 | 1/15 | 11/15 | 15.0 "
+        "| 0.500 | 0.750 | 0.800 |" in results_markdown(rows, ["nbc"])
     )
 
 

@@ -1,5 +1,5 @@
-"""The compiled ray-cast kernel (agent/facade_kernels.py, JIT and ahead-of-time builds) gives exactly the
-numpy twin's answers; an agent-side index never imports numba."""
+"""The compiled ray-cast kernel (agent/facade_kernels.py, JIT and ahead-of-time builds) gives
+exactly the numpy twin's answers; an agent-side index never imports numba."""
 
 from __future__ import annotations
 
@@ -26,8 +26,9 @@ def _index(kind: str, city, backend: str, cell_m: float):
 
 
 def _hard_poses(city, rng: np.random.Generator, n: int, cell_m: float) -> np.ndarray:
-    """Random poses plus the degenerate ones: axis-aligned and diagonal rays, poses on facade end points,
-    on facades, on grid lines and grid vertices (the cell walk's corner cases), rays aimed at corners."""
+    """Random poses plus the degenerate ones: axis-aligned and diagonal rays, poses on facade end
+    points, on facades, on grid lines and grid vertices (the cell walk's corner cases), rays aimed
+    at corners."""
     xmin, ymin, xmax, ymax = city.bounds
     poses = [
         np.column_stack(
@@ -129,8 +130,10 @@ def test_ahead_of_time_kernel_runs_without_numba_in_the_process():
 
     code = (
         "import sys, numpy as np; from agent.config import MeasurementConfig; "
-        "from agent.measurement_model import FacadeMeasurementModel; from world.default_map import default_city; "
-        "m = FacadeMeasurementModel(default_city(), MeasurementConfig()); b, f = m.view(np.array([[0.0, 0.0, 0.3]])); "
+        "from agent.measurement_model import FacadeMeasurementModel; "
+        "from world.default_map import default_city; "
+        "m = FacadeMeasurementModel(default_city(), MeasurementConfig()); "
+        "b, f = m.view(np.array([[0.0, 0.0, 0.3]])); "
         "print(int(b[0]), bool(f[0]), 'numba' in sys.modules, 'llvmlite' in sys.modules)"
     )
     out = subprocess.run(
@@ -142,7 +145,8 @@ def test_ahead_of_time_kernel_runs_without_numba_in_the_process():
 def _geometry_first_facade(
     city, particles: np.ndarray, range_m: float
 ) -> tuple[np.ndarray, np.ndarray]:
-    """The particle ray cast's answer from world.geometry: nearest facade within range_m (-1 if none)."""
+    """The particle ray cast's answer from world.geometry: nearest facade within range_m (-1 if
+    none)."""
     distance, facade = first_ray_segment_hit(
         particles[:, :2], unit_directions(particles[:, 2]), city.facade_start, city.facade_end
     )

@@ -81,7 +81,7 @@ def test_a_stall_holds_bytes_until_it_ends():
 
 
 def test_bad_fault_scripts_are_one_clear_error(tmp_path):
-    with pytest.raises(FaultScriptError, match="jitter_ms .* must not exceed latency_ms"):
+    with pytest.raises(FaultScriptError, match=r"jitter_ms .* must not exceed latency_ms"):
         fault_script_from_dict({"latency_ms": 10, "jitter_ms": 20})
     with pytest.raises(FaultScriptError, match="action must be one of"):
         fault_script_from_dict({"event": [{"at_s": 1, "action": "explode"}]})
@@ -173,13 +173,11 @@ def test_real_connection_gets_latency_bandwidth_and_a_reset():
                 sock.sendall(b"after the reset")
                 if not sock.recv(10):
                     raise ConnectionResetError("closed")
-        with socket.create_connection(
-            ("127.0.0.1", proxy.port)
-        ) as sock:  # link still down: refused
-            with pytest.raises(OSError):
-                sock.sendall(b"x")
-                if not sock.recv(10):
-                    raise ConnectionResetError("closed")
+        # link still down: refused
+        with socket.create_connection(("127.0.0.1", proxy.port)) as sock, pytest.raises(OSError):
+            sock.sendall(b"x")
+            if not sock.recv(10):
+                raise ConnectionResetError("closed")
         time.sleep(1.0)
         with socket.create_connection(("127.0.0.1", proxy.port)) as sock:  # back up
             assert _round_trip(sock, b"again") >= 0.060
@@ -281,7 +279,8 @@ def test_realtime_through_the_proxy_stays_on_time_and_recovers_from_a_reset(tmp_
     )  # estimates the world had before the next step
     fraction = on_time.mean()
     print(
-        f"realtime through the proxy: {fraction:.3f} of estimates on time; reset at step {reset_step}"
+        f"realtime through the proxy: {fraction:.3f} of estimates on time; "
+        f"reset at step {reset_step}"
     )
     assert fraction >= 0.95, on_time.astype(int).T
     back = next(k for k in range(reset_step, steps) if on_time[k].all())

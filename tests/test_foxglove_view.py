@@ -1,4 +1,5 @@
-"""The Foxglove view in run.mcap (`swarm sim`): well-known schemas, valid messages, known contents."""
+"""The Foxglove view in run.mcap (`swarm sim`): well-known schemas, valid messages, known
+contents."""
 
 import json
 import math
@@ -53,7 +54,7 @@ def sim_run(tmp_path_factory):
 
 
 def test_sim_recording_has_valid_foxglove_schemas(sim_run):
-    path, log = sim_run
+    path, _log = sim_run
     schema_of, messages = read_view(path)
     assert set(schema_of.values()) >= FOXGLOVE_SCHEMAS
     for topic, items in messages.items():
@@ -74,7 +75,8 @@ def test_sim_recording_has_valid_foxglove_schemas(sim_run):
 
 
 def test_view_contents_are_the_run(sim_run):
-    """Frame tree = ground truth, estimates = the recorded estimates, images = the world's camera frames."""
+    """Frame tree = ground truth, estimates = the recorded estimates, images = the world's camera
+    frames."""
     path, log = sim_run
     _, messages = read_view(path)
     for k, (stamp_ns, tfs) in enumerate(messages["/tf"]):
@@ -255,7 +257,8 @@ def test_layout_is_the_shipped_one_and_names_only_recorded_topics():
 
 
 def test_trajectory_figure_draws_global_localization_light_and_marks_convergence(tmp_path):
-    """Robot 0 converges at step 4 (error < 2 m from then on), robot 1 never: known phases in the artists."""
+    """Robot 0 converges at step 4 (error < 2 m from then on), robot 1 never: known phases in the
+    artists."""
     from deploy.runs.figures import (
         GLOBAL_PHASE_ALPHA,
         _draw_tracks,
@@ -309,7 +312,8 @@ def test_trajectory_figure_draws_global_localization_light_and_marks_convergence
 
 
 def test_recorder_serves_its_channels_live(tmp_path):
-    """In-process (`swarm sim --live`): a client subscribed to /tf gets each recorded step's message."""
+    """In-process (`swarm sim --live`): a client subscribed to /tf gets each recorded step's
+    message."""
 
     from deploy.runs.recorder import Recorder
     from deploy.runs.run_log import StepRecord
@@ -362,7 +366,8 @@ def test_recorder_serves_its_channels_live(tmp_path):
 
 
 def test_status_changes_are_logged_once_each():
-    """Robot 1 goes global -> tracking -> lost, robot 0 loses its estimate then is removed: one line per change."""
+    """Robot 1 goes global -> tracking -> lost, robot 0 loses its estimate then is removed: one line
+    per change."""
     from deploy.runs.run_log import StepRecord
     from deploy.viewer.scene import SceneEncoder
 

@@ -165,7 +165,7 @@ def test_extreme_vectors_never_nan():
     assert np.all(np.isfinite(fused)) and fused.sum() == pytest.approx(1.0) and np.all(fused > 0)
 
 
-# ---- eq (14) readings and the "evidence" rule of eq (12) ------------------------------------------
+# ---- eq (14) readings and the "evidence" rule of eq (12) -----------------------------------------
 def test_eq14_exp_and_overlap_readings_by_hand():
     # rho = 6 m, H = 12 m, hop_distance_fraction 0.5 -> d / H = 0.25 r
     assert relevance_from_hops([1, 2, 3], 6.0, 12.0, "exp") == pytest.approx(

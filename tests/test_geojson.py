@@ -119,8 +119,7 @@ def test_imported_map_is_usable_and_route_clear(imported, tmp_path):
     assert load_map(FIXTURE).map_id == city.map_id
 
 
-def test_given_origin_shifts_the_frame(imported):
-    city, report = imported
+def test_given_origin_shifts_the_frame():
     shifted = import_geojson(FIXTURE, origin_lonlat=(11.25, 43.77))
     # Palazzo's south-west corner is exactly at the given origin.
     assert np.min(np.linalg.norm(shifted.buildings[0].footprint, axis=1)) < 1e-6

@@ -1,7 +1,8 @@
-"""No import cycle among our modules (agent/, world/, protocol/, deploy/): module-level imports only.
+"""No import cycle among our modules (agent/, world/, protocol/, deploy/): module-level imports
+only.
 
-Every module is parsed (AST, nothing imported); `import a.b` and `from a.b import c` count as an edge
-to a.b, or to a.b.c when c is a submodule; not to the importer's own packages, which Python has
+Every module is parsed (AST, nothing imported); `import a.b` and `from a.b import c` count as an
+edge to a.b, or to a.b.c when c is a submodule; not to the importer's own packages, which Python has
 always started to initialise before it. An import inside a function or class body is not an
 edge: it runs later, when the importer is complete (such imports are kept only where deliberate).
 """
@@ -35,7 +36,8 @@ def _resolve(module: str, current: str, level: int, is_package: bool) -> str:
 
 
 def module_imports(name: str, path: Path, known: set[str]) -> set[str]:
-    """Our modules that `name` imports at module level (top-level statements, incl. if/try blocks)."""
+    """Our modules that `name` imports at module level (top-level statements, incl. if/try
+    blocks)."""
     tree = ast.parse(path.read_text(), filename=str(path))
     edges: set[str] = set()
     pending = list(tree.body)
@@ -81,7 +83,7 @@ def find_cycle(graph: dict[str, set[str]]) -> list[str] | None:
                 stack.pop()
                 path.pop()
             elif state.get(child) == 1:
-                return path[path.index(child) :] + [child]
+                return [*path[path.index(child) :], child]
             elif not state.get(child):
                 state[child] = 1
                 stack.append((child, iter(sorted(graph.get(child, ())))))

@@ -1,4 +1,5 @@
-"""The module contract, checked on the source: who may import what, who knows the wire, what robots see.
+"""The module contract, checked on the source: who may import what, who knows the wire, what robots
+see.
 
 - Nothing outside ``protocol/`` imports msgpack or builds a ``swarm/...`` key string.
 - ``agent/`` imports neither zenoh nor typer (nor the wire, the CLI or the world's ground-truth
@@ -64,7 +65,8 @@ def docstring_nodes(tree: ast.AST) -> set[int]:
 
 
 def key_strings(tree: ast.AST) -> list[tuple[int, str]]:
-    """String literals (plain or the start of an f-string) that begin like a key expression ``swarm/``."""
+    """String literals (plain or the start of an f-string) that begin like a key expression
+    ``swarm/``."""
     skip = docstring_nodes(tree)
     found = []
     for node in ast.walk(tree):
@@ -100,7 +102,7 @@ def test_scanners_find_imports_and_key_strings():
     assert [text for _, text in key_strings(tree)] == ["swarm/", "swarm/all"]
 
 
-# ---- one place knows the wire ----------------------------------------------------------------------
+# ---- one place knows the wire --------------------------------------------------------------------
 @pytest.mark.parametrize(
     "path", sources("agent", "world", "deploy"), ids=lambda p: str(p.relative_to(ROOT))
 )
@@ -112,7 +114,7 @@ def test_only_protocol_knows_the_wire(path):
     assert key_strings(tree) == [], "builds key strings (use protocol.SwarmKeys)"
 
 
-# ---- the maths is free of I/O ----------------------------------------------------------------------
+# ---- the maths is free of I/O --------------------------------------------------------------------
 @pytest.mark.parametrize("path", sources("agent"), ids=lambda p: str(p.relative_to(ROOT)))
 def test_agent_imports_no_middleware_no_cli_and_no_ground_truth_modules(path):
     modules = imported_modules(parse(path))
@@ -124,7 +126,7 @@ def test_agent_imports_no_middleware_no_cli_and_no_ground_truth_modules(path):
     )
 
 
-# ---- robots never see ground truth -----------------------------------------------------------------
+# ---- robots never see ground truth ---------------------------------------------------------------
 def test_sensor_frame_and_observation_carry_exactly_the_sensor_fields():
     observation = [f.name for f in dataclasses.fields(Observation)]
     frame = [f.name for f in dataclasses.fields(SensorFrame)]

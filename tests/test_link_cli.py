@@ -1,4 +1,5 @@
-"""`swarm link`: parsing shared with scenario files, error lines, and partition/heal of a real running swarm.
+"""`swarm link`: parsing shared with scenario files, error lines, and partition/heal of a real
+running swarm.
 
 The swarm test starts `swarm run` (5 agents, lockstep) as OS processes, partitions it through the
 `swarm` console script mid-run, heals it, and checks in run.mcap that every robot fused exactly the
@@ -34,7 +35,7 @@ runner = CliRunner()
 
 # ---- parsing (no swarm) ------------------------------------------------------------------------
 def test_cli_actions_are_the_scenario_actions_plus_list():
-    assert CLI_ACTIONS == LINK_ACTIONS + ("list",)
+    assert (*LINK_ACTIONS, "list") == CLI_ACTIONS
     assert set(LINK_ACTIONS) == {"cut", "restore", "partition", "heal"}
 
 
@@ -79,7 +80,8 @@ def test_link_command_of_events():
     assert link_command(parse_cli_event("heal", []), sid) == LinkCommand(sid, "heal")
     two = link_command(parse_cli_event("partition", ["3,4", "0,1,2"]), sid)
     assert set(two.groups) == {(0, 1, 2), (3, 4)}
-    # one group (as in isolate_robot0.toml): sent as it is, the world puts the rest in a group of its own
+    # one group (as in isolate_robot0.toml): sent as it is, the world puts the rest in a group of
+    # its own
     one = link_command(load_scenario(SCENARIOS / "isolate_robot0.toml", 5, 400)[0], sid)
     assert one.groups == ((0,),) and one.at_step is None
     assert link_command(parse_cli_event("heal", []), sid, at_step=7).at_step == 7
@@ -198,7 +200,8 @@ def _check_owners_are_components(log, steps: range) -> None:
         for component in log.components[k]:
             for i in component:
                 assert sorted(log.fused_owners[k][i]) == component, (
-                    f"step {k}: robot {i} fused {log.fused_owners[k][i]}, its component is {component}"
+                    f"step {k}: robot {i} fused {log.fused_owners[k][i]}, "
+                    f"its component is {component}"
                 )
 
 
@@ -304,5 +307,6 @@ def test_partition_and_heal_a_running_swarm_through_the_cli(tmp_path):
     _check_owners_are_components(log, split)
     _check_owners_are_components(log, merged)
     print(
-        f"partition from step {partition_step}, heal from {heal_step}, played cut from {cut_step} of {STEPS}"
+        f"partition from step {partition_step}, heal from {heal_step}, "
+        f"played cut from {cut_step} of {STEPS}"
     )

@@ -1,10 +1,12 @@
-"""`swarm run --live PORT`: a Foxglove WebSocket client watches the distributed run while it goes on.
+"""`swarm run --live PORT`: a Foxglove WebSocket client watches the distributed run while it goes
+on.
 
-One short distributed run (3 agents + the world over Zenoh on loopback) serves the live view; the test
-connects with the Foxglove WebSocket subprotocol, reads serverInfo and the channel advertisements,
-subscribes to the estimates, and receives them while the run is still going. Afterwards the run's
-recording carries the foxglove.* schemas with valid messages, the live messages equal the recorded
-ones, and the results equal the in-process reference (the same as a run without --live).
+One short distributed run (3 agents + the world over Zenoh on loopback) serves the live view; the
+test connects with the Foxglove WebSocket subprotocol, reads serverInfo and the channel
+advertisements, subscribes to the estimates, and receives them while the run is still going.
+Afterwards the run's recording carries the foxglove.* schemas with valid messages, the live messages
+equal the recorded ones, and the results equal the in-process reference (the same as a run without
+--live).
 """
 
 from __future__ import annotations
@@ -152,7 +154,8 @@ def test_live_view_of_a_distributed_run(tmp_path):
     assert live["/scene/buildings"], "a viewer that joins late gets the city again"
     assert live["/estimate"] and all(json.loads(p)["step"] >= 0 for _, p in live["/estimate"])
 
-    # --live changes no result: metrics equal the in-process reference (== `swarm run` without --live)
+    # --live changes no result: metrics equal the in-process reference (== `swarm run` without
+    # --live)
     started = time.perf_counter()
     reference = run_in_process(load_config(out / "config.toml"), None, progress=False)
     print(f"reference {time.perf_counter() - started:.1f} s; run {run_s:.1f} s")

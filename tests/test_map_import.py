@@ -32,7 +32,7 @@ M_PER_DEG_LON = 111_320.0 * math.cos(math.radians(LAT0))
 def lonlat(points_m) -> list[list[float]]:
     """Ring of ENU-ish metres near (LON0, LAT0) as closed lon/lat list."""
     ring = [[LON0 + x / M_PER_DEG_LON, LAT0 + y / M_PER_DEG_LAT] for x, y in points_m]
-    return ring + [ring[0]]
+    return [*ring, ring[0]]
 
 
 def rect(x0, y0, x1, y1):
@@ -125,7 +125,8 @@ def test_real_data_defects_import_with_a_summary(tmp_path):
     assert (
         by_name["Bowtie Hall"].height_m == 15.0 and by_name["Twin Towers (part 2)"].height_m == 18.0
     )
-    # The courtyard is filled: a point in it is inside the building; the bow-tie parts are triangles.
+    # The courtyard is filled: a point in it is inside the building; the bow-tie parts are
+    # triangles.
     origin = report.origin_lonlat
     yard = np.array([[255.0, 75.0]]) - _offset(origin)
     assert city.inside_building(yard)[0]
@@ -152,7 +153,7 @@ def test_landmarks_choose_named_tall_and_spread(tmp_path):
     features[7]["properties"].update(name="Town Hall")
     features[28]["properties"].update(height="40")
     features[8]["properties"].update(name="Next To Town Hall")  # adjacent to 7: spread loses it
-    city, report = import_geojson_with_report(
+    city, _report = import_geojson_with_report(
         write(tmp_path, features), landmarks=4, clearance_m=6.0
     )
     assert city.n_landmarks == 4 and len(city.buildings) == 36
@@ -274,7 +275,8 @@ def test_map_file_v2_round_trip_and_v1_compatible(tmp_path):
 
 
 def test_inside_building_matches_brute_force_even_odd():
-    """The STRtree and the chunked dense paths give the same answers as the dense (points x facades) even-odd rule."""
+    """The STRtree and the chunked dense paths give the same answers as the dense (points x facades)
+    even-odd rule."""
     rng = np.random.default_rng(3)
     city = default_city()
     points = rng.uniform(-10, 130, (5000, 2))

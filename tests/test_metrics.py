@@ -6,7 +6,14 @@ import numpy as np
 import pytest
 
 from deploy.runs.metrics import compute_metrics, convergence_steps, metrics_json, position_errors_m
-from deploy.runs.run_log import MISSING_LABEL, NONE_LABEL, RunLogBuilder, StepRecord, probs_to_label
+from deploy.runs.run_log import (
+    MISSING_LABEL,
+    NONE_LABEL,
+    RunLog,
+    RunLogBuilder,
+    StepRecord,
+    probs_to_label,
+)
 
 
 def make_log(errors_m: np.ndarray, own=None, fused=None, labels=None, missing=()) -> "RunLog":

@@ -1,4 +1,5 @@
-"""Two "machines" made of Linux network namespaces: `swarm world` in one, two `swarm agent`s in the other.
+"""Two "machines" made of Linux network namespaces: `swarm world` in one, two `swarm agent`s in the
+other.
 
 The test creates both namespaces and a veth pair between them with addresses in 10.254.x.0/30 that
 exist only inside these namespaces (no traffic leaves them), runs a short 2-robot swarm across the

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import re
 
 import numpy as np
 import pytest
@@ -308,7 +309,9 @@ def test_cluster_estimator_picks_the_heavier_mode_mean_lies_between(row_city):
     assert estimates["cluster"][0][:2] == pytest.approx(heavy[:, :2].mean(axis=0), abs=1e-9)
     assert estimates["mean"][0][0] == pytest.approx(16.0, abs=0.2)  # eq (21): between the modes
     assert estimates["cluster"][1][0, 0] > 300.0  # covariance shows both modes
-    with pytest.raises(ValueError, match="EstimatorConfig.kind must be one of 'cluster', 'mean'"):
+    with pytest.raises(
+        ValueError, match=re.escape("EstimatorConfig.kind must be one of 'cluster', 'mean'")
+    ):
         EstimatorConfig(kind="median")
 
 

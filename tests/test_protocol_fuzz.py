@@ -1,8 +1,8 @@
 """Fuzzing the decoders: whatever the bytes, decode returns a valid message or raises ProtocolError.
 
 About 6,000 cases in total; the file runs in well under 30 s. The nightly-sized test (marker
-``nightly``, deselected by default) runs >= 10,000 cases per decoder: ``python -m pytest -m nightly --timeout 0
-tests/test_protocol_fuzz.py``.
+``nightly``, deselected by default) runs >= 10,000 cases per decoder: ``python -m pytest -m nightly
+--timeout 0 tests/test_protocol_fuzz.py``.
 """
 
 from __future__ import annotations
@@ -239,7 +239,8 @@ _belief_floats = st.one_of(
 @settings(max_examples=400, deadline=None)
 @given(values=st.lists(_belief_floats, min_size=7, max_size=7))
 def test_fuzzed_belief_summaries_are_valid_or_rejected_as_bad_belief(values):
-    """Any 7 float64 as a belief: decoded only if finite, bounded, symmetric PSD covariance, confidence in [0, 1]."""
+    """Any 7 float64 as a belief: decoded only if finite, bounded, symmetric PSD covariance,
+    confidence in [0, 1]."""
     wire = msgpack.unpackb(encode(samples.gossip()), raw=False)
     wire["entries"][1]["belief"] = np.asarray(values, dtype="<f8").tobytes()
     try:
@@ -252,14 +253,15 @@ def test_fuzzed_belief_summaries_are_valid_or_rejected_as_bad_belief(values):
     assert 0.0 <= confidence <= 1.0 and max(abs(x), abs(y)) <= 1e7 and max(cxx, cyy) <= 1e6
 
 
-# ---- nightly size: >= 10,000 cases per decoder (pytest -m nightly tests/test_protocol_fuzz.py) --------------
+# ---- nightly size: >= 10,000 cases per decoder (pytest -m nightly tests/test_protocol_fuzz.py) ---
 NIGHTLY_EXAMPLES = 10_000
 
 
 @st.composite
 def _hostile_encodings(draw, kind: str) -> bytes:
     """One of the attacks above, for one kind: random bytes, msgpack garbage, a valid message with
-    garbage fields, a mutated field or a deleted one, or byte-level mutations of a valid encoding."""
+    garbage fields, a mutated field or a deleted one, or byte-level mutations of a valid
+    encoding."""
     valid = encode(samples.BUILDERS[kind]())
     attack = draw(st.sampled_from(["bytes", "garbage", "fields", "mutate", "bytes_mutate"]))
     if attack == "bytes":

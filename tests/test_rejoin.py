@@ -1,4 +1,5 @@
-"""Rejoin: an agent killed with SIGKILL and restarted with the same id is readmitted and counted again.
+"""Rejoin: an agent killed with SIGKILL and restarted with the same id is readmitted and counted
+again.
 
 Also the world's membership bookkeeping (deploy.runtime.membership) and SwarmWorld.readmit_agent on
 hand-built sequences.
@@ -38,7 +39,7 @@ class _World:
         self.agents.remove(i)
 
     def readmit_agent(self, i: int) -> None:
-        self.agents = sorted(self.agents + [i])
+        self.agents = sorted([*self.agents, i])
 
 
 def test_membership_removes_then_readmits_at_the_next_step():

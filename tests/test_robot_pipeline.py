@@ -30,7 +30,8 @@ class FakeObservation:
 
 
 class PoseOracleClassifier:
-    """Fake classifier whose 'image' is the true pose: `hit_prob` on the building the camera sees."""
+    """Fake classifier whose 'image' is the true pose: `hit_prob` on the building the camera
+    sees."""
 
     def __init__(self, city, hit_prob=0.9):
         self.city = city
@@ -126,7 +127,8 @@ def test_bad_classifier_output_rejected(block_city):
 
 
 def drive_loop(city, robot, n_steps, rng, dt=0.5, speed=1.2):
-    """Truth drives a square loop around the block (|x|,|y| = 22 m) with a heading sweep; returns errors."""
+    """Truth drives a square loop around the block (|x|,|y| = 22 m) with a heading sweep; returns
+    errors."""
     corners = np.array([[22.0, -22.0], [22.0, 22.0], [-22.0, 22.0], [-22.0, -22.0]])
     pose = np.array([-22.0, -22.0, 0.0])
     target, errors = 0, []
@@ -163,7 +165,8 @@ def test_closed_loop_error_shrinks(block_city):
 
 
 def test_recovers_from_a_filter_collapsed_on_a_wrong_place(block_city):
-    # augmented-MCL injection is off by default (see FilterConfig.injection.max_fraction): turned on here
+    # augmented-MCL injection is off by default (see FilterConfig.injection.max_fraction): turned
+    # on here
     # untempered likelihood (eq 20 as printed): tempering (the default 0.3) slows this recovery down
     robot = pipeline(
         block_city,

@@ -160,14 +160,15 @@ def test_heading_sweep_phase_step_makes_neighbours_sweep_opposite_ways():
 
 
 def test_look_phase_pans_instead_of_holding():
-    """In the stop-and-look phase the heading keeps changing (no hold), peaking near look_amplitude_rad."""
+    """In the stop-and-look phase the heading keeps changing (no hold), peaking near
+    look_amplitude_rad."""
     city = default_city()
     cfg = FormationConfig()
     controller = FormationController(city, cfg, 1)
     poses = controller.initial_poses()
     path_yaw = float(poses[0, 2])
     yaws = []
-    for k in range(24):  # one 12 s sweep period at T = 0.5 s
+    for _ in range(24):  # one 12 s sweep period at T = 0.5 s
         looking = controller.is_looking(controller.time_s + 0.5)
         v, eta = controller.command(poses, 0.5)
         poses = unicycle_step(poses, v, eta, 0.5)

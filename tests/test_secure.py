@@ -1,10 +1,11 @@
 """The secure profile: certificates, the generated ACL, and a real secure swarm under attack.
 
-The process test runs world + 3 agents with ``--secure``, every link through the fault proxy, while (a) a peer holding robot 1's
-certificate publishes gossip and estimates as robot 2, frames for robot 0 and a world abort,
-subscribes to robot 2's frames and sends link-control partitions, (b) a plain tcp/ client and
-(c) a client with another CA's certificate subscribe to everything. The run must equal the
-in-process `swarm sim` bit for bit (so: equal to the plain run, and as if nobody had attacked).
+The process test runs world + 3 agents with ``--secure``, every link through the fault proxy, while
+(a) a peer holding robot 1's certificate publishes gossip and estimates as robot 2, frames for robot
+0 and a world abort, subscribes to robot 2's frames and sends link-control partitions, (b) a plain
+tcp/ client and (c) a client with another CA's certificate subscribe to everything. The run must
+equal the in-process `swarm sim` bit for bit (so: equal to the plain run, and as if nobody had
+attacked).
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ from __future__ import annotations
 import datetime as dt
 import json
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -70,7 +72,7 @@ def _copy(certs: Path, tmp_path: Path) -> Path:
 
 def test_bad_certificate_directories_name_the_file(certs, tmp_path):
     broken = _copy(certs, tmp_path)
-    with pytest.raises(CertError, match="robot-7.pem: certificate not found"):
+    with pytest.raises(CertError, match=re.escape("robot-7.pem: certificate not found")):
         load_identity(broken, "robot-7")
     os.chmod(broken / "robot-1.key", 0o644)
     with pytest.raises(
@@ -79,38 +81,43 @@ def test_bad_certificate_directories_name_the_file(certs, tmp_path):
         load_identity(broken, "robot-1")
     os.chmod(broken / "robot-1.key", 0o600)
     with pytest.raises(
-        CertError, match="acl.json5: the ACL is for swarm 'sec-demo', this run is swarm 'other'"
+        CertError,
+        match=re.escape("acl.json5: the ACL is for swarm 'sec-demo', this run is swarm 'other'"),
     ):
         load_identity(broken, "robot-1", "other")
     with pytest.raises(CertError, match="the ACL is for 3 robots, this run has 5"):
         load_identity(broken, "robot-1", "sec-demo", 5)
     (broken / "robot-2.pem").write_bytes((broken / "robot-1.pem").read_bytes())
     with pytest.raises(
-        CertError, match="robot-2.pem: certificate is for 'robot-1', expected 'robot-2'"
+        CertError, match=re.escape("robot-2.pem: certificate is for 'robot-1', expected 'robot-2'")
     ):
         load_identity(broken, "robot-2")
     (broken / "robot-2.pem").write_bytes((certs / "robot-2.pem").read_bytes())
     (broken / "robot-2.key").write_bytes((broken / "robot-0.key").read_bytes())
-    with pytest.raises(CertError, match="robot-2.key: private key does not belong"):
+    with pytest.raises(CertError, match=re.escape("robot-2.key: private key does not belong")):
         load_identity(broken, "robot-2")
     foreign = tmp_path / "foreign"
     init_certs(foreign, 3, "sec-demo")
     (broken / "world.pem").write_bytes((foreign / "world.pem").read_bytes())
-    with pytest.raises(CertError, match="world.pem: certificate was not signed by the CA"):
+    with pytest.raises(
+        CertError, match=re.escape("world.pem: certificate was not signed by the CA")
+    ):
         load_identity(broken, "world")
     later = dt.datetime.now(dt.UTC) + dt.timedelta(days=400)
-    with pytest.raises(CertError, match="robot-1.pem: certificate expired on"):
+    with pytest.raises(CertError, match=re.escape("robot-1.pem: certificate expired on")):
         load_identity(certs, "robot-1", now=later)
     acl = broken / "acl.json5"
     acl.write_text(acl.read_text().replace('"deny"', '"allow"'))
-    with pytest.raises(CertError, match="acl.json5: the ACL differs from the one generated"):
+    with pytest.raises(
+        CertError, match=re.escape("acl.json5: the ACL differs from the one generated")
+    ):
         load_identity(broken, "robot-1")
 
 
 def test_expired_certificates_are_refused(tmp_path):
     old = dt.datetime.now(dt.UTC) - dt.timedelta(days=10)
     init_certs(tmp_path / "old", 2, "sec-demo", days=2, now=old)
-    with pytest.raises(CertError, match="robot-0.pem: certificate expired"):
+    with pytest.raises(CertError, match=re.escape("robot-0.pem: certificate expired")):
         load_identity(tmp_path / "old", "robot-0", "sec-demo", 2)
 
 

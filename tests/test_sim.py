@@ -57,7 +57,8 @@ def test_same_seed_same_run_and_snapshots():
     np.testing.assert_array_equal(a.est_poses, b.est_poses)
     np.testing.assert_array_equal(a.true_poses, b.true_poses)
     assert sorted(a.particle_snapshots) == [0, 3, 6, 8, 11]  # 0/25/50/75/100 % of 12 steps
-    # KLD-sampling (FilterConfig.resampling.kld_max_factor): the cloud starts at 10 x n_particles and shrinks to n_particles
+    # KLD-sampling (FilterConfig.resampling.kld_max_factor): the cloud starts at 10 x n_particles
+    # and shrinks to n_particles
     assert all(p.shape[1] == 3 and len(p) >= 200 for p in a.particle_snapshots.values())
     c = run_in_process(small_config(seed=1), None, progress=False, classifier=FakeClassifier())
     assert not np.array_equal(a.est_poses, c.est_poses)

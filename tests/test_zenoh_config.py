@@ -1,4 +1,5 @@
-"""protocol.zenoh_config: config contents, clear errors, and one real pub/sub between two processes."""
+"""protocol.zenoh_config: config contents, clear errors, and one real pub/sub between two
+processes."""
 
 from __future__ import annotations
 
@@ -124,7 +125,8 @@ def test_config_file_is_loaded_then_overridden(tmp_path):
     path = tmp_path / "zenoh.json5"
     path.write_text(
         "{ // JSON5 comment\n mode: 'client', listen: { endpoints: ['tcp/127.0.0.1:7600'] },\n"
-        " scouting: { multicast: { enabled: true } }, transport: { link: { tx: { lease: 3000 } } } }\n"
+        " scouting: { multicast: { enabled: true } },"
+        " transport: { link: { tx: { lease: 3000 } } } }\n"
     )
     config = make_zenoh_config(config_file=path, connect=["tcp/127.0.0.1:7601"])
     assert _get(config, "mode") == "peer"  # the argument wins

@@ -3,7 +3,8 @@
     python tests/zenoh_gossip_peer.py sub ENDPOINT SWARM_ID TIMEOUT_S
         listen on ENDPOINT, print READY, print the first GossipWire received (JSON), exit 0.
     python tests/zenoh_gossip_peer.py pub ENDPOINT SWARM_ID TIMEOUT_S
-        connect to ENDPOINT, publish a fixed GossipWire until the subscriber has come and gone, exit 0.
+        connect to ENDPOINT, publish a fixed GossipWire until the subscriber has come and gone,
+        exit 0.
 Both exit 1 after TIMEOUT_S without success.
 """
 
@@ -32,16 +33,18 @@ def sample_message(swarm_id: str) -> GossipWire:
 def subscribe(endpoint: str, swarm_id: str, timeout_s: float) -> int:
     keys = SwarmKeys(swarm_id)
     inbox: queue.Queue = queue.Queue()
-    with zenoh.open(make_zenoh_config(listen=[endpoint], lease_s=1.0)) as session:
-        # the callback runs on a zenoh thread: only hand the bytes over
-        with session.declare_subscriber(
+    # the callback runs on a zenoh thread: only hand the bytes over
+    with (
+        zenoh.open(make_zenoh_config(listen=[endpoint], lease_s=1.0)) as session,
+        session.declare_subscriber(
             keys.all_gossip(), lambda s: inbox.put((str(s.key_expr), s.payload.to_bytes()))
-        ):
-            print("READY", flush=True)
-            try:
-                key, payload = inbox.get(timeout=timeout_s)
-            except queue.Empty:
-                return 1
+        ),
+    ):
+        print("READY", flush=True)
+        try:
+            key, payload = inbox.get(timeout=timeout_s)
+        except queue.Empty:
+            return 1
     msg = decode(GossipWire, payload, Limits(swarm_id=swarm_id, n_robots=3, n_classes=3))
     sender = keys.robot_id_from_key(key, "gossip", n_robots=3)
     print(
@@ -66,18 +69,20 @@ def publish(endpoint: str, swarm_id: str, timeout_s: float) -> int:
     payload = encode(message)
     deadline = time.monotonic() + timeout_s
     seen_subscriber = False
-    with zenoh.open(make_zenoh_config(connect=[endpoint], lease_s=1.0)) as session:
-        with session.declare_publisher(
+    with (
+        zenoh.open(make_zenoh_config(connect=[endpoint], lease_s=1.0)) as session,
+        session.declare_publisher(
             keys.gossip(message.sender), congestion_control=zenoh.CongestionControl.BLOCK
-        ) as publisher:
-            while time.monotonic() < deadline:
-                matching = publisher.matching_status.matching
-                if matching:
-                    seen_subscriber = True
-                    publisher.put(payload)
-                elif seen_subscriber:
-                    return 0  # the subscriber got a message and left
-                time.sleep(0.05)
+        ) as publisher,
+    ):
+        while time.monotonic() < deadline:
+            matching = publisher.matching_status.matching
+            if matching:
+                seen_subscriber = True
+                publisher.put(payload)
+            elif seen_subscriber:
+                return 0  # the subscriber got a message and left
+            time.sleep(0.05)
     return 1
 
 
