@@ -4,6 +4,7 @@ the ~10 s that importing torch and friends takes on a loaded machine.
 
     python tests/preloaded_agent.py GO_FILE -- <swarm agent arguments...>
 """
+
 from __future__ import annotations
 
 import sys
@@ -13,7 +14,7 @@ from pathlib import Path
 import torch  # noqa: F401  (the slow imports, done before the go)
 
 import agent.robot  # noqa: F401
-import deploy.runtime.agent_process  # noqa: F401
+import deploy.runtime.agent_process
 import deploy.sim.in_process  # noqa: F401
 from deploy.cli.app import app
 
