@@ -131,10 +131,12 @@ def test_no_swarm_at_endpoint_is_one_line_and_exit_3():
 
 
 # ---- a real swarm ------------------------------------------------------------------------------
-STEPS = 600
-PLAY_AHEAD_STEPS = (
-    150  # the played cut's step: beyond where the world gets while `link play` starts
-)
+# long enough that the run is still going when `link play` connects, even when the swarm steps fast
+# and each `swarm link` process starts slowly (a loaded machine: 600 steps were once over before it)
+STEPS = 1500
+# the played cut's step, this far beyond the heal: beyond where the world gets while `link play`
+# starts (a python + zenoh start-up: ~150 steps of this fast swarm on a loaded machine)
+PLAY_AHEAD_STEPS = 400
 GROUPS = ([0, 1, 2], [3, 4])
 
 
