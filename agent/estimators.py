@@ -10,6 +10,8 @@ over the whole cloud about that pose (yaw residuals wrapped), so it shows the ot
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from agent.config import EstimatorConfig
@@ -81,13 +83,17 @@ class ClusterEstimator:
         nx = int(np.ceil((xmax - xmin) / cell_m)) + 1
         ny = int(np.ceil((ymax - ymin) / cell_m)) + 1
         x, y = particles[:, 0], particles[:, 1]
-        ix = np.clip(((x - xmin) // cell_m).astype(np.int64), 0, nx - 1)
-        iy = np.clip(((y - ymin) // cell_m).astype(np.int64), 0, ny - 1)
+        ix = np.clip(_cell_index(x - xmin, cell_m), 0, nx - 1)
+        iy = np.clip(_cell_index(y - ymin, cell_m), 0, ny - 1)
         offsets = [(dx, dy) for dx in (-1, 0, 1) for dy in (-1, 0, 1)]
         if nx * ny <= DENSE_CLUSTER_CELLS:  # small map: one dense grid
             mass = np.bincount(ix * ny + iy, weights=w, minlength=nx * ny).reshape(nx, ny)
-            padded = np.pad(mass, 1)
-            box = sum(padded[1 + dx : 1 + dx + nx, 1 + dy : 1 + dy + ny] for dx, dy in offsets)
+            padded = np.zeros((nx + 2, ny + 2))
+            padded[1:-1, 1:-1] = mass
+            # the 3 x 3 window sums, added in the order of `offsets` (in place: the same bits)
+            box = padded[0:nx, 0:ny].copy()
+            for dx, dy in offsets[1:]:
+                box += padded[1 + dx : 1 + dx + nx, 1 + dy : 1 + dy + ny]
             best = int(np.argmax(box))
         else:  # large map: occupied cells and their neighbours only
             occupied, inverse = np.unique(ix * ny + iy, return_inverse=True)
@@ -116,6 +122,19 @@ class ClusterEstimator:
             members = near
             centre = _weighted_centre(particles, w, members)
         return members
+
+
+def _cell_index(offset_m: np.ndarray, cell_m: float) -> np.ndarray:
+    """floor(offset / cell) as int64, equal to ``offset // cell``; for a power-of-two cell (the
+    default 2 m) the division is exact, so a multiply and np.floor give the same integers ~6x
+    faster than float floor division."""
+    mantissa, _ = math.frexp(cell_m)
+    if mantissa == 0.5:  # cell_m = 2 ** k: x / cell_m == x * (1 / cell_m), exactly
+        q = np.floor(offset_m * (1.0 / cell_m))
+        # ... unless it underflows (a negative offset below 2 ** -1074 * cell_m): -1 like `//`
+        q -= q * cell_m > offset_m
+        return q.astype(np.int64)
+    return (offset_m // cell_m).astype(np.int64)
 
 
 def _weighted_centre(
