@@ -195,17 +195,17 @@ class RobotPipeline:
             owners = (self.robot_id,)
         else:
             owners = tuple(sorted([self.robot_id] + [e.owner for e in others]))
-        neighbours = usable_neighbours(others, self.config.cooperation) if self.cooperative else []
         coop = self.config.cooperation
+        # confident summaries; the range term also uses those from beyond max_hops ("not within rho
+        # of me", out_of_range), the status and the re-draws only those within max_hops
+        ranged = (
+            usable_neighbours(others, coop, any_hops=coop.out_of_range) if self.cooperative else []
+        )
+        neighbours = [n for n in ranged if n.hops <= coop.max_hops]
         exponent = (
             coop.tracking_likelihood_exponent
             if self.monitor.status == "tracking"
             else coop.likelihood_exponent
-        )
-        # the range term also uses summaries from beyond max_hops ("not within rho of me",
-        # out_of_range)
-        ranged = (
-            usable_neighbours(others, coop, any_hops=coop.out_of_range) if self.cooperative else []
         )
         extra = (
             range_log_likelihood(self.filter.particles, ranged, self.comm_range_m, coop, exponent)

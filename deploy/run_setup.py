@@ -53,20 +53,22 @@ def load_classifier(config: RunConfig, city):
     )
 
 
+def make_pipeline(config: RunConfig, city, classifier, robot_id: int) -> RobotPipeline:
+    """Robot ``robot_id``'s RobotPipeline, built the same way in `swarm sim` and in an agent."""
+    return RobotPipeline(
+        robot_id,
+        city,
+        config.agent,
+        classifier,
+        config.seed,
+        config.world.time_step_s,
+        config.world.comm_range_m,
+    )
+
+
 def make_pipelines(config: RunConfig, city, classifier) -> dict:
     """One RobotPipeline per robot id (the in-process run; an agent process builds its own one)."""
-    return {
-        i: RobotPipeline(
-            i,
-            city,
-            config.agent,
-            classifier,
-            config.seed,
-            config.world.time_step_s,
-            config.world.comm_range_m,
-        )
-        for i in range(config.world.n_robots)
-    }
+    return {i: make_pipeline(config, city, classifier, i) for i in range(config.world.n_robots)}
 
 
 def run_metadata(

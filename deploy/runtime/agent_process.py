@@ -26,9 +26,8 @@ from dataclasses import dataclass
 
 import zenoh
 
-from agent.robot import RobotPipeline
 from deploy.config import RunConfig
-from deploy.run_setup import load_city, load_classifier
+from deploy.run_setup import load_city, load_classifier, make_pipeline
 from deploy.runs.run_log import snapshot_steps, subsample_particles
 from deploy.runtime.agent_memory import TRIM_EVERY_STEPS, release_free_memory
 from deploy.runtime.agent_memory import available as malloc_tunable
@@ -39,6 +38,7 @@ from deploy.runtime.node_common import (
     handle_next_item,
     install_stop_signals,
     make_logger,
+    peer_config,
     sample_pusher,
 )
 from deploy.runtime.wire_convert import (
@@ -58,7 +58,7 @@ from protocol import (
     decode,
     encode,
 )
-from protocol.zenoh_config import SecureProfile, make_zenoh_config
+from protocol.zenoh_config import SecureProfile
 
 FUTURE_STEP_WINDOW = 2  # gossip of steps k+1 .. k+2 is kept while we are at step k
 MAX_BUFFERED_MESSAGES = 4096  # per agent, all future steps together
@@ -444,27 +444,12 @@ def run_agent(options: AgentOptions, config: RunConfig) -> int:
     try:
         city = load_city(config)
         classifier = load_classifier(config, city)
-        pipeline = RobotPipeline(
-            options.robot_id,
-            city,
-            config.agent,
-            classifier,
-            config.seed,
-            config.world.time_step_s,
-            config.world.comm_range_m,
-        )
+        pipeline = make_pipeline(config, city, classifier, options.robot_id)
     except (ValueError, OSError) as error:  # ConfigError, MapError, a bad model file, ...
         log.error("cannot start robot %d: %s", options.robot_id, error)
         return 2
     release_free_memory()  # the global start's temporaries (deploy/runtime/agent_memory.py)
-    zconfig = make_zenoh_config(
-        "peer",
-        listen=list(options.listen) or None,
-        connect=list(options.connect) or None,
-        config_file=options.zenoh_config_file,
-        lease_s=options.lease_s,
-        secure=options.secure,
-    )
+    zconfig = peer_config(options)
     code = 0
     with zenoh.open(zconfig) as session:
         node = AgentNode(options, config, pipeline, session, log)

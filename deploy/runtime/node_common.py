@@ -16,6 +16,7 @@ from collections import Counter
 import zenoh
 
 from protocol import ProtocolError
+from protocol.zenoh_config import make_zenoh_config
 
 SESSION_CLOSED_LINE = "zenoh session closed"
 
@@ -86,3 +87,16 @@ class DropCounter:
 
     def protocol_error(self, error: ProtocolError, where: str) -> None:
         self.drop(error.reason, f"{where}: {error.message}")
+
+
+def peer_config(options) -> zenoh.Config:
+    """The Zenoh peer config of a world or agent node from its options (listen, connect,
+    zenoh_config_file, lease_s, secure)."""
+    return make_zenoh_config(
+        "peer",
+        listen=list(options.listen) or None,
+        connect=list(options.connect) or None,
+        config_file=options.zenoh_config_file,
+        lease_s=options.lease_s,
+        secure=options.secure,
+    )

@@ -43,6 +43,7 @@ from deploy.runtime.node_common import (
     handle_next_item,
     install_stop_signals,
     make_logger,
+    peer_config,
     sample_pusher,
 )
 from deploy.runtime.wire_convert import frame_from_observation
@@ -59,7 +60,7 @@ from protocol import (
     decode,
     encode,
 )
-from protocol.zenoh_config import SecureProfile, make_zenoh_config
+from protocol.zenoh_config import SecureProfile
 from world.comm_graph import LinkOverrides
 from world.env import SwarmWorld
 
@@ -462,14 +463,7 @@ def run_world(options: WorldOptions, config: RunConfig, events: list) -> int:
     metadata = run_metadata(config, city, events, mode=f"distributed_{options.mode}")
     metadata["swarm_id"] = options.swarm_id
     builder = RunLogBuilder(metadata)
-    zconfig = make_zenoh_config(
-        "peer",
-        listen=list(options.listen) or None,
-        connect=list(options.connect) or None,
-        config_file=options.zenoh_config_file,
-        lease_s=options.lease_s,
-        secure=options.secure,
-    )
+    zconfig = peer_config(options)
     code = 0
     with zenoh.open(zconfig) as session:
         node = WorldNode(options, config, world, city, events, session, log)
