@@ -110,10 +110,19 @@ class MeasurementConfig:
     )
     # particles off the map or inside a building: "~0 weight" as a finite log-likelihood
     outside_free_space_log_likelihood: float = -30.0
-    use_magnetometer: bool = False  # paper: yaw is used by the WNBC only, not in the filter
+    # "card": the classifier's view calibration (model card "view_calibration", per-class weights
+    # for the CNN's mistakes on the robots' own views, agent/classifier/calibration.py) corrects the
+    # vector before eq (20) when the card has one; "off": the vector as it is (the paper)
+    view_calibration: Literal["card", "off"] = "card"
+    # the measured yaw also weights the particles (von Mises). The paper uses it in the WNBC only
+    # (False); on by default since issue 8: with the yaw known to a few degrees a misread landmark
+    # can no longer pull the cloud onto a street seen from another heading (line, tuning seeds 6-19:
+    # coop 8.24 m / 15 of 70 robots lost -> 2.37 m / 4 lost)
+    use_magnetometer: bool = True
     magnetometer_yaw_std_rad: float = math.radians(5.0)  # von Mises kappa = 1 / std^2 when on
 
     def __post_init__(self) -> None:
+        check_literals(self)
         check_number(self, "camera_range_m", low=0.0, low_open=True)
         check_number(self, "no_building_likelihood", low=0.0, high=1.0, low_open=True)
         check_number(self, "likelihood_exponent", low=0.0, high=1.0, low_open=True)

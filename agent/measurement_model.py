@@ -8,6 +8,10 @@ building's facade (`city.facade_landmark` -1) expects "none". Then
     log-likelihood = log p~_l            (eq 20, in log space)
     p~ = (1 - likelihood_floor) * p + likelihood_floor / C      (C = length of the fused vector)
 
+With the classifier's view calibration (MeasurementConfig.view_calibration = "card", the default;
+agent/classifier/calibration.py) p is first replaced by p * w / sum(p * w): per-class weights w
+fitted on the robots' own views, where the CNN reads many empty views as a landmark.
+
 likelihood_exponent (default 1 = the paper) tempers the likelihood, p~ ** exponent: consecutive
 views of one facade are far from independent, and the classifier's errors are correlated over
 time (the same view is misread for many steps). The floor is a robust mixture: with probability
@@ -29,18 +33,36 @@ from agent.config import MeasurementConfig, RayCastConfig
 from agent.facade_index import make_facade_index
 from agent.validation import check_probability_vector, check_yaw
 from world.city_map import CityMap
+from world.geometry import wrap_angle
 
 
 class FacadeMeasurementModel:
     """Log-likelihood of a fused landmark vector for (N, 3) particles."""
 
     def __init__(
-        self, city: CityMap, config: MeasurementConfig, ray_cast: RayCastConfig | None = None
+        self,
+        city: CityMap,
+        config: MeasurementConfig,
+        ray_cast: RayCastConfig | None = None,
+        class_log_weights: np.ndarray | None = None,
     ) -> None:
-        """`ray_cast`: the ray-cast config (None = the defaults)."""
+        """`ray_cast`: the ray-cast config (None = the defaults). `class_log_weights` (C,): the
+        classifier's view calibration log w (agent/classifier/calibration.py); the vector is taken
+        as p_l * w_l, renormalised, before eq (20). None = the vector as it is (the paper)."""
         ray_cast = RayCastConfig() if ray_cast is None else ray_cast
         self.city = city
         self.config = config
+        self.class_weights = None
+        if class_log_weights is not None:
+            log_w = np.asarray(class_log_weights, dtype=np.float64)
+            if log_w.shape not in ((city.n_landmarks,), (city.n_landmarks + 1,)) or not np.all(
+                np.isfinite(log_w)
+            ):
+                raise ValueError(
+                    f"class_log_weights must be {city.n_landmarks} or {city.n_landmarks + 1} "
+                    f"finite numbers, got shape {log_w.shape}"
+                )
+            self.class_weights = np.exp(log_w - log_w.max())
         cell_m = ray_cast.grid_cell_size_m or config.camera_range_m / 4.0
         self.index = make_facade_index(
             city, ray_cast.facade_index, ray_cast.facade_index_min_facades, cell_m, ray_cast.backend
@@ -73,6 +95,16 @@ class FacadeMeasurementModel:
         such as the filter's reference poses, are cast once)."""
         m = self.city.n_landmarks
         vector = check_probability_vector(probs, m, name="fused vector")
+        if self.class_weights is not None:
+            if self.class_weights.size != vector.size:
+                raise ValueError(
+                    f"fused vector has {vector.size} entries, the view calibration "
+                    f"{self.class_weights.size}"
+                )
+            # p(z | O = l) ~ p_l * w_l: the CNN's output corrected for its mistakes on the robots'
+            # own views (label shift + vector scaling, agent/classifier/calibration.py)
+            weighted = vector * self.class_weights
+            vector = weighted / weighted.sum()
         floor = self.config.likelihood_floor
         mixed = (1.0 - floor) * vector + floor / vector.size
         log_mixed = np.log(np.maximum(mixed, 1e-300))
@@ -98,7 +130,7 @@ class FacadeMeasurementModel:
 class MagnetometerModel:
     """Log-likelihood of a measured yaw for (N, 3) particles: von Mises, kappa = 1 / std^2 (beyond
     the
-    paper, off by default: MeasurementConfig.use_magnetometer)."""
+    paper, on by default: MeasurementConfig.use_magnetometer)."""
 
     def __init__(self, yaw_std_rad: float) -> None:
         self.kappa = 1.0 / yaw_std_rad**2
@@ -106,3 +138,7 @@ class MagnetometerModel:
     def log_likelihood(self, particles: np.ndarray, yaw_rad: float) -> np.ndarray:
         """(N,) kappa (cos(yaw_particle - yaw_measured) - 1), 0 at the measured yaw."""
         return self.kappa * (np.cos(particles[:, 2] - check_yaw(yaw_rad)) - 1.0)
+
+    def sample(self, yaw_rad: float, n: int, rng: np.random.Generator) -> np.ndarray:
+        """(n,) yaws drawn from this density about a measured yaw (von Mises, kappa), wrapped."""
+        return wrap_angle(rng.vonmises(check_yaw(yaw_rad), self.kappa, n))

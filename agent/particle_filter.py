@@ -37,6 +37,11 @@ Robustness beyond the paper (each a documented FilterConfig number):
     poses): the ~77 % classifier misreads some views for many steps in a row, and with the former
     10 % / fast setting injected particles facing the misread landmark won (20 m jumps); with no
     injection at all a cloud locked on a 90-degree-rotated street never came back;
+  - with the magnetometer (measurement.use_magnetometer, on by default): the global start's yaw is
+    drawn from the first measured yaw's density (the uniform position stays), and injected poses
+    face the last measured yaw; later updates weight by the von Mises term. 20000 particles with
+    the right heading cover the map ~36x more densely in position than with uniform yaw;
+  - the classifier's view calibration weights the vector before eq (20) (measurement_model.py);
   - log-weights renormalised by logsumexp after every update; all -inf/NaN -> uniform (never happens
     with finite likelihoods, but the filter never returns NaN).
 """
@@ -108,12 +113,20 @@ class ParticleFilter:
         self._reference_view = (np.zeros(0, dtype=np.int64), np.zeros(0, dtype=bool))
         self.stats = {"resampled": 0, "injected": 0, "weight_resets": 0}
         self.last_view_log_ratio = 0.0  # of the last update (see _view_log_ratio)
+        self._yaw_from_first_measurement = False  # set by initialize_global (see update)
+        self._last_yaw_rad: float | None = None  # last measured yaw (magnetometer on)
 
     @classmethod
     def from_config(
-        cls, city: CityMap, filter_config: FilterConfig, rng: np.random.Generator
+        cls,
+        city: CityMap,
+        filter_config: FilterConfig,
+        rng: np.random.Generator,
+        class_log_weights: np.ndarray | None = None,
     ) -> ParticleFilter:
-        """The default assembly of the parts (module docstring) from a FilterConfig."""
+        """The default assembly of the parts (module docstring) from a FilterConfig;
+        `class_log_weights`: the classifier's view calibration for the measurement model (None =
+        the vector as it is)."""
         cfg = filter_config
         n = cfg.n_particles
         initial = int(round(cfg.resampling.kld_max_factor * n))
@@ -131,7 +144,9 @@ class ParticleFilter:
             initial_particles=initial,
             n_reference_poses=max(cfg.injection.reference_poses, 1),
             motion_model=UnicycleMotionModel(cfg.motion),
-            measurement_model=FacadeMeasurementModel(city, cfg.measurement, cfg.ray_cast),
+            measurement_model=FacadeMeasurementModel(
+                city, cfg.measurement, cfg.ray_cast, class_log_weights
+            ),
             resampler=ESSResampler(sizing, cfg.resampling.ess_fraction),
             roughening=Roughening(cfg.roughening),
             injector=AugmentedMCLInjector(cfg.injection),
@@ -170,6 +185,7 @@ class ParticleFilter:
         self.reference_poses = self.sample_free_poses(self.n_reference_poses)
         self._reference_view = self.measurement_model.view(self.reference_poses)  # they never move
         self.injector.reset()
+        self._yaw_from_first_measurement = self.magnetometer is not None
 
     # ---- time update ----------------------------------------------------------------------
     def predict(self, v_mps: float, eta_radps: float, dt_s: float) -> None:
@@ -201,8 +217,19 @@ class ParticleFilter:
         if self.magnetometer is not None:
             if yaw_rad is None:
                 raise ValueError("use_magnetometer is on but update() got no yaw_rad")
-            # von Mises
-            log_like = log_like + self.magnetometer.log_likelihood(self.particles, yaw_rad)
+            self._last_yaw_rad = float(yaw_rad)
+            if self._yaw_from_first_measurement:
+                # global start: the first measured yaw is the proposal of the cloud's yaw (the
+                # magnetometer's own density), so every initial particle faces about the right way
+                # and the uniform-yaw prior over the proposal cancels that density (no von Mises
+                # term on this update)
+                self.particles[:, 2] = self.magnetometer.sample(
+                    yaw_rad, len(self.particles), self.rng
+                )
+                self._yaw_from_first_measurement = False
+            else:
+                # von Mises
+                log_like = log_like + self.magnetometer.log_likelihood(self.particles, yaw_rad)
         log_posterior = self.log_weights + log_like  # eq (20) in log space
         if not np.isfinite(log_posterior).any():  # cannot happen with finite likelihoods
             self.stats["weight_resets"] += 1
@@ -225,6 +252,14 @@ class ParticleFilter:
             log_average -= _logsumexp(reference_like) - np.log(len(reference_like))
         return float(log_average)
 
+    def _injection_poses(self, n: int) -> np.ndarray:
+        """Free-space poses for augmented MCL: uniform, facing the last measured yaw (drawn from
+        the magnetometer's density) when the magnetometer is on; uniform yaw otherwise."""
+        poses = self.sample_free_poses(n)
+        if self.magnetometer is not None and self._last_yaw_rad is not None:
+            poses[:, 2] = self.magnetometer.sample(self._last_yaw_rad, n, self.rng)
+        return poses
+
     def _resample(self, inject_fraction: float) -> None:
         """Resample (sized by the resampler), roughen, inject."""
         particles, log_weights = self.resampler.resample(
@@ -232,7 +267,7 @@ class ParticleFilter:
         )
         particles = self.roughening.roughen(particles, self.rng)
         self.stats["injected"] += self.injector.inject(
-            particles, inject_fraction, self.rng, self.sample_free_poses
+            particles, inject_fraction, self.rng, self._injection_poses
         )
         self.particles, self.log_weights = particles, log_weights
         self.stats["resampled"] += 1

@@ -82,7 +82,15 @@ class RobotPipeline:
             else city.mean_building_size_m
         )
         rng = np.random.default_rng(np.random.SeedSequence([seed, 1, self.robot_id]))
-        self.filter = ParticleFilter.from_config(city, agent_config.filter, rng)
+        # the classifier's view calibration (None: a classifier without one, or "off")
+        self.class_log_weights = (
+            getattr(classifier, "view_log_weights", None)
+            if agent_config.filter.measurement.view_calibration == "card"
+            else None
+        )
+        self.filter = ParticleFilter.from_config(
+            city, agent_config.filter, rng, self.class_log_weights
+        )
         self.filter.initialize_global()
         self.cooperative = fusion.mode in FusionConfig.COOPERATIVE_MODES
         self.monitor = RecoveryMonitor(

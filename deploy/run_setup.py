@@ -5,6 +5,7 @@ processes of `swarm run` (deploy.runtime), so both start from the same objects.
 
 from __future__ import annotations
 
+import logging
 from pathlib import Path
 
 import cv2
@@ -17,6 +18,8 @@ from deploy.config import ConfigError, RunConfig
 from world.default_map import default_city
 from world.link_events import LinkEvent
 from world.map_file import load_map
+
+_log = logging.getLogger(__name__)
 
 
 def load_city(config: RunConfig):
@@ -45,12 +48,23 @@ def load_classifier(config: RunConfig, city):
         raise ConfigError(
             f"{model_path}: classifier model not found (train one with `swarm classifier train`)"
         )
-    return LandmarkClassifier.load(
+    classifier = LandmarkClassifier.load(
         model_path,
         city,
         threads=config.agent.torch_threads,  # ONNX via cv2.dnn
         camera=config.world.camera,
     )
+    if (
+        config.agent.filter.measurement.view_calibration == "card"
+        and classifier.view_log_weights is None
+    ):
+        _log.warning(
+            "model %s has no view calibration in its card: the measurement model takes the CNN's "
+            "vector as it is (make one with `swarm classifier calibrate-views --model %s`)",
+            model_path,
+            model_path,
+        )
+    return classifier
 
 
 def make_pipeline(config: RunConfig, city, classifier, robot_id: int) -> RobotPipeline:

@@ -472,6 +472,72 @@ def test_card_temperature_applied_in_predict(tmp_path, trained, city):
                 LandmarkClassifier.load(copy, city)
 
 
+# ---- view calibration (the vector as a likelihood on the robots' own views) ---------------------
+def _bayes_vectors(rng, shares, n, bias=None):
+    """Labels with `shares`, 1-D Gaussian observations (class means 0, 2, 4, ...), and their
+    uniform-prior posteriors (the exact likelihood vector), optionally times per-class `bias`."""
+    labels = rng.choice(len(shares), n, p=shares)
+    x = rng.normal(2.0 * labels, 1.0)
+    log_like = -0.5 * (x[:, None] - 2.0 * np.arange(len(shares))) ** 2
+    if bias is not None:
+        log_like = log_like + np.log(bias)
+    return softmax_float64(log_like), labels
+
+
+def test_view_weights_are_flat_for_exact_likelihoods_and_undo_a_known_bias():
+    from agent.classifier.calibration import fit_view_log_weights
+
+    rng = np.random.default_rng(11)
+    shares = np.array([0.15, 0.15, 0.7])  # the last class dominates, as "none" on the routes
+    probs, labels = _bayes_vectors(rng, shares, 20000)
+    log_w, report = fit_view_log_weights(probs, labels)
+    assert np.abs(log_w).max() < 0.08  # exact likelihoods: nothing to correct
+    assert report["nll_after"] < report["nll_before"]  # the offsets learn the class shares
+    bias = np.array([4.0, 1.0, 0.5])  # a CNN that over-reports class 0 and under-reports class 2
+    probs, labels = _bayes_vectors(rng, shares, 20000, bias)
+    log_w, _ = fit_view_log_weights(probs, labels)
+    want = -np.log(bias) - np.mean(-np.log(bias))
+    assert log_w == pytest.approx(want, abs=0.1)
+    with pytest.raises(ValueError, match="probability vectors"):
+        fit_view_log_weights(probs * 2.0, labels)
+
+
+def test_view_calibration_record_maps_empty_views_to_none():
+    from agent.classifier.calibration import view_calibration_record
+
+    probs = np.array([[0.7, 0.1, 0.2], [0.2, 0.2, 0.6], [0.1, 0.8, 0.1], [0.6, 0.2, 0.2]])
+    record = view_calibration_record(probs, np.array([-1, -1, 1, 0]), ["a", "b", "none"])
+    assert record["none_read_as_landmark"] == 0.5 and record["landmark_accuracy"] == 1.0
+    assert len(record["class_log_weights"]) == 3
+    assert record["class_log_weights"][0] < record["class_log_weights"][2]  # a reads empty views
+
+
+def test_card_view_calibration_loaded_and_checked(tmp_path, trained, city):
+    from agent.classifier.model import card_path
+
+    path, _ = trained
+    card = json.loads(card_path(path).read_text())
+    assert LandmarkClassifier.load(path, city).view_log_weights is None
+    n = len(card["class_names"])
+    for weights, ok in (
+        ([0.5] + [0.0] * (n - 1), True),
+        ([0.0] * (n - 1), False),
+        ([float("nan")] + [0.0] * (n - 1), False),
+        ([30.0] + [0.0] * (n - 1), False),
+        ("heavy", False),
+    ):
+        copy = tmp_path / f"w{len(str(weights))}{ok}.pt"
+        copy.with_suffix(".onnx").write_bytes(path.with_suffix(".onnx").read_bytes())
+        card_path(copy).write_text(
+            json.dumps({**card, "view_calibration": {"class_log_weights": weights}})
+        )
+        if ok:
+            assert LandmarkClassifier.load(copy, city).view_log_weights == pytest.approx(weights)
+        else:
+            with pytest.raises(ValueError, match="view_calibration"):
+                LandmarkClassifier.load(copy, city)
+
+
 def test_shipped_model_is_calibrated():
     card = json.loads(default_model_path().with_suffix(".json").read_text())
     calibration = card["calibration"]
@@ -514,3 +580,24 @@ def test_agent_process_never_imports_torch(tmp_path):
         [sys.executable, "-c", code], capture_output=True, text=True, check=True
     ).stdout
     assert out.strip() == "[]"
+
+
+def test_calibrate_views_writes_the_card_and_the_model_uses_it(tmp_path, model_path):
+    from typer.testing import CliRunner
+
+    from agent.classifier.model import card_path
+    from deploy.cli.app import app
+    from world.default_map import default_city
+
+    copy = tmp_path / "m.pt"
+    for suffix in (".pt", ".onnx", ".json"):
+        copy.with_suffix(suffix).write_bytes(model_path.with_suffix(suffix).read_bytes())
+    args = ["classifier", "calibrate-views", "--model", str(copy), "--seeds", "3,4"]
+    result = CliRunner().invoke(app, [*args, "--formation", "line", "--steps", "3"])
+    assert result.exit_code == 0, result.output
+    record = json.loads(card_path(copy).read_text())["view_calibration"]
+    assert record["n"] == 2 * 3 * 5 and record["seeds"] == "3,4" and record["steps"] == 3
+    assert record["formations"] == ["line"]
+    classifier = LandmarkClassifier.load(copy, default_city())
+    assert classifier.view_log_weights == pytest.approx(record["class_log_weights"])
+    assert classifier.view_log_weights.shape == (classifier.n_classes,)

@@ -174,3 +174,12 @@ def test_camera_pose_outside_the_map_is_one_clear_error(tmp_path):
     )
     assert result.exit_code == 2
     assert "outside the map" in result.output and "Traceback" not in result.output
+
+
+def test_classifier_calibrate_views_refuses_evaluation_seeds_and_bad_input(files, model_path):
+    base = ["classifier", "calibrate-views", "--model", str(model_path)]
+    assert "seeds < 1000" in one_error_line([*base, "--seeds", "990-1001"])
+    assert "--formation must list" in one_error_line([*base, "--formation", "line,circle"])
+    assert "--seeds" in one_error_line([*base, "--seeds", "5-2"])
+    line = one_error_line(["classifier", "calibrate-views", "--model", str(files["png"])])
+    assert "model card" in line

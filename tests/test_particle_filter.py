@@ -197,7 +197,7 @@ def test_weights_stay_normalised_through_updates_and_resampling(row_city):
     rng = np.random.default_rng(2)
     for _ in range(60):
         pf.predict(0.5, 0.1, 0.5)
-        pf.update(rng.dirichlet(np.ones(2)))
+        pf.update(rng.dirichlet(np.ones(2)), yaw_rad=0.1)
         assert np.exp(pf.log_weights).sum() == pytest.approx(1.0)
         assert np.all(np.isfinite(pf.log_weights))
     assert pf.stats["resampled"] > 0
@@ -208,7 +208,7 @@ def test_many_zero_likelihood_updates_leave_finite_normalised_weights(row_city):
     zero_like = np.array([1.0, 0.0, 0.0])  # with none class: "building 0" certain...
     pf.particles[:, :2] = [[60.0, 0.0]]  # ...but every particle is off the map
     for _ in range(1000):
-        pf.update(zero_like)
+        pf.update(zero_like, yaw_rad=0.0)
     assert np.all(np.isfinite(pf.log_weights))
     assert np.exp(pf.log_weights).sum() == pytest.approx(1.0)
     pose, covariance = pf.estimate()
@@ -235,12 +235,41 @@ def test_magnetometer_term_prefers_matching_yaw(row_city):
         resampling=ResamplingConfig(ess_fraction=0.0),
         injection=InjectionConfig(alpha_fast=0.0, alpha_slow=0.0),
     )
+    pf.update(np.array([0.5, 0.5]), yaw_rad=0.0)  # the global start: yaw drawn, see below
     pf.particles = np.array([[0.0, 10.0, 0.0], [0.0, 10.0, 1.0]])  # both see nothing
     pf.log_weights = np.log([0.5, 0.5])
     pf.update(np.array([0.5, 0.5]), yaw_rad=0.0)
     assert pf.weights()[0] > 0.99
     with pytest.raises(ValueError, match="yaw"):
         pf.update(np.array([0.5, 0.5]))
+
+
+def test_global_start_and_injection_face_the_measured_yaw(row_city):
+    std = 0.1
+    pf = make_filter(
+        row_city,
+        n=4000,
+        measurement=MeasurementConfig(use_magnetometer=True, magnetometer_yaw_std_rad=std),
+        resampling=ResamplingConfig(kld_max_factor=1.0, ess_fraction=0.0),
+    )
+    assert np.abs(pf.particles[:, 2]).max() > 3.0  # uniform yaw before the first measurement
+    uninformative = np.full(3, 1.0 / 3.0)  # equal likelihood for every particle
+    pf.update(uninformative, yaw_rad=2.0)
+    # the first measured yaw is the proposal: von Mises (kappa = 1 / std^2) about 2.0 rad, and no
+    # further von Mises weight on that update (the weights stay equal)
+    assert np.mean(pf.particles[:, 2]) == pytest.approx(2.0, abs=0.01)
+    assert np.std(pf.particles[:, 2]) == pytest.approx(std, rel=0.05)
+    assert np.ptp(pf.log_weights) < 1e-9
+    pf.update(uninformative, yaw_rad=2.05)  # later updates weight by the von Mises term
+    offset = np.abs(pf.particles[:, 2] - 2.05)
+    assert pf.log_weights == pytest.approx(
+        (np.cos(offset) - 1.0) / std**2 - np.log(np.sum(np.exp((np.cos(offset) - 1.0) / std**2)))
+    )
+    pf.update(uninformative, yaw_rad=-3.1)
+    poses = pf._injection_poses(2000)  # augmented MCL: uniform position, measured yaw
+    yaw_offset = np.angle(np.exp(1j * (poses[:, 2] + 3.1)))
+    assert np.abs(yaw_offset).max() < 6 * std
+    assert np.all(pf.measurement_model.is_free(poses[:, :2]))
 
 
 # ---- localization-quality additions --------------------------------------------------------
@@ -313,6 +342,23 @@ def test_cluster_estimator_picks_the_heavier_mode_mean_lies_between(row_city):
         ValueError, match=re.escape("EstimatorConfig.kind must be one of 'cluster', 'mean'")
     ):
         EstimatorConfig(kind="median")
+
+
+def test_view_calibration_weights_the_vector_before_eq20(row_city):
+    config = MeasurementConfig(likelihood_floor=0.0, likelihood_exponent=1.0)
+    particles = np.array([[0.0, 0.0, 0.0], [22.5, 0.0, 0.0], [0.0, 0.0, math.pi]])  # 0, 1, none
+    probs = np.array([0.5, 0.3, 0.2])
+    log_w = np.array([-1.0, 0.0, 1.0])  # class 0 over-reported, "none" under-reported
+    plain = FacadeMeasurementModel(row_city, config).log_likelihood(particles, probs)
+    weighted = FacadeMeasurementModel(row_city, config, class_log_weights=log_w)
+    got = weighted.log_likelihood(particles, probs)
+    corrected = probs * np.exp(log_w) / np.sum(probs * np.exp(log_w))
+    assert got == pytest.approx(np.log(corrected))
+    assert got[2] - got[0] == pytest.approx(plain[2] - plain[0] + 2.0)  # none gains e^2 on class 0
+    with pytest.raises(ValueError, match="class_log_weights"):
+        FacadeMeasurementModel(row_city, config, class_log_weights=np.array([0.0, np.nan, 0.0]))
+    with pytest.raises(ValueError, match="view calibration"):
+        weighted.log_likelihood(particles, np.array([0.6, 0.4]))
 
 
 def test_likelihood_exponent_tempers_free_particles_only(row_city):

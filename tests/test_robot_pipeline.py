@@ -156,10 +156,13 @@ def drive_loop(city, robot, n_steps, rng, dt=0.5, speed=1.2):
     return np.array(errors)
 
 
-def test_closed_loop_error_shrinks(block_city):
-    robot = pipeline(block_city, 0, seed=11, n_particles=1500)
+@pytest.mark.parametrize("magnetometer", [False, True])
+def test_closed_loop_error_shrinks(block_city, magnetometer):
+    measurement = MeasurementConfig(use_magnetometer=magnetometer)
+    robot = pipeline(block_city, 0, seed=11, n_particles=1500, measurement=measurement)
     errors = drive_loop(block_city, robot, 160, np.random.default_rng(4))
-    assert errors[:5].mean() > 5.0  # starts lost (global initialisation)
+    if not magnetometer:  # starts lost (global initialisation; yaw unknown in the symmetric block)
+        assert errors[:5].mean() > 5.0
     assert np.median(errors[-40:]) < 3.0
     assert errors[-40:].max() < 8.0
 
@@ -182,3 +185,29 @@ def test_recovers_from_a_filter_collapsed_on_a_wrong_place(block_city):
     assert errors[0] > 30.0
     assert np.median(errors[-50:]) < 3.0
     assert robot.filter.stats["injected"] > 0
+
+
+def test_view_calibration_from_the_classifier_unless_off(block_city):
+    """measurement.view_calibration "card" hands the classifier's weights to the measurement
+    model; "off" (the paper) and a classifier without a calibration give the vector as it is."""
+    classifier = PoseOracleClassifier(block_city)
+    weights = np.linspace(-1.0, 1.0, classifier.n_classes)
+    classifier.view_log_weights = weights
+    for setting, expected in (("card", weights), ("off", None)):
+        config = AgentConfig(
+            filter=FilterConfig(
+                n_particles=200, measurement=MeasurementConfig(view_calibration=setting)
+            )
+        )
+        robot = RobotPipeline(0, block_city, config, classifier, 3, 0.5, 6.0)
+        got = robot.filter.measurement_model.class_weights
+        if expected is None:
+            assert got is None
+        else:
+            assert np.log(got) - np.log(got).mean() == pytest.approx(weights - weights.mean())
+    plain = RobotPipeline(
+        0, block_city, AgentConfig(), PoseOracleClassifier(block_city), 3, 0.5, 6.0
+    )
+    assert plain.filter.measurement_model.class_weights is None
+    with pytest.raises(ValueError, match="view_calibration"):
+        MeasurementConfig(view_calibration="confusion")

@@ -147,6 +147,8 @@ class LandmarkClassifier:
             raise ValueError(
                 f"model card lists {len(self.class_names)} classes, weights have {n_classes}"
             )
+        # per-class log w of the view calibration (agent/classifier/calibration.py), or None
+        self.view_log_weights = _card_view_log_weights(card, n_classes)
 
     @classmethod
     def from_torch(cls, model, card: dict, threads: int = 1) -> LandmarkClassifier:
@@ -275,6 +277,31 @@ def _card_temperature(card: dict) -> float:
             f"model card calibration temperature must be finite and > 0, got {temperature}"
         )
     return temperature
+
+
+def _card_view_log_weights(card: dict, n_classes: int) -> np.ndarray | None:
+    """The card's "view_calibration.class_log_weights" (C,) finite, or None when the card has no
+    view calibration."""
+    record = card.get("view_calibration")
+    if record is None:
+        return None
+    try:
+        weights = np.asarray(record["class_log_weights"], dtype=np.float64)
+    except (KeyError, TypeError, ValueError):
+        raise ValueError(
+            "model card view_calibration must hold a list 'class_log_weights' of numbers"
+        ) from None
+    if weights.shape != (n_classes,) or not np.all(np.isfinite(weights)):
+        raise ValueError(
+            f"model card view_calibration.class_log_weights must be {n_classes} finite numbers, "
+            f"got shape {weights.shape}"
+        )
+    if np.ptp(weights) > 20.0:
+        raise ValueError(
+            f"model card view_calibration.class_log_weights span {np.ptp(weights):.1f} > 20 "
+            f"(a factor e^20 between classes): not a calibration"
+        )
+    return weights
 
 
 def _check_camera(model_path: str | Path, trained: dict, camera: CameraConfig) -> None:

@@ -9,6 +9,7 @@ from enum import StrEnum
 from pathlib import Path
 from typing import Annotated
 
+import numpy as np
 import typer
 from rich.console import Console
 from rich.table import Table
@@ -17,6 +18,7 @@ from agent.classifier.calibration import (
     calibration_report,
     fit_temperature,
     training_validation_indices,
+    view_calibration_record,
 )
 from agent.classifier.dataset import (
     LandmarkDataset,
@@ -292,6 +294,92 @@ def calibrate(
                 f"{split} (n={r['n']}): NLL {r['nll_before']:.3f} -> {r['nll_after']:.3f}, "
                 f"ECE {r['ece_before']:.3f} -> {r['ece_after']:.3f}"
             )
+
+
+@app.command("calibrate-views")
+def calibrate_views(
+    model: Annotated[
+        Path,
+        typer.Option(
+            exists=True, dir_okay=False, help="Model weights (.pt); its card (.json) is updated."
+        ),
+    ],
+    seeds: Annotated[
+        str,
+        typer.Option(
+            help="Simulated runs to fit on: a range 0-39, a list 3,5,8. Seeds >= 1000 are for "
+            "evaluation and refused."
+        ),
+    ] = "0-39",
+    formation: Annotated[
+        str, typer.Option(help="Comma-separated formations: line, spread, split.")
+    ] = "line,spread,split",
+    steps: Annotated[int, typer.Option(min=1, help="Time steps per run.")] = 400,
+    config_file: Annotated[
+        Path | None,
+        typer.Option("--config", help="Base RunConfig TOML file (map, camera, robots)."),
+    ] = None,
+) -> None:
+    """Fit the view calibration: per-class weights for the CNN's mistakes on the robots' own views
+    (most views show no landmark, and the CNN reads some of them as one), from simulated runs
+    whose true labels the world knows; store it in the model card. The measurement model uses it
+    (agent.filter.measurement.view_calibration = "card")."""
+    from deploy.cli.common import need_file, parse_seeds
+    from deploy.config import ConfigError, load_config
+    from deploy.sim.fusion_replay import capture
+    from world.config import FORMATION_PRESETS
+
+    need_file(config_file, "config file")
+    try:
+        seed_list = parse_seeds(seeds)
+    except ValueError as error:
+        raise fail(f"--seeds: {error}") from None
+    if max(seed_list) >= 1000:
+        raise fail(
+            f"--seeds: the calibration is tuning and takes seeds < 1000 (seeds >= 1000 are for "
+            f"evaluation), got {seeds!r}"
+        )
+    formations = [f.strip() for f in formation.split(",") if f.strip()]
+    bad = [f for f in formations if f not in FORMATION_PRESETS]
+    if bad or not formations or len(set(formations)) != len(formations):
+        raise fail(
+            f"--formation must list distinct formations of {', '.join(FORMATION_PRESETS)}, got "
+            f"{formation!r}"
+        )
+    try:
+        base = load_config(config_file).replace(steps=steps, model_path=str(model))
+        from rich.progress import Progress
+
+        probs, labels = [], []
+        with Progress(console=console, transient=True) as progress:
+            task = progress.add_task("capturing views", total=len(formations) * len(seed_list))
+            for name in formations:
+                for seed in seed_list:
+                    data = capture(base.with_formation(name).replace(seed=seed))
+                    probs.append(data["probs"].reshape(-1, data["probs"].shape[-1]))
+                    labels.append(data["labels"].reshape(-1))
+                    progress.advance(task)
+        classifier = LandmarkClassifier.load(
+            model, load_map_or_default(Path(base.map_path) if base.map_path is not None else None)
+        )
+        record = view_calibration_record(
+            np.concatenate(probs), np.concatenate(labels), classifier.class_names
+        )
+    except (ConfigError, ValueError) as error:
+        raise fail(str(error)) from None
+    record.update({"seeds": seeds, "formations": formations, "steps": steps})
+    from agent.classifier.model import card_path  # lazy: imports torch
+
+    card = dict(classifier.card)
+    card["view_calibration"] = record
+    path = card_path(model)
+    path.write_text(json.dumps(card, indent=2, sort_keys=True) + "\n", encoding="utf-8")
+    console.print(
+        f"view calibration -> {path}: {record['n']} views, NLL {record['nll_before']:.3f} -> "
+        f"{record['nll_after']:.3f}; empty views read as a landmark "
+        f"{record['none_read_as_landmark']:.3f}, landmark views read as none "
+        f"{record['landmark_read_as_none']:.3f}"
+    )
 
 
 @app.command("eval")
