@@ -39,8 +39,8 @@ Robustness beyond the paper (each a documented FilterConfig number):
     injection at all a cloud locked on a 90-degree-rotated street never came back;
   - with the magnetometer (measurement.use_magnetometer, on by default): the global start's yaw is
     drawn from the first measured yaw's density (the uniform position stays), and injected poses
-    face the last measured yaw; later updates weight by the von Mises term. 20000 particles with
-    the right heading cover the map ~36x more densely in position than with uniform yaw;
+    face the last measured yaw; later updates weight by the von Mises term. With uniform yaw, only
+    the few start particles facing about the right way survived the first von Mises weights;
   - the classifier's view calibration weights the vector before eq (20) (measurement_model.py);
   - log-weights renormalised by logsumexp after every update; all -inf/NaN -> uniform (never happens
     with finite likelihoods, but the filter never returns NaN).

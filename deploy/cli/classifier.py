@@ -319,6 +319,7 @@ def calibrate_views(
         Path | None,
         typer.Option("--config", help="Base RunConfig TOML file (map, camera, robots)."),
     ] = None,
+    map_path: MapOption = None,
 ) -> None:
     """Fit the view calibration: per-class weights for the CNN's mistakes on the robots' own views
     (most views show no landmark, and the CNN reads some of them as one), from simulated runs
@@ -348,6 +349,8 @@ def calibrate_views(
         )
     try:
         base = load_config(config_file).replace(steps=steps, model_path=str(model))
+        if map_path is not None:
+            base = base.replace(map_path=str(map_path))
         from rich.progress import Progress
 
         probs, labels = [], []
