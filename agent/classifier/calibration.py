@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from agent.classifier.dataset import NONE_CLASS_NAME
 from agent.classifier.inference import softmax_float64
 
 _LOG_T_RANGE = (np.log(0.05), np.log(20.0))
@@ -200,7 +201,7 @@ def view_calibration_record(probs: np.ndarray, labels: np.ndarray, class_names: 
     n_classes = len(class_names)
     if probs.ndim != 2 or probs.shape[1] != n_classes:
         raise ValueError(f"need (N, {n_classes}) vectors, got {probs.shape}")
-    has_none = class_names[-1] == "none"
+    has_none = class_names[-1] == NONE_CLASS_NAME
     if has_none:
         labels = np.where(labels < 0, n_classes - 1, labels)
     else:

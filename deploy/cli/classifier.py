@@ -28,7 +28,7 @@ from agent.classifier.dataset import (
 )
 from agent.classifier.evaluate import evaluate_classifier, evaluate_probabilities, plot_confusion
 from agent.classifier.inference import LandmarkClassifier, default_model_path
-from deploy.cli.common import fail, load_map_or_default
+from deploy.cli.common import fail, load_map_or_default, need_file, parse_seeds
 from world.config import WorldConfig
 
 app = typer.Typer(no_args_is_help=True, rich_markup_mode=None)
@@ -325,8 +325,8 @@ def calibrate_views(
     (most views show no landmark, and the CNN reads some of them as one), from simulated runs
     whose true labels the world knows; store it in the model card. The measurement model uses it
     (agent.filter.measurement.view_calibration = "card")."""
-    from deploy.cli.common import need_file, parse_seeds
     from deploy.config import ConfigError, load_config
+    from deploy.run_setup import load_city
     from deploy.sim.fusion_replay import capture
     from world.config import FORMATION_PRESETS
 
@@ -362,9 +362,7 @@ def calibrate_views(
                     probs.append(data["probs"].reshape(-1, data["probs"].shape[-1]))
                     labels.append(data["labels"].reshape(-1))
                     progress.advance(task)
-        classifier = LandmarkClassifier.load(
-            model, load_map_or_default(Path(base.map_path) if base.map_path is not None else None)
-        )
+        classifier = LandmarkClassifier.load(model, load_city(base))
         record = view_calibration_record(
             np.concatenate(probs), np.concatenate(labels), classifier.class_names
         )
