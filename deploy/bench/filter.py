@@ -2,11 +2,13 @@
 [--json]`.
 
 Measures, in one run (so ratios hold on a shared machine; best of R repeats, perf_counter):
-  - `step_ms`: one filter step (predict + update + estimate) with exactly N particles
+  - `step_ms`: one filter step (predict + update (+ magnetometer term) + estimate) with exactly N
+    particles
     (kld_max_factor = 1, so `particles` is the real count) on the default map; `step_cpu_ms`: the
     same step's CPU time of this thread (less sensitive to other processes on a shared machine);
-  - `global_start_step_ms`: the same step in the default configuration's global start
-    (kld_max_factor * N particles, `global_start_particles`);
+  - `global_start_step_ms`: the first step of the default configuration's global start
+    (kld_max_factor * N particles, `global_start_particles`; with the magnetometer its update
+    draws the cloud's yaws), while `step_ms` times a later step;
   - `rays_per_s` / `reference_rays_per_s`: first-facade ray casts (measurement-model view) per
   second
     on the same N particles, compiled kernel (ahead-of-time build, the agents' default) vs the
@@ -52,17 +54,29 @@ def _filter(city, config: FilterConfig, seed: int) -> tuple[ParticleFilter, np.n
 
 
 def bench_step(
-    city, config: FilterConfig, repeats: int, seed: int, clock=time.perf_counter
+    city,
+    config: FilterConfig,
+    repeats: int,
+    seed: int,
+    clock=time.perf_counter,
+    first_step: bool = False,
 ) -> tuple[float, int]:
     """Best time of predict + update + estimate from a fresh global start (each repeat its own
-    filter, so every repeat times the same step), and the particle count it ran on."""
+    filter, so every repeat times the same step), and the particle count it ran on.
+
+    With the magnetometer on (the default) a global start's first update draws the cloud's yaws
+    from the measured yaw instead of weighting them; `first_step` times that first step, otherwise
+    one untimed update comes first and the timed step is a steady one (von Mises weight)."""
     times, count = [], 0
+    yaw_rad = 0.5
     for r in range(repeats):
         pf, probs = _filter(city, config, seed + r)
+        if not first_step:
+            pf.update(probs, yaw_rad=yaw_rad)  # untimed
         count = len(pf.particles)
         start = clock()
         pf.predict(0.8, 0.1, 0.5)
-        pf.update(probs)
+        pf.update(probs, yaw_rad=yaw_rad)
         pf.estimate()
         times.append(clock() - start)
     return min(times), count
@@ -103,7 +117,9 @@ def run(n_particles: int, repeats: int, seed: int) -> dict:
     fixed = FilterConfig(n_particles=n_particles, resampling=ResamplingConfig(kld_max_factor=1.0))
     step_s, count = bench_step(city, fixed, repeats, seed)
     step_cpu_s, _ = bench_step(city, fixed, repeats, seed, clock=time.thread_time)
-    global_s, global_count = bench_step(city, FilterConfig(n_particles=n_particles), repeats, seed)
+    global_s, global_count = bench_step(
+        city, FilterConfig(n_particles=n_particles), repeats, seed, first_step=True
+    )
     pf, _ = _filter(city, fixed, seed)
     particles = pf.particles
     rays = bench_rays(city, fixed, particles, "aot", repeats)

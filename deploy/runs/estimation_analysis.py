@@ -10,14 +10,24 @@ the robot's own 1-sigma / 99 % radius, and its status; printed numbers (JSON lin
     (a confident cloud in the wrong place) and the longest such stretch [s];
   - other_building: fraction of robot-steps at which a robot and at least one radio neighbour
     see a landmark and the neighbour's true label differs (the neighbour's vector describes
-    another building); also the fraction at which the neighbour's *fused* label is wrong.
+    another building); also the fraction at which the neighbour's *fused* label is wrong;
+  - shared_offset: the second half's root-mean-square error split exactly into the swarm's shared
+    offset (the mean of the robots' error vectors at a step) and each robot's own part around it
+    (total^2 = shared^2 + own^2). A range constraint between robots is unchanged when every robot
+    moves by the same vector, so cooperation without relative measurements can shrink only the
+    own part; the shared one is left to what the robots see.
+  - error_by_window_m: the mean error over the robots in consecutive windows of WINDOW_STEPS steps
+    (how fast the swarm converges, and whether the second half is still converging).
+After the runs, one JSON line per (formation, fusion) averages shared_offset and error_by_window_m
+over its runs.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-from collections import Counter
+import math
+from collections import Counter, defaultdict
 from pathlib import Path
 
 import numpy as np
@@ -28,6 +38,27 @@ from deploy.viewer.colours import robot_colour_rgb
 
 LOCK_ON_ERROR_M = 10.0
 TIGHT_STD_M = 1.5
+WINDOW_STEPS = 50  # error_by_window_m
+
+
+def shared_offset_split(delta_m: np.ndarray) -> dict[str, float]:
+    """Root-mean-square error of (K, n, 2) error vectors (estimate - truth; NaN rows = no estimate,
+    skipped), split into the swarm's shared offset and the robots' own parts:
+    mean |e_i|^2 = mean |e_bar|^2 + mean |e_i - e_bar|^2, e_bar = mean over robots at a step."""
+    delta = np.asarray(delta_m, dtype=np.float64)
+    if delta.ndim != 3 or delta.shape[2] != 2:
+        raise ValueError(f"error vectors must be (K, n, 2), got {delta.shape}")
+    complete = np.all(np.isfinite(delta), axis=(1, 2))  # steps at which every robot has an estimate
+    if not complete.any():
+        raise ValueError("no step at which every robot has an estimate")
+    delta = delta[complete]
+    shared = delta.mean(axis=1, keepdims=True)
+    squared = lambda v: float(np.mean(np.sum(v**2, axis=-1)))  # noqa: E731
+    return {
+        "total_rms_m": round(math.sqrt(squared(delta)), 4),
+        "shared_rms_m": round(math.sqrt(squared(shared)), 4),
+        "own_rms_m": round(math.sqrt(squared(delta - shared)), 4),
+    }
 
 
 def analyse(log) -> dict:
@@ -107,6 +138,11 @@ def analyse(log) -> dict:
         "tight_offset_longest_s": round(longest * float(log.metadata["time_step_s"]), 1),
         "neighbour_sees_other_building": round(other / both, 3) if both else None,
         "neighbour_fused_label_not_mine": round(other_wrong / both, 3) if both else None,
+        "shared_offset": shared_offset_split(bias),
+        "error_by_window_m": [
+            round(float(np.nanmean(errors[k : k + WINDOW_STEPS])), 3)
+            for k in range(0, k_steps, WINDOW_STEPS)
+        ],
     }
 
 
@@ -151,14 +187,39 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("runs", nargs="+", type=Path)
     parser.add_argument("--out", type=Path, default=None, help="folder for one PNG per run")
     args = parser.parse_args(argv)
+    cells = defaultdict(list)
     for run in args.runs:
         log = read_recording(run / "run.mcap" if run.is_dir() else run)
-        print(json.dumps(analyse(log)))
+        numbers = analyse(log)
+        print(json.dumps(numbers), flush=True)
+        cells[(numbers["formation"], numbers["fusion"])].append(numbers)
         if args.out is not None:
             plot(
                 log,
                 args.out / f"{run.parent.parent.name}_{run.parent.name}_{run.name}.png".strip("_"),
             )
+    for (formation, fusion), runs in cells.items():
+        splits = [numbers["shared_offset"] for numbers in runs]
+        windows = [numbers["error_by_window_m"] for numbers in runs]
+        same_length = len({len(w) for w in windows}) == 1
+        print(
+            json.dumps(
+                {
+                    "formation": formation,
+                    "fusion": fusion,
+                    "runs": len(runs),
+                    **{
+                        f"mean_{key}": round(float(np.mean([s[key] for s in splits])), 3)
+                        for key in splits[0]
+                    },
+                    "mean_error_by_window_m": (
+                        [round(float(v), 2) for v in np.mean(windows, axis=0)]
+                        if same_length
+                        else None  # runs of different lengths: see the per-run lines
+                    ),
+                }
+            )
+        )
 
 
 if __name__ == "__main__":

@@ -1,0 +1,20 @@
+"""deploy.bench.filter runs on the default filter configuration (no timing is checked: benchmarks
+are scripts; this only keeps them runnable)."""
+
+import pytest
+
+from agent.config import FilterConfig, MeasurementConfig, ResamplingConfig
+from deploy.bench.filter import bench_step
+from deploy.bench.synthetic_city import grid_city
+
+
+@pytest.mark.parametrize("use_magnetometer", [True, False])
+@pytest.mark.parametrize("first_step", [True, False])
+def test_bench_step_times_a_step_of_the_configured_filter(use_magnetometer, first_step):
+    config = FilterConfig(
+        n_particles=300,
+        measurement=MeasurementConfig(use_magnetometer=use_magnetometer),
+        resampling=ResamplingConfig(kld_max_factor=1.0),
+    )
+    seconds, particles = bench_step(grid_city(9), config, 2, 3, first_step=first_step)
+    assert seconds > 0.0 and particles == 300
