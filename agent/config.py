@@ -12,6 +12,7 @@ FusionMode = Literal["single", "nbc", "wnbc", "oracle", "coop"]
 HopRelevance = Literal["power", "exp", "overlap"]
 RelevanceRule = Literal["prior", "evidence"]
 CoopVectors = Literal["wnbc", "single"]
+OracleViews = Literal["all", "empty", "landmark"]
 
 
 @dataclass(frozen=True)
@@ -51,12 +52,18 @@ class FusionConfig:
     # error with wnbc / single vectors: line 1.62 / 1.45 m, spread 1.76 / 1.60 m
     # (docs/estimation.md)
     coop_vectors: CoopVectors = "single"
+    # mode "oracle" only (an in-process bound, never on robots): the true label on these views and
+    # the robot's own CNN vector on the others. "all": the oracle; "empty": truth only where no
+    # landmark is in view; "landmark": truth only where one is. Measured what each kind of CNN
+    # mistake costs (docs/estimation.md section 7)
+    oracle_views: OracleViews = "all"
 
     MODES = get_args(FusionMode)
     COOPERATIVE_MODES = ("coop",)  # modes that share belief summaries and use the range likelihood
     HOP_RELEVANCES = get_args(HopRelevance)
     RELEVANCE_RULES = get_args(RelevanceRule)
     COOP_VECTORS = get_args(CoopVectors)
+    ORACLE_VIEWS = get_args(OracleViews)
 
     def __post_init__(self) -> None:
         check_literals(self)

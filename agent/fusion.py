@@ -179,14 +179,20 @@ def fuse(
     relevance_rule as configured; "coop" with coop_vectors "single": own vector only; "oracle":
     one-hot on `oracle_label` (in-process baseline only; needs `n_landmarks`; -1 = "none" -> last
     index if the vector has the "none" class, else the uniform vector: a perfect classifier without
-    a "none" class cannot say more). Raises InvalidInput (ValueError) on a bad vector or yaw.
+    a "none" class cannot say more); with oracle_views "empty" / "landmark" only on that kind of
+    view (true label < 0 / >= 0), the own vector on the others. Raises InvalidInput (ValueError)
+    on a bad vector or yaw.
     """
     mode = fusion_config.mode
     own_probs = check_probability_vector(own.probs, name=f"own vector of robot {own.owner}")
     own_yaw = check_yaw(own.yaw_rad, name=f"yaw of robot {own.owner}")
     floor = fusion_config.probability_floor
     if mode == "oracle":
-        return _oracle_vector(oracle_label, own_probs.size, n_landmarks)
+        truth = _oracle_vector(oracle_label, own_probs.size, n_landmarks)  # checks the label
+        views = fusion_config.oracle_views
+        if views == "all" or (views == "empty") == (oracle_label < 0):
+            return truth
+        return _floor_and_normalise(own_probs, floor)  # the CNN on the other kind of view
     fused = _floor_and_normalise(own_probs, floor)
     if mode == "single" or (mode == "coop" and fusion_config.coop_vectors == "single"):
         return fused

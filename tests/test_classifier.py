@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import logging
 import re
 
 import numpy as np
@@ -601,3 +602,23 @@ def test_calibrate_views_writes_the_card_and_the_model_uses_it(tmp_path, model_p
     classifier = LandmarkClassifier.load(copy, default_city())
     assert classifier.view_log_weights == pytest.approx(record["class_log_weights"])
     assert classifier.view_log_weights.shape == (classifier.n_classes,)
+
+
+def test_calibrate_views_of_a_card_without_one_warns_about_nothing(tmp_path, model_path, caplog):
+    from typer.testing import CliRunner
+
+    from agent.classifier.model import card_path
+    from deploy.cli.app import app
+
+    copy = tmp_path / "m.pt"
+    for suffix in (".pt", ".onnx"):
+        copy.with_suffix(suffix).write_bytes(model_path.with_suffix(suffix).read_bytes())
+    card = json.loads(card_path(model_path).read_text())
+    card.pop("view_calibration", None)
+    card_path(copy).write_text(json.dumps(card))
+    args = ["classifier", "calibrate-views", "--model", str(copy), "--seeds", "3,4"]
+    with caplog.at_level(logging.WARNING):
+        result = CliRunner().invoke(app, [*args, "--formation", "line", "--steps", "2"])
+    assert result.exit_code == 0, result.output
+    assert "view_calibration" in json.loads(card_path(copy).read_text())
+    assert not [r for r in caplog.records if "no view calibration" in r.getMessage()]

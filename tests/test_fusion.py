@@ -105,6 +105,26 @@ def test_oracle_mode_with_and_without_none_class():
         fuse(own, [], config, 6, 6, oracle_label=4, n_landmarks=4)
 
 
+@pytest.mark.parametrize(
+    "views, on_landmark, on_empty",
+    [
+        ("all", [0, 0, 1, 0], [0, 0, 0, 1]),
+        ("empty", [0.4, 0.3, 0.2, 0.1], [0, 0, 0, 1]),  # the CNN where a landmark is in view
+        ("landmark", [0, 0, 1, 0], [0.4, 0.3, 0.2, 0.1]),  # the CNN on empty views
+    ],
+)
+def test_oracle_on_one_kind_of_view_and_the_cnn_on_the_other(views, on_landmark, on_empty):
+    own = entry(0, 0, 0.0, [0.4, 0.3, 0.2, 0.1])
+    config = FusionConfig(mode="oracle", oracle_views=views, probability_floor=0.0)
+    landmark = fuse(own, [], config, 6, 6, oracle_label=2, n_landmarks=3)
+    empty = fuse(own, [], config, 6, 6, oracle_label=-1, n_landmarks=3)
+    assert landmark == pytest.approx(on_landmark) and empty == pytest.approx(on_empty)
+    with pytest.raises(ValueError, match="oracle_label"):  # the label is checked in every case
+        fuse(own, [], config, 6, 6, n_landmarks=3)
+    with pytest.raises(ValueError, match="oracle_views"):
+        FusionConfig(mode="oracle", oracle_views="some")
+
+
 @settings(max_examples=60, deadline=None)
 @given(
     st.integers(min_value=0, max_value=2**32 - 1),

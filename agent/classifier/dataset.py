@@ -6,7 +6,9 @@ facade normal, a distance in [min_distance_m, max_distance_m]; the camera looks 
 (small yaw jitter). A pose is kept only if it lies in free space, in its split's region, and the
 renderer's optical-axis label is that building (rejection sampling, vectorised with
 ``renderer.labels``). The "none" class (last index) has random free poses whose axis hits no
-building within range. Clutter is rendered by the camera, so some views are occluded.
+landmark within range (no building, or a non-landmark one); when the map has non-landmark
+buildings, half of its candidate poses aim at their facades instead. Clutter is rendered by the
+camera, so some views are occluded.
 
 Train/test disjointness: the plane is tiled by a checkerboard of ``split_cell_m`` cells; train
 poses lie in even cells, test poses in odd cells, each at least ``split_margin_m`` from its

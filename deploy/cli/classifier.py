@@ -348,7 +348,13 @@ def calibrate_views(
             f"{formation!r}"
         )
     try:
-        base = load_config(config_file).replace(steps=steps, model_path=str(model))
+        # the captures run no filter, and this is the command that makes the view calibration:
+        # "off" spares every capture's warning that the card lacks one
+        base = load_config(config_file).replace(
+            steps=steps,
+            model_path=str(model),
+            **{"agent.filter.measurement.view_calibration": "off"},
+        )
         if map_path is not None:
             base = base.replace(map_path=str(map_path))
         from rich.progress import Progress
