@@ -25,6 +25,7 @@ def test_errors_near_edges_and_empty_views_read_as_a_landmark_in_view():
     assert table["empty_views"] == 2
     assert table["empty_read_as_landmark"] == 0.5
     assert table["that_landmark_in_view"] == 1.0
+    assert table["mean_p_none_read_right"] == 0.8
 
 
 def test_a_narrower_edge_window_sees_no_edge():

@@ -7,7 +7,8 @@ labels what rays at yaw offsets around the optical axis hit, from the true pose 
 labels; offline only, the robots never see them). Printed (one JSON object):
   - near_edge / away_from_edge: share of views, CNN accuracy and mean p(true class), where a view is
     "near an edge" when some ray within +-edge_deg of the axis hits another label than the axis;
-  - empty views read as a landmark, and how often that landmark is in view within +-edge_deg;
+  - empty views read as a landmark, how often that landmark is in view within +-edge_deg, and the
+    mean p(none) of the empty views read right;
   - ray_weights: the mixture weights w_r (symmetric in +-offset) maximising the mean log of
     sum_r w_r p[label of ray r] over the views (EM), with that mean log-score against the axis-only
     score: how wide a cone the CNN's output describes. The vectors are taken as the filter takes
@@ -107,6 +108,11 @@ def edge_table(probs: np.ndarray, ray_labels: np.ndarray, offsets_deg, edge_deg:
         "empty_views": int(empty.sum()),
         "empty_read_as_landmark": round(float(empty_misread.sum() / max(empty.sum(), 1)), 3),
         "that_landmark_in_view": round(float(in_view.mean()), 3) if in_view.size else None,
+        "mean_p_none_read_right": (
+            round(float(probs[empty & ~empty_misread, none].mean()), 3)
+            if np.any(empty & ~empty_misread)
+            else None
+        ),
         "ray_offsets_deg": [float(v) for v in offsets],
         "ray_weights": [round(float(v), 3) for v in weights],
         "mean_log_score_axis": round(log_score(score[:, offsets == 0.0][:, 0]), 3),
