@@ -31,8 +31,10 @@ from deploy.config import RunConfig
 from world.comm_graph import hop_distances
 
 
-def capture(config: RunConfig) -> dict:
-    """(K, n, C) own vectors, (K, n) measured yaw and true labels, (K, n, n) hops, of one run."""
+def capture(config: RunConfig, ray_offsets_rad=None) -> dict:
+    """(K, n, C) own vectors, (K, n) measured yaw and true labels, (K, n, n) hops, of one run; with
+    `ray_offsets_rad` (R,) also "ray_labels" (K, n, R): the true label of rays at those yaw offsets
+    from each true pose (the world's camera labels, -1 = none; deploy.sim.view_edges)."""
     # lazy import: loads cv2 only when needed
     from deploy.run_setup import load_city, load_classifier
     from world.env import SwarmWorld
@@ -41,7 +43,7 @@ def capture(config: RunConfig) -> dict:
     classifier = load_classifier(config, city)
     world = SwarmWorld(city, config.world)
     observations = world.reset(config.seed)
-    probs, yaws, labels, hops = [], [], [], []
+    probs, yaws, labels, hops, ray_labels = [], [], [], [], []
     for k in range(config.steps):
         if k > 0:
             observations = world.step()
@@ -51,7 +53,12 @@ def capture(config: RunConfig) -> dict:
         yaws.append([observations[i].yaw_rad for i in ids])
         labels.append(np.asarray(truth.labels))
         hops.append(hop_distances(np.asarray(truth.adjacency, dtype=bool)))
-    return {
+        if ray_offsets_rad is not None:
+            offsets = np.asarray(ray_offsets_rad, dtype=np.float64)
+            turned = np.repeat(truth.poses[ids][:, None, :], len(offsets), axis=1)
+            turned[:, :, 2] += offsets
+            ray_labels.append(world.renderer.labels(turned.reshape(-1, 3)).reshape(len(ids), -1))
+    data = {
         "probs": np.asarray(probs),
         "yaws": np.asarray(yaws),
         "labels": np.asarray(labels),
@@ -60,6 +67,9 @@ def capture(config: RunConfig) -> dict:
         "comm_range_m": config.world.comm_range_m,
         "mean_building_size_m": city.mean_building_size_m,
     }
+    if ray_offsets_rad is not None:
+        data["ray_labels"] = np.asarray(ray_labels)
+    return data
 
 
 def replay(data: dict, fusion: FusionConfig) -> tuple[int, int, float]:

@@ -2,7 +2,7 @@
 
     python -m deploy.sim.view_edges --formation line --seeds 0-2 [--steps 400] [--edge-deg 10]
 
-Runs the world and the classifier (as `deploy.sim.fusion_replay.capture`) and, for every robot-step,
+Runs the world and the classifier (`deploy.sim.fusion_replay.capture`) and, for every robot-step,
 labels what rays at yaw offsets around the optical axis hit, from the true pose (the world's camera
 labels; offline only, the robots never see them). Printed (one JSON object):
   - near_edge / away_from_edge: share of views, CNN accuracy and mean p(true class), where a view is
@@ -24,40 +24,9 @@ import numpy as np
 
 from deploy.cli.common import parse_seeds
 from deploy.config import RunConfig
+from deploy.sim.fusion_replay import capture
 
 RAY_OFFSETS_DEG = (-25.0, -20.0, -15.0, -10.0, -5.0, 0.0, 5.0, 10.0, 15.0, 20.0, 25.0)
-
-
-def capture_rays(config: RunConfig, offsets_deg=RAY_OFFSETS_DEG) -> tuple[np.ndarray, np.ndarray]:
-    """(V, C) view-calibrated CNN vectors and (V, R) labels of the rays at `offsets_deg` (none ->
-    the last class) of every robot-step of one run."""
-    # lazy import: loads cv2 only when needed
-    from deploy.run_setup import load_city, load_classifier
-    from world.env import SwarmWorld
-
-    city = load_city(config)
-    classifier = load_classifier(config, city)
-    weights = (
-        np.ones(city.n_landmarks + 1)
-        if classifier.view_log_weights is None
-        else np.exp(classifier.view_log_weights)
-    )
-    offsets = np.radians(np.asarray(offsets_deg, dtype=np.float64))
-    world = SwarmWorld(city, config.world)
-    observations = world.reset(config.seed)
-    probs, labels = [], []
-    for k in range(config.steps):
-        if k > 0:
-            observations = world.step()
-        poses = world.ground_truth().poses
-        for i in sorted(observations):
-            p = classifier.predict(observations[i].image) * weights
-            probs.append(p / p.sum())
-            turned = np.repeat(poses[i][None], len(offsets), axis=0)
-            turned[:, 2] += offsets
-            labels.append(world.renderer.labels(turned))
-    ray_labels = np.asarray(labels)
-    return np.asarray(probs), np.where(ray_labels < 0, city.n_landmarks, ray_labels)
 
 
 def edge_table(probs: np.ndarray, ray_labels: np.ndarray, offsets_deg, edge_deg: float) -> dict:
@@ -131,9 +100,19 @@ def main(argv: list[str] | None = None) -> None:
     if max(seeds) >= 1000:
         parser.error("seeds >= 1000 are evaluation seeds: analyse tuning seeds (< 1000) only")
     base = RunConfig().with_formation(args.formation).replace(steps=args.steps)
-    captured = [capture_rays(base.replace(seed=seed)) for seed in seeds]
-    probs = np.concatenate([c[0] for c in captured])
-    labels = np.concatenate([c[1] for c in captured])
+    # lazy import: loads cv2 only when needed
+    from deploy.run_setup import load_city, load_classifier
+
+    city = load_city(base)
+    log_weights = load_classifier(base, city).view_log_weights
+    offsets = np.radians(np.asarray(RAY_OFFSETS_DEG, dtype=np.float64))
+    captured = [capture(base.replace(seed=seed), offsets) for seed in seeds]
+    probs = np.concatenate([c["probs"].reshape(-1, c["probs"].shape[-1]) for c in captured])
+    if log_weights is not None:  # as the filter takes the vectors (view calibration of the card)
+        probs = probs * np.exp(log_weights)
+        probs /= probs.sum(axis=1, keepdims=True)
+    rays = np.concatenate([c["ray_labels"].reshape(-1, len(offsets)) for c in captured])
+    labels = np.where(rays < 0, city.n_landmarks, rays)  # none -> the last class
     table = edge_table(probs, labels, RAY_OFFSETS_DEG, args.edge_deg)
     print(json.dumps({"formation": args.formation, "seeds": args.seeds, **table}))
 
