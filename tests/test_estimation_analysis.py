@@ -43,3 +43,15 @@ def test_wrong_shapes_are_one_clear_error(shape):
 def test_no_complete_step_is_one_clear_error():
     with pytest.raises(ValueError, match="no step"):
         shared_offset_split(np.full((2, 3, 2), np.nan))
+
+
+def test_a_missing_or_foreign_recording_is_one_error_line(tmp_path, capsys):
+    from deploy.runs.estimation_analysis import main
+
+    junk = tmp_path / "junk.mcap"
+    junk.write_bytes(b"junk")
+    for path, message in [(tmp_path / "none", "recording not found"), (junk, "not a swarm")]:
+        with pytest.raises(SystemExit) as exit_info:
+            main([str(path)])
+        assert exit_info.value.code == 2
+        assert message in capsys.readouterr().err.strip().splitlines()[-1]

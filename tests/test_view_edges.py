@@ -58,3 +58,23 @@ def test_ray_weights_are_symmetric_and_score_at_least_the_axis():
 def test_bad_shapes_and_offsets_are_one_clear_error(probs, rays, offsets, match):
     with pytest.raises(ValueError, match=match):
         edge_table(probs, rays, offsets, 5.0)
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["--seeds", "abc"], "seed item 'abc'"),
+        (["--seeds", "1000"], "evaluation seeds"),
+        (["--formation", "nope"], "unknown formation 'nope'"),
+        (["--steps", "0"], "steps must be >= 1"),
+        (["--edge-deg", "-3"], "--edge-deg must be in"),
+    ],
+)
+def test_bad_arguments_are_one_error_line(argv, message, capsys):
+    from deploy.sim.view_edges import main
+
+    with pytest.raises(SystemExit) as exit_info:
+        main(argv)
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err
+    assert message in err.strip().splitlines()[-1] and "Traceback" not in err

@@ -189,8 +189,11 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     cells = defaultdict(list)
     for run in args.runs:
-        log = read_recording(run / "run.mcap" if run.is_dir() else run)
-        numbers = analyse(log)
+        try:
+            log = read_recording(run / "run.mcap" if run.is_dir() else run)
+            numbers = analyse(log)
+        except (OSError, ValueError) as error:
+            parser.error(f"{run}: {error}" if str(run) not in str(error) else str(error))
         print(json.dumps(numbers), flush=True)
         cells[(numbers["formation"], numbers["fusion"])].append(numbers)
         if args.out is not None:

@@ -96,10 +96,15 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--steps", type=int, default=400)
     parser.add_argument("--edge-deg", type=float, default=10.0)
     args = parser.parse_args(argv)
-    seeds = parse_seeds(args.seeds)
+    try:
+        seeds = parse_seeds(args.seeds)
+        base = RunConfig().with_formation(args.formation).replace(steps=args.steps)
+    except ValueError as error:  # ConfigError is a ValueError
+        parser.error(str(error))
     if max(seeds) >= 1000:
         parser.error("seeds >= 1000 are evaluation seeds: analyse tuning seeds (< 1000) only")
-    base = RunConfig().with_formation(args.formation).replace(steps=args.steps)
+    if not 0.0 < args.edge_deg <= max(RAY_OFFSETS_DEG):
+        parser.error(f"--edge-deg must be in (0, {max(RAY_OFFSETS_DEG):g}], got {args.edge_deg:g}")
     # lazy import: loads cv2 only when needed
     from deploy.run_setup import load_city, load_classifier
 
