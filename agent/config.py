@@ -6,7 +6,7 @@ import math
 from dataclasses import dataclass, field
 from typing import Literal, get_args
 
-from world.config_checks import check_literals, check_nested, check_number
+from world.checks import check_literals, check_nested, check_number
 
 FusionMode = Literal["single", "nbc", "wnbc", "oracle", "coop"]
 HopRelevance = Literal["power", "exp", "overlap"]

@@ -37,8 +37,8 @@ import numpy as np
 
 from agent.config import CooperationConfig
 from agent.validation import InvalidInput
-
-MAX_BELIEF_VARIANCE_M2 = 1e6  # a summary claiming more than (1 km)^2 is absurd (rejected)
+from world import checks
+from world.checks import CheckError
 
 
 @dataclass(frozen=True, eq=False)
@@ -77,48 +77,16 @@ class BeliefSummary:
 def check_belief(
     belief, bounds: tuple[float, float, float, float] | None = None, *, name: str = "belief summary"
 ) -> BeliefSummary:
-    """A clean BeliefSummary or InvalidInput("bad_belief"): finite, in `bounds` (xmin, ymin, xmax,
-    ymax),
-    covariance 2 x 2 symmetric positive semi-definite and bounded, confidence in [0, 1]."""
+    """A clean BeliefSummary (the rules of world.checks.belief, inside `bounds` (xmin, ymin, xmax,
+    ymax) when given) or InvalidInput("bad_belief")."""
     try:
-        position = np.asarray(belief.position_m, dtype=np.float64)
-        covariance = np.asarray(belief.covariance_m2, dtype=np.float64)
-        confidence = belief.confidence
-    except (AttributeError, TypeError, ValueError) as error:
-        raise InvalidInput("bad_belief", f"{name}: not a belief summary ({error})") from None
-    if position.shape != (2,) or covariance.shape != (2, 2):
-        raise InvalidInput(
-            "bad_belief",
-            f"{name}: shapes {position.shape}, {covariance.shape}, expected (2,), (2, 2)",
+        position, covariance, confidence = checks.belief(
+            name, belief.position_m, belief.covariance_m2, belief.confidence, bounds
         )
-    if isinstance(confidence, bool) or not isinstance(
-        confidence, (int, float, np.integer, np.floating)
-    ):
-        raise InvalidInput("bad_belief", f"{name}: confidence is not a number")
-    confidence = float(confidence)
-    if not (
-        np.all(np.isfinite(position))
-        and np.all(np.isfinite(covariance))
-        and math.isfinite(confidence)
-    ):
-        raise InvalidInput("bad_belief", f"{name}: contains NaN or inf")
-    if not 0.0 <= confidence <= 1.0:
-        raise InvalidInput("bad_belief", f"{name}: confidence {confidence} not in [0, 1]")
-    if bounds is not None:
-        xmin, ymin, xmax, ymax = bounds
-        if not (xmin <= position[0] <= xmax and ymin <= position[1] <= ymax):
-            raise InvalidInput("bad_belief", f"{name}: position {position.tolist()} is off the map")
-    if covariance[0, 1] != covariance[1, 0]:
-        raise InvalidInput("bad_belief", f"{name}: covariance is not symmetric")
-    if (
-        covariance[0, 0] < 0.0
-        or covariance[1, 1] < 0.0
-        or covariance[0, 0] * covariance[1, 1] - covariance[0, 1] ** 2
-        < -1e-12 * max(1.0, covariance.max() ** 2)
-    ):
-        raise InvalidInput("bad_belief", f"{name}: covariance is not positive semi-definite")
-    if covariance[0, 0] > MAX_BELIEF_VARIANCE_M2 or covariance[1, 1] > MAX_BELIEF_VARIANCE_M2:
-        raise InvalidInput("bad_belief", f"{name}: variance above {MAX_BELIEF_VARIANCE_M2} m^2")
+    except AttributeError as error:
+        raise InvalidInput("bad_belief", f"{name}: not a belief summary ({error})") from None
+    except CheckError as error:
+        raise InvalidInput("bad_belief", error.message) from None
     return BeliefSummary(position, covariance, confidence)
 
 

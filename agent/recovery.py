@@ -32,8 +32,6 @@ import numpy as np
 from agent.config import CooperationConfig, RecoveryConfig
 from agent.cooperation import RangeNeighbour, support_probability
 
-STATUSES = ("global", "tracking", "lost")
-
 
 class RecoveryMonitor:
     """Per-robot status machine; ``observe`` once per step after the measurement update."""

@@ -1,22 +1,17 @@
-"""Input checks for everything that enters the localization core from outside.
+"""The robot's input checks: the rules of world.checks, raised as `InvalidInput` with a drop tag.
 
 Each check returns a clean float64 value or raises `InvalidInput` (a ValueError) whose message names
-the input and the problem and whose `reason` is a short tag callers use to count drops.
+the input and the problem and whose `reason` is a short tag callers use to count drops. What a check
+adds to world.checks is said in its docstring (renormalising, wrapping, the expected length).
 """
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
+from world import checks
+from world.checks import CheckError
 from world.geometry import wrap_angle
-
-# |sum - 1| above this is "far from 1": the one tolerance of the project (agent inputs and the wire,
-# protocol/validation.py). Every vector is made in float64 (classifier softmax, fusion) and is
-# ~1e-16
-# off; a float32 softmax of <= 64 classes is < 64 * 6e-8 ~ 4e-6 off worst case, ~1e-7 typically.
-PROBABILITY_SUM_TOLERANCE = 1e-6
 
 
 class InvalidInput(ValueError):
@@ -34,19 +29,15 @@ def check_probability_vector(
     name: str = "probability vector",
     expected_length: int | None = None,
 ) -> np.ndarray:
-    """Validate a class-probability vector; returns a renormalised float64 copy.
+    """A probability vector (world.checks.probabilities), returned as a renormalised float64 copy.
 
     With `n_landmarks` the length must be m or m+1 ("none" class last); with `expected_length`
-    it must be exactly that.
+    it must be exactly that ('bad_length'); every other failure is 'bad_probs'.
     """
     try:
-        vector = np.asarray(probs, dtype=np.float64)
-    except (TypeError, ValueError) as error:
-        raise InvalidInput("bad_probs", f"{name}: not a numeric vector ({error})") from None
-    if vector.ndim != 1 or vector.size == 0:
-        raise InvalidInput(
-            "bad_probs", f"{name}: expected a non-empty 1-D vector, got shape {vector.shape}"
-        )
+        vector = checks.probabilities(name, probs)
+    except CheckError as error:
+        raise InvalidInput("bad_probs", error.message) from None
     if expected_length is not None and vector.size != expected_length:
         raise InvalidInput(
             "bad_length", f"{name}: length {vector.size}, expected {expected_length}"
@@ -57,36 +48,25 @@ def check_probability_vector(
             f"{name}: length {vector.size}, expected {n_landmarks} landmarks "
             f"or {n_landmarks + 1} (with the 'none' class)",
         )
-    if not np.all(np.isfinite(vector)):
-        raise InvalidInput("bad_probs", f"{name}: contains NaN or inf")
-    if np.any(vector < 0.0):
-        raise InvalidInput(
-            "bad_probs", f"{name}: contains negative entries (min {vector.min():.3g})"
-        )
-    total = float(vector.sum())
-    if abs(total - 1.0) > PROBABILITY_SUM_TOLERANCE:
-        raise InvalidInput("bad_probs", f"{name}: sums to {total:.6g}, expected 1")
-    return vector / total
+    return vector / float(vector.sum())
 
 
 def check_yaw(yaw_rad, *, name: str = "yaw_rad") -> float:
-    """A finite yaw angle [rad], returned as float wrapped to (-pi, pi]."""
-    value = check_finite_scalar(yaw_rad, name=name, reason="bad_yaw")
-    return float(wrap_angle(value))
+    """A finite yaw angle [rad], returned as float wrapped to (-pi, pi] ('bad_yaw')."""
+    return float(wrap_angle(check_finite_scalar(yaw_rad, name=name, reason="bad_yaw")))
 
 
 def check_finite_scalar(value, *, name: str, reason: str = "bad_value") -> float:
-    """A finite real number (bools and non-numbers are rejected)."""
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise InvalidInput(reason, f"{name}: expected a real number, got {type(value).__name__}")
-    number = float(value)
-    if not math.isfinite(number):
-        raise InvalidInput(reason, f"{name}: not finite ({number})")
-    return number
+    """A finite real number (bools and non-numbers are rejected), tagged `reason`."""
+    try:
+        return checks.real(name, value)
+    except CheckError as error:
+        raise InvalidInput(reason, error.message) from None
 
 
 def check_robot_id(value, *, name: str = "robot id") -> int:
-    """A non-negative integer id."""
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 0:
-        raise InvalidInput("bad_id", f"{name}: expected a non-negative integer, got {value!r}")
-    return int(value)
+    """A non-negative integer id ('bad_id')."""
+    try:
+        return checks.robot_id(name, value)
+    except CheckError as error:
+        raise InvalidInput("bad_id", error.message) from None

@@ -1,63 +1,90 @@
-"""Wire message types. Frozen dataclasses that validate (and normalise) their fields on
-construction.
+"""Wire message types, each declared once: its fields, their types, shapes and bounds.
+
+A message is a frozen dataclass whose every field is ``name: Annotated[type, FieldKind]``
+(protocol/fields.py). The construction checks, the wire types, encode and decode
+(protocol/codec.py), the receiver's limit checks and protocol/README.md's field table are all
+derived from these declarations, walked once per class by `@message`; a rule between fields is the
+class's `_check`.
 
 Construction checks everything a message can check alone and raises `ProtocolError`; `check_limits`
 adds what the receiver expects (its swarm, n_robots, n_classes, size caps). Arrays are read-only
-numpy
-arrays (float64 vectors, uint8 image). Id sets and pair sets are stored sorted. Equality compares
-array contents.
+numpy arrays (float64 vectors, uint8 image). Id sets and pair sets are stored sorted. Equality
+compares array contents.
 """
-
-from __future__ import annotations
 
 import dataclasses
 import types
-from collections.abc import Mapping
+import typing
 from dataclasses import dataclass
-from typing import ClassVar
+from typing import Annotated, ClassVar
 
 import numpy as np
 
-from protocol import validation as check
 from protocol.errors import ProtocolError
-from protocol.ids import check_swarm_id
-from protocol.limits import (
-    MAX_COUNTERS,
-    MAX_IMAGE_SIDE_PX,
-    MAX_ROBOTS,
-    MAX_ROUND,
-    MAX_SNAPSHOT_PARTICLES,
-    Limits,
+from protocol.fields import (
+    Belief,
+    Bool,
+    Counters,
+    Covariance,
+    FieldKind,
+    Floats,
+    Groups,
+    Ids,
+    Image,
+    Int,
+    OptionalStep,
+    Pairs,
+    Probs,
+    Real,
+    Records,
+    RobotId,
+    Rows,
+    Step,
+    SwarmId,
+    Text,
+    Yaw,
 )
+from protocol.limits import MAX_ROBOTS, MAX_ROUND, MAX_SNAPSHOT_PARTICLES, Limits
+from world.checks import STATUSES, CheckError
 
 SCHEMA_VERSION = 2  # 2: gossip entries carry an optional belief summary; EstimateMsg has a status
 
 
 class _Message:
-    """Common behaviour: array-aware equality, limit checks shared by all kinds."""
+    """Common behaviour, all derived from FIELDS: validation, wire form, limit checks, equality."""
 
     KIND: ClassVar[str]
-    swarm_id: str
+    FIELDS: ClassVar[tuple[tuple[str, FieldKind], ...]]  # (name, kind) in declaration order
+    WIRE_TYPES: ClassVar[dict[str, object]]  # wire name -> wire type (fields.FieldKind.wire)
 
-    def __eq__(self, other: object) -> bool:
-        if type(other) is not type(self):
-            return NotImplemented
-        return all(
-            _same(getattr(self, f.name), getattr(other, f.name)) for f in dataclasses.fields(self)
-        )
+    def __post_init__(self) -> None:
+        try:
+            for name, kind in self.FIELDS:
+                object.__setattr__(self, name, kind.check(name, getattr(self, name), self))
+            self._check()
+        except CheckError as error:
+            raise ProtocolError(error.reason, error.message) from None
 
-    __hash__ = None  # holds arrays: not hashable
+    def _check(self) -> None:
+        """Rules between fields (the fields themselves are checked by their kinds)."""
 
-    def __reduce__(self):
-        """Pickle (and deepcopy) by re-running the validating constructor."""
-        values = tuple(getattr(self, f.name) for f in dataclasses.fields(self))
-        return type(self), tuple(
-            dict(v) if isinstance(v, types.MappingProxyType) else v for v in values
-        )
+    # ---- wire form (protocol/codec.py adds the schema/kind header and msgpack) -----------------
+    def to_wire(self) -> dict:
+        wire: dict = {}
+        for name, kind in self.FIELDS:
+            kind.put(wire, name, getattr(self, name))
+        return wire
 
-    def _set(self, name: str, value: object) -> None:
-        object.__setattr__(self, name, value)
+    @classmethod
+    def from_wire(cls, fields: dict, limits: Limits) -> typing.Self:
+        """The message from wire fields whose types are already checked (WIRE_TYPES)."""
+        try:
+            values = {name: kind.take(name, fields, limits) for name, kind in cls.FIELDS}
+        except CheckError as error:
+            raise ProtocolError(error.reason, error.message) from None
+        return cls(**values)
 
+    # ---- what a receiver checks ---------------------------------------------------------------
     def check_limits(self, limits: Limits) -> None:
         """Raise ProtocolError if this message is not what a receiver with `limits` accepts."""
         if limits.swarm_id is not None and self.swarm_id != limits.swarm_id:
@@ -65,27 +92,62 @@ class _Message:
                 "wrong_swarm",
                 f"{self.KIND} of swarm {self.swarm_id!r}, expected {limits.swarm_id!r}",
             )
+        try:
+            self.check_fields(limits, self.KIND)
+            self._check_limits(limits)
+        except CheckError as error:
+            raise ProtocolError(error.reason, error.message) from None
+
+    def check_fields(self, limits: Limits, where: str) -> None:
         n_robots = MAX_ROBOTS if limits.n_robots is None else limits.n_robots
-        for name, ids in self._robot_ids():
-            for robot_id in ids:
+        for name, kind in self.FIELDS:
+            value = getattr(self, name)
+            for robot_id in kind.robot_ids(value):
                 if robot_id >= n_robots:
-                    raise ProtocolError(
-                        "id_out_of_range",
-                        f"{self.KIND}.{name}: id {robot_id} not in [0, {n_robots})",
+                    raise CheckError(
+                        "id_out_of_range", f"{where}.{name}: id {robot_id} not in [0, {n_robots})"
                     )
-        if limits.n_classes is not None:
-            for name, probs in self._prob_vectors():
-                if probs.size != limits.n_classes:
-                    raise ProtocolError(
-                        "bad_value",
-                        f"{self.KIND}.{name} has {probs.size} classes, expected {limits.n_classes}",
-                    )
+            kind.check_limits(f"{where}.{name}", value, limits, self)
 
-    def _robot_ids(self) -> list[tuple[str, tuple[int, ...]]]:
-        return []
+    def _check_limits(self, limits: Limits) -> None:
+        """Limit checks between fields."""
 
-    def _prob_vectors(self) -> list[tuple[str, np.ndarray]]:
-        return []
+    def robot_ids(self) -> tuple[int, ...]:
+        return tuple(i for name, kind in self.FIELDS for i in kind.robot_ids(getattr(self, name)))
+
+    # ---- value semantics ----------------------------------------------------------------------
+    def __eq__(self, other: object) -> bool:
+        if type(other) is not type(self):
+            return NotImplemented
+        return all(_same(getattr(self, name), getattr(other, name)) for name, _ in self.FIELDS)
+
+    __hash__ = None  # holds arrays: not hashable
+
+    def __reduce__(self):
+        """Pickle (and deepcopy) by re-running the validating constructor."""
+        values = tuple(getattr(self, name) for name, _ in self.FIELDS)
+        return type(self), tuple(
+            dict(v) if isinstance(v, types.MappingProxyType) else v for v in values
+        )
+
+
+def message(cls: type) -> type:
+    """Make `cls` a frozen dataclass and read its declaration: FIELDS and WIRE_TYPES."""
+    cls = dataclass(frozen=True, eq=False)(cls)
+    hints = typing.get_type_hints(cls, include_extras=True)
+    fields = []
+    for field in dataclasses.fields(cls):
+        kinds = [
+            m for m in getattr(hints[field.name], "__metadata__", ()) if isinstance(m, FieldKind)
+        ]
+        if len(kinds) != 1:
+            raise TypeError(
+                f"{cls.__name__}.{field.name}: declare it as Annotated[type, FieldKind]"
+            )
+        fields.append((field.name, kinds[0]))
+    cls.FIELDS = tuple(fields)
+    cls.WIRE_TYPES = {k: v for name, kind in fields for k, v in kind.wire_types(name).items()}
+    return cls
 
 
 def _same(a: object, b: object) -> bool:
@@ -101,82 +163,52 @@ def _same(a: object, b: object) -> bool:
     return a == b
 
 
-def _pair_ids(pairs: tuple[tuple[int, int], ...]) -> tuple[int, ...]:
-    return tuple(i for pair in pairs for i in pair)
+class Hops(Int):
+    """The relay counter r_i^j of eq (3), in [0, MAX_ROBOTS] (Limits: <= n_robots)."""
+
+    def __init__(self) -> None:
+        super().__init__(0, MAX_ROBOTS + 1, "int in [0, n_robots]")
+
+    def check_limits(self, name, value, limits, msg):
+        n_robots = MAX_ROBOTS if limits.n_robots is None else limits.n_robots
+        if value > n_robots:
+            raise CheckError("bad_value", f"{name}: hops {value} > n_robots {n_robots}")
 
 
-@dataclass(frozen=True, eq=False)
+@message
 class SensorFrame(_Message):
     """World -> robot `robot_id` at step k: camera image, odometry (eq 1 inputs), magnetometer yaw,
     radio neighbours."""
 
     KIND: ClassVar[str] = "frame"
-    swarm_id: str
-    step: int
-    time_s: float
-    robot_id: int
-    image: np.ndarray  # (H, W, 3) uint8, H and W in [1, 256]
-    odometry_v_mps: float
-    odometry_eta_radps: float
-    yaw_rad: float  # measured yaw phi_i, wrapped to [-pi, pi]
-    neighbours: tuple[int, ...]  # sorted, excludes robot_id
-
-    def __post_init__(self) -> None:
-        check_swarm_id(self.swarm_id)
-        self._set("step", check.step("step", self.step))
-        self._set("time_s", check.real("time_s", self.time_s, 0.0))
-        self._set("robot_id", check.robot_id("robot_id", self.robot_id))
-        image = check.frozen_array("image", self.image, "uint8", (None, None, 3))
-        height_px, width_px = image.shape[:2]
-        if not (1 <= height_px <= MAX_IMAGE_SIDE_PX and 1 <= width_px <= MAX_IMAGE_SIDE_PX):
-            reason = "bad_value" if min(height_px, width_px) < 1 else "too_large"
-            raise ProtocolError(
-                reason, f"image is {height_px}x{width_px}, allowed 1..{MAX_IMAGE_SIDE_PX} per side"
-            )
-        self._set("image", image)
-        self._set("odometry_v_mps", check.real("odometry_v_mps", self.odometry_v_mps))
-        self._set("odometry_eta_radps", check.real("odometry_eta_radps", self.odometry_eta_radps))
-        self._set("yaw_rad", check.yaw("yaw_rad", self.yaw_rad))
-        self._set("neighbours", check.id_set("neighbours", self.neighbours, exclude=self.robot_id))
-
-    def check_limits(self, limits: Limits) -> None:
-        super().check_limits(limits)
-        if max(self.image.shape[:2]) > limits.max_image_side_px:
-            raise ProtocolError(
-                "too_large",
-                f"image {self.image.shape[:2]} over {limits.max_image_side_px} px per side",
-            )
-
-    def _robot_ids(self):
-        return [("robot_id", (self.robot_id,)), ("neighbours", self.neighbours)]
+    swarm_id: Annotated[str, SwarmId()]
+    step: Annotated[int, Step()]
+    time_s: Annotated[float, Real(0.0)]
+    robot_id: Annotated[int, RobotId()]
+    image: Annotated[np.ndarray, Image()]
+    odometry_v_mps: Annotated[float, Real()]
+    odometry_eta_radps: Annotated[float, Real()]
+    yaw_rad: Annotated[float, Yaw()]  # measured yaw phi_i
+    neighbours: Annotated[tuple[int, ...], Ids(exclude="robot_id")]
 
 
-@dataclass(frozen=True, eq=False)
+@message
 class GossipEntryWire(_Message):
     """One S_i^j of eq (3): owner i's probability vector p(z_i|O^i), its yaw phi_i and relay counter
     r_i^j.
 
-    `belief` (fusion mode "coop"): owner i's belief summary, None or (7,) float64
-    [x_m, y_m, cov_xx, cov_xy, cov_yx, cov_yy, confidence] (validation.belief; 'bad_belief' if NaN,
-    absurd, off the receiver's map, covariance negative or not symmetric, confidence outside [0,
-    1]).
+    `belief` (fusion mode "coop"): owner i's belief summary [x_m, y_m, cov_xx, cov_xy, cov_yx,
+    cov_yy, confidence] (fields.Belief), or None.
     """
 
-    owner: int
-    hops: int  # r_i^j: relay counter, in [0, MAX_ROBOTS]
-    yaw_rad: float  # phi_i, wrapped to [-pi, pi]
-    probs: np.ndarray  # (C,) float64, >= 0, sums to 1
-    belief: np.ndarray | None = None
-
-    def __post_init__(self) -> None:
-        self._set("owner", check.robot_id("owner", self.owner))
-        self._set("hops", check.integer("hops", self.hops, 0, MAX_ROBOTS + 1))
-        self._set("yaw_rad", check.yaw("yaw_rad", self.yaw_rad))
-        self._set("probs", check.probabilities("probs", self.probs))
-        self._set("belief", check.belief("belief", self.belief))
+    owner: Annotated[int, RobotId()]
+    hops: Annotated[int, Hops()]
+    yaw_rad: Annotated[float, Yaw()]
+    probs: Annotated[np.ndarray, Probs()]
+    belief: Annotated[np.ndarray | None, Belief()] = None
 
 
-@dataclass(frozen=True, eq=False)
+@message
 class GossipWire(_Message):
     """Robot `sender` -> its neighbours: the entries it relays in gossip `round` of `step`.
 
@@ -185,232 +217,76 @@ class GossipWire(_Message):
     """
 
     KIND: ClassVar[str] = "gossip"
-    swarm_id: str
-    step: int
-    round: int
-    sender: int
-    done: bool
-    entries: tuple[GossipEntryWire, ...]
-
-    def __post_init__(self) -> None:
-        check_swarm_id(self.swarm_id)
-        self._set("step", check.step("step", self.step))
-        self._set("round", check.integer("round", self.round, 0, MAX_ROUND))
-        self._set("sender", check.robot_id("sender", self.sender))
-        self._set("done", check.boolean("done", self.done))
-        entries = tuple(check.sequence("entries", self.entries, MAX_ROBOTS))
-        if not all(type(entry) is GossipEntryWire for entry in entries):
-            raise ProtocolError("malformed", "entries must be GossipEntryWire")
-        owners = [entry.owner for entry in entries]
-        if len(set(owners)) != len(owners):
-            raise ProtocolError("bad_value", f"entries have repeated owners: {sorted(owners)}")
-        if len({entry.probs.size for entry in entries}) > 1:
-            raise ProtocolError(
-                "bad_value", "entries have probability vectors of different lengths"
-            )
-        self._set("entries", entries)
-
-    def check_limits(self, limits: Limits) -> None:
-        if len(self.entries) > limits.max_entries:
-            raise ProtocolError(
-                "too_large", f"{len(self.entries)} entries, more than {limits.max_entries}"
-            )
-        super().check_limits(limits)
-        n_robots = MAX_ROBOTS if limits.n_robots is None else limits.n_robots
-        for entry in self.entries:
-            if entry.hops > n_robots:
-                raise ProtocolError(
-                    "bad_value",
-                    f"entry of owner {entry.owner}: hops {entry.hops} > n_robots {n_robots}",
-                )
-            if entry.belief is not None and limits.map_bounds is not None:
-                xmin, ymin, xmax, ymax = limits.map_bounds
-                x, y = float(entry.belief[0]), float(entry.belief[1])
-                if not (xmin <= x <= xmax and ymin <= y <= ymax):
-                    raise ProtocolError(
-                        "bad_belief",
-                        f"entry of owner {entry.owner}: belief ({x}, {y}) is off the map",
-                    )
-
-    def _robot_ids(self):
-        return [
-            ("sender", (self.sender,)),
-            ("entries.owner", tuple(entry.owner for entry in self.entries)),
-        ]
-
-    def _prob_vectors(self):
-        return [(f"entries[{k}].probs", entry.probs) for k, entry in enumerate(self.entries)]
+    swarm_id: Annotated[str, SwarmId()]
+    step: Annotated[int, Step()]
+    round: Annotated[int, Int(0, MAX_ROUND)]
+    sender: Annotated[int, RobotId()]
+    done: Annotated[bool, Bool()]
+    entries: Annotated[tuple[GossipEntryWire, ...], Records(GossipEntryWire, key="owner")]
 
 
-@dataclass(frozen=True, eq=False)
+@message
 class GraphUpdate(_Message):
     """World -> all at step k: the comm graph in force (after link overrides) and the live
     robots."""
 
     KIND: ClassVar[str] = "graph"
-    swarm_id: str
-    step: int
-    n_robots: int
-    edges: tuple[tuple[int, int], ...]  # (i, j), i < j, both alive; sorted
-    alive: tuple[int, ...]  # sorted
+    swarm_id: Annotated[str, SwarmId()]
+    step: Annotated[int, Step()]
+    n_robots: Annotated[int, Int(1, MAX_ROBOTS + 1, f"int in [1, {MAX_ROBOTS}]")]
+    edges: Annotated[tuple[tuple[int, int], ...], Pairs(n_robots="n_robots")]  # both alive
+    alive: Annotated[tuple[int, ...], Ids(n_robots="n_robots")]
 
-    def __post_init__(self) -> None:
-        check_swarm_id(self.swarm_id)
-        self._set("step", check.step("step", self.step))
-        n_robots = check.integer("n_robots", self.n_robots, 1, MAX_ROBOTS + 1)
-        self._set("n_robots", n_robots)
-        alive = check.id_set("alive", self.alive, n_robots)
-        self._set("alive", alive)
-        edges = check.pair_set("edges", self.edges, n_robots, ordered=True)
-        dead = sorted(set(_pair_ids(edges)) - set(alive))
+    def _check(self) -> None:
+        dead = sorted({i for pair in self.edges for i in pair} - set(self.alive))
         if dead:
-            raise ProtocolError("bad_value", f"edges touch robots that are not alive: {dead}")
-        self._set("edges", edges)
+            raise CheckError("bad_value", f"edges touch robots that are not alive: {dead}")
 
-    def check_limits(self, limits: Limits) -> None:
-        super().check_limits(limits)
+    def _check_limits(self, limits: Limits) -> None:
         if limits.n_robots is not None and self.n_robots != limits.n_robots:
-            raise ProtocolError(
+            raise CheckError(
                 "bad_value", f"graph has n_robots {self.n_robots}, expected {limits.n_robots}"
             )
 
-    def _robot_ids(self):
-        return [("alive", self.alive)]
 
-
-@dataclass(frozen=True, eq=False)
+@message
 class EstimateMsg(_Message):
     """Robot -> world/recorder: the robot's estimate for step k (eq 21). Also its "step k done"
     report."""
 
     KIND: ClassVar[str] = "estimate"
-    swarm_id: str
-    step: int
-    robot_id: int
-    pose: np.ndarray  # (3,) x_m, y_m, yaw_rad (yaw wrapped)
-    covariance: np.ndarray  # (3, 3) symmetric, diagonal >= 0
-    fused_probs: np.ndarray  # (C,) p(O^i | Z_Phi), eq (16)
-    fused_owners: tuple[int, ...]  # robots whose measurements were fused; sorted (may be empty)
-    counters: Mapping[str, int]  # e.g. gossip_rounds, drop_malformed; read-only, sorted by name
-    own_probs: np.ndarray  # (C,) the robot's own classifier output p(z_i | O^i)
-    particles: np.ndarray | None = (
-        None  # optional (N, 3) snapshot x_m, y_m, yaw_rad, N <= MAX_SNAPSHOT_PARTICLES
-    )
-    status: str = "tracking"  # one of STATUSES (agent/recovery.py)
+    STATUSES: ClassVar[tuple[str, ...]] = STATUSES  # agent/recovery.py
+    swarm_id: Annotated[str, SwarmId()]
+    step: Annotated[int, Step()]
+    robot_id: Annotated[int, RobotId()]
+    pose: Annotated[np.ndarray, Floats((3,), yaw_index=2)]  # x_m, y_m, yaw_rad
+    covariance: Annotated[np.ndarray, Covariance(3)]
+    fused_probs: Annotated[np.ndarray, Probs()]  # p(O^i | Z_Phi), eq (16)
+    fused_owners: Annotated[tuple[int, ...], Ids()]  # robots whose measurements were fused
+    counters: Annotated[typing.Mapping[str, int], Counters()]  # gossip_rounds, drop_malformed, ...
+    own_probs: Annotated[np.ndarray, Probs()]  # the robot's own classifier output p(z_i | O^i)
+    # optional snapshot of the particles x_m, y_m, yaw_rad
+    particles: Annotated[np.ndarray | None, Rows(MAX_SNAPSHOT_PARTICLES)] = None
+    status: Annotated[str, Text(STATUSES)] = "tracking"
 
-    STATUSES: ClassVar[tuple[str, ...]] = ("global", "tracking", "lost")
-
-    def __post_init__(self) -> None:
-        if check.text("status", self.status) not in self.STATUSES:
-            raise ProtocolError("bad_value", f"status {self.status!r} not in {self.STATUSES}")
-        check_swarm_id(self.swarm_id)
-        self._set("step", check.step("step", self.step))
-        self._set("robot_id", check.robot_id("robot_id", self.robot_id))
-        pose = check.frozen_array("pose", self.pose, "float64", (3,))
-        check.yaw("pose[2]", float(pose[2]))
-        self._set("pose", pose)
-        covariance = check.frozen_array("covariance", self.covariance, "float64", (3, 3))
-        scale = max(1.0, float(np.abs(covariance).max()))
-        if not np.allclose(covariance, covariance.T, rtol=0.0, atol=1e-9 * scale):
-            raise ProtocolError("bad_value", "covariance is not symmetric")
-        if (np.diag(covariance) < 0.0).any():
-            raise ProtocolError("bad_value", "covariance has a negative variance")
-        self._set("covariance", covariance)
-        self._set("fused_probs", check.probabilities("fused_probs", self.fused_probs))
-        self._set("fused_owners", check.id_set("fused_owners", self.fused_owners))
-        self._set(
-            "counters",
-            types.MappingProxyType(check.counters("counters", self.counters, MAX_COUNTERS)),
-        )
-        own_probs = check.probabilities("own_probs", self.own_probs)
-        if own_probs.size != self.fused_probs.size:
-            raise ProtocolError(
+    def _check(self) -> None:
+        if self.own_probs.size != self.fused_probs.size:
+            raise CheckError(
                 "bad_value",
-                f"own_probs has {own_probs.size} classes, fused_probs {self.fused_probs.size}",
+                f"own_probs has {self.own_probs.size} classes, fused_probs {self.fused_probs.size}",
             )
-        self._set("own_probs", own_probs)
-        if self.particles is not None:
-            particles = check.frozen_array("particles", self.particles, "float64", (None, 3))
-            if not 1 <= len(particles) <= MAX_SNAPSHOT_PARTICLES:
-                reason = "too_large" if len(particles) > MAX_SNAPSHOT_PARTICLES else "bad_value"
-                raise ProtocolError(
-                    reason,
-                    f"particles has {len(particles)} rows, allowed 1..{MAX_SNAPSHOT_PARTICLES}",
-                )
-            self._set("particles", particles)
-
-    def _robot_ids(self):
-        return [("robot_id", (self.robot_id,)), ("fused_owners", self.fused_owners)]
-
-    def _prob_vectors(self):
-        return [("fused_probs", self.fused_probs), ("own_probs", self.own_probs)]
 
 
-@dataclass(frozen=True, eq=False)
+@message
 class WorldControl(_Message):
     """World -> robots: `stop` (run finished) or `abort` (error, `reason` says why) after `step`."""
 
     KIND: ClassVar[str] = "world_control"
     ACTIONS: ClassVar[tuple[str, ...]] = ("stop", "abort")
-    swarm_id: str
-    step: int
-    action: str
-    reason: str = ""
-
-    def __post_init__(self) -> None:
-        check_swarm_id(self.swarm_id)
-        self._set("step", check.step("step", self.step))
-        if check.text("action", self.action) not in self.ACTIONS:
-            raise ProtocolError("bad_value", f"action {self.action!r} not in {self.ACTIONS}")
-        self._set("reason", check.text("reason", self.reason))
-
-
-@dataclass(frozen=True, eq=False)
-class LinkCommand(_Message):
-    """CLI -> world (query on control/link). Pairs are normalised to i < j and sorted.
-
-    cut / restore: `pairs` (>= 1), no groups. partition: `groups` (>= 1 disjoint; robots in no group
-    form one more group, "the rest"), no pairs. heal (drop every override) / list (change nothing):
-    neither.
-    `at_step`: the world step the command applies from (>= 1); None = the world's next step. The
-    world
-    rejects a step it has already made. `list` takes no `at_step`.
-    """
-
-    KIND: ClassVar[str] = "link_command"
-    ACTIONS: ClassVar[tuple[str, ...]] = ("cut", "restore", "partition", "heal", "list")
-    swarm_id: str
-    action: str
-    pairs: tuple[tuple[int, int], ...] = ()
-    groups: tuple[tuple[int, ...], ...] = ()
-    at_step: int | None = None
-
-    def __post_init__(self) -> None:
-        check_swarm_id(self.swarm_id)
-        if check.text("action", self.action) not in self.ACTIONS:
-            raise ProtocolError("bad_value", f"action {self.action!r} not in {self.ACTIONS}")
-        pairs = check.pair_set("pairs", self.pairs, ordered=False)
-        groups = check.groups("groups", self.groups)
-        wants_pairs = self.action in ("cut", "restore")
-        if wants_pairs != bool(pairs) or (self.action == "partition") != bool(groups):
-            raise ProtocolError("bad_value", f"{self.action!r} needs {_ARGUMENTS[self.action]}")
-        if self.at_step is not None:
-            if self.action == "list":
-                raise ProtocolError("bad_value", "'list' takes no at_step (it changes nothing)")
-            at_step = check.step("at_step", self.at_step)
-            if at_step < 1:
-                raise ProtocolError(
-                    "bad_value", "at_step must be >= 1 (step 0's graph is made before any command)"
-                )
-            self._set("at_step", at_step)
-        self._set("pairs", pairs)
-        self._set("groups", groups)
-
-    def _robot_ids(self):
-        return [
-            ("pairs", _pair_ids(self.pairs)),
-            ("groups", tuple(i for g in self.groups for i in g)),
-        ]
+    swarm_id: Annotated[str, SwarmId()]
+    step: Annotated[int, Step()]
+    action: Annotated[str, Text(ACTIONS)]
+    reason: Annotated[str, Text()] = ""
 
 
 _ARGUMENTS = {
@@ -422,7 +298,38 @@ _ARGUMENTS = {
 }
 
 
-@dataclass(frozen=True, eq=False)
+@message
+class LinkCommand(_Message):
+    """CLI -> world (query on control/link). Pairs are normalised to i < j and sorted.
+
+    cut / restore: `pairs` (>= 1), no groups. partition: `groups` (>= 1 disjoint; robots in no group
+    form one more group, "the rest"), no pairs. heal (drop every override) / list (change nothing):
+    neither. `at_step`: the world step the command applies from (>= 1); None = the world's next
+    step. The world rejects a step it has already made. `list` takes no `at_step`.
+    """
+
+    KIND: ClassVar[str] = "link_command"
+    ACTIONS: ClassVar[tuple[str, ...]] = tuple(_ARGUMENTS)
+    swarm_id: Annotated[str, SwarmId()]
+    action: Annotated[str, Text(ACTIONS)]
+    pairs: Annotated[tuple[tuple[int, int], ...], Pairs(ordered=False)] = ()
+    groups: Annotated[tuple[tuple[int, ...], ...], Groups()] = ()
+    at_step: Annotated[int | None, OptionalStep()] = None
+
+    def _check(self) -> None:
+        wants_pairs = self.action in ("cut", "restore")
+        if wants_pairs != bool(self.pairs) or (self.action == "partition") != bool(self.groups):
+            raise CheckError("bad_value", f"{self.action!r} needs {_ARGUMENTS[self.action]}")
+        if self.at_step is not None:
+            if self.action == "list":
+                raise CheckError("bad_value", "'list' takes no at_step (it changes nothing)")
+            if self.at_step < 1:
+                raise CheckError(
+                    "bad_value", "at_step must be >= 1 (step 0's graph is made before any command)"
+                )
+
+
+@message
 class LinkReply(_Message):
     """World -> CLI: outcome of a LinkCommand and the link state after it.
 
@@ -433,32 +340,14 @@ class LinkReply(_Message):
     """
 
     KIND: ClassVar[str] = "link_reply"
-    swarm_id: str
-    ok: bool
-    message: str
-    edges: tuple[tuple[int, int], ...] = ()
-    components: tuple[tuple[int, ...], ...] = ()
-    cut_pairs: tuple[tuple[int, int], ...] = ()
-    partition_groups: tuple[tuple[int, ...], ...] = ()
-    applies_from_step: int = 0
-
-    def __post_init__(self) -> None:
-        check_swarm_id(self.swarm_id)
-        self._set("ok", check.boolean("ok", self.ok))
-        self._set("message", check.text("message", self.message))
-        self._set("edges", check.pair_set("edges", self.edges, ordered=True))
-        self._set("components", check.groups("components", self.components))
-        self._set("cut_pairs", check.pair_set("cut_pairs", self.cut_pairs, ordered=True))
-        self._set("partition_groups", check.groups("partition_groups", self.partition_groups))
-        self._set("applies_from_step", check.step("applies_from_step", self.applies_from_step))
-
-    def _robot_ids(self):
-        return [
-            ("edges", _pair_ids(self.edges)),
-            ("components", tuple(i for g in self.components for i in g)),
-            ("cut_pairs", _pair_ids(self.cut_pairs)),
-            ("partition_groups", tuple(i for g in self.partition_groups for i in g)),
-        ]
+    swarm_id: Annotated[str, SwarmId()]
+    ok: Annotated[bool, Bool()]
+    message: Annotated[str, Text()]
+    edges: Annotated[tuple[tuple[int, int], ...], Pairs()] = ()
+    components: Annotated[tuple[tuple[int, ...], ...], Groups()] = ()
+    cut_pairs: Annotated[tuple[tuple[int, int], ...], Pairs()] = ()
+    partition_groups: Annotated[tuple[tuple[int, ...], ...], Groups()] = ()
+    applies_from_step: Annotated[int, Step()] = 0
 
 
 #: Top-level message classes by wire kind (GossipEntryWire is nested only).
@@ -474,6 +363,17 @@ MESSAGE_TYPES: dict[str, type[_Message]] = {
         LinkReply,
     )
 }
+
+
+def field_table() -> list[str]:
+    """protocol/README.md's message table, one markdown row per class, from the declarations."""
+    rows = ["| class (`kind`) | fields (in wire order) |", "|---|---|"]
+    for cls in (*MESSAGE_TYPES.values(), GossipEntryWire):
+        kind = f"`{cls.KIND}`" if hasattr(cls, "KIND") else "nested"
+        fields = "; ".join(f"`{name}` {spec.doc}" for name, spec in cls.FIELDS)
+        rows.append(f"| `{cls.__name__}` ({kind}) | {fields} |")
+    return rows
+
 
 __all__ = [
     "MESSAGE_TYPES",

@@ -11,7 +11,7 @@ import numbers
 from dataclasses import dataclass, field
 from typing import Literal, get_args
 
-from world.config_checks import check_literals, check_nested, check_number
+from world.checks import check_literals, check_nested, check_number
 
 
 @dataclass(frozen=True)
