@@ -30,7 +30,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from agent.cooperation import BeliefSummary, check_belief
-from agent.validation import InvalidInput, check_probability_vector, check_robot_id, check_yaw
+from agent.validation import (
+    InvalidInput,
+    check_index,
+    check_probability_vector,
+    check_robot_id,
+    check_yaw,
+)
 
 
 @dataclass(frozen=True, eq=False)
@@ -92,8 +98,12 @@ class GossipState:
         own_yaw_rad: float,
         neighbours,
         own_belief: BeliefSummary | None = None,
+        map_bounds: tuple[float, float, float, float] | None = None,
     ) -> None:
+        """`map_bounds` (xmin, ymin, xmax, ymax) [m]: a received belief summary off the map is
+        dropped ('bad_belief')."""
         self.robot_id = check_robot_id(robot_id, name="robot_id")
+        self.map_bounds = map_bounds
         self.step = int(step)
         own = GossipEntry(
             self.robot_id,
@@ -180,7 +190,7 @@ class GossipState:
                 belief = getattr(entry, "belief", None)
                 clean = GossipEntry(
                     check_robot_id(entry.owner, name="entry owner"),
-                    int(entry.hops),
+                    check_index(entry.hops, name=f"hops of robot {entry.owner}", reason="bad_hops"),
                     check_yaw(entry.yaw_rad, name="entry yaw_rad"),
                     check_probability_vector(
                         entry.probs,
@@ -189,7 +199,7 @@ class GossipState:
                     ),
                     None
                     if belief is None
-                    else check_belief(belief, name=f"belief of {entry.owner}"),
+                    else check_belief(belief, self.map_bounds, name=f"belief of {entry.owner}"),
                 )
             except (InvalidInput, AttributeError, TypeError) as error:
                 self.drops[getattr(error, "reason", "bad_entry")] += 1

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from agent.config import AgentConfig, FusionConfig
-from agent.cooperation import BeliefSummary, check_belief, range_log_likelihood, usable_neighbours
+from agent.cooperation import BeliefSummary, range_log_likelihood, usable_neighbours
 from agent.fusion import fuse
 from agent.gossip import GossipEntry, GossipState
 from agent.particle_filter import ParticleFilter
@@ -21,6 +21,7 @@ from agent.recovery import RecoveryMonitor
 from agent.validation import (
     InvalidInput,
     check_finite_scalar,
+    check_index,
     check_probability_vector,
     check_robot_id,
     check_yaw,
@@ -121,7 +122,9 @@ class RobotPipeline:
         self._last_step = step
         self._open = {step: (own_probs, yaw)}
         belief = self._belief_summary(v, eta, dt_s) if self.cooperative else None
-        return GossipState(self.robot_id, step, own_probs, yaw, neighbours, belief)
+        return GossipState(
+            self.robot_id, step, own_probs, yaw, neighbours, belief, self.city.bounds
+        )
 
     def _belief_summary(self, v: float, eta: float, dt_s: float) -> BeliefSummary | None:
         """The last estimate moved by the odometry (eq 1, noiseless), its xy covariance, the
@@ -152,10 +155,7 @@ class RobotPipeline:
             raise InvalidInput(
                 "wrong_robot", f"observation for robot {robot_id} given to robot {self.robot_id}"
             )
-        if isinstance(step, bool) or not isinstance(step, (int, np.integer)) or step < 0:
-            raise InvalidInput(
-                "bad_observation", f"observation step must be a non-negative int, got {step!r}"
-            )
+        step = check_index(step, name="observation step", reason="bad_observation")
         if self._last_step is not None and step <= self._last_step:
             raise InvalidInput(
                 "stale_step", f"robot {self.robot_id}: step {step} after step {self._last_step}"
@@ -171,7 +171,7 @@ class RobotPipeline:
             raise InvalidInput(
                 "bad_observation", f"neighbours must be robot ids, got {neighbours!r}"
             ) from None
-        return int(step), yaw, v, eta, neighbour_ids
+        return step, yaw, v, eta, neighbour_ids
 
     def finish_step(self, state: GossipState, oracle_label: int | None = None) -> Estimate:
         """Fuse the gossiped entries (bad ones dropped and counted), update the filter, estimate."""
@@ -184,9 +184,9 @@ class RobotPipeline:
         for reason, count in state.drops.items():
             self.drops[f"gossip_{reason}"] += count
         own = GossipEntry(self.robot_id, 0, yaw, own_probs)
-        others = [
-            e for e in state.known_entries() if e.owner != self.robot_id and self._entry_ok(e)
-        ]
+        # GossipState checked every entry it took in (ids, hops, yaw, vector length, belief on the
+        # map): nothing to re-check here
+        others = [e for e in state.known_entries() if e.owner != self.robot_id]
         fusion = self.config.fusion
         fused = fuse(
             own,
@@ -258,22 +258,3 @@ class RobotPipeline:
             if len(poses):
                 self.filter.insert_poses(poses)
         return status
-
-    def _entry_ok(self, entry: GossipEntry) -> bool:
-        try:
-            check_probability_vector(
-                entry.probs,
-                expected_length=self.classifier.n_classes,
-                name=f"vector of robot {entry.owner}",
-            )
-            check_yaw(entry.yaw_rad, name=f"yaw of robot {entry.owner}")
-            if int(entry.hops) < 1:
-                raise InvalidInput(
-                    "bad_hops", f"entry of robot {entry.owner} has hops {entry.hops} < 1"
-                )
-            if entry.belief is not None:
-                check_belief(entry.belief, self.city.bounds, name=f"belief of robot {entry.owner}")
-        except InvalidInput as error:
-            self.drops[error.reason] += 1
-            return False
-        return True

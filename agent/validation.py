@@ -64,9 +64,14 @@ def check_finite_scalar(value, *, name: str, reason: str = "bad_value") -> float
         raise InvalidInput(reason, error.message) from None
 
 
+def check_index(value, *, name: str, reason: str) -> int:
+    """An integer >= 0 (a robot id, a step, a hop count), tagged `reason`."""
+    try:
+        return checks.number(name, value, low=0, integer=True)
+    except CheckError as error:
+        raise InvalidInput(reason, error.message) from None
+
+
 def check_robot_id(value, *, name: str = "robot id") -> int:
     """A non-negative integer id ('bad_id')."""
-    try:
-        return checks.robot_id(name, value)
-    except CheckError as error:
-        raise InvalidInput("bad_id", error.message) from None
+    return check_index(value, name=name, reason="bad_id")

@@ -25,3 +25,9 @@ class ProtocolError(ValueError):
         super().__init__(f"{reason}: {message}")
         self.reason = reason
         self.message = message
+
+    @classmethod
+    def of(cls, error) -> ProtocolError:
+        """The ProtocolError of a failed world.checks check (a CheckError: same reason and
+        message)."""
+        return cls(error.reason, error.message)

@@ -146,7 +146,9 @@ class Text(FieldKind):
 
     def __init__(self, allowed: tuple[str, ...] | None = None) -> None:
         self.allowed = allowed
-        self.doc = "str" if allowed is None else "one of " + " \\| ".join(allowed)
+        self.doc = (
+            f"str, <= {MAX_TEXT_CHARS} chars" if allowed is None else "one of " + ", ".join(allowed)
+        )
 
     def check(self, name, value, msg):
         value = checks.text(name, value, MAX_TEXT_CHARS)
@@ -185,7 +187,9 @@ class Pairs(FieldKind):
 
     def __init__(self, ordered: bool = True, n_robots: str | None = None) -> None:
         self.ordered, self.n_robots = ordered, n_robots
-        self.doc = "id pairs (i, j), i < j, sorted"
+        self.doc = "id pairs (i, j), " + (
+            "i < j, sorted" if ordered else "i != j (stored i < j, sorted)"
+        )
 
     def check(self, name, value, msg):
         n_robots = _n_robots(msg, self.n_robots)
@@ -245,7 +249,9 @@ class Floats(FieldKind):
     def __init__(self, shape: tuple[int, ...], yaw_index: int | None = None) -> None:
         self.shape, self.yaw_index = shape, yaw_index
         self.size = math.prod(shape)
-        self.doc = f"{shape} float64"
+        self.doc = f"{shape} float64" + (
+            f", [{yaw_index}] in [-pi, pi]" if yaw_index is not None else ""
+        )
 
     def check(self, name, value, msg):
         array = checks.frozen_array(name, value, "float64", self.shape)
@@ -380,7 +386,8 @@ class Image(FieldKind):
     """An (H, W, 3) uint8 image, 1 <= H, W <= MAX_IMAGE_SIDE_PX (Limits: max_image_side_px); on
     the wire the raw bytes plus ``<name>_shape = [H, W]``."""
 
-    wire, doc = "bin", f"(H, W, 3) uint8, H, W in [1, {MAX_IMAGE_SIDE_PX}]; + `image_shape` [H, W]"
+    wire = "bin"
+    doc = f"(H, W, 3) uint8, H, W in [1, {MAX_IMAGE_SIDE_PX}] (and `image_shape` [H, W])"
 
     def check(self, name, value, msg):
         image = checks.frozen_array(name, value, "uint8", (None, None, 3))

@@ -23,13 +23,14 @@ Ground truth is never published on the network (the recorder runs inside the wor
 
 from __future__ import annotations
 
-import numbers
 import re
 from dataclasses import dataclass
 
 from protocol.errors import ProtocolError
 from protocol.ids import check_swarm_id
 from protocol.limits import MAX_ROBOTS
+from world import checks
+from world.checks import CheckError
 
 _ROBOT_ID_PATTERN = re.compile(r"0|[1-9][0-9]{0,2}")
 ROOT = "swarm"
@@ -40,17 +41,11 @@ PLAIN_TOPICS = ("graph", "control/world", "control/link", "alive/world")
 
 
 def _check_robot_id(robot_id: object) -> int:
-    """An int id (numpy ints accepted, bool not) in [0, MAX_ROBOTS)."""
-    if isinstance(robot_id, bool) or not isinstance(robot_id, numbers.Integral):
-        raise ProtocolError(
-            "id_out_of_range", f"robot id {robot_id!r} must be an int in [0, {MAX_ROBOTS})"
-        )
-    robot_id = int(robot_id)
-    if not 0 <= robot_id < MAX_ROBOTS:
-        raise ProtocolError(
-            "id_out_of_range", f"robot id {robot_id!r} must be an int in [0, {MAX_ROBOTS})"
-        )
-    return robot_id
+    """An int id (numpy ints accepted, bool not) in [0, MAX_ROBOTS) (world.checks.robot_id)."""
+    try:
+        return checks.robot_id("robot id", robot_id, MAX_ROBOTS)
+    except CheckError as error:
+        raise ProtocolError.of(error) from None
 
 
 @dataclass(frozen=True)

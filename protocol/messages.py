@@ -63,7 +63,7 @@ class _Message:
                 object.__setattr__(self, name, kind.check(name, getattr(self, name), self))
             self._check()
         except CheckError as error:
-            raise ProtocolError(error.reason, error.message) from None
+            raise ProtocolError.of(error) from None
 
     def _check(self) -> None:
         """Rules between fields (the fields themselves are checked by their kinds)."""
@@ -81,7 +81,7 @@ class _Message:
         try:
             values = {name: kind.take(name, fields, limits) for name, kind in cls.FIELDS}
         except CheckError as error:
-            raise ProtocolError(error.reason, error.message) from None
+            raise ProtocolError.of(error) from None
         return cls(**values)
 
     # ---- what a receiver checks ---------------------------------------------------------------
@@ -96,7 +96,7 @@ class _Message:
             self.check_fields(limits, self.KIND)
             self._check_limits(limits)
         except CheckError as error:
-            raise ProtocolError(error.reason, error.message) from None
+            raise ProtocolError.of(error) from None
 
     def check_fields(self, limits: Limits, where: str) -> None:
         n_robots = MAX_ROBOTS if limits.n_robots is None else limits.n_robots

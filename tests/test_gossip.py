@@ -7,6 +7,7 @@ from collections import deque
 import numpy as np
 import pytest
 
+from agent.cooperation import BeliefSummary
 from agent.gossip import GossipEntry, GossipMessage, GossipState, run_lockstep_gossip
 
 
@@ -119,6 +120,21 @@ def test_bad_entry_is_dropped_but_message_counts_for_the_round():
     assert state.round_complete()
     assert [e.owner for e in state.known_entries()] == [0, 1]
     assert state.drops["bad_probs"] == 1 and state.drops["bad_length"] == 1
+
+
+def test_entries_with_negative_hops_or_a_belief_off_the_map_are_dropped_on_receipt():
+    """GossipState is the one check of a received entry (RobotPipeline fuses what it kept)."""
+    state = GossipState(0, 0, [0.5, 0.5], 0.0, [1], map_bounds=(0.0, 0.0, 100.0, 50.0))
+    on_map = BeliefSummary(np.array([10.0, 20.0]), np.eye(2), 0.9)
+    off_map = BeliefSummary(np.array([150.0, 20.0]), np.eye(2), 0.9)
+    entries = (
+        GossipEntry(2, -1, 0.0, np.array([0.5, 0.5])),
+        GossipEntry(3, 0, 0.0, np.array([0.5, 0.5]), off_map),
+        GossipEntry(1, 0, 0.0, np.array([0.3, 0.7]), on_map),
+    )
+    assert state.receive(GossipMessage(1, 0, 0, entries)) is None
+    assert [(e.owner, e.hops) for e in state.known_entries()] == [(0, 0), (1, 1)]
+    assert state.drops == {"bad_hops": 1, "bad_belief": 1}
 
 
 def test_early_message_is_buffered_until_its_round():

@@ -32,7 +32,7 @@ from mcap.records import Channel, Message
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
-from deploy.runs.run_log import MISSING_LABEL, RunLog, RunLogBuilder, StepRecord
+from deploy.runs.run_log import STATUSES, MISSING_LABEL, RunLog, RunLogBuilder, StepRecord
 from deploy.viewer.live import LiveView
 
 _NUM = {"type": "number"}
@@ -102,7 +102,7 @@ SCHEMAS: dict[str, dict] = {
             "own_label": _INT,
             "fused_label": _INT,
             "fused_owners": _IDS,
-            "status": {"type": "string", "enum": ["global", "tracking", "lost"]},
+            "status": {"type": "string", "enum": list(STATUSES)},
         },
         ["step", "robot_id", "pose", "covariance", "own_label", "fused_label", "fused_owners"],
     ),

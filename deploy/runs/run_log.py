@@ -28,14 +28,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from protocol.limits import MAX_SNAPSHOT_PARTICLES
+from world.checks import STATUSES  # EstimateMsg.status; index = RunLog.status code
 from world.city_map import NONE_LABEL
 
 MISSING_LABEL = -2  # the robot produced no estimate at this step
-STATUSES = (
-    "global",
-    "tracking",
-    "lost",
-)  # EstimateMsg.status (agent/recovery.py); index = RunLog.status code
 SNAPSHOT_FRACTIONS = (0.0, 0.25, 0.5, 0.75, 1.0)
 
 

@@ -2,10 +2,15 @@
 messages.
 
 Every conversion is exact (float64 and uint8 arrays pass through unchanged), so a distributed run
-computes on the same numbers as the in-process one.
+computes on the same numbers as the in-process one. Fields are matched by name (the wire messages
+use the in-process names), so only what differs is written here: the swarm id, the counters and
+particle snapshot an estimate travels with, and the belief summary's wire form.
 """
 
 from __future__ import annotations
+
+import dataclasses
+import functools
 
 import numpy as np
 
@@ -15,35 +20,28 @@ from protocol import EstimateMsg, GossipEntryWire, GossipWire, SensorFrame
 from world.env import Observation
 
 
+@functools.cache
+def _field_names(cls: type) -> tuple[str, ...]:
+    return tuple(f.name for f in dataclasses.fields(cls))
+
+
+def _convert(cls: type, source: object, **given: object):
+    """A `cls` whose fields are `given` or else read from the same-named attributes of `source`:
+    the field lists are those of the declarations (a new field needs no edit here)."""
+    values = {name: getattr(source, name) for name in _field_names(cls) if name not in given}
+    return cls(**values, **given)
+
+
 def frame_from_observation(swarm_id: str, observation: Observation) -> SensorFrame:
-    return SensorFrame(
-        swarm_id=swarm_id,
-        step=int(observation.step),
-        time_s=float(observation.time_s),
-        robot_id=int(observation.robot_id),
-        image=observation.image,
-        odometry_v_mps=float(observation.odometry_v_mps),
-        odometry_eta_radps=float(observation.odometry_eta_radps),
-        yaw_rad=float(observation.yaw_rad),
-        neighbours=tuple(int(j) for j in observation.neighbours),
-    )
+    return _convert(SensorFrame, observation, swarm_id=swarm_id)
 
 
 def observation_from_frame(frame: SensorFrame) -> Observation:
-    return Observation(
-        robot_id=frame.robot_id,
-        step=frame.step,
-        time_s=frame.time_s,
-        image=frame.image,
-        odometry_v_mps=frame.odometry_v_mps,
-        odometry_eta_radps=frame.odometry_eta_radps,
-        yaw_rad=frame.yaw_rad,
-        neighbours=tuple(frame.neighbours),
-    )
+    return _convert(Observation, frame)
 
 
 def belief_to_wire(belief: BeliefSummary | None) -> np.ndarray | None:
-    """[x, y, cov_xx, cov_xy, cov_yx, cov_yy, confidence] (protocol.validation.belief), or None."""
+    """[x, y, cov_xx, cov_xy, cov_yx, cov_yy, confidence] (protocol.fields.Belief), or None."""
     if belief is None:
         return None
     return np.concatenate(
@@ -59,52 +57,22 @@ def belief_from_wire(values: np.ndarray | None) -> BeliefSummary | None:
 
 def gossip_to_wire(swarm_id: str, message: GossipMessage) -> GossipWire:
     entries = tuple(
-        GossipEntryWire(
-            owner=int(e.owner),
-            hops=int(e.hops),
-            yaw_rad=float(e.yaw_rad),
-            probs=np.asarray(e.probs, dtype=np.float64),
-            belief=belief_to_wire(e.belief),
-        )
-        for e in message.entries
+        _convert(GossipEntryWire, e, belief=belief_to_wire(e.belief)) for e in message.entries
     )
-    return GossipWire(
-        swarm_id=swarm_id,
-        step=int(message.step),
-        round=int(message.round),
-        sender=int(message.sender),
-        done=bool(message.done),
-        entries=entries,
-    )
+    return _convert(GossipWire, message, swarm_id=swarm_id, entries=entries)
 
 
 def gossip_from_wire(wire: GossipWire) -> GossipMessage:
     entries = tuple(
-        GossipEntry(e.owner, e.hops, e.yaw_rad, e.probs, belief_from_wire(e.belief))
-        for e in wire.entries
+        _convert(GossipEntry, e, belief=belief_from_wire(e.belief)) for e in wire.entries
     )
-    return GossipMessage(
-        sender=wire.sender, step=wire.step, round=wire.round, entries=entries, done=wire.done
-    )
+    return _convert(GossipMessage, wire, entries=entries)
 
 
 def estimate_to_wire(
     swarm_id: str, estimate, counters: dict[str, int], particles: np.ndarray | None = None
 ) -> EstimateMsg:
     """An agent.robot.Estimate (+ counters, + optional particle snapshot) as an EstimateMsg."""
-    extra = {}
-    if particles is not None:
-        extra["particles"] = np.asarray(particles, dtype=np.float64)
-    return EstimateMsg(
-        swarm_id=swarm_id,
-        step=int(estimate.step),
-        robot_id=int(estimate.robot_id),
-        pose=np.asarray(estimate.pose, dtype=np.float64),
-        covariance=np.asarray(estimate.covariance, dtype=np.float64),
-        fused_probs=np.asarray(estimate.fused_probs, dtype=np.float64),
-        fused_owners=tuple(sorted(int(o) for o in estimate.fused_owners)),
-        counters=dict(counters),
-        own_probs=np.asarray(estimate.own_probs, dtype=np.float64),
-        status=str(estimate.status),
-        **extra,
+    return _convert(
+        EstimateMsg, estimate, swarm_id=swarm_id, counters=dict(counters), particles=particles
     )
