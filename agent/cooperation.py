@@ -80,14 +80,22 @@ def check_belief(
     """A clean BeliefSummary (the rules of world.checks.belief, inside `bounds` (xmin, ymin, xmax,
     ymax) when given) or InvalidInput("bad_belief")."""
     try:
-        position, covariance, confidence = checks.belief(
-            name, belief.position_m, belief.covariance_m2, belief.confidence, bounds
+        position = np.asarray(belief.position_m, dtype=np.float64)
+        covariance = np.asarray(belief.covariance_m2, dtype=np.float64)
+        confidence = checks.real(f"{name} confidence", belief.confidence)
+        if position.shape != (2,) or covariance.shape != (2, 2):
+            raise CheckError(
+                "bad_belief",
+                f"{name}: shapes {position.shape}, {covariance.shape}, expected (2,), (2, 2)",
+            )
+        values = checks.belief(
+            name, np.concatenate([position, covariance.reshape(4), [confidence]]), bounds
         )
-    except AttributeError as error:
-        raise InvalidInput("bad_belief", f"{name}: not a belief summary ({error})") from None
     except CheckError as error:
         raise InvalidInput("bad_belief", error.message) from None
-    return BeliefSummary(position, covariance, confidence)
+    except (AttributeError, TypeError, ValueError) as error:
+        raise InvalidInput("bad_belief", f"{name}: not a belief summary ({error})") from None
+    return BeliefSummary(values[:2], values[2:6].reshape(2, 2), float(values[6]))
 
 
 @dataclass(frozen=True)

@@ -44,7 +44,10 @@ def encode(msg: _Message) -> bytes:
         raise TypeError(f"encode() takes a protocol message, got {type(msg).__name__}")
     wire = {"schema": SCHEMA_VERSION, "kind": kind}
     for name, field_kind in msg.FIELDS:
-        field_kind.put(wire, name, getattr(msg, name))
+        if field_kind.plain:
+            wire[name] = getattr(msg, name)
+        else:
+            field_kind.put(wire, name, getattr(msg, name))
     data = msgpack.packb(wire, use_bin_type=True)
     if len(data) > MAX_MESSAGE_BYTES:
         raise ProtocolError(

@@ -28,7 +28,6 @@ import numpy as np
 from protocol.ids import check_swarm_id
 from protocol.limits import (
     ANGLE_ATOL_RAD,
-    BELIEF_FLOATS,
     MAX_CLASSES,
     MAX_COUNTERS,
     MAX_IMAGE_SIDE_PX,
@@ -38,7 +37,7 @@ from protocol.limits import (
     Limits,
 )
 from world import checks
-from world.checks import CheckError
+from world.checks import BELIEF_FLOATS, CheckError
 
 _MAX_PAIRS = MAX_ROBOTS * (MAX_ROBOTS - 1) // 2
 _COUNTER_NAME = re.compile(r"[a-z][a-z0-9_.]{0,47}")
@@ -50,6 +49,7 @@ class FieldKind:
     wire: object = "int"
     doc: str = ""
     probs = False  # a probability vector: its length is checked against Limits.n_classes
+    plain = True  # carried as it is stored (put/take not overridden): encode skips the call
 
     def check(self, name: str, value: object, msg: object) -> object:
         return value
@@ -65,6 +65,10 @@ class FieldKind:
 
     def robot_ids(self, value: object) -> tuple[int, ...]:
         return ()
+
+    def __init_subclass__(cls, **kwargs) -> None:
+        super().__init_subclass__(**kwargs)
+        cls.plain = cls.put is FieldKind.put and cls.take is FieldKind.take
 
     def check_limits(self, name: str, value: object, limits: Limits, msg: object) -> None:
         return None
@@ -350,12 +354,7 @@ class Belief(_OptionalFloats):
     doc = "(7,) float64 or nil"
 
     def check_array(self, name, value):
-        try:
-            array = checks.frozen_array(name, value, "float64", (BELIEF_FLOATS,))
-        except CheckError as error:
-            raise CheckError("bad_belief", error.message) from None
-        checks.belief(name, array[:2], array[2:6].reshape(2, 2), array[6])
-        return array
+        return checks.belief(name, value)
 
     def read(self, name, data):
         if len(data) != 8 * BELIEF_FLOATS:
@@ -366,7 +365,7 @@ class Belief(_OptionalFloats):
 
     def check_limits(self, name, value, limits, msg):
         if value is not None and limits.map_bounds is not None:
-            checks.belief(name, value[:2], value[2:6].reshape(2, 2), value[6], limits.map_bounds)
+            checks.on_map(name, value, limits.map_bounds)
 
 
 class OptionalStep(Step):

@@ -18,11 +18,6 @@ MAX_SNAPSHOT_PARTICLES = (
 )
 MAX_MESSAGE_BYTES = 1 << 18  # 256 KiB: a 256 x 256 x 3 image plus headroom
 ANGLE_ATOL_RAD = 1e-9  # yaw must lie in [-pi - atol, pi + atol]
-BELIEF_FLOATS = (
-    7  # gossip belief summary: x_m, y_m, cov_xx, cov_xy, cov_yx, cov_yy [m^2], confidence
-)
-MAX_BELIEF_ABS_M = 1e7  # |x|, |y| of a belief summary (also without map bounds)
-MAX_BELIEF_VARIANCE_M2 = 1e6  # (1 km)^2
 
 
 @dataclass(frozen=True)

@@ -79,7 +79,10 @@ class _Message:
     def from_wire(cls, fields: dict, limits: Limits) -> typing.Self:
         """The message from wire fields whose types are already checked (WIRE_TYPES)."""
         try:
-            values = {name: kind.take(name, fields, limits) for name, kind in cls.FIELDS}
+            values = {
+                name: fields[name] if kind.plain else kind.take(name, fields, limits)
+                for name, kind in cls.FIELDS
+            }
         except CheckError as error:
             raise ProtocolError.of(error) from None
         return cls(**values)

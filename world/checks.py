@@ -35,6 +35,7 @@ PROBABILITY_SUM_TOLERANCE = 1e-6
 #: it by index).
 STATUSES = ("global", "tracking", "lost")
 
+BELIEF_FLOATS = 7  # a belief summary: x_m, y_m, cov_xx, cov_xy, cov_yx, cov_yy [m^2], confidence
 MAX_BELIEF_ABS_M = 1e7  # |x|, |y| of a belief summary (also without map bounds)
 MAX_BELIEF_VARIANCE_M2 = 1e6  # (1 km)^2: a summary claiming more is absurd
 
@@ -56,6 +57,9 @@ def _shown(value: object) -> str:
 
 
 # ---- numbers ---------------------------------------------------------------------------------
+_PLAIN_INTEGER, _PLAIN_REAL = (int,), (float, int)  # type(True) is bool: not plain
+
+
 def number(
     name: str,
     value: object,
@@ -70,10 +74,11 @@ def number(
     """A finite real (an int if `integer`) within low..high (open ends as given), as float / int.
 
     Wrong type: 'malformed'; NaN, inf or out of range: `reason`."""
-    kind = numbers.Integral if integer else numbers.Real
-    if isinstance(value, (bool, np.bool_)) or not isinstance(value, kind):
-        what = "an integer" if integer else "a number"
-        raise CheckError("malformed", f"{name} must be {what}, got {_shown(value)}")
+    if type(value) not in (_PLAIN_INTEGER if integer else _PLAIN_REAL):  # the ABCs are slow
+        kind = numbers.Integral if integer else numbers.Real
+        if isinstance(value, (bool, np.bool_)) or not isinstance(value, kind):
+            what = "an integer" if integer else "a number"
+            raise CheckError("malformed", f"{name} must be {what}, got {_shown(value)}")
     value = int(value) if integer else float(value)
     if (
         (not integer and not math.isfinite(value))
@@ -137,6 +142,10 @@ def one_of(name: str, value: object, allowed: tuple) -> object:
 # ---- collections of ids ----------------------------------------------------------------------
 def sequence(name: str, value: object, max_len: int) -> list:
     """The items of a list-like value (not a str, bytes or dict), at most `max_len` of them."""
+    if type(value) in (list, tuple):
+        if len(value) > max_len:
+            raise CheckError("too_large", f"{name} has more than {max_len} items")
+        return list(value)
     if isinstance(value, (str, bytes, bytearray, dict)) or not isinstance(value, Iterable):
         raise CheckError("malformed", f"{name} must be a sequence, got {type(value).__name__}")
     items = []
@@ -221,8 +230,9 @@ def frozen_array(name: str, value: object, dtype: str, shape: tuple[int | None, 
     kinds = "u" if want.kind == "u" else "fiu"
     if array.dtype.kind not in kinds or (want.kind == "u" and array.dtype != want):
         raise CheckError("malformed", f"{name} must be {want.name}, got dtype {array.dtype}")
-    if array.ndim != len(shape) or any(
-        s is not None and s != n for s, n in zip(shape, array.shape)
+    if array.shape != shape and (
+        array.ndim != len(shape)
+        or any(s is not None and s != n for s, n in zip(shape, array.shape))
     ):
         raise CheckError("bad_value", f"{name} must have shape {shape}, got {array.shape}")
     if array.dtype != want or array.flags.writeable:
@@ -264,30 +274,20 @@ def covariance(name: str, value: object, size: int) -> np.ndarray:
 
 
 def belief(
-    name: str,
-    position_m: object,
-    covariance_m2: object,
-    confidence: object,
-    bounds: tuple[float, float, float, float] | None = None,
-) -> tuple[np.ndarray, np.ndarray, float]:
-    """A belief summary (agent/cooperation.py; on the wire GossipEntryWire.belief) as (position
-    (2,), covariance (2, 2), confidence), or CheckError('bad_belief'): finite; |x|, |y| <=
-    MAX_BELIEF_ABS_M and inside `bounds` (xmin, ymin, xmax, ymax) when given; covariance exactly
-    symmetric, positive semi-definite, variances <= MAX_BELIEF_VARIANCE_M2; confidence in [0, 1]."""
+    name: str, value: object, bounds: tuple[float, float, float, float] | None = None
+) -> np.ndarray:
+    """A belief summary (agent/cooperation.py; on the wire GossipEntryWire.belief) as a read-only
+    (BELIEF_FLOATS,) float64 vector [x_m, y_m, cov_xx, cov_xy, cov_yx, cov_yy, confidence], or
+    CheckError('bad_belief'): finite; |x|, |y| <= MAX_BELIEF_ABS_M and on `bounds` (`on_map`) when
+    given; covariance exactly symmetric, positive semi-definite, variances <=
+    MAX_BELIEF_VARIANCE_M2; confidence in [0, 1]."""
     try:
-        position = frozen_array(f"{name} position", position_m, "float64", (2,))
-        cov = frozen_array(f"{name} covariance", covariance_m2, "float64", (2, 2))
-        confidence = real(f"{name} confidence", confidence)
+        array = frozen_array(name, value, "float64", (BELIEF_FLOATS,))
     except CheckError as error:
         raise CheckError("bad_belief", error.message) from None
-    x, y = float(position[0]), float(position[1])
-    cxx, cxy, cyx, cyy = (float(v) for v in cov.reshape(4))
+    x, y, cxx, cxy, cyx, cyy, confidence = array.tolist()
     if max(abs(x), abs(y)) > MAX_BELIEF_ABS_M:
         raise CheckError("bad_belief", f"{name}: position ({x}, {y}) is absurd")
-    if bounds is not None:
-        xmin, ymin, xmax, ymax = bounds
-        if not (xmin <= x <= xmax and ymin <= y <= ymax):
-            raise CheckError("bad_belief", f"{name}: position ({x}, {y}) is off the map")
     if cxy != cyx:
         raise CheckError("bad_belief", f"{name}: covariance is not symmetric ({cxy} != {cyx})")
     if cxx < 0.0 or cyy < 0.0 or cxx * cyy - cxy * cxy < -1e-12 * max(1.0, cxx * cyy):
@@ -296,7 +296,17 @@ def belief(
         raise CheckError("bad_belief", f"{name}: variance over {MAX_BELIEF_VARIANCE_M2} m^2")
     if not 0.0 <= confidence <= 1.0:
         raise CheckError("bad_belief", f"{name}: confidence {confidence} not in [0, 1]")
-    return position, cov, confidence
+    if bounds is not None:
+        on_map(name, array, bounds)
+    return array
+
+
+def on_map(name: str, belief: np.ndarray, bounds: tuple[float, float, float, float]) -> None:
+    """A checked belief summary's position lies in `bounds` (xmin, ymin, xmax, ymax) [m]."""
+    xmin, ymin, xmax, ymax = bounds
+    x, y = float(belief[0]), float(belief[1])
+    if not (xmin <= x <= xmax and ymin <= y <= ymax):
+        raise CheckError("bad_belief", f"{name}: position ({x}, {y}) is off the map")
 
 
 # ---- config dataclasses (run once, in their own __post_init__) -------------------------------
