@@ -22,7 +22,7 @@ import sys
 from pathlib import Path
 
 _HERE = Path(__file__).resolve().parent
-_SOURCES = ("facade_kernels.py", "facade_index.py", "facade_aot.py")
+_SOURCES = ("facade_kernels.py", "facade_rules.py", "facade_index.py", "facade_aot.py")
 # argument types of agent.facade_kernels.cast_rays, as agent.facade_index.GridFacadeIndex._cast
 # passes them
 CAST_RAYS_SIGNATURE = (

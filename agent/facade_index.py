@@ -21,6 +21,7 @@ import math
 import numpy as np
 
 from agent import facade_aot
+from agent.facade_rules import INSIDE_BACK_FACE, INSIDE_NONE, INSIDE_PARITY
 from world.city_map import CityMap, MapError
 from world.geometry import MIN_HIT_DISTANCE_M, PARALLEL_EPS
 
@@ -32,7 +33,6 @@ BACKENDS = ("aot", "numba", "numpy")
 # of the slab distances is ~1e-12 m on maps of 100 km), and never "beyond the best hit" when it
 # ties.
 BOX_MARGIN_M = 1e-6
-INSIDE_NONE, INSIDE_BACK_FACE, INSIDE_PARITY = 0, 1, 2  # inside rules of the compiled cast_rays
 # the grid's (cells, K) facade table may use at most this much memory; a larger map is refused
 GRID_MEMORY_BUDGET_BYTES = 512 * 2**20
 

@@ -25,7 +25,7 @@ import math
 import numpy as np
 from numba import njit
 
-from agent.facade_index import INSIDE_BACK_FACE, INSIDE_PARITY
+from agent.facade_rules import INSIDE_BACK_FACE, INSIDE_PARITY
 from world.geometry import MIN_HIT_DISTANCE_M, PARALLEL_EPS
 
 

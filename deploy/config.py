@@ -98,6 +98,31 @@ class RunConfig:
 
 
 # ---- files ----------------------------------------------------------------------------------
+MAX_SEEDS = 10000
+
+
+def parse_seeds(text: str) -> list[int]:
+    """Seeds from "1000-1019", "3,5,8" or "0-3,10" (ranges inclusive, order kept, no repeats);
+    ValueError if bad."""
+    seeds: list[int] = []
+    for item in (part.strip() for part in str(text).split(",")):
+        if not item:
+            raise ValueError(f"empty item in seed list {text!r}")
+        low, dash, high = item.partition("-")
+        try:
+            first, last = int(low), int(high) if dash else int(low)
+        except ValueError:
+            raise ValueError(f"seed item {item!r} is not an integer or a range A-B") from None
+        if first < 0 or last < first:
+            raise ValueError(f"seed range {item!r} must be 0 <= A <= B")
+        if len(seeds) + last - first + 1 > MAX_SEEDS:
+            raise ValueError(f"more than {MAX_SEEDS} seeds in {text!r}")
+        seeds.extend(range(first, last + 1))
+    if len(set(seeds)) != len(seeds):
+        raise ValueError(f"seed list {text!r} repeats a seed")
+    return seeds
+
+
 def read_toml_file(path: str | Path, what: str, error: type[Exception] = ConfigError) -> dict:
     """The table of the TOML file at ``path``; ``error(one line naming the file)`` if it cannot be
     read.

@@ -24,15 +24,49 @@ robots (``gossip_rounds``: the maximum); the world process adds its own as ``wor
 from __future__ import annotations
 
 from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field
 
 import numpy as np
 
-from deploy.runs.run_log import MISSING_LABEL, StepRecord, probs_to_label
+from world.city_map import NONE_LABEL
 from world.link_events import LinkEvent
 
 GOSSIP_ROUNDS = "gossip_rounds"
 ENTRIES_KNOWN = "entries_known"
 GOSSIP_DROP_PREFIX = "gossip_drop_"
+MISSING_LABEL = -2  # the robot produced no estimate at this step
+
+
+@dataclass
+class StepRecord:
+    """What one lockstep step produced (ground truth + every robot's estimate)."""
+
+    step: int
+    time_s: float
+    true_poses: np.ndarray  # (n, 3)
+    true_labels: np.ndarray  # (n,)
+    alive: np.ndarray  # (n,) bool
+    adjacency: np.ndarray  # (n, n) bool
+    components: list  # list of lists of ids
+    est_poses: np.ndarray  # (n, 3) NaN where missing
+    est_covariances: np.ndarray  # (n, 3, 3) NaN where missing
+    own_labels: np.ndarray  # (n,)
+    fused_labels: np.ndarray  # (n,)
+    fused_owners: list  # per robot: list of ids ([] where missing)
+    gossip_counters: dict = field(default_factory=dict)
+    link_events: list = field(default_factory=list)  # events applied before this step
+    particles: np.ndarray | None = None  # robot 0's (subsampled) particles at snapshot steps
+    status: list | None = (
+        None  # per robot: one of STATUSES, "" where missing (None: all "tracking")
+    )
+
+
+def probs_to_label(probs: np.ndarray | None, n_landmarks: int) -> int:
+    """Argmax of a probability vector as a building id; the extra last class is NONE_LABEL."""
+    if probs is None:
+        return MISSING_LABEL
+    best = int(np.argmax(np.asarray(probs)))
+    return best if best < n_landmarks else NONE_LABEL
 
 
 def events_by_step(events: Iterable[LinkEvent]) -> dict[int, list[LinkEvent]]:

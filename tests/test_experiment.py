@@ -8,8 +8,7 @@ from typer.testing import CliRunner
 
 import deploy.sim.in_process as sim
 from deploy.cli.app import app
-from deploy.cli.common import parse_seeds
-from deploy.config import ConfigError, RunConfig, load_config
+from deploy.config import ConfigError, RunConfig, load_config, parse_seeds
 from deploy.sim.experiment import results_markdown, summarize, t_interval_95
 from world.config import FORMATION_PRESETS
 

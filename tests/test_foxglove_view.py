@@ -265,7 +265,8 @@ def test_trajectory_figure_draws_global_localization_light_and_marks_convergence
         converged_from,
         plot_trajectories,
     )
-    from deploy.runs.run_log import RunLogBuilder, StepRecord
+    from deploy.runs.run_log import RunLogBuilder
+    from deploy.step import StepRecord
     from deploy.viewer.colours import robot_colour_hex
 
     k_steps, n = 10, 2
@@ -316,7 +317,7 @@ def test_recorder_serves_its_channels_live(tmp_path):
     message."""
 
     from deploy.runs.recorder import Recorder
-    from deploy.runs.run_log import StepRecord
+    from deploy.step import StepRecord
 
     with socket.socket() as probe:
         probe.bind(("127.0.0.1", 0))
@@ -368,7 +369,7 @@ def test_recorder_serves_its_channels_live(tmp_path):
 def test_status_changes_are_logged_once_each():
     """Robot 1 goes global -> tracking -> lost, robot 0 loses its estimate then is removed: one line
     per change."""
-    from deploy.runs.run_log import StepRecord
+    from deploy.step import StepRecord
     from deploy.viewer.scene import SceneEncoder
 
     encoder = SceneEncoder({"n_robots": 2}, images=False)

@@ -1,16 +1,19 @@
-"""No import cycle among our modules (agent/, world/, protocol/, deploy/): module-level imports
-only.
+"""No import cycle among our modules (agent/, world/, protocol/, deploy/), lazy imports included.
 
 Every module is parsed (AST, nothing imported); `import a.b` and `from a.b import c` count as an
 edge to a.b, or to a.b.c when c is a submodule; not to the importer's own packages, which Python has
-always started to initialise before it. An import inside a function or class body is not an
-edge: it runs later, when the importer is complete (such imports are kept only where deliberate).
+always started to initialise before it. Two graphs are checked: module-level imports (a cycle there
+can fail at import time), and all imports, those inside functions too (an import kept lazy to delay
+a heavy library still makes the two modules depend on each other: such a cycle is a design knot,
+not a start-up trick).
 """
 
 from __future__ import annotations
 
 import ast
 from pathlib import Path
+
+import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("agent", "world", "protocol", "deploy")
@@ -35,15 +38,15 @@ def _resolve(module: str, current: str, level: int, is_package: bool) -> str:
     return ".".join(base + ([module] if module else []))
 
 
-def module_imports(name: str, path: Path, known: set[str]) -> set[str]:
+def module_imports(name: str, path: Path, known: set[str], lazy: bool = False) -> set[str]:
     """Our modules that `name` imports at module level (top-level statements, incl. if/try
-    blocks)."""
+    blocks); with `lazy`, also inside functions and class bodies."""
     tree = ast.parse(path.read_text(), filename=str(path))
     edges: set[str] = set()
     pending = list(tree.body)
     while pending:
         node = pending.pop()
-        if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)):
+        if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)) and not lazy:
             continue
         if isinstance(node, ast.Import):
             targets = [alias.name for alias in node.names]
@@ -91,10 +94,10 @@ def find_cycle(graph: dict[str, set[str]]) -> list[str] | None:
     return None
 
 
-def import_graph() -> dict[str, set[str]]:
+def import_graph(lazy: bool = False) -> dict[str, set[str]]:
     files = module_files()
     known = set(files)
-    return {name: module_imports(name, path, known) for name, path in files.items()}
+    return {name: module_imports(name, path, known, lazy) for name, path in files.items()}
 
 
 def test_finder_reports_a_hand_built_cycle():
@@ -111,10 +114,24 @@ def test_submodule_imports_count_as_edges(tmp_path):
     )
     assert module_imports("probe", path, known) == {"world.city_map", "world.config", "world.env"}
     assert module_imports("world.env", path, known) == {"world.city_map", "world.config"}
+    everything = {"world.city_map", "world.config", "world.env", "world.robots"}
+    assert module_imports("probe", path, known | {"world.robots"}, lazy=True) == everything
 
 
-def test_no_import_cycle_among_our_modules():
-    graph = import_graph()
+def test_lazy_imports_in_methods_and_nested_blocks_count(tmp_path):
+    path = tmp_path / "probe.py"
+    path.write_text(
+        "class K:\n    def m(self):\n        if True:\n            from a import b\n"
+        "def f():\n    try:\n        import a.c\n    except ImportError:\n        pass\n"
+    )
+    known = {"a", "a.b", "a.c"}
+    assert module_imports("probe", path, known) == set()
+    assert module_imports("probe", path, known, lazy=True) == {"a.b", "a.c"}
+
+
+@pytest.mark.parametrize("lazy", [False, True], ids=["module_level", "lazy_included"])
+def test_no_import_cycle_among_our_modules(lazy):
+    graph = import_graph(lazy)
     assert len(graph) > 50  # every package was read
     cycle = find_cycle(graph)
     assert cycle is None, "import cycle: " + " -> ".join(cycle)

@@ -6,14 +6,9 @@ import numpy as np
 import pytest
 
 from deploy.runs.metrics import compute_metrics, convergence_steps, metrics_json, position_errors_m
-from deploy.runs.run_log import (
-    MISSING_LABEL,
-    NONE_LABEL,
-    RunLog,
-    RunLogBuilder,
-    StepRecord,
-    probs_to_label,
-)
+from deploy.runs.run_log import RunLog, RunLogBuilder
+from deploy.step import MISSING_LABEL, StepRecord, probs_to_label
+from world.city_map import NONE_LABEL
 
 
 def make_log(errors_m: np.ndarray, own=None, fused=None, labels=None, missing=()) -> "RunLog":

@@ -5,7 +5,8 @@ import pytest
 
 from deploy.runs.metrics import compute_metrics, metrics_json
 from deploy.runs.recorder import Recorder, read_recording
-from deploy.runs.run_log import MISSING_LABEL, RunLogBuilder, StepRecord
+from deploy.runs.run_log import RunLogBuilder
+from deploy.step import MISSING_LABEL, StepRecord
 
 N = 3
 META = {

@@ -18,12 +18,12 @@ logits by 1e-4); probabilities then equal torch's within 1e-5 on rendered images
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import json
 from pathlib import Path
 
 import numpy as np
 
+from agent.classifier.card import card_path, file_sha256, onnx_path, read_card
 from agent.classifier.dataset import NONE_CLASS_NAME, class_names_for
 from world.city_map import CityMap
 from world.config import CameraConfig
@@ -33,33 +33,6 @@ def default_model_path() -> Path:
     """The shipped model for the default map (``agent/models/default.pt``; its ONNX export beside
     it)."""
     return Path(__file__).resolve().parent.parent / "models" / "default.pt"
-
-
-def card_path(model_path: str | Path) -> Path:
-    return Path(model_path).with_suffix(".json")
-
-
-def onnx_path(model_path: str | Path) -> Path:
-    return Path(model_path).with_suffix(".onnx")
-
-
-def file_sha256(path: str | Path) -> str:
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
-
-
-def read_card(model_path: str | Path) -> dict:
-    """The model card beside ``model_path``; missing / not JSON / not an object -> ValueError naming
-    it."""
-    card_file = card_path(model_path)
-    if not card_file.is_file():
-        raise ValueError(f"model card {card_file} (beside {Path(model_path).name}) does not exist")
-    try:
-        card = json.loads(card_file.read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as error:
-        raise ValueError(f"model card {card_file} is not valid JSON: {error}") from None
-    if not isinstance(card, dict):
-        raise ValueError(f"model card {card_file} must hold a JSON object")
-    return card
 
 
 def softmax_float64(logits: np.ndarray) -> np.ndarray:

@@ -18,7 +18,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from agent.classifier.inference import card_path, file_sha256, onnx_path, read_card
+from agent.classifier.card import card_path, file_sha256, onnx_path, read_card
 
 MODEL_FORMAT = "swarm-landmark-cnn/1"
 ONNX_OPSET = 17

@@ -35,7 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
-from deploy.runs.run_log import StepRecord
+from deploy.step import StepRecord
 from protocol.zenoh_config import free_tcp_port
 
 SUBPROTOCOL = "foxglove.sdk.v1"

@@ -20,6 +20,7 @@ from agent.classifier.calibration import (
     training_validation_indices,
     view_calibration_record,
 )
+from agent.classifier.card import card_path
 from agent.classifier.dataset import (
     LandmarkDataset,
     dataset_path,
@@ -28,7 +29,8 @@ from agent.classifier.dataset import (
 )
 from agent.classifier.evaluate import evaluate_classifier, evaluate_probabilities, plot_confusion
 from agent.classifier.inference import LandmarkClassifier, default_model_path
-from deploy.cli.common import fail, load_map_or_default, need_file, parse_seeds
+from deploy.cli.common import fail, load_map_or_default, need_file
+from deploy.config import parse_seeds
 from world.config import WorldConfig
 
 app = typer.Typer(no_args_is_help=True, rich_markup_mode=None)
@@ -253,9 +255,6 @@ def calibrate(
 ) -> None:
     """Fit the softmax temperature on the training run's validation split; store it in the model
     card."""
-    # lazy import: loads torch only when this command runs (swarm start-up time)
-    from agent.classifier.model import card_path
-
     try:
         classifier = LandmarkClassifier.load(model, load_map_or_default(map_path))
         train_set = LandmarkDataset.load(resolve_dataset_file(data, "train"))
@@ -375,8 +374,6 @@ def calibrate_views(
     except (ConfigError, ValueError) as error:
         raise fail(str(error)) from None
     record.update({"seeds": seeds, "formations": formations, "steps": steps})
-    from agent.classifier.model import card_path  # lazy: imports torch
-
     card = dict(classifier.card)
     card["view_calibration"] = record
     path = card_path(model)

@@ -21,14 +21,13 @@ from deploy.cli.common import (
     build_config,
     fmt,
     need_file,
-    parse_seeds,
     prepare_run_folder,
     resolve_run,
     summary_table,
 )
 from deploy.cli.common import fail as _fail
 from deploy.cli.live_options import LiveOption, NoImagesOption, checked_live_port
-from deploy.config import ConfigError, RunConfig
+from deploy.config import ConfigError, RunConfig, parse_seeds
 from deploy.runs.run_folder import write_run_outputs
 from deploy.sim.experiment import run_experiment
 from deploy.viewer.live import LiveViewError

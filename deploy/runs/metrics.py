@@ -31,7 +31,8 @@ from pathlib import Path
 
 import numpy as np
 
-from deploy.runs.run_log import MISSING_LABEL, STATUSES, RunLog
+from deploy.runs.run_log import STATUSES, RunLog
+from deploy.step import MISSING_LABEL
 
 CONVERGED_ERROR_M = 2.0
 CONVERGED_WINDOW_FRACTION = 0.1

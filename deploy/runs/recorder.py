@@ -32,7 +32,8 @@ from mcap.records import Channel, Message
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
-from deploy.runs.run_log import STATUSES, MISSING_LABEL, RunLog, RunLogBuilder, StepRecord
+from deploy.runs.run_log import STATUSES, RunLog, RunLogBuilder
+from deploy.step import MISSING_LABEL, StepRecord
 from deploy.viewer.live import LiveView
 
 _NUM = {"type": "number"}

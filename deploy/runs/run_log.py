@@ -27,11 +27,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from deploy.step import StepRecord
 from protocol.limits import MAX_SNAPSHOT_PARTICLES
 from world.checks import STATUSES  # EstimateMsg.status; index = RunLog.status code
-from world.city_map import NONE_LABEL
 
-MISSING_LABEL = -2  # the robot produced no estimate at this step
 SNAPSHOT_FRACTIONS = (0.0, 0.25, 0.5, 0.75, 1.0)
 
 
@@ -51,14 +50,6 @@ def subsample_particles(particles: np.ndarray, limit: int = MAX_SNAPSHOT_PARTICL
         return p.copy()
     index = np.linspace(0, len(p) - 1, limit).round().astype(np.int64)
     return p[index]
-
-
-def probs_to_label(probs: np.ndarray | None, n_landmarks: int) -> int:
-    """Argmax of a probability vector as a building id; the extra last class is NONE_LABEL."""
-    if probs is None:
-        return MISSING_LABEL
-    best = int(np.argmax(np.asarray(probs)))
-    return best if best < n_landmarks else NONE_LABEL
 
 
 @dataclass
@@ -96,30 +87,6 @@ class RunLog:
     @property
     def seed(self) -> int:
         return int(self.metadata["seed"])
-
-
-@dataclass
-class StepRecord:
-    """What one lockstep step produced (ground truth + every robot's estimate)."""
-
-    step: int
-    time_s: float
-    true_poses: np.ndarray  # (n, 3)
-    true_labels: np.ndarray  # (n,)
-    alive: np.ndarray  # (n,) bool
-    adjacency: np.ndarray  # (n, n) bool
-    components: list  # list of lists of ids
-    est_poses: np.ndarray  # (n, 3) NaN where missing
-    est_covariances: np.ndarray  # (n, 3, 3) NaN where missing
-    own_labels: np.ndarray  # (n,)
-    fused_labels: np.ndarray  # (n,)
-    fused_owners: list  # per robot: list of ids ([] where missing)
-    gossip_counters: dict = field(default_factory=dict)
-    link_events: list = field(default_factory=list)  # events applied before this step
-    particles: np.ndarray | None = None  # robot 0's (subsampled) particles at snapshot steps
-    status: list | None = (
-        None  # per robot: one of STATUSES, "" where missing (None: all "tracking")
-    )
 
 
 def status_codes(record: StepRecord, n: int) -> list[int]:

@@ -26,8 +26,7 @@ import numpy as np
 from agent.config import FusionConfig
 from agent.fusion import fuse
 from agent.gossip import GossipEntry
-from deploy.cli.common import parse_seeds
-from deploy.config import RunConfig
+from deploy.config import RunConfig, parse_seeds
 from world.comm_graph import hop_distances
 
 

@@ -25,14 +25,8 @@ from agent.gossip import run_lockstep_gossip
 from deploy.config import RunConfig
 from deploy.run_setup import load_city, load_classifier, make_pipelines, run_metadata
 from deploy.runs.recorder import Recorder
-from deploy.runs.run_log import (
-    RunLog,
-    RunLogBuilder,
-    StepRecord,
-    snapshot_steps,
-    subsample_particles,
-)
-from deploy.step import advance_world, events_by_step, robot_counters, step_record
+from deploy.runs.run_log import RunLog, RunLogBuilder, snapshot_steps, subsample_particles
+from deploy.step import StepRecord, advance_world, events_by_step, robot_counters, step_record
 from world.env import SwarmWorld
 from world.link_events import LinkEvent
 

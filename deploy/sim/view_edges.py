@@ -22,8 +22,7 @@ import json
 
 import numpy as np
 
-from deploy.cli.common import parse_seeds
-from deploy.config import RunConfig
+from deploy.config import RunConfig, parse_seeds
 from deploy.sim.fusion_replay import capture
 
 RAY_OFFSETS_DEG = (-25.0, -20.0, -15.0, -10.0, -5.0, 0.0, 5.0, 10.0, 15.0, 20.0, 25.0)

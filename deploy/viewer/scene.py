@@ -64,7 +64,7 @@ from foxglove.messages import (
     Vector3,
 )
 
-from deploy.runs.run_log import StepRecord
+from deploy.step import StepRecord
 from deploy.viewer.colours import robot_colour_rgb
 
 FRAME_MAP = "map"
