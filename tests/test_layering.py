@@ -2,8 +2,11 @@
 see.
 
 - Nothing outside ``protocol/`` imports msgpack or builds a ``swarm/...`` key string.
-- ``agent/`` imports neither zenoh nor typer (nor the wire, the CLI or the world's ground-truth
-  modules): from ``world`` only ``world.city_map`` and ``world.config``.
+- Every module of every package imports only what ARCHITECTURE.md's package table lets its package
+  import (the standard library aside): ``agent/`` neither zenoh nor typer nor the wire, and from
+  ``world`` only the modules the table names (no ground truth); ``protocol/`` of ours only
+  ``world.checks``; ``world/`` nothing of ours. Inside ``deploy/``, each part imports only the parts
+  the second table lets it (one direction: no part imports one that imports it back).
 - Robots never see ground truth: SensorFrame and Observation carry exactly the sensor fields, and
   the agent process decodes only frames, gossip and world control and never passes a true label.
 """
@@ -12,6 +15,8 @@ from __future__ import annotations
 
 import ast
 import dataclasses
+import re
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -48,6 +53,17 @@ def imported_modules(tree: ast.AST) -> set[str]:
             names.update(alias.name for alias in node.names)
         elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
             names.add(node.module)
+    return names
+
+
+def imported_paths(tree: ast.AST) -> set[str]:
+    """Like imported_modules, with ``from a import b`` as ``a.b`` (b may be a submodule)."""
+    names = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            names.update(alias.name for alias in node.names)
+        elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+            names.update(f"{node.module}.{alias.name}" for alias in node.names)
     return names
 
 
@@ -99,6 +115,7 @@ def test_scanners_find_imports_and_key_strings():
         '    return f"swarm/{i}/frame", "swarm/all"\n'
     )
     assert imported_modules(tree) == {"msgpack", "zenoh"}
+    assert imported_paths(tree) == {"msgpack", "zenoh.open"}
     assert [text for _, text in key_strings(tree)] == ["swarm/", "swarm/all"]
 
 
@@ -114,16 +131,81 @@ def test_only_protocol_knows_the_wire(path):
     assert key_strings(tree) == [], "builds key strings (use protocol.SwarmKeys)"
 
 
-# ---- the maths is free of I/O --------------------------------------------------------------------
-@pytest.mark.parametrize("path", sources("agent"), ids=lambda p: str(p.relative_to(ROOT)))
-def test_agent_imports_no_middleware_no_cli_and_no_ground_truth_modules(path):
-    modules = imported_modules(parse(path))
-    top = {m.split(".")[0] for m in modules}
-    assert not top & {"zenoh", "typer", "rich", "msgpack", "protocol", "deploy"}, sorted(top)
-    world = {m for m in modules if m.split(".")[0] == "world"}
-    assert world <= {"world.city_map", "world.config", "world.config_checks", "world.geometry"}, (
-        sorted(world)
-    )
+# ---- every package imports what ARCHITECTURE.md's table says ----------------------------------
+ARCHITECTURE = ROOT / "ARCHITECTURE.md"
+OURS = ("agent", "world", "protocol", "deploy")
+
+
+def table_rows(first_cell: str) -> dict[str, set[str]]:
+    """ARCHITECTURE.md table rows whose first cell matches `first_cell` (a regex with one group):
+    that group -> the backticked names of the row's last cell."""
+    rows = {}
+    for line in ARCHITECTURE.read_text(encoding="utf-8").splitlines():
+        cells = [cell.strip() for cell in line.strip().strip("|").split("|")]
+        match = re.fullmatch(first_cell, cells[0]) if len(cells) >= 2 else None
+        if match:
+            rows[match.group(1)] = set(re.findall(r"`([A-Za-z_][\w.]*)`", cells[-1]))
+    return rows
+
+
+def allowed(module: str, names: set[str]) -> bool:
+    return any(module == name or module.startswith(name + ".") for name in names)
+
+
+PACKAGE_TABLE = table_rows(r"`(\w+)/`")
+DEPLOY_TABLE = table_rows(r"`(\w+)`")  # the second table: parts of deploy/
+
+
+def deploy_part(path: Path) -> str:
+    parts = path.relative_to(ROOT / "deploy").with_suffix("").parts
+    return parts[0]
+
+
+DEPLOY_SOURCES = [p for p in sources("deploy") if p != ROOT / "deploy" / "__init__.py"]
+
+
+def test_architecture_tables_name_every_package_and_every_part_of_deploy():
+    assert set(PACKAGE_TABLE) == set(OURS)
+    parts = {deploy_part(path) for path in DEPLOY_SOURCES}
+    assert parts == set(DEPLOY_TABLE), sorted(parts ^ set(DEPLOY_TABLE))
+    assert allowed("world.checks", PACKAGE_TABLE["protocol"])
+    assert not allowed("agent.fusion", PACKAGE_TABLE["protocol"])
+    assert not allowed("world.env", PACKAGE_TABLE["agent"])
+
+
+@pytest.mark.parametrize("path", sources(*OURS), ids=lambda p: str(p.relative_to(ROOT)))
+def test_every_module_imports_only_what_its_package_may(path):
+    package = path.relative_to(ROOT).parts[0]
+    may = PACKAGE_TABLE[package]
+    for module in sorted(imported_paths(parse(path))):
+        top = module.split(".")[0]
+        if top in sys.stdlib_module_names or top in (package, "__future__"):
+            continue
+        assert allowed(module, may), f"{package}/ may not import {module} (ARCHITECTURE.md)"
+
+
+@pytest.mark.parametrize("path", DEPLOY_SOURCES, ids=lambda p: str(p.relative_to(ROOT)))
+def test_every_part_of_deploy_imports_only_the_parts_it_may(path):
+    part = deploy_part(path)
+    may = DEPLOY_TABLE[part]
+    for module in sorted(imported_paths(parse(path))):
+        names = module.split(".")
+        if names[0] != "deploy" or names[1] == part:
+            continue
+        assert names[1] in may, f"deploy/{part} may not import {module} (ARCHITECTURE.md)"
+
+
+def test_agent_imports_no_middleware_no_cli_no_wire():
+    assert not {"zenoh", "typer", "rich", "msgpack", "protocol", "deploy"} & PACKAGE_TABLE["agent"]
+    assert {m for m in PACKAGE_TABLE["agent"] if m.startswith("world")} == {
+        "world.checks",
+        "world.city_map",
+        "world.config",
+        "world.geometry",
+    }
+    for path in sources("protocol"):
+        if "zenoh" in {m.split(".")[0] for m in imported_modules(parse(path))}:
+            assert path.name == "zenoh_config.py", "protocol/ imports zenoh for the config only"
 
 
 # ---- robots never see ground truth ---------------------------------------------------------------
