@@ -45,25 +45,18 @@ def sources(*packages: str) -> list[Path]:
     return files
 
 
-def imported_modules(tree: ast.AST) -> set[str]:
-    """Absolute module names imported anywhere in ``tree`` (also inside functions)."""
+def imported_modules(tree: ast.AST, with_names: bool = False) -> set[str]:
+    """Absolute module names imported anywhere in ``tree`` (also inside functions); `with_names`:
+    ``from a import b`` as ``a.b`` (b may be a submodule)."""
     names = set()
     for node in ast.walk(tree):
         if isinstance(node, ast.Import):
             names.update(alias.name for alias in node.names)
         elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
-            names.add(node.module)
-    return names
-
-
-def imported_paths(tree: ast.AST) -> set[str]:
-    """Like imported_modules, with ``from a import b`` as ``a.b`` (b may be a submodule)."""
-    names = set()
-    for node in ast.walk(tree):
-        if isinstance(node, ast.Import):
-            names.update(alias.name for alias in node.names)
-        elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
-            names.update(f"{node.module}.{alias.name}" for alias in node.names)
+            if with_names:
+                names.update(f"{node.module}.{alias.name}" for alias in node.names)
+            else:
+                names.add(node.module)
     return names
 
 
@@ -115,7 +108,7 @@ def test_scanners_find_imports_and_key_strings():
         '    return f"swarm/{i}/frame", "swarm/all"\n'
     )
     assert imported_modules(tree) == {"msgpack", "zenoh"}
-    assert imported_paths(tree) == {"msgpack", "zenoh.open"}
+    assert imported_modules(tree, with_names=True) == {"msgpack", "zenoh.open"}
     assert [text for _, text in key_strings(tree)] == ["swarm/", "swarm/all"]
 
 
@@ -177,7 +170,7 @@ def test_architecture_tables_name_every_package_and_every_part_of_deploy():
 def test_every_module_imports_only_what_its_package_may(path):
     package = path.relative_to(ROOT).parts[0]
     may = PACKAGE_TABLE[package]
-    for module in sorted(imported_paths(parse(path))):
+    for module in sorted(imported_modules(parse(path), with_names=True)):
         top = module.split(".")[0]
         if top in sys.stdlib_module_names or top in (package, "__future__"):
             continue
@@ -188,7 +181,7 @@ def test_every_module_imports_only_what_its_package_may(path):
 def test_every_part_of_deploy_imports_only_the_parts_it_may(path):
     part = deploy_part(path)
     may = DEPLOY_TABLE[part]
-    for module in sorted(imported_paths(parse(path))):
+    for module in sorted(imported_modules(parse(path), with_names=True)):
         names = module.split(".")
         if names[0] != "deploy" or names[1] == part:
             continue
