@@ -8,6 +8,7 @@ robots of its connected component: split while partitioned, all five again after
 
 from __future__ import annotations
 
+import inspect
 import os
 import re
 import subprocess
@@ -18,6 +19,7 @@ import pytest
 from helpers_processes import assert_no_orphans, make_untrained_model, swarm_cli, unique_swarm_id
 from typer.testing import CliRunner
 
+from deploy.cli import link as cli_link
 from deploy.cli.app import app
 from deploy.config import load_scenario
 from deploy.runs.recorder import read_recording
@@ -113,6 +115,77 @@ def test_cli_without_swarm_id_or_endpoint_says_what_to_export():
     assert result.exit_code == 2 and "SWARM_ID" in result.stderr
     result = runner.invoke(app, ["link", "list", "--swarm-id", "demo"], env={"SWARM_CONNECT": None})
     assert result.exit_code == 2 and "SWARM_CONNECT" in result.stderr
+
+
+SHARED = ["--swarm-id", "--connect", "--timeout-s", "--zenoh-config", "--secure", "--at-step"]
+
+
+def test_shared_options_are_declared_once_and_listed_in_every_commands_help():
+    overview = runner.invoke(app, ["link", "--help"], env={"COLUMNS": "200"})
+    assert overview.exit_code == 0 and all(option in overview.output for option in SHARED)
+    for action in (*CLI_ACTIONS, "play"):
+        result = runner.invoke(app, ["link", action, "--help"], env={"COLUMNS": "200"})
+        assert result.exit_code == 0, result.output
+        shared = result.output.split("Options of `swarm link`")[1]
+        assert all(option in shared for option in SHARED), (action, result.output)
+    for command in cli_link.app.registered_commands:  # no command declares them again
+        names = set(inspect.signature(command.callback).parameters)
+        assert not names & {"swarm_id", "connect", "timeout_s", "zenoh_config", "secure"}, names
+
+
+@pytest.mark.parametrize(
+    "args",
+    [
+        ["link", "--swarm-id", "Bad Id", "heal"],  # before the command
+        ["link", "heal", "--swarm-id", "Bad Id"],  # after it, as before issue 22
+        ["link", "heal", "--swarm-id=Bad Id"],
+        [
+            "link",
+            "--timeout-s",
+            "3",
+            "heal",
+            "--connect",
+            "tcp/127.0.0.1:9",
+            "--swarm-id",
+            "Bad Id",
+        ],
+    ],
+)
+def test_shared_options_work_before_or_after_the_command(args):
+    result = runner.invoke(app, args, env={"SWARM_ID": None, "SWARM_CONNECT": "tcp/127.0.0.1:9"})
+    assert result.exit_code == 2
+    assert result.stderr.strip().splitlines() == [
+        "error: --swarm-id: swarm_id 'Bad Id' must match [a-z0-9_-]{1,32}"
+    ]
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["list", "--at-step", "3"], "swarm link list takes no --at-step (it changes nothing)"),
+        (["play", "x.toml", "--at-step", "3"], "swarm link play takes no --at-step"),
+        (["cut", "0", "1", "--swarm-id"], "Option '--swarm-id' requires an argument"),
+        (["cut", "0", "1", "--at-step", "0"], "--at-step"),
+    ],
+)
+def test_shared_option_misuse_is_one_line(args, message):
+    env = {"SWARM_ID": "demo", "SWARM_CONNECT": "tcp/127.0.0.1:7447"}
+    result = runner.invoke(app, ["link", *args], env=env)
+    assert result.exit_code == 2, result.output
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: ") and message in lines[0], lines
+
+
+def test_moving_shared_options_keeps_words_and_stops_at_double_dash():
+    names = {"--swarm-id", "--at-step"}
+    commands = {"cut", "heal"}
+    assert cli_link._shared_options_first(
+        ["cut", "-1", "2", "--at-step", "5"], commands, names
+    ) == ["--at-step", "5", "cut", "-1", "2"]
+    assert cli_link._shared_options_first(
+        ["--swarm-id", "cut", "heal", "--at-step=4", "--", "--swarm-id", "x"], commands, names
+    ) == ["--swarm-id", "cut", "--at-step=4", "heal", "--", "--swarm-id", "x"]
+    assert cli_link._shared_options_first(["--help"], commands, names) == ["--help"]
 
 
 def test_no_swarm_at_endpoint_is_one_line_and_exit_3():

@@ -5,16 +5,24 @@ Each command sends one LinkCommand to the world's link-control queryable
 (``deploy.runtime.link_client``) and prints its LinkReply. The endpoint and swarm id default to
 ``SWARM_CONNECT`` / ``SWARM_ID`` (as printed by `swarm run`). Exit codes: 0 done, 1 the world
 rejected the command, 2 bad syntax, 3 no world answered.
+
+The options every command shares (--swarm-id, --connect, --timeout-s, --zenoh-config, --secure,
+--at-step) are declared once, on the sub-app's callback; they may stand before the command or after
+it (``swarm link cut 0 1 --at-step 50``: `_LinkGroup` moves them before it), and each command's
+--help lists them.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated
 
 import typer
+from typer.core import TyperCommand, TyperGroup
 
 from deploy.cli.common import secure_profile, secure_swarm_id
+from deploy.cli.usage_errors import UsageError
 from deploy.config import ConfigError, load_scenario
 from deploy.runtime.link_commands import (
     LinkSyntaxError,
@@ -24,10 +32,6 @@ from deploy.runtime.link_commands import (
 )
 from protocol import ProtocolError, check_swarm_id
 from protocol.limits import MAX_ROBOTS, MAX_STEP
-
-app = typer.Typer(
-    no_args_is_help=True, rich_markup_mode=None, help="Inject link failures into a running swarm."
-)
 
 EXIT_REJECTED, EXIT_SYNTAX, EXIT_NO_ANSWER = 1, 2, 3
 _WORDS = {
@@ -73,6 +77,109 @@ AtStepOption = Annotated[
         "rejected).",
     ),
 ]
+
+
+class _LinkGroup(TyperGroup):
+    """`swarm link`: the shared options (declared on the callback) may also follow the command."""
+
+    def parse_args(self, ctx, args: list[str]) -> list[str]:
+        names = {opt for p in self.params for opt in p.opts if not getattr(p, "is_flag", False)}
+        try:
+            args = _shared_options_first(args, set(self.commands), names)
+        except ValueError as error:
+            raise UsageError(str(error), ctx) from None
+        return super().parse_args(ctx, args)
+
+
+def _shared_options_first(args: list[str], commands: set[str], names: set[str]) -> list[str]:
+    """`args` with the shared options found after the command (``--name value`` or
+    ``--name=value``, up to a ``--``) moved before it; everything else keeps its order.
+    ValueError for an option without its value."""
+    start = 0
+    while start < len(args) and args[start] not in commands:
+        start += 2 if args[start] in names else 1
+    if start >= len(args):
+        return args
+    moved, kept, rest = [], [], args[start + 1 :]
+    index = 0
+    while index < len(rest):
+        token = rest[index]
+        if token == "--":
+            kept.extend(rest[index:])
+            break
+        if token.split("=", 1)[0] in names:
+            width = 1 if "=" in token else 2
+            if index + width > len(rest):
+                raise ValueError(f"Option '{token}' requires an argument")
+            moved.extend(rest[index : index + width])
+            index += width
+        else:
+            kept.append(token)
+            index += 1
+    return [*args[:start], *moved, args[start], *kept]
+
+
+class _LinkCommand(TyperCommand):
+    """A `swarm link` command whose --help also lists the sub-app's shared options."""
+
+    def format_options(self, ctx, formatter) -> None:
+        super().format_options(ctx, formatter)
+        group = ctx.parent
+        if group is None:
+            return
+        records = [
+            record
+            for param in group.command.get_params(group)
+            if "--help" not in param.opts and (record := param.get_help_record(group))
+        ]
+        with formatter.section("Options of `swarm link` (before or after the command)"):
+            formatter.write_dl(records)
+
+
+app = typer.Typer(
+    cls=_LinkGroup,
+    no_args_is_help=True,
+    rich_markup_mode=None,
+    help="Inject link failures into a running swarm.",
+)
+
+
+@dataclass(frozen=True)
+class _Options:
+    """The shared options as given (checked when a command builds its `_Target`)."""
+
+    swarm_id: str | None
+    connect: str | None
+    timeout_s: float
+    zenoh_config: Path | None
+    secure: Path | None
+    at_step: int | None
+
+
+@app.callback()
+def _shared_options(
+    ctx: typer.Context,
+    swarm_id: SwarmIdOption = None,
+    connect: ConnectOption = None,
+    timeout_s: TimeoutOption = 5.0,
+    zenoh_config: ZenohConfigOption = None,
+    secure: SecureDirOption = None,
+    at_step: AtStepOption = None,
+) -> None:
+    """Inject link failures into a running swarm (the options may follow the command too)."""
+    ctx.obj = _Options(swarm_id, connect, timeout_s, zenoh_config, secure, at_step)
+
+
+def _target(ctx: typer.Context, action: str) -> tuple[_Target, int | None]:
+    """The checked target of the shared options, and --at-step (refused where it means nothing)."""
+    options: _Options = ctx.obj
+    if options.at_step is not None and action in ("list", "play"):
+        why = "it changes nothing" if action == "list" else "each event has its own step"
+        raise _fail(f"swarm link {action} takes no --at-step ({why})")
+    target = _Target(
+        options.swarm_id, options.connect, options.timeout_s, options.zenoh_config, options.secure
+    )
+    return target, options.at_step
 
 
 class _Target:
@@ -214,95 +321,58 @@ def _send_and_print(
         raise typer.Exit(code=EXIT_REJECTED)
 
 
-@app.command("cut", context_settings=_WORDS)
+@app.command("cut", cls=_LinkCommand, context_settings=_WORDS)
 def cut(
+    ctx: typer.Context,
     i: Annotated[str, typer.Argument(help="Robot id I.")],
     j: Annotated[str, typer.Argument(help="Robot id J.")],
-    swarm_id: SwarmIdOption = None,
-    connect: ConnectOption = None,
-    timeout_s: TimeoutOption = 5.0,
-    zenoh_config: ZenohConfigOption = None,
-    at_step: AtStepOption = None,
-    secure: SecureDirOption = None,
 ) -> None:
     """Cut the link I-J (down whatever the distance) from the world's next step."""
-    target = _Target(swarm_id, connect, timeout_s, zenoh_config, secure)
-    _send_and_print("cut", [i, j], target, at_step)
+    _send_and_print("cut", [i, j], *_target(ctx, "cut"))
 
 
-@app.command("restore", context_settings=_WORDS)
+@app.command("restore", cls=_LinkCommand, context_settings=_WORDS)
 def restore(
+    ctx: typer.Context,
     i: Annotated[str, typer.Argument(help="Robot id I.")],
     j: Annotated[str, typer.Argument(help="Robot id J.")],
-    swarm_id: SwarmIdOption = None,
-    connect: ConnectOption = None,
-    timeout_s: TimeoutOption = 5.0,
-    zenoh_config: ZenohConfigOption = None,
-    at_step: AtStepOption = None,
-    secure: SecureDirOption = None,
 ) -> None:
     """Restore the link I-J (it follows the range graph again, also across a partition)."""
-    target = _Target(swarm_id, connect, timeout_s, zenoh_config, secure)
-    _send_and_print("restore", [i, j], target, at_step)
+    _send_and_print("restore", [i, j], *_target(ctx, "restore"))
 
 
-@app.command("partition", context_settings=_WORDS)
+@app.command("partition", cls=_LinkCommand, context_settings=_WORDS)
 def partition(
+    ctx: typer.Context,
     groups: Annotated[
         list[str],
         typer.Argument(
             help="Groups of robot ids, e.g. 0,1,2 3,4 (one group: the rest form the other)."
         ),
     ],
-    swarm_id: SwarmIdOption = None,
-    connect: ConnectOption = None,
-    timeout_s: TimeoutOption = 5.0,
-    zenoh_config: ZenohConfigOption = None,
-    at_step: AtStepOption = None,
-    secure: SecureDirOption = None,
 ) -> None:
     """Split the swarm: links between different groups go down from the next step."""
-    target = _Target(swarm_id, connect, timeout_s, zenoh_config, secure)
-    _send_and_print("partition", groups, target, at_step)
+    _send_and_print("partition", groups, *_target(ctx, "partition"))
 
 
-@app.command("heal")
-def heal(
-    swarm_id: SwarmIdOption = None,
-    connect: ConnectOption = None,
-    timeout_s: TimeoutOption = 5.0,
-    zenoh_config: ZenohConfigOption = None,
-    at_step: AtStepOption = None,
-    secure: SecureDirOption = None,
-) -> None:
+@app.command("heal", cls=_LinkCommand)
+def heal(ctx: typer.Context) -> None:
     """Drop every cut and partition from the next step."""
-    _send_and_print(
-        "heal", [], _Target(swarm_id, connect, timeout_s, zenoh_config, secure), at_step
-    )
+    _send_and_print("heal", [], *_target(ctx, "heal"))
 
 
-@app.command("list")
-def list_links(
-    swarm_id: SwarmIdOption = None,
-    connect: ConnectOption = None,
-    timeout_s: TimeoutOption = 5.0,
-    zenoh_config: ZenohConfigOption = None,
-    secure: SecureDirOption = None,
-) -> None:
+@app.command("list", cls=_LinkCommand)
+def list_links(ctx: typer.Context) -> None:
     """Show the world's step, comm graph, components and active overrides (changes nothing)."""
-    _send_and_print("list", [], _Target(swarm_id, connect, timeout_s, zenoh_config, secure))
+    _send_and_print("list", [], *_target(ctx, "list"))
 
 
-@app.command("play")
+@app.command("play", cls=_LinkCommand)
 def play(
+    ctx: typer.Context,
     scenario: Annotated[
         Path, typer.Argument(help="Scenario TOML ([[event]] step = k, action = ...).")
     ],
-    swarm_id: SwarmIdOption = None,
-    connect: ConnectOption = None,
-    timeout_s: TimeoutOption = 5.0,
-    zenoh_config: ZenohConfigOption = None,
-    secure: SecureDirOption = None,
 ) -> None:
     """Send a scenario's events to a running world, each scheduled for its own step.
 
@@ -312,7 +382,7 @@ def play(
     from rich.console import Console
     from rich.markup import escape
 
-    target = _Target(swarm_id, connect, timeout_s, zenoh_config, secure)
+    target, _ = _target(ctx, "play")
     try:
         events = load_scenario(scenario, MAX_ROBOTS, MAX_STEP)
     except ConfigError as error:

@@ -14,9 +14,9 @@ import typer
 from typer.core import TyperGroup
 
 try:  # typer >= 0.26 vendors click
-    from typer._click.exceptions import ClickException, NoArgsIsHelpError
+    from typer._click.exceptions import ClickException, NoArgsIsHelpError, UsageError
 except ImportError:  # older typer depends on click itself
-    from click.exceptions import ClickException, NoArgsIsHelpError
+    from click.exceptions import ClickException, NoArgsIsHelpError, UsageError
 
 
 class OneLineErrorGroup(TyperGroup):
@@ -39,3 +39,6 @@ class OneLineErrorGroup(TyperGroup):
             typer.echo("aborted", err=True)
             sys.exit(1)
         sys.exit(result if isinstance(result, int) else 0)  # an Exit(code) comes back as its code
+
+
+__all__ = ["OneLineErrorGroup", "UsageError"]  # UsageError: for sub-apps that parse by hand
