@@ -42,13 +42,7 @@ def encode(msg: _Message) -> bytes:
     kind = getattr(type(msg), "KIND", None)
     if MESSAGE_TYPES.get(kind) is not type(msg):
         raise TypeError(f"encode() takes a protocol message, got {type(msg).__name__}")
-    wire = {"schema": SCHEMA_VERSION, "kind": kind}
-    for name, field_kind in msg.FIELDS:
-        if field_kind.plain:
-            wire[name] = getattr(msg, name)
-        else:
-            field_kind.put(wire, name, getattr(msg, name))
-    data = msgpack.packb(wire, use_bin_type=True)
+    data = msgpack.packb(msg.to_wire({"schema": SCHEMA_VERSION, "kind": kind}), use_bin_type=True)
     if len(data) > MAX_MESSAGE_BYTES:
         raise ProtocolError(
             "too_large", f"{kind} encodes to {len(data)} bytes, more than {MAX_MESSAGE_BYTES}"

@@ -50,6 +50,7 @@ class FieldKind:
     doc: str = ""
     probs = False  # a probability vector: its length is checked against Limits.n_classes
     plain = True  # carried as it is stored (put/take not overridden): encode skips the call
+    limited = False  # has robot ids or limit checks (robot_ids/check_limits overridden)
 
     def check(self, name: str, value: object, msg: object) -> object:
         return value
@@ -69,6 +70,10 @@ class FieldKind:
     def __init_subclass__(cls, **kwargs) -> None:
         super().__init_subclass__(**kwargs)
         cls.plain = cls.put is FieldKind.put and cls.take is FieldKind.take
+        cls.limited = (
+            cls.robot_ids is not FieldKind.robot_ids
+            or cls.check_limits is not FieldKind.check_limits
+        )
 
     def check_limits(self, name: str, value: object, limits: Limits, msg: object) -> None:
         return None

@@ -56,6 +56,7 @@ class _Message:
     KIND: ClassVar[str]
     FIELDS: ClassVar[tuple[tuple[str, FieldKind], ...]]  # (name, kind) in declaration order
     WIRE_TYPES: ClassVar[dict[str, object]]  # wire name -> wire type (fields.FieldKind.wire)
+    LIMITED: ClassVar[tuple[tuple[str, FieldKind], ...]]  # the FIELDS that Limits checks
 
     def __post_init__(self) -> None:
         try:
@@ -69,10 +70,14 @@ class _Message:
         """Rules between fields (the fields themselves are checked by their kinds)."""
 
     # ---- wire form (protocol/codec.py adds the schema/kind header and msgpack) -----------------
-    def to_wire(self) -> dict:
-        wire: dict = {}
+    def to_wire(self, wire: dict | None = None) -> dict:
+        """The fields' wire map (added to `wire` when given: the codec puts its header first)."""
+        wire = {} if wire is None else wire
         for name, kind in self.FIELDS:
-            kind.put(wire, name, getattr(self, name))
+            if kind.plain:
+                wire[name] = getattr(self, name)
+            else:
+                kind.put(wire, name, getattr(self, name))
         return wire
 
     @classmethod
@@ -103,7 +108,7 @@ class _Message:
 
     def check_fields(self, limits: Limits, where: str) -> None:
         n_robots = MAX_ROBOTS if limits.n_robots is None else limits.n_robots
-        for name, kind in self.FIELDS:
+        for name, kind in self.LIMITED:
             value = getattr(self, name)
             for robot_id in kind.robot_ids(value):
                 if robot_id >= n_robots:
@@ -135,7 +140,7 @@ class _Message:
 
 
 def message(cls: type) -> type:
-    """Make `cls` a frozen dataclass and read its declaration: FIELDS and WIRE_TYPES."""
+    """Make `cls` a frozen dataclass and read its declaration: FIELDS, WIRE_TYPES, LIMITED."""
     cls = dataclass(frozen=True, eq=False)(cls)
     hints = typing.get_type_hints(cls, include_extras=True)
     fields = []
@@ -149,6 +154,7 @@ def message(cls: type) -> type:
             )
         fields.append((field.name, kinds[0]))
     cls.FIELDS = tuple(fields)
+    cls.LIMITED = tuple((name, kind) for name, kind in fields if kind.limited)
     cls.WIRE_TYPES = {k: v for name, kind in fields for k, v in kind.wire_types(name).items()}
     return cls
 
