@@ -21,36 +21,31 @@ class FusionConfig:
     # agent/cooperation.py)
     mode: FusionMode = "coop"
     # eq (14), p(R | r) with rho = comm_range_m, H = mean_building_size_m (None = from the world
-    # config
-    # and the map). hop_relevance (see agent/fusion.py): "power" r ** (-rho / H) (1 at one hop);
-    # "exp" exp(-d / H); "overlap" 1 - d / H (two parallel cameras d apart aim at one building of
-    # size H); d = r * hop_distance_fraction * rho; "exp"/"overlap" are kept >= min_hop_relevance.
+    # config and the map). hop_relevance (see agent/fusion.py): "power" r ** (-rho / H) (1 at one
+    # hop); "exp" exp(-d / H); "overlap" 1 - d / H (two parallel cameras d apart aim at one building
+    # of size H); d = r * hop_distance_fraction * rho; "exp" and "overlap" are kept at or above
+    # min_hop_relevance.
     comm_range_m: float | None = None
     mean_building_size_m: float | None = None
     hop_relevance: HopRelevance = "overlap"
     hop_distance_fraction: float = 0.5
     min_hop_relevance: float = 0.05
-    # eq (12): "prior" = as printed; "evidence" = P(R) as the prior of a mixture likelihood
-    # (fusion.py)
+    # eq (12): "prior" = as printed; "evidence" = P(R) as the prior of a mixture likelihood (see
+    # agent/fusion.py)
     relevance_rule: RelevanceRule = "evidence"
     # eq (6) assumes independent measurements; neighbours 2-8 m apart see the same view with the
-    # same
-    # confusion, so each other robot's vector enters as p(z_h | O) ** neighbour_exponent (1 = eq 6).
-    # Measured (line, seeds 0-3, with the defaults above and likelihood_exponent 0.3), wnbc mean
-    # error:
-    # 0.3 -> 1.95 m, 0.15 -> 1.68 m, 0.1 -> 1.54 m, 0.05 -> 1.52 m (single: 1.36 m)
+    # same confusion, so each other robot's vector enters as p(z_h | O) ** neighbour_exponent: the
+    # weight of one neighbour's vector against an independent one (1 = eq 6; how 0.1 was chosen:
+    # docs/estimation.md, "Tuning history moved from the code")
     neighbour_exponent: float = 0.1
     # eq (15): p(R | dphi) = ((1 + cos dphi) / 2) ** yaw_concentration
     yaw_concentration: float = 2.0
-    # every fused probability is kept >= this (then renormalised), so no class is ever ruled out for
-    # good
+    # every fused probability is kept at or above this (then renormalised), so that no class is
+    # ever ruled out for good
     probability_floor: float = 1e-9
-    # mode "coop": how the landmark vectors are fused ("wnbc" as above, or "single": own vector
-    # only, the
-    # robots then cooperate through their belief summaries alone). Measured (seeds 0-1, 400 steps),
-    # coop mean
-    # error with wnbc / single vectors: line 1.62 / 1.45 m, spread 1.76 / 1.60 m
-    # (docs/estimation.md)
+    # mode "coop": how the landmark vectors are fused ("wnbc" as above, or "single": the robot's
+    # own vector only, the robots then cooperate through their belief summaries alone; the
+    # measurements behind the default: docs/estimation.md, "Tuning history moved from the code")
     coop_vectors: CoopVectors = "single"
     # mode "oracle" only (an in-process bound, never on robots): the true label on these views and
     # the robot's own CNN vector on the others. "all": the oracle; "empty": truth only where no
@@ -88,9 +83,8 @@ class MotionConfig:
 
     odometry_v_std_mps: float = 0.08  # motion-model noise of eq (17) (a bit above the true one)
     odometry_eta_std_radps: float = 0.05
-    heading_rule: HeadingRule = (
-        "new"  # "new": move along phi_k as eq (1) does; "mid": eq (17)'s mid-angle
-    )
+    # "new": move along phi_k as eq (1) does; "mid": eq (17)'s mid-angle
+    heading_rule: HeadingRule = "new"
 
     def __post_init__(self) -> None:
         check_literals(self)
@@ -104,17 +98,15 @@ class MeasurementConfig:
     term."""
 
     camera_range_m: float = 40.0  # expected measurement: nearest facade hit within this range
-    no_building_likelihood: float = (
-        1e-3  # "very low weight" for particles associated to no building
-    )
-    # tempering p~ ** exponent (1 = eq 20 as printed): the CNN misreads one view for many steps in a
-    # row, so consecutive updates are far from independent; 0.3 measured best (line, seeds 0-3,
-    # calibrated
-    # CNN: single 3.19 m at 1.0 -> 1.47 at 0.5 -> 1.36 at 0.3 -> 1.36 at 0.2)
+    # "very low weight" for particles associated to no building
+    no_building_likelihood: float = 1e-3
+    # tempering p~ ** exponent (1 = eq 20 as printed): the weight of one measurement update against
+    # an independent one. The CNN misreads one view for many steps in a row, so consecutive updates
+    # are far from independent (how 0.3 was chosen: docs/estimation.md, "Tuning history moved from
+    # the code")
     likelihood_exponent: float = 0.3
-    likelihood_floor: float = (
-        0.02  # mixes a uniform floor into p_l so one misidentification cannot kill
-    )
+    # mixes a uniform floor into p_l so that one misidentification cannot kill a good particle
+    likelihood_floor: float = 0.02
     # particles off the map or inside a building: "~0 weight" as a finite log-likelihood
     outside_free_space_log_likelihood: float = -30.0
     # "card": the classifier's view calibration (model card "view_calibration", per-class weights
@@ -123,8 +115,8 @@ class MeasurementConfig:
     view_calibration: Literal["card", "off"] = "card"
     # the measured yaw also weights the particles (von Mises). The paper uses it in the WNBC only
     # (False); on by default since issue 8: with the yaw known to a few degrees a misread landmark
-    # can no longer pull the cloud onto a street seen from another heading (line, tuning seeds 6-19:
-    # coop 8.24 m / 15 of 70 robots lost -> 2.37 m / 4 lost)
+    # can no longer pull the cloud onto a street seen from another heading (measured:
+    # docs/estimation.md, "Tuning history moved from the code")
     use_magnetometer: bool = True
     magnetometer_yaw_std_rad: float = math.radians(5.0)  # von Mises kappa = 1 / std^2 when on
 
@@ -142,14 +134,12 @@ class MeasurementConfig:
 class RayCastConfig:
     """The first-facade ray cast of eqs (18)-(19) (agent/facade_index.py)."""
 
-    facade_index: FacadeIndexKind = (
-        "auto"  # uniform-grid spatial index over facades, or every facade
-    )
+    # uniform-grid spatial index over facades, or every facade
+    facade_index: FacadeIndexKind = "auto"
     facade_index_min_facades: int = 400  # "auto" uses the grid from this many facades on
     grid_cell_size_m: float | None = None  # None = camera_range_m / 4
-    backend: RayCastBackend = (
-        "aot"  # aot (compiled ahead) | numba (JIT) | numpy (the plain twin): same answers
-    )
+    # aot (compiled ahead) | numba (JIT) | numpy (the plain twin): same answers
+    backend: RayCastBackend = "aot"
 
     def __post_init__(self) -> None:
         check_literals(self)
@@ -163,9 +153,8 @@ class ResamplingConfig:
 
     ess_fraction: float = 0.5  # resample when N_eff < fraction * N
     # KLD-sampling (Fox 2003) when kld_max_factor > 1: the global start uses kld_max_factor *
-    # n_particles and
-    # every resampling keeps as many as the occupied (x, y, yaw) bins need, within [n_particles,
-    # that max]
+    # n_particles, and every resampling keeps as many as the occupied (x, y, yaw) bins need, within
+    # [n_particles, kld_max_factor * n_particles]
     kld_max_factor: float = 10.0  # 1 = fixed size n_particles (no KLD-sampling)
     kld_epsilon: float = 0.05
     kld_z_quantile: float = 2.33  # upper 1 % quantile of the standard normal
@@ -196,14 +185,12 @@ class RougheningConfig:
 @dataclass(frozen=True)
 class InjectionConfig:
     """Augmented MCL (Thrun et al., as nav2_amcl): random-particle injection, agent/injection.py;
-    gentle by
-    default (see agent/particle_filter.py)."""
+    gentle by default (see agent/particle_filter.py)."""
 
     alpha_slow: float = 0.001
     alpha_fast: float = 0.05
-    max_fraction: float = (
-        0.05  # at most this fraction of particles replaced per resampling; 0 = off
-    )
+    # at most this fraction of particles replaced per resampling; 0 = off
+    max_fraction: float = 0.05
     min_score: float = 1.0  # smoothed likelihood / random-pose likelihood below this -> inject
     reference_poses: int = 256  # free-space poses that give the "random guess" likelihood scale
 
@@ -218,8 +205,7 @@ class InjectionConfig:
 @dataclass(frozen=True)
 class EstimatorConfig:
     """The pose estimate (agent/estimators.py): "cluster" = weighted mean of the dominant mode (a
-    deviation
-    from eq 21), "mean" = eq (21)."""
+    deviation from eq 21), "mean" = eq (21)."""
 
     kind: EstimatorKind = "cluster"
     cluster_cell_m: float = 2.0  # grid cell that seeds the dominant mode (3 x 3 cells window)
@@ -236,8 +222,7 @@ class FilterConfig:
     """The particle filter (agent/particle_filter.py), one nested config per part."""
 
     # (minimum) number of particles; >= 1: every part is exact for any N (a hand-built test uses 2),
-    # and
-    # how many a good estimate needs is a tuning question, not a validity one
+    # and how many a good estimate needs is a question of tuning, not of validity
     n_particles: int = 2000
     motion: MotionConfig = field(default_factory=MotionConfig)
     measurement: MeasurementConfig = field(default_factory=MeasurementConfig)
@@ -262,23 +247,22 @@ class CooperationConfig:
     # p(in range | x) = Phi((r * rho - |x - mu_j|) / s), s^2 = (largest variance of j's summary) +
     # softness^2
     range_softness_m: float = 1.0
-    # a summary is used only if its confidence >= min_confidence and its largest std <=
-    # max_belief_std_m
+    # a summary is used only if its confidence is at least min_confidence and its largest std at
+    # most max_belief_std_m
     min_confidence: float = 0.5
     max_belief_std_m: float = 4.0
-    # robust mixture: p = (1 - a) + a * p(in range | x), a = (1 - outlier_probability) *
-    # confidence_j
+    # robust mixture: p = (1 - a) + a * p(in range | x), with
+    # a = (1 - outlier_probability) * confidence_j
     outlier_probability: float = 0.1
-    # the same neighbour's summary every step is far from independent evidence: log-likelihood x
-    # this, while
-    # global or lost; x tracking_likelihood_exponent while tracking (there a full-strength term
-    # chains the
-    # neighbours' small biases along the row: spread seed 0, R0..R2 y-bias +5.8/+3.0/+2.3 m at 0.5
-    # for all)
+    # the same neighbour's summary every step is far from independent evidence: the range term's
+    # log-likelihood is multiplied by likelihood_exponent while global or lost, and by
+    # tracking_likelihood_exponent while tracking, where a full-strength term would chain the
+    # neighbours' small biases along the row (measured: docs/estimation.md, "Tuning history moved
+    # from the code")
     likelihood_exponent: float = 0.5
     tracking_likelihood_exponent: float = 0.05
-    # a summary that reached me over >= 2 hops also says "j is not within rho of me"
-    # (no direct link)
+    # a summary that reached me over 2 or more hops also says "j is not within rho of me" (no
+    # direct link)
     out_of_range: bool = True
 
     def __post_init__(self) -> None:
@@ -297,30 +281,28 @@ class RecoveryConfig:
     "coop"."""
 
     enabled: bool = True
-    # view score: EMA of log(mean likelihood of the cloud / mean likelihood of random free poses),
-    # tempered
+    # view score: EMA of the tempered log(mean likelihood of the cloud / mean likelihood of random
+    # free poses)
     view_score_alpha: float = 0.05
     lost_view_score: float = -0.05  # view score below this for lost_after_steps steps -> lost
     lost_after_steps: int = 30
-    # a confident neighbour summary with P(my estimate within its range) below conflict_probability
-    # is a conflict
+    # a confident neighbour summary with P(my estimate within its range) below
+    # conflict_probability is a conflict
     conflict_probability: float = 0.01
     conflict_after_steps: int = 10  # conflicts (and no support) this many steps in a row -> lost
     # tracking: dominant-cluster mass >= tracking_mass and largest position std <= tracking_std_m
     tracking_mass: float = 0.8
     tracking_std_m: float = 3.0
     # while global or lost: this fraction of particles per step re-drawn around confident
-    # neighbours'
-    # summaries (disk of the range), and global_fraction of them uniformly in free space (lost only)
+    # neighbours' summaries (disk of the range), and global_fraction of them uniformly in free space
+    # (lost only)
     neighbour_sample_fraction: float = 0.1
     global_sample_fraction: float = 0.05
-    sample_yaw_std_rad: float = (
-        0.3  # re-drawn particles face the measured yaw +- this (magnetometer)
-    )
-    # inflate the reported covariance by this (model error of the map/classifier; in the estimate
-    # and summary):
-    # consistency (99 % ellipse) of coop spread seed 0: 0.60 with 0.25, 0.86 with 1.25, 0.95 with
-    # 2.25 m^2
+    # re-drawn particles face the measured yaw +- this (magnetometer)
+    sample_yaw_std_rad: float = 0.3
+    # added to the x and y variances of the reported covariance [m^2] (model error of the map and
+    # the classifier), in the estimate and the summary, so that the 99 % ellipse holds the truth
+    # (measured: docs/estimation.md, "Tuning history moved from the code")
     covariance_floor_m2: float = 2.0
 
     def __post_init__(self) -> None:
@@ -347,9 +329,8 @@ class AgentConfig:
     cooperation: CooperationConfig = field(default_factory=CooperationConfig)
     recovery: RecoveryConfig = field(default_factory=RecoveryConfig)
     torch_threads: int = 1
-    gossip_round_timeout_s: float = (
-        0.5  # distributed only: a neighbour silent this long counts as done
-    )
+    # distributed only: a neighbour silent this long counts as done
+    gossip_round_timeout_s: float = 0.5
 
     def __post_init__(self) -> None:
         check_nested(self)

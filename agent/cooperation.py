@@ -2,9 +2,8 @@
 premise).
 
 The paper's robots measure nothing about each other. But a message S_i^j of eq (3) that reaches
-robot
-i after r hops says that j is at most r * rho away (rho = communication range). In mode "coop" every
-gossip entry also carries a compact, bounded summary of its owner's belief (``BeliefSummary``:
+robot i after r hops says that j is at most r * rho away (rho = communication range). In mode "coop"
+every gossip entry also carries a compact, bounded summary of its owner's belief (``BeliefSummary``:
 position, 2 x 2 covariance, confidence in [0, 1]) and robot i weights its particles x by
 
     p(j within r * rho | x) ~= Phi((r * rho - |x - mu_j|) / s),  s^2 = lambda_max(Sigma_j) +

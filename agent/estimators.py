@@ -2,10 +2,10 @@
 (3, 3))`.
 
 `MeanEstimator`: eq (21), the weighted mean (circular mean for yaw). `ClusterEstimator` (the
-default,
-a documented deviation from eq 21): the weighted mean of the dominant mode only, so a multimodal
-cloud does not give a pose between its modes (inside a building). Either way the covariance is taken
-over the whole cloud about that pose (yaw residuals wrapped), so it shows the other modes.
+default, a documented deviation from eq 21): the weighted mean of the dominant mode only, so a
+multimodal cloud does not give a pose between its modes (inside a building). Either way the
+covariance is taken over the whole cloud about that pose (yaw residuals wrapped), so it shows the
+other modes.
 """
 
 from __future__ import annotations
@@ -74,9 +74,8 @@ class ClusterEstimator:
 
         The mode is seeded at the grid cell (cell_m) whose 3 x 3 neighbourhood holds most weight
         (ties: the first cell in x-major order), then moved by a few mean-shift steps (flat kernel
-        of
-        radius radius_m). On large maps only occupied cells and their neighbours are looked at (same
-        sums, same answer), so the cost does not grow with the map's area.
+        of radius radius_m). On large maps only occupied cells and their neighbours are looked at
+        (same sums, same answer), so the cost does not grow with the map's area.
         """
         cell_m, radius_m = self.cell_m, self.radius_m
         xmin, ymin, xmax, ymax = self.bounds

@@ -47,8 +47,7 @@ def module_name() -> str:
 
 def _numba_version_record() -> bytes:
     """numba's version file, found without importing numba or importlib.metadata (53 modules, ~2.7
-    MiB
-    of an agent's RSS for one version string, issue 9)."""
+    MiB of an agent's RSS for one version string, issue 9)."""
     spec = importlib.util.find_spec("numba")
     version_file = (
         Path(spec.origin).parent / "_version.py" if spec is not None and spec.origin else None

@@ -3,8 +3,7 @@
 Two interchangeable indexes with the same answers:
   `BruteForceFacadeIndex`: every particle against every facade (fine for a few hundred facades).
   `GridFacadeIndex`: a uniform grid over the map; each facade is listed in the cells its bounding
-  box
-  touches, and each ray only tests the facades of the cells it passes within range (exact grid
+  box touches, and each ray only tests the facades of the cells it passes within range (exact grid
   traversal, Amanatides & Woo). This is the paper's future-work remark on large maps.
 Both resolve ties by the smaller facade index, so they agree exactly.
 
@@ -178,8 +177,7 @@ class BruteForceFacadeIndex:
         particle.
 
         Footprints are simple, CCW and do not overlap, so the first facade crossed from outside
-        every
-        building is crossed from its outward side, and from inside building B it is one of B's
+        every building is crossed from its outward side, and from inside building B it is one of B's
         facades crossed from inside: inside <=> the first hit is a back face.
         """
         if self.backend != "numpy":
@@ -477,8 +475,7 @@ def facade_groups(
     facade_start: np.ndarray, facade_end: np.ndarray, facade_building: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
     """(group_start (G + 1,), box (4, G) = xmin, ymin, xmax, ymax rows grown by BOX_MARGIN_M): runs
-    of
-    consecutive facades of one building, and the bounding box of each run."""
+    of consecutive facades of one building, and the bounding box of each run."""
     n = len(facade_start)
     if n == 0:
         return np.zeros(1, dtype=np.int64), np.zeros((4, 0))

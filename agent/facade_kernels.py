@@ -1,8 +1,7 @@
 """Compiled twins of the first-facade ray cast (agent/facade_index.py), eqs (18)-(19).
 
 One numba kernel, `cast_rays`, gives exactly the answers of either numpy twin
-(tests/test_facade_kernels.py
-holds them equal on random and degenerate poses, both index kinds):
+(tests/test_facade_kernels.py holds them equal on random and degenerate poses, both index kinds):
   - BruteForceFacadeIndex (nearest hit of an unlimited ray over all facades; inside = back face):
     the kernel walks an acceleration grid of facades from the ray's cell to the grid's edge and
     stops once the next cell starts beyond the nearest hit (+ a margin);
@@ -31,10 +30,9 @@ from world.geometry import MIN_HIT_DISTANCE_M, PARALLEL_EPS
 
 @njit(cache=True, error_model="numpy", inline="always")
 def _facade_hit(px, py, c, s, seg, f, best_t, range_m):
-    """(t, denom) of the heading ray (px, py, c, s) against facade f if it is hit within
-    min(best_t, range_m) (t == best_t kept for the tie rule), else (inf, 0). seg[f] = (start x,
-    start y,
-    e x, e y) with e = end - start; the same operations as agent.facade_index.first_hits."""
+    """(t, denom) of the heading ray (px, py, c, s) against facade f if it is hit within min(best_t,
+    range_m) (t == best_t kept for the tie rule), else (inf, 0). seg[f] = (start x, start y, e x, e
+    y) with e = end - start; the same operations as agent.facade_index.first_hits."""
     ex = seg[f, 2]
     ey = seg[f, 3]
     wx = seg[f, 0] - px
@@ -59,8 +57,7 @@ def _facade_hit(px, py, c, s, seg, f, best_t, range_m):
 @njit(cache=True, error_model="numpy", inline="always")
 def _first_hit_all(px, py, c, s, seg, group_start, box, range_m, entry, order):
     """(facade, denom, t) of the nearest hit within range_m over all facades: only the buildings
-    whose
-    box the ray enters, nearest box first, until the next box starts beyond the nearest hit.
+    whose box the ray enters, nearest box first, until the next box starts beyond the nearest hit.
     box: (4, G) grown xmin, ymin, xmax, ymax rows; entry (G,), order (G,): scratch."""
     # slab test, branch-free so it vectorises; 1 / 0 -> a huge finite factor keeps 0 * inf = NaN
     # away
@@ -122,8 +119,7 @@ def _grid_first_hit(
     stop_margin_m,
 ):
     """GridFacadeIndex.nearest_facade for one in-grid ray: the same cells as its _traverse, in
-    order,
-    stopping when the next cell is entered beyond the nearest hit + stop_margin_m."""
+    order, stopping when the next cell is entered beyond the nearest hit + stop_margin_m."""
     step_x = 1 if c > 0 else -1
     step_y = 1 if s > 0 else -1
     if c != 0:
@@ -229,18 +225,15 @@ def cast_rays(
     inside_out,
 ):
     """Nearest facade hit of each heading ray within cast_range_m, reported if within range_m (else
-    -1),
-    its side (front = the particle is on the outward side), and inside a building by inside_rule:
-    INSIDE_BACK_FACE (BruteForceFacadeIndex: the first hit of an unlimited ray, cast_range_m = inf,
-    is a
-    back face), INSIDE_PARITY (GridFacadeIndex: crossings from the cell's reference point) or
-    INSIDE_NONE.
+    -1), its side (front = the particle is on the outward side), and inside a building by
+    inside_rule: INSIDE_BACK_FACE (BruteForceFacadeIndex: the first hit of an unlimited ray,
+    cast_range_m = inf, is a back face), INSIDE_PARITY (GridFacadeIndex: crossings from the cell's
+    reference point) or INSIDE_NONE.
 
     In-grid rays walk the cells (n_steps >= nx + ny + 3 walks to the grid's edge: the grid covers
-    every
-    facade, so no hit lies beyond it) until the next cell starts beyond the nearest hit; rays from
-    off
-    the grid test every building box, nearest first. Same answers as testing every facade."""
+    every facade, so no hit lies beyond it) until the next cell starts beyond the nearest hit; rays
+    from off the grid test every building box, nearest first. Same answers as testing every
+    facade."""
     entry = np.empty(len(group_start) - 1)
     order = np.empty(len(group_start) - 1, dtype=np.int64)
     for i in range(len(x)):

@@ -7,14 +7,13 @@ other robot h's vector with eq (12):
 
 where normalise() is the alpha of eq (11) and P(R) is the relevance of eq (16).
 
-Readings of the paper (its typesetting of eq (14) is garbled, "1 / r_i^(r/H)"); FusionConfig
-chooses:
+FusionConfig chooses among these readings of the paper (its typesetting of eq (14) is garbled,
+"1 / r_i^(r/H)"):
   eq (14)  p(R | r), r = hops (communication distance, >= 1), rho = communication range [m],
            H = mean building size [m]; hop_relevance:
            "power"   r ** (-rho / H): exactly 1 at one hop, so in a one-hop group WNBC == NBC.
            "overlap" max(min, 1 - d / H), d = r * hop_distance_fraction * rho: two parallel cameras
-           d
-                     apart, the first aiming at a uniform point of a facade of width H, aim at the
+                     d apart, the first aiming at a uniform point of a facade of width H, aim at the
                      same building with probability 1 - d / H; a hop covers about rho / 2 on
                      average. rho = 6 m, H = 10.5 m: one hop 0.71, two hops 0.43. (Measured in the
                      line run: when one robot sees a landmark, a robot 2 / 4 / 6 / 8 m away sees the

@@ -31,9 +31,8 @@ class AugmentedMCLInjector:
         return self.max_fraction > 0
 
     def reset(self) -> None:
-        self.w_slow = self.w_fast = (
-            1.0  # likelihood relative to random poses: 1 = no better than random
-        )
+        # likelihood relative to random poses: 1 = no better than random
+        self.w_slow = self.w_fast = 1.0
 
     def track(self, view_log_ratio: float) -> None:
         """Update the averages with one view's log(likelihood of the cloud / likelihood of random
@@ -59,8 +58,7 @@ class AugmentedMCLInjector:
         sample_free_poses: Callable[[int], np.ndarray],
     ) -> int:
         """Replace Binomial(N, fraction) randomly chosen rows of `particles` (in place) by
-        free-space
-        poses; returns how many."""
+        free-space poses; returns how many."""
         n = len(particles)
         n_inject = int(rng.binomial(n, fraction)) if fraction > 0 else 0
         if n_inject:

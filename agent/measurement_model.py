@@ -13,14 +13,13 @@ agent/classifier/calibration.py) p is first replaced by p * w / sum(p * w): per-
 fitted on the robots' own views, where the CNN reads many empty views as a landmark.
 
 likelihood_exponent (default 1 = the paper) tempers the likelihood, p~ ** exponent: consecutive
-views of one facade are far from independent, and the classifier's errors are correlated over
-time (the same view is misread for many steps). The floor is a robust mixture: with probability
-likelihood_floor the vector is treated as noise
-(uniform), so one misidentification lowers the right particles by at most a bounded factor instead
-of
-annihilating them. No building within range: log p~(none) if the vector has the "none" class, else
-log(no_building_likelihood) (the paper's "very low weight"). Particles off the map or inside a
-building: outside_free_space_log_likelihood (finite, ~0 weight).
+views of one facade are far from independent, and the classifier's errors are correlated over time
+(the same view is misread for many steps). The floor is a robust mixture: with probability
+likelihood_floor the vector is treated as noise (uniform), so one misidentification lowers the right
+particles by at most a bounded factor instead of annihilating them. No building within range: log
+p~(none) if the vector has the "none" class, else log(no_building_likelihood) (the paper's "very low
+weight"). Particles off the map or inside a building: outside_free_space_log_likelihood (finite, ~0
+weight).
 """
 
 from __future__ import annotations
@@ -129,8 +128,7 @@ class FacadeMeasurementModel:
 
 class MagnetometerModel:
     """Log-likelihood of a measured yaw for (N, 3) particles: von Mises, kappa = 1 / std^2 (beyond
-    the
-    paper, on by default: MeasurementConfig.use_magnetometer)."""
+    the paper, on by default: MeasurementConfig.use_magnetometer)."""
 
     def __init__(self, yaw_std_rad: float) -> None:
         self.kappa = 1.0 / yaw_std_rad**2

@@ -14,22 +14,19 @@ Assembled from parts, each with one job and replaceable (Stone Soup style), by
 
 Robustness beyond the paper (each a documented FilterConfig number):
   - likelihood floor in the measurement model (a single misidentification cannot kill good
-  particles);
+    particles);
   - resampling only when N_eff < resampling.ess_fraction * N (the paper: "not every update"), then
     roughening (small Gaussian jitter) against sample impoverishment;
-  - KLD-sampling (Fox 2003) when resampling.kld_max_factor > 1: the global start has kld_max_factor
-  * n_particles
-    (20000 by default: with 2000 uniform particles, ~0.5 fall within 1.5 m and 0.1 rad of the true
-    pose, so the
-    first views often locked the cloud on a wrong mode); each resampling keeps as many particles as
-    the occupied (x, y, yaw) bins need, down to n_particles once converged;
+  - KLD-sampling (Fox 2003) when resampling.kld_max_factor > 1: the global start has
+    kld_max_factor * n_particles (20000 by default: with 2000 uniform particles, ~0.5 fall within
+    1.5 m and 0.1 rad of the true pose, so the first views often locked the cloud on a wrong mode);
+    each resampling keeps as many particles as the occupied (x, y, yaw) bins need, down to
+    n_particles once converged;
   - the estimate is the weighted mean of the dominant mode (estimator "cluster", a deviation from
     eq 21, which stays available as estimator kind "mean"), so a multimodal cloud does not give a
-    pose
-    between its modes, inside a building;
-  - augmented MCL (Thrun, Burgard & Fox, Probabilistic Robotics 8.3.5; as nav2_amcl): w_slow /
-  w_fast
-    are slow / fast averages of the measurement likelihood, and at resampling a fraction
+    pose between its modes, inside a building;
+  - augmented MCL (Thrun, Burgard & Fox, Probabilistic Robotics 8.3.5; as nav2_amcl): w_slow and
+    w_fast are slow and fast averages of the measurement likelihood, and at resampling a fraction
     max(0, 1 - w_fast / w_slow) (capped) of particles is replaced by uniform free-space poses. The
     likelihood is taken relative to that of random free-space reference poses, so a view that is
     uninformative for every pose (e.g. "no building") does not look like a divergence. Gentle by
@@ -93,8 +90,7 @@ class ParticleFilter:
         magnetometer: MagnetometerModel | None = None,
     ) -> None:
         """The parts as given; `initial_particles` (>= n_particles) are drawn by initialize_global,
-        and
-        `n_reference_poses` random free-space poses give the "random guess" likelihood scale."""
+        and `n_reference_poses` random free-space poses give the "random guess" likelihood scale."""
         self.city = city
         self.rng = rng
         self.motion_model = motion_model
@@ -276,9 +272,8 @@ class ParticleFilter:
         """Replace randomly chosen particles by `poses` (those in free space), at the mean weight.
 
         Re-localization (agent/recovery.py): the new particles are a proposal, not posterior
-        samples;
-        they enter with weight 1/N (the others keep their relative weights) and are judged by the
-        following measurement updates. Returns how many were inserted.
+        samples; they enter with weight 1/N (the others keep their relative weights) and are judged
+        by the following measurement updates. Returns how many were inserted.
         """
         poses = np.asarray(poses, dtype=np.float64).reshape(-1, 3)
         poses = poses[self.measurement_model.is_free(poses[:, :2])][: len(self.particles)]
@@ -311,6 +306,5 @@ class ParticleFilter:
 
     def estimate(self) -> tuple[np.ndarray, np.ndarray]:
         """Pose (3,) and covariance (3, 3) of the cloud about that pose (yaw residuals wrapped), by
-        the
-        estimator part (agent/estimators.py: "cluster" by default, "mean" = eq 21)."""
+        the estimator part (agent/estimators.py: "cluster" by default, "mean" = eq 21)."""
         return self.estimator.estimate(self.particles, self.log_weights)

@@ -106,8 +106,7 @@ class RecoveryMonitor:
         global.
 
         ``sample_free(n)`` draws n free-space poses (ParticleFilter.sample_free_poses); neighbour
-        samples
-        off free space are dropped. Yaw ~ measured yaw + N(0, sample_yaw_std_rad).
+        samples off free space are dropped. Yaw ~ measured yaw + N(0, sample_yaw_std_rad).
         """
         cfg = self.config
         parts = []

@@ -104,10 +104,8 @@ class Resampler(Protocol):
 
 class KLDResampler:
     """KLD-sampling (Fox 2003) around a systematic resampler: draw max_particles, shuffle, and keep
-    the
-    shortest prefix whose occupied (x, y, yaw) bins it covers well enough (kld_sample_size), at
-    least
-    min_particles."""
+    the shortest prefix whose occupied (x, y, yaw) bins it covers well enough (kld_sample_size), at
+    least min_particles."""
 
     def __init__(
         self,

@@ -97,9 +97,8 @@ class RobotPipeline:
         self.monitor = RecoveryMonitor(
             agent_config.recovery, agent_config.cooperation, self.comm_range_m
         )
-        self._last_estimate: tuple[np.ndarray, np.ndarray] | None = (
-            None  # pose (3,), covariance (3, 3)
-        )
+        # pose (3,), covariance (3, 3)
+        self._last_estimate: tuple[np.ndarray, np.ndarray] | None = None
         self.drops: Counter[str] = Counter()
         self._last_step: int | None = None
         self._open: dict[int, tuple[np.ndarray, float]] = {}  # step -> (own probs, yaw)

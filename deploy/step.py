@@ -56,9 +56,8 @@ class StepRecord:
     gossip_counters: dict = field(default_factory=dict)
     link_events: list = field(default_factory=list)  # events applied before this step
     particles: np.ndarray | None = None  # robot 0's (subsampled) particles at snapshot steps
-    status: list | None = (
-        None  # per robot: one of STATUSES, "" where missing (None: all "tracking")
-    )
+    # per robot: one of STATUSES, "" where missing (None: all "tracking")
+    status: list | None = None
 
 
 def probs_to_label(probs: np.ndarray | None, n_landmarks: int) -> int:

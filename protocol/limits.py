@@ -13,9 +13,8 @@ MAX_STEP = 2**31  # steps are in [0, MAX_STEP)
 MAX_ROUND = 2**16  # gossip rounds are in [0, MAX_ROUND)
 MAX_TEXT_CHARS = 1024  # free-text fields (LinkReply.message, WorldControl.reason)
 MAX_COUNTERS = 64  # EstimateMsg.counters entries
-MAX_SNAPSHOT_PARTICLES = (
-    1000  # EstimateMsg.particles rows (24 KiB): what a robot sends and the recorder keeps
-)
+# EstimateMsg.particles rows (24 KiB): what a robot sends and the recorder keeps
+MAX_SNAPSHOT_PARTICLES = 1000
 MAX_MESSAGE_BYTES = 1 << 18  # 256 KiB: a 256 x 256 x 3 image plus headroom
 ANGLE_ATOL_RAD = 1e-9  # yaw must lie in [-pi - atol, pi + atol]
 

@@ -110,11 +110,10 @@ def make_zenoh_config(
 
     `listen` / `connect`: ``tcp/HOST:PORT`` lists; ``None`` keeps the file's (or none at all: a peer
     then opens no listening socket). `lease_s`: link lease (dead-link detection time), default
-    zenoh's 10 s.
-    Multicast scouting is always off; gossip scouting on, single hop, unless `config_file` sets
-    ``scouting/gossip/enabled`` (the fault-proxy topology switches it off). `secure`: the secure
-    profile
-    (every endpoint must then be ``tls/``); without it, ``tls/`` endpoints are refused.
+    zenoh's 10 s. Multicast scouting is always off; gossip scouting on, single hop, unless
+    `config_file` sets ``scouting/gossip/enabled`` (the fault-proxy topology switches it off).
+    `secure`: the secure profile (every endpoint must then be ``tls/``); without it, ``tls/``
+    endpoints are refused.
     """
     if mode not in MODES:
         raise ZenohConfigError(f"mode {mode!r} not in {MODES}")
@@ -137,8 +136,7 @@ def make_zenoh_config(
         "mode": mode,
         "scouting/multicast/enabled": False,
         # zenoh's shared-memory transport maps two 16 MiB pools into every process (32 MiB of an
-        # agent's
-        # RSS, issue 9); swarm messages are small and most links are between machines anyway
+        # agent's RSS, issue 9); swarm messages are small and most links are between machines anyway
         "transport/shared_memory/enabled": False,
     }
     if (

@@ -51,11 +51,11 @@ def run_cli(args: list[str], timeout_s: float = 150.0) -> subprocess.CompletedPr
 
 def test_swarm_run_equals_swarm_sim_bit_for_bit(tmp_path, model_path):
     swarm_id = unique_swarm_id("eq")
-    # a generous round timeout: on a loaded 2-core machine a slow neighbour must not be marked
+    # A generous round timeout: on a loaded 2-core machine a slow neighbour must not be marked
     # silent (the in-process reference never times out; any timeout would show in the counters
-    # compared below)
-    # fusion mode "coop" (the default) with every robot "tracking" from step 0, so belief
-    # summaries travel on the wire and the range likelihood weighs particles in every step
+    # compared below). Fusion mode "coop" (the default) with every robot "tracking" from step 0,
+    # so belief summaries travel on the wire and the range likelihood weighs particles in every
+    # step.
     config_file = write_test_config(
         tmp_path / "run.toml",
         model_path,

@@ -89,9 +89,8 @@ def test_kernel_equals_numpy_on_random_and_degenerate_poses(kind, city_name, cel
 @pytest.mark.parametrize("backend", ["aot", "numba", "numpy"])
 @pytest.mark.parametrize("index", ["brute", "grid"])
 def test_hand_cases_on_both_backends(backend, index, row_city):
-    city = (
-        row_city  # building 0 = [10, 20] x [-5, 5]; building 1 = [25, 35] x [-5, 5] right behind it
-    )
+    # building 0 = [10, 20] x [-5, 5]; building 1 = [25, 35] x [-5, 5] right behind it
+    city = row_city
     model = FacadeMeasurementModel(
         city,
         MeasurementConfig(camera_range_m=40.0),

@@ -140,9 +140,8 @@ def test_world_on_machine_a_agents_on_machine_b(tmp_path, machines):
         )
         procs.append(world)
         for i in range(2):
-            agent_endpoint = (
-                f"tcp/{machines.addresses[1]}:{PORT + 1 + i}"  # the other agent reaches us here
-            )
+            # the other agent reaches us here
+            agent_endpoint = f"tcp/{machines.addresses[1]}:{PORT + 1 + i}"
             procs.append(
                 start_process(
                     machines.command(

@@ -168,8 +168,7 @@ def test_closed_loop_error_shrinks(block_city, magnetometer):
 
 
 def test_recovers_from_a_filter_collapsed_on_a_wrong_place(block_city):
-    # augmented-MCL injection is off by default (see FilterConfig.injection.max_fraction): turned
-    # on here
+    # augmented-MCL injection is turned on here (FilterConfig.injection.max_fraction), with the
     # untempered likelihood (eq 20 as printed): tempering (the default 0.3) slows this recovery down
     robot = pipeline(
         block_city,

@@ -70,8 +70,7 @@ class CameraRenderer:
 
     def __init__(self, city: CityMap, config: CameraConfig, kernel: str = "numba") -> None:
         """``kernel``: "numba" (compiled layout and shading, world/camera_kernels.py) or "numpy"
-        (the
-        plain twin, the reference): bit-identical images."""
+        (the plain twin, the reference): bit-identical images."""
         if kernel not in RENDER_KERNELS:
             raise ValueError(f"camera kernel must be one of {RENDER_KERNELS}, got {kernel!r}")
         self.kernel = kernel
@@ -100,8 +99,7 @@ class CameraRenderer:
 
     def _warm_up_kernels(self) -> None:
         """Load (or, the first time for this source, compile: 20-35 s) the numba kernels now, at
-        set-up,
-        so the first world step is not the one that pays for it."""
+        set-up, so the first world step is not the one that pays for it."""
         from world.camera_kernels import sensor_kernel  # lazy: numba (kernel "numba" only)
 
         xmin, ymin, _, _ = self.city.bounds
@@ -254,9 +252,8 @@ class CameraRenderer:
 
     def _render_compiled(self, poses: np.ndarray) -> np.ndarray:
         """(R, H, W, 3) float32 RGB before the sensor (float64 rounded, as the sensor does) for
-        poses
-        outside buildings: the numba twin of
-        _scene_layout + _shade_batch (world/camera_kernels.py), the same numbers bit for bit."""
+        poses outside buildings: the numba twin of _scene_layout + _shade_batch
+        (world/camera_kernels.py), the same numbers bit for bit."""
         from world import camera_kernels as kernels  # lazy: numba (kernel "numba" only)
 
         cfg = self.config
@@ -536,9 +533,8 @@ class CameraRenderer:
 
     def _shade_batch(self, scenes: list[dict]) -> None:
         """Facade texture, clutter colour and haze of every robot's building / clutter pixels, in
-        one
-        call each over all robots (elementwise, so each pixel gets exactly its single-image value);
-        written into each scene's "rgb"."""
+        one call each over all robots (elementwise, so each pixel gets exactly its single-image
+        value); written into each scene's "rgb"."""
         parts = [s["building"] for s in scenes]
         if parts and sum(len(part[0]) for part in parts):
             column = [np.concatenate([part[j] for part in parts]) for j in range(2, 9)]
@@ -593,10 +589,9 @@ class CameraRenderer:
         self, origin: np.ndarray, dirs: np.ndarray, t_building_m: np.ndarray
     ) -> np.ndarray:
         """Sky gradient above the horizon; asphalt / sidewalk below, darkening and hazing with
-        distance.
-        Everything that depends on the pixel only (sky, ground distance, darkening, haze) is
-        computed
-        once per camera (_background_constants): the same values, not recomputed per image."""
+        distance. Everything that depends on the pixel only (sky, ground distance, darkening, haze)
+        is computed once per camera (_background_constants): the same values, not recomputed per
+        image."""
         sky, ground_rows, t_ground, speckle_fade, darken, keep, haze_add = (
             self._background_constants()
         )

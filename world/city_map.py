@@ -83,9 +83,8 @@ class CityMap:
     bounds: tuple[float, float, float, float]  # xmin, ymin, xmax, ymax [m]
     route: np.ndarray  # (P, 2) waypoints of the formation route [m]
     clutter: tuple[Clutter, ...] = ()
-    landmark_ids: tuple[int, ...] | None = (
-        None  # building indices of the classes, in class order; None = all
-    )
+    # building indices of the classes, in class order; None = all
+    landmark_ids: tuple[int, ...] | None = None
     # JSON-safe (e.g. the import summary)
     metadata: dict = field(default_factory=dict, compare=False)
     # Derived facade arrays, filled in __post_init__.

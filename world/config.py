@@ -26,9 +26,8 @@ class CameraConfig:
     pixel_noise_std: float = 6.0  # Gaussian sensor noise [8-bit intensity levels]
     exposure_jitter: float = 0.15  # multiplicative exposure gain ~ U(1-j, 1+j) per image
     sun_azimuth_rad: float = math.radians(35.0)  # light direction for facade shading (ENU, from +x)
-    ambient_fraction: float = (
-        0.5  # facade brightness facing away from the sun (Lambert ambient term)
-    )
+    # facade brightness facing away from the sun (Lambert ambient term)
+    ambient_fraction: float = 0.5
     haze_rgb: tuple[int, int, int] = (196, 204, 212)  # colour distant objects fade to
     blur_sigma_px: float = 0.5  # Gaussian optical blur [pixels], 0 = off
 
@@ -96,18 +95,15 @@ class FormationConfig:
     max_turn_rate_radps: float = 1.5
     max_speed_mps: float = 1.5
     # split (world/formation.py): robots with id >= ceil(n / 2) (group B) leave the formation: their
-    # slots fall
-    # behind group A's along the route by split_lag_m (ramped over split_ramp_s, held split_hold_s,
-    # ramped back),
-    # so B drives back along the route (another street) while A goes on, then catches up; 0 = no
-    # split
+    # slots fall behind group A's along the route by split_lag_m (ramped over split_ramp_s, held
+    # split_hold_s, ramped back), so B drives back along the route (another street) while A goes on,
+    # then catches up; 0 = no split
     split_lag_m: float = 0.0
     split_start_s: float = 20.0
     split_ramp_s: float = 30.0
     split_hold_s: float = 50.0
-    preset: FormationPreset = (
-        "line"  # name of the preset these values came from (FORMATION_PRESETS)
-    )
+    # name of the preset these values came from (FORMATION_PRESETS)
+    preset: FormationPreset = "line"
     # where on the closed route the formation starts: "seeded" = an arc length drawn uniformly from
     # the world's seed (every seed drives its own path past its own buildings: seeds are scenes, not
     # only noise), "route" = the route's first point, the same path for every seed
@@ -166,13 +162,10 @@ class FormationConfig:
 
 
 # Named formations (`--formation`, or `preset = "..."` in [world.formation]): FormationConfig
-# overrides.
-# line: robots side by side, sweeping together. spread: wider spacing, each robot's drive-phase
-# sweep shifted
-# by pi from its neighbour's, so neighbours look at different buildings. split: the line divides
-# into two
-# groups that take different streets for a while (the comm graph splits into two components) and
-# meet again.
+# overrides. line: robots side by side, sweeping together. spread: wider spacing, each robot's
+# drive-phase sweep shifted by pi from its neighbour's, so neighbours look at different buildings.
+# split: the line divides into two groups that take different streets for a while (the comm graph
+# splits into two components) and meet again.
 FORMATION_PRESETS: dict[FormationPreset, dict[str, float]] = {
     "line": {},
     "spread": {

@@ -100,8 +100,7 @@ class SwarmWorld:
         """Advance one time step T; returns observations of the alive robots.
 
         ``actions`` (optional): ``{robot_id: (v_mps, eta_radps)}`` replaces the formation's command
-        for
-        those robots (the safety check still stops motion into buildings). None: the formation
+        for those robots (the safety check still stops motion into buildings). None: the formation
         drives.
         """
         if self._step is None:

@@ -2,11 +2,10 @@
 
 Slots: robots fill rows of at most ``max_per_row`` robots; a row is a line perpendicular to the
 direction of travel with ``spacing_m`` between neighbours (robot 0 rightmost), rows follow each
-other ``spacing_m``
-apart along the route. The formation centre moves along ``city.route`` (closed loop, arc-length
-parametrised) at ``speed_mps``, slowed down while robots lag behind their slots. Each row is
-shrunk so that its slots keep ``slot_clearance_m`` from every facade and from the bounds (ray cast
-along the row), and every target is checked with ``city.is_free``.
+other ``spacing_m`` apart along the route. The formation centre moves along ``city.route`` (closed
+loop, arc-length parametrised) at ``speed_mps``, slowed down while robots lag behind their slots.
+Each row is shrunk so that its slots keep ``slot_clearance_m`` from every facade and from the bounds
+(ray cast along the row), and every target is checked with ``city.is_free``.
 
 Tracking with a unicycle: the desired velocity is the slot's velocity plus a proportional pull
 towards the slot; the linear speed is that velocity projected on the new heading. A unicycle
@@ -126,9 +125,8 @@ class FormationController:
         (split).
 
         Group B (ids >= ceil(n / 2)) lags by split_lag_m * ramp(t): a half-cosine up over
-        split_ramp_s
-        from split_start_s, held for split_hold_s, and back down over split_ramp_s; group A never
-        lags.
+        split_ramp_s from split_start_s, held for split_hold_s, and back down over split_ramp_s;
+        group A never lags.
         """
         cfg = self.config
         lag = np.zeros(self.n_robots)

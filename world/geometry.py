@@ -1,13 +1,12 @@
 """Angles and 2-D rays (ENU metres, radians): the one geometry module of world/ and agent/.
 
-Angles: `wrap_angle` (to (-pi, pi]).
-Rays are ``origin + t * direction`` with unit ``direction``. The hit rule, everywhere (this module,
-the camera kernels, the particle ray cast of agent/facade_index.py and its compiled kernel): a ray
-hits a segment when ``|cross(d, e)| > PARALLEL_EPS``, ``t > MIN_HIT_DISTANCE_M`` and ``0 <= s <=
-1``.
-Every helper takes ``N`` rays and ``M`` primitives and returns ``(N, M)`` arrays; a miss is ``inf``.
-The particle ray cast (agent/facade_index.py) is a hot path of its own (grid index, compiled
-kernel); a test holds it equal to `ray_segment_hits`.
+Angles: `wrap_angle` (to (-pi, pi]). Rays are ``origin + t * direction`` with unit ``direction``.
+The hit rule, everywhere (this module, the camera kernels, the particle ray cast of
+agent/facade_index.py and its compiled kernel): a ray hits a segment when ``|cross(d, e)| >
+PARALLEL_EPS``, ``t > MIN_HIT_DISTANCE_M`` and ``0 <= s <= 1``. Every helper takes ``N`` rays and
+``M`` primitives and returns ``(N, M)`` arrays; a miss is ``inf``. The particle ray cast
+(agent/facade_index.py) is a hot path of its own (grid index, compiled kernel); a test holds it
+equal to `ray_segment_hits`.
 """
 
 from __future__ import annotations

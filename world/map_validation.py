@@ -180,8 +180,7 @@ def validate_city(city: CityMap, source: str | None = None) -> CityMap:
 
 def _check_footprints(city: CityMap, source: str) -> None:
     """Every footprint as `clean_footprint` would accept it, already counter-clockwise and in
-    bounds;
-    vectorised over all buildings (the first bad building gets the one-building message)."""
+    bounds; vectorised over all buildings (the first bad building gets the one-building message)."""
     import shapely  # here, not at module level: an agent loading the default city never needs it
 
     counts = np.array(

@@ -1,18 +1,15 @@
 """Onboard inference: image -> p(z_i | O^i), the m-vector (+ "none") of the paper's section 3.1.
 
 No torch at run time: training (agent/classifier/model.py) exports the CNN to ONNX beside its
-weights
-(``X.onnx`` beside ``X.pt``, its sha256 in the card ``X.json``), and agents run that file with
-OpenCV's
-dnn module (cv2 is already a dependency). Measured against torch and onnxruntime on this machine
-(deploy/bench/classifier.py): per image on one thread torch 0.42 ms, onnxruntime 0.105 ms, cv2.dnn
-0.18 ms; RSS added to a numpy process: torch +198 MiB, onnxruntime +33 MiB, cv2.dnn +25 MiB; both
-runtimes have aarch64 wheels. cv2.dnn: smallest memory, no new dependency, far below a step's
-budget.
-The per-image normalisation runs in float64 before the network (in float32 inside the graph it moved
-logits by 1e-4); probabilities then equal torch's within 1e-5 on rendered images
-(tests/test_classifier.py).
-`LandmarkClassifier.from_torch` (training and evaluation only) runs the torch module itself.
+weights (``X.onnx`` beside ``X.pt``, its sha256 in the card ``X.json``), and agents run that file
+with OpenCV's dnn module (cv2 is already a dependency). Measured against torch and onnxruntime on
+this machine (deploy/bench/classifier.py): per image on one thread torch 0.42 ms, onnxruntime 0.105
+ms, cv2.dnn 0.18 ms; RSS added to a numpy process: torch +198 MiB, onnxruntime +33 MiB, cv2.dnn +25
+MiB; both runtimes have aarch64 wheels. cv2.dnn: smallest memory, no new dependency, far below a
+step's budget. The per-image normalisation runs in float64 before the network (in float32 inside the
+graph it moved logits by 1e-4); probabilities then equal torch's within 1e-5 on rendered images
+(tests/test_classifier.py). `LandmarkClassifier.from_torch` (training and evaluation only) runs the
+torch module itself.
 """
 
 from __future__ import annotations
@@ -151,10 +148,8 @@ class LandmarkClassifier:
         camera: CameraConfig | None = None,
     ) -> LandmarkClassifier:
         """Load the ONNX export beside ``model_path`` (X.pt -> X.onnx, card X.json) for ``city``;
-        with
-        ``camera``, also refuse a model trained with other camera settings (the map_id does not
-        cover
-        the camera, and a changed camera changes every image). No torch."""
+        with ``camera``, also refuse a model trained with other camera settings (the map_id does not
+        cover the camera, and a changed camera changes every image). No torch."""
         if threads < 1:
             raise ValueError(f"threads must be >= 1, got {threads}")
         card = read_card(model_path)

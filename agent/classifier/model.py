@@ -94,9 +94,8 @@ def images_to_tensor(images: np.ndarray) -> torch.Tensor:
 
 class _ConvolutionalCore(nn.Module):
     """features + head: what the ONNX export holds (the input normalisation runs in float64 in
-    numpy,
-    agent.classifier.inference.normalise_images: in float32 inside the graph it alone moved the
-    logits by up to 1e-4 against torch)."""
+    numpy, agent.classifier.inference.normalise_images: in float32 inside the graph it alone moved
+    the logits by up to 1e-4 against torch)."""
 
     def __init__(self, model: LandmarkCnn) -> None:
         super().__init__()
@@ -139,8 +138,7 @@ def export_onnx(model: LandmarkCnn, path: str | Path) -> dict:
 
 def save_model(model: LandmarkCnn, card: dict, model_path: str | Path) -> tuple[Path, Path]:
     """Write weights (``.pt``), their ONNX export (``.onnx``) and model card (``.json``); returns
-    the
-    weights and card paths."""
+    the weights and card paths."""
     model_path = Path(model_path)
     model_path.parent.mkdir(parents=True, exist_ok=True)
     arch = asdict(model.arch)

@@ -3,9 +3,9 @@
 
 Measures, in one run (so ratios hold on a shared machine; best of R repeats, perf_counter):
   - `step_ms`: one filter step (predict + update (+ magnetometer term) + estimate) with exactly N
-    particles
-    (kld_max_factor = 1, so `particles` is the real count) on the default map; `step_cpu_ms`: the
-    same step's CPU time of this thread (less sensitive to other processes on a shared machine);
+    particles (kld_max_factor = 1, so `particles` is the real count) on the default map;
+    `step_cpu_ms`: the same step's CPU time of this thread (less sensitive to other processes on a
+    shared machine);
   - `global_start_step_ms`: the first step of the default configuration's global start
     (kld_max_factor * N particles, `global_start_particles`; with the magnetometer its update
     draws the cloud's yaws), while `step_ms` times a later step;

@@ -125,8 +125,8 @@ class Recorder:
     manager.
 
     ``images``: record each robot's camera frame (``write_step(..., images=...)``) as
-    foxglove.RawImage.
-    ``live_port``: serve every channel on ws://127.0.0.1:PORT (``LiveViewError`` if it cannot).
+    foxglove.RawImage. ``live_port``: serve every channel on ws://127.0.0.1:PORT (``LiveViewError``
+    if it cannot).
     """
 
     def __init__(

@@ -72,9 +72,8 @@ class AgentOptions:
     listen: tuple[str, ...]
     zenoh_config_file: str | None = None
     lease_s: float | None = None
-    secure: SecureProfile | None = (
-        None  # --secure DIR: mutual TLS + access control (deploy.runtime.certs)
-    )
+    # --secure DIR: mutual TLS + access control (deploy.runtime.certs)
+    secure: SecureProfile | None = None
     world_timeout_s: float = 120.0  # give up if no world token is seen for this long at start
 
 

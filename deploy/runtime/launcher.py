@@ -35,9 +35,8 @@ class LaunchPlan:
     out_dir: Path
     config_path: Path
     log_dir: Path
-    secure_dir: Path | None = (
-        None  # --secure DIR: every process uses its identity in DIR, tls/ endpoints
-    )
+    # --secure DIR: every process uses its identity in DIR, tls/ endpoints
+    secure_dir: Path | None = None
     # --faults: every link goes through the fault proxy; front[x] is where the others connect to
     # reach x
     front_world: str | None = None

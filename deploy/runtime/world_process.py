@@ -82,12 +82,10 @@ class WorldOptions:
     zenoh_config_file: str | None = None
     lease_s: float | None = None
     images: bool = True  # camera frames in run.mcap (deploy.viewer.scene)
-    live_port: int | None = (
-        None  # serve the recording live on ws://127.0.0.1:PORT (deploy.viewer.live)
-    )
-    secure: SecureProfile | None = (
-        None  # --secure DIR: mutual TLS + access control (deploy.runtime.certs)
-    )
+    # serve the recording live on ws://127.0.0.1:PORT (deploy.viewer.live)
+    live_port: int | None = None
+    # --secure DIR: mutual TLS + access control (deploy.runtime.certs)
+    secure: SecureProfile | None = None
 
 
 class WorldNode:
