@@ -87,8 +87,8 @@ def test_period_needs_realtime_mode(model_path):
 
 
 # ---- swarms -------------------------------------------------------------------------------------
-# the world first (its link queryable answers while it waits for the agents); a 5 s lease and round
-# timeout
+# the world first (its link queryable answers while it waits for the agents); a 5 s lease and a
+# 5 s round timeout
 GAPS_RUN = {
     "lease_s": 5.0,
     "world_first": True,
