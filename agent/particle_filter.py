@@ -217,19 +217,9 @@ class ParticleFilter:
         if self.magnetometer is not None:
             if yaw_rad is None:
                 raise ValueError("use_magnetometer is on but update() got no yaw_rad")
-            self._last_yaw_rad = float(yaw_rad)
-            if self._yaw_from_first_measurement:
-                # global start: the first measured yaw is the proposal of the cloud's yaw (the
-                # magnetometer's own density), so every initial particle faces about the right way
-                # and the uniform-yaw prior over the proposal cancels that density (no von Mises
-                # term on this update)
-                self.particles[:, 2] = self.magnetometer.sample(
-                    yaw_rad, len(self.particles), self.rng
-                )
-                self._yaw_from_first_measurement = False
-            else:
-                # von Mises
-                log_like = log_like + self.magnetometer.log_likelihood(self.particles, yaw_rad)
+            yaw_log_like = self._yaw_log_likelihood(yaw_rad)
+            if yaw_log_like is not None:
+                log_like = log_like + yaw_log_like
         log_posterior = self.log_weights + log_like  # eq (20) in log space
         if not np.isfinite(log_posterior).any():  # cannot happen with finite likelihoods
             self.stats["weight_resets"] += 1
@@ -240,6 +230,34 @@ class ParticleFilter:
             or inject_fraction * len(self.particles) >= 1.0
         ):
             self._resample(inject_fraction)
+
+    def update_yaw(self, yaw_rad: float) -> None:
+        """The magnetometer term alone, for a step without a camera view (a frame the robot was
+        too late to look at): von Mises weights, then ESS resampling as in ``update``. Without a
+        landmark term augmented MCL neither tracks nor injects. Nothing when the magnetometer is
+        off."""
+        if self.magnetometer is None:
+            return
+        yaw_log_like = self._yaw_log_likelihood(yaw_rad)
+        if yaw_log_like is None:
+            return
+        self.log_weights = normalise_log_weights(self.log_weights + yaw_log_like)
+        if self.resampler.needs_resampling(self.log_weights):
+            self._resample(0.0)
+
+    def _yaw_log_likelihood(self, yaw_rad: float) -> np.ndarray | None:
+        """The magnetometer's (N,) von Mises term of a measured yaw; None at the global start,
+        whose cloud then takes its yaw from this measurement."""
+        self._last_yaw_rad = float(yaw_rad)
+        if self._yaw_from_first_measurement:
+            # global start: the first measured yaw is the proposal of the cloud's yaw (the
+            # magnetometer's own density), so every initial particle faces about the right way
+            # and the uniform-yaw prior over the proposal cancels that density (no von Mises
+            # term on this update)
+            self.particles[:, 2] = self.magnetometer.sample(yaw_rad, len(self.particles), self.rng)
+            self._yaw_from_first_measurement = False
+            return None
+        return self.magnetometer.log_likelihood(self.particles, yaw_rad)  # von Mises
 
     def _view_log_ratio(self, log_like: np.ndarray, probs: np.ndarray) -> float:
         """log(weighted mean likelihood of the cloud / mean likelihood of random free-space

@@ -3,6 +3,9 @@
 state = pipeline.begin_step(observation)   # classify, time update (eq 17), open the gossip (eq 3)
 ... drive `state` (run_lockstep_gossip in-process, or messages over the network) ...
 estimate = pipeline.finish_step(state)     # fuse (eqs 12-16), measurement update (18-20), eq (21)
+
+pipeline.skip_step(observation)            # instead, for a frame the robot is too late to look at
+                                           # (realtime, behind): eq (17) and the magnetometer only
 """
 
 from __future__ import annotations
@@ -26,6 +29,7 @@ from agent.validation import (
     check_yaw,
 )
 from world.city_map import CityMap
+from world.geometry import wrap_angle
 
 
 @dataclass(frozen=True)
@@ -115,24 +119,54 @@ class RobotPipeline:
         except InvalidInput as error:
             self.drops[error.reason] += 1
             raise
+        dt_s = self._predict_to(step, v, eta)
+        self._open = {step: (own_probs, yaw)}
+        belief = self._belief_summary(v, eta, dt_s) if self.cooperative else None
+        return GossipState(self.robot_id, step, own_probs, yaw, neighbours, belief)
+
+    def skip_step(self, observation) -> None:
+        """A frame the robot is too late to look at (realtime, behind the world): its motion still
+        counts. The time update of eq (17) with the frame's odometry, and with the magnetometer on
+        its yaw as a measurement of its own (``ParticleFilter.update_yaw``); the last estimate is
+        dead-reckoned along (the next belief summary starts from there). No camera, classifier,
+        gossip, landmark update or estimate. Raises InvalidInput (counted) on a bad frame."""
+        try:
+            step, yaw, v, eta, _ = self._check_observation(observation)
+        except InvalidInput as error:
+            self.drops[error.reason] += 1
+            raise
+        dt_s = self._predict_to(step, v, eta)
+        self.filter.update_yaw(yaw)
+        if self._last_estimate is not None:
+            pose = self._dead_reckoned(v, eta, dt_s)
+            pose[2] = wrap_angle(pose[2])
+            self._last_estimate = (pose, self._last_estimate[1])
+        self._open = {}
+
+    def _predict_to(self, step: int, v: float, eta: float) -> float:
+        """Move the particles from the last step to ``step`` with its odometry; returns dt [s]."""
         dt_s = 0.0 if self._last_step is None else (step - self._last_step) * self.time_step_s
         if self._last_step is not None:
             self.filter.predict(v, eta, dt_s)  # eq (17)
         self._last_step = step
-        self._open = {step: (own_probs, yaw)}
-        belief = self._belief_summary(v, eta, dt_s) if self.cooperative else None
-        return GossipState(self.robot_id, step, own_probs, yaw, neighbours, belief)
+        return dt_s
+
+    def _dead_reckoned(self, v: float, eta: float, dt_s: float) -> np.ndarray:
+        """The last estimate's pose moved by the odometry (eq 1, noiseless), inside the map."""
+        pose, _ = self._last_estimate
+        yaw = pose[2] + eta * dt_s
+        position = pose[:2] + v * dt_s * np.array([np.cos(yaw), np.sin(yaw)])
+        xmin, ymin, xmax, ymax = self.city.bounds
+        position = np.clip(position, [xmin, ymin], [xmax, ymax])
+        return np.array([position[0], position[1], yaw])
 
     def _belief_summary(self, v: float, eta: float, dt_s: float) -> BeliefSummary | None:
         """The last estimate moved by the odometry (eq 1, noiseless), its xy covariance, the
         confidence."""
         if self._last_estimate is None:
             return None
-        pose, covariance = self._last_estimate
-        yaw = pose[2] + eta * dt_s
-        position = pose[:2] + v * dt_s * np.array([np.cos(yaw), np.sin(yaw)])
-        xmin, ymin, xmax, ymax = self.city.bounds
-        position = np.clip(position, [xmin, ymin], [xmax, ymax])
+        position = self._dead_reckoned(v, eta, dt_s)[:2]
+        _, covariance = self._last_estimate
         xy = covariance[:2, :2]
         xy = 0.5 * (xy + xy.T)
         return BeliefSummary(position, xy, self.monitor.confidence)

@@ -8,7 +8,15 @@ from dataclasses import dataclass, replace
 import numpy as np
 import pytest
 
-from agent.config import AgentConfig, FilterConfig, FusionConfig, InjectionConfig, MeasurementConfig
+from agent.config import (
+    AgentConfig,
+    FilterConfig,
+    FusionConfig,
+    InjectionConfig,
+    MeasurementConfig,
+    MotionConfig,
+    ResamplingConfig,
+)
 from agent.gossip import run_lockstep_gossip
 from agent.measurement_model import FacadeMeasurementModel
 from agent.robot import RobotPipeline
@@ -211,3 +219,80 @@ def test_view_calibration_from_the_classifier_unless_off(block_city):
     assert plain.filter.measurement_model.class_weights is None
     with pytest.raises(ValueError, match="view_calibration"):
         MeasurementConfig(view_calibration="confusion")
+
+
+# ---- skipped frames (realtime, behind the world): their motion still counts ---------------------
+def noiseless_pipeline(city, **parts):
+    """A pipeline whose time update is exact: no odometry noise in eq (17)."""
+    return pipeline(
+        city,
+        n_particles=300,
+        motion=MotionConfig(odometry_v_std_mps=0.0, odometry_eta_std_radps=0.0),
+        **parts,
+    )
+
+
+def test_skipped_frames_apply_their_own_odometry_in_step_order(block_city):
+    robot = noiseless_pipeline(block_city, measurement=MeasurementConfig(use_magnetometer=False))
+    state = robot.begin_step(observation(0, 0, (0.0, 0.0, 0.0)))
+    run_lockstep_gossip({0: state})
+    robot.finish_step(state)
+    start = robot.filter.particles.copy()
+    weights = robot.filter.log_weights.copy()
+    odometry = {1: (1.0, 0.4), 2: (0.0, -0.8), 3: (2.0, 0.0), 4: (0.5, 0.2)}  # v [m/s], eta [rad/s]
+    for step in (1, 2, 3):
+        robot.skip_step(observation(0, step, (0.0, 0.0, 0.0), *odometry[step]))
+    assert np.array_equal(robot.filter.log_weights, weights)  # no measurement: weights kept
+    robot.begin_step(observation(0, 4, (0.0, 0.0, 0.0), *odometry[4]))
+    # by hand: eq (1) step by step (heading rule "new"), dt = 0.5 s each
+    expected = start.copy()
+    for step in (1, 2, 3, 4):
+        v, eta = odometry[step]
+        expected[:, 2] = expected[:, 2] + 0.5 * eta
+        expected[:, 0] += 0.5 * v * np.cos(expected[:, 2])
+        expected[:, 1] += 0.5 * v * np.sin(expected[:, 2])
+    expected[:, 2] = wrap_angle(expected[:, 2])
+    assert robot.filter.particles == pytest.approx(expected, abs=1e-9)
+    # what skipping used to do: the newest odometry over the whole gap (1 m in 2 s, not 1.75 m)
+    v, eta = odometry[4]
+    yaw = start[:, 2] + 2.0 * eta
+    old = start[:, :2] + 2.0 * v * np.column_stack([np.cos(yaw), np.sin(yaw)])
+    assert np.hypot(*(robot.filter.particles[:, :2] - old).T).min() > 0.5
+
+
+def test_skipped_frame_weights_by_the_magnetometer_only(block_city):
+    std = 0.1
+    robot = noiseless_pipeline(
+        block_city,
+        measurement=MeasurementConfig(magnetometer_yaw_std_rad=std),
+        resampling=ResamplingConfig(kld_max_factor=1.0, ess_fraction=0.0),
+    )
+    robot.skip_step(observation(0, 0, (0.0, 0.0, 1.0)))  # the first yaw seeds the cloud's yaw
+    assert np.mean(robot.filter.particles[:, 2]) == pytest.approx(1.0, abs=0.03)
+    assert np.ptp(robot.filter.log_weights) < 1e-9
+    robot.skip_step(observation(0, 1, (0.0, 0.0, 1.2)))  # then the von Mises term alone
+    offset = robot.filter.particles[:, 2] - 1.2
+    by_hand = (np.cos(offset) - 1.0) / std**2
+    assert robot.filter.log_weights == pytest.approx(by_hand - np.log(np.exp(by_hand).sum()))
+    assert robot.filter.last_view_log_ratio == 0.0  # no landmark term: augmented MCL untouched
+    with pytest.raises(InvalidInput, match="step"):
+        robot.skip_step(observation(0, 1, (0.0, 0.0, 1.2)))
+    with pytest.raises(InvalidInput, match="yaw"):
+        robot.skip_step(replace(observation(0, 2, (0.0, 0.0, 0.0)), yaw_rad=float("inf")))
+    assert robot.drops == {"stale_step": 1, "bad_yaw": 1}
+
+
+def test_belief_summary_after_skipped_frames_is_dead_reckoned_through_them(block_city):
+    robot = noiseless_pipeline(block_city, measurement=MeasurementConfig(use_magnetometer=False))
+    robot.cooperative = True  # belief summaries, as in fusion mode "coop"
+    state = robot.begin_step(observation(0, 0, (0.0, 0.0, 0.0)))
+    run_lockstep_gossip({0: state})
+    pose = robot.finish_step(state).pose
+    robot.skip_step(observation(0, 1, (0.0, 0.0, 0.0), 1.0, np.pi))  # half a turn in 0.5 s ...
+    robot.skip_step(observation(0, 2, (0.0, 0.0, 0.0), 2.0, 0.0))  # ... then 1 m straight on
+    state = robot.begin_step(observation(0, 3, (0.0, 0.0, 0.0), 0.0, 0.0))
+    yaw = pose[2] + 0.5 * np.pi
+    expected = (
+        pose[:2] + 0.5 * np.array([np.cos(yaw), np.sin(yaw)]) + np.array([np.cos(yaw), np.sin(yaw)])
+    )
+    assert state.own_entry.belief.position_m == pytest.approx(expected, abs=1e-9)

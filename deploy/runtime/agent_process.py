@@ -2,9 +2,11 @@
 
 Per SensorFrame k: ``RobotPipeline.begin_step`` -> gossip rounds over Zenoh -> ``finish_step`` ->
 publish an EstimateMsg, whose counters carry ``gossip_rounds`` and ``gossip_time_us`` (first gossip
-message of the step to done, wall clock). An agent that falls behind (realtime mode) skips stale
-frames: it takes the newest frame queued (``frames_skipped_total`` counts the others), and a frame
-newer than the step it gossips ends that step's waiting (``gossip_cut_short_total``). A round ends
+message of the step to done, wall clock). An agent that falls behind (realtime mode) looks only at
+the newest frame queued; the older ones (``frames_skipped_total``) still move its filter, in step
+order (``RobotPipeline.skip_step``: odometry and magnetometer, no camera or gossip), so no motion
+is lost. A frame newer than the step it gossips ends that step's waiting
+(``gossip_cut_short_total``). A round ends
 when every neighbour of THIS step's frame has sent its message of the round (or is done); a
 neighbour silent for ``gossip_round_timeout_s`` (or whose liveliness token disappears) is marked
 silent. Messages of a later step within ``FUTURE_STEP_WINDOW`` are kept for that step; older or
@@ -153,16 +155,9 @@ class AgentNode:
             while True:
                 if self.pending_frames:
                     self.drain_inbox()  # what else has arrived: maybe a newer frame
-                    if (
-                        len(self.pending_frames) > 1
-                    ):  # realtime and behind: only the newest frame counts
-                        self.events["frames_skipped"] += len(self.pending_frames) - 1
-                        self.log.warning(
-                            "behind the world: skipping frames of steps %s",
-                            [f.step for f in self.pending_frames[:-1]],
-                        )
-                    frame = self.pending_frames[-1]
+                    *behind, frame = self.pending_frames
                     self.pending_frames = []
+                    self.skip_frames(behind)
                     self.run_step(frame)
                     continue
                 if (
@@ -321,6 +316,26 @@ class AgentNode:
                     state.mark_neighbour_silent(robot_id)
 
     # ---- one step -------------------------------------------------------------------------
+    def skip_frames(self, frames: list[SensorFrame]) -> None:
+        """Realtime and behind: frames older than the newest one queued get no camera, gossip or
+        estimate, but their motion counts (``RobotPipeline.skip_step``: odometry and magnetometer,
+        in step order). Their gossip is dropped as stale when the newest frame's step begins."""
+        if not frames:
+            return
+        self.events["frames_skipped"] += len(frames)
+        self.log.warning(
+            "behind the world: %d frame(s) of steps %d..%d skipped (odometry and magnetometer "
+            "applied; no camera, gossip or estimate)",
+            len(frames),
+            frames[0].step,
+            frames[-1].step,
+        )
+        for frame in frames:
+            try:
+                self.pipeline.skip_step(observation_from_frame(frame))
+            except ValueError as error:  # agent.validation.InvalidInput
+                self.drops.drop("bad_frame", f"frame of step {frame.step}: {error}")
+
     def run_step(self, frame: SensorFrame) -> None:
         observation = observation_from_frame(frame)
         try:
