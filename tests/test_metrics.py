@@ -158,3 +158,15 @@ def test_lost_robots_and_consistency():
     assert m["consistency_robot_steps"] == 5 + 6
     assert m["consistency"] == pytest.approx((4 + 5) / 11)
     assert m["status_fractions"]["tracking"] == 1.0  # no status recorded: "tracking"
+
+
+def test_partial_run_is_marked_from_the_planned_steps():
+    log = make_log(np.ones((6, 2)))
+    metrics = compute_metrics(log)
+    assert (metrics["partial"], metrics["planned_steps"], metrics["stopped"]) == (False, None, None)
+    log.metadata["steps"] = 6
+    assert compute_metrics(log)["partial"] is False
+    log.metadata.update(steps=10, stopped="cannot write run.mcap at step 6: File too large")
+    metrics = compute_metrics(log)
+    assert metrics["partial"] is True and metrics["planned_steps"] == 10
+    assert metrics["recorded_steps"] == [0, 5] and metrics["stopped"].startswith("cannot write")

@@ -1,4 +1,9 @@
-"""MCAP recorder: exact round trip, and a truncated file reads up to its last whole step."""
+"""MCAP recorder: exact round trip, a truncated file reads up to its last whole step, and a full
+disk is one WriteError naming the file and the step."""
+
+import errno
+import io
+import os
 
 import numpy as np
 import pytest
@@ -6,6 +11,7 @@ import pytest
 from deploy.runs.metrics import compute_metrics, metrics_json
 from deploy.runs.recorder import Recorder, read_recording
 from deploy.runs.run_log import MISSING_LABEL, RunLogBuilder, StepRecord
+from deploy.runs.write_error import WriteError
 
 N = 3
 META = {
@@ -164,3 +170,94 @@ def test_not_a_recording(tmp_path):
         read_recording(tmp_path / "x.mcap")
     with pytest.raises(FileNotFoundError):
         read_recording(tmp_path / "missing.mcap")
+
+
+# ---- a full disk: the recorder names the file and the step, and keeps its whole steps ---------
+class SizeLimitedFile(io.RawIOBase):
+    """A file that takes at most ``limit`` bytes, then fails as a file-size limit does: the write
+    that crosses it is short, the next one raises EFBIG."""
+
+    def __init__(self, path, limit: int) -> None:
+        self._file = open(path, "wb")  # noqa: SIM115  (closed by close())
+        self._left = limit
+
+    def writable(self) -> bool:
+        return True
+
+    def seekable(self) -> bool:
+        return True
+
+    def seek(self, offset: int, whence: int = 0) -> int:
+        return self._file.seek(offset, whence)
+
+    def write(self, data) -> int:
+        if self._left <= 0:
+            raise OSError(errno.EFBIG, os.strerror(errno.EFBIG))
+        count = min(len(data), self._left)
+        self._file.write(bytes(data[:count]))
+        self._file.flush()
+        self._left -= count
+        return count
+
+    def close(self) -> None:
+        self._file.close()
+        super().close()
+
+
+def limited_open(limit: int):
+    """A stand-in for the recorder's ``open(path, "wb")`` with a file-size limit (reading as
+    usual)."""
+
+    def fake_open(path, mode="r", *args, **kwargs):
+        if mode != "wb":
+            return open(path, mode, *args, **kwargs)
+        return io.BufferedWriter(SizeLimitedFile(path, limit))
+
+    return fake_open
+
+
+def size_after(tmp_path, recs) -> list[int]:
+    """File size after the header and after each step (the recorder flushes per step)."""
+    path = tmp_path / "sizes.mcap"
+    with Recorder(path, META) as rec:
+        sizes = [path.stat().st_size]
+        for r in recs:
+            rec.write_step(r)
+            sizes.append(path.stat().st_size)
+    return sizes
+
+
+def test_full_disk_mid_step_keeps_the_whole_steps(tmp_path, monkeypatch):
+    recs = records(20, np.random.default_rng(3))
+    sizes = size_after(tmp_path, recs)
+    limit = (sizes[8] + sizes[9]) // 2  # the disk fills while step 8 is written
+    monkeypatch.setattr("deploy.runs.recorder.open", limited_open(limit), raising=False)
+    path = tmp_path / "run.mcap"
+    rec = Recorder(path, META)
+    with pytest.raises(WriteError, match=rf"cannot write {path} at step 8: File too large"):
+        for r in recs:
+            rec.write_step(r)
+    assert rec.whole_steps == 8
+    rec.close()  # closed already: nothing more is written, nothing raised
+    with pytest.raises(ValueError, match="closed"):
+        rec.write_step(recs[9])
+    assert path.stat().st_size == limit
+    log = read_recording(path)
+    assert_logs_equal(build(recs[:8]), log)
+
+
+def test_full_disk_at_the_summary_or_the_header(tmp_path, monkeypatch):
+    recs = records(5, np.random.default_rng(4))
+    sizes = size_after(tmp_path, recs)
+    monkeypatch.setattr("deploy.runs.recorder.open", limited_open(sizes[-1]), raising=False)
+    rec = Recorder(tmp_path / "run.mcap", META)
+    for r in recs:
+        rec.write_step(r)
+    with pytest.raises(WriteError, match=r"run.mcap: File too large \[Errno 27\]$"):
+        rec.close()  # the summary does not fit: every step is still there
+    assert_logs_equal(build(recs), read_recording(tmp_path / "run.mcap"))
+    monkeypatch.setattr("deploy.runs.recorder.open", limited_open(100), raising=False)
+    with pytest.raises(WriteError, match=r"cannot write .*head.mcap: File too large"):
+        Recorder(tmp_path / "head.mcap", META)
+    with pytest.raises(ValueError, match="not a swarm recording"):
+        read_recording(tmp_path / "head.mcap")

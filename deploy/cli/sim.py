@@ -30,6 +30,7 @@ from deploy.cli.common import fail as _fail
 from deploy.cli.live_options import LiveOption, NoImagesOption, checked_live_port
 from deploy.config import ConfigError, RunConfig
 from deploy.runs.run_folder import write_run_outputs
+from deploy.runs.write_error import WRITE_ERROR_EXIT_CODE, WriteError
 from deploy.sim.experiment import run_experiment
 from deploy.viewer.live import LiveViewError
 from world.config import FORMATION_PRESETS
@@ -69,7 +70,7 @@ def sim(
     from rich.console import Console
 
     # lazy import: loads cv2, mcap only when this command runs (swarm start-up time)
-    from deploy.sim.in_process import run_in_process
+    from deploy.sim.in_process import RunStopped, run_in_process
 
     config, events = resolve_run(
         config_file, robots, steps, seed, map_path, model, fusion, particles, scenario, formation
@@ -90,9 +91,13 @@ def sim(
             images=not no_images,
             live_port=live_port,
         )
+    except RunStopped as stopped:  # the recording could not be written: keep what it holds
+        raise _partial_run(stopped.log, out_dir) from None
+    except WriteError as exc:
+        raise _fail(str(exc), code=WRITE_ERROR_EXIT_CODE) from None
     except (ConfigError, ValueError, FileNotFoundError, LiveViewError) as exc:
         raise _fail(str(exc)) from None
-    metrics = write_run_outputs(log, out_dir)
+    metrics = _write_outputs(log, out_dir)
     console = Console()
     console.print(
         summary_table(
@@ -126,9 +131,40 @@ def report(
     if log.n_steps == 0:
         raise _fail(f"{mcap_path}: recording has no whole step")
     out_dir = out or mcap_path.parent
-    out_dir.mkdir(parents=True, exist_ok=True)
-    metrics = write_run_outputs(log, out_dir)
-    Console().print(summary_table(metrics, f"swarm report: {mcap_path} ({log.n_steps} steps)"))
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise _fail(f"{out_dir}: cannot make the output folder ({exc.strerror or exc})") from None
+    metrics = _write_outputs(log, out_dir)
+    partial = (
+        f", partial: {metrics['steps']} of {metrics['planned_steps']} planned"
+        if metrics["partial"]
+        else ""
+    )
+    Console().print(
+        summary_table(metrics, f"swarm report: {mcap_path} ({log.n_steps} steps{partial})")
+    )
+
+
+def _write_outputs(log, out_dir: Path) -> dict:
+    """metrics.json and the figures; a file that cannot be written is one line, exit code 3."""
+    try:
+        return write_run_outputs(log, out_dir)
+    except WriteError as exc:
+        raise _fail(str(exc), code=WRITE_ERROR_EXIT_CODE) from None
+
+
+def _partial_run(log, out_dir: Path) -> typer.Exit:
+    """A run stopped by a write error: metrics.json ("partial": true) and the figures of the steps
+    recorded, when they can be written; the one line; exit code 3."""
+    kept = "no metrics.json (no step recorded)"
+    if log.n_steps:
+        try:
+            write_run_outputs(log, out_dir)
+            kept = 'metrics.json of the recorded steps ("partial": true)'
+        except WriteError as exc:
+            kept = f"no metrics.json or figures ({exc})"
+    return _fail(f"{log.metadata['stopped']}; {kept} in {out_dir}", code=WRITE_ERROR_EXIT_CODE)
 
 
 def experiment(

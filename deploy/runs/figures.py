@@ -23,6 +23,7 @@ from matplotlib.patches import Polygon
 
 from deploy.runs.metrics import CONVERGED_ERROR_M, convergence_steps, position_errors_m
 from deploy.runs.run_log import RunLog
+from deploy.runs.write_error import writing
 from deploy.viewer.colours import robot_colour_hex
 
 BUILDING_FACE = "#d9d9d9"
@@ -287,12 +288,13 @@ def plot_errors(log: RunLog, path: str | Path) -> None:
 
 
 def write_figures(log: RunLog, out_dir: str | Path) -> list[Path]:
-    """trajectories.png, particles.png (if snapshots exist), errors.png in out_dir."""
+    """trajectories.png, particles.png (if snapshots exist), errors.png in out_dir; WriteError
+    (deploy.runs.write_error) naming the figure that cannot be written."""
     out = Path(out_dir)
-    paths = [out / "trajectories.png", out / "errors.png"]
-    plot_trajectories(log, paths[0])
-    plot_errors(log, paths[1])
+    plots = [(plot_trajectories, out / "trajectories.png"), (plot_errors, out / "errors.png")]
     if log.particle_snapshots:
-        paths.append(out / "particles.png")
-        plot_particles(log, paths[2])
-    return paths
+        plots.append((plot_particles, out / "particles.png"))
+    for plot, path in plots:
+        with writing(path):
+            plot(log, path)
+    return [path for _, path in plots]

@@ -20,6 +20,9 @@ Definitions (K steps, robot i, error e_i(k) = ||estimated xy - true xy|| [m]):
   if no robot does). ``consistency_robot_steps``: how many robot-steps it is over.
 - ``status_fractions``: fraction of robot-steps with an estimate in each status (global,
   tracking, lost; EstimateMsg.status).
+- ``partial``: fewer steps recorded than the run had planned (``planned_steps``, the metadata's
+  ``steps``): the run stopped early; ``stopped`` says why when the run itself wrote the metrics
+  (the metadata's ``stopped``: a file it could not write, an interrupt), None otherwise.
 Floats are written with their exact repr, so equal runs give byte-identical metrics.json.
 """
 
@@ -32,6 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from deploy.runs.run_log import MISSING_LABEL, STATUSES, RunLog
+from deploy.runs.write_error import writing
 
 CONVERGED_ERROR_M = 2.0
 CONVERGED_WINDOW_FRACTION = 0.1
@@ -111,6 +115,8 @@ def compute_metrics(log: RunLog) -> dict:
     half = errors[k_steps // 2 :]
     window = max(1, int(math.ceil(CONVERGED_WINDOW_FRACTION * k_steps)))
     conv = convergence_steps(errors)
+    planned = log.metadata.get("steps")
+    planned = None if planned is None else int(planned)
 
     robots = []
     finals = []
@@ -170,6 +176,9 @@ def compute_metrics(log: RunLog) -> dict:
         "identification": identification_accuracy(log),
         "link_events": len(log.link_events),
         "recorded_steps": [int(log.step[0]), int(log.step[-1])],
+        "planned_steps": planned,
+        "partial": planned is not None and k_steps < planned,
+        "stopped": log.metadata.get("stopped"),
     }
 
 
@@ -194,8 +203,10 @@ def metrics_json(metrics: dict) -> str:
 
 
 def write_metrics(log: RunLog, path: str | Path) -> dict:
+    """compute_metrics to ``path``; WriteError (deploy.runs.write_error) if it cannot be written."""
     metrics = compute_metrics(log)
-    Path(path).write_text(metrics_json(metrics), encoding="utf-8")
+    with writing(path):
+        Path(path).write_text(metrics_json(metrics), encoding="utf-8")
     return metrics
 
 

@@ -17,11 +17,14 @@ swarm.* channels (log time = the step's simulated time):
 View messages of a step come after /truth .. /estimate and before /gossip_counters.
 Messages are written unchunked and the file is flushed after every step, so a killed process
 leaves a file that ``read_recording`` reads up to its last whole step (a step counts once its
-/gossip_counters message is read).
+/gossip_counters message is read). A write that fails (disk full, a file-size limit) closes the
+recorder and raises ``WriteError`` naming the file and the step; ``whole_steps`` says how many
+steps the file holds whole (``read_recording`` reads those).
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import struct
 from pathlib import Path
@@ -33,6 +36,7 @@ from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
 from deploy.runs.run_log import MISSING_LABEL, RunLog, RunLogBuilder, StepRecord
+from deploy.runs.write_error import WriteError, writing
 from deploy.viewer.live import LiveView
 
 _NUM = {"type": "number"}
@@ -132,7 +136,7 @@ class Recorder:
         self, path: str | Path, metadata: dict, *, images: bool = True, live_port: int | None = None
     ) -> None:
         # lazy import: loads foxglove only when needed
-        from deploy.viewer.scene import TOPIC_BUILDINGS, SceneEncoder, ViewChannel
+        from deploy.viewer.scene import TOPIC_BUILDINGS, SceneEncoder
 
         self.path = Path(path)
         self.metadata = dict(metadata)
@@ -140,7 +144,21 @@ class Recorder:
         self.live = None
         if live_port is not None:
             self.live = LiveView(live_port, static_topics=(TOPIC_BUILDINGS,))
-        self._file = open(self.path, "wb")  # noqa: SIM115  (open for the recorder's lifetime; close())
+        self.whole_steps = 0  # steps flushed to the file whole (steps 0 .. whole_steps - 1)
+        self._closed = False
+        with writing(self.path, step=None):
+            self._file = open(self.path, "wb")  # noqa: SIM115  (open for the recorder's lifetime; close())
+        try:
+            self._start()
+        except OSError as error:
+            self._abandon()
+            raise WriteError(self.path, error) from None
+
+    def _start(self) -> None:
+        """Header, schemas, channels, the metadata and the static view messages; flushed."""
+        # lazy import: loads foxglove only when needed
+        from deploy.viewer.scene import ViewChannel
+
         self._writer = Writer(self._file, compression=CompressionType.NONE, use_chunking=False)
         self._writer.start(profile="", library="swarm-localization")
         self._channels = {}
@@ -164,7 +182,6 @@ class Recorder:
                     channel.message_encoding,
                 )
         self._sequence = 0
-        self._closed = False
         self._write("/metadata", 0.0, {"metadata": self.metadata})
         self._static = self.scene.static_messages()
         for topic, data in self._static:
@@ -193,9 +210,18 @@ class Recorder:
         """All channels of one step, then flush (the step is whole on disk afterwards).
 
         ``images``: {robot id: (H, W, 3) uint8 camera frame} of this step (left out if the recorder
-        was made with ``images=False``)."""
+        was made with ``images=False``). A failed write raises WriteError (the recorder is then
+        closed; the file keeps its ``whole_steps`` steps)."""
         if self._closed:
             raise ValueError(f"{self.path}: recorder is closed")
+        try:
+            self._write_step(record, images)
+        except OSError as error:
+            self._abandon()
+            raise WriteError(self.path, error, int(record.step)) from None
+        self.whole_steps += 1
+
+    def _write_step(self, record: StepRecord, images: dict | None) -> None:
         if self.live is not None and self.live.take_static_request():
             for topic, data in self._static:  # a viewer joined: the city again (live only)
                 self.live.log(topic, data, int(round(float(record.time_s) * 1e9)))
@@ -265,12 +291,29 @@ class Recorder:
         self._file.flush()
 
     def close(self) -> None:
-        if not self._closed:
-            self._closed = True
+        """Write the summary and close; WriteError if that fails (the steps stay readable)."""
+        if self._closed:
+            return
+        try:
             self._writer.finish()
             self._file.close()
-            if self.live is not None:
-                self.live.close()
+        except OSError as error:
+            self._abandon()
+            raise WriteError(self.path, error) from None
+        self._closed = True
+        self._close_live()
+
+    def _abandon(self) -> None:
+        """After a failed write: close without the summary (what was flushed stays readable)."""
+        self._closed = True
+        with contextlib.suppress(OSError):
+            self._file.close()  # its buffered remainder may fail to flush again
+        self._close_live()
+
+    def _close_live(self) -> None:
+        if self.live is not None:
+            self.live.close()
+            self.live = None
 
     def __enter__(self) -> Recorder:
         return self

@@ -10,6 +10,7 @@ import json
 from pathlib import Path
 
 from deploy.runs.metrics import write_metrics
+from deploy.runs.write_error import writing
 
 
 def default_run_dir(prefix: str, config) -> Path:
@@ -35,12 +36,13 @@ def write_run_config(out_dir: Path, config, events: list) -> Path:
 
 def write_run_outputs(log, out_dir: Path) -> dict:
     """metrics.json, the figures and the Foxglove layout of a RunLog in ``out_dir``; returns the
-    metrics."""
+    metrics. WriteError (deploy.runs.write_error) names the first file that cannot be written."""
     # lazy import: loads foxglove, matplotlib only when needed
     from deploy.runs.figures import write_figures
     from deploy.viewer.layout import write_layout
 
     metrics = write_metrics(log, out_dir / "metrics.json")
     write_figures(log, out_dir)
-    write_layout(out_dir / "foxglove_layout.json", log.n_robots)
+    with writing(out_dir / "foxglove_layout.json"):
+        write_layout(out_dir / "foxglove_layout.json", log.n_robots)
     return metrics

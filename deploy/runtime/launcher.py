@@ -18,12 +18,14 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from rich.console import Console
+from rich.markup import escape
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
 from deploy.config import RunConfig, write_config
+from deploy.runs.write_error import WRITE_ERROR_EXIT_CODE
 from deploy.runtime.fault_proxy import READY_LINE
 from deploy.runtime.processes import start_process, stop_processes
-from deploy.runtime.world_process import PROGRESS_PREFIX
+from deploy.runtime.world_process import PROGRESS_PREFIX, STOPPED_PREFIX
 from protocol.zenoh_config import free_tcp_port
 
 
@@ -254,6 +256,7 @@ def launch(
 
     procs: list[subprocess.Popen] = []
     proxy: list[subprocess.Popen] = []
+    stopped: list[str] = []  # the world's one line when a write error stopped the run
     try:
         for sig in previous:
             signal.signal(sig, on_signal)
@@ -269,7 +272,9 @@ def launch(
             procs.append(
                 start_process(agent_command(plan, i, lease_s), plan.log_dir / f"agent_{i}.log")
             )
-        world_code = _watch(world, procs, config.steps, stop_requested, console, plan.log_dir)
+        world_code = _watch(
+            world, procs, config.steps, stop_requested, console, plan.log_dir, stopped
+        )
     finally:
         codes = stop_processes(procs)
         stop_processes(proxy)
@@ -280,6 +285,11 @@ def launch(
         return 130
     names = ["world"] + [f"agent_{i}" for i in range(len(codes) - 1)]
     bad = {name: code for name, code in zip(names, codes) if code != 0}
+    if world_code == WRITE_ERROR_EXIT_CODE and stopped:
+        for line in stopped:  # the file, the step, what was kept: the world's own words
+            console.print(f"[red]error: {escape(line)}[/]", soft_wrap=True)
+        bad.pop("world", None)
+        console.print(f"partial run folder: [bold]{out_dir}[/]", soft_wrap=True)
     if bad:
         # a dead robot is part of what the swarm survives: the run still counts if the world
         # finished
@@ -312,11 +322,12 @@ def _watch(
     stop_requested: threading.Event,
     console: Console,
     log_dir: Path,
+    stopped: list[str],
 ) -> int:
     """Follow the world's progress lines until it exits (or a stop is requested); returns its
-    code."""
+    code. The world's STOPPED lines go to ``stopped``."""
     done = [0]
-    reader = threading.Thread(target=_read_progress, args=(world, done), daemon=True)
+    reader = threading.Thread(target=_read_progress, args=(world, done, stopped), daemon=True)
     reader.start()
     columns = (
         TextColumn("[bold]swarm run"),
@@ -357,9 +368,13 @@ def _last_error_line(log_path: Path) -> str:
     return (errors or lines or ["(empty log)"])[-1]
 
 
-def _read_progress(world: subprocess.Popen, done: list[int]) -> None:
+def _read_progress(world: subprocess.Popen, done: list[int], stopped: list[str]) -> None:
+    """PROGRESS lines -> ``done[0]``; STOPPED lines (a write error) -> ``stopped``."""
     assert world.stdout is not None
     for raw in world.stdout:
-        parts = raw.decode(errors="replace").split()
+        line = raw.decode(errors="replace").strip()
+        parts = line.split()
         if len(parts) == 3 and parts[0] == PROGRESS_PREFIX and parts[1].isdigit():
             done[0] = int(parts[1])
+        elif parts and parts[0] == STOPPED_PREFIX:
+            stopped.append(line[len(STOPPED_PREFIX) :].strip())

@@ -6,9 +6,12 @@ of each process does all decoding and publishing.
 
 from __future__ import annotations
 
+import contextlib
 import logging
+import os
 import queue
 import signal
+import sys
 import threading
 import time
 from collections import Counter
@@ -21,11 +24,39 @@ from protocol.zenoh_config import make_zenoh_config
 SESSION_CLOSED_LINE = "zenoh session closed"
 
 
+class LogFileHandler(logging.StreamHandler):
+    """A StreamHandler to stderr that remembers a failed write (disk full, a file-size limit)
+    instead of printing a traceback where it cannot write anyway: ``log_write_error``."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.write_error: OSError | None = None
+
+    def handleError(self, record: logging.LogRecord) -> None:
+        error = sys.exc_info()[1]
+        if isinstance(error, OSError):
+            self.write_error = self.write_error or error
+        else:
+            super().handleError(record)
+
+
+def log_write_error(logger: logging.Logger) -> tuple[str, OSError] | None:
+    """(the log file, the first OSError) if a line of ``logger`` could not be written, else
+    None."""
+    for handler in logger.handlers:
+        if isinstance(handler, LogFileHandler) and handler.write_error is not None:
+            destination = "stderr"
+            with contextlib.suppress(OSError):
+                destination = os.readlink("/proc/self/fd/2")  # the log file under `swarm run`
+            return destination, handler.write_error
+    return None
+
+
 def make_logger(name: str) -> logging.Logger:
     """A logger writing ``time name level message`` lines to stderr (the process log file)."""
     logger = logging.getLogger(f"swarm.{name}")
     if not logger.handlers:
-        handler = logging.StreamHandler()
+        handler = LogFileHandler()
         handler.setFormatter(logging.Formatter(f"%(asctime)s {name} %(levelname)s %(message)s"))
         logger.addHandler(handler)
         logger.setLevel(logging.INFO)

@@ -35,13 +35,15 @@ from deploy.run_setup import load_city, run_metadata
 from deploy.runs.recorder import Recorder
 from deploy.runs.run_folder import default_run_dir, write_run_outputs
 from deploy.runs.run_log import RunLogBuilder, StepRecord, snapshot_steps
+from deploy.runs.write_error import WRITE_ERROR_EXIT_CODE, WriteError, stop_line, writing
 from deploy.runtime.link_commands import events_of_command
-from deploy.runtime.membership import Membership, rejoin_grace_s
+from deploy.runtime.membership import MEMBERSHIP_FILE, Membership, rejoin_grace_s
 from deploy.runtime.node_common import (
     SESSION_CLOSED_LINE,
     DropCounter,
     handle_next_item,
     install_stop_signals,
+    log_write_error,
     make_logger,
     peer_config,
     sample_pusher,
@@ -66,6 +68,7 @@ from world.env import SwarmWorld
 
 MODES = ("lockstep", "realtime")
 PROGRESS_PREFIX = "PROGRESS"
+STOPPED_PREFIX = "STOPPED"  # stdout: the one line of a run stopped by a write error
 
 
 @dataclass(frozen=True)
@@ -322,6 +325,7 @@ class WorldNode:
             record = self.step_record(observations, snapshot=k in snapshots, applied_events=applied)
             builder.add(record)
             recorder.write_step(record, {i: obs.image for i, obs in observations.items()})
+            self.check_log_written(k)
             removed, readmitted = self.membership.end_of_step(self.world, k, self.log)
             if removed:
                 self.counters["removed_agents"] += len(removed)
@@ -349,6 +353,19 @@ class WorldNode:
                 self.counters["late_estimates"],
                 dict(sorted(self.frames_skipped.items())),
             )
+
+    def check_log_written(self, k: int) -> None:
+        """WriteError (the run stops like on a recording error) if a line of our log was lost."""
+        failed = log_write_error(self.log)
+        if failed is not None:
+            raise WriteError(failed[0], failed[1], k)
+
+    def report_stop(self, line: str) -> None:
+        """The one line of a run stopped early: in our log and, for `swarm run`, on stdout (the
+        launcher prints it: our log file may be the one that is full)."""
+        self.log.error("%s", line)
+        if self.options.progress:
+            print(f"{STOPPED_PREFIX} {line}", flush=True)
 
     def wait_for_a_return(self, k: int) -> None:
         """Every robot is gone after step ``k``: wait up to rejoin_grace_s for tokens to come back
@@ -457,7 +474,11 @@ def run_world(options: WorldOptions, config: RunConfig, events: list) -> int:
         )
         return 2
     out_dir = options.out_dir or default_run_dir("run", config)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as error:
+        log.error("cannot make the run folder %s: %s", out_dir, error.strerror or error)
+        return 2
     city = load_city(config)
     world = SwarmWorld(city, config.world)
     metadata = run_metadata(config, city, events, mode=f"distributed_{options.mode}")
@@ -465,6 +486,7 @@ def run_world(options: WorldOptions, config: RunConfig, events: list) -> int:
     builder = RunLogBuilder(metadata)
     zconfig = peer_config(options)
     code = 0
+    recorder = None
     with zenoh.open(zconfig) as session:
         node = WorldNode(options, config, world, city, events, session, log)
         entities = node.declare()
@@ -485,12 +507,20 @@ def run_world(options: WorldOptions, config: RunConfig, events: list) -> int:
                     )
                 node.run(stop_signal, recorder, builder)
             node.stop_agents("stop", "run finished")
+        except WriteError as error:  # run.mcap or our log: stop, keep what was recorded
+            recorded = 0 if recorder is None else recorder.whole_steps
+            builder.metadata["stopped"] = stop_line(error, recorded, config.steps)
+            node.report_stop(builder.metadata["stopped"])
+            node.stop_agents("abort", builder.metadata["stopped"])
+            code = WRITE_ERROR_EXIT_CODE
         except KeyboardInterrupt:
             log.warning("interrupted at step %s: stopping the agents", node.step)
+            builder.metadata["stopped"] = f"world interrupted at step {node.step}"
             node.stop_agents("abort", "world interrupted")
             code = 130
         except RuntimeError as error:
             log.error("%s", error)
+            builder.metadata["stopped"] = str(error)
             node.stop_agents("abort", str(error))
             code = 1
         time.sleep(0.2)  # let the control message leave before the session closes
@@ -499,8 +529,22 @@ def run_world(options: WorldOptions, config: RunConfig, events: list) -> int:
         if node.drops.counts:
             log.info("dropped messages by reason: %s", dict(node.drops.counts))
     log.info(SESSION_CLOSED_LINE)
+    if recorder is not None:
+        del builder.records[recorder.whole_steps :]  # what the recording holds
     if builder.records:
+        code = write_world_outputs(node, builder, out_dir, code)
+    return code
+
+
+def write_world_outputs(node: WorldNode, builder: RunLogBuilder, out_dir: Path, code: int) -> int:
+    """metrics.json (``"partial": true`` after a stop), the figures, membership.json; a file that
+    cannot be written is one line and exit code WRITE_ERROR_EXIT_CODE. Returns the exit code."""
+    try:
         write_run_outputs(builder.build(), out_dir)
-        node.membership.write(out_dir)
-        log.info("run folder written: %s", out_dir)
+        with writing(out_dir / MEMBERSHIP_FILE):
+            node.membership.write(out_dir)
+    except WriteError as error:
+        node.report_stop(f"{error}; the run folder {out_dir} is incomplete")
+        return WRITE_ERROR_EXIT_CODE
+    node.log.info("run folder written: %s", out_dir)
     return code

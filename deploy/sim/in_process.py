@@ -9,6 +9,7 @@ ground truth reaches a pipeline (an in-process baseline, never in the distribute
 
 from __future__ import annotations
 
+import contextlib
 import time
 from pathlib import Path
 
@@ -32,6 +33,7 @@ from deploy.runs.run_log import (
     snapshot_steps,
     subsample_particles,
 )
+from deploy.runs.write_error import WriteError, stop_line
 from deploy.step import advance_world, events_by_step, robot_counters, step_record
 from world.env import SwarmWorld
 from world.link_events import LinkEvent
@@ -80,7 +82,9 @@ def run_in_process(
 
     ``classifier``: an object with ``predict(image)`` and ``n_classes`` (tests); None loads
     ``config.model_path`` (or the shipped model). ``images``: camera frames in run.mcap;
-    ``live_port``: serve the recording's channels live (``deploy.viewer.live``).
+    ``live_port``: serve the recording's channels live (``deploy.viewer.live``). A recording that
+    cannot be written (disk full) stops the run: RunStopped carries the RunLog of the steps
+    recorded whole; WriteError if run.mcap cannot even be started.
     """
     if live_port is not None and (out_dir is None or not record):
         raise ValueError("the live view serves the recording: it needs out_dir and record=True")
@@ -104,6 +108,7 @@ def run_in_process(
 
     bar = _progress_bar(progress, config.steps)
     started = time.perf_counter()
+    stopped = None
     try:
         observations = world.reset(config.seed)
         for k in range(config.steps):
@@ -123,13 +128,33 @@ def run_in_process(
             if recorder is not None:
                 recorder.write_step(record_k, {i: obs.image for i, obs in observations.items()})
             bar.advance(k)
+        if recorder is not None:
+            recorder.close()
+    except WriteError as error:  # the recorder closed itself; its whole steps stay readable
+        stopped = error
     finally:
         bar.close()
         if recorder is not None:
-            recorder.close()
+            with contextlib.suppress(WriteError):  # only while another exception propagates
+                recorder.close()
+    if recorder is not None:
+        del builder.records[recorder.whole_steps :]  # the log is what the recording holds
     log = builder.build()
     log.metadata["wall_time_s"] = time.perf_counter() - started
+    if stopped is not None:
+        log.metadata["stopped"] = stop_line(stopped, log.n_steps, config.steps)
+        raise RunStopped(stopped, log)
     return log
+
+
+class RunStopped(Exception):
+    """The run stopped because its recording could not be written (``error``, a WriteError);
+    ``log``: the RunLog of the steps recorded whole, ``log.metadata["stopped"]`` the one line."""
+
+    def __init__(self, error: WriteError, log: RunLog) -> None:
+        super().__init__(log.metadata["stopped"])
+        self.error = error
+        self.log = log
 
 
 class _progress_bar:
