@@ -252,7 +252,10 @@ def experiment(
             f"{row['converged_count']}/{row['n_robots']} ({row['wall_time_s']} s)"
         )
 
-    run_experiment(base, seed_list, modes, formations, out, jobs=jobs, on_done=done)
+    try:
+        run_experiment(base, seed_list, modes, formations, out, jobs=jobs, on_done=done)
+    except WriteError as exc:  # a full disk: the file and the step (the rows so far are kept)
+        raise _fail(str(exc), code=WRITE_ERROR_EXIT_CODE) from None
     console.print((out / "results.md").read_text(encoding="utf-8"))
     console.print(f"wrote {out / 'results.csv'} and {out / 'results.md'}")
 

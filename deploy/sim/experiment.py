@@ -24,6 +24,7 @@ from pathlib import Path
 
 from deploy.config import ConfigError, RunConfig
 from deploy.runs.metrics import fmt, write_metrics
+from deploy.runs.write_error import writing
 from world.config import FORMATION_PRESETS
 
 CSV_COLUMNS = (
@@ -96,11 +97,14 @@ def t_interval_95(values: list[float]) -> tuple[float, float] | None:
 def run_one(config: RunConfig, run_dir: str, formation: str) -> dict:
     """One run of the matrix (top-level so a spawned worker can call it); returns its CSV row."""
     # lazy import: loads cv2, mcap only when needed
-    from deploy.sim.in_process import run_in_process
+    from deploy.sim.in_process import RunStopped, run_in_process
 
-    log = run_in_process(
-        config, run_dir, progress=False, images=False
-    )  # camera frames: 9 kB/robot/step
+    try:
+        log = run_in_process(
+            config, run_dir, progress=False, images=False
+        )  # camera frames: 9 kB/robot/step
+    except RunStopped as stopped:  # a full disk: the matrix stops with the one line
+        raise stopped.error from None
     metrics = write_metrics(log, Path(run_dir) / "metrics.json")
     times = metrics["convergence_times_s"]
     return {
@@ -189,12 +193,18 @@ def _row_order(plan: list) -> callable:
 
 
 def write_results(rows: list[dict], fusions: list[str], out_dir: Path) -> None:
-    with open(out_dir / "results.csv", "w", newline="", encoding="utf-8") as handle:
+    """results.csv and results.md; WriteError (deploy.runs.write_error) if one cannot be
+    written."""
+    with (
+        writing(out_dir / "results.csv"),
+        open(out_dir / "results.csv", "w", newline="", encoding="utf-8") as handle,
+    ):
         writer = csv.DictWriter(handle, fieldnames=CSV_COLUMNS)
         writer.writeheader()
         for row in rows:
             writer.writerow({key: "" if row[key] is None else row[key] for key in CSV_COLUMNS})
-    (out_dir / "results.md").write_text(results_markdown(rows, fusions), encoding="utf-8")
+    with writing(out_dir / "results.md"):
+        (out_dir / "results.md").write_text(results_markdown(rows, fusions), encoding="utf-8")
 
 
 def summarize(rows: list[dict], formation: str, fusion: str) -> dict:

@@ -156,6 +156,9 @@ class RunStopped(Exception):
         self.error = error
         self.log = log
 
+    def __reduce__(self):
+        return type(self), (self.error, self.log)
+
 
 class _progress_bar:
     """A rich progress bar (or nothing)."""
