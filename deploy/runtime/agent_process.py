@@ -6,13 +6,14 @@ message of the step to done, wall clock). An agent that falls behind (realtime m
 the newest frame queued; the older ones (``frames_skipped_total``) still move its filter, in step
 order (``RobotPipeline.skip_step``: odometry and magnetometer, no camera or gossip), so no motion
 is lost. A frame newer than the step it gossips ends that step's waiting
-(``gossip_cut_short_total``). A round ends
-when every neighbour of THIS step's frame has sent its message of the round (or is done); a
-neighbour silent for ``gossip_round_timeout_s`` (or whose liveliness token disappears) is marked
-silent. Messages of a later step within ``FUTURE_STEP_WINDOW`` are kept for that step; older or
-farther ones are dropped and counted. Before the first frame (a restarted robot rejoining a running
-swarm) every message is kept (the oldest evicted first; ``gossip_before_join`` counts what turns
-out older than that frame), so the robot catches up at its first frame.
+(``gossip_cut_short_total``). A round ends when every neighbour of THIS step's frame has sent its
+message of the round (or is done); a neighbour silent for ``gossip_round_timeout_s`` (or whose
+liveliness token disappears) is marked silent, and until it sends a message again a round does not
+wait for it alone (``gossip_not_waited_total``): a robot that pauses or hangs does not make its
+neighbours late. Messages of a later step within ``FUTURE_STEP_WINDOW`` are kept for that step;
+older or farther ones are dropped and counted. Before the first frame (a restarted robot rejoining
+a running swarm) every message is kept (the oldest evicted first; ``gossip_before_join`` counts
+what turns out older than that frame), so the robot catches up at its first frame.
 Anything undecodable on our keys is counted by its ProtocolError reason and logged (rate-limited).
 The agent never receives ground truth. It stops when the world sends ``stop``/``abort``, when the
 world's liveliness token has been away for ``rejoin_grace_s`` (three leases: a link reset that zenoh
@@ -112,6 +113,9 @@ class AgentNode:
         self.future: dict[int, list] = {}  # step -> GossipMessages received early
         self.pending_frames: list[SensorFrame] = []
         self.alive_agents: set[int] = set()
+        # neighbours whose wait ended without their message (timed out or cut short) and that
+        # have sent nothing since: a round does not wait for them alone (see _gossip)
+        self.unresponsive: set[int] = set()
         self.world_seen = False
         self.world_alive = False
         self.world_lost_at: float | None = None  # monotonic time the world's token went away
@@ -231,6 +235,7 @@ class AgentNode:
         except ProtocolError as error:
             self.drops.protocol_error(error, key)
             return
+        self.unresponsive.discard(sender)  # it speaks: wait for it again
         message = gossip_from_wire(wire)
         if self.current_state is None and self.last_step is None:
             self._buffer_before_first_frame(message)
@@ -417,6 +422,11 @@ class AgentNode:
                 if left <= 0 or self.newer_frame_waiting(state.step):
                     if left > 0:  # the world has moved on: this step's estimate is late already
                         self.events["gossip_cut_short"] += 1
+                    self.unresponsive.update(state.waiting_for())
+                    for neighbour in state.waiting_for():
+                        state.mark_neighbour_silent(neighbour)
+                    break
+                if self.only_unresponsive_left(state):
                     for neighbour in state.waiting_for():
                         state.mark_neighbour_silent(neighbour)
                     break
@@ -426,6 +436,16 @@ class AgentNode:
                         waiting = now_waiting
                         deadline = time.monotonic() + self.round_timeout_s
             state.advance()
+
+    def only_unresponsive_left(self, state) -> bool:
+        """Every neighbour still waited for went silent at an earlier step and has not spoken
+        since (a paused or hung robot): the round goes on without it (``gossip_not_waited``), so
+        one robot that stops does not make its neighbours' estimates late for as long."""
+        waiting = state.waiting_for()
+        if waiting and set(waiting) <= self.unresponsive:
+            self.events["gossip_not_waited"] += 1
+            return True
+        return False
 
     def _counters(self, state) -> dict[str, int]:
         counters = robot_counters(state)

@@ -7,7 +7,8 @@ Step order (deploy.step's, as ``deploy.sim.in_process.run_in_process`` runs it):
         if k > 0: apply link events / link commands of step k; observations = world.step()
         publish SensorFrame k to every alive robot, then GraphUpdate k
         lockstep: wait for the EstimateMsg k of every live agent (or step_timeout_s; late ones
-        counted) realtime: collect estimates until the period T ends
+        counted) realtime: collect estimates until the period T ends (after a stall of the world
+        itself, T from now: WorldNode.next_tick)
         agents whose liveliness token went away: world.remove_agent (no links from the next step);
         agents whose token came back (restarted): world.readmit_agent (frames from the next step)
         record the step (truth + estimates) with the shared Recorder
@@ -69,6 +70,7 @@ from world.env import SwarmWorld
 MODES = ("lockstep", "realtime")
 PROGRESS_PREFIX = "PROGRESS"
 STOPPED_PREFIX = "STOPPED"  # stdout: the one line of a run stopped by a write error
+STALL_PERIODS = 5.0  # realtime: a world this many periods behind its clock restarts the clock
 
 
 @dataclass(frozen=True)
@@ -319,7 +321,7 @@ class WorldNode:
             if self.options.mode == "lockstep":
                 self.collect_lockstep(observations)
             else:
-                tick += period_s
+                tick = self.next_tick(tick, period_s, k)
                 self.collect_until(observations, tick)
                 self.counters["agent_frames_skipped"] = sum(self.frames_skipped.values())
             record = self.step_record(observations, snapshot=k in snapshots, applied_events=applied)
@@ -426,6 +428,23 @@ class WorldNode:
                 )
                 return
             self.handle_next(timeout_s=min(left, 0.5))
+
+    def next_tick(self, tick: float, period_s: float, k: int) -> float:
+        """Realtime: the end of step k's period, one period after the last one's. A world more than
+        STALL_PERIODS periods behind its clock (its process was paused, or starved of CPU) starts
+        the clock again from now instead of rushing through the steps it is late for with no
+        time left for the agents (``world_clock_resets``)."""
+        late_s = time.monotonic() - tick
+        if late_s > STALL_PERIODS * period_s:
+            self.counters["clock_resets"] += 1
+            self.log.warning(
+                "step %d: the world is %.1f s behind its clock (paused or starved of CPU); the "
+                "clock starts again from now",
+                k,
+                late_s,
+            )
+            tick += late_s
+        return tick + period_s
 
     def collect_until(self, observations: dict, tick: float) -> None:
         while True:
