@@ -95,17 +95,9 @@ class RobotPipeline:
         self.filter = ParticleFilter.from_config(
             city, agent_config.filter, rng, self.class_log_weights
         )
-        self.filter.initialize_global()
         self.cooperative = fusion.mode in FusionConfig.COOPERATIVE_MODES
-        self.monitor = RecoveryMonitor(
-            agent_config.recovery, agent_config.cooperation, self.comm_range_m
-        )
-        self._last_estimate: tuple[np.ndarray, np.ndarray] | None = (
-            None  # pose (3,), covariance (3, 3)
-        )
         self.drops: Counter[str] = Counter()
-        self._last_step: int | None = None
-        self._open: dict[int, tuple[np.ndarray, float]] = {}  # step -> (own probs, yaw)
+        self.relocalize()
 
     def begin_step(self, observation) -> GossipState:
         """Validate, classify, predict with odometry, and open this step's gossip."""
@@ -142,6 +134,24 @@ class RobotPipeline:
             pose[2] = wrap_angle(pose[2])
             self._last_estimate = (pose, self._last_estimate[1])
         self._open = {}
+
+    @property
+    def last_step(self) -> int | None:
+        """The last step whose frame moved the filter (begun or skipped); None before the first."""
+        return self._last_step
+
+    def relocalize(self) -> None:
+        """Start from a global cloud (status "global"), as at the first step: also for a robot
+        that cannot know how it moved meanwhile (frames it never received)."""
+        self.filter.initialize_global()
+        self.monitor = RecoveryMonitor(
+            self.config.recovery, self.config.cooperation, self.comm_range_m
+        )
+        self._last_estimate: tuple[np.ndarray, np.ndarray] | None = (
+            None  # pose (3,), covariance (3, 3)
+        )
+        self._last_step: int | None = None
+        self._open: dict[int, tuple[np.ndarray, float]] = {}  # step -> (own probs, yaw)
 
     def _predict_to(self, step: int, v: float, eta: float) -> float:
         """Move the particles from the last step to ``step`` with its odometry; returns dt [s]."""

@@ -24,6 +24,9 @@ from helpers_processes import (
     write_test_config,
 )
 
+from agent.classifier import default_model_path
+from deploy.runs.metrics import compute_metrics
+from deploy.runs.recorder import read_recording
 from deploy.runs.write_error import WRITE_ERROR_EXIT_CODE, WriteError
 from deploy.runtime.node_common import LogFileHandler, log_write_error
 from deploy.runtime.world_process import WorldNode
@@ -41,13 +44,13 @@ def limit_file_size():
 
 
 @pytest.fixture(scope="module")
-def config_file(tmp_path_factory, model_path) -> Path:
+def config_file(tmp_path_factory) -> Path:
     from agent import facade_aot
 
     facade_aot.load()  # the compiled ray-cast kernel (~0.7 MB) is built here, not under the limit
     return write_test_config(
         tmp_path_factory.mktemp("disk") / "swarm.toml",
-        model_path,
+        default_model_path(),  # the shipped model: no torch import for an untrained one
         steps=STEPS,
         **{"world.n_robots": 3, "agent.filter.n_particles": 200},
     )
@@ -64,9 +67,9 @@ def run_limited(args: list[str]) -> subprocess.CompletedProcess:
     )
 
 
-def check_partial_folder(out: Path, output: str) -> int:
-    """The one line, metrics.json marked partial, `swarm report` of the recording; returns the
-    step the run stopped at."""
+def check_partial_folder(out: Path, output: str, report_cli: bool) -> int:
+    """The one line, metrics.json marked partial, the recording read back (by `swarm report` with
+    ``report_cli``); returns the step the run stopped at."""
     lines = [line for line in output.splitlines() if line.startswith("error:")]
     assert len(lines) == 1, output
     found = re.search(rf"cannot write {re.escape(str(out / 'run.mcap'))} at step (\d+): ", lines[0])
@@ -81,16 +84,19 @@ def check_partial_folder(out: Path, output: str) -> int:
     assert metrics["steps"] == step and metrics["recorded_steps"] == [0, step - 1]
     assert metrics["stopped"].startswith(f"cannot write {out / 'run.mcap'} at step {step}")
     assert (out / "errors.png").is_file()
-    report = subprocess.run(
-        swarm_cli("report", str(out), "--out", str(out / "report")),
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
-    assert report.returncode == 0, report.stderr
-    assert f"partial: {step} of {STEPS} planned" in report.stdout
-    again = json.loads((out / "report" / "metrics.json").read_text())
+    if report_cli:
+        report = subprocess.run(
+            swarm_cli("report", str(out), "--out", str(out / "report")),
+            cwd=ROOT,
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
+        assert report.returncode == 0, report.stderr
+        assert f"partial: {step} of {STEPS} planned" in report.stdout
+        again = json.loads((out / "report" / "metrics.json").read_text())
+    else:
+        again = compute_metrics(read_recording(out / "run.mcap"))
     assert again == metrics | {"stopped": None}  # the same numbers, from the recording alone
     return step
 
@@ -99,7 +105,7 @@ def test_sim_with_a_full_disk_stops_at_the_step_and_keeps_it(tmp_path, config_fi
     out = tmp_path / "sim"
     done = run_limited(["sim", "--config", str(config_file), "--out", str(out), "--quiet"])
     assert done.returncode == WRITE_ERROR_EXIT_CODE, done.stderr[-3000:]
-    check_partial_folder(out, done.stdout + done.stderr)
+    check_partial_folder(out, done.stdout + done.stderr, report_cli=False)
     assert '("partial": true)' in done.stderr
 
 
@@ -111,7 +117,7 @@ def test_run_with_a_full_disk_stops_every_process_and_keeps_the_steps(tmp_path, 
     assert done.returncode == WRITE_ERROR_EXIT_CODE, done.stderr[-3000:]
     assert "non-zero exit code" not in done.stderr  # the world's line says it all
     assert f"partial run folder: {out}" in done.stderr
-    step = check_partial_folder(out, done.stdout + done.stderr)
+    step = check_partial_folder(out, done.stdout + done.stderr, report_cli=True)
     assert_no_orphans(swarm_id)
     names = ["world", "agent_0", "agent_1", "agent_2"]
     assert_sessions_closed(out / "logs", names)

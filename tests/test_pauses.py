@@ -1,10 +1,11 @@
 """Pauses (SIGSTOP / SIGCONT) in one short realtime swarm shared by every check here.
 
 Timeline (3 robots, period PERIOD_S, lease LEASE_S): agent 2 is paused for 15 s (beyond the
-lease: removed, then readmitted); meanwhile agent 1 is paused for 2 s and later for 6 s (within
-the lease: it stays in, and skips the frames it was too late for, their motion applied); then the
-world itself is paused for 6 s (its clock starts again; nobody is removed). The run must complete,
-every process exit 0, nothing be left running, and no log hold a traceback.
+lease: removed, readmitted, and it re-localizes from scratch); meanwhile agent 1 is paused for 2 s
+and later for 6 s (within the lease: it stays in, and skips the frames it was too late for, their
+motion applied); then the world itself is paused for 6 s (its clock starts again; nobody is
+removed). The run must complete, every process exit 0, nothing be left running, and no log hold
+a traceback.
 """
 
 from __future__ import annotations
@@ -25,12 +26,13 @@ from helpers_processes import (
     wait_for_text,
 )
 
+from agent.classifier import default_model_path
 from deploy.runs.recorder import read_recording
 from deploy.runtime.processes import stop_processes
 
 PERIOD_S = 0.25
 LEASE_S = 8.0  # 2 s and 6 s pauses are within it, 15 s beyond it
-STEPS = 90  # 17 s of steps, the world's 6 s pause, 3 s more to see the steps after it
+STEPS = 72  # 13.5 s of steps before the world's 6 s pause, 4 s after it
 PAUSE_AT_STEP = 6
 SKIPPED = re.compile(r"behind the world: (\d+) frame\(s\) of steps (\d+)\.\.(\d+) skipped")
 
@@ -41,12 +43,12 @@ def current_step(world_log) -> int:
 
 
 @pytest.fixture(scope="module")
-def paused_run(tmp_path_factory, model_path):
+def paused_run(tmp_path_factory):
     tmp_path = tmp_path_factory.mktemp("pauses")
     swarm_id = unique_swarm_id("pause")
     plan, procs = start_swarm(
         tmp_path,
-        model_path,
+        default_model_path(),  # the shipped model: no torch import for an untrained one
         swarm_id,
         steps=STEPS,
         n_robots=3,
@@ -74,11 +76,11 @@ def paused_run(tmp_path_factory, model_path):
             (0.0, pause, agent_2, "agent 2 paused"),
             (0.0, pause, agent_1, "agent 1 paused"),
             (2.0, resume, agent_1, "agent 1 resumed"),
-            (4.0, pause, agent_1, "agent 1 paused again"),
-            (10.0, resume, agent_1, "agent 1 resumed again"),
-            (15.0, resume, agent_2, "agent 2 resumed"),
-            (17.0, pause, world, "world paused"),
-            (23.0, resume, world, "world resumed"),
+            (3.5, pause, agent_1, "agent 1 paused again"),
+            (9.5, resume, agent_1, "agent 1 resumed again"),
+            (12.0, pause, world, "world paused"),  # agent 2 is out since ~LEASE_S
+            (15.0, resume, agent_2, "agent 2 resumed"),  # it reconnects when the world is back
+            (18.0, resume, world, "world resumed"),
         ]
         for when_s, action, proc, what in schedule:
             time.sleep(max(0.0, started + when_s - time.monotonic()))
@@ -122,13 +124,14 @@ def test_pauses_within_the_lease_skip_frames_and_keep_the_robot(paused_run):
         gone = at[resumed] - at[paused]  # steps the world made meanwhile
         # the frames of the pause, skipped at once on resuming: their motion applied in order
         n, first, last = max(skips, key=lambda s: s[0] if at[paused] <= s[1] <= at[resumed] else 0)
-        assert first <= at[paused] + 2 and last >= at[resumed] - 2, (skips, at)
+        # (a frame or two already in hand when it stopped is looked at as usual)
+        assert first <= at[paused] + 4 and last >= at[resumed] - 2, (skips, at)
         assert n == last - first + 1 and n >= gone - 4, (skips, at)  # every frame arrived
     assert "1" not in paused_run["membership"]["robots"]  # never removed
     recording = paused_run["recording"]
     assert recording.alive[:, 1].all()
-    back = at["agent 1 resumed again"] + 4
-    assert np.isfinite(recording.est_poses[back:, 1]).mean() > 0.8  # on time again
+    back = slice(at["agent 1 resumed again"] + 2, at["world paused"])
+    assert np.isfinite(recording.est_poses[back, 1]).mean() > 0.8  # on time again
 
 
 def test_a_pause_beyond_the_lease_removes_and_readmits_the_robot(paused_run):
@@ -136,7 +139,7 @@ def test_a_pause_beyond_the_lease_removes_and_readmits_the_robot(paused_run):
     (gap,) = membership["robots"]["2"]
     assert at["agent 2 paused"] < gap["left_after_step"] < at["agent 2 resumed"], (gap, at)
     assert gap["readmitted_at_step"] == gap["token_back_at_step"] + 1
-    assert gap["readmitted_at_step"] <= at["agent 2 resumed"] + 8  # back within ~2 s
+    assert gap["readmitted_at_step"] <= at["world paused"] + 10  # back ~1 s after the world
     world_log = paused_run["logs"]["world"]
     assert "agent 2 is gone (liveliness token lost)" in world_log
     assert "robot 2 readmitted" in world_log
@@ -146,14 +149,22 @@ def test_a_pause_beyond_the_lease_removes_and_readmits_the_robot(paused_run):
         not recording.alive[away, 2].any() and recording.alive[gap["readmitted_at_step"] :, 2].all()
     )
     back = gap["readmitted_at_step"] + 4
-    assert np.isfinite(recording.est_poses[back : at["world paused"], 2]).mean() > 0.8
+    assert np.isfinite(recording.est_poses[back:, 2]).mean() > 0.8
+    # what the world sent it before removing it is lost: its motion is unknown, so it starts
+    # again from a global cloud (as a restarted robot does)
+    agent_log = paused_run["logs"]["agent_2"]
+    assert "never arrived" in agent_log and "re-localizing from scratch" in agent_log
+    first = gap["readmitted_at_step"] + int(
+        np.argmax(recording.status[gap["readmitted_at_step"] :, 2] >= 0)
+    )
+    assert recording.status[first, 2] == 0  # STATUSES[0] == "global"
 
 
 def test_the_others_are_not_held_up_by_a_paused_neighbour(paused_run):
     """Robot 0 keeps its estimates on time while robots 1 and 2 are paused (a round does not wait
     for a neighbour that went silent until it speaks again)."""
     at, recording = paused_run["at"], paused_run["recording"]
-    during = slice(at["agent 2 paused"] + 4, at["agent 2 resumed"])
+    during = slice(at["agent 2 paused"] + 4, at["world paused"])
     assert np.isfinite(recording.est_poses[during, 0, 0]).mean() > 0.8
     assert "gossip_not_waited" not in paused_run["logs"]["agent_0"]  # a counter, not a log line
 
@@ -171,10 +182,8 @@ def test_a_paused_world_restarts_its_clock_and_loses_nobody(paused_run):
     # no rush through the missed steps: the steps after the pause have their estimates
     after = slice(step + 2, min(step + 12, STEPS))
     assert np.isfinite(recording.est_poses[after, :, 0]).mean() > 0.8
-    # within the lease: no agent lost the world, nobody was removed for it
-    for i in range(3):
-        assert (
-            "the world's liveliness token went away" not in paused_run["logs"][f"agent_{i}"]
-            or i == 2
-        )
+    # within the lease: the agents kept the world's token, nobody was removed for it (agent 2
+    # lost it once, in its own pause beyond the lease)
+    for name in ("agent_0", "agent_1"):
+        assert "the world's liveliness token went away" not in paused_run["logs"][name]
     assert set(paused_run["membership"]["robots"]) == {"2"}

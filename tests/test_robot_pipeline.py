@@ -296,3 +296,21 @@ def test_belief_summary_after_skipped_frames_is_dead_reckoned_through_them(block
         pose[:2] + 0.5 * np.array([np.cos(yaw), np.sin(yaw)]) + np.array([np.cos(yaw), np.sin(yaw)])
     )
     assert state.own_entry.belief.position_m == pytest.approx(expected, abs=1e-9)
+
+
+def test_relocalize_starts_again_from_a_global_cloud(block_city):
+    robot = pipeline(block_city, n_particles=300)
+    robot.cooperative = True  # belief summaries, as in fusion mode "coop"
+    for step in range(3):
+        state = robot.begin_step(observation(0, step, (0.0, 0.0, 0.3), 1.0, 0.0))
+        run_lockstep_gossip({0: state})
+        robot.finish_step(state)
+    assert robot.last_step == 2
+    robot.relocalize()
+    assert robot.last_step is None and robot.monitor.status == "global"
+    assert len(robot.filter.particles) == robot.filter.initial_particles == 3000
+    assert np.all(robot.filter.measurement_model.is_free(robot.filter.particles[:, :2]))
+    before = robot.filter.particles.copy()
+    state = robot.begin_step(observation(0, 40, (0.0, 0.0, 0.3), 1.0, 0.0))  # not stale
+    assert np.array_equal(robot.filter.particles, before)  # no time update from nowhere
+    assert state.own_entry.belief is None  # no estimate to summarise any more

@@ -10,8 +10,10 @@ is lost. A frame newer than the step it gossips ends that step's waiting
 message of the round (or is done); a neighbour silent for ``gossip_round_timeout_s`` (or whose
 liveliness token disappears) is marked silent, and until it sends a message again a round does not
 wait for it alone (``gossip_not_waited_total``): a robot that pauses or hangs does not make its
-neighbours late. Messages of a later step within ``FUTURE_STEP_WINDOW`` are kept for that step;
-older or farther ones are dropped and counted. Before the first frame (a restarted robot rejoining
+neighbours late. After a gap of frames that never arrived longer than the lease (the world
+removed the robot meanwhile) it re-localizes from scratch (``relocalized_total``). Messages of a
+later step within ``FUTURE_STEP_WINDOW`` are kept for that step; older or farther ones are
+dropped and counted. Before the first frame (a restarted robot rejoining
 a running swarm) every message is kept (the oldest evicted first; ``gossip_before_join`` counts
 what turns out older than that frame), so the robot catches up at its first frame.
 Anything undecodable on our keys is counted by its ProtocolError reason and logged (rate-limited).
@@ -34,7 +36,7 @@ from deploy.run_setup import load_city, load_classifier, make_pipeline
 from deploy.runs.run_log import snapshot_steps, subsample_particles
 from deploy.runtime.agent_memory import TRIM_EVERY_STEPS, release_free_memory
 from deploy.runtime.agent_memory import available as malloc_tunable
-from deploy.runtime.membership import rejoin_grace_s
+from deploy.runtime.membership import ZENOH_DEFAULT_LEASE_S, rejoin_grace_s
 from deploy.runtime.node_common import (
     SESSION_CLOSED_LINE,
     DropCounter,
@@ -120,6 +122,7 @@ class AgentNode:
         self.world_alive = False
         self.world_lost_at: float | None = None  # monotonic time the world's token went away
         self.world_grace_s = rejoin_grace_s(options.lease_s)
+        self.lease_s = ZENOH_DEFAULT_LEASE_S if options.lease_s is None else options.lease_s
         self.stop_reason: str | None = None
         self.last_step: int | None = None
         self.current_state = None
@@ -162,6 +165,7 @@ class AgentNode:
                     *behind, frame = self.pending_frames
                     self.pending_frames = []
                     self.skip_frames(behind)
+                    self.start_over_after_a_gap(frame)
                     self.run_step(frame)
                     continue
                 if (
@@ -336,10 +340,34 @@ class AgentNode:
             frames[-1].step,
         )
         for frame in frames:
+            self.start_over_after_a_gap(frame)
             try:
                 self.pipeline.skip_step(observation_from_frame(frame))
             except ValueError as error:  # agent.validation.InvalidInput
                 self.drops.drop("bad_frame", f"frame of step {frame.step}: {error}")
+
+    def start_over_after_a_gap(self, frame: SensorFrame) -> None:
+        """Before ``frame``: if the frames of more than a lease of steps never arrived (our link
+        was down that long: the world removed this robot, which stood still, and what it sent
+        before that is lost), the robot cannot know how it moved, so it re-localizes from scratch
+        as a restarted robot does (``relocalized_total``). A shorter gap (a link reset, a frame
+        dropped) is bridged by the frame's own odometry over the gap."""
+        last = self.pipeline.last_step
+        if last is None:
+            return
+        missing_s = (frame.step - last - 1) * self.config.world.time_step_s
+        if missing_s <= self.lease_s:
+            return
+        self.events["relocalized"] += 1
+        self.log.warning(
+            "frames of steps %d..%d never arrived (%.1f s of steps, more than the %.1f s lease): "
+            "motion unknown, re-localizing from scratch",
+            last + 1,
+            frame.step - 1,
+            missing_s,
+            self.lease_s,
+        )
+        self.pipeline.relocalize()
 
     def run_step(self, frame: SensorFrame) -> None:
         observation = observation_from_frame(frame)
