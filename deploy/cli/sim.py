@@ -66,7 +66,9 @@ def sim(
 ) -> None:
     """Run the swarm in one process (lockstep reference) and write the run folder.
 
-    The folder gets config.json, run.mcap (the recording), metrics.json and the figures (PNG)."""
+    The folder gets config.json, run.mcap (the recording), metrics.json and the figures (PNG).
+    A file that cannot be written (disk full) stops the run: one line, exit code 3, and the folder
+    keeps the steps recorded (metrics.json "partial": true)."""
     from rich.console import Console
 
     # lazy import: loads cv2, mcap only when this command runs (swarm start-up time)

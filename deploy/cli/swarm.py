@@ -132,7 +132,9 @@ def run(
     Peer mode, no router, multicast scouting off, free 127.0.0.1 ports. Prints the swarm id and the
     world endpoint (for `swarm link ...` from another terminal), shows a progress bar, and writes
     the same run folder as `swarm sim` (+ logs/ with one log per process). In lockstep mode the
-    result equals `swarm sim` with the same config and seed. Ctrl-C stops every process.
+    result equals `swarm sim` with the same config and seed. Ctrl-C stops every process. A file of
+    the run folder that cannot be written (disk full) stops the run: one line, exit code 3, the
+    steps recorded are kept (metrics.json "partial": true).
 
     Example: swarm run --robots 5 --steps 100 --particles 500
     """

@@ -13,9 +13,9 @@ wait for it alone (``gossip_not_waited_total``): a robot that pauses or hangs do
 neighbours late. After a gap of frames that never arrived longer than the lease (the world
 removed the robot meanwhile) it re-localizes from scratch (``relocalized_total``). Messages of a
 later step within ``FUTURE_STEP_WINDOW`` are kept for that step; older or farther ones are
-dropped and counted. Before the first frame (a restarted robot rejoining
-a running swarm) every message is kept (the oldest evicted first; ``gossip_before_join`` counts
-what turns out older than that frame), so the robot catches up at its first frame.
+dropped and counted. Before the first frame (a restarted robot rejoining a running swarm) every
+message is kept (the oldest evicted first; ``gossip_before_join`` counts what turns out older than
+that frame), so the robot catches up at its first frame.
 Anything undecodable on our keys is counted by its ProtocolError reason and logged (rate-limited).
 The agent never receives ground truth. It stops when the world sends ``stop``/``abort``, when the
 world's liveliness token has been away for ``rejoin_grace_s`` (three leases: a link reset that zenoh
