@@ -14,8 +14,9 @@ frames an agent skips depend on the machine's load.
 
     python -m deploy.bench.pause --seeds 3300-3302 --pause-s 6 --robot 2 --at-step 40
 
-To measure another checkout with the same script: ``PYTHONPATH=/that/tree python
-deploy/bench/pause.py ...`` (every child process runs ``python -m deploy`` of PYTHONPATH's tree).
+To measure another checkout (e.g. main, for a before/after) with the same script: copy this file
+into its ``deploy/bench/`` and run ``PYTHONPATH=/that/tree python -m deploy.bench.pause ...`` there
+(every child process runs ``python -m deploy`` of PYTHONPATH's tree).
 """
 
 from __future__ import annotations
