@@ -10,8 +10,9 @@ import pytest
 
 from deploy.runs.metrics import compute_metrics, metrics_json
 from deploy.runs.recorder import Recorder, read_recording
-from deploy.runs.run_log import MISSING_LABEL, RunLogBuilder, StepRecord
+from deploy.runs.run_log import RunLogBuilder
 from deploy.runs.write_error import WriteError
+from deploy.step import MISSING_LABEL, StepRecord
 
 N = 3
 META = {

@@ -34,7 +34,7 @@ import time
 import uuid
 from pathlib import Path
 
-from deploy.cli.common import parse_seeds
+from deploy.config import parse_seeds
 from deploy.runtime.processes import pids_with_cmdline_containing
 
 RATIO_TARGET = 1.5  # paused robot's final error <= this x the median of the others

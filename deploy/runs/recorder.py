@@ -35,8 +35,9 @@ from mcap.records import Channel, Message
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
-from deploy.runs.run_log import MISSING_LABEL, RunLog, RunLogBuilder, StepRecord
+from deploy.runs.run_log import STATUSES, RunLog, RunLogBuilder
 from deploy.runs.write_error import WriteError, writing
+from deploy.step import MISSING_LABEL, StepRecord
 from deploy.viewer.live import LiveView
 
 _NUM = {"type": "number"}
@@ -106,7 +107,7 @@ SCHEMAS: dict[str, dict] = {
             "own_label": _INT,
             "fused_label": _INT,
             "fused_owners": _IDS,
-            "status": {"type": "string", "enum": ["global", "tracking", "lost"]},
+            "status": {"type": "string", "enum": list(STATUSES)},
         },
         ["step", "robot_id", "pose", "covariance", "own_label", "fused_label", "fused_owners"],
     ),
