@@ -2,15 +2,20 @@
 
 Per SensorFrame k: ``RobotPipeline.begin_step`` -> gossip rounds over Zenoh -> ``finish_step`` ->
 publish an EstimateMsg, whose counters carry ``gossip_rounds`` and ``gossip_time_us`` (first gossip
-message of the step to done, wall clock). An agent that falls behind (realtime mode) skips stale
-frames: it takes the newest frame queued (``frames_skipped_total`` counts the others), and a frame
-newer than the step it gossips ends that step's waiting (``gossip_cut_short_total``). A round ends
-when every neighbour of THIS step's frame has sent its message of the round (or is done); a
-neighbour silent for ``gossip_round_timeout_s`` (or whose liveliness token disappears) is marked
-silent. Messages of a later step within ``FUTURE_STEP_WINDOW`` are kept for that step; older or
-farther ones are dropped and counted. Before the first frame (a restarted robot rejoining a running
-swarm) every message is kept (the oldest evicted first; ``gossip_before_join`` counts what turns
-out older than that frame), so the robot catches up at its first frame.
+message of the step to done, wall clock). An agent that falls behind (realtime mode) looks only at
+the newest frame queued; the older ones (``frames_skipped_total``) still move its filter, in step
+order (``RobotPipeline.skip_step``: odometry and magnetometer, no camera or gossip), so no motion
+is lost. A frame newer than the step it gossips ends that step's waiting
+(``gossip_cut_short_total``). A round ends when every neighbour of THIS step's frame has sent its
+message of the round (or is done); a neighbour silent for ``gossip_round_timeout_s`` (or whose
+liveliness token disappears) is marked silent, and until it sends a message again a round does not
+wait for it alone (``gossip_not_waited_total``): a robot that pauses or hangs does not make its
+neighbours late. After a gap of frames that never arrived longer than the lease (the world
+removed the robot meanwhile) it re-localizes from scratch (``relocalized_total``). Messages of a
+later step within ``FUTURE_STEP_WINDOW`` are kept for that step; older or farther ones are
+dropped and counted. Before the first frame (a restarted robot rejoining a running swarm) every
+message is kept (the oldest evicted first; ``gossip_before_join`` counts what turns out older than
+that frame), so the robot catches up at its first frame.
 Anything undecodable on our keys is counted by its ProtocolError reason and logged (rate-limited).
 The agent never receives ground truth. It stops when the world sends ``stop``/``abort``, when the
 world's liveliness token has been away for ``rejoin_grace_s`` (three leases: a link reset that zenoh
@@ -31,7 +36,7 @@ from deploy.run_setup import load_city, load_classifier, make_pipeline
 from deploy.runs.run_log import snapshot_steps, subsample_particles
 from deploy.runtime.agent_memory import TRIM_EVERY_STEPS, release_free_memory
 from deploy.runtime.agent_memory import available as malloc_tunable
-from deploy.runtime.membership import rejoin_grace_s
+from deploy.runtime.membership import ZENOH_DEFAULT_LEASE_S, rejoin_grace_s
 from deploy.runtime.node_common import (
     SESSION_CLOSED_LINE,
     DropCounter,
@@ -109,10 +114,14 @@ class AgentNode:
         self.future: dict[int, list] = {}  # step -> GossipMessages received early
         self.pending_frames: list[SensorFrame] = []
         self.alive_agents: set[int] = set()
+        # neighbours whose wait ended without their message (timed out or cut short) and that
+        # have sent nothing since: a round does not wait for them alone (see _gossip)
+        self.unresponsive: set[int] = set()
         self.world_seen = False
         self.world_alive = False
         self.world_lost_at: float | None = None  # monotonic time the world's token went away
         self.world_grace_s = rejoin_grace_s(options.lease_s)
+        self.lease_s = ZENOH_DEFAULT_LEASE_S if options.lease_s is None else options.lease_s
         self.stop_reason: str | None = None
         self.last_step: int | None = None
         self.current_state = None
@@ -152,16 +161,10 @@ class AgentNode:
             while True:
                 if self.pending_frames:
                     self.drain_inbox()  # what else has arrived: maybe a newer frame
-                    if (
-                        len(self.pending_frames) > 1
-                    ):  # realtime and behind: only the newest frame counts
-                        self.events["frames_skipped"] += len(self.pending_frames) - 1
-                        self.log.warning(
-                            "behind the world: skipping frames of steps %s",
-                            [f.step for f in self.pending_frames[:-1]],
-                        )
-                    frame = self.pending_frames[-1]
+                    *behind, frame = self.pending_frames
                     self.pending_frames = []
+                    self.skip_frames(behind)
+                    self.start_over_after_a_gap(frame)
                     self.run_step(frame)
                     continue
                 if (
@@ -235,6 +238,7 @@ class AgentNode:
         except ProtocolError as error:
             self.drops.protocol_error(error, key)
             return
+        self.unresponsive.discard(sender)  # it speaks: wait for it again
         message = gossip_from_wire(wire)
         if self.current_state is None and self.last_step is None:
             self._buffer_before_first_frame(message)
@@ -320,6 +324,50 @@ class AgentNode:
                     state.mark_neighbour_silent(robot_id)
 
     # ---- one step -------------------------------------------------------------------------
+    def skip_frames(self, frames: list[SensorFrame]) -> None:
+        """Realtime and behind: frames older than the newest one queued get no camera, gossip or
+        estimate, but their motion counts (``RobotPipeline.skip_step``: odometry and magnetometer,
+        in step order). Their gossip is dropped as stale when the newest frame's step begins."""
+        if not frames:
+            return
+        self.events["frames_skipped"] += len(frames)
+        self.log.warning(
+            "behind the world: %d frame(s) of steps %d..%d skipped (odometry and magnetometer "
+            "applied; no camera, gossip or estimate)",
+            len(frames),
+            frames[0].step,
+            frames[-1].step,
+        )
+        for frame in frames:
+            self.start_over_after_a_gap(frame)
+            try:
+                self.pipeline.skip_step(observation_from_frame(frame))
+            except ValueError as error:  # agent.validation.InvalidInput
+                self.drops.drop("bad_frame", f"frame of step {frame.step}: {error}")
+
+    def start_over_after_a_gap(self, frame: SensorFrame) -> None:
+        """Before ``frame``: if the frames of more than a lease of steps never arrived (our link
+        was down that long: the world removed this robot, which stood still, and what it sent
+        before that is lost), the robot cannot know how it moved, so it re-localizes from scratch
+        as a restarted robot does (``relocalized_total``). A shorter gap (a link reset, a frame
+        dropped) is bridged by the frame's own odometry over the gap."""
+        last = self.pipeline.last_step
+        if last is None:
+            return
+        missing_s = (frame.step - last - 1) * self.config.world.time_step_s
+        if missing_s <= self.lease_s:
+            return
+        self.events["relocalized"] += 1
+        self.log.warning(
+            "frames of steps %d..%d never arrived (%.1f s of steps, more than the %.1f s lease): "
+            "motion unknown, re-localizing from scratch",
+            last + 1,
+            frame.step - 1,
+            missing_s,
+            self.lease_s,
+        )
+        self.pipeline.relocalize()
+
     def run_step(self, frame: SensorFrame) -> None:
         observation = observation_from_frame(frame)
         try:
@@ -401,6 +449,11 @@ class AgentNode:
                 if left <= 0 or self.newer_frame_waiting(state.step):
                     if left > 0:  # the world has moved on: this step's estimate is late already
                         self.events["gossip_cut_short"] += 1
+                    self.unresponsive.update(state.waiting_for())
+                    for neighbour in state.waiting_for():
+                        state.mark_neighbour_silent(neighbour)
+                    break
+                if self.only_unresponsive_left(state):
                     for neighbour in state.waiting_for():
                         state.mark_neighbour_silent(neighbour)
                     break
@@ -410,6 +463,16 @@ class AgentNode:
                         waiting = now_waiting
                         deadline = time.monotonic() + self.round_timeout_s
             state.advance()
+
+    def only_unresponsive_left(self, state) -> bool:
+        """Every neighbour still waited for went silent at an earlier step and has not spoken
+        since (a paused or hung robot): the round goes on without it (``gossip_not_waited``), so
+        one robot that stops does not make its neighbours' estimates late for as long."""
+        waiting = state.waiting_for()
+        if waiting and set(waiting) <= self.unresponsive:
+            self.events["gossip_not_waited"] += 1
+            return True
+        return False
 
     def _counters(self, state) -> dict[str, int]:
         counters = robot_counters(state)
