@@ -71,7 +71,12 @@ class BeliefSummary:
     __hash__ = None  # type: ignore[assignment]
 
     def largest_std_m(self) -> float:
-        return math.sqrt(max(float(np.linalg.eigvalsh(self.covariance_m2)[-1]), 0.0))
+        """sqrt of the largest eigenvalue of the covariance [m], computed once (frozen summary)."""
+        std = self.__dict__.get("_largest_std_m")
+        if std is None:
+            std = math.sqrt(max(float(np.linalg.eigvalsh(self.covariance_m2)[-1]), 0.0))
+            object.__setattr__(self, "_largest_std_m", std)
+        return std
 
 
 def check_belief(
@@ -152,8 +157,6 @@ def usable_neighbours(
 
 
 def _normal_cdf(z: np.ndarray) -> np.ndarray:
-    from math import erf  # noqa: F401  (vectorised below through np.vectorize would be slow)
-
     return 0.5 * (1.0 + _erf(z / math.sqrt(2.0)))
 
 
@@ -188,31 +191,49 @@ def range_log_likelihood(
     """(N,) finite log-likelihood of "these neighbours reached me" (module docstring), 0 with none.
 
     ``exponent``: tempering (default config.likelihood_exponent; tracking robots use
-    config.tracking_likelihood_exponent, see CooperationConfig)."""
+    config.tracking_likelihood_exponent, see CooperationConfig). The neighbours' terms are
+    computed RANGE_ROWS at a time as (rows, N) arrays, the same operations on the same numbers as
+    one neighbour at a time, and added up in neighbour order."""
     log_like = np.zeros(len(particles))
-    keep = 1.0 - config.outlier_probability
-    for neighbour in neighbours:
-        weight = keep * neighbour.belief.confidence  # a in [0, 1 - outlier]
-        if neighbour.hops <= config.max_hops:
-            p_in = in_range_probability(
-                particles, neighbour.belief, neighbour.hops * comm_range_m, config.range_softness_m
-            )
-        elif config.out_of_range:
-            p_in = np.ones(len(particles))  # too many hops to bound the distance from above
-        else:
-            continue
-        if neighbour.hops >= 2 and config.out_of_range:
-            # the message did not come directly: j is farther than rho (the missing link is a
-            # measurement too; a cut link breaks this, which the robust mixture below bounds like
-            # any outlier)
-            p_in = p_in * (
-                1.0
-                - in_range_probability(
-                    particles, neighbour.belief, comm_range_m, config.range_softness_m
-                )
-            )
-        log_like += np.log((1.0 - weight) + weight * p_in)  # robust mixture, >= log(outlier)
+    used = [n for n in neighbours if n.hops <= config.max_hops or config.out_of_range]
+    for start in range(0, len(used), RANGE_ROWS):
+        for row in _range_log_terms(
+            particles, used[start : start + RANGE_ROWS], comm_range_m, config
+        ):
+            log_like += row
     return (config.likelihood_exponent if exponent is None else exponent) * log_like
+
+
+RANGE_ROWS = 32  # neighbours per (rows, N) block of range_log_likelihood (bounds its memory)
+
+
+def _range_log_terms(
+    particles: np.ndarray, neighbours: list[RangeNeighbour], comm_range_m: float, config
+) -> np.ndarray:
+    """(K, N) log((1 - a_j) + a_j p_j(x)) of range_log_likelihood, one row per neighbour j."""
+    xy = np.asarray(particles, dtype=np.float64)[:, :2]
+    hops = np.array([n.hops for n in neighbours])
+    means = np.array([n.belief.position_m for n in neighbours])
+    spreads = np.array(
+        [math.sqrt(n.belief.largest_std_m() ** 2 + config.range_softness_m**2) for n in neighbours]
+    )[:, None]
+    delta = xy[None, :, :] - means[:, None, :]
+    distance = np.hypot(delta[..., 0], delta[..., 1])
+    near = hops <= config.max_hops
+    p_in = np.ones(distance.shape)
+    if near.any():
+        ranges = (hops[near] * comm_range_m)[:, None]
+        p_in[near] = _normal_cdf((ranges - distance[near]) / spreads[near])
+    # beyond max_hops: too many hops to bound the distance from above (p_in = 1)
+    far = (hops >= 2) & config.out_of_range
+    if far.any():
+        # the message did not come directly: j is farther than rho (the missing link is a
+        # measurement too; a cut link breaks this, which the robust mixture below bounds like
+        # any outlier)
+        p_in[far] = p_in[far] * (1.0 - _normal_cdf((comm_range_m - distance[far]) / spreads[far]))
+    keep = 1.0 - config.outlier_probability
+    weights = (keep * np.array([n.belief.confidence for n in neighbours]))[:, None]  # a in [0, 1)
+    return np.log((1.0 - weights) + weights * p_in)  # robust mixture, >= log(outlier)
 
 
 def support_probability(

@@ -177,9 +177,12 @@ class GossipState:
             self._done_neighbours.add(message.sender)
         for entry in message.entries:
             try:
+                owner = check_robot_id(getattr(entry, "owner", None), name="entry owner")
+                if owner in self._known:
+                    continue  # already known at no more hops: not used, so not checked further
                 belief = getattr(entry, "belief", None)
                 clean = GossipEntry(
-                    check_robot_id(entry.owner, name="entry owner"),
+                    owner,
                     int(entry.hops),
                     check_yaw(entry.yaw_rad, name="entry yaw_rad"),
                     check_probability_vector(
@@ -194,8 +197,6 @@ class GossipState:
             except (InvalidInput, AttributeError, TypeError) as error:
                 self.drops[getattr(error, "reason", "bad_entry")] += 1
                 continue
-            if clean.owner in self._known:
-                continue  # already known at no more hops
             stored = clean.relayed()
             self._known[clean.owner] = stored
             self._learned_this_round.append(stored)

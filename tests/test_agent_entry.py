@@ -82,6 +82,10 @@ def test_swarm_agent_through_typer_and_without_it_give_the_same_errors(tmp_path)
         (["--id", "0", "--connect", "udp/x"], "error: --connect: endpoint 'udp/x' must look like"),
         (["--id", "x"], "error: argument --id: invalid int value: 'x'"),
         (["--id", "0", "--config", str(tmp_path / "none.toml")], "config file not found"),
+        (
+            ["--id", "0", "--client", "--listen", "tcp/127.0.0.1:7450"],
+            "error: --client opens no listening port: leave out --listen",
+        ),
     ):
         for command in (swarm_cli("agent", *args), typer_cli + args):
             done = subprocess.run(command, capture_output=True, text=True, timeout=60, check=False)

@@ -97,6 +97,43 @@ def test_a_neighbour_heard_only_through_others_is_farther_than_the_range():
     assert [n.hops for n in usable_neighbours(entries, COOP, any_hops=True)] == [COOP.max_hops + 1]
 
 
+def _range_log_likelihood_one_at_a_time(particles, neighbours, comm_range_m, config):
+    """The plain twin of range_log_likelihood: one neighbour at a time (as before issue 21)."""
+    log_like = np.zeros(len(particles))
+    keep = 1.0 - config.outlier_probability
+    softness = config.range_softness_m
+    for n in neighbours:
+        weight = keep * n.belief.confidence
+        if n.hops <= config.max_hops:
+            p_in = in_range_probability(particles, n.belief, n.hops * comm_range_m, softness)
+        elif config.out_of_range:
+            p_in = np.ones(len(particles))
+        else:
+            continue
+        if n.hops >= 2 and config.out_of_range:
+            p_in = p_in * (1.0 - in_range_probability(particles, n.belief, comm_range_m, softness))
+        log_like += np.log((1.0 - weight) + weight * p_in)
+    return config.likelihood_exponent * log_like
+
+
+@pytest.mark.parametrize("out_of_range", [True, False])
+def test_range_likelihood_in_blocks_equals_one_neighbour_at_a_time_bit_for_bit(out_of_range):
+    rng = np.random.default_rng(21)
+    config = CooperationConfig(out_of_range=out_of_range)
+    particles = np.column_stack([rng.uniform(-40, 40, (2000, 2)), rng.uniform(-3, 3, 2000)])
+    neighbours = []
+    for owner in range(70):  # more than one block of RANGE_ROWS, every hop count up to 5
+        a = rng.normal(size=(2, 2))
+        covariance = a @ a.T
+        covariance = 0.5 * (covariance + covariance.T)
+        summary = BeliefSummary(rng.uniform(-30, 30, 2), covariance, rng.uniform(0.5, 1.0))
+        neighbours.append(RangeNeighbour(owner, int(rng.integers(1, 6)), summary))
+    for count in (0, 1, 31, 32, 33, 70):
+        got = range_log_likelihood(particles, neighbours[:count], 6.0, config)
+        want = _range_log_likelihood_one_at_a_time(particles, neighbours[:count], 6.0, config)
+        assert got.tobytes() == want.tobytes(), count
+
+
 @pytest.mark.parametrize(
     "position, covariance, confidence",
     [

@@ -28,7 +28,7 @@ from deploy.cli.app import app
 from deploy.config import load_config, write_config
 from deploy.runs.metrics import compute_metrics, metrics_json
 from deploy.runs.recorder import read_recording
-from deploy.runtime.processes import start_process, stop_processes
+from deploy.runtime.processes import stop_processes
 from deploy.sim.in_process import run_in_process
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -258,8 +258,12 @@ def test_resolved_config_round_trips_through_toml(tmp_path):
     assert load_config(tmp_path / "c.toml") == config
 
 
-def test_world_and_agents_meet_through_a_router(tmp_path, model_path):
-    from protocol.zenoh_config import free_tcp_port
+def test_swarm_run_through_a_router_equals_swarm_sim(tmp_path, model_path):
+    """`swarm run --topology router`: a `swarm router`, the world a peer of it, the agents its zenoh
+    clients (one session each); the same numbers as in process."""
+    import re
+
+    from deploy.runtime.processes import pids_with_cmdline_containing
 
     swarm_id = unique_swarm_id("router")
     config_file = write_test_config(
@@ -268,45 +272,18 @@ def test_world_and_agents_meet_through_a_router(tmp_path, model_path):
         steps=6,
         **{"world.n_robots": 2, "agent.filter.n_particles": 200, "world.comm_range_m": 100.0},
     )
-    router_at = f"tcp/127.0.0.1:{free_tcp_port()}"
-    logs = tmp_path / "logs"
-    common = ["--swarm-id", swarm_id, "--config", str(config_file)]
-    router = start_process(swarm_cli("router", "--listen", router_at), logs / "router.log")
-    procs = []
-    try:
-        wait_for_text(logs / "router.log", "listening on", 60.0, [router])
-        procs = [
-            start_process(
-                swarm_cli("agent", "--id", str(i), "--connect", router_at, *common),
-                logs / f"agent_{i}.log",
-            )
-            for i in range(2)
-        ]
-        procs.insert(
-            0,
-            start_process(
-                swarm_cli(
-                    "world",
-                    "--listen",
-                    f"tcp/127.0.0.1:{free_tcp_port()}",
-                    "--connect",
-                    router_at,
-                    "--out",
-                    str(tmp_path / "run"),
-                    *common,
-                ),
-                logs / "world.log",
-            ),
-        )
-        assert procs[0].wait(timeout=90) == 0
-    finally:
-        codes = stop_processes(procs)
-        router_code = stop_processes([router])[0]
-    assert codes == [0, 0, 0] and router_code == 0, (codes, router_code)
-    assert_sessions_closed(logs, ["router", "world", "agent_0", "agent_1"])
+    out = tmp_path / "run"
+    args = ["--config", str(config_file), "--out", str(out), "--swarm-id", swarm_id]
+    result = run_cli(["run", *args, "--topology", "router"])
+    assert result.returncode == 0, result.stdout + result.stderr
+    router_at = re.search(r"topology: router at (tcp/127\.0\.0\.1:\d+)", result.stderr)
+    assert router_at is not None, result.stderr
     assert_no_orphans(swarm_id)
-    assert not Path(
-        f"/proc/{router.pid}"
-    ).exists()  # the router has no swarm id in its command line
-    log = read_recording(tmp_path / "run" / "run.mcap")
-    assert log.fused_owners[-1] == [[0, 1], [0, 1]]  # the agents gossiped with each other
+    assert pids_with_cmdline_containing(router_at.group(1)) == []  # the router stopped too
+    assert_sessions_closed(out / "logs", ["router", "world", "agent_0", "agent_1"])
+    for i in range(2):  # zenoh clients of the router
+        assert "client mode), swarm" in (out / "logs" / f"agent_{i}.log").read_text()
+    log = read_recording(out / "run.mcap")
+    assert log.fused_owners[-1] == [[0, 1], [0, 1]]  # the agents gossiped through the router
+    reference = run_in_process(load_config(out / "config.toml"), None, progress=False)
+    assert (out / "metrics.json").read_text() == metrics_json(compute_metrics(reference))

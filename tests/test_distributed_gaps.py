@@ -86,6 +86,39 @@ def test_period_needs_realtime_mode(model_path):
     assert result.exit_code == 2 and "--period-s" in result.output
 
 
+def test_topology_auto_picks_the_router_above_the_threshold_and_bad_choices_are_one_line(
+    tmp_path, model_path
+):
+    from deploy.config import RunConfig
+    from deploy.runtime.launcher import (
+        ROUTER_ABOVE_ROBOTS,
+        agent_command,
+        choose_topology,
+        plan_launch,
+        world_command,
+    )
+
+    assert choose_topology("auto", ROUTER_ABOVE_ROBOTS) == "peer"
+    assert choose_topology("auto", ROUTER_ABOVE_ROBOTS + 1) == "router"
+    assert choose_topology("peer", 50) == "peer" and choose_topology("router", 2) == "router"
+    config = RunConfig().replace(**{"world.n_robots": 3})
+    plan = plan_launch(config, tmp_path, "t", topology="router")
+    assert plan.router_endpoint not in (None, plan.world_endpoint)
+    agent = agent_command(plan, 2, None)
+    assert agent[agent.index("--connect") + 1] == plan.router_endpoint and "--client" in agent
+    assert "--listen" not in agent
+    world = world_command(plan, "lockstep", None, None)
+    assert world[world.index("--connect") + 1] == plan.router_endpoint
+    with pytest.raises(ValueError, match="peer"):
+        plan_launch(config, tmp_path, "t", faults=True, topology="router")
+    for args, message in (
+        (["--topology", "star"], "--topology must be one of auto, peer, router"),
+        (["--topology", "router", "--faults", str(tmp_path / "f.toml")], "--faults puts"),
+    ):
+        result = runner.invoke(app, ["run", "--model", str(model_path), *args])
+        assert result.exit_code == 2 and message in result.output, result.output
+
+
 # ---- swarms -------------------------------------------------------------------------------------
 # the world first (its link queryable answers while it waits for the agents); a 5 s lease and round
 # timeout

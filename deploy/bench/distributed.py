@@ -14,19 +14,26 @@ Runs `swarm run` (one world + n agent processes over Zenoh on loopback) and prin
     more than a quarter are late).
 
 One run as one JSON object: ``python -m deploy.bench.distributed --agents N --rate-hz R --particles
-P --steps K --json`` (R = 0: lockstep) prints late_fraction, agent_rss_mib_max,
+P --steps K --json [--topology peer|router]`` (R = 0: lockstep) prints late_fraction,
+agent_rss_mib_max,
 agent_cpu_ms_per_step (CPU time of each agent from the world's first step to its exit, per step;
 mean and max over agents), agent_cpu_ms_per_step_steady (the same from the
 world's step STEADY_FROM_STEP on, i.e. without the global start's 10x particle cloud, which
 dominates short runs: lockstep cannot skip those expensive steps, realtime agents skip frames
-meanwhile), world_cpu_ms_per_step, gossip_ms_p50, frame_to_estimate_ms_p50, steps_per_s,
-real_time_factor, agent_torch_mapped (any agent with a torch library in /proc/<pid>/maps) and the
-load average.
+meanwhile), world_cpu_ms_per_step, gossip_ms_p50 / _p95 and gossip_within_period_fraction (the
+agents' own gossip_time_us against the period), frame_to_estimate_ms_p50, steps_per_s,
+real_time_factor, agent_torch_mapped (any agent with a torch library in /proc/<pid>/maps), the
+topology and its cost (TCP connections per agent, world and router; world and router RSS and CPU),
+time_to_first_step_s (from `swarm run`'s start to the world's first GraphUpdate), the world's own
+lateness in realtime (world_publish_delay_ms_p50 / _max: its frames after their tick;
+world_late_publish_fraction: steps whose frames left later than 10 % of the period) and the load
+average.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import queue
 import re
@@ -73,6 +80,12 @@ class SwarmRun:
     agent_cpu_s_per_step_steady: list[float] = field(
         default_factory=list
     )  # per agent, from STEADY_FROM_STEP
+    topology: str = "peer"
+    time_to_first_step_s: float | None = None  # `swarm run` started -> first GraphUpdate seen
+    tcp_connections: dict[str, list[int]] = field(default_factory=dict)  # role -> per process
+    peak_rss_mib_of: dict[str, float] = field(default_factory=dict)  # "world" / "router"
+    world_publish_delay_s: np.ndarray = field(default_factory=lambda: np.array([]))
+    world_late_publish_steps: int = 0
 
 
 def _untrained_model(path: Path) -> Path:
@@ -126,6 +139,27 @@ def _maps_torch(pid: int) -> bool:
         return "torch" in Path(f"/proc/{pid}/maps").read_text()
     except OSError:
         return False
+
+
+def _tcp_connections(pid: int) -> int | None:
+    """Established TCP connections of a process (its socket inodes in /proc/net/tcp{,6})."""
+    import os
+
+    try:
+        inodes = set()
+        for fd in os.listdir(f"/proc/{pid}/fd"):
+            with contextlib.suppress(OSError):
+                target = os.readlink(f"/proc/{pid}/fd/{fd}")
+                if target.startswith("socket:["):
+                    inodes.add(target[8:-1])
+        count = 0
+        for table in ("tcp", "tcp6"):
+            for line in Path(f"/proc/{pid}/net/{table}").read_text().splitlines()[1:]:
+                fields = line.split()
+                count += fields[3] == "01" and fields[9] in inodes  # 01: ESTABLISHED
+    except OSError:
+        return None
+    return count
 
 
 def _rss_mib(pid: int) -> float | None:
@@ -209,6 +243,7 @@ def run_swarm(
     particles: int,
     period_s: float | None = None,
     timeout_s: float = 600.0,
+    topology: str = "peer",
 ) -> SwarmRun:
     """One `swarm run` in ``work``; watched from here (step latency, agents' RSS)."""
     # lazy import: loads mcap only when needed
@@ -221,6 +256,7 @@ def run_swarm(
     _write_config(config, model, n_robots, steps, particles)
     log = work / f"launcher_{name}.log"
     period = [] if period_s is None else ["--period-s", repr(period_s)]
+    launched = time.perf_counter()
     proc = start_process(
         [
             sys.executable,
@@ -235,6 +271,8 @@ def run_swarm(
             swarm_id,
             "--out",
             str(out),
+            "--topology",
+            topology,
             *period,
         ],
         log,
@@ -246,12 +284,18 @@ def run_swarm(
     cpu_trace: dict[int, list[tuple[float, float]]] = {}  # pid -> (perf_counter, CPU s) samples
     torch_mapped = False
     world_pids: list[int] = []
+    router_pids: list[int] = []
+    connections: dict[str, dict[int, int]] = {"agents": {}, "world": {}, "router": {}}
+    peak_of: dict[str, float] = {}
     try:
         deadline = time.monotonic() + timeout_s
         while proc.poll() is None and time.monotonic() < deadline:
             if watcher is None:
-                found = re.search(r"world endpoint (tcp/\S+)", log.read_text(errors="replace"))
-                if found:
+                text = log.read_text(errors="replace")
+                found = re.search(r"router at (tcp/\S+)", text) or re.search(
+                    r"world endpoint (tcp/\S+)", text
+                )
+                if found and "topology:" in text:
                     watcher = StepWatcher(found.group(1), swarm_id)
             stepping = watcher is not None and watcher.first_graph_at is not None
             world_pids = world_pids or [
@@ -259,11 +303,20 @@ def run_swarm(
                 for pid, cmd in pids_with_cmdline_containing(swarm_id)
                 if " world " in f" {cmd} " and " agent --id " not in cmd
             ]
-            for pid in _agent_pids(swarm_id) + world_pids:
+            router_pids = router_pids or _router_pids(proc.pid)
+            for pid in _agent_pids(swarm_id) + world_pids + router_pids:
                 rss, cpu = _rss_mib(pid), _cpu_s(pid)
-                if rss is not None and pid not in world_pids:
+                role = "world" if pid in world_pids else "router" if pid in router_pids else None
+                if rss is not None and role is None:
                     peak[pid] = max(peak.get(pid, 0.0), rss)
                     torch_mapped = torch_mapped or _maps_torch(pid)
+                elif rss is not None:
+                    peak_of[role] = max(peak_of.get(role, 0.0), rss)
+                if stepping:
+                    tcp = _tcp_connections(pid)
+                    if tcp is not None:
+                        group = connections[role or "agents"]
+                        group[pid] = max(group.get(pid, 0), tcp)
                 if cpu is not None:
                     cpu_trace.setdefault(pid, []).append((time.perf_counter(), cpu))
                     if not stepping or pid not in cpu_start:
@@ -292,7 +345,13 @@ def run_swarm(
     per_step = {
         "agents": [(cpu_last[p] - cpu_start[p]) / steps for p in peak if p in cpu_last],
         "world": [(cpu_last[p] - cpu_start[p]) / steps for p in world_pids if p in cpu_last],
+        "router": [(cpu_last[p] - cpu_start[p]) / steps for p in router_pids if p in cpu_last],
     }
+    world_counters = recording.gossip_counters
+    delays = np.array(
+        [c["world_publish_delay_us"] / 1e6 for c in world_counters if "world_publish_delay_us" in c]
+    )
+    first_graph = watcher.first_graph_at if watcher is not None else None
     steady = _steady_cpu_s_per_step(
         {p: cpu_trace[p] for p in peak if p in cpu_trace},
         watcher.graph_at if watcher is not None else {},
@@ -312,7 +371,25 @@ def run_swarm(
         per_step,
         torch_mapped,
         steady,
+        topology,
+        None if first_graph is None else first_graph - launched,
+        {role: sorted(group.values()) for role, group in connections.items()},
+        peak_of,
+        delays,
+        int(world_counters[-1].get("world_late_publish_steps", 0)) if world_counters else 0,
     )
+
+
+def _router_pids(launcher_pid: int) -> list[int]:
+    """The `swarm router` that a `swarm run --topology router` started (a child of the launcher;
+    its command line names no swarm id)."""
+    found = []
+    for pid, _ in pids_with_cmdline_containing(" router --listen "):
+        with contextlib.suppress(OSError):
+            fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+            if int(fields[1]) == launcher_pid:  # ppid
+                found.append(pid)
+    return found
 
 
 def _steady_cpu_s_per_step(
@@ -358,7 +435,13 @@ def _default_model(work: Path) -> Path:
 
 
 def one_run(
-    agents: int, rate_hz: float, particles: int, steps: int, model: Path | None, keep: bool
+    agents: int,
+    rate_hz: float,
+    particles: int,
+    steps: int,
+    model: Path | None,
+    keep: bool,
+    topology: str = "peer",
 ) -> dict:
     """One `swarm run`, summarised as the JSON object of the module docstring."""
     import os
@@ -375,15 +458,24 @@ def one_run(
             mode,
             particles,
             period_s=None if rate_hz == 0 else 1.0 / rate_hz,
+            topology=topology,
         )
     finally:
         if not keep:
             shutil.rmtree(work, ignore_errors=True)
     agent_cpu = run.cpu_s_per_step.get("agents", [])
     world_cpu = run.cpu_s_per_step.get("world", [])
+    router_cpu = run.cpu_s_per_step.get("router", [])
+    period_s = RunConfig().world.time_step_s if rate_hz == 0 else 1.0 / rate_hz
 
     def p50(v):
         return float(np.median(v) * 1e3) if np.size(v) else None
+
+    def ms(v, q):
+        return float(np.percentile(v, q) * 1e3) if np.size(v) else None
+
+    def mean(v):
+        return float(np.mean(v)) if len(v) else None
 
     return {
         "agents": agents,
@@ -405,8 +497,30 @@ def one_run(
         ),
         "world_cpu_ms_per_step": float(np.mean(world_cpu) * 1e3) if world_cpu else None,
         "gossip_ms_p50": p50(run.gossip_time_s),
+        "gossip_ms_p95": ms(run.gossip_time_s, 95),
+        "gossip_within_period_fraction": (
+            float(np.mean(run.gossip_time_s <= period_s)) if run.gossip_time_s.size else None
+        ),
         "frame_to_estimate_ms_p50": p50(run.step_latency_s),
         "mean_gossip_rounds": run.mean_gossip_rounds,
+        "topology": run.topology,
+        "time_to_first_step_s": run.time_to_first_step_s,
+        "agent_tcp_connections_mean": mean(run.tcp_connections.get("agents", [])),
+        "agent_tcp_connections_max": max(run.tcp_connections.get("agents", []), default=None),
+        "world_tcp_connections": max(run.tcp_connections.get("world", []), default=None),
+        "router_tcp_connections": max(run.tcp_connections.get("router", []), default=None),
+        "world_rss_mib": run.peak_rss_mib_of.get("world"),
+        "router_rss_mib": run.peak_rss_mib_of.get("router"),
+        "router_cpu_ms_per_step": float(np.mean(router_cpu) * 1e3) if router_cpu else None,
+        "world_publish_delay_ms_p50": p50(run.world_publish_delay_s),
+        "world_publish_delay_ms_max": (
+            float(run.world_publish_delay_s.max() * 1e3) if run.world_publish_delay_s.size else None
+        ),
+        "world_late_publish_fraction": (
+            run.world_late_publish_steps / run.world_publish_delay_s.size
+            if run.world_publish_delay_s.size
+            else None
+        ),
         "load_average_1min": os.getloadavg()[0],
         "cpus": os.cpu_count(),
     }
@@ -443,12 +557,24 @@ def main() -> None:
         "--model", type=Path, help="classifier model (default: the shipped one, else untrained)"
     )
     parser.add_argument("--keep", action="store_true", help="keep the run folders")
+    parser.add_argument(
+        "--topology",
+        choices=("peer", "router", "auto"),
+        default="peer",
+        help="one run: `swarm run --topology` (default peer, the mesh)",
+    )
     args = parser.parse_args()
     if args.agents is not None:
         if args.agents < 1 or args.rate_hz < 0 or args.steps < 1 or args.particles < 1:
             parser.error("--agents, --steps, --particles must be >= 1 and --rate-hz >= 0")
         result = one_run(
-            args.agents, args.rate_hz, args.particles, args.steps, args.model, args.keep
+            args.agents,
+            args.rate_hz,
+            args.particles,
+            args.steps,
+            args.model,
+            args.keep,
+            args.topology,
         )
         print(
             json.dumps(result) if args.json else "\n".join(f"{k}: {v}" for k, v in result.items())

@@ -126,6 +126,14 @@ def run(
             "jitter, bandwidth, stalls, resets).",
         ),
     ] = None,
+    topology: Annotated[
+        str,
+        typer.Option(
+            "--topology",
+            help="peer (a full mesh) | router (a `swarm router`, agents as its zenoh clients) | "
+            "auto: a router above 10 robots (docs/deploy.md, Topology).",
+        ),
+    ] = "auto",
 ) -> None:
     """Run the swarm distributed: one world process + one process per robot, over Zenoh on loopback.
 
@@ -141,11 +149,17 @@ def run(
     from rich.console import Console
 
     # lazy import: loads cv2, mcap, zenoh only when this command runs (swarm start-up time)
-    from deploy.runtime.launcher import launch
+    from deploy.runtime.launcher import TOPOLOGIES, launch
     from deploy.runtime.world_process import MODES
 
     if mode not in MODES:
         raise _fail(f"--mode must be one of {', '.join(MODES)}, got {mode!r}")
+    if topology not in TOPOLOGIES:
+        raise _fail(f"--topology must be one of {', '.join(TOPOLOGIES)}, got {topology!r}")
+    if faults is not None and topology == "router":
+        raise _fail(
+            "--faults puts the fault proxy into a peer mesh: use it without --topology router"
+        )
     _check_period(period_s, mode)
     live_port = checked_live_port(live)
     if swarm_id is not None:
@@ -189,8 +203,9 @@ def run(
             faults=faults.resolve() if faults else None,
             live_port=live_port,
             images=not no_images,
+            topology=topology,
         )
-    except RuntimeError as error:  # the fault proxy did not start
+    except RuntimeError as error:  # the fault proxy or the router did not start
         raise _fail(str(error), code=1) from None
     if code != 0:
         raise typer.Exit(code=code)

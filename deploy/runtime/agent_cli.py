@@ -42,6 +42,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="Endpoint this agent listens on, for the other agents (default: a free port).",
     )
     p.add_argument(
+        "--client",
+        action="store_true",
+        help="Zenoh client mode: one session to the router named by --connect, no listening "
+        "port (the routed topology of larger swarms; docs/deploy.md).",
+    )
+    p.add_argument(
         "--swarm-id", help="Swarm id [a-z0-9_-] (default: 'default', or the --secure directory's)."
     )
     p.add_argument(
@@ -137,9 +143,11 @@ def resolve(args: argparse.Namespace):
     swarm_id, profile = _secure(args.secure, args.robot_id, args.swarm_id, config.world.n_robots)
     scheme = "tcp" if args.secure is None else "tls"
     connect, listen = args.connect or [], args.listen or []
+    if args.client and listen:
+        raise AgentUsageError("--client opens no listening port: leave out --listen")
     if not connect and not listen:
         connect = [DEFAULT_CONNECT.replace("tcp/", f"{scheme}/", 1)]
-    if not listen:
+    if not listen and not args.client:
         # other agents must be able to connect to us directly (a router does not relay between
         # peers):
         # listen on a port the OS picks; zenoh's gossip scouting tells the others where
@@ -174,6 +182,7 @@ def resolve(args: argparse.Namespace):
         lease_s=args.lease_s,
         world_timeout_s=args.world_timeout_s,
         secure=profile,
+        zenoh_mode="client" if args.client else "peer",
     )
     return options, config
 

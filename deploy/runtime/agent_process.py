@@ -76,6 +76,7 @@ class AgentOptions:
         None  # --secure DIR: mutual TLS + access control (deploy.runtime.certs)
     )
     world_timeout_s: float = 120.0  # give up if no world token is seen for this long at start
+    zenoh_mode: str = "peer"  # "client": one session to a router (--client)
 
 
 class Stopped(Exception):
@@ -455,8 +456,9 @@ def run_agent(options: AgentOptions, config: RunConfig) -> int:
         node = AgentNode(options, config, pipeline, session, log)
         entities = node.declare()
         log.info(
-            "zenoh session open (zid %s), swarm %s, waiting for frames",
+            "zenoh session open (zid %s, %s mode), swarm %s, waiting for frames",
             session.zid(),
+            options.zenoh_mode,
             options.swarm_id,
         )
         try:

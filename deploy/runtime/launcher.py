@@ -1,8 +1,12 @@
 """`swarm run`: start one world process and n agent processes on loopback, watch, stop, report.
 
-Each process opens its own Zenoh session (peer mode, multicast scouting off, explicit loopback
-endpoints picked here). The resolved run configuration is written once to ``<out>/config.toml``
-and every process loads that file, so they all run the same (config, seed). The world prints one
+Each process opens its own Zenoh session (multicast scouting off, explicit loopback endpoints
+picked here). Two topologies (``TOPOLOGIES``): ``peer``, a full mesh of peers (n (n + 1) / 2
+sessions: the lowest latency for small swarms), and ``router``, a `swarm router` process that the
+world (a peer) and the agents (zenoh clients, one session each) connect to; ``auto`` picks the
+router above ``ROUTER_ABOVE_ROBOTS`` robots (measured: docs/deploy.md, "Topology").
+The resolved run configuration is written once to ``<out>/config.toml`` and every process loads
+that file, so they all run the same (config, seed). The world prints one
 ``PROGRESS <step> <steps>`` line per step on stdout; everything else goes to ``<out>/logs/*.log``.
 """
 
@@ -26,6 +30,10 @@ from deploy.runtime.processes import start_process, stop_processes
 from deploy.runtime.world_process import PROGRESS_PREFIX
 from protocol.zenoh_config import free_tcp_port
 
+TOPOLOGIES = ("auto", "peer", "router")
+ROUTER_ABOVE_ROBOTS = 10  # auto: a peer mesh up to this many robots, a router above
+ROUTER_READY_LINE = "listening on"  # `swarm router`'s log line once it listens
+
 
 @dataclass(frozen=True)
 class LaunchPlan:
@@ -43,10 +51,21 @@ class LaunchPlan:
     front_world: str | None = None
     front_agents: tuple[str, ...] = ()
     zenoh_config_path: Path | None = None
+    # topology "router": the router's endpoint; agents are zenoh clients of it (no listen port)
+    router_endpoint: str | None = None
 
 
 def new_swarm_id() -> str:
     return f"swarm-{uuid.uuid4().hex[:8]}"
+
+
+def choose_topology(topology: str, n_robots: int) -> str:
+    """``peer`` or ``router`` for ``topology`` (one of TOPOLOGIES) and a swarm of ``n_robots``."""
+    if topology not in TOPOLOGIES:
+        raise ValueError(f"topology must be one of {', '.join(TOPOLOGIES)}, got {topology!r}")
+    if topology != "auto":
+        return topology
+    return "router" if n_robots > ROUTER_ABOVE_ROBOTS else "peer"
 
 
 def plan_launch(
@@ -56,15 +75,23 @@ def plan_launch(
     host: str = "127.0.0.1",
     secure_dir: Path | None = None,
     faults: bool = False,
+    topology: str = "peer",
 ) -> LaunchPlan:
     """Free loopback ports for the world and every agent; the config file path; the log folder.
 
     ``faults``: also one front port per process for the fault proxy, and a zenoh config file that
-    switches gossip scouting off (so nobody learns a back port and connects around the proxy)."""
+    switches gossip scouting off (so nobody learns a back port and connects around the proxy).
+    ``topology`` "router": one more port, the router's (agents, zenoh clients, listen on none)."""
+    if topology not in ("peer", "router"):
+        raise ValueError(f"plan_launch: topology must be 'peer' or 'router', got {topology!r}")
+    if faults and topology == "router":
+        raise ValueError("the fault proxy sits in a peer mesh: use topology 'peer' with faults")
     n = config.world.n_robots
-    ports = free_tcp_ports((2 if faults else 1) * (1 + n), host)
+    routed = topology == "router"
+    ports = free_tcp_ports((2 if faults else 1) * (1 + n) + routed, host)
     protocol = "tcp" if secure_dir is None else "tls"
     endpoints = [f"{protocol}/{host}:{p}" for p in ports]
+    router_endpoint = endpoints.pop() if routed else None
     fronts = endpoints[1 + n :]
     return LaunchPlan(
         swarm_id=swarm_id,
@@ -77,6 +104,7 @@ def plan_launch(
         front_world=fronts[0] if faults else None,
         front_agents=tuple(fronts[1:]),
         zenoh_config_path=out_dir / "zenoh_faults.json5" if faults else None,
+        router_endpoint=router_endpoint,
     )
 
 
@@ -127,7 +155,16 @@ def world_command(
         args += ["--live", str(live_port)]
     if not images:
         args += ["--no-images"]
+    if plan.router_endpoint is not None:
+        args += ["--connect", plan.router_endpoint]
     return args + _secure_args(plan)
+
+
+def router_command(plan: LaunchPlan) -> list[str]:
+    """`swarm router` on the plan's router endpoint (topology "router")."""
+    assert plan.router_endpoint is not None
+    args = [sys.executable, "-m", "deploy", "router", "--listen", plan.router_endpoint]
+    return args + ([] if plan.secure_dir is None else ["--secure", str(plan.secure_dir)])
 
 
 def _secure_args(plan: LaunchPlan) -> list[str]:
@@ -173,6 +210,15 @@ def write_fault_zenoh_config(plan: LaunchPlan) -> None:
 
 
 def agent_command(plan: LaunchPlan, robot_id: int, lease_s: float | None) -> list[str]:
+    if plan.router_endpoint is not None:  # a zenoh client of the router
+        where = ["--connect", plan.router_endpoint, "--client"]
+    else:
+        where = [
+            "--connect",
+            world_connect_endpoint(plan),
+            "--listen",
+            plan.agent_endpoints[robot_id],
+        ]
     args = [
         sys.executable,
         "-m",
@@ -180,10 +226,7 @@ def agent_command(plan: LaunchPlan, robot_id: int, lease_s: float | None) -> lis
         "agent",
         "--id",
         str(robot_id),
-        "--connect",
-        world_connect_endpoint(plan),
-        "--listen",
-        plan.agent_endpoints[robot_id],
+        *where,
         "--swarm-id",
         plan.swarm_id,
         "--config",
@@ -210,19 +253,24 @@ def launch(
     faults: Path | None = None,
     live_port: int | None = None,
     images: bool = True,
+    topology: str = "auto",
 ) -> int:
     """Run the swarm as OS processes until the world finishes; returns the world's exit code.
 
     Ctrl-C (SIGINT) or SIGTERM stops every child: SIGINT, then SIGTERM, then SIGKILL.
+    ``topology``: one of TOPOLOGIES (``auto``: ``choose_topology``; with ``faults``: ``peer``).
     """
     console = console or Console(stderr=True)
     out_dir.mkdir(parents=True, exist_ok=True)
+    n = config.world.n_robots
+    chosen = "peer" if faults is not None and topology == "auto" else choose_topology(topology, n)
     plan = plan_launch(
         config,
         out_dir,
         swarm_id or new_swarm_id(),
         secure_dir=secure_dir,
         faults=faults is not None,
+        topology=chosen,
     )
     write_config(config, plan.config_path)
     if faults is not None:
@@ -240,6 +288,11 @@ def launch(
         "    swarm link list   (or: swarm link cut 0 1, partition ..., heal)", soft_wrap=True
     )
     console.print(f"  logs: {plan.log_dir}")
+    why = f" (auto: {n} robots; a router above {ROUTER_ABOVE_ROBOTS})" if topology == "auto" else ""
+    if plan.router_endpoint is not None:
+        console.print(f"  topology: router at {plan.router_endpoint}{why}", soft_wrap=True)
+    else:
+        console.print(f"  topology: peer mesh{why}", soft_wrap=True)
     if live_port is not None:
         console.print(
             f"  live view: Foxglove -> Open connection -> ws://127.0.0.1:{live_port}",
@@ -253,12 +306,14 @@ def launch(
         stop_requested.set()
 
     procs: list[subprocess.Popen] = []
-    proxy: list[subprocess.Popen] = []
+    proxy: list[subprocess.Popen] = []  # the fault proxy or the router: stopped last
     try:
         for sig in previous:
             signal.signal(sig, on_signal)
         if faults is not None:
             proxy.append(start_fault_proxy(plan, faults))
+        if plan.router_endpoint is not None:
+            proxy.append(start_router(plan))
         world = start_process(
             world_command(plan, mode, scenario, lease_s, period_s, live_port, images),
             plan.log_dir / "world.log",
@@ -294,15 +349,39 @@ def launch(
 
 def start_fault_proxy(plan: LaunchPlan, script: Path, timeout_s: float = 30.0) -> subprocess.Popen:
     """Start the fault proxy (log: logs/fault_proxy.log) and wait until it listens."""
-    log_path = plan.log_dir / "fault_proxy.log"
-    proxy = start_process(fault_proxy_command(plan, script), log_path)
+    return _start_and_wait(
+        "the fault proxy",
+        fault_proxy_command(plan, script),
+        plan.log_dir / "fault_proxy.log",
+        READY_LINE,
+        timeout_s,
+    )
+
+
+def start_router(plan: LaunchPlan, timeout_s: float = 60.0) -> subprocess.Popen:
+    """Start `swarm router` (log: logs/router.log) and wait until it listens."""
+    return _start_and_wait(
+        "the router",
+        router_command(plan),
+        plan.log_dir / "router.log",
+        ROUTER_READY_LINE,
+        timeout_s,
+    )
+
+
+def _start_and_wait(
+    what: str, args: list[str], log_path: Path, ready_line: str, timeout_s: float
+) -> subprocess.Popen:
+    """Start a helper process and wait until its log shows ``ready_line`` (RuntimeError if it
+    exits or takes longer than ``timeout_s``)."""
+    proc = start_process(args, log_path)
     deadline = time.monotonic() + timeout_s
-    while READY_LINE not in (log_path.read_text(errors="replace") if log_path.is_file() else ""):
-        if proxy.poll() is not None or time.monotonic() > deadline:
-            stop_processes([proxy])
-            raise RuntimeError(f"the fault proxy did not start; see {log_path}")
+    while ready_line not in (log_path.read_text(errors="replace") if log_path.is_file() else ""):
+        if proc.poll() is not None or time.monotonic() > deadline:
+            stop_processes([proc])
+            raise RuntimeError(f"{what} did not start; see {log_path}")
         time.sleep(0.05)
-    return proxy
+    return proc
 
 
 def _watch(

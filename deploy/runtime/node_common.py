@@ -90,10 +90,10 @@ class DropCounter:
 
 
 def peer_config(options) -> zenoh.Config:
-    """The Zenoh peer config of a world or agent node from its options (listen, connect,
-    zenoh_config_file, lease_s, secure)."""
+    """The Zenoh config of a world or agent node from its options (listen, connect,
+    zenoh_config_file, lease_s, secure; zenoh_mode, "peer" unless the options say "client")."""
     return make_zenoh_config(
-        "peer",
+        getattr(options, "zenoh_mode", "peer"),
         listen=list(options.listen) or None,
         connect=list(options.connect) or None,
         config_file=options.zenoh_config_file,

@@ -1,17 +1,22 @@
 """`swarm world`: the simulated world as an OS process with its own Zenoh session.
 
-Step order (deploy.step's, as ``deploy.sim.in_process.run_in_process`` runs it)::
+Step order (deploy.step's, as ``deploy.sim.in_process.run_in_process`` runs it), lockstep::
 
     observations = world.reset(seed); wait for the n agents' liveliness tokens
     for k in 0 .. steps-1:
         if k > 0: apply link events / link commands of step k; observations = world.step()
         publish SensorFrame k to every alive robot, then GraphUpdate k
-        lockstep: wait for the EstimateMsg k of every live agent (or step_timeout_s; late ones
-        counted) realtime: collect estimates until the period T ends
+        wait for the EstimateMsg k of every live agent (or step_timeout_s; late ones counted)
+        record the step (truth + estimates): handed to the recorder's own thread
         agents whose liveliness token went away: world.remove_agent (no links from the next step);
         agents whose token came back (restarted): world.readmit_agent (frames from the next step)
-        record the step (truth + estimates) with the shared Recorder
     publish WorldControl stop; write the run folder (metrics.json, figures, run.mcap)
+
+Realtime (period T) is pipelined, since the robots' motion does not depend on the estimates: at
+tick k the frames of step k, made during step k-1, go out first (their delay after the tick is
+the world's own lateness, ``world_publish_delay_us`` in the step's counters); then the record of
+step k-1, membership changes (they reach step k+1: one step later than in lockstep) and step k+1's
+world step and images, while step k's estimates come in until tick k+1.
 
 Link control: a queryable answers LinkCommands; each is scheduled for its ``at_step`` (None: the
 next step) and applied to ``world.links`` exactly there, after that step's scenario events, as
@@ -33,6 +38,7 @@ import zenoh
 from deploy.config import RunConfig
 from deploy.run_setup import load_city, run_metadata
 from deploy.runs.recorder import Recorder
+from deploy.runs.recorder_thread import RecorderThread
 from deploy.runs.run_folder import default_run_dir, write_run_outputs
 from deploy.runs.run_log import RunLogBuilder, StepRecord, snapshot_steps
 from deploy.runtime.link_commands import events_of_command
@@ -66,6 +72,7 @@ from world.env import SwarmWorld
 
 MODES = ("lockstep", "realtime")
 PROGRESS_PREFIX = "PROGRESS"
+LATE_PUBLISH_FRACTION = 0.1  # realtime: frames out later than this part of T after their tick
 
 
 @dataclass(frozen=True)
@@ -115,6 +122,9 @@ class WorldNode:
         self.alive_tokens: set[int] = set()
         self.membership = Membership()  # tokens lost / back: removed / readmitted at the step's end
         self.step: int | None = None  # step whose frames are out
+        self.made_step: int | None = None  # latest step made by the world (realtime: step + 1)
+        self.truth = None  # ground truth of self.step (the graph `swarm link list` reports)
+        self.publish_delays_s: list[float] = []  # realtime: frames out after their tick
         self.estimates: dict[int, EstimateMsg] = {}
         self.frames_skipped: dict[
             int, int
@@ -214,8 +224,9 @@ class WorldNode:
 
     # ---- link control ---------------------------------------------------------------------
     def next_step(self) -> int:
-        """The first step a link change can still reach: step 0's graph is made by ``reset``."""
-        return 1 if self.step is None else self.step + 1
+        """The first step a link change can still reach: step 0's graph is made by ``reset``;
+        in realtime the world has made the step after the current one already."""
+        return 1 if self.made_step is None else self.made_step + 1
 
     def apply_link_command(self, command: LinkCommand) -> LinkReply:
         """Schedule a command for its ``at_step`` (None: the next step); ``list`` only reads."""
@@ -250,7 +261,7 @@ class WorldNode:
         event.apply(LinkOverrides(self.n))
 
     def link_reply(self, ok: bool, message: str, applies_from_step: int | None = None) -> LinkReply:
-        truth = self.world.ground_truth() if self.step is not None else None
+        truth = self.truth
         edges: tuple = ()
         components: tuple = ()
         if truth is not None:
@@ -303,36 +314,13 @@ class WorldNode:
     def run(self, stop_signal, recorder, builder: RunLogBuilder) -> None:
         self.stop_signal = stop_signal
         observations = self.world.reset(self.config.seed)
+        self.made_step = 0
         self.wait_for_agents()
-        snapshots = set(snapshot_steps(self.config.steps))
-        period_s = self.options.period_s or self.config.world.time_step_s
-        tick = time.monotonic()
         started = time.perf_counter()
-        for k in range(self.config.steps):
-            applied = []
-            if k > 0:
-                observations, applied = advance_world(self.world, k, self.events_by_step)
-            self.publish_step(k, observations)
-            if self.options.mode == "lockstep":
-                self.collect_lockstep(observations)
-            else:
-                tick += period_s
-                self.collect_until(observations, tick)
-                self.counters["agent_frames_skipped"] = sum(self.frames_skipped.values())
-            record = self.step_record(observations, snapshot=k in snapshots, applied_events=applied)
-            builder.add(record)
-            recorder.write_step(record, {i: obs.image for i, obs in observations.items()})
-            removed, readmitted = self.membership.end_of_step(self.world, k, self.log)
-            if removed:
-                self.counters["removed_agents"] += len(removed)
-            if readmitted:
-                self.counters["readmitted_agents"] += len(readmitted)
-                self.alive_tokens.update(readmitted)
-            self.log.info("step %d: %d/%d estimates", k, len(self.estimates), len(observations))
-            if not self.world.agents:
-                self.wait_for_a_return(k)
-            if self.options.progress:
-                print(f"{PROGRESS_PREFIX} {k + 1} {self.config.steps}", flush=True)
+        if self.options.mode == "lockstep":
+            self.run_lockstep(observations, recorder, builder)
+        else:
+            self.run_realtime(observations, recorder, builder)
         wall_s = time.perf_counter() - started
         self.log.info(
             "run finished: %d steps in %.2f s (%.2f steps/s)",
@@ -340,15 +328,100 @@ class WorldNode:
             wall_s,
             self.config.steps / wall_s,
         )
-        if self.options.mode == "realtime":
-            self.log.info(
-                "realtime, period %.3f s: %d estimates missed their step, %d arrived late; "
-                "frames skipped per agent %s",
-                period_s,
-                self.counters["missing_estimates"],
-                self.counters["late_estimates"],
-                dict(sorted(self.frames_skipped.items())),
-            )
+
+    def run_lockstep(self, observations: dict, recorder, builder: RunLogBuilder) -> None:
+        """Step k's frames, all of its estimates, its record, then step k+1."""
+        snapshots = set(snapshot_steps(self.config.steps))
+        for k in range(self.config.steps):
+            applied = []
+            if k > 0:
+                observations, applied = advance_world(self.world, k, self.events_by_step)
+                self.made_step = k
+            truth = self.world.ground_truth()
+            self.publish_step(k, observations, truth)
+            self.collect_lockstep(observations)
+            finished = (k, observations, truth, applied, self.estimates, dict(self.counters))
+            self.record_step(*finished, k in snapshots, recorder, builder)
+            self.end_of_step(k)
+
+    def run_realtime(self, observations: dict, recorder, builder: RunLogBuilder) -> None:
+        """On the wall clock, pipelined (module docstring): frames at the tick, then the world's
+        own work for the next step while this step's estimates come in."""
+        snapshots = set(snapshot_steps(self.config.steps))
+        period_s = self.options.period_s or self.config.world.time_step_s
+        truth, applied = self.world.ground_truth(), []
+        finished = None  # step k-1, recorded after step k's frames are out
+        tick = time.monotonic()
+        for k in range(self.config.steps):
+            self.publish_step(k, observations, truth)
+            self.note_publish_delay(time.monotonic() - tick, period_s)
+            if finished is not None:
+                self.record_step(*finished, finished[0] in snapshots, recorder, builder)
+            self.end_of_step(k)
+            made = (observations, truth, applied)
+            if k + 1 < self.config.steps:
+                observations, applied = advance_world(self.world, k + 1, self.events_by_step)
+                truth = self.world.ground_truth()
+                self.made_step = k + 1
+            tick += period_s
+            self.collect_until(made[0], tick)
+            self.counters["agent_frames_skipped"] = sum(self.frames_skipped.values())
+            finished = (k, *made, self.estimates, dict(self.counters))
+        if finished is not None:
+            self.record_step(*finished, finished[0] in snapshots, recorder, builder)
+        delays_ms = np.array(self.publish_delays_s) * 1e3
+        self.log.info(
+            "realtime, period %.3f s: %d estimates missed their step, %d arrived late; "
+            "frames skipped per agent %s; the world's frames left %.1f ms (median) / %.1f ms "
+            "(max) after their tick, later than %.0f %% of the period in %d of %d steps",
+            period_s,
+            self.counters["missing_estimates"],
+            self.counters["late_estimates"],
+            dict(sorted(self.frames_skipped.items())),
+            float(np.median(delays_ms)) if delays_ms.size else 0.0,
+            float(delays_ms.max()) if delays_ms.size else 0.0,
+            LATE_PUBLISH_FRACTION * 100,
+            self.counters["late_publish_steps"],
+            delays_ms.size,
+        )
+
+    def note_publish_delay(self, delay_s: float, period_s: float) -> None:
+        """The world's own lateness at one tick (realtime), in this step's world counters."""
+        self.publish_delays_s.append(delay_s)
+        self.counters["publish_delay_us"] = int(round(delay_s * 1e6))
+        if delay_s > LATE_PUBLISH_FRACTION * period_s:
+            self.counters["late_publish_steps"] += 1
+
+    def record_step(
+        self,
+        k: int,
+        observations: dict,
+        truth,
+        applied: list[dict],
+        estimates: dict,
+        counters: dict,
+        snapshot: bool,
+        recorder,
+        builder: RunLogBuilder,
+    ) -> None:
+        """Step k's record from its truth and estimates: into the run log and to the recorder."""
+        record = self.step_record(truth, estimates, counters, snapshot, applied)
+        builder.add(record)
+        recorder.write_step(record, {i: obs.image for i, obs in observations.items()})
+        self.log.info("step %d: %d/%d estimates", k, len(estimates), len(observations))
+        if self.options.progress:
+            print(f"{PROGRESS_PREFIX} {k + 1} {self.config.steps}", flush=True)
+
+    def end_of_step(self, k: int) -> None:
+        """Departures and returns seen so far reach the world's next step (k + 1)."""
+        removed, readmitted = self.membership.end_of_step(self.world, k, self.log)
+        if removed:
+            self.counters["removed_agents"] += len(removed)
+        if readmitted:
+            self.counters["readmitted_agents"] += len(readmitted)
+            self.alive_tokens.update(readmitted)
+        if not self.world.agents:
+            self.wait_for_a_return(k)
 
     def wait_for_a_return(self, k: int) -> None:
         """Every robot is gone after step ``k``: wait up to rejoin_grace_s for tokens to come back
@@ -368,15 +441,15 @@ class WorldNode:
                 self.counters["readmitted_agents"] += len(readmitted)
                 self.alive_tokens.update(readmitted)
 
-    def publish_step(self, k: int, observations: dict) -> None:
+    def publish_step(self, k: int, observations: dict, truth) -> None:
         self.step = k
+        self.truth = truth
         self.estimates = {}
         for i in sorted(observations):
             if i in self.alive_tokens:
                 self.frame_pubs[i].put(
                     encode(frame_from_observation(self.options.swarm_id, observations[i]))
                 )
-        truth = self.world.ground_truth()
         upper = np.triu(truth.adjacency, k=1)
         edges = tuple((int(i), int(j)) for i, j in zip(*np.nonzero(upper)))
         self.graph_pub.put(
@@ -386,7 +459,7 @@ class WorldNode:
                     step=k,
                     n_robots=self.n,
                     edges=edges,
-                    alive=tuple(int(i) for i in self.world.agents),
+                    alive=tuple(int(i) for i in np.flatnonzero(truth.alive)),
                 )
             )
         )
@@ -419,21 +492,26 @@ class WorldNode:
         self.counters["missing_estimates"] += len(self._waiting(observations))
 
     def step_record(
-        self, observations: dict, snapshot: bool, applied_events: list[dict]
+        self,
+        truth,
+        estimates: dict,
+        world_counters: dict,
+        snapshot: bool,
+        applied_events: list[dict],
     ) -> StepRecord:
         """The step's record (deploy.step.step_record) from the agents' EstimateMsgs."""
         particles = None
-        if snapshot and 0 in self.estimates and self.estimates[0].particles is not None:
-            particles = self.estimates[0].particles
-        counters = {i: est.counters for i, est in self.estimates.items()}
+        if snapshot and 0 in estimates and estimates[0].particles is not None:
+            particles = estimates[0].particles
+        counters = {i: est.counters for i, est in estimates.items()}
         return step_record(
-            self.world.ground_truth(),
-            self.estimates,
+            truth,
+            estimates,
             counters,
             self.city.n_landmarks,
             particles,
             applied_events,
-            self.counters,
+            world_counters,
         )
 
     def stop_agents(self, action: str, reason: str = "") -> None:
@@ -483,7 +561,8 @@ def run_world(options: WorldOptions, config: RunConfig, events: list) -> int:
                         "live view on %s (Foxglove: open connection, Foxglove WebSocket)",
                         recorder.live.url,
                     )
-                node.run(stop_signal, recorder, builder)
+                with RecorderThread(recorder) as recording:  # off the critical path
+                    node.run(stop_signal, recording, builder)
             node.stop_agents("stop", "run finished")
         except KeyboardInterrupt:
             log.warning("interrupted at step %s: stopping the agents", node.step)
