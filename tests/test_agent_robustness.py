@@ -94,33 +94,69 @@ def test_agents_wait_for_a_late_world(tmp_path, model_path):
     assert read_recording(plan.out_dir / "run.mcap").n_steps == 5
 
 
-def test_agent_without_world_gives_up_with_a_clear_error(tmp_path, model_path):
-    swarm_id = unique_swarm_id("alone")
+def _seconds_between(log_text: str, first: str, then: str) -> float:
+    """Seconds from the first log line containing ``first`` to the first one containing ``then``
+    (the lines' own time stamps)."""
+    from datetime import datetime
+
+    def stamp(text: str) -> datetime:
+        line = next(line for line in log_text.splitlines() if text in line)
+        return datetime.strptime(line[:23], "%Y-%m-%d %H:%M:%S,%f")
+
+    return (stamp(then) - stamp(first)).total_seconds()
+
+
+def test_a_node_that_reaches_nobody_or_the_wrong_swarm_says_so_within_10_s(tmp_path, model_path):
+    """A dead endpoint, a world of another swarm id, a world whose agents never come: each process
+    says what it waits for, where, and what it reaches, in one line within 10 s, keeps trying, and
+    gives up where documented (--world-timeout-s, --start-timeout-s) with the same diagnosis."""
+    from protocol.zenoh_config import free_tcp_port
+
     config_file = write_test_config(tmp_path / "c.toml", model_path, **{"world.n_robots": 2})
-    log_path = tmp_path / "agent.log"
-    agent = start_process(
-        swarm_cli(
-            "agent",
-            "--id",
-            "1",
-            "--swarm-id",
-            swarm_id,
-            "--config",
-            str(config_file),
-            "--connect",
-            "tcp/127.0.0.1:9",
-            "--world-timeout-s",
-            "2",
-        ),
-        log_path,
-    )
+    world_id, other_id = unique_swarm_id("alone"), unique_swarm_id("other")
+    world_at = f"tcp/127.0.0.1:{free_tcp_port()}"
+    dead_at = f"tcp/127.0.0.1:{free_tcp_port()}"  # nothing listens there
+    common = ["--config", str(config_file)]
+    commands = {
+        "dead": swarm_cli("agent", "--id", "1", "--swarm-id", world_id, "--connect", dead_at),
+        "world": swarm_cli("world", "--listen", world_at, "--swarm-id", world_id),
+        "wrong": swarm_cli("agent", "--id", "0", "--swarm-id", other_id, "--connect", world_at),
+    }
+    extra = {
+        "dead": ["--world-timeout-s", "13"],
+        "world": ["--start-timeout-s", "13", "--out", str(tmp_path / "run")],
+        "wrong": ["--world-timeout-s", "13"],
+    }
+    logs = {name: tmp_path / f"{name}.log" for name in commands}
+    procs = []
     try:
-        assert agent.wait(timeout=60) == 1
+        for name, command in commands.items():
+            procs.append(start_process([*command, *common, *extra[name]], logs[name]))
+            if name == "world":  # the agent of another swarm id comes when the world is there
+                wait_for_text(logs[name], "zenoh session open", 60.0, procs[-1:])
+        codes = [proc.wait(timeout=90) for proc in procs]
     finally:
-        stop_processes([agent])
-    text = log_path.read_text()
-    assert "no world process seen" in text and "zenoh session closed" in text
-    assert_no_orphans(swarm_id)
+        stop_processes(procs)
+    text = {name: path.read_text() for name, path in logs.items()}
+    assert codes == [1, 1, 1], (codes, text)
+    opened = "zenoh session open"
+    expected = {
+        "dead": f"no world of swarm '{world_id}' after 5 s: no zenoh node answers at {dead_at}",
+        "wrong": f"none holds the world token of swarm '{other_id}' (another --swarm-id?",
+        "world": f"0 of 2 agents of swarm '{world_id}' up, missing robot ids [0, 1]",
+    }
+    for name, line in expected.items():
+        assert line in text[name], (name, text[name])
+        assert _seconds_between(text[name], opened, line) <= 10.0, text[name]
+    assert "1 zenoh peer(s) and 0 router(s) reached (--connect " + world_at in text["wrong"]
+    # the error line says it too
+    gave_up = f"no world process seen on swarm '{world_id}' within 13 s: no zenoh node answers at "
+    assert gave_up + dead_at in text["dead"], text["dead"]
+    assert "only 0 of 2 agents came up within 13 s" in text["world"]
+    for name in expected:
+        assert "zenoh session closed" in text[name] and "Traceback" not in text[name]
+    assert_no_orphans(world_id)
+    assert_no_orphans(other_id)
 
 
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])

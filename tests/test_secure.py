@@ -300,14 +300,23 @@ def test_secure_run_through_the_fault_proxy_under_attack_equals_swarm_sim(tmp_pa
             _attacker("plain", f"tcp/127.0.0.1:{port}", "sec-demo", "6"),
             _attacker("foreign-ca", str(foreign), plan.world_endpoint, "sec-demo", "6"),
         ]
+        # a robot with certificates of another swarm's CA: it says so, then gives up
+        lost = agent_command(plan, 0, 2.0)
+        lost[lost.index("--secure") + 1] = str(foreign)
+        lost[lost.index("--listen") + 1] = "tls/127.0.0.1:0"  # not robot 0's port
+        attackers.append(
+            start_process([*lost, "--world-timeout-s", "12"], plan.log_dir / "foreign.log")
+        )
         procs += [
             start_process(agent_command(plan, i, 2.0), plan.log_dir / f"agent_{i}.log")
             for i in range(3)
         ]
         assert world.wait(timeout=150) == 0, (plan.log_dir / "world.log").read_text()[-3000:]
         reports = [
-            json.loads(a.communicate(timeout=30)[0].strip().splitlines()[-1]) for a in attackers
+            json.loads(a.communicate(timeout=30)[0].strip().splitlines()[-1])
+            for a in attackers[:-1]
         ]
+        assert attackers[-1].wait(timeout=60) == 1
     finally:
         codes = stop_processes(procs + attackers)
         stop_processes([proxy])
@@ -329,6 +338,12 @@ def test_secure_run_through_the_fault_proxy_under_attack_equals_swarm_sim(tmp_pa
     )  # 3 to the world + 3 pairs
     world_log = (plan.log_dir / "world.log").read_text()
     assert "link command" not in world_log and "abort" not in world_log
+    foreign_log = (plan.log_dir / "foreign.log").read_text()
+    assert (
+        f"no world of swarm 'sec-demo' after 5 s: no zenoh node answers at "
+        f"{plan.front_world} (nothing listens there or it is unreachable, or its TLS "
+        "certificates are not of this swarm's CA)" in foreign_log
+    ), foreign_log
 
 
 def test_secure_zenoh_config_is_tls_only_with_mutual_tls_and_default_deny(certs):

@@ -33,12 +33,15 @@ from deploy.runtime.agent_memory import TRIM_EVERY_STEPS, release_free_memory
 from deploy.runtime.agent_memory import available as malloc_tunable
 from deploy.runtime.membership import rejoin_grace_s
 from deploy.runtime.node_common import (
+    REACH_FIRST_REPORT_S,
+    REACH_REPORT_EVERY_S,
     SESSION_CLOSED_LINE,
     DropCounter,
     handle_next_item,
     install_stop_signals,
     make_logger,
     peer_config,
+    reach,
     sample_pusher,
 )
 from deploy.runtime.wire_convert import (
@@ -150,6 +153,7 @@ class AgentNode:
     def run(self, stop_signal) -> None:
         self.stop_signal = stop_signal
         started = time.monotonic()
+        next_report = started + REACH_FIRST_REPORT_S
         try:
             while True:
                 if self.pending_frames:
@@ -166,17 +170,34 @@ class AgentNode:
                     self.pending_frames = []
                     self.run_step(frame)
                     continue
-                if (
-                    not self.world_seen
-                    and time.monotonic() - started > self.options.world_timeout_s
-                ):
-                    raise RuntimeError(
-                        f"no world process seen on swarm {self.options.swarm_id!r} "
-                        f"within {self.options.world_timeout_s:.0f} s"
-                    )
+                if not self.world_seen:
+                    waited_s = time.monotonic() - started
+                    if waited_s > self.options.world_timeout_s:
+                        raise RuntimeError(
+                            f"no world process seen on swarm {self.options.swarm_id!r} within "
+                            f"{self.options.world_timeout_s:.0f} s: {self.no_world_reason()}"
+                        )
+                    if time.monotonic() >= next_report:
+                        self.log.warning(
+                            "no world of swarm %r after %.0f s: %s; still trying, giving up after "
+                            "%.0f s (--world-timeout-s)",
+                            self.options.swarm_id,
+                            waited_s,
+                            self.no_world_reason(),
+                            self.options.world_timeout_s,
+                        )
+                        next_report = time.monotonic() + REACH_REPORT_EVERY_S
                 self.handle_next(timeout_s=0.2)
         except Stopped:
             self.log.info("stopping: %s", self.stop_reason)
+
+    def no_world_reason(self) -> str:
+        """What this agent's session reaches, and why that is no world of its swarm."""
+        line = reach(self.session, self.options)
+        if self.session.info.peers_zid() or self.session.info.routers_zid():
+            line += f", but none holds the world token of swarm {self.options.swarm_id!r} "
+            line += "(another --swarm-id? the world not started yet?)"
+        return line
 
     def drain_inbox(self) -> None:
         """Handle everything already queued, without waiting."""

@@ -27,7 +27,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from deploy.config import RunConfig, write_config
 from deploy.runtime.fault_proxy import READY_LINE
 from deploy.runtime.processes import start_process, stop_processes
-from deploy.runtime.world_process import PROGRESS_PREFIX
+from deploy.runtime.world_process import PROGRESS_PREFIX, WAITING_PREFIX
 from protocol.zenoh_config import free_tcp_port
 
 TOPOLOGIES = ("auto", "peer", "router")
@@ -395,7 +395,8 @@ def _watch(
     """Follow the world's progress lines until it exits (or a stop is requested); returns its
     code."""
     done = [0]
-    reader = threading.Thread(target=_read_progress, args=(world, done), daemon=True)
+    notes: list[str] = []  # the world's WAITING lines, printed here (the reader is a thread)
+    reader = threading.Thread(target=_read_progress, args=(world, done, notes), daemon=True)
     reader.start()
     columns = (
         TextColumn("[bold]swarm run"),
@@ -418,6 +419,8 @@ def _watch(
                         console.print(f"[red]agent {i} failed to start; stopping the swarm[/]")
                         console.print(f"  {_last_error_line(Path(log_dir) / f'agent_{i}.log')}")
                         return 1
+            while notes:
+                console.print(f"[yellow]world: {notes.pop(0)}[/]", soft_wrap=True)
             progress.update(task, completed=done[0])
             time.sleep(0.1)
         progress.update(task, completed=done[0])
@@ -436,9 +439,12 @@ def _last_error_line(log_path: Path) -> str:
     return (errors or lines or ["(empty log)"])[-1]
 
 
-def _read_progress(world: subprocess.Popen, done: list[int]) -> None:
+def _read_progress(world: subprocess.Popen, done: list[int], notes: list[str]) -> None:
     assert world.stdout is not None
     for raw in world.stdout:
-        parts = raw.decode(errors="replace").split()
+        line = raw.decode(errors="replace").strip()
+        parts = line.split()
         if len(parts) == 3 and parts[0] == PROGRESS_PREFIX and parts[1].isdigit():
             done[0] = int(parts[1])
+        elif line.startswith(f"{WAITING_PREFIX} "):
+            notes.append(line[len(WAITING_PREFIX) + 1 :])

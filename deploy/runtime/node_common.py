@@ -19,6 +19,8 @@ from protocol import ProtocolError
 from protocol.zenoh_config import make_zenoh_config
 
 SESSION_CLOSED_LINE = "zenoh session closed"
+REACH_FIRST_REPORT_S = 5.0  # a node still alone this long after its session opened says so
+REACH_REPORT_EVERY_S = 10.0  # ... and again this often while it keeps trying
 
 
 def make_logger(name: str) -> logging.Logger:
@@ -87,6 +89,23 @@ class DropCounter:
 
     def protocol_error(self, error: ProtocolError, where: str) -> None:
         self.drop(error.reason, f"{where}: {error.message}")
+
+
+def reach(session, options) -> str:
+    """Whom this node's zenoh session reaches, for a one-line diagnosis: the endpoints it was told
+    to connect to (or listens on) and how many zenoh peers and routers answer."""
+    peers, routers = len(session.info.peers_zid()), len(session.info.routers_zid())
+    connect = ", ".join(options.connect)
+    listen = ", ".join(options.listen)
+    where = f"--connect {connect}" if connect else f"listening on {listen or 'nothing'}"
+    if peers + routers:
+        return f"{peers} zenoh peer(s) and {routers} router(s) reached ({where})"
+    if not connect:
+        return f"no zenoh node has connected ({where})"
+    why = "nothing listens there or it is unreachable"
+    if options.secure is not None:
+        why += ", or its TLS certificates are not of this swarm's CA"
+    return f"no zenoh node answers at {connect} ({why})"
 
 
 def peer_config(options) -> zenoh.Config:

@@ -44,12 +44,15 @@ from deploy.runs.run_log import RunLogBuilder, StepRecord, snapshot_steps
 from deploy.runtime.link_commands import events_of_command
 from deploy.runtime.membership import Membership, rejoin_grace_s
 from deploy.runtime.node_common import (
+    REACH_FIRST_REPORT_S,
+    REACH_REPORT_EVERY_S,
     SESSION_CLOSED_LINE,
     DropCounter,
     handle_next_item,
     install_stop_signals,
     make_logger,
     peer_config,
+    reach,
     sample_pusher,
 )
 from deploy.runtime.wire_convert import frame_from_observation
@@ -72,6 +75,7 @@ from world.env import SwarmWorld
 
 MODES = ("lockstep", "realtime")
 PROGRESS_PREFIX = "PROGRESS"
+WAITING_PREFIX = "WAITING"  # stdout (--progress): the world's waiting-for-agents line
 LATE_PUBLISH_FRACTION = 0.1  # realtime: frames out later than this part of T after their tick
 
 
@@ -299,17 +303,37 @@ class WorldNode:
 
     # ---- the run --------------------------------------------------------------------------
     def wait_for_agents(self) -> None:
-        deadline = time.monotonic() + self.options.start_timeout_s
+        started = time.monotonic()
+        deadline = started + self.options.start_timeout_s
+        next_report = started + REACH_FIRST_REPORT_S
         while len(self.alive_tokens) < self.n:
             left = deadline - time.monotonic()
             if left <= 0:
-                missing = sorted(set(range(self.n)) - self.alive_tokens)
                 raise RuntimeError(
                     f"only {len(self.alive_tokens)} of {self.n} agents came up within "
-                    f"{self.options.start_timeout_s:.0f} s; missing robot ids {missing}"
+                    f"{self.options.start_timeout_s:.0f} s; {self.waiting_for_agents_line()}"
                 )
+            if time.monotonic() >= next_report:
+                line = (
+                    f"waiting {time.monotonic() - started:.0f} s for agents: "
+                    f"{self.waiting_for_agents_line()}; giving up after "
+                    f"{self.options.start_timeout_s:.0f} s (--start-timeout-s)"
+                )
+                self.log.warning("%s", line)
+                if self.options.progress:  # `swarm run` prints it
+                    print(f"{WAITING_PREFIX} {line}", flush=True)
+                next_report = time.monotonic() + REACH_REPORT_EVERY_S
             self.handle_next(timeout_s=min(left, 0.2))
         self.log.info("all %d agents are up", self.n)
+
+    def waiting_for_agents_line(self) -> str:
+        """Who is up, who is missing, on which swarm id, and what this world's session reaches."""
+        missing = sorted(set(range(self.n)) - self.alive_tokens)
+        shown = ", ".join(str(i) for i in missing[:20]) + (", ..." if len(missing) > 20 else "")
+        return (
+            f"{len(self.alive_tokens)} of {self.n} agents of swarm {self.options.swarm_id!r} up, "
+            f"missing robot ids [{shown}]; {reach(self.session, self.options)}"
+        )
 
     def run(self, stop_signal, recorder, builder: RunLogBuilder) -> None:
         self.stop_signal = stop_signal
