@@ -8,7 +8,7 @@ from protocol import messages
 from protocol.codec import decode, encode
 from protocol.errors import REASONS, ProtocolError
 from protocol.ids import check_swarm_id
-from protocol.keys import SwarmKeys
+from protocol.keys import SwarmKeys, attachment_step, step_attachment
 from protocol.limits import Limits
 from protocol.messages import *  # noqa: F403  (SensorFrame, GossipWire, ...: one list, in messages.__all__)
 
@@ -17,8 +17,10 @@ __all__ = [
     "Limits",
     "ProtocolError",
     "SwarmKeys",
+    "attachment_step",
     "check_swarm_id",
     "decode",
     "encode",
+    "step_attachment",
 ]
 __all__ += messages.__all__

@@ -11,7 +11,9 @@ it produces: with default deny, a process must also be allowed to send its own
 that ignores its own egress rules is still filtered by each receiver's ingress rules:
 
 * robot i: puts only ``gossip/i`` and ``estimate/i``, holds only ``alive/agent/i``, subscribes only
-  ``frame/i``, ``gossip/*``, ``control/world`` and liveliness ``alive/**``;
+  ``frame/i``, ``gossip/*`` (in fact ``gossip/j`` of its neighbours j), ``control/world`` and
+  liveliness ``alive/**``; holds ``alive/hears/*/i`` (it listens to ``gossip/<s>``) and watches
+  ``alive/hears/**`` (in fact ``alive/hears/i/*``: who listens to it);
 * world: the only producer of ``frame/*``, ``graph`` and ``control/world``; the link-control
 queryable;
 * operator: the only querier of ``control/link``; may watch ``graph`` and ``estimate/*``;
@@ -95,6 +97,7 @@ CHANNELS: tuple[Channel, ...] = (
         per_robot=True,
     ),
     Channel("alive_world", "token", WORLD, (("robots", "all_alive"),)),
+    Channel("heard_by", "token", "robot", (("robots", "any_hears"),), per_robot=True),
 )
 
 
@@ -106,7 +109,7 @@ def _key(keys: SwarmKeys, method: str, robot_id: int | None) -> str:
     function = getattr(keys, method)
     return (
         function(robot_id)
-        if method in ("frame", "gossip", "estimate", "alive_agent")
+        if method in ("frame", "gossip", "estimate", "alive_agent", "heard_by")
         else function()
     )
 

@@ -7,17 +7,24 @@ Every key lives under ``swarm/<swarm_id>/`` so two swarms on one network never m
 |-------------------------------------|-----------------------------|----------------------------|
 | ``swarm/<sid>/frame/<robot_id>``    | ``SensorFrame``             | world -> robot ``robot_id`` |
 | ``swarm/<sid>/graph``               | ``GraphUpdate``             | world -> recorder, CLI     |
-| ``swarm/<sid>/gossip/<sender_id>``  | ``GossipWire``              | robot -> every robot (1)   |
+| ``swarm/<sid>/gossip/<sender_id>``  | ``GossipWire``              | robot -> its neighbours (1) |
 | ``swarm/<sid>/estimate/<robot_id>`` | ``EstimateMsg``             | robot -> world, recorder (2) |
 | ``swarm/<sid>/control/world``       | ``WorldControl``            | world -> robots: stop/abort |
 | ``swarm/<sid>/control/link``        | query ``LinkCommand`` (3)   | CLI -> world (queryable)   |
 | ``swarm/<sid>/alive/agent/<id>``    | liveliness token            | robot process ``id``       |
 | ``swarm/<sid>/alive/world``         | liveliness token            | world process              |
+| ``swarm/<sid>/alive/hears/<s>/<l>`` | liveliness token (4)        | robot ``l`` -> robot ``s``   |
 
-(1) receivers keep only their neighbours; (2) the world's step report; (3) reply ``LinkReply``.
+(1) a robot subscribes to ``gossip/<j>`` of each current neighbour j only (radio-like); the step of
+the message rides in the sample's attachment (``step_attachment``) so that a receiver can keep a
+message of a step whose neighbours it does not know yet without decoding it; (2) the world's step
+report; (3) reply ``LinkReply``; (4) robot ``l`` holds it while its subscriber on ``gossip/<s>`` is
+declared (declared after it, undeclared before it): robot ``s`` waits for it before it gossips to
+a new neighbour ``l``, so no message is sent before its receiver listens.
 
 Wildcards for subscribers: ``swarm/<sid>/frame/*``, ``swarm/<sid>/gossip/*``,
-``swarm/<sid>/estimate/*``, ``swarm/<sid>/alive/agent/*``, ``swarm/<sid>/alive/**``.
+``swarm/<sid>/estimate/*``, ``swarm/<sid>/alive/agent/*``, ``swarm/<sid>/alive/**``,
+``swarm/<sid>/alive/hears/<s>/*`` (who hears robot ``s``).
 Ground truth is never published on the network (the recorder runs inside the world process).
 """
 
@@ -38,6 +45,21 @@ ROOT = "swarm"
 #: Topics whose last chunk is a robot id, and topics without one.
 ROBOT_TOPICS = ("frame", "gossip", "estimate", "alive/agent")
 PLAIN_TOPICS = ("graph", "control/world", "control/link", "alive/world")
+HEARS_TOPIC = "alive/hears"  # two robot ids: sender, listener
+_ATTACHMENT_BYTES = 4  # the step, unsigned little-endian
+
+
+def step_attachment(step: int) -> bytes:
+    """The attachment of a gossip sample: its step (4 bytes, little-endian)."""
+    return int(step).to_bytes(_ATTACHMENT_BYTES, "little")
+
+
+def attachment_step(attachment: object) -> int | None:
+    """The step of a gossip sample's attachment, None if it is missing or not 4 bytes (the
+    payload's own step is checked against it once the payload is decoded)."""
+    if type(attachment) is not bytes or len(attachment) != _ATTACHMENT_BYTES:
+        return None
+    return int.from_bytes(attachment, "little")
 
 
 def _check_robot_id(robot_id: object) -> int:
@@ -89,6 +111,13 @@ class SwarmKeys:
     def alive_world(self) -> str:
         return f"{self.prefix}/alive/world"
 
+    def hears(self, sender_id: int, listener_id: int) -> str:
+        """Robot ``listener_id``'s token: its subscriber on ``gossip/<sender_id>`` is declared."""
+        return (
+            f"{self.prefix}/{HEARS_TOPIC}/{_check_robot_id(sender_id)}/"
+            f"{_check_robot_id(listener_id)}"
+        )
+
     # wildcards for subscribers
     def all_frames(self) -> str:
         return f"{self.prefix}/frame/*"
@@ -104,6 +133,18 @@ class SwarmKeys:
 
     def all_alive(self) -> str:
         return f"{self.prefix}/alive/**"
+
+    def hearers_of(self, sender_id: int) -> str:
+        """The tokens of every robot that listens to ``gossip/<sender_id>``."""
+        return f"{self.prefix}/{HEARS_TOPIC}/{_check_robot_id(sender_id)}/*"
+
+    def heard_by(self, listener_id: int) -> str:
+        """Every hears token robot ``listener_id`` may hold (the access-control rules)."""
+        return f"{self.prefix}/{HEARS_TOPIC}/*/{_check_robot_id(listener_id)}"
+
+    def any_hears(self) -> str:
+        """Every hears token of the swarm (the access-control rules)."""
+        return f"{self.prefix}/{HEARS_TOPIC}/**"
 
     def everything(self) -> str:
         return f"{self.prefix}/**"
@@ -135,6 +176,24 @@ class SwarmKeys:
                 "id_out_of_range", f"key {key!r}: robot id {robot_id} not in [0, {limit})"
             )
         return topic, robot_id
+
+    def hears_from_key(self, key: object, n_robots: int | None = None) -> tuple[int, int]:
+        """``(sender, listener)`` of a hears token's key; ProtocolError otherwise."""
+        if type(key) is not str:
+            raise ProtocolError("malformed", f"key must be a str, got {type(key).__name__}")
+        head = f"{self.prefix}/{HEARS_TOPIC}/"
+        parts = key[len(head) :].split("/") if key.startswith(head) else []
+        if len(parts) != 2 or not all(_ROBOT_ID_PATTERN.fullmatch(p) for p in parts):
+            self.parse(key, n_robots)  # 'wrong_swarm' or 'malformed' as for any key
+            raise ProtocolError("malformed", f"key {key!r} is not a {HEARS_TOPIC!r} key")
+        sender, listener = int(parts[0]), int(parts[1])
+        limit = MAX_ROBOTS if n_robots is None else n_robots
+        for robot_id in (sender, listener):
+            if not robot_id < limit:
+                raise ProtocolError(
+                    "id_out_of_range", f"key {key!r}: robot id {robot_id} not in [0, {limit})"
+                )
+        return sender, listener
 
     def robot_id_from_key(self, key: object, topic: str, n_robots: int | None = None) -> int:
         """The robot id in a key of `topic` (one of ROBOT_TOPICS); ProtocolError otherwise."""

@@ -23,8 +23,10 @@ from protocol import (
     LinkCommand,
     ProtocolError,
     SwarmKeys,
+    attachment_step,
     decode,
     encode,
+    step_attachment,
 )
 from protocol.codec import INTERNAL_ERROR
 
@@ -478,6 +480,38 @@ def test_key_table():
     assert keys.all_alive_agents() == "swarm/demo-1/alive/agent/*"
     assert keys.all_alive() == "swarm/demo-1/alive/**"
     assert keys.everything() == "swarm/demo-1/**"
+    assert keys.hears(3, 12) == "swarm/demo-1/alive/hears/3/12"
+    assert keys.hearers_of(3) == "swarm/demo-1/alive/hears/3/*"
+    assert keys.heard_by(12) == "swarm/demo-1/alive/hears/*/12"
+
+
+def test_hears_keys_parse_back_and_bad_ones_are_refused():
+    keys = SwarmKeys("demo")
+    assert keys.hears_from_key(keys.hears(7, 0)) == (7, 0)
+    assert keys.hears_from_key("swarm/demo/alive/hears/2/1", n_robots=3) == (2, 1)
+    for key, reason in [
+        ("swarm/demo/alive/hears/3/1", "id_out_of_range"),  # n_robots = 3
+        ("swarm/demo/alive/hears/1", "malformed"),
+        ("swarm/demo/alive/hears/1/2/3", "malformed"),
+        ("swarm/demo/alive/hears/01/2", "malformed"),
+        ("swarm/demo/alive/hears/a/2", "malformed"),
+        ("swarm/demo/alive/agent/1", "malformed"),
+        ("swarm/other/alive/hears/1/2", "wrong_swarm"),
+        (None, "malformed"),
+    ]:
+        with pytest.raises(ProtocolError) as caught:
+            keys.hears_from_key(key, n_robots=3)
+        assert caught.value.reason == reason, key
+
+
+@pytest.mark.parametrize("step", [0, 1, 255, 256, 2**31, 2**32 - 1])
+def test_step_attachment_round_trips(step):
+    assert attachment_step(step_attachment(step)) == step
+
+
+@pytest.mark.parametrize("attachment", [None, b"", b"\x01\x02\x03", b"12345", "abcd", 7])
+def test_a_bad_attachment_has_no_step(attachment):
+    assert attachment_step(attachment) is None
 
 
 def test_two_swarms_never_share_a_key():
@@ -563,7 +597,7 @@ def test_readme_and_module_docstring_show_the_same_key_table():
     from protocol import keys as keys_module
 
     assert rows(readme) == rows(keys_module.__doc__)
-    assert len(rows(readme)) == 8
+    assert len(rows(readme)) == 9
 
 
 def test_link_command_one_group_and_at_step_round_trip():

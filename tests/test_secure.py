@@ -179,7 +179,11 @@ def test_acl_lets_robot_1_publish_only_its_own_keys():
         "swarm/demo/gossip/*",
         "swarm/demo/control/world",
     }
-    assert robot["ingress", "liveliness_token"] == {"swarm/demo/alive/agent/1"}
+    assert robot["ingress", "liveliness_token"] == {
+        "swarm/demo/alive/agent/1",
+        "swarm/demo/alive/hears/*/1",  # robot 1 listens to gossip/<s>: its own tokens only
+    }
+    assert "swarm/demo/alive/hears/**" in robot["ingress", "declare_liveliness_subscriber"]
     assert ("ingress", "query") not in robot
     world = table["world"]
     assert world["ingress", "put"] == {

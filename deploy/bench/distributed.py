@@ -27,7 +27,13 @@ topology and its cost (TCP connections per agent, world and router; world and ro
 time_to_first_step_s (from `swarm run`'s start to the world's first GraphUpdate), the world's own
 lateness in realtime (world_publish_delay_ms_p50 / _max: its frames after their tick;
 world_late_publish_fraction: steps whose frames left later than 10 % of the period) and the load
-average.
+average; delivery (``decoded_non_neighbour``: gossip payloads the agents decoded from a robot
+that was not their neighbour in the message's step, summed over agents, 0 when delivery is
+radio-like; ``gossip_unsubscribed``: samples that reached an agent from a robot it no longer
+listens to, in flight at a re-declaration, dropped undecoded; ``gossip_not_neighbour``: early
+messages kept undecoded whose sender was no neighbour once their step came;
+``gossip_samples_per_agent_step``: gossip samples zenoh delivered to an agent per step;
+``subscription_changes_per_agent``; ``agent_drops``: the agents' drop counts by reason).
 """
 
 from __future__ import annotations
@@ -86,6 +92,7 @@ class SwarmRun:
     peak_rss_mib_of: dict[str, float] = field(default_factory=dict)  # "world" / "router"
     world_publish_delay_s: np.ndarray = field(default_factory=lambda: np.array([]))
     world_late_publish_steps: int = 0
+    agent_totals: dict[str, int] = field(default_factory=dict)  # <name>_total summed over agents
 
 
 def _untrained_model(path: Path) -> Path:
@@ -184,6 +191,7 @@ class StepWatcher:
 
         self.inbox: queue.Queue = queue.Queue()
         self.first_graph_at: float | None = None
+        self.last_counters: dict[int, dict] = {}  # robot -> counters of its latest estimate
         self.graph_at: dict[
             int, float
         ] = {}  # step -> arrival (perf_counter), filled by measurements()
@@ -215,6 +223,9 @@ class StepWatcher:
                 graph_at[decode(GraphUpdate, payload).step] = at
             else:
                 msg = decode(EstimateMsg, payload)
+                last = self.last_counters.get(msg.robot_id)
+                if last is None or last["step"] < msg.step:
+                    self.last_counters[msg.robot_id] = {"step": msg.step, **msg.counters}
                 estimates.append(
                     (
                         msg.step,
@@ -377,7 +388,18 @@ def run_swarm(
         peak_of,
         delays,
         int(world_counters[-1].get("world_late_publish_steps", 0)) if world_counters else 0,
+        _totals(watcher.last_counters if watcher is not None else {}),
     )
+
+
+def _totals(last_counters: dict[int, dict]) -> dict[str, int]:
+    """Each ``<name>_total`` counter summed over the agents' latest estimates."""
+    totals: dict[str, int] = {}
+    for counters in last_counters.values():
+        for name, value in counters.items():
+            if name.endswith("_total"):
+                totals[name[: -len("_total")]] = totals.get(name[: -len("_total")], 0) + int(value)
+    return totals
 
 
 def _router_pids(launcher_pid: int) -> list[int]:
@@ -521,6 +543,16 @@ def one_run(
             if run.world_publish_delay_s.size
             else None
         ),
+        "decoded_non_neighbour": run.agent_totals.get("decoded_non_neighbour", 0),
+        "gossip_unsubscribed": run.agent_totals.get("gossip_unsubscribed", 0),
+        "gossip_not_neighbour": run.agent_totals.get("gossip_not_neighbour", 0),
+        "gossip_samples_per_agent_step": run.agent_totals.get("gossip_samples", 0)
+        / max(1, agents * steps),
+        "subscription_changes_per_agent": run.agent_totals.get("subscriptions_changed", 0)
+        / max(1, agents),
+        "agent_drops": {
+            k[len("drop_") :]: v for k, v in run.agent_totals.items() if k.startswith("drop_")
+        },
         "load_average_1min": os.getloadavg()[0],
         "cpus": os.cpu_count(),
     }

@@ -1,5 +1,17 @@
 """`swarm agent`: one robot as an OS process with its own Zenoh session.
 
+Radio-like delivery: an agent subscribes to ``gossip/<j>`` of its current neighbours j only (the
+frame's neighbour set; re-declared when a frame brings another set, before its step starts) and
+holds a ``hears`` token per subscription (declared after it, undeclared before it); before its
+first gossip message of a step it waits (at most one round timeout) until every neighbour holds the
+token for it, so no message goes out before its receiver listens, and a put that no subscriber
+matches never leaves the sender. Nothing from a robot that is not a neighbour of the message's step
+is decoded: a sample from a robot we no longer listen to (in flight at a re-declaration) is counted
+(``gossip_unsubscribed_total``) and dropped; a message of a later step is kept undecoded (its step
+rides in the attachment) until that step's frame says whether its sender is a neighbour
+(``gossip_not_neighbour_total`` when not); ``decoded_non_neighbour_total`` counts any payload
+decoded all the same (the check after the decoder: 0 when delivery works).
+
 Per SensorFrame k: ``RobotPipeline.begin_step`` -> gossip rounds over Zenoh -> ``finish_step`` ->
 publish an EstimateMsg, whose counters carry ``gossip_rounds`` and ``gossip_time_us`` (first gossip
 message of the step to done, wall clock). An agent that falls behind (realtime mode) skips stale
@@ -9,8 +21,7 @@ when every neighbour of THIS step's frame has sent its message of the round (or 
 neighbour silent for ``gossip_round_timeout_s`` (or whose liveliness token disappears) is marked
 silent. Messages of a later step within ``FUTURE_STEP_WINDOW`` are kept for that step; older or
 farther ones are dropped and counted. Before the first frame (a restarted robot rejoining a running
-swarm) every message is kept (the oldest evicted first; ``gossip_before_join`` counts what turns
-out older than that frame), so the robot catches up at its first frame.
+swarm) it listens to nobody; its neighbours of that frame wait for its hears tokens.
 Anything undecodable on our keys is counted by its ProtocolError reason and logged (rate-limited).
 The agent never receives ground truth. It stops when the world sends ``stop``/``abort``, when the
 world's liveliness token has been away for ``rejoin_grace_s`` (three leases: a link reset that zenoh
@@ -37,6 +48,7 @@ from deploy.runtime.node_common import (
     REACH_REPORT_EVERY_S,
     SESSION_CLOSED_LINE,
     DropCounter,
+    gossip_pusher,
     handle_next_item,
     install_stop_signals,
     make_logger,
@@ -58,8 +70,10 @@ from protocol import (
     SensorFrame,
     SwarmKeys,
     WorldControl,
+    attachment_step,
     decode,
     encode,
+    step_attachment,
 )
 from protocol.zenoh_config import SecureProfile
 
@@ -111,7 +125,11 @@ class AgentNode:
         self.events: Counter[str] = (
             Counter()
         )  # step-level counters (late frames, buffered gossip, ...)
-        self.future: dict[int, list] = {}  # step -> GossipMessages received early
+        # step -> (sender, key, payload) received early, undecoded until that step's frame
+        self.future: dict[int, list[tuple[int, str, bytes]]] = {}
+        self.gossip_subs: dict[int, object] = {}  # neighbour -> our subscriber on gossip/<j>
+        self.hears_tokens: dict[int, object] = {}  # neighbour -> our hears token for it
+        self.listeners: set[int] = set()  # robots whose hears token for us is visible
         self.pending_frames: list[SensorFrame] = []
         self.alive_agents: set[int] = set()
         self.world_seen = False
@@ -128,12 +146,18 @@ class AgentNode:
         can already reach our subscribers). Returns the declared entities (kept alive by the
         caller)."""
         s, k = self.session, self.keys
+        alive = s.liveliness()
         entities = [
             s.declare_subscriber(k.frame(self.robot_id), sample_pusher(self.inbox, "frame")),
-            s.declare_subscriber(k.all_gossip(), sample_pusher(self.inbox, "gossip")),
             s.declare_subscriber(k.world_control(), sample_pusher(self.inbox, "control")),
-            s.liveliness().declare_subscriber(
-                k.all_alive(), sample_pusher(self.inbox, "alive"), history=True
+            alive.declare_subscriber(
+                k.alive_world(), sample_pusher(self.inbox, "alive"), history=True
+            ),
+            alive.declare_subscriber(
+                k.all_alive_agents(), sample_pusher(self.inbox, "alive"), history=True
+            ),
+            alive.declare_subscriber(
+                k.hearers_of(self.robot_id), sample_pusher(self.inbox, "hears"), history=True
             ),
         ]
         self.gossip_pub = s.declare_publisher(
@@ -148,6 +172,28 @@ class AgentNode:
             s.liveliness().declare_token(k.alive_agent(self.robot_id)),
         ]
         return entities
+
+    def listen_to(self, neighbours) -> None:
+        """Subscribe to exactly these robots' gossip: a subscriber then a hears token for each new
+        one, the token then the subscriber undeclared for each gone one."""
+        wanted = set(neighbours)
+        gone = sorted(set(self.gossip_subs) - wanted)
+        new = sorted(wanted - set(self.gossip_subs))
+        for j in gone:
+            self.hears_tokens.pop(j).undeclare()
+            self.gossip_subs.pop(j).undeclare()
+        for j in new:
+            self.gossip_subs[j] = self.session.declare_subscriber(
+                self.keys.gossip(j), gossip_pusher(self.inbox)
+            )
+            self.hears_tokens[j] = self.session.liveliness().declare_token(
+                self.keys.hears(j, self.robot_id)
+            )
+        if gone or new:
+            self.events["subscriptions_changed"] += 1
+
+    def undeclare_neighbours(self) -> None:
+        self.listen_to(())
 
     # ---- main loop ------------------------------------------------------------------------
     def run(self, stop_signal) -> None:
@@ -245,61 +291,41 @@ class AgentNode:
             return
         self.pending_frames.append(frame)
 
-    def on_gossip(self, key: str, payload: bytes, kind: str) -> None:
+    def on_gossip(self, key: str, payload: bytes, attachment: bytes | None) -> None:
+        self.events["gossip_samples"] += 1  # every gossip sample zenoh delivers to this process
         try:
             sender = self.keys.robot_id_from_key(key, "gossip", self.n_robots)
-            if sender == self.robot_id:
-                return  # our own message, looped back
-            wire = decode(GossipWire, payload, self.limits)
-            if wire.sender != sender:
-                raise ProtocolError(
-                    "bad_value", f"gossip of sender {wire.sender} on robot {sender}'s key"
-                )
         except ProtocolError as error:
             self.drops.protocol_error(error, key)
             return
-        message = gossip_from_wire(wire)
-        if self.current_state is None and self.last_step is None:
-            self._buffer_before_first_frame(message)
+        if sender not in self.gossip_subs:  # in flight when we stopped listening to it
+            self.events["gossip_unsubscribed"] += 1
             return
-        current = self.current_state.step if self.current_state is not None else self.last_step
+        step = attachment_step(attachment)
+        if step is None:
+            self.drops.drop("bad_attachment", f"{key}: no step in the attachment")
+            return
+        state = self.current_state
+        current = state.step if state is not None else self.last_step
         current = -1 if current is None else current
-        if (
-            self.current_state is not None
-            and message.step == current
-            and not self.current_state.done
-        ):
-            self._deliver(self.current_state, message)
-            return
-        if message.step == current:
+        if state is not None and step == current and not state.done:
+            self._deliver(state, sender, key, payload)
+        elif step == current:
             # a neighbour's last rounds after we finished this step: lockstep would not deliver
             # them either
             self.events["gossip_after_done"] += 1
-        elif message.step < current:
+        elif step < current:
             self.drops.drop(
-                "stale_gossip", f"gossip of step {message.step} from {sender} at step {current}"
+                "stale_gossip", f"gossip of step {step} from {sender} at step {current}"
             )
-        elif message.step > current + FUTURE_STEP_WINDOW:
+        elif step > current + FUTURE_STEP_WINDOW:
             self.drops.drop(
-                "far_future_gossip",
-                f"gossip of step {message.step} from {sender} at step {current}",
+                "far_future_gossip", f"gossip of step {step} from {sender} at step {current}"
             )
         elif sum(len(v) for v in self.future.values()) >= MAX_BUFFERED_MESSAGES:
-            self.drops.drop("buffer_full", f"gossip of step {message.step} from {sender}")
+            self.drops.drop("buffer_full", f"gossip of step {step} from {sender}")
         else:
-            self.future.setdefault(message.step, []).append(message)
-
-    def _buffer_before_first_frame(self, message) -> None:
-        """Before our first frame (at start, or after a restart while the swarm is at step k) we do
-        not know the current step: keep every message (at most MAX_BUFFERED_MESSAGES, the oldest
-        steps evicted first, counted as ``gossip_before_join``); the first frame sorts them out."""
-        if sum(len(v) for v in self.future.values()) >= MAX_BUFFERED_MESSAGES:
-            oldest = min(self.future)
-            if message.step <= oldest:
-                self.events["gossip_before_join"] += 1
-                return
-            self.events["gossip_before_join"] += len(self.future.pop(oldest))
-        self.future.setdefault(message.step, []).append(message)
+            self.future.setdefault(step, []).append((sender, key, payload))
 
     def on_control(self, key: str, payload: bytes, kind: str) -> None:
         try:
@@ -310,6 +336,21 @@ class AgentNode:
         self.stop_reason = f"world sent {control.action} after step {control.step}" + (
             f" ({control.reason})" if control.reason else ""
         )
+
+    def on_hears(self, key: str, payload: bytes, kind: str) -> None:
+        try:
+            sender, listener = self.keys.hears_from_key(key, self.n_robots)
+            if sender != self.robot_id:
+                raise ProtocolError(
+                    "malformed", f"{key!r} is not a token for robot {self.robot_id}"
+                )
+        except ProtocolError as error:
+            self.drops.protocol_error(error, key)
+            return
+        if kind == "PUT":
+            self.listeners.add(listener)
+        else:
+            self.listeners.discard(listener)
 
     def on_alive(self, key: str, payload: bytes, kind: str) -> None:
         try:
@@ -344,6 +385,7 @@ class AgentNode:
 
     # ---- one step -------------------------------------------------------------------------
     def run_step(self, frame: SensorFrame) -> None:
+        self.listen_to(frame.neighbours)  # first: our neighbours wait for our hears tokens
         observation = observation_from_frame(frame)
         try:
             state = self.pipeline.begin_step(observation)
@@ -353,24 +395,12 @@ class AgentNode:
             self.drops.drop("bad_frame", f"frame of step {frame.step}: {error}")
             return
         self.current_state = state
-        first_frame = self.last_step is None
         try:
-            for message in self.future.pop(frame.step, []):
-                self._deliver(state, message)
+            for sender, key, payload in self.future.pop(frame.step, []):
+                self._deliver(state, sender, key, payload)
             for old in [s for s in self.future if s < frame.step]:
                 for _ in self.future.pop(old):
-                    if first_frame:  # heard while (re)joining, before the world readmitted us
-                        self.events["gossip_before_join"] += 1
-                    else:
-                        self.drops.drop("stale_gossip", f"buffered gossip of step {old} never used")
-            for far in [
-                s for s in self.future if first_frame and s > frame.step + FUTURE_STEP_WINDOW
-            ]:
-                for message in self.future.pop(far):
-                    self.drops.drop(
-                        "far_future_gossip",
-                        f"gossip of step {far} from {message.sender} at step {frame.step}",
-                    )
+                    self.drops.drop("stale_gossip", f"buffered gossip of step {old} never used")
             self._await_neighbour_tokens(state)
             gossip_started = time.perf_counter()
             self._gossip(state)
@@ -390,22 +420,38 @@ class AgentNode:
         if frame.step % TRIM_EVERY_STEPS == 0:
             release_free_memory()  # deploy/runtime/agent_memory.py (RSS, issue 9)
 
-    def _deliver(self, state, message) -> None:
-        """Hand a message of this step to the gossip state, which counts its own drop reasons.
-
-        Messages from robots that are not our neighbours in this step's frame (everyone hears the
-        gossip wildcard) are counted here and never reach the state, as in the lockstep driver."""
-        if message.sender not in state.neighbours:
+    def _deliver(self, state, sender: int, key: str, payload: bytes) -> None:
+        """Decode a message of this step from a neighbour of this step and hand it to the gossip
+        state, which counts its own drop reasons. A sender that is not a neighbour in this step's
+        frame is counted and never decoded."""
+        if sender not in state.neighbours:
             self.events["gossip_not_neighbour"] += 1
-        elif not state.done:
-            state.receive(message)
+            return
+        if state.done:
+            self.events["gossip_after_done"] += 1
+            return
+        try:
+            wire = decode(GossipWire, payload, self.limits)
+            if wire.sender != sender or wire.step != state.step:
+                raise ProtocolError(
+                    "bad_value",
+                    f"gossip of sender {wire.sender}, step {wire.step} on robot {sender}'s key "
+                    f"with step {state.step} attached",
+                )
+        except ProtocolError as error:
+            self.drops.protocol_error(error, key)
+            return
+        if wire.sender not in state.neighbours:  # the gate above failed: what the bench checks
+            self.events["decoded_non_neighbour"] += 1
+            return
+        state.receive(gossip_from_wire(wire))
 
     def _await_neighbour_tokens(self, state) -> None:
-        """Before round 0: wait (at most one round timeout) until every neighbour's token is
-        visible, i.e. its subscribers are declared and our first message cannot be lost on the
-        way."""
+        """Before round 0: wait (at most one round timeout) until every neighbour holds its hears
+        token for us, i.e. its subscriber on our gossip is declared and our first message cannot be
+        lost on the way."""
         deadline = time.monotonic() + self.round_timeout_s
-        while not set(state.neighbours) <= self.alive_agents:
+        while not set(state.neighbours) <= self.listeners:
             left = deadline - time.monotonic()
             timed_out = left <= 0 or not self.handle_next(timeout_s=left)
             if timed_out and time.monotonic() >= deadline:
@@ -414,7 +460,10 @@ class AgentNode:
     def _gossip(self, state) -> None:
         """Rounds until done: publish outgoing(), wait until the round is complete or timed out."""
         while not state.done:
-            self.gossip_pub.put(encode(gossip_to_wire(self.options.swarm_id, state.outgoing())))
+            self.gossip_pub.put(
+                encode(gossip_to_wire(self.options.swarm_id, state.outgoing())),
+                attachment=step_attachment(state.step),
+            )
             if state.done:
                 break  # that was our final message
             waiting = len(state.waiting_for())
@@ -488,6 +537,7 @@ def run_agent(options: AgentOptions, config: RunConfig) -> int:
             log.error("%s", error)
             code = 1
         finally:
+            node.undeclare_neighbours()
             for entity in reversed(entities):
                 entity.undeclare()
         if node.drops.counts:

@@ -58,14 +58,27 @@ def sample_pusher(inbox: queue.Queue, tag: str):
     return push
 
 
+def gossip_pusher(inbox: queue.Queue):
+    """A zenoh callback for gossip samples: copies ("gossip", key, payload bytes, attachment bytes
+    or None) onto ``inbox`` (the attachment carries the step: protocol.keys.step_attachment)."""
+
+    def push(sample) -> None:
+        attachment = sample.attachment
+        attachment = None if attachment is None else attachment.to_bytes()
+        inbox.put(("gossip", str(sample.key_expr), sample.payload.to_bytes(), attachment))
+
+    return push
+
+
 def handle_next_item(inbox: queue.Queue, node: object, timeout_s: float) -> bool:
-    """Take one ``(tag, key, payload, kind)`` item off ``inbox`` (waiting at most ``timeout_s``) and
-    call ``node.on_<tag>(key, payload, kind)`` on this (the main) thread. False on timeout."""
+    """Take one ``(tag, key, payload, extra)`` item off ``inbox`` (waiting at most ``timeout_s``)
+    and call ``node.on_<tag>(key, payload, extra)`` on this (the main) thread; ``extra`` is the
+    sample kind ("PUT" / "DELETE"), for gossip the attachment. False on timeout."""
     try:
-        tag, key, payload, kind = inbox.get(timeout=max(0.0, timeout_s))
+        tag, key, payload, extra = inbox.get(timeout=max(0.0, timeout_s))
     except queue.Empty:
         return False
-    getattr(node, f"on_{tag}")(key, payload, kind)
+    getattr(node, f"on_{tag}")(key, payload, extra)
     return True
 
 
