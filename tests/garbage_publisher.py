@@ -4,7 +4,10 @@
 
 Connects (peer) to ENDPOINT and, every 20 ms for DURATION_S, publishes on TARGET_ROBOT's frame key
 and on the gossip keys of robots 0, TARGET_ROBOT + 1 and 99: random bytes, a valid message of
-the wrong kind, a valid message of another swarm and a stale frame (step 1). Meanwhile it listens to
+the wrong kind, a valid message of another swarm and a stale frame (step 1); gossip samples every
+other time without an attachment, else with the step after the target's latest estimate attached
+(so that a neighbour's key reaches the decoder; gossip/99 reaches nobody: no robot listens to it).
+Meanwhile it listens to
 TARGET_ROBOT's estimates; after the garbage it waits for one more estimate and prints ``SENT <n>``
 and ``COUNTERS <json>`` (that estimate's counters), then exits 0 (1 if no estimate came).
 """
@@ -21,6 +24,7 @@ import zenoh
 
 from protocol import (
     EstimateMsg,
+    step_attachment,
     GossipEntryWire,
     GossipWire,
     SensorFrame,
@@ -81,12 +85,21 @@ def main(endpoint: str, swarm_id: str, target: int, duration_s: float, seed: int
             keys.estimate(target), lambda sample: estimates.put(sample.payload.to_bytes())
         )
         time.sleep(0.5)  # let gossip scouting connect us to the agents
-        targets = [keys.frame(target), keys.gossip(0), keys.gossip(target + 1), keys.gossip(99)]
+        frame_key = keys.frame(target)
+        targets = [frame_key, keys.gossip(0), keys.gossip(target + 1), keys.gossip(99)]
         deadline = time.monotonic() + duration_s
+        latest_step = 0
         while time.monotonic() < deadline:
+            while not estimates.empty():
+                latest_step = max(latest_step, decode(EstimateMsg, estimates.get()).step)
             for key in targets:
                 for payload in garbage_payloads(swarm_id, rng):
-                    session.put(key, payload)
+                    attached = key != frame_key and sent % 2 == 0
+                    session.put(
+                        key,
+                        payload,
+                        attachment=step_attachment(latest_step + 1) if attached else None,
+                    )
                     sent += 1
             time.sleep(0.02)
         print(f"SENT {sent}", flush=True)

@@ -64,7 +64,8 @@ def test_agent_fed_garbage_keeps_running_and_counts_drops(tmp_path, model_path):
     assert sent > 100
     assert dropped.get("drop_malformed_total", 0) > 0  # random bytes, on the frame and gossip keys
     assert dropped.get("drop_wrong_swarm_total", 0) > 0  # a valid frame of another swarm
-    assert dropped.get("drop_id_out_of_range_total", 0) > 0  # gossip/99 in a 3-robot swarm
+    # gossip/99 in a 3-robot swarm: nobody listens to it, so it never reaches robot 1
+    assert dropped.get("drop_id_out_of_range_total", 0) == 0
     assert dropped.get("drop_stale_frame_total", 0) > 0  # a well-formed frame of step 1, long past
     assert sum(dropped.values()) >= sent // 4  # roughly: everything it got is accounted for
     log_text = (plan.log_dir / "agent_1.log").read_text()
