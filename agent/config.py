@@ -322,6 +322,10 @@ class RecoveryConfig:
     # consistency (99 % ellipse) of coop spread seed 0: 0.60 with 0.25, 0.86 with 1.25, 0.95 with
     # 2.25 m^2
     covariance_floor_m2: float = 2.0
+    # a robot's first update (a start, or a restart into a running swarm): when confident
+    # neighbours one hop away sent summaries, the cloud starts in their range disks instead of
+    # the whole map (agent.recovery.RecoveryMonitor.start_xy); global otherwise
+    start_from_neighbours: bool = True
 
     def __post_init__(self) -> None:
         check_number(self, "view_score_alpha", low=0.0, high=1.0, low_open=True)

@@ -107,6 +107,7 @@ class ParticleFilter:
         self.initial_particles = int(initial_particles)
         self.n_reference_poses = int(n_reference_poses)
         n = int(n_particles)
+        self.n_particles = n
         self.particles = np.zeros((n, 3))
         self.log_weights = np.full(n, -np.log(n))
         self.reference_poses = np.zeros((0, 3))
@@ -186,6 +187,27 @@ class ParticleFilter:
         self._reference_view = self.measurement_model.view(self.reference_poses)  # they never move
         self.injector.reset()
         self._yaw_from_first_measurement = self.magnetometer is not None
+
+    def start_from(self, draw_xy) -> bool:
+        """Replace a global start's cloud by n_particles poses in free space drawn by
+        ``draw_xy(m) -> (m, 2)`` (e.g. around neighbours), uniform yaw (the first update then
+        takes it from the magnetometer, as for the global start), equal weights. False (the cloud
+        unchanged) if too few of the drawn positions are free."""
+        n = self.n_particles  # not the global start's larger cloud: the disks are small
+        accepted, total = [], 0
+        for _ in range(_MAX_REJECTION_ROUNDS):
+            if total >= n:
+                break
+            xy = np.asarray(draw_xy(max(2 * (n - total), 64)), dtype=np.float64).reshape(-1, 2)
+            keep = xy[self.measurement_model.is_free(xy)]
+            accepted.append(keep)
+            total += len(keep)
+        if total < n:
+            return False
+        xy = np.concatenate(accepted)[:n]
+        self.particles = np.column_stack([xy, self.rng.uniform(-np.pi, np.pi, n)])
+        self.log_weights = np.full(n, -np.log(n))
+        return True
 
     # ---- time update ----------------------------------------------------------------------
     def predict(self, v_mps: float, eta_radps: float, dt_s: float) -> None:

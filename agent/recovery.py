@@ -14,6 +14,10 @@ A robot is
           confident neighbour supports it.
     It stays lost until it is concentrated again with a view score above lost_view_score.
 
+A robot's first update (a start, or a restart into a running swarm) starts its cloud in the range
+disks of its confident direct neighbours (``start_xy``, when there are any and
+``start_from_neighbours``) instead of the whole map.
+
 While global or lost, each step re-draws a fraction of the particles around the confident
 neighbours' summaries (uniform in the disk of radius hops * rho, blurred by their covariance), and,
 while lost, another fraction uniformly over free space; the re-drawn particles face the measured
@@ -48,7 +52,7 @@ class RecoveryMonitor:
         self.confidence = 0.0
         self._low_view_steps = 0
         self._conflict_steps = 0
-        self.stats = {"lost_events": 0, "redrawn": 0}
+        self.stats = {"lost_events": 0, "redrawn": 0, "neighbour_starts": 0}
 
     def observe(
         self,
@@ -113,19 +117,7 @@ class RecoveryMonitor:
         parts = []
         if self.status in ("global", "lost") and neighbours and cfg.neighbour_sample_fraction > 0:
             per = max(1, int(round(cfg.neighbour_sample_fraction * n_particles / len(neighbours))))
-            for neighbour in neighbours:
-                radius = neighbour.hops * self.comm_range_m
-                r = radius * np.sqrt(rng.uniform(0.0, 1.0, per))
-                angle = rng.uniform(-np.pi, np.pi, per)
-                blur = rng.multivariate_normal(
-                    np.zeros(2), np.asarray(neighbour.belief.covariance_m2), per, method="eigh"
-                )
-                xy = (
-                    neighbour.belief.position_m
-                    + np.column_stack([r * np.cos(angle), r * np.sin(angle)])
-                    + blur
-                )
-                parts.append(xy)
+            parts = [self._in_range_disk(neighbour, per, rng) for neighbour in neighbours]
         n_global = 0
         if self.status == "lost" and cfg.global_sample_fraction > 0:
             n_global = max(1, int(round(cfg.global_sample_fraction * n_particles)))
@@ -138,3 +130,34 @@ class RecoveryMonitor:
             poses[:, 2] = np.arctan2(np.sin(poses[:, 2]), np.cos(poses[:, 2]))
         self.stats["redrawn"] += len(poses)
         return poses, n_global
+
+    def start_xy(
+        self, neighbours: list[RangeNeighbour], n: int, rng: np.random.Generator
+    ) -> np.ndarray:
+        """(n, 2) positions for a first cloud: an equal share in the range disk of each direct
+        (one-hop) neighbour, blurred by its covariance; empty without direct neighbours."""
+        direct = [neighbour for neighbour in neighbours if neighbour.hops == 1]
+        if not direct or n < 1:
+            return np.zeros((0, 2))
+        shares = np.full(len(direct), n // len(direct))
+        shares[: n % len(direct)] += 1
+        return np.concatenate(
+            [self._in_range_disk(nb, int(k), rng) for nb, k in zip(direct, shares, strict=True)]
+        )
+
+    def _in_range_disk(
+        self, neighbour: RangeNeighbour, count: int, rng: np.random.Generator
+    ) -> np.ndarray:
+        """(count, 2): uniform in the disk of radius hops * rho around the neighbour's summary,
+        blurred by its covariance."""
+        radius = neighbour.hops * self.comm_range_m
+        r = radius * np.sqrt(rng.uniform(0.0, 1.0, count))
+        angle = rng.uniform(-np.pi, np.pi, count)
+        blur = rng.multivariate_normal(
+            np.zeros(2), np.asarray(neighbour.belief.covariance_m2), count, method="eigh"
+        )
+        return (
+            neighbour.belief.position_m
+            + np.column_stack([r * np.cos(angle), r * np.sin(angle)])
+            + blur
+        )

@@ -102,6 +102,7 @@ class RobotPipeline:
         )
         self.drops: Counter[str] = Counter()
         self._last_step: int | None = None
+        self._first_update = True  # agent.recovery: a first cloud from the neighbours
         self._open: dict[int, tuple[np.ndarray, float]] = {}  # step -> (own probs, yaw)
 
     def begin_step(self, observation) -> GossipState:
@@ -210,6 +211,9 @@ class RobotPipeline:
             usable_neighbours(others, coop, any_hops=coop.out_of_range) if self.cooperative else []
         )
         neighbours = [n for n in ranged if n.hops <= coop.max_hops]
+        if self._first_update:
+            self._first_update = False
+            self._start_from_neighbours(neighbours)
         exponent = (
             coop.tracking_likelihood_exponent
             if self.monitor.status == "tracking"
@@ -233,6 +237,18 @@ class RobotPipeline:
         return Estimate(
             self.robot_id, state.step, pose, covariance, fused, own_probs, owners, status
         )
+
+    def _start_from_neighbours(self, neighbours) -> None:
+        """First update (a start or a restart): the cloud in the confident direct neighbours'
+        range disks when there are any (agent.recovery), else the global start stays."""
+        recovery = self.config.recovery
+        if not (self.cooperative and recovery.enabled and recovery.start_from_neighbours):
+            return
+        if not any(n.hops == 1 for n in neighbours):
+            return
+        rng = self.filter.rng
+        if self.filter.start_from(lambda m: self.monitor.start_xy(neighbours, m, rng)):
+            self.monitor.stats["neighbour_starts"] += 1
 
     def _observe(self, pose: np.ndarray, covariance: np.ndarray, neighbours, yaw: float) -> str:
         """Status from the recovery monitor; in mode "coop" also re-draw particles while global /

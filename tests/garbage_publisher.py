@@ -24,13 +24,13 @@ import zenoh
 
 from protocol import (
     EstimateMsg,
-    step_attachment,
     GossipEntryWire,
     GossipWire,
     SensorFrame,
     SwarmKeys,
     decode,
     encode,
+    step_attachment,
 )
 from protocol.zenoh_config import make_zenoh_config
 

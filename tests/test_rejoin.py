@@ -151,4 +151,15 @@ def test_sigkilled_agent_restarted_is_readmitted_within_two_steps(tmp_path, mode
     )
     assert np.isfinite(recording.est_poses[back:, 1]).all()
     log_b = (plan.log_dir / "agent_1b.log").read_text()
-    assert "far_future_gossip" not in log_b and "stale_gossip" not in log_b, log_b[-2000:]
+    # it listened to nobody before its first frame (step `back`): nothing of an earlier step or
+    # of the far future reaches it; under load a neighbour's last message of step k may still come
+    # in after our frame k + 1 (another link than the world's): one step late at most, never older
+    assert "far_future_gossip" not in log_b, log_b[-2000:]
+    late = [
+        (int(s), int(c))
+        for s, c in re.findall(
+            r"stale_gossip, \d+ so far\): gossip of step (\d+) from \d+ at step (\d+)", log_b
+        )
+    ]
+    assert all(s >= back and c - s == 1 for s, c in late), late
+    assert "buffered gossip of step" not in log_b, log_b[-2000:]

@@ -211,3 +211,47 @@ def test_view_calibration_from_the_classifier_unless_off(block_city):
     assert plain.filter.measurement_model.class_weights is None
     with pytest.raises(ValueError, match="view_calibration"):
         MeasurementConfig(view_calibration="confusion")
+
+
+@pytest.mark.parametrize("start_from_neighbours", [True, False])
+def test_a_first_update_starts_in_a_confident_neighbours_range_disk(
+    block_city, start_from_neighbours
+):
+    """A (re)started robot whose direct neighbour is confident starts its cloud in that
+    neighbour's range disk (6 m) instead of the whole map; with the option off, globally."""
+    from agent.config import RecoveryConfig
+    from agent.cooperation import BeliefSummary
+    from agent.gossip import GossipState
+
+    config = AgentConfig(
+        fusion=FusionConfig(mode="coop"),
+        filter=FilterConfig(n_particles=500),
+        recovery=RecoveryConfig(start_from_neighbours=start_from_neighbours),
+    )
+    robot = RobotPipeline(0, block_city, config, PoseOracleClassifier(block_city), 3, 0.5, 6.0)
+    state = robot.begin_step(observation(0, 0, (20.0, 0.0, 0.0), neighbours=(1,)))
+    confident = BeliefSummary(np.array([20.0, 2.0]), np.eye(2) * 0.25, 0.95)
+    probs = np.full(block_city.n_landmarks + 1, 1.0 / (block_city.n_landmarks + 1))
+    neighbour = GossipState(1, 0, probs, 0.0, (0,), confident, block_city.bounds)
+    run_lockstep_gossip({0: state, 1: neighbour})
+    robot.finish_step(state)
+    near = np.hypot(robot.filter.particles[:, 0] - 20.0, robot.filter.particles[:, 1] - 2.0) < 8.0
+    if start_from_neighbours:
+        assert robot.monitor.stats["neighbour_starts"] == 1
+        assert near.mean() > 0.95
+    else:
+        assert robot.monitor.stats["neighbour_starts"] == 0 and near.mean() < 0.5
+
+
+def test_no_neighbour_start_without_a_confident_direct_neighbour(block_city):
+    """Summaries of a robot two hops away give no start; a direct one's range disk does."""
+    from agent.config import CooperationConfig, RecoveryConfig
+    from agent.cooperation import BeliefSummary, RangeNeighbour
+    from agent.recovery import RecoveryMonitor
+
+    monitor = RecoveryMonitor(RecoveryConfig(), CooperationConfig(), 6.0)
+    far = RangeNeighbour(2, 2, BeliefSummary(np.array([0.0, 0.0]), np.eye(2), 0.9))
+    assert monitor.start_xy([far], 100, np.random.default_rng(0)).shape == (0, 2)
+    near = RangeNeighbour(1, 1, BeliefSummary(np.array([5.0, 5.0]), np.eye(2) * 0.0, 0.9))
+    xy = monitor.start_xy([near, far], 101, np.random.default_rng(0))
+    assert xy.shape == (101, 2) and np.all(np.hypot(xy[:, 0] - 5.0, xy[:, 1] - 5.0) <= 6.0 + 1e-9)
