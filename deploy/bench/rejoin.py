@@ -6,7 +6,12 @@ made step ``--kill-at``, starts the same `swarm agent` command line again (a col
 classifier, session), and prints one JSON object: the membership gap of ``membership.json``
 (``readmitted_at_step - token_back_at_step`` is the readmission delay in steps), the final error of
 every robot, the restarted robot's error at its readmission and at the end, the restart's wall
-time, and the same run's in-process `swarm sim` final errors (no kill) as the reference.
+time, and the same run's in-process `swarm sim` final errors (no kill) as the reference. Also (issue
+21, restart from the neighbours): its neighbours at readmission and which of them were tracking,
+the first step after readmission within ``--within-m`` of the truth
+(``restarted_steps_to_within_m``, None if never) and its error ``--after`` steps after readmission;
+``--global-start`` restarts it with ``agent.recovery.start_from_neighbours = false`` (the
+comparison).
 
     python -m deploy.bench.rejoin --steps 400 --kill-at 100 --robot 2 --seed 1000
 """
@@ -30,6 +35,7 @@ from deploy.config import RunConfig, write_config
 from deploy.runs.metrics import compute_metrics
 from deploy.runs.run_folder import write_run_config
 from deploy.runtime.processes import start_process, stop_processes
+from world.checks import STATUSES
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -43,6 +49,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--no-reference", action="store_true", help="skip the in-process reference run"
     )
+    parser.add_argument("--within-m", type=float, default=2.0)
+    parser.add_argument("--after", type=int, default=20, help="steps after readmission")
+    parser.add_argument(
+        "--global-start",
+        action="store_true",
+        help="agent.recovery.start_from_neighbours = false (every robot: the old start)",
+    )
     args = parser.parse_args(argv)
 
     # lazy import: loads cv2, mcap, zenoh only when needed
@@ -52,6 +65,8 @@ def main(argv: list[str] | None = None) -> int:
     config = RunConfig().replace(seed=args.seed, steps=args.steps)
     if args.particles is not None:
         config = config.replace(**{"agent.filter.n_particles": args.particles})
+    if args.global_start:
+        config = config.replace(**{"agent.recovery.start_from_neighbours": False})
     out = args.out or Path(tempfile.mkdtemp(prefix="rejoin_"))
     write_run_config(out, config, [])
     plan = plan_launch(config, out, f"rejoin-{uuid.uuid4().hex[:8]}")
@@ -100,6 +115,8 @@ def main(argv: list[str] | None = None) -> int:
         if back is None
         else float(errors[back, args.robot]),
         "restarted_final_error_m": float(errors[-1, args.robot]),
+        "start_from_neighbours": config.agent.recovery.start_from_neighbours,
+        **_after_readmission(recording, errors, args.robot, back, args.within_m, args.after),
         "metrics_max_final_error_m": json.loads((out / "metrics.json").read_text())[
             "max_final_error_m"
         ],
@@ -112,6 +129,27 @@ def main(argv: list[str] | None = None) -> int:
         result["reference_final_error_m"] = [r["final_error_m"] for r in reference["robots"]]
     print(json.dumps(result, indent=1))
     return 0 if code == 0 else 1
+
+
+def _after_readmission(recording, errors, robot: int, back, within_m: float, after: int) -> dict:
+    """Its neighbours at readmission (and which were tracking the step before), the steps until
+    it is within ``within_m``, its error ``after`` steps on."""
+    if back is None or back >= len(errors):
+        return {}
+    neighbours = [int(j) for j in np.flatnonzero(recording.adjacency[back, robot])]
+    tracking = STATUSES.index("tracking")
+    close = np.flatnonzero(errors[back:, robot] <= within_m)
+    later = back + after
+    return {
+        "neighbours_at_readmission": neighbours,
+        "tracking_neighbours_at_readmission": [
+            j for j in neighbours if recording.status[back - 1, j] == tracking
+        ],
+        "restarted_steps_to_within_m": int(close[0]) if close.size else None,
+        f"restarted_error_m_{after}_steps_after_readmission": float(errors[later, robot])
+        if later < len(errors)
+        else None,
+    }
 
 
 def _wait_for(path: Path, text: str, proc, timeout_s: float) -> None:
