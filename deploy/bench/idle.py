@@ -22,7 +22,7 @@ from pathlib import Path
 
 from deploy.bench.distributed import _cpu_s, _rss_mib
 from deploy.config import RunConfig, write_config
-from deploy.runtime.launcher import agent_command, plan_launch, router_command, world_command
+from deploy.runtime.launcher import agent_command, plan_launch, start_router, world_command
 from deploy.runtime.processes import start_process, stop_processes
 
 PERIOD_S = 0.5
@@ -42,20 +42,20 @@ def measure(n_agents: int, topology: str, seconds: float, timeout_s: float = 600
     plan.log_dir.mkdir(parents=True, exist_ok=True)
     write_config(config, plan.config_path)
     procs = []
-    if plan.router_endpoint is not None:
-        procs.append(start_process(router_command(plan), plan.log_dir / "router.log"))
-    world_cmd = world_command(plan, "lockstep", None, None)
-    world = start_process(
-        [*world_cmd, "--start-timeout-s", str(int(timeout_s + seconds + 60))],
-        plan.log_dir / "world.log",
-    )
-    procs.append(world)
-    agents = [
-        start_process(agent_command(plan, i, None), plan.log_dir / f"agent_{i}.log")
-        for i in range(n_agents)
-    ]
-    procs += agents
     try:
+        if plan.router_endpoint is not None:
+            procs.append(start_router(plan))  # listening before anyone connects
+        world_cmd = world_command(plan, "lockstep", None, None)
+        world = start_process(
+            [*world_cmd, "--start-timeout-s", str(int(timeout_s + seconds + 60))],
+            plan.log_dir / "world.log",
+        )
+        procs.append(world)
+        agents = [
+            start_process(agent_command(plan, i, None), plan.log_dir / f"agent_{i}.log")
+            for i in range(n_agents)
+        ]
+        procs += agents
         world_log = plan.log_dir / "world.log"
         deadline = time.monotonic() + timeout_s
         while f"({n_agents}/{n_agents + 1})" not in world_log.read_text(errors="replace"):
