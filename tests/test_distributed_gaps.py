@@ -120,8 +120,8 @@ def test_topology_auto_picks_the_router_above_the_threshold_and_bad_choices_are_
 
 
 # ---- swarms -------------------------------------------------------------------------------------
-# the world first (its link queryable answers while it waits for the agents); a 5 s lease and round
-# timeout
+# the world first (its link queryable answers while it waits for the agents); a 5 s lease and a
+# 5 s round timeout
 GAPS_RUN = {
     "lease_s": 5.0,
     "world_first": True,

@@ -15,9 +15,8 @@ Runs `swarm run` (one world + n agent processes over Zenoh on loopback) and prin
 
 One run as one JSON object: ``python -m deploy.bench.distributed --agents N --rate-hz R --particles
 P --steps K --json [--topology peer|router]`` (R = 0: lockstep) prints late_fraction,
-agent_rss_mib_max,
-agent_cpu_ms_per_step (CPU time of each agent from the world's first step to its exit, per step;
-mean and max over agents), agent_cpu_ms_per_step_steady (the same from the
+agent_rss_mib_max, agent_cpu_ms_per_step (CPU time of each agent from the world's first step to
+its exit, per step; mean and max over agents), agent_cpu_ms_per_step_steady (the same from the
 world's step STEADY_FROM_STEP on, i.e. without the global start's 10x particle cloud, which
 dominates short runs: lockstep cannot skip those expensive steps, realtime agents skip frames
 meanwhile), world_cpu_ms_per_step, gossip_ms_p50 / _p95 and gossip_within_period_fraction (the
