@@ -304,6 +304,10 @@ class RecoveryConfig:
     # the classifier), in the estimate and the summary, so that the 99 % ellipse holds the truth
     # (measured: docs/estimation.md, "Tuning history moved from the code")
     covariance_floor_m2: float = 2.0
+    # a robot's first update (a start, or a restart into a running swarm): when confident
+    # neighbours one hop away sent summaries, the cloud starts in their range disks instead of
+    # the whole map (agent.recovery.RecoveryMonitor.start_xy); global otherwise
+    start_from_neighbours: bool = True
 
     def __post_init__(self) -> None:
         check_number(self, "view_score_alpha", low=0.0, high=1.0, low_open=True)

@@ -22,6 +22,8 @@ from protocol import ProtocolError
 from protocol.zenoh_config import make_zenoh_config
 
 SESSION_CLOSED_LINE = "zenoh session closed"
+REACH_FIRST_REPORT_S = 5.0  # a node still alone this long after its session opened says so
+REACH_REPORT_EVERY_S = 10.0  # ... and again this often while it keeps trying
 
 
 class LogFileHandler(logging.StreamHandler):
@@ -87,14 +89,27 @@ def sample_pusher(inbox: queue.Queue, tag: str):
     return push
 
 
+def gossip_pusher(inbox: queue.Queue):
+    """A zenoh callback for gossip samples: copies ("gossip", key, payload bytes, attachment bytes
+    or None) onto ``inbox`` (the attachment carries the step: protocol.keys.step_attachment)."""
+
+    def push(sample) -> None:
+        attachment = sample.attachment
+        attachment = None if attachment is None else attachment.to_bytes()
+        inbox.put(("gossip", str(sample.key_expr), sample.payload.to_bytes(), attachment))
+
+    return push
+
+
 def handle_next_item(inbox: queue.Queue, node: object, timeout_s: float) -> bool:
-    """Take one ``(tag, key, payload, kind)`` item off ``inbox`` (waiting at most ``timeout_s``) and
-    call ``node.on_<tag>(key, payload, kind)`` on this (the main) thread. False on timeout."""
+    """Take one ``(tag, key, payload, extra)`` item off ``inbox`` (waiting at most ``timeout_s``)
+    and call ``node.on_<tag>(key, payload, extra)`` on this (the main) thread; ``extra`` is the
+    sample kind ("PUT" / "DELETE"), for gossip the attachment. False on timeout."""
     try:
-        tag, key, payload, kind = inbox.get(timeout=max(0.0, timeout_s))
+        tag, key, payload, extra = inbox.get(timeout=max(0.0, timeout_s))
     except queue.Empty:
         return False
-    getattr(node, f"on_{tag}")(key, payload, kind)
+    getattr(node, f"on_{tag}")(key, payload, extra)
     return True
 
 
@@ -120,11 +135,28 @@ class DropCounter:
         self.drop(error.reason, f"{where}: {error.message}")
 
 
+def reach(session, options) -> str:
+    """Whom this node's zenoh session reaches, for a one-line diagnosis: the endpoints it was told
+    to connect to (or listens on) and how many zenoh peers and routers answer."""
+    peers, routers = len(session.info.peers_zid()), len(session.info.routers_zid())
+    connect = ", ".join(options.connect)
+    listen = ", ".join(options.listen)
+    where = f"--connect {connect}" if connect else f"listening on {listen or 'nothing'}"
+    if peers + routers:
+        return f"{peers} zenoh peer(s) and {routers} router(s) reached ({where})"
+    if not connect:
+        return f"no zenoh node has connected ({where})"
+    why = "nothing listens there or it is unreachable"
+    if options.secure is not None:
+        why += ", or its TLS certificates are not of this swarm's CA"
+    return f"no zenoh node answers at {connect} ({why})"
+
+
 def peer_config(options) -> zenoh.Config:
-    """The Zenoh peer config of a world or agent node from its options (listen, connect,
-    zenoh_config_file, lease_s, secure)."""
+    """The Zenoh config of a world or agent node from its options (listen, connect,
+    zenoh_config_file, lease_s, secure; zenoh_mode, "peer" unless the options say "client")."""
     return make_zenoh_config(
-        "peer",
+        getattr(options, "zenoh_mode", "peer"),
         listen=list(options.listen) or None,
         connect=list(options.connect) or None,
         config_file=options.zenoh_config_file,
