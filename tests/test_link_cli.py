@@ -2,7 +2,7 @@
 running swarm.
 
 The swarm test starts `swarm run` (5 agents, lockstep) as OS processes, partitions it through the
-`swarm` console script mid-run, heals it, and checks in run.mcap that every robot fused exactly the
+`swarm link` CLI mid-run, heals it, and checks in run.mcap that every robot fused exactly the
 robots of its connected component: split while partitioned, all five again after the heal.
 """
 
@@ -204,12 +204,17 @@ def test_no_swarm_at_endpoint_is_one_line_and_exit_3():
 
 
 # ---- a real swarm ------------------------------------------------------------------------------
-# long enough that the run is still going when `link play` connects, even when the swarm steps fast
-# and each `swarm link` process starts slowly (a loaded machine: 600 steps were once over before it)
-STEPS = 1500
+# The commands that change the links (partition, heal, play) run the `swarm link` app in this
+# process: each costs a zenoh session's start-up (~10 steps of this swarm), not a python one (~150
+# steps on a loaded machine), so the run needs no long tail of padding steps. Three commands (a
+# rejected cut, a wrong swarm id, a swarm gone) still run as `swarm link` processes, the first two
+# while the links change.
+# long enough that the run is still going when those two processes ask, even when the swarm steps
+# fast and they start slowly
+STEPS = 500
 # the played cut's step, this far beyond the heal: beyond where the world gets while `link play`
-# starts (a python + zenoh start-up: ~150 steps of this fast swarm on a loaded machine)
-PLAY_AHEAD_STEPS = 400
+# opens its zenoh session
+PLAY_AHEAD_STEPS = 100
 GROUPS = ([0, 1, 2], [3, 4])
 
 
@@ -224,9 +229,27 @@ def _link(*args: str, env: dict | None = None) -> subprocess.CompletedProcess:
     )
 
 
-def _applies_from(result: subprocess.CompletedProcess) -> int:
+def _link_process(*args: str, env: dict) -> subprocess.Popen:
+    """`swarm link ARGS` started in the background (read it with .communicate())."""
+    return subprocess.Popen(
+        swarm_cli("link", *args),
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env={**os.environ, **env},
+        start_new_session=True,  # a group of its own, as stop_processes expects
+    )
+
+
+def _link_here(*args: str, env: dict):
+    """`swarm link ARGS` run in this process (the same typer app as the console script)."""
+    return runner.invoke(app, ["link", *args], env={"COLUMNS": "200", **env})
+
+
+def _applies_from(result) -> int:
     match = re.search(r"applies from step (\d+)", result.stdout)
-    assert result.returncode == 0 and match, result.stdout + result.stderr
+    assert result.exit_code == 0 and match, result.stdout + result.stderr
     return int(match.group(1))
 
 
@@ -286,6 +309,7 @@ def test_partition_and_heal_a_running_swarm_through_the_cli(tmp_path):
     swarm_id = unique_swarm_id("link")
     out = tmp_path / "run"
     launcher_log = tmp_path / "launcher.log"
+    link_processes: list[subprocess.Popen] = []
     proc = start_process(
         swarm_cli(
             "run",
@@ -313,16 +337,17 @@ def test_partition_and_heal_a_running_swarm_through_the_cli(tmp_path):
         }  # as a user in another terminal would
         _wait_for_step(endpoint, swarm_id, 3, proc, timeout_s=90)
 
-        rejected = _link("cut", "0", "7", env=exported)  # robot 7 is not in this 5-robot swarm
-        assert rejected.returncode == 1 and "rejected" in rejected.stdout, (
-            rejected.stdout + rejected.stderr
-        )
+        # two `swarm link` processes, answered while the links change below
+        rejecting = _link_process("cut", "0", "7", env=exported)  # no robot 7 in this swarm
+        wrong_id = ["--swarm-id", "not-this-swarm", "--connect", endpoint, "--timeout-s", "1"]
+        asking_wrong = _link_process("list", *wrong_id, env={})
+        link_processes += [rejecting, asking_wrong]
 
-        parted = _link("partition", "0,1,2", "3,4", env=exported)
+        parted = _link_here("partition", "0,1,2", "3,4", env=exported)
         partition_step = _applies_from(parted)
         assert "partition [0, 1, 2] | [3, 4]" in parted.stdout, parted.stdout
         _wait_for_step(endpoint, swarm_id, partition_step + 10, proc, timeout_s=60)
-        healed = _link("heal", "--swarm-id", swarm_id, "--connect", endpoint)
+        healed = _link_here("heal", "--swarm-id", swarm_id, "--connect", endpoint, env={})
         heal_step = _applies_from(healed)
         assert "overrides: none" in healed.stdout, healed.stdout
 
@@ -330,27 +355,29 @@ def test_partition_and_heal_a_running_swarm_through_the_cli(tmp_path):
         scenario.write_text(
             f'[[event]]\nstep = {heal_step + PLAY_AHEAD_STEPS}\naction = "cut"\npair = [3, 4]\n'
         )
-        played = _link("play", str(scenario), env=exported)
+        played = _link_here("play", str(scenario), env=exported)
         found = re.search(r"step (\d+): cut -> applies from step (\d+)", played.stdout)
         assert (
-            played.returncode == 0 and found and int(found.group(1)) == heal_step + PLAY_AHEAD_STEPS
+            played.exit_code == 0 and found and int(found.group(1)) == heal_step + PLAY_AHEAD_STEPS
         ), played.stdout + played.stderr
         cut_step = int(found.group(2))
         assert cut_step == heal_step + PLAY_AHEAD_STEPS, (
             played.stdout
         )  # scheduled: exactly at its step
 
-        wrong = _link(
-            "list", "--swarm-id", "not-this-swarm", "--connect", endpoint, "--timeout-s", "1"
+        rejected_out, rejected_err = rejecting.communicate(timeout=60)
+        assert rejecting.returncode == 1 and "rejected" in rejected_out, (
+            rejected_out + rejected_err  # code 3: the run was over before this process asked
         )
-        assert wrong.returncode == 3 and "no swarm 'not-this-swarm' answered" in wrong.stderr, (
-            wrong.stderr
+        _, wrong_err = asking_wrong.communicate(timeout=60)
+        assert asking_wrong.returncode == 3 and "no swarm 'not-this-swarm' answered" in wrong_err, (
+            wrong_err
         )
         assert cut_step + 5 < STEPS, f"the run was too fast: the cut applied at step {cut_step}"
 
         assert proc.wait(timeout=120) == 0, launcher_log.read_text(errors="replace")[-3000:]
     finally:
-        stop_processes([proc])
+        stop_processes([proc, *link_processes])
         for pid, _ in pids_with_cmdline_containing(
             swarm_id
         ):  # our own children, if the launcher died
