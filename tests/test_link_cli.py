@@ -211,7 +211,7 @@ def test_no_swarm_at_endpoint_is_one_line_and_exit_3():
 # while the links change.
 # long enough that the run is still going when those two processes ask, even when the swarm steps
 # fast and they start slowly
-STEPS = 500
+STEPS = 300
 # the played cut's step, this far beyond the heal: beyond where the world gets while `link play`
 # opens its zenoh session
 PLAY_AHEAD_STEPS = 100
