@@ -366,9 +366,8 @@ def test_partition_and_heal_a_running_swarm_through_the_cli(tmp_path):
         )  # scheduled: exactly at its step
 
         rejected_out, rejected_err = rejecting.communicate(timeout=60)
-        assert rejecting.returncode == 1 and "rejected" in rejected_out, (
-            rejected_out + rejected_err  # code 3: the run was over before this process asked
-        )
+        # exit code 3 here would mean the run was over before this process asked
+        assert rejecting.returncode == 1 and "rejected" in rejected_out, rejected_out + rejected_err
         _, wrong_err = asking_wrong.communicate(timeout=60)
         assert asking_wrong.returncode == 3 and "no swarm 'not-this-swarm' answered" in wrong_err, (
             wrong_err
