@@ -57,6 +57,10 @@ class FusionConfig:
     # landmark is in view; "landmark": truth only where one is. Measured what each kind of CNN
     # mistake costs (docs/estimation.md section 7)
     oracle_views: OracleViews = "all"
+    # the fused vector's calibration (modes wnbc and coop with wnbc vectors, when another robot's
+    # vector was fused): posterior pi * (p / pi) ** fused_exponent, pi = the classifier's class
+    # shares (uniform without a view calibration); 1 = none
+    fused_exponent: float = 1.0
 
     MODES = get_args(FusionMode)
     COOPERATIVE_MODES = ("coop",)  # modes that share belief summaries and use the range likelihood
@@ -74,6 +78,7 @@ class FusionConfig:
         check_number(self, "neighbour_exponent", low=0.0, high=1.0, low_open=True)
         check_number(self, "yaw_concentration", low=0.0)
         check_number(self, "probability_floor", low=0.0, high=1.0, high_open=True)
+        check_number(self, "fused_exponent", low=0.0, high=1.0, low_open=True)
 
 
 HeadingRule = Literal["new", "mid"]

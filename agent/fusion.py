@@ -118,18 +118,21 @@ def wnbc_update(
     relevance_prob: float,
     probability_floor: float,
     rule: str = "prior",
+    class_prior: np.ndarray | None = None,
 ) -> np.ndarray:
     """eq (12) with alpha of eq (11); never NaN (a zero normaliser keeps the prior).
 
     rule "prior": eq (12) as printed, P(R) is not updated by z_h. rule "evidence": P(R) is the
     prior of the mixture p(z_h | O) = P(R) p(z_h | O, R) + P(R-bar) p(z_h | R-bar), with
-    p(z_h | R-bar) = mean_l p(z_h | O = l) (z_h then says nothing about O^i), so the posterior is
-    normalise(prior * (P(R) * likelihood + (1 - P(R)) * mean(likelihood))): a vector that
-    disagrees with the current estimate also lowers the belief that both robots see one object.
+    p(z_h | R-bar) = sum_l pi_l p(z_h | O = l) (z_h then says nothing about O^i; pi = the class
+    shares `class_prior`, uniform when None), so the posterior is
+    normalise(prior * (P(R) * likelihood + (1 - P(R)) * p(z_h | R-bar))): a vector that disagrees
+    with the current estimate also lowers the belief that both robots see one object.
     """
     if rule == "evidence":
         # eqs (9), (13)
-        mixed = relevance_prob * likelihood + (1.0 - relevance_prob) * likelihood.mean()
+        unrelated = likelihood.mean() if class_prior is None else float(class_prior @ likelihood)
+        mixed = relevance_prob * likelihood + (1.0 - relevance_prob) * unrelated
         product = prior * mixed
         total = product.sum()  # eq (11)
         if not np.isfinite(total) or total <= 0.0:
@@ -170,18 +173,24 @@ def fuse(
     *,
     oracle_label: int | None = None,
     n_landmarks: int | None = None,
+    class_log_prior: np.ndarray | None = None,
 ) -> np.ndarray:
     """Fused vector p(O^i | Z_Phi) of robot `own.owner` (eqs 12-16), according to
     fusion_config.mode.
 
+    Vectors are posteriors p(O | z) under the class shares pi (`class_log_prior` = log pi, the
+    classifier's view calibration; None = uniform, the paper): the own vector is the prior of the
+    fusion, and another robot's vector enters as its likelihood p(z_h | O) ~ p(O | z_h) / pi.
+
     "single": own vector only; "nbc": P(R) = 1 for all (eq 7, untempered: the paper's baseline);
     "wnbc" (and "coop" with coop_vectors "wnbc"): P(R) from eq (16), neighbour_exponent and
-    relevance_rule as configured; "coop" with coop_vectors "single": own vector only; "oracle":
-    one-hot on `oracle_label` (in-process baseline only; needs `n_landmarks`; -1 = "none" -> last
-    index if the vector has the "none" class, else the uniform vector: a perfect classifier without
-    a "none" class cannot say more); with oracle_views "empty" / "landmark" only on that kind of
-    view (true label < 0 / >= 0), the own vector on the others. Raises InvalidInput (ValueError)
-    on a bad vector or yaw.
+    relevance_rule as configured, then the fused vector's calibration fused_exponent (the posterior
+    pi * (p / pi) ** fused_exponent); "coop" with coop_vectors "single": own vector only;
+    "oracle": one-hot on `oracle_label` (in-process baseline only; needs `n_landmarks`; -1 =
+    "none" -> last index if the vector has the "none" class, else the uniform vector: a perfect
+    classifier without a "none" class cannot say more); with oracle_views "empty" / "landmark"
+    only on that kind of view (true label < 0 / >= 0), the own vector on the others. Raises
+    InvalidInput (ValueError) on a bad vector or yaw.
     """
     mode = fusion_config.mode
     own_probs = check_probability_vector(own.probs, name=f"own vector of robot {own.owner}")
@@ -202,12 +211,23 @@ def fuse(
         raise InvalidInput(
             "duplicate_owner", f"robot {own.owner}: duplicate owners in fused entries {owners}"
         )
+    class_prior = None
+    if class_log_prior is not None:
+        log_prior = np.asarray(class_log_prior, dtype=np.float64)
+        if log_prior.shape != own_probs.shape or not np.all(np.isfinite(log_prior)):
+            raise ValueError(
+                f"class_log_prior must be {own_probs.size} finite numbers, got {log_prior.shape}"
+            )
+        class_prior = np.exp(log_prior - log_prior.max())
+        class_prior /= class_prior.sum()
     exponent = fusion_config.neighbour_exponent
     for entry in ordered:
         likelihood = check_probability_vector(
             entry.probs, name=f"vector of robot {entry.owner}", expected_length=own_probs.size
         )
         yaw = check_yaw(entry.yaw_rad, name=f"yaw of robot {entry.owner}")
+        if class_prior is not None:
+            likelihood = _floor_and_normalise(likelihood / class_prior, floor)  # p(z_h | O)
         if mode == "nbc":  # eq (7), as published
             fused = wnbc_update(fused, likelihood, 1.0, floor)
             continue
@@ -224,8 +244,24 @@ def fuse(
                 fusion_config.min_hop_relevance,
             )
         )
-        fused = wnbc_update(fused, likelihood, relevance_prob, floor, fusion_config.relevance_rule)
+        fused = wnbc_update(
+            fused, likelihood, relevance_prob, floor, fusion_config.relevance_rule, class_prior
+        )
+    if mode != "nbc" and fusion_config.fused_exponent != 1.0 and ordered:
+        fused = _calibrate_fused(fused, class_prior, fusion_config.fused_exponent, floor)
     return fused
+
+
+def _calibrate_fused(
+    fused: np.ndarray, class_prior: np.ndarray | None, exponent: float, floor: float
+) -> np.ndarray:
+    """The fused vector's calibration: pi * (p / pi) ** exponent, normalised (the evidence the
+    neighbours added, counted `exponent` times: correlated views)."""
+    log_prior = 0.0 if class_prior is None else np.log(class_prior)
+    log_p = np.log(np.maximum(fused, 1e-300))
+    z = log_prior + exponent * (log_p - log_prior)
+    z = np.exp(z - z.max())
+    return _floor_and_normalise(z / z.sum(), floor)
 
 
 def _oracle_vector(oracle_label: int | None, n_classes: int, n_landmarks: int | None) -> np.ndarray:

@@ -9,8 +9,9 @@ building's facade (`city.facade_landmark` -1) expects "none". Then
     p~ = (1 - likelihood_floor) * p + likelihood_floor / C      (C = length of the fused vector)
 
 With the classifier's view calibration (MeasurementConfig.view_calibration = "card", the default;
-agent/classifier/calibration.py) p is first replaced by p * w / sum(p * w): per-class weights w
-fitted on the robots' own views, where the CNN reads many empty views as a landmark.
+agent/classifier/calibration.py) the fused vector is a posterior under the robots' own class shares
+pi, and p is first replaced by the likelihood (p / pi) / sum(p / pi) (`class_log_weights` = -log pi,
+handed in by RobotPipeline).
 
 likelihood_exponent (default 1 = the paper) tempers the likelihood, p~ ** exponent: consecutive
 views of one facade are far from independent, and the classifier's errors are correlated over
@@ -46,9 +47,10 @@ class FacadeMeasurementModel:
         ray_cast: RayCastConfig | None = None,
         class_log_weights: np.ndarray | None = None,
     ) -> None:
-        """`ray_cast`: the ray-cast config (None = the defaults). `class_log_weights` (C,): the
-        classifier's view calibration log w (agent/classifier/calibration.py); the vector is taken
-        as p_l * w_l, renormalised, before eq (20). None = the vector as it is (the paper)."""
+        """`ray_cast`: the ray-cast config (None = the defaults). `class_log_weights` (C,): log w of
+        the per-class factor that turns the fused vector into a likelihood, p_l * w_l renormalised,
+        before eq (20) (-log pi with the classifier's view calibration,
+        agent/classifier/calibration.py). None = the vector as it is (the paper)."""
         ray_cast = RayCastConfig() if ray_cast is None else ray_cast
         self.city = city
         self.config = config
@@ -101,8 +103,8 @@ class FacadeMeasurementModel:
                     f"fused vector has {vector.size} entries, the view calibration "
                     f"{self.class_weights.size}"
                 )
-            # p(z | O = l) ~ p_l * w_l: the CNN's output corrected for its mistakes on the robots'
-            # own views (label shift + vector scaling, agent/classifier/calibration.py)
+            # p(z | O = l) ~ p_l * w_l: the posterior over the robots' own class shares (label
+            # shift, agent/classifier/calibration.py)
             weighted = vector * self.class_weights
             vector = weighted / weighted.sum()
         floor = self.config.likelihood_floor

@@ -125,8 +125,9 @@ class ParticleFilter:
         class_log_weights: np.ndarray | None = None,
     ) -> ParticleFilter:
         """The default assembly of the parts (module docstring) from a FilterConfig;
-        `class_log_weights`: the classifier's view calibration for the measurement model (None =
-        the vector as it is)."""
+        `class_log_weights`: the measurement model's per-class log factor turning the fused vector
+        into a likelihood (-log pi with the classifier's view calibration; None = the vector as it
+        is)."""
         cfg = filter_config
         n = cfg.n_particles
         initial = int(round(cfg.resampling.kld_max_factor * n))

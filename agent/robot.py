@@ -82,14 +82,22 @@ class RobotPipeline:
             else city.mean_building_size_m
         )
         rng = np.random.default_rng(np.random.SeedSequence([seed, 1, self.robot_id]))
-        # the classifier's view calibration (None: a classifier without one, or "off")
-        self.class_log_weights = (
-            getattr(classifier, "view_log_weights", None)
+        # the classifier's view calibration (None: a classifier without one, or "off"): the own
+        # vector becomes the posterior q under the robots' own class shares pi, the fusion takes
+        # others' vectors as likelihoods q / pi, and the filter divides the fused posterior by pi
+        self.view_calibration = (
+            getattr(classifier, "view_calibration", None)
             if agent_config.filter.measurement.view_calibration == "card"
             else None
         )
+        self.class_log_prior = (
+            None if self.view_calibration is None else self.view_calibration.log_prior
+        )
         self.filter = ParticleFilter.from_config(
-            city, agent_config.filter, rng, self.class_log_weights
+            city,
+            agent_config.filter,
+            rng,
+            None if self.class_log_prior is None else -self.class_log_prior,
         )
         self.filter.initialize_global()
         self.cooperative = fusion.mode in FusionConfig.COOPERATIVE_MODES
@@ -112,6 +120,8 @@ class RobotPipeline:
                 expected_length=self.classifier.n_classes,
                 name="classifier output",
             )
+            if self.view_calibration is not None:
+                own_probs = self.view_calibration.posterior(own_probs)
         except InvalidInput as error:
             self.drops[error.reason] += 1
             raise
@@ -196,6 +206,7 @@ class RobotPipeline:
             self.mean_building_size_m,
             oracle_label=oracle_label,
             n_landmarks=self.city.n_landmarks,
+            class_log_prior=self.class_log_prior,
         )
         if fusion.mode == "oracle":
             owners: tuple[int, ...] = ()

@@ -5,7 +5,6 @@ processes of `swarm run` (deploy.runtime), so both start from the same objects.
 
 from __future__ import annotations
 
-import logging
 from pathlib import Path
 
 import cv2
@@ -13,13 +12,12 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 from agent.classifier import LandmarkClassifier, default_model_path
+from agent.classifier.inference import card_path
 from agent.robot import RobotPipeline
 from deploy.config import ConfigError, RunConfig
 from world.default_map import default_city
 from world.link_events import LinkEvent
 from world.map_file import load_map
-
-_log = logging.getLogger(__name__)
 
 
 def load_city(config: RunConfig):
@@ -56,13 +54,14 @@ def load_classifier(config: RunConfig, city):
     )
     if (
         config.agent.filter.measurement.view_calibration == "card"
-        and classifier.view_log_weights is None
+        and classifier.view_calibration is None
     ):
-        _log.warning(
-            "model %s has no view calibration in its card: the measurement model takes the CNN's "
-            "vector as it is (make one with `swarm classifier calibrate-views --model %s`)",
-            model_path,
-            model_path,
+        raise ConfigError(
+            f"{card_path(model_path)}: the model card has no view calibration, which "
+            f'agent.filter.measurement.view_calibration = "card" (the default) needs: train the '
+            f"model with `swarm classifier train` (it fits one), fit one with `swarm classifier "
+            f"calibrate-views --model {model_path}`, or run with the vector as it is "
+            f'(view_calibration = "off", the paper)'
         )
     return classifier
 

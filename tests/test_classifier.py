@@ -518,22 +518,30 @@ def test_card_view_calibration_loaded_and_checked(tmp_path, trained, city):
 
     path, _ = trained
     card = json.loads(card_path(path).read_text())
-    assert LandmarkClassifier.load(path, city).view_log_weights is None
+    assert LandmarkClassifier.load(path, city).view_calibration is None
     n = len(card["class_names"])
-    for weights, ok in (
-        ([0.5] + [0.0] * (n - 1), True),
-        ([0.0] * (n - 1), False),
-        ([float("nan")] + [0.0] * (n - 1), False),
-        ([30.0] + [0.0] * (n - 1), False),
-        ("heavy", False),
+    shares = [1.0 / n] * n
+    for record, ok in (
+        ({"offsets": [0.5] + [0.0] * (n - 1), "class_shares": shares}, True),
+        ({"class_log_weights": [0.5] + [0.0] * (n - 1), "class_shares": shares}, True),
+        ({"offsets": [0.0] * (n - 1), "class_shares": shares}, False),
+        ({"offsets": [0.0] * n, "class_shares": [0.0] * n}, False),
+        ({"offsets": [float("nan")] + [0.0] * (n - 1), "class_shares": shares}, False),
+        ({"offsets": [30.0] + [0.0] * (n - 1), "class_shares": shares}, False),
+        ({"offsets": "heavy", "class_shares": shares}, False),
+        ({"offsets": [0.0] * n}, False),
     ):
-        copy = tmp_path / f"w{len(str(weights))}{ok}.pt"
+        copy = tmp_path / f"w{len(str(record))}{ok}.pt"
         copy.with_suffix(".onnx").write_bytes(path.with_suffix(".onnx").read_bytes())
-        card_path(copy).write_text(
-            json.dumps({**card, "view_calibration": {"class_log_weights": weights}})
-        )
+        card_path(copy).write_text(json.dumps({**card, "view_calibration": record}))
         if ok:
-            assert LandmarkClassifier.load(copy, city).view_log_weights == pytest.approx(weights)
+            calibration = LandmarkClassifier.load(copy, city).view_calibration
+            # uniform shares: the old record's log w and the offsets b agree
+            assert calibration.offsets - calibration.offsets.mean() == pytest.approx(
+                np.array([0.5] + [0.0] * (n - 1)) - 0.5 / n
+            )
+            q = calibration.posterior(np.full(n, 1.0 / n))
+            assert q[0] == pytest.approx(np.exp(0.5) / (np.exp(0.5) + n - 1))
         else:
             with pytest.raises(ValueError, match="view_calibration"):
                 LandmarkClassifier.load(copy, city)
@@ -599,9 +607,11 @@ def test_calibrate_views_writes_the_card_and_the_model_uses_it(tmp_path, model_p
     record = json.loads(card_path(copy).read_text())["view_calibration"]
     assert record["n"] == 2 * 3 * 5 and record["seeds"] == "3,4" and record["steps"] == 3
     assert record["formations"] == ["line"]
-    classifier = LandmarkClassifier.load(copy, default_city())
-    assert classifier.view_log_weights == pytest.approx(record["class_log_weights"])
-    assert classifier.view_log_weights.shape == (classifier.n_classes,)
+    calibration = LandmarkClassifier.load(copy, default_city()).view_calibration
+    assert calibration.offsets == pytest.approx(record["offsets"])
+    assert calibration.class_shares == pytest.approx(record["class_shares"])
+    log_w = calibration.offsets - calibration.log_prior  # the record's weight of the vector
+    assert log_w - log_w.mean() == pytest.approx(record["class_log_weights"])
 
 
 def test_calibrate_views_of_a_card_without_one_warns_about_nothing(tmp_path, model_path, caplog):

@@ -278,3 +278,54 @@ def test_default_wnbc_never_nan_on_extreme_vectors():
     others = [entry(1, 1, 0.0, [0.0, 1.0, 0.0]), entry(2, 2, math.pi, [0.0, 0.0, 1.0])]
     fused = fuse(own, others, FusionConfig(), 6, 10.5)
     assert np.all(np.isfinite(fused)) and fused.sum() == pytest.approx(1.0) and fused.argmax() == 0
+
+
+def test_class_prior_makes_others_likelihoods_and_keeps_the_own_posterior():
+    """Posteriors under class shares pi: two robots' independent views fuse to
+    pi * L1 * L2 = q1 * q2 / pi (NBC with full relevance), not q1 * q2."""
+    prior = np.array([0.2, 0.2, 0.6])
+    own = entry(0, 0, 0.0, [0.3, 0.1, 0.6])
+    other = entry(1, 1, 0.0, [0.5, 0.1, 0.4])
+    config = FusionConfig(
+        mode="wnbc", probability_floor=FLOOR, hop_relevance="power", neighbour_exponent=1.0
+    )  # one hop, same yaw: P(R) = 1
+    expected = own.probs * other.probs / prior
+    expected /= expected.sum()
+    got = fuse(own, [other], config, 6.0, 12.0, class_log_prior=np.log(prior))
+    assert got == pytest.approx(expected)
+    assert fuse(own, [other], config, 6.0, 12.0) != pytest.approx(expected)  # uniform pi
+    # evidence rule: p(z_h | unrelated) = sum_l pi_l p(z_h | l)
+    evidence = FusionConfig(
+        mode="wnbc", probability_floor=FLOOR, relevance_rule="evidence", neighbour_exponent=1.0
+    )
+    p_r = 1.0 - 0.5 * 6.0 / 12.0  # overlap reading, one hop: 0.75
+    likelihood = other.probs / prior / np.sum(other.probs / prior)
+    mixed = p_r * likelihood + (1 - p_r) * (prior @ likelihood)
+    want = own.probs * mixed / np.sum(own.probs * mixed)
+    assert fuse(own, [other], evidence, 6.0, 12.0, class_log_prior=np.log(prior)) == (
+        pytest.approx(want)
+    )
+    with pytest.raises(ValueError, match="class_log_prior"):
+        fuse(own, [other], config, 6.0, 12.0, class_log_prior=np.zeros(2))
+
+
+def test_fused_exponent_scales_the_evidence_around_the_prior_only_when_others_were_fused():
+    prior = np.array([0.25, 0.25, 0.5])
+    own = entry(0, 0, 0.0, [0.6, 0.1, 0.3])
+    other = entry(1, 1, 0.0, [0.5, 0.1, 0.4])
+    base = dict(
+        mode="wnbc", probability_floor=FLOOR, hop_relevance="power", neighbour_exponent=1.0
+    )
+    plain = fuse(own, [other], FusionConfig(**base), 6.0, 12.0, class_log_prior=np.log(prior))
+    half = FusionConfig(**base, fused_exponent=0.5)
+    want = prior * np.sqrt(plain / prior)
+    want /= want.sum()
+    assert fuse(own, [other], half, 6.0, 12.0, class_log_prior=np.log(prior)) == (
+        pytest.approx(want)
+    )
+    # alone (nobody heard) the own calibrated vector is left as it is
+    assert fuse(own, [], half, 6.0, 12.0, class_log_prior=np.log(prior)) == pytest.approx(
+        own.probs
+    )
+    with pytest.raises(ValueError, match="fused_exponent"):
+        FusionConfig(fused_exponent=0.0)

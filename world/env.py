@@ -23,6 +23,7 @@ from world.comm_graph import LinkOverrides, adjacency_from_positions, connected_
 from world.config import WorldConfig
 from world.formation import FormationController
 from world.robots import unicycle_step
+from world.route_views import seeded_start_progress_m
 
 
 @dataclass(frozen=True)
@@ -81,9 +82,8 @@ class SwarmWorld:
         self._magnetometer_rng = np.random.default_rng(children[1])
         self._camera_rngs = [np.random.default_rng(child) for child in children[2:]]
         # the start point: a stream of its own (spawned after the others, which it leaves unchanged)
-        start_rng = np.random.default_rng(seed_sequence.spawn(1)[0])
         start_progress_m = (
-            start_rng.uniform(0.0, self.controller.route_length_m)
+            seeded_start_progress_m(seed, self.n_robots, self.controller.route_length_m)
             if self.config.formation.start == "seeded"
             else 0.0
         )

@@ -15,7 +15,13 @@ poses lie in even cells, test poses in odd cells, each at least ``split_margin_m
 cell's border, so every test camera is at least ``2 * split_margin_m`` from every train camera.
 Each split draws from its own seed sequence ``SeedSequence((seed, split_code))``.
 
-Stored as .npz: uint8 images, int64 labels, float64 poses, and a JSON metadata string.
+Route views (`make_route_dataset`): the camera poses come from the routes the formations drive
+(world/route_views.py, the views robots actually get), each view with the dataset seed of its run
+("groups": the validation split is by seed, since consecutive frames are near-duplicates) and an
+importance weight ("weights": weighted statistics estimate those over the robots' own views).
+
+Stored as .npz: uint8 images, int64 labels, float64 poses, (route views) int64 groups and float64
+weights, and a JSON metadata string.
 """
 
 from __future__ import annotations
@@ -33,13 +39,16 @@ from world.city_map import CityMap
 NONE_CLASS_NAME = "none"
 SPLITS = ("train", "test")
 SPLIT_CODES = {"train": 0, "test": 1}
-DATASET_FORMAT = "swarm-landmark-dataset/1"
+DATASET_FORMAT = "swarm-landmark-dataset/2"  # 2: optional groups and weights (route views)
+_READABLE_FORMATS = ("swarm-landmark-dataset/1", DATASET_FORMAT)
 
 
 class Renderer(Protocol):
     """What the dataset needs from ``world.camera.CameraRenderer``."""
 
     def render(self, pose: np.ndarray, rng: np.random.Generator) -> np.ndarray: ...
+
+    def render_batch(self, poses: np.ndarray, rngs: list) -> np.ndarray: ...
 
     def labels(self, poses: np.ndarray) -> np.ndarray: ...
 
@@ -66,6 +75,8 @@ class LandmarkDataset:
     labels: np.ndarray  # (N,) int64, class index (none = last)
     poses: np.ndarray  # (N, 3) float64 x [m], y [m], yaw [rad]
     metadata: dict
+    groups: np.ndarray | None = None  # (N,) int64 dataset seed of each route view
+    weights: np.ndarray | None = None  # (N,) float64 importance weight of each route view
 
     @property
     def class_names(self) -> list[str]:
@@ -78,12 +89,14 @@ class LandmarkDataset:
     def save(self, path: str | Path) -> Path:
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
+        extra = {} if self.groups is None else {"groups": self.groups, "weights": self.weights}
         np.savez_compressed(
             path,
             images=self.images,
             labels=self.labels,
             poses=self.poses,
             metadata=np.array(json.dumps(self.metadata, sort_keys=True)),
+            **extra,
         )
         return path
 
@@ -94,7 +107,9 @@ class LandmarkDataset:
             with np.load(path, allow_pickle=False) as data:
                 images, labels, poses = data["images"], data["labels"], data["poses"]
                 metadata = json.loads(str(data["metadata"]))
-        except (OSError, KeyError, ValueError) as error:
+                groups = data["groups"] if "groups" in data.files else None
+                weights = data["weights"] if "weights" in data.files else None
+        except (OSError, KeyError, ValueError, EOFError) as error:
             raise ValueError(f"{path}: not a landmark dataset ({error})") from None
         if images.dtype != np.uint8 or images.ndim != 4 or images.shape[-1] != 3:
             raise ValueError(
@@ -102,9 +117,27 @@ class LandmarkDataset:
             )
         if not (len(images) == len(labels) == len(poses)):
             raise ValueError(f"{path}: images, labels and poses differ in length")
-        if metadata.get("format") != DATASET_FORMAT:
+        if not isinstance(metadata, dict) or metadata.get("format") not in _READABLE_FORMATS:
             raise ValueError(f"{path}: unknown dataset format {metadata.get('format')!r}")
-        return cls(images, labels.astype(np.int64), poses.astype(np.float64), metadata)
+        names = metadata.get("class_names")
+        if not isinstance(names, list) or not names:
+            raise ValueError(f"{path}: metadata has no class_names")
+        if len(labels) and (labels.min() < 0 or labels.max() >= len(names)):
+            raise ValueError(f"{path}: labels outside [0, {len(names) - 1}]")
+        if (groups is None) != (weights is None) or (
+            groups is not None and not (len(groups) == len(weights) == len(labels))
+        ):
+            raise ValueError(f"{path}: groups and weights must both be there, one per image")
+        if weights is not None and not (np.all(np.isfinite(weights)) and np.all(weights > 0)):
+            raise ValueError(f"{path}: weights must be finite and > 0")
+        return cls(
+            images,
+            labels.astype(np.int64),
+            poses.astype(np.float64),
+            metadata,
+            None if groups is None else groups.astype(np.int64),
+            None if weights is None else weights.astype(np.float64),
+        )
 
 
 def class_names_for(city: CityMap) -> list[str]:
@@ -234,6 +267,7 @@ def make_dataset(
     images = np.stack([renderer.render(pose, render_rng) for pose in poses]).astype(np.uint8)
     metadata = {
         "format": DATASET_FORMAT,
+        "views": "facade",
         "map_id": city.map_id,
         "map_name": city.name,
         "class_names": names,
@@ -248,6 +282,38 @@ def make_dataset(
     return LandmarkDataset(images, labels, poses, metadata)
 
 
+def stratified_split(
+    labels: np.ndarray, fraction: float, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray]:
+    """Indices (train, val): ``fraction`` of each class (at least one if the class has two)."""
+    train, val = [], []
+    for c in np.unique(labels):
+        members = rng.permutation(np.flatnonzero(labels == c))
+        n_val = int(round(fraction * len(members)))
+        n_val = min(max(n_val, 1 if len(members) > 1 and fraction > 0 else 0), len(members) - 1)
+        val.append(members[:n_val])
+        train.append(members[n_val:])
+    return np.sort(np.concatenate(train)), np.sort(np.concatenate(val))
+
+
+def validation_split(
+    labels: np.ndarray, groups: np.ndarray | None, fraction: float, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray]:
+    """Indices (train, val) of the validation split `train` carves: by class (stratified_split)
+    for standard datasets; by group for route views (``fraction`` of the dataset seeds, at least
+    one, held out whole: consecutive frames of one run are near-duplicates; negative groups,
+    images of the facade generator, always train)."""
+    if groups is None:
+        return stratified_split(labels, fraction, rng)
+    seeds = np.unique(groups[groups >= 0])
+    if len(seeds) < 2 or fraction <= 0:
+        return np.arange(len(labels)), np.zeros(0, dtype=np.int64)
+    n_val = min(max(int(round(fraction * len(seeds))), 1), len(seeds) - 1)
+    held_out = rng.permutation(seeds)[:n_val]
+    in_val = np.isin(groups, held_out)
+    return np.flatnonzero(~in_val), np.flatnonzero(in_val)
+
+
 def dataset_path(directory: str | Path, split: str) -> Path:
     return Path(directory) / f"{split}.npz"
 
@@ -260,3 +326,59 @@ def resolve_dataset_file(path: str | Path, split: str = "test") -> Path:
     if not path.is_file():
         raise ValueError(f"dataset file {path} does not exist")
     return path
+
+
+def route_class_index(labels: np.ndarray, city: CityMap) -> np.ndarray:
+    """Camera labels (landmark id, or -1 = none) -> class indices (none = last)."""
+    labels = np.asarray(labels, dtype=np.int64)
+    return np.where(labels < 0, city.n_landmarks, labels)
+
+
+def make_route_dataset(
+    city: CityMap,
+    renderer: Renderer,
+    views: dict,
+    seed: int,
+    split: str,
+    camera_summary: dict,
+    extra_metadata: dict,
+) -> LandmarkDataset:
+    """Render the route views `views` (world.route_views.route_view_poses) for one split; every
+    image gets its own camera-noise stream from SeedSequence((seed, split code, 1))."""
+    if split not in SPLIT_CODES:
+        raise ValueError(f"split must be one of {SPLITS}, got {split!r}")
+    poses = np.asarray(views["poses"], dtype=np.float64)
+    render_rng = np.random.default_rng(np.random.SeedSequence((seed, SPLIT_CODES[split], 1)))
+    images = np.empty(
+        (len(poses), renderer.config.height_px, renderer.config.width_px, 3), np.uint8
+    )
+    batch = 256
+    for start in range(0, len(poses), batch):
+        chunk = poses[start : start + batch]
+        rngs = [
+            np.random.default_rng(s) for s in render_rng.bit_generator.seed_seq.spawn(len(chunk))
+        ]
+        images[start : start + len(chunk)] = renderer.render_batch(chunk, rngs)
+    labels = route_class_index(views["labels"], city)
+    metadata = {
+        "format": DATASET_FORMAT,
+        "views": "route",
+        "map_id": city.map_id,
+        "map_name": city.name,
+        "class_names": class_names_for(city),
+        "seed": int(seed),
+        "split": split,
+        "seed_sequence": [int(seed), SPLIT_CODES[split], 1],
+        "camera": camera_summary,
+        "image_shape": list(images.shape[1:]),
+        "near_edge_share": float(np.mean(views["near_edge"])),
+        **extra_metadata,
+    }
+    return LandmarkDataset(
+        images,
+        labels,
+        poses,
+        metadata,
+        np.asarray(views["groups"], dtype=np.int64),
+        np.asarray(views["weights"], dtype=np.float64),
+    )

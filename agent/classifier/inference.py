@@ -24,6 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
+from agent.classifier.calibration import ViewCalibration, softmax_float64
 from agent.classifier.dataset import NONE_CLASS_NAME, class_names_for
 from world.city_map import CityMap
 from world.config import CameraConfig
@@ -60,16 +61,6 @@ def read_card(model_path: str | Path) -> dict:
     if not isinstance(card, dict):
         raise ValueError(f"model card {card_file} must hold a JSON object")
     return card
-
-
-def softmax_float64(logits: np.ndarray) -> np.ndarray:
-    """Row-wise softmax in float64; non-finite logits -> ValueError (NaN never leaves)."""
-    z = np.asarray(logits, dtype=np.float64)
-    if not np.all(np.isfinite(z)):
-        raise ValueError("classifier produced non-finite logits")
-    z = z - z.max(axis=-1, keepdims=True)
-    e = np.exp(z)
-    return e / e.sum(axis=-1, keepdims=True)
 
 
 def normalise_images(images: np.ndarray) -> np.ndarray:
@@ -147,8 +138,11 @@ class LandmarkClassifier:
             raise ValueError(
                 f"model card lists {len(self.class_names)} classes, weights have {n_classes}"
             )
-        # per-class log w of the view calibration (agent/classifier/calibration.py), or None
-        self.view_log_weights = _card_view_log_weights(card, n_classes)
+        # the card's view calibration (agent/classifier/calibration.py), or None
+        record = card.get("view_calibration")
+        self.view_calibration = (
+            None if record is None else ViewCalibration.from_record(record, n_classes)
+        )
 
     @classmethod
     def from_torch(cls, model, card: dict, threads: int = 1) -> LandmarkClassifier:
@@ -277,31 +271,6 @@ def _card_temperature(card: dict) -> float:
             f"model card calibration temperature must be finite and > 0, got {temperature}"
         )
     return temperature
-
-
-def _card_view_log_weights(card: dict, n_classes: int) -> np.ndarray | None:
-    """The card's "view_calibration.class_log_weights" (C,) finite, or None when the card has no
-    view calibration."""
-    record = card.get("view_calibration")
-    if record is None:
-        return None
-    try:
-        weights = np.asarray(record["class_log_weights"], dtype=np.float64)
-    except (KeyError, TypeError, ValueError):
-        raise ValueError(
-            "model card view_calibration must hold a list 'class_log_weights' of numbers"
-        ) from None
-    if weights.shape != (n_classes,) or not np.all(np.isfinite(weights)):
-        raise ValueError(
-            f"model card view_calibration.class_log_weights must be {n_classes} finite numbers, "
-            f"got shape {weights.shape}"
-        )
-    if np.ptp(weights) > 20.0:
-        raise ValueError(
-            f"model card view_calibration.class_log_weights span {np.ptp(weights):.1f} > 20 "
-            f"(a factor e^20 between classes): not a calibration"
-        )
-    return weights
 
 
 def _check_camera(model_path: str | Path, trained: dict, camera: CameraConfig) -> None:

@@ -10,7 +10,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from agent.classifier.dataset import LandmarkDataset
+from agent.classifier.dataset import LandmarkDataset, validation_split
 from agent.classifier.model import CnnArchitecture, LandmarkCnn, images_to_tensor
 
 
@@ -42,20 +42,6 @@ class TrainResult:
     n_train: int
     n_val: int
     history: list[dict] = field(default_factory=list)
-
-
-def stratified_split(
-    labels: np.ndarray, fraction: float, rng: np.random.Generator
-) -> tuple[np.ndarray, np.ndarray]:
-    """Indices (train, val): ``fraction`` of each class (at least one if the class has two)."""
-    train, val = [], []
-    for c in np.unique(labels):
-        members = rng.permutation(np.flatnonzero(labels == c))
-        n_val = int(round(fraction * len(members)))
-        n_val = min(max(n_val, 1 if len(members) > 1 and fraction > 0 else 0), len(members) - 1)
-        val.append(members[:n_val])
-        train.append(members[n_val:])
-    return np.sort(np.concatenate(train)), np.sort(np.concatenate(val))
 
 
 def augment_batch(images: np.ndarray, rng: np.random.Generator, config: TrainConfig) -> np.ndarray:
@@ -103,7 +89,7 @@ def _train(
     data: LandmarkDataset, config: TrainConfig, on_epoch: Callable[[dict], None] | None
 ) -> TrainResult:
     rng = np.random.default_rng(np.random.SeedSequence((config.seed, 7)))
-    train_idx, val_idx = stratified_split(data.labels, config.validation_fraction, rng)
+    train_idx, val_idx = validation_split(data.labels, data.groups, config.validation_fraction, rng)
     if len(val_idx) == 0:
         val_idx = train_idx
     x_train, y_train = data.images[train_idx], data.labels[train_idx]

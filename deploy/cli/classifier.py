@@ -17,6 +17,7 @@ from rich.table import Table
 from agent.classifier.calibration import (
     calibration_report,
     fit_temperature,
+    route_calibration,
     training_validation_indices,
     view_calibration_record,
 )
@@ -56,36 +57,141 @@ def _camera_summary(camera_config) -> dict:
     return {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(camera_config).items()}
 
 
+class ArchChoice(StrEnum):
+    route = "route"
+    paper = "paper"
+
+
+ARCHITECTURES = {ArchChoice.route: ((16, 32, 64), 64), ArchChoice.paper: ((8, 16, 32), 64)}
+
+
+class ViewsChoice(StrEnum):
+    route = "route"
+    facade = "facade"
+
+
+def _formations(text: str) -> list[str]:
+    from world.config import FORMATION_PRESETS
+
+    formations = [f.strip() for f in text.split(",") if f.strip()]
+    bad = [f for f in formations if f not in FORMATION_PRESETS]
+    if bad or not formations or len(set(formations)) != len(formations):
+        raise fail(
+            f"--formation must list distinct formations of {', '.join(FORMATION_PRESETS)}, got "
+            f"{text!r}"
+        )
+    return formations
+
+
+def _tuning_seeds(text: str, option: str) -> list[int]:
+    try:
+        seeds = parse_seeds(text)
+    except ValueError as error:
+        raise fail(f"{option}: {error}") from None
+    if max(seeds) >= 1000:
+        raise fail(f"{option}: seeds >= 1000 are for evaluation; take seeds < 1000, got {text!r}")
+    return seeds
+
+
 @app.command()
 def dataset(
     out: Annotated[Path, typer.Option(help="Output directory (train.npz / test.npz).")],
     map_path: MapOption = None,
+    views: Annotated[
+        ViewsChoice,
+        typer.Option(
+            help="route: the views robots get along the formations' routes (labelled by the "
+            "filter's expected measurement); facade: landmarks from many distances and angles "
+            "(the paper's kind of data set, the shipped paper model's)."
+        ),
+    ] = ViewsChoice.route,
+    seeds: Annotated[
+        str, typer.Option(help="route: dataset seeds of the train split's runs (< 1000).")
+    ] = "100-199",
+    test_seeds: Annotated[
+        str, typer.Option(help="route: dataset seeds of the test split's runs (< 1000).")
+    ] = "900-909",
+    formation: Annotated[
+        str, typer.Option(help="route: comma-separated formations whose routes are drawn.")
+    ] = "line,spread,split",
+    steps: Annotated[int, typer.Option(min=1, help="route: steps of each drawn run.")] = 400,
+    n_train: Annotated[int, typer.Option(min=1, help="route: views in the train split.")] = 90000,
+    n_test: Annotated[int, typer.Option(min=1, help="route: views in the test split.")] = 10000,
+    facade_per_class: Annotated[
+        int,
+        typer.Option(min=0, help="route: facade images per class added to the train split."),
+    ] = 40,
+    config_file: Annotated[
+        Path | None,
+        typer.Option(
+            "--config", help="RunConfig TOML (robots, camera, route, filter range) of the runs."
+        ),
+    ] = None,
     per_class: Annotated[
-        int, typer.Option(min=1, help="Images per class (landmarks and none).")
+        int, typer.Option(min=1, help="facade: images per class (landmarks and none).")
     ] = 80,
-    seed: Annotated[int, typer.Option(min=0)] = 0,
+    seed: Annotated[int, typer.Option(min=0, help="Seed of the view sampling and rendering.")] = 0,
     split: Annotated[
         SplitChoice, typer.Option(help="Which split(s) to render.")
     ] = SplitChoice.both,
 ) -> None:
-    """Render a landmark dataset from the camera model."""
+    """Render a landmark dataset: by default the robots' own views along the routes."""
     # lazy import: loads cv2 only when this command runs (swarm start-up time)
+    from deploy.config import ConfigError, load_config
     from world.camera import CameraRenderer
 
-    city = load_map_or_default(map_path)
+    need_file(config_file, "config file")
     if out.exists() and not out.is_dir():
         raise fail(f"{out}: --out must be a directory (train.npz / test.npz go there), got a file")
-    camera_config = WorldConfig().camera
+    try:
+        config = load_config(config_file)
+    except ConfigError as error:
+        raise fail(str(error)) from None
+    if map_path is not None:
+        config = config.replace(map_path=str(map_path))
+    city = load_map_or_default(Path(config.map_path) if config.map_path else None)
+    camera_config = config.world.camera if views is ViewsChoice.route else WorldConfig().camera
     renderer = CameraRenderer(city, camera_config)
     splits = ["train", "test"] if split is SplitChoice.both else [split.value]
+    if views is ViewsChoice.route:
+        from deploy.sim.route_dataset import make_route_split
+        from world.route_views import RouteViewConfig
+
+        formations = _formations(formation)
+        split_seeds = {
+            "train": _tuning_seeds(seeds, "--seeds"),
+            "test": _tuning_seeds(test_seeds, "--test-seeds"),
+        }
+        if set(split_seeds["train"]) & set(split_seeds["test"]):
+            raise fail("--seeds and --test-seeds must not share a seed (test views are new runs)")
     for name in splits:
         start = time.perf_counter()
-        with console.status(
-            f"rendering {name} split ({per_class} x {city.n_landmarks + 1} classes)"
-        ):
-            data = make_dataset(
-                city, renderer, per_class, seed, name, _camera_summary(camera_config)
-            )
+        try:
+            if views is ViewsChoice.route:
+                n = n_train if name == "train" else n_test
+                with console.status(f"drawing and rendering {n} route views ({name})"):
+                    data = make_route_split(
+                        config,
+                        city,
+                        renderer,
+                        formations,
+                        split_seeds[name],
+                        n,
+                        name,
+                        seed,
+                        _camera_summary(camera_config),
+                        facade_per_class if name == "train" else 0,
+                        RouteViewConfig(steps=steps),
+                    )
+            else:
+                with console.status(
+                    f"rendering {name} split ({per_class} x {city.n_landmarks + 1} classes)"
+                ):
+                    data = make_dataset(
+                        city, renderer, per_class, seed, name, _camera_summary(camera_config)
+                    )
+        except ValueError as error:
+            raise fail(str(error)) from None
         path = data.save(dataset_path(out, name))
         console.print(
             f"{name}: {len(data.labels)} images -> {path} "
@@ -121,8 +227,17 @@ def train(
             help="Check that the dataset was rendered from this map (map_id).",
         ),
     ] = None,
+    arch: Annotated[
+        ArchChoice,
+        typer.Option(
+            help="route: conv 16-32-64, fc 64 (the shipped model); paper: conv 8-16-32, fc 64 "
+            "(the paper's 5-layer network as first shipped)."
+        ),
+    ] = ArchChoice.route,
 ) -> None:
-    """Train the CNN (early stopping on a validation split) and save weights + model card."""
+    """Train the CNN (early stopping on a validation split) and save weights + model card; on a
+    route dataset also fit its temperature and view calibration on the held-out route views, so
+    the model is ready to run."""
     from rich.progress import Progress
 
     # lazy import: loads torch only when this command runs (swarm start-up time)
@@ -141,7 +256,10 @@ def train(
                 f"(map_id {train_set.metadata.get('map_id')}), not {map_path} (map_id "
                 f"{city.map_id})"
             )
-    config = TrainConfig(seed=seed, epochs=epochs, patience=patience)
+    channels, hidden = ARCHITECTURES[arch]
+    config = TrainConfig(
+        seed=seed, epochs=epochs, patience=patience, channels=channels, hidden=hidden
+    )
     with Progress(console=console, transient=False) as progress:
         task = progress.add_task("training", total=epochs)
 
@@ -175,8 +293,21 @@ def train(
         "train_config": {
             k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(config).items()
         },
-        "viewpoints": meta["viewpoints"],
+        "arch": arch.value,
+        "views": meta.get("views", "facade"),
+        "viewpoints": meta.get("viewpoints", meta.get("route_views")),
     }
+    if train_set.groups is not None:  # route views: temperature and view calibration now
+        route = np.flatnonzero(train_set.groups >= 0)
+        val_idx = np.intersect1d(
+            training_validation_indices(train_set.labels, card, train_set.groups), route
+        )
+        logits = LandmarkClassifier.from_torch(result.model, card).logits_batch(
+            train_set.images[val_idx]
+        )
+        card["calibration"], card["view_calibration"] = route_calibration(
+            logits, train_set.labels[val_idx], train_set.weights[val_idx], meta["class_names"]
+        )
     test_file = dataset_path(data, "test") if data.is_dir() else None
     if test_file is not None and test_file.is_file():
         test_set = LandmarkDataset.load(test_file)
@@ -392,8 +523,26 @@ def calibrate_views(
 @app.command("eval")
 def evaluate(
     data: Annotated[
-        Path, typer.Option(exists=True, help="Dataset directory (uses test.npz) or a .npz.")
-    ],
+        Path | None,
+        typer.Option(
+            exists=True, help="Dataset directory (uses test.npz) or a .npz (or give --seeds)."
+        ),
+    ] = None,
+    seeds: Annotated[
+        str | None,
+        typer.Option(
+            help="Instead of a dataset: the robots' own views of simulated runs with these seeds "
+            "(per view: empty views, landmark views, near facade edges, ECE; single and fused)."
+        ),
+    ] = None,
+    formation: Annotated[
+        str, typer.Option(help="With --seeds: comma-separated formations.")
+    ] = "line,spread,split",
+    steps: Annotated[int, typer.Option(min=1, help="With --seeds: steps per run.")] = 400,
+    config_file: Annotated[
+        Path | None,
+        typer.Option("--config", help="With --seeds: base RunConfig TOML (map, model, fusion)."),
+    ] = None,
     model: Annotated[
         Path | None,
         typer.Option(
@@ -403,11 +552,16 @@ def evaluate(
     map_path: MapOption = None,
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
     confusion: Annotated[
-        Path | None, typer.Option(help="Write the confusion matrix PNG here.")
+        Path | None, typer.Option(help="Write the confusion matrix PNG here (with --data).")
     ] = None,
 ) -> None:
-    """Accuracy, per-class accuracy and confusion matrix of a model on a test set."""
-
+    """Accuracy, per-class accuracy and confusion matrix of a model on a test set; or, with
+    --seeds, how it reads the robots' own views (the vector that enters the filter)."""
+    if (data is None) == (seeds is None):
+        raise fail("give either --data (a test set) or --seeds (the robots' own views)")
+    if seeds is not None:
+        _evaluate_views(seeds, formation, steps, config_file, model, map_path, as_json)
+        return
     model = default_model_path() if model is None else model
     try:
         classifier = LandmarkClassifier.load(model, load_map_or_default(map_path))
@@ -436,3 +590,69 @@ def evaluate(
     )
     if confusion is not None:
         console.print(f"confusion matrix -> {confusion}")
+
+
+_VIEW_ROW_NAMES = {
+    "empty_read_as_landmark": "empty views read as a landmark",
+    "landmark_right": "landmark views right",
+    "landmark_read_as_none": "landmark views read as none",
+    "near_edge_right": "near a facade edge, right",
+    "away_from_edge_right": "away from edges, right",
+    "ece": "expected calibration error",
+    "mean_log_p_true": "mean log p(true class)",
+}
+
+
+def _evaluate_views(
+    seeds: str,
+    formation: str,
+    steps: int,
+    config_file: Path | None,
+    model: Path | None,
+    map_path: Path | None,
+    as_json: bool,
+) -> None:
+    from deploy.config import ConfigError, load_config
+    from deploy.run_setup import load_city, load_classifier
+    from deploy.sim.view_report import EDGE_WINDOW_DEG, ROWS, view_report
+
+    need_file(config_file, "config file")
+    try:
+        seed_list = parse_seeds(seeds)
+    except ValueError as error:
+        raise fail(f"--seeds: {error}") from None
+    formations = _formations(formation)
+    try:
+        base = load_config(config_file).replace(steps=steps)
+        if model is not None:
+            base = base.replace(model_path=str(model))
+        if map_path is not None:
+            base = base.replace(map_path=str(map_path))
+        city = load_city(base)
+        classifier = load_classifier(base, city)
+        if not classifier.has_none_class:
+            raise ValueError("the per-view report needs a model with the 'none' class")
+        calibration = (
+            classifier.view_calibration
+            if base.agent.filter.measurement.view_calibration == "card"
+            else None
+        )
+        with console.status(f"capturing {len(formations) * len(seed_list)} runs"):
+            report = view_report(base, formations, seed_list, calibration)
+    except (ConfigError, ValueError) as error:
+        raise fail(str(error)) from None
+    if as_json:
+        typer.echo(json.dumps({"seeds": seeds, "steps": steps, "report": report}))
+        return
+    for name, cell in report.items():
+        table = Table(
+            title=f"{name}: {cell['n_views']} robot views ({cell['empty_share']:.0%} empty, "
+            f"{cell['near_edge_share']:.0%} within +-{EDGE_WINDOW_DEG:g} deg of a label change)"
+        )
+        table.add_column("vector entering the filter")
+        table.add_column("single", justify="right")
+        table.add_column("fused", justify="right")
+        for row in ROWS:
+            values = [cell[kind][row] for kind in ("single", "fused")]
+            table.add_row(_VIEW_ROW_NAMES[row], *("-" if v is None else f"{v:.3f}" for v in values))
+        console.print(table)

@@ -109,12 +109,12 @@ def main(argv: list[str] | None = None) -> None:
     from deploy.run_setup import load_city, load_classifier
 
     city = load_city(base)
-    log_weights = load_classifier(base, city).view_log_weights
+    calibration = load_classifier(base, city).view_calibration
     offsets = np.radians(np.asarray(RAY_OFFSETS_DEG, dtype=np.float64))
     captured = [capture(base.replace(seed=seed), offsets) for seed in seeds]
     probs = np.concatenate([c["probs"].reshape(-1, c["probs"].shape[-1]) for c in captured])
-    if log_weights is not None:  # as the filter takes the vectors (view calibration of the card)
-        probs = probs * np.exp(log_weights)
+    if calibration is not None:  # the likelihood, as the filter takes the vectors
+        probs = calibration.posterior(probs) / calibration.class_shares
         probs /= probs.sum(axis=1, keepdims=True)
     rays = np.concatenate([c["ray_labels"].reshape(-1, len(offsets)) for c in captured])
     labels = np.where(rays < 0, city.n_landmarks, rays)  # none -> the last class

@@ -1,0 +1,84 @@
+"""The classifier's route dataset: the views robots actually get, rendered by the world's camera.
+
+Poses along the routes the formations drive (world.route_views, dataset seeds < 1000), labelled by
+the particle filter's own expected measurement (the first facade on the optical axis within the
+filter's camera range, eqs 18-19, with the compiled ray cast: the rule the filter compares the
+vector with), rendered with the world's camera and noise. The train split may also hold
+`facade_per_class` images per class of the facade generator (agent.classifier.dataset.make_dataset:
+every landmark seen from many distances and angles, also those the routes pass rarely); those
+carry group -1 and weight 1 and are never held out for validation.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict
+
+import numpy as np
+
+from agent.classifier.dataset import LandmarkDataset, make_dataset, make_route_dataset
+from agent.measurement_model import FacadeMeasurementModel
+from deploy.config import RunConfig
+from world.city_map import CityMap
+from world.route_views import RouteViewConfig, route_view_poses
+
+FACADE_GROUP = -1  # group of the facade generator's images in a route dataset
+
+
+def filter_labeller(city: CityMap, config: RunConfig):
+    """poses (N, 3) -> (N,) the filter's expected building (-1 = none), as eq (18)-(19)."""
+    model = FacadeMeasurementModel(
+        city, config.agent.filter.measurement, config.agent.filter.ray_cast
+    )
+    return model.expected_building
+
+
+def make_route_split(
+    config: RunConfig,
+    city: CityMap,
+    renderer,
+    formations: list[str],
+    seeds: list[int],
+    n_views: int,
+    split: str,
+    seed: int,
+    camera_summary: dict,
+    facade_per_class: int = 0,
+    route_config: RouteViewConfig | None = None,
+) -> LandmarkDataset:
+    """One split of route views (plus facade images in the train split, see the module)."""
+    if max(seeds) >= 1000:
+        raise ValueError(
+            f"dataset seeds must be < 1000 (seeds >= 1000 are for evaluation), got {max(seeds)}"
+        )
+    route_config = RouteViewConfig() if route_config is None else route_config
+    rng = np.random.default_rng(np.random.SeedSequence((seed, 11, 0 if split == "train" else 1)))
+    views = route_view_poses(
+        city,
+        config.world,
+        formations,
+        seeds,
+        n_views,
+        filter_labeller(city, config),
+        rng,
+        route_config,
+    )
+    extra = {
+        "formations": formations,
+        "dataset_seeds": seeds,
+        "route_views": asdict(route_config),
+        "candidates": views["candidates"],
+        "candidate_label_counts": {str(k): v for k, v in views["candidate_label_counts"].items()},
+        "facade_per_class": int(facade_per_class) if split == "train" else 0,
+    }
+    data = make_route_dataset(city, renderer, views, seed, split, camera_summary, extra)
+    if split != "train" or facade_per_class <= 0:
+        return data
+    facade = make_dataset(city, renderer, facade_per_class, seed, "train", camera_summary)
+    return LandmarkDataset(
+        np.concatenate([data.images, facade.images]),
+        np.concatenate([data.labels, facade.labels]),
+        np.concatenate([data.poses, facade.poses]),
+        {**data.metadata, "facade_viewpoints": facade.metadata["viewpoints"]},
+        np.concatenate([data.groups, np.full(len(facade.labels), FACADE_GROUP, dtype=np.int64)]),
+        np.concatenate([data.weights, np.ones(len(facade.labels))]),
+    )
