@@ -61,6 +61,10 @@ class FusionConfig:
     # vector was fused): posterior pi * (p / pi) ** fused_exponent, pi = the classifier's class
     # shares (uniform without a view calibration); 1 = none
     fused_exponent: float = 1.0
+    # "card": neighbour_exponent and fused_exponent come from the model card's
+    # "fusion_calibration" (fitted on tuning seeds by `swarm classifier calibrate-fusion`; a mode
+    # that fuses vectors with a card without one is an error); "off": the two numbers above
+    calibration: Literal["card", "off"] = "card"
 
     MODES = get_args(FusionMode)
     COOPERATIVE_MODES = ("coop",)  # modes that share belief summaries and use the range likelihood
@@ -68,6 +72,11 @@ class FusionConfig:
     RELEVANCE_RULES = get_args(RelevanceRule)
     COOP_VECTORS = get_args(CoopVectors)
     ORACLE_VIEWS = get_args(OracleViews)
+
+    @property
+    def fuses_vectors(self) -> bool:
+        """Whether other robots' vectors enter the fused vector (wnbc, nbc, coop with wnbc)."""
+        return self.mode in ("wnbc", "nbc") or (self.mode == "coop" and self.coop_vectors == "wnbc")
 
     def __post_init__(self) -> None:
         check_literals(self)

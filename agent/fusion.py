@@ -41,6 +41,7 @@ Vectors have m entries, or m+1 with the "none" class last; "none" is treated as 
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Iterable
 
 import numpy as np
@@ -262,6 +263,27 @@ def _calibrate_fused(
     z = log_prior + exponent * (log_p - log_prior)
     z = np.exp(z - z.max())
     return _floor_and_normalise(z / z.sum(), floor)
+
+
+def calibrated_fusion(fusion_config: FusionConfig, record: dict | None) -> FusionConfig:
+    """The fusion config a robot runs: with calibration "card", neighbour_exponent and
+    fused_exponent of the model card's "fusion_calibration" `record` (checked by the classifier's
+    loader); "off", or a mode that fuses no vectors, the config as it is. Raises ValueError when
+    the card's numbers are needed and missing."""
+    if fusion_config.calibration != "card" or not fusion_config.fuses_vectors:
+        return fusion_config
+    if fusion_config.mode == "nbc":  # eq (7) as published takes the vectors untempered
+        return fusion_config
+    if record is None:
+        raise ValueError(
+            "the model card has no fusion_calibration, which fusion mode "
+            f"{fusion_config.mode!r} with agent.fusion.calibration = 'card' needs"
+        )
+    return dataclasses.replace(
+        fusion_config,
+        neighbour_exponent=float(record["neighbour_exponent"]),
+        fused_exponent=float(record["fused_exponent"]),
+    )
 
 
 def _oracle_vector(oracle_label: int | None, n_classes: int, n_landmarks: int | None) -> np.ndarray:

@@ -14,7 +14,7 @@ import numpy as np
 
 from agent.config import AgentConfig, FusionConfig
 from agent.cooperation import BeliefSummary, check_belief, range_log_likelihood, usable_neighbours
-from agent.fusion import fuse
+from agent.fusion import calibrated_fusion, fuse
 from agent.gossip import GossipEntry, GossipState
 from agent.particle_filter import ParticleFilter
 from agent.recovery import RecoveryMonitor
@@ -93,6 +93,8 @@ class RobotPipeline:
         self.class_log_prior = (
             None if self.view_calibration is None else self.view_calibration.log_prior
         )
+        # the fusion as run: the card's fusion calibration (agent.fusion.calibrated_fusion)
+        self.fusion = calibrated_fusion(fusion, getattr(classifier, "fusion_calibration", None))
         self.filter = ParticleFilter.from_config(
             city,
             agent_config.filter,
@@ -197,7 +199,7 @@ class RobotPipeline:
         others = [
             e for e in state.known_entries() if e.owner != self.robot_id and self._entry_ok(e)
         ]
-        fusion = self.config.fusion
+        fusion = self.fusion
         fused = fuse(
             own,
             others,

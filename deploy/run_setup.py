@@ -13,6 +13,7 @@ from threadpoolctl import threadpool_limits
 
 from agent.classifier import LandmarkClassifier, default_model_path
 from agent.classifier.inference import card_path
+from agent.fusion import calibrated_fusion
 from agent.robot import RobotPipeline
 from deploy.config import ConfigError, RunConfig
 from world.default_map import default_city
@@ -63,6 +64,14 @@ def load_classifier(config: RunConfig, city):
             f"calibrate-views --model {model_path}`, or run with the vector as it is "
             f'(view_calibration = "off", the paper)'
         )
+    try:
+        calibrated_fusion(config.agent.fusion, classifier.fusion_calibration)
+    except ValueError as error:
+        raise ConfigError(
+            f"{card_path(model_path)}: {error}: fit it with `swarm classifier calibrate-fusion "
+            f"--model {model_path}` (swarm classifier train does), or run with "
+            f'agent.fusion.calibration = "off" (the config\'s exponents)'
+        ) from None
     return classifier
 
 

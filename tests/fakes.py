@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import ClassVar
+
 import numpy as np
 
 
@@ -10,6 +12,8 @@ class FakeClassifier:
     mean."""
 
     n_classes = 18
+    view_calibration = None  # no view calibration: the vector is taken as it is
+    fusion_calibration: ClassVar[dict] = {"neighbour_exponent": 0.1, "fused_exponent": 1.0}
 
     def predict(self, image):
         p = np.full(self.n_classes, 0.02)

@@ -313,9 +313,7 @@ def test_fused_exponent_scales_the_evidence_around_the_prior_only_when_others_we
     prior = np.array([0.25, 0.25, 0.5])
     own = entry(0, 0, 0.0, [0.6, 0.1, 0.3])
     other = entry(1, 1, 0.0, [0.5, 0.1, 0.4])
-    base = dict(
-        mode="wnbc", probability_floor=FLOOR, hop_relevance="power", neighbour_exponent=1.0
-    )
+    base = dict(mode="wnbc", probability_floor=FLOOR, hop_relevance="power", neighbour_exponent=1.0)
     plain = fuse(own, [other], FusionConfig(**base), 6.0, 12.0, class_log_prior=np.log(prior))
     half = FusionConfig(**base, fused_exponent=0.5)
     want = prior * np.sqrt(plain / prior)
@@ -324,8 +322,6 @@ def test_fused_exponent_scales_the_evidence_around_the_prior_only_when_others_we
         pytest.approx(want)
     )
     # alone (nobody heard) the own calibrated vector is left as it is
-    assert fuse(own, [], half, 6.0, 12.0, class_log_prior=np.log(prior)) == pytest.approx(
-        own.probs
-    )
+    assert fuse(own, [], half, 6.0, 12.0, class_log_prior=np.log(prior)) == pytest.approx(own.probs)
     with pytest.raises(ValueError, match="fused_exponent"):
         FusionConfig(fused_exponent=0.0)

@@ -143,6 +143,8 @@ class LandmarkClassifier:
         self.view_calibration = (
             None if record is None else ViewCalibration.from_record(record, n_classes)
         )
+        # the card's fusion calibration (agent.fusion.calibrated_fusion), or None
+        self.fusion_calibration = _card_fusion_calibration(card)
 
     @classmethod
     def from_torch(cls, model, card: dict, threads: int = 1) -> LandmarkClassifier:
@@ -271,6 +273,24 @@ def _card_temperature(card: dict) -> float:
             f"model card calibration temperature must be finite and > 0, got {temperature}"
         )
     return temperature
+
+
+def _card_fusion_calibration(card: dict) -> dict | None:
+    """The card's "fusion_calibration" {neighbour_exponent, fused_exponent} in (0, 1], or None."""
+    record = card.get("fusion_calibration")
+    if record is None:
+        return None
+    try:
+        values = {k: float(record[k]) for k in ("neighbour_exponent", "fused_exponent")}
+    except (KeyError, TypeError, ValueError):
+        raise ValueError(
+            "model card fusion_calibration must hold numbers 'neighbour_exponent' and "
+            f"'fused_exponent', got {record!r}"
+        ) from None
+    for name, value in values.items():
+        if not 0.0 < value <= 1.0:
+            raise ValueError(f"model card fusion_calibration {name} must be in (0, 1], got {value}")
+    return values
 
 
 def _check_camera(model_path: str | Path, trained: dict, camera: CameraConfig) -> None:

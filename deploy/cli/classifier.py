@@ -28,9 +28,15 @@ from agent.classifier.dataset import (
     resolve_dataset_file,
 )
 from agent.classifier.evaluate import evaluate_classifier, evaluate_probabilities, plot_confusion
-from agent.classifier.inference import LandmarkClassifier, default_model_path
+from agent.classifier.inference import (
+    LandmarkClassifier,
+    card_path,
+    default_model_path,
+    read_card,
+)
 from deploy.cli.common import fail, load_map_or_default, need_file, parse_seeds
 from world.config import WorldConfig
+from world.default_map import default_city
 
 app = typer.Typer(no_args_is_help=True, rich_markup_mode=None)
 console = Console()
@@ -227,6 +233,21 @@ def train(
             help="Check that the dataset was rendered from this map (map_id).",
         ),
     ] = None,
+    config_file: Annotated[
+        Path | None,
+        typer.Option(
+            "--config",
+            help="Route datasets: the RunConfig TOML the dataset was drawn with (route, robots), "
+            "for the fusion calibration's runs.",
+        ),
+    ] = None,
+    fusion_seeds: Annotated[
+        str,
+        typer.Option(
+            help="Route datasets: tuning seeds (< 1000) of the simulated runs the fusion "
+            "calibration is fitted on (swarm classifier calibrate-fusion)."
+        ),
+    ] = "0-5",
     arch: Annotated[
         ArchChoice,
         typer.Option(
@@ -248,6 +269,11 @@ def train(
         train_set = LandmarkDataset.load(resolve_dataset_file(data, "train"))
     except ValueError as error:  # no train.npz in the folder, not a dataset file
         raise fail(str(error)) from None
+    if map_path is None and train_set.metadata.get("map_id") != default_city().map_id:
+        raise fail(
+            f"{data}: the dataset was rendered from map {train_set.metadata.get('map_name')!r}, "
+            f"not the default city: give it with --map"
+        )
     if map_path is not None:
         city = load_map_or_default(map_path)
         if train_set.metadata.get("map_id") != city.map_id:
@@ -336,6 +362,29 @@ def train(
         console.print(
             f"test accuracy {card['test']['accuracy']:.3f}, landmarks only "
             f"{card['test']['accuracy_landmarks_only']:.3f}"
+        )
+    if "view_calibration" in card:
+        view = card["view_calibration"]
+        console.print(
+            f"temperature {card['calibration']['temperature']:.3f}; view calibration on "
+            f"{view['n']} held-out route views: empty read as a landmark "
+            f"{view['none_read_as_landmark']:.3f}, landmark views right "
+            f"{view['landmark_accuracy']:.3f}"
+        )
+        record = _fit_fusion_record(
+            weights,
+            fusion_seeds,
+            ",".join(meta.get("formations", ["line"])),
+            int(meta.get("route_views", {}).get("steps", 400)),
+            config_file,
+            map_path,
+        )
+        card = read_card(weights)
+        card["fusion_calibration"] = record
+        card_file.write_text(json.dumps(card, indent=2, sort_keys=True) + "\n", encoding="utf-8")
+        console.print(
+            f"fusion calibration: neighbour exponent {record['neighbour_exponent']:g}, fused "
+            f"exponent {record['fused_exponent']:g} -> {card_file}"
         )
 
 
@@ -518,6 +567,99 @@ def calibrate_views(
         f"{record['none_read_as_landmark']:.3f}, landmark views read as none "
         f"{record['landmark_read_as_none']:.3f}"
     )
+
+
+@app.command("calibrate-fusion")
+def calibrate_fusion(
+    model: Annotated[
+        Path,
+        typer.Option(
+            exists=True, dir_okay=False, help="Model weights (.pt); its card (.json) is updated."
+        ),
+    ],
+    seeds: Annotated[
+        str,
+        typer.Option(help="Simulated runs to fit on (seeds < 1000: tuning seeds)."),
+    ] = "0-11",
+    formation: Annotated[
+        str, typer.Option(help="Comma-separated formations: line, spread, split.")
+    ] = "line,spread,split",
+    steps: Annotated[int, typer.Option(min=1, help="Time steps per run.")] = 400,
+    config_file: Annotated[
+        Path | None,
+        typer.Option("--config", help="Base RunConfig TOML file (map, camera, robots, fusion)."),
+    ] = None,
+    map_path: MapOption = None,
+) -> None:
+    """Fit the fused vector's calibration (the neighbour exponent and the fused exponent of WNBC,
+    agent/fusion.py) by the NLL of the true class over the robots' own views of simulated runs;
+    store it in the model card. The robots use it (agent.fusion.calibration = "card")."""
+    record = _fit_fusion_record(model, seeds, formation, steps, config_file, map_path)
+    from agent.classifier.model import card_path  # lazy: imports torch
+
+    card = read_card(model)
+    card["fusion_calibration"] = record
+    path = card_path(model)
+    path.write_text(json.dumps(card, indent=2, sort_keys=True) + "\n", encoding="utf-8")
+    console.print(
+        f"fusion calibration -> {path}: neighbour exponent {record['neighbour_exponent']:g}, "
+        f"fused exponent {record['fused_exponent']:g}; NLL single {record['nll_single']:.3f}, "
+        f"fused {record['nll']:.3f} ({record['n_views']} views)"
+    )
+
+
+def _fit_fusion_record(
+    model: Path,
+    seeds: str,
+    formation: str,
+    steps: int,
+    config_file: Path | None,
+    map_path: Path | None,
+) -> dict:
+    from deploy.config import ConfigError, load_config
+    from deploy.run_setup import load_city
+    from deploy.sim.fusion_replay import capture
+    from deploy.sim.view_report import fit_fusion
+
+    need_file(config_file, "config file")
+    seed_list = _tuning_seeds(seeds, "--seeds")
+    formations = _formations(formation)
+    try:
+        base = load_config(config_file).replace(
+            steps=steps, model_path=str(model), **{"agent.fusion.calibration": "off"}
+        )
+        if map_path is not None:
+            base = base.replace(map_path=str(map_path))
+        classifier = LandmarkClassifier.load(model, load_city(base))
+        if classifier.view_calibration is None:
+            raise ValueError(
+                f"{card_path(model)}: fit the view calibration first (swarm classifier train on "
+                f"route views, or calibrate-views): the fusion takes calibrated vectors"
+            )
+        from rich.progress import Progress
+
+        captures = []
+        with Progress(console=console, transient=True) as progress:
+            task = progress.add_task("capturing views", total=len(formations) * len(seed_list))
+            for name in formations:
+                for seed in seed_list:
+                    captures.append(capture(base.with_formation(name).replace(seed=seed)))
+                    progress.advance(task)
+        fit = fit_fusion(captures, base.agent.fusion, classifier.view_calibration)
+    except (ConfigError, ValueError) as error:
+        raise fail(str(error)) from None
+    return {
+        "method": "grid search of (neighbour_exponent, fused_exponent) by the NLL of the true "
+        "class of the fused vector over captured views (deploy/sim/view_report.py)",
+        "neighbour_exponent": fit["neighbour_exponent"],
+        "fused_exponent": fit["fused_exponent"],
+        "nll": fit["nll"],
+        "nll_single": fit["nll_single"],
+        "n_views": fit["n_views"],
+        "seeds": seeds,
+        "formations": formations,
+        "steps": steps,
+    }
 
 
 @app.command("eval")

@@ -186,5 +186,6 @@ def fit_fusion(captures: list[dict], fusion: FusionConfig, calibration) -> dict:
         "fused_exponent": best[1],
         "nll": best[2],
         "nll_single": nll(single),
+        "n_views": int(len(labels)),
         "table": table,
     }
