@@ -12,7 +12,7 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 from agent.classifier import LandmarkClassifier, default_model_path
-from agent.classifier.inference import card_path
+from agent.classifier.card import card_path
 from agent.fusion import calibrated_fusion
 from agent.robot import RobotPipeline
 from deploy.config import ConfigError, RunConfig

@@ -449,7 +449,7 @@ def test_expected_calibration_error_by_hand():
 
 
 def test_card_temperature_applied_in_predict(tmp_path, trained, city):
-    from agent.classifier.model import card_path
+    from agent.classifier.card import card_path
 
     path, _ = trained
     card = json.loads(card_path(path).read_text())
@@ -514,7 +514,7 @@ def test_view_calibration_record_maps_empty_views_to_none():
 
 
 def test_card_view_calibration_loaded_and_checked(tmp_path, trained, city):
-    from agent.classifier.model import card_path
+    from agent.classifier.card import card_path
 
     path, _ = trained
     card = json.loads(card_path(path).read_text())
@@ -594,7 +594,7 @@ def test_agent_process_never_imports_torch(tmp_path):
 def test_calibrate_views_writes_the_card_and_the_model_uses_it(tmp_path, model_path):
     from typer.testing import CliRunner
 
-    from agent.classifier.model import card_path
+    from agent.classifier.card import card_path
     from deploy.cli.app import app
     from world.default_map import default_city
 
@@ -617,7 +617,7 @@ def test_calibrate_views_writes_the_card_and_the_model_uses_it(tmp_path, model_p
 def test_calibrate_views_of_a_card_without_one_warns_about_nothing(tmp_path, model_path, caplog):
     from typer.testing import CliRunner
 
-    from agent.classifier.model import card_path
+    from agent.classifier.card import card_path
     from deploy.cli.app import app
 
     copy = tmp_path / "m.pt"

@@ -25,9 +25,9 @@ from dataclasses import asdict, dataclass, replace
 
 import numpy as np
 
+from world.checks import check_number
 from world.city_map import CityMap
 from world.config import WorldConfig, formation_preset
-from world.config_checks import check_number
 from world.formation import FormationController
 from world.robots import unicycle_step
 

@@ -21,6 +21,7 @@ from agent.classifier.calibration import (
     training_validation_indices,
     view_calibration_record,
 )
+from agent.classifier.card import card_path, read_card
 from agent.classifier.dataset import (
     LandmarkDataset,
     dataset_path,
@@ -28,13 +29,9 @@ from agent.classifier.dataset import (
     resolve_dataset_file,
 )
 from agent.classifier.evaluate import evaluate_classifier, evaluate_probabilities, plot_confusion
-from agent.classifier.inference import (
-    LandmarkClassifier,
-    card_path,
-    default_model_path,
-    read_card,
-)
-from deploy.cli.common import fail, load_map_or_default, need_file, parse_seeds
+from agent.classifier.inference import LandmarkClassifier, default_model_path
+from deploy.cli.common import fail, load_map_or_default, need_file
+from deploy.config import parse_seeds
 from world.config import WorldConfig
 from world.default_map import default_city
 
@@ -433,9 +430,6 @@ def calibrate(
 ) -> None:
     """Fit the softmax temperature on the training run's validation split; store it in the model
     card."""
-    # lazy import: loads torch only when this command runs (swarm start-up time)
-    from agent.classifier.model import card_path
-
     try:
         classifier = LandmarkClassifier.load(model, load_map_or_default(map_path))
         train_set = LandmarkDataset.load(resolve_dataset_file(data, "train"))
@@ -555,8 +549,6 @@ def calibrate_views(
     except (ConfigError, ValueError) as error:
         raise fail(str(error)) from None
     record.update({"seeds": seeds, "formations": formations, "steps": steps})
-    from agent.classifier.model import card_path  # lazy: imports torch
-
     card = dict(classifier.card)
     card["view_calibration"] = record
     path = card_path(model)
@@ -595,8 +587,6 @@ def calibrate_fusion(
     agent/fusion.py) by the NLL of the true class over the robots' own views of simulated runs;
     store it in the model card. The robots use it (agent.fusion.calibration = "card")."""
     record = _fit_fusion_record(model, seeds, formation, steps, config_file, map_path)
-    from agent.classifier.model import card_path  # lazy: imports torch
-
     card = read_card(model)
     card["fusion_calibration"] = record
     path = card_path(model)
