@@ -87,7 +87,7 @@ class RobotPipeline:
         # vector becomes the posterior q under the robots' own class shares pi, the fusion takes
         # others' vectors as likelihoods q / pi, and the filter divides the fused posterior by pi
         self.view_calibration = (
-            getattr(classifier, "view_calibration", None)
+            classifier.view_calibration
             if agent_config.filter.measurement.view_calibration == "card"
             else None
         )
@@ -95,7 +95,7 @@ class RobotPipeline:
             None if self.view_calibration is None else self.view_calibration.log_prior
         )
         # the fusion as run: the card's fusion calibration (agent.fusion.calibrated_fusion)
-        self.fusion = calibrated_fusion(fusion, getattr(classifier, "fusion_calibration", None))
+        self.fusion = calibrated_fusion(fusion, classifier.fusion_calibration)
         self.filter = ParticleFilter.from_config(
             city,
             agent_config.filter,

@@ -4,10 +4,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, replace
+from typing import ClassVar
 
 import numpy as np
 import pytest
 
+from agent.classifier.calibration import ViewCalibration
 from agent.config import AgentConfig, FilterConfig, FusionConfig, InjectionConfig, MeasurementConfig
 from agent.gossip import run_lockstep_gossip
 from agent.measurement_model import FacadeMeasurementModel
@@ -32,6 +34,9 @@ class FakeObservation:
 class PoseOracleClassifier:
     """Fake classifier whose 'image' is the true pose: `hit_prob` on the building the camera
     sees."""
+
+    view_calibration = None  # the vector is taken as it is
+    fusion_calibration: ClassVar[dict] = {"neighbour_exponent": 0.1, "fused_exponent": 1.0}
 
     def __init__(self, city, hit_prob=0.9):
         self.city = city
@@ -188,12 +193,14 @@ def test_recovers_from_a_filter_collapsed_on_a_wrong_place(block_city):
 
 
 def test_view_calibration_from_the_classifier_unless_off(block_city):
-    """measurement.view_calibration "card" hands the classifier's weights to the measurement
-    model; "off" (the paper) and a classifier without a calibration give the vector as it is."""
+    """measurement.view_calibration "card" takes the classifier's view calibration: the own
+    vector becomes q = softmax(log p + b) and the measurement model divides by the class shares
+    pi (weights 1 / pi); "off" (the paper) and a classifier without one give the vector as it is."""
     classifier = PoseOracleClassifier(block_city)
-    weights = np.linspace(-1.0, 1.0, classifier.n_classes)
-    classifier.view_log_weights = weights
-    for setting, expected in (("card", weights), ("off", None)):
+    shares = np.linspace(1.0, 3.0, classifier.n_classes)
+    offsets = np.linspace(-1.0, 1.0, classifier.n_classes)
+    classifier.view_calibration = ViewCalibration(offsets, shares)
+    for setting in ("card", "off"):
         config = AgentConfig(
             filter=FilterConfig(
                 n_particles=200, measurement=MeasurementConfig(view_calibration=setting)
@@ -201,10 +208,15 @@ def test_view_calibration_from_the_classifier_unless_off(block_city):
         )
         robot = RobotPipeline(0, block_city, config, classifier, 3, 0.5, 6.0)
         got = robot.filter.measurement_model.class_weights
-        if expected is None:
-            assert got is None
+        if setting == "off":
+            assert got is None and robot.view_calibration is None
         else:
-            assert np.log(got) - np.log(got).mean() == pytest.approx(weights - weights.mean())
+            assert robot.view_calibration is classifier.view_calibration
+            log_w = -np.log(shares / shares.sum())
+            assert np.log(got) - np.log(got).mean() == pytest.approx(log_w - log_w.mean())
+            p = np.full(classifier.n_classes, 1.0 / classifier.n_classes)
+            q = robot.view_calibration.posterior(p)
+            assert q == pytest.approx(np.exp(offsets) / np.exp(offsets).sum())
     plain = RobotPipeline(
         0, block_city, AgentConfig(), PoseOracleClassifier(block_city), 3, 0.5, 6.0
     )
