@@ -52,6 +52,14 @@ class FusionConfig:
     # landmark is in view; "landmark": truth only where one is. Measured what each kind of CNN
     # mistake costs (docs/estimation.md section 7)
     oracle_views: OracleViews = "all"
+    # the fused vector's calibration (modes wnbc and coop with wnbc vectors, when another robot's
+    # vector was fused): posterior pi * (p / pi) ** fused_exponent, pi = the classifier's class
+    # shares (uniform without a view calibration); 1 = none
+    fused_exponent: float = 1.0
+    # "card": neighbour_exponent and fused_exponent come from the model card's
+    # "fusion_calibration" (fitted on tuning seeds by `swarm classifier calibrate-fusion`; a mode
+    # that fuses vectors with a card without one is an error); "off": the two numbers above
+    calibration: Literal["card", "off"] = "card"
 
     MODES = get_args(FusionMode)
     COOPERATIVE_MODES = ("coop",)  # modes that share belief summaries and use the range likelihood
@@ -59,6 +67,11 @@ class FusionConfig:
     RELEVANCE_RULES = get_args(RelevanceRule)
     COOP_VECTORS = get_args(CoopVectors)
     ORACLE_VIEWS = get_args(OracleViews)
+
+    @property
+    def fuses_vectors(self) -> bool:
+        """Whether other robots' vectors enter the fused vector (wnbc, nbc, coop with wnbc)."""
+        return self.mode in ("wnbc", "nbc") or (self.mode == "coop" and self.coop_vectors == "wnbc")
 
     def __post_init__(self) -> None:
         check_literals(self)
@@ -69,6 +82,7 @@ class FusionConfig:
         check_number(self, "neighbour_exponent", low=0.0, high=1.0, low_open=True)
         check_number(self, "yaw_concentration", low=0.0)
         check_number(self, "probability_floor", low=0.0, high=1.0, high_open=True)
+        check_number(self, "fused_exponent", low=0.0, high=1.0, low_open=True)
 
 
 HeadingRule = Literal["new", "mid"]

@@ -17,7 +17,7 @@ import numpy as np
 
 from agent.config import AgentConfig, FusionConfig
 from agent.cooperation import BeliefSummary, range_log_likelihood, usable_neighbours
-from agent.fusion import fuse
+from agent.fusion import calibrated_fusion, fuse
 from agent.gossip import GossipEntry, GossipState
 from agent.particle_filter import ParticleFilter
 from agent.recovery import RecoveryMonitor
@@ -87,14 +87,24 @@ class RobotPipeline:
             else city.mean_building_size_m
         )
         rng = np.random.default_rng(np.random.SeedSequence([seed, 1, self.robot_id]))
-        # the classifier's view calibration (None: a classifier without one, or "off")
-        self.class_log_weights = (
-            getattr(classifier, "view_log_weights", None)
+        # the classifier's view calibration (None: a classifier without one, or "off"): the own
+        # vector becomes the posterior q under the robots' own class shares pi, the fusion takes
+        # others' vectors as likelihoods q / pi, and the filter divides the fused posterior by pi
+        self.view_calibration = (
+            classifier.view_calibration
             if agent_config.filter.measurement.view_calibration == "card"
             else None
         )
+        self.class_log_prior = (
+            None if self.view_calibration is None else self.view_calibration.log_prior
+        )
+        # the fusion as run: the card's fusion calibration (agent.fusion.calibrated_fusion)
+        self.fusion = calibrated_fusion(fusion, classifier.fusion_calibration)
         self.filter = ParticleFilter.from_config(
-            city, agent_config.filter, rng, self.class_log_weights
+            city,
+            agent_config.filter,
+            rng,
+            None if self.class_log_prior is None else -self.class_log_prior,
         )
         self.cooperative = fusion.mode in FusionConfig.COOPERATIVE_MODES
         self.drops: Counter[str] = Counter()
@@ -109,6 +119,8 @@ class RobotPipeline:
                 expected_length=self.classifier.n_classes,
                 name="classifier output",
             )
+            if self.view_calibration is not None:
+                own_probs = self.view_calibration.posterior(own_probs)
         except InvalidInput as error:
             self.drops[error.reason] += 1
             raise
@@ -232,7 +244,7 @@ class RobotPipeline:
         # GossipState checked every entry it took in (ids, hops, yaw, vector length, belief on the
         # map): nothing to re-check here
         others = [e for e in state.known_entries() if e.owner != self.robot_id]
-        fusion = self.config.fusion
+        fusion = self.fusion
         fused = fuse(
             own,
             others,
@@ -241,6 +253,7 @@ class RobotPipeline:
             self.mean_building_size_m,
             oracle_label=oracle_label,
             n_landmarks=self.city.n_landmarks,
+            class_log_prior=self.class_log_prior,
         )
         if fusion.mode == "oracle":
             owners: tuple[int, ...] = ()

@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from agent.classifier.calibration import ViewCalibration, softmax_float64
 from agent.classifier.card import card_path, file_sha256, onnx_path, read_card
 from agent.classifier.dataset import NONE_CLASS_NAME, class_names_for
 from world.city_map import CityMap
@@ -30,16 +31,6 @@ def default_model_path() -> Path:
     """The shipped model for the default map (``agent/models/default.pt``; its ONNX export beside
     it)."""
     return Path(__file__).resolve().parent.parent / "models" / "default.pt"
-
-
-def softmax_float64(logits: np.ndarray) -> np.ndarray:
-    """Row-wise softmax in float64; non-finite logits -> ValueError (NaN never leaves)."""
-    z = np.asarray(logits, dtype=np.float64)
-    if not np.all(np.isfinite(z)):
-        raise ValueError("classifier produced non-finite logits")
-    z = z - z.max(axis=-1, keepdims=True)
-    e = np.exp(z)
-    return e / e.sum(axis=-1, keepdims=True)
 
 
 def normalise_images(images: np.ndarray) -> np.ndarray:
@@ -117,8 +108,13 @@ class LandmarkClassifier:
             raise ValueError(
                 f"model card lists {len(self.class_names)} classes, weights have {n_classes}"
             )
-        # per-class log w of the view calibration (agent/classifier/calibration.py), or None
-        self.view_log_weights = _card_view_log_weights(card, n_classes)
+        # the card's view calibration (agent/classifier/calibration.py), or None
+        record = card.get("view_calibration")
+        self.view_calibration = (
+            None if record is None else ViewCalibration.from_record(record, n_classes)
+        )
+        # the card's fusion calibration (agent.fusion.calibrated_fusion), or None
+        self.fusion_calibration = _card_fusion_calibration(card)
 
     @classmethod
     def from_torch(cls, model, card: dict, threads: int = 1) -> LandmarkClassifier:
@@ -247,29 +243,22 @@ def _card_temperature(card: dict) -> float:
     return temperature
 
 
-def _card_view_log_weights(card: dict, n_classes: int) -> np.ndarray | None:
-    """The card's "view_calibration.class_log_weights" (C,) finite, or None when the card has no
-    view calibration."""
-    record = card.get("view_calibration")
+def _card_fusion_calibration(card: dict) -> dict | None:
+    """The card's "fusion_calibration" {neighbour_exponent, fused_exponent} in (0, 1], or None."""
+    record = card.get("fusion_calibration")
     if record is None:
         return None
     try:
-        weights = np.asarray(record["class_log_weights"], dtype=np.float64)
+        values = {k: float(record[k]) for k in ("neighbour_exponent", "fused_exponent")}
     except (KeyError, TypeError, ValueError):
         raise ValueError(
-            "model card view_calibration must hold a list 'class_log_weights' of numbers"
+            "model card fusion_calibration must hold numbers 'neighbour_exponent' and "
+            f"'fused_exponent', got {record!r}"
         ) from None
-    if weights.shape != (n_classes,) or not np.all(np.isfinite(weights)):
-        raise ValueError(
-            f"model card view_calibration.class_log_weights must be {n_classes} finite numbers, "
-            f"got shape {weights.shape}"
-        )
-    if np.ptp(weights) > 20.0:
-        raise ValueError(
-            f"model card view_calibration.class_log_weights span {np.ptp(weights):.1f} > 20 "
-            f"(a factor e^20 between classes): not a calibration"
-        )
-    return weights
+    for name, value in values.items():
+        if not 0.0 < value <= 1.0:
+            raise ValueError(f"model card fusion_calibration {name} must be in (0, 1], got {value}")
+    return values
 
 
 def _check_camera(model_path: str | Path, trained: dict, camera: CameraConfig) -> None:

@@ -17,10 +17,11 @@ from rich.table import Table
 from agent.classifier.calibration import (
     calibration_report,
     fit_temperature,
+    route_calibration,
     training_validation_indices,
     view_calibration_record,
 )
-from agent.classifier.card import card_path
+from agent.classifier.card import card_path, read_card
 from agent.classifier.dataset import (
     LandmarkDataset,
     dataset_path,
@@ -32,6 +33,7 @@ from agent.classifier.inference import LandmarkClassifier, default_model_path
 from deploy.cli.common import fail, load_map_or_default, need_file
 from deploy.config import parse_seeds
 from world.config import WorldConfig
+from world.default_map import default_city
 
 app = typer.Typer(no_args_is_help=True, rich_markup_mode=None)
 console = Console()
@@ -58,36 +60,141 @@ def _camera_summary(camera_config) -> dict:
     return {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(camera_config).items()}
 
 
+class ArchChoice(StrEnum):
+    route = "route"
+    paper = "paper"
+
+
+ARCHITECTURES = {ArchChoice.route: ((16, 32, 64), 64), ArchChoice.paper: ((8, 16, 32), 64)}
+
+
+class ViewsChoice(StrEnum):
+    route = "route"
+    facade = "facade"
+
+
+def _formations(text: str) -> list[str]:
+    from world.config import FORMATION_PRESETS
+
+    formations = [f.strip() for f in text.split(",") if f.strip()]
+    bad = [f for f in formations if f not in FORMATION_PRESETS]
+    if bad or not formations or len(set(formations)) != len(formations):
+        raise fail(
+            f"--formation must list distinct formations of {', '.join(FORMATION_PRESETS)}, got "
+            f"{text!r}"
+        )
+    return formations
+
+
+def _tuning_seeds(text: str, option: str) -> list[int]:
+    try:
+        seeds = parse_seeds(text)
+    except ValueError as error:
+        raise fail(f"{option}: {error}") from None
+    if max(seeds) >= 1000:
+        raise fail(f"{option}: seeds >= 1000 are for evaluation; take seeds < 1000, got {text!r}")
+    return seeds
+
+
 @app.command()
 def dataset(
     out: Annotated[Path, typer.Option(help="Output directory (train.npz / test.npz).")],
     map_path: MapOption = None,
+    views: Annotated[
+        ViewsChoice,
+        typer.Option(
+            help="route: the views robots get along the formations' routes (labelled by the "
+            "filter's expected measurement); facade: landmarks from many distances and angles "
+            "(the paper's kind of data set, the shipped paper model's)."
+        ),
+    ] = ViewsChoice.route,
+    seeds: Annotated[
+        str, typer.Option(help="route: dataset seeds of the train split's runs (< 1000).")
+    ] = "100-199",
+    test_seeds: Annotated[
+        str, typer.Option(help="route: dataset seeds of the test split's runs (< 1000).")
+    ] = "900-909",
+    formation: Annotated[
+        str, typer.Option(help="route: comma-separated formations whose routes are drawn.")
+    ] = "line,spread,split",
+    steps: Annotated[int, typer.Option(min=1, help="route: steps of each drawn run.")] = 400,
+    n_train: Annotated[int, typer.Option(min=1, help="route: views in the train split.")] = 90000,
+    n_test: Annotated[int, typer.Option(min=1, help="route: views in the test split.")] = 10000,
+    facade_per_class: Annotated[
+        int,
+        typer.Option(min=0, help="route: facade images per class added to the train split."),
+    ] = 40,
+    config_file: Annotated[
+        Path | None,
+        typer.Option(
+            "--config", help="RunConfig TOML (robots, camera, route, filter range) of the runs."
+        ),
+    ] = None,
     per_class: Annotated[
-        int, typer.Option(min=1, help="Images per class (landmarks and none).")
+        int, typer.Option(min=1, help="facade: images per class (landmarks and none).")
     ] = 80,
-    seed: Annotated[int, typer.Option(min=0)] = 0,
+    seed: Annotated[int, typer.Option(min=0, help="Seed of the view sampling and rendering.")] = 0,
     split: Annotated[
         SplitChoice, typer.Option(help="Which split(s) to render.")
     ] = SplitChoice.both,
 ) -> None:
-    """Render a landmark dataset from the camera model."""
+    """Render a landmark dataset: by default the robots' own views along the routes."""
     # lazy import: loads cv2 only when this command runs (swarm start-up time)
+    from deploy.config import ConfigError, load_config
     from world.camera import CameraRenderer
 
-    city = load_map_or_default(map_path)
+    need_file(config_file, "config file")
     if out.exists() and not out.is_dir():
         raise fail(f"{out}: --out must be a directory (train.npz / test.npz go there), got a file")
-    camera_config = WorldConfig().camera
+    try:
+        config = load_config(config_file)
+    except ConfigError as error:
+        raise fail(str(error)) from None
+    if map_path is not None:
+        config = config.replace(map_path=str(map_path))
+    city = load_map_or_default(Path(config.map_path) if config.map_path else None)
+    camera_config = config.world.camera if views is ViewsChoice.route else WorldConfig().camera
     renderer = CameraRenderer(city, camera_config)
     splits = ["train", "test"] if split is SplitChoice.both else [split.value]
+    if views is ViewsChoice.route:
+        from deploy.sim.route_dataset import make_route_split
+        from world.route_views import RouteViewConfig
+
+        formations = _formations(formation)
+        split_seeds = {
+            "train": _tuning_seeds(seeds, "--seeds"),
+            "test": _tuning_seeds(test_seeds, "--test-seeds"),
+        }
+        if set(split_seeds["train"]) & set(split_seeds["test"]):
+            raise fail("--seeds and --test-seeds must not share a seed (test views are new runs)")
     for name in splits:
         start = time.perf_counter()
-        with console.status(
-            f"rendering {name} split ({per_class} x {city.n_landmarks + 1} classes)"
-        ):
-            data = make_dataset(
-                city, renderer, per_class, seed, name, _camera_summary(camera_config)
-            )
+        try:
+            if views is ViewsChoice.route:
+                n = n_train if name == "train" else n_test
+                with console.status(f"drawing and rendering {n} route views ({name})"):
+                    data = make_route_split(
+                        config,
+                        city,
+                        renderer,
+                        formations,
+                        split_seeds[name],
+                        n,
+                        name,
+                        seed,
+                        _camera_summary(camera_config),
+                        facade_per_class if name == "train" else 0,
+                        RouteViewConfig(steps=steps),
+                    )
+            else:
+                with console.status(
+                    f"rendering {name} split ({per_class} x {city.n_landmarks + 1} classes)"
+                ):
+                    data = make_dataset(
+                        city, renderer, per_class, seed, name, _camera_summary(camera_config)
+                    )
+        except ValueError as error:
+            raise fail(str(error)) from None
         path = data.save(dataset_path(out, name))
         console.print(
             f"{name}: {len(data.labels)} images -> {path} "
@@ -123,8 +230,32 @@ def train(
             help="Check that the dataset was rendered from this map (map_id).",
         ),
     ] = None,
+    config_file: Annotated[
+        Path | None,
+        typer.Option(
+            "--config",
+            help="Route datasets: the RunConfig TOML the dataset was drawn with (route, robots), "
+            "for the fusion calibration's runs.",
+        ),
+    ] = None,
+    fusion_seeds: Annotated[
+        str,
+        typer.Option(
+            help="Route datasets: tuning seeds (< 1000) of the simulated runs the fusion "
+            "calibration is fitted on (swarm classifier calibrate-fusion)."
+        ),
+    ] = "0-5",
+    arch: Annotated[
+        ArchChoice,
+        typer.Option(
+            help="route: conv 16-32-64, fc 64 (the shipped model); paper: conv 8-16-32, fc 64 "
+            "(the paper's 5-layer network as first shipped)."
+        ),
+    ] = ArchChoice.route,
 ) -> None:
-    """Train the CNN (early stopping on a validation split) and save weights + model card."""
+    """Train the CNN (early stopping on a validation split) and save weights + model card; on a
+    route dataset also fit its temperature and view calibration on the held-out route views, so
+    the model is ready to run."""
     from rich.progress import Progress
 
     # lazy import: loads torch only when this command runs (swarm start-up time)
@@ -135,6 +266,11 @@ def train(
         train_set = LandmarkDataset.load(resolve_dataset_file(data, "train"))
     except ValueError as error:  # no train.npz in the folder, not a dataset file
         raise fail(str(error)) from None
+    if map_path is None and train_set.metadata.get("map_id") != default_city().map_id:
+        raise fail(
+            f"{data}: the dataset was rendered from map {train_set.metadata.get('map_name')!r}, "
+            f"not the default city: give it with --map"
+        )
     if map_path is not None:
         city = load_map_or_default(map_path)
         if train_set.metadata.get("map_id") != city.map_id:
@@ -143,7 +279,10 @@ def train(
                 f"(map_id {train_set.metadata.get('map_id')}), not {map_path} (map_id "
                 f"{city.map_id})"
             )
-    config = TrainConfig(seed=seed, epochs=epochs, patience=patience)
+    channels, hidden = ARCHITECTURES[arch]
+    config = TrainConfig(
+        seed=seed, epochs=epochs, patience=patience, channels=channels, hidden=hidden
+    )
     with Progress(console=console, transient=False) as progress:
         task = progress.add_task("training", total=epochs)
 
@@ -177,8 +316,21 @@ def train(
         "train_config": {
             k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(config).items()
         },
-        "viewpoints": meta["viewpoints"],
+        "arch": arch.value,
+        "views": meta.get("views", "facade"),
+        "viewpoints": meta.get("viewpoints", meta.get("route_views")),
     }
+    if train_set.groups is not None:  # route views: temperature and view calibration now
+        route = np.flatnonzero(train_set.groups >= 0)
+        val_idx = np.intersect1d(
+            training_validation_indices(train_set.labels, card, train_set.groups), route
+        )
+        logits = LandmarkClassifier.from_torch(result.model, card).logits_batch(
+            train_set.images[val_idx]
+        )
+        card["calibration"], card["view_calibration"] = route_calibration(
+            logits, train_set.labels[val_idx], train_set.weights[val_idx], meta["class_names"]
+        )
     test_file = dataset_path(data, "test") if data.is_dir() else None
     if test_file is not None and test_file.is_file():
         test_set = LandmarkDataset.load(test_file)
@@ -207,6 +359,29 @@ def train(
         console.print(
             f"test accuracy {card['test']['accuracy']:.3f}, landmarks only "
             f"{card['test']['accuracy_landmarks_only']:.3f}"
+        )
+    if "view_calibration" in card:
+        view = card["view_calibration"]
+        console.print(
+            f"temperature {card['calibration']['temperature']:.3f}; view calibration on "
+            f"{view['n']} held-out route views: empty read as a landmark "
+            f"{view['none_read_as_landmark']:.3f}, landmark views right "
+            f"{view['landmark_accuracy']:.3f}"
+        )
+        record = _fit_fusion_record(
+            weights,
+            fusion_seeds,
+            ",".join(meta.get("formations", ["line"])),
+            int(meta.get("route_views", {}).get("steps", 400)),
+            config_file,
+            map_path,
+        )
+        card = read_card(weights)
+        card["fusion_calibration"] = record
+        card_file.write_text(json.dumps(card, indent=2, sort_keys=True) + "\n", encoding="utf-8")
+        console.print(
+            f"fusion calibration: neighbour exponent {record['neighbour_exponent']:g}, fused "
+            f"exponent {record['fused_exponent']:g} -> {card_file}"
         )
 
 
@@ -386,11 +561,120 @@ def calibrate_views(
     )
 
 
+@app.command("calibrate-fusion")
+def calibrate_fusion(
+    model: Annotated[
+        Path,
+        typer.Option(
+            exists=True, dir_okay=False, help="Model weights (.pt); its card (.json) is updated."
+        ),
+    ],
+    seeds: Annotated[
+        str,
+        typer.Option(help="Simulated runs to fit on (seeds < 1000: tuning seeds)."),
+    ] = "0-11",
+    formation: Annotated[
+        str, typer.Option(help="Comma-separated formations: line, spread, split.")
+    ] = "line,spread,split",
+    steps: Annotated[int, typer.Option(min=1, help="Time steps per run.")] = 400,
+    config_file: Annotated[
+        Path | None,
+        typer.Option("--config", help="Base RunConfig TOML file (map, camera, robots, fusion)."),
+    ] = None,
+    map_path: MapOption = None,
+) -> None:
+    """Fit the fused vector's calibration (the neighbour exponent and the fused exponent of WNBC,
+    agent/fusion.py) by the NLL of the true class over the robots' own views of simulated runs;
+    store it in the model card. The robots use it (agent.fusion.calibration = "card")."""
+    record = _fit_fusion_record(model, seeds, formation, steps, config_file, map_path)
+    card = read_card(model)
+    card["fusion_calibration"] = record
+    path = card_path(model)
+    path.write_text(json.dumps(card, indent=2, sort_keys=True) + "\n", encoding="utf-8")
+    console.print(
+        f"fusion calibration -> {path}: neighbour exponent {record['neighbour_exponent']:g}, "
+        f"fused exponent {record['fused_exponent']:g}; NLL single {record['nll_single']:.3f}, "
+        f"fused {record['nll']:.3f} ({record['n_views']} views)"
+    )
+
+
+def _fit_fusion_record(
+    model: Path,
+    seeds: str,
+    formation: str,
+    steps: int,
+    config_file: Path | None,
+    map_path: Path | None,
+) -> dict:
+    from deploy.config import ConfigError, load_config
+    from deploy.run_setup import load_city
+    from deploy.sim.fusion_replay import capture
+    from deploy.sim.view_report import fit_fusion
+
+    need_file(config_file, "config file")
+    seed_list = _tuning_seeds(seeds, "--seeds")
+    formations = _formations(formation)
+    try:
+        base = load_config(config_file).replace(
+            steps=steps, model_path=str(model), **{"agent.fusion.calibration": "off"}
+        )
+        if map_path is not None:
+            base = base.replace(map_path=str(map_path))
+        classifier = LandmarkClassifier.load(model, load_city(base))
+        if classifier.view_calibration is None:
+            raise ValueError(
+                f"{card_path(model)}: fit the view calibration first (swarm classifier train on "
+                f"route views, or calibrate-views): the fusion takes calibrated vectors"
+            )
+        from rich.progress import Progress
+
+        captures = []
+        with Progress(console=console, transient=True) as progress:
+            task = progress.add_task("capturing views", total=len(formations) * len(seed_list))
+            for name in formations:
+                for seed in seed_list:
+                    captures.append(capture(base.with_formation(name).replace(seed=seed)))
+                    progress.advance(task)
+        fit = fit_fusion(captures, base.agent.fusion, classifier.view_calibration)
+    except (ConfigError, ValueError) as error:
+        raise fail(str(error)) from None
+    return {
+        "method": "grid search of (neighbour_exponent, fused_exponent) by the NLL of the true "
+        "class of the fused vector over captured views (deploy/sim/view_report.py)",
+        "neighbour_exponent": fit["neighbour_exponent"],
+        "fused_exponent": fit["fused_exponent"],
+        "nll": fit["nll"],
+        "nll_single": fit["nll_single"],
+        "n_views": fit["n_views"],
+        "seeds": seeds,
+        "formations": formations,
+        "steps": steps,
+    }
+
+
 @app.command("eval")
 def evaluate(
     data: Annotated[
-        Path, typer.Option(exists=True, help="Dataset directory (uses test.npz) or a .npz.")
-    ],
+        Path | None,
+        typer.Option(
+            exists=True, help="Dataset directory (uses test.npz) or a .npz (or give --seeds)."
+        ),
+    ] = None,
+    seeds: Annotated[
+        str | None,
+        typer.Option(
+            help="Instead of a dataset: the robots' own views of simulated runs with these seeds "
+            "(per view: empty views, landmark views, near facade edges, ECE; single and fused)."
+        ),
+    ] = None,
+    formation: Annotated[
+        str, typer.Option(help="With --seeds: comma-separated formations.")
+    ] = "line,spread,split",
+    steps: Annotated[int, typer.Option(min=1, help="With --seeds: steps per run.")] = 400,
+    config_file: Annotated[
+        Path | None,
+        typer.Option("--config", help="With --seeds: base RunConfig TOML (map, model, fusion)."),
+    ] = None,
     model: Annotated[
         Path | None,
         typer.Option(
@@ -400,11 +684,16 @@ def evaluate(
     map_path: MapOption = None,
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
     confusion: Annotated[
-        Path | None, typer.Option(help="Write the confusion matrix PNG here.")
+        Path | None, typer.Option(help="Write the confusion matrix PNG here (with --data).")
     ] = None,
 ) -> None:
-    """Accuracy, per-class accuracy and confusion matrix of a model on a test set."""
-
+    """Accuracy, per-class accuracy and confusion matrix of a model on a test set; or, with
+    --seeds, how it reads the robots' own views (the vector that enters the filter)."""
+    if (data is None) == (seeds is None):
+        raise fail("give either --data (a test set) or --seeds (the robots' own views)")
+    if seeds is not None:
+        _evaluate_views(seeds, formation, steps, config_file, model, map_path, as_json)
+        return
     model = default_model_path() if model is None else model
     try:
         classifier = LandmarkClassifier.load(model, load_map_or_default(map_path))
@@ -433,3 +722,69 @@ def evaluate(
     )
     if confusion is not None:
         console.print(f"confusion matrix -> {confusion}")
+
+
+_VIEW_ROW_NAMES = {
+    "empty_read_as_landmark": "empty views read as a landmark",
+    "landmark_right": "landmark views right",
+    "landmark_read_as_none": "landmark views read as none",
+    "near_edge_right": "near a facade edge, right",
+    "away_from_edge_right": "away from edges, right",
+    "ece": "expected calibration error",
+    "mean_log_p_true": "mean log p(true class)",
+}
+
+
+def _evaluate_views(
+    seeds: str,
+    formation: str,
+    steps: int,
+    config_file: Path | None,
+    model: Path | None,
+    map_path: Path | None,
+    as_json: bool,
+) -> None:
+    from deploy.config import ConfigError, load_config
+    from deploy.run_setup import load_city, load_classifier
+    from deploy.sim.view_report import EDGE_WINDOW_DEG, ROWS, view_report
+
+    need_file(config_file, "config file")
+    try:
+        seed_list = parse_seeds(seeds)
+    except ValueError as error:
+        raise fail(f"--seeds: {error}") from None
+    formations = _formations(formation)
+    try:
+        base = load_config(config_file).replace(steps=steps)
+        if model is not None:
+            base = base.replace(model_path=str(model))
+        if map_path is not None:
+            base = base.replace(map_path=str(map_path))
+        city = load_city(base)
+        classifier = load_classifier(base, city)
+        if not classifier.has_none_class:
+            raise ValueError("the per-view report needs a model with the 'none' class")
+        calibration = (
+            classifier.view_calibration
+            if base.agent.filter.measurement.view_calibration == "card"
+            else None
+        )
+        with console.status(f"capturing {len(formations) * len(seed_list)} runs"):
+            report = view_report(base, formations, seed_list, calibration)
+    except (ConfigError, ValueError) as error:
+        raise fail(str(error)) from None
+    if as_json:
+        typer.echo(json.dumps({"seeds": seeds, "steps": steps, "report": report}))
+        return
+    for name, cell in report.items():
+        table = Table(
+            title=f"{name}: {cell['n_views']} robot views ({cell['empty_share']:.0%} empty, "
+            f"{cell['near_edge_share']:.0%} within +-{EDGE_WINDOW_DEG:g} deg of a label change)"
+        )
+        table.add_column("vector entering the filter")
+        table.add_column("single", justify="right")
+        table.add_column("fused", justify="right")
+        for row in ROWS:
+            values = [cell[kind][row] for kind in ("single", "fused")]
+            table.add_row(_VIEW_ROW_NAMES[row], *("-" if v is None else f"{v:.3f}" for v in values))
+        console.print(table)
