@@ -18,7 +18,8 @@ from agent.config import EstimatorConfig
 from world.geometry import wrap_angle
 
 _MEAN_SHIFT_STEPS = 3
-DENSE_CLUSTER_CELLS = 1 << 16  # a dense mode-seeking grid up to this many cells
+# a dense mode-seeking grid over the occupied cells' box up to this many cells
+DENSE_CLUSTER_CELLS = 1 << 20
 
 
 def _pose_and_covariance(
@@ -74,9 +75,10 @@ class ClusterEstimator:
 
         The mode is seeded at the grid cell (cell_m) whose 3 x 3 neighbourhood holds most weight
         (ties: the first cell in x-major order), then moved by a few mean-shift steps (flat kernel
-        of
-        radius radius_m). On large maps only occupied cells and their neighbours are looked at (same
-        sums, same answer), so the cost does not grow with the map's area.
+        of radius radius_m). The window sums are taken on a dense grid over the occupied cells'
+        bounding box; when that box is larger than DENSE_CLUSTER_CELLS (a wide cloud on a large
+        map) only occupied cells and their neighbours are looked at. Same sums, same answer either
+        way, and the cost does not grow with the map's area.
         """
         cell_m, radius_m = self.cell_m, self.radius_m
         xmin, ymin, xmax, ymax = self.bounds
@@ -86,16 +88,23 @@ class ClusterEstimator:
         ix = np.clip(_cell_index(x - xmin, cell_m), 0, nx - 1)
         iy = np.clip(_cell_index(y - ymin, cell_m), 0, ny - 1)
         offsets = [(dx, dy) for dx in (-1, 0, 1) for dy in (-1, 0, 1)]
-        if nx * ny <= DENSE_CLUSTER_CELLS:  # small map: one dense grid
-            mass = np.bincount(ix * ny + iy, weights=w, minlength=nx * ny).reshape(nx, ny)
-            padded = np.zeros((nx + 2, ny + 2))
-            padded[1:-1, 1:-1] = mass
+        # the occupied cells' bounding box, one cell wider (clipped to the grid): every cell whose
+        # 3 x 3 window holds weight is inside it, so a dense grid over it has the whole grid's sums
+        x0, y0 = max(int(ix.min()) - 1, 0), max(int(iy.min()) - 1, 0)
+        x1, y1 = min(int(ix.max()) + 1, nx - 1), min(int(iy.max()) + 1, ny - 1)
+        bw, bh = x1 - x0 + 1, y1 - y0 + 1
+        if bw * bh <= DENSE_CLUSTER_CELLS:  # a dense grid over the occupied box
+            mass = np.bincount((ix - x0) * bh + (iy - y0), weights=w, minlength=bw * bh)
+            padded = np.zeros((bw + 2, bh + 2))
+            padded[1:-1, 1:-1] = mass.reshape(bw, bh)
             # the 3 x 3 window sums, added in the order of `offsets` (in place: the same bits)
-            box = padded[0:nx, 0:ny].copy()
+            box = padded[0:bw, 0:bh].copy()
             for dx, dy in offsets[1:]:
-                box += padded[1 + dx : 1 + dx + nx, 1 + dy : 1 + dy + ny]
-            best = int(np.argmax(box))
-        else:  # large map: occupied cells and their neighbours only
+                box += padded[1 + dx : 1 + dx + bw, 1 + dy : 1 + dy + bh]
+            # x-major order inside the box is x-major order on the grid: the same first maximum
+            local = int(np.argmax(box))
+            best = (x0 + local // bh) * ny + (y0 + local % bh)
+        else:  # a wide cloud on a large map: occupied cells and their neighbours only
             occupied, inverse = np.unique(ix * ny + iy, return_inverse=True)
             # same sums as the dense grid
             mass = np.bincount(inverse, weights=w, minlength=len(occupied))

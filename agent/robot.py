@@ -13,7 +13,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from agent.config import AgentConfig, FusionConfig
-from agent.cooperation import BeliefSummary, check_belief, range_log_likelihood, usable_neighbours
+from agent.cooperation import (
+    MAX_BELIEF_VARIANCE_M2,
+    BeliefSummary,
+    check_belief,
+    range_log_likelihood,
+    usable_neighbours,
+)
 from agent.fusion import fuse
 from agent.gossip import GossipEntry, GossipState
 from agent.particle_filter import ParticleFilter
@@ -26,6 +32,10 @@ from agent.validation import (
     check_yaw,
 )
 from world.city_map import CityMap
+
+# an own summary wider than this is sent scaled down to it, as not confident (_belief_summary);
+# below the limit receivers reject (agent.cooperation.MAX_BELIEF_VARIANCE_M2) by a safe margin
+_OWN_VARIANCE_CAP_M2 = 0.5 * MAX_BELIEF_VARIANCE_M2
 
 
 @dataclass(frozen=True)
@@ -135,7 +145,15 @@ class RobotPipeline:
         position = np.clip(position, [xmin, ymin], [xmax, ymax])
         xy = covariance[:2, :2]
         xy = 0.5 * (xy + xy.T)
-        return BeliefSummary(position, xy, self.monitor.confidence)
+        confidence = self.monitor.confidence
+        largest = max(float(xy[0, 0]), float(xy[1, 1]))
+        if largest > _OWN_VARIANCE_CAP_M2:
+            # a wide or multi-modal cloud (a global start on a big map) is a normal state, not an
+            # error: its summary says "nowhere in particular" (variances scaled down to the cap,
+            # still positive semi-definite) and is not confident, so no neighbour uses it
+            xy = xy * (_OWN_VARIANCE_CAP_M2 / largest)
+            confidence = 0.0
+        return BeliefSummary(position, xy, confidence)
 
     def _check_observation(self, observation):
         try:

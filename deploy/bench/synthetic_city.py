@@ -64,3 +64,30 @@ def grid_city(n_buildings: int, building_m: float = 15.0, street_m: float = 10.0
         footprints,
         (0.0, 0.0, per_row * pitch + street_m, rows * pitch + street_m),
     )
+
+
+def wide_city(extent_m: float, per_side: int = 6, building_m: float = 30.0, landmarks: int = 6):
+    """A square map `extent_m` across with per_side x per_side square buildings on a regular grid
+    (streets ~ extent / per_side wide), the first `landmarks` buildings of the middle rows as the
+    classes, and a route around the middle row: a big map with a handful of buildings, for
+    tests of what a map's size alone does (a global start on kilometres of free space)."""
+    if not (extent_m > 0 and per_side >= 2 and 0 < building_m < extent_m / per_side):
+        raise ValueError(
+            f"wide_city needs extent_m > 0, per_side >= 2, 0 < building_m < extent / per_side; "
+            f"got {extent_m}, {per_side}, {building_m}"
+        )
+    pitch = extent_m / per_side
+    footprints = [
+        square((i + 0.5) * pitch, (j + 0.5) * pitch, building_m / 2)
+        for i in range(per_side)
+        for j in range(per_side)
+    ]
+    city = city_from_footprints(f"wide{extent_m:g}", footprints, (0.0, 0.0, extent_m, extent_m))
+    low, high = pitch * (per_side // 2 - 1), pitch * (per_side // 2)  # two streets
+    route = np.array(
+        [[pitch, low], [extent_m - pitch, low], [extent_m - pitch, high], [pitch, high]]
+    )
+    rows = [k for k in range(len(footprints)) if k % per_side in (per_side // 2 - 1, per_side // 2)]
+    return CityMap(
+        city.name, city.buildings, city.bounds, route, landmark_ids=tuple(rows[:landmarks])
+    )
