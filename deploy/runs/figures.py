@@ -19,7 +19,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.lines import Line2D
-from matplotlib.patches import Polygon
+from matplotlib.collections import PolyCollection
 
 from deploy.runs.metrics import CONVERGED_ERROR_M, convergence_steps, position_errors_m
 from deploy.runs.run_log import RunLog
@@ -32,19 +32,20 @@ GLOBAL_PHASE_ALPHA = 0.3  # estimate before convergence (global localization)
 
 def _draw_map(ax, log: RunLog, names: bool = True) -> None:
     city = log.metadata.get("map", {})
-    for building in city.get("buildings", []):
-        poly = np.asarray(building["footprint"], dtype=float)
-        ax.add_patch(
-            Polygon(
-                poly,
-                closed=True,
-                facecolor=BUILDING_FACE,
-                edgecolor=BUILDING_EDGE,
-                linewidth=0.8,
-                zorder=1,
-            )
+    footprints = [np.asarray(b["footprint"], dtype=float) for b in city.get("buildings", [])]
+    # one collection for all footprints: a real map's hundreds of patches cost seconds per figure
+    ax.add_collection(
+        PolyCollection(
+            footprints,
+            closed=True,
+            facecolors=BUILDING_FACE,
+            edgecolors=BUILDING_EDGE,
+            linewidths=0.8,
+            zorder=1,
         )
-        if names:
+    )
+    if names:
+        for building, poly in zip(city.get("buildings", []), footprints):
             cx, cy = poly.mean(axis=0)
             ax.text(
                 cx,
