@@ -340,12 +340,68 @@ class RecoveryConfig:
         check_number(self, "covariance_floor_m2", low=0.0)
 
 
+StartKind = Literal["global", "pose", "region"]
+PoseSource = Literal["given", "formation"]
+
+
+@dataclass(frozen=True)
+class StartConfig:
+    """What a robot knows at the start (agent/start.py), as AMCL's initial pose. The filter starts
+    from it; the robots never see the truth, only what the user states here."""
+
+    # "global": uniform over the map's free space (no knowledge, the default); "pose": a Gaussian
+    # about an initial pose; "region": uniform over the free space of a box or polygon
+    kind: StartKind = "global"
+    # kind "pose": "given" = `pose` (every robot: the user's estimate of the formation) or `poses`
+    # (one per robot id); "formation" = the world config's formation start (the route point the
+    # start is drawn at, facing along the route: what a user who placed the formation there would
+    # state), worked out per run from (world config, seed) by deploy.run_setup.resolve_start
+    pose_source: PoseSource = "given"
+    pose: tuple[float, float, float] | None = None  # x [m], y [m], yaw [rad]
+    poses: tuple[tuple[float, float, float], ...] = ()  # robot i's own, overrides `pose`
+    # kind "pose": standard deviations of the user's pose (x and y alike [m], yaw [rad])
+    sigma_xy_m: float = 10.0
+    sigma_yaw_rad: float = 0.2
+    # kind "region": (xmin, ymin, xmax, ymax) or a polygon x0, y0, x1, y1, ... (>= 3 vertices) [m]
+    region: tuple[float, ...] = ()
+
+    KINDS = get_args(StartKind)
+
+    def __post_init__(self) -> None:
+        check_literals(self)
+        # > 0: a zero spread would put every particle on one pose; upper bounds: a spread wider
+        # than any map (or than a full turn) is no initial pose but a typo for a global start
+        check_number(self, "sigma_xy_m", low=0.0, high=1e5, low_open=True)
+        check_number(self, "sigma_yaw_rad", low=0.0, high=math.pi, low_open=True)
+        if (
+            self.kind == "pose"
+            and self.pose_source == "given"
+            and self.pose is None
+            and not self.poses
+        ):
+            raise ValueError("StartConfig.kind 'pose' needs a pose (or poses, one per robot)")
+        if self.kind == "region" and not (
+            len(self.region) == 4 or (len(self.region) >= 6 and len(self.region) % 2 == 0)
+        ):
+            raise ValueError(
+                "StartConfig.region must be xmin,ymin,xmax,ymax or a polygon x0,y0,x1,y1,x2,y2,... "
+                f"(>= 3 vertices); got {len(self.region)} numbers"
+            )
+        if len(self.region) == 4 and not (
+            self.region[0] < self.region[2] and self.region[1] < self.region[3]
+        ):
+            raise ValueError(
+                f"StartConfig.region {list(self.region)} must have xmin < xmax and ymin < ymax"
+            )
+
+
 @dataclass(frozen=True)
 class AgentConfig:
     fusion: FusionConfig = field(default_factory=FusionConfig)
     filter: FilterConfig = field(default_factory=FilterConfig)
     cooperation: CooperationConfig = field(default_factory=CooperationConfig)
     recovery: RecoveryConfig = field(default_factory=RecoveryConfig)
+    start: StartConfig = field(default_factory=StartConfig)
     torch_threads: int = 1
     gossip_round_timeout_s: float = (
         0.5  # distributed only: a neighbour silent this long counts as done

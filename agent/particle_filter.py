@@ -50,7 +50,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from agent.config import FilterConfig
+from agent.config import FilterConfig, StartConfig
 from agent.estimators import make_estimator
 from agent.injection import AugmentedMCLInjector
 from agent.measurement_model import FacadeMeasurementModel, MagnetometerModel
@@ -62,10 +62,9 @@ from agent.resampling import (
     SystematicResampler,
     normalise_log_weights,
 )
-from world.city_map import CityMap, MapError
+from agent.start import StartPrior, sample_free_poses
+from world.city_map import CityMap
 from world.geometry import wrap_angle
-
-_MAX_REJECTION_ROUNDS = 100
 
 
 def _logsumexp(values: np.ndarray) -> float:
@@ -157,35 +156,24 @@ class ParticleFilter:
     # ---- initialisation -------------------------------------------------------------------
     def sample_free_poses(self, n: int) -> np.ndarray:
         """(n, 3) poses uniform over free space (bounds minus buildings), uniform yaw."""
-        xmin, ymin, xmax, ymax = self.city.bounds
-        accepted: list[np.ndarray] = []
-        total = 0
-        for _ in range(_MAX_REJECTION_ROUNDS):
-            if total >= n:
-                break
-            batch = max(2 * (n - total), 64)
-            xy = np.column_stack(
-                [self.rng.uniform(xmin, xmax, batch), self.rng.uniform(ymin, ymax, batch)]
-            )
-            keep = xy[self.measurement_model.is_free(xy)]
-            accepted.append(keep)
-            total += len(keep)
-        if total < n:
-            raise MapError(f"map {self.city.name!r}: too little free space to sample {n} particles")
-        xy = np.concatenate(accepted)[:n]
-        yaw = self.rng.uniform(-np.pi, np.pi, n)
-        return np.column_stack([xy, yaw])
+        return sample_free_poses(n, self.rng, self.city, self.measurement_model.is_free)
 
     def initialize_global(self) -> None:
         """Uniform over free space with uniform yaw, equal weights (global localization); with
         KLD-sampling the first cloud has kld_max_factor * n_particles."""
+        self.initialize(StartPrior(StartConfig()))
+
+    def initialize(self, start: StartPrior) -> None:
+        """The first cloud drawn from what the robot knows at the start (agent/start.py: global,
+        an initial pose, a start region), kld_max_factor * n_particles of them, equal weights.
+        Without a stated yaw the first measured yaw replaces the cloud's (magnetometer on)."""
         n = self.initial_particles
-        self.particles = self.sample_free_poses(n)
+        self.particles = start.sample(n, self.rng, self.city, self.measurement_model.is_free)
         self.log_weights = np.full(n, -np.log(n))
         self.reference_poses = self.sample_free_poses(self.n_reference_poses)
         self._reference_view = self.measurement_model.view(self.reference_poses)  # they never move
         self.injector.reset()
-        self._yaw_from_first_measurement = self.magnetometer is not None
+        self._yaw_from_first_measurement = self.magnetometer is not None and not start.yaw_known
 
     # ---- time update ----------------------------------------------------------------------
     def predict(self, v_mps: float, eta_radps: float, dt_s: float) -> None:

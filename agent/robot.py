@@ -24,6 +24,7 @@ from agent.fusion import fuse
 from agent.gossip import GossipEntry, GossipState
 from agent.particle_filter import ParticleFilter
 from agent.recovery import RecoveryMonitor
+from agent.start import StartPrior
 from agent.validation import (
     InvalidInput,
     check_finite_scalar,
@@ -101,7 +102,9 @@ class RobotPipeline:
         self.filter = ParticleFilter.from_config(
             city, agent_config.filter, rng, self.class_log_weights
         )
-        self.filter.initialize_global()
+        # what the robot knows at the start (agent/start.py): global unless the user said more
+        self.start = StartPrior(agent_config.start, self.robot_id)
+        self.filter.initialize(self.start)
         self.cooperative = fusion.mode in FusionConfig.COOPERATIVE_MODES
         self.monitor = RecoveryMonitor(
             agent_config.recovery, agent_config.cooperation, self.comm_range_m

@@ -5,6 +5,7 @@ processes of `swarm run` (deploy.runtime), so both start from the same objects.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 from pathlib import Path
 
@@ -14,8 +15,11 @@ from threadpoolctl import threadpool_limits
 
 from agent.classifier import LandmarkClassifier, default_model_path
 from agent.robot import RobotPipeline
+from agent.start import StartPrior, check_start
 from deploy.config import ConfigError, RunConfig
 from world.default_map import default_city
+from world.env import formation_start_progress_m
+from world.formation import FormationController
 from world.link_events import LinkEvent
 from world.map_file import load_map
 
@@ -67,8 +71,31 @@ def load_classifier(config: RunConfig, city):
     return classifier
 
 
+def resolve_start(config: RunConfig, city) -> RunConfig:
+    """``config`` with its start knowledge worked out for this run and checked against the map
+    (agent.start.check_start: ValueError, one line naming the option, before anything starts).
+
+    ``pose_source = "formation"``: the user states the world config's formation start, the route
+    point where (world.formation.start, seed) puts the formation centre, facing along the route.
+    Every robot gets that one pose as its prior mean (the user's knowledge of the formation, not of
+    each robot's slot or of the truth); the robots' own offsets from it are what the sigma covers.
+    """
+    start = config.agent.start
+    if start.kind == "pose" and start.pose_source == "formation":
+        controller = FormationController(city, config.world.formation, config.world.n_robots)
+        controller.reset(
+            formation_start_progress_m(config.seed, config.world, controller.route_length_m)
+        )
+        pose = tuple(float(v) for v in controller.centre_pose())
+        start = dataclasses.replace(start, pose_source="given", pose=pose)
+        config = dataclasses.replace(config, agent=dataclasses.replace(config.agent, start=start))
+    check_start(config.agent.start, city, config.world.n_robots)
+    return config
+
+
 def make_pipeline(config: RunConfig, city, classifier, robot_id: int) -> RobotPipeline:
     """Robot ``robot_id``'s RobotPipeline, built the same way in `swarm sim` and in an agent."""
+    config = resolve_start(config, city)
     return RobotPipeline(
         robot_id,
         city,
@@ -115,4 +142,12 @@ def run_metadata(
         },
         "link_events": [e.to_dict() for e in events],
         "mode": mode,
+        # what each robot was told at the start (agent/start.py), e.g. "global"
+        "start": start_descriptions(config, city),
     }
+
+
+def start_descriptions(config: RunConfig, city) -> list[str]:
+    """One line per robot: the start knowledge it begins from (global, initial pose, region)."""
+    start = resolve_start(config, city).agent.start
+    return [StartPrior(start, i).describe() for i in range(config.world.n_robots)]

@@ -52,6 +52,18 @@ class GroundTruth:
     alive: np.ndarray  # (n,) bool
 
 
+def formation_start_progress_m(
+    seed: int, world_config: WorldConfig, route_length_m: float
+) -> float:
+    """Arc length of the route where the formation starts: drawn from the seed ("seeded", a stream
+    of its own, spawned after the odometry, magnetometer and camera streams, which it leaves
+    unchanged), or 0 ("route")."""
+    if world_config.formation.start != "seeded":
+        return 0.0
+    children = np.random.SeedSequence(int(seed)).spawn(3 + int(world_config.n_robots))
+    return float(np.random.default_rng(children[-1]).uniform(0.0, route_length_m))
+
+
 class SwarmWorld:
     """Robots driving in formation through ``city``; see the module docstring for one step."""
 
@@ -80,12 +92,8 @@ class SwarmWorld:
         self._odometry_rng = np.random.default_rng(children[0])
         self._magnetometer_rng = np.random.default_rng(children[1])
         self._camera_rngs = [np.random.default_rng(child) for child in children[2:]]
-        # the start point: a stream of its own (spawned after the others, which it leaves unchanged)
-        start_rng = np.random.default_rng(seed_sequence.spawn(1)[0])
-        start_progress_m = (
-            start_rng.uniform(0.0, self.controller.route_length_m)
-            if self.config.formation.start == "seeded"
-            else 0.0
+        start_progress_m = formation_start_progress_m(
+            int(seed), self.config, self.controller.route_length_m
         )
         self._alive = np.ones(self.n_robots, dtype=bool)
         self.agents = list(self.possible_agents)

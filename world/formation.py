@@ -96,6 +96,12 @@ class FormationController:
         targets, tangents = self.slot_targets(self.progress_m, self.time_s)
         return np.column_stack([targets, np.arctan2(tangents[:, 1], tangents[:, 0])])
 
+    def centre_pose(self) -> np.ndarray:
+        """(3,) the formation centre now: its route point, facing along the route."""
+        tangent = self.route_tangent(self.progress_m)
+        x, y = self.route_point(self.progress_m)
+        return np.array([x, y, np.arctan2(tangent[1], tangent[0])])
+
     # ---- geometry -------------------------------------------------------------------------
     def route_point(self, s_m: np.ndarray) -> np.ndarray:
         """(..., 2) point of the closed route at arc length s_m (wrapped)."""

@@ -7,6 +7,7 @@ distributed run and the in-process reference start from the identical (config, e
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Annotated
 
@@ -72,6 +73,87 @@ FormationOption = Annotated[
     ),
 ]
 
+InitialPoseOption = Annotated[
+    list[str] | None,
+    typer.Option(
+        "--initial-pose",
+        metavar="X,Y,YAW",
+        help="What the robots know at the start, as AMCL's initial pose: X,Y,YAW [m, m, rad] for "
+        "the formation (every robot), repeated once per robot for each its own, or `formation` "
+        "for the world config's formation start (its route point, facing along the route). "
+        "Default: the global start (config agent.start).",
+    ),
+]
+InitialSigmaOption = Annotated[
+    str | None,
+    typer.Option(
+        "--initial-sigma",
+        metavar="XY_M,YAW_RAD",
+        help="XY_M,YAW_RAD: standard deviations of --initial-pose (default 10,0.2).",
+    ),
+]
+StartRegionOption = Annotated[
+    str | None,
+    typer.Option(
+        "--start-region",
+        metavar="BOX|POLYGON",
+        help="The robots start somewhere in this region: xmin,ymin,xmax,ymax or a polygon "
+        "x0,y0,x1,y1,x2,y2,... [m] (uniform over its free space).",
+    ),
+]
+
+
+def _numbers(option: str, text: str, count: int | None = None) -> tuple[float, ...]:
+    """Comma-separated finite numbers of an option; typer.Exit (one line) if not."""
+    try:
+        values = tuple(float(v) for v in str(text).split(","))
+    except ValueError:
+        raise fail(f"{option} {text!r}: expected comma-separated numbers") from None
+    if not all(math.isfinite(v) for v in values):
+        raise fail(f"{option} {text!r}: expected finite numbers")
+    if count is not None and len(values) != count:
+        raise fail(f"{option} {text!r}: expected {count} numbers, got {len(values)}")
+    return values
+
+
+def start_changes(
+    initial_pose: list[str] | None, initial_sigma: str | None, start_region: str | None
+) -> dict[str, object]:
+    """The agent.start table of the start options ({} = the config's own); typer.Exit on a bad
+    value (the map checks come later, agent.start.check_start)."""
+    if initial_pose and start_region is not None:
+        raise fail("give --initial-pose or --start-region, not both")
+    if initial_sigma is not None and not initial_pose:
+        raise fail("--initial-sigma needs --initial-pose")
+    table: dict[str, object] = {}
+    if initial_pose:
+        table["kind"] = "pose"
+        if initial_pose == ["formation"]:
+            table["pose_source"] = "formation"
+        else:
+            poses = [list(_numbers("--initial-pose", p, 3)) for p in initial_pose]
+            table["pose" if len(poses) == 1 else "poses"] = poses[0] if len(poses) == 1 else poses
+    if initial_sigma is not None:
+        xy, yaw = _numbers("--initial-sigma", initial_sigma, 2)
+        if not (0 < xy <= 1e5 and 0 < yaw <= math.pi):
+            raise fail(
+                f"--initial-sigma {initial_sigma!r}: expected 0 < XY_M <= 100000 and "
+                "0 < YAW_RAD <= pi"
+            )
+        table["sigma_xy_m"], table["sigma_yaw_rad"] = xy, yaw
+    if start_region is not None:
+        region = _numbers("--start-region", start_region)
+        if not (len(region) == 4 or (len(region) >= 6 and len(region) % 2 == 0)):
+            raise fail(
+                f"--start-region {start_region!r}: expected xmin,ymin,xmax,ymax or a polygon "
+                "x0,y0,x1,y1,x2,y2,... (>= 3 vertices)"
+            )
+        if len(region) == 4 and not (region[0] < region[2] and region[1] < region[3]):
+            raise fail(f"--start-region {start_region!r}: expected xmin < xmax and ymin < ymax")
+        table["kind"], table["region"] = "region", list(region)
+    return table
+
+
 MAX_SEEDS = 10000
 
 
@@ -133,8 +215,11 @@ def build_config(
     fusion: str | None,
     particles: int | None,
     formation: str | None = None,
+    start: dict[str, object] | None = None,
 ) -> RunConfig:
-    """The config file (or defaults) with the CLI options on top; ConfigError on bad values."""
+    """The config file (or defaults) with the CLI options on top; ConfigError on bad values.
+    ``start``: the agent.start table of the start options (start_changes), replacing the
+    config's."""
     config = load_config(config_file)
     if formation is not None:
         config = config.with_formation(formation)
@@ -152,14 +237,26 @@ def build_config(
         changes["map_path"] = str(map_path)
     if model is not None:
         changes["model_path"] = str(model)
+    if start:
+        changes["agent.start"] = start
     return config.replace(**changes) if changes else config
 
 
 def resolve_run(
-    config_file, robots, steps, seed, map_path, model, fusion, particles, scenario, formation=None
+    config_file,
+    robots,
+    steps,
+    seed,
+    map_path,
+    model,
+    fusion,
+    particles,
+    scenario,
+    formation=None,
+    start: dict[str, object] | None = None,
 ):
     """(RunConfig, link events) of the run options; a missing file or bad value exits with code
-    2."""
+    2, before anything starts (the start knowledge is checked against the map here too)."""
     for path, what in (
         (config_file, "config file"),
         (map_path, "map file"),
@@ -169,12 +266,26 @@ def resolve_run(
         need_file(path, what)
     try:
         config = build_config(
-            config_file, robots, steps, seed, map_path, model, fusion, particles, formation
+            config_file, robots, steps, seed, map_path, model, fusion, particles, formation, start
         )
         events = load_scenario(scenario, config.world.n_robots, config.steps) if scenario else []
     except ConfigError as exc:
         raise fail(str(exc)) from None
+    check_start_on_map(config)
     return config, events
+
+
+def check_start_on_map(config: RunConfig) -> None:
+    """Exit with code 2 (one line) unless the config's start knowledge fits its map."""
+    # lazy import: run_setup loads cv2 (swarm start-up time)
+    from deploy.run_setup import load_city, resolve_start
+
+    if config.agent.start.kind == "global":
+        return
+    try:
+        resolve_start(config, load_city(config))
+    except (ValueError, MapError) as exc:
+        raise fail(str(exc)) from None
 
 
 def prepare_run_folder(out: Path | None, prefix: str, config: RunConfig, events: list) -> Path:
@@ -213,7 +324,9 @@ def summary_table(metrics: dict, title: str):
             robot.get("final_status") or "-",
         )
     ident = metrics["identification"]
+    starts = list(dict.fromkeys(r.get("start") or "global" for r in metrics["robots"]))
     table.caption = (
+        f"start: {'; '.join(starts) if len(starts) <= 2 else 'one initial pose per robot'}\n"
         f"mean {fmt(metrics['mean_error_m'])} m, median {fmt(metrics['median_error_m'])} m, "
         f"max final {fmt(metrics['max_final_error_m'])} m; identification single "
         f"{fmt(ident['single_accuracy'], 3)}, fused {fmt(ident['fused_accuracy'], 3)}; "

@@ -11,12 +11,15 @@ import typer
 from deploy.cli.common import (
     ConfigOption,
     FormationOption,
+    InitialPoseOption,
+    InitialSigmaOption,
     MapOption,
     ModelOption,
     ParticlesOption,
     RobotsOption,
     ScenarioOption,
     SeedOption,
+    StartRegionOption,
     StepsOption,
     build_config,
     fmt,
@@ -24,6 +27,7 @@ from deploy.cli.common import (
     parse_seeds,
     prepare_run_folder,
     resolve_run,
+    start_changes,
     summary_table,
 )
 from deploy.cli.common import fail as _fail
@@ -59,6 +63,9 @@ def sim(
     config_file: ConfigOption = None,
     scenario: ScenarioOption = None,
     formation: FormationOption = None,
+    initial_pose: InitialPoseOption = None,
+    initial_sigma: InitialSigmaOption = None,
+    start_region: StartRegionOption = None,
     quiet: Annotated[bool, typer.Option("--quiet", help="No progress bar.")] = False,
     live: LiveOption = None,
     no_images: NoImagesOption = False,
@@ -71,9 +78,9 @@ def sim(
     # lazy import: loads cv2, mcap only when this command runs (swarm start-up time)
     from deploy.sim.in_process import run_in_process
 
-    config, events = resolve_run(
-        config_file, robots, steps, seed, map_path, model, fusion, particles, scenario, formation
-    )
+    start = start_changes(initial_pose, initial_sigma, start_region)
+    run_options = (config_file, robots, steps, seed, map_path, model, fusion, particles)
+    config, events = resolve_run(*run_options, scenario, formation, start)
     live_port = checked_live_port(live)
     out_dir = prepare_run_folder(out, "sim", config, events)
     if live_port is not None:

@@ -11,18 +11,22 @@ import typer
 from deploy.cli.common import (
     ConfigOption,
     FormationOption,
+    InitialPoseOption,
+    InitialSigmaOption,
     MapOption,
     ModelOption,
     ParticlesOption,
     ScenarioOption,
     SecureOption,
     SeedOption,
+    StartRegionOption,
     StepsOption,
     need_file,
     prepare_run_folder,
     resolve_run,
     secure_profile,
     secure_swarm_id,
+    start_changes,
     summary_table,
 )
 from deploy.cli.common import fail as _fail
@@ -111,6 +115,9 @@ def run(
     ] = None,
     scenario: ScenarioOption = None,
     formation: FormationOption = None,
+    initial_pose: InitialPoseOption = None,
+    initial_sigma: InitialSigmaOption = None,
+    start_region: StartRegionOption = None,
     lease_s: Annotated[
         float | None,
         typer.Option("--lease-s", help="Zenoh link lease [s] (dead-link detection)."),
@@ -151,9 +158,9 @@ def run(
     if swarm_id is not None:
         _check_swarm_id(swarm_id)
     swarm_id = secure_swarm_id(secure, swarm_id)
-    config, events = resolve_run(
-        config_file, robots, steps, seed, map_path, model, fusion, particles, scenario, formation
-    )
+    start = start_changes(initial_pose, initial_sigma, start_region)
+    run_options = (config_file, robots, steps, seed, map_path, model, fusion, particles)
+    config, events = resolve_run(*run_options, scenario, formation, start)
     if config.agent.fusion.mode == "oracle":
         raise _fail(
             "--fusion oracle needs ground truth, which robots never receive in a distributed run; "

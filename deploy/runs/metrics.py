@@ -114,6 +114,7 @@ def compute_metrics(log: RunLog) -> dict:
 
     robots = []
     finals = []
+    starts = log.metadata.get("start") or []
     for i in range(errors.shape[1]):
         column = errors[:, i]
         valid = np.flatnonzero(~np.isnan(column))
@@ -130,6 +131,7 @@ def compute_metrics(log: RunLog) -> dict:
                 "final_heading_error_rad": float(headings[valid[-1], i]) if valid.size else None,
                 "converged": converged,
                 "convergence_step": conv[i],
+                "start": starts[i] if i < len(starts) else None,
                 "final_status": (
                     STATUSES[int(log.status[valid[-1], i])]
                     if log.status is not None and valid.size and log.status[valid[-1], i] >= 0
