@@ -140,3 +140,49 @@ def test_experiment_bad_arguments(tmp_path, args, message):
     assert result.exit_code == 2
     lines = [line for line in result.output.splitlines() if line.strip()]
     assert len(lines) == 1 and message in lines[0], result.output
+
+
+class _ClassesOfTheMap:
+    """Any map's landmarks + none, the class picked from the image mean (deterministic)."""
+
+    def __init__(self, n_classes):
+        self.n_classes = n_classes
+
+    def predict(self, image):
+        import numpy as np
+
+        p = np.full(self.n_classes, 0.05)
+        p[int(image.mean()) % self.n_classes] = 1.0
+        return p / p.sum()
+
+
+def test_experiment_on_several_maps_reports_per_map(tmp_path, monkeypatch):
+    from deploy.bench.synthetic_city import wide_city
+    from world.map_file import save_map
+
+    monkeypatch.setattr(
+        sim, "load_classifier", lambda config, city: _ClassesOfTheMap(city.n_landmarks + 1)
+    )
+    for name, extent in (("small", 300.0), ("large", 600.0)):
+        save_map(wide_city(extent), tmp_path / f"{name}.json")
+    out = tmp_path / "exp"
+    maps = f"{tmp_path / 'small.json'},{tmp_path / 'large.json'}"
+    common = ["experiment", "--seeds", "3", "--fusion", "single", "--steps", "3", "--robots"]
+    common += ["2", "--particles", "40", "--out", str(out)]
+    result = CliRunner().invoke(app, [*common, "--map", maps, "--initial-pose", "formation"])
+    assert result.exit_code == 0, result.output
+    with open(out / "results.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert [r["map"] for r in rows] == ["small", "large"]
+    md = (out / "results.md").read_text()
+    assert "| small | line | single | 1 |" in md and "| large | line | single | 1 |" in md
+    metrics = (out / "large" / "line" / "single_seed3" / "metrics.json").read_text()
+    assert "initial pose (" in metrics
+    for extra, message in (
+        (["--map", f"{tmp_path / 'small.json'}", "--model", "a.pt,b.pt"], "2 model(s) for 1"),
+        (["--map", str(tmp_path / "nope.json")], "map file not found"),
+        (["--model", "a.pt"], "--model needs --map"),
+        (["--map", maps, "--initial-pose", "1e6,0,0"], "is off the map"),
+    ):
+        result = CliRunner().invoke(app, [*common, *extra])
+        assert result.exit_code == 2 and message in result.output, (extra, result.output)

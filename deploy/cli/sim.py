@@ -22,6 +22,7 @@ from deploy.cli.common import (
     StartRegionOption,
     StepsOption,
     build_config,
+    check_start_on_map,
     fmt,
     need_file,
     parse_seeds,
@@ -183,11 +184,31 @@ def experiment(
         ),
     ] = Path("runs/experiment"),
     jobs: Annotated[int, typer.Option("--jobs", help="Parallel runs (spawned processes).")] = 1,
+    map_paths: Annotated[
+        str | None,
+        typer.Option(
+            "--map",
+            help="Comma-separated map files: the matrix on each, one block of rows per map "
+            "(default: the config's map, else the shipped city).",
+        ),
+    ] = None,
+    models: Annotated[
+        str | None,
+        typer.Option(
+            "--model",
+            help="Comma-separated classifier models, one per --map (default: the config's).",
+        ),
+    ] = None,
+    initial_pose: InitialPoseOption = None,
+    initial_sigma: InitialSigmaOption = None,
+    start_region: StartRegionOption = None,
 ) -> None:
-    """Run formations x fusion modes x seeds; write results.csv and results.md."""
+    """Run maps x formations x fusion modes x seeds; write results.csv and results.md."""
     from rich.console import Console
 
     need_file(config_file, "config file")
+    maps = _experiment_maps(map_paths, models)
+    start = start_changes(initial_pose, initial_sigma, start_region)
     modes = [m.strip() for m in fusion.split(",") if m.strip()]
     formations = [f.strip() for f in formation.split(",") if f.strip()]
     try:
@@ -205,27 +226,60 @@ def experiment(
     if not modes or len(set(modes)) != len(modes):
         raise _fail(f"--fusion must list distinct modes, got {fusion!r}")
     try:
-        base = build_config(config_file, robots, steps, None, None, None, None, particles)
+        base = build_config(
+            config_file, robots, steps, None, None, None, None, particles, start=start
+        )
         for mode in modes:
             base.replace(**{"agent.fusion.mode": mode})
     except ConfigError as exc:
         raise _fail(str(exc)) from None
+    for _, map_path, model in maps or [(None, base.map_path, base.model_path)]:
+        check_start_on_map(base.replace(map_path=map_path, model_path=model))
     console = Console()
+    n_maps = len(maps) if maps else 1
     console.print(
-        f"{len(formations)} formation(s) x {len(modes)} fusion mode(s) x {len(seed_list)} seed(s) "
-        f"({seeds}) = {len(formations) * len(modes) * len(seed_list)} runs"
+        f"{n_maps} map(s) x {len(formations)} formation(s) x {len(modes)} fusion mode(s) x "
+        f"{len(seed_list)} seed(s) ({seeds}) = "
+        f"{n_maps * len(formations) * len(modes) * len(seed_list)} runs"
     )
 
     def done(row: dict) -> None:
         console.print(
-            f"{row['formation']:>6} {row['fusion']:>7} seed {row['seed']:>4}: mean error "
-            f"{fmt(row['mean_error_m'])} m, lost {row['lost_robots']}, converged "
+            f"{row['map']} {row['formation']:>6} {row['fusion']:>7} seed {row['seed']:>4}: "
+            f"mean error {fmt(row['mean_error_m'])} m, lost {row['lost_robots']}, converged "
             f"{row['converged_count']}/{row['n_robots']} ({row['wall_time_s']} s)"
         )
 
-    run_experiment(base, seed_list, modes, formations, out, jobs=jobs, on_done=done)
+    run_experiment(base, seed_list, modes, formations, out, jobs=jobs, on_done=done, maps=maps)
     console.print((out / "results.md").read_text(encoding="utf-8"))
     console.print(f"wrote {out / 'results.csv'} and {out / 'results.md'}")
+
+
+def _experiment_maps(map_paths: str | None, models: str | None):
+    """[(label, map path, model path or None)] of --map / --model (None without --map); the label
+    is the map file's stem. Exits with code 2 on a missing file or a --model count that does not
+    match."""
+    if map_paths is None:
+        if models is not None:
+            raise _fail("--model needs --map (or set model_path in --config)")
+        return None
+    paths = [Path(p.strip()) for p in map_paths.split(",") if p.strip()]
+    model_list = [Path(p.strip()) for p in models.split(",") if p.strip()] if models else []
+    if not paths:
+        raise _fail(f"--map {map_paths!r}: no map file")
+    if model_list and len(model_list) != len(paths):
+        raise _fail(f"--model: {len(model_list)} model(s) for {len(paths)} map(s)")
+    for path in paths:
+        need_file(path, "map file")
+    for path in model_list:
+        need_file(path, "model file")
+    labels = [path.stem for path in paths]
+    if len(set(labels)) != len(labels):
+        raise _fail(f"--map: two maps share a file name ({', '.join(labels)})")
+    return [
+        (label, str(path), str(model_list[k]) if model_list else None)
+        for k, (label, path) in enumerate(zip(labels, paths))
+    ]
 
 
 def register(app: typer.Typer) -> None:

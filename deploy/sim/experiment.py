@@ -1,9 +1,10 @@
-"""Experiment matrix: formations x fusion modes x seeds -> results.csv, results.md.
+"""Experiment matrix: maps x formations x fusion modes x seeds -> results.csv, results.md.
 
 Each run is ``run_in_process`` on ``base.with_formation(formation).replace(seed=s,
-agent.fusion.mode=f)``, with its own folder ``<out>/<formation>/<fusion>_seed<s>/`` (run.mcap,
-metrics.json). Runs are independent, so they can go to a process pool (``spawn`` start method: no
-forked torch or zenoh state).
+agent.fusion.mode=f)`` (with the map's map_path and model_path when maps are given), with its own
+folder ``<out>/[<map>/]<formation>/<fusion>_seed<s>/`` (run.mcap, metrics.json). The table has one
+block of rows per map ("default" = the base config's own map). Runs are independent, so they can
+go to a process pool (``spawn`` start method: no forked torch or zenoh state).
 
 Formations are the presets of world.config.FORMATION_PRESETS (line | spread | split). Seeds: tune
 on seeds < 1000, report on seeds >= 1000 (README). Per cell (formation, fusion) the table gives the
@@ -27,6 +28,7 @@ from deploy.runs.metrics import fmt, write_metrics
 from world.config import FORMATION_PRESETS
 
 CSV_COLUMNS = (
+    "map",
     "formation",
     "fusion",
     "seed",
@@ -93,7 +95,7 @@ def t_interval_95(values: list[float]) -> tuple[float, float] | None:
     return mean, t * statistics.stdev(values) / math.sqrt(len(values))
 
 
-def run_one(config: RunConfig, run_dir: str, formation: str) -> dict:
+def run_one(config: RunConfig, run_dir: str, formation: str, map_label: str = "default") -> dict:
     """One run of the matrix (top-level so a spawned worker can call it); returns its CSV row."""
     # lazy import: loads cv2, mcap only when needed
     from deploy.sim.in_process import run_in_process
@@ -104,6 +106,7 @@ def run_one(config: RunConfig, run_dir: str, formation: str) -> dict:
     metrics = write_metrics(log, Path(run_dir) / "metrics.json")
     times = metrics["convergence_times_s"]
     return {
+        "map": map_label,
         "formation": formation,
         "fusion": metrics["fusion"],
         "seed": metrics["seed"],
@@ -132,8 +135,12 @@ def run_experiment(
     out_dir: str | Path,
     jobs: int = 1,
     on_done=None,
+    maps: list[tuple[str, str, str | None]] | None = None,
 ) -> list[dict]:
-    """Run the matrix, write results.csv and results.md in out_dir; returns the rows."""
+    """Run the matrix, write results.csv and results.md in out_dir; returns the rows.
+
+    ``maps``: (label, map_path, model_path or None = the base config's) per map; None = the base
+    config's map alone, labelled "default", in the folders of a one-map experiment."""
     if jobs < 1:
         raise ConfigError(f"jobs must be >= 1, got {jobs}")
     if not seeds:
@@ -141,19 +148,37 @@ def run_experiment(
     unknown = [f for f in formations if f not in FORMATION_PRESETS]
     if unknown or not formations:
         raise ConfigError(f"unknown formation(s) {unknown} (known: {', '.join(FORMATION_PRESETS)})")
+    labels = [label for label, _, _ in maps or []]
+    if len(set(labels)) != len(labels):
+        raise ConfigError(f"map labels must be distinct, got {labels}")
     out = Path(out_dir)
-    shaped = {formation: base.with_formation(formation) for formation in formations}
+    targets = [("default", base, out)]
+    if maps:
+        targets = [
+            (
+                label,
+                base.replace(
+                    map_path=str(map_path),
+                    model_path=str(model) if model is not None else base.model_path,
+                ),
+                out / label,
+            )
+            for label, map_path, model in maps
+        ]
     plan = []  # seed-major: a matrix cut short still has every cell on the same whole seeds
     for seed in seeds:
-        for formation in formations:
-            for fusion in fusions:
-                plan.append(
-                    (
-                        shaped[formation].replace(seed=seed, **{"agent.fusion.mode": fusion}),
-                        str(out / formation / f"{fusion}_seed{seed}"),
-                        formation,
+        for label, config, folder in targets:
+            for formation in formations:
+                shaped = config.with_formation(formation)
+                for fusion in fusions:
+                    plan.append(
+                        (
+                            shaped.replace(seed=seed, **{"agent.fusion.mode": fusion}),
+                            str(folder / formation / f"{fusion}_seed{seed}"),
+                            formation,
+                            label,
+                        )
                     )
-                )
     out.mkdir(parents=True, exist_ok=True)
     rows = []
 
@@ -166,8 +191,8 @@ def run_experiment(
             on_done(row)
 
     if jobs == 1:
-        for config, run_dir, formation in plan:
-            finished(run_one(config, run_dir, formation))
+        for item in plan:
+            finished(run_one(*item))
     else:
         with ProcessPoolExecutor(
             max_workers=jobs, mp_context=multiprocessing.get_context("spawn")
@@ -182,10 +207,10 @@ def run_experiment(
 
 def _row_order(plan: list) -> callable:
     index = {
-        (formation, config.agent.fusion.mode, config.seed): k
-        for k, (config, _, formation) in enumerate(plan)
+        (label, formation, config.agent.fusion.mode, config.seed): k
+        for k, (config, _, formation, label) in enumerate(plan)
     }
-    return lambda row: index[(row["formation"], row["fusion"], row["seed"])]
+    return lambda row: index[(row["map"], row["formation"], row["fusion"], row["seed"])]
 
 
 def write_results(rows: list[dict], fusions: list[str], out_dir: Path) -> None:
@@ -197,9 +222,15 @@ def write_results(rows: list[dict], fusions: list[str], out_dir: Path) -> None:
     (out_dir / "results.md").write_text(results_markdown(rows, fusions), encoding="utf-8")
 
 
-def summarize(rows: list[dict], formation: str, fusion: str) -> dict:
+def summarize(rows: list[dict], formation: str, fusion: str, map_label: str = "default") -> dict:
     """One cell of the table (module docstring)."""
-    mine = [r for r in rows if r["fusion"] == fusion and r["formation"] == formation]
+    mine = [
+        r
+        for r in rows
+        if r["fusion"] == fusion
+        and r["formation"] == formation
+        and r.get("map", "default") == map_label
+    ]
 
     def values(key: str) -> list[float]:
         return [r[key] for r in mine if r[key] is not None]
@@ -211,6 +242,7 @@ def summarize(rows: list[dict], formation: str, fusion: str) -> dict:
     times = sorted(float(t) for r in mine for t in str(r["convergence_times_s"]).split(";") if t)
     median_time = statistics.median(times) if times else None
     return {
+        "map": map_label,
         "formation": formation,
         "fusion": fusion,
         "runs": len(mine),
@@ -236,6 +268,7 @@ def summarize(rows: list[dict], formation: str, fusion: str) -> dict:
 def results_markdown(rows: list[dict], fusions: list[str]) -> str:
     seeds = sorted({r["seed"] for r in rows})
     formations = list(dict.fromkeys(r["formation"] for r in rows))
+    maps = list(dict.fromkeys(r.get("map", "default") for r in rows))
     seed_text = (
         (
             f"{seeds[0]}-{seeds[-1]}"
@@ -260,20 +293,19 @@ def results_markdown(rows: list[dict], fusions: list[str]) -> str:
         "with the "
         "true position inside the estimate's 99 % ellipse.",
         "",
-        "| formation | fusion | runs | mean error [m] | median [m] | max final [m] | lost | "
+        "| map | formation | fusion | runs | mean error [m] | median [m] | max final [m] | lost | "
         "converged | "
         "converge [s] | single acc. | fused acc. | consistency |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
-    for formation in formations:
-        for fusion in fusions:
-            s = summarize(rows, formation, fusion)
-            if not s["runs"]:
-                continue
+    cells = [(m, f, u) for m in maps for f in formations for u in fusions]
+    for map_label, formation, fusion in cells:
+        s = summarize(rows, formation, fusion, map_label)
+        if s["runs"]:
             interval = s["mean_error_m"]
             mean_text = "n/a" if interval is None else f"{interval[0]:.2f} +- {interval[1]:.2f}"
             lines.append(
-                f"| {formation} | {fusion} | {s['runs']} | {mean_text} | "
+                f"| {map_label} | {formation} | {fusion} | {s['runs']} | {mean_text} | "
                 f"{fmt(s['median_error_m'])} | "
                 f"{fmt(s['max_final_error_m'])} | {s['lost_robots']}/{s['robots']} | "
                 f"{s['converged']}/{s['robots']} | "
