@@ -216,6 +216,26 @@ class InjectionConfig:
 
 
 @dataclass(frozen=True)
+class LandmarkInjectionConfig:
+    """Landmark-conditioned sensor resetting (agent/landmark_injection.py): when the vector names a
+    landmark the cloud does not explain, some particles are re-drawn where that landmark is on the
+    camera axis."""
+
+    max_fraction: float = 0.1  # at most this share of the particles per resampling; 0 = off
+    # the (calibrated) fused vector names landmark l when p_l >= this
+    min_probability: float = 0.5
+    # reset only while the cloud's weight on poses that see l is below this (scaled down to it)
+    support_mass: float = 0.05
+    min_distance_m: float = 1.0  # drawn poses are this far at least from the facade they face
+
+    def __post_init__(self) -> None:
+        check_number(self, "max_fraction", low=0.0, high=1.0)
+        check_number(self, "min_probability", low=0.0, high=1.0, low_open=True)
+        check_number(self, "support_mass", low=0.0, high=1.0, low_open=True)
+        check_number(self, "min_distance_m", low=0.0)
+
+
+@dataclass(frozen=True)
 class EstimatorConfig:
     """The pose estimate (agent/estimators.py): "cluster" = weighted mean of the dominant mode (a
     deviation
@@ -245,6 +265,7 @@ class FilterConfig:
     resampling: ResamplingConfig = field(default_factory=ResamplingConfig)
     roughening: RougheningConfig = field(default_factory=RougheningConfig)
     injection: InjectionConfig = field(default_factory=InjectionConfig)
+    landmark_injection: LandmarkInjectionConfig = field(default_factory=LandmarkInjectionConfig)
     estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
 
     def __post_init__(self) -> None:

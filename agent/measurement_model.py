@@ -94,17 +94,7 @@ class FacadeMeasurementModel:
         """log_likelihood for particles whose `view(particles)` is given (poses that do not move,
         such as the filter's reference poses, are cast once)."""
         m = self.city.n_landmarks
-        vector = check_probability_vector(probs, m, name="fused vector")
-        if self.class_weights is not None:
-            if self.class_weights.size != vector.size:
-                raise ValueError(
-                    f"fused vector has {vector.size} entries, the view calibration "
-                    f"{self.class_weights.size}"
-                )
-            # p(z | O = l) ~ p_l * w_l: the CNN's output corrected for its mistakes on the robots'
-            # own views (label shift + vector scaling, agent/classifier/calibration.py)
-            weighted = vector * self.class_weights
-            vector = weighted / weighted.sum()
+        vector = self.calibrated_vector(probs)
         floor = self.config.likelihood_floor
         mixed = (1.0 - floor) * vector + floor / vector.size
         log_mixed = np.log(np.maximum(mixed, 1e-300))
@@ -116,6 +106,22 @@ class FacadeMeasurementModel:
         # eq (20): w_k = w_{k-1} * p_l (tempered)
         log_like = self.config.likelihood_exponent * table[building]
         return np.where(free, log_like, self.config.outside_free_space_log_likelihood)
+
+    def calibrated_vector(self, probs: np.ndarray) -> np.ndarray:
+        """The fused vector as eq (20) uses it: checked, and weighted by the view calibration
+        when there is one."""
+        vector = check_probability_vector(probs, self.city.n_landmarks, name="fused vector")
+        if self.class_weights is None:
+            return vector
+        if self.class_weights.size != vector.size:
+            raise ValueError(
+                f"fused vector has {vector.size} entries, the view calibration "
+                f"{self.class_weights.size}"
+            )
+        # p(z | O = l) ~ p_l * w_l: the CNN's output corrected for its mistakes on the robots'
+        # own views (label shift + vector scaling, agent/classifier/calibration.py)
+        weighted = vector * self.class_weights
+        return weighted / weighted.sum()
 
     def view(self, particles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(expected building id or -1 (N,), in free space (N,) bool) in one pass over the

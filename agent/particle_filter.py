@@ -10,6 +10,9 @@ Assembled from parts, each with one job and replaceable (Stone Soup style), by
                                                 (SystematicResampler alone when kld_max_factor = 1)
   roughening        agent/resampling.py         Roughening.roughen
   injector          agent/injection.py          AugmentedMCLInjector (fraction, inject)
+  landmark reset    agent/landmark_injection.py LandmarkConditionedInjector (named_landmark,
+                                                fraction, poses): sensor resetting
+  start             agent/start.py              StartPrior.sample (initialize)
   estimator         agent/estimators.py         ClusterEstimator | MeanEstimator (eq 21)
 
 Robustness beyond the paper (each a documented FilterConfig number):
@@ -53,6 +56,7 @@ import numpy as np
 from agent.config import FilterConfig, StartConfig
 from agent.estimators import make_estimator
 from agent.injection import AugmentedMCLInjector
+from agent.landmark_injection import LandmarkConditionedInjector
 from agent.measurement_model import FacadeMeasurementModel, MagnetometerModel
 from agent.motion_model import UnicycleMotionModel
 from agent.resampling import (
@@ -90,6 +94,7 @@ class ParticleFilter:
         injector: AugmentedMCLInjector,
         estimator,
         magnetometer: MagnetometerModel | None = None,
+        landmark_injector: LandmarkConditionedInjector | None = None,
     ) -> None:
         """The parts as given; `initial_particles` (>= n_particles) are drawn by initialize_global,
         and
@@ -102,6 +107,7 @@ class ParticleFilter:
         self.resampler = resampler
         self.roughening = roughening
         self.injector = injector
+        self.landmark_injector = landmark_injector
         self.estimator = estimator
         self.initial_particles = int(initial_particles)
         self.n_reference_poses = int(n_reference_poses)
@@ -110,7 +116,8 @@ class ParticleFilter:
         self.log_weights = np.full(n, -np.log(n))
         self.reference_poses = np.zeros((0, 3))
         self._reference_view = (np.zeros(0, dtype=np.int64), np.zeros(0, dtype=bool))
-        self.stats = {"resampled": 0, "injected": 0, "weight_resets": 0}
+        self.stats = {"resampled": 0, "injected": 0, "landmark_injected": 0, "weight_resets": 0}
+        self._reset_landmark: tuple[int, float] | None = None  # (landmark, fraction) of update()
         self.last_view_log_ratio = 0.0  # of the last update (see _view_log_ratio)
         self._yaw_from_first_measurement = False  # set by initialize_global (see update)
         self._last_yaw_rad: float | None = None  # last measured yaw (magnetometer on)
@@ -151,6 +158,9 @@ class ParticleFilter:
             injector=AugmentedMCLInjector(cfg.injection),
             estimator=make_estimator(city.bounds, cfg.estimator),
             magnetometer=magnetometer,
+            landmark_injector=LandmarkConditionedInjector(
+                city, cfg.landmark_injection, cfg.measurement.camera_range_m
+            ),
         )
 
     # ---- initialisation -------------------------------------------------------------------
@@ -186,14 +196,19 @@ class ParticleFilter:
         probs: np.ndarray,
         yaw_rad: float | None = None,
         extra_log_likelihood: np.ndarray | None = None,
+        resetting: bool = True,
     ) -> None:
         """eqs (18)-(20) with the fused vector; optional magnetometer term; ESS resampling +
         injection.
 
         ``extra_log_likelihood`` (N,): a further finite per-particle term (the range likelihood of
-        fusion mode "coop", agent/cooperation.py), added to the landmark term.
+        fusion mode "coop", agent/cooperation.py), added to the landmark term. ``resetting``:
+        whether landmark-conditioned resetting may act on this update (agent/landmark_injection.py;
+        the pipeline allows it while the robot is global or lost, never while it is tracking).
         """
-        log_like = self.measurement_model.log_likelihood(self.particles, probs)
+        view = self.measurement_model.view(self.particles)
+        log_like = self.measurement_model.log_likelihood_of_view(view, probs)
+        self._reset_landmark = self._landmark_reset(view, probs) if resetting else None
         self.last_view_log_ratio = self._view_log_ratio(log_like, probs)  # landmark term only
         if self.injector.enabled:
             self.injector.track(self.last_view_log_ratio)
@@ -223,11 +238,27 @@ class ParticleFilter:
             self.stats["weight_resets"] += 1
         self.log_weights = normalise_log_weights(log_posterior)  # all -inf -> uniform
         inject_fraction = self.injector.fraction()
+        reset_fraction = 0.0 if self._reset_landmark is None else self._reset_landmark[1]
         if (
             self.resampler.needs_resampling(self.log_weights)
-            or inject_fraction * len(self.particles) >= 1.0
+            or max(inject_fraction, reset_fraction) * len(self.particles) >= 1.0
         ):
             self._resample(inject_fraction)
+
+    def _landmark_reset(self, view, probs: np.ndarray) -> tuple[int, float] | None:
+        """(landmark, fraction) to reset at this update's resampling (agent/landmark_injection.py):
+        the landmark the calibrated vector names and the cloud's prior weight on poses that see
+        it; None when the vector names none or the cloud explains it."""
+        injector = self.landmark_injector
+        if injector is None or not injector.enabled:
+            return None
+        landmark = injector.named_landmark(self.measurement_model.calibrated_vector(probs))
+        if landmark is None:
+            return None
+        building, free = view
+        mass = float(np.sum(np.exp(self.log_weights)[(building == landmark) & free]))
+        fraction = injector.fraction(mass)
+        return (landmark, fraction) if fraction > 0 else None
 
     def _view_log_ratio(self, log_like: np.ndarray, probs: np.ndarray) -> float:
         """log(weighted mean likelihood of the cloud / mean likelihood of random free-space
@@ -257,8 +288,29 @@ class ParticleFilter:
         self.stats["injected"] += self.injector.inject(
             particles, inject_fraction, self.rng, self._injection_poses
         )
+        if self._reset_landmark is not None:
+            self.stats["landmark_injected"] += self._reset_to_landmark(particles)
         self.particles, self.log_weights = particles, log_weights
         self.stats["resampled"] += 1
+
+    def _reset_to_landmark(self, particles: np.ndarray) -> int:
+        """Replace Binomial(N, fraction) random rows of `particles` (in place) by poses that see
+        the landmark of this update (sensor resetting); returns how many."""
+        landmark, fraction = self._reset_landmark
+        n = len(particles)
+        wanted = int(self.rng.binomial(n, fraction))
+        yaw = self._last_yaw_rad if self.magnetometer is not None else None
+        poses = self.landmark_injector.poses(
+            landmark,
+            wanted,
+            yaw,
+            lambda m: self.magnetometer.sample(yaw, m, self.rng),
+            self.measurement_model.view,
+            self.rng,
+        )
+        if len(poses):
+            particles[self.rng.choice(n, len(poses), replace=False)] = poses
+        return len(poses)
 
     def insert_poses(self, poses: np.ndarray) -> int:
         """Replace randomly chosen particles by `poses` (those in free space), at the mean weight.

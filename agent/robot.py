@@ -241,9 +241,13 @@ class RobotPipeline:
             if ranged and exponent > 0
             else None
         )
+        # eqs (18)-(20) (+ range term); landmark-conditioned resetting while global or lost
         self.filter.update(
-            fused, yaw_rad=yaw, extra_log_likelihood=extra
-        )  # eqs (18)-(20) (+ range term)
+            fused,
+            yaw_rad=yaw,
+            extra_log_likelihood=extra,
+            resetting=self.monitor.status != "tracking",
+        )
         pose, covariance = self.filter.estimate()  # eq (21)
         covariance = covariance.copy()
         floor = self.config.recovery.covariance_floor_m2

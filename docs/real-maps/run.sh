@@ -1,0 +1,57 @@
+#!/bin/bash
+# The real-map evaluation of docs/real-maps.md, from the repository root, re-runnable unchanged
+# with a new classifier (the models are made by `swarm classifier dataset` + `train`: replace
+# those two steps by the new pipeline and run the rest as it is).
+#
+#   bash docs/real-maps/run.sh [maps|models|eval|big|all]     (default: all)
+#
+# Output: runs/real-maps/{global,pose}/results.md (both maps, single / coop / oracle, seeds
+# 3100-3109, 5 robots, 400 steps), runs/real-maps/big/results.md (every fusion mode to the end on
+# the 1 x 2 km full import and on a 10,000-building 5 km synthetic city). Long: about 2.5 min of
+# one core per 400-step run; --jobs 2 under nice on this 2-core machine.
+set -euo pipefail
+what=${1:-all}
+JOBS=${JOBS:-2}
+SEEDS=${SEEDS:-3100-3109}
+MAPS=runs/helsinki-map.json,runs/kotka-map.json
+MODELS=runs/helsinki-cnn.pt,runs/kotka-cnn.pt
+mkdir -p runs/real-maps
+
+if [[ $what == maps || $what == all ]]; then
+  swarm map import tests/fixtures/osm/helsinki_centre.geojson --out runs/helsinki-map.json \
+    --landmarks 24 --crop=-300,-650,400,50 --clearance-m 5
+  swarm map import tests/fixtures/osm/kotka_district.geojson --out runs/kotka-map.json \
+    --landmarks 24 --crop=-470,-80,230,620 --clearance-m 5
+  # the whole 1.0 x 2.1 km extract, no crop
+  swarm map import tests/fixtures/osm/kotka_district.geojson --out runs/kotka-full.json --landmarks 24
+  python -c "import json; from deploy.bench.map_import import synthetic_osm; \
+json.dump(synthetic_osm(10000, 5000.0), open('runs/synth5km.geojson', 'w'))"
+  swarm map import runs/synth5km.geojson --out runs/synth5km-map.json --landmarks 24
+fi
+
+if [[ $what == models || $what == all ]]; then
+  # a model's card is <model>.json: keep model names apart from map names
+  for name in helsinki kotka; do
+    swarm classifier dataset --map runs/$name-map.json --out runs/$name-data
+    swarm classifier train --data runs/$name-data --map runs/$name-map.json --out runs/$name-cnn.pt
+  done
+  for name in kotka-full synth5km; do
+    map=runs/$name.json; [[ -f $map ]] || map=runs/$name-map.json
+    swarm classifier dataset --map $map --out runs/$name-data --per-class 40
+    swarm classifier train --data runs/$name-data --map $map --out runs/$name-cnn.pt
+  done
+fi
+
+if [[ $what == eval || $what == all ]]; then
+  nice -n 10 swarm experiment --map $MAPS --model $MODELS --seeds $SEEDS \
+    --fusion single,coop,oracle --jobs $JOBS --out runs/real-maps/global
+  nice -n 10 swarm experiment --map $MAPS --model $MODELS --seeds $SEEDS \
+    --fusion single,coop,oracle --initial-pose formation --initial-sigma 10,0.2 \
+    --jobs $JOBS --out runs/real-maps/pose
+fi
+
+if [[ $what == big || $what == all ]]; then
+  nice -n 10 swarm experiment --map runs/kotka-full.json,runs/synth5km-map.json \
+    --model runs/kotka-full-cnn.pt,runs/synth5km-cnn.pt --seeds 3190 \
+    --fusion single,nbc,wnbc,coop,oracle --jobs $JOBS --out runs/real-maps/big
+fi

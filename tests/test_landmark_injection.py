@@ -1,0 +1,92 @@
+"""Landmark-conditioned sensor resetting (agent/landmark_injection.py) on hand-built maps."""
+
+import numpy as np
+import pytest
+
+from agent.config import FilterConfig, LandmarkInjectionConfig
+from agent.landmark_injection import LandmarkConditionedInjector
+from agent.particle_filter import ParticleFilter
+
+
+def _filter(city, **landmark):
+    config = FilterConfig(n_particles=500, landmark_injection=LandmarkInjectionConfig(**landmark))
+    pf = ParticleFilter.from_config(city, config, np.random.default_rng(4))
+    pf.initialize_global()
+    return pf
+
+
+def _poses(pf, landmark, n, yaw):
+    return pf.landmark_injector.poses(
+        landmark,
+        n,
+        yaw,
+        lambda m: pf.magnetometer.sample(yaw, m, pf.rng),
+        pf.measurement_model.view,
+        pf.rng,
+    )
+
+
+def test_drawn_poses_see_the_landmark_behind_the_occluder(row_city):
+    """Building 1 stands right behind building 0 (row_city): facing +x, its west facade is seen
+    only from the 5 m gap between them (or from beside building 0), never through building 0."""
+    pf = _filter(row_city)
+    poses = _poses(pf, 1, 300, 0.0)
+    # most candidates fall behind building 0 (occluded) or off the map: up to 300, not always
+    assert 150 <= len(poses) <= 300
+    seen, free = pf.measurement_model.view(poses)
+    assert np.all(seen == 1) and np.all(free)
+    behind_row = (poses[:, 0] < 10.0) & (np.abs(poses[:, 1]) < 4.9)
+    assert not behind_row.any()  # occluded by building 0: never drawn there
+    in_gap = (poses[:, 0] > 20.0) & (poses[:, 0] < 25.0)
+    assert in_gap.mean() > 0.2
+    assert np.all(np.abs(np.angle(np.exp(1j * poses[:, 2]))) < 0.4)  # about the measured yaw
+
+
+def test_facades_turned_away_are_never_chosen(row_city):
+    """Facing -x, building 0's west facade (x = 10) faces away: only its east face, seen from the
+    gap, and its north / south faces at grazing angles are left; none of the poses sees it from
+    the west."""
+    pf = _filter(row_city)
+    poses = _poses(pf, 0, 200, np.pi)
+    seen, _ = pf.measurement_model.view(poses)
+    assert np.all(seen == 0)
+    assert not np.any(poses[:, 0] < 10.0)
+
+
+def test_fraction_and_naming(row_city):
+    injector = LandmarkConditionedInjector(
+        row_city, LandmarkInjectionConfig(max_fraction=0.2, support_mass=0.1), 40.0
+    )
+    assert injector.fraction(0.0) == pytest.approx(0.2)
+    assert injector.fraction(0.05) == pytest.approx(0.1)
+    assert injector.fraction(0.1) == 0.0 and injector.fraction(0.9) == 0.0
+    assert injector.named_landmark(np.array([0.3, 0.7])) == 1
+    assert injector.named_landmark(np.array([0.55, 0.45])) == 0
+    assert injector.named_landmark(np.array([0.4, 0.3, 0.3])) is None  # not confident
+    off = LandmarkConditionedInjector(row_city, LandmarkInjectionConfig(max_fraction=0.0), 40.0)
+    assert off.named_landmark(np.array([0.0, 1.0])) is None and off.fraction(0.0) == 0.0
+
+
+def test_a_cloud_that_explains_the_view_is_not_reset(row_city):
+    pf = _filter(row_city)
+    pf.particles = np.tile([22.0, 0.0, 0.0], (len(pf.particles), 1))  # in the gap, facing 1
+    pf.log_weights = np.full(len(pf.particles), -np.log(len(pf.particles)))
+    pf._yaw_from_first_measurement = False
+    pf.update(np.array([0.02, 0.98]), yaw_rad=0.0)
+    assert pf.stats["landmark_injected"] == 0
+
+
+def test_a_cloud_elsewhere_is_reset_towards_the_named_landmark(row_city):
+    pf = _filter(row_city, max_fraction=0.3)
+    n = len(pf.particles)
+    pf.particles = np.tile([-15.0, 15.0, 0.0], (n, 1))  # a corner that sees nothing at +x
+    pf.log_weights = np.full(n, -np.log(n))
+    pf._yaw_from_first_measurement = False
+    pf.update(np.array([0.02, 0.98]), yaw_rad=0.0)
+    injected = pf.stats["landmark_injected"]
+    after = len(pf.particles)  # KLD-sampling keeps n_particles of a one-pose cloud
+    assert after == 500 and 0.15 * after < injected <= 0.4 * after
+    # particles not merely roughened: the reset ones (and the few uniform augmented-MCL ones)
+    moved = np.hypot(pf.particles[:, 0] + 15.0, pf.particles[:, 1] - 15.0) > 2.0
+    seen, _ = pf.measurement_model.view(pf.particles[moved])
+    assert injected <= np.sum(seen == 1) <= moved.sum() <= injected + pf.stats["injected"]
