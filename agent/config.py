@@ -206,6 +206,12 @@ class InjectionConfig:
     )
     min_score: float = 1.0  # smoothed likelihood / random-pose likelihood below this -> inject
     reference_poses: int = 256  # free-space poses that give the "random guess" likelihood scale
+    # a view the (calibrated) vector reads as "none" neither moves w_slow / w_fast nor injects: on
+    # a real map most views show no landmark, and a long stretch of them looked like a divergence
+    # (w_fast fell to the none views' score while w_slow kept the landmark views'): Helsinki,
+    # oracle, tuning seed 1, 100 "none" steps of 5 % uniform particles per resampling, then a
+    # 700 m jump of every robot (docs/real-maps.md)
+    skip_none_views: bool = True
 
     def __post_init__(self) -> None:
         check_number(self, "alpha_slow", low=0.0, high=1.0)

@@ -24,6 +24,7 @@ class AugmentedMCLInjector:
         self.alpha_fast = config.alpha_fast
         self.max_fraction = config.max_fraction
         self.min_score = config.min_score
+        self.skip_none_views = config.skip_none_views
         self.reset()
 
     @property

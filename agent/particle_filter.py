@@ -208,9 +208,14 @@ class ParticleFilter:
         """
         view = self.measurement_model.view(self.particles)
         log_like = self.measurement_model.log_likelihood_of_view(view, probs)
-        self._reset_landmark = self._landmark_reset(view, probs) if resetting else None
+        vector = self.measurement_model.calibrated_vector(probs)
+        self._reset_landmark = self._landmark_reset(view, vector) if resetting else None
         self.last_view_log_ratio = self._view_log_ratio(log_like, probs)  # landmark term only
-        if self.injector.enabled:
+        # augmented MCL counts views that show a landmark (all views with skip_none_views off)
+        counted = (
+            not self.injector.skip_none_views or int(np.argmax(vector)) < self.city.n_landmarks
+        )
+        if self.injector.enabled and counted:
             self.injector.track(self.last_view_log_ratio)
         if extra_log_likelihood is not None:
             extra = np.asarray(extra_log_likelihood, dtype=np.float64)
@@ -237,7 +242,7 @@ class ParticleFilter:
         if not np.isfinite(log_posterior).any():  # cannot happen with finite likelihoods
             self.stats["weight_resets"] += 1
         self.log_weights = normalise_log_weights(log_posterior)  # all -inf -> uniform
-        inject_fraction = self.injector.fraction()
+        inject_fraction = self.injector.fraction() if counted else 0.0
         reset_fraction = 0.0 if self._reset_landmark is None else self._reset_landmark[1]
         if (
             self.resampler.needs_resampling(self.log_weights)
@@ -245,14 +250,14 @@ class ParticleFilter:
         ):
             self._resample(inject_fraction)
 
-    def _landmark_reset(self, view, probs: np.ndarray) -> tuple[int, float] | None:
+    def _landmark_reset(self, view, vector: np.ndarray) -> tuple[int, float] | None:
         """(landmark, fraction) to reset at this update's resampling (agent/landmark_injection.py):
-        the landmark the calibrated vector names and the cloud's prior weight on poses that see
+        the landmark the calibrated `vector` names and the cloud's prior weight on poses that see
         it; None when the vector names none or the cloud explains it."""
         injector = self.landmark_injector
         if injector is None or not injector.enabled:
             return None
-        landmark = injector.named_landmark(self.measurement_model.calibrated_vector(probs))
+        landmark = injector.named_landmark(vector)
         if landmark is None:
             return None
         building, free = view

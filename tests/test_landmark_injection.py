@@ -3,9 +3,10 @@
 import numpy as np
 import pytest
 
-from agent.config import FilterConfig, LandmarkInjectionConfig
+from agent.config import FilterConfig, InjectionConfig, LandmarkInjectionConfig, StartConfig
 from agent.landmark_injection import LandmarkConditionedInjector
 from agent.particle_filter import ParticleFilter
+from agent.start import StartPrior
 
 
 def _filter(city, **landmark):
@@ -90,3 +91,20 @@ def test_a_cloud_elsewhere_is_reset_towards_the_named_landmark(row_city):
     moved = np.hypot(pf.particles[:, 0] + 15.0, pf.particles[:, 1] - 15.0) > 2.0
     seen, _ = pf.measurement_model.view(pf.particles[moved])
     assert injected <= np.sum(seen == 1) <= moved.sum() <= injected + pf.stats["injected"]
+
+
+@pytest.mark.parametrize("skip", [True, False])
+def test_a_stretch_of_none_views_injects_nothing(row_city, skip):
+    """Augmented MCL after landmark views: 40 "none" views in a row look like a divergence to
+    w_fast / w_slow (the none views' score is lower), unless none views are skipped."""
+    config = FilterConfig(n_particles=300, injection=InjectionConfig(skip_none_views=skip))
+    pf = ParticleFilter.from_config(row_city, config, np.random.default_rng(1))
+    start = StartConfig(kind="pose", pose=(22.0, 0.0, 0.0), sigma_xy_m=0.5, sigma_yaw_rad=0.05)
+    pf.initialize(StartPrior(start))  # in the gap, facing building 1
+    landmark, none = np.array([0.01, 0.97, 0.02]), np.array([0.01, 0.01, 0.98])
+    for _ in range(20):
+        pf.update(landmark, yaw_rad=0.0)
+    before = pf.stats["injected"]
+    for _ in range(40):
+        pf.update(none, yaw_rad=0.0)
+    assert (pf.stats["injected"] == before) == skip
