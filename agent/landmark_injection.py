@@ -21,8 +21,11 @@ range <= R, so the kept poses are uniform over {x : the axis at yaw first hits l
 model p(x | "I see l") up to its constant. The fraction is
 max_fraction * (1 - mass_l / support_mass): none once the cloud already explains the view
 (a converged robot looking at l is never reset), all of max_fraction when no particle sees l.
-"None" views are evidence in the measurement model itself (agent/measurement_model.py: a
-particle expecting a landmark is weighted by p(none)), not a reason to reset.
+Resetting acts while the robot is lost, or global without an initial pose (the pipeline's rule,
+agent/robot.py): reset poses ignore the prior, so a robot told where it starts is reset only once
+it is lost, and a robot that is tracking never. "None" views are evidence in the measurement
+model itself (agent/measurement_model.py: a particle expecting a landmark is weighted by
+p(none)), not a reason to reset.
 """
 
 from __future__ import annotations

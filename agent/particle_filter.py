@@ -204,7 +204,7 @@ class ParticleFilter:
         ``extra_log_likelihood`` (N,): a further finite per-particle term (the range likelihood of
         fusion mode "coop", agent/cooperation.py), added to the landmark term. ``resetting``:
         whether landmark-conditioned resetting may act on this update (agent/landmark_injection.py;
-        the pipeline allows it while the robot is global or lost, never while it is tracking).
+        the pipeline allows it while the robot is lost, or global without an initial pose).
         """
         view = self.measurement_model.view(self.particles)
         log_like = self.measurement_model.log_likelihood_of_view(view, probs)

@@ -241,12 +241,15 @@ class RobotPipeline:
             if ranged and exponent > 0
             else None
         )
-        # eqs (18)-(20) (+ range term); landmark-conditioned resetting while global or lost
+        # eqs (18)-(20) (+ range term); landmark-conditioned resetting while lost, or while
+        # global unless the user gave an initial pose (resets ignore that prior: a misread view
+        # would open modes far from where the robot was said to be)
+        status = self.monitor.status
         self.filter.update(
             fused,
             yaw_rad=yaw,
             extra_log_likelihood=extra,
-            resetting=self.monitor.status != "tracking",
+            resetting=status == "lost" or (status == "global" and self.start.kind != "pose"),
         )
         pose, covariance = self.filter.estimate()  # eq (21)
         covariance = covariance.copy()

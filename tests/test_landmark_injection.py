@@ -108,3 +108,37 @@ def test_a_stretch_of_none_views_injects_nothing(row_city, skip):
     for _ in range(40):
         pf.update(none, yaw_rad=0.0)
     assert (pf.stats["injected"] == before) == skip
+
+
+@pytest.mark.parametrize(
+    "start, status, allowed",
+    [
+        (StartConfig(), "global", True),
+        (StartConfig(), "tracking", False),
+        (StartConfig(), "lost", True),
+        (StartConfig(kind="pose", pose=(-15.0, 15.0, 0.0)), "global", False),
+        (StartConfig(kind="pose", pose=(-15.0, 15.0, 0.0)), "lost", True),
+    ],
+)
+def test_the_pipeline_resets_only_while_global_or_lost(row_city, start, status, allowed):
+    """Resetting ignores the start prior, so a robot given an initial pose resets only once
+    lost; no robot resets while tracking."""
+    from fakes import FakeClassifier
+
+    from agent.config import AgentConfig
+    from agent.robot import RobotPipeline
+    from world.env import Observation
+
+    class TwoLandmarks(FakeClassifier):
+        n_classes = 3
+
+    config = AgentConfig(filter=FilterConfig(n_particles=50), start=start)
+    pipeline = RobotPipeline(0, row_city, config, TwoLandmarks(), 0, 0.5, 6.0)
+    seen = []
+    update = pipeline.filter.update
+    pipeline.filter.update = lambda *a, **k: (seen.append(k["resetting"]), update(*a, **k))
+    pipeline.monitor.status = status
+    image = np.zeros((48, 64, 3), dtype=np.uint8)
+    state = pipeline.begin_step(Observation(0, 0, 0.0, image, 0.0, 0.0, 0.0, ()))
+    pipeline.finish_step(state)
+    assert seen == [allowed]
