@@ -35,11 +35,21 @@ if [[ $what == models || $what == all ]]; then
     swarm classifier dataset --map runs/$name-map.json --out runs/$name-data
     swarm classifier train --data runs/$name-data --map runs/$name-map.json --out runs/$name-cnn.pt
   done
-  for name in kotka-full synth5km; do
-    map=runs/$name.json; [[ -f $map ]] || map=runs/$name-map.json
-    swarm classifier dataset --map $map --out runs/$name-data --per-class 40
-    swarm classifier train --data runs/$name-data --map $map --out runs/$name-cnn.pt
-  done
+  swarm classifier dataset --map runs/kotka-full.json --out runs/kotka-full-data --per-class 40
+  swarm classifier train --data runs/kotka-full-data --map runs/kotka-full.json \
+    --out runs/kotka-full-cnn.pt
+  # the 5 km synthetic city only has to run to the end: an untrained CNN of the right shape
+  python - <<'PY'
+import torch
+from agent.classifier.dataset import class_names_for
+from agent.classifier.model import CnnArchitecture, LandmarkCnn, save_model
+from world.map_file import load_map
+city = load_map("runs/synth5km-map.json")
+names = class_names_for(city)
+torch.manual_seed(0)
+card = {"map_id": city.map_id, "map_name": city.name, "class_names": names}
+save_model(LandmarkCnn(CnnArchitecture(n_classes=len(names))), card, "runs/synth5km-cnn.pt")
+PY
 fi
 
 if [[ $what == eval || $what == all ]]; then
