@@ -146,3 +146,18 @@ def test_cli_and_toml_give_the_same_start(tmp_path):
     from_toml = build_config(toml, None, None, None, None, None, None, None)
     assert from_cli == from_toml
     assert RunConfig().agent.start.kind == "global"  # the default stays the global start
+
+
+def test_start_config_round_trips_through_toml(tmp_path):
+    """swarm run hands the config to every agent as TOML: the start must come back equal."""
+    from deploy.config import load_config, write_config
+
+    for start in (
+        {"kind": "pose", "pose": [1.0, 2.0, 0.5], "sigma_xy_m": 3.0},
+        {"kind": "pose", "poses": [[1.0, 2.0, 0.5], [3.0, 4.0, -1.0]]},
+        {"kind": "pose", "pose_source": "formation"},
+        {"kind": "region", "region": [0.0, 0.0, 5.0, 0.0, 0.0, 5.0]},
+    ):
+        config = RunConfig().replace(**{"agent.start": start})
+        write_config(config, tmp_path / "c.toml")
+        assert load_config(tmp_path / "c.toml") == config
