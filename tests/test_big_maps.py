@@ -9,12 +9,13 @@ import numpy as np
 import pytest
 
 from agent.config import AgentConfig, FilterConfig, FusionConfig
-from agent.cooperation import MAX_BELIEF_VARIANCE_M2, BeliefSummary
+from agent.cooperation import BeliefSummary
 from agent.gossip import GossipEntry, GossipMessage, GossipState
 from agent.robot import RobotPipeline
 from deploy.bench.synthetic_city import wide_city
 from deploy.config import RunConfig
 from deploy.sim.in_process import run_in_process
+from world.checks import MAX_BELIEF_VARIANCE_M2
 from world.map_file import load_map, save_map
 
 

@@ -25,7 +25,6 @@ from deploy.cli.common import (
     check_start_on_map,
     fmt,
     need_file,
-    parse_seeds,
     prepare_run_folder,
     resolve_run,
     start_changes,
@@ -33,7 +32,7 @@ from deploy.cli.common import (
 )
 from deploy.cli.common import fail as _fail
 from deploy.cli.live_options import LiveOption, NoImagesOption, checked_live_port
-from deploy.config import ConfigError, RunConfig
+from deploy.config import ConfigError, RunConfig, parse_seeds
 from deploy.runs.run_folder import write_run_outputs
 from deploy.sim.experiment import run_experiment
 from deploy.viewer.live import LiveViewError
