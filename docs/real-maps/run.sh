@@ -13,6 +13,7 @@ set -euo pipefail
 what=${1:-all}
 JOBS=${JOBS:-2}
 SEEDS=${SEEDS:-3100-3109}
+BIG_STEPS=${BIG_STEPS:-400}
 MAPS=runs/helsinki-map.json,runs/kotka-map.json
 MODELS=runs/helsinki-cnn.pt,runs/kotka-cnn.pt
 mkdir -p runs/real-maps
@@ -35,20 +36,18 @@ if [[ $what == models || $what == all ]]; then
     swarm classifier dataset --map runs/$name-map.json --out runs/$name-data
     swarm classifier train --data runs/$name-data --map runs/$name-map.json --out runs/$name-cnn.pt
   done
-  swarm classifier dataset --map runs/kotka-full.json --out runs/kotka-full-data --per-class 40
-  swarm classifier train --data runs/kotka-full-data --map runs/kotka-full.json \
-    --out runs/kotka-full-cnn.pt
-  # the 5 km synthetic city only has to run to the end: an untrained CNN of the right shape
+  # the big maps only have to run to the end: an untrained CNN of the right shape for each
   python - <<'PY'
 import torch
 from agent.classifier.dataset import class_names_for
 from agent.classifier.model import CnnArchitecture, LandmarkCnn, save_model
 from world.map_file import load_map
-city = load_map("runs/synth5km-map.json")
-names = class_names_for(city)
-torch.manual_seed(0)
-card = {"map_id": city.map_id, "map_name": city.name, "class_names": names}
-save_model(LandmarkCnn(CnnArchitecture(n_classes=len(names))), card, "runs/synth5km-cnn.pt")
+for name in ("kotka-full", "synth5km"):
+    city = load_map(f"runs/{name}.json" if name == "kotka-full" else f"runs/{name}-map.json")
+    names = class_names_for(city)
+    torch.manual_seed(0)
+    card = {"map_id": city.map_id, "map_name": city.name, "class_names": names}
+    save_model(LandmarkCnn(CnnArchitecture(n_classes=len(names))), card, f"runs/{name}-cnn.pt")
 PY
 fi
 
@@ -62,6 +61,6 @@ fi
 
 if [[ $what == big || $what == all ]]; then
   nice -n 10 swarm experiment --map runs/kotka-full.json,runs/synth5km-map.json \
-    --model runs/kotka-full-cnn.pt,runs/synth5km-cnn.pt --seeds 3190 \
+    --model runs/kotka-full-cnn.pt,runs/synth5km-cnn.pt --seeds 3190 --steps $BIG_STEPS \
     --fusion single,nbc,wnbc,coop,oracle --jobs $JOBS --out runs/real-maps/big
 fi
