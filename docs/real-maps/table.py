@@ -6,8 +6,10 @@
 `cells`: runs (seeds), mean error over the second half (mean over seeds +- 95 % t-interval),
 robots with a final error <= 2 m (the issue's "converged"), robots converged by the project's
 definition (< 2 m over the last part of the run, deploy.runs.metrics), lost robots (final > 5 m),
-the worst final error and the median convergence time. A run that stopped (or is still running)
-has no metrics.json: `stopped` lists run folders (with a run.mcap) without one.
+the worst final error, the median convergence time and the landmarks passed (distinct true
+labels in any robot's view over the run, mean over runs; read from run.mcap). A run that
+stopped (or is still running) has no metrics.json: `stopped` lists run folders (with a run.mcap)
+without one.
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ import sys
 from collections import defaultdict
 from pathlib import Path
 
+from deploy.runs.recorder import read_recording
 from deploy.sim.experiment import t_interval_95
 
 FINAL_OK_M = 2.0
@@ -44,6 +47,11 @@ def _interval(values: list[float]) -> str:
     return "n/a" if result is None else f"{result[0]:.2f} +- {result[1]:.2f}"
 
 
+def _landmarks_passed(run: Path) -> int:
+    labels = read_recording(run / "run.mcap").true_labels
+    return len(set(labels[labels >= 0].tolist()))
+
+
 def cells(folders: list[Path]) -> None:
     groups: dict[tuple, list[dict]] = defaultdict(list)
     stopped: list[Path] = []
@@ -54,12 +62,13 @@ def cells(folders: list[Path]) -> None:
                 continue
             label = run.parent.parent.name if run.parent.parent != folder else "default"
             key = (label, run.parent.name, _start(metrics), metrics["fusion"])
-            groups[key].append(metrics)
+            groups[key].append({**metrics, "landmarks_passed": _landmarks_passed(run)})
     print(
         "| map | formation | start | fusion | runs (seeds) | steps | mean error 2nd half [m] |"
         " final <= 2 m | converged | lost (> 5 m) | max final [m] | median converge [s] |"
+        " landmarks passed |"
     )
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for (label, formation, start, fusion), runs in sorted(groups.items()):
         finals = [r["final_error_m"] for m in runs for r in m["robots"]]
         robots = len(finals)
@@ -74,7 +83,8 @@ def cells(folders: list[Path]) -> None:
             f"{ok}/{robots} | {sum(m['converged_count'] for m in runs)}/{robots} | "
             f"{sum(m['lost_robots'] for m in runs)}/{robots} | "
             f"{max(f for f in finals if f is not None):.2f} | "
-            f"{statistics.median(times) if times else 'n/a'} |"
+            f"{statistics.median(times) if times else 'n/a'} | "
+            f"{statistics.fmean(m['landmarks_passed'] for m in runs):.1f} |"
         )
     for run in stopped:
         print(f"stopped (no metrics.json): {run}")
