@@ -2,10 +2,10 @@
 (3, 3))`.
 
 `MeanEstimator`: eq (21), the weighted mean (circular mean for yaw). `ClusterEstimator` (the
-default,
-a documented deviation from eq 21): the weighted mean of the dominant mode only, so a multimodal
-cloud does not give a pose between its modes (inside a building). Either way the covariance is taken
-over the whole cloud about that pose (yaw residuals wrapped), so it shows the other modes.
+default, a documented deviation from eq 21): the weighted mean of the dominant mode only, so a
+multimodal cloud does not give a pose between its modes (inside a building). Either way the
+covariance is taken over the whole cloud about that pose (yaw residuals wrapped), so it shows the
+other modes.
 """
 
 from __future__ import annotations
