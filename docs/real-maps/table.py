@@ -7,7 +7,8 @@
 robots with a final error <= 2 m (the issue's "converged"), robots converged by the project's
 definition (< 2 m over the last part of the run, deploy.runs.metrics), lost robots (final > 5 m),
 the worst final error, the median convergence time and the landmarks passed (distinct true
-labels in any robot's view over the run, mean over runs; read from run.mcap). A run that
+labels in any robot's view over the run, mean over runs) and the fraction of robot-steps showing no
+landmark that the fused vector reads as one (both read from run.mcap). A run that
 stopped (or is still running) has no metrics.json: `stopped` lists run folders (with a run.mcap)
 without one.
 """
@@ -47,9 +48,22 @@ def _interval(values: list[float]) -> str:
     return "n/a" if result is None else f"{result[0]:.2f} +- {result[1]:.2f}"
 
 
-def _landmarks_passed(run: Path) -> int:
-    labels = read_recording(run / "run.mcap").true_labels
-    return len(set(labels[labels >= 0].tolist()))
+def _from_recording(run: Path) -> dict:
+    """Landmarks passed; robot-steps whose view shows no landmark, and those the fused vector
+    reads as one."""
+    log = read_recording(run / "run.mcap")
+    truth, fused = log.true_labels, log.fused_labels
+    none = truth < 0
+    return {
+        "landmarks_passed": len(set(truth[truth >= 0].tolist())),
+        "none_views": int(none.sum()),
+        "none_read_as_landmark": int(((fused >= 0) & none).sum()),
+    }
+
+
+def _share(runs: list[dict], part: str, whole: str) -> str:
+    total = sum(m[whole] for m in runs)
+    return f"{sum(m[part] for m in runs) / total:.2f}" if total else "n/a"
 
 
 def cells(folders: list[Path]) -> None:
@@ -62,13 +76,13 @@ def cells(folders: list[Path]) -> None:
                 continue
             label = run.parent.parent.name if run.parent.parent != folder else "default"
             key = (label, run.parent.name, _start(metrics), metrics["fusion"])
-            groups[key].append({**metrics, "landmarks_passed": _landmarks_passed(run)})
+            groups[key].append({**metrics, **_from_recording(run)})
     print(
         "| map | formation | start | fusion | runs (seeds) | steps | mean error 2nd half [m] |"
         " final <= 2 m | converged | lost (> 5 m) | max final [m] | median converge [s] |"
-        " landmarks passed |"
+        " landmarks passed | none views read as a landmark |"
     )
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for (label, formation, start, fusion), runs in sorted(groups.items()):
         finals = [r["final_error_m"] for m in runs for r in m["robots"]]
         robots = len(finals)
@@ -84,7 +98,8 @@ def cells(folders: list[Path]) -> None:
             f"{sum(m['lost_robots'] for m in runs)}/{robots} | "
             f"{max(f for f in finals if f is not None):.2f} | "
             f"{statistics.median(times) if times else 'n/a'} | "
-            f"{statistics.fmean(m['landmarks_passed'] for m in runs):.1f} |"
+            f"{statistics.fmean(m['landmarks_passed'] for m in runs):.1f} | "
+            f"{_share(runs, 'none_read_as_landmark', 'none_views')} |"
         )
     for run in stopped:
         print(f"stopped (no metrics.json): {run}")
