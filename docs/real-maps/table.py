@@ -6,9 +6,10 @@
 `cells`: runs (seeds), mean error over the second half (mean over seeds +- 95 % t-interval),
 robots with a final error <= 2 m (the issue's "converged"), robots converged by the project's
 definition (< 2 m over the last part of the run, deploy.runs.metrics), lost robots (final > 5 m),
-the worst final error, the median convergence time and the landmarks passed (distinct true
-labels in any robot's view over the run, mean over runs) and the fraction of robot-steps showing no
-landmark that the fused vector reads as one (both read from run.mcap). A run that
+the worst final error, the median convergence time (deploy.runs.metrics: from the first step
+after which the error stays < 2 m; robots without one left out), the landmarks passed (distinct
+true labels in any robot's view over the run, mean over runs) and the fraction of robot-steps
+showing no landmark that the fused vector reads as one (both read from run.mcap). A run that
 stopped (or is still running) has no metrics.json: `stopped` lists run folders (with a run.mcap)
 without one.
 """
@@ -79,8 +80,9 @@ def cells(folders: list[Path]) -> None:
             groups[key].append({**metrics, **_from_recording(run)})
     print(
         "| map | formation | start | fusion | runs (seeds) | steps | mean error 2nd half [m] |"
-        " final <= 2 m | converged | lost (> 5 m) | max final [m] | median converge [s] |"
-        " landmarks passed | none views read as a landmark |"
+        " final <= 2 m | converged | lost (> 5 m) | max final [m] |"
+        " median converge [s] (robots with one) | landmarks passed |"
+        " none views read as a landmark |"
     )
     print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for (label, formation, start, fusion), runs in sorted(groups.items()):
