@@ -207,6 +207,12 @@ class InjectionConfig:
     max_fraction: float = 0.05
     min_score: float = 1.0  # smoothed likelihood / random-pose likelihood below this -> inject
     reference_poses: int = 256  # free-space poses that give the "random guess" likelihood scale
+    # a view the (calibrated) vector reads as "none" neither moves w_slow / w_fast nor injects: on
+    # a real map most views show no landmark, and a long stretch of them looked like a divergence
+    # (w_fast fell to the none views' score while w_slow kept the landmark views'): Helsinki,
+    # oracle, tuning seed 1, 100 "none" steps of 5 % uniform particles per resampling, then a
+    # 700 m jump of every robot (docs/real-maps.md)
+    skip_none_views: bool = True
 
     def __post_init__(self) -> None:
         check_number(self, "alpha_slow", low=0.0, high=1.0)
@@ -214,6 +220,26 @@ class InjectionConfig:
         check_number(self, "max_fraction", low=0.0, high=1.0)
         check_number(self, "min_score", low=0.0)
         check_number(self, "reference_poses", low=0, integer=True)
+
+
+@dataclass(frozen=True)
+class LandmarkInjectionConfig:
+    """Landmark-conditioned sensor resetting (agent/landmark_injection.py): when the vector names a
+    landmark the cloud does not explain, some particles are re-drawn where that landmark is on the
+    camera axis."""
+
+    max_fraction: float = 0.1  # at most this share of the particles per resampling; 0 = off
+    # the (calibrated) fused vector names landmark l when p_l >= this
+    min_probability: float = 0.5
+    # reset only while the cloud's weight on poses that see l is below this (scaled down to it)
+    support_mass: float = 0.05
+    min_distance_m: float = 1.0  # drawn poses are this far at least from the facade they face
+
+    def __post_init__(self) -> None:
+        check_number(self, "max_fraction", low=0.0, high=1.0)
+        check_number(self, "min_probability", low=0.0, high=1.0, low_open=True)
+        check_number(self, "support_mass", low=0.0, high=1.0, low_open=True)
+        check_number(self, "min_distance_m", low=0.0)
 
 
 @dataclass(frozen=True)
@@ -244,6 +270,7 @@ class FilterConfig:
     resampling: ResamplingConfig = field(default_factory=ResamplingConfig)
     roughening: RougheningConfig = field(default_factory=RougheningConfig)
     injection: InjectionConfig = field(default_factory=InjectionConfig)
+    landmark_injection: LandmarkInjectionConfig = field(default_factory=LandmarkInjectionConfig)
     estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
 
     def __post_init__(self) -> None:
@@ -340,12 +367,68 @@ class RecoveryConfig:
         check_number(self, "covariance_floor_m2", low=0.0)
 
 
+StartKind = Literal["global", "pose", "region"]
+PoseSource = Literal["given", "formation"]
+
+
+@dataclass(frozen=True)
+class StartConfig:
+    """What a robot knows at the start (agent/start.py), as AMCL's initial pose. The filter starts
+    from it; the robots never see the truth, only what the user states here."""
+
+    # "global": uniform over the map's free space (no knowledge, the default); "pose": a Gaussian
+    # about an initial pose; "region": uniform over the free space of a box or polygon
+    kind: StartKind = "global"
+    # kind "pose": "given" = `pose` (every robot: the user's estimate of the formation) or `poses`
+    # (one per robot id); "formation" = the world config's formation start (the route point the
+    # start is drawn at, facing along the route: what a user who placed the formation there would
+    # state), worked out per run from (world config, seed) by deploy.run_setup.resolve_start
+    pose_source: PoseSource = "given"
+    pose: tuple[float, float, float] | None = None  # x [m], y [m], yaw [rad]
+    poses: tuple[tuple[float, float, float], ...] = ()  # robot i's own, overrides `pose`
+    # kind "pose": standard deviations of the user's pose (x and y alike [m], yaw [rad])
+    sigma_xy_m: float = 10.0
+    sigma_yaw_rad: float = 0.2
+    # kind "region": (xmin, ymin, xmax, ymax) or a polygon x0, y0, x1, y1, ... (>= 3 vertices) [m]
+    region: tuple[float, ...] = ()
+
+    KINDS = get_args(StartKind)
+
+    def __post_init__(self) -> None:
+        check_literals(self)
+        # > 0: a zero spread would put every particle on one pose; upper bounds: a spread wider
+        # than any map (or than a full turn) is no initial pose but a typo for a global start
+        check_number(self, "sigma_xy_m", low=0.0, high=1e5, low_open=True)
+        check_number(self, "sigma_yaw_rad", low=0.0, high=math.pi, low_open=True)
+        if (
+            self.kind == "pose"
+            and self.pose_source == "given"
+            and self.pose is None
+            and not self.poses
+        ):
+            raise ValueError("StartConfig.kind 'pose' needs a pose (or poses, one per robot)")
+        if self.kind == "region" and not (
+            len(self.region) == 4 or (len(self.region) >= 6 and len(self.region) % 2 == 0)
+        ):
+            raise ValueError(
+                "StartConfig.region must be xmin,ymin,xmax,ymax or a polygon x0,y0,x1,y1,x2,y2,... "
+                f"(>= 3 vertices); got {len(self.region)} numbers"
+            )
+        if len(self.region) == 4 and not (
+            self.region[0] < self.region[2] and self.region[1] < self.region[3]
+        ):
+            raise ValueError(
+                f"StartConfig.region {list(self.region)} must have xmin < xmax and ymin < ymax"
+            )
+
+
 @dataclass(frozen=True)
 class AgentConfig:
     fusion: FusionConfig = field(default_factory=FusionConfig)
     filter: FilterConfig = field(default_factory=FilterConfig)
     cooperation: CooperationConfig = field(default_factory=CooperationConfig)
     recovery: RecoveryConfig = field(default_factory=RecoveryConfig)
+    start: StartConfig = field(default_factory=StartConfig)
     torch_threads: int = 1
     # distributed only: a neighbour silent this long counts as done
     gossip_round_timeout_s: float = 0.5

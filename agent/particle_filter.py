@@ -10,6 +10,9 @@ Assembled from parts, each with one job and replaceable (Stone Soup style), by
                                                 (SystematicResampler alone when kld_max_factor = 1)
   roughening        agent/resampling.py         Roughening.roughen
   injector          agent/injection.py          AugmentedMCLInjector (fraction, inject)
+  landmark reset    agent/landmark_injection.py LandmarkConditionedInjector (named_landmark,
+                                                fraction, poses): sensor resetting
+  start             agent/start.py              StartPrior.sample (initialize)
   estimator         agent/estimators.py         ClusterEstimator | MeanEstimator (eq 21)
 
 Robustness beyond the paper (each a documented FilterConfig number):
@@ -47,9 +50,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from agent.config import FilterConfig
+from agent.config import FilterConfig, StartConfig
 from agent.estimators import make_estimator
 from agent.injection import AugmentedMCLInjector
+from agent.landmark_injection import LandmarkConditionedInjector
 from agent.measurement_model import FacadeMeasurementModel, MagnetometerModel
 from agent.motion_model import UnicycleMotionModel
 from agent.resampling import (
@@ -59,10 +63,9 @@ from agent.resampling import (
     SystematicResampler,
     normalise_log_weights,
 )
-from world.city_map import CityMap, MapError
+from agent.start import StartPrior, draw_free_xy, sample_free_poses
+from world.city_map import CityMap
 from world.geometry import wrap_angle
-
-_MAX_REJECTION_ROUNDS = 100
 
 
 def _logsumexp(values: np.ndarray) -> float:
@@ -88,6 +91,7 @@ class ParticleFilter:
         injector: AugmentedMCLInjector,
         estimator,
         magnetometer: MagnetometerModel | None = None,
+        landmark_injector: LandmarkConditionedInjector | None = None,
     ) -> None:
         """The parts as given; `initial_particles` (>= n_particles) are drawn by initialize_global,
         and `n_reference_poses` random free-space poses give the "random guess" likelihood scale."""
@@ -99,6 +103,7 @@ class ParticleFilter:
         self.resampler = resampler
         self.roughening = roughening
         self.injector = injector
+        self.landmark_injector = landmark_injector
         self.estimator = estimator
         self.initial_particles = int(initial_particles)
         self.n_reference_poses = int(n_reference_poses)
@@ -108,7 +113,8 @@ class ParticleFilter:
         self.log_weights = np.full(n, -np.log(n))
         self.reference_poses = np.zeros((0, 3))
         self._reference_view = (np.zeros(0, dtype=np.int64), np.zeros(0, dtype=bool))
-        self.stats = {"resampled": 0, "injected": 0, "weight_resets": 0}
+        self.stats = {"resampled": 0, "injected": 0, "landmark_injected": 0, "weight_resets": 0}
+        self._reset_landmark: tuple[int, float] | None = None  # (landmark, fraction) of update()
         self.last_view_log_ratio = 0.0  # of the last update (see _view_log_ratio)
         self._yaw_from_first_measurement = False  # set by initialize_global (see update)
         self._last_yaw_rad: float | None = None  # last measured yaw (magnetometer on)
@@ -150,40 +156,32 @@ class ParticleFilter:
             injector=AugmentedMCLInjector(cfg.injection),
             estimator=make_estimator(city.bounds, cfg.estimator),
             magnetometer=magnetometer,
+            landmark_injector=LandmarkConditionedInjector(
+                city, cfg.landmark_injection, cfg.measurement.camera_range_m
+            ),
         )
 
     # ---- initialisation -------------------------------------------------------------------
     def sample_free_poses(self, n: int) -> np.ndarray:
         """(n, 3) poses uniform over free space (bounds minus buildings), uniform yaw."""
-        xmin, ymin, xmax, ymax = self.city.bounds
-        accepted: list[np.ndarray] = []
-        total = 0
-        for _ in range(_MAX_REJECTION_ROUNDS):
-            if total >= n:
-                break
-            batch = max(2 * (n - total), 64)
-            xy = np.column_stack(
-                [self.rng.uniform(xmin, xmax, batch), self.rng.uniform(ymin, ymax, batch)]
-            )
-            keep = xy[self.measurement_model.is_free(xy)]
-            accepted.append(keep)
-            total += len(keep)
-        if total < n:
-            raise MapError(f"map {self.city.name!r}: too little free space to sample {n} particles")
-        xy = np.concatenate(accepted)[:n]
-        yaw = self.rng.uniform(-np.pi, np.pi, n)
-        return np.column_stack([xy, yaw])
+        return sample_free_poses(n, self.rng, self.city, self.measurement_model.is_free)
 
     def initialize_global(self) -> None:
         """Uniform over free space with uniform yaw, equal weights (global localization); with
         KLD-sampling the first cloud has kld_max_factor * n_particles."""
+        self.initialize(StartPrior(StartConfig()))
+
+    def initialize(self, start: StartPrior) -> None:
+        """The first cloud drawn from what the robot knows at the start (agent/start.py: global,
+        an initial pose, a start region), kld_max_factor * n_particles of them, equal weights.
+        Without a stated yaw the first measured yaw replaces the cloud's (magnetometer on)."""
         n = self.initial_particles
-        self.particles = self.sample_free_poses(n)
+        self.particles = start.sample(n, self.rng, self.city, self.measurement_model.is_free)
         self.log_weights = np.full(n, -np.log(n))
         self.reference_poses = self.sample_free_poses(self.n_reference_poses)
         self._reference_view = self.measurement_model.view(self.reference_poses)  # they never move
         self.injector.reset()
-        self._yaw_from_first_measurement = self.magnetometer is not None
+        self._yaw_from_first_measurement = self.magnetometer is not None and not start.yaw_known
 
     def start_from(self, draw_xy) -> bool:
         """Replace a global start's cloud by n_particles poses in free space drawn by
@@ -191,17 +189,13 @@ class ParticleFilter:
         takes it from the magnetometer, as for the global start), equal weights. False (the cloud
         unchanged) if too few of the drawn positions are free."""
         n = self.n_particles  # not the global start's larger cloud: the disks are small
-        accepted, total = [], 0
-        for _ in range(_MAX_REJECTION_ROUNDS):
-            if total >= n:
-                break
-            xy = np.asarray(draw_xy(max(2 * (n - total), 64)), dtype=np.float64).reshape(-1, 2)
-            keep = xy[self.measurement_model.is_free(xy)]
-            accepted.append(keep)
-            total += len(keep)
-        if total < n:
+        xy = draw_free_xy(
+            n,
+            lambda m: np.asarray(draw_xy(m), dtype=np.float64).reshape(-1, 2),
+            self.measurement_model.is_free,
+        )
+        if xy is None:
             return False
-        xy = np.concatenate(accepted)[:n]
         self.particles = np.column_stack([xy, self.rng.uniform(-np.pi, np.pi, n)])
         self.log_weights = np.full(n, -np.log(n))
         return True
@@ -217,16 +211,26 @@ class ParticleFilter:
         probs: np.ndarray,
         yaw_rad: float | None = None,
         extra_log_likelihood: np.ndarray | None = None,
+        resetting: bool = True,
     ) -> None:
         """eqs (18)-(20) with the fused vector; optional magnetometer term; ESS resampling +
         injection.
 
         ``extra_log_likelihood`` (N,): a further finite per-particle term (the range likelihood of
-        fusion mode "coop", agent/cooperation.py), added to the landmark term.
+        fusion mode "coop", agent/cooperation.py), added to the landmark term. ``resetting``:
+        whether landmark-conditioned resetting may act on this update (agent/landmark_injection.py;
+        the pipeline allows it while the robot is lost, or global without an initial pose).
         """
-        log_like = self.measurement_model.log_likelihood(self.particles, probs)
+        view = self.measurement_model.view(self.particles)
+        log_like = self.measurement_model.log_likelihood_of_view(view, probs)
+        vector = self.measurement_model.calibrated_vector(probs)
+        self._reset_landmark = self._landmark_reset(view, vector) if resetting else None
         self.last_view_log_ratio = self._view_log_ratio(log_like, probs)  # landmark term only
-        if self.injector.enabled:
+        # augmented MCL counts views that show a landmark (all views with skip_none_views off)
+        counted = (
+            not self.injector.skip_none_views or int(np.argmax(vector)) < self.city.n_landmarks
+        )
+        if self.injector.enabled and counted:
             self.injector.track(self.last_view_log_ratio)
         if extra_log_likelihood is not None:
             extra = np.asarray(extra_log_likelihood, dtype=np.float64)
@@ -243,10 +247,11 @@ class ParticleFilter:
         if not np.isfinite(log_posterior).any():  # cannot happen with finite likelihoods
             self.stats["weight_resets"] += 1
         self.log_weights = normalise_log_weights(log_posterior)  # all -inf -> uniform
-        inject_fraction = self.injector.fraction()
+        inject_fraction = self.injector.fraction() if counted else 0.0
+        reset_fraction = 0.0 if self._reset_landmark is None else self._reset_landmark[1]
         if (
             self.resampler.needs_resampling(self.log_weights)
-            or inject_fraction * len(self.particles) >= 1.0
+            or max(inject_fraction, reset_fraction) * len(self.particles) >= 1.0
         ):
             self._resample(inject_fraction)
 
@@ -261,6 +266,7 @@ class ParticleFilter:
         if yaw_log_like is None:
             return
         self.log_weights = normalise_log_weights(self.log_weights + yaw_log_like)
+        self._reset_landmark = None  # no view: no landmark-conditioned resetting either
         if self.resampler.needs_resampling(self.log_weights):
             self._resample(0.0)
 
@@ -277,6 +283,21 @@ class ParticleFilter:
             self._yaw_from_first_measurement = False
             return None
         return self.magnetometer.log_likelihood(self.particles, yaw_rad)  # von Mises
+
+    def _landmark_reset(self, view, vector: np.ndarray) -> tuple[int, float] | None:
+        """(landmark, fraction) to reset at this update's resampling (agent/landmark_injection.py):
+        the landmark the calibrated `vector` names and the cloud's prior weight on poses that see
+        it; None when the vector names none or the cloud explains it."""
+        injector = self.landmark_injector
+        if injector is None or not injector.enabled:
+            return None
+        landmark = injector.named_landmark(vector)
+        if landmark is None:
+            return None
+        building, free = view
+        mass = float(np.sum(np.exp(self.log_weights)[(building == landmark) & free]))
+        fraction = injector.fraction(mass)
+        return (landmark, fraction) if fraction > 0 else None
 
     def _view_log_ratio(self, log_like: np.ndarray, probs: np.ndarray) -> float:
         """log(weighted mean likelihood of the cloud / mean likelihood of random free-space
@@ -306,8 +327,29 @@ class ParticleFilter:
         self.stats["injected"] += self.injector.inject(
             particles, inject_fraction, self.rng, self._injection_poses
         )
+        if self._reset_landmark is not None:
+            self.stats["landmark_injected"] += self._reset_to_landmark(particles)
         self.particles, self.log_weights = particles, log_weights
         self.stats["resampled"] += 1
+
+    def _reset_to_landmark(self, particles: np.ndarray) -> int:
+        """Replace Binomial(N, fraction) random rows of `particles` (in place) by poses that see
+        the landmark of this update (sensor resetting); returns how many."""
+        landmark, fraction = self._reset_landmark
+        n = len(particles)
+        wanted = int(self.rng.binomial(n, fraction))
+        yaw = self._last_yaw_rad if self.magnetometer is not None else None
+        poses = self.landmark_injector.poses(
+            landmark,
+            wanted,
+            yaw,
+            lambda m: self.magnetometer.sample(yaw, m, self.rng),
+            self.measurement_model.view,
+            self.rng,
+        )
+        if len(poses):
+            particles[self.rng.choice(n, len(poses), replace=False)] = poses
+        return len(poses)
 
     def insert_poses(self, poses: np.ndarray) -> int:
         """Replace randomly chosen particles by `poses` (those in free space), at the mean weight.

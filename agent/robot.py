@@ -21,6 +21,7 @@ from agent.fusion import calibrated_fusion, fuse
 from agent.gossip import GossipEntry, GossipState
 from agent.particle_filter import ParticleFilter
 from agent.recovery import RecoveryMonitor
+from agent.start import StartPrior
 from agent.validation import (
     InvalidInput,
     check_finite_scalar,
@@ -29,8 +30,13 @@ from agent.validation import (
     check_robot_id,
     check_yaw,
 )
+from world.checks import MAX_BELIEF_VARIANCE_M2
 from world.city_map import CityMap
 from world.geometry import wrap_angle
+
+# an own summary wider than this is sent scaled down to it, as not confident (_belief_summary);
+# below the limit receivers reject (world.checks.MAX_BELIEF_VARIANCE_M2) by a safe margin
+_OWN_VARIANCE_CAP_M2 = 0.5 * MAX_BELIEF_VARIANCE_M2
 
 
 @dataclass(frozen=True)
@@ -106,9 +112,11 @@ class RobotPipeline:
             rng,
             None if self.class_log_prior is None else -self.class_log_prior,
         )
+        # what the robot knows at the start (agent/start.py): global unless the user said more
+        self.start = StartPrior(agent_config.start, self.robot_id)
         self.cooperative = fusion.mode in FusionConfig.COOPERATIVE_MODES
         self.drops: Counter[str] = Counter()
-        self.relocalize()
+        self.relocalize(self.start)
 
     def begin_step(self, observation) -> GossipState:
         """Validate, classify, predict with odometry, and open this step's gossip."""
@@ -155,11 +163,16 @@ class RobotPipeline:
         """The last step whose frame moved the filter (begun or skipped); None before the first."""
         return self._last_step
 
-    def relocalize(self) -> None:
-        """Start from a global cloud (status "global"), as at the first step: also for a robot
-        that cannot know how it moved meanwhile (frames it never received). Its first update
-        then starts from its confident neighbours' summaries where agent.recovery allows."""
-        self.filter.initialize_global()
+    def relocalize(self, start: StartPrior | None = None) -> None:
+        """Start from the first cloud of ``start`` (what the robot knows at the start; None: a
+        global cloud, status "global"): at the first step, and for a robot that cannot know how
+        it moved meanwhile (frames it never received), which starts globally since its start
+        knowledge no longer holds. Its first update then starts from its confident neighbours'
+        summaries where agent.recovery allows."""
+        if start is None:
+            self.filter.initialize_global()
+        else:
+            self.filter.initialize(start)
         self.monitor = RecoveryMonitor(
             self.config.recovery, self.config.cooperation, self.comm_range_m
         )
@@ -195,7 +208,15 @@ class RobotPipeline:
         _, covariance = self._last_estimate
         xy = covariance[:2, :2]
         xy = 0.5 * (xy + xy.T)
-        return BeliefSummary(position, xy, self.monitor.confidence)
+        confidence = self.monitor.confidence
+        largest = max(float(xy[0, 0]), float(xy[1, 1]))
+        if largest > _OWN_VARIANCE_CAP_M2:
+            # a wide or multi-modal cloud (a global start on a big map) is a normal state, not an
+            # error: its summary says "nowhere in particular" (variances scaled down to the cap,
+            # still positive semi-definite) and is not confident, so no neighbour uses it
+            xy = xy * (_OWN_VARIANCE_CAP_M2 / largest)
+            confidence = 0.0
+        return BeliefSummary(position, xy, confidence)
 
     def _check_observation(self, observation):
         try:
@@ -281,9 +302,16 @@ class RobotPipeline:
             if ranged and exponent > 0
             else None
         )
+        # eqs (18)-(20) (+ range term); landmark-conditioned resetting while lost, or while
+        # global unless the user gave an initial pose (resets ignore that prior: a misread view
+        # would open modes far from where the robot was said to be)
+        status = self.monitor.status
         self.filter.update(
-            fused, yaw_rad=yaw, extra_log_likelihood=extra
-        )  # eqs (18)-(20) (+ range term)
+            fused,
+            yaw_rad=yaw,
+            extra_log_likelihood=extra,
+            resetting=status == "lost" or (status == "global" and self.start.kind != "pose"),
+        )
         pose, covariance = self.filter.estimate()  # eq (21)
         covariance = covariance.copy()
         floor = self.config.recovery.covariance_floor_m2

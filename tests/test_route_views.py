@@ -13,13 +13,12 @@ from agent.classifier.dataset import LandmarkDataset, validation_split
 from deploy.cli.app import app
 from world.camera import CameraRenderer
 from world.config import WorldConfig, formation_preset
-from world.env import SwarmWorld
+from world.env import SwarmWorld, formation_start_progress_m
 from world.route_views import (
     RouteViewConfig,
     formation_trajectory,
     near_edge,
     route_view_poses,
-    seeded_start_progress_m,
 )
 
 
@@ -41,7 +40,7 @@ def test_trajectory_is_the_worlds_true_path(grid, formation):
     other = formation_trajectory(grid, config, 18, 25)
     assert not np.array_equal(other, np.array(truth))  # the seed moves the start
     length = world.controller.route_length_m
-    assert 0.0 <= seeded_start_progress_m(17, 3, length) < length
+    assert 0.0 <= formation_start_progress_m(17, config, length) < length
 
 
 def test_near_edge_by_hand(row_city):

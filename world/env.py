@@ -23,7 +23,6 @@ from world.comm_graph import LinkOverrides, adjacency_from_positions, connected_
 from world.config import WorldConfig
 from world.formation import FormationController
 from world.robots import unicycle_step
-from world.route_views import seeded_start_progress_m
 
 
 @dataclass(frozen=True)
@@ -51,6 +50,18 @@ class GroundTruth:
     adjacency: np.ndarray  # (n, n) bool G(k) after overrides; dead robots have no links
     components: list[list[int]]  # connected components of the alive robots
     alive: np.ndarray  # (n,) bool
+
+
+def formation_start_progress_m(
+    seed: int, world_config: WorldConfig, route_length_m: float
+) -> float:
+    """Arc length of the route where the formation starts: drawn from the seed ("seeded", a stream
+    of its own, spawned after the odometry, magnetometer and camera streams, which it leaves
+    unchanged), or 0 ("route")."""
+    if world_config.formation.start != "seeded":
+        return 0.0
+    children = np.random.SeedSequence(int(seed)).spawn(3 + int(world_config.n_robots))
+    return float(np.random.default_rng(children[-1]).uniform(0.0, route_length_m))
 
 
 class SwarmWorld:
@@ -81,11 +92,8 @@ class SwarmWorld:
         self._odometry_rng = np.random.default_rng(children[0])
         self._magnetometer_rng = np.random.default_rng(children[1])
         self._camera_rngs = [np.random.default_rng(child) for child in children[2:]]
-        # the start point: a stream of its own (spawned after the others, which it leaves unchanged)
-        start_progress_m = (
-            seeded_start_progress_m(seed, self.n_robots, self.controller.route_length_m)
-            if self.config.formation.start == "seeded"
-            else 0.0
+        start_progress_m = formation_start_progress_m(
+            int(seed), self.config, self.controller.route_length_m
         )
         self._alive = np.ones(self.n_robots, dtype=bool)
         self.agents = list(self.possible_agents)

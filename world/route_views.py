@@ -28,16 +28,9 @@ import numpy as np
 from world.checks import check_number
 from world.city_map import CityMap
 from world.config import WorldConfig, formation_preset
+from world.env import formation_start_progress_m
 from world.formation import FormationController
 from world.robots import unicycle_step
-
-
-def seeded_start_progress_m(seed: int, n_robots: int, route_length_m: float) -> float:
-    """Arc length [m] of the route where a seeded run's formation starts (`SwarmWorld.reset`):
-    drawn from the seed's own stream, spawned after the world's 2 + n_robots noise streams."""
-    sequence = np.random.SeedSequence(int(seed))
-    sequence.spawn(2 + int(n_robots))
-    return float(np.random.default_rng(sequence.spawn(1)[0]).uniform(0.0, route_length_m))
 
 
 def formation_trajectory(
@@ -49,12 +42,7 @@ def formation_trajectory(
         raise ValueError(f"steps must be >= 1, got {steps}")
     cfg = world_config
     controller = FormationController(city, cfg.formation, cfg.n_robots)
-    start_m = (
-        seeded_start_progress_m(seed, cfg.n_robots, controller.route_length_m)
-        if cfg.formation.start == "seeded"
-        else 0.0
-    )
-    controller.reset(start_m)
+    controller.reset(formation_start_progress_m(seed, cfg, controller.route_length_m))
     poses = controller.initial_poses()
     out = np.empty((steps, cfg.n_robots, 3))
     out[0] = poses
