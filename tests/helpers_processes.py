@@ -48,7 +48,8 @@ def make_untrained_model(path: Path, seed: int = 0) -> Path:
     load it.
 
     The distributed tests need the agents' subprocesses to run the true classifier code path
-    without waiting for `swarm classifier train`.
+    without waiting for `swarm classifier train`. Its card states identity view and fusion
+    calibrations, so the default config runs it.
     """
     import torch
 
@@ -60,7 +61,17 @@ def make_untrained_model(path: Path, seed: int = 0) -> Path:
     names = class_names_for(city)
     torch.manual_seed(seed)
     model = LandmarkCnn(CnnArchitecture(n_classes=len(names)))
-    save_model(model, {"map_id": city.map_id, "map_name": city.name, "class_names": names}, path)
+    n = len(names)
+    card = {
+        "map_id": city.map_id,
+        "map_name": city.name,
+        "class_names": names,
+        # identity calibrations (the vector as it is), which the default config requires a card
+        # to state: offsets 0 and uniform class shares; the fusion exponents of the old defaults
+        "view_calibration": {"offsets": [0.0] * n, "class_shares": [1.0 / n] * n},
+        "fusion_calibration": {"neighbour_exponent": 0.1, "fused_exponent": 1.0},
+    }
+    save_model(model, card, path)
     return path
 
 
