@@ -45,6 +45,14 @@ class SplitChoice(StrEnum):
     both = "both"
 
 
+FormationsOption = Annotated[
+    str, typer.Option(help="Comma-separated formations: line, spread, split.")
+]
+RunStepsOption = Annotated[int, typer.Option(min=1, help="Time steps per run.")]
+RunConfigOption = Annotated[
+    Path | None,
+    typer.Option("--config", help="Base RunConfig TOML file (map, camera, robots, fusion)."),
+]
 MapOption = Annotated[
     Path | None,
     typer.Option(
@@ -485,14 +493,9 @@ def calibrate_views(
             "evaluation and refused."
         ),
     ] = "0-39",
-    formation: Annotated[
-        str, typer.Option(help="Comma-separated formations: line, spread, split.")
-    ] = "line,spread,split",
-    steps: Annotated[int, typer.Option(min=1, help="Time steps per run.")] = 400,
-    config_file: Annotated[
-        Path | None,
-        typer.Option("--config", help="Base RunConfig TOML file (map, camera, robots)."),
-    ] = None,
+    formation: FormationsOption = "line,spread,split",
+    steps: RunStepsOption = 400,
+    config_file: RunConfigOption = None,
     map_path: MapOption = None,
 ) -> None:
     """Fit the view calibration: per-class weights for the CNN's mistakes on the robots' own views
@@ -573,14 +576,9 @@ def calibrate_fusion(
         str,
         typer.Option(help="Simulated runs to fit on (seeds < 1000: tuning seeds)."),
     ] = "0-11",
-    formation: Annotated[
-        str, typer.Option(help="Comma-separated formations: line, spread, split.")
-    ] = "line,spread,split",
-    steps: Annotated[int, typer.Option(min=1, help="Time steps per run.")] = 400,
-    config_file: Annotated[
-        Path | None,
-        typer.Option("--config", help="Base RunConfig TOML file (map, camera, robots, fusion)."),
-    ] = None,
+    formation: FormationsOption = "line,spread,split",
+    steps: RunStepsOption = 400,
+    config_file: RunConfigOption = None,
     map_path: MapOption = None,
 ) -> None:
     """Fit the fused vector's calibration (the neighbour exponent and the fused exponent of WNBC,
