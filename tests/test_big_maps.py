@@ -7,6 +7,7 @@ neighbour's summary may claim, and every run still goes to its end.
 
 import numpy as np
 import pytest
+from fakes import FakeClassifier
 
 from agent.config import AgentConfig, FilterConfig, FusionConfig
 from agent.cooperation import BeliefSummary
@@ -17,17 +18,6 @@ from deploy.config import RunConfig
 from deploy.sim.in_process import run_in_process
 from world.checks import MAX_BELIEF_VARIANCE_M2
 from world.map_file import load_map, save_map
-
-
-class SevenClasses:
-    """6 landmarks + none, the class picked from the image mean (deterministic)."""
-
-    n_classes = 7
-
-    def predict(self, image):
-        p = np.full(self.n_classes, 0.05)
-        p[int(image.mean()) % self.n_classes] = 1.0
-        return p / p.sum()
 
 
 @pytest.fixture(scope="module", params=[2000.0, 5000.0], ids=["2km", "5km"])
@@ -42,7 +32,13 @@ def test_every_fusion_mode_runs_to_the_end_on_a_big_map(wide_map, mode):
     config = RunConfig(steps=3, map_path=str(wide_map)).replace(
         **{"agent.fusion.mode": mode, "agent.filter.n_particles": 40, "world.n_robots": 3}
     )
-    log = run_in_process(config, None, progress=False, record=False, classifier=SevenClasses())
+    log = run_in_process(
+        config,
+        None,
+        progress=False,
+        record=False,
+        classifier=FakeClassifier(n_classes=7, floor=0.05),
+    )
     assert log.n_steps == 3
     assert np.all(np.isfinite(log.est_poses))
 
@@ -50,7 +46,7 @@ def test_every_fusion_mode_runs_to_the_end_on_a_big_map(wide_map, mode):
 def test_own_wide_cloud_is_sent_as_not_confident(wide_map):
     city = load_map(wide_map)
     config = AgentConfig(filter=FilterConfig(n_particles=40))
-    pipeline = RobotPipeline(0, city, config, SevenClasses(), 0, 0.5, 6.0)
+    pipeline = RobotPipeline(0, city, config, FakeClassifier(n_classes=7, floor=0.05), 0, 0.5, 6.0)
     pose = np.array([10.0, 10.0, 0.0])
     wide = np.diag([4.0e6, 3.0e6, 1.0])  # what a uniform cloud's corner mode gives on 5 km
     pipeline._last_estimate = (pose, wide)

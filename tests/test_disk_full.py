@@ -125,7 +125,12 @@ def test_run_with_a_full_disk_stops_every_process_and_keeps_the_steps(tmp_path, 
         text = (out / "logs" / f"{name}.log").read_text()
         assert "Traceback" not in text, text[-3000:]
         if name != "world":  # the world's abort names the file and the step
-            assert f"world sent abort after step {step}" in text and "run.mcap" in text
+            # the recorder writes in its own thread, so the agents may be one step further on
+            found = re.search(
+                rf"world sent abort after step (\d+) \(cannot write \S*run\.mcap at step {step}: ",
+                text,
+            )
+            assert found and int(found.group(1)) in (step, step + 1), text[-3000:]
 
 
 class FullStream:

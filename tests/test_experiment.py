@@ -141,26 +141,14 @@ def test_experiment_bad_arguments(tmp_path, args, message):
     assert len(lines) == 1 and message in lines[0], result.output
 
 
-class _ClassesOfTheMap:
-    """Any map's landmarks + none, the class picked from the image mean (deterministic)."""
-
-    def __init__(self, n_classes):
-        self.n_classes = n_classes
-
-    def predict(self, image):
-        import numpy as np
-
-        p = np.full(self.n_classes, 0.05)
-        p[int(image.mean()) % self.n_classes] = 1.0
-        return p / p.sum()
-
-
 def test_experiment_on_several_maps_reports_per_map(tmp_path, monkeypatch):
     from deploy.bench.synthetic_city import wide_city
     from world.map_file import save_map
 
     monkeypatch.setattr(
-        sim, "load_classifier", lambda config, city: _ClassesOfTheMap(city.n_landmarks + 1)
+        sim,
+        "load_classifier",
+        lambda config, city: FakeClassifier(city.n_landmarks + 1, floor=0.05),
     )
     for name, extent in (("small", 300.0), ("large", 600.0)):
         save_map(wide_city(extent), tmp_path / f"{name}.json")
