@@ -10,6 +10,7 @@ a traceback.
 
 from __future__ import annotations
 
+import itertools
 import json
 import os
 import re
@@ -122,11 +123,20 @@ def test_pauses_within_the_lease_skip_frames_and_keep_the_robot(paused_run):
         ("agent 1 paused again", "agent 1 resumed again"),
     ):
         gone = at[resumed] - at[paused]  # steps the world made meanwhile
-        # the frames of the pause, skipped at once on resuming: their motion applied in order
-        n, first, last = max(skips, key=lambda s: s[0] if at[paused] <= s[1] <= at[resumed] else 0)
+        # the frames of the pause, skipped on resuming: their motion applied in order. Zenoh may
+        # hand the resumed process its queued frames in more than one batch; between two batches
+        # the newest frame in hand is looked at as usual (one frame)
+        batches = sorted(
+            (s for s in skips if at[paused] <= s[1] <= at[resumed] + 2), key=lambda s: s[1]
+        )
+        assert batches, (skips, at)
+        first, last = batches[0][1], batches[-1][2]
         # (a frame or two already in hand when it stopped is looked at as usual)
         assert first <= at[paused] + 4 and last >= at[resumed] - 2, (skips, at)
-        assert n == last - first + 1 and n >= gone - 4, (skips, at)  # every frame arrived
+        assert all(n == b - a + 1 for n, a, b in batches), (skips, at)
+        assert all(later[1] - earlier[2] == 2 for earlier, later in itertools.pairwise(batches))
+        covered = sum(n for n, _, _ in batches) + len(batches) - 1
+        assert covered >= gone - 4, (skips, at)  # every frame arrived
     assert "1" not in paused_run["membership"]["robots"]  # never removed
     recording = paused_run["recording"]
     assert recording.alive[:, 1].all()
