@@ -282,6 +282,10 @@ def test_realtime_through_the_proxy_stays_on_time_and_recovers_from_a_reset(tmp_
         f"realtime through the proxy: {fraction:.3f} of estimates on time; "
         f"reset at step {reset_step}"
     )
-    assert fraction >= 0.95, on_time.astype(int).T
+    # the reset costs the step in flight and, since the realtime world is pipelined (step k+1's
+    # frames go out while the links are made again), the next one; every other step is on time
+    outside = np.ones(len(on_time), dtype=bool)
+    outside[reset_step : reset_step + 2] = False
+    assert on_time[outside].mean() >= 0.95, on_time.astype(int).T
     back = next(k for k in range(reset_step, steps) if on_time[k].all())
     assert (back - reset_step) * period_s <= lease_s, on_time.astype(int).T

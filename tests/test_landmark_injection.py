@@ -129,11 +129,8 @@ def test_the_pipeline_resets_only_while_global_or_lost(row_city, start, status, 
     from agent.robot import RobotPipeline
     from world.env import Observation
 
-    class TwoLandmarks(FakeClassifier):
-        n_classes = 3
-
     config = AgentConfig(filter=FilterConfig(n_particles=50), start=start)
-    pipeline = RobotPipeline(0, row_city, config, TwoLandmarks(), 0, 0.5, 6.0)
+    pipeline = RobotPipeline(0, row_city, config, FakeClassifier(n_classes=3), 0, 0.5, 6.0)
     seen = []
     update = pipeline.filter.update
     pipeline.filter.update = lambda *a, **k: (seen.append(k["resetting"]), update(*a, **k))

@@ -38,8 +38,28 @@ def test_geojson_to_localizing_swarm_end_to_end(tmp_path):
     assert city.n_landmarks == 3 and len(city.buildings) == 21
     assert city.metadata["import"]["n_features"] == 22
 
+    # the robots' own views along the map's route (a few short runs), as issue 19's default
     invoke(
-        ["classifier", "dataset", "--map", str(city_file), "--out", str(data), "--per-class", "6"]
+        [
+            "classifier",
+            "dataset",
+            "--map",
+            str(city_file),
+            "--out",
+            str(data),
+            "--seeds",
+            "100-102",
+            "--test-seeds",
+            "900",
+            "--steps",
+            "20",
+            "--n-train",
+            "240",
+            "--n-test",
+            "40",
+            "--facade-per-class",
+            "6",
+        ]
     )
     meta = LandmarkDataset.load(data / "train.npz").metadata
     assert meta["class_names"] == [*city.landmark_names, "none"] and meta["map_id"] == city.map_id
@@ -55,6 +75,8 @@ def test_geojson_to_localizing_swarm_end_to_end(tmp_path):
             str(model),
             "--epochs",
             "1",
+            "--fusion-seeds",
+            "0",
         ]
     )
     card = json.loads(model.with_suffix(".json").read_text())
