@@ -28,9 +28,11 @@ HERE = Path(__file__).resolve().parent
 
 def test_agent_fed_garbage_keeps_running_and_counts_drops(tmp_path, model_path):
     swarm_id = unique_swarm_id("junk")
-    # realtime, 0.1 s period: the run lasts ~6 s whatever the machine, long enough for the garbage
+    # realtime, 0.2 s period: the run lasts ~8 s whatever the machine, long enough for the garbage
+    # (at 0.1 s three agents and the world on a loaded 2-core CI machine miss a quarter of their
+    # periods without any garbage)
     plan, procs = start_swarm(
-        tmp_path, model_path, swarm_id, steps=60, n_robots=3, mode="realtime", period_s=0.1
+        tmp_path, model_path, swarm_id, steps=40, n_robots=3, mode="realtime", period_s=0.2
     )
     try:
         wait_for_text(plan.log_dir / "world.log", "step 2:", 90.0, procs)
@@ -74,7 +76,7 @@ def test_agent_fed_garbage_keeps_running_and_counts_drops(tmp_path, model_path):
         log_text.count("dropped message (malformed") < 20
     )  # rate-limited, not one line per message
     log = read_recording(plan.out_dir / "run.mcap")
-    assert log.n_steps == 60
+    assert log.n_steps == 40
     assert (
         np.isnan(log.est_poses).mean() < 0.1
     )  # realtime: an estimate may miss its period now and then

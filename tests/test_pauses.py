@@ -140,8 +140,9 @@ def test_pauses_within_the_lease_skip_frames_and_keep_the_robot(paused_run):
     assert "1" not in paused_run["membership"]["robots"]  # never removed
     recording = paused_run["recording"]
     assert recording.alive[:, 1].all()
-    back = slice(at["agent 1 resumed again"] + 2, at["world paused"])
-    assert np.isfinite(recording.est_poses[back, 1]).mean() > 0.8  # on time again
+    # on time again within 1 s (it first works through the frames queued while it was stopped)
+    back = slice(at["agent 1 resumed again"] + 4, at["world paused"])
+    assert np.isfinite(recording.est_poses[back, 1]).mean() > 0.8, recording.est_poses[:, 1, 0]
 
 
 def test_a_pause_beyond_the_lease_removes_and_readmits_the_robot(paused_run):
