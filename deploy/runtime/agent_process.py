@@ -57,7 +57,7 @@ from deploy.runtime.node_common import (
     handle_next_item,
     install_stop_signals,
     make_logger,
-    peer_config,
+    open_session,
     reach,
     sample_pusher,
 )
@@ -582,9 +582,13 @@ def run_agent(options: AgentOptions, config: RunConfig) -> int:
         log.error("cannot start robot %d: %s", options.robot_id, error)
         return 2
     release_free_memory()  # the global start's temporaries (deploy/runtime/agent_memory.py)
-    zconfig = peer_config(options)
+    try:  # a zenoh client waits for its router as a peer waits for the world
+        session = open_session(options, log, options.world_timeout_s, stop_signal)
+    except RuntimeError as error:
+        log.error("robot %d: %s", options.robot_id, error)
+        return 1
     code = 0
-    with zenoh.open(zconfig) as session:
+    with session:
         node = AgentNode(options, config, pipeline, session, log)
         entities = node.declare()
         log.info(

@@ -152,6 +152,37 @@ def reach(session, options) -> str:
     return f"no zenoh node answers at {connect} ({why})"
 
 
+CLIENT_RETRY_S = 1.0  # a zenoh client that finds no router tries again this often
+
+
+def open_session(options, logger: logging.Logger, wait_s: float, stop: threading.Event):
+    """zenoh.open for a world or agent node. A peer's session opens whether or not anybody answers
+    (it keeps connecting in the background); a client's fails at once when no router answers at
+    --connect, so a client tries again every CLIENT_RETRY_S until ``wait_s`` has passed, saying so
+    in one line at the first failure and every 10 s. Raises RuntimeError (one line) when it gives
+    up or is stopped; returns the open session."""
+    started = time.monotonic()
+    said_at = None
+    while True:
+        try:
+            return zenoh.open(peer_config(options))
+        except zenoh.ZError as error:
+            if getattr(options, "zenoh_mode", "peer") != "client":
+                raise RuntimeError(f"cannot open the zenoh session: {error}") from None
+            waited = time.monotonic() - started
+            why = (
+                f"no zenoh router answers at {', '.join(options.connect)} (zenoh: "
+                f"{str(error).split('!')[0]})"
+            )
+            if waited >= wait_s:
+                raise RuntimeError(f"{why}; gave up after {wait_s:.0f} s") from None
+            if said_at is None or waited - said_at >= 10.0:
+                logger.warning("%s; trying again for %.0f s more", why, wait_s - waited)
+                said_at = waited
+            if stop.wait(CLIENT_RETRY_S):
+                raise RuntimeError(f"{why}; stopped while waiting") from None
+
+
 def peer_config(options) -> zenoh.Config:
     """The Zenoh config of a world or agent node from its options (listen, connect,
     zenoh_config_file, lease_s, secure; zenoh_mode, "peer" unless the options say "client")."""
