@@ -10,9 +10,11 @@ import json
 import signal
 import subprocess
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import pytest
 from helpers_processes import (
     assert_no_orphans,
     assert_sessions_closed,
@@ -124,75 +126,104 @@ def test_swarm_run_equals_swarm_sim_bit_for_bit(tmp_path, model_path):
     print(f"5-agent swarm run, 15 steps: {wall_s:.1f} s wall (process start-up included)")
 
 
-def test_sigkill_one_agent_the_others_go_on(tmp_path, model_path):
-    swarm_id = unique_swarm_id("kill")
-    plan, procs = start_swarm(tmp_path, model_path, swarm_id, steps=30, n_robots=4)
-    victim = 2
-    try:
-        wait_for_text(plan.log_dir / "world.log", "step 8:", 90.0, procs)
-        procs[1 + victim].send_signal(signal.SIGKILL)
-        assert procs[0].wait(timeout=90) == 0
-    finally:
-        codes = stop_processes(procs)
-    assert codes[1 + victim] == -signal.SIGKILL
-    assert [c for i, c in enumerate(codes) if i != 1 + victim] == [0] * 4, codes
-    assert_no_orphans(swarm_id)
-    assert_sessions_closed(
-        plan.log_dir, ["world"] + [f"agent_{i}" for i in range(4) if i != victim]
-    )
-    log = read_recording(plan.out_dir / "run.mcap")
-    assert log.n_steps == 30 and (plan.out_dir / "metrics.json").is_file()
-    has_estimate = ~np.isnan(log.est_poses[..., 0])
-    others = [i for i in range(4) if i != victim]
-    assert has_estimate[:, others].all()  # nobody else missed a step
-    last_seen = int(np.flatnonzero(has_estimate[:, victim])[-1])
-    assert 7 <= last_seen < 29
-    assert not log.alive[last_seen + 2 :, victim].any()  # removed from the world
-    for k in range(last_seen + 2, 30):
-        for i in others:
-            assert victim not in log.fused_owners[k][i], (k, i, log.fused_owners[k][i])
-    assert any(
-        victim in log.fused_owners[k][i] for k in range(3) for i in others
-    )  # it was fused before
-    assert "agent 2 is gone" in (plan.log_dir / "world.log").read_text()
+# One 4-robot swarm serves two tests (one process start-up instead of two): at step 3 the test
+# lists the links and cuts 0-1 over the link command (a bad cut too), and two steps after the cut
+# applies (at step 8 at the earliest) it SIGKILLs agent 2. Comm range 100 m: every robot hears
+# every other, so the cut shows in the graph and 0 still hears 1 through 2 and 3 (two hops).
+KILL_ROBOTS, KILL_STEPS, VICTIM = 4, 30, 2
 
 
-def test_link_command_cuts_from_the_next_step(tmp_path, model_path):
+@dataclass
+class KillAndCutRun:
+    """What the shared run did and what it left: the replies of the link commands, the exit
+    codes, the plan (log and run folders) and the recording."""
+
+    plan: object
+    listed: object
+    reply: object
+    bad: object
+    killed_after_step: int
+    codes: list[int]
+    log: object
+
+
+@pytest.fixture(scope="module")
+def kill_and_cut_run(tmp_path_factory, model_path) -> KillAndCutRun:
     from deploy.runtime.link_client import send_link_command
     from protocol import LinkCommand
 
-    swarm_id = unique_swarm_id("link")
-    # comm range 100 m: every robot hears every other, so a cut is visible in the graph
+    swarm_id = unique_swarm_id("killcut")
     plan, procs = start_swarm(
-        tmp_path, model_path, swarm_id, steps=25, n_robots=3, **{"world.comm_range_m": 100.0}
+        tmp_path_factory.mktemp("kill_and_cut"),
+        model_path,
+        swarm_id,
+        steps=KILL_STEPS,
+        n_robots=KILL_ROBOTS,
+        **{"world.comm_range_m": 100.0},
     )
     try:
         wait_for_text(plan.log_dir / "world.log", "step 3:", 90.0, procs)
         listed = send_link_command(
             plan.world_endpoint, swarm_id, LinkCommand(swarm_id=swarm_id, action="list")
         )
-        assert listed.ok and (0, 1) in listed.edges and listed.components == ((0, 1, 2),)
         reply = send_link_command(
             plan.world_endpoint,
             swarm_id,
             LinkCommand(swarm_id=swarm_id, action="cut", pairs=((1, 0),)),
         )
-        assert reply.ok and reply.cut_pairs == ((0, 1),) and reply.applies_from_step >= 4
         bad = send_link_command(
             plan.world_endpoint,
             swarm_id,
             LinkCommand(swarm_id=swarm_id, action="cut", pairs=((0, 7),)),
         )
-        assert not bad.ok and "7" in bad.message
+        # the victim is still there when the cut applies (the two-hop check below needs it)
+        killed_after_step = max(8, reply.applies_from_step + 2)
+        wait_for_text(plan.log_dir / "world.log", f"step {killed_after_step}:", 90.0, procs)
+        procs[1 + VICTIM].send_signal(signal.SIGKILL)
         assert procs[0].wait(timeout=90) == 0
     finally:
         codes = stop_processes(procs)
-    assert codes == [0, 0, 0, 0], codes
     assert_no_orphans(swarm_id)
     log = read_recording(plan.out_dir / "run.mcap")
-    first = reply.applies_from_step
+    return KillAndCutRun(plan, listed, reply, bad, killed_after_step, codes, log)
+
+
+def test_sigkill_one_agent_the_others_go_on(kill_and_cut_run):
+    run, log, victim = kill_and_cut_run, kill_and_cut_run.log, VICTIM
+    codes = run.codes
+    assert codes[1 + victim] == -signal.SIGKILL
+    assert [c for i, c in enumerate(codes) if i != 1 + victim] == [0] * KILL_ROBOTS, codes
+    assert_sessions_closed(
+        run.plan.log_dir, ["world"] + [f"agent_{i}" for i in range(KILL_ROBOTS) if i != victim]
+    )
+    assert log.n_steps == KILL_STEPS and (run.plan.out_dir / "metrics.json").is_file()
+    has_estimate = ~np.isnan(log.est_poses[..., 0])
+    others = [i for i in range(KILL_ROBOTS) if i != victim]
+    assert has_estimate[:, others].all()  # nobody else missed a step
+    last_seen = int(np.flatnonzero(has_estimate[:, victim])[-1])
+    killed_after = run.killed_after_step
+    assert killed_after - 1 <= last_seen < KILL_STEPS - 1, (last_seen, killed_after)
+    assert not log.alive[last_seen + 2 :, victim].any()  # removed from the world
+    for k in range(last_seen + 2, KILL_STEPS):
+        for i in others:
+            assert victim not in log.fused_owners[k][i], (k, i, log.fused_owners[k][i])
+    assert any(
+        victim in log.fused_owners[k][i] for k in range(3) for i in others
+    )  # it was fused before
+    assert f"agent {victim} is gone" in (run.plan.log_dir / "world.log").read_text()
+
+
+def test_link_command_cuts_from_the_next_step(kill_and_cut_run):
+    run, log = kill_and_cut_run, kill_and_cut_run.log
+    everyone = tuple(range(KILL_ROBOTS))
+    assert run.listed.ok and (0, 1) in run.listed.edges and run.listed.components == (everyone,)
+    assert run.reply.ok and run.reply.cut_pairs == ((0, 1),) and run.reply.applies_from_step >= 4
+    assert not run.bad.ok and "7" in run.bad.message
+    first = run.reply.applies_from_step
+    assert first + 2 <= run.killed_after_step  # the victim (robot 2) was alive at step `first`
     assert log.adjacency[first - 1, 0, 1] and not log.adjacency[first:, 0, 1].any()
-    assert log.fused_owners[first][0] == [0, 1, 2]  # 0 still hears 1 through 2 (two hops)
+    # 0 still hears 1 through 2 and 3 (two hops)
+    assert log.fused_owners[first][0] == list(everyone)
     assert [e for e in log.link_events if e["action"] == "cut"] == [
         {"step": first, "action": "cut", "pair": [0, 1]}
     ]
