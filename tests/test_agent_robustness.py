@@ -6,6 +6,7 @@ import json
 import signal
 import subprocess
 import sys
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -109,12 +110,60 @@ def _seconds_between(log_text: str, first: str, then: str) -> float:
     return (stamp(then) - stamp(first)).total_seconds()
 
 
-def test_a_node_that_reaches_nobody_or_the_wrong_swarm_says_so_within_10_s(tmp_path, model_path):
-    """A dead endpoint, a world of another swarm id, a world whose agents never come: each process
-    says what it waits for, where, and what it reaches, in one line within 10 s, keeps trying, and
-    gives up where documented (--world-timeout-s, --start-timeout-s) with the same diagnosis."""
+SIGNALS = (signal.SIGTERM, signal.SIGINT)
+
+
+@dataclass
+class LoneProcesses:
+    """The shared window of the processes that reach no swarm: a dead endpoint, a world of another
+    swarm id, a world whose agents never come (their exit codes, logs, ids and endpoints) and,
+    while those wait for their timeouts, one agent per signal in SIGNALS (its exit code, log and
+    swarm id)."""
+
+    codes: list[int]
+    text: dict[str, str]
+    world_id: str
+    other_id: str
+    world_at: str
+    dead_at: str
+    signalled: dict[int, tuple[int, str, str]]
+
+
+def _stop_one_agent_with(sig: int, tmp_path: Path, config_file: Path):
+    """An agent that reaches nobody (port 9), sent ``sig`` once it waits for frames."""
+    swarm_id = unique_swarm_id("sig")
+    log_path = tmp_path / f"agent_sig{int(sig)}.log"
+    agent = start_process(
+        swarm_cli(
+            "agent",
+            "--id",
+            "0",
+            "--swarm-id",
+            swarm_id,
+            "--config",
+            str(config_file),
+            "--connect",
+            "tcp/127.0.0.1:9",
+        ),
+        log_path,
+    )
+    try:
+        wait_for_text(log_path, "waiting for frames", 60.0, [agent])
+        agent.send_signal(sig)
+        code = agent.wait(timeout=30)
+    finally:
+        stop_processes([agent])
+    return code, log_path.read_text(), swarm_id
+
+
+@pytest.fixture(scope="module")
+def lone_processes(tmp_path_factory, model_path) -> LoneProcesses:
+    """One window of wall clock for both tests below: the signalled agents run while the three
+    lone processes wait for their 13 s timeouts (started once those three have their sessions
+    open, so they do not slow the first diagnosis)."""
     from protocol.zenoh_config import free_tcp_port
 
+    tmp_path = tmp_path_factory.mktemp("lone")
     config_file = write_test_config(tmp_path / "c.toml", model_path, **{"world.n_robots": 2})
     world_id, other_id = unique_swarm_id("alone"), unique_swarm_id("other")
     world_at = f"tcp/127.0.0.1:{free_tcp_port()}"
@@ -137,11 +186,23 @@ def test_a_node_that_reaches_nobody_or_the_wrong_swarm_says_so_within_10_s(tmp_p
             procs.append(start_process([*command, *common, *extra[name]], logs[name]))
             if name == "world":  # the agent of another swarm id comes when the world is there
                 wait_for_text(logs[name], "zenoh session open", 60.0, procs[-1:])
+        wait_for_text(logs["wrong"], "zenoh session open", 60.0, procs[-1:])
+        signalled = {sig: _stop_one_agent_with(sig, tmp_path, config_file) for sig in SIGNALS}
         codes = [proc.wait(timeout=90) for proc in procs]
     finally:
         stop_processes(procs)
     text = {name: path.read_text() for name, path in logs.items()}
-    assert codes == [1, 1, 1], (codes, text)
+    return LoneProcesses(codes, text, world_id, other_id, world_at, dead_at, signalled)
+
+
+def test_a_node_that_reaches_nobody_or_the_wrong_swarm_says_so_within_10_s(lone_processes):
+    """A dead endpoint, a world of another swarm id, a world whose agents never come: each process
+    says what it waits for, where, and what it reaches, in one line within 10 s, keeps trying, and
+    gives up where documented (--world-timeout-s, --start-timeout-s) with the same diagnosis."""
+    run = lone_processes
+    text, world_id, other_id = run.text, run.world_id, run.other_id
+    world_at, dead_at = run.world_at, run.dead_at
+    assert run.codes == [1, 1, 1], (run.codes, text)
     opened = "zenoh session open"
     expected = {
         "dead": f"no world of swarm '{world_id}' after 5 s: no zenoh node answers at {dead_at}",
@@ -162,32 +223,11 @@ def test_a_node_that_reaches_nobody_or_the_wrong_swarm_says_so_within_10_s(tmp_p
     assert_no_orphans(other_id)
 
 
-@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
-def test_agent_stops_cleanly_on_a_signal(tmp_path, model_path, sig):
-    swarm_id = unique_swarm_id("sig")
-    config_file = write_test_config(tmp_path / "c.toml", model_path, **{"world.n_robots": 2})
-    log_path = tmp_path / "agent.log"
-    agent = start_process(
-        swarm_cli(
-            "agent",
-            "--id",
-            "0",
-            "--swarm-id",
-            swarm_id,
-            "--config",
-            str(config_file),
-            "--connect",
-            "tcp/127.0.0.1:9",
-        ),
-        log_path,
-    )
-    try:
-        wait_for_text(log_path, "waiting for frames", 60.0, [agent])
-        agent.send_signal(sig)
-        assert agent.wait(timeout=30) == 0
-    finally:
-        stop_processes([agent])
-    assert "zenoh session closed" in log_path.read_text()
+@pytest.mark.parametrize("sig", SIGNALS)
+def test_agent_stops_cleanly_on_a_signal(lone_processes, sig):
+    code, log_text, swarm_id = lone_processes.signalled[sig]
+    assert code == 0, log_text
+    assert "zenoh session closed" in log_text
     assert_no_orphans(swarm_id)
 
 
