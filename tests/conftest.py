@@ -10,6 +10,7 @@ from pathlib import Path
 
 import pytest
 from helpers_processes import make_untrained_model
+from shared_runs import KillAndCutRun, run_kill_and_cut
 
 from deploy.bench.synthetic_city import city_from_footprints, square
 from world.default_map import default_city
@@ -34,3 +35,14 @@ def city():
 def model_path(tmp_path_factory) -> Path:
     """An untrained classifier checkpoint (right shapes, no learning) for agent processes."""
     return make_untrained_model(tmp_path_factory.mktemp("model") / "untrained.pt")
+
+
+@pytest.fixture(scope="session")
+def kill_and_cut_run(tmp_path_factory) -> KillAndCutRun:
+    """The one 4-robot run (late world, link cut, SIGKILL) that tests of several files read
+    (tests/shared_runs.py); its own untrained model, so ``model_path`` stays per module."""
+    tmp_dir = tmp_path_factory.mktemp("kill_and_cut")
+    model = make_untrained_model(tmp_dir / "untrained.pt")
+    run_dir = tmp_dir / "swarm"
+    run_dir.mkdir()
+    return run_kill_and_cut(run_dir, model)

@@ -20,6 +20,7 @@ from helpers_processes import (
     wait_for_text,
     write_test_config,
 )
+from shared_runs import KILL_ROBOTS, KILL_STEPS, VICTIM
 
 from deploy.runs.recorder import read_recording
 from deploy.runtime.processes import start_process, stop_processes
@@ -83,19 +84,16 @@ def test_agent_fed_garbage_keeps_running_and_counts_drops(tmp_path, model_path):
     )  # realtime: an estimate may miss its period now and then
 
 
-def test_agents_wait_for_a_late_world(tmp_path, model_path):
-    swarm_id = unique_swarm_id("late")
-    plan, procs = start_swarm(
-        tmp_path, model_path, swarm_id, steps=5, n_robots=2, world_delay_s=4.0
-    )
-    try:
-        assert procs[0].wait(timeout=90) == 0
-    finally:
-        codes = stop_processes(procs)
-    assert codes == [0, 0, 0], codes
-    assert_no_orphans(swarm_id)
-    assert_sessions_closed(plan.log_dir, ["world", "agent_0", "agent_1"])
-    assert read_recording(plan.out_dir / "run.mcap").n_steps == 5
+def test_agents_wait_for_a_late_world(kill_and_cut_run):
+    """The agents of the shared run (tests/shared_runs.py) start WORLD_DELAY_S before their world:
+    the run still goes to its end and everyone stops cleanly (agent VICTIM is SIGKILLed later in
+    that run, for test_distributed; the others exit 0)."""
+    run = kill_and_cut_run
+    assert run.codes[0] == 0 and run.codes[1 + VICTIM] == -signal.SIGKILL, run.codes
+    assert [c for i, c in enumerate(run.codes[1:]) if i != VICTIM] == [0] * (KILL_ROBOTS - 1)
+    agents = [f"agent_{i}" for i in range(KILL_ROBOTS) if i != VICTIM]
+    assert_sessions_closed(run.plan.log_dir, ["world", *agents])
+    assert run.log.n_steps == KILL_STEPS
 
 
 def _seconds_between(log_text: str, first: str, then: str) -> float:

@@ -10,27 +10,24 @@ import json
 import signal
 import subprocess
 import time
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import pytest
 from helpers_processes import (
     assert_no_orphans,
     assert_sessions_closed,
-    start_swarm,
     swarm_cli,
     unique_swarm_id,
     wait_for_text,
     write_test_config,
 )
+from shared_runs import KILL_ROBOTS, KILL_STEPS, VICTIM
 from typer.testing import CliRunner
 
 from deploy.cli.app import app
 from deploy.config import load_config, write_config
 from deploy.runs.metrics import compute_metrics, metrics_json
 from deploy.runs.recorder import read_recording
-from deploy.runtime.processes import stop_processes
 from deploy.sim.in_process import run_in_process
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -124,68 +121,6 @@ def test_swarm_run_equals_swarm_sim_bit_for_bit(tmp_path, model_path):
     for step, particles in reference.particle_snapshots.items():
         np.testing.assert_array_equal(distributed.particle_snapshots[step], particles)
     print(f"5-agent swarm run, 15 steps: {wall_s:.1f} s wall (process start-up included)")
-
-
-# One 4-robot swarm serves two tests (one process start-up instead of two): at step 3 the test
-# lists the links and cuts 0-1 over the link command (a bad cut too), and two steps after the cut
-# applies (at step 8 at the earliest) it SIGKILLs agent 2. Comm range 100 m: every robot hears
-# every other, so the cut shows in the graph and 0 still hears 1 through 2 and 3 (two hops).
-KILL_ROBOTS, KILL_STEPS, VICTIM = 4, 30, 2
-
-
-@dataclass
-class KillAndCutRun:
-    """What the shared run did and what it left: the replies of the link commands, the exit
-    codes, the plan (log and run folders) and the recording."""
-
-    plan: object
-    listed: object
-    reply: object
-    bad: object
-    killed_after_step: int
-    codes: list[int]
-    log: object
-
-
-@pytest.fixture(scope="module")
-def kill_and_cut_run(tmp_path_factory, model_path) -> KillAndCutRun:
-    from deploy.runtime.link_client import send_link_command
-    from protocol import LinkCommand
-
-    swarm_id = unique_swarm_id("killcut")
-    plan, procs = start_swarm(
-        tmp_path_factory.mktemp("kill_and_cut"),
-        model_path,
-        swarm_id,
-        steps=KILL_STEPS,
-        n_robots=KILL_ROBOTS,
-        **{"world.comm_range_m": 100.0},
-    )
-    try:
-        wait_for_text(plan.log_dir / "world.log", "step 3:", 90.0, procs)
-        listed = send_link_command(
-            plan.world_endpoint, swarm_id, LinkCommand(swarm_id=swarm_id, action="list")
-        )
-        reply = send_link_command(
-            plan.world_endpoint,
-            swarm_id,
-            LinkCommand(swarm_id=swarm_id, action="cut", pairs=((1, 0),)),
-        )
-        bad = send_link_command(
-            plan.world_endpoint,
-            swarm_id,
-            LinkCommand(swarm_id=swarm_id, action="cut", pairs=((0, 7),)),
-        )
-        # the victim is still there when the cut applies (the two-hop check below needs it)
-        killed_after_step = max(8, reply.applies_from_step + 2)
-        wait_for_text(plan.log_dir / "world.log", f"step {killed_after_step}:", 90.0, procs)
-        procs[1 + VICTIM].send_signal(signal.SIGKILL)
-        assert procs[0].wait(timeout=90) == 0
-    finally:
-        codes = stop_processes(procs)
-    assert_no_orphans(swarm_id)
-    log = read_recording(plan.out_dir / "run.mcap")
-    return KillAndCutRun(plan, listed, reply, bad, killed_after_step, codes, log)
 
 
 def test_sigkill_one_agent_the_others_go_on(kill_and_cut_run):
