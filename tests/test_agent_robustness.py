@@ -6,6 +6,7 @@ import json
 import signal
 import subprocess
 import sys
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -127,38 +128,44 @@ class LoneProcesses:
     signalled: dict[int, tuple[int, str, str]]
 
 
-def _stop_one_agent_with(sig: int, tmp_path: Path, config_file: Path):
-    """An agent that reaches nobody (port 9), sent ``sig`` once it waits for frames."""
-    swarm_id = unique_swarm_id("sig")
-    log_path = tmp_path / f"agent_sig{int(sig)}.log"
-    agent = start_process(
-        swarm_cli(
-            "agent",
-            "--id",
-            "0",
-            "--swarm-id",
-            swarm_id,
-            "--config",
-            str(config_file),
-            "--connect",
-            "tcp/127.0.0.1:9",
-        ),
-        log_path,
-    )
+def _stop_agents_with_signals(tmp_path: Path, config_file: Path) -> dict:
+    """One agent per signal in SIGNALS, all reaching nobody (port 9), started together; each is
+    sent its signal once it waits for frames. Returns {signal: (exit code, log, swarm id)}."""
+    ids = {sig: unique_swarm_id("sig") for sig in SIGNALS}
+    logs = {sig: tmp_path / f"agent_sig{int(sig)}.log" for sig in SIGNALS}
+    agents = {
+        sig: start_process(
+            swarm_cli(
+                "agent",
+                "--id",
+                "0",
+                "--swarm-id",
+                ids[sig],
+                "--config",
+                str(config_file),
+                "--connect",
+                "tcp/127.0.0.1:9",
+            ),
+            logs[sig],
+        )
+        for sig in SIGNALS
+    }
     try:
-        wait_for_text(log_path, "waiting for frames", 60.0, [agent])
-        agent.send_signal(sig)
-        code = agent.wait(timeout=30)
+        codes = {}
+        for sig, agent in agents.items():
+            wait_for_text(logs[sig], "waiting for frames", 60.0, [agent])
+            agent.send_signal(sig)
+            codes[sig] = agent.wait(timeout=30)
     finally:
-        stop_processes([agent])
-    return code, log_path.read_text(), swarm_id
+        stop_processes(list(agents.values()))
+    return {sig: (codes[sig], logs[sig].read_text(), ids[sig]) for sig in SIGNALS}
 
 
 @pytest.fixture(scope="module")
 def lone_processes(tmp_path_factory, model_path) -> LoneProcesses:
     """One window of wall clock for both tests below: the signalled agents run while the three
-    lone processes wait for their 13 s timeouts (started once those three have their sessions
-    open, so they do not slow the first diagnosis)."""
+    lone processes wait for their timeouts (started after the last one's first diagnosis,
+    so they do not slow any)."""
     from protocol.zenoh_config import free_tcp_port
 
     tmp_path = tmp_path_factory.mktemp("lone")
@@ -174,7 +181,9 @@ def lone_processes(tmp_path_factory, model_path) -> LoneProcesses:
     }
     extra = {
         "dead": ["--world-timeout-s", "13"],
-        "world": ["--start-timeout-s", "13", "--out", str(tmp_path / "run")],
+        # the world waits longer than the agents: the agent of another swarm id starts only once
+        # the world listens (~9 s on a loaded 2-core machine) and must still find it 5 s later
+        "world": ["--start-timeout-s", "20", "--out", str(tmp_path / "run")],
         "wrong": ["--world-timeout-s", "13"],
     }
     logs = {name: tmp_path / f"{name}.log" for name in commands}
@@ -184,8 +193,14 @@ def lone_processes(tmp_path_factory, model_path) -> LoneProcesses:
             procs.append(start_process([*command, *common, *extra[name]], logs[name]))
             if name == "world":  # the agent of another swarm id comes when the world is there
                 wait_for_text(logs[name], "zenoh session open", 60.0, procs[-1:])
-        wait_for_text(logs["wrong"], "zenoh session open", 60.0, procs[-1:])
-        signalled = {sig: _stop_one_agent_with(sig, tmp_path, config_file) for sig in SIGNALS}
+        # the signalled agents start once the last lone process has said what it reaches (or
+        # ended): their start-up then overlaps only its wait for the timeout
+        deadline = time.monotonic() + 60.0
+        while time.monotonic() < deadline and procs[-1].poll() is None:
+            if " WARNING " in logs["wrong"].read_text(errors="replace"):
+                break
+            time.sleep(0.1)
+        signalled = _stop_agents_with_signals(tmp_path, config_file)
         codes = [proc.wait(timeout=90) for proc in procs]
     finally:
         stop_processes(procs)
@@ -214,7 +229,7 @@ def test_a_node_that_reaches_nobody_or_the_wrong_swarm_says_so_within_10_s(lone_
     # the error line says it too
     gave_up = f"no world process seen on swarm '{world_id}' within 13 s: no zenoh node answers at "
     assert gave_up + dead_at in text["dead"], text["dead"]
-    assert "only 0 of 2 agents came up within 13 s" in text["world"]
+    assert "only 0 of 2 agents came up within 20 s" in text["world"]
     for name in expected:
         assert "zenoh session closed" in text[name] and "Traceback" not in text[name]
     assert_no_orphans(world_id)
