@@ -6,6 +6,8 @@ import json
 import signal
 import subprocess
 import sys
+import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -19,6 +21,7 @@ from helpers_processes import (
     wait_for_text,
     write_test_config,
 )
+from shared_runs import KILL_ROBOTS, KILL_STEPS, VICTIM
 
 from deploy.runs.recorder import read_recording
 from deploy.runtime.processes import start_process, stop_processes
@@ -82,19 +85,16 @@ def test_agent_fed_garbage_keeps_running_and_counts_drops(tmp_path, model_path):
     )  # realtime: an estimate may miss its period now and then
 
 
-def test_agents_wait_for_a_late_world(tmp_path, model_path):
-    swarm_id = unique_swarm_id("late")
-    plan, procs = start_swarm(
-        tmp_path, model_path, swarm_id, steps=5, n_robots=2, world_delay_s=4.0
-    )
-    try:
-        assert procs[0].wait(timeout=90) == 0
-    finally:
-        codes = stop_processes(procs)
-    assert codes == [0, 0, 0], codes
-    assert_no_orphans(swarm_id)
-    assert_sessions_closed(plan.log_dir, ["world", "agent_0", "agent_1"])
-    assert read_recording(plan.out_dir / "run.mcap").n_steps == 5
+def test_agents_wait_for_a_late_world(kill_and_cut_run):
+    """The agents of the shared run (tests/shared_runs.py) start WORLD_DELAY_S before their world:
+    the run still goes to its end and everyone stops cleanly (agent VICTIM is SIGKILLed later in
+    that run, for test_distributed; the others exit 0)."""
+    run = kill_and_cut_run
+    assert run.codes[0] == 0 and run.codes[1 + VICTIM] == -signal.SIGKILL, run.codes
+    assert [c for i, c in enumerate(run.codes[1:]) if i != VICTIM] == [0] * (KILL_ROBOTS - 1)
+    agents = [f"agent_{i}" for i in range(KILL_ROBOTS) if i != VICTIM]
+    assert_sessions_closed(run.plan.log_dir, ["world", *agents])
+    assert run.log.n_steps == KILL_STEPS
 
 
 def _seconds_between(log_text: str, first: str, then: str) -> float:
@@ -109,12 +109,66 @@ def _seconds_between(log_text: str, first: str, then: str) -> float:
     return (stamp(then) - stamp(first)).total_seconds()
 
 
-def test_a_node_that_reaches_nobody_or_the_wrong_swarm_says_so_within_10_s(tmp_path, model_path):
-    """A dead endpoint, a world of another swarm id, a world whose agents never come: each process
-    says what it waits for, where, and what it reaches, in one line within 10 s, keeps trying, and
-    gives up where documented (--world-timeout-s, --start-timeout-s) with the same diagnosis."""
+SIGNALS = (signal.SIGTERM, signal.SIGINT)
+
+
+@dataclass
+class LoneProcesses:
+    """The shared window of the processes that reach no swarm: a dead endpoint, a world of another
+    swarm id, a world whose agents never come (their exit codes, logs, ids and endpoints) and,
+    while those wait for their timeouts, one agent per signal in SIGNALS (its exit code, log and
+    swarm id)."""
+
+    codes: list[int]
+    text: dict[str, str]
+    world_id: str
+    other_id: str
+    world_at: str
+    dead_at: str
+    signalled: dict[int, tuple[int, str, str]]
+
+
+def _stop_agents_with_signals(tmp_path: Path, config_file: Path) -> dict:
+    """One agent per signal in SIGNALS, all reaching nobody (port 9), started together; each is
+    sent its signal once it waits for frames. Returns {signal: (exit code, log, swarm id)}."""
+    ids = {sig: unique_swarm_id("sig") for sig in SIGNALS}
+    logs = {sig: tmp_path / f"agent_sig{int(sig)}.log" for sig in SIGNALS}
+    agents = {
+        sig: start_process(
+            swarm_cli(
+                "agent",
+                "--id",
+                "0",
+                "--swarm-id",
+                ids[sig],
+                "--config",
+                str(config_file),
+                "--connect",
+                "tcp/127.0.0.1:9",
+            ),
+            logs[sig],
+        )
+        for sig in SIGNALS
+    }
+    try:
+        codes = {}
+        for sig, agent in agents.items():
+            wait_for_text(logs[sig], "waiting for frames", 60.0, [agent])
+            agent.send_signal(sig)
+            codes[sig] = agent.wait(timeout=30)
+    finally:
+        stop_processes(list(agents.values()))
+    return {sig: (codes[sig], logs[sig].read_text(), ids[sig]) for sig in SIGNALS}
+
+
+@pytest.fixture(scope="module")
+def lone_processes(tmp_path_factory, model_path) -> LoneProcesses:
+    """One window of wall clock for both tests below: the signalled agents run while the three
+    lone processes wait for their timeouts (started after the last one's first diagnosis,
+    so they do not slow any)."""
     from protocol.zenoh_config import free_tcp_port
 
+    tmp_path = tmp_path_factory.mktemp("lone")
     config_file = write_test_config(tmp_path / "c.toml", model_path, **{"world.n_robots": 2})
     world_id, other_id = unique_swarm_id("alone"), unique_swarm_id("other")
     world_at = f"tcp/127.0.0.1:{free_tcp_port()}"
@@ -127,7 +181,9 @@ def test_a_node_that_reaches_nobody_or_the_wrong_swarm_says_so_within_10_s(tmp_p
     }
     extra = {
         "dead": ["--world-timeout-s", "13"],
-        "world": ["--start-timeout-s", "13", "--out", str(tmp_path / "run")],
+        # the world waits longer than the agents: the agent of another swarm id starts only once
+        # the world listens (~9 s on a loaded 2-core machine) and must still find it 5 s later
+        "world": ["--start-timeout-s", "20", "--out", str(tmp_path / "run")],
         "wrong": ["--world-timeout-s", "13"],
     }
     logs = {name: tmp_path / f"{name}.log" for name in commands}
@@ -137,11 +193,29 @@ def test_a_node_that_reaches_nobody_or_the_wrong_swarm_says_so_within_10_s(tmp_p
             procs.append(start_process([*command, *common, *extra[name]], logs[name]))
             if name == "world":  # the agent of another swarm id comes when the world is there
                 wait_for_text(logs[name], "zenoh session open", 60.0, procs[-1:])
+        # the signalled agents start once the last lone process has said what it reaches (or
+        # ended): their start-up then overlaps only its wait for the timeout
+        deadline = time.monotonic() + 60.0
+        while time.monotonic() < deadline and procs[-1].poll() is None:
+            if " WARNING " in logs["wrong"].read_text(errors="replace"):
+                break
+            time.sleep(0.1)
+        signalled = _stop_agents_with_signals(tmp_path, config_file)
         codes = [proc.wait(timeout=90) for proc in procs]
     finally:
         stop_processes(procs)
     text = {name: path.read_text() for name, path in logs.items()}
-    assert codes == [1, 1, 1], (codes, text)
+    return LoneProcesses(codes, text, world_id, other_id, world_at, dead_at, signalled)
+
+
+def test_a_node_that_reaches_nobody_or_the_wrong_swarm_says_so_within_10_s(lone_processes):
+    """A dead endpoint, a world of another swarm id, a world whose agents never come: each process
+    says what it waits for, where, and what it reaches, in one line within 10 s, keeps trying, and
+    gives up where documented (--world-timeout-s, --start-timeout-s) with the same diagnosis."""
+    run = lone_processes
+    text, world_id, other_id = run.text, run.world_id, run.other_id
+    world_at, dead_at = run.world_at, run.dead_at
+    assert run.codes == [1, 1, 1], (run.codes, text)
     opened = "zenoh session open"
     expected = {
         "dead": f"no world of swarm '{world_id}' after 5 s: no zenoh node answers at {dead_at}",
@@ -155,39 +229,18 @@ def test_a_node_that_reaches_nobody_or_the_wrong_swarm_says_so_within_10_s(tmp_p
     # the error line says it too
     gave_up = f"no world process seen on swarm '{world_id}' within 13 s: no zenoh node answers at "
     assert gave_up + dead_at in text["dead"], text["dead"]
-    assert "only 0 of 2 agents came up within 13 s" in text["world"]
+    assert "only 0 of 2 agents came up within 20 s" in text["world"]
     for name in expected:
         assert "zenoh session closed" in text[name] and "Traceback" not in text[name]
     assert_no_orphans(world_id)
     assert_no_orphans(other_id)
 
 
-@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
-def test_agent_stops_cleanly_on_a_signal(tmp_path, model_path, sig):
-    swarm_id = unique_swarm_id("sig")
-    config_file = write_test_config(tmp_path / "c.toml", model_path, **{"world.n_robots": 2})
-    log_path = tmp_path / "agent.log"
-    agent = start_process(
-        swarm_cli(
-            "agent",
-            "--id",
-            "0",
-            "--swarm-id",
-            swarm_id,
-            "--config",
-            str(config_file),
-            "--connect",
-            "tcp/127.0.0.1:9",
-        ),
-        log_path,
-    )
-    try:
-        wait_for_text(log_path, "waiting for frames", 60.0, [agent])
-        agent.send_signal(sig)
-        assert agent.wait(timeout=30) == 0
-    finally:
-        stop_processes([agent])
-    assert "zenoh session closed" in log_path.read_text()
+@pytest.mark.parametrize("sig", SIGNALS)
+def test_agent_stops_cleanly_on_a_signal(lone_processes, sig):
+    code, log_text, swarm_id = lone_processes.signalled[sig]
+    assert code == 0, log_text
+    assert "zenoh session closed" in log_text
     assert_no_orphans(swarm_id)
 
 
