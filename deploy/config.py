@@ -67,6 +67,9 @@ class RunConfig:
     steps: int = 400
     map_path: str | None = None  # None: the shipped default city
     model_path: str | None = None  # None: the shipped default model
+    # trajectories.png, particles.png and errors.png in the run folder after the run (False:
+    # metrics.json and run.mcap only; `swarm report RUN.mcap` draws them later)
+    figures: bool = True
     world: WorldConfig = field(default_factory=WorldConfig)
     agent: AgentConfig = field(default_factory=AgentConfig)
 

@@ -77,7 +77,9 @@ def make_untrained_model(path: Path, seed: int = 0) -> Path:
 
 def write_test_config(path: Path, model_path: Path, **values) -> Path:
     """A small RunConfig TOML (top-level keys and dotted ``table.key`` names) using
-    ``model_path``."""
+    ``model_path``. No figures unless ``figures=True`` (matplotlib takes seconds per run, and most
+    tests read metrics.json and run.mcap only)."""
+    values = {"figures": False, **values}
     tables: dict[str, dict] = {"": {"model_path": str(model_path)}}
     for dotted, value in values.items():
         table, _, key = dotted.rpartition(".")
@@ -87,9 +89,12 @@ def write_test_config(path: Path, model_path: Path, **values) -> Path:
         if table:
             lines.append(f"[{table}]")
         for key, value in items.items():
-            lines.append(
-                f"{key} = {value!r}" if not isinstance(value, str) else f'{key} = "{value}"'
-            )
+            if isinstance(value, bool):
+                lines.append(f"{key} = {str(value).lower()}")
+            elif isinstance(value, str):
+                lines.append(f'{key} = "{value}"')
+            else:
+                lines.append(f"{key} = {value!r}")
     path.write_text("\n".join(lines) + "\n", encoding="utf-8")
     return path
 

@@ -52,6 +52,7 @@ def config_file(tmp_path_factory) -> Path:
         tmp_path_factory.mktemp("disk") / "swarm.toml",
         default_model_path(),  # the shipped model: no torch import for an untrained one
         steps=STEPS,
+        figures=True,  # a partial run keeps its figures too
         **{"world.n_robots": 3, "agent.filter.n_particles": 200},
     )
 

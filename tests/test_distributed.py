@@ -60,6 +60,7 @@ def test_swarm_run_equals_swarm_sim_bit_for_bit(tmp_path, model_path):
         model_path,
         seed=3,
         steps=15,
+        figures=True,  # the whole run folder, as a user gets it
         **{
             "world.n_robots": 5,
             "agent.filter.n_particles": 300,

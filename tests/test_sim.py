@@ -144,8 +144,14 @@ def test_cli_sim_writes_run_folder_and_report_matches(tmp_path, fake_classifier)
     assert read_recording(out / "run.mcap").link_events == [
         {"step": 6, "action": "cut", "pair": [0, 1]}
     ]
-    again = _sim(tmp_path, "b", "--scenario", str(scenario), "--fusion", "nbc")
+    # the same run again, without figures (RunConfig.figures): the same metrics, no PNG
+    no_figures = tmp_path / "no_figures.toml"
+    no_figures.write_text("figures = false\n")
+    again = _sim(
+        tmp_path, "b", "--scenario", str(scenario), "--fusion", "nbc", "--config", str(no_figures)
+    )
     assert (again / "metrics.json").read_text() == (out / "metrics.json").read_text()
+    assert not list(again.glob("*.png")) and (again / "run.mcap").is_file()
     result = CliRunner().invoke(app, ["report", str(out), "--out", str(tmp_path / "r")])
     assert result.exit_code == 0, result.output
     assert (tmp_path / "r" / "metrics.json").read_text() == (out / "metrics.json").read_text()

@@ -106,7 +106,7 @@ def sim(
         raise _fail(str(exc), code=WRITE_ERROR_EXIT_CODE) from None
     except (ConfigError, ValueError, FileNotFoundError, LiveViewError) as exc:
         raise _fail(str(exc)) from None
-    metrics = _write_outputs(log, out_dir)
+    metrics = _write_outputs(log, out_dir, figures=config.figures)
     console = Console()
     console.print(
         summary_table(
@@ -155,10 +155,10 @@ def report(
     )
 
 
-def _write_outputs(log, out_dir: Path) -> dict:
+def _write_outputs(log, out_dir: Path, figures: bool = True) -> dict:
     """metrics.json and the figures; a file that cannot be written is one line, exit code 3."""
     try:
-        return write_run_outputs(log, out_dir)
+        return write_run_outputs(log, out_dir, figures=figures)
     except WriteError as exc:
         raise _fail(str(exc), code=WRITE_ERROR_EXIT_CODE) from None
 

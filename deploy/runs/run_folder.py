@@ -34,15 +34,17 @@ def write_run_config(out_dir: Path, config, events: list) -> Path:
     return path
 
 
-def write_run_outputs(log, out_dir: Path) -> dict:
-    """metrics.json, the figures and the Foxglove layout of a RunLog in ``out_dir``; returns the
-    metrics. WriteError (deploy.runs.write_error) names the first file that cannot be written."""
+def write_run_outputs(log, out_dir: Path, figures: bool = True) -> dict:
+    """metrics.json, the figures (unless ``figures`` is False: RunConfig.figures) and the Foxglove
+    layout of a RunLog in ``out_dir``; returns the metrics. WriteError (deploy.runs.write_error)
+    names the first file that cannot be written."""
     # lazy import: loads foxglove, matplotlib only when needed
     from deploy.runs.figures import write_figures
     from deploy.viewer.layout import write_layout
 
     metrics = write_metrics(log, out_dir / "metrics.json")
-    write_figures(log, out_dir)
+    if figures:
+        write_figures(log, out_dir)
     with writing(out_dir / "foxglove_layout.json"):
         write_layout(out_dir / "foxglove_layout.json", log.n_robots)
     return metrics

@@ -661,7 +661,7 @@ def write_world_outputs(node: WorldNode, builder: RunLogBuilder, out_dir: Path, 
     """metrics.json (``"partial": true`` after a stop), the figures, membership.json; a file that
     cannot be written is one line and exit code WRITE_ERROR_EXIT_CODE. Returns the exit code."""
     try:
-        write_run_outputs(builder.build(), out_dir)
+        write_run_outputs(builder.build(), out_dir, figures=node.config.figures)
         with writing(out_dir / MEMBERSHIP_FILE):
             node.membership.write(out_dir)
     except WriteError as error:
