@@ -43,10 +43,11 @@ class FusionConfig:
     # every fused probability is kept at or above this (then renormalised), so that no class is
     # ever ruled out for good
     probability_floor: float = 1e-9
-    # mode "coop": how the landmark vectors are fused ("wnbc" as above, or "single": the robot's
-    # own vector only, the robots then cooperate through their belief summaries alone; the
-    # measurements behind the default: docs/estimation.md, "Tuning history moved from the code")
-    coop_vectors: CoopVectors = "single"
+    # mode "coop": how the landmark vectors are fused ("wnbc" as above, calibrated by the model
+    # card's fusion_calibration; or "single": the robot's own vector only, the robots then
+    # cooperate through their belief summaries alone). "wnbc" since issue 19 (the classifier
+    # trained on route views); the measurements: docs/estimation.md section 8
+    coop_vectors: CoopVectors = "wnbc"
     # mode "oracle" only (an in-process bound, never on robots): the true label on these views and
     # the robot's own CNN vector on the others. "all": the oracle; "empty": truth only where no
     # landmark is in view; "landmark": truth only where one is. Measured what each kind of CNN

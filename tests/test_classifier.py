@@ -13,7 +13,12 @@ from typer.testing import CliRunner
 
 from agent.classifier.dataset import LandmarkDataset, ViewpointConfig, make_dataset, split_mask
 from agent.classifier.evaluate import evaluate_probabilities
-from agent.classifier.inference import LandmarkClassifier, default_model_path, softmax_float64
+from agent.classifier.inference import (
+    LandmarkClassifier,
+    default_model_path,
+    paper_model_path,
+    softmax_float64,
+)
 from agent.classifier.model import CnnArchitecture, LandmarkCnn, save_model
 from agent.classifier.train import TrainConfig, augment_batch, train_classifier
 from world.city_map import Appearance, Building, CityMap
@@ -367,19 +372,30 @@ def test_eval_cli_uses_the_shipped_model_without_model(
 
 
 # ---- shipped model ----------------------------------------------------------------------------
-def test_shipped_model_matches_default_map():
+@pytest.mark.parametrize(
+    "path", [default_model_path(), paper_model_path()], ids=["default", "paper"]
+)
+def test_shipped_models_match_default_map(path):
     from world.default_map import default_city
 
-    path = default_model_path()
     card = json.loads(path.with_suffix(".json").read_text())
     city = default_city()
     assert card["map_id"] == city.map_id
-    assert path.stat().st_size < 2_000_000
+    assert path.with_suffix(".onnx").stat().st_size < 2_000_000  # board-class (issue 19)
+    assert card["onnx"]["file"] == path.with_suffix(".onnx").name
     clf = LandmarkClassifier.load(path, city)
     assert clf.n_classes == city.n_landmarks + 1 and clf.class_names[:-1] == city.landmark_names
+    assert clf.view_calibration is not None  # the default measurement model needs one
     p = clf.predict(np.zeros(clf.image_shape, np.uint8))
     assert np.isfinite(p).all() and abs(p.sum() - 1) < 1e-12
-    assert 0.70 <= card["test"]["accuracy_landmarks_only"] <= 0.85
+
+
+def test_paper_model_is_near_the_papers_accuracy_and_default_is_trained_on_route_views():
+    paper = json.loads(paper_model_path().with_suffix(".json").read_text())
+    assert 0.70 <= paper["test"]["accuracy_landmarks_only"] <= 0.85
+    default = json.loads(default_model_path().with_suffix(".json").read_text())
+    assert default["views"] == "route" and default["arch"] == "paper"
+    assert default["fusion_calibration"]["seeds"] == "0-3"  # tuning seeds only
 
 
 def test_shipped_model_refuses_other_camera_settings():
@@ -397,7 +413,7 @@ def test_shipped_model_refuses_other_camera_settings():
         LandmarkClassifier.load(default_model_path(), city, camera=other)
 
 
-def test_shipped_model_accuracy_on_fresh_test_set_near_paper():
+def test_paper_model_accuracy_on_fresh_test_set_near_paper():
     """The paper's single-robot CNN is right 77 % of the time; ours must be in [0.70, 0.85].
 
     A fresh test set from a seed never used in training (30 images per class, ~540 images): the
@@ -409,7 +425,7 @@ def test_shipped_model_accuracy_on_fresh_test_set_near_paper():
     from world.default_map import default_city
 
     city = default_city()
-    clf = LandmarkClassifier.load(default_model_path(), city, camera=CameraConfig())
+    clf = LandmarkClassifier.load(paper_model_path(), city, camera=CameraConfig())
     data = make_dataset(city, CameraRenderer(city, CameraConfig()), 30, 987_654, "test", {})
     metrics = evaluate_classifier(clf, data)
     assert 0.68 <= metrics.accuracy_landmarks_only <= 0.87, metrics.accuracy_landmarks_only
@@ -547,11 +563,14 @@ def test_card_view_calibration_loaded_and_checked(tmp_path, trained, city):
                 LandmarkClassifier.load(copy, city)
 
 
-def test_shipped_model_is_calibrated():
-    card = json.loads(default_model_path().with_suffix(".json").read_text())
-    calibration = card["calibration"]
+def test_shipped_models_are_calibrated():
+    calibration = json.loads(paper_model_path().with_suffix(".json").read_text())["calibration"]
     assert 1.0 < calibration["temperature"] < 3.0
     assert calibration["test"]["ece_after"] < calibration["test"]["ece_before"]
+    # the default's temperature is fitted on held-out route views (dataset seeds it never saw)
+    calibration = json.loads(default_model_path().with_suffix(".json").read_text())["calibration"]
+    assert 1.0 < calibration["temperature"] < 3.0
+    assert calibration["validation"]["ece_after"] < calibration["validation"]["ece_before"]
 
 
 def test_onnx_probabilities_equal_torch_on_rendered_images():

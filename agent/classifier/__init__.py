@@ -15,6 +15,7 @@ _EXPORTS = {
     "make_dataset": "dataset",
     "LandmarkClassifier": "inference",
     "default_model_path": "inference",
+    "paper_model_path": "inference",
     "CnnArchitecture": "model",
     "LandmarkCnn": "model",
 }
@@ -28,6 +29,7 @@ __all__ = [
     "ViewpointConfig",
     "default_model_path",
     "make_dataset",
+    "paper_model_path",
 ]
 assert sorted(__all__) == sorted(_EXPORTS)
 

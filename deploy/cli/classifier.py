@@ -256,10 +256,11 @@ def train(
     arch: Annotated[
         ArchChoice,
         typer.Option(
-            help="route: conv 16-32-64, fc 64 (the shipped model); paper: conv 8-16-32, fc 64 "
-            "(the paper's 5-layer network as first shipped)."
+            help="paper: conv 8-16-32, fc 64, the paper's 5-layer network (both shipped models, "
+            "agent/models/default.* and paper.*); route: conv 16-32-64, fc 64 (wider, 4x the "
+            "multiply-adds; not shipped)."
         ),
-    ] = ArchChoice.route,
+    ] = ArchChoice.paper,
 ) -> None:
     """Train the CNN (early stopping on a validation split) and save weights + model card; on a
     route dataset also fit its temperature and view calibration on the held-out route views, so
