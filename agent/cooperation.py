@@ -182,6 +182,44 @@ def range_log_likelihood(
 RANGE_ROWS = 32  # neighbours per (rows, N) block of range_log_likelihood (bounds its memory)
 
 
+@dataclass(frozen=True)
+class RangeMeasurement:
+    """What one step's gossip says about where the robot is: the usable neighbour summaries and
+    the tempering exponent of the range likelihood for this step."""
+
+    neighbours: tuple[RangeNeighbour, ...]
+    exponent: float
+
+
+def range_measurement(
+    neighbours: list[RangeNeighbour], tracking: bool, config: CooperationConfig
+) -> RangeMeasurement | None:
+    """This step's range measurement: the neighbours, tempered by tracking_likelihood_exponent
+    while the robot is tracking, else by likelihood_exponent (module docstring); None when there is
+    nothing to weigh (no neighbour, or exponent 0)."""
+    exponent = config.tracking_likelihood_exponent if tracking else config.likelihood_exponent
+    if not neighbours or not exponent > 0:
+        return None
+    return RangeMeasurement(tuple(neighbours), float(exponent))
+
+
+class CommunicationRangeTerm:
+    """The communication graph as a measurement term of the filter (name "range"): log p("these
+    neighbours reached me" | particle), range_log_likelihood of a RangeMeasurement."""
+
+    name = "range"
+
+    def __init__(self, comm_range_m: float, config: CooperationConfig) -> None:
+        self.comm_range_m = float(comm_range_m)
+        self.config = config
+
+    def log_likelihood(self, particles: np.ndarray, z: RangeMeasurement) -> np.ndarray:
+        """(N,) finite log-likelihood of the neighbours of `z`, tempered by its exponent."""
+        return range_log_likelihood(
+            particles, list(z.neighbours), self.comm_range_m, self.config, z.exponent
+        )
+
+
 def _range_log_terms(
     particles: np.ndarray, neighbours: list[RangeNeighbour], comm_range_m: float, config
 ) -> np.ndarray:

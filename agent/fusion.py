@@ -252,6 +252,17 @@ def fuse(
     return fused
 
 
+def fused_owners(own_owner: int, others: Iterable[GossipEntry], mode: str) -> tuple[int, ...]:
+    """Sorted ids of the robots whose gossip entries a fusion `mode` uses: "oracle" none,
+    "single" the own, else the own and every other entry's owner (vectors fused or, in mode
+    "coop", vectors and/or belief summaries)."""
+    if mode == "oracle":
+        return ()
+    if mode == "single":
+        return (own_owner,)
+    return tuple(sorted([own_owner] + [e.owner for e in others]))
+
+
 def _calibrate_fused(
     fused: np.ndarray, class_prior: np.ndarray | None, exponent: float, floor: float
 ) -> np.ndarray:

@@ -21,11 +21,19 @@ particles by at most a bounded factor instead of annihilating them. No building 
 p~(none) if the vector has the "none" class, else log(no_building_likelihood) (the paper's "very low
 weight"). Particles off the map or inside a building: outside_free_space_log_likelihood (finite, ~0
 weight).
+
+The filter's measurement update adds terms (``MeasurementTerm``): this landmark term
+(``FacadeMeasurementModel``, name "landmark"), the magnetometer (``MagnetometerModel``, name
+"magnetometer") and, in fusion mode "coop", the communication range (agent/cooperation.py
+``CommunicationRangeTerm``, name "range"). A term is one factor p(z | x) of the likelihood; the
+filter weights each particle by the sum of the log-likelihoods of the terms whose measurement the
+step has.
 """
 
 from __future__ import annotations
 
 import math
+from typing import Protocol
 
 import numpy as np
 
@@ -36,8 +44,32 @@ from world.city_map import CityMap
 from world.geometry import wrap_angle
 
 
+class MeasurementTerm(Protocol):
+    """One factor p(z | x) of the measurement likelihood (Stone Soup's measurement model role)."""
+
+    name: str  # the key of its measurement in ParticleFilter.update(measurements)
+
+    def log_likelihood(self, particles: np.ndarray, z) -> np.ndarray:
+        """(N,) finite log p(z | particle) for (N, 3) particles."""
+        ...
+
+
+class YawProposal(Protocol):
+    """A term whose density also proposes yaws: a start without a stated yaw, injected and reset
+    poses draw their yaw from it about the last measured z."""
+
+    name: str
+
+    def sample(self, z, n: int, rng: np.random.Generator) -> np.ndarray:
+        """(n,) yaws [rad] drawn from the term's density about measurement z."""
+        ...
+
+
 class FacadeMeasurementModel:
-    """Log-likelihood of a fused landmark vector for (N, 3) particles."""
+    """Log-likelihood of a fused landmark vector for (N, 3) particles: the landmark term (eqs
+    18-20), and the map queries the filter needs (free space, views)."""
+
+    name = "landmark"
 
     def __init__(
         self,
@@ -68,6 +100,9 @@ class FacadeMeasurementModel:
         self.index = make_facade_index(
             city, ray_cast.facade_index, ray_cast.facade_index_min_facades, cell_m, ray_cast.backend
         )
+        # the view of the particles of the last log_likelihood call: the filter's
+        # landmark-conditioned resetting reads it, so an update casts its rays once
+        self.last_view: tuple[np.ndarray, np.ndarray] | None = None
 
     def is_free(self, points: np.ndarray) -> np.ndarray:
         """(N,) bool: in the map bounds and outside every building."""
@@ -86,8 +121,10 @@ class FacadeMeasurementModel:
         return np.where(seen, self.city.facade_landmark[np.maximum(facade, 0)], -1)
 
     def log_likelihood(self, particles: np.ndarray, probs: np.ndarray) -> np.ndarray:
-        """(N,) finite log p(fused vector | particle)."""
-        return self.log_likelihood_of_view(self.view(particles), probs)
+        """(N,) finite log p(fused vector | particle), eqs (18)-(20); keeps the particles' view in
+        ``last_view``."""
+        self.last_view = self.view(particles)
+        return self.log_likelihood_of_view(self.last_view, probs)
 
     def log_likelihood_of_view(
         self, view: tuple[np.ndarray, np.ndarray], probs: np.ndarray
@@ -136,7 +173,10 @@ class FacadeMeasurementModel:
 
 class MagnetometerModel:
     """Log-likelihood of a measured yaw for (N, 3) particles: von Mises, kappa = 1 / std^2 (beyond
-    the paper, on by default: MeasurementConfig.use_magnetometer)."""
+    the paper, on by default: MeasurementConfig.use_magnetometer); its density is also the filter's
+    yaw proposal (YawProposal)."""
+
+    name = "magnetometer"
 
     def __init__(self, yaw_std_rad: float) -> None:
         self.kappa = 1.0 / yaw_std_rad**2

@@ -4,15 +4,19 @@ eq (21).
 Assembled from parts, each with one job and replaceable (Stone Soup style), by
 `ParticleFilter.from_config(city, filter_config, rng)`:
   motion model      agent/motion_model.py       UnicycleMotionModel.predict           eq (17)
-  measurement model agent/measurement_model.py  FacadeMeasurementModel.log_likelihood eqs (18)-(20)
-                                                (+ MagnetometerModel when use_magnetometer)
+  measurement terms agent/measurement_model.py  FacadeMeasurementModel "landmark"     eqs (18)-(20)
+                    agent/cooperation.py        CommunicationRangeTerm "range" (mode "coop")
+                    agent/measurement_model.py  MagnetometerModel "magnetometer" (use_magnetometer)
+                                                (each a MeasurementTerm; log-likelihoods summed)
   resampler         agent/resampling.py         ESSResampler(KLDResampler(SystematicResampler()))
                                                 (SystematicResampler alone when kld_max_factor = 1)
   roughening        agent/resampling.py         Roughening.roughen
   injector          agent/injection.py          AugmentedMCLInjector (fraction, inject)
   landmark reset    agent/landmark_injection.py LandmarkConditionedInjector (named_landmark,
                                                 fraction, poses): sensor resetting
-  start             agent/start.py              StartPrior.sample (initialize)
+  start             agent/start.py              StartPrior.sample (initialize); a start without
+                                                a stated yaw takes it from the yaw proposal at
+                                                the first measured yaw (_propose_start_yaw)
   estimator         agent/estimators.py         ClusterEstimator | MeanEstimator (eq 21)
 
 Robustness beyond the paper (each a documented FilterConfig number):
@@ -48,13 +52,20 @@ Robustness beyond the paper (each a documented FilterConfig number):
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
+
 import numpy as np
 
 from agent.config import FilterConfig, StartConfig
 from agent.estimators import make_estimator
 from agent.injection import AugmentedMCLInjector
 from agent.landmark_injection import LandmarkConditionedInjector
-from agent.measurement_model import FacadeMeasurementModel, MagnetometerModel
+from agent.measurement_model import (
+    FacadeMeasurementModel,
+    MagnetometerModel,
+    MeasurementTerm,
+    YawProposal,
+)
 from agent.motion_model import UnicycleMotionModel
 from agent.resampling import (
     ESSResampler,
@@ -90,16 +101,31 @@ class ParticleFilter:
         roughening: Roughening,
         injector: AugmentedMCLInjector,
         estimator,
-        magnetometer: MagnetometerModel | None = None,
+        terms: Sequence[MeasurementTerm] | None = None,
+        yaw_proposal: YawProposal | None = None,
         landmark_injector: LandmarkConditionedInjector | None = None,
     ) -> None:
         """The parts as given; `initial_particles` (>= n_particles) are drawn by initialize_global,
-        and `n_reference_poses` random free-space poses give the "random guess" likelihood scale."""
+        and `n_reference_poses` random free-space poses give the "random guess" likelihood scale.
+
+        `measurement_model`: the map's landmark model (free space, views; its measurement drives
+        augmented MCL and landmark-conditioned resetting). `terms`: the measurement terms, their
+        log-likelihoods added in this order (None: the landmark term alone); names must differ.
+        `yaw_proposal`: the term whose density gives the yaw of a start without a stated yaw and of
+        injected poses (the magnetometer), None = uniform yaw."""
         self.city = city
         self.rng = rng
         self.motion_model = motion_model
         self.measurement_model = measurement_model
-        self.magnetometer = magnetometer
+        self.terms: tuple[MeasurementTerm, ...] = (
+            (measurement_model,) if terms is None else tuple(terms)
+        )
+        names = [term.name for term in self.terms]
+        if len(set(names)) != len(names):
+            raise ValueError(f"measurement terms need distinct names, got {names}")
+        if yaw_proposal is not None and yaw_proposal.name not in names:
+            raise ValueError(f"yaw proposal {yaw_proposal.name!r} is not one of the terms {names}")
+        self.yaw_proposal = yaw_proposal
         self.resampler = resampler
         self.roughening = roughening
         self.injector = injector
@@ -116,8 +142,10 @@ class ParticleFilter:
         self.stats = {"resampled": 0, "injected": 0, "landmark_injected": 0, "weight_resets": 0}
         self._reset_landmark: tuple[int, float] | None = None  # (landmark, fraction) of update()
         self.last_view_log_ratio = 0.0  # of the last update (see _view_log_ratio)
-        self._yaw_from_first_measurement = False  # set by initialize_global (see update)
-        self._last_yaw_rad: float | None = None  # last measured yaw (magnetometer on)
+        # a start without a stated yaw waits for the first measurement of the yaw proposal
+        # (initialize, _propose_start_yaw)
+        self.start_yaw_pending = False
+        self._last_yaw_z = None  # the yaw proposal's last measurement
 
     @classmethod
     def from_config(
@@ -126,11 +154,13 @@ class ParticleFilter:
         filter_config: FilterConfig,
         rng: np.random.Generator,
         class_log_weights: np.ndarray | None = None,
+        extra_terms: Sequence[MeasurementTerm] = (),
     ) -> ParticleFilter:
         """The default assembly of the parts (module docstring) from a FilterConfig;
         `class_log_weights`: the measurement model's per-class log factor turning the fused vector
         into a likelihood (-log pi with the classifier's view calibration; None = the vector as it
-        is)."""
+        is). Terms: landmark, then `extra_terms` (the range term of mode "coop"), then the
+        magnetometer when use_magnetometer."""
         cfg = filter_config
         n = cfg.n_particles
         initial = int(round(cfg.resampling.kld_max_factor * n))
@@ -141,6 +171,8 @@ class ParticleFilter:
             if cfg.measurement.use_magnetometer
             else None
         )
+        landmark = FacadeMeasurementModel(city, cfg.measurement, cfg.ray_cast, class_log_weights)
+        terms = (landmark, *extra_terms, *([] if magnetometer is None else [magnetometer]))
         return cls(
             city,
             rng,
@@ -148,14 +180,13 @@ class ParticleFilter:
             initial_particles=initial,
             n_reference_poses=max(cfg.injection.reference_poses, 1),
             motion_model=UnicycleMotionModel(cfg.motion),
-            measurement_model=FacadeMeasurementModel(
-                city, cfg.measurement, cfg.ray_cast, class_log_weights
-            ),
+            measurement_model=landmark,
             resampler=ESSResampler(sizing, cfg.resampling.ess_fraction),
             roughening=Roughening(cfg.roughening),
             injector=AugmentedMCLInjector(cfg.injection),
             estimator=make_estimator(city.bounds, cfg.estimator),
-            magnetometer=magnetometer,
+            terms=terms,
+            yaw_proposal=magnetometer,
             landmark_injector=LandmarkConditionedInjector(
                 city, cfg.landmark_injection, cfg.measurement.camera_range_m
             ),
@@ -174,19 +205,30 @@ class ParticleFilter:
     def initialize(self, start: StartPrior) -> None:
         """The first cloud drawn from what the robot knows at the start (agent/start.py: global,
         an initial pose, a start region), kld_max_factor * n_particles of them, equal weights.
-        Without a stated yaw the first measured yaw replaces the cloud's (magnetometer on)."""
+        Without a stated yaw and with a yaw proposal (the magnetometer), the cloud's yaw is drawn
+        from the proposal at its first measurement (_propose_start_yaw)."""
         n = self.initial_particles
         self.particles = start.sample(n, self.rng, self.city, self.measurement_model.is_free)
         self.log_weights = np.full(n, -np.log(n))
         self.reference_poses = self.sample_free_poses(self.n_reference_poses)
         self._reference_view = self.measurement_model.view(self.reference_poses)  # they never move
         self.injector.reset()
-        self._yaw_from_first_measurement = self.magnetometer is not None and not start.yaw_known
+        self.start_yaw_pending = self.yaw_proposal is not None and not start.yaw_known
+
+    def _propose_start_yaw(self, z) -> None:
+        """The last part of the initialisation of a start without a stated yaw: at the first
+        measurement z of the yaw proposal, the cloud's yaw is drawn from the proposal's density
+        about z (the magnetometer's own), so every particle faces about the right way; the
+        uniform-yaw prior over this proposal cancels that density, so the update that brings z
+        does not weight by the proposal's term. (The same update's other terms weigh the cloud as
+        it was drawn: the landmark term sees the uniform yaw of StartPrior.sample.)"""
+        self.particles[:, 2] = self.yaw_proposal.sample(z, len(self.particles), self.rng)
+        self.start_yaw_pending = False
 
     def start_from(self, draw_xy) -> bool:
         """Replace a global start's cloud by n_particles poses in free space drawn by
         ``draw_xy(m) -> (m, 2)`` (e.g. around neighbours), uniform yaw (the first update then
-        takes it from the magnetometer, as for the global start), equal weights. False (the cloud
+        takes it from the yaw proposal, as for the global start), equal weights. False (the cloud
         unchanged) if too few of the drawn positions are free."""
         n = self.n_particles  # not the global start's larger cloud: the disks are small
         xy = draw_free_xy(
@@ -206,43 +248,55 @@ class ParticleFilter:
         self.particles = self.motion_model.predict(self.particles, v_mps, eta_radps, dt_s, self.rng)
 
     # ---- measurement update ---------------------------------------------------------------
-    def update(
-        self,
-        probs: np.ndarray,
-        yaw_rad: float | None = None,
-        extra_log_likelihood: np.ndarray | None = None,
-        resetting: bool = True,
-    ) -> None:
-        """eqs (18)-(20) with the fused vector; optional magnetometer term; ESS resampling +
-        injection.
+    def update(self, measurements: Mapping[str, object], resetting: bool = True) -> None:
+        """Weight by the sum of the terms' log-likelihoods (eq 20 in log space: the landmark term
+        of eqs 18-19 plus the others), then ESS resampling + injection.
 
-        ``extra_log_likelihood`` (N,): a further finite per-particle term (the range likelihood of
-        fusion mode "coop", agent/cooperation.py), added to the landmark term. ``resetting``:
-        whether landmark-conditioned resetting may act on this update (agent/landmark_injection.py;
-        the pipeline allows it while the robot is lost, or global without an initial pose).
+        ``measurements``: term name -> its measurement z ("landmark": fused vector,
+        "magnetometer": yaw [rad], "range": agent.cooperation.RangeMeasurement); a term whose
+        measurement is missing or None is not applied, a measurement without a term is not used
+        (the yaw when the magnetometer is off). Augmented MCL and landmark-conditioned resetting
+        act on the landmark measurement only; ``resetting``: whether the latter may act on this
+        update (agent/landmark_injection.py; the pipeline allows it while the robot is lost, or
+        global without an initial pose). A step without a camera view (a frame the robot was too
+        late to look at) gives the yaw alone: von Mises weights, then ESS resampling.
         """
-        view = self.measurement_model.view(self.particles)
-        log_like = self.measurement_model.log_likelihood_of_view(view, probs)
-        vector = self.measurement_model.calibrated_vector(probs)
-        self._reset_landmark = self._landmark_reset(view, vector) if resetting else None
-        self.last_view_log_ratio = self._view_log_ratio(log_like, probs)  # landmark term only
-        # augmented MCL counts views that show a landmark (all views with skip_none_views off)
-        counted = (
-            not self.injector.skip_none_views or int(np.argmax(vector)) < self.city.n_landmarks
-        )
-        if self.injector.enabled and counted:
-            self.injector.track(self.last_view_log_ratio)
-        if extra_log_likelihood is not None:
-            extra = np.asarray(extra_log_likelihood, dtype=np.float64)
-            if extra.shape != log_like.shape or not np.all(np.isfinite(extra)):
-                raise ValueError(f"extra_log_likelihood must be {log_like.shape} and finite")
-            log_like = log_like + extra
-        if self.magnetometer is not None:
-            if yaw_rad is None:
-                raise ValueError("use_magnetometer is on but update() got no yaw_rad")
-            yaw_log_like = self._yaw_log_likelihood(yaw_rad)
-            if yaw_log_like is not None:
-                log_like = log_like + yaw_log_like
+        proposal = self.yaw_proposal
+        yaw_z = None if proposal is None else measurements.get(proposal.name)
+        if yaw_z is not None:
+            self._last_yaw_z = yaw_z
+        start_yaw = self.start_yaw_pending and yaw_z is not None
+        applied = [
+            (term, measurements[term.name])
+            for term in self.terms
+            if measurements.get(term.name) is not None and not (start_yaw and term is proposal)
+        ]
+        log_likes = {term.name: self._term_log_likelihood(term, z) for term, z in applied}
+        probs = measurements.get(self.measurement_model.name)
+        landmark = probs is not None and self.measurement_model.name in log_likes
+        counted = False
+        self._reset_landmark = None
+        if landmark:
+            vector = self.measurement_model.calibrated_vector(probs)
+            view = self.measurement_model.last_view  # of this update's landmark term
+            if resetting:
+                self._reset_landmark = self._landmark_reset(view, vector)
+            landmark_log_like = log_likes[self.measurement_model.name]
+            self.last_view_log_ratio = self._view_log_ratio(landmark_log_like, probs)
+            # augmented MCL counts views that show a landmark (all views with skip_none_views off)
+            counted = (
+                not self.injector.skip_none_views or int(np.argmax(vector)) < self.city.n_landmarks
+            )
+            if self.injector.enabled and counted:
+                self.injector.track(self.last_view_log_ratio)
+        if start_yaw:
+            self._propose_start_yaw(yaw_z)
+        if not log_likes:
+            return  # nothing to weigh
+        terms = iter(log_likes.values())
+        log_like = next(terms)
+        for term_log_like in terms:
+            log_like = log_like + term_log_like
         log_posterior = self.log_weights + log_like  # eq (20) in log space
         if not np.isfinite(log_posterior).any():  # cannot happen with finite likelihoods
             self.stats["weight_resets"] += 1
@@ -255,34 +309,15 @@ class ParticleFilter:
         ):
             self._resample(inject_fraction)
 
-    def update_yaw(self, yaw_rad: float) -> None:
-        """The magnetometer term alone, for a step without a camera view (a frame the robot was
-        too late to look at): von Mises weights, then ESS resampling as in ``update``. Without a
-        landmark term augmented MCL neither tracks nor injects. Nothing when the magnetometer is
-        off."""
-        if self.magnetometer is None:
-            return
-        yaw_log_like = self._yaw_log_likelihood(yaw_rad)
-        if yaw_log_like is None:
-            return
-        self.log_weights = normalise_log_weights(self.log_weights + yaw_log_like)
-        self._reset_landmark = None  # no view: no landmark-conditioned resetting either
-        if self.resampler.needs_resampling(self.log_weights):
-            self._resample(0.0)
-
-    def _yaw_log_likelihood(self, yaw_rad: float) -> np.ndarray | None:
-        """The magnetometer's (N,) von Mises term of a measured yaw; None at the global start,
-        whose cloud then takes its yaw from this measurement."""
-        self._last_yaw_rad = float(yaw_rad)
-        if self._yaw_from_first_measurement:
-            # global start: the first measured yaw is the proposal of the cloud's yaw (the
-            # magnetometer's own density), so every initial particle faces about the right way
-            # and the uniform-yaw prior over the proposal cancels that density (no von Mises
-            # term on this update)
-            self.particles[:, 2] = self.magnetometer.sample(yaw_rad, len(self.particles), self.rng)
-            self._yaw_from_first_measurement = False
-            return None
-        return self.magnetometer.log_likelihood(self.particles, yaw_rad)  # von Mises
+    def _term_log_likelihood(self, term: MeasurementTerm, z) -> np.ndarray:
+        """(N,) log-likelihood of one term, checked: finite, one per particle."""
+        log_like = np.asarray(term.log_likelihood(self.particles, z), dtype=np.float64)
+        if log_like.shape != (len(self.particles),) or not np.all(np.isfinite(log_like)):
+            raise ValueError(
+                f"measurement term {term.name!r} must give {len(self.particles)} finite "
+                f"log-likelihoods, got shape {log_like.shape}"
+            )
+        return log_like
 
     def _landmark_reset(self, view, vector: np.ndarray) -> tuple[int, float] | None:
         """(landmark, fraction) to reset at this update's resampling (agent/landmark_injection.py):
@@ -312,10 +347,10 @@ class ParticleFilter:
 
     def _injection_poses(self, n: int) -> np.ndarray:
         """Free-space poses for augmented MCL: uniform, facing the last measured yaw (drawn from
-        the magnetometer's density) when the magnetometer is on; uniform yaw otherwise."""
+        the yaw proposal's density) when there is one; uniform yaw otherwise."""
         poses = self.sample_free_poses(n)
-        if self.magnetometer is not None and self._last_yaw_rad is not None:
-            poses[:, 2] = self.magnetometer.sample(self._last_yaw_rad, n, self.rng)
+        if self.yaw_proposal is not None and self._last_yaw_z is not None:
+            poses[:, 2] = self.yaw_proposal.sample(self._last_yaw_z, n, self.rng)
         return poses
 
     def _resample(self, inject_fraction: float) -> None:
@@ -338,12 +373,12 @@ class ParticleFilter:
         landmark, fraction = self._reset_landmark
         n = len(particles)
         wanted = int(self.rng.binomial(n, fraction))
-        yaw = self._last_yaw_rad if self.magnetometer is not None else None
+        yaw = self._last_yaw_z if self.yaw_proposal is not None else None
         poses = self.landmark_injector.poses(
             landmark,
             wanted,
             yaw,
-            lambda m: self.magnetometer.sample(yaw, m, self.rng),
+            lambda m: self.yaw_proposal.sample(yaw, m, self.rng),
             self.measurement_model.view,
             self.rng,
         )

@@ -54,6 +54,16 @@ class RecoveryMonitor:
         self._conflict_steps = 0
         self.stats = {"lost_events": 0, "redrawn": 0, "neighbour_starts": 0}
 
+    def reported_covariance(self, covariance: np.ndarray) -> np.ndarray:
+        """The estimate's covariance as the robot reports it (estimate and belief summary): a copy
+        with covariance_floor_m2 added to the x and y variances (model error of the map and the
+        classifier)."""
+        reported = np.array(covariance, dtype=np.float64)
+        floor = self.config.covariance_floor_m2
+        reported[0, 0] += floor
+        reported[1, 1] += floor
+        return reported
+
     def observe(
         self,
         view_log_ratio: float,

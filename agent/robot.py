@@ -16,8 +16,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from agent.config import AgentConfig, FusionConfig
-from agent.cooperation import BeliefSummary, range_log_likelihood, usable_neighbours
-from agent.fusion import calibrated_fusion, fuse
+from agent.cooperation import (
+    BeliefSummary,
+    CommunicationRangeTerm,
+    range_measurement,
+    usable_neighbours,
+)
+from agent.fusion import calibrated_fusion, fuse, fused_owners
 from agent.gossip import GossipEntry, GossipState
 from agent.particle_filter import ParticleFilter
 from agent.recovery import RecoveryMonitor
@@ -106,15 +111,22 @@ class RobotPipeline:
         )
         # the fusion as run: the card's fusion calibration (agent.fusion.calibrated_fusion)
         self.fusion = calibrated_fusion(fusion, classifier.fusion_calibration)
+        self.cooperative = fusion.mode in FusionConfig.COOPERATIVE_MODES
+        # measurement terms: landmark (eqs 18-20), the range term in mode "coop", the magnetometer
+        range_terms = (
+            (CommunicationRangeTerm(self.comm_range_m, agent_config.cooperation),)
+            if self.cooperative
+            else ()
+        )
         self.filter = ParticleFilter.from_config(
             city,
             agent_config.filter,
             rng,
             None if self.class_log_prior is None else -self.class_log_prior,
+            extra_terms=range_terms,
         )
         # what the robot knows at the start (agent/start.py): global unless the user said more
         self.start = StartPrior(agent_config.start, self.robot_id)
-        self.cooperative = fusion.mode in FusionConfig.COOPERATIVE_MODES
         self.drops: Counter[str] = Counter()
         self.relocalize(self.start)
 
@@ -141,8 +153,8 @@ class RobotPipeline:
 
     def skip_step(self, observation) -> None:
         """A frame the robot is too late to look at (realtime, behind the world): its motion still
-        counts. The time update of eq (17) with the frame's odometry, and with the magnetometer on
-        its yaw as a measurement of its own (``ParticleFilter.update_yaw``); the last estimate is
+        counts. The time update of eq (17) with the frame's odometry, and its yaw as the one
+        measurement of an update (the magnetometer term, when on); the last estimate is
         dead-reckoned along (the next belief summary starts from there). No camera, classifier,
         gossip, landmark update or estimate. Raises InvalidInput (counted) on a bad frame."""
         try:
@@ -151,7 +163,7 @@ class RobotPipeline:
             self.drops[error.reason] += 1
             raise
         dt_s = self._predict_to(step, v, eta)
-        self.filter.update_yaw(yaw)
+        self.filter.update({"magnetometer": yaw})
         if self._last_estimate is not None:
             pose = self._dead_reckoned(v, eta, dt_s)
             pose[2] = wrap_angle(pose[2])
@@ -252,7 +264,9 @@ class RobotPipeline:
         return step, yaw, v, eta, neighbour_ids
 
     def finish_step(self, state: GossipState, oracle_label: int | None = None) -> Estimate:
-        """Fuse the gossiped entries (bad ones dropped and counted), update the filter, estimate."""
+        """Fuse the gossiped entries (bad ones dropped and counted; eqs 12-16), update the filter
+        with this step's measurements (eqs 18-20, magnetometer, range), estimate (eq 21), observe
+        the status (agent/recovery.py)."""
         if state.robot_id != self.robot_id or state.step not in self._open:
             raise ValueError(
                 f"robot {self.robot_id}: gossip state of robot {state.robot_id} step {state.step} "
@@ -265,23 +279,16 @@ class RobotPipeline:
         # GossipState checked every entry it took in (ids, hops, yaw, vector length, belief on the
         # map): nothing to re-check here
         others = [e for e in state.known_entries() if e.owner != self.robot_id]
-        fusion = self.fusion
         fused = fuse(
             own,
             others,
-            fusion,
+            self.fusion,
             self.comm_range_m,
             self.mean_building_size_m,
             oracle_label=oracle_label,
             n_landmarks=self.city.n_landmarks,
             class_log_prior=self.class_log_prior,
         )
-        if fusion.mode == "oracle":
-            owners: tuple[int, ...] = ()
-        elif fusion.mode == "single":
-            owners = (self.robot_id,)
-        else:
-            owners = tuple(sorted([self.robot_id] + [e.owner for e in others]))
         coop = self.config.cooperation
         # confident summaries; the range term also uses those from beyond max_hops ("not within rho
         # of me", out_of_range), the status and the re-draws only those within max_hops
@@ -292,33 +299,22 @@ class RobotPipeline:
         if self._first_update:
             self._first_update = False
             self._start_from_neighbours(neighbours)
-        exponent = (
-            coop.tracking_likelihood_exponent
-            if self.monitor.status == "tracking"
-            else coop.likelihood_exponent
-        )
-        extra = (
-            range_log_likelihood(self.filter.particles, ranged, self.comm_range_m, coop, exponent)
-            if ranged and exponent > 0
-            else None
-        )
-        # eqs (18)-(20) (+ range term); landmark-conditioned resetting while lost, or while
-        # global unless the user gave an initial pose (resets ignore that prior: a misread view
-        # would open modes far from where the robot was said to be)
         status = self.monitor.status
-        self.filter.update(
-            fused,
-            yaw_rad=yaw,
-            extra_log_likelihood=extra,
-            resetting=status == "lost" or (status == "global" and self.start.kind != "pose"),
-        )
+        measurements = {
+            "landmark": fused,
+            "magnetometer": yaw,
+            "range": range_measurement(ranged, status == "tracking", coop),
+        }
+        # landmark-conditioned resetting while lost, or while global unless the user gave an
+        # initial pose (resets ignore that prior: a misread view would open modes far from where
+        # the robot was said to be)
+        resetting = status == "lost" or (status == "global" and self.start.kind != "pose")
+        self.filter.update(measurements, resetting=resetting)  # eqs (18)-(20) + the other terms
         pose, covariance = self.filter.estimate()  # eq (21)
-        covariance = covariance.copy()
-        floor = self.config.recovery.covariance_floor_m2
-        covariance[0, 0] += floor
-        covariance[1, 1] += floor
+        covariance = self.monitor.reported_covariance(covariance)
         status = self._observe(pose, covariance, neighbours, yaw)
         self._last_estimate = (pose, covariance)
+        owners = fused_owners(self.robot_id, others, self.fusion.mode)
         return Estimate(
             self.robot_id, state.step, pose, covariance, fused, own_probs, owners, status
         )

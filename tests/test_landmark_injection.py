@@ -21,7 +21,7 @@ def _poses(pf, landmark, n, yaw):
         landmark,
         n,
         yaw,
-        lambda m: pf.magnetometer.sample(yaw, m, pf.rng),
+        lambda m: pf.yaw_proposal.sample(yaw, m, pf.rng),
         pf.measurement_model.view,
         pf.rng,
     )
@@ -72,8 +72,8 @@ def test_a_cloud_that_explains_the_view_is_not_reset(row_city):
     pf = _filter(row_city)
     pf.particles = np.tile([22.0, 0.0, 0.0], (len(pf.particles), 1))  # in the gap, facing 1
     pf.log_weights = np.full(len(pf.particles), -np.log(len(pf.particles)))
-    pf._yaw_from_first_measurement = False
-    pf.update(np.array([0.02, 0.98]), yaw_rad=0.0)
+    pf.start_yaw_pending = False
+    pf.update({"landmark": np.array([0.02, 0.98]), "magnetometer": 0.0})
     assert pf.stats["landmark_injected"] == 0
 
 
@@ -82,8 +82,8 @@ def test_a_cloud_elsewhere_is_reset_towards_the_named_landmark(row_city):
     n = len(pf.particles)
     pf.particles = np.tile([-15.0, 15.0, 0.0], (n, 1))  # a corner that sees nothing at +x
     pf.log_weights = np.full(n, -np.log(n))
-    pf._yaw_from_first_measurement = False
-    pf.update(np.array([0.02, 0.98]), yaw_rad=0.0)
+    pf.start_yaw_pending = False
+    pf.update({"landmark": np.array([0.02, 0.98]), "magnetometer": 0.0})
     injected = pf.stats["landmark_injected"]
     after = len(pf.particles)  # KLD-sampling keeps n_particles of a one-pose cloud
     assert after == 500 and 0.15 * after < injected <= 0.4 * after
@@ -103,10 +103,10 @@ def test_a_stretch_of_none_views_injects_nothing(row_city, skip):
     pf.initialize(StartPrior(start))  # in the gap, facing building 1
     landmark, none = np.array([0.01, 0.97, 0.02]), np.array([0.01, 0.01, 0.98])
     for _ in range(20):
-        pf.update(landmark, yaw_rad=0.0)
+        pf.update({"landmark": landmark, "magnetometer": 0.0})
     before = pf.stats["injected"]
     for _ in range(40):
-        pf.update(none, yaw_rad=0.0)
+        pf.update({"landmark": none, "magnetometer": 0.0})
     assert (pf.stats["injected"] == before) == skip
 
 

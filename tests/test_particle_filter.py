@@ -197,7 +197,7 @@ def test_weights_stay_normalised_through_updates_and_resampling(row_city):
     rng = np.random.default_rng(2)
     for _ in range(60):
         pf.predict(0.5, 0.1, 0.5)
-        pf.update(rng.dirichlet(np.ones(2)), yaw_rad=0.1)
+        pf.update({"landmark": rng.dirichlet(np.ones(2)), "magnetometer": 0.1})
         assert np.exp(pf.log_weights).sum() == pytest.approx(1.0)
         assert np.all(np.isfinite(pf.log_weights))
     assert pf.stats["resampled"] > 0
@@ -208,7 +208,7 @@ def test_many_zero_likelihood_updates_leave_finite_normalised_weights(row_city):
     zero_like = np.array([1.0, 0.0, 0.0])  # with none class: "building 0" certain...
     pf.particles[:, :2] = [[60.0, 0.0]]  # ...but every particle is off the map
     for _ in range(1000):
-        pf.update(zero_like, yaw_rad=0.0)
+        pf.update({"landmark": zero_like, "magnetometer": 0.0})
     assert np.all(np.isfinite(pf.log_weights))
     assert np.exp(pf.log_weights).sum() == pytest.approx(1.0)
     pose, covariance = pf.estimate()
@@ -235,13 +235,16 @@ def test_magnetometer_term_prefers_matching_yaw(row_city):
         resampling=ResamplingConfig(ess_fraction=0.0),
         injection=InjectionConfig(alpha_fast=0.0, alpha_slow=0.0),
     )
-    pf.update(np.array([0.5, 0.5]), yaw_rad=0.0)  # the global start: yaw drawn, see below
+    # the global start: yaw drawn, see below
+    pf.update({"landmark": np.array([0.5, 0.5]), "magnetometer": 0.0})
     pf.particles = np.array([[0.0, 10.0, 0.0], [0.0, 10.0, 1.0]])  # both see nothing
     pf.log_weights = np.log([0.5, 0.5])
-    pf.update(np.array([0.5, 0.5]), yaw_rad=0.0)
+    pf.update({"landmark": np.array([0.5, 0.5]), "magnetometer": 0.0})
     assert pf.weights()[0] > 0.99
-    with pytest.raises(ValueError, match="yaw"):
-        pf.update(np.array([0.5, 0.5]))
+    # a step without a yaw measurement: the magnetometer term is not applied (equal weights stay)
+    pf.log_weights = np.log([0.5, 0.5])
+    pf.update({"landmark": np.array([0.5, 0.5])})
+    assert pf.weights() == pytest.approx([0.5, 0.5], abs=1e-12)
 
 
 def test_global_start_and_injection_face_the_measured_yaw(row_city):
@@ -254,18 +257,19 @@ def test_global_start_and_injection_face_the_measured_yaw(row_city):
     )
     assert np.abs(pf.particles[:, 2]).max() > 3.0  # uniform yaw before the first measurement
     uninformative = np.full(3, 1.0 / 3.0)  # equal likelihood for every particle
-    pf.update(uninformative, yaw_rad=2.0)
+    pf.update({"landmark": uninformative, "magnetometer": 2.0})
     # the first measured yaw is the proposal: von Mises (kappa = 1 / std^2) about 2.0 rad, and no
     # further von Mises weight on that update (the weights stay equal)
     assert np.mean(pf.particles[:, 2]) == pytest.approx(2.0, abs=0.01)
     assert np.std(pf.particles[:, 2]) == pytest.approx(std, rel=0.05)
     assert np.ptp(pf.log_weights) < 1e-9
-    pf.update(uninformative, yaw_rad=2.05)  # later updates weight by the von Mises term
+    # later updates weight by the von Mises term
+    pf.update({"landmark": uninformative, "magnetometer": 2.05})
     offset = np.abs(pf.particles[:, 2] - 2.05)
     assert pf.log_weights == pytest.approx(
         (np.cos(offset) - 1.0) / std**2 - np.log(np.sum(np.exp((np.cos(offset) - 1.0) / std**2)))
     )
-    pf.update(uninformative, yaw_rad=-3.1)
+    pf.update({"landmark": uninformative, "magnetometer": -3.1})
     poses = pf._injection_poses(2000)  # augmented MCL: uniform position, measured yaw
     yaw_offset = np.angle(np.exp(1j * (poses[:, 2] + 3.1)))
     assert np.abs(yaw_offset).max() < 6 * std

@@ -32,7 +32,7 @@ def test_initial_pose_cloud_has_the_stated_mean_and_spread(city):
     assert 2.0 < p[:, 0].std() < 3.2
     dyaw = np.angle(np.exp(1j * (p[:, 2] - pose[2])))
     assert abs(dyaw.mean()) < 0.02 and 0.17 < dyaw.std() < 0.23
-    assert not pf._yaw_from_first_measurement  # the stated yaw stays (von Mises weights it)
+    assert not pf.start_yaw_pending  # the stated yaw stays (von Mises weights it)
 
 
 def test_region_cloud_stays_in_the_polygon_and_free_space(city):
@@ -43,7 +43,7 @@ def test_region_cloud_stays_in_the_polygon_and_free_space(city):
     assert city.is_free(p).all()
     assert inside_polygon(p, np.reshape(triangle, (-1, 2))).all()
     assert (p.sum(axis=1) <= 120.0).all()
-    assert pf._yaw_from_first_measurement  # no stated yaw: the magnetometer gives it
+    assert pf.start_yaw_pending  # no stated yaw: the magnetometer gives it
 
 
 def test_global_start_is_the_old_global_start(city):

@@ -72,11 +72,11 @@ def bench_step(
     for r in range(repeats):
         pf, probs = _filter(city, config, seed + r)
         if not first_step:
-            pf.update(probs, yaw_rad=yaw_rad)  # untimed
+            pf.update({"landmark": probs, "magnetometer": yaw_rad})  # untimed
         count = len(pf.particles)
         start = clock()
         pf.predict(0.8, 0.1, 0.5)
-        pf.update(probs, yaw_rad=yaw_rad)
+        pf.update({"landmark": probs, "magnetometer": yaw_rad})
         pf.estimate()
         times.append(clock() - start)
     return min(times), count
