@@ -25,6 +25,10 @@ CDF), robustly:
 
 A lost robot therefore cannot drag a neighbour that is tracking; it is re-localized by its own
 recovery (agent/recovery.py), which samples around the confident neighbours' summaries.
+
+In the particle filter this is one measurement term (``CommunicationRangeTerm``, name "range"),
+whose measurement for a step is ``range_measurement(...)``: the usable neighbours and the exponent
+for the robot's status.
 """
 
 from __future__ import annotations
