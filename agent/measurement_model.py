@@ -22,18 +22,17 @@ p~(none) if the vector has the "none" class, else log(no_building_likelihood) (t
 weight"). Particles off the map or inside a building: outside_free_space_log_likelihood (finite, ~0
 weight).
 
-The filter's measurement update adds terms (``MeasurementTerm``): this landmark term
-(``FacadeMeasurementModel``, name "landmark"), the magnetometer (``MagnetometerModel``, name
-"magnetometer") and, in fusion mode "coop", the communication range (agent/cooperation.py
-``CommunicationRangeTerm``, name "range"). A term is one factor p(z | x) of the likelihood; the
-filter weights each particle by the sum of the log-likelihoods of the terms whose measurement the
-step has.
+The filter's measurement update adds terms (``MeasurementTerm``, agent/filter_parts.py): this
+landmark term (``FacadeMeasurementModel``, name "landmark"), the magnetometer
+(``MagnetometerModel``, name "magnetometer") and, in fusion mode "coop", the communication range
+(agent/cooperation.py ``CommunicationRangeTerm``, name "range"). A term is one factor p(z | x) of
+the likelihood; the filter weights each particle by the sum of the log-likelihoods of the terms
+whose measurement the step has.
 """
 
 from __future__ import annotations
 
 import math
-from typing import Protocol
 
 import numpy as np
 
@@ -42,27 +41,6 @@ from agent.facade_index import make_facade_index
 from agent.validation import check_probability_vector, check_yaw
 from world.city_map import CityMap
 from world.geometry import wrap_angle
-
-
-class MeasurementTerm(Protocol):
-    """One factor p(z | x) of the measurement likelihood (Stone Soup's measurement model role)."""
-
-    name: str  # the key of its measurement in ParticleFilter.update(measurements)
-
-    def log_likelihood(self, particles: np.ndarray, z) -> np.ndarray:
-        """(N,) finite log p(z | particle) for (N, 3) particles."""
-        ...
-
-
-class YawProposal(Protocol):
-    """A term whose density also proposes yaws: a start without a stated yaw, injected and reset
-    poses draw their yaw from it about the last measured z."""
-
-    name: str
-
-    def sample(self, z, n: int, rng: np.random.Generator) -> np.ndarray:
-        """(n,) yaws [rad] drawn from the term's density about measurement z."""
-        ...
 
 
 class FacadeMeasurementModel:

@@ -58,14 +58,20 @@ import numpy as np
 
 from agent.config import FilterConfig, StartConfig
 from agent.estimators import make_estimator
-from agent.injection import AugmentedMCLInjector
-from agent.landmark_injection import LandmarkConditionedInjector
-from agent.measurement_model import (
-    FacadeMeasurementModel,
-    MagnetometerModel,
+from agent.filter_parts import (
+    Estimator,
+    GatedResampler,
+    Injector,
+    LandmarkInjector,
+    LandmarkModel,
     MeasurementTerm,
+    MotionModel,
+    Roughener,
     YawProposal,
 )
+from agent.injection import AugmentedMCLInjector
+from agent.landmark_injection import LandmarkConditionedInjector
+from agent.measurement_model import FacadeMeasurementModel, MagnetometerModel
 from agent.motion_model import UnicycleMotionModel
 from agent.resampling import (
     ESSResampler,
@@ -95,18 +101,19 @@ class ParticleFilter:
         n_particles: int,
         initial_particles: int,
         n_reference_poses: int,
-        motion_model: UnicycleMotionModel,
-        measurement_model: FacadeMeasurementModel,
-        resampler: ESSResampler,
-        roughening: Roughening,
-        injector: AugmentedMCLInjector,
-        estimator,
+        motion_model: MotionModel,
+        measurement_model: LandmarkModel,
+        resampler: GatedResampler,
+        roughening: Roughener,
+        injector: Injector,
+        estimator: Estimator,
         terms: Sequence[MeasurementTerm] | None = None,
         yaw_proposal: YawProposal | None = None,
-        landmark_injector: LandmarkConditionedInjector | None = None,
+        landmark_injector: LandmarkInjector | None = None,
     ) -> None:
-        """The parts as given; `initial_particles` (>= n_particles) are drawn by initialize_global,
-        and `n_reference_poses` random free-space poses give the "random guess" likelihood scale.
+        """The parts as given (agent/filter_parts.py: what each must provide);
+        `initial_particles` (>= n_particles) are drawn by initialize_global, and
+        `n_reference_poses` random free-space poses give the "random guess" likelihood scale.
 
         `measurement_model`: the map's landmark model (free space, views; its measurement drives
         augmented MCL and landmark-conditioned resetting). `terms`: the measurement terms, their
