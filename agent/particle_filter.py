@@ -304,6 +304,8 @@ class ParticleFilter:
         log_like = next(terms)
         for term_log_like in terms:
             log_like = log_like + term_log_like
+        if not np.all(np.isfinite(log_like)):  # one pass over the sum; then name the term
+            self._raise_not_finite(log_likes)
         log_posterior = self.log_weights + log_like  # eq (20) in log space
         if not np.isfinite(log_posterior).any():  # cannot happen with finite likelihoods
             self.stats["weight_resets"] += 1
@@ -317,14 +319,21 @@ class ParticleFilter:
             self._resample(inject_fraction)
 
     def _term_log_likelihood(self, term: MeasurementTerm, z) -> np.ndarray:
-        """(N,) log-likelihood of one term, checked: finite, one per particle."""
+        """(N,) log-likelihood of one term, one per particle (finiteness: checked on the sum)."""
         log_like = np.asarray(term.log_likelihood(self.particles, z), dtype=np.float64)
-        if log_like.shape != (len(self.particles),) or not np.all(np.isfinite(log_like)):
+        if log_like.shape != (len(self.particles),):
             raise ValueError(
-                f"measurement term {term.name!r} must give {len(self.particles)} finite "
-                f"log-likelihoods, got shape {log_like.shape}"
+                f"measurement term {term.name!r} must give {len(self.particles)} log-likelihoods, "
+                f"got shape {log_like.shape}"
             )
         return log_like
+
+    @staticmethod
+    def _raise_not_finite(log_likes: dict[str, np.ndarray]) -> None:
+        names = [name for name, values in log_likes.items() if not np.all(np.isfinite(values))]
+        raise ValueError(
+            f"measurement terms {names or list(log_likes)} must give finite log-likelihoods"
+        )
 
     def _landmark_reset(self, view, vector: np.ndarray) -> tuple[int, float] | None:
         """(landmark, fraction) to reset at this update's resampling (agent/landmark_injection.py):

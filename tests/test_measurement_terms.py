@@ -111,9 +111,17 @@ def test_terms_need_distinct_names_and_finite_per_particle_values(row_city):
         def log_likelihood(self, particles, z):
             return np.full(len(particles), np.nan)
 
-    pf = _filter(row_city, extra_terms=(Broken("broken"),))
-    with pytest.raises(ValueError, match="'broken' must give"):
-        pf.update({"broken": 1.0})
+    pf = _filter(row_city, extra_terms=(Broken("broken"), LinearTerm("fine")))
+    with pytest.raises(ValueError, match=r"terms \['broken'\] must give finite"):
+        pf.update({"broken": 1.0, "fine": 1.0})
+
+    class Short(LinearTerm):
+        def log_likelihood(self, particles, z):
+            return np.zeros(len(particles) - 1)
+
+    pf = _filter(row_city, extra_terms=(Short("short"),))
+    with pytest.raises(ValueError, match=r"'short' must give 400 log-likelihoods, got shape \(399"):
+        pf.update({"short": 1.0})
 
 
 def test_without_the_range_term_the_filter_is_the_no_cooperation_filter(row_city):
