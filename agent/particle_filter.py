@@ -279,6 +279,7 @@ class ParticleFilter:
             if measurements.get(term.name) is not None and not (start_yaw and term is proposal)
         ]
         log_likes = {term.name: self._term_log_likelihood(term, z) for term, z in applied}
+        log_like = self._sum(log_likes)  # checked before anything changes
         probs = measurements.get(self.measurement_model.name)
         landmark = probs is not None and self.measurement_model.name in log_likes
         counted = False
@@ -298,14 +299,8 @@ class ParticleFilter:
                 self.injector.track(self.last_view_log_ratio)
         if start_yaw:
             self._propose_start_yaw(yaw_z)
-        if not log_likes:
+        if log_like is None:
             return  # nothing to weigh
-        terms = iter(log_likes.values())
-        log_like = next(terms)
-        for term_log_like in terms:
-            log_like = log_like + term_log_like
-        if not np.all(np.isfinite(log_like)):  # one pass over the sum; then name the term
-            self._raise_not_finite(log_likes)
         log_posterior = self.log_weights + log_like  # eq (20) in log space
         if not np.isfinite(log_posterior).any():  # cannot happen with finite likelihoods
             self.stats["weight_resets"] += 1
@@ -329,11 +324,21 @@ class ParticleFilter:
         return log_like
 
     @staticmethod
-    def _raise_not_finite(log_likes: dict[str, np.ndarray]) -> None:
-        names = [name for name, values in log_likes.items() if not np.all(np.isfinite(values))]
-        raise ValueError(
-            f"measurement terms {names or list(log_likes)} must give finite log-likelihoods"
-        )
+    def _sum(log_likes: dict[str, np.ndarray]) -> np.ndarray | None:
+        """The terms' log-likelihoods added in term order (None without any), finite: checked in
+        one pass over the sum, then the failing terms named."""
+        if not log_likes:
+            return None
+        terms = iter(log_likes.values())
+        log_like = next(terms)
+        for term_log_like in terms:
+            log_like = log_like + term_log_like
+        if not np.all(np.isfinite(log_like)):
+            names = [name for name, ll in log_likes.items() if not np.all(np.isfinite(ll))]
+            raise ValueError(
+                f"measurement terms {names or list(log_likes)} must give finite log-likelihoods"
+            )
+        return log_like
 
     def _landmark_reset(self, view, vector: np.ndarray) -> tuple[int, float] | None:
         """(landmark, fraction) to reset at this update's resampling (agent/landmark_injection.py):
