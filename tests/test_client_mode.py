@@ -1,6 +1,7 @@
-"""An agent in zenoh client mode (the routed topology, `swarm run --topology router`) whose router
-is not there: it says so in one line, keeps trying for --world-timeout-s, then exits 1 with one
-line, never a traceback from zenoh (issue 21, item 5)."""
+"""A node that cannot open its zenoh session says so in one line, never with a traceback from
+zenoh (issue 21, item 5): an agent in client mode (the routed topology, `swarm run --topology
+router`) whose router is not there keeps trying for --world-timeout-s, then exits 1; a world whose
+--listen port is taken exits 2."""
 
 from __future__ import annotations
 
@@ -42,3 +43,24 @@ def test_a_client_agent_without_its_router_says_so_and_gives_up_in_one_line(tmp_
     assert len(lines) == 2, log  # the first failure (trying again), the last (gave up)
     assert "trying again for" in lines[0] and "gave up after 3 s" in lines[1], log
     assert took_s < 60, took_s  # 3 s of retries after the start-up
+
+
+def test_a_world_whose_listen_port_is_taken_says_so_in_one_line(tmp_path):
+    import socket
+
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen()
+        endpoint = f"tcp/127.0.0.1:{busy.getsockname()[1]}"
+        result = subprocess.run(
+            swarm_cli("world", "--listen", endpoint, "--swarm-id", unique_swarm_id("busy")),
+            capture_output=True,
+            text=True,
+            timeout=120,
+            cwd=tmp_path,
+        )
+    log = result.stdout + result.stderr
+    assert result.returncode == 2, log
+    assert "Traceback" not in log and ".rs:" not in log, log
+    (line,) = [line for line in log.splitlines() if "cannot open the zenoh session" in line]
+    assert endpoint in line and "Address already in use" in line, log

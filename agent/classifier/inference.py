@@ -26,17 +26,19 @@ from agent.classifier.dataset import NONE_CLASS_NAME, class_names_for
 from world.city_map import CityMap
 from world.config import CameraConfig
 
+MODELS_DIR = Path(__file__).resolve().parent.parent / "models"  # the shipped models (agent/models)
+
 
 def default_model_path() -> Path:
     """The shipped model for the default map (``agent/models/default.pt``, its ONNX export and card
     beside it): the paper's network trained on the robots' own route views (issue 19)."""
-    return Path(__file__).resolve().parent.parent / "models" / "default.pt"
+    return MODELS_DIR / "default.pt"
 
 
 def paper_model_path() -> Path:
     """The same network trained as the paper trains it, on facade images of every landmark
     (``agent/models/paper.pt``): the paper's setting, kept to reproduce and compare."""
-    return Path(__file__).resolve().parent.parent / "models" / "paper.pt"
+    return MODELS_DIR / "paper.pt"
 
 
 def normalise_images(images: np.ndarray) -> np.ndarray:

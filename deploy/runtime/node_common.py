@@ -10,6 +10,7 @@ import contextlib
 import logging
 import os
 import queue
+import re
 import signal
 import sys
 import threading
@@ -153,6 +154,7 @@ def reach(session, options) -> str:
 
 
 CLIENT_RETRY_S = 1.0  # a zenoh client that finds no router tries again this often
+_ZENOH_SOURCE = re.compile(r"\s*at /\S+?\.rs:\d+")  # " at /root/.cargo/.../orchestrator.rs:447"
 
 
 def open_session(options, logger: logging.Logger, wait_s: float, stop: threading.Event):
@@ -167,13 +169,11 @@ def open_session(options, logger: logging.Logger, wait_s: float, stop: threading
         try:
             return zenoh.open(peer_config(options))
         except zenoh.ZError as error:
-            if getattr(options, "zenoh_mode", "peer") != "client":
-                raise RuntimeError(f"cannot open the zenoh session: {error}") from None
+            reason = _ZENOH_SOURCE.sub("", str(error)).rstrip(". !")
+            if getattr(options, "zenoh_mode", "peer") != "client":  # e.g. a --listen port in use
+                raise RuntimeError(f"cannot open the zenoh session: {reason}") from None
             waited = time.monotonic() - started
-            why = (
-                f"no zenoh router answers at {', '.join(options.connect)} (zenoh: "
-                f"{str(error).split('!')[0]})"
-            )
+            why = f"no zenoh router answers at {', '.join(options.connect)} (zenoh: {reason})"
             if waited >= wait_s:
                 raise RuntimeError(f"{why}; gave up after {wait_s:.0f} s") from None
             if said_at is None or waited - said_at >= 10.0:

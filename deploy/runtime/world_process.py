@@ -55,7 +55,7 @@ from deploy.runtime.node_common import (
     install_stop_signals,
     log_write_error,
     make_logger,
-    peer_config,
+    open_session,
     reach,
     sample_pusher,
 )
@@ -604,10 +604,14 @@ def run_world(options: WorldOptions, config: RunConfig, events: list) -> int:
     metadata = run_metadata(config, city, events, mode=f"distributed_{options.mode}")
     metadata["swarm_id"] = options.swarm_id
     builder = RunLogBuilder(metadata)
-    zconfig = peer_config(options)
+    try:
+        session = open_session(options, log, options.start_timeout_s, stop_signal)
+    except RuntimeError as error:  # e.g. its --listen port is taken
+        log.error("%s", error)
+        return 2
     code = 0
     recorder = None
-    with zenoh.open(zconfig) as session:
+    with session:
         node = WorldNode(options, config, world, city, events, session, log)
         entities = node.declare()
         log.info(
