@@ -124,10 +124,13 @@ class MeasurementConfig:
     likelihood_floor: float = 0.02
     # particles off the map or inside a building: "~0 weight" as a finite log-likelihood
     outside_free_space_log_likelihood: float = -30.0
-    # "card": the classifier's view calibration (model card "view_calibration", per-class weights
-    # for the CNN's mistakes on the robots' own views, agent/classifier/calibration.py) corrects the
-    # vector before eq (20) when the card has one; "off": the vector as it is (the paper)
-    view_calibration: Literal["card", "off"] = "card"
+    # "off": the vector as it is (the paper; the default since issue 19: the shipped CNN is trained
+    # on the robots' own views, classes balanced, and the calibration cost it 0.3-0.5 m, measured
+    # in docs/estimation.md section 8); "card": the classifier's view calibration (model card
+    # "view_calibration", per-class weights for the CNN's mistakes on the robots' own views,
+    # agent/classifier/calibration.py) corrects the vector first, an error if the card has none
+    # (what `paper.*`, trained on facade images, was measured with)
+    view_calibration: Literal["card", "off"] = "off"
     # the measured yaw also weights the particles (von Mises). The paper uses it in the WNBC only
     # (False); on by default since issue 8: with the yaw known to a few degrees a misread landmark
     # can no longer pull the cloud onto a street seen from another heading (measured:

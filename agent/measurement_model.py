@@ -8,10 +8,10 @@ building's facade (`city.facade_landmark` -1) expects "none". Then
     log-likelihood = log p~_l            (eq 20, in log space)
     p~ = (1 - likelihood_floor) * p + likelihood_floor / C      (C = length of the fused vector)
 
-With the classifier's view calibration (MeasurementConfig.view_calibration = "card", the default;
+With the classifier's view calibration (MeasurementConfig.view_calibration = "card";
 agent/classifier/calibration.py) the fused vector is a posterior under the robots' own class shares
 pi, and p is first replaced by the likelihood (p / pi) / sum(p / pi) (`class_log_weights` = -log pi,
-handed in by RobotPipeline).
+handed in by RobotPipeline). The default "off" takes the vector as it is.
 
 likelihood_exponent (default 1 = the paper) tempers the likelihood, p~ ** exponent: consecutive
 views of one facade are far from independent, and the classifier's errors are correlated over time

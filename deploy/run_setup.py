@@ -63,10 +63,10 @@ def load_classifier(config: RunConfig, city):
     ):
         raise ConfigError(
             f"{card_path(model_path)}: the model card has no view calibration, which "
-            f'agent.filter.measurement.view_calibration = "card" (the default) needs: train the '
+            f'agent.filter.measurement.view_calibration = "card" needs: train the '
             f"model with `swarm classifier train` (it fits one), fit one with `swarm classifier "
             f"calibrate-views --model {model_path}`, or run with the vector as it is "
-            f'(view_calibration = "off", the paper)'
+            f'(view_calibration = "off", the default and the paper)'
         )
     try:
         calibrated_fusion(config.agent.fusion, classifier.fusion_calibration)

@@ -16,10 +16,14 @@ the robot's own 1-sigma / 99 % radius, and its status; printed numbers (JSON lin
     (total^2 = shared^2 + own^2). A range constraint between robots is unchanged when every robot
     moves by the same vector, so cooperation without relative measurements can shrink only the
     own part; the shared one is left to what the robots see.
+  - track_bias_m: the second half's mean error in each robot's track frame: "along" its direction
+    of travel (> 0: the estimate is ahead of the robot) and "cross" it (> 0: to the left, ENU
+    counter-clockwise), over robot-steps at which the robot moves. A bias shared by every run of a
+    route is a systematic error (the same views misread alike); noise averages out.
   - error_by_window_m: the mean error over the robots in consecutive windows of WINDOW_STEPS steps
     (how fast the swarm converges, and whether the second half is still converging).
-After the runs, one JSON line per (formation, fusion) averages shared_offset and error_by_window_m
-over its runs.
+After the runs, one JSON line per (formation, fusion) averages shared_offset, track_bias_m and
+error_by_window_m over its runs.
 """
 
 from __future__ import annotations
@@ -59,6 +63,36 @@ def shared_offset_split(delta_m: np.ndarray) -> dict[str, float]:
         "shared_rms_m": round(math.sqrt(squared(shared)), 4),
         "own_rms_m": round(math.sqrt(squared(delta - shared)), 4),
     }
+
+
+def track_bias(
+    true_xy: np.ndarray, est_xy: np.ndarray, from_step: int = 0, min_step_m: float = 1e-3
+) -> dict:
+    """Mean error (estimate - truth) of (K, n, 2) positions in each robot's track frame, over steps
+    >= `from_step`: "along_m" the direction of travel (central differences of the true
+    positions), "cross_m" 90 deg to its left (ENU, counter-clockwise). Robot-steps that move less
+    than `min_step_m` per step or have no estimate are skipped; None when none is left."""
+    true_xy = np.asarray(true_xy, dtype=np.float64)
+    est_xy = np.asarray(est_xy, dtype=np.float64)
+    if true_xy.ndim != 3 or true_xy.shape[2] != 2 or est_xy.shape != true_xy.shape:
+        raise ValueError(
+            f"positions must be two (K, n, 2) arrays of one shape, got {true_xy.shape} and "
+            f"{est_xy.shape}"
+        )
+    if true_xy.shape[0] < 2:
+        return {"along_m": None, "cross_m": None}
+    velocity = np.gradient(true_xy, axis=0)  # per step
+    speed = np.linalg.norm(velocity, axis=-1)
+    delta = est_xy - true_xy
+    used = (speed > min_step_m) & np.all(np.isfinite(delta), axis=-1)
+    used[:from_step] = False
+    if not used.any():
+        return {"along_m": None, "cross_m": None}
+    u = velocity[used] / speed[used, None]
+    d = delta[used]
+    along = np.sum(d * u, axis=-1)
+    cross = u[:, 0] * d[:, 1] - u[:, 1] * d[:, 0]
+    return {"along_m": round(float(along.mean()), 3), "cross_m": round(float(cross.mean()), 3)}
 
 
 def analyse(log) -> dict:
@@ -139,6 +173,7 @@ def analyse(log) -> dict:
         "neighbour_sees_other_building": round(other / both, 3) if both else None,
         "neighbour_fused_label_not_mine": round(other_wrong / both, 3) if both else None,
         "shared_offset": shared_offset_split(bias),
+        "track_bias_m": track_bias(log.true_poses[:, :, :2], log.est_poses[:, :, :2], half),
         "error_by_window_m": [
             round(float(np.nanmean(errors[k : k + WINDOW_STEPS])), 3)
             for k in range(0, k_steps, WINDOW_STEPS)
@@ -203,6 +238,7 @@ def main(argv: list[str] | None = None) -> None:
             )
     for (formation, fusion), runs in cells.items():
         splits = [numbers["shared_offset"] for numbers in runs]
+        biases = [numbers["track_bias_m"] for numbers in runs]
         windows = [numbers["error_by_window_m"] for numbers in runs]
         same_length = len({len(w) for w in windows}) == 1
         print(
@@ -214,6 +250,14 @@ def main(argv: list[str] | None = None) -> None:
                     **{
                         f"mean_{key}": round(float(np.mean([s[key] for s in splits])), 3)
                         for key in splits[0]
+                    },
+                    **{
+                        f"mean_track_bias_{key}": (
+                            round(float(np.mean([b[key] for b in biases])), 3)
+                            if all(b[key] is not None for b in biases)
+                            else None
+                        )
+                        for key in ("along_m", "cross_m")
                     },
                     "mean_error_by_window_m": (
                         [round(float(v), 2) for v in np.mean(windows, axis=0)]
