@@ -125,8 +125,8 @@ class MeasurementConfig:
     # particles off the map or inside a building: "~0 weight" as a finite log-likelihood
     outside_free_space_log_likelihood: float = -30.0
     # "off": the vector as it is (the paper; the default since issue 19: the shipped CNN is trained
-    # on the robots' own views, classes balanced, and the calibration cost it 0.3-0.5 m, measured
-    # in docs/estimation.md section 8); "card": the classifier's view calibration (model card
+    # on the robots' own views, classes balanced, and the calibration cost it 0.4-0.5 m,
+    # docs/estimation.md section 8b); "card": the classifier's view calibration (model card
     # "view_calibration", per-class weights for the CNN's mistakes on the robots' own views,
     # agent/classifier/calibration.py) corrects the vector first, an error if the card has none
     # (what `paper.*`, trained on facade images, was measured with)
