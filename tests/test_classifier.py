@@ -651,3 +651,31 @@ def test_calibrate_views_of_a_card_without_one_warns_about_nothing(tmp_path, mod
     assert result.exit_code == 0, result.output
     assert "view_calibration" in json.loads(card_path(copy).read_text())
     assert not [r for r in caplog.records if "no view calibration" in r.getMessage()]
+
+
+def test_a_card_without_view_calibration_runs_by_default_and_card_asks_for_one(
+    tmp_path, model_path
+):
+    """The default takes the CNN's vector as it is (view_calibration "off"), so a card without a
+    view calibration loads; "card" with such a card is one error naming the card and the fix."""
+    from agent.classifier.card import card_path
+    from deploy.config import ConfigError, RunConfig
+    from deploy.run_setup import load_city, load_classifier
+
+    copy = tmp_path / "m.pt"
+    for suffix in (".pt", ".onnx"):
+        copy.with_suffix(suffix).write_bytes(model_path.with_suffix(suffix).read_bytes())
+    card = json.loads(card_path(model_path).read_text())
+    card.pop("view_calibration", None)
+    card_path(copy).write_text(json.dumps(card))
+    config = RunConfig().replace(model_path=str(copy))
+    assert config.agent.filter.measurement.view_calibration == "off"
+    city = load_city(config)
+    assert load_classifier(config, city).view_calibration is None
+    with pytest.raises(ConfigError, match="no view calibration") as error:
+        load_classifier(
+            config.replace(**{"agent.filter.measurement.view_calibration": "card"}), city
+        )
+    message = str(error.value)
+    assert str(card_path(copy)) in message and "calibrate-views" in message
+    assert "\n" not in message
