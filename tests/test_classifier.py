@@ -633,18 +633,25 @@ def test_calibrate_views_writes_the_card_and_the_model_uses_it(tmp_path, model_p
     assert log_w - log_w.mean() == pytest.approx(record["class_log_weights"])
 
 
+def _copy_without_view_calibration(model_path, copy):
+    """A copy of the model (weights, ONNX, card) whose card has no view calibration."""
+    from agent.classifier.card import card_path
+
+    for suffix in (".pt", ".onnx"):
+        copy.with_suffix(suffix).write_bytes(model_path.with_suffix(suffix).read_bytes())
+    card = json.loads(card_path(model_path).read_text())
+    card.pop("view_calibration", None)
+    card_path(copy).write_text(json.dumps(card))
+    return copy
+
+
 def test_calibrate_views_of_a_card_without_one_warns_about_nothing(tmp_path, model_path, caplog):
     from typer.testing import CliRunner
 
     from agent.classifier.card import card_path
     from deploy.cli.app import app
 
-    copy = tmp_path / "m.pt"
-    for suffix in (".pt", ".onnx"):
-        copy.with_suffix(suffix).write_bytes(model_path.with_suffix(suffix).read_bytes())
-    card = json.loads(card_path(model_path).read_text())
-    card.pop("view_calibration", None)
-    card_path(copy).write_text(json.dumps(card))
+    copy = _copy_without_view_calibration(model_path, tmp_path / "m.pt")
     args = ["classifier", "calibrate-views", "--model", str(copy), "--seeds", "3,4"]
     with caplog.at_level(logging.WARNING):
         result = CliRunner().invoke(app, [*args, "--formation", "line", "--steps", "2"])
@@ -662,12 +669,7 @@ def test_a_card_without_view_calibration_runs_by_default_and_card_asks_for_one(
     from deploy.config import ConfigError, RunConfig
     from deploy.run_setup import load_city, load_classifier
 
-    copy = tmp_path / "m.pt"
-    for suffix in (".pt", ".onnx"):
-        copy.with_suffix(suffix).write_bytes(model_path.with_suffix(suffix).read_bytes())
-    card = json.loads(card_path(model_path).read_text())
-    card.pop("view_calibration", None)
-    card_path(copy).write_text(json.dumps(card))
+    copy = _copy_without_view_calibration(model_path, tmp_path / "m.pt")
     config = RunConfig().replace(model_path=str(copy))
     assert config.agent.filter.measurement.view_calibration == "off"
     city = load_city(config)
