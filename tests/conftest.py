@@ -39,7 +39,7 @@ def model_path(tmp_path_factory) -> Path:
 
 @pytest.fixture(scope="session")
 def kill_and_cut_run(tmp_path_factory) -> KillAndCutRun:
-    """The one 4-robot run (late world, link cut, SIGKILL) that tests of several files read
+    """The one 4-robot run (late world, link cut, SIGKILL) that three tests read
     (tests/shared_runs.py); its own untrained model, so ``model_path`` stays per module."""
     tmp_dir = tmp_path_factory.mktemp("kill_and_cut")
     model = make_untrained_model(tmp_dir / "untrained.pt")

@@ -1,5 +1,4 @@
-"""Swarm runs that tests in several files read (one run, many checks): session fixtures of
-conftest.py."""
+"""Swarm runs that several tests read (one run, many checks): session fixtures of conftest.py."""
 
 from __future__ import annotations
 
@@ -12,13 +11,13 @@ from helpers_processes import assert_no_orphans, start_swarm, unique_swarm_id, w
 from deploy.runs.recorder import read_recording
 from deploy.runtime.processes import stop_processes
 
-# One 4-robot swarm serves three tests (one process start-up instead of three): the agents start
-# first and the world WORLD_DELAY_S later (test_agent_robustness: the agents wait for a late
-# world); at step 3 the fixture lists the links and cuts 0-1 over the link command (a bad cut
-# too) (test_distributed: the cut applies from the next step), and two steps after the cut applies
-# (at step 8 at the earliest) it SIGKILLs agent 2 (test_distributed: the others go on). Comm range
-# 100 m: every robot hears every other, so the cut shows in the graph and 0 still hears 1 through
-# 2 and 3 (two hops).
+# One 4-robot swarm serves three tests of test_distributed.py (one process start-up instead of
+# three; one file, so that the suite's `--dist loadfile` runs it once): the agents start first and
+# the world WORLD_DELAY_S later (the agents wait for a late world); at step 3 the fixture lists the
+# links and cuts 0-1 over the link command (a bad cut too) (the cut applies from the next step), and
+# two steps after the cut applies (at step 8 at the earliest) it SIGKILLs agent 2 (the others go
+# on). Comm range 100 m: every robot hears every other, so the cut shows in the graph and 0 still
+# hears 1 through 2 and 3 (two hops).
 KILL_ROBOTS, KILL_STEPS, VICTIM = 4, 30, 2
 WORLD_DELAY_S = 4.0
 

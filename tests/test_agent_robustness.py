@@ -21,7 +21,6 @@ from helpers_processes import (
     wait_for_text,
     write_test_config,
 )
-from shared_runs import KILL_ROBOTS, KILL_STEPS, VICTIM
 
 from deploy.runs.recorder import read_recording
 from deploy.runtime.processes import start_process, stop_processes
@@ -83,18 +82,6 @@ def test_agent_fed_garbage_keeps_running_and_counts_drops(tmp_path, model_path):
     assert (
         np.isnan(log.est_poses).mean() < 0.1
     )  # realtime: an estimate may miss its period now and then
-
-
-def test_agents_wait_for_a_late_world(kill_and_cut_run):
-    """The agents of the shared run (tests/shared_runs.py) start WORLD_DELAY_S before their world:
-    the run still goes to its end and everyone stops cleanly (agent VICTIM is SIGKILLed later in
-    that run, for test_distributed; the others exit 0)."""
-    run = kill_and_cut_run
-    assert run.codes[0] == 0 and run.codes[1 + VICTIM] == -signal.SIGKILL, run.codes
-    assert [c for i, c in enumerate(run.codes[1:]) if i != VICTIM] == [0] * (KILL_ROBOTS - 1)
-    agents = [f"agent_{i}" for i in range(KILL_ROBOTS) if i != VICTIM]
-    assert_sessions_closed(run.plan.log_dir, ["world", *agents])
-    assert run.log.n_steps == KILL_STEPS
 
 
 def _seconds_between(log_text: str, first: str, then: str) -> float:

@@ -53,18 +53,22 @@ def stranded_lines(lines: list[str]) -> list[int]:
     return hits
 
 
-def _docstrings(tree: ast.AST) -> list[tuple[int, list[str]]]:
-    """(first line number, lines) of every string statement: docstrings and attribute docstrings."""
-    found = []
+def _strings(tree: ast.AST) -> tuple[list[tuple[int, list[str]]], set[int]]:
+    """In one walk: (first line number, lines) of every string statement (docstrings and attribute
+    docstrings), and the rows inside a multi-line string constant (a hand-built example is text,
+    not code)."""
+    docstrings, rows = [], set()
     for node in ast.walk(tree):
-        if (
+        if isinstance(node, ast.Constant) and isinstance(node.value, str):
+            rows.update(range(node.lineno + 1, (node.end_lineno or node.lineno) + 1))
+        elif (
             isinstance(node, ast.Expr)
             and isinstance(node.value, ast.Constant)
             and isinstance(node.value.value, str)
         ):
             # the first line follows the quotes; the others keep the source indentation
-            found.append((node.lineno, node.value.value.splitlines()))
-    return found
+            docstrings.append((node.lineno, node.value.value.splitlines()))
+    return docstrings, rows
 
 
 def _comment_blocks(source: str) -> list[tuple[int, list[str]]]:
@@ -101,18 +105,12 @@ def problems(source: str, name: str = "<source>") -> list[str]:
     """Every stranded line and every `(value  # comment` of one Python source, as
     `name:line: ...` strings."""
     found = []
-    for first, lines in _docstrings(ast.parse(source)) + _comment_blocks(source):
+    docstrings, in_strings = _strings(ast.parse(source))
+    for first, lines in docstrings + _comment_blocks(source):
         found += [
             f"{name}:{first + i}: stranded {lines[i].strip()!r}" for i in stranded_lines(lines)
         ]
     source_lines = source.splitlines()
-    # lines inside a multi-line string (a hand-built example) are text, not code
-    in_strings = {
-        row
-        for node in ast.walk(ast.parse(source))
-        if isinstance(node, ast.Constant) and isinstance(node.value, str)
-        for row in range(node.lineno + 1, (node.end_lineno or node.lineno) + 1)
-    }
     found += [
         f"{name}:{i + 1}: value and comment in parentheses: {source_lines[i].strip()!r}"
         for i in value_comments(source_lines)

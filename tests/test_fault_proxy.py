@@ -202,13 +202,8 @@ def _step_times(world_log: str) -> dict[int, float]:
 def test_realtime_through_the_proxy_stays_on_time_and_recovers_from_a_reset(tmp_path, model_path):
     from deploy.runs.recorder import read_recording
 
-    period_s, lease_s, steps, n, reset_after = (
-        1.0,
-        2.0,
-        28,
-        3,
-        4,
-    )  # a reset loses the step in flight (3 of 84)
+    # a reset loses the step in flight (3 of 60 estimates)
+    period_s, lease_s, steps, n, reset_after = 1.0, 2.0, 20, 3, 4
     faults = tmp_path / "faults.toml"
     faults.write_text("seed = 5\nlatency_ms = 50.0\njitter_ms = 20.0\n")
     config = write_test_config(

@@ -210,11 +210,11 @@ def test_no_swarm_at_endpoint_is_one_line_and_exit_3():
 # rejected cut, a wrong swarm id, a swarm gone) still run as `swarm link` processes, the first two
 # while the links change.
 # long enough that the run is still going when those two processes ask, even when the swarm steps
-# fast and they start slowly
-STEPS = 300
+# fast (about 10 steps/s) and they start slowly (a few seconds on a loaded machine)
+STEPS = 160
 # the played cut's step, this far beyond the heal: beyond where the world gets while `link play`
-# opens its zenoh session
-PLAY_AHEAD_STEPS = 100
+# opens its zenoh session (about 10 steps)
+PLAY_AHEAD_STEPS = 50
 GROUPS = ([0, 1, 2], [3, 4])
 
 

@@ -128,6 +128,8 @@ def test_sigkilled_agent_restarted_is_readmitted_within_two_steps(tmp_path, mode
         wait_for_text(world_log, "agent 1 is gone", 20, procs[:1])
         go_file.touch()
         assert procs[0].wait(timeout=150) == 0, world_log.read_text()[-3000:]
+        for agent in procs[1:]:  # they stop on the world's stop message, a moment after it
+            agent.wait(timeout=30)
     finally:
         codes = stop_processes(procs)
     assert codes[2] == -signal.SIGKILL and codes[1] == codes[3] == codes[4] == 0, codes

@@ -78,6 +78,7 @@ class FormationController:
         self._nominal_offset_m = (column - (row_sizes[self._row] - 1) / 2.0) * cfg.spacing_m
         self.n_rows = int(row_sizes.size)
         self._split_group = ids >= (self.n_robots + 1) // 2  # group B of the split formation
+        self._last_slots = None  # ((progress, time), targets, tangents) of slot_targets
         self.reset()
 
     # ---- state ----------------------------------------------------------------------------
@@ -156,9 +157,15 @@ class FormationController:
     ) -> tuple[np.ndarray, np.ndarray]:
         """Slot positions (n, 2) and route tangents (n, 2) for the formation centre at progress_m.
 
-        ``time_s`` (default: the controller's time) sets the split lag of group B.
+        ``time_s`` (default: the controller's time) sets the split lag of group B. The last result
+        is kept: command() asks for this step's slots, which the step before computed as its next
+        ones.
         """
-        lag = self.split_lag_m(self.time_s if time_s is None else time_s)
+        time_s = self.time_s if time_s is None else float(time_s)
+        key = (float(progress_m), time_s)
+        if self._last_slots is not None and self._last_slots[0] == key:
+            return self._last_slots[1].copy(), self._last_slots[2].copy()
+        lag = self.split_lag_m(time_s)
         row = self._row
         robot_s = progress_m - row * self.config.spacing_m - lag  # (n,) arc length of each slot
         centre = self.route_point(robot_s)  # (n, 2)
@@ -186,6 +193,7 @@ class FormationController:
         targets = centre + offset[:, None] * normal
         blocked = ~self.city.is_free(targets)
         targets[blocked] = centre[blocked]  # the route itself is free (checked at construction)
+        self._last_slots = (key, targets.copy(), tangent.copy())
         return targets, tangent
 
     # ---- control --------------------------------------------------------------------------

@@ -38,12 +38,13 @@ def write_run_outputs(log, out_dir: Path, figures: bool = True) -> dict:
     """metrics.json, the figures (unless ``figures`` is False: RunConfig.figures) and the Foxglove
     layout of a RunLog in ``out_dir``; returns the metrics. WriteError (deploy.runs.write_error)
     names the first file that cannot be written."""
-    # lazy import: loads foxglove, matplotlib only when needed
-    from deploy.runs.figures import write_figures
+    # lazy imports: matplotlib (about a second) only when the figures are drawn
     from deploy.viewer.layout import write_layout
 
     metrics = write_metrics(log, out_dir / "metrics.json")
     if figures:
+        from deploy.runs.figures import write_figures
+
         write_figures(log, out_dir)
     with writing(out_dir / "foxglove_layout.json"):
         write_layout(out_dir / "foxglove_layout.json", log.n_robots)
