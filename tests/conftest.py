@@ -46,3 +46,11 @@ def kill_and_cut_run(tmp_path_factory) -> KillAndCutRun:
     run_dir = tmp_dir / "swarm"
     run_dir.mkdir()
     return run_kill_and_cut(run_dir, model)
+
+
+def pytest_collection_modifyitems(config, items):
+    """Files that hold a ``slow`` test first, each file's tests kept together and in order: the
+    workers (`--dist loadfile`, pyproject.toml) get the long swarm runs first and the quick files
+    fill the end, so neither waits idle while the other finishes a long run."""
+    slow_files = {item.path for item in items if item.get_closest_marker("slow")}
+    items.sort(key=lambda item: item.path not in slow_files)  # a stable sort

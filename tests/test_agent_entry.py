@@ -8,6 +8,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
 from helpers_processes import swarm_cli, unique_swarm_id, wait_for_text
 
 from deploy.runtime.processes import start_process, stop_processes
@@ -75,6 +76,7 @@ def test_agent_process_loads_only_what_it_runs(tmp_path):
     assert [lib for lib in NOT_MAPPED if lib in maps] == []
 
 
+@pytest.mark.slow
 def test_swarm_agent_through_typer_and_without_it_give_the_same_errors(tmp_path):
     typer_cli = [sys.executable, "-c", "from deploy.cli.app import main; main()", "agent"]
     for args, message in (

@@ -28,6 +28,7 @@ from deploy.runtime.processes import start_process, stop_processes
 HERE = Path(__file__).resolve().parent
 
 
+@pytest.mark.slow
 def test_agent_fed_garbage_keeps_running_and_counts_drops(tmp_path, model_path):
     swarm_id = unique_swarm_id("junk")
     # realtime, 0.2 s period: the run lasts ~8 s whatever the machine, long enough for the garbage
@@ -195,6 +196,7 @@ def lone_processes(tmp_path_factory, model_path) -> LoneProcesses:
     return LoneProcesses(codes, text, world_id, other_id, world_at, dead_at, signalled)
 
 
+@pytest.mark.slow
 def test_a_node_that_reaches_nobody_or_the_wrong_swarm_says_so_within_10_s(lone_processes):
     """A dead endpoint, a world of another swarm id, a world whose agents never come: each process
     says what it waits for, where, and what it reaches, in one line within 10 s, keeps trying, and
@@ -231,6 +233,7 @@ def test_agent_stops_cleanly_on_a_signal(lone_processes, sig):
     assert_no_orphans(swarm_id)
 
 
+@pytest.mark.slow
 def test_agents_stop_when_the_world_dies(tmp_path, model_path):
     swarm_id = unique_swarm_id("orphan")
     plan, procs = start_swarm(tmp_path, model_path, swarm_id, steps=2000, n_robots=2)

@@ -102,6 +102,7 @@ def check_partial_folder(out: Path, output: str, report_cli: bool) -> int:
     return step
 
 
+@pytest.mark.slow
 def test_sim_with_a_full_disk_stops_at_the_step_and_keeps_it(tmp_path, config_file):
     out = tmp_path / "sim"
     done = run_limited(["sim", "--config", str(config_file), "--out", str(out), "--quiet"])
@@ -110,6 +111,7 @@ def test_sim_with_a_full_disk_stops_at_the_step_and_keeps_it(tmp_path, config_fi
     assert '("partial": true)' in done.stderr
 
 
+@pytest.mark.slow
 def test_run_with_a_full_disk_stops_every_process_and_keeps_the_steps(tmp_path, config_file):
     out, swarm_id = tmp_path / "run", unique_swarm_id("disk")
     done = run_limited(

@@ -13,6 +13,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pytest
 from helpers_processes import (
     assert_no_orphans,
     assert_sessions_closed,
@@ -48,6 +49,7 @@ def run_cli(args: list[str], timeout_s: float = 150.0) -> subprocess.CompletedPr
     )
 
 
+@pytest.mark.slow
 def test_swarm_run_equals_swarm_sim_bit_for_bit(tmp_path, model_path):
     swarm_id = unique_swarm_id("eq")
     # A generous round timeout: on a loaded 2-core machine a slow neighbour must not be marked
@@ -124,6 +126,7 @@ def test_swarm_run_equals_swarm_sim_bit_for_bit(tmp_path, model_path):
     print(f"5-agent swarm run, 15 steps: {wall_s:.1f} s wall (process start-up included)")
 
 
+@pytest.mark.slow
 def test_agents_wait_for_a_late_world(kill_and_cut_run):
     """The agents of the shared run (tests/shared_runs.py) start WORLD_DELAY_S before their world:
     the run still goes to its end and everyone stops cleanly (agent VICTIM is SIGKILLed later in
@@ -177,6 +180,7 @@ def test_link_command_cuts_from_the_next_step(kill_and_cut_run):
     ]
 
 
+@pytest.mark.slow
 def test_ctrl_c_in_the_launcher_stops_everything(tmp_path, model_path):
     swarm_id = unique_swarm_id("int")
     config_file = write_test_config(
@@ -237,6 +241,7 @@ def test_resolved_config_round_trips_through_toml(tmp_path):
     assert load_config(tmp_path / "c.toml") == config
 
 
+@pytest.mark.slow
 def test_swarm_run_through_a_router_equals_swarm_sim(tmp_path, model_path):
     """`swarm run --topology router`: a `swarm router`, the world a peer of it, the agents its zenoh
     clients (one session each); the same numbers as in process."""

@@ -142,6 +142,7 @@ def _ask(plan, swarm_id, command, procs, timeout_s=60.0):
             time.sleep(0.2)
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(90)
 def test_played_scenario_applies_at_its_steps_like_the_in_process_scenario(tmp_path, model_path):
     swarm_id = unique_swarm_id("play")
@@ -202,6 +203,7 @@ def test_played_scenario_applies_at_its_steps_like_the_in_process_scenario(tmp_p
     np.testing.assert_array_equal(distributed.est_poses, reference.est_poses)
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(90)
 def test_realtime_run_keeps_up_and_a_stalled_agent_skips_stale_frames(tmp_path, model_path):
     swarm_id = unique_swarm_id("rt")

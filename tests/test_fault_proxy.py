@@ -199,6 +199,7 @@ def _step_times(world_log: str) -> dict[int, float]:
     return {int(k): dt.datetime.strptime(t, "%Y-%m-%d %H:%M:%S,%f").timestamp() for t, k in found}
 
 
+@pytest.mark.slow
 def test_realtime_through_the_proxy_stays_on_time_and_recovers_from_a_reset(tmp_path, model_path):
     from deploy.runs.recorder import read_recording
 

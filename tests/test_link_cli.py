@@ -303,6 +303,7 @@ def _check_owners_are_components(log, steps: range) -> None:
                 )
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(150)
 def test_partition_and_heal_a_running_swarm_through_the_cli(tmp_path):
     model = make_untrained_model(tmp_path / "untrained.pt")

@@ -18,6 +18,7 @@ import subprocess
 import time
 from pathlib import Path
 
+import pytest
 from foxglove_checks import check_message, protobuf_class, read_view
 from helpers_processes import (
     assert_no_orphans,
@@ -52,6 +53,7 @@ def _connect(url: str, deadline: float, proc: subprocess.Popen):
             time.sleep(0.2)
 
 
+@pytest.mark.slow
 def test_live_view_of_a_distributed_run(tmp_path):
     model_path = make_untrained_model(tmp_path / "untrained.pt")
     swarm_id = unique_swarm_id("live")

@@ -31,6 +31,8 @@ from agent.classifier import default_model_path
 from deploy.runs.recorder import read_recording
 from deploy.runtime.processes import stop_processes
 
+pytestmark = pytest.mark.slow  # every check reads one 30 s realtime run
+
 PERIOD_S = 0.25
 LEASE_S = 8.0  # 2 s and 6 s pauses are within it, 15 s beyond it
 STEPS = 72  # 13.5 s of steps before the world's 6 s pause, 4 s after it

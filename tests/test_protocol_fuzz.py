@@ -88,12 +88,14 @@ def test_random_bytes_are_rejected_cleanly(kind, data):
     decode_or_reject(kind, data)
 
 
+@pytest.mark.slow
 @settings(FUZZ, max_examples=1000)
 @given(kind=st.sampled_from(KINDS), obj=garbage)
 def test_random_msgpack_objects_are_rejected_cleanly(kind, obj):
     decode_or_reject(kind, msgpack.packb(obj, use_bin_type=True))
 
 
+@pytest.mark.slow
 @settings(FUZZ, max_examples=800)
 @given(kind=st.sampled_from(KINDS), data=st.data())
 def test_header_valid_maps_with_garbage_fields(kind, data):
@@ -146,6 +148,7 @@ nasty = st.one_of(
 )
 
 
+@pytest.mark.slow
 @settings(FUZZ, max_examples=1500)
 @given(kind=st.sampled_from(KINDS), data=st.data())
 def test_valid_messages_with_a_mutated_field(kind, data):

@@ -9,6 +9,7 @@ import json
 import subprocess
 from pathlib import Path
 
+import pytest
 from helpers_processes import assert_no_orphans, swarm_cli, unique_swarm_id
 from typer.testing import CliRunner
 
@@ -30,6 +31,7 @@ def invoke(args: list[str]) -> str:
     return result.output
 
 
+@pytest.mark.slow
 def test_geojson_to_localizing_swarm_end_to_end(tmp_path):
     city_file, data, model = tmp_path / "helsinki.json", tmp_path / "data", tmp_path / "model.pt"
     output = invoke(["map", "import", str(EXTRACT), "--out", str(city_file), "--landmarks", "3"])

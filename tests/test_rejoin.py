@@ -103,6 +103,7 @@ def _estimates_per_step(world_log: str) -> dict[int, tuple[int, int]]:
     }
 
 
+@pytest.mark.slow
 def test_sigkilled_agent_restarted_is_readmitted_within_two_steps(tmp_path, model_path):
     from deploy.runs.recorder import read_recording
     from deploy.runtime.launcher import agent_command

@@ -81,6 +81,7 @@ def _run(city, n_robots, steps, dt_s=0.5):
     return controller, np.stack(trajectory)
 
 
+@pytest.mark.slow
 def test_formation_stays_free_on_default_map_and_looks_at_facades():
     city = default_city()
     controller, trajectory = _run(city, 5, 3000)

@@ -233,6 +233,7 @@ def _attacker(*args: str) -> subprocess.Popen:
     )
 
 
+@pytest.mark.slow
 def test_secure_run_through_the_fault_proxy_under_attack_equals_swarm_sim(tmp_path, certs):
     """Also the fault proxy's lockstep check: every link of the swarm (not the attackers') goes
     through 50 +- 20 ms latency, a 1 MB/s limit and a 0.8 s stall, and the results stay exact."""

@@ -125,6 +125,7 @@ def _sim(tmp_path, name, *extra):
     return out
 
 
+@pytest.mark.slow
 def test_cli_sim_writes_run_folder_and_report_matches(tmp_path, fake_classifier):
     scenario = tmp_path / "cut.toml"
     scenario.write_text('[[event]]\nstep = 6\naction = "cut"\npair = [0, 1]\n')
