@@ -130,7 +130,7 @@ def test_swarm_run_equals_swarm_sim_bit_for_bit(tmp_path, model_path):
 def test_agents_wait_for_a_late_world(kill_and_cut_run):
     """The agents of the shared run (tests/shared_runs.py) start WORLD_DELAY_S before their world:
     the run still goes to its end and everyone stops cleanly (agent VICTIM is SIGKILLed later in
-    that run, for test_distributed; the others exit 0)."""
+    that run, for the test below; the others exit 0)."""
     run = kill_and_cut_run
     assert run.codes[0] == 0 and run.codes[1 + VICTIM] == -signal.SIGKILL, run.codes
     assert [c for i, c in enumerate(run.codes[1:]) if i != VICTIM] == [0] * (KILL_ROBOTS - 1)
