@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import os
 import sys
-from collections import Counter
 from pathlib import Path
 
 import pytest
@@ -18,11 +17,12 @@ from shared_runs import KillAndCutRun, run_kill_and_cut
 from deploy.bench.synthetic_city import city_from_footprints, square
 from world.default_map import default_city
 
-# The suite starts ~200 Python processes (swarm runs, CLI checks). Where PYTHONDONTWRITEBYTECODE is
-# set (this machine sets it for every shell), none of them writes a bytecode cache, and each one
-# compiles the ~170 modules of ours it imports again: ~0.45 s of CPU per process start (a fresh
-# clone, `python -c "import deploy.runtime.agent_process"`: 1.72 s vs 1.25 s). The suite's own
-# processes (its workers and everything they start) may write it (__pycache__/, git-ignored).
+# The suite starts a few hundred Python processes (swarm runs, CLI checks). Where
+# PYTHONDONTWRITEBYTECODE is set (this machine sets it for every shell), none of them writes a
+# bytecode cache, and each one compiles the ~170 modules of ours it imports again: ~0.45 s of CPU
+# per process start (a fresh clone, `python -c "import deploy.runtime.agent_process"`: 1.72 s vs
+# 1.25 s). The suite's own processes (its workers and everything they start) may write it
+# (__pycache__/, git-ignored).
 os.environ.pop("PYTHONDONTWRITEBYTECODE", None)
 sys.dont_write_bytecode = False
 
@@ -57,11 +57,3 @@ def kill_and_cut_run(tmp_path_factory) -> KillAndCutRun:
     run_dir = tmp_dir / "swarm"
     run_dir.mkdir()
     return run_kill_and_cut(run_dir, model)
-
-
-def pytest_collection_modifyitems(config, items):
-    """Files that hold more ``slow`` tests first, each file's tests kept together and in order: the
-    workers (`--dist loadfile --no-loadscope-reorder`, pyproject.toml) get the long swarm runs first
-    and the quick files fill the end, so neither waits idle while the other finishes a long run."""
-    slow = Counter(item.path for item in items if item.get_closest_marker("slow"))
-    items.sort(key=lambda item: -slow[item.path])  # most slow tests first; a stable sort
