@@ -160,6 +160,11 @@ class GossipState:
         self._accept(message)
         return None
 
+    def knows(self, owner: int) -> bool:
+        """An entry of robot `owner` is known already: one received from now on is ignored (it
+        comes at no fewer hops), so a transport need not convert it."""
+        return owner in self._known
+
     def _drop_reason(self, message: GossipMessage) -> str | None:
         if not isinstance(message, GossipMessage):
             return "not_a_message"

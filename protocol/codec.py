@@ -154,7 +154,10 @@ def _check_type(path: str, value: object, spec: object) -> None:
                 "malformed", f"{path}: missing fields {missing}, unknown fields {extra}"
             )
         for name, field_spec in spec.items():
-            _check_type(f"{path}.{name}", value[name], field_spec)
+            item = value[name]
+            # a scalar field inline: its path is only written out for the error
+            if type(field_spec) is not str or type(item) not in _SCALARS[field_spec]:
+                _check_type(f"{path}.{name}", item, field_spec)
     elif spec[0] == "list":
         if type(value) is not list:
             raise ProtocolError("malformed", f"{path} must be a list, got {type(value).__name__}")

@@ -11,6 +11,9 @@ everything the protocol does with it:
 - ``put`` / ``take``: the value to / from the wire map (vectors as little-endian float64 bytes,
   decoded in place with ``np.frombuffer``); ``take`` also applies the decode-only caps of `Limits`;
 - ``robot_ids`` / ``probs`` / ``check_limits``: what `Limits` checks on a received message;
+- ``column``: ``take``, ``check`` and ``check_limits`` of one field over many records at once (a
+  gossip message's entries, `Records`), or None: then each record goes the usual way, which says
+  what is wrong;
 - ``doc``: the field's type in protocol/README.md's table.
 
 Checks raise world.checks.CheckError; the message turns it into a ProtocolError with the same
@@ -19,6 +22,7 @@ reason (check_swarm_id raises a ProtocolError itself).
 
 from __future__ import annotations
 
+import functools
 import math
 import re
 import types
@@ -78,6 +82,30 @@ class FieldKind:
     def check_limits(self, name: str, value: object, limits: Limits, msg: object) -> None:
         return None
 
+    def column(self, name: str, values: list, limits: Limits) -> list | None:
+        """The checked values of this field in many records (`values`: their wire values, of the
+        wire type already), when every one passes `take`, `check` and `check_limits`; None when
+        one may not, or when this kind has no such path. The same verdicts in a few list or numpy
+        operations instead of a dozen calls per record."""
+        return None
+
+    def _mirrors(self, kind: type) -> bool:
+        """This kind checks exactly as `kind` does (a subclass that changes a rule has no column
+        path of `kind`'s)."""
+        return _same_rules(type(self), kind)
+
+
+@functools.cache
+def _same_rules(mine: type, kind: type) -> bool:
+    return all(
+        getattr(mine, method) is getattr(kind, method)
+        for method in ("check", "take", "check_limits", "robot_ids")
+    )
+
+
+def _limit_n_robots(limits: Limits) -> int:
+    return MAX_ROBOTS if limits.n_robots is None else min(limits.n_robots, MAX_ROBOTS)
+
 
 class SwarmId(FieldKind):
     wire, doc = "str", "str `[a-z0-9_-]{1,32}`"
@@ -95,6 +123,11 @@ class Int(FieldKind):
 
     def check(self, name, value, msg):
         return checks.integer(name, value, self.low, self.high)
+
+    def column(self, name, values, limits):
+        if not values or not self._mirrors(Int):
+            return None
+        return values if self.low <= min(values) and max(values) < self.high else None
 
 
 class Step(Int):
@@ -115,6 +148,11 @@ class RobotId(FieldKind):
     def robot_ids(self, value):
         return (value,)
 
+    def column(self, name, values, limits):
+        if not values or not self._mirrors(RobotId):
+            return None
+        return values if min(values) >= 0 and max(values) < _limit_n_robots(limits) else None
+
 
 class Real(FieldKind):
     """A finite float in [low, high] (None: unbounded)."""
@@ -129,6 +167,16 @@ class Real(FieldKind):
 
     def check(self, name, value, msg):
         return checks.real(name, value, self.low, self.high)
+
+    def column(self, name, values, limits):
+        # a finite sum: every value is finite (an overflowing sum goes the usual way)
+        if not values or not self._mirrors(Real) or not math.isfinite(sum(values)):
+            return None
+        if (self.low is not None and min(values) < self.low) or (
+            self.high is not None and max(values) > self.high
+        ):
+            return None
+        return values
 
 
 class Yaw(Real):
@@ -306,6 +354,20 @@ class Probs(FieldKind):
                 "bad_value", f"{name} has {value.size} classes, expected {limits.n_classes}"
             )
 
+    def column(self, name, values, limits):
+        size = len(values[0]) if values and self._mirrors(Probs) else 0
+        n_classes = size // 8
+        if (
+            size == 0
+            or size % 8
+            or n_classes > MAX_CLASSES
+            or (limits.n_classes is not None and n_classes != limits.n_classes)
+            or any(len(data) != size for data in values)
+        ):
+            return None
+        table = np.frombuffer(b"".join(values), dtype="<f8").reshape(len(values), n_classes)
+        return list(table) if checks.probability_rows_pass(table) else None
+
 
 class _OptionalFloats(FieldKind):
     """A float64 array or None (nil): `check_array` and `read` see only the array."""
@@ -371,6 +433,23 @@ class Belief(_OptionalFloats):
     def check_limits(self, name, value, limits, msg):
         if value is not None and limits.map_bounds is not None:
             checks.on_map(name, value, limits.map_bounds)
+
+    def column(self, name, values, limits):
+        if not self._mirrors(Belief):
+            return None
+        given = [index for index, data in enumerate(values) if data is not None]
+        column = [None] * len(values)
+        if not given:
+            return column
+        if any(len(values[index]) != 8 * BELIEF_FLOATS for index in given):
+            return None
+        table = np.frombuffer(b"".join(values[index] for index in given), dtype="<f8")
+        table = table.reshape(len(given), BELIEF_FLOATS)
+        if not checks.beliefs_pass(table, limits.map_bounds):
+            return None
+        for index, row in zip(given, table):
+            column[index] = row
+        return column
 
 
 class OptionalStep(Step):
@@ -461,11 +540,12 @@ class Records(FieldKind):
         wire[name] = [record.to_wire() for record in value]
 
     def take(self, name, fields, limits):
-        if len(fields[name]) > limits.max_entries:
-            raise CheckError(
-                "too_large", f"{len(fields[name])} {name}, more than {limits.max_entries}"
-            )
-        return tuple(self.cls.from_wire(record, limits) for record in fields[name])
+        records = fields[name]
+        if len(records) > limits.max_entries:
+            raise CheckError("too_large", f"{len(records)} {name}, more than {limits.max_entries}")
+        # field by field over all records when each passes (FieldKind.column), else one by one
+        made = self.cls.many_from_wire(records, limits)
+        return made if made is not None else tuple(self.cls.from_wire(r, limits) for r in records)
 
     def robot_ids(self, value):
         return tuple(i for record in value for i in record.robot_ids())
@@ -474,7 +554,8 @@ class Records(FieldKind):
         if len(value) > limits.max_entries:
             raise CheckError("too_large", f"{len(value)} {name}, more than {limits.max_entries}")
         for index, record in enumerate(value):
-            record.check_fields(limits, f"{name}[{index}]")
+            if not record.passed_limits(limits):
+                record.check_fields(limits, f"{name}[{index}]")
 
 
 def _power(value: int) -> str:

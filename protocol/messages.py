@@ -50,6 +50,9 @@ from world.checks import STATUSES, CheckError
 SCHEMA_VERSION = 2  # 2: gossip entries carry an optional belief summary; EstimateMsg has a status
 
 
+_PASSED_LIMITS = "_passed_limits"  # the Limits a record made by many_from_wire was checked with
+
+
 class _Message:
     """Common behaviour, all derived from FIELDS: validation, wire form, limit checks, equality."""
 
@@ -92,6 +95,34 @@ class _Message:
             raise ProtocolError.of(error) from None
         return cls(**values)
 
+    @classmethod
+    def many_from_wire(cls, records: list[dict], limits: Limits) -> tuple | None:
+        """Records of this class (a message's `Records` field) from their wire fields, checked
+        field by field over all of them (FieldKind.column): what from_wire, the constructor and
+        check_fields(limits) check, or None when any field may fail or has no such path -- then
+        from_wire, record by record, says what is wrong."""
+        if cls._check is not _Message._check or not records:
+            return None  # rules between fields are checked per record
+        columns = []
+        for name, kind in cls.FIELDS:
+            column = kind.column(name, [record[name] for record in records], limits)
+            if column is None:
+                return None
+            columns.append(column)
+        names = [name for name, _ in cls.FIELDS]
+        made = []
+        for values in zip(*columns):
+            msg = object.__new__(cls)  # every field checked above: no second pass
+            msg.__dict__.update(zip(names, values))
+            msg.__dict__[_PASSED_LIMITS] = limits
+            made.append(msg)
+        return tuple(made)
+
+    def passed_limits(self, limits: Limits) -> bool:
+        """This record was made by many_from_wire with these very `limits` (so check_fields with
+        them would pass)."""
+        return self.__dict__.get(_PASSED_LIMITS) is limits
+
     # ---- what a receiver checks ---------------------------------------------------------------
     def check_limits(self, limits: Limits) -> None:
         """Raise ProtocolError if this message is not what a receiver with `limits` accepts."""
@@ -121,7 +152,7 @@ class _Message:
         """Limit checks between fields."""
 
     def robot_ids(self) -> tuple[int, ...]:
-        return tuple(i for name, kind in self.FIELDS for i in kind.robot_ids(getattr(self, name)))
+        return tuple(i for name, kind in self.LIMITED for i in kind.robot_ids(getattr(self, name)))
 
     # ---- value semantics ----------------------------------------------------------------------
     def __eq__(self, other: object) -> bool:
@@ -182,6 +213,12 @@ class Hops(Int):
         n_robots = MAX_ROBOTS if limits.n_robots is None else limits.n_robots
         if value > n_robots:
             raise CheckError("bad_value", f"{name}: hops {value} > n_robots {n_robots}")
+
+    def column(self, name, values, limits):
+        n_robots = MAX_ROBOTS if limits.n_robots is None else limits.n_robots
+        if not values or not self._mirrors(Hops):
+            return None
+        return values if min(values) >= 0 and max(values) <= min(n_robots, MAX_ROBOTS) else None
 
 
 @message

@@ -166,3 +166,39 @@ def test_one_way_link_is_timed_out_not_deadlocked():
 def test_own_id_in_neighbours_rejected():
     with pytest.raises(ValueError, match="own id"):
         GossipState(1, 0, [1.0], 0.0, [1, 2])
+
+
+class _OverTheWire(GossipState):
+    """Receives as an agent process does: each message through its wire form, the entries this
+    robot already knows left out before conversion (deploy/runtime/agent_process.py)."""
+
+    left_out = 0
+
+    def receive(self, message):
+        from deploy.runtime.wire_convert import gossip_from_wire, gossip_to_wire
+
+        converted = gossip_from_wire(gossip_to_wire("s", message), known=self.knows)
+        _OverTheWire.left_out += len(message.entries) - len(converted.entries)
+        return super().receive(converted)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_leaving_out_known_entries_before_conversion_changes_nothing(seed):
+    rng = np.random.default_rng(seed)
+    adjacency = random_graph(rng, 9, 0.4)
+    beliefs = {i: BeliefSummary([float(i), 2.0], np.eye(2), 0.5) for i in adjacency}
+    made = {}
+    _OverTheWire.left_out = 0
+    for kind in (GossipState, _OverTheWire):
+        draw = np.random.default_rng(seed + 100)
+        made[kind] = {
+            i: kind(i, 3, draw.dirichlet(np.ones(4)), 0.1 * i, adjacency[i], own_belief=beliefs[i])
+            for i in adjacency
+        }
+        run_lockstep_gossip(made[kind])
+    for i in adjacency:
+        plain, wired = made[GossipState][i], made[_OverTheWire][i]
+        assert wired.known_entries() == plain.known_entries()
+        assert dict(wired.drops) == dict(plain.drops)
+    # entries were left out (a robot hears its own entry back from every neighbour, at least)
+    assert _OverTheWire.left_out > 0

@@ -223,10 +223,10 @@ def frozen_array(name: str, value: object, dtype: str, shape: tuple[int | None, 
 
     A float array accepts float, int and uint input; a uint8 array only uint8."""
     try:
-        array = np.asarray(value)
+        array = value if type(value) is np.ndarray else np.asarray(value)
     except (ValueError, TypeError) as error:
         raise CheckError("malformed", f"{name} is not an array: {error}") from None
-    want = np.dtype(dtype)
+    want = _dtype(dtype)
     kinds = "u" if want.kind == "u" else "fiu"
     if array.dtype.kind not in kinds or (want.kind == "u" and array.dtype != want):
         raise CheckError("malformed", f"{name} must be {want.name}, got dtype {array.dtype}")
@@ -238,9 +238,28 @@ def frozen_array(name: str, value: object, dtype: str, shape: tuple[int | None, 
     if array.dtype != want or array.flags.writeable:
         array = array.astype(want, copy=True)
         array.setflags(write=False)
-    if want.kind == "f" and not np.isfinite(array).all():
+    if want.kind == "f" and not _all_finite(array):
         raise CheckError("bad_value", f"{name} has NaN or inf")
     return array
+
+
+@functools.cache
+def _dtype(name: str) -> np.dtype:
+    return np.dtype(name)
+
+
+#: Arrays up to this size are checked through a Python list: on a small vector (a probability
+#: vector, a belief summary) each numpy reduction costs microseconds of call overhead, and a
+#: gossip message carries two of them per robot.
+_SMALL = 64
+
+
+def _all_finite(array: np.ndarray) -> bool:
+    """No NaN or inf in a float array. A small array's sum is finite exactly when every entry is,
+    unless the sum overflows: then the entries themselves are tested."""
+    if array.size <= _SMALL and math.isfinite(sum(array.ravel().tolist())):
+        return True
+    return bool(np.isfinite(array).all())
 
 
 def probabilities(name: str, value: object, max_len: int | None = None) -> np.ndarray:
@@ -251,6 +270,12 @@ def probabilities(name: str, value: object, max_len: int | None = None) -> np.nd
         reason = "bad_value" if probs.size < 1 else "too_large"
         allowed = f"1..{max_len}" if max_len is not None else ">= 1"
         raise CheckError(reason, f"{name} has {probs.size} classes, allowed {allowed}")
+    if probs.size <= _SMALL:
+        # the common case in a few list operations (same verdict as below: a sum in another order
+        # is a few ulps off, far inside half the tolerance); anything else takes the numpy path
+        values = probs.tolist()
+        if min(values) >= 0.0 and abs(sum(values) - 1.0) <= 0.5 * PROBABILITY_SUM_TOLERANCE:
+            return probs
     if (probs < 0.0).any():
         raise CheckError("bad_value", f"{name} has negative probabilities")
     total = float(probs.sum())
@@ -259,6 +284,18 @@ def probabilities(name: str, value: object, max_len: int | None = None) -> np.nd
             "bad_value", f"{name} sums to {total!r}, not 1 (atol {PROBABILITY_SUM_TOLERANCE})"
         )
     return probs
+
+
+def probability_rows_pass(table: np.ndarray) -> bool:
+    """Every row of a (N, C) float64 table passes `probabilities` (C <= its max_len, checked by the
+    caller): the same verdict for many vectors at once (a row sum within half the tolerance passes
+    in any summation order)."""
+    with np.errstate(over="ignore", invalid="ignore"):  # an overflow fails the row: no warning
+        return bool(
+            np.isfinite(table).all()
+            and (table >= 0.0).all()
+            and (np.abs(table.sum(axis=1) - 1.0) <= 0.5 * PROBABILITY_SUM_TOLERANCE).all()
+        )
 
 
 def covariance(name: str, value: object, size: int) -> np.ndarray:
@@ -299,6 +336,31 @@ def belief(
     if bounds is not None:
         on_map(name, array, bounds)
     return array
+
+
+def beliefs_pass(
+    table: np.ndarray, bounds: tuple[float, float, float, float] | None = None
+) -> bool:
+    """Every row of a (N, BELIEF_FLOATS) float64 table passes `belief` (and `on_map` with
+    `bounds`): the same rules, in array operations, for many summaries at once."""
+    if not np.isfinite(table).all():
+        return False
+    x, y, cxx, cxy, cyx, cyy, confidence = table.T
+    with np.errstate(over="ignore", invalid="ignore"):  # an overflow (NaN) fails the row
+        ok = (
+            (np.maximum(np.abs(x), np.abs(y)) <= MAX_BELIEF_ABS_M)
+            & (cxy == cyx)
+            & (cxx >= 0.0)
+            & (cyy >= 0.0)
+            & (cxx * cyy - cxy * cxy >= -1e-12 * np.maximum(1.0, cxx * cyy))
+            & (np.maximum(cxx, cyy) <= MAX_BELIEF_VARIANCE_M2)
+            & (confidence >= 0.0)
+            & (confidence <= 1.0)
+        )
+    if bounds is not None:
+        xmin, ymin, xmax, ymax = bounds
+        ok &= (xmin <= x) & (x <= xmax) & (ymin <= y) & (y <= ymax)
+    return bool(ok.all())
 
 
 def on_map(name: str, belief: np.ndarray, bounds: tuple[float, float, float, float]) -> None:

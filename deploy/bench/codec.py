@@ -1,13 +1,14 @@
 """Wire codec speed, this tree against a reference commit: ``python -m deploy.bench.codec
 [--reference REV] [--repeats N] [--json]``.
 
-Per message kind (a 64 x 48 camera frame, gossip of 5 entries of 18 classes with belief summaries,
-an estimate with and without a 1000-particle snapshot, a 5-robot graph, a link command), the time
-of one construction (the validating constructor, what every sender runs), one ``encode`` and one
-``decode`` (with the receiver's Limits), in microseconds. Each tree runs in its own child process
-(``git archive REV`` unpacked in a temporary folder, first on ``sys.path``); the children alternate,
-``--repeats`` times each, so load from other processes hits both alike. Figures are medians over the
-repeats; ``ratio`` is this tree's time over the reference's (< 1: faster).
+Per message kind (a 64 x 48 camera frame, gossip of 5 entries of 18 classes with belief summaries
+and the same with 50 entries (a 50-robot swarm), an estimate with and without a 1000-particle
+snapshot, a 5-robot graph, a link command), the time of one construction (the validating
+constructor, what every sender runs), one ``encode`` and one ``decode`` (with the receiver's
+Limits), in microseconds. Each tree runs in its own child process (``git archive REV`` unpacked in
+a temporary folder, first on ``sys.path``); the children alternate, ``--repeats`` times each, so
+load from other processes hits both alike. Figures are medians over the repeats; ``ratio`` is this
+tree's time over the reference's (< 1: faster).
 """
 
 from __future__ import annotations
@@ -45,6 +46,8 @@ builders = {
     "frame": lambda: SensorFrame("bench", 12, 6.0, 1, image, 0.8, -0.1, 1.25, (0, 2, 3)),
     "gossip": lambda: GossipWire("bench", 12, 2, 1, False, tuple(
         GossipEntryWire(i, i % 3, 0.5 - 0.1 * i, p, belief) for i, p in enumerate(P5))),
+    "gossip_50": lambda: GossipWire("bench", 12, 2, 1, False, tuple(
+        GossipEntryWire(i, i % 3, 0.5 - 0.02 * i, p, belief) for i, p in enumerate(P50))),
     "estimate": lambda: EstimateMsg("bench", 12, 1, np.array([40.0, -12.0, 1.0]), covariance,
         P5[0], (0, 1, 2, 3, 4), {"gossip_rounds": 3, "entries_known": 5}, P5[1], None, "tracking"),
     "estimate_particles": lambda: EstimateMsg("bench", 12, 0, np.array([40.0, -12.0, 1.0]),
@@ -54,7 +57,10 @@ builders = {
                                         at_step=40),
 }
 P5 = [probs() for _ in range(5)]
+P50 = [probs() for _ in range(50)]
 limits = Limits(swarm_id="bench", n_robots=5, n_classes=18, map_bounds=(-100, -100, 200, 200))
+limits_of = {"gossip_50": Limits(swarm_id="bench", n_robots=50, n_classes=18,
+                                 map_bounds=(-100, -100, 200, 200))}
 
 
 def per_call_us(function, budget_s=0.05):
@@ -75,7 +81,7 @@ for kind, build in builders.items():
     result[kind] = {
         "construct": per_call_us(build),
         "encode": per_call_us(lambda: encode(msg)),
-        "decode": per_call_us(lambda: decode(cls, data, limits)),
+        "decode": per_call_us(lambda: decode(cls, data, limits_of.get(kind, limits))),
         "bytes": len(data),
     }
 print(json.dumps(result))

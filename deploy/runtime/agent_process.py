@@ -491,7 +491,7 @@ class AgentNode:
         if wire.sender not in state.neighbours:  # the gate above failed: what the bench checks
             self.events["decoded_non_neighbour"] += 1
             return
-        state.receive(gossip_from_wire(wire))
+        state.receive(gossip_from_wire(wire, known=state.knows))
 
     def _await_neighbour_tokens(self, state) -> None:
         """Before round 0: wait (at most one round timeout) until every neighbour holds its hears
