@@ -124,11 +124,6 @@ class Int(FieldKind):
     def check(self, name, value, msg):
         return checks.integer(name, value, self.low, self.high)
 
-    def column(self, name, values, limits):
-        if not values or not self._mirrors(Int):
-            return None
-        return values if self.low <= min(values) and max(values) < self.high else None
-
 
 class Step(Int):
     """A step index k in [0, MAX_STEP); `low` 1 for a step some command applies from."""

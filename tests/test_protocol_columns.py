@@ -28,9 +28,9 @@ def _encoded(wire: dict) -> bytes:
     return msgpack.packb(wire, use_bin_type=True)
 
 
-def _outcome(data: bytes, limits: Limits, monkeypatch, columns: bool):
+def _outcome(data: bytes, limits: Limits, columns: bool):
     """('ok', message) or ('error', reason, message), decoded with or without the column path."""
-    with monkeypatch.context() as patch:
+    with pytest.MonkeyPatch.context() as patch:
         if not columns:
             patch.setattr(GossipEntryWire, "many_from_wire", classmethod(lambda cls, r, lim: None))
         try:
@@ -39,9 +39,9 @@ def _outcome(data: bytes, limits: Limits, monkeypatch, columns: bool):
             return ("error", error.reason, str(error))
 
 
-def _same_both_ways(data: bytes, limits: Limits, monkeypatch):
-    by_column = _outcome(data, limits, monkeypatch, columns=True)
-    by_record = _outcome(data, limits, monkeypatch, columns=False)
+def _same_both_ways(data: bytes, limits: Limits):
+    by_column = _outcome(data, limits, columns=True)
+    by_record = _outcome(data, limits, columns=False)
     assert by_column[0] == by_record[0], (by_column, by_record)
     if by_column[0] == "ok":
         assert by_column[1] == by_record[1]
@@ -64,9 +64,9 @@ def _f8(*values: float) -> bytes:
     return np.array(values, dtype="<f8").tobytes()
 
 
-def test_valid_entries_take_the_column_path_and_equal_the_record_path(monkeypatch):
+def test_valid_entries_take_the_column_path_and_equal_the_record_path():
     data = encode(gossip())
-    outcome = _same_both_ways(data, LIMITS, monkeypatch)
+    outcome = _same_both_ways(data, LIMITS)
     assert outcome[0] == "ok"
     assert all(e.__dict__[_PASSED_LIMITS] is LIMITS for e in outcome[1].entries)
     assert outcome[1] == gossip()
@@ -100,18 +100,18 @@ def test_valid_entries_take_the_column_path_and_equal_the_record_path(monkeypatc
         (0, "belief", BELIEF.tobytes(), None),  # both entries with a summary
     ],
 )
-def test_one_bad_field_is_the_same_error_both_ways(monkeypatch, index, field, value, reason):
-    outcome = _same_both_ways(_set(_wire(gossip()), index, field, value), LIMITS, monkeypatch)
+def test_one_bad_field_is_the_same_error_both_ways(index, field, value, reason):
+    outcome = _same_both_ways(_set(_wire(gossip()), index, field, value), LIMITS)
     assert outcome[0] == ("ok" if reason is None else "error"), outcome
     if reason is not None:
         assert outcome[1] == reason
 
 
-def test_a_summary_off_the_receivers_map_is_the_same_error_both_ways(monkeypatch):
+def test_a_summary_off_the_receivers_map_is_the_same_error_both_ways():
     wire = _wire(gossip())
-    assert _same_both_ways(_encoded(wire), ON_MAP, monkeypatch)[0] == "ok"  # x 12, y -3: on it
+    assert _same_both_ways(_encoded(wire), ON_MAP)[0] == "ok"  # x 12, y -3: on it
     off = _set(wire, 1, "belief", _f8(25.0, -3.0, 1.5, 0.2, 0.2, 0.8, 0.9))
-    outcome = _same_both_ways(off, ON_MAP, monkeypatch)
+    outcome = _same_both_ways(off, ON_MAP)
     assert outcome[:2] == ("error", "bad_belief") and "off the map" in outcome[2]
 
 
@@ -156,5 +156,4 @@ def test_random_entries_give_the_same_outcome_both_ways(probs, beliefs, hops, no
             }
         )
     wire["entries"] = entries
-    with pytest.MonkeyPatch.context() as monkeypatch:
-        _same_both_ways(_encoded(wire), ON_MAP, monkeypatch)
+    _same_both_ways(_encoded(wire), ON_MAP)
