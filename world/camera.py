@@ -27,7 +27,12 @@ All randomness (exposure gain, sensor noise) comes from the ``rng`` passed to ``
 
 from __future__ import annotations
 
+import fcntl
+import hashlib
 import math
+import os
+import tempfile
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -65,6 +70,14 @@ def _check_pose(pose: np.ndarray) -> np.ndarray:
     return p
 
 
+def _kernel_lock_path() -> Path:
+    """The lock of the compiled camera kernels: one per user and source tree (in the temporary
+    directory, which is writable where an installed tree's __pycache__ may not be)."""
+    source = Path(__file__).resolve().with_name("camera_kernels.py")
+    tag = hashlib.sha256(str(source).encode()).hexdigest()[:16]
+    return Path(tempfile.gettempdir()) / f"swarm-camera-kernels-{os.getuid()}-{tag}.lock"
+
+
 class CameraRenderer:
     """Renders ``(H, W, 3)`` uint8 images and ground-truth labels for poses in one city."""
 
@@ -99,16 +112,21 @@ class CameraRenderer:
 
     def _warm_up_kernels(self) -> None:
         """Load (or, the first time for this source, compile: 20-35 s) the numba kernels now, at
-        set-up, so the first world step is not the one that pays for it."""
+        set-up, so the first world step is not the one that pays for it.
+
+        Under a file lock: processes that start together (a world and an in-process `swarm sim`,
+        the test suite's workers) compile once; the others wait and load numba's cache."""
         from world.camera_kernels import sensor_kernel  # lazy: numba (kernel "numba" only)
 
-        xmin, ymin, _, _ = self.city.bounds
-        self._render_compiled(np.array([[xmin, ymin, 0.0]]))
-        sensor_kernel(
-            np.zeros((1, 1, 1, 3), dtype=np.float32),
-            np.ones(1, dtype=np.float32),
-            np.zeros((1, 1, 1, 3)),
-        )
+        with open(_kernel_lock_path(), "w") as lock:
+            fcntl.flock(lock, fcntl.LOCK_EX)  # another process may be compiling them right now
+            xmin, ymin, _, _ = self.city.bounds
+            self._render_compiled(np.array([[xmin, ymin, 0.0]]))
+            sensor_kernel(
+                np.zeros((1, 1, 1, 3), dtype=np.float32),
+                np.ones(1, dtype=np.float32),
+                np.zeros((1, 1, 1, 3)),
+            )
 
     # ---- setup --------------------------------------------------------------------------------
     def _lambert(self, normals: np.ndarray) -> np.ndarray:
