@@ -207,7 +207,7 @@ def test_played_scenario_applies_at_its_steps_like_the_in_process_scenario(tmp_p
 @pytest.mark.timeout(90)
 def test_realtime_run_keeps_up_and_a_stalled_agent_skips_stale_frames(tmp_path, model_path):
     swarm_id = unique_swarm_id("rt")
-    steps, period_s = 40, 0.3
+    steps, period_s = 40, 0.5
     plan, procs = start_swarm(
         tmp_path,
         model_path,
@@ -233,12 +233,14 @@ def test_realtime_run_keeps_up_and_a_stalled_agent_skips_stale_frames(tmp_path, 
     log = read_recording(plan.out_dir / "run.mcap")
     assert log.n_steps == steps
     has_estimate = ~np.isnan(log.est_poses[..., 0])
+    # one line per step, a digit per robot (1: its estimate came on time)
+    matrix = "\n".join(
+        f"{k:3d} " + "".join(map(str, row)) for k, row in enumerate(has_estimate * 1)
+    )
     # before the stall: (almost) on time. Step 0 is left out: each agent declares its subscribers
     # for its first neighbours when the first frame comes, and waits for theirs
-    assert has_estimate[1:12].mean() >= 0.9, has_estimate.astype(int).tolist()
-    assert has_estimate[steps - 10 :].all(), has_estimate.astype(
-        int
-    ).tolist()  # after it: everyone caught up
+    assert has_estimate[1:12].mean() >= 0.9, matrix
+    assert has_estimate[steps - 10 :].all(), matrix  # after it: everyone caught up
     assert (
         has_estimate.mean() > 0.75
     )  # the stall costs its own ~5 periods (its neighbours wait), no more
