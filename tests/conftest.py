@@ -27,15 +27,6 @@ os.environ.pop("PYTHONDONTWRITEBYTECODE", None)
 sys.dont_write_bytecode = False
 
 
-def pytest_collection_modifyitems(config, items):
-    """Files with a `slow` test run first (the order stays stable otherwise; pyproject.toml turns
-    xdist's own reordering by test count off, which put the few-test swarm files last): the long
-    swarm runs overlap each other on the two workers, and the many short files fill the end instead
-    of one worker finishing a swarm run alone."""
-    slow_files = {item.path for item in items if item.get_closest_marker("slow")}
-    items.sort(key=lambda item: item.path not in slow_files)
-
-
 @pytest.fixture(scope="session")
 def row_city():
     """Building 0 = [10, 20] x [-5, 5]; building 1 = [25, 35] x [-5, 5] right behind it; bounds
