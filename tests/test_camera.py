@@ -5,11 +5,13 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import threading
 
 import numpy as np
 import pytest
 from typer.testing import CliRunner
 
+from world import camera
 from world.camera import NONE_LABEL, CameraRenderer
 from world.city_map import Appearance, Building, CityMap, Clutter
 from world.config import CameraConfig
@@ -431,3 +433,29 @@ def test_numba_kernels_equal_numpy_on_hand_made_scenes():
 def test_unknown_kernel_is_one_clear_error():
     with pytest.raises(ValueError, match="camera kernel must be one of"):
         CameraRenderer(block_city(), CameraConfig(), kernel="cuda")
+
+
+def test_kernel_lock_makes_a_second_holder_wait_and_a_missing_lock_is_a_warning(
+    monkeypatch, tmp_path
+):
+    monkeypatch.setattr(camera.tempfile, "gettempdir", lambda: str(tmp_path))
+    order = []
+
+    def second():
+        with camera._kernel_lock():
+            order.append("second")
+
+    with camera._kernel_lock():
+        other = threading.Thread(target=second)
+        other.start()  # its own open file: flock blocks it until the first holder is done
+        other.join(timeout=0.5)
+        assert other.is_alive() and order == []
+        order.append("first")
+    other.join(timeout=10)
+    assert order == ["first", "second"]
+
+    monkeypatch.setattr(camera.tempfile, "gettempdir", lambda: str(tmp_path / "gone"))
+    warned = pytest.warns(RuntimeWarning, match="no compile lock at .*gone.*No such file")
+    with warned, camera._kernel_lock():
+        order.append("unlocked")
+    assert order[-1] == "unlocked"

@@ -27,11 +27,13 @@ All randomness (exposure gain, sensor noise) comes from the ``rng`` passed to ``
 
 from __future__ import annotations
 
+import contextlib
 import fcntl
 import hashlib
 import math
 import os
 import tempfile
+import warnings
 from pathlib import Path
 
 import cv2
@@ -68,6 +70,27 @@ def _check_pose(pose: np.ndarray) -> np.ndarray:
     if not np.all(np.isfinite(p)):
         raise ValueError(f"pose must be finite, got {p.tolist()}")
     return p
+
+
+@contextlib.contextmanager
+def _kernel_lock():
+    """Held while the kernels are loaded or compiled. A lock file that cannot be made (a full or
+    read-only temporary directory) is said in a warning, and the kernels load without it (each
+    process that finds no cache then compiles on its own, as numba does by itself)."""
+    path = _kernel_lock_path()
+    with contextlib.ExitStack() as stack:
+        try:
+            lock = stack.enter_context(open(path, "w"))
+        except OSError as error:
+            warnings.warn(
+                f"camera kernels: no compile lock at {path} ({error.strerror}); loading them "
+                "without it",
+                RuntimeWarning,
+                stacklevel=3,
+            )
+        else:
+            fcntl.flock(lock, fcntl.LOCK_EX)  # another process may be compiling them right now
+        yield
 
 
 def _kernel_lock_path() -> Path:
@@ -118,8 +141,7 @@ class CameraRenderer:
         the test suite's workers) compile once; the others wait and load numba's cache."""
         from world.camera_kernels import sensor_kernel  # lazy: numba (kernel "numba" only)
 
-        with open(_kernel_lock_path(), "w") as lock:
-            fcntl.flock(lock, fcntl.LOCK_EX)  # another process may be compiling them right now
+        with _kernel_lock():
             xmin, ymin, _, _ = self.city.bounds
             self._render_compiled(np.array([[xmin, ymin, 0.0]]))
             sensor_kernel(
