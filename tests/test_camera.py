@@ -5,7 +5,10 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import subprocess
+import sys
 import threading
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -17,6 +20,7 @@ from world.city_map import Appearance, Building, CityMap, Clutter
 from world.config import CameraConfig
 from world.geometry import ray_circle_hits, ray_segment_hits
 
+ROOT = Path(__file__).resolve().parents[1]
 CLEAN = CameraConfig(pixel_noise_std=0.0, exposure_jitter=0.0, blur_sigma_px=0.0)
 LOOK = Appearance(base_rgb=(180, 60, 50), window_rgb=(200, 220, 240), door_rgb=(60, 40, 30))
 
@@ -302,17 +306,19 @@ def test_batched_render_equals_one_image_at_a_time():
 
 
 # ---- compiled twin -----------------------------------------------------------------------------
-def _both_kernels(c: CityMap, config: CameraConfig | None = None):
+def _both_kernels(c: CityMap, config: CameraConfig | None = None, kernel: str = "aot"):
     config = CameraConfig() if config is None else config
-    return CameraRenderer(c, config, kernel="numpy"), CameraRenderer(c, config, kernel="numba")
+    return CameraRenderer(c, config, kernel="numpy"), CameraRenderer(c, config, kernel=kernel)
 
 
-def test_numba_kernels_equal_numpy_on_random_poses_of_default_city():
-    """world/camera_kernels.py: the scene before the sensor and the final image, bit for bit."""
+@pytest.mark.parametrize("kernel", ["aot", "numba"])
+def test_compiled_kernels_equal_numpy_on_random_poses_of_default_city(kernel):
+    """world/camera_kernels.py, ahead of time and JIT: the scene before the sensor and the final
+    image, bit for bit."""
     from world.default_map import default_city
 
     c = default_city()
-    plain, compiled = _both_kernels(c)
+    plain, compiled = _both_kernels(c, kernel=kernel)
     poses = random_free_poses(c, 160, 11)
     poses[0, :2] = c.buildings[2].footprint.mean(axis=0)  # inside a building
     poses[1] = [1e4, -1e4, 0.3]  # far off the map: sky and ground
@@ -373,7 +379,8 @@ def _layers(renderer: CameraRenderer, pose) -> np.ndarray:
     )[-1][0]
 
 
-def test_numba_kernels_equal_numpy_on_hand_made_scenes():
+@pytest.mark.parametrize("kernel", ["aot", "numba"])
+def test_compiled_kernels_equal_numpy_on_hand_made_scenes(kernel):
     """Every facade pattern head-on, at grazing angles and at the range edge; a row of cars and
     trees in front (more than CLUTTER_LAYERS per column); a map without clutter; no blur, no
     noise."""
@@ -412,7 +419,7 @@ def test_numba_kernels_equal_numpy_on_hand_made_scenes():
     for clutter in ((), tuple(trees + cars)):
         c = city([box(0, 10.0, -10.0, 12.0, 10.0, height_m=12.0), *block_city().buildings], clutter)
         for config in (CLEAN, CameraConfig()):
-            plain, compiled = _both_kernels(c, config)
+            plain, compiled = _both_kernels(c, config, kernel)
             poses = np.vstack([hand_poses, random_free_poses(c, 20, 5)])
             poses = poses[c.is_free(poses[:, :2])]
             image_a = plain.render_batch(
@@ -459,3 +466,44 @@ def test_kernel_lock_makes_a_second_holder_wait_and_a_missing_lock_is_a_warning(
     with warned, camera._kernel_lock():
         order.append("unlocked")
     assert order[-1] == "unlocked"
+
+
+def test_aot_signatures_and_argument_checks():
+    from world import camera_aot
+
+    assert camera_aot.numba_type("float64:3") == "float64[:, :, ::1]"
+    assert camera_aot.numba_type("bool:1") == "boolean[::1]"
+    assert camera_aot.numba_type("int64") == "int64"
+    assert camera_aot.numba_signature("sensor_kernel") == (
+        "uint8[:, :, :, ::1](float32[:, :, :, ::1], float32[::1], float64[:, :, :, ::1])"
+    )
+    assert camera_aot.numba_signature("layout_kernel").startswith("Tuple((float64[:, ::1], ")
+    kernels = camera_aot.load()
+    image = np.zeros((1, 2, 2, 3), dtype=np.float32)
+    noise = np.full((1, 2, 2, 3), 0.6)
+    out = kernels.sensor_kernel(image, np.ones(1, dtype=np.float32), noise)
+    assert out.dtype == np.uint8 and (out == 1).all()
+    with pytest.raises(TypeError, match="sensor_kernel argument 1: expected float32 1-d"):
+        kernels.sensor_kernel(image, np.ones(1), noise)  # float64 gain
+    with pytest.raises(TypeError, match=r"argument 2: .*C-contiguous: False"):
+        kernels.sensor_kernel(
+            image, np.ones(1, dtype=np.float32), np.zeros((1, 2, 4, 3))[:, :, ::2]
+        )
+    with pytest.raises(TypeError, match="takes 3 arguments, got 2"):
+        kernels.sensor_kernel(image, noise)
+    with pytest.raises(TypeError, match="layout_kernel argument 4: expected float64, got str"):
+        kernels.layout_kernel(
+            np.zeros((1, 2)), np.zeros((1, 1, 2)), np.zeros(1), np.zeros(1), "1.0", *[0] * 18
+        )
+
+
+def test_the_default_camera_renders_without_numba_in_memory():
+    code = (
+        "import sys; from world.default_map import default_city; "
+        "from world.camera import CameraRenderer; from world.config import CameraConfig; "
+        "import numpy as np; r = CameraRenderer(default_city(), CameraConfig()); "
+        "r.render(np.array([60.0, 40.0, 0.3]), np.random.default_rng(0)); "
+        "print(r.kernel, 'numba' in sys.modules, 'llvmlite' in sys.modules)"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT)
+    assert done.stdout.split() == ["aot", "False", "False"], done.stderr[-2000:]

@@ -46,8 +46,11 @@ def limit_file_size():
 @pytest.fixture(scope="module")
 def config_file(tmp_path_factory) -> Path:
     from agent import facade_aot
+    from world import camera_aot
 
-    facade_aot.load()  # the compiled ray-cast kernel (~0.7 MB) is built here, not under the limit
+    # the compiled ray-cast kernel (~0.7 MB) and camera kernels are built here, not under the limit
+    facade_aot.load()
+    camera_aot.load()
     return write_test_config(
         tmp_path_factory.mktemp("disk") / "swarm.toml",
         default_model_path(),  # the shipped model: no torch import for an untrained one

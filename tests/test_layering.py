@@ -191,6 +191,7 @@ def test_every_part_of_deploy_imports_only_the_parts_it_may(path):
 def test_agent_imports_no_middleware_no_cli_no_wire():
     assert not {"zenoh", "typer", "rich", "msgpack", "protocol", "deploy"} & PACKAGE_TABLE["agent"]
     assert {m for m in PACKAGE_TABLE["agent"] if m.startswith("world")} == {
+        "world.aot_kernels",  # how a kernel is compiled ahead of time: no state, no ground truth
         "world.checks",
         "world.city_map",
         "world.config",

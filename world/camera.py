@@ -60,7 +60,7 @@ _LABEL_CHUNK = 4096
 _FACADE_CULL_MARGIN_M = 1.0  # compiled kernel: skip facades farther than range_m + this
 
 _KIND_BUILDING, _KIND_CAR, _KIND_TRUNK, _KIND_CROWN = 0, 1, 2, 3
-RENDER_KERNELS = ("numba", "numpy")
+RENDER_KERNELS = ("aot", "numba", "numpy")
 
 
 def _check_pose(pose: np.ndarray) -> np.ndarray:
@@ -104,12 +104,14 @@ def _kernel_lock_path() -> Path:
 class CameraRenderer:
     """Renders ``(H, W, 3)`` uint8 images and ground-truth labels for poses in one city."""
 
-    def __init__(self, city: CityMap, config: CameraConfig, kernel: str = "numba") -> None:
-        """``kernel``: "numba" (compiled layout and shading, world/camera_kernels.py) or "numpy"
-        (the plain twin, the reference): bit-identical images."""
+    def __init__(self, city: CityMap, config: CameraConfig, kernel: str = "aot") -> None:
+        """``kernel``: "aot" (the compiled layout and shading of world/camera_kernels.py, built
+        ahead of time: world/camera_aot.py, no numba in memory), "numba" (the same source, JIT in
+        this process) or "numpy" (the plain twin, the reference): bit-identical images."""
         if kernel not in RENDER_KERNELS:
             raise ValueError(f"camera kernel must be one of {RENDER_KERNELS}, got {kernel!r}")
         self.kernel = kernel
+        self._compiled = None  # the kernels' module, once loaded (kernels "aot" and "numba")
         if not city.buildings:
             raise ValueError(f"map {city.name!r}: the camera needs at least one building")
         self.city = city
@@ -130,21 +132,37 @@ class CameraRenderer:
         ]
         self._facade_shade = self._lambert(city.facade_normal)
         self._build_clutter()
-        if kernel == "numba":
+        if kernel != "numpy":
             self._warm_up_kernels()
 
+    def _kernels(self):
+        """The compiled kernels: the ahead-of-time build ("aot", built on first use under its own
+        lock) or numba's JIT ("numba")."""
+        if self._compiled is None:
+            if self.kernel == "aot":
+                from world import camera_aot  # lazy: kernel "aot" only
+
+                self._compiled = camera_aot.load()
+            else:
+                from world import camera_kernels  # lazy: numba (kernel "numba" only)
+
+                self._compiled = camera_kernels
+        return self._compiled
+
     def _warm_up_kernels(self) -> None:
-        """Load (or, the first time for this source, compile: 20-35 s) the numba kernels now, at
-        set-up, so the first world step is not the one that pays for it.
+        """Build or load the compiled kernels now, at set-up, so the first world step is not the
+        one that pays for it: the first time for this source the build takes 20-40 s.
 
-        Under a file lock: processes that start together (a world and an in-process `swarm sim`,
-        the test suite's workers) compile once; the others wait and load numba's cache."""
-        from world.camera_kernels import sensor_kernel  # lazy: numba (kernel "numba" only)
-
+        The JIT kernels compile under a file lock: processes that start together (a world and an
+        in-process `swarm sim`, the test suite's workers) compile once; the others wait and load
+        numba's cache. The "aot" build has a lock of its own (world/aot_kernels.py)."""
+        if self.kernel == "aot":
+            self._kernels()
+            return
         with _kernel_lock():
             xmin, ymin, _, _ = self.city.bounds
             self._render_compiled(np.array([[xmin, ymin, 0.0]]))
-            sensor_kernel(
+            self._kernels().sensor_kernel(
                 np.zeros((1, 1, 1, 3), dtype=np.float32),
                 np.ones(1, dtype=np.float32),
                 np.zeros((1, 1, 1, 3)),
@@ -269,7 +287,7 @@ class CameraRenderer:
         cfg = self.config
         inside = self.city.inside_building(p[:, :2]) if len(p) else np.zeros(0, dtype=bool)
         outside = np.flatnonzero(~inside)
-        if self.kernel == "numba":
+        if self.kernel != "numpy":
             shaded = self._render_compiled(p[outside])
         else:
             scenes = [self._scene_layout(p[i, :2], p[i, 2]) for i in outside]
@@ -294,7 +312,7 @@ class CameraRenderer:
         """(R, H, W, 3) float32 RGB before the sensor (float64 rounded, as the sensor does) for
         poses outside buildings: the numba twin of _scene_layout + _shade_batch
         (world/camera_kernels.py), the same numbers bit for bit."""
-        from world import camera_kernels as kernels  # lazy: numba (kernel "numba" only)
+        kernels = self._kernels()
 
         cfg = self.config
         if len(poses) == 0:
@@ -436,10 +454,8 @@ class CameraRenderer:
             gain[i] = rng.uniform(1.0 - cfg.exposure_jitter, 1.0 + cfg.exposure_jitter)
             if cfg.pixel_noise_std > 0:
                 noise[i] = rng.normal(0.0, cfg.pixel_noise_std, size=image.shape[1:])
-        if self.kernel == "numba" and cfg.pixel_noise_std > 0:
-            from world.camera_kernels import sensor_kernel  # lazy: numba (kernel "numba" only)
-
-            return sensor_kernel(image, gain, noise)
+        if self.kernel != "numpy" and cfg.pixel_noise_std > 0:
+            return self._kernels().sensor_kernel(image, gain, noise)
         image = image * gain[:, None, None, None] + noise
         return np.clip(np.rint(image), 0, 255).astype(np.uint8)
 

@@ -1,10 +1,11 @@
 """Camera benchmark: `python -m deploy.bench.render [--poses N] [--seed S] [--batch B] [--repeats
 K]` on the default city.
 
-Prints render time per image over random free-space poses for both camera kernels (numba, the
-default, and its numpy twin, the old path), one image at a time (mean, p95) and in batches of B
-(``render_batch``, as the world renders all robots; median of K passes over all poses), with the
-numpy / numba ratio of the same run; the two kernels are timed in turns. Then label time (one pose
+Prints render time per image over random free-space poses for the three camera kernels (aot, the
+default: the compiled kernels built ahead of time; numba, the same source JIT; their numpy twin, the
+old path), one image at a time (mean, p95) and in batches of B (``render_batch``, as the world
+renders all robots; median of K passes over all poses), with the numpy / aot and aot / numba ratios
+of the same run; the kernels are timed in turns. Then label time (one pose
 through ``label``, and per pose through the vectorised ``labels``).
 """
 
@@ -45,13 +46,13 @@ def main() -> None:
     city = default_city()
     config = CameraConfig()
     renderers = {
-        kernel: CameraRenderer(city, config, kernel=kernel) for kernel in ("numba", "numpy")
+        kernel: CameraRenderer(city, config, kernel=kernel) for kernel in ("aot", "numba", "numpy")
     }
     rng = np.random.default_rng(args.seed)
     poses = random_free_poses(city, args.poses, rng)
     single_ms = {kernel: [] for kernel in renderers}
     for renderer in renderers.values():
-        renderer.render(poses[0], rng)  # warm-up (numba: load or compile)
+        renderer.render(poses[0], rng)  # warm-up (aot: build or load; numba: compile or load)
     for pose in poses:
         for kernel, renderer in renderers.items():
             start = time.perf_counter()
@@ -69,11 +70,11 @@ def main() -> None:
     label_ms = []
     for pose in poses:
         start = time.perf_counter()
-        renderers["numba"].label(pose)
+        renderers["aot"].label(pose)
         label_ms.append(1e3 * (time.perf_counter() - start))
     many = random_free_poses(city, 10000, rng)
     start = time.perf_counter()
-    renderers["numba"].labels(many)
+    renderers["aot"].labels(many)
     labels_us = 1e6 * (time.perf_counter() - start) / len(many)
     print(
         f"map {city.name}: {city.n_landmarks} buildings, {len(city.facade_start)} facades, "
@@ -87,11 +88,11 @@ def main() -> None:
             f"{args.batch}: "
             f"{np.median(batch_ms[kernel]):.3f} ms per image (median of {args.repeats})"
         )
-    print(
-        f"numpy / numba: {np.mean(single_ms['numpy']) / np.mean(single_ms['numba']):.1f}x one at "
-        f"a time, "
-        f"{np.median(batch_ms['numpy']) / np.median(batch_ms['numba']):.1f}x batched"
-    )
+    for slow, fast in (("numpy", "aot"), ("aot", "numba")):
+        print(
+            f"{slow} / {fast}: {np.mean(single_ms[slow]) / np.mean(single_ms[fast]):.2f}x one at "
+            f"a time, {np.median(batch_ms[slow]) / np.median(batch_ms[fast]):.2f}x batched"
+        )
     print(
         f"label:  mean {np.mean(label_ms):.3f} ms per pose (single); "
         f"labels: {labels_us:.2f} us per pose (vectorised, {len(many)} poses)"
