@@ -2,14 +2,14 @@
 [--repeats N] [--json]``.
 
 Per robot count, the mean wall time of ``SwarmWorld.step()`` with the camera rendered by the numba
-JIT kernels (world/camera_kernels.py; the world's default is their ahead-of-time build, within ~30 %
-of the JIT's speed: ``deploy.bench.render`` compares the two), by the numpy twin (the old path, the
-reference), and with rendering replaced by a constant blank image (formation, eq (1), sensors, comm
-graph only).
-The three are timed in turns, ``--repeats`` times each, so load from other processes hits them
-alike; the figures are medians over the repeats (wall time, and this process's CPU time, which a
-loaded machine inflates less), and ``speedup`` is numpy / numba wall time of the same run.
-Robots drive as the formation controller arranges them (50 robots: rows of 5 following each other).
+JIT kernels (world/camera_kernels.py; the world's default is their ahead-of-time build, as fast
+within a few per cent: ``deploy.bench.render`` compares the two), by the numpy twin (the old path,
+the reference), and with rendering replaced by a constant blank image (formation, eq (1), sensors,
+comm graph only). The three are timed in turns, ``--repeats`` times each, so load from other
+processes hits them alike; the figures are medians over the repeats (wall time, and this process's
+CPU time, which a loaded machine inflates less), and ``speedup`` is numpy / numba wall time in one
+run. Robots drive as the formation controller arranges them (50 robots: rows of 5 following each
+other).
 """
 
 from __future__ import annotations
