@@ -38,8 +38,6 @@ BUILD = AotBuild(
     builder="agent.facade_aot",
     instead="set ray_cast_backend = 'numba' or 'numpy'",
 )
-module_name = BUILD.module_name
-module_path = BUILD.module_path
 load = BUILD.load
 
 

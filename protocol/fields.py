@@ -103,10 +103,6 @@ def _same_rules(mine: type, kind: type) -> bool:
     )
 
 
-def _limit_n_robots(limits: Limits) -> int:
-    return MAX_ROBOTS if limits.n_robots is None else min(limits.n_robots, MAX_ROBOTS)
-
-
 class SwarmId(FieldKind):
     wire, doc = "str", "str `[a-z0-9_-]{1,32}`"
 
@@ -146,7 +142,7 @@ class RobotId(FieldKind):
     def column(self, name, values, limits):
         if not values or not self._mirrors(RobotId):
             return None
-        return values if min(values) >= 0 and max(values) < _limit_n_robots(limits) else None
+        return values if min(values) >= 0 and max(values) < limits.robots else None
 
 
 class Real(FieldKind):

@@ -62,6 +62,11 @@ class Limits:
         _check_cap("max_image_side_px", self.max_image_side_px, MAX_IMAGE_SIDE_PX)
         _check_cap("max_message_bytes", self.max_message_bytes, 1 << 24)
 
+    @property
+    def robots(self) -> int:
+        """How many robots ids may name: `n_robots`, or the hard cap MAX_ROBOTS when unset."""
+        return MAX_ROBOTS if self.n_robots is None else self.n_robots
+
 
 def _check_cap(name: str, value: object, cap: int, optional: bool = False) -> None:
     if value is None and optional:

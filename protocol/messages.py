@@ -138,7 +138,7 @@ class _Message:
             raise ProtocolError.of(error) from None
 
     def check_fields(self, limits: Limits, where: str) -> None:
-        n_robots = MAX_ROBOTS if limits.n_robots is None else limits.n_robots
+        n_robots = limits.robots
         for name, kind in self.LIMITED:
             value = getattr(self, name)
             for robot_id in kind.robot_ids(value):
@@ -210,15 +210,13 @@ class Hops(Int):
         super().__init__(0, MAX_ROBOTS + 1, "int in [0, n_robots]")
 
     def check_limits(self, name, value, limits, msg):
-        n_robots = MAX_ROBOTS if limits.n_robots is None else limits.n_robots
-        if value > n_robots:
-            raise CheckError("bad_value", f"{name}: hops {value} > n_robots {n_robots}")
+        if value > limits.robots:
+            raise CheckError("bad_value", f"{name}: hops {value} > n_robots {limits.robots}")
 
     def column(self, name, values, limits):
-        n_robots = MAX_ROBOTS if limits.n_robots is None else limits.n_robots
         if not values or not self._mirrors(Hops):
             return None
-        return values if min(values) >= 0 and max(values) <= min(n_robots, MAX_ROBOTS) else None
+        return values if min(values) >= 0 and max(values) <= limits.robots else None
 
 
 @message

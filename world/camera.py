@@ -153,9 +153,9 @@ class CameraRenderer:
         """Build or load the compiled kernels now, at set-up, so the first world step is not the
         one that pays for it: the first time for this source the build takes 20-40 s.
 
-        The JIT kernels compile under a file lock: processes that start together (a world and an
-        in-process `swarm sim`, the test suite's workers) compile once; the others wait and load
-        numba's cache. The "aot" build has a lock of its own (world/aot_kernels.py)."""
+        The JIT kernels (the tests and the benchmarks ask for them) compile under a file lock:
+        processes that start together compile once; the others wait and load numba's cache. The
+        "aot" build has a lock of its own (world/aot_kernels.py)."""
         if self.kernel == "aot":
             self._kernels()
             return

@@ -9,6 +9,7 @@ declared here: a wrong argument is a TypeError naming it, never a wrong image.
 
 from __future__ import annotations
 
+import functools
 import sys
 from pathlib import Path
 
@@ -120,37 +121,38 @@ def _mismatch(kernel: str, index: int, expected: tuple[np.dtype, int], value) ->
     return TypeError(f"{kernel} argument {index}: expected {wanted}, got {got}")
 
 
+def _checked(kernel: str, compiled):
+    """``compiled`` behind the check of each argument against ``kernel``'s declared signature."""
+    expected = [_expected(code) for code in SIGNATURES[kernel][0]]
+
+    def call(*values):
+        if len(values) != len(expected):
+            raise TypeError(f"{kernel} takes {len(expected)} arguments, got {len(values)}")
+        for index, (wanted, value) in enumerate(zip(expected, values)):
+            if not _passes(wanted, value):
+                raise _mismatch(kernel, index, wanted, value)
+        return compiled(*values)
+
+    return call
+
+
 class CheckedKernels:
-    """The compiled module's kernels, each call's arguments checked first."""
+    """The compiled module's kernels (``layout_kernel``, ``shade_kernel``, ``sensor_kernel``), each
+    call's arguments checked first."""
 
     def __init__(self, module) -> None:
-        self._module = module
-
-    def __getattr__(self, kernel: str):
-        if kernel not in SIGNATURES:
-            raise AttributeError(kernel)
-        compiled = getattr(self._module, kernel)
-        expected = [_expected(code) for code in SIGNATURES[kernel][0]]
-
-        def call(*values):
-            if len(values) != len(expected):
-                raise TypeError(f"{kernel} takes {len(expected)} arguments, got {len(values)}")
-            for index, (wanted, value) in enumerate(zip(expected, values)):
-                if not _passes(wanted, value):
-                    raise _mismatch(kernel, index, wanted, value)
-            return compiled(*values)
-
-        setattr(self, kernel, call)  # built once per kernel
-        return call
+        for kernel in SIGNATURES:
+            setattr(self, kernel, _checked(kernel, getattr(module, kernel)))
 
 
-_checked: dict[int, CheckedKernels] = {}
+@functools.cache
+def _kernels_of(module) -> CheckedKernels:
+    return CheckedKernels(module)
 
 
 def load() -> CheckedKernels:
     """The compiled camera kernels (built on first use), behind their argument checks."""
-    module = BUILD.load()
-    return _checked.setdefault(id(module), CheckedKernels(module))
+    return _kernels_of(BUILD.load())
 
 
 def _compile(name: str, out_dir: str) -> None:
