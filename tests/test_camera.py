@@ -507,3 +507,16 @@ def test_the_default_camera_renders_without_numba_in_memory():
     )
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT)
     assert done.stdout.split() == ["aot", "False", "False"], done.stderr[-2000:]
+
+
+def test_the_aot_builder_called_wrongly_prints_one_usage_line():
+    for args in ([], ["name", str(ROOT / "no-such-dir")]):
+        done = subprocess.run(
+            [sys.executable, "-m", "world.camera_aot", *args],
+            capture_output=True,
+            text=True,
+            cwd=ROOT,
+        )
+        assert done.returncode == 2 and done.stdout == "", done.stderr
+        assert done.stderr.startswith("usage: python -m world.camera_aot NAME OUT_DIR")
+        assert len(done.stderr.splitlines()) == 1 and "Traceback" not in done.stderr

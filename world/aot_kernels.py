@@ -95,6 +95,19 @@ class AotBuild:
                     f"{self.instead}"
                 )
 
+    def builder_main(self, compile_, argv: list[str]) -> int:
+        """The builder's command line, ``python -m BUILDER NAME OUT_DIR`` (``load`` runs it): a
+        wrong call is one usage line and exit code 2."""
+        if len(argv) != 3 or not Path(argv[2]).is_dir():
+            print(
+                f"usage: python -m {self.builder} NAME OUT_DIR (an existing directory; the "
+                f"first use of the {self.what} runs this)",
+                file=sys.stderr,
+            )
+            return 2
+        compile_(argv[1], argv[2])
+        return 0
+
     def _numba_version_record(self) -> bytes:
         """numba's version file, found without importing numba or importlib.metadata (53
         modules, ~2.7 MiB of an agent's RSS for one version string, issue 9)."""

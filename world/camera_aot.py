@@ -169,4 +169,4 @@ def _compile(name: str, out_dir: str) -> None:
 
 
 if __name__ == "__main__":
-    _compile(sys.argv[1], sys.argv[2])
+    sys.exit(BUILD.builder_main(_compile, sys.argv))
