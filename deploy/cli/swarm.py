@@ -214,7 +214,7 @@ def run(
             images=not no_images,
             topology=topology,
         )
-    except RuntimeError as error:  # the fault proxy or the router did not start
+    except RuntimeError as error:  # the fault proxy, the router or the agent fork server
         raise _fail(str(error), code=1) from None
     if code != 0:
         raise typer.Exit(code=code)

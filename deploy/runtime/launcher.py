@@ -27,6 +27,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 
 from deploy.config import RunConfig, write_config
 from deploy.runs.write_error import WRITE_ERROR_EXIT_CODE
+from deploy.runtime.agent_forks import AgentForkServer, ForkedProcess
 from deploy.runtime.fault_proxy import READY_LINE
 from deploy.runtime.processes import start_process, stop_processes
 from deploy.runtime.world_process import PROGRESS_PREFIX, STOPPED_PREFIX, WAITING_PREFIX
@@ -210,7 +211,16 @@ def write_fault_zenoh_config(plan: LaunchPlan) -> None:
     )
 
 
+AGENT_MODULE_ARGS = ("-m", "deploy", "agent")  # how an agent process is started: python -m ...
+
+
 def agent_command(plan: LaunchPlan, robot_id: int, lease_s: float | None) -> list[str]:
+    """The command line of robot ``robot_id``'s agent process."""
+    return [sys.executable, *AGENT_MODULE_ARGS, *agent_args(plan, robot_id, lease_s)]
+
+
+def agent_args(plan: LaunchPlan, robot_id: int, lease_s: float | None) -> list[str]:
+    """`swarm agent`'s arguments for robot ``robot_id``."""
     if plan.router_endpoint is not None:  # a zenoh client of the router
         where = ["--connect", plan.router_endpoint, "--client"]
     else:
@@ -221,10 +231,6 @@ def agent_command(plan: LaunchPlan, robot_id: int, lease_s: float | None) -> lis
             plan.agent_endpoints[robot_id],
         ]
     args = [
-        sys.executable,
-        "-m",
-        "deploy",
-        "agent",
         "--id",
         str(robot_id),
         *where,
@@ -238,6 +244,16 @@ def agent_command(plan: LaunchPlan, robot_id: int, lease_s: float | None) -> lis
     if lease_s is not None:
         args += ["--lease-s", repr(lease_s)]
     return args + _secure_args(plan)
+
+
+def start_agent(
+    forks: AgentForkServer, plan: LaunchPlan, robot_id: int, lease_s: float | None
+) -> ForkedProcess:
+    """Robot ``robot_id``'s agent, forked by ``forks`` (log: logs/agent_<i>.log); the same
+    process as ``agent_command``'s, whose command line it shows."""
+    args = agent_args(plan, robot_id, lease_s)
+    title = " ".join(agent_command(plan, robot_id, lease_s))
+    return forks.start(args, title, plan.log_dir / f"agent_{robot_id}.log")
 
 
 def launch(
@@ -306,7 +322,8 @@ def launch(
     def on_signal(signum, _frame):
         stop_requested.set()
 
-    procs: list[subprocess.Popen] = []
+    procs: list[subprocess.Popen | ForkedProcess] = []
+    forks: AgentForkServer | None = None
     proxy: list[subprocess.Popen] = []  # the fault proxy or the router: stopped last
     stopped: list[str] = []  # the world's one line when a write error stopped the run
     try:
@@ -322,15 +339,17 @@ def launch(
             stdout_pipe=True,
         )
         procs.append(world)
+        # its imports run while the world's do
+        forks = AgentForkServer(plan.log_dir / "agent_forks.log", swarm_id=plan.swarm_id)
         for i in range(config.world.n_robots):
-            procs.append(
-                start_process(agent_command(plan, i, lease_s), plan.log_dir / f"agent_{i}.log")
-            )
+            procs.append(start_agent(forks, plan, i, lease_s))
         world_code = _watch(
             world, procs, config.steps, stop_requested, console, plan.log_dir, stopped
         )
     finally:
         codes = stop_processes(procs)
+        if forks is not None:
+            forks.close()
         stop_processes(proxy)
         for sig, handler in previous.items():
             signal.signal(sig, handler)

@@ -33,8 +33,14 @@ def start_process(
 
 
 def _signal_group(proc: subprocess.Popen, sig: int) -> None:
-    with contextlib.suppress(ProcessLookupError, PermissionError):
+    try:
         os.killpg(proc.pid, sig)
+    except ProcessLookupError:  # no such group (yet: a forked agent not yet in its own session)
+        if proc.poll() is None:  # not reaped: the pid is still this process's
+            with contextlib.suppress(ProcessLookupError, PermissionError):
+                os.kill(proc.pid, sig)
+    except PermissionError:
+        pass
 
 
 def stop_processes(
