@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import atexit
+import shutil
 import sys
+import tempfile
 import time
 import uuid
 from pathlib import Path
@@ -167,10 +170,29 @@ def start_swarm(
 
 
 def start_agents(plan, n_robots: int, lease_s: float) -> list:
-    """Agent processes 0 .. n_robots-1 of ``plan``, each logging to ``agent_<i>.log``."""
-    from deploy.runtime.launcher import agent_command
+    """Agent processes 0 .. n_robots-1 of ``plan``, each logging to ``agent_<i>.log``: forked,
+    as `swarm run` starts them, by this test process's fork server."""
+    from deploy.runtime.launcher import start_agent
 
-    return [
-        start_process(agent_command(plan, i, lease_s), plan.log_dir / f"agent_{i}.log")
-        for i in range(n_robots)
-    ]
+    return [start_agent(agent_forks(), plan, i, lease_s) for i in range(n_robots)]
+
+
+_AGENT_FORKS = []  # this test process's fork server, made on first use
+
+
+def agent_forks():
+    """One agent fork server per test process (an xdist worker): the agents' imports are paid
+    once there, not once per agent. Closed (and its log folder removed) when the process exits."""
+    if not _AGENT_FORKS:
+        from deploy.runtime.agent_forks import AgentForkServer
+
+        folder = Path(tempfile.mkdtemp(prefix="swarm-tests-forks-"))
+        server = AgentForkServer(folder / "agent_forks.log", swarm_id="tests")
+        _AGENT_FORKS.append(server)
+
+        def close():
+            server.close()
+            shutil.rmtree(folder, ignore_errors=True)
+
+        atexit.register(close)
+    return _AGENT_FORKS[0]

@@ -62,6 +62,18 @@ class ForkedProcess:
             raise subprocess.TimeoutExpired(self.args, timeout)
         return code
 
+    def send_signal(self, sig: int) -> None:
+        """``sig`` to the agent (nothing once it has ended: its pid may be another's by then)."""
+        if self.poll() is None:
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(self.pid, sig)
+
+    def terminate(self) -> None:
+        self.send_signal(signal.SIGTERM)
+
+    def kill(self) -> None:
+        self.send_signal(signal.SIGKILL)
+
 
 class AgentForkServer:
     """The launcher's end: starts the fork server and forks agents through it.
@@ -240,12 +252,18 @@ def serve() -> int:
     import gc
     import selectors
 
-    import deploy.runtime.agent_process  # noqa: F401  (what every child runs: imported once here)
+    # what every child runs, imported once here (numpy.ma, numpy.random: on the start's first use)
+    import numpy.ma
+    import numpy.random  # noqa: F401
+
+    import deploy.runtime.agent_process  # noqa: F401
 
     reply_fd = os.dup(1)  # replies; fd 1 itself -> our log, like stderr
     os.dup2(2, 1)
     requests = os.fdopen(os.dup(0), "rb", buffering=0)
-    os.dup2(os.open(os.devnull, os.O_RDONLY), 0)
+    null = os.open(os.devnull, os.O_RDONLY)
+    os.dup2(null, 0)
+    os.close(null)
     wake_r, wake_w = os.pipe2(os.O_NONBLOCK | os.O_CLOEXEC)
     signal.set_wakeup_fd(wake_w)
     signal.signal(signal.SIGCHLD, lambda *_: None)  # a handler, so SIGCHLD wakes the selector
