@@ -91,8 +91,7 @@ def test_bad_request_lines_get_an_error_reply_and_the_server_goes_on(tmp_path):
 def test_a_dead_server_is_one_clear_error(tmp_path):
     server = AgentForkServer(tmp_path / "agent_forks.log", swarm_id="x")
     proc, _ = _waiting_agent(server, tmp_path, unique_swarm_id("forks"))
-    os.kill(server._proc.pid, signal.SIGKILL)
-    server._proc.wait()
+    os.kill(server.pid, signal.SIGKILL)
     with pytest.raises(ForkServerError, match="agent fork server"):
         server.start(["--id", "1"], "t", tmp_path / "agent_1.log")
     with pytest.raises(ForkServerError, match=f"before agent pid {proc.pid} ended"):

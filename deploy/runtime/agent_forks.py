@@ -1,15 +1,17 @@
 """Agents forked from one process that has already imported them (`swarm run` on one machine).
 
-An agent process spends most of its start-up CPU importing (numpy, cv2, zenoh, our code: ~1 s of
-the ~1.2 s before its first step, measured in docs/speed.md), and `swarm run` starts n of them at
-once on the same cores. Here one *fork server* (``python -m deploy.runtime.agent_forks``) imports
-the agent's code once, then forks one child per robot: each child is a new OS process (its own
-session and process group, its own Zenoh session opened after the fork, its log file as stdout and
-stderr) that runs exactly what ``python -m deploy agent ARGS`` runs. The fork server never opens a
-Zenoh session and starts no thread before it forks; glibc malloc is tuned and hashlib made builtin
-before the imports, as in an exec'd agent (deploy/runtime/agent_memory.py). A child sets its
-process title to the command line an exec'd agent would have, so `ps`, the benches and the tests'
-leftover-process checks see the same ``... -m deploy agent --id i ...`` line.
+An exec'd agent spends ~1.1 s of CPU before it waits for its first frame, most of it importing
+(numpy, cv2, zenoh, our code), and `swarm run` starts n of them at once on the same cores; a forked
+one 0.3-0.5 s (`python -m deploy.bench.agent_start`, docs/speed.md). Here one *fork server*
+(``python -m deploy.runtime.agent_forks``) imports the agent's code once, then forks one child per
+robot: each child is a new OS process (its own session and process group, its own Zenoh session
+opened after the fork, its log file as stdout and stderr) that runs exactly what ``python -m deploy
+agent ARGS`` runs. The fork server never opens a Zenoh session and starts no thread of its own (the
+idle worker threads of numpy's and cv2's OpenBLAS stop at a fork, by OpenBLAS's own fork handler,
+and start again on use: measured, 3 threads before the first fork, 1 after); glibc malloc is tuned
+and hashlib made builtin before the imports, as in an exec'd agent (deploy/runtime/agent_memory.py).
+A child sets its process title to the command line an exec'd agent would have, so `ps`, the benches
+and the tests' leftover-process checks see the same ``... -m deploy agent --id i ...`` line.
 
 The wire between launcher and fork server: one JSON object per line. Launcher -> server
 ``{"argv": [...], "title": "...", "log": "..."}`` (argv: what follows ``deploy agent``); server ->
@@ -17,7 +19,8 @@ launcher ``{"started": pid}`` (or ``{"error": "..."}``) in request order, and ``
 "code": c}`` when a child ends (``c`` as ``Popen.returncode``: negative = killed by that signal).
 At the end of its input the server forks nothing more, waits for its children and exits.
 `ForkedProcess` is the launcher's handle of a child: the ``pid`` / ``poll`` / ``wait`` /
-``returncode`` that deploy/runtime/processes.py needs of a ``subprocess.Popen``.
+``returncode`` / ``send_signal`` of a ``subprocess.Popen`` that deploy/runtime/processes.py and
+the tests use.
 """
 
 from __future__ import annotations
@@ -32,6 +35,8 @@ import sys
 import threading
 import time
 from pathlib import Path
+
+import setproctitle
 
 READY_LINE = "agent fork server ready"
 START_TIMEOUT_S = 120.0  # its imports, on a busy small board
@@ -116,6 +121,11 @@ class AgentForkServer:
             raise ForkServerError(f"the agent fork server did not start ({why}); see {log_path}")
         self._reader = threading.Thread(target=self._read, daemon=True)
         self._reader.start()
+
+    @property
+    def pid(self) -> int:
+        """The fork server's own pid."""
+        return self._proc.pid
 
     def _read(self) -> None:
         for raw in self._proc.stdout:
@@ -213,8 +223,6 @@ def _child(request: dict, reply_fd: int, wake_fd: int) -> int:
     os.dup2(log, 2)
     os.close(null)
     os.close(log)
-    import setproctitle
-
     setproctitle.setproctitle(request["title"])
     argv = request["argv"]
     sys.argv = [sys.argv[0], "agent", *argv]
