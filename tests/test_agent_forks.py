@@ -107,3 +107,22 @@ def test_a_server_that_cannot_start_says_so(tmp_path, monkeypatch):
     monkeypatch.setattr(sys, "executable", "/bin/false")  # exits 1 before any line
     with pytest.raises(ForkServerError, match=r"did not start \(it exited with code 1\)"):
         AgentForkServer(tmp_path / "agent_forks.log", swarm_id="x")
+
+
+def test_the_server_command_line_is_checked():
+    done = subprocess.run(
+        [sys.executable, "-m", "deploy.runtime.agent_forks"], capture_output=True, text=True
+    )
+    assert done.returncode == 2
+    assert done.stderr.strip().splitlines() == [
+        "usage: python -m deploy.runtime.agent_forks --swarm-id ID"
+    ]
+
+
+def test_a_process_not_yet_in_its_own_group_is_still_stopped():
+    # what a forked agent is for the instant between its fork and its setsid: its pid names no
+    # process group, so the group signal finds nobody and the pid itself is signalled
+    sleeper = subprocess.Popen(["sleep", "60"])  # in our process group, not its own
+    with pytest.raises(ProcessLookupError):
+        os.killpg(sleeper.pid, 0)
+    assert stop_processes([sleeper], grace_s=5.0) == [-signal.SIGINT]
