@@ -125,4 +125,7 @@ def test_a_process_not_yet_in_its_own_group_is_still_stopped():
     sleeper = subprocess.Popen(["sleep", "60"])  # in our process group, not its own
     with pytest.raises(ProcessLookupError):
         os.killpg(sleeper.pid, 0)
-    assert stop_processes([sleeper], grace_s=5.0) == [-signal.SIGINT]
+    started = time.monotonic()
+    # SIGINT, or SIGTERM where the test process ignores SIGINT (an xdist worker: sleep inherits it)
+    assert stop_processes([sleeper], grace_s=1.0) in ([-signal.SIGINT], [-signal.SIGTERM])
+    assert time.monotonic() - started < 30.0  # not sleep's own 60 s
