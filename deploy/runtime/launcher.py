@@ -211,12 +211,9 @@ def write_fault_zenoh_config(plan: LaunchPlan) -> None:
     )
 
 
-AGENT_MODULE_ARGS = ("-m", "deploy", "agent")  # how an agent process is started: python -m ...
-
-
 def agent_command(plan: LaunchPlan, robot_id: int, lease_s: float | None) -> list[str]:
     """The command line of robot ``robot_id``'s agent process."""
-    return [sys.executable, *AGENT_MODULE_ARGS, *agent_args(plan, robot_id, lease_s)]
+    return [sys.executable, "-m", "deploy", "agent", *agent_args(plan, robot_id, lease_s)]
 
 
 def agent_args(plan: LaunchPlan, robot_id: int, lease_s: float | None) -> list[str]:
@@ -347,12 +344,14 @@ def launch(
             world, procs, config.steps, stop_requested, console, plan.log_dir, stopped
         )
     finally:
-        codes = stop_processes(procs)
-        if forks is not None:
-            forks.close()
-        stop_processes(proxy)
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
+        try:
+            codes = stop_processes(procs)
+        finally:  # also when a dead fork server leaves an agent's exit unknown (ForkServerError)
+            if forks is not None:
+                forks.close()
+            stop_processes(proxy)
+            for sig, handler in previous.items():
+                signal.signal(sig, handler)
     if stop_requested.is_set():
         console.print("[yellow]interrupted: every process stopped[/]")
         return 130
