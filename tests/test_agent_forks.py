@@ -5,6 +5,7 @@ One fork server is shared by the tests that fork (its imports are most of its co
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import signal
@@ -14,11 +15,18 @@ import time
 from pathlib import Path
 
 import pytest
+from helpers_processes import assert_no_orphans, unique_swarm_id
 
-from deploy.runtime.agent_forks import READY_LINE, AgentForkServer, ForkServerError
+from deploy.runtime.agent_forks import (
+    EXIT_UNKNOWN,
+    READY_LINE,
+    AgentForkServer,
+    ForkServerError,
+)
 from deploy.runtime.processes import stop_processes
 from protocol.zenoh_config import free_tcp_port
-from tests.helpers_processes import assert_no_orphans, unique_swarm_id
+
+STARTED = []  # every waiting agent the tests fork: stopped at the end whatever a test left
 
 
 @pytest.fixture(scope="module")
@@ -26,6 +34,7 @@ def forks(tmp_path_factory):
     log = tmp_path_factory.mktemp("forks") / "agent_forks.log"
     server = AgentForkServer(log, swarm_id="tests")
     yield server
+    stop_processes(STARTED)
     server.close()
 
 
@@ -34,7 +43,9 @@ def _waiting_agent(forks, tmp_path: Path, swarm_id: str):
     argv = ["--id", "0", "--connect", f"tcp/127.0.0.1:{free_tcp_port()}"]
     argv += ["--listen", f"tcp/127.0.0.1:{free_tcp_port()}", "--swarm-id", swarm_id]
     title = " ".join([sys.executable, "-m", "deploy", "agent", *argv])
-    return forks.start(argv, title, tmp_path / "agent_0.log"), title
+    proc = forks.start(argv, title, tmp_path / "agent_0.log")
+    STARTED.append(proc)
+    return proc, title
 
 
 def _wait_for(predicate, timeout_s: float = 30.0) -> None:
@@ -88,17 +99,28 @@ def test_bad_request_lines_get_an_error_reply_and_the_server_goes_on(tmp_path):
     assert server.wait(timeout=30) == 0  # end of input, no children: it exits
 
 
-def test_a_dead_server_is_one_clear_error(tmp_path):
+def test_a_dead_server_is_a_clear_error_and_its_agents_still_stop(tmp_path):
     server = AgentForkServer(tmp_path / "agent_forks.log", swarm_id="x")
-    proc, _ = _waiting_agent(server, tmp_path, unique_swarm_id("forks"))
-    os.kill(server.pid, signal.SIGKILL)
-    with pytest.raises(ForkServerError, match="agent fork server"):
-        server.start(["--id", "1"], "t", tmp_path / "agent_1.log")
-    with pytest.raises(ForkServerError, match=f"before agent pid {proc.pid} ended"):
-        _wait_for(lambda: server._gone)
-        proc.wait(timeout=5)
-    os.killpg(proc.pid, signal.SIGKILL)  # the orphaned agent: init reaps it
-    server.close()
+    swarm_id = unique_swarm_id("forks")
+    proc, _ = _waiting_agent(server, tmp_path, swarm_id)
+    try:
+        log = tmp_path / "agent_0.log"
+        _wait_for(lambda: "waiting for frames" in (log.read_text() if log.is_file() else ""))
+        os.kill(server.pid, signal.SIGKILL)
+        with pytest.raises(ForkServerError, match="agent fork server"):
+            server.start(["--id", "1"], "t", tmp_path / "agent_1.log")
+        _wait_for(lambda: server.lost)
+        assert proc.poll() is None  # the orphaned agent runs on
+        with pytest.raises(subprocess.TimeoutExpired):
+            proc.wait(timeout=0.2)
+        assert stop_processes([proc]) == [EXIT_UNKNOWN]  # stopped; nobody left to tell its code
+        assert "zenoh session closed" in log.read_text()
+        assert_no_orphans(swarm_id)
+        server.close()
+        assert server.lost  # closing afterwards does not hide that it died
+    finally:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, signal.SIGKILL)
 
 
 def test_a_server_that_cannot_start_says_so(tmp_path, monkeypatch):

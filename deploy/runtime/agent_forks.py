@@ -17,7 +17,9 @@ The wire between launcher and fork server: one JSON object per line. Launcher ->
 ``{"argv": [...], "title": "...", "log": "..."}`` (argv: what follows ``deploy agent``); server ->
 launcher ``{"started": pid}`` (or ``{"error": "..."}``) in request order, and ``{"exited": pid,
 "code": c}`` when a child ends (``c`` as ``Popen.returncode``: negative = killed by that signal).
-At the end of its input the server forks nothing more, waits for its children and exits.
+At the end of its input the server forks nothing more, waits for its children and exits. A server
+that dies (killed) leaves its running children running: `AgentForkServer.lost` says so, a start is
+a `ForkServerError`, and an orphan's exit is seen when its pid is gone (its code ``EXIT_UNKNOWN``).
 `ForkedProcess` is the launcher's handle of a child: the ``pid`` / ``poll`` / ``wait`` /
 ``returncode`` / ``send_signal`` of a ``subprocess.Popen`` that deploy/runtime/processes.py and
 the tests use.
@@ -39,6 +41,9 @@ from pathlib import Path
 import setproctitle
 
 READY_LINE = "agent fork server ready"
+# the exit code of an agent that ended after its fork server (nobody left to tell it): not a code
+# a process can have (0..255, or minus a signal number)
+EXIT_UNKNOWN = -1000
 START_TIMEOUT_S = 120.0  # its imports, on a busy small board
 
 
@@ -102,6 +107,8 @@ class AgentForkServer:
         self._started: list[dict] = []  # replies to start requests, in order
         self._exits: dict[int, int] = {}
         self._gone = False  # the server's stdout ended: no more exits will be reported
+        self._closing = False  # close() called: the end of the server's output is expected
+        self._lost = False  # it ended before that
         ready, exited = "", None
         if select.select([self._proc.stdout], [], [], timeout_s)[0]:
             ready = self._proc.stdout.readline().decode(errors="replace").strip()
@@ -141,6 +148,7 @@ class AgentForkServer:
                 self._lock.notify_all()
         with self._lock:
             self._gone = True
+            self._lost = not self._closing
             self._lock.notify_all()
 
     def start(self, argv: list[str], title: str, log_path: Path) -> ForkedProcess:
@@ -166,27 +174,39 @@ class AgentForkServer:
             raise ForkServerError(f"the agent fork server could not fork: {reply.get('error')}")
         return ForkedProcess(self, int(reply["started"]), [title])
 
+    @property
+    def lost(self) -> bool:
+        """The server ended before it was closed (killed): its children's exit codes are unknown."""
+        with self._lock:
+            return self._lost
+
     def exit_code(self, pid: int) -> int | None:
         with self._lock:
-            return self._exits.get(pid)
+            if pid in self._exits:
+                return self._exits[pid]
+            if self._gone and not _exists(pid):
+                return EXIT_UNKNOWN
+            return None
 
     def wait_exit(self, pid: int, timeout: float | None) -> int | None:
+        """The exit code of child ``pid`` (EXIT_UNKNOWN once it has ended after its server);
+        None if it is still running after ``timeout`` seconds."""
         deadline = None if timeout is None else time.monotonic() + timeout
-        with self._lock:
-            while pid not in self._exits:
-                if self._gone:
-                    raise ForkServerError(
-                        f"the agent fork server stopped before agent pid {pid} ended; "
-                        f"see {self.log_path}"
-                    )
-                left = None if deadline is None else deadline - time.monotonic()
-                if left is not None and left <= 0:
-                    return None
-                self._lock.wait(timeout=left)
-            return self._exits[pid]
+        while (code := self.exit_code(pid)) is None:
+            left = None if deadline is None else deadline - time.monotonic()
+            if left is not None and left <= 0:
+                return None
+            with self._lock:
+                if not self._gone and pid not in self._exits:
+                    self._lock.wait(timeout=left)
+                    continue
+            time.sleep(0.05 if left is None else min(0.05, left))  # an orphan: poll its pid
+        return code
 
     def close(self, timeout_s: float = 10.0) -> None:
         """No more forks: the server waits for its children (stopped by the launcher) and exits."""
+        with self._lock:
+            self._closing = True
         if self._proc.stdin is not None and not self._proc.stdin.closed:
             with contextlib.suppress(BrokenPipeError):
                 self._proc.stdin.close()
@@ -202,6 +222,22 @@ class AgentForkServer:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def _exists(pid: int) -> bool:
+    """Whether ``pid`` is a live process (a zombie is not: an orphan's zombie may wait long for
+    its reaper, PID 1 of a container)."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except FileNotFoundError:
+        return False
+    except OSError:  # no /proc: ask the kernel (a zombie then counts as alive)
+        try:
+            os.kill(pid, 0)
+        except (ProcessLookupError, PermissionError):
+            return False
+        return True
+    return stat.rsplit(")", 1)[1].split()[0] != "Z"
 
 
 # ---- the fork server's own process -----------------------------------------------------------

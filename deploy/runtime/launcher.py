@@ -27,7 +27,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 
 from deploy.config import RunConfig, write_config
 from deploy.runs.write_error import WRITE_ERROR_EXIT_CODE
-from deploy.runtime.agent_forks import AgentForkServer, ForkedProcess
+from deploy.runtime.agent_forks import EXIT_UNKNOWN, AgentForkServer, ForkedProcess
 from deploy.runtime.fault_proxy import READY_LINE
 from deploy.runtime.processes import start_process, stop_processes
 from deploy.runtime.world_process import PROGRESS_PREFIX, STOPPED_PREFIX, WAITING_PREFIX
@@ -356,7 +356,13 @@ def launch(
         console.print("[yellow]interrupted: every process stopped[/]")
         return 130
     names = ["world"] + [f"agent_{i}" for i in range(len(codes) - 1)]
-    bad = {name: code for name, code in zip(names, codes) if code != 0}
+    bad = {name: code for name, code in zip(names, codes) if code not in (0, EXIT_UNKNOWN)}
+    if forks is not None and forks.lost:
+        console.print(
+            "[yellow]the agent fork server ended during the run: the agents' exit codes are "
+            f"unknown; see {forks.log_path}[/]",
+            soft_wrap=True,
+        )
     if world_code == WRITE_ERROR_EXIT_CODE and stopped:
         for line in stopped:  # the file, the step, what was kept: the world's own words
             console.print(f"[red]error: {escape(line)}[/]", soft_wrap=True)
