@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 import tempfile
 import time
@@ -22,16 +21,11 @@ from pathlib import Path
 import numpy as np
 
 from deploy.runtime.agent_forks import AgentForkServer
-from deploy.runtime.processes import start_process, stop_processes
+from deploy.runtime.processes import cpu_s, start_process, stop_processes
 from protocol.zenoh_config import free_tcp_port
 
 READY_TEXT = "waiting for frames"
 KINDS = ("exec", "fork")
-
-
-def _cpu_s(pid: int) -> float:
-    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def _memory_mib(pid: int) -> dict[str, float]:
@@ -78,11 +72,11 @@ def one_start(kind: str, n: int, work: Path, timeout_s: float = 120.0) -> dict:
                 if proc.poll() is not None:
                     raise RuntimeError(f"agent {i} ({kind}) exited; see {log}")
                 if log.is_file() and READY_TEXT in log.read_text(errors="replace"):
-                    measured[i] = (_cpu_s(proc.pid), _memory_mib(proc.pid))
+                    measured[i] = (cpu_s(proc.pid), _memory_mib(proc.pid))
             if time.monotonic() > deadline:
                 raise RuntimeError(f"{kind}: not every agent was ready within {timeout_s:.0f} s")
             time.sleep(0.02)
-        server_cpu_s = _cpu_s(server.pid) if server is not None else 0.0
+        server_cpu_s = cpu_s(server.pid) if server is not None else 0.0
     finally:
         stop_processes(procs)
         if server is not None:

@@ -55,7 +55,13 @@ import numpy as np
 from agent.classifier import default_model_path
 from agent.classifier.dataset import class_names_for
 from deploy.config import RunConfig
-from deploy.runtime.processes import pids_with_cmdline_containing, start_process, stop_processes
+from deploy.runtime.processes import (
+    cpu_s,
+    pids_with_cmdline_containing,
+    proc_stat,
+    start_process,
+    stop_processes,
+)
 from protocol import EstimateMsg, GraphUpdate, SwarmKeys, decode
 from world.default_map import default_city
 
@@ -127,17 +133,6 @@ def _write_config(path: Path, model: Path, n_robots: int, steps: int, particles:
 
 def _agent_pids(swarm_id: str) -> list[int]:
     return [pid for pid, cmd in pids_with_cmdline_containing(swarm_id) if " agent --id " in cmd]
-
-
-def _cpu_s(pid: int) -> float | None:
-    """utime + stime of a process [s] (/proc/<pid>/stat)."""
-    import os
-
-    try:
-        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    except OSError:
-        return None
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def _maps_torch(pid: int) -> bool:
@@ -315,7 +310,7 @@ def run_swarm(
             ]
             router_pids = router_pids or _router_pids(proc.pid)
             for pid in _agent_pids(swarm_id) + world_pids + router_pids:
-                rss, cpu = _rss_mib(pid), _cpu_s(pid)
+                rss, cpu = _rss_mib(pid), cpu_s(pid)
                 role = "world" if pid in world_pids else "router" if pid in router_pids else None
                 if rss is not None and role is None:
                     peak[pid] = max(peak.get(pid, 0.0), rss)
@@ -406,10 +401,9 @@ def _router_pids(launcher_pid: int) -> list[int]:
     its command line names no swarm id)."""
     found = []
     for pid, _ in pids_with_cmdline_containing(" router --listen "):
-        with contextlib.suppress(OSError):
-            fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-            if int(fields[1]) == launcher_pid:  # ppid
-                found.append(pid)
+        fields = proc_stat(pid)
+        if fields is not None and int(fields[1]) == launcher_pid:  # ppid
+            found.append(pid)
     return found
 
 

@@ -40,6 +40,8 @@ from pathlib import Path
 
 import setproctitle
 
+from deploy.runtime.processes import is_alive
+
 READY_LINE = "agent fork server ready"
 # the exit code of an agent that ended after its fork server (nobody left to tell it): not a code
 # a process can have (0..255, or minus a signal number)
@@ -184,7 +186,7 @@ class AgentForkServer:
         with self._lock:
             if pid in self._exits:
                 return self._exits[pid]
-            if self._gone and not _exists(pid):
+            if self._gone and not is_alive(pid):  # an orphan's zombie counts as ended
                 return EXIT_UNKNOWN
             return None
 
@@ -222,22 +224,6 @@ class AgentForkServer:
 
     def __exit__(self, *exc) -> None:
         self.close()
-
-
-def _exists(pid: int) -> bool:
-    """Whether ``pid`` is a live process (a zombie is not: an orphan's zombie may wait long for
-    its reaper, PID 1 of a container)."""
-    try:
-        stat = Path(f"/proc/{pid}/stat").read_text()
-    except FileNotFoundError:
-        return False
-    except OSError:  # no /proc: ask the kernel (a zombie then counts as alive)
-        try:
-            os.kill(pid, 0)
-        except (ProcessLookupError, PermissionError):
-            return False
-        return True
-    return stat.rsplit(")", 1)[1].split()[0] != "Z"
 
 
 # ---- the fork server's own process -----------------------------------------------------------

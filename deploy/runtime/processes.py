@@ -67,6 +67,29 @@ def stop_processes(
     return [p.wait() for p in procs]
 
 
+def proc_stat(pid: int) -> list[str] | None:
+    """The fields of /proc/<pid>/stat after the command name (state, ppid, ...; utime and stime at
+    11 and 12), None if there is no such process."""
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return None
+
+
+def is_alive(pid: int) -> bool:
+    """A process and not a zombie (which is dead already; its parent has not reaped it yet)."""
+    fields = proc_stat(pid)
+    return fields is not None and fields[0] != "Z"
+
+
+def cpu_s(pid: int) -> float | None:
+    """utime + stime of a process [s], None if there is no such process."""
+    fields = proc_stat(pid)
+    if fields is None:
+        return None
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
 def pids_with_cmdline_containing(token: str) -> list[tuple[int, str]]:
     """(pid, cmdline) of every live process whose command line contains ``token`` (Linux /proc
     scan)."""
@@ -77,10 +100,9 @@ def pids_with_cmdline_containing(token: str) -> list[tuple[int, str]]:
             continue
         try:
             raw = (entry / "cmdline").read_bytes()
-            state = (entry / "stat").read_text().rsplit(")", 1)[1].split()[0]
         except OSError:
             continue
-        if state == "Z":  # a zombie is already dead; its parent has not reaped it yet
+        if not is_alive(int(entry.name)):
             continue
         cmdline = raw.replace(b"\0", b" ").decode(errors="replace").strip()
         if token in cmdline:
