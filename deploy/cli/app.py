@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import typer
 
+from deploy.cli import build as cli_build
 from deploy.cli import camera as cli_camera
 from deploy.cli import certs as cli_certs
 from deploy.cli import classifier as cli_classifier
@@ -29,6 +30,7 @@ app.add_typer(
 )
 app.add_typer(cli_link.app, name="link", help="Inject link failures into a running swarm.")
 app.add_typer(cli_certs.app, name="certs", help="Certificates and access control (--secure DIR).")
+cli_build.register(app)
 cli_camera.register(app)
 cli_sim.register(app)
 cli_swarm.register(app)
