@@ -6,8 +6,10 @@ Shared fakes that tests construct themselves (not fixtures) live in tests/fakes.
 
 from __future__ import annotations
 
+import fcntl
 import os
 import sys
+import tempfile
 from pathlib import Path
 
 import pytest
@@ -42,18 +44,28 @@ def city():
     return default_city()
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope="session")
 def model_path(tmp_path_factory) -> Path:
-    """An untrained classifier checkpoint (right shapes, no learning) for agent processes."""
-    return make_untrained_model(tmp_path_factory.mktemp("model") / "untrained.pt")
+    """An untrained classifier checkpoint (right shapes, no learning) for agent processes, read
+    only: made once per suite run, by the first xdist worker that asks (under a lock, in the
+    workers' common temporary directory), so the others never import torch for it."""
+    shared = tmp_path_factory.getbasetemp()
+    if os.environ.get("PYTEST_XDIST_WORKER"):
+        shared = shared.parent  # the base directory every worker's temporary directory is in
+    final = shared / "untrained-model"
+    with open(shared / "untrained-model.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if not final.is_dir():
+            making = Path(tempfile.mkdtemp(prefix="untrained-model.", dir=shared))
+            make_untrained_model(making / "untrained.pt")
+            making.rename(final)  # whole or not at all
+    return final / "untrained.pt"
 
 
 @pytest.fixture(scope="session")
-def kill_and_cut_run(tmp_path_factory) -> KillAndCutRun:
+def kill_and_cut_run(tmp_path_factory, model_path) -> KillAndCutRun:
     """The one 4-robot run (late world, link cut, SIGKILL) that three tests read
-    (tests/shared_runs.py); its own untrained model, so ``model_path`` stays per module."""
-    tmp_dir = tmp_path_factory.mktemp("kill_and_cut")
-    model = make_untrained_model(tmp_dir / "untrained.pt")
-    run_dir = tmp_dir / "swarm"
+    (tests/shared_runs.py)."""
+    run_dir = tmp_path_factory.mktemp("kill_and_cut") / "swarm"
     run_dir.mkdir()
-    return run_kill_and_cut(run_dir, model)
+    return run_kill_and_cut(run_dir, model_path)

@@ -16,7 +16,7 @@ import time
 from pathlib import Path
 
 import pytest
-from helpers_processes import assert_no_orphans, make_untrained_model, swarm_cli, unique_swarm_id
+from helpers_processes import assert_no_orphans, swarm_cli, unique_swarm_id
 from typer.testing import CliRunner
 
 from deploy.cli import link as cli_link
@@ -305,8 +305,8 @@ def _check_owners_are_components(log, steps: range) -> None:
 
 @pytest.mark.slow
 @pytest.mark.timeout(150)
-def test_partition_and_heal_a_running_swarm_through_the_cli(tmp_path):
-    model = make_untrained_model(tmp_path / "untrained.pt")
+def test_partition_and_heal_a_running_swarm_through_the_cli(tmp_path, model_path):
+    model = model_path
     swarm_id = unique_swarm_id("link")
     out = tmp_path / "run"
     launcher_log = tmp_path / "launcher.log"

@@ -23,7 +23,6 @@ from foxglove_checks import check_message, protobuf_class, read_view
 from helpers_processes import (
     assert_no_orphans,
     assert_sessions_closed,
-    make_untrained_model,
     swarm_cli,
     unique_swarm_id,
     write_test_config,
@@ -54,8 +53,7 @@ def _connect(url: str, deadline: float, proc: subprocess.Popen):
 
 
 @pytest.mark.slow
-def test_live_view_of_a_distributed_run(tmp_path):
-    model_path = make_untrained_model(tmp_path / "untrained.pt")
+def test_live_view_of_a_distributed_run(tmp_path, model_path):
     swarm_id = unique_swarm_id("live")
     config_file = write_test_config(
         tmp_path / "run.toml",

@@ -20,7 +20,6 @@ import pytest
 from helpers_processes import (
     assert_no_orphans,
     assert_sessions_closed,
-    make_untrained_model,
     swarm_cli,
     unique_swarm_id,
     write_test_config,
@@ -122,13 +121,12 @@ def three_machines():
 
 
 def _run_across(
-    tmp_path, machines, world_machine, world_where, agent_machine, agent_where, router=None
+    tmp_path, model, machines, world_machine, world_where, agent_machine, agent_where, router=None
 ):
     """A short 2-robot swarm: `swarm world` on ``world_machine`` with the endpoint arguments
     ``world_where``, agent i on ``agent_machine`` with ``agent_where(i)``, and (``router``: machine,
     arguments) a `swarm router` started first. Returns the recording, after checking that every
     process exited 0 and nothing was left behind."""
-    model = make_untrained_model(tmp_path / "untrained.pt")
     config = write_test_config(
         tmp_path / "run.toml",
         model,
@@ -200,10 +198,11 @@ def _run_across(
 
 
 @pytest.mark.timeout(180)
-def test_world_on_machine_a_agents_on_machine_b(tmp_path, machines):
+def test_world_on_machine_a_agents_on_machine_b(tmp_path, model_path, machines):
     world_endpoint = f"tcp/{machines.hub_addresses[1]}:{PORT}"
     _run_across(
         tmp_path,
+        model_path,
         machines,
         0,
         ["--listen", world_endpoint],
@@ -219,7 +218,7 @@ def test_world_on_machine_a_agents_on_machine_b(tmp_path, machines):
 
 
 @pytest.mark.timeout(180)
-def test_world_router_and_agents_on_three_machines(tmp_path, three_machines):
+def test_world_router_and_agents_on_three_machines(tmp_path, model_path, three_machines):
     """Issue 21, item 7: the routed topology of larger swarms across hosts. The router's machine is
     the only one with a link to both others, so every frame, gossip message and estimate between
     the world (machine 1) and the agents (machine 2, zenoh clients) went through the router."""
@@ -227,6 +226,7 @@ def test_world_router_and_agents_on_three_machines(tmp_path, three_machines):
     towards_world, towards_agents = (f"tcp/{m.hub_addresses[j]}:{PORT}" for j in (1, 2))
     _run_across(
         tmp_path,
+        model_path,
         m,
         1,
         ["--listen", f"tcp/{m.addresses[1]}:{PORT}", "--connect", towards_world],

@@ -22,7 +22,6 @@ import pytest
 from helpers_processes import (
     assert_no_orphans,
     assert_sessions_closed,
-    make_untrained_model,
     unique_swarm_id,
     wait_for_text,
     write_test_config,
@@ -234,7 +233,9 @@ def _attacker(*args: str) -> subprocess.Popen:
 
 
 @pytest.mark.slow
-def test_secure_run_through_the_fault_proxy_under_attack_equals_swarm_sim(tmp_path, certs):
+def test_secure_run_through_the_fault_proxy_under_attack_equals_swarm_sim(
+    tmp_path, certs, model_path
+):
     """Also the fault proxy's lockstep check: every link of the swarm (not the attackers') goes
     through 50 +- 20 ms latency, a 1 MB/s limit and a 0.8 s stall, and the results stay exact."""
     from agent.classifier.dataset import class_names_for
@@ -251,7 +252,7 @@ def test_secure_run_through_the_fault_proxy_under_attack_equals_swarm_sim(tmp_pa
     from deploy.sim.in_process import run_in_process
     from world.default_map import default_city
 
-    model = make_untrained_model(tmp_path / "model.pt")
+    model = model_path
     config_file = write_test_config(
         tmp_path / "run.toml",
         model,
