@@ -10,9 +10,12 @@ protocol/fields.py); nothing here is per message kind.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import msgpack
 
 from protocol.errors import ProtocolError
+from protocol.fields import Records
 from protocol.ids import check_swarm_id
 from protocol.limits import (
     MAX_COUNTERS,
@@ -33,6 +36,11 @@ _SCALARS = {
     "int?": (int, type(None)),
 }
 _HEADER = ("schema", "kind")
+# kind -> (field, key) of each of its Records fields: what decode's `skip` may leave out
+_RECORD_KEYS = {
+    kind: tuple((name, field.key) for name, field in cls.FIELDS if isinstance(field, Records))
+    for kind, cls in MESSAGE_TYPES.items()
+}
 INTERNAL_ERROR = "decoder bug:"  # marks the guard's message; tests assert it never appears
 
 
@@ -51,8 +59,20 @@ def encode(msg: _Message) -> bytes:
 
 
 # ----------------------------------------------------------------------------------------- decode
-def decode(kind_or_class: str | type, data: object, limits: Limits | None = None) -> _Message:
+def decode(
+    kind_or_class: str | type,
+    data: object,
+    limits: Limits | None = None,
+    *,
+    skip: Callable[[int], bool] | None = None,
+) -> _Message:
     """Parse and validate `data` as a message of `kind_or_class` (a KIND string or a message class).
+
+    `skip(key)` true for the key of a record (fields.Records, e.g. a gossip entry's owner): that
+    record is left out before any check, neither validated nor converted; for a receiver that
+    ignores such records anyway (an agent, entries it knows: GossipState.knows). Only records whose
+    key is an int are looked at, and only in a list of at most `limits.max_entries`; every record
+    kept, and the rest of the message, is checked as always.
 
     Raises ProtocolError (see protocol.errors.REASONS) and nothing else for any `data`.
     """
@@ -66,6 +86,8 @@ def decode(kind_or_class: str | type, data: object, limits: Limits | None = None
         raise TypeError(f"limits must be a protocol.Limits, got {type(limits).__name__}")
     try:
         wire = _unpack(data, limits)
+        if skip is not None:
+            wire = _without_skipped_records(kind, wire, skip, limits)
         fields = _check_header_and_types(kind, wire)
         if limits.swarm_id is not None and fields["swarm_id"] != limits.swarm_id:
             raise ProtocolError(
@@ -83,6 +105,25 @@ def decode(kind_or_class: str | type, data: object, limits: Limits | None = None
         raise ProtocolError(
             "malformed", f"{kind}: {INTERNAL_ERROR} {type(error).__name__}: {error}"
         ) from None
+
+
+def _without_skipped_records(
+    kind: str, wire: object, skip: Callable[[int], bool], limits: Limits
+) -> object:
+    """`wire` with the records whose key `skip` names left out (decode's `skip`); anything
+    malformed is left in, for the checks to reject."""
+    if type(wire) is not dict:
+        return wire
+    kept = dict(wire)
+    for name, key in _RECORD_KEYS[kind]:
+        records = wire.get(name)
+        if type(records) is list and len(records) <= limits.max_entries:
+            kept[name] = [
+                record
+                for record in records
+                if not (type(record) is dict and type(record.get(key)) is int and skip(record[key]))
+            ]
+    return kept
 
 
 def _reject_ext(code: int, data: bytes) -> None:

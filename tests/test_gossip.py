@@ -169,21 +169,24 @@ def test_own_id_in_neighbours_rejected():
 
 
 class _OverTheWire(GossipState):
-    """Receives as an agent process does: each message through its wire form, the entries this
-    robot already knows left out before conversion (deploy/runtime/agent_process.py)."""
+    """Receives as an agent process does: each message through its wire bytes, the entries this
+    robot already knows left out undecoded (deploy/runtime/agent_process.py)."""
 
     left_out = 0
 
     def receive(self, message):
         from deploy.runtime.wire_convert import gossip_from_wire, gossip_to_wire
+        from protocol import GossipWire, Limits, decode, encode
 
-        converted = gossip_from_wire(gossip_to_wire("s", message), known=self.knows)
+        data = encode(gossip_to_wire("s", message))
+        wire = decode(GossipWire, data, Limits(swarm_id="s"), skip=self.knows)
+        converted = gossip_from_wire(wire)
         _OverTheWire.left_out += len(message.entries) - len(converted.entries)
         return super().receive(converted)
 
 
 @pytest.mark.parametrize("seed", range(6))
-def test_leaving_out_known_entries_before_conversion_changes_nothing(seed):
+def test_leaving_out_known_entries_undecoded_changes_nothing(seed):
     rng = np.random.default_rng(seed)
     adjacency = random_graph(rng, 9, 0.4)
     beliefs = {i: BeliefSummary([float(i), 2.0], np.eye(2), 0.5) for i in adjacency}

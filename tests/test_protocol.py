@@ -123,6 +123,41 @@ def test_decoded_gossip_entries():
     assert msg.done is False and msg.round == 2 and msg.sender == 1
 
 
+def test_skipped_entries_are_left_out_unchecked_and_the_rest_checked_as_always():
+    msg = samples.gossip()  # entries of owners 1 and 3
+    data = encode(msg)
+    asked = []
+    kept = decode(GossipWire, data, LIMITS, skip=lambda owner: asked.append(owner) or owner == 3)
+    assert asked == [1, 3]
+    assert kept == samples.gossip(entries=msg.entries[:1])
+    assert decode(GossipWire, data, LIMITS, skip=lambda owner: True).entries == ()
+    # a broken entry of a skipped owner is never looked at; of a kept owner it is rejected
+    broken = mutated(msg, ("entries", 1, "probs"), b"\x00\x01")
+    assert decode(GossipWire, broken, LIMITS, skip=lambda owner: owner == 3).entries[0].owner == 1
+    with pytest.raises(ProtocolError) as caught:
+        decode(GossipWire, broken, LIMITS, skip=lambda owner: owner == 1)
+    assert caught.value.reason == "bad_value"
+    # a record whose key is no int (a bool, a string) is kept, for the checks to reject
+    for owner in (True, "3"):
+        with pytest.raises(ProtocolError) as caught:
+            decode(
+                GossipWire,
+                mutated(msg, ("entries", 1, "owner"), owner),
+                LIMITS,
+                skip=lambda owner: True,
+            )
+        assert caught.value.reason == "malformed"
+    # more records than Limits.max_entries: rejected as without `skip`
+    few = Limits(swarm_id=samples.SWARM, max_entries=1)
+    for skip in (None, lambda owner: owner == 3):
+        with pytest.raises(ProtocolError) as caught:
+            decode(GossipWire, data, few, skip=skip)
+        assert caught.value.reason == "too_large"
+    # a message without records: `skip` changes nothing
+    command = LinkCommand(samples.SWARM, "cut", pairs=((0, 1),))
+    assert decode(LinkCommand, encode(command), skip=lambda owner: True) == command
+
+
 def test_empty_gossip_and_defaults_round_trip():
     for msg in (
         samples.gossip(entries=(), done=True),

@@ -478,7 +478,9 @@ class AgentNode:
             self.events["gossip_after_done"] += 1
             return
         try:
-            wire = decode(GossipWire, payload, self.limits)
+            # entries this robot knows are left out undecoded: it would ignore them (most of a
+            # message's entries in a swarm of many neighbours)
+            wire = decode(GossipWire, payload, self.limits, skip=state.knows)
             if wire.sender != sender or wire.step != state.step:
                 raise ProtocolError(
                     "bad_value",
@@ -491,7 +493,7 @@ class AgentNode:
         if wire.sender not in state.neighbours:  # the gate above failed: what the bench checks
             self.events["decoded_non_neighbour"] += 1
             return
-        state.receive(gossip_from_wire(wire, known=state.knows))
+        state.receive(gossip_from_wire(wire))
 
     def _await_neighbour_tokens(self, state) -> None:
         """Before round 0: wait (at most one round timeout) until every neighbour holds its hears

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-from collections.abc import Callable
 
 import numpy as np
 
@@ -63,14 +62,11 @@ def gossip_to_wire(swarm_id: str, message: GossipMessage) -> GossipWire:
     return _convert(GossipWire, message, swarm_id=swarm_id, entries=entries)
 
 
-def gossip_from_wire(wire: GossipWire, known: Callable[[int], bool] | None = None) -> GossipMessage:
-    """The in-process message; `known(owner)` true (GossipState.knows): that entry is left out, as
-    the receiver would ignore it (the message of a robot with many neighbours mostly repeats
-    entries it has)."""
+def gossip_from_wire(wire: GossipWire) -> GossipMessage:
+    """The in-process message (an agent decodes it without the entries it knows already:
+    protocol.decode's `skip`)."""
     entries = tuple(
-        _convert(GossipEntry, e, belief=belief_from_wire(e.belief))
-        for e in wire.entries
-        if known is None or not known(e.owner)
+        _convert(GossipEntry, e, belief=belief_from_wire(e.belief)) for e in wire.entries
     )
     return _convert(GossipMessage, wire, entries=entries)
 
