@@ -92,9 +92,8 @@ def as_robot(
     cert_dir: str, endpoint: str, swarm_id: str, victim: int, n_classes: int, timeout_s: float
 ) -> int:
     keys = SwarmKeys(swarm_id)
-    profile = (
-        None if cert_dir == "-" else load_identity(cert_dir, "robot-1", swarm_id).profile()
-    )  # "-": no TLS
+    # "-": no TLS
+    profile = None if cert_dir == "-" else load_identity(cert_dir, "robot-1", swarm_id).profile()
     seen = {"own_frames": 0, "victim_frames": 0, "step": 0, "world_control": 0}
 
     def on_own(sample):

@@ -75,14 +75,12 @@ def test_agent_fed_garbage_keeps_running_and_counts_drops(tmp_path, model_path):
     assert sum(dropped.values()) >= sent // 4  # roughly: everything it got is accounted for
     log_text = (plan.log_dir / "agent_1.log").read_text()
     assert "dropped message (malformed" in log_text
-    assert (
-        log_text.count("dropped message (malformed") < 20
-    )  # rate-limited, not one line per message
+    # rate-limited, not one line per message
+    assert log_text.count("dropped message (malformed") < 20
     log = read_recording(plan.out_dir / "run.mcap")
     assert log.n_steps == 40
-    assert (
-        np.isnan(log.est_poses).mean() < 0.1
-    )  # realtime: an estimate may miss its period now and then
+    # realtime: an estimate may miss its period now and then
+    assert np.isnan(log.est_poses).mean() < 0.1
 
 
 def _seconds_between(log_text: str, first: str, then: str) -> float:

@@ -119,9 +119,10 @@ def test_render_shape_dtype_and_range_everywhere():
     c = block_city()
     renderer = CameraRenderer(c, CameraConfig())
     rng = np.random.default_rng(1)
+    # inside L, inside box, far out
     poses = np.vstack(
         [random_free_poses(c, 20, 2), [[0.0, -2.5, 0.3], [-25.0, -25.0, 1.0], [200.0, 200.0, 0.0]]]
-    )  # inside L, inside box, far out
+    )
     for pose in poses:
         image = renderer.render(pose, rng)
         assert image.shape == (48, 64, 3) and image.dtype == np.uint8
@@ -157,12 +158,10 @@ def test_building_top_edge_scales_with_inverse_distance():
 def test_facades_of_different_orientation_are_shaded_differently():
     c = city([box(0, -5.0, -5.0, 5.0, 5.0)])
     renderer = CameraRenderer(c, dataclasses.replace(CLEAN, sun_azimuth_rad=0.0))  # sun in the east
-    east = renderer.render(
-        np.array([15.0, 0.0, math.pi]), np.random.default_rng(0)
-    )  # sees the +x facade
-    west = renderer.render(
-        np.array([-15.0, 0.0, 0.0]), np.random.default_rng(0)
-    )  # sees the -x facade
+    # sees the +x facade
+    east = renderer.render(np.array([15.0, 0.0, math.pi]), np.random.default_rng(0))
+    # sees the -x facade
+    west = renderer.render(np.array([-15.0, 0.0, 0.0]), np.random.default_rng(0))
     assert east[5:30].mean() > west[5:30].mean() + 20
 
 

@@ -360,9 +360,8 @@ def test_eval_cli_uses_the_shipped_model_without_model(
     from deploy.cli.app import app
 
     monkeypatch.setattr(cli_classifier, "load_map_or_default", lambda _path: city)
-    monkeypatch.setattr(
-        cli_classifier, "default_model_path", lambda: trained[0]
-    )  # "shipped" for this city
+    # "shipped" for this city
+    monkeypatch.setattr(cli_classifier, "default_model_path", lambda: trained[0])
     datasets["test"].save(tmp_path / "data" / "test.npz")
     result = CliRunner().invoke(
         app, ["classifier", "eval", "--data", str(tmp_path / "data"), "--json"]
@@ -405,9 +404,8 @@ def test_shipped_model_refuses_other_camera_settings():
     from world.default_map import default_city
 
     city = default_city()
-    LandmarkClassifier.load(
-        default_model_path(), city, camera=CameraConfig()
-    )  # the camera it was trained for
+    # the camera it was trained for
+    LandmarkClassifier.load(default_model_path(), city, camera=CameraConfig())
     other = dataclasses.replace(CameraConfig(), pixel_noise_std=9.0)
     with pytest.raises(ValueError, match=re.escape("pixel_noise_std: model 6.0 vs now 9.0")):
         LandmarkClassifier.load(default_model_path(), city, camera=other)
@@ -457,9 +455,8 @@ def test_expected_calibration_error_by_hand():
     assert expected_calibration_error(probs, labels, n_bins=4) == pytest.approx(
         0.5 * 0.4 + 0.5 * 0.4
     )
-    assert expected_calibration_error(probs, labels, n_bins=1) == pytest.approx(
-        0.0
-    )  # acc 0.75, conf 0.75
+    # acc 0.75, conf 0.75
+    assert expected_calibration_error(probs, labels, n_bins=1) == pytest.approx(0.0)
     with pytest.raises(ValueError, match="labels"):
         expected_calibration_error(probs, np.array([0, 1, 2, 0]))
 

@@ -6,7 +6,8 @@ Two patterns that re-wrapping (a formatter or a hand edit at a narrower width) l
   line of 1-2 words between two non-empty lines of the same paragraph: same indentation, the next
   line not a new list item, the short line not a lead-in ending in ":");
 - an over-long trailing comment that the formatter moved inside parentheses,
-  `x = (\\n    None  # what x is\\n)`, instead of a comment line above the field.
+  `x = (\\n    None  # what x is\\n)`, or after the parentheses it then wrapped a one-line value
+  in, `x = (\\n    None\\n)  # what x is`, instead of a comment line above the field.
 
 `python tests/test_comment_style.py` prints every hit of the repository.
 """
@@ -28,6 +29,9 @@ _ITEM = re.compile(r"^(?:[-*+•] |\d+[.)] |\([a-z0-9]\) )")
 _OPEN = re.compile(r"[=(\[{,]\s*\($|=\s*\($")
 _VALUE_COMMENT = re.compile(r"^\s*[^\s#,][^#]*?[^,\s]\s+#\s|^\s*[^\s#,]\s+#\s")
 _CLOSE = re.compile(r"^\s*\)")
+# a one-line value (no comment of its own, not a list of items), then ")  # comment"
+_LONE_VALUE = re.compile(r"^\s*[^\s#,)][^#]*?[^,\s(]\s*$|^\s*[^\s#,()]\s*$")
+_CLOSE_COMMENT = re.compile(r"^\s*\)\s+#\s")
 
 
 def _indent(line: str) -> int:
@@ -101,6 +105,17 @@ def value_comments(lines: list[str]) -> list[int]:
     ]
 
 
+def comments_after_wrapped_values(lines: list[str]) -> list[int]:
+    """Indices of `)  # comment` lines closing parentheses that wrap a one-line value."""
+    return [
+        i
+        for i in range(2, len(lines))
+        if lines[i - 2].rstrip().endswith("(")
+        and _LONE_VALUE.match(lines[i - 1])
+        and _CLOSE_COMMENT.match(lines[i])
+    ]
+
+
 def problems(source: str, name: str = "<source>") -> list[str]:
     """Every stranded line and every `(value  # comment` of one Python source, as
     `name:line: ...` strings."""
@@ -114,6 +129,12 @@ def problems(source: str, name: str = "<source>") -> list[str]:
     found += [
         f"{name}:{i + 1}: value and comment in parentheses: {source_lines[i].strip()!r}"
         for i in value_comments(source_lines)
+        if i + 1 not in in_strings
+    ]
+    found += [
+        f"{name}:{i + 1}: comment after a value wrapped in parentheses: "
+        f"{source_lines[i - 1].strip()!r}"
+        for i in comments_after_wrapped_values(source_lines)
         if i + 1 not in in_strings
     ]
     return found
@@ -141,7 +162,10 @@ def f():
     limit: float = (
         0.02  # mixes a uniform floor into p_l
     )
-    return limit
+    events = (
+        Counter()
+    )  # step-level counters
+    return limit, events
 '''
 
 GOOD = '''
@@ -164,16 +188,21 @@ def f():
         1,  # first
         2,
     )
+    call(
+        1,
+        2,
+    )  # arguments of several lines: a comment after them is fine
     return limit, pair
 '''
 
 
 def test_check_finds_a_hand_built_bad_example():
     found = problems(BAD)
-    assert len(found) == 3, found
+    assert len(found) == 4, found
     assert "stranded 'effective'" in found[0]
     assert "stranded 'cannot'" in found[1]
     assert "value and comment in parentheses" in found[2]
+    assert "comment after a value wrapped in parentheses: 'Counter()'" in found[3]
 
 
 def test_check_passes_prose_lists_and_tuples():

@@ -30,9 +30,8 @@ def test_in_range_probability_is_half_on_the_disk_edge_and_falls_off():
     points = np.array([[0.0, 0.0], [6.0, 0.0], [0.0, 7.0], [20.0, 0.0]])
     p = in_range_probability(points, b, 6.0, softness_m=1.0)
     assert p[0] == pytest.approx(1.0, abs=1e-6) and p[1] == pytest.approx(0.5, abs=1e-7)
-    assert p[2] == pytest.approx(
-        0.5 * (1 + math.erf(-1 / math.sqrt(2))), abs=1e-6
-    )  # Phi(-1) = 0.1587
+    # Phi(-1) = 0.1587
+    assert p[2] == pytest.approx(0.5 * (1 + math.erf(-1 / math.sqrt(2))), abs=1e-6)
     assert p[3] < 1e-12
 
 
@@ -41,9 +40,8 @@ def test_range_likelihood_is_a_bounded_robust_mixture():
     near = RangeNeighbour(1, 1, belief(0.0, 0.0))
     log_like = range_log_likelihood(particles, [near], 6.0, COOP)
     assert log_like[0] == pytest.approx(0.0, abs=1e-5)
-    floor = COOP.likelihood_exponent * math.log(
-        COOP.outlier_probability
-    )  # confidence 1: a = 1 - outlier
+    # confidence 1: a = 1 - outlier
+    floor = COOP.likelihood_exponent * math.log(COOP.outlier_probability)
     assert log_like[1] == pytest.approx(floor, abs=1e-9)
     half = range_log_likelihood(
         particles, [RangeNeighbour(1, 1, belief(0.0, 0.0, confidence=0.5))], 6.0, COOP

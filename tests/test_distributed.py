@@ -84,9 +84,8 @@ def test_swarm_run_equals_swarm_sim_bit_for_bit(tmp_path, model_path):
     assert result.returncode == 0, result.stdout + result.stderr
     assert_no_orphans(swarm_id)
     assert_sessions_closed(out / "logs", ["world"] + [f"agent_{i}" for i in range(5)])
-    assert (
-        swarm_id in result.stderr and "tcp/127.0.0.1:" in result.stderr
-    )  # printed for `swarm link`
+    # printed for `swarm link`
+    assert swarm_id in result.stderr and "tcp/127.0.0.1:" in result.stderr
     for name in (
         "metrics.json",
         "run.mcap",
@@ -158,9 +157,8 @@ def test_sigkill_one_agent_the_others_go_on(kill_and_cut_run):
     for k in range(last_seen + 2, KILL_STEPS):
         for i in others:
             assert victim not in log.fused_owners[k][i], (k, i, log.fused_owners[k][i])
-    assert any(
-        victim in log.fused_owners[k][i] for k in range(3) for i in others
-    )  # it was fused before
+    # it was fused before
+    assert any(victim in log.fused_owners[k][i] for k in range(3) for i in others)
     assert f"agent {victim} is gone" in (run.plan.log_dir / "world.log").read_text()
 
 

@@ -241,9 +241,8 @@ def test_realtime_run_keeps_up_and_a_stalled_agent_skips_stale_frames(tmp_path, 
     # for its first neighbours when the first frame comes, and waits for theirs
     assert has_estimate[1:12].mean() >= 0.9, matrix
     assert has_estimate[steps - 10 :].all(), matrix  # after it: everyone caught up
-    assert (
-        has_estimate.mean() > 0.75
-    )  # the stall costs its own ~5 periods (its neighbours wait), no more
+    # the stall costs its own ~5 periods (its neighbours wait), no more
+    assert has_estimate.mean() > 0.75
     assert log.gossip_counters[-1]["world_agent_frames_skipped"] >= 2, log.gossip_counters[-1]
     per_agent = re.search(
         r"frames skipped per agent (\{.*\})", (plan.log_dir / "world.log").read_text()

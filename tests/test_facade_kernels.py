@@ -81,9 +81,8 @@ def test_kernel_equals_numpy_on_random_and_degenerate_poses(kind, city_name, cel
             ):
                 assert np.array_equal(got, want)
     facade, front, inside = plain.view(particles, 40.0)
-    assert (
-        (facade >= 0).mean() > 0.3 and front.any() and inside.any() and (~inside).any()
-    )  # all cases seen
+    # all cases seen
+    assert (facade >= 0).mean() > 0.3 and front.any() and inside.any() and (~inside).any()
 
 
 @pytest.mark.parametrize("backend", ["aot", "numba", "numpy"])

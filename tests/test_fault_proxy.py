@@ -65,9 +65,8 @@ def test_latency_with_jitter_stays_in_its_band_and_never_reorders():
 def test_bandwidth_limit_spaces_chunks_by_their_size():
     d = _direction(bandwidth_bytes_per_s=10_000.0)
     times = [d.delivery_time(0.0, 1000) for _ in range(10)]
-    assert times == pytest.approx(
-        [0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0]
-    )  # 1000 B takes 0.1 s
+    # 1000 B takes 0.1 s
+    assert times == pytest.approx([0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0])
 
 
 def test_a_stall_holds_bytes_until_it_ends():
@@ -162,12 +161,10 @@ def test_real_connection_gets_latency_bandwidth_and_a_reset():
         with socket.create_connection(("127.0.0.1", proxy.port)) as sock:
             rtts = [_round_trip(sock, b"ping %d" % k) for k in range(5)]
             assert min(rtts) >= 0.060  # two one-way latencies of >= 30 ms
-            assert (
-                _round_trip(sock, bytes(100_000)) >= 0.25
-            )  # 100 kB at 400 kB/s (both ways pipelined)
-            proxy.loop.call_soon_threadsafe(
-                proxy.proxy.reset_now, 1.0
-            )  # as on SIGUSR1: down for 1 s
+            # 100 kB at 400 kB/s (both ways pipelined)
+            assert _round_trip(sock, bytes(100_000)) >= 0.25
+            # as on SIGUSR1: down for 1 s
+            proxy.loop.call_soon_threadsafe(proxy.proxy.reset_now, 1.0)
             time.sleep(0.2)
             with pytest.raises(OSError):  # reset by the proxy (RST): the link broke
                 sock.sendall(b"after the reset")
@@ -270,9 +267,8 @@ def test_realtime_through_the_proxy_stays_on_time_and_recovers_from_a_reset(tmp_
     reset_step = min(k for k, t in times.items() if t >= reset_at)
     assert reset_after < reset_step < steps - 4
     recording = read_recording(out / "run.mcap")
-    on_time = np.isfinite(
-        recording.est_poses[:, :, 0]
-    )  # estimates the world had before the next step
+    # estimates the world had before the next step
+    on_time = np.isfinite(recording.est_poses[:, :, 0])
     fraction = on_time.mean()
     print(
         f"realtime through the proxy: {fraction:.3f} of estimates on time; "

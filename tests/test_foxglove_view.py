@@ -131,9 +131,8 @@ def test_view_contents_are_the_run(sim_run):
         assert sum(len(line.points) for e in update.entities for line in e.lines) == 2 * n_edges
     logs = [m.message for _, m in messages["/log"]]
     assert any("link event cut [0, 1]" in line for line in logs), logs
-    assert (
-        sum("status start -> global" in line for line in logs) == N
-    )  # every filter starts with global localization
+    # every filter starts with global localization
+    assert sum("status start -> global" in line for line in logs) == N
 
 
 def test_no_images_leaves_only_the_camera_frames_out(tmp_path, sim_run):
@@ -300,9 +299,8 @@ def test_trajectory_figure_draws_global_localization_light_and_marks_convergence
     light0, strong0, light1, strong1 = dashed
     assert light0.get_color() == strong0.get_color() == robot_colour_hex(0) != light1.get_color()
     assert light0.get_alpha() == GLOBAL_PHASE_ALPHA and strong0.get_alpha() is None
-    np.testing.assert_array_equal(
-        light0.get_xdata(), np.arange(5)
-    )  # steps 0..4 (joins the strong part)
+    # steps 0..4 (joins the strong part)
+    np.testing.assert_array_equal(light0.get_xdata(), np.arange(5))
     np.testing.assert_array_equal(strong0.get_xdata(), np.arange(4, k_steps))
     assert len(light1.get_xdata()) == k_steps and len(strong1.get_xdata()) == 0
     markers = {line.get_marker() for line in ax.lines if line.get_linestyle() in ("None", "")}

@@ -191,9 +191,10 @@ def test_eq14_exp_and_overlap_readings_by_hand():
     assert relevance_from_hops([1, 2, 3], 6.0, 12.0, "exp") == pytest.approx(
         [math.exp(-0.25), math.exp(-0.5), math.exp(-0.75)]
     )
+    # floored at min_relevance 0.05
     assert relevance_from_hops([1, 2, 3, 4, 8], 6.0, 12.0, "overlap") == pytest.approx(
         [0.75, 0.5, 0.25, 0.05, 0.05]
-    )  # floored at min_relevance 0.05
+    )
     assert (
         relevance_from_hops(1, 6.0, 12.0, "overlap", hop_distance_fraction=1.0, min_relevance=0.0)
         == 0.5
@@ -255,17 +256,17 @@ def test_temper_by_hand():
 def test_neighbour_exponent_tempers_only_the_others():
     own = entry(0, 0, 0.0, [0.6, 0.3, 0.1])
     other = entry(1, 1, 0.0, [0.04, 0.81, 0.15])
+    # power reading, one hop, same yaw: P(R) = 1
     config = FusionConfig(
         mode="wnbc", probability_floor=FLOOR, hop_relevance="power", neighbour_exponent=0.5
-    )  # power reading, one hop, same yaw: P(R) = 1
+    )
     tempered = np.sqrt(other.probs) / np.sqrt(other.probs).sum()
     expected = own.probs * tempered / np.sum(own.probs * tempered)
     assert fuse(own, [other], config, 6.0, 12.0) == pytest.approx(expected)
     single = FusionConfig(mode="single", probability_floor=FLOOR, neighbour_exponent=0.5)
     assert fuse(own, [other], single, 6.0, 12.0) == pytest.approx(own.probs)
-    nbc = FusionConfig(
-        mode="nbc", probability_floor=FLOOR, neighbour_exponent=0.5
-    )  # the paper's NBC: untempered
+    # the paper's NBC: untempered
+    nbc = FusionConfig(mode="nbc", probability_floor=FLOOR, neighbour_exponent=0.5)
     assert fuse(own, [other], nbc, 6.0, 12.0) == pytest.approx(
         own.probs * other.probs / np.sum(own.probs * other.probs)
     )
@@ -286,9 +287,10 @@ def test_class_prior_makes_others_likelihoods_and_keeps_the_own_posterior():
     prior = np.array([0.2, 0.2, 0.6])
     own = entry(0, 0, 0.0, [0.3, 0.1, 0.6])
     other = entry(1, 1, 0.0, [0.5, 0.1, 0.4])
+    # one hop, same yaw: P(R) = 1
     config = FusionConfig(
         mode="wnbc", probability_floor=FLOOR, hop_relevance="power", neighbour_exponent=1.0
-    )  # one hop, same yaw: P(R) = 1
+    )
     expected = own.probs * other.probs / prior
     expected /= expected.sum()
     got = fuse(own, [other], config, 6.0, 12.0, class_log_prior=np.log(prior))

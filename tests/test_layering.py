@@ -247,6 +247,5 @@ def test_agent_process_decodes_only_sensor_gossip_and_control_and_passes_no_true
         ):
             finish_calls.append(node)
     assert decoded == {"SensorFrame", "GossipWire", "WorldControl"}
-    assert finish_calls and all(
-        len(c.args) == 1 and not c.keywords for c in finish_calls
-    )  # no oracle_label
+    # no oracle_label
+    assert finish_calls and all(len(c.args) == 1 and not c.keywords for c in finish_calls)

@@ -362,9 +362,8 @@ def test_partition_and_heal_a_running_swarm_through_the_cli(tmp_path, model_path
             played.exit_code == 0 and found and int(found.group(1)) == heal_step + PLAY_AHEAD_STEPS
         ), played.stdout + played.stderr
         cut_step = int(found.group(2))
-        assert cut_step == heal_step + PLAY_AHEAD_STEPS, (
-            played.stdout
-        )  # scheduled: exactly at its step
+        # scheduled: exactly at its step
+        assert cut_step == heal_step + PLAY_AHEAD_STEPS, played.stdout
 
         rejected_out, rejected_err = rejecting.communicate(timeout=60)
         # exit code 3 here would mean the run was over before this process asked

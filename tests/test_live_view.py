@@ -148,9 +148,8 @@ def test_live_view_of_a_distributed_run(tmp_path, model_path):
     assert len(recorded["/tf"]) == STEPS
     by_time = {stamp: msg for stamp, msg in recorded["/robot_0/estimate"]}
     for log_time, payload in live["/robot_0/estimate"]:
-        assert str(pose_class.FromString(payload)) == str(
-            by_time[log_time]
-        )  # two protobuf pools: by text
+        # two protobuf pools: by text
+        assert str(pose_class.FromString(payload)) == str(by_time[log_time])
     assert live["/scene/buildings"], "a viewer that joins late gets the city again"
     assert live["/estimate"] and all(json.loads(p)["step"] >= 0 for _, p in live["/estimate"])
 

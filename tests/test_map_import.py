@@ -72,12 +72,10 @@ def defect_city(tmp_path):
     bowtie = [(60, 60), (80, 80), (80, 60), (60, 80)]  # self-intersecting ring
     features.append(feature([bowtie], {"name": "Bowtie Hall", "height": "15 m"}, "way/900"))
     features.append(feature([rect(120, 60, 120.1, 60.09)], {}, "way/901"))  # 0.009 m^2
-    features.append(
-        feature([[(120, 70), (160, 70), (160, 70.3), (120, 70.3)]], {}, "way/902")
-    )  # 12 m^2, 0.3 m wide
-    features.append(
-        feature([rect(0, 0, 20, 20)], {"building": "yes"}, "way/903")
-    )  # duplicate of way/0
+    # 12 m^2, 0.3 m wide
+    features.append(feature([[(120, 70), (160, 70), (160, 70.3), (120, 70.3)]], {}, "way/902"))
+    # duplicate of way/0
+    features.append(feature([rect(0, 0, 20, 20)], {"building": "yes"}, "way/903"))
     features.append(
         feature(
             [[rect(120, 100, 130, 110)], [rect(140, 100, 150, 110)]],

@@ -40,9 +40,8 @@ def test_eq17_zero_noise_by_hand():
     moved = model.predict(particles, 2.0, 0.2, 0.5, np.random.default_rng(0))
     # yaw += 0.5 * 0.2 = 0.1; step 1 m along the mid-angle yaw_prev + 0.05
     assert moved[0] == pytest.approx([1.0 + math.cos(0.05), 2.0 + math.sin(0.05), 0.1])
-    assert moved[1] == pytest.approx(
-        [math.cos(math.pi), math.sin(math.pi), -math.pi + 0.05]
-    )  # wrapped
+    # wrapped
+    assert moved[1] == pytest.approx([math.cos(math.pi), math.sin(math.pi), -math.pi + 0.05])
     assert particles[0, 2] == 0.0  # not modified
 
 
@@ -129,9 +128,8 @@ def test_grid_index_equals_brute_force(n_buildings, cell_m):
             rng.uniform(-math.pi, math.pi, n),
         ]
     )
-    particles[:50, 2] = rng.choice(
-        [0.0, math.pi / 2, math.pi, -math.pi / 2], 50
-    )  # axis-aligned rays
+    # axis-aligned rays
+    particles[:50, 2] = rng.choice([0.0, math.pi / 2, math.pi, -math.pi / 2], 50)
     brute, grid = BruteForceFacadeIndex(city), GridFacadeIndex(city, cell_m)
     for range_m in (5.0, 40.0):
         facade_b, front_b = brute.nearest_facade(particles, range_m)
@@ -308,21 +306,18 @@ def test_kld_sample_size_grows_with_spread():
     rng = np.random.default_rng(0)
     tight = np.column_stack([rng.normal(10, 0.1, (5000, 2)), rng.normal(0, 0.01, 5000)])
     wide = np.column_stack([rng.uniform(0, 100, (5000, 2)), rng.uniform(-3, 3, 5000)])
-    assert (
-        kld_sample_size(tight, (2.0, 2.0, 0.35), 0.05, 2.33, 300) == 300
-    )  # few bins -> the minimum
-    assert (
-        kld_sample_size(wide, (2.0, 2.0, 0.35), 0.05, 2.33, 300) == 5000
-    )  # every sample a new bin
+    # few bins -> the minimum
+    assert kld_sample_size(tight, (2.0, 2.0, 0.35), 0.05, 2.33, 300) == 300
+    # every sample a new bin
+    assert kld_sample_size(wide, (2.0, 2.0, 0.35), 0.05, 2.33, 300) == 5000
 
 
 def test_kld_filter_starts_large_and_shrinks(row_city):
     pf = make_filter(row_city, n=200, resampling=ResamplingConfig(kld_max_factor=20.0))
     pf.initialize_global()
     assert len(pf.particles) == 4000
-    pf.log_weights = normalise_log_weights(
-        np.where(np.arange(4000) == 7, 0.0, -np.inf)
-    )  # one survivor
+    # one survivor
+    pf.log_weights = normalise_log_weights(np.where(np.arange(4000) == 7, 0.0, -np.inf))
     pf._resample(0.0)
     assert len(pf.particles) == 200 and len(pf.log_weights) == 200
 
@@ -366,9 +361,8 @@ def test_view_calibration_weights_the_vector_before_eq20(row_city):
 
 
 def test_likelihood_exponent_tempers_free_particles_only(row_city):
-    particles = np.array(
-        [[0.0, 0.0, 0.0], [22.5, 0.0, 0.0], [15.0, 0.0, 0.0]]
-    )  # last: inside building 0
+    # last: inside building 0
+    particles = np.array([[0.0, 0.0, 0.0], [22.5, 0.0, 0.0], [15.0, 0.0, 0.0]])
     probs = np.array([0.9, 0.1])
     full = FacadeMeasurementModel(
         row_city, MeasurementConfig(likelihood_exponent=1.0)
@@ -405,9 +399,8 @@ def test_kld_bin_codes_count_bins_like_rows():
     keys = np.array([[0, 0, 0], [2**40, -(2**40), 5], [0, 0, 0], [1, 0, 0]], dtype=np.int64)
     assert len(np.unique(_bin_codes(keys))) == 3  # huge spans: row view, same answer
     assert len(np.unique(_bin_codes(keys[[0, 2, 3]]))) == 2
-    particles = np.tile(
-        np.array([[0.5, 0.5, 0.1], [10.5, 0.5, 0.1]]), (50, 1)
-    )  # bins A, B, A, B, ...
+    # bins A, B, A, B, ...
+    particles = np.tile(np.array([[0.5, 0.5, 0.1], [10.5, 0.5, 0.1]]), (50, 1))
     # k = 2 from n = 2 on: bound = 1 / (2 * 0.05) * (1 - 2/9 + sqrt(2/9) * 2.33) ** 3 = 66.04
     assert kld_sample_size(particles, (2.0, 2.0, 0.35), 0.05, 2.33, 2) == 67
 

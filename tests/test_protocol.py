@@ -92,9 +92,8 @@ def test_decoded_frame_fields_and_arrays_are_read_only_views():
     )
     assert msg.image.dtype == np.uint8 and msg.image.shape == (4, 5, 3)
     assert np.array_equal(msg.image, samples.image())
-    assert (
-        not msg.image.flags.writeable and not msg.image.flags.owndata
-    )  # a view on the payload bytes
+    # a view on the payload bytes
+    assert not msg.image.flags.writeable and not msg.image.flags.owndata
     with pytest.raises(ValueError):
         msg.image[0, 0, 0] = 1
 
@@ -680,9 +679,8 @@ def test_belief_off_the_receivers_map_is_rejected():
         n_classes=samples.N_CLASSES,
         map_bounds=(-10.0, -10.0, 130.0, 130.0),
     )
-    assert (
-        decode("gossip", encode(samples.gossip()), limits) == samples.gossip()
-    )  # (12, -3) is on it
+    # (12, -3) is on it
+    assert decode("gossip", encode(samples.gossip()), limits) == samples.gossip()
     with pytest.raises(ProtocolError) as error:
         decode("gossip", _gossip_bytes_with_belief([200.0, 5.0, 1.0, 0.0, 0.0, 1.0, 0.5]), limits)
     assert error.value.reason == "bad_belief"

@@ -43,9 +43,8 @@ def decode_or_reject(kind: str, data, limits: Limits = LIMITS):
         msg = decode(kind, data, limits)
     except ProtocolError as error:
         assert error.reason in REASONS
-        assert INTERNAL_ERROR not in error.message, (
-            error.message
-        )  # the decode guard must never fire
+        # the decode guard must never fire
+        assert INTERNAL_ERROR not in error.message, error.message
         return None
     assert type(msg) is MESSAGE_TYPES[kind]
     again = encode(msg)

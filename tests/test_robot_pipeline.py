@@ -101,9 +101,8 @@ def test_one_step_with_three_robots_fuses_component(block_city):
     assert estimates[0].fused_owners == (0, 1, 2)
     assert estimates[0].pose.shape == (3,) and estimates[0].covariance.shape == (3, 3)
     assert estimates[0].fused_probs.sum() == pytest.approx(1.0)
-    assert (
-        np.argmax(estimates[0].own_probs) == block_city.n_landmarks
-    )  # looking down the street: none
+    # looking down the street: none
+    assert np.argmax(estimates[0].own_probs) == block_city.n_landmarks
 
 
 def test_same_seed_same_estimates_different_robot_different(block_city):

@@ -106,9 +106,8 @@ def test_formation_stays_free_in_narrow_streets_with_many_robots():
 
 def test_initial_formation_is_a_line_across_the_route():
     grid = grid_city("outer")
-    route = np.array(
-        [[38.0, 5.0], [71.0, 5.0], [71.0, 71.0], [5.0, 71.0], [5.0, 5.0]]
-    )  # mid-street, east
+    # mid-street, east
+    route = np.array([[38.0, 5.0], [71.0, 5.0], [71.0, 71.0], [5.0, 71.0], [5.0, 5.0]])
     city = type(grid)(grid.name, grid.buildings, grid.bounds, route)
     poses = FormationController(city, FormationConfig(spacing_m=2.0), 3).initial_poses()
     np.testing.assert_allclose(

@@ -267,9 +267,8 @@ def test_secure_run_through_the_fault_proxy_under_attack_equals_swarm_sim(
     config = load_config(config_file)
     out = tmp_path / "run"
     out.mkdir()
-    token = unique_swarm_id(
-        "sec"
-    )  # in every command line (the run folder): the orphan scan's token
+    # in every command line (the run folder): the orphan scan's token
+    token = unique_swarm_id("sec")
     plan = plan_launch(config, out / token, "sec-demo", secure_dir=certs, faults=True)
     plan.out_dir.mkdir()
     write_config(config, plan.config_path)
@@ -328,9 +327,8 @@ def test_secure_run_through_the_fault_proxy_under_attack_equals_swarm_sim(
         stop_processes([proxy])
     assert codes[1:4] == [0, 0, 0], codes
     attack, plain, other_ca = reports
-    assert (
-        attack["own_frames"] >= 10 and attack["world_control"] >= 1
-    )  # connected and accepted as robot 1
+    # connected and accepted as robot 1
+    assert attack["own_frames"] >= 10 and attack["world_control"] >= 1
     assert attack["sent"] > 100 and attack["victim_frames"] == 0 and attack["link_replies"] == 0
     assert plain == {"connected": False, "samples": 0} or plain["samples"] == 0, plain
     assert other_ca == {"connected": False, "samples": 0} or other_ca["samples"] == 0, other_ca
@@ -339,9 +337,8 @@ def test_secure_run_through_the_fault_proxy_under_attack_equals_swarm_sim(
     reference = run_in_process(config, None, progress=False)
     assert (plan.out_dir / "metrics.json").read_text() == metrics_json(compute_metrics(reference))
     proxy_log = (plan.log_dir / "fault_proxy.log").read_text()
-    assert "FAULT 5." in proxy_log and proxy_log.count("CONNECT ") >= 6, (
-        proxy_log
-    )  # 3 to the world + 3 pairs
+    # 3 to the world + 3 pairs
+    assert "FAULT 5." in proxy_log and proxy_log.count("CONNECT ") >= 6, proxy_log
     world_log = (plan.log_dir / "world.log").read_text()
     assert "link command" not in world_log and "abort" not in world_log
     foreign_log = (plan.log_dir / "foreign.log").read_text()

@@ -84,13 +84,11 @@ class SwarmRun:
     gossip_time_s: np.ndarray  # the agents' own gossip_time_us, every (k, i) seen
     gossip_rounds: np.ndarray  # the agents' gossip_rounds, every (k, i) seen
     peak_rss_mib: dict[int, float] = field(default_factory=dict)
-    cpu_s_per_step: dict[str, list[float]] = field(
-        default_factory=dict
-    )  # "agents" / "world": per process
+    # "agents" / "world": per process
+    cpu_s_per_step: dict[str, list[float]] = field(default_factory=dict)
     torch_mapped: bool = False
-    agent_cpu_s_per_step_steady: list[float] = field(
-        default_factory=list
-    )  # per agent, from STEADY_FROM_STEP
+    # per agent, from STEADY_FROM_STEP
+    agent_cpu_s_per_step_steady: list[float] = field(default_factory=list)
     topology: str = "peer"
     time_to_first_step_s: float | None = None  # `swarm run` started -> first GraphUpdate seen
     tcp_connections: dict[str, list[int]] = field(default_factory=dict)  # role -> per process

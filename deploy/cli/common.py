@@ -21,9 +21,8 @@ from world.city_map import MapError
 from world.default_map import default_city
 from world.map_file import load_map
 
-_DEFAULTS = (
-    RunConfig()
-)  # shown in --help: what a run uses when neither the option nor --config sets it
+# shown in --help: what a run uses when neither the option nor --config sets it
+_DEFAULTS = RunConfig()
 RobotsOption = Annotated[
     int | None,
     typer.Option(

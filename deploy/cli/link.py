@@ -254,9 +254,8 @@ def _reason(error: Exception) -> str:
     text = str(error)
     if text.startswith("no world"):
         return "is `swarm run` / `swarm world` running with that --swarm-id?"
-    return (
-        text.splitlines()[0].split(" at /", 1)[0].strip()[:300]
-    )  # zenoh appends its source location
+    # zenoh appends its source location
+    return text.splitlines()[0].split(" at /", 1)[0].strip()[:300]
 
 
 def _fail(message: str, code: int = EXIT_SYNTAX) -> typer.Exit:

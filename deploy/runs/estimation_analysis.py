@@ -112,9 +112,8 @@ def analyse(log) -> dict:
                 while end < k_steps and far[end]:
                     end += 1
                 if end - k >= 20:
-                    window = slice(
-                        max(0, k - 30), min(k + 30, end)
-                    )  # 30 steps before and after it began
+                    # 30 steps before and after it began
+                    window = slice(max(0, k - 30), min(k + 30, end))
                     wrong = [
                         (name(t), name(f))
                         for t, f in zip(log.true_labels[window, i], log.fused_labels[window, i])

@@ -126,9 +126,8 @@ class AgentNode:
         self.session = session
         self.inbox: queue.Queue = queue.Queue()
         self.drops = DropCounter(logger)
-        self.events: Counter[str] = (
-            Counter()
-        )  # step-level counters (late frames, buffered gossip, ...)
+        # step-level counters (late frames, buffered gossip, ...)
+        self.events: Counter[str] = Counter()
         # step -> (sender, key, payload) received early, undecoded until that step's frame
         self.future: dict[int, list[tuple[int, str, bytes]]] = {}
         self.gossip_subs: dict[int, object] = {}  # neighbour -> our subscriber on gossip/<j>

@@ -102,9 +102,8 @@ def run_one(config: RunConfig, run_dir: str, formation: str, map_label: str = "d
     from deploy.sim.in_process import RunStopped, run_in_process
 
     try:
-        log = run_in_process(
-            config, run_dir, progress=False, images=False
-        )  # camera frames: 9 kB/robot/step
+        # camera frames: 9 kB/robot/step
+        log = run_in_process(config, run_dir, progress=False, images=False)
     except RunStopped as stopped:  # a full disk: the matrix stops with the one line
         raise stopped.error from None
     metrics = write_metrics(log, Path(run_dir) / "metrics.json")
@@ -188,9 +187,8 @@ def run_experiment(
 
     def finished(row: dict) -> None:
         rows.append(row)
-        write_results(
-            sorted(rows, key=_row_order(plan)), fusions, out
-        )  # results so far, after every run
+        # results so far, after every run
+        write_results(sorted(rows, key=_row_order(plan)), fusions, out)
         if on_done:
             on_done(row)
 
