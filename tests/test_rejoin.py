@@ -19,6 +19,7 @@ import pytest
 from helpers_processes import (
     assert_no_orphans,
     assert_sessions_closed,
+    start_agents,
     start_swarm,
     unique_swarm_id,
     wait_for_text,
@@ -110,7 +111,18 @@ def test_sigkilled_agent_restarted_is_readmitted_within_two_steps(tmp_path, mode
 
     swarm_id = unique_swarm_id("rejoin")
     steps, kill_at = 150, 5  # margin: a loaded machine may poll the log late
-    plan, procs = start_swarm(tmp_path, model_path, swarm_id, steps=steps, n_robots=3, lease_s=1.0)
+    # the world first, waiting for its agents; they start once the restart is preloaded, so the
+    # steps left after the kill never depend on how long the preload took
+    plan, procs = start_swarm(
+        tmp_path,
+        model_path,
+        swarm_id,
+        steps=steps,
+        n_robots=3,
+        lease_s=1.0,
+        world_first=True,
+        with_agents=False,
+    )
     go_file = tmp_path / "go"
     # the same `swarm agent` command line, its imports done in advance (a restart then takes ~1 s)
     restart = agent_command(plan, 1, 1.0)
@@ -119,10 +131,12 @@ def test_sigkilled_agent_restarted_is_readmitted_within_two_steps(tmp_path, mode
         [restart[0], str(PRELOADED), str(go_file), "--", *restart[3:]],
         plan.log_dir / "agent_1b.log",
     )
-    procs.append(restarted)
+    world, agents = procs[0], []
     try:
-        world_log = plan.log_dir / "world.log"
         wait_for_text(plan.log_dir / "agent_1b.log", "PRELOADED", 120, [restarted])
+        agents = start_agents(plan, 3, 1.0)
+        procs = [world, *agents, restarted]
+        world_log = plan.log_dir / "world.log"
         wait_for_text(world_log, f"step {kill_at}: 3/3 estimates", 120, procs[:1])
         os.kill(procs[2].pid, signal.SIGKILL)  # agent 1
         procs[2].wait(timeout=10)
@@ -132,7 +146,7 @@ def test_sigkilled_agent_restarted_is_readmitted_within_two_steps(tmp_path, mode
         for agent in procs[1:]:  # they stop on the world's stop message, a moment after it
             agent.wait(timeout=30)
     finally:
-        codes = stop_processes(procs)
+        codes = stop_processes([world, *agents, restarted])
     assert codes[2] == -signal.SIGKILL and codes[1] == codes[3] == codes[4] == 0, codes
     assert_no_orphans(swarm_id)
     assert_sessions_closed(plan.log_dir, ["world", "agent_0", "agent_2", "agent_1b"])
