@@ -48,7 +48,8 @@ def city():
 def model_path(tmp_path_factory) -> Path:
     """An untrained classifier checkpoint (right shapes, no learning) for agent processes, read
     only: made once per suite run, by the first xdist worker that asks (under a lock, in the
-    workers' common temporary directory), so the others never import torch for it."""
+    workers' common temporary directory); the others load it (a worker's first ONNX export
+    costs seconds)."""
     shared = tmp_path_factory.getbasetemp()
     if os.environ.get("PYTEST_XDIST_WORKER"):
         shared = shared.parent  # the base directory every worker's temporary directory is in
