@@ -30,10 +30,10 @@ app.add_typer(
 )
 app.add_typer(cli_link.app, name="link", help="Inject link failures into a running swarm.")
 app.add_typer(cli_certs.app, name="certs", help="Certificates and access control (--secure DIR).")
-cli_build.register(app)
 cli_camera.register(app)
 cli_sim.register(app)
 cli_swarm.register(app)
+cli_build.register(app)  # last in --help: the install runs it, a user rarely does
 
 
 def main() -> None:
