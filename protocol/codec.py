@@ -112,7 +112,7 @@ def _without_skipped_records(
 ) -> object:
     """`wire` with the records whose key `skip` names left out (decode's `skip`); anything
     malformed is left in, for the checks to reject."""
-    if type(wire) is not dict:
+    if type(wire) is not dict or not _RECORD_KEYS[kind]:
         return wire
     kept = dict(wire)
     for name, key in _RECORD_KEYS[kind]:

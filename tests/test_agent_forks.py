@@ -23,6 +23,7 @@ from deploy.runtime.agent_forks import (
     AgentForkServer,
     ForkServerError,
 )
+from deploy.runtime.launcher import agent_command_line
 from deploy.runtime.processes import stop_processes
 from protocol.zenoh_config import free_tcp_port
 
@@ -42,7 +43,7 @@ def _waiting_agent(forks, tmp_path: Path, swarm_id: str):
     """An agent pointed at an endpoint where nobody listens: it waits for frames until stopped."""
     argv = ["--id", "0", "--connect", f"tcp/127.0.0.1:{free_tcp_port()}"]
     argv += ["--listen", f"tcp/127.0.0.1:{free_tcp_port()}", "--swarm-id", swarm_id]
-    title = " ".join([sys.executable, "-m", "deploy", "agent", *argv])
+    title = " ".join(agent_command_line(argv))
     proc = forks.start(argv, title, tmp_path / "agent_0.log")
     STARTED.append(proc)
     return proc, title

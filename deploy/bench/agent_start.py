@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 import tempfile
 import time
 from pathlib import Path
@@ -21,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from deploy.runtime.agent_forks import AgentForkServer
+from deploy.runtime.launcher import agent_command_line
 from deploy.runtime.processes import cpu_s, start_process, stop_processes
 from protocol.zenoh_config import free_tcp_port
 
@@ -59,7 +59,7 @@ def one_start(kind: str, n: int, work: Path, timeout_s: float = 120.0) -> dict:
     try:
         for i in range(n):
             args = _agent_args(i, f"bench-start-{kind}")
-            command = [sys.executable, "-m", "deploy", "agent", *args]
+            command = agent_command_line(args)
             if server is None:
                 procs.append(start_process(command, logs[i]))
             else:

@@ -7,7 +7,7 @@ from typing import Annotated
 import typer
 
 from deploy.cli.common import fail as _fail
-from deploy.runtime.kernel_builds import BUILD_NAMES, BuildResult, build_kernels
+from deploy.runtime.kernel_builds import BUILD_NAMES, BuildResult, build_kernels, unknown_builds
 
 
 def build(
@@ -30,7 +30,7 @@ def build(
     several at once. Each is otherwise built by the first run or test that needs it (15-25 s of
     CPU each); a build that is already there only loads."""
     names = tuple(only) if only else BUILD_NAMES
-    unknown = [name for name in names if name not in BUILD_NAMES]
+    unknown = unknown_builds(names)
     if unknown:
         raise _fail(
             f"--only {unknown[0]}: not a kernel build; expected one of {', '.join(BUILD_NAMES)}"

@@ -77,6 +77,11 @@ class BuildResult:
     error: str | None  # the child's last line of output when it failed
 
 
+def unknown_builds(names: tuple[str, ...]) -> list[str]:
+    """The names in ``names`` that are no build of BUILDS, in their order."""
+    return [name for name in dict.fromkeys(names) if name not in BUILD_NAMES]
+
+
 def build_kernels(
     names: tuple[str, ...] = BUILD_NAMES,
     jobs: int | None = None,
@@ -84,9 +89,11 @@ def build_kernels(
 ) -> list[BuildResult]:
     """Run the builds ``names`` (a ValueError names an unknown one), ``jobs`` child processes at a
     time (default: one per core); ``said`` hears of each as it ends. Results in BUILDS order."""
-    unknown = sorted(set(names) - set(BUILD_NAMES))
+    unknown = unknown_builds(names)
     if unknown:
-        raise ValueError(f"unknown kernel build(s) {unknown}; expected some of {list(BUILD_NAMES)}")
+        raise ValueError(
+            f"unknown kernel build(s) {sorted(unknown)}; expected some of {list(BUILD_NAMES)}"
+        )
     jobs = max(1, jobs or os.cpu_count() or 1)
     chosen = [build for build in BUILDS if build.name in names]
 

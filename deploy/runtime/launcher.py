@@ -213,7 +213,13 @@ def write_fault_zenoh_config(plan: LaunchPlan) -> None:
 
 def agent_command(plan: LaunchPlan, robot_id: int, lease_s: float | None) -> list[str]:
     """The command line of robot ``robot_id``'s agent process."""
-    return [sys.executable, "-m", "deploy", "agent", *agent_args(plan, robot_id, lease_s)]
+    return agent_command_line(agent_args(plan, robot_id, lease_s))
+
+
+def agent_command_line(args: list[str]) -> list[str]:
+    """``python -m deploy agent ARGS`` with this interpreter: how an agent process is started (and
+    what a forked one shows as its title)."""
+    return [sys.executable, "-m", "deploy", "agent", *args]
 
 
 def agent_args(plan: LaunchPlan, robot_id: int, lease_s: float | None) -> list[str]:
@@ -249,7 +255,7 @@ def start_agent(
     """Robot ``robot_id``'s agent, forked by ``forks`` (log: logs/agent_<i>.log); the same
     process as ``agent_command``'s, whose command line it shows."""
     args = agent_args(plan, robot_id, lease_s)
-    title = " ".join(agent_command(plan, robot_id, lease_s))
+    title = " ".join(agent_command_line(args))
     return forks.start(args, title, plan.log_dir / f"agent_{robot_id}.log")
 
 
