@@ -60,7 +60,10 @@ if [[ $what == eval || $what == all ]]; then
 fi
 
 if [[ $what == big || $what == all ]]; then
+  # the untrained CNNs have no fusion calibration in their cards: the config's exponents instead
+  printf '[agent.fusion]\ncalibration = "off"\n' > runs/real-maps/calibration-off.toml
   nice -n 10 swarm experiment --map runs/kotka-full.json,runs/synth5km-map.json \
     --model runs/kotka-full-cnn.pt,runs/synth5km-cnn.pt --seeds 3190 --steps $BIG_STEPS \
-    --fusion single,nbc,wnbc,coop,oracle --jobs $JOBS --out runs/real-maps/big
+    --fusion single,nbc,wnbc,coop,oracle --config runs/real-maps/calibration-off.toml \
+    --jobs $JOBS --out runs/real-maps/big
 fi
