@@ -20,6 +20,8 @@ from world.geojson_import import (
     DROP_SLIVER_WIDTH,
     choose_landmarks,
     import_geojson_with_report,
+    landmark_coverage,
+    route_m_per_run,
 )
 from world.map_file import city_from_document, city_to_document, load_map, save_map
 from world.textures import occluder_appearance
@@ -332,6 +334,27 @@ def test_district_route_of_a_big_map_stays_in_free_space(tmp_path):
         assert report.route_length_m > 300.0 and city.n_landmarks == 8
 
 
+def test_landmark_coverage_of_a_square_route():
+    """A 100 m square loop (400 m) and the camera's 40 m range: a landmark off one corner covers
+    the 34.7 m of each side next to it (sqrt(40^2 - 5^2) - 5), a landmark far away nothing, one
+    in the middle all of it."""
+    route = np.array(rect(0.0, 0.0, 100.0, 100.0), float)
+    corner = np.array(rect(-10.0, -10.0, -5.0, -5.0), float)
+    far = np.array(rect(300.0, 300.0, 310.0, 310.0), float)
+    middle = np.array(rect(25.0, 25.0, 75.0, 75.0), float)
+    seen_m = 2.0 * (math.sqrt(40.0**2 - 5.0**2) - 5.0)
+    n_near, gap_m = landmark_coverage([corner, far, middle], [0, 1], route)
+    assert n_near == 1 and gap_m == pytest.approx(400.0 - seen_m, abs=4.0)
+    assert landmark_coverage([corner, far, middle], [1], route) == (0, pytest.approx(400.0))
+    assert landmark_coverage([corner, far, middle], [], route) == (0, pytest.approx(400.0))
+    assert landmark_coverage([corner, far, middle], [1, 2], route) == (
+        1,
+        pytest.approx(0.0, abs=1e-9),
+    )
+    # the default formation drives at 0.8 m/s in half of each period, 0.5 s steps
+    assert route_m_per_run(400) == pytest.approx(400 * 0.5 * 0.8 * 0.5)
+
+
 def test_bad_input_files_give_one_clear_error(tmp_path):
     from world.geojson_import import import_geojson
 
@@ -381,6 +404,18 @@ def test_cli_import_options_and_their_errors(tmp_path):
     )
     assert ok.exit_code == 0, ok.output
     assert "route district [m]" in ok.output and load_map(out).n_landmarks == 2
+    # both landmarks cover the route; one alone leaves more than a run's drive without any
+    assert load_map(out).metadata["import"]["route_gap_m"] < route_m_per_run(400)
+    assert "warning" not in ok.output
+    one = runner.invoke(
+        app,
+        [
+            *("map", "import", extract, "--out", str(out), "--landmark-ids", "Ateneum"),
+            *("--area=-120,-180,160,220", "--clearance-m", "6"),
+        ],
+    )
+    assert one.exit_code == 0 and load_map(out).metadata["import"]["route_gap_m"] > 300.0
+    assert "warning: the route has 3" in one.output and "--route-length-m" in one.output
     for args, fragment in (
         (["--area", "1,2,3"], "expected xmin,ymin,xmax,ymax"),
         (["--landmarks", "2", "--landmark-ids", "x"], "not both"),

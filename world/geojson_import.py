@@ -50,6 +50,7 @@ import pymap3d
 import shapely
 
 from world.city_map import Appearance, Building, CityMap, MapError
+from world.config import CameraConfig, WorldConfig
 from world.map_validation import MIN_AREA_M2, fail, read_json, validate_city
 from world.route_planner import plan_route
 from world.textures import occluder_appearance
@@ -84,6 +85,8 @@ class ImportReport:
     landmarks: list = field(default_factory=list)  # names, in class order
     route_area_m: tuple = ()  # (xmin, ymin, xmax, ymax) of the route district
     route_length_m: float = 0.0
+    landmarks_near_route: int = 0  # landmarks within the camera's range of the route
+    route_gap_m: float = 0.0  # longest stretch of route with no landmark within that range
 
     # Backward-compatible counters of the first importer.
     @property
@@ -107,6 +110,7 @@ class ImportReport:
         out["extent_m"] = [round(v, 1) for v in self.extent_m]
         out["route_area_m"] = [round(v, 1) for v in self.route_area_m]
         out["route_length_m"] = round(self.route_length_m, 1)
+        out["route_gap_m"] = round(self.route_gap_m, 1)
         return out
 
     def table(self) -> str:
@@ -126,6 +130,8 @@ class ImportReport:
             ("route district [m]", ", ".join(f"{v:.0f}" for v in self.route_area_m)),
             ("route length [m]", f"{self.route_length_m:.0f}"),
             ("landmarks", self.n_landmarks),
+            (f"  within {CameraConfig().range_m:g} m of the route", self.landmarks_near_route),
+            ("  longest stretch of route with none in range [m]", f"{self.route_gap_m:.0f}"),
         ]
         width = max(len(name) for name, _ in rows)
         lines = [f"{name:<{width}}  {value}" for name, value in rows]
@@ -458,6 +464,47 @@ def choose_landmarks(
     return sorted(chosen)
 
 
+def landmark_coverage(
+    footprints: list[np.ndarray], chosen: list[int], route: np.ndarray, step_m: float = 2.0
+) -> tuple[int, float]:
+    """How the chosen landmarks cover the closed route: how many come within the camera's range
+    of it, and the longest stretch of route [m] along which none is within that range (a robot
+    driving only that stretch has nothing to identify; the whole loop if no landmark is near)."""
+    loop = np.vstack([route, route[:1]])
+    legs = np.diff(loop, axis=0)
+    leg_m = np.hypot(*legs.T)
+    total_m = float(leg_m.sum())
+    if not chosen or total_m == 0.0:
+        return 0, total_m
+    # points every <= step_m along the loop (each leg split evenly, its end left to the next leg)
+    counts = np.maximum(np.ceil(leg_m / step_m).astype(int), 1)
+    fractions = [np.arange(c) / c for c in counts]
+    points = np.concatenate([loop[i] + legs[i] * f[:, None] for i, f in enumerate(fractions)])
+    arc_m = np.concatenate(
+        [np.cumsum(leg_m)[i] - leg_m[i] * (1.0 - f) for i, f in enumerate(fractions)]
+    )
+    polygons = _polygons([footprints[k] for k in chosen])
+    near = shapely.distance(polygons[None, :], shapely.points(points)[:, None]) <= (
+        CameraConfig().range_m
+    )  # (points, landmarks)
+    n_near = int(np.sum(near.any(axis=0)))
+    seen_m = arc_m[near.any(axis=1)]
+    if len(seen_m) == 0:
+        return n_near, total_m
+    # longest stretch between consecutive points with a landmark in range (round the loop), less
+    # the sampling step: 0 when every point has one
+    between_m = np.diff(np.append(seen_m, seen_m[0] + total_m))
+    return n_near, float(max(between_m.max() - step_m, 0.0))
+
+
+def route_m_per_run(steps: int) -> float:
+    """Route a run of `steps` world steps drives with the default formation: the formation
+    centre's cruise speed in the drive phases only (it stops in the look phases)."""
+    world = WorldConfig()
+    formation = world.formation
+    return steps * world.time_step_s * formation.speed_mps * (1.0 - formation.look_fraction)
+
+
 # ---- import ----------------------------------------------------------------------------------
 def city_from_geojson(data: object, source: str, **options) -> CityMap:
     return city_and_report_from_geojson(data, source, **options)[0]
@@ -705,6 +752,7 @@ def city_and_report_from_geojson(
         raise fail(source, f"route planning failed: {exc}") from None
     report.route_area_m = tuple(float(v) for v in district)
     report.route_length_m = float(np.sum(np.hypot(*(np.roll(route, -1, axis=0) - route).T)))
+    report.landmarks_near_route, report.route_gap_m = landmark_coverage(footprints, chosen, route)
     city = CityMap(
         name=name or Path(source).stem,
         buildings=buildings,

@@ -130,7 +130,8 @@ def import_(
     stored in the map file's metadata.
     """
     # lazy import: loads cv2, shapely only when this command runs (swarm start-up time)
-    from world.geojson_import import import_geojson_with_report
+    from deploy.config import RunConfig
+    from world.geojson_import import import_geojson_with_report, route_m_per_run
 
     if (origin_lon is None) != (origin_lat is None):
         raise _fail("give both --origin-lon and --origin-lat, or neither")
@@ -158,6 +159,16 @@ def import_(
     except MapError as exc:
         raise _fail(str(exc)) from None
     typer.echo(report.table())
+    steps = RunConfig().steps
+    per_run_m = route_m_per_run(steps)
+    if report.route_gap_m > per_run_m:
+        typer.echo(
+            f"warning: the route has {report.route_gap_m:.0f} m with no landmark within the "
+            f"camera's range, and a {steps}-step run drives ~{per_run_m:.0f} m of it: a robot that "
+            "starts there passes none and cannot localize from a global start; choose a smaller "
+            "district (--route-length-m, --area) or more --landmarks (docs/real-maps.md)",
+            err=True,
+        )
     typer.echo(
         f"imported {city.n_landmarks} landmarks and {len(city.buildings)} buildings from "
         f"{geojson} -> "
