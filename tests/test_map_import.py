@@ -421,6 +421,7 @@ def test_cli_import_options_and_their_errors(tmp_path):
         (["--landmarks", "2", "--landmark-ids", "x"], "not both"),
         (["--area=0,0,1,1", "--route-length-m", "500"], "not both"),
         (["--crop=5000,5000,6000,6000"], "no building has its centroid"),
+        (["--route-length-m", "100000"], "--route-length-m 100000 asks for a district of side"),
     ):
         bad = runner.invoke(
             app, ["map", "import", extract, "--out", str(tmp_path / "x.json"), *args]

@@ -532,6 +532,14 @@ def _district(centroids: np.ndarray, bounds: tuple, area, route_length_m, source
     side = AUTO_DISTRICT_M if route_length_m is None else float(route_length_m) / 4.0
     if not (math.isfinite(side) and side > 0):
         raise fail(source, f"--route-length-m must be a positive number, got {route_length_m!r}")
+    width, height = xmax - xmin, ymax - ymin
+    if route_length_m is not None and side > max(width, height):
+        raise fail(
+            source,
+            f"--route-length-m {route_length_m:g} asks for a district of side {side:.0f} m "
+            f"(L / 4), wider than the whole map ({width:.0f} x {height:.0f} m): at most "
+            f"{4.0 * max(width, height):.0f}, or leave it out for a route over the whole map",
+        )
     cx, cy = np.median(centroids, axis=0)
     half = side / 2.0
     cx = min(max(cx, xmin + half), xmax - half) if xmax - xmin > side else 0.5 * (xmin + xmax)
