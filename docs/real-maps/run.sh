@@ -19,10 +19,14 @@ MODELS=runs/helsinki-cnn.pt,runs/kotka-cnn.pt
 mkdir -p runs/real-maps
 
 if [[ $what == maps || $what == all ]]; then
+  # the robots' district (--route-length-m L: a square of side L/4 at the buildings' median, the
+  # landmarks chosen in it, the route through them): small enough that every stretch a 400-step
+  # run drives has a landmark in range (`swarm map import` warns when one has none); the
+  # particles' search space is still the whole crop
   swarm map import tests/fixtures/osm/helsinki_centre.geojson --out runs/helsinki-map.json \
-    --landmarks 24 --crop=-300,-650,400,50 --clearance-m 5
+    --landmarks 24 --crop=-300,-650,400,50 --clearance-m 5 --route-length-m 1200
   swarm map import tests/fixtures/osm/kotka_district.geojson --out runs/kotka-map.json \
-    --landmarks 24 --crop=-470,-80,230,620 --clearance-m 5
+    --landmarks 24 --crop=-470,-80,230,620 --clearance-m 5 --route-length-m 1000
   # the whole 1.0 x 2.1 km extract, no crop
   swarm map import tests/fixtures/osm/kotka_district.geojson --out runs/kotka-full.json --landmarks 24
   python -c "import json; from deploy.bench.map_import import synthetic_osm; \
