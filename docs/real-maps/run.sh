@@ -7,8 +7,9 @@
 #
 # Output: runs/real-maps/{global,pose}/results.md (both maps, single / coop / oracle, seeds
 # 3100-3109, 5 robots, 400 steps), runs/real-maps/big/results.md (every fusion mode to the end on
-# the 1 x 2 km full import and on a 10,000-building 5 km synthetic city). Long: about 2.5 min of
-# one core per 400-step run; --jobs 2 under nice on this 2-core machine.
+# the 1 x 2 km full import and on a 10,000-building 5 km synthetic city). Long: each model takes
+# about an hour of one core (dataset + train), a 400-step eval run 10-30 s (a cloud that never
+# converges, as on the big maps, up to 90 s); --jobs 2 under nice on this 2-core machine.
 set -euo pipefail
 what=${1:-all}
 JOBS=${JOBS:-2}
