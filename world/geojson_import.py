@@ -484,9 +484,9 @@ def landmark_coverage(
         [np.cumsum(leg_m)[i] - leg_m[i] * (1.0 - f) for i, f in enumerate(fractions)]
     )
     polygons = _polygons([footprints[k] for k in chosen])
-    near = shapely.distance(polygons[None, :], shapely.points(points)[:, None]) <= (
-        CameraConfig().range_m
-    )  # (points, landmarks)
+    range_m = CameraConfig().range_m
+    # (points, landmarks): the landmark is within the camera's range of the route point
+    near = shapely.distance(polygons[None, :], shapely.points(points)[:, None]) <= range_m
     n_near = int(np.sum(near.any(axis=0)))
     seen_m = arc_m[near.any(axis=1)]
     if len(seen_m) == 0:
