@@ -479,10 +479,9 @@ def landmark_coverage(
     # points every <= step_m along the loop (each leg split evenly, its end left to the next leg)
     counts = np.maximum(np.ceil(leg_m / step_m).astype(int), 1)
     fractions = [np.arange(c) / c for c in counts]
+    starts_m = np.cumsum(leg_m) - leg_m
     points = np.concatenate([loop[i] + legs[i] * f[:, None] for i, f in enumerate(fractions)])
-    arc_m = np.concatenate(
-        [np.cumsum(leg_m)[i] - leg_m[i] * (1.0 - f) for i, f in enumerate(fractions)]
-    )
+    arc_m = np.concatenate([starts_m[i] + leg_m[i] * f for i, f in enumerate(fractions)])
     polygons = _polygons([footprints[k] for k in chosen])
     range_m = CameraConfig().range_m
     # (points, landmarks): the landmark is within the camera's range of the route point
@@ -542,8 +541,8 @@ def _district(centroids: np.ndarray, bounds: tuple, area, route_length_m, source
         )
     cx, cy = np.median(centroids, axis=0)
     half = side / 2.0
-    cx = min(max(cx, xmin + half), xmax - half) if xmax - xmin > side else 0.5 * (xmin + xmax)
-    cy = min(max(cy, ymin + half), ymax - half) if ymax - ymin > side else 0.5 * (ymin + ymax)
+    cx = min(max(cx, xmin + half), xmax - half) if width > side else 0.5 * (xmin + xmax)
+    cy = min(max(cy, ymin + half), ymax - half) if height > side else 0.5 * (ymin + ymax)
     return (max(xmin, cx - half), max(ymin, cy - half), min(xmax, cx + half), min(ymax, cy + half))
 
 
