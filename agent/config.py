@@ -131,6 +131,14 @@ class MeasurementConfig:
     # agent/classifier/calibration.py) corrects the vector first, an error if the card has none
     # (what `paper.*`, trained on facade images, was measured with)
     view_calibration: Literal["card", "off"] = "off"
+    # the CNN's sensor model at landmark corners: a particle whose axis sees no landmark while a ray
+    # near_miss_deg to either side hits landmark L expects L with near_miss_weight, "none" with the
+    # rest (0 deg: the axis alone, eqs 18-19 as printed). The shipped CNN reads such views as L 68 %
+    # of the time, as "none" 25 % (default city, line, tuning seeds 4-7); (2.5 deg, 0.9) is the NLL
+    # fit of the mixture on the three formations' seeds 4-7 (docs/estimation.md section 8c).
+    # Fusion mode "oracle" (true labels: the axis rule exactly) uses the axis alone
+    near_miss_deg: float = 2.5
+    near_miss_weight: float = 0.9
     # the measured yaw also weights the particles (von Mises). The paper uses it in the WNBC only
     # (False); on by default since issue 8: with the yaw known to a few degrees a misread landmark
     # can no longer pull the cloud onto a street seen from another heading (measured:
@@ -145,6 +153,8 @@ class MeasurementConfig:
         check_number(self, "likelihood_exponent", low=0.0, high=1.0, low_open=True)
         check_number(self, "likelihood_floor", low=0.0, high=1.0, high_open=True)
         check_number(self, "outside_free_space_log_likelihood")
+        check_number(self, "near_miss_deg", low=0.0, high=30.0)
+        check_number(self, "near_miss_weight", low=0.0, high=1.0)
         check_number(self, "magnetometer_yaw_std_rad", low=0.0, low_open=True)
 
 

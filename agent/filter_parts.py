@@ -4,7 +4,8 @@ these methods fits; agent/particle_filter.py composes them, Stone Soup style).
   MotionModel       predict(particles, v, eta, dt, rng): the time update, eq (17)
   MeasurementTerm   name, log_likelihood(particles, z): one factor p(z | x); the filter adds
                     the log-likelihoods of the terms whose measurement a step has
-  LandmarkModel     the landmark term (eqs 18-20) with the map queries the filter needs
+  LandmarkModel     the landmark term (eqs 18-20) with the map queries the filter needs;
+                    View: what a particle sees
   YawProposal       a term whose density also draws yaws (a start without a stated yaw,
                     injected and reset poses)
   GatedResampler    needs_resampling(log_weights), resample(...): ESSResampler
@@ -19,9 +20,19 @@ Particles are (N, 3) arrays (x [m], y [m], yaw [rad]), log-weights (N,).
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Protocol
+from typing import NamedTuple, Protocol
 
 import numpy as np
+
+
+class View(NamedTuple):
+    """What each of (N,) particles sees: `building` the expected landmark on the optical axis or
+    -1 (eqs 18-19), `free` in free space, `near` the landmark a ray near_miss_deg beside the axis
+    hits where the axis sees none, else -1."""
+
+    building: np.ndarray
+    free: np.ndarray
+    near: np.ndarray
 
 
 class MotionModel(Protocol):
@@ -52,15 +63,13 @@ class LandmarkModel(MeasurementTerm, Protocol):
     expected building per pose), the calibrated vector; ``last_view`` is the view of the particles
     of the last log_likelihood call (read by landmark-conditioned resetting)."""
 
-    last_view: tuple[np.ndarray, np.ndarray] | None
+    last_view: View | None
 
     def is_free(self, points: np.ndarray) -> np.ndarray: ...
 
-    def view(self, particles: np.ndarray) -> tuple[np.ndarray, np.ndarray]: ...
+    def view(self, particles: np.ndarray) -> View: ...
 
-    def log_likelihood_of_view(
-        self, view: tuple[np.ndarray, np.ndarray], probs: np.ndarray
-    ) -> np.ndarray: ...
+    def log_likelihood_of_view(self, view: View, probs: np.ndarray) -> np.ndarray: ...
 
     def calibrated_vector(self, probs: np.ndarray) -> np.ndarray: ...
 

@@ -86,8 +86,8 @@ class LandmarkConditionedInjector:
     ) -> np.ndarray:
         """Up to n (M, 3) poses from which `landmark` is first on the camera axis (module
         docstring). ``sample_yaw(m) -> (m,)`` draws yaws about the measured one (None: uniform);
-        ``view(poses) -> (class seen or -1, in free space)`` is the measurement model's ray
-        cast."""
+        ``view(poses)`` is the measurement model's ray cast (a View: ``building`` the class on
+        the axis or -1, ``free``)."""
         facades = self._facades[landmark]
         if n < 1 or not len(facades):
             return np.zeros((0, 3))
@@ -111,8 +111,8 @@ class LandmarkConditionedInjector:
             distance = rng.uniform(self.min_distance_m, self.camera_range_m, m)[:, None]
             xy = point - distance * np.column_stack([np.cos(yaw), np.sin(yaw)])
             candidates = np.column_stack([xy, wrap_angle(yaw)])
-            seen, free = view(candidates)
-            good = candidates[(seen == landmark) & free]
+            seen = view(candidates)
+            good = candidates[(seen.building == landmark) & seen.free]
             kept.append(good[: n - total])
             total += len(kept[-1])
             if total >= n:

@@ -38,6 +38,7 @@ import numpy as np
 
 from agent.config import MeasurementConfig, RayCastConfig
 from agent.facade_index import make_facade_index
+from agent.filter_parts import View
 from agent.validation import check_probability_vector, check_yaw
 from world.city_map import CityMap
 from world.geometry import wrap_angle
@@ -80,7 +81,7 @@ class FacadeMeasurementModel:
         )
         # the view of the particles of the last log_likelihood call: the filter's
         # landmark-conditioned resetting reads it, so an update casts its rays once
-        self.last_view: tuple[np.ndarray, np.ndarray] | None = None
+        self.last_view: View | None = None
 
     def is_free(self, points: np.ndarray) -> np.ndarray:
         """(N,) bool: in the map bounds and outside every building."""
@@ -104,9 +105,7 @@ class FacadeMeasurementModel:
         self.last_view = self.view(particles)
         return self.log_likelihood_of_view(self.last_view, probs)
 
-    def log_likelihood_of_view(
-        self, view: tuple[np.ndarray, np.ndarray], probs: np.ndarray
-    ) -> np.ndarray:
+    def log_likelihood_of_view(self, view: View, probs: np.ndarray) -> np.ndarray:
         """log_likelihood for particles whose `view(particles)` is given (poses that do not move,
         such as the filter's reference poses, are cast once)."""
         m = self.city.n_landmarks
@@ -118,10 +117,18 @@ class FacadeMeasurementModel:
             log_mixed[m] if vector.size == m + 1 else math.log(self.config.no_building_likelihood)
         )
         table = np.append(log_mixed[:m], log_none)  # index -1 -> "none"
-        building, free = view
+        log_expected = table[view.building]
+        near = view.near >= 0
+        if near.any():
+            # a landmark just beside the axis: the CNN's mixture of that landmark and "none"
+            w = self.config.near_miss_weight
+            log_expected[near] = np.logaddexp(
+                math.log1p(-w) + log_none if w < 1.0 else -np.inf,
+                math.log(w) + log_mixed[view.near[near]] if w > 0.0 else -np.inf,
+            )
         # eq (20): w_k = w_{k-1} * p_l (tempered)
-        log_like = self.config.likelihood_exponent * table[building]
-        return np.where(free, log_like, self.config.outside_free_space_log_likelihood)
+        log_like = self.config.likelihood_exponent * log_expected
+        return np.where(view.free, log_like, self.config.outside_free_space_log_likelihood)
 
     def calibrated_vector(self, probs: np.ndarray) -> np.ndarray:
         """The fused vector as eq (20) uses it: checked, and weighted by the view calibration
@@ -139,14 +146,25 @@ class FacadeMeasurementModel:
         weighted = vector * self.class_weights
         return weighted / weighted.sum()
 
-    def view(self, particles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(expected building id or -1 (N,), in free space (N,) bool) in one pass over the
-        facades."""
+    def view(self, particles: np.ndarray) -> View:
+        """The particles' View: the axis in one pass over the facades, then the two rays
+        near_miss_deg beside it for the particles in free space whose axis sees no landmark."""
         particles = np.asarray(particles, dtype=np.float64)
         facade, front, inside = self.index.view(particles, self.config.camera_range_m)
         seen = front & (facade >= 0)
         building = np.where(seen, self.city.facade_landmark[np.maximum(facade, 0)], -1)
-        return building, self.city.in_bounds(particles[:, :2]) & ~inside
+        free = self.city.in_bounds(particles[:, :2]) & ~inside
+        near = np.full(len(particles), -1, dtype=np.int64)
+        if self.config.near_miss_deg > 0.0 and self.config.near_miss_weight > 0.0:
+            empty = np.flatnonzero(free & (building < 0))
+            if empty.size:
+                # +delta first: a landmark on both sides (rare) is the one to the left
+                for sign in (-1.0, 1.0):
+                    turned = particles[empty].copy()
+                    turned[:, 2] += sign * math.radians(self.config.near_miss_deg)
+                    hit = self.expected_building(turned)
+                    near[empty] = np.where(hit >= 0, hit, near[empty])
+        return View(building, free, near)
 
 
 class MagnetometerModel:

@@ -67,6 +67,7 @@ from agent.filter_parts import (
     MeasurementTerm,
     MotionModel,
     Roughener,
+    View,
     YawProposal,
 )
 from agent.injection import AugmentedMCLInjector
@@ -145,7 +146,9 @@ class ParticleFilter:
         self.particles = np.zeros((n, 3))
         self.log_weights = np.full(n, -np.log(n))
         self.reference_poses = np.zeros((0, 3))
-        self._reference_view = (np.zeros(0, dtype=np.int64), np.zeros(0, dtype=bool))
+        self._reference_view = View(
+            np.zeros(0, dtype=np.int64), np.zeros(0, dtype=bool), np.zeros(0, dtype=np.int64)
+        )
         self.stats = {"resampled": 0, "injected": 0, "landmark_injected": 0, "weight_resets": 0}
         self._reset_landmark: tuple[int, float] | None = None  # (landmark, fraction) of update()
         self.last_view_log_ratio = 0.0  # of the last update (see _view_log_ratio)
@@ -350,8 +353,7 @@ class ParticleFilter:
         landmark = injector.named_landmark(vector)
         if landmark is None:
             return None
-        building, free = view
-        mass = float(np.sum(np.exp(self.log_weights)[(building == landmark) & free]))
+        mass = float(np.sum(np.exp(self.log_weights)[(view.building == landmark) & view.free]))
         fraction = injector.fraction(mass)
         return (landmark, fraction) if fraction > 0 else None
 

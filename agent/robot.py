@@ -11,7 +11,7 @@ pipeline.skip_step(observation)            # instead, for a frame the robot is t
 from __future__ import annotations
 
 from collections import Counter
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -118,9 +118,16 @@ class RobotPipeline:
             if self.cooperative
             else ()
         )
+        filter_config = agent_config.filter
+        if fusion.mode == "oracle":
+            # true labels follow the axis rule exactly: the CNN's near-miss model does not apply
+            filter_config = replace(
+                filter_config,
+                measurement=replace(filter_config.measurement, near_miss_deg=0.0),
+            )
         self.filter = ParticleFilter.from_config(
             city,
-            agent_config.filter,
+            filter_config,
             rng,
             None if self.class_log_prior is None else -self.class_log_prior,
             extra_terms=range_terms,

@@ -109,7 +109,7 @@ def test_hand_cases_on_both_backends(backend, index, row_city):
             [60.0, 0.0, math.pi],  # off the map, still sees building 1 at 25 m
         ]
     )
-    building, free = model.view(particles)
+    building, free, _ = model.view(particles)
     assert list(building) == [0, -1, 0, 1, 1, -1, -1, 0, 0, 1]
     assert list(free) == [True, True, True, True, True, False, True, True, True, False]
 
@@ -131,7 +131,7 @@ def test_ahead_of_time_kernel_runs_without_numba_in_the_process():
         "from agent.measurement_model import FacadeMeasurementModel; "
         "from world.default_map import default_city; "
         "m = FacadeMeasurementModel(default_city(), MeasurementConfig()); "
-        "b, f = m.view(np.array([[0.0, 0.0, 0.3]])); "
+        "b, f, _ = m.view(np.array([[0.0, 0.0, 0.3]])); "
         "print(int(b[0]), bool(f[0]), 'numba' in sys.modules, 'llvmlite' in sys.modules)"
     )
     out = subprocess.run(

@@ -34,7 +34,7 @@ def test_drawn_poses_see_the_landmark_behind_the_occluder(row_city):
     poses = _poses(pf, 1, 300, 0.0)
     # most candidates fall behind building 0 (occluded) or off the map: up to 300, not always
     assert 150 <= len(poses) <= 300
-    seen, free = pf.measurement_model.view(poses)
+    seen, free, _ = pf.measurement_model.view(poses)
     assert np.all(seen == 1) and np.all(free)
     behind_row = (poses[:, 0] < 10.0) & (np.abs(poses[:, 1]) < 4.9)
     assert not behind_row.any()  # occluded by building 0: never drawn there
@@ -49,7 +49,7 @@ def test_facades_turned_away_are_never_chosen(row_city):
     the west."""
     pf = _filter(row_city)
     poses = _poses(pf, 0, 200, np.pi)
-    seen, _ = pf.measurement_model.view(poses)
+    seen = pf.measurement_model.view(poses).building
     assert np.all(seen == 0)
     assert not np.any(poses[:, 0] < 10.0)
 
@@ -89,7 +89,7 @@ def test_a_cloud_elsewhere_is_reset_towards_the_named_landmark(row_city):
     assert after == 500 and 0.15 * after < injected <= 0.4 * after
     # particles not merely roughened: the reset ones (and the few uniform augmented-MCL ones)
     moved = np.hypot(pf.particles[:, 0] + 15.0, pf.particles[:, 1] - 15.0) > 2.0
-    seen, _ = pf.measurement_model.view(pf.particles[moved])
+    seen = pf.measurement_model.view(pf.particles[moved]).building
     assert injected <= np.sum(seen == 1) <= moved.sum() <= injected + pf.stats["injected"]
 
 

@@ -221,7 +221,7 @@ def test_ray_hitting_a_non_landmark_first_is_none_for_camera_and_filter():
     )  # looks away -> none
     assert camera.labels(poses).tolist() == [NONE_LABEL, 0, NONE_LABEL]
     model = FacadeMeasurementModel(city, MeasurementConfig(camera_range_m=40.0))
-    building, free = model.view(poses)
+    building, free, _ = model.view(poses)
     assert building.tolist() == [-1, 0, -1] and free.all()
     # Same geometry, both landmarks: the occluder is class 0, the far building class 1.
     both = _two_building_city(None)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import re
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -113,6 +114,38 @@ def test_log_likelihood_values(row_city):
     assert model.log_likelihood(particles[2:3], with_none)[0] == pytest.approx(math.log(mixed[2]))
     with pytest.raises(ValueError, match="length"):
         model.log_likelihood(particles, np.array([0.2, 0.2, 0.2, 0.4]))
+
+
+def test_near_miss_expects_the_landmark_beside_an_empty_axis(row_city):
+    """Building 0's top facade is y = 5 for x in [10, 20]: from (0, 5.5) facing east the axis passes
+    over it, the ray 2.5 deg to the right hits it at x = 11.5; from (0, 8) that ray reaches y = 5
+    only beyond the camera range."""
+    w, floor = 0.9, 0.1
+    config = MeasurementConfig(
+        likelihood_floor=floor, likelihood_exponent=1.0, near_miss_deg=2.5, near_miss_weight=w
+    )
+    model = FacadeMeasurementModel(row_city, config)
+    particles = np.array([[0.0, 5.5, 0.0], [0.0, 8.0, 0.0], [0.0, 0.0, 0.0], [15.0, 0.0, 0.0]])
+    view = model.view(particles)
+    assert list(view.building) == [-1, -1, 0, -1]
+    assert list(view.near) == [0, -1, -1, -1]  # only a free particle whose axis sees none
+    probs = np.array([0.7, 0.1, 0.2])
+    mixed = (1 - floor) * probs + floor / 3
+    expected = [
+        math.log((1 - w) * mixed[2] + w * mixed[0]),
+        math.log(mixed[2]),
+        math.log(mixed[0]),
+        -30.0,
+    ]
+    assert model.log_likelihood(particles, probs) == pytest.approx(expected)
+    # weight 1: the landmark alone; 0 deg: the axis alone (eqs 18-19 as printed)
+    whole = FacadeMeasurementModel(row_city, replace(config, near_miss_weight=1.0))
+    assert whole.log_likelihood(particles[:1], probs)[0] == pytest.approx(math.log(mixed[0]))
+    axis = FacadeMeasurementModel(row_city, replace(config, near_miss_deg=0.0))
+    assert list(axis.view(particles).near) == [-1, -1, -1, -1]
+    assert axis.log_likelihood(particles[:1], probs)[0] == pytest.approx(math.log(mixed[2]))
+    with pytest.raises(ValueError, match="near_miss_weight"):
+        MeasurementConfig(near_miss_weight=1.5)
 
 
 @pytest.mark.parametrize("n_buildings, cell_m", [(17, 10.0), (60, 7.0), (200, 25.0)])
@@ -293,7 +326,7 @@ def test_expected_building_matches_camera_label_and_free_space_on_default_city()
             rng.uniform(-math.pi, math.pi, 6000),
         ]
     )
-    building, free = model.view(poses)
+    building, free, _ = model.view(poses)
     assert np.array_equal(free, city.is_free(poses[:, :2]))
     labels = CameraRenderer(city, CameraConfig()).labels(poses[free])
     assert np.array_equal(building[free], labels)
