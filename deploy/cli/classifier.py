@@ -597,6 +597,87 @@ def calibrate_fusion(
     )
 
 
+@app.command("calibrate-near-miss")
+def calibrate_near_miss(
+    model: Annotated[
+        Path | None,
+        typer.Option(
+            exists=True, dir_okay=False, help="Model weights (.pt) (default: the config's model)."
+        ),
+    ] = None,
+    seeds: Annotated[
+        str,
+        typer.Option(help="Simulated runs to fit on (seeds < 1000: tuning seeds)."),
+    ] = "4-7",
+    formation: FormationsOption = "line,spread,split",
+    steps: RunStepsOption = 400,
+    config_file: RunConfigOption = None,
+    map_path: MapOption = None,
+    as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
+) -> None:
+    """Fit the filter's near-miss sensor model (agent.filter.measurement.near_miss_deg and
+    near_miss_weight: how the CNN reads an empty axis with a landmark just beside it) by the mean
+    log-likelihood of the vector entering the filter over the robots' own views of simulated runs,
+    and print the values to set in the run config."""
+    from deploy.config import ConfigError, load_config
+    from deploy.run_setup import load_city, load_classifier
+    from deploy.sim.fusion_replay import capture
+    from deploy.sim.view_report import fit_near_miss, near_miss_offsets_rad
+
+    need_file(config_file, "config file")
+    seed_list = _tuning_seeds(seeds, "--seeds")
+    formations = _formations(formation)
+    try:
+        base = load_config(config_file).replace(steps=steps)
+        if model is not None:
+            base = base.replace(model_path=str(model))
+        if map_path is not None:
+            base = base.replace(map_path=str(map_path))
+        measurement = base.agent.filter.measurement
+        classifier = load_classifier(base, load_city(base))  # checks the card against the config
+        if not classifier.has_none_class:
+            raise ValueError("the near-miss fit needs a model with the 'none' class")
+        card = measurement.view_calibration == "card"
+        calibration = classifier.view_calibration if card else None
+        from rich.progress import Progress
+
+        captures = []
+        with Progress(console=console, transient=True) as progress:
+            task = progress.add_task("capturing views", total=len(formations) * len(seed_list))
+            for name in formations:
+                for seed in seed_list:
+                    run = base.with_formation(name).replace(seed=seed)
+                    captures.append(capture(run, near_miss_offsets_rad()))
+                    progress.advance(task)
+        fit = fit_near_miss(captures, calibration, measurement.likelihood_floor)
+    except (ConfigError, ValueError) as error:
+        raise fail(str(error)) from None
+    if as_json:
+        typer.echo(json.dumps({"seeds": seeds, "steps": steps, **fit}))
+        return
+    table = Table(title=f"near-miss fit: {fit['n_views']} robot views (mean log p~ per view)")
+    for column in ("deg", "share of empty", "read as it", "read as none", "best weight", "gain"):
+        table.add_column(column, justify="right")
+    for deg in sorted({row[0] for row in fit["table"]}):
+        rows = [row for row in fit["table"] if row[0] == deg]
+        top = max(rows, key=lambda row: row[2])
+        table.add_row(
+            f"{deg:g}",
+            f"{top[3]:.3f}",
+            f"{top[4]:.3f}",
+            f"{top[5]:.3f}",
+            f"{top[1]:g}",
+            f"{top[2] - fit['mean_log_p_axis']:+.4f}",
+        )
+    console.print(table)
+    console.print(
+        f"best: near_miss_deg = {fit['near_miss_deg']:g}, near_miss_weight = "
+        f"{fit['near_miss_weight']:g} (mean log p~ {fit['mean_log_p']:.4f}, the axis alone "
+        f"{fit['mean_log_p_axis']:.4f}); set them under [agent.filter.measurement] in the run "
+        f"config (now {measurement.near_miss_deg:g} / {measurement.near_miss_weight:g})"
+    )
+
+
 def _fit_fusion_record(
     model: Path,
     seeds: str,
@@ -725,6 +806,8 @@ def evaluate(
 
 _VIEW_ROW_NAMES = {
     "empty_read_as_landmark": "empty views read as a landmark",
+    "empty_read_as_landmark_beyond_near_miss": "empty views, no near miss, read as a landmark",
+    "near_miss_read_as_landmark": "near misses read as the landmark beside",
     "landmark_right": "landmark views right",
     "landmark_read_as_none": "landmark views read as none",
     "near_edge_right": "near a facade edge, right",
@@ -778,7 +861,8 @@ def _evaluate_views(
     for name, cell in report.items():
         table = Table(
             title=f"{name}: {cell['n_views']} robot views ({cell['empty_share']:.0%} empty, "
-            f"{cell['near_edge_share']:.0%} within +-{EDGE_WINDOW_DEG:g} deg of a label change)"
+            f"{cell['near_edge_share']:.0%} within +-{EDGE_WINDOW_DEG:g} deg of a label change, "
+            f"{cell['near_miss_share_of_empty']:.0%} of the empty ones near misses)"
         )
         table.add_column("vector entering the filter")
         table.add_column("single", justify="right")

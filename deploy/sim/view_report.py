@@ -6,7 +6,9 @@ estimates), then per robot-step the vector that enters the particle filter, for 
 ("single": its own calibrated vector) and with its neighbours ("fused": the run config's fusion,
 `agent.fusion.fuse` as the robots call it, hop distances from the communication graph). Views:
 "empty" (no landmark on the axis within the camera range: the "none" class), "landmark", and
-"near an edge" (the axis label changes within +-EDGE_WINDOW_DEG of the axis).
+"near an edge" (the axis label changes within +-EDGE_WINDOW_DEG of the axis), and "near misses"
+(an empty axis with a landmark near_miss_deg beside it: the filter expects that landmark there with
+near_miss_weight, agent/measurement_model.py).
 
 Printed by `swarm classifier eval --seeds ...` (one table per formation and over all), or as JSON.
 """
@@ -28,6 +30,8 @@ EDGE_WINDOW_DEG = 10.0
 _EDGE_PROBES_DEG = (-10.0, -7.5, -5.0, -2.5, 2.5, 5.0, 7.5, 10.0)
 ROWS = (
     "empty_read_as_landmark",
+    "empty_read_as_landmark_beyond_near_miss",
+    "near_miss_read_as_landmark",
     "landmark_right",
     "landmark_read_as_none",
     "near_edge_right",
@@ -69,18 +73,23 @@ def entering_vectors(data: dict, fusion: FusionConfig, calibration) -> dict:
     return {"single": own, "fused": fused, "heard": heard}
 
 
-def view_metrics(vectors: np.ndarray, labels: np.ndarray, edge: np.ndarray) -> dict:
+def view_metrics(
+    vectors: np.ndarray, labels: np.ndarray, edge: np.ndarray, near: np.ndarray
+) -> dict:
     """The rows of ROWS for (N, C) vectors with the none class last, (N,) class labels (none =
-    C - 1) and (N,) near-an-edge flags."""
+    C - 1), (N,) near-an-edge flags and (N,) near-miss landmarks (-1: none, near_miss_landmark)."""
     none = vectors.shape[1] - 1
     read = vectors.argmax(axis=1)
     empty = labels == none
+    miss = near >= 0
 
     def share(mask: np.ndarray, hits: np.ndarray) -> float | None:
         return float(np.mean(hits[mask])) if mask.any() else None
 
     return {
         "empty_read_as_landmark": share(empty, read != none),
+        "empty_read_as_landmark_beyond_near_miss": share(empty & ~miss, read != none),
+        "near_miss_read_as_landmark": share(miss, read == near),
         "landmark_right": share(~empty, read == labels),
         "landmark_read_as_none": share(~empty, read == none),
         "near_edge_right": share(edge, read == labels),
@@ -101,22 +110,30 @@ def view_report(base: RunConfig, formations: list[str], seeds: list[int], calibr
         fusion.mode == "coop" and fusion.coop_vectors == "single"
     ):
         fusion = dataclasses.replace(fusion, mode="wnbc")
-    offsets = np.radians(np.asarray(_EDGE_PROBES_DEG))
+    near_deg = base.agent.filter.measurement.near_miss_deg
+    probes = len(_EDGE_PROBES_DEG)
+    offsets = np.radians(np.asarray([*_EDGE_PROBES_DEG, -near_deg, near_deg]))
+    keys = ("single", "fused", "labels", "edge", "near")
     collected: dict[str, dict[str, list]] = {}
     for name in formations:
-        parts = collected.setdefault(name, {"single": [], "fused": [], "labels": [], "edge": []})
+        parts = collected.setdefault(name, {key: [] for key in keys})
         for seed in seeds:
             data = capture(base.with_formation(name).replace(seed=seed), offsets)
             vectors = entering_vectors(data, fusion, calibration)
             c = vectors["single"].shape[-1]
             labels = np.where(data["labels"] < 0, c - 1, data["labels"]).reshape(-1)
-            edge = np.any(data["ray_labels"] != data["labels"][..., None], axis=-1).reshape(-1)
+            rays = data["ray_labels"]
+            edge = np.any(rays[..., :probes] != data["labels"][..., None], axis=-1).reshape(-1)
+            near = near_miss_landmark(data["labels"], rays[..., probes], rays[..., probes + 1])
+            if near_deg <= 0.0:
+                near = np.full_like(near, -1)
             parts["single"].append(vectors["single"].reshape(-1, c))
             parts["fused"].append(vectors["fused"].reshape(-1, c))
             parts["labels"].append(labels)
             parts["edge"].append(edge)
+            parts["near"].append(near.reshape(-1))
     report = {}
-    merged: dict[str, list] = {"single": [], "fused": [], "labels": [], "edge": []}
+    merged: dict[str, list] = {key: [] for key in keys}
     for name, parts in collected.items():
         arrays = {key: np.concatenate(value) for key, value in parts.items()}
         for key in merged:
@@ -128,14 +145,16 @@ def view_report(base: RunConfig, formations: list[str], seeds: list[int], calibr
 
 
 def _table(arrays: dict) -> dict:
-    labels, edge = arrays["labels"], arrays["edge"]
+    labels, edge, near = arrays["labels"], arrays["edge"], arrays["near"]
     none = arrays["single"].shape[1] - 1
+    empty = labels == none
     return {
         "n_views": int(len(labels)),
-        "empty_share": float(np.mean(labels == none)),
+        "empty_share": float(np.mean(empty)),
         "near_edge_share": float(np.mean(edge)),
-        "single": view_metrics(arrays["single"], labels, edge),
-        "fused": view_metrics(arrays["fused"], labels, edge),
+        "near_miss_share_of_empty": float(np.mean(near[empty] >= 0)) if empty.any() else 0.0,
+        "single": view_metrics(arrays["single"], labels, edge, near),
+        "fused": view_metrics(arrays["fused"], labels, edge, near),
     }
 
 
@@ -186,6 +205,84 @@ def fit_fusion(captures: list[dict], fusion: FusionConfig, calibration) -> dict:
         "fused_exponent": best[1],
         "nll": best[2],
         "nll_single": nll(single),
+        "n_views": int(len(labels)),
+        "table": table,
+    }
+
+
+NEAR_MISS_DEGREES = (1.0, 1.5, 2.0, 2.5, 3.0, 4.0, 5.0)
+NEAR_MISS_WEIGHTS = (0.3, 0.5, 0.6, 0.7, 0.8, 0.9, 0.95)
+
+
+def near_miss_offsets_rad(degrees=NEAR_MISS_DEGREES) -> np.ndarray:
+    """(2 D,) ray offsets for `capture`: -deg and +deg for each of the D angles."""
+    return np.radians(np.concatenate([-np.asarray(degrees), np.asarray(degrees)]))
+
+
+def near_miss_landmark(labels: np.ndarray, minus: np.ndarray, plus: np.ndarray) -> np.ndarray:
+    """(N,) landmark a ray beside an empty axis sees (+deg first, as the filter's
+    FacadeMeasurementModel.view), -1 where the axis sees a landmark or neither ray does."""
+    near = np.where(plus >= 0, plus, minus)
+    return np.where(labels < 0, near, -1)
+
+
+def near_miss_log_likelihood(
+    vectors: np.ndarray, labels: np.ndarray, near: np.ndarray, weight: float, floor: float
+) -> np.ndarray:
+    """(N,) log p~ of the filter's expected measurement at the true pose (eq 20 untempered, the
+    floor mixed in): the axis label's, or on near misses log((1 - w) p~_none + w p~_near).
+    `labels`: class indices, none = C - 1; `near` from near_miss_landmark."""
+    c = vectors.shape[1]
+    mixed = (1.0 - floor) * vectors + floor / c
+    rows = np.arange(len(labels))
+    axis = mixed[rows, labels]
+    beside = mixed[rows, np.maximum(near, 0)]
+    return np.log(np.where(near >= 0, (1.0 - weight) * axis + weight * beside, axis))
+
+
+def fit_near_miss(captures: list[dict], calibration, floor: float) -> dict:
+    """The near-miss sensor model (agent.config.MeasurementConfig.near_miss_deg / _weight): the
+    (angle, weight) of the grids above maximising the mean log p~ of the vector entering the filter
+    over every view of captured runs (tuning seeds; `capture(..., near_miss_offsets_rad())`).
+    Returns {"near_miss_deg", "near_miss_weight", "mean_log_p", "mean_log_p_axis", "n_views",
+    "table": [[deg, weight, mean_log_p, near-miss share of the empty views, read as the landmark,
+    read as none], ...]}."""
+    d = len(NEAR_MISS_DEGREES)
+    vectors, labels, minus, plus = [], [], [], []
+    for data in captures:
+        probs = np.asarray(data["probs"], dtype=np.float64)
+        own = probs if calibration is None else calibration.posterior(probs)
+        c = own.shape[-1]
+        rays = np.asarray(data["ray_labels"])
+        if rays.shape[-1] != 2 * d:
+            raise ValueError(f"a near-miss fit needs captures with {2 * d} ray offsets")
+        vectors.append(own.reshape(-1, c))
+        labels.append(np.asarray(data["labels"]).reshape(-1))
+        minus.append(rays[..., :d].reshape(-1, d))
+        plus.append(rays[..., d:].reshape(-1, d))
+    vectors, axis_labels = np.concatenate(vectors), np.concatenate(labels)
+    minus, plus = np.concatenate(minus), np.concatenate(plus)
+    c = vectors.shape[1]
+    labels = np.where(axis_labels < 0, c - 1, axis_labels)
+    read = vectors.argmax(axis=1)
+    no_near = np.full(len(labels), -1)
+    axis_only = float(np.mean(near_miss_log_likelihood(vectors, labels, no_near, 0.0, floor)))
+    table = []
+    for j, deg in enumerate(NEAR_MISS_DEGREES):
+        near = near_miss_landmark(axis_labels, minus[:, j], plus[:, j])
+        miss = near >= 0
+        share = float(np.mean(miss[axis_labels < 0])) if np.any(axis_labels < 0) else 0.0
+        as_landmark = float(np.mean(read[miss] == near[miss])) if miss.any() else 0.0
+        as_none = float(np.mean(read[miss] == c - 1)) if miss.any() else 0.0
+        for weight in NEAR_MISS_WEIGHTS:
+            score = float(np.mean(near_miss_log_likelihood(vectors, labels, near, weight, floor)))
+            table.append([deg, weight, score, share, as_landmark, as_none])
+    best = max(table, key=lambda row: row[2])
+    return {
+        "near_miss_deg": best[0],
+        "near_miss_weight": best[1],
+        "mean_log_p": best[2],
+        "mean_log_p_axis": axis_only,
         "n_views": int(len(labels)),
         "table": table,
     }
