@@ -8,6 +8,12 @@ building's facade (`city.facade_landmark` -1) expects "none". Then
     log-likelihood = log p~_l            (eq 20, in log space)
     p~ = (1 - likelihood_floor) * p + likelihood_floor / C      (C = length of the fused vector)
 
+Near misses (beyond the paper, MeasurementConfig.near_miss_deg / near_miss_weight w): a particle in
+free space whose axis sees no landmark while a ray near_miss_deg to either side hits landmark L
+expects what the CNN reads there, L or "none": log((1 - w) p~_none + w p~_L). The CNN reads a
+landmark whose corner is just beside the image centre as that landmark (docs/estimation.md section
+8c); with the axis alone those views pull every robot's cloud the same way along its route.
+
 With the classifier's view calibration (MeasurementConfig.view_calibration = "card";
 agent/classifier/calibration.py) the fused vector is a posterior under the robots' own class shares
 pi, and p is first replaced by the likelihood (p / pi) / sum(p / pi) (`class_log_weights` = -log pi,
