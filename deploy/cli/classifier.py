@@ -49,6 +49,9 @@ FormationsOption = Annotated[
     str, typer.Option(help="Comma-separated formations: line, spread, split.")
 ]
 RunStepsOption = Annotated[int, typer.Option(min=1, help="Time steps per run.")]
+FitSeedsOption = Annotated[
+    str, typer.Option(help="Simulated runs to fit on (seeds < 1000: tuning seeds).")
+]
 RunConfigOption = Annotated[
     Path | None,
     typer.Option("--config", help="Base RunConfig TOML file (map, camera, robots, fusion)."),
@@ -505,7 +508,6 @@ def calibrate_views(
     (agent.filter.measurement.view_calibration = "card")."""
     from deploy.config import ConfigError, load_config
     from deploy.run_setup import load_city
-    from deploy.sim.fusion_replay import capture
     from world.config import FORMATION_PRESETS
 
     need_file(config_file, "config file")
@@ -535,17 +537,10 @@ def calibrate_views(
         )
         if map_path is not None:
             base = base.replace(map_path=str(map_path))
-        from rich.progress import Progress
-
         probs, labels = [], []
-        with Progress(console=console, transient=True) as progress:
-            task = progress.add_task("capturing views", total=len(formations) * len(seed_list))
-            for name in formations:
-                for seed in seed_list:
-                    data = capture(base.with_formation(name).replace(seed=seed))
-                    probs.append(data["probs"].reshape(-1, data["probs"].shape[-1]))
-                    labels.append(data["labels"].reshape(-1))
-                    progress.advance(task)
+        for data in _capture_runs(base, formations, seed_list):
+            probs.append(data["probs"].reshape(-1, data["probs"].shape[-1]))
+            labels.append(data["labels"].reshape(-1))
         classifier = LandmarkClassifier.load(model, load_city(base))
         record = view_calibration_record(
             np.concatenate(probs), np.concatenate(labels), classifier.class_names
@@ -573,10 +568,7 @@ def calibrate_fusion(
             exists=True, dir_okay=False, help="Model weights (.pt); its card (.json) is updated."
         ),
     ],
-    seeds: Annotated[
-        str,
-        typer.Option(help="Simulated runs to fit on (seeds < 1000: tuning seeds)."),
-    ] = "0-11",
+    seeds: FitSeedsOption = "0-11",
     formation: FormationsOption = "line,spread,split",
     steps: RunStepsOption = 400,
     config_file: RunConfigOption = None,
@@ -605,10 +597,7 @@ def calibrate_near_miss(
             exists=True, dir_okay=False, help="Model weights (.pt) (default: the config's model)."
         ),
     ] = None,
-    seeds: Annotated[
-        str,
-        typer.Option(help="Simulated runs to fit on (seeds < 1000: tuning seeds)."),
-    ] = "4-7",
+    seeds: FitSeedsOption = "4-7",
     formation: FormationsOption = "line,spread,split",
     steps: RunStepsOption = 400,
     config_file: RunConfigOption = None,
@@ -619,36 +608,22 @@ def calibrate_near_miss(
     near_miss_weight: how the CNN reads an empty axis with a landmark just beside it) by the mean
     log-likelihood of the vector entering the filter over the robots' own views of simulated runs,
     and print the values to set in the run config."""
-    from deploy.config import ConfigError, load_config
+    from deploy.config import ConfigError
     from deploy.run_setup import load_city, load_classifier
-    from deploy.sim.fusion_replay import capture
     from deploy.sim.view_report import fit_near_miss, near_miss_offsets_rad
 
     need_file(config_file, "config file")
     seed_list = _tuning_seeds(seeds, "--seeds")
     formations = _formations(formation)
     try:
-        base = load_config(config_file).replace(steps=steps)
-        if model is not None:
-            base = base.replace(model_path=str(model))
-        if map_path is not None:
-            base = base.replace(map_path=str(map_path))
+        base = _run_base(config_file, steps, model, map_path)
         measurement = base.agent.filter.measurement
         classifier = load_classifier(base, load_city(base))  # checks the card against the config
         if not classifier.has_none_class:
             raise ValueError("the near-miss fit needs a model with the 'none' class")
         card = measurement.view_calibration == "card"
         calibration = classifier.view_calibration if card else None
-        from rich.progress import Progress
-
-        captures = []
-        with Progress(console=console, transient=True) as progress:
-            task = progress.add_task("capturing views", total=len(formations) * len(seed_list))
-            for name in formations:
-                for seed in seed_list:
-                    run = base.with_formation(name).replace(seed=seed)
-                    captures.append(capture(run, near_miss_offsets_rad()))
-                    progress.advance(task)
+        captures = _capture_runs(base, formations, seed_list, near_miss_offsets_rad())
         fit = fit_near_miss(captures, calibration, measurement.likelihood_floor)
     except (ConfigError, ValueError) as error:
         raise fail(str(error)) from None
@@ -656,7 +631,8 @@ def calibrate_near_miss(
         typer.echo(json.dumps({"seeds": seeds, "steps": steps, **fit}))
         return
     table = Table(title=f"near-miss fit: {fit['n_views']} robot views (mean log p~ per view)")
-    for column in ("deg", "share of empty", "read as it", "read as none", "best weight", "gain"):
+    columns = ("deg", "share of empty", "read as the landmark", "read as none", "weight", "gain")
+    for column in columns:
         table.add_column(column, justify="right")
     for deg in sorted({row[0] for row in fit["table"]}):
         rows = [row for row in fit["table"] if row[0] == deg]
@@ -673,9 +649,39 @@ def calibrate_near_miss(
     console.print(
         f"best: near_miss_deg = {fit['near_miss_deg']:g}, near_miss_weight = "
         f"{fit['near_miss_weight']:g} (mean log p~ {fit['mean_log_p']:.4f}, the axis alone "
-        f"{fit['mean_log_p_axis']:.4f}); set them under [agent.filter.measurement] in the run "
+        f"{fit['mean_log_p_axis']:.4f}); set them under \\[agent.filter.measurement] in the run "
         f"config (now {measurement.near_miss_deg:g} / {measurement.near_miss_weight:g})"
     )
+
+
+def _run_base(config_file: Path | None, steps: int, model: Path | None, map_path: Path | None):
+    """The run config of `--config` with `--steps`, and `--model` / `--map` when given."""
+    from deploy.config import load_config
+
+    base = load_config(config_file).replace(steps=steps)
+    if model is not None:
+        base = base.replace(model_path=str(model))
+    if map_path is not None:
+        base = base.replace(map_path=str(map_path))
+    return base
+
+
+def _capture_runs(base, formations: list[str], seeds: list[int], ray_offsets_rad=None) -> list:
+    """`deploy.sim.fusion_replay.capture` of each (formation, seed) run of `base`, with a progress
+    bar."""
+    from rich.progress import Progress
+
+    from deploy.sim.fusion_replay import capture
+
+    captures = []
+    with Progress(console=console, transient=True) as progress:
+        task = progress.add_task("capturing views", total=len(formations) * len(seeds))
+        for name in formations:
+            for seed in seeds:
+                run = base.with_formation(name).replace(seed=seed)
+                captures.append(capture(run, ray_offsets_rad))
+                progress.advance(task)
+    return captures
 
 
 def _fit_fusion_record(
@@ -688,7 +694,6 @@ def _fit_fusion_record(
 ) -> dict:
     from deploy.config import ConfigError, load_config
     from deploy.run_setup import load_city
-    from deploy.sim.fusion_replay import capture
     from deploy.sim.view_report import fit_fusion
 
     need_file(config_file, "config file")
@@ -706,15 +711,7 @@ def _fit_fusion_record(
                 f"{card_path(model)}: fit the view calibration first (swarm classifier train on "
                 f"route views, or calibrate-views): the fusion takes calibrated vectors"
             )
-        from rich.progress import Progress
-
-        captures = []
-        with Progress(console=console, transient=True) as progress:
-            task = progress.add_task("capturing views", total=len(formations) * len(seed_list))
-            for name in formations:
-                for seed in seed_list:
-                    captures.append(capture(base.with_formation(name).replace(seed=seed)))
-                    progress.advance(task)
+        captures = _capture_runs(base, formations, seed_list)
         fit = fit_fusion(captures, base.agent.fusion, classifier.view_calibration)
     except (ConfigError, ValueError) as error:
         raise fail(str(error)) from None
@@ -826,7 +823,7 @@ def _evaluate_views(
     map_path: Path | None,
     as_json: bool,
 ) -> None:
-    from deploy.config import ConfigError, load_config
+    from deploy.config import ConfigError
     from deploy.run_setup import load_city, load_classifier
     from deploy.sim.view_report import EDGE_WINDOW_DEG, ROWS, view_report
 
@@ -837,11 +834,7 @@ def _evaluate_views(
         raise fail(f"--seeds: {error}") from None
     formations = _formations(formation)
     try:
-        base = load_config(config_file).replace(steps=steps)
-        if model is not None:
-            base = base.replace(model_path=str(model))
-        if map_path is not None:
-            base = base.replace(map_path=str(map_path))
+        base = _run_base(config_file, steps, model, map_path)
         city = load_city(base)
         classifier = load_classifier(base, city)
         if not classifier.has_none_class:
