@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 
+from agent.config import MeasurementConfig
 from deploy.sim.view_report import (
     NEAR_MISS_DEGREES,
     fit_near_miss,
@@ -46,6 +47,10 @@ def test_view_metrics_rows_by_hand():
     assert rows["landmark_read_as_none"] == pytest.approx(1 / 2)
     assert rows["near_edge_right"] == pytest.approx(0.0)
     assert rows["away_from_edge_right"] == pytest.approx(2 / 3)
+    config = MeasurementConfig(likelihood_floor=0.0, near_miss_weight=0.5)
+    expected = [0.8, 0.5 * 0.2 + 0.5 * 0.7, 0.3, 0.9, 0.2]  # view 2: the near-miss mixture
+    got = view_metrics(vectors, labels, edge, near, config)["mean_log_p_expected"]
+    assert got == pytest.approx(np.mean(np.log(expected)))
 
 
 def test_near_miss_log_likelihood_by_hand():

@@ -811,6 +811,7 @@ _VIEW_ROW_NAMES = {
     "away_from_edge_right": "away from edges, right",
     "ece": "expected calibration error",
     "mean_log_p_true": "mean log p(true class)",
+    "mean_log_p_expected": "mean log p~(filter's expected measurement)",
 }
 
 

@@ -20,7 +20,7 @@ import dataclasses
 import numpy as np
 
 from agent.classifier.calibration import expected_calibration_error
-from agent.config import FusionConfig
+from agent.config import FusionConfig, MeasurementConfig
 from agent.fusion import fuse
 from agent.gossip import GossipEntry
 from deploy.config import RunConfig
@@ -38,6 +38,7 @@ ROWS = (
     "away_from_edge_right",
     "ece",
     "mean_log_p_true",
+    "mean_log_p_expected",
 )
 
 
@@ -74,10 +75,18 @@ def entering_vectors(data: dict, fusion: FusionConfig, calibration) -> dict:
 
 
 def view_metrics(
-    vectors: np.ndarray, labels: np.ndarray, edge: np.ndarray, near: np.ndarray
+    vectors: np.ndarray,
+    labels: np.ndarray,
+    edge: np.ndarray,
+    near: np.ndarray,
+    measurement: MeasurementConfig | None = None,
 ) -> dict:
     """The rows of ROWS for (N, C) vectors with the none class last, (N,) class labels (none =
-    C - 1), (N,) near-an-edge flags and (N,) near-miss landmarks (-1: none, near_miss_landmark)."""
+    C - 1), (N,) near-an-edge flags and (N,) near-miss landmarks (-1: none, near_miss_landmark).
+    "mean_log_p_expected": mean log p~ of what the filter expects at the true pose (the axis
+    label, or the near-miss mixture; `measurement`'s floor and weight, the defaults if None),
+    untempered."""
+    measurement = MeasurementConfig() if measurement is None else measurement
     none = vectors.shape[1] - 1
     read = vectors.argmax(axis=1)
     empty = labels == none
@@ -97,6 +106,17 @@ def view_metrics(
         "ece": expected_calibration_error(vectors, labels),
         "mean_log_p_true": float(
             np.mean(np.log(np.maximum(vectors[np.arange(len(labels)), labels], 1e-12)))
+        ),
+        "mean_log_p_expected": float(
+            np.mean(
+                near_miss_log_likelihood(
+                    vectors,
+                    labels,
+                    near,
+                    measurement.near_miss_weight,
+                    measurement.likelihood_floor,
+                )
+            )
         ),
     }
 
@@ -138,13 +158,14 @@ def view_report(base: RunConfig, formations: list[str], seeds: list[int], calibr
         arrays = {key: np.concatenate(value) for key, value in parts.items()}
         for key in merged:
             merged[key].append(arrays[key])
-        report[name] = _table(arrays)
+        report[name] = _table(arrays, base.agent.filter.measurement)
     if len(collected) > 1:
-        report["all"] = _table({key: np.concatenate(value) for key, value in merged.items()})
+        merged_arrays = {key: np.concatenate(value) for key, value in merged.items()}
+        report["all"] = _table(merged_arrays, base.agent.filter.measurement)
     return report
 
 
-def _table(arrays: dict) -> dict:
+def _table(arrays: dict, measurement: MeasurementConfig) -> dict:
     labels, edge, near = arrays["labels"], arrays["edge"], arrays["near"]
     none = arrays["single"].shape[1] - 1
     empty = labels == none
@@ -153,8 +174,8 @@ def _table(arrays: dict) -> dict:
         "empty_share": float(np.mean(empty)),
         "near_edge_share": float(np.mean(edge)),
         "near_miss_share_of_empty": float(np.mean(near[empty] >= 0)) if empty.any() else 0.0,
-        "single": view_metrics(arrays["single"], labels, edge, near),
-        "fused": view_metrics(arrays["fused"], labels, edge, near),
+        "single": view_metrics(arrays["single"], labels, edge, near, measurement),
+        "fused": view_metrics(arrays["fused"], labels, edge, near, measurement),
     }
 
 
