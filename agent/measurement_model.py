@@ -164,10 +164,11 @@ class FacadeMeasurementModel:
         if self.config.near_miss_deg > 0.0 and self.config.near_miss_weight > 0.0:
             empty = np.flatnonzero(free & (building < 0))
             if empty.size:
-                # +delta first: a landmark on both sides (rare) is the one to the left
+                turned = particles[empty]  # a copy (fancy indexing)
+                yaw, delta = turned[:, 2].copy(), math.radians(self.config.near_miss_deg)
+                # +delta last: a landmark on both sides (rare) is the one to the left
                 for sign in (-1.0, 1.0):
-                    turned = particles[empty].copy()
-                    turned[:, 2] += sign * math.radians(self.config.near_miss_deg)
+                    turned[:, 2] = yaw + sign * delta
                     hit = self.expected_building(turned)
                     near[empty] = np.where(hit >= 0, hit, near[empty])
         return View(building, free, near)

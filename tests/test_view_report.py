@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import json
 import math
 
 import numpy as np
 import pytest
+from typer.testing import CliRunner
 
 from agent.config import MeasurementConfig
+from deploy.cli.app import app
 from deploy.sim.view_report import (
     NEAR_MISS_DEGREES,
     fit_near_miss,
@@ -103,12 +106,6 @@ def test_fit_near_miss_finds_the_angle_and_the_rate_it_was_built_with():
 
 
 def test_calibrate_near_miss_cli_fits_on_tuning_seeds_only(model_path):
-    import json
-
-    from typer.testing import CliRunner
-
-    from deploy.cli.app import app
-
     base = ["classifier", "calibrate-near-miss", "--model", str(model_path)]
     runner = CliRunner()
     result = runner.invoke(

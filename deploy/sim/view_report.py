@@ -144,9 +144,8 @@ def view_report(base: RunConfig, formations: list[str], seeds: list[int], calibr
             labels = np.where(data["labels"] < 0, c - 1, data["labels"]).reshape(-1)
             rays = data["ray_labels"]
             edge = np.any(rays[..., :probes] != data["labels"][..., None], axis=-1).reshape(-1)
+            # at 0 deg the side rays are the axis: no near misses
             near = near_miss_landmark(data["labels"], rays[..., probes], rays[..., probes + 1])
-            if near_deg <= 0.0:
-                near = np.full_like(near, -1)
             parts["single"].append(vectors["single"].reshape(-1, c))
             parts["fused"].append(vectors["fused"].reshape(-1, c))
             parts["labels"].append(labels)
@@ -273,11 +272,10 @@ def fit_near_miss(captures: list[dict], calibration, floor: float) -> dict:
     for data in captures:
         probs = np.asarray(data["probs"], dtype=np.float64)
         own = probs if calibration is None else calibration.posterior(probs)
-        c = own.shape[-1]
         rays = np.asarray(data["ray_labels"])
         if rays.shape[-1] != 2 * d:
             raise ValueError(f"a near-miss fit needs captures with {2 * d} ray offsets")
-        vectors.append(own.reshape(-1, c))
+        vectors.append(own.reshape(-1, own.shape[-1]))
         labels.append(np.asarray(data["labels"]).reshape(-1))
         minus.append(rays[..., :d].reshape(-1, d))
         plus.append(rays[..., d:].reshape(-1, d))
