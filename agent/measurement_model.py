@@ -50,6 +50,13 @@ from world.city_map import CityMap
 from world.geometry import wrap_angle
 
 
+def expects_near_miss_landmark(config: MeasurementConfig) -> bool:
+    """Whether the near-miss term expects the landmark beside an empty axis more than "none": then
+    that landmark is the class the filter expects most there, the label of route datasets
+    (deploy/sim/route_dataset.py) and of the per-view report (deploy/sim/view_report.py)."""
+    return config.near_miss_deg > 0.0 and config.near_miss_weight > 0.5
+
+
 class FacadeMeasurementModel:
     """Log-likelihood of a fused landmark vector for (N, 3) particles: the landmark term (eqs
     18-20), and the map queries the filter needs (free space, views)."""

@@ -11,6 +11,8 @@ from world_test_city import grid_city
 
 from agent.classifier.dataset import LandmarkDataset, validation_split
 from deploy.cli.app import app
+from deploy.config import RunConfig
+from deploy.sim.route_dataset import filter_labeller, label_rule
 from world.camera import CameraRenderer
 from world.config import WorldConfig, formation_preset
 from world.env import SwarmWorld, formation_start_progress_m
@@ -141,3 +143,19 @@ def test_cli_route_dataset_and_its_bad_input(tmp_path):
         result = runner.invoke(app, [*args, *bad])
         assert result.exit_code == 2 and message in result.output, result.output
         assert "Traceback" not in result.output
+
+
+def test_route_views_are_labelled_by_the_filters_expected_measurement(row_city):
+    """From (0, 0) building 0's corner is at atan(5 / 10): 1.5 deg past it the axis sees nothing
+    and a ray 2.5 deg back hits building 0; 4 deg past it no ray does."""
+    corner = np.arctan2(5.0, 10.0)
+    poses = np.array(
+        [[0.0, 0.0, 0.0], [0.0, 0.0, corner + np.radians(1.5)], [0.0, 0.0, corner + 0.07]]
+    )
+    base = RunConfig()
+    assert filter_labeller(row_city, base)(poses).tolist() == [0, 0, -1]
+    assert label_rule(base) == {"rule": "axis+near-miss", "near_miss_deg": 2.5}
+    for change in ({"near_miss_weight": 0.4}, {"near_miss_deg": 0.0}):
+        axis = base.replace(**{f"agent.filter.measurement.{k}": v for k, v in change.items()})
+        assert filter_labeller(row_city, axis)(poses).tolist() == [0, -1, -1]
+        assert label_rule(axis) == {"rule": "axis", "near_miss_deg": 0.0}

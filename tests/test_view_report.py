@@ -9,11 +9,15 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from agent.config import MeasurementConfig
+from agent.config import FusionConfig, MeasurementConfig
 from deploy.cli.app import app
 from deploy.sim.view_report import (
     NEAR_MISS_DEGREES,
+    NEAR_MISS_WEIGHTS,
+    NEIGHBOUR_EXPONENTS,
+    fit_fusion,
     fit_near_miss,
+    near_miss_as_label,
     near_miss_landmark,
     near_miss_log_likelihood,
     view_metrics,
@@ -114,7 +118,62 @@ def test_calibrate_near_miss_cli_fits_on_tuning_seeds_only(model_path):
     assert result.exit_code == 0, result.output
     fit = json.loads(result.output)
     assert fit["n_views"] == 4 * 5 and fit["near_miss_deg"] in NEAR_MISS_DEGREES
-    assert len(fit["table"]) == len(NEAR_MISS_DEGREES) * 7
+    assert len(fit["table"]) == len(NEAR_MISS_DEGREES) * len(NEAR_MISS_WEIGHTS)
     refused = runner.invoke(app, [*base, "--seeds", "990-1001"])
     assert refused.exit_code == 2 and "seeds < 1000" in refused.output
     assert "Traceback" not in refused.output
+
+
+def test_the_filter_label_rule_names_the_landmark_beside_an_empty_axis():
+    # classes: landmarks 0, 1 and none = 2; view 1 is a near miss of landmark 1
+    labels, near = np.array([2, 2, 0]), np.array([-1, 1, -1])
+    assert near_miss_as_label(labels, near).tolist() == [2, 1, 0]
+    vectors = np.array([[0.1, 0.1, 0.8], [0.1, 0.7, 0.2], [0.6, 0.2, 0.2]])
+    edge = np.zeros(3, dtype=bool)
+    axis = view_metrics(vectors, labels, edge, near)
+    by_filter = view_metrics(vectors, near_miss_as_label(labels, near), edge, near)
+    assert axis["empty_read_as_landmark"] == pytest.approx(1 / 2)
+    assert by_filter["empty_read_as_landmark"] == pytest.approx(0.0)
+    assert axis["landmark_right"] == pytest.approx(1.0)
+    assert by_filter["landmark_right"] == pytest.approx(1.0)
+    # what the filter expects at the true pose does not depend on how the view is labelled
+    assert by_filter["mean_log_p_expected"] == pytest.approx(axis["mean_log_p_expected"])
+    assert by_filter["mean_log_p_true"] > axis["mean_log_p_true"]
+
+
+def _fusion_capture(rng, correlated: bool, n_steps=400):
+    """Two robots 1 hop (2 m) apart facing the same way, classes 0, 1 and none = 2: each robot's
+    vector puts 0.8 on the truth 3 steps in 4, else on another class (a calibrated vector); the
+    two robots err at the same steps with the same class (`correlated`) or independently."""
+    truth = rng.integers(0, 3, n_steps)
+    probs = np.full((n_steps, 2, 3), 0.1)
+    for robot in range(2):
+        if robot == 0 or not correlated:
+            wrong = rng.random(n_steps) < 0.25
+            read = np.where(wrong, (truth + rng.integers(1, 3, n_steps)) % 3, truth)
+        probs[np.arange(n_steps), robot] = 0.1
+        probs[np.arange(n_steps), robot, read] = 0.8
+    return {
+        "probs": probs,
+        "labels": np.repeat(np.where(truth == 2, -1, truth)[:, None], 2, axis=1),
+        "hops": np.tile(np.array([[0, 1], [1, 0]]), (n_steps, 1, 1)),
+        "yaws": np.zeros((n_steps, 2)),
+        "comm_range_m": 4.0,
+        "mean_building_size_m": 10.0,
+    }
+
+
+def test_fit_fusion_trusts_a_neighbour_as_far_as_its_errors_are_its_own():
+    rng = np.random.default_rng(3)
+    fusion = FusionConfig(mode="coop")
+    independent = fit_fusion([_fusion_capture(rng, False)], fusion, None)
+    correlated = fit_fusion([_fusion_capture(rng, True)], fusion, None)
+    assert independent["neighbour_exponent"] > correlated["neighbour_exponent"]
+    assert independent["neighbour_exponent"] == max(NEIGHBOUR_EXPONENTS)
+    # a copy of one's own vector is worth little: a fraction of an independent one's gain
+    gain = {k: f["nll_single"] - f["nll"] for k, f in (("i", independent), ("c", correlated))}
+    assert gain["i"] > 4 * gain["c"] >= 0.0
+    # the score is minus the mean log p~ of the vector entering the filter, floor mixed in
+    floor = MeasurementConfig().likelihood_floor
+    mixed = np.array([0.8, 0.1]) * (1.0 - floor) + floor / 3
+    assert -np.log(mixed[1]) > correlated["nll_single"] > -np.log(mixed[0])

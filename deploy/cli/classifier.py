@@ -84,6 +84,11 @@ class ViewsChoice(StrEnum):
     facade = "facade"
 
 
+class LabelRuleChoice(StrEnum):  # deploy.sim.view_report.LABEL_RULES
+    filter = "filter"
+    axis = "axis"
+
+
 def _formations(text: str) -> list[str]:
     from world.config import FORMATION_PRESETS
 
@@ -332,6 +337,8 @@ def train(
         "views": meta.get("views", "facade"),
         "viewpoints": meta.get("viewpoints", meta.get("route_views")),
     }
+    if "label_rule" in meta:  # route views: the expected measurement they were labelled by
+        card["label_rule"] = meta["label_rule"]
     if train_set.groups is not None:  # route views: temperature and view calibration now
         route = np.flatnonzero(train_set.groups >= 0)
         val_idx = np.intersect1d(
@@ -575,8 +582,10 @@ def calibrate_fusion(
     map_path: MapOption = None,
 ) -> None:
     """Fit the fused vector's calibration (the neighbour exponent and the fused exponent of WNBC,
-    agent/fusion.py) by the NLL of the true class over the robots' own views of simulated runs;
-    store it in the model card. The robots use it (agent.fusion.calibration = "card")."""
+    agent/fusion.py) by the mean log-likelihood of the filter's expected measurement (near misses
+    included) over the robots' own views of simulated runs, for the vectors the run config fuses
+    (view calibration or not); store it in the model card. The robots use it
+    (agent.fusion.calibration = "card")."""
     record = _fit_fusion_record(model, seeds, formation, steps, config_file, map_path)
     card = read_card(model)
     card["fusion_calibration"] = record
@@ -694,7 +703,7 @@ def _fit_fusion_record(
 ) -> dict:
     from deploy.config import ConfigError, load_config
     from deploy.run_setup import load_city
-    from deploy.sim.view_report import fit_fusion
+    from deploy.sim.view_report import fit_fusion, near_miss_capture_offsets
 
     need_file(config_file, "config file")
     seed_list = _tuning_seeds(seeds, "--seeds")
@@ -706,18 +715,29 @@ def _fit_fusion_record(
         if map_path is not None:
             base = base.replace(map_path=str(map_path))
         classifier = LandmarkClassifier.load(model, load_city(base))
-        if classifier.view_calibration is None:
+        measurement = base.agent.filter.measurement
+        if measurement.view_calibration == "card" and classifier.view_calibration is None:
             raise ValueError(
                 f"{card_path(model)}: fit the view calibration first (swarm classifier train on "
-                f"route views, or calibrate-views): the fusion takes calibrated vectors"
+                f"route views, or calibrate-views): the run config's view_calibration = 'card' "
+                f"fuses calibrated vectors"
             )
-        captures = _capture_runs(base, formations, seed_list)
-        fit = fit_fusion(captures, base.agent.fusion, classifier.view_calibration)
+        # the vectors as the robots fuse them (agent/robot.py)
+        calibration = (
+            classifier.view_calibration if measurement.view_calibration == "card" else None
+        )
+        captures = _capture_runs(
+            base, formations, seed_list, near_miss_capture_offsets(measurement)
+        )
+        fit = fit_fusion(captures, base.agent.fusion, calibration, measurement)
     except (ConfigError, ValueError) as error:
         raise fail(str(error)) from None
     return {
-        "method": "grid search of (neighbour_exponent, fused_exponent) by the NLL of the true "
-        "class of the fused vector over captured views (deploy/sim/view_report.py)",
+        "method": "grid search of (neighbour_exponent, fused_exponent) by the mean log p~ of the "
+        "filter's expected measurement (near misses included) at the true pose of the vector "
+        "entering the filter over captured views (deploy/sim/view_report.py); nll = minus that",
+        "view_calibration": measurement.view_calibration,
+        "near_miss": [measurement.near_miss_deg, measurement.near_miss_weight],
         "neighbour_exponent": fit["neighbour_exponent"],
         "fused_exponent": fit["fused_exponent"],
         "nll": fit["nll"],
@@ -763,13 +783,23 @@ def evaluate(
     confusion: Annotated[
         Path | None, typer.Option(help="Write the confusion matrix PNG here (with --data).")
     ] = None,
+    labels: Annotated[
+        LabelRuleChoice,
+        typer.Option(
+            help="With --seeds: a view's true class. filter: what the filter expects most there "
+            "(the axis; where the near-miss term expects the landmark beside an empty axis, that "
+            "landmark: how route datasets are labelled); axis: the landmark on the optical axis."
+        ),
+    ] = LabelRuleChoice.filter,
 ) -> None:
     """Accuracy, per-class accuracy and confusion matrix of a model on a test set; or, with
     --seeds, how it reads the robots' own views (the vector that enters the filter)."""
     if (data is None) == (seeds is None):
         raise fail("give either --data (a test set) or --seeds (the robots' own views)")
     if seeds is not None:
-        _evaluate_views(seeds, formation, steps, config_file, model, map_path, as_json)
+        _evaluate_views(
+            seeds, formation, steps, config_file, model, map_path, as_json, labels.value
+        )
         return
     model = default_model_path() if model is None else model
     try:
@@ -823,6 +853,7 @@ def _evaluate_views(
     model: Path | None,
     map_path: Path | None,
     as_json: bool,
+    label_rule: str,
 ) -> None:
     from deploy.config import ConfigError
     from deploy.run_setup import load_city, load_classifier
@@ -846,15 +877,18 @@ def _evaluate_views(
             else None
         )
         with console.status(f"capturing {len(formations) * len(seed_list)} runs"):
-            report = view_report(base, formations, seed_list, calibration)
+            report = view_report(base, formations, seed_list, calibration, label_rule)
     except (ConfigError, ValueError) as error:
         raise fail(str(error)) from None
     if as_json:
-        typer.echo(json.dumps({"seeds": seeds, "steps": steps, "report": report}))
+        typer.echo(
+            json.dumps({"seeds": seeds, "steps": steps, "labels": label_rule, "report": report})
+        )
         return
     for name, cell in report.items():
         table = Table(
-            title=f"{name}: {cell['n_views']} robot views ({cell['empty_share']:.0%} empty, "
+            title=f"{name}: {cell['n_views']} robot views, labels by the {label_rule} rule "
+            f"({cell['empty_share']:.0%} empty, "
             f"{cell['near_edge_share']:.0%} within +-{EDGE_WINDOW_DEG:g} deg of a label change, "
             f"{cell['near_miss_share_of_empty']:.0%} of the empty ones near misses)"
         )

@@ -1,12 +1,14 @@
 """The classifier's route dataset: the views robots actually get, rendered by the world's camera.
 
 Poses along the routes the formations drive (world.route_views, dataset seeds < 1000), labelled by
-the particle filter's own expected measurement (the first facade on the optical axis within the
-filter's camera range, eqs 18-19, with the compiled ray cast: the rule the filter compares the
-vector with), rendered with the world's camera and noise. The train split may also hold
-`facade_per_class` images per class of the facade generator (agent.classifier.dataset.make_dataset:
-every landmark seen from many distances and angles, also those the routes pass rarely); those
-carry group -1 and weight 1 and are never held out for validation.
+the particle filter's own expected measurement (`filter_labeller`: the first facade on the optical
+axis within the filter's camera range, eqs 18-19, with the compiled ray cast, the rule the filter
+compares the vector with; where the axis sees no landmark and the near-miss term expects the
+landmark beside it, that landmark), rendered with the world's camera and noise. The train split may
+also hold `facade_per_class` images per class of the facade generator
+(agent.classifier.dataset.make_dataset: every landmark seen from many distances and angles, also
+those the routes pass rarely); those carry group -1 and weight 1 and are never held out for
+validation.
 """
 
 from __future__ import annotations
@@ -16,7 +18,7 @@ from dataclasses import asdict
 import numpy as np
 
 from agent.classifier.dataset import LandmarkDataset, make_dataset, make_route_dataset
-from agent.measurement_model import FacadeMeasurementModel
+from agent.measurement_model import FacadeMeasurementModel, expects_near_miss_landmark
 from deploy.config import RunConfig
 from world.city_map import CityMap
 from world.route_views import RouteViewConfig, route_view_poses
@@ -25,11 +27,25 @@ FACADE_GROUP = -1  # group of the facade generator's images in a route dataset
 
 
 def filter_labeller(city: CityMap, config: RunConfig):
-    """poses (N, 3) -> (N,) the filter's expected building (-1 = none), as eq (18)-(19)."""
-    model = FacadeMeasurementModel(
-        city, config.agent.filter.measurement, config.agent.filter.ray_cast
-    )
-    return model.expected_building
+    """poses (N, 3) -> (N,) the class the filter expects most (-1 = none): the landmark on the
+    optical axis (eqs 18-19), else, where the measurement config's near-miss term expects a
+    landmark beside the axis more than "none" (`expects_near_miss_landmark`), that landmark."""
+    measurement = config.agent.filter.measurement
+    model = FacadeMeasurementModel(city, measurement, config.agent.filter.ray_cast)
+    use_near = expects_near_miss_landmark(measurement)
+
+    def labels(poses: np.ndarray) -> np.ndarray:
+        view = model.view(poses)
+        return np.where(view.building >= 0, view.building, view.near if use_near else -1)
+
+    return labels
+
+
+def label_rule(config: RunConfig) -> dict:
+    """The rule filter_labeller labels by, as the dataset and the model card record it."""
+    measurement = config.agent.filter.measurement
+    near = measurement.near_miss_deg if expects_near_miss_landmark(measurement) else 0.0
+    return {"rule": "axis" if near == 0.0 else "axis+near-miss", "near_miss_deg": near}
 
 
 def make_route_split(
@@ -68,6 +84,7 @@ def make_route_split(
         "route_views": asdict(route_config),
         "candidates": views["candidates"],
         "candidate_label_counts": {str(k): v for k, v in views["candidate_label_counts"].items()},
+        "label_rule": label_rule(config),
         "facade_per_class": int(facade_per_class) if split == "train" else 0,
     }
     data = make_route_dataset(city, renderer, views, seed, split, camera_summary, extra)

@@ -23,6 +23,7 @@ from agent.classifier.calibration import expected_calibration_error
 from agent.config import FusionConfig, MeasurementConfig
 from agent.fusion import fuse
 from agent.gossip import GossipEntry
+from agent.measurement_model import expects_near_miss_landmark
 from deploy.config import RunConfig
 from deploy.sim.fusion_replay import capture
 
@@ -92,6 +93,9 @@ def view_metrics(
     empty = labels == none
     miss = near >= 0
 
+    # the axis's class (near misses: none, whatever the label rule)
+    axis_class = np.where(miss, none, labels)
+
     def share(mask: np.ndarray, hits: np.ndarray) -> float | None:
         return float(np.mean(hits[mask])) if mask.any() else None
 
@@ -111,7 +115,7 @@ def view_metrics(
             np.mean(
                 near_miss_log_likelihood(
                     vectors,
-                    labels,
+                    axis_class,
                     near,
                     measurement.near_miss_weight,
                     measurement.likelihood_floor,
@@ -121,10 +125,30 @@ def view_metrics(
     }
 
 
-def view_report(base: RunConfig, formations: list[str], seeds: list[int], calibration) -> dict:
+LABEL_RULES = ("filter", "axis")
+
+
+def view_report(
+    base: RunConfig,
+    formations: list[str],
+    seeds: list[int],
+    calibration,
+    label_rule: str = "filter",
+) -> dict:
     """{formation | "all": {"n_views", "empty_share", "near_edge_share", "single": ROWS,
     "fused": ROWS}} over runs of `base` with each formation and seed (the base config's fusion
-    settings give "fused"; its mode is replaced by "wnbc" when it fuses no vectors)."""
+    settings give "fused"; its mode is replaced by "wnbc" when it fuses no vectors).
+
+    `label_rule` "axis": a view's class is the landmark on the optical axis, else none (the camera's
+    rule); "filter": the class the filter expects most there, the axis or, where the near-miss term
+    expects the landmark beside an empty axis (agent.measurement_model.expects_near_miss_landmark),
+    that landmark: the rule route datasets are labelled by. Near misses are those of the axis rule
+    either way."""
+    if label_rule not in LABEL_RULES:
+        raise ValueError(f"label rule must be one of {LABEL_RULES}, got {label_rule!r}")
+    near_is_label = label_rule == "filter" and expects_near_miss_landmark(
+        base.agent.filter.measurement
+    )
     fusion = base.agent.fusion
     if fusion.mode in ("single", "oracle") or (
         fusion.mode == "coop" and fusion.coop_vectors == "single"
@@ -146,6 +170,8 @@ def view_report(base: RunConfig, formations: list[str], seeds: list[int], calibr
             edge = np.any(rays[..., :probes] != data["labels"][..., None], axis=-1).reshape(-1)
             # at 0 deg the side rays are the axis: no near misses
             near = near_miss_landmark(data["labels"], rays[..., probes], rays[..., probes + 1])
+            if near_is_label:
+                labels = near_miss_as_label(labels, near.reshape(-1))
             parts["single"].append(vectors["single"].reshape(-1, c))
             parts["fused"].append(vectors["fused"].reshape(-1, c))
             parts["labels"].append(labels)
@@ -168,11 +194,15 @@ def _table(arrays: dict, measurement: MeasurementConfig) -> dict:
     labels, edge, near = arrays["labels"], arrays["edge"], arrays["near"]
     none = arrays["single"].shape[1] - 1
     empty = labels == none
+    axis_empty = empty | (near >= 0)
     return {
         "n_views": int(len(labels)),
         "empty_share": float(np.mean(empty)),
         "near_edge_share": float(np.mean(edge)),
-        "near_miss_share_of_empty": float(np.mean(near[empty] >= 0)) if empty.any() else 0.0,
+        # of the views whose axis sees no landmark (either label rule)
+        "near_miss_share_of_empty": float(np.mean(near[axis_empty] >= 0))
+        if axis_empty.any()
+        else 0.0,
         "single": view_metrics(arrays["single"], labels, edge, near, measurement),
         "fused": view_metrics(arrays["fused"], labels, edge, near, measurement),
     }
@@ -182,23 +212,46 @@ NEIGHBOUR_EXPONENTS = (0.05, 0.1, 0.2, 0.3, 0.5, 0.7, 1.0)
 FUSED_EXPONENTS = (0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0)
 
 
-def fit_fusion(captures: list[dict], fusion: FusionConfig, calibration) -> dict:
+def fit_fusion(
+    captures: list[dict],
+    fusion: FusionConfig,
+    calibration,
+    measurement: MeasurementConfig | None = None,
+) -> dict:
     """The fused vector's calibration: (neighbour_exponent, fused_exponent) of the grids above
-    minimising the mean NLL of the true class (every view, "none" included) of the vector that
-    enters the filter, over captured runs (tuning seeds); returns {"neighbour_exponent",
-    "fused_exponent", "nll", "nll_single", "table": [[e, f, nll], ...]}."""
+    maximising the mean log p~ of the filter's expected measurement at the true pose (every view;
+    the near-miss mixture of `measurement` where the captures have its two side rays,
+    near_miss_capture_offsets; eq 20 untempered, the floor mixed in) of the vector that enters the
+    filter, over captured runs (tuning seeds). `calibration`: the view calibration the robots apply
+    (None: the CNN's vector as it is). Returns {"neighbour_exponent", "fused_exponent", "nll",
+    "nll_single" (minus those means), "n_views", "table": [[e, f, nll], ...]}."""
+    measurement = MeasurementConfig() if measurement is None else measurement
     if fusion.mode not in ("wnbc", "coop"):
         fusion = dataclasses.replace(fusion, mode="wnbc")
     fusion = dataclasses.replace(fusion, coop_vectors="wnbc")
-    labels = []
+    labels, near = [], []
     for data in captures:
         c = np.asarray(data["probs"]).shape[-1]
         labels.append(np.where(data["labels"] < 0, c - 1, data["labels"]).reshape(-1))
-    labels = np.concatenate(labels)
-    rows = np.arange(len(labels))
+        rays = data.get("ray_labels")
+        if rays is not None and np.shape(rays)[-1] == 2:
+            near.append(near_miss_landmark(data["labels"], rays[..., 0], rays[..., 1]).reshape(-1))
+        else:
+            near.append(np.full(labels[-1].shape, -1))
+    labels, near = np.concatenate(labels), np.concatenate(near)
 
     def nll(vectors: np.ndarray) -> float:
-        return float(-np.mean(np.log(np.maximum(vectors[rows, labels], 1e-12))))
+        return -float(
+            np.mean(
+                near_miss_log_likelihood(
+                    vectors,
+                    labels,
+                    near,
+                    measurement.near_miss_weight,
+                    measurement.likelihood_floor,
+                )
+            )
+        )
 
     table = []
     single = np.concatenate(
@@ -230,8 +283,16 @@ def fit_fusion(captures: list[dict], fusion: FusionConfig, calibration) -> dict:
     }
 
 
+def near_miss_capture_offsets(measurement: MeasurementConfig) -> np.ndarray | None:
+    """Ray offsets for `capture` that give fit_fusion the near misses of `measurement` (-deg,
+    +deg), None for the axis alone."""
+    if measurement.near_miss_deg <= 0.0 or measurement.near_miss_weight <= 0.0:
+        return None
+    return np.radians([-measurement.near_miss_deg, measurement.near_miss_deg])
+
+
 NEAR_MISS_DEGREES = (1.0, 1.5, 2.0, 2.5, 3.0, 4.0, 5.0)
-NEAR_MISS_WEIGHTS = (0.3, 0.5, 0.6, 0.7, 0.8, 0.9, 0.95)
+NEAR_MISS_WEIGHTS = (0.3, 0.5, 0.6, 0.7, 0.8, 0.9, 0.95, 1.0)
 
 
 def near_miss_offsets_rad(degrees=NEAR_MISS_DEGREES) -> np.ndarray:
@@ -244,6 +305,12 @@ def near_miss_landmark(labels: np.ndarray, minus: np.ndarray, plus: np.ndarray) 
     FacadeMeasurementModel.view), -1 where the axis sees a landmark or neither ray does."""
     near = np.where(plus >= 0, plus, minus)
     return np.where(labels < 0, near, -1)
+
+
+def near_miss_as_label(labels: np.ndarray, near: np.ndarray) -> np.ndarray:
+    """Class indices with each near miss (its axis is empty: near_miss_landmark) labelled as the
+    landmark beside it: the "filter" label rule (view_report)."""
+    return np.where(near >= 0, near, labels)
 
 
 def near_miss_log_likelihood(
