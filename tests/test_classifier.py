@@ -384,7 +384,7 @@ def test_shipped_models_match_default_map(path):
     assert card["onnx"]["file"] == path.with_suffix(".onnx").name
     clf = LandmarkClassifier.load(path, city)
     assert clf.n_classes == city.n_landmarks + 1 and clf.class_names[:-1] == city.landmark_names
-    assert clf.view_calibration is not None  # for view_calibration "card" and calibrate-fusion
+    assert clf.view_calibration is not None  # for view_calibration "card"
     p = clf.predict(np.zeros(clf.image_shape, np.uint8))
     assert np.isfinite(p).all() and abs(p.sum() - 1) < 1e-12
 

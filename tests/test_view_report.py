@@ -177,3 +177,26 @@ def test_fit_fusion_trusts_a_neighbour_as_far_as_its_errors_are_its_own():
     floor = MeasurementConfig().likelihood_floor
     mixed = np.array([0.8, 0.1]) * (1.0 - floor) + floor / 3
     assert -np.log(mixed[1]) > correlated["nll_single"] > -np.log(mixed[0])
+
+
+def test_view_report_fuses_as_the_robots_do_with_the_cards_fusion_calibration(monkeypatch):
+    from deploy.config import RunConfig
+    from deploy.sim import view_report as report_module
+
+    def fake_capture(run, offsets):
+        data = _fusion_capture(np.random.default_rng(run.seed), correlated=False, n_steps=50)
+        data["ray_labels"] = np.full((50, 2, len(offsets)), -1)
+        return data
+
+    monkeypatch.setattr(report_module, "capture", fake_capture)
+    base = RunConfig()
+
+    def fused(record):
+        report = report_module.view_report(base, ["line"], [1], None, "axis", record)
+        return report["line"]["fused"]["mean_log_p_true"]
+
+    trusting = fused({"neighbour_exponent": 1.0, "fused_exponent": 1.0})
+    wary = fused({"neighbour_exponent": 0.05, "fused_exponent": 1.0})
+    assert trusting > wary  # independent neighbours: trusting them pays
+    with pytest.raises(ValueError, match="fusion_calibration"):
+        fused(None)  # the default agent.fusion.calibration = "card" needs the card's numbers

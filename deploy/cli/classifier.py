@@ -84,9 +84,16 @@ class ViewsChoice(StrEnum):
     facade = "facade"
 
 
-class LabelRuleChoice(StrEnum):  # deploy.sim.view_report.LABEL_RULES
-    filter = "filter"
+class LabelRuleChoice(StrEnum):  # deploy.sim.route_dataset.LABEL_RULES, view_report's
     axis = "axis"
+    filter = "filter"
+
+
+LABEL_RULE_HELP = (
+    "axis: the landmark on the optical axis, else none (eqs 18-19; the shipped model's labels); "
+    "filter: the class the filter expects most, i.e. also, where the near-miss term expects the "
+    "landmark beside an empty axis, that landmark (tried: docs/estimation.md section 8d)."
+)
 
 
 def _formations(text: str) -> list[str]:
@@ -140,6 +147,9 @@ def dataset(
         int,
         typer.Option(min=0, help="route: facade images per class added to the train split."),
     ] = 40,
+    labels: Annotated[
+        LabelRuleChoice, typer.Option(help="route: each view's class. " + LABEL_RULE_HELP)
+    ] = LabelRuleChoice.axis,
     config_file: Annotated[
         Path | None,
         typer.Option(
@@ -201,6 +211,7 @@ def dataset(
                         _camera_summary(camera_config),
                         facade_per_class if name == "train" else 0,
                         RouteViewConfig(steps=steps),
+                        labels.value,
                     )
             else:
                 with console.status(
@@ -784,13 +795,8 @@ def evaluate(
         Path | None, typer.Option(help="Write the confusion matrix PNG here (with --data).")
     ] = None,
     labels: Annotated[
-        LabelRuleChoice,
-        typer.Option(
-            help="With --seeds: a view's true class. filter: what the filter expects most there "
-            "(the axis; where the near-miss term expects the landmark beside an empty axis, that "
-            "landmark: how route datasets are labelled); axis: the landmark on the optical axis."
-        ),
-    ] = LabelRuleChoice.filter,
+        LabelRuleChoice, typer.Option(help="With --seeds: a view's true class. " + LABEL_RULE_HELP)
+    ] = LabelRuleChoice.axis,
 ) -> None:
     """Accuracy, per-class accuracy and confusion matrix of a model on a test set; or, with
     --seeds, how it reads the robots' own views (the vector that enters the filter)."""
@@ -877,7 +883,9 @@ def _evaluate_views(
             else None
         )
         with console.status(f"capturing {len(formations) * len(seed_list)} runs"):
-            report = view_report(base, formations, seed_list, calibration, label_rule)
+            report = view_report(
+                base, formations, seed_list, calibration, label_rule, classifier.fusion_calibration
+            )
     except (ConfigError, ValueError) as error:
         raise fail(str(error)) from None
     if as_json:

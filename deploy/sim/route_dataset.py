@@ -3,9 +3,9 @@
 Poses along the routes the formations drive (world.route_views, dataset seeds < 1000), labelled by
 the particle filter's own expected measurement (`filter_labeller`: the first facade on the optical
 axis within the filter's camera range, eqs 18-19, with the compiled ray cast, the rule the filter
-compares the vector with; where the axis sees no landmark and the near-miss term expects the
-landmark beside it, that landmark), rendered with the world's camera and noise. The train split may
-also hold `facade_per_class` images per class of the facade generator
+compares the vector with; with labels "filter" also, where the axis sees no landmark and the
+near-miss term expects the landmark beside it, that landmark), rendered with the world's camera and
+noise. The train split may also hold `facade_per_class` images per class of the facade generator
 (agent.classifier.dataset.make_dataset: every landmark seen from many distances and angles, also
 those the routes pass rarely); those carry group -1 and weight 1 and are never held out for
 validation.
@@ -26,26 +26,36 @@ from world.route_views import RouteViewConfig, route_view_poses
 FACADE_GROUP = -1  # group of the facade generator's images in a route dataset
 
 
-def filter_labeller(city: CityMap, config: RunConfig):
-    """poses (N, 3) -> (N,) the class the filter expects most (-1 = none): the landmark on the
-    optical axis (eqs 18-19), else, where the measurement config's near-miss term expects a
-    landmark beside the axis more than "none" (`expects_near_miss_landmark`), that landmark."""
+LABEL_RULES = ("axis", "filter")
+
+
+def filter_labeller(city: CityMap, config: RunConfig, rule: str = "axis"):
+    """poses (N, 3) -> (N,) landmark id or -1 (none), by the filter's expected measurement: "axis"
+    the landmark on the optical axis (eqs 18-19; the shipped model's labels); "filter" the class
+    the filter expects most, i.e. also, where the near-miss term expects the landmark beside an
+    empty axis more than "none" (`expects_near_miss_landmark`), that landmark."""
+    if rule not in LABEL_RULES:
+        raise ValueError(f"label rule must be one of {LABEL_RULES}, got {rule!r}")
     measurement = config.agent.filter.measurement
     model = FacadeMeasurementModel(city, measurement, config.agent.filter.ray_cast)
-    use_near = expects_near_miss_landmark(measurement)
+    if rule == "axis" or not expects_near_miss_landmark(measurement):
+        return model.expected_building
 
     def labels(poses: np.ndarray) -> np.ndarray:
         view = model.view(poses)
-        return np.where(view.building >= 0, view.building, view.near if use_near else -1)
+        return np.where(view.building >= 0, view.building, view.near)
 
     return labels
 
 
-def label_rule(config: RunConfig) -> dict:
-    """The rule filter_labeller labels by, as the dataset and the model card record it."""
+def label_rule(config: RunConfig, rule: str = "axis") -> dict:
+    """What filter_labeller labels by, as the dataset and the model card record it."""
     measurement = config.agent.filter.measurement
-    near = measurement.near_miss_deg if expects_near_miss_landmark(measurement) else 0.0
-    return {"rule": "axis" if near == 0.0 else "axis+near-miss", "near_miss_deg": near}
+    near = rule == "filter" and expects_near_miss_landmark(measurement)
+    return {
+        "rule": "axis+near-miss" if near else "axis",
+        "near_miss_deg": measurement.near_miss_deg if near else 0.0,
+    }
 
 
 def make_route_split(
@@ -60,8 +70,10 @@ def make_route_split(
     camera_summary: dict,
     facade_per_class: int = 0,
     route_config: RouteViewConfig | None = None,
+    labels: str = "axis",
 ) -> LandmarkDataset:
-    """One split of route views (plus facade images in the train split, see the module)."""
+    """One split of route views (plus facade images in the train split, see the module), labelled
+    by `labels` (filter_labeller)."""
     if max(seeds) >= 1000:
         raise ValueError(
             f"dataset seeds must be < 1000 (seeds >= 1000 are for evaluation), got {max(seeds)}"
@@ -74,7 +86,7 @@ def make_route_split(
         formations,
         seeds,
         n_views,
-        filter_labeller(city, config),
+        filter_labeller(city, config, labels),
         rng,
         route_config,
     )
@@ -84,7 +96,7 @@ def make_route_split(
         "route_views": asdict(route_config),
         "candidates": views["candidates"],
         "candidate_label_counts": {str(k): v for k, v in views["candidate_label_counts"].items()},
-        "label_rule": label_rule(config),
+        "label_rule": label_rule(config, labels),
         "facade_per_class": int(facade_per_class) if split == "train" else 0,
     }
     data = make_route_dataset(city, renderer, views, seed, split, camera_summary, extra)

@@ -21,11 +21,12 @@ import numpy as np
 
 from agent.classifier.calibration import expected_calibration_error
 from agent.config import FusionConfig, MeasurementConfig
-from agent.fusion import fuse
+from agent.fusion import calibrated_fusion, fuse
 from agent.gossip import GossipEntry
 from agent.measurement_model import expects_near_miss_landmark
 from deploy.config import RunConfig
 from deploy.sim.fusion_replay import capture
+from deploy.sim.route_dataset import LABEL_RULES
 
 EDGE_WINDOW_DEG = 10.0
 _EDGE_PROBES_DEG = (-10.0, -7.5, -5.0, -2.5, 2.5, 5.0, 7.5, 10.0)
@@ -125,24 +126,23 @@ def view_metrics(
     }
 
 
-LABEL_RULES = ("filter", "axis")
-
-
 def view_report(
     base: RunConfig,
     formations: list[str],
     seeds: list[int],
     calibration,
-    label_rule: str = "filter",
+    label_rule: str = "axis",
+    fusion_record: dict | None = None,
 ) -> dict:
     """{formation | "all": {"n_views", "empty_share", "near_edge_share", "single": ROWS,
     "fused": ROWS}} over runs of `base` with each formation and seed (the base config's fusion
-    settings give "fused"; its mode is replaced by "wnbc" when it fuses no vectors).
+    settings give "fused", its mode replaced by "wnbc" when it fuses no vectors, with the model
+    card's fusion calibration `fusion_record` as the robots run it: agent.fusion.calibrated_fusion).
 
     `label_rule` "axis": a view's class is the landmark on the optical axis, else none (the camera's
     rule); "filter": the class the filter expects most there, the axis or, where the near-miss term
     expects the landmark beside an empty axis (agent.measurement_model.expects_near_miss_landmark),
-    that landmark: the rule route datasets are labelled by. Near misses are those of the axis rule
+    that landmark (as route datasets labelled "filter"). Near misses are those of the axis rule
     either way."""
     if label_rule not in LABEL_RULES:
         raise ValueError(f"label rule must be one of {LABEL_RULES}, got {label_rule!r}")
@@ -153,7 +153,8 @@ def view_report(
     if fusion.mode in ("single", "oracle") or (
         fusion.mode == "coop" and fusion.coop_vectors == "single"
     ):
-        fusion = dataclasses.replace(fusion, mode="wnbc")
+        fusion = dataclasses.replace(fusion, mode="wnbc", coop_vectors="wnbc")
+    fusion = calibrated_fusion(fusion, fusion_record)
     near_deg = base.agent.filter.measurement.near_miss_deg
     probes = len(_EDGE_PROBES_DEG)
     offsets = np.radians(np.asarray([*_EDGE_PROBES_DEG, -near_deg, near_deg]))
