@@ -159,7 +159,8 @@ def test_route_views_are_labelled_by_the_filters_expected_measurement(row_city):
     assert label_rule(base) == {"rule": "axis", "near_miss_deg": 0.0}
     for change in ({"near_miss_weight": 0.4}, {"near_miss_deg": 0.0}):
         axis = base.replace(**{f"agent.filter.measurement.{k}": v for k, v in change.items()})
-        assert filter_labeller(row_city, axis, "filter")(poses).tolist() == [0, -1, -1]
-        assert label_rule(axis, "filter") == {"rule": "axis", "near_miss_deg": 0.0}
+        assert filter_labeller(row_city, axis)(poses).tolist() == [0, -1, -1]
+        with pytest.raises(ValueError, match="expects no landmark beside the axis"):
+            filter_labeller(row_city, axis, "filter")  # not silently the axis rule
     with pytest.raises(ValueError, match="label rule"):
         filter_labeller(row_city, base, "band")

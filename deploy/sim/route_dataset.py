@@ -33,12 +33,20 @@ def filter_labeller(city: CityMap, config: RunConfig, rule: str = "axis"):
     """poses (N, 3) -> (N,) landmark id or -1 (none), by the filter's expected measurement: "axis"
     the landmark on the optical axis (eqs 18-19; the shipped model's labels); "filter" the class
     the filter expects most, i.e. also, where the near-miss term expects the landmark beside an
-    empty axis more than "none" (`expects_near_miss_landmark`), that landmark."""
+    empty axis more than "none" (`expects_near_miss_landmark`), that landmark (a ValueError if
+    the config's near-miss term expects none)."""
     if rule not in LABEL_RULES:
         raise ValueError(f"label rule must be one of {LABEL_RULES}, got {rule!r}")
     measurement = config.agent.filter.measurement
+    if rule == "filter" and not expects_near_miss_landmark(measurement):
+        raise ValueError(
+            f"labels 'filter': the run config's near-miss term (near_miss_deg "
+            f"{measurement.near_miss_deg:g}, near_miss_weight {measurement.near_miss_weight:g}) "
+            f"expects no landmark beside the axis (it needs deg > 0 and weight > 0.5): the labels "
+            f"would be the axis rule's, give --labels axis"
+        )
     model = FacadeMeasurementModel(city, measurement, config.agent.filter.ray_cast)
-    if rule == "axis" or not expects_near_miss_landmark(measurement):
+    if rule == "axis":
         return model.expected_building
 
     def labels(poses: np.ndarray) -> np.ndarray:
@@ -50,12 +58,10 @@ def filter_labeller(city: CityMap, config: RunConfig, rule: str = "axis"):
 
 def label_rule(config: RunConfig, rule: str = "axis") -> dict:
     """What filter_labeller labels by, as the dataset and the model card record it."""
-    measurement = config.agent.filter.measurement
-    near = rule == "filter" and expects_near_miss_landmark(measurement)
-    return {
-        "rule": "axis+near-miss" if near else "axis",
-        "near_miss_deg": measurement.near_miss_deg if near else 0.0,
-    }
+    if rule == "axis":
+        return {"rule": "axis", "near_miss_deg": 0.0}
+    near_miss_deg = config.agent.filter.measurement.near_miss_deg
+    return {"rule": "axis+near-miss", "near_miss_deg": near_miss_deg}
 
 
 def make_route_split(
