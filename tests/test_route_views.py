@@ -133,7 +133,11 @@ def test_cli_route_dataset_and_its_bad_input(tmp_path):
     assert train.metadata["views"] == "route" and train.images.shape[1:] == (48, 64, 3)
     route = train.groups >= 0
     assert np.all(train.weights[~route] == 1.0)
+    assert train.metadata["label_rule"] == {"rule": "axis", "near_miss_deg": 0.0}
+    axis_only = tmp_path / "axis.toml"
+    axis_only.write_text("[agent.filter.measurement]\nnear_miss_deg = 0.0\n")
     for bad, message in (
+        (["--labels", "filter", "--config", str(axis_only)], "expects no landmark beside"),
         (["--seeds", "100-101", "--test-seeds", "1000"], "evaluation"),
         (["--seeds", "100-101", "--test-seeds", "101"], "must not share"),
         (["--seeds", "1x", "--test-seeds", "900"], "--seeds"),
