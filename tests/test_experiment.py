@@ -168,7 +168,8 @@ def test_experiment_on_several_maps_reports_per_map(tmp_path, monkeypatch):
     for extra, message in (
         (["--map", f"{tmp_path / 'small.json'}", "--model", "a.pt,b.pt"], "2 model(s) for 1"),
         (["--map", str(tmp_path / "nope.json")], "map file not found"),
-        (["--model", "a.pt"], "--model needs --map"),
+        (["--model", "a.pt"], "model file not found"),
+        (["--model", "a.pt,b.pt"], "2 model(s) for the one map"),
         (["--map", maps, "--initial-pose", "1e6,0,0"], "is off the map"),
     ):
         result = CliRunner().invoke(app, [*common, *extra])

@@ -233,7 +233,8 @@ def experiment(
         str | None,
         typer.Option(
             "--model",
-            help="Comma-separated classifier models, one per --map (default: the config's).",
+            help="Comma-separated classifier models, one per --map (without --map: one, for the "
+            "config's map; default: the config's model).",
         ),
     ] = None,
     initial_pose: InitialPoseOption = None,
@@ -268,6 +269,8 @@ def experiment(
         )
         for mode in modes:
             base.replace(**{"agent.fusion.mode": mode})
+        if maps is None and models is not None:  # one model for the config's (or default) map
+            base = base.replace(model_path=models.strip())
     except ConfigError as exc:
         raise _fail(str(exc)) from None
     for _, map_path, model in maps or [(None, base.map_path, base.model_path)]:
@@ -296,12 +299,15 @@ def experiment(
 
 
 def _experiment_maps(map_paths: str | None, models: str | None):
-    """[(label, map path, model path or None)] of --map / --model (None without --map); the label
-    is the map file's stem. Exits with code 2 on a missing file or a --model count that does not
-    match."""
+    """[(label, map path, model path or None)] of --map / --model (None without --map, where
+    --model is one model for the config's map); the label is the map file's stem. Exits with code
+    2 on a missing file or a --model count that does not match."""
     if map_paths is None:
         if models is not None:
-            raise _fail("--model needs --map (or set model_path in --config)")
+            model_list = [p.strip() for p in models.split(",") if p.strip()]
+            if len(model_list) != 1:
+                raise _fail(f"--model: {len(model_list)} model(s) for the one map (no --map)")
+            need_file(Path(model_list[0]), "model file")
         return None
     paths = [Path(p.strip()) for p in map_paths.split(",") if p.strip()]
     model_list = [Path(p.strip()) for p in models.split(",") if p.strip()] if models else []
