@@ -15,7 +15,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from agent.config import AgentConfig, FusionConfig
+from agent.config import AgentConfig, FusionConfig, MeasurementConfig
 from agent.cooperation import (
     BeliefSummary,
     CommunicationRangeTerm,
@@ -42,6 +42,12 @@ from world.geometry import wrap_angle
 # an own summary wider than this is sent scaled down to it, as not confident (_belief_summary);
 # below the limit receivers reject (world.checks.MAX_BELIEF_VARIANCE_M2) by a safe margin
 _OWN_VARIANCE_CAP_M2 = 0.5 * MAX_BELIEF_VARIANCE_M2
+
+
+def applied_view_calibration(classifier, measurement: MeasurementConfig):
+    """The classifier's view calibration as a robot applies it: the card's with
+    measurement.view_calibration = "card", else None (the CNN's vector as it is)."""
+    return classifier.view_calibration if measurement.view_calibration == "card" else None
 
 
 @dataclass(frozen=True)
@@ -101,10 +107,8 @@ class RobotPipeline:
         # the classifier's view calibration (None: a classifier without one, or "off"): the own
         # vector becomes the posterior q under the robots' own class shares pi, the fusion takes
         # others' vectors as likelihoods q / pi, and the filter divides the fused posterior by pi
-        self.view_calibration = (
-            classifier.view_calibration
-            if agent_config.filter.measurement.view_calibration == "card"
-            else None
+        self.view_calibration = applied_view_calibration(
+            classifier, agent_config.filter.measurement
         )
         self.class_log_prior = (
             None if self.view_calibration is None else self.view_calibration.log_prior

@@ -628,6 +628,7 @@ def calibrate_near_miss(
     near_miss_weight: how the CNN reads an empty axis with a landmark just beside it) by the mean
     log-likelihood of the vector entering the filter over the robots' own views of simulated runs,
     and print the values to set in the run config."""
+    from agent.robot import applied_view_calibration
     from deploy.config import ConfigError
     from deploy.run_setup import load_city, load_classifier
     from deploy.sim.view_report import fit_near_miss, near_miss_offsets_rad
@@ -641,8 +642,7 @@ def calibrate_near_miss(
         classifier = load_classifier(base, load_city(base))  # checks the card against the config
         if not classifier.has_none_class:
             raise ValueError("the near-miss fit needs a model with the 'none' class")
-        card = measurement.view_calibration == "card"
-        calibration = classifier.view_calibration if card else None
+        calibration = applied_view_calibration(classifier, measurement)
         captures = _capture_runs(base, formations, seed_list, near_miss_offsets_rad())
         fit = fit_near_miss(captures, calibration, measurement.likelihood_floor)
     except (ConfigError, ValueError) as error:
@@ -712,8 +712,9 @@ def _fit_fusion_record(
     config_file: Path | None,
     map_path: Path | None,
 ) -> dict:
+    from agent.robot import applied_view_calibration
     from deploy.config import ConfigError, load_config
-    from deploy.run_setup import load_city
+    from deploy.run_setup import load_city, load_classifier
     from deploy.sim.view_report import fit_fusion, near_miss_capture_offsets
 
     need_file(config_file, "config file")
@@ -725,18 +726,11 @@ def _fit_fusion_record(
         )
         if map_path is not None:
             base = base.replace(map_path=str(map_path))
-        classifier = LandmarkClassifier.load(model, load_city(base))
+        # checks the card against the config (a view calibration where it is applied)
+        classifier = load_classifier(base, load_city(base))
         measurement = base.agent.filter.measurement
-        if measurement.view_calibration == "card" and classifier.view_calibration is None:
-            raise ValueError(
-                f"{card_path(model)}: fit the view calibration first (swarm classifier train on "
-                f"route views, or calibrate-views): the run config's view_calibration = 'card' "
-                f"fuses calibrated vectors"
-            )
-        # the vectors as the robots fuse them (agent/robot.py)
-        calibration = (
-            classifier.view_calibration if measurement.view_calibration == "card" else None
-        )
+        # the vectors as the robots fuse them
+        calibration = applied_view_calibration(classifier, measurement)
         captures = _capture_runs(
             base, formations, seed_list, near_miss_capture_offsets(measurement)
         )
@@ -861,6 +855,7 @@ def _evaluate_views(
     as_json: bool,
     label_rule: str,
 ) -> None:
+    from agent.robot import applied_view_calibration
     from deploy.config import ConfigError
     from deploy.run_setup import load_city, load_classifier
     from deploy.sim.view_report import EDGE_WINDOW_DEG, ROWS, view_report
@@ -877,11 +872,7 @@ def _evaluate_views(
         classifier = load_classifier(base, city)
         if not classifier.has_none_class:
             raise ValueError("the per-view report needs a model with the 'none' class")
-        calibration = (
-            classifier.view_calibration
-            if base.agent.filter.measurement.view_calibration == "card"
-            else None
-        )
+        calibration = applied_view_calibration(classifier, base.agent.filter.measurement)
         with console.status(f"capturing {len(formations) * len(seed_list)} runs"):
             report = view_report(
                 base, formations, seed_list, calibration, label_rule, classifier.fusion_calibration
