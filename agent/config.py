@@ -166,7 +166,8 @@ class RayCastConfig:
     facade_index: FacadeIndexKind = "auto"
     facade_index_min_facades: int = 400  # "auto" uses the grid from this many facades on
     grid_cell_size_m: float | None = None  # None = camera_range_m / 4
-    # aot (compiled ahead) | numba (JIT) | numpy (the plain twin): same answers
+    # aot (compiled ahead) | numba (JIT) | numpy (the plain twin): same answers; also the backend
+    # of KLD-sampling's sizing (agent/resampling_kernels.py)
     backend: RayCastBackend = "aot"
 
     def __post_init__(self) -> None:

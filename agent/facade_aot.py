@@ -1,9 +1,10 @@
-"""Ahead-of-time build of the ray-cast kernel, so agent processes run it without numba in memory.
+"""Ahead-of-time build of the filter's kernels, so agent processes run them without numba in memory.
 
-The kernel source (agent/facade_kernels.py, unchanged, no fastmath) compiled once by numba.pycc into
-a plain extension module in agent/__pycache__; how it is built, named and loaded (in a child
-process, under a file lock, a stale build never loaded): world/aot_kernels.py. ``load()`` returns
-the module (it has ``cast_rays``).
+The kernel sources (the ray cast of agent/facade_kernels.py, KLD-sampling's sizing of
+agent/resampling_kernels.py; unchanged, no fastmath) compiled once by numba.pycc into a plain
+extension module in agent/__pycache__; how it is built, named and loaded (in a child process, under
+a file lock, a stale build never loaded): world/aot_kernels.py. ``load()`` returns the module (it
+has ``cast_rays`` and ``kld_prefix_size``).
 """
 
 from __future__ import annotations
@@ -23,29 +24,47 @@ CAST_RAYS_SIGNATURE = (
     "float64, int64, "
     "float64, int64, float64, int64[::1], boolean[::1], boolean[::1])"
 )
+# agent.resampling_kernels.kld_prefix_size, as agent.resampling.KLDResampler passes them
+KLD_PREFIX_SIZE_SIGNATURE = (
+    "int64(float64[:, ::1], int64[::1], float64[::1], float64[::1], int64, int64)"
+)
 BUILD = AotBuild(
-    what="ray-cast kernel",
+    what="filter kernels (ray cast, KLD sizing)",
     stem="_facade_kernels_aot",
     package_dir=_HERE,
     sources=(
         *(
             _HERE / name
-            for name in ("facade_kernels.py", "facade_rules.py", "facade_index.py", "facade_aot.py")
+            for name in (
+                "facade_kernels.py",
+                "facade_rules.py",
+                "facade_index.py",
+                "facade_aot.py",
+                "resampling_kernels.py",
+            )
         ),
         _HERE.parent / "world" / "geometry.py",  # the hit rule's constants
         _HERE.parent / "world" / "aot_kernels.py",  # how it is compiled
     ),
     builder="agent.facade_aot",
-    instead="set ray_cast_backend = 'numba' or 'numpy'",
+    instead="set [agent.filter.ray_cast] backend = 'numba' or 'numpy'",
 )
 load = BUILD.load
 
 
 def _compile(name: str, out_dir: str) -> None:
-    from agent import facade_kernels  # lazy: numba, only in the build's child process
+    from agent import facade_kernels, resampling_kernels  # lazy: numba, the build's child only
 
     compile_module(
-        name, out_dir, {"cast_rays": (facade_kernels.cast_rays.py_func, CAST_RAYS_SIGNATURE)}
+        name,
+        out_dir,
+        {
+            "cast_rays": (facade_kernels.cast_rays.py_func, CAST_RAYS_SIGNATURE),
+            "kld_prefix_size": (
+                resampling_kernels.kld_prefix_size.py_func,
+                KLD_PREFIX_SIZE_SIGNATURE,
+            ),
+        },
     )
 
 

@@ -175,7 +175,11 @@ class ParticleFilter:
         n = cfg.n_particles
         initial = int(round(cfg.resampling.kld_max_factor * n))
         systematic = SystematicResampler()
-        sizing = KLDResampler(systematic, n, initial, cfg.resampling) if initial > n else systematic
+        sizing = (
+            KLDResampler(systematic, n, initial, cfg.resampling, cfg.ray_cast.backend)
+            if initial > n
+            else systematic
+        )
         magnetometer = (
             MagnetometerModel(cfg.measurement.magnetometer_yaw_std_rad)
             if cfg.measurement.use_magnetometer

@@ -44,17 +44,19 @@ class SystematicResampler:
         n_out: int | None = None,
     ) -> tuple[np.ndarray, np.ndarray]:
         """n_out (default: as many as given) equally weighted particles."""
-        n = len(particles) if n_out is None else int(n_out)
+        chosen = self.indices(log_weights, rng, len(particles) if n_out is None else n_out)
+        return particles[chosen], np.full(len(chosen), -np.log(len(chosen)))
+
+    def indices(self, log_weights: np.ndarray, rng: np.random.Generator, n_out: int) -> np.ndarray:
+        """Which of the weighted particles the n_out draws pick (indices, in position order)."""
+        n = int(n_out)
         if n < 1:
             raise ValueError(f"n_out must be >= 1, got {n_out}")
         weights = np.exp(normalise_log_weights(log_weights))
         cumulative = np.cumsum(weights)
         cumulative[-1] = 1.0  # guard against round-off below 1
         positions = (rng.uniform(0.0, 1.0) + np.arange(n)) / n
-        chosen = np.minimum(
-            np.searchsorted(cumulative, positions, side="right"), len(particles) - 1
-        )
-        return particles[chosen].copy(), np.full(n, -np.log(n))
+        return np.minimum(np.searchsorted(cumulative, positions, side="right"), len(weights) - 1)
 
 
 def kld_sample_size(
@@ -68,18 +70,38 @@ def kld_sample_size(
     posterior) with n >= (k - 1) / (2 epsilon) * (1 - 2 / (9 (k - 1)) + sqrt(2 / (9 (k - 1))) z)^3,
     k = number of (x, y, yaw) bins occupied by the first n particles; at least n_min, at most
     all."""
+    bounds = kld_bounds(len(particles), epsilon, z_quantile)
+    n = _kld_prefix(particles, bin_size, bounds, n_min)
+    return len(particles) if n is None else n
+
+
+def kld_bounds(max_bins: int, epsilon: float, z_quantile: float) -> np.ndarray:
+    """(max_bins + 1,) the sample size KLD-sampling asks for with k occupied bins, k = 0..max_bins
+    (1 for k <= 1; kld_sample_size's bound)."""
+    k = np.arange(int(max_bins) + 1)
+    km1 = np.maximum(k - 1, 1).astype(np.float64)
+    a = 2.0 / (9.0 * km1)
+    return np.where(k > 1, km1 / (2.0 * epsilon) * (1.0 - a + np.sqrt(a) * z_quantile) ** 3, 1.0)
+
+
+def _kld_prefix(
+    particles: np.ndarray,
+    bin_size: tuple[float, float, float],
+    bounds: np.ndarray,
+    n_min: int,
+) -> int | None:
+    """kld_sample_size's n if some prefix of `particles` is enough, else None (`bounds`:
+    kld_bounds over at least len(particles) bins). The bins of the first n particles do not
+    depend on the rest, so a prefix of a longer sample gives the longer sample's answer whenever
+    it gives one."""
     keys = np.floor(particles / np.asarray(bin_size, dtype=np.float64)).astype(np.int64)
     _, first = np.unique(_bin_codes(keys), return_index=True)  # first particle of each occupied bin
     is_new = np.zeros(len(particles), dtype=bool)
     is_new[first] = True
     k = np.cumsum(is_new)  # occupied bins among the first n
-    km1 = np.maximum(k - 1, 1).astype(np.float64)
-    a = 2.0 / (9.0 * km1)
-    bound = np.where(k > 1, km1 / (2.0 * epsilon) * (1.0 - a + np.sqrt(a) * z_quantile) ** 3, 1.0)
-    enough = (np.arange(1, len(particles) + 1) >= bound) & (
-        np.arange(1, len(particles) + 1) >= n_min
-    )
-    return int(np.argmax(enough)) + 1 if enough.any() else len(particles)
+    count = np.arange(1, len(particles) + 1)
+    enough = (count >= bounds[k]) & (count >= n_min)
+    return int(np.argmax(enough)) + 1 if enough.any() else None
 
 
 def _bin_codes(keys: np.ndarray) -> np.ndarray:
@@ -105,7 +127,11 @@ class Resampler(Protocol):
 class KLDResampler:
     """KLD-sampling (Fox 2003) around a systematic resampler: draw max_particles, shuffle, and keep
     the shortest prefix whose occupied (x, y, yaw) bins it covers well enough (kld_sample_size), at
-    least min_particles."""
+    least min_particles.
+
+    `backend`: "aot" (the compiled sizing of agent/resampling_kernels.py, built ahead of time with
+    the ray cast: agent/facade_aot.py), "numba" (the same source, JIT) or "numpy"; the same sizes.
+    """
 
     def __init__(
         self,
@@ -113,21 +139,61 @@ class KLDResampler:
         min_particles: int,
         max_particles: int,
         config: ResamplingConfig,
+        backend: str = "numpy",
     ) -> None:
         self.resampler = resampler
         self.min_particles = int(min_particles)
         self.max_particles = int(max_particles)
         self.bin_size = (config.kld_bin_m, config.kld_bin_m, config.kld_bin_yaw_rad)
-        self.epsilon = config.kld_epsilon
-        self.z_quantile = config.kld_z_quantile
+        self.bounds = kld_bounds(self.max_particles, config.kld_epsilon, config.kld_z_quantile)
+        self._kernel = _sizing_kernel(backend)
 
     def resample(
         self, particles: np.ndarray, log_weights: np.ndarray, rng: np.random.Generator
     ) -> tuple[np.ndarray, np.ndarray]:
-        drawn, _ = self.resampler.resample(particles, log_weights, rng, n_out=self.max_particles)
-        drawn = drawn[rng.permutation(len(drawn))]  # a random-order posterior sample
-        n = kld_sample_size(drawn, self.bin_size, self.epsilon, self.z_quantile, self.min_particles)
-        return drawn[:n], np.full(n, -np.log(n))
+        chosen = self.resampler.indices(log_weights, rng, self.max_particles)
+        order = chosen[rng.permutation(self.max_particles)]  # a random-order posterior sample
+        n = self._size(particles, order)
+        return particles[order[:n]], np.full(n, -np.log(n))
+
+    def _size(self, particles: np.ndarray, order: np.ndarray) -> int:
+        """kld_sample_size of particles[order]."""
+        if self._kernel is not None:  # one pass, stops at the answer
+            n = self._kernel(
+                np.ascontiguousarray(particles, dtype=np.float64),
+                np.ascontiguousarray(order, dtype=np.int64),
+                np.asarray(self.bin_size, dtype=np.float64),
+                self.bounds,
+                self.min_particles,
+                self.max_particles,
+            )
+            return self.max_particles if n < 0 else int(n)
+        # numpy: a prefix first, twice the cloud's size (a tracking cloud of min_particles is
+        # sized from 2 x min_particles draws, not from all max_particles): the same n as over all
+        # the draws, and all of them are binned only where it needs them
+        size = min(self.max_particles, 2 * max(len(particles), self.min_particles))
+        while True:
+            n = _kld_prefix(particles[order[:size]], self.bin_size, self.bounds, self.min_particles)
+            if n is not None:
+                return n
+            if size == self.max_particles:
+                return self.max_particles
+            size = min(self.max_particles, 2 * size)
+
+
+def _sizing_kernel(backend: str):
+    """kld_prefix_size of the backend, None for "numpy"."""
+    if backend == "numpy":
+        return None
+    if backend == "numba":
+        from agent import resampling_kernels  # lazy: numba and LLVM, backend "numba" only
+
+        return resampling_kernels.kld_prefix_size
+    if backend == "aot":
+        from agent import facade_aot
+
+        return facade_aot.load().kld_prefix_size
+    raise ValueError(f"unknown KLD-sizing backend {backend!r}; expected aot, numba or numpy")
 
 
 class ESSResampler:

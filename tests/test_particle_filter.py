@@ -458,6 +458,31 @@ def test_kld_resampler_one_survivor_gives_the_minimum_size():
     assert len(out) == 20 and np.all(out == particles[7]) and np.allclose(np.exp(log_w), 1 / 20)
 
 
+@pytest.mark.parametrize("backend", ["numpy", "numba", "aot"])
+@pytest.mark.parametrize("spread_m", [0.3, 8.0, 200.0])
+def test_kld_resampler_sizes_from_a_prefix_as_from_all_its_draws(spread_m, backend):
+    """The resampler bins a prefix of its max_particles draws first (numpy) or walks them until
+    it has its answer (the compiled kernel): the same particles as sizing all of them (draw all,
+    shuffle, kld_sample_size), tracking cloud to global spread."""
+    from agent.resampling import kld_sample_size
+
+    rng = np.random.default_rng(3)
+    particles = np.column_stack(
+        [rng.normal(50.0, spread_m, (300, 2)), rng.normal(0.0, min(spread_m / 10, 3.0), 300)]
+    )
+    log_w = rng.normal(0.0, 1.0, 300)
+    config = ResamplingConfig()
+    resampler = KLDResampler(SystematicResampler(), 100, 3000, config, backend)
+    out, out_log_w = resampler.resample(particles, log_w, np.random.default_rng(11))
+    draws = np.random.default_rng(11)
+    drawn, _ = SystematicResampler().resample(particles, log_w, draws, n_out=3000)
+    drawn = drawn[draws.permutation(3000)]
+    bins = (config.kld_bin_m, config.kld_bin_m, config.kld_bin_yaw_rad)
+    n = kld_sample_size(drawn, bins, config.kld_epsilon, config.kld_z_quantile, 100)
+    assert np.array_equal(out, drawn[:n]) and np.allclose(np.exp(out_log_w), 1 / n)
+    assert (n <= 600) == (spread_m < 1)  # the first prefix (2 x 300) was enough, or was not
+
+
 def test_injector_fraction_by_hand_and_roughening_without_noise():
     injector = AugmentedMCLInjector(
         InjectionConfig(alpha_slow=0.5, alpha_fast=1.0, max_fraction=0.3)
