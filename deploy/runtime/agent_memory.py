@@ -5,9 +5,14 @@ memory is Python objects and medium-sized blocks (numpy arrays of a few hundred 
 messages) on the malloc heap. glibc keeps freed heap pages resident, and its dynamic mmap threshold
 rises to the largest block ever freed (the 10x particle cloud of the global start), after which
 arrays of that size land on the heap too and fragment it. Here: a fixed mmap threshold (blocks >=
-64 KiB get their own mapping, returned to the OS when freed), a low trim threshold, and
+1 MiB get their own mapping, returned to the OS when freed), a low trim threshold, and
 `malloc_trim(0)` after start-up and every few steps (returns free pages inside the heap too; ~0.3
-ms). And hashlib without OpenSSL:
+ms), which gives back what the global start's arrays leave free in the heap. The threshold was
+64 KiB until 2026-12-21: every (N,) or (N, 3) array of the 20,000-particle global start (160-480
+KiB) then was a mapping of its own, mapped, faulted in page by page and unmapped for each
+temporary, and such a step cost 37-45 ms instead of 16-17 ms (in process, 5 robots x 5 steps, both
+settings as mallopt calls, two runs each; at 1 MiB 16.9 ms, 4 MiB 23.0 ms); the agent's RSS did not
+change (65.6-67.9 MiB, 5 agents at 10 Hz, against 65.5-67.4 MiB). And hashlib without OpenSSL:
 the agent hashes only a map (map_id) and a model file (sha256), and Python's builtin sha256 gives
 the same digests without mapping libcrypto (3.3 MiB). Memory only: no result changes. Cost: the
 fixed thresholds made a 2000-particle filter step 2-8 % slower (0.03-0.14 ms; `bench.filter`, five
@@ -22,7 +27,7 @@ import ctypes
 import ctypes.util
 import sys
 
-MMAP_THRESHOLD_BYTES = 64 * 1024
+MMAP_THRESHOLD_BYTES = 1024 * 1024
 TRIM_THRESHOLD_BYTES = 128 * 1024
 TRIM_EVERY_STEPS = 20
 _M_TRIM_THRESHOLD = -1  # glibc malloc.h
