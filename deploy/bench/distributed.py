@@ -408,20 +408,21 @@ def _router_pids(launcher_pid: int) -> list[int]:
 def _steady_cpu_s_per_step(
     traces: dict[int, list[tuple[float, float]]], graph_at: dict[int, float]
 ) -> list[float]:
-    """Per process: CPU [s] between the arrival of GraphUpdate STEADY_FROM_STEP and of the last one
-    (CPU linearly interpolated between the RSS_SAMPLE_S samples), per step; [] if the run is too
-    short."""
+    """Per process: CPU [s] between the arrival of the first GraphUpdate from STEADY_FROM_STEP on
+    and of the last one (CPU linearly interpolated between the RSS_SAMPLE_S samples), per step; []
+    if the run is too short. (The watcher may miss a GraphUpdate, e.g. one the world published
+    late: the next one then starts the window.)"""
     last = max(graph_at, default=-1)
-    if STEADY_FROM_STEP not in graph_at or last < STEADY_FROM_STEP + 10:
+    first = min((k for k in graph_at if k >= STEADY_FROM_STEP), default=None)
+    if first is None or last < first + 10:
         return []
-    t0, t1 = graph_at[STEADY_FROM_STEP], graph_at[last]
+    t0, t1 = graph_at[first], graph_at[last]
     out = []
     for trace in traces.values():
         times, cpu = np.array(trace).T
         if times[0] <= t0 and times[-1] >= t1:
             out.append(
-                float(np.interp(t1, times, cpu) - np.interp(t0, times, cpu))
-                / (last - STEADY_FROM_STEP)
+                float(np.interp(t1, times, cpu) - np.interp(t0, times, cpu)) / (last - first)
             )
     return out
 
