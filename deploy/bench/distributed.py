@@ -19,8 +19,10 @@ agent_rss_mib_max, agent_cpu_ms_per_step (CPU time of each agent from the world'
 its exit, per step; mean and max over agents), agent_cpu_ms_per_step_steady (the same from the
 world's step STEADY_FROM_STEP on, i.e. without the global start's 10x particle cloud, which
 dominates short runs: lockstep cannot skip those expensive steps, realtime agents skip frames
-meanwhile), world_cpu_ms_per_step, gossip_ms_p50 / _p95 and gossip_within_period_fraction (the
-agents' own gossip_time_us against the period), frame_to_estimate_ms_p50, steps_per_s,
+meanwhile), world_cpu_ms_per_step (from its first step to its exit: the run's metrics and figures
+included) and world_cpu_ms_per_step_steady (from step STEADY_FROM_STEP to the last),
+gossip_ms_p50 / _p95 and gossip_within_period_fraction (the agents' own gossip_time_us against the
+period), frame_to_estimate_ms_p50, steps_per_s,
 real_time_factor, agent_torch_mapped (any agent with a torch library in /proc/<pid>/maps), the
 topology and its cost (TCP connections per agent, world and router; world and router RSS and CPU),
 time_to_first_step_s (from `swarm run`'s start to the world's first GraphUpdate), the world's own
@@ -96,6 +98,8 @@ class SwarmRun:
     world_publish_delay_s: np.ndarray = field(default_factory=lambda: np.array([]))
     world_late_publish_steps: int = 0
     agent_totals: dict[str, int] = field(default_factory=dict)  # <name>_total summed over agents
+    # the world's, from STEADY_FROM_STEP (without its start-up, its end: metrics, figures)
+    world_cpu_s_per_step_steady: list[float] = field(default_factory=list)
 
 
 def _untrained_model(path: Path) -> Path:
@@ -381,6 +385,10 @@ def run_swarm(
         delays,
         int(world_counters[-1].get("world_late_publish_steps", 0)) if world_counters else 0,
         _totals(watcher.last_counters if watcher is not None else {}),
+        _steady_cpu_s_per_step(
+            {p: cpu_trace[p] for p in world_pids if p in cpu_trace},
+            watcher.graph_at if watcher is not None else {},
+        ),
     )
 
 
@@ -408,23 +416,24 @@ def _router_pids(launcher_pid: int) -> list[int]:
 def _steady_cpu_s_per_step(
     traces: dict[int, list[tuple[float, float]]], graph_at: dict[int, float]
 ) -> list[float]:
-    """Per process: CPU [s] between the arrival of the first GraphUpdate from STEADY_FROM_STEP on
-    and of the last one (CPU linearly interpolated between the RSS_SAMPLE_S samples), per step; []
-    if the run is too short. (The watcher may miss a GraphUpdate, e.g. one the world published
-    late: the next one then starts the window.)"""
-    last = max(graph_at, default=-1)
-    first = min((k for k in graph_at if k >= STEADY_FROM_STEP), default=None)
-    if first is None or last < first + 10:
+    """Per process: CPU [s] per step between the arrivals of two GraphUpdates, the first from
+    STEADY_FROM_STEP on and the last that every trace outlives (CPU linearly interpolated between
+    the RSS_SAMPLE_S samples); [] if that is under 10 steps. (The watcher may miss a GraphUpdate,
+    e.g. one the world published late; a process may exit within a sample of the last step.)"""
+    spans = [np.array(trace).T for trace in traces.values() if len(trace) >= 2]
+    if not spans:
         return []
+    begin = max(times[0] for times, _ in spans)
+    end = min(times[-1] for times, _ in spans)
+    inside = sorted(k for k, at in graph_at.items() if k >= STEADY_FROM_STEP and begin <= at <= end)
+    if len(inside) < 2 or inside[-1] - inside[0] < 10:
+        return []
+    first, last = inside[0], inside[-1]
     t0, t1 = graph_at[first], graph_at[last]
-    out = []
-    for trace in traces.values():
-        times, cpu = np.array(trace).T
-        if times[0] <= t0 and times[-1] >= t1:
-            out.append(
-                float(np.interp(t1, times, cpu) - np.interp(t0, times, cpu)) / (last - first)
-            )
-    return out
+    return [
+        float(np.interp(t1, times, cpu) - np.interp(t0, times, cpu)) / (last - first)
+        for times, cpu in spans
+    ]
 
 
 def _ms(values_s: np.ndarray) -> str:
@@ -510,6 +519,11 @@ def one_run(
             else None
         ),
         "world_cpu_ms_per_step": float(np.mean(world_cpu) * 1e3) if world_cpu else None,
+        "world_cpu_ms_per_step_steady": (
+            float(np.mean(run.world_cpu_s_per_step_steady) * 1e3)
+            if run.world_cpu_s_per_step_steady
+            else None
+        ),
         "gossip_ms_p50": p50(run.gossip_time_s),
         "gossip_ms_p95": ms(run.gossip_time_s, 95),
         "gossip_within_period_fraction": (
