@@ -1,4 +1,5 @@
-"""bench.distributed's steady CPU window on hand-made CPU traces (no swarm is started)."""
+"""Benchmarks' own arithmetic: bench.distributed's steady CPU window on hand-made CPU traces
+(no swarm is started), bench.global_start on one step."""
 
 from deploy.bench.distributed import STEADY_FROM_STEP, _steady_cpu_s_per_step
 
@@ -29,3 +30,21 @@ def test_too_short_a_run_has_no_steady_window():
     trace = [(t / 2, 0.01 * t) for t in range(0, 61)]
     assert _steady_cpu_s_per_step({1: trace}, _graphs(range(STEADY_FROM_STEP + 5))) == []
     assert _steady_cpu_s_per_step({}, _graphs(range(60))) == []
+
+
+def test_global_start_bench_times_every_robot_step_of_the_start(capsys):
+    import json
+
+    import pytest
+
+    from deploy.bench import global_start
+
+    with pytest.raises(SystemExit):
+        global_start.main(["--malloc", "lots"])
+    assert "--malloc must be agent, untuned or a byte count" in capsys.readouterr().err
+    assert global_start.main(["--steps", "1", "--malloc", "untuned", "--json"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    # 5 robots, one step, all of them on the global start's 20,000 particles
+    assert (result["robot_steps"], result["global_start_robot_steps"]) == (5, 5)
+    assert result["global_start_particles"] == 20000 and result["finish_step_ms_after"] is None
+    assert result["finish_step_cpu_ms_global_start"] > 0

@@ -10,9 +10,9 @@ arrays of that size land on the heap too and fragment it. Here: a fixed mmap thr
 ms), which gives back what the global start's arrays leave free in the heap. The threshold was
 64 KiB until 2026-12-21: every (N,) or (N, 3) array of the 20,000-particle global start (160-480
 KiB) then was a mapping of its own, mapped, faulted in page by page and unmapped for each
-temporary, and such a step cost 37-45 ms instead of 16-17 ms (in process, 5 robots x 5 steps, both
-settings as mallopt calls, two runs each; at 1 MiB 16.9 ms, 4 MiB 23.0 ms); the agent's RSS did not
-change (65.6-67.9 MiB, 5 agents at 10 Hz, against 65.5-67.4 MiB). And hashlib without OpenSSL:
+temporary, and such a step cost 37-45 ms instead of 19 ms (`python -m deploy.bench.global_start
+--malloc 65536|agent`, two runs each; 4 MiB 19-23 ms, glibc's own 21-23 ms); the agent's RSS did
+not change (65.6-67.9 MiB, 5 agents at 10 Hz, against 65.5-67.4 MiB). And hashlib without OpenSSL:
 the agent hashes only a map (map_id) and a model file (sha256), and Python's builtin sha256 gives
 the same digests without mapping libcrypto (3.3 MiB). Memory only: no result changes. Cost: the
 fixed thresholds made a 2000-particle filter step 2-8 % slower (0.03-0.14 ms; `bench.filter`, five
@@ -49,11 +49,12 @@ def available() -> bool:
     return _LIBC is not None
 
 
-def tune_malloc() -> bool:
-    """Fixed mmap and trim thresholds for this process (call first, before the big imports)."""
+def tune_malloc(mmap_threshold_bytes: int = MMAP_THRESHOLD_BYTES) -> bool:
+    """Fixed mmap and trim thresholds for this process (call first, before the big imports);
+    `mmap_threshold_bytes`: another threshold (deploy.bench.global_start compares them)."""
     if _LIBC is None:
         return False
-    ok_mmap = _LIBC.mallopt(_M_MMAP_THRESHOLD, MMAP_THRESHOLD_BYTES) == 1
+    ok_mmap = _LIBC.mallopt(_M_MMAP_THRESHOLD, int(mmap_threshold_bytes)) == 1
     ok_trim = _LIBC.mallopt(_M_TRIM_THRESHOLD, TRIM_THRESHOLD_BYTES) == 1
     return ok_mmap and ok_trim
 
