@@ -51,6 +51,9 @@ SCHEMA_VERSION = 2  # 2: gossip entries carry an optional belief summary; Estima
 
 
 _PASSED_LIMITS = "_passed_limits"  # the Limits a record made by many_from_wire was checked with
+# fewer records than this are checked one by one: the column checks' numpy calls cost more than
+# they save (a gossip message keeping 1-3 entries decodes in ~120-200 us instead of ~230-290)
+COLUMN_MIN_RECORDS = 4
 
 
 class _Message:
@@ -100,8 +103,9 @@ class _Message:
         """Records of this class (a message's `Records` field) from their wire fields, checked
         field by field over all of them (FieldKind.column): what from_wire, the constructor and
         check_fields(limits) check, or None when any field may fail or has no such path -- then
-        from_wire, record by record, says what is wrong."""
-        if cls._check is not _Message._check or not records:
+        from_wire, record by record, says what is wrong -- and for fewer than COLUMN_MIN_RECORDS
+        records (cheaper one by one)."""
+        if cls._check is not _Message._check or len(records) < max(COLUMN_MIN_RECORDS, 1):
             return None  # rules between fields are checked per record
         columns = []
         for name, kind in cls.FIELDS:

@@ -13,7 +13,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from protocol_samples import BELIEF, N_CLASSES, N_ROBOTS, SWARM, entry, gossip
 
-from protocol import GossipEntryWire, Limits, ProtocolError, decode, encode
+from protocol import GossipEntryWire, Limits, ProtocolError, decode, encode, messages
 from protocol.messages import _PASSED_LIMITS
 
 LIMITS = Limits(swarm_id=SWARM, n_robots=N_ROBOTS, n_classes=N_CLASSES)
@@ -31,7 +31,9 @@ def _encoded(wire: dict) -> bytes:
 def _outcome(data: bytes, limits: Limits, columns: bool):
     """('ok', message) or ('error', reason, message), decoded with or without the column path."""
     with pytest.MonkeyPatch.context() as patch:
-        if not columns:
+        if columns:  # the samples' two entries take the column path too
+            patch.setattr(messages, "COLUMN_MIN_RECORDS", 1)
+        else:
             patch.setattr(GossipEntryWire, "many_from_wire", classmethod(lambda cls, r, lim: None))
         try:
             return ("ok", decode("gossip", data, limits))
@@ -72,6 +74,22 @@ def test_valid_entries_take_the_column_path_and_equal_the_record_path():
     assert outcome[1] == gossip()
     # the message is what was sent, and a re-encode gives the same bytes
     assert encode(outcome[1]) == data
+
+
+def test_few_entries_go_record_by_record_many_by_column_to_the_same_message():
+    few = gossip()  # 2 entries: under COLUMN_MIN_RECORDS
+    assert len(few.entries) < messages.COLUMN_MIN_RECORDS
+    decoded = decode("gossip", encode(few), LIMITS)
+    assert decoded == few and not any(e.passed_limits(LIMITS) for e in decoded.entries)
+    assert N_ROBOTS >= messages.COLUMN_MIN_RECORDS
+    many = gossip(
+        entries=tuple(
+            entry(owner=i, hops=int(i != 1), probs=np.array([0.1, 0.2, 0.7]), belief=BELIEF.copy())
+            for i in range(messages.COLUMN_MIN_RECORDS)  # one per robot of the swarm
+        )
+    )
+    decoded = decode("gossip", encode(many), LIMITS)
+    assert decoded == many and all(e.passed_limits(LIMITS) for e in decoded.entries)
 
 
 @pytest.mark.parametrize(

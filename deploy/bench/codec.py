@@ -1,8 +1,9 @@
 """Wire codec speed, this tree against a reference commit: ``python -m deploy.bench.codec
 [--reference REV] [--repeats N] [--json]``.
 
-Per message kind (a 64 x 48 camera frame, gossip of 5 entries of 18 classes with belief summaries
-and the same with 50 entries (a 50-robot swarm), an estimate with and without a 1000-particle
+Per message kind (a 64 x 48 camera frame, gossip of 5 entries of 18 classes with belief summaries,
+the same decoded by a receiver that knows 3 of them (``gossip_2_new``: decode's `skip`), and 50
+entries (a 50-robot swarm), an estimate with and without a 1000-particle
 snapshot, a 5-robot graph, a link command), the time of one construction (the validating
 constructor, what every sender runs), one ``encode`` and one ``decode`` (with the receiver's
 Limits), in microseconds. Each tree runs in its own child process (``git archive REV`` unpacked in
@@ -46,6 +47,7 @@ builders = {
     "frame": lambda: SensorFrame("bench", 12, 6.0, 1, image, 0.8, -0.1, 1.25, (0, 2, 3)),
     "gossip": lambda: GossipWire("bench", 12, 2, 1, False, tuple(
         GossipEntryWire(i, i % 3, 0.5 - 0.1 * i, p, belief) for i, p in enumerate(P5))),
+    "gossip_2_new": lambda: builders["gossip"](),
     "gossip_50": lambda: GossipWire("bench", 12, 2, 1, False, tuple(
         GossipEntryWire(i, i % 3, 0.5 - 0.02 * i, p, belief) for i, p in enumerate(P50))),
     "estimate": lambda: EstimateMsg("bench", 12, 1, np.array([40.0, -12.0, 1.0]), covariance,
@@ -61,6 +63,7 @@ P50 = [probs() for _ in range(50)]
 limits = Limits(swarm_id="bench", n_robots=5, n_classes=18, map_bounds=(-100, -100, 200, 200))
 limits_of = {"gossip_50": Limits(swarm_id="bench", n_robots=50, n_classes=18,
                                  map_bounds=(-100, -100, 200, 200))}
+skip_of = {"gossip_2_new": lambda owner: owner < 3}  # the receiver knows 3 of the 5 owners
 
 
 def per_call_us(function, budget_s=0.05):
@@ -81,7 +84,8 @@ for kind, build in builders.items():
     result[kind] = {
         "construct": per_call_us(build),
         "encode": per_call_us(lambda: encode(msg)),
-        "decode": per_call_us(lambda: decode(cls, data, limits_of.get(kind, limits))),
+        "decode": per_call_us(lambda: decode(cls, data, limits_of.get(kind, limits),
+                                             skip=skip_of.get(kind))),
         "bytes": len(data),
     }
 print(json.dumps(result))
