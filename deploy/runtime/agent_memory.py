@@ -14,11 +14,11 @@ temporary, and such a step cost 37-45 ms instead of 19 ms (`python -m deploy.ben
 --malloc 65536|agent`, two runs each; 4 MiB 19-23 ms, glibc's own 21-23 ms); the agent's RSS did
 not change (65.6-67.9 MiB, 5 agents at 10 Hz, against 65.5-67.4 MiB). And hashlib without OpenSSL:
 the agent hashes only a map (map_id) and a model file (sha256), and Python's builtin sha256 gives
-the same digests without mapping libcrypto (3.3 MiB). Memory only: no result changes. Cost: the
-fixed thresholds made a 2000-particle filter step 2-8 % slower (0.03-0.14 ms; `bench.filter`, five
-A/B pairs with the same settings as environment variables), about 1 % of an agent's CPU per step,
-for ~2 MiB. Not glibc (e.g. musl): nothing to tune; `available()` is False and the agent logs that
-at start.
+the same digests without mapping libcrypto (3.3 MiB). Memory only: no result changes. Cost (with
+the 64 KiB threshold): the fixed thresholds made a 2000-particle filter step 2-8 % slower (0.03-0.14
+ms; `bench.filter`, five A/B pairs with the same settings as environment variables), about 1 % of an
+agent's CPU per step, for ~2 MiB. Not glibc (e.g. musl): nothing to tune; `available()` is False
+and the agent logs that at start.
 """
 
 from __future__ import annotations
