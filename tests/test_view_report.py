@@ -166,8 +166,9 @@ def _fusion_capture(rng, correlated: bool, n_steps=400):
 def test_fit_fusion_trusts_a_neighbour_as_far_as_its_errors_are_its_own():
     rng = np.random.default_rng(3)
     fusion = FusionConfig(mode="coop")
-    independent = fit_fusion([_fusion_capture(rng, False)], fusion, None)
-    correlated = fit_fusion([_fusion_capture(rng, True)], fusion, None)
+    axis = MeasurementConfig(near_miss_deg=0.0)  # the captures have no side rays
+    independent = fit_fusion([_fusion_capture(rng, False)], fusion, None, axis)
+    correlated = fit_fusion([_fusion_capture(rng, True)], fusion, None, axis)
     assert independent["neighbour_exponent"] > correlated["neighbour_exponent"]
     assert independent["neighbour_exponent"] == max(NEIGHBOUR_EXPONENTS)
     # a copy of one's own vector is worth little: a fraction of an independent one's gain
@@ -177,6 +178,19 @@ def test_fit_fusion_trusts_a_neighbour_as_far_as_its_errors_are_its_own():
     floor = MeasurementConfig().likelihood_floor
     mixed = np.array([0.8, 0.1]) * (1.0 - floor) + floor / 3
     assert -np.log(mixed[1]) > correlated["nll_single"] > -np.log(mixed[0])
+
+
+def test_fit_fusion_refuses_captures_without_the_near_miss_terms_side_rays():
+    capture = _fusion_capture(np.random.default_rng(4), False, n_steps=20)
+    with pytest.raises(ValueError, match="capture 0 has no labels of the near-miss term"):
+        fit_fusion([capture], FusionConfig(mode="coop"), None, MeasurementConfig())
+    # with the side rays (none of them sees a landmark here) it scores as the axis alone
+    capture["ray_labels"] = np.full((20, 2, 2), -1)
+    with_rays = fit_fusion([capture], FusionConfig(mode="coop"), None, MeasurementConfig())
+    axis = fit_fusion(
+        [capture], FusionConfig(mode="coop"), None, MeasurementConfig(near_miss_deg=0)
+    )
+    assert with_rays["table"] == axis["table"]
 
 
 def test_view_report_fuses_as_the_robots_do_with_the_cards_fusion_calibration(monkeypatch):

@@ -330,8 +330,14 @@ def resolve_dataset_file(path: str | Path, split: str = "test") -> Path:
 
 def route_class_index(labels: np.ndarray, city: CityMap) -> np.ndarray:
     """Camera labels (landmark id, or -1 = none) -> class indices (none = last)."""
+    return class_index(labels, city.n_landmarks + 1)
+
+
+def class_index(labels: np.ndarray, n_classes: int) -> np.ndarray:
+    """Camera labels (landmark id, or -1 = none) -> indices into vectors of n_classes (none =
+    the last, n_classes - 1)."""
     labels = np.asarray(labels, dtype=np.int64)
-    return np.where(labels < 0, city.n_landmarks, labels)
+    return np.where(labels < 0, n_classes - 1, labels)
 
 
 def make_route_dataset(

@@ -20,6 +20,7 @@ import dataclasses
 import numpy as np
 
 from agent.classifier.calibration import expected_calibration_error
+from agent.classifier.dataset import class_index
 from agent.config import FusionConfig, MeasurementConfig
 from agent.fusion import calibrated_fusion, fuse
 from agent.gossip import GossipEntry
@@ -166,7 +167,7 @@ def view_report(
             data = capture(base.with_formation(name).replace(seed=seed), offsets)
             vectors = entering_vectors(data, fusion, calibration)
             c = vectors["single"].shape[-1]
-            labels = np.where(data["labels"] < 0, c - 1, data["labels"]).reshape(-1)
+            labels = class_index(data["labels"], c).reshape(-1)
             rays = data["ray_labels"]
             edge = np.any(rays[..., :probes] != data["labels"][..., None], axis=-1).reshape(-1)
             # at 0 deg the side rays are the axis: no near misses
@@ -221,24 +222,32 @@ def fit_fusion(
 ) -> dict:
     """The fused vector's calibration: (neighbour_exponent, fused_exponent) of the grids above
     maximising the mean log p~ of the filter's expected measurement at the true pose (every view;
-    the near-miss mixture of `measurement` where the captures have its two side rays,
-    near_miss_capture_offsets; eq 20 untempered, the floor mixed in) of the vector that enters the
-    filter, over captured runs (tuning seeds). `calibration`: the view calibration the robots apply
-    (None: the CNN's vector as it is). Returns {"neighbour_exponent", "fused_exponent", "nll",
-    "nll_single" (minus those means), "n_views", "table": [[e, f, nll], ...]}."""
+    the near-miss mixture of `measurement`, whose two side rays every capture must then hold,
+    near_miss_capture_offsets, else ValueError; eq 20 untempered, the floor mixed in) of the
+    vector that enters the filter, over captured runs (tuning seeds). `calibration`: the view
+    calibration the robots apply (None: the CNN's vector as it is). Returns {"neighbour_exponent",
+    "fused_exponent", "nll", "nll_single" (minus those means), "n_views", "table": [[e, f, nll],
+    ...]}."""
     measurement = MeasurementConfig() if measurement is None else measurement
     if fusion.mode not in ("wnbc", "coop"):
         fusion = dataclasses.replace(fusion, mode="wnbc")
     fusion = dataclasses.replace(fusion, coop_vectors="wnbc")
+    side_rays = near_miss_capture_offsets(measurement)
     labels, near = [], []
-    for data in captures:
+    for index, data in enumerate(captures):
         c = np.asarray(data["probs"]).shape[-1]
-        labels.append(np.where(data["labels"] < 0, c - 1, data["labels"]).reshape(-1))
+        labels.append(class_index(data["labels"], c).reshape(-1))
         rays = data.get("ray_labels")
-        if rays is not None and np.shape(rays)[-1] == 2:
+        if side_rays is None:  # no near-miss term: the axis alone
+            near.append(np.full(labels[-1].shape, -1))
+        elif rays is not None and np.shape(rays)[-1] == len(side_rays):
             near.append(near_miss_landmark(data["labels"], rays[..., 0], rays[..., 1]).reshape(-1))
         else:
-            near.append(np.full(labels[-1].shape, -1))
+            raise ValueError(
+                f"capture {index} has no labels of the near-miss term's two side rays (capture it "
+                "with near_miss_capture_offsets(measurement)); a measurement without near misses "
+                "(near_miss_deg = 0) scores the axis alone"
+            )
     labels, near = np.concatenate(labels), np.concatenate(near)
 
     def nll(vectors: np.ndarray) -> float:
@@ -350,7 +359,7 @@ def fit_near_miss(captures: list[dict], calibration, floor: float) -> dict:
     vectors, axis_labels = np.concatenate(vectors), np.concatenate(labels)
     minus, plus = np.concatenate(minus), np.concatenate(plus)
     c = vectors.shape[1]
-    labels = np.where(axis_labels < 0, c - 1, axis_labels)
+    labels = class_index(axis_labels, c)
     read = vectors.argmax(axis=1)
     no_near = np.full(len(labels), -1)
     axis_only = float(np.mean(near_miss_log_likelihood(vectors, labels, no_near, 0.0, floor)))
