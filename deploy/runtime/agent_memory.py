@@ -11,8 +11,9 @@ ms), which gives back what the global start's arrays leave free in the heap. The
 64 KiB until 2026-12-21: every (N,) or (N, 3) array of the 20,000-particle global start (160-480
 KiB) then was a mapping of its own, mapped, faulted in page by page and unmapped for each
 temporary, and such a step cost 37-45 ms instead of 19 ms (`python -m deploy.bench.global_start
---malloc 65536|agent`, two runs each; 4 MiB 19-23 ms, glibc's own 21-23 ms); the agent's RSS did
-not change (65.6-67.9 MiB, 5 agents at 10 Hz, against 65.5-67.4 MiB). And hashlib without OpenSSL:
+--malloc 65536|agent`, two runs each; 4 MiB 19-23 ms, glibc's own 21-23 ms); the agent's RSS
+65.6-68.2 MiB at 5 agents (65.5-67.4 before), 70.3-72.0 MiB at 50 (67.1-67.9 before, another
+session): the heap keeps a few MiB of the global start's blocks. And hashlib without OpenSSL:
 the agent hashes only a map (map_id) and a model file (sha256), and Python's builtin sha256 gives
 the same digests without mapping libcrypto (3.3 MiB). Memory only: no result changes. Cost (with
 the 64 KiB threshold): the fixed thresholds made a 2000-particle filter step 2-8 % slower (0.03-0.14
