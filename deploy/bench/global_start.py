@@ -98,14 +98,16 @@ def run(steps: int, seed: int) -> dict:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--steps", type=int, default=5)
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--steps", type=int, default=5, help="time steps of the run (default 5: all global start)"
+    )
+    parser.add_argument("--seed", type=int, default=0, help="the world's seed (default 0)")
     parser.add_argument(
         "--malloc",
         default="agent",
         help="agent (an agent process's settings), untuned, or an mmap threshold in bytes",
     )
-    parser.add_argument("--json", action="store_true")
+    parser.add_argument("--json", action="store_true", help="print one JSON object")
     args = parser.parse_args(argv)
     if args.steps < 1:
         parser.error("--steps must be >= 1")
