@@ -50,6 +50,12 @@ from world.city_map import CityMap
 from world.geometry import wrap_angle
 
 
+def casts_near_miss_rays(config: MeasurementConfig) -> bool:
+    """Whether the near-miss term acts: the two rays near_miss_deg beside an empty axis are cast
+    and weighed (near_miss_deg > 0 and near_miss_weight > 0)."""
+    return config.near_miss_deg > 0.0 and config.near_miss_weight > 0.0
+
+
 def expects_near_miss_landmark(config: MeasurementConfig) -> bool:
     """Whether the near-miss term expects the landmark beside an empty axis more than "none": then
     that landmark is the class the filter expects most there, the label of route datasets
@@ -168,7 +174,7 @@ class FacadeMeasurementModel:
         building = np.where(seen, self.city.facade_landmark[np.maximum(facade, 0)], -1)
         free = self.city.in_bounds(particles[:, :2]) & ~inside
         near = np.full(len(particles), -1, dtype=np.int64)
-        if self.config.near_miss_deg > 0.0 and self.config.near_miss_weight > 0.0:
+        if casts_near_miss_rays(self.config):
             empty = np.flatnonzero(free & (building < 0))
             if empty.size:
                 turned = particles[empty]  # a copy (fancy indexing)

@@ -86,7 +86,7 @@ def kld_bounds(max_bins: int, epsilon: float, z_quantile: float) -> np.ndarray:
 
 def _kld_prefix(
     particles: np.ndarray,
-    bin_size: tuple[float, float, float],
+    bin_size: tuple[float, float, float] | np.ndarray,
     bounds: np.ndarray,
     n_min: int,
 ) -> int | None:
@@ -144,7 +144,7 @@ class KLDResampler:
         self.resampler = resampler
         self.min_particles = int(min_particles)
         self.max_particles = int(max_particles)
-        self.bin_size = (config.kld_bin_m, config.kld_bin_m, config.kld_bin_yaw_rad)
+        self.bin_size = np.array([config.kld_bin_m, config.kld_bin_m, config.kld_bin_yaw_rad])
         self.bounds = kld_bounds(self.max_particles, config.kld_epsilon, config.kld_z_quantile)
         self._kernel = _sizing_kernel(backend)
 
@@ -162,7 +162,7 @@ class KLDResampler:
             n = self._kernel(
                 np.ascontiguousarray(particles, dtype=np.float64),
                 np.ascontiguousarray(order, dtype=np.int64),
-                np.asarray(self.bin_size, dtype=np.float64),
+                self.bin_size,
                 self.bounds,
                 self.min_particles,
                 self.max_particles,

@@ -24,7 +24,7 @@ from agent.classifier.dataset import class_index
 from agent.config import FusionConfig, MeasurementConfig
 from agent.fusion import calibrated_fusion, fuse
 from agent.gossip import GossipEntry
-from agent.measurement_model import expects_near_miss_landmark
+from agent.measurement_model import casts_near_miss_rays, expects_near_miss_landmark
 from deploy.config import RunConfig
 from deploy.sim.fusion_replay import capture
 from deploy.sim.route_dataset import LABEL_RULES
@@ -296,7 +296,7 @@ def fit_fusion(
 def near_miss_capture_offsets(measurement: MeasurementConfig) -> np.ndarray | None:
     """Ray offsets for `capture` that give fit_fusion the near misses of `measurement` (-deg,
     +deg), None for the axis alone."""
-    if measurement.near_miss_deg <= 0.0 or measurement.near_miss_weight <= 0.0:
+    if not casts_near_miss_rays(measurement):
         return None
     return np.radians([-measurement.near_miss_deg, measurement.near_miss_deg])
 
