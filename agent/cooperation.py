@@ -86,8 +86,16 @@ def check_belief(
     belief, bounds: tuple[float, float, float, float] | None = None, *, name: str = "belief summary"
 ) -> BeliefSummary:
     """A clean BeliefSummary (the rules of world.checks.belief, inside `bounds` (xmin, ymin, xmax,
-    ymax) when given) or InvalidInput("bad_belief")."""
+    ymax) when given) or InvalidInput("bad_belief"). A BeliefSummary holds read-only float64
+    copies of its numbers (its __post_init__): those are checked as they are and the summary itself
+    is returned, a message's entries being checked at every receiver (agent.gossip)."""
     try:
+        if type(belief) is BeliefSummary:
+            position, covariance = belief.position_m, belief.covariance_m2
+            if position.shape == (2,) and covariance.shape == (2, 2):
+                numbers = position.tolist() + covariance.ravel().tolist() + [belief.confidence]
+                checks.belief_numbers(name, numbers, bounds)
+                return belief
         position = np.asarray(belief.position_m, dtype=np.float64)
         covariance = np.asarray(belief.covariance_m2, dtype=np.float64)
         confidence = checks.real(f"{name} confidence", belief.confidence)

@@ -58,10 +58,6 @@ class GossipEntry:
         probs.setflags(write=False)
         object.__setattr__(self, "probs", probs)
 
-    def relayed(self) -> GossipEntry:
-        """The entry as stored by a receiver: one more hop."""
-        return GossipEntry(self.owner, self.hops + 1, self.yaw_rad, self.probs, self.belief)
-
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, GossipEntry):
             return NotImplemented
@@ -196,9 +192,10 @@ class GossipState:
                 if owner in self._known:
                     continue  # already known at no more hops: not used, so not checked further
                 belief = getattr(entry, "belief", None)
-                clean = GossipEntry(
+                # stored as relayed: one more hop
+                stored = GossipEntry(
                     owner,
-                    check_index(entry.hops, name=f"hops of robot {owner}", reason="bad_hops"),
+                    check_index(entry.hops, name=f"hops of robot {owner}", reason="bad_hops") + 1,
                     check_yaw(entry.yaw_rad, name="entry yaw_rad"),
                     check_probability_vector(
                         entry.probs,
@@ -212,8 +209,7 @@ class GossipState:
             except (InvalidInput, AttributeError, TypeError) as error:
                 self.drops[getattr(error, "reason", "bad_entry")] += 1
                 continue
-            stored = clean.relayed()
-            self._known[clean.owner] = stored
+            self._known[owner] = stored
             self._learned_this_round.append(stored)
 
     # ---- rounds --------------------------------------------------------------------------

@@ -1,6 +1,7 @@
 """Fusion mode "coop": belief summaries, the range likelihood and recovery, on hand-built inputs."""
 
 import math
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -150,6 +151,46 @@ def test_bad_beliefs_are_rejected(position, covariance, confidence):
             (-10, -10, 130, 130),
         )
     assert error.value.reason == "bad_belief"
+
+
+def test_a_belief_summary_is_checked_as_any_other_summary_and_kept_as_it_is():
+    """check_belief's BeliefSummary path (its numbers as they are) and the path for anything else
+    with the same fields give the same verdicts; a good summary comes back as itself."""
+    bounds = (-10, -10, 130, 130)
+    cases = [
+        ([1.0, 2.0], [[1.0, 0.5], [0.5, 1.0]], 0.5, True),
+        ([0.0, 0.0], np.zeros((2, 2)), 0.0, True),
+        ([130.0, -10.0], np.eye(2), 1.0, True),
+        ([np.inf, 0.0], np.eye(2), 0.5, False),
+        ([0.0, 0.0], [[np.nan, 0.0], [0.0, 1.0]], 0.5, False),
+        ([0.0, 0.0], np.eye(2), np.nan, False),
+        ([0.0, 0.0], [[1.0, 0.5], [0.2, 1.0]], 0.5, False),
+        ([0.0, 0.0], [[1.0, 3.0], [3.0, 1.0]], 0.5, False),
+        ([0.0, 0.0], -np.eye(2), 0.5, False),
+        ([0.0, 0.0], np.eye(2) * 2e6, 0.5, False),
+        ([130.5, 0.0], np.eye(2), 0.5, False),
+        ([0.0, 0.0], np.eye(2), -0.1, False),
+    ]
+    for position, covariance, confidence, good in cases:
+        summary = BeliefSummary(np.array(position), np.array(covariance), confidence)
+        alike = SimpleNamespace(
+            position_m=summary.position_m,
+            covariance_m2=summary.covariance_m2,
+            confidence=summary.confidence,
+        )
+        for with_bounds in (bounds, None):
+            outcomes = []
+            for given in (summary, alike):
+                try:
+                    outcomes.append(check_belief(given, with_bounds))
+                except InvalidInput as error:
+                    assert error.reason == "bad_belief"
+                    outcomes.append(None)
+            fast, other = outcomes
+            off_map_only = position == [130.5, 0.0] and with_bounds is None
+            assert (fast is not None) == (other is not None) == (good or off_map_only), position
+            if fast is not None:
+                assert fast is summary and fast == other
 
 
 def _monitor():

@@ -51,6 +51,18 @@ def test_wrap_angle_range():
     np.testing.assert_allclose(np.sin(wrapped), np.sin(angles), atol=1e-12)
 
 
+def test_wrap_angle_of_a_float_is_the_array_rule_bit_for_bit():
+    rng = np.random.default_rng(3)
+    special = [0.0, -0.0, math.pi, -math.pi, 2 * math.pi, -2 * math.pi, 3 * math.pi, 1e-300, 5e-324]
+    special += [math.nextafter(math.pi, 0.0), math.nextafter(-math.pi, 0.0), 1e17, -1e17]
+    angles = special + rng.uniform(-50.0, 50.0, 2000).tolist() + rng.normal(0.0, 1e6, 200).tolist()
+    scalar = [wrap_angle(a) for a in angles]  # Python floats: the float path
+    array = wrap_angle(np.array(angles))
+    assert all(type(w) is float for w in scalar)
+    assert np.array(scalar).tobytes() == array.tobytes()
+    assert wrap_angle(np.float64(7.0)) == wrap_angle(7.0) and wrap_angle(7) == wrap_angle(7.0)
+
+
 @pytest.mark.parametrize(
     "kwargs, match",
     [

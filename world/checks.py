@@ -315,14 +315,25 @@ def belief(
 ) -> np.ndarray:
     """A belief summary (agent/cooperation.py; on the wire GossipEntryWire.belief) as a read-only
     (BELIEF_FLOATS,) float64 vector [x_m, y_m, cov_xx, cov_xy, cov_yx, cov_yy, confidence], or
-    CheckError('bad_belief'): finite; |x|, |y| <= MAX_BELIEF_ABS_M and on `bounds` (`on_map`) when
-    given; covariance exactly symmetric, positive semi-definite, variances <=
-    MAX_BELIEF_VARIANCE_M2; confidence in [0, 1]."""
+    CheckError('bad_belief'): the rules of `belief_numbers`."""
     try:
         array = frozen_array(name, value, "float64", (BELIEF_FLOATS,))
     except CheckError as error:
         raise CheckError("bad_belief", error.message) from None
-    x, y, cxx, cxy, cyx, cyy, confidence = array.tolist()
+    belief_numbers(name, array.tolist(), bounds)
+    return array
+
+
+def belief_numbers(
+    name: str, values: list[float], bounds: tuple[float, float, float, float] | None = None
+) -> None:
+    """The rules of a belief summary on its BELIEF_FLOATS numbers (Python floats, as from a float64
+    array's tolist), or CheckError('bad_belief'): finite; |x|, |y| <= MAX_BELIEF_ABS_M and on
+    `bounds` (`on_map`) when given; covariance exactly symmetric, positive semi-definite, variances
+    <= MAX_BELIEF_VARIANCE_M2; confidence in [0, 1]."""
+    if not all(map(math.isfinite, values)):
+        raise CheckError("bad_belief", f"{name} has NaN or inf")
+    x, y, cxx, cxy, cyx, cyy, confidence = values
     if max(abs(x), abs(y)) > MAX_BELIEF_ABS_M:
         raise CheckError("bad_belief", f"{name}: position ({x}, {y}) is absurd")
     if cxy != cyx:
@@ -334,8 +345,7 @@ def belief(
     if not 0.0 <= confidence <= 1.0:
         raise CheckError("bad_belief", f"{name}: confidence {confidence} not in [0, 1]")
     if bounds is not None:
-        on_map(name, array, bounds)
-    return array
+        on_map(name, values, bounds)
 
 
 def beliefs_pass(
@@ -363,8 +373,9 @@ def beliefs_pass(
     return bool(ok.all())
 
 
-def on_map(name: str, belief: np.ndarray, bounds: tuple[float, float, float, float]) -> None:
-    """A checked belief summary's position lies in `bounds` (xmin, ymin, xmax, ymax) [m]."""
+def on_map(name: str, belief, bounds: tuple[float, float, float, float]) -> None:
+    """A checked belief summary's position (its first two numbers, array or list) lies in
+    `bounds` (xmin, ymin, xmax, ymax) [m]."""
     xmin, ymin, xmax, ymax = bounds
     x, y = float(belief[0]), float(belief[1])
     if not (xmin <= x <= xmax and ymin <= y <= ymax):

@@ -11,6 +11,8 @@ equal to `ray_segment_hits`.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 # Hits closer than this are ignored, so a ray starting on a wall does not hit that wall at t = 0.
@@ -19,7 +21,12 @@ PARALLEL_EPS = 1e-12  # |cross(d, e)| at or below this: the ray is parallel to t
 
 
 def wrap_angle(angle_rad):
-    """Wrap angles to (-pi, pi] (scalars -> float, arrays -> arrays): pi - ((pi - a) mod 2 pi)."""
+    """Wrap angles to (-pi, pi] (scalars -> float, arrays -> arrays): pi - ((pi - a) mod 2 pi).
+
+    A Python float takes Python's float modulo, which is numpy's for float64 (fmod, then the
+    divisor's sign; the same bits) without the cost of an array (a yaw check per gossip entry)."""
+    if type(angle_rad) is float:
+        return math.pi - ((math.pi - angle_rad) % (2.0 * math.pi))
     wrapped = np.pi - np.mod(np.pi - np.asarray(angle_rad, dtype=np.float64), 2.0 * np.pi)
     return wrapped if wrapped.ndim else float(wrapped)
 
