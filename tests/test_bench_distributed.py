@@ -1,7 +1,12 @@
 """Benchmarks' own arithmetic: bench.distributed's steady CPU window on hand-made CPU traces
-(no swarm is started), bench.global_start on one step."""
+(no swarm is started), its run config from --config, bench.global_start on one step."""
 
-from deploy.bench.distributed import STEADY_FROM_STEP, _steady_cpu_s_per_step
+import subprocess
+import sys
+from pathlib import Path
+
+from deploy.bench.distributed import STEADY_FROM_STEP, _steady_cpu_s_per_step, _write_config
+from deploy.config import load_config
 
 
 def _graphs(steps, period_s=1.0):
@@ -48,3 +53,45 @@ def test_global_start_bench_times_every_robot_step_of_the_start(capsys):
     assert (result["robot_steps"], result["global_start_robot_steps"]) == (5, 5)
     assert result["global_start_particles"] == 20000 and result["finish_step_ms_after"] is None
     assert result["finish_step_cpu_ms_global_start"] > 0
+
+
+def test_the_run_config_is_the_given_one_with_the_bench_settings(tmp_path):
+    given = tmp_path / "realtime.toml"
+    given.write_text(
+        "steps = 7\nseed = 9\n[agent.filter]\nn_particles = 100\n"
+        "[agent.filter.resampling]\nkld_max_factor = 5.0\n[world]\ntime_step_s = 0.25\n"
+    )
+    written = tmp_path / "run.toml"
+    _write_config(written, load_config(given), Path("/m/model.pt"), 12, 60, 2000)
+    run = load_config(written)
+    assert run.agent.filter.resampling.kld_max_factor == 5.0 and run.world.time_step_s == 0.25
+    assert (run.steps, run.seed, run.world.n_robots, run.agent.filter.n_particles) == (
+        60,
+        1,
+        12,
+        2000,
+    )
+    assert run.model_path == "/m/model.pt"
+
+
+def test_a_bad_config_is_one_line_before_any_run(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[agent.filter.resampling]\nkld_max_factor = 0.5\n")
+    for config in (bad, tmp_path / "missing.toml"):
+        done = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "deploy.bench.distributed",
+                "--agents",
+                "2",
+                "--config",
+                str(config),
+            ],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
+        assert done.returncode == 2 and "Traceback" not in done.stderr
+        last = done.stderr.strip().splitlines()[-1]
+        assert "--config" in last and config.name in last, done.stderr

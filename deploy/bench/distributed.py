@@ -35,6 +35,10 @@ listens to, in flight at a re-declaration, dropped undecoded; ``gossip_not_neigh
 messages kept undecoded whose sender was no neighbour once their step came;
 ``gossip_samples_per_agent_step``: gossip samples zenoh delivered to an agent per step;
 ``subscription_changes_per_agent``; ``agent_drops``: the agents' drop counts by reason).
+
+``--config FILE`` (both forms): the runs start from that run config instead of the defaults, e.g. a
+deployment's ``[agent.filter.resampling] kld_max_factor`` (docs/deploy.md, real time on two cores);
+the model, the steps, the seed (1), the swarm size and the particles are the bench's own.
 """
 
 from __future__ import annotations
@@ -56,7 +60,7 @@ import numpy as np
 
 from agent.classifier import default_model_path
 from agent.classifier.dataset import class_names_for
-from deploy.config import RunConfig
+from deploy.config import ConfigError, RunConfig, load_config, write_config
 from deploy.runtime.processes import (
     cpu_s,
     pids_with_cmdline_containing,
@@ -120,17 +124,21 @@ def _untrained_model(path: Path) -> Path:
     return path
 
 
-def _write_config(path: Path, model: Path, n_robots: int, steps: int, particles: int):
-    lines = [
-        f'model_path = "{model}"',
-        f"steps = {steps}",
-        "seed = 1",
-        "[world]",
-        f"n_robots = {n_robots}",
-        "[agent.filter]",
-        f"n_particles = {particles}",
-    ]
-    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+def _write_config(
+    path: Path, base: RunConfig, model: Path, n_robots: int, steps: int, particles: int
+) -> None:
+    """The run's config: `base` (--config) with the bench's model, steps, seed 1, swarm size and
+    particles."""
+    config = base.replace(
+        **{
+            "model_path": str(model),
+            "steps": steps,
+            "seed": 1,
+            "world.n_robots": n_robots,
+            "agent.filter.n_particles": particles,
+        }
+    )
+    write_config(config, path)
 
 
 def _agent_pids(swarm_id: str) -> list[int]:
@@ -251,6 +259,7 @@ def run_swarm(
     period_s: float | None = None,
     timeout_s: float = 600.0,
     topology: str = "peer",
+    base: RunConfig | None = None,
 ) -> SwarmRun:
     """One `swarm run` in ``work``; watched from here (step latency, agents' RSS)."""
     # lazy import: loads mcap only when needed
@@ -260,7 +269,7 @@ def run_swarm(
     name = f"{mode}_{n_robots}_{particles}"
     out = work / f"run_{name}"
     config = work / f"{name}.toml"
-    _write_config(config, model, n_robots, steps, particles)
+    _write_config(config, base or RunConfig(), model, n_robots, steps, particles)
     log = work / f"launcher_{name}.log"
     period = [] if period_s is None else ["--period-s", repr(period_s)]
     launched = time.perf_counter()
@@ -465,10 +474,13 @@ def one_run(
     model: Path | None,
     keep: bool,
     topology: str = "peer",
+    base: RunConfig | None = None,
 ) -> dict:
-    """One `swarm run`, summarised as the JSON object of the module docstring."""
+    """One `swarm run` (from the config `base`, default RunConfig()), summarised as the JSON
+    object of the module docstring."""
     import os
 
+    base = base or RunConfig()
     work = Path(tempfile.mkdtemp(prefix="swarm-bench-"))
     try:
         model = model or _default_model(work)
@@ -482,6 +494,7 @@ def one_run(
             particles,
             period_s=None if rate_hz == 0 else 1.0 / rate_hz,
             topology=topology,
+            base=base,
         )
     finally:
         if not keep:
@@ -489,7 +502,7 @@ def one_run(
     agent_cpu = run.cpu_s_per_step.get("agents", [])
     world_cpu = run.cpu_s_per_step.get("world", [])
     router_cpu = run.cpu_s_per_step.get("router", [])
-    period_s = RunConfig().world.time_step_s if rate_hz == 0 else 1.0 / rate_hz
+    period_s = base.world.time_step_s if rate_hz == 0 else 1.0 / rate_hz
 
     def p50(v):
         return float(np.median(v) * 1e3) if np.size(v) else None
@@ -508,7 +521,7 @@ def one_run(
         "steps": steps,
         "late_fraction": run.missing_fraction,
         "steps_per_s": run.steps_per_s,
-        "real_time_factor": RunConfig().world.time_step_s * run.steps_per_s,
+        "real_time_factor": base.world.time_step_s * run.steps_per_s,
         "agent_rss_mib_max": max(run.peak_rss_mib.values(), default=None),
         "agent_torch_mapped": run.torch_mapped,
         "agent_cpu_ms_per_step": float(np.mean(agent_cpu) * 1e3) if agent_cpu else None,
@@ -596,12 +609,23 @@ def main() -> None:
     )
     parser.add_argument("--keep", action="store_true", help="keep the run folders")
     parser.add_argument(
+        "--config",
+        type=Path,
+        help="a run config (TOML, as `swarm run --config`) the runs start from, e.g. "
+        "[agent.filter.resampling] kld_max_factor; the model, --steps, --particles and the swarm "
+        "size replace its own",
+    )
+    parser.add_argument(
         "--topology",
         choices=("peer", "router", "auto"),
         default="peer",
         help="one run: `swarm run --topology` (default peer, the mesh)",
     )
     args = parser.parse_args()
+    try:
+        base = load_config(args.config)
+    except ConfigError as error:
+        parser.error(f"--config: {error}")
     if args.agents is not None:
         if args.agents < 1 or args.rate_hz < 0 or args.steps < 1 or args.particles < 1:
             parser.error("--agents, --steps, --particles must be >= 1 and --rate-hz >= 0")
@@ -613,6 +637,7 @@ def main() -> None:
             args.model,
             args.keep,
             args.topology,
+            base,
         )
         print(
             json.dumps(result) if args.json else "\n".join(f"{k}: {v}" for k, v in result.items())
@@ -621,14 +646,14 @@ def main() -> None:
     work = Path(tempfile.mkdtemp(prefix="swarm-bench-"))
     try:
         model = args.model or _default_model(work)
-        time_step_s = RunConfig().world.time_step_s
+        time_step_s = base.world.time_step_s
         one_hop_s = measure_one_hop_s(count=1000)
         print(
             f"one-hop zenoh latency (RTT/2): median {np.median(one_hop_s) * 1e6:.0f} us, "
             f"p95 {np.percentile(one_hop_s, 95) * 1e6:.0f} us"
         )
 
-        lock = run_swarm(work, model, 5, args.steps, "lockstep", args.particles)
+        lock = run_swarm(work, model, 5, args.steps, "lockstep", args.particles, base=base)
         print(
             f"(a) lockstep, 5 agents, {args.particles} particles: {lock.steps_per_s:.1f} steps/s = "
             f"{1e3 / lock.steps_per_s:.0f} ms per step; real-time factor T/step = "
@@ -656,7 +681,14 @@ def main() -> None:
             held = None
             for n in args.robots:
                 run = run_swarm(
-                    work, model, n, args.realtime_steps, "realtime", particles, period_s=0.1
+                    work,
+                    model,
+                    n,
+                    args.realtime_steps,
+                    "realtime",
+                    particles,
+                    period_s=0.1,
+                    base=base,
                 )
                 ok = run.missing_fraction <= HOLDS_LATE_FRACTION
                 print(
