@@ -87,8 +87,8 @@ def check_belief(
 ) -> BeliefSummary:
     """A clean BeliefSummary (the rules of world.checks.belief, inside `bounds` (xmin, ymin, xmax,
     ymax) when given) or InvalidInput("bad_belief"). A BeliefSummary holds read-only float64
-    copies of its numbers (its __post_init__): those are checked as they are and the summary itself
-    is returned, a message's entries being checked at every receiver (agent.gossip)."""
+    copies of its numbers (its __post_init__): they are checked as they are and the summary itself
+    is returned (every receiver checks every new gossip entry: agent.gossip)."""
     try:
         if type(belief) is BeliefSummary:
             position, covariance = belief.position_m, belief.covariance_m2

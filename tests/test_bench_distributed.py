@@ -5,7 +5,12 @@ import subprocess
 import sys
 from pathlib import Path
 
-from deploy.bench.distributed import STEADY_FROM_STEP, _steady_cpu_s_per_step, _write_config
+from deploy.bench.distributed import (
+    STEADY_FROM_STEP,
+    _default_model,
+    _steady_cpu_s_per_step,
+    _write_config,
+)
 from deploy.config import load_config
 
 
@@ -72,6 +77,9 @@ def test_the_run_config_is_the_given_one_with_the_bench_settings(tmp_path):
         2000,
     )
     assert run.model_path == "/m/model.pt"
+    # the model: --model, else the config's model_path, else the shipped one
+    assert _default_model(tmp_path, run) == Path("/m/model.pt")
+    assert _default_model(tmp_path, load_config(given)).name.endswith(".pt")
 
 
 def test_a_bad_config_is_one_line_before_any_run(tmp_path):

@@ -38,7 +38,8 @@ messages kept undecoded whose sender was no neighbour once their step came;
 
 ``--config FILE`` (both forms): the runs start from that run config instead of the defaults, e.g. a
 deployment's ``[agent.filter.resampling] kld_max_factor`` (docs/deploy.md, real time on two cores);
-the model, the steps, the seed (1), the swarm size and the particles are the bench's own.
+the steps, the seed (1), the swarm size and the particles are the bench's own, the model is
+``--model``, else the config's ``model_path``, else the shipped one.
 """
 
 from __future__ import annotations
@@ -127,8 +128,8 @@ def _untrained_model(path: Path) -> Path:
 def _write_config(
     path: Path, base: RunConfig, model: Path, n_robots: int, steps: int, particles: int
 ) -> None:
-    """The run's config: `base` (--config) with the bench's model, steps, seed 1, swarm size and
-    particles."""
+    """The run's config: `base` (--config) with the bench's model (`model`), steps, seed 1, swarm
+    size and particles."""
     config = base.replace(
         **{
             "model_path": str(model),
@@ -455,7 +456,10 @@ def _ms(values_s: np.ndarray) -> str:
     )
 
 
-def _default_model(work: Path) -> Path:
+def _default_model(work: Path, base: RunConfig) -> Path:
+    """The run config's model when it names one, else the shipped one, else an untrained CNN."""
+    if base.model_path is not None:
+        return Path(base.model_path)
     model = Path(default_model_path())
     if not model.is_file():
         model = _untrained_model(work / "untrained.pt")
@@ -483,7 +487,7 @@ def one_run(
     base = base or RunConfig()
     work = Path(tempfile.mkdtemp(prefix="swarm-bench-"))
     try:
-        model = model or _default_model(work)
+        model = model or _default_model(work, base)
         mode = "lockstep" if rate_hz == 0 else "realtime"
         run = run_swarm(
             work,
@@ -612,8 +616,8 @@ def main() -> None:
         "--config",
         type=Path,
         help="a run config (TOML, as `swarm run --config`) the runs start from, e.g. "
-        "[agent.filter.resampling] kld_max_factor; the model, --steps, --particles and the swarm "
-        "size replace its own",
+        "[agent.filter.resampling] kld_max_factor; --steps, --particles and the swarm size replace "
+        "its own, --model its model_path",
     )
     parser.add_argument(
         "--topology",
@@ -645,7 +649,7 @@ def main() -> None:
         return
     work = Path(tempfile.mkdtemp(prefix="swarm-bench-"))
     try:
-        model = args.model or _default_model(work)
+        model = args.model or _default_model(work, base)
         time_step_s = base.world.time_step_s
         one_hop_s = measure_one_hop_s(count=1000)
         print(
