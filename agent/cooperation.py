@@ -191,7 +191,10 @@ def range_log_likelihood(
     return (config.likelihood_exponent if exponent is None else exponent) * log_like
 
 
-RANGE_ROWS = 32  # neighbours per (rows, N) block of range_log_likelihood (bounds its memory)
+# neighbours per (rows, N) block of range_log_likelihood: bounds its memory, and a block of
+# 16 x 2000 particles keeps its ~20 temporaries in cache (49 summaries x 2000 particles: 5.5 ms
+# per call at 16 rows, 6.8 ms at 32, 5.7 ms at 8; 5 rounds each, one process, same bits)
+RANGE_ROWS = 16
 
 
 @dataclass(frozen=True)

@@ -8,6 +8,7 @@ import pytest
 
 from agent.config import CooperationConfig, RecoveryConfig
 from agent.cooperation import (
+    RANGE_ROWS,
     BeliefSummary,
     RangeNeighbour,
     check_belief,
@@ -127,7 +128,7 @@ def test_range_likelihood_in_blocks_equals_one_neighbour_at_a_time_bit_for_bit(o
         covariance = 0.5 * (covariance + covariance.T)
         summary = BeliefSummary(rng.uniform(-30, 30, 2), covariance, rng.uniform(0.5, 1.0))
         neighbours.append(RangeNeighbour(owner, int(rng.integers(1, 6)), summary))
-    for count in (0, 1, 31, 32, 33, 70):
+    for count in (0, 1, RANGE_ROWS - 1, RANGE_ROWS, RANGE_ROWS + 1, 2 * RANGE_ROWS + 1, 70):
         got = range_log_likelihood(particles, neighbours[:count], 6.0, config)
         want = _range_log_likelihood_one_at_a_time(particles, neighbours[:count], 6.0, config)
         assert got.tobytes() == want.tobytes(), count
