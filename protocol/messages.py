@@ -105,7 +105,7 @@ class _Message:
         check_fields(limits) check, or None when any field may fail or has no such path -- then
         from_wire, record by record, says what is wrong -- and for fewer than COLUMN_MIN_RECORDS
         records (cheaper one by one)."""
-        if cls._check is not _Message._check or not records or len(records) < COLUMN_MIN_RECORDS:
+        if cls._check is not _Message._check or len(records) < COLUMN_MIN_RECORDS:
             return None  # rules between fields are checked per record
         columns = []
         for name, kind in cls.FIELDS:

@@ -317,10 +317,10 @@ def belief(
     (BELIEF_FLOATS,) float64 vector [x_m, y_m, cov_xx, cov_xy, cov_yx, cov_yy, confidence], or
     CheckError('bad_belief'): the rules of `belief_numbers`."""
     try:
-        array = frozen_array(name, value, "float64", (BELIEF_FLOATS,))
+        array = frozen_array(name, value, "float64", (BELIEF_FLOATS,))  # finite
     except CheckError as error:
         raise CheckError("bad_belief", error.message) from None
-    belief_numbers(name, array.tolist(), bounds)
+    _finite_belief_rules(name, array.tolist(), bounds)
     return array
 
 
@@ -333,6 +333,13 @@ def belief_numbers(
     <= MAX_BELIEF_VARIANCE_M2; confidence in [0, 1]."""
     if not all(map(math.isfinite, values)):
         raise CheckError("bad_belief", f"{name} has NaN or inf")
+    _finite_belief_rules(name, values, bounds)
+
+
+def _finite_belief_rules(
+    name: str, values: list[float], bounds: tuple[float, float, float, float] | None
+) -> None:
+    """belief_numbers' rules after its finiteness test (which frozen_array makes for `belief`)."""
     x, y, cxx, cxy, cyx, cyy, confidence = values
     if max(abs(x), abs(y)) > MAX_BELIEF_ABS_M:
         raise CheckError("bad_belief", f"{name}: position ({x}, {y}) is absurd")

@@ -1,9 +1,9 @@
 """Wire codec speed, this tree against a reference commit: ``python -m deploy.bench.codec
 [--reference REV] [--repeats N] [--json]``.
 
-Per message kind (a 64 x 48 camera frame, gossip of 5 entries of 18 classes with belief summaries,
-the same decoded by a receiver that knows 3 of them (``gossip_2_new``: decode's `skip`), and 50
-entries (a 50-robot swarm), an estimate with and without a 1000-particle
+Per message kind (a 64 x 48 camera frame, gossip of 5 entries of 18 classes with belief
+summaries, the same decoded by a receiver that knows 3 of them (``gossip_2_new``: decode's
+`skip`), gossip of 50 entries (a 50-robot swarm), an estimate with and without a 1000-particle
 snapshot, a 5-robot graph, a link command), the time of one construction (the validating
 constructor, what every sender runs), one ``encode`` and one ``decode`` (with the receiver's
 Limits), in microseconds. Each tree runs in its own child process (``git archive REV`` unpacked in
