@@ -447,8 +447,13 @@ class AgentConfig:
     torch_threads: int = 1
     # distributed only: a neighbour silent this long counts as done
     gossip_round_timeout_s: float = 0.5
+    # the gossip's horizon H [hops] (agent/gossip.py): a robot hears the robots within H hops, in
+    # H + 1 messages per neighbour, whatever the swarm's size; None = the whole connected
+    # component (the paper)
+    gossip_max_hops: int | None = None
 
     def __post_init__(self) -> None:
         check_nested(self)
         check_number(self, "torch_threads", low=1, integer=True)
         check_number(self, "gossip_round_timeout_s", low=0.0, low_open=True)
+        check_number(self, "gossip_max_hops", low=1, integer=True, optional=True)

@@ -20,6 +20,15 @@ Why hops are BFS distances and why a quiet round means the component is known (i
 
 `mark_neighbour_silent(j)` handles the distributed timeout case: j is then treated as done (the
 distance guarantee holds for the robots reachable without j).
+
+A horizon H (``max_hops``, beyond the paper, whose every robot hears the whole swarm): the claim
+above holds for b < H, so after round H - 1 a robot knows exactly the robots within H hops, and what
+it would send in round H would reach its neighbours at H + 1 hops. So its message of round H - 1
+(the robots at H - 1 hops) is its last: it carries done=True with its entries, the robot still takes
+in that round's messages and is done when it closes the round. A robot's gossip is then at most H
+messages, and the entries it receives come from its H-hop ball, whatever the size of the swarm;
+H >= the component's diameter changes nothing but the number of rounds. An entry arriving beyond
+the horizon (from a neighbour with a wider one) is ignored like an entry already known.
 """
 
 from __future__ import annotations
@@ -95,10 +104,17 @@ class GossipState:
         neighbours,
         own_belief: BeliefSummary | None = None,
         map_bounds: tuple[float, float, float, float] | None = None,
+        max_hops: int | None = None,
     ) -> None:
         """`map_bounds` (xmin, ymin, xmax, ymax) [m]: a received belief summary off the map is
-        dropped ('bad_belief')."""
+        dropped ('bad_belief'). `max_hops`: the horizon H (module docstring); None = the whole
+        component, as in the paper."""
         self.robot_id = check_robot_id(robot_id, name="robot_id")
+        if max_hops is not None and (
+            isinstance(max_hops, bool) or not isinstance(max_hops, int) or max_hops < 1
+        ):
+            raise ValueError(f"max_hops must be an integer >= 1 or None, got {max_hops!r}")
+        self.max_hops = max_hops
         self.map_bounds = map_bounds
         self.step = int(step)
         own = GossipEntry(
@@ -132,9 +148,11 @@ class GossipState:
         if self.done and self._sent_message is not None and self._sent_message.done:
             return self._sent_message
         if self._sent_round != self.round:
+            # the horizon's last round: its entries, and done (it closes the round, then is done)
+            last = self.max_hops is not None and self.round + 1 >= self.max_hops
             entries = () if self._finishing else self._to_send
             self._sent_message = GossipMessage(
-                self.robot_id, self.step, self.round, entries, self._finishing
+                self.robot_id, self.step, self.round, entries, self._finishing or last
             )
             self._sent_round = self.round
             if self._finishing:
@@ -191,11 +209,14 @@ class GossipState:
                 owner = check_robot_id(getattr(entry, "owner", None), name="entry owner")
                 if owner in self._known:
                     continue  # already known at no more hops: not used, so not checked further
+                hops = check_index(entry.hops, name=f"hops of robot {owner}", reason="bad_hops") + 1
+                if self.max_hops is not None and hops > self.max_hops:
+                    continue  # beyond the horizon: not used, so not checked further
                 belief = getattr(entry, "belief", None)
                 # stored as relayed: one more hop
                 stored = GossipEntry(
                     owner,
-                    check_index(entry.hops, name=f"hops of robot {owner}", reason="bad_hops") + 1,
+                    hops,
                     check_yaw(entry.yaw_rad, name="entry yaw_rad"),
                     check_probability_vector(
                         entry.probs,
@@ -241,6 +262,10 @@ class GossipState:
             raise RuntimeError(
                 f"robot {self.robot_id}: round {self.round} still waiting for {self.waiting_for()}"
             )
+        assert self._sent_message is not None
+        if self._sent_message.done:
+            self.done = True  # the horizon's last round (outgoing): nothing more to send
+            return
         if not self._learned_this_round:
             self._finishing = True  # quiet round: whole component known
         self._to_send = tuple(self._learned_this_round)

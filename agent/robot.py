@@ -159,7 +159,14 @@ class RobotPipeline:
         self._open = {step: (own_probs, yaw)}
         belief = self._belief_summary(v, eta, dt_s) if self.cooperative else None
         return GossipState(
-            self.robot_id, step, own_probs, yaw, neighbours, belief, self.city.bounds
+            self.robot_id,
+            step,
+            own_probs,
+            yaw,
+            neighbours,
+            belief,
+            self.city.bounds,
+            max_hops=self.config.gossip_max_hops,
         )
 
     def skip_step(self, observation) -> None:

@@ -24,12 +24,17 @@ def bfs(adjacency: dict[int, set[int]], source: int) -> dict[int, int]:
 
 
 def states_for(
-    adjacency: dict[int, set[int]], n_classes: int = 4, step: int = 3
+    adjacency: dict[int, set[int]], n_classes: int = 4, step: int = 3, max_hops: int | None = None
 ) -> dict[int, GossipState]:
     rng = np.random.default_rng(7)
     return {
         i: GossipState(
-            i, step, rng.dirichlet(np.ones(n_classes)), float(rng.uniform(-3, 3)), adjacency[i]
+            i,
+            step,
+            rng.dirichlet(np.ones(n_classes)),
+            float(rng.uniform(-3, 3)),
+            adjacency[i],
+            max_hops=max_hops,
         )
         for i in adjacency
     }
@@ -59,6 +64,53 @@ def test_hops_equal_bfs_distances_and_component_on_random_graphs(seed):
         assert sum(state.drops.values()) == 0
     eccentricity = max(max(bfs(adjacency, i).values()) for i in adjacency)
     assert rounds == eccentricity + 2  # learn up to the farthest, one quiet round, one final send
+
+
+@pytest.mark.parametrize("seed", range(30))
+def test_a_horizon_keeps_exactly_the_ball_of_that_many_hops(seed):
+    """With max_hops H a robot knows the robots within H hops, at their BFS distance, and sends
+    H messages (fewer when its component is known sooner); entries equal the full gossip's."""
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(2, 14))
+    adjacency = random_graph(rng, n, float(rng.uniform(0.1, 0.4)))
+    horizon = int(rng.integers(1, 4))
+    full = states_for(adjacency)
+    run_lockstep_gossip(full)
+    states = states_for(adjacency, max_hops=horizon)
+    rounds = run_lockstep_gossip(states)
+    for i, state in states.items():
+        distance = bfs(adjacency, i)
+        assert {e.owner: e.hops for e in state.known_entries()} == {
+            j: d for j, d in distance.items() if d <= horizon
+        }
+        assert sum(state.drops.values()) == 0
+        sent = min(max(distance.values()) + 2, horizon)
+        assert state.round == sent - 1 and state.outgoing().done
+        kept = {e.owner: e for e in full[i].known_entries()}
+        for entry in state.known_entries():
+            assert entry == kept[entry.owner]
+    eccentricity = max(max(bfs(adjacency, i).values()) for i in adjacency)
+    assert rounds == min(eccentricity + 2, horizon)
+
+
+def test_an_entry_beyond_the_horizon_is_ignored_not_dropped():
+    """A neighbour with a wider horizon (or none) relays robots farther than mine: not kept, not a
+    drop; a bad horizon is one error."""
+    state = GossipState(0, 0, [0.5, 0.5], 0.0, [1], max_hops=1)
+    relayed = (
+        GossipEntry(1, 0, 0.0, np.array([0.3, 0.7])),
+        GossipEntry(2, 1, 0.0, np.array([0.6, 0.4])),
+    )
+    assert state.receive(GossipMessage(1, 0, 0, relayed)) is None
+    assert [(e.owner, e.hops) for e in state.known_entries()] == [(0, 0), (1, 1)]
+    assert not state.knows(2) and not state.drops
+    last = state.outgoing()  # round 0 is the last of a 1-hop horizon: own entry, done
+    assert last.done and [e.owner for e in last.entries] == [0] and not state.done
+    state.advance()
+    assert state.done and state.outgoing() is last
+    for bad in (0, 1.5, True, "2"):
+        with pytest.raises(ValueError, match="max_hops"):
+            GossipState(0, 0, [1.0], 0.0, [], max_hops=bad)
 
 
 def test_disconnected_graph_each_robot_knows_exactly_its_component():
