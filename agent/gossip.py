@@ -21,6 +21,13 @@ Why hops are BFS distances and why a quiet round means the component is known (i
 `mark_neighbour_silent(j)` handles the distributed timeout case: j is then treated as done (the
 distance guarantee holds for the robots reachable without j).
 
+A robot that knows the swarm's size n (``swarm_size``; the robots are ids 0 .. n - 1) and has
+learned every robot in round b knows its component is the whole swarm: it relays what it learned in
+round b in one last message (done=True with its entries) instead of a quiet round and an empty
+final message, so it sends ecc(i) + 1 messages instead of ecc(i) + 2; it learns nothing more, and
+what its neighbours need from it is in that message. A robot cut off from some of the swarm ends
+with the quiet round as above.
+
 A horizon H (``max_hops``, beyond the paper, whose every robot hears the whole swarm): the claim
 above holds for b < H, so after round H - 1 a robot knows exactly the robots within H hops, and what
 it would send in round H would reach its neighbours at H + 1 hops. So its message of round H - 1
@@ -105,16 +112,25 @@ class GossipState:
         own_belief: BeliefSummary | None = None,
         map_bounds: tuple[float, float, float, float] | None = None,
         max_hops: int | None = None,
+        swarm_size: int | None = None,
     ) -> None:
         """`map_bounds` (xmin, ymin, xmax, ymax) [m]: a received belief summary off the map is
         dropped ('bad_belief'). `max_hops`: the horizon H (module docstring); None = the whole
-        component, as in the paper."""
+        component, as in the paper. `swarm_size`: n, the robots being ids 0 .. n - 1 (module
+        docstring: a robot that knows all of them stops a round earlier); None = unknown."""
         self.robot_id = check_robot_id(robot_id, name="robot_id")
-        if max_hops is not None and (
-            isinstance(max_hops, bool) or not isinstance(max_hops, int) or max_hops < 1
-        ):
-            raise ValueError(f"max_hops must be an integer >= 1 or None, got {max_hops!r}")
+        for name, value in (("max_hops", max_hops), ("swarm_size", swarm_size)):
+            if value is not None and (
+                isinstance(value, bool) or not isinstance(value, int) or value < 1
+            ):
+                raise ValueError(f"{name} must be an integer >= 1 or None, got {value!r}")
+        if swarm_size is not None and self.robot_id >= swarm_size:
+            raise ValueError(f"robot {self.robot_id} is not in a swarm of {swarm_size}")
         self.max_hops = max_hops
+        # the robots not known yet (None: the swarm's size is not known)
+        self._unknown: set[int] | None = (
+            None if swarm_size is None else set(range(swarm_size)) - {self.robot_id}
+        )
         self.map_bounds = map_bounds
         self.step = int(step)
         own = GossipEntry(
@@ -138,6 +154,8 @@ class GossipState:
         self._done_neighbours: set[int] = set()
         self._pending: dict[int, list[GossipMessage]] = {}  # early messages by round
         self._finishing = False  # next message is the final one
+        # next message is the last, with its entries: every robot of the swarm known
+        self._complete = self._unknown is not None and not self._unknown
         self._sent_round: int | None = None
         self._sent_message: GossipMessage | None = None
         self.done = False
@@ -148,8 +166,9 @@ class GossipState:
         if self.done and self._sent_message is not None and self._sent_message.done:
             return self._sent_message
         if self._sent_round != self.round:
-            # the horizon's last round: its entries, and done (it closes the round, then is done)
-            last = self.max_hops is not None and self.round + 1 >= self.max_hops
+            # the last round with entries (the horizon's, or the swarm all known): done with its
+            # entries; the robot closes the round, then is done
+            last = self._complete or (self.max_hops is not None and self.round + 1 >= self.max_hops)
             entries = () if self._finishing else self._to_send
             self._sent_message = GossipMessage(
                 self.robot_id, self.step, self.round, entries, self._finishing or last
@@ -232,6 +251,8 @@ class GossipState:
                 continue
             self._known[owner] = stored
             self._learned_this_round.append(stored)
+            if self._unknown is not None:
+                self._unknown.discard(owner)
 
     # ---- rounds --------------------------------------------------------------------------
     def waiting_for(self) -> tuple[int, ...]:
@@ -264,10 +285,12 @@ class GossipState:
             )
         assert self._sent_message is not None
         if self._sent_message.done:
-            self.done = True  # the horizon's last round (outgoing): nothing more to send
+            self.done = True  # the last round with entries (outgoing): nothing more to send
             return
         if not self._learned_this_round:
             self._finishing = True  # quiet round: whole component known
+        elif self._unknown is not None and not self._unknown:
+            self._complete = True  # before the early messages below: theirs are next round's
         self._to_send = tuple(self._learned_this_round)
         self._learned_this_round = []
         self._received_this_round = set()

@@ -79,7 +79,11 @@ class RobotPipeline:
         seed: int,
         time_step_s: float,
         comm_range_m: float,
+        swarm_size: int | None = None,
     ) -> None:
+        """`swarm_size`: the number of robots (ids 0 .. n - 1), known from the deployment's
+        config: the gossip then ends a round sooner once every robot is heard (agent/gossip.py);
+        None = not known."""
         if not hasattr(classifier, "predict") or not hasattr(classifier, "n_classes"):
             raise TypeError("classifier must have .predict(image) and .n_classes")
         if classifier.n_classes not in (city.n_landmarks, city.n_landmarks + 1):
@@ -90,6 +94,13 @@ class RobotPipeline:
         if not time_step_s > 0:
             raise ValueError(f"time_step_s must be > 0, got {time_step_s}")
         self.robot_id = check_robot_id(robot_id, name="robot_id")
+        if swarm_size is not None and not (
+            isinstance(swarm_size, int)
+            and not isinstance(swarm_size, bool)
+            and self.robot_id < swarm_size
+        ):
+            raise ValueError(f"robot {self.robot_id} is not in a swarm of {swarm_size!r}")
+        self.swarm_size = swarm_size
         self.city = city
         self.config = agent_config
         self.classifier = classifier
@@ -167,6 +178,7 @@ class RobotPipeline:
             belief,
             self.city.bounds,
             max_hops=self.config.gossip_max_hops,
+            swarm_size=self.swarm_size,
         )
 
     def skip_step(self, observation) -> None:

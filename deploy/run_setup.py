@@ -112,6 +112,7 @@ def make_pipeline(config: RunConfig, city, classifier, robot_id: int) -> RobotPi
         config.seed,
         config.world.time_step_s,
         config.world.comm_range_m,
+        swarm_size=config.world.n_robots,
     )
 
 

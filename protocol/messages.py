@@ -260,8 +260,9 @@ class GossipEntryWire(_Message):
 class GossipWire(_Message):
     """Robot `sender` -> its neighbours: the entries it relays in gossip `round` of `step`.
 
-    `done`: the sender has nothing new to relay this step. Owners are distinct; every entry has the
-    same number of classes.
+    `done`: the sender's last message of this step: it relays nothing after these entries (none
+    after a quiet round; the last ones when it has heard the whole swarm or reached its horizon,
+    agent/gossip.py). Owners are distinct; every entry has the same number of classes.
     """
 
     KIND: ClassVar[str] = "gossip"

@@ -160,7 +160,10 @@ def test_played_scenario_applies_at_its_steps_like_the_in_process_scenario(tmp_p
         n_robots=3,
         with_agents=False,
         **GAPS_RUN,
-        **{"world.comm_range_m": 100.0},
+        # every robot hears all others or none: a 1-hop horizon (agent/gossip.py) changes no
+        # entry, so this run also checks the horizon's messages (one per robot and step, done
+        # with its entry) over the wire against the in-process gossip
+        **{"world.comm_range_m": 100.0, "agent.gossip_max_hops": 1},
     )
     config = load_config(tmp_path / "swarm.toml")
     try:
@@ -200,6 +203,8 @@ def test_played_scenario_applies_at_its_steps_like_the_in_process_scenario(tmp_p
     assert distributed.components[8] == [[0, 1, 2]]
     assert distributed.link_events == reference.link_events
     assert distributed.fused_owners == reference.fused_owners
+    assert distributed.gossip_counters == reference.gossip_counters
+    assert {c["gossip_rounds"] for c in distributed.gossip_counters} == {1}  # the horizon's one
     np.testing.assert_array_equal(distributed.est_poses, reference.est_poses)
 
 

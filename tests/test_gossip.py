@@ -93,6 +93,56 @@ def test_a_horizon_keeps_exactly_the_ball_of_that_many_hops(seed):
     assert rounds == min(eccentricity + 2, horizon)
 
 
+@pytest.mark.parametrize("seed", range(30))
+def test_a_robot_that_knows_the_whole_swarm_stops_a_round_sooner(seed):
+    """With swarm_size n a robot that has heard all n robots sends ecc + 1 messages (its last one
+    done, with its entries), one cut off from some keeps the quiet round (ecc + 2); the entries
+    are the same; with a horizon too, the sooner of the two."""
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(1, 12))
+    adjacency = random_graph(rng, n, float(rng.uniform(0.05, 0.6)))
+    horizon = [None, 2][seed % 2]
+    full = states_for(adjacency)
+    run_lockstep_gossip(full)
+    draw = np.random.default_rng(7)
+    states = {
+        i: GossipState(
+            i,
+            3,
+            draw.dirichlet(np.ones(4)),
+            float(draw.uniform(-3, 3)),
+            adjacency[i],
+            max_hops=horizon,
+            swarm_size=n,
+        )
+        for i in adjacency
+    }
+    run_lockstep_gossip(states)
+    for i, state in states.items():
+        distance = bfs(adjacency, i)
+        eccentricity = max(distance.values())
+        sent = eccentricity + 1 if len(distance) == n else eccentricity + 2
+        if horizon is not None:
+            sent = min(sent, horizon)
+        assert state.round == sent - 1 and state.outgoing().done, (i, distance)
+        assert sum(state.drops.values()) == 0
+        expected = [e for e in full[i].known_entries() if horizon is None or e.hops <= horizon]
+        assert list(state.known_entries()) == expected
+
+
+def test_owners_outside_the_swarm_do_not_complete_it():
+    """Entries of ids >= swarm_size (a faulty peer) never count as the swarm heard."""
+    state = GossipState(0, 0, [0.5, 0.5], 0.0, [1], swarm_size=3)
+    fake = (GossipEntry(1, 0, 0.0, np.array([0.3, 0.7])), GossipEntry(7, 1, 0.0, np.array([1, 0])))
+    state.receive(GossipMessage(1, 0, 0, fake))
+    assert not state.outgoing().done
+    state.advance()
+    message = state.outgoing()  # robot 2 not heard: an ordinary relay, not the last message
+    assert not message.done and [e.owner for e in message.entries] == [1, 7]
+    with pytest.raises(ValueError, match="not in a swarm of 2"):
+        GossipState(2, 0, [1.0], 0.0, [], swarm_size=2)
+
+
 def test_an_entry_beyond_the_horizon_is_ignored_not_dropped():
     """A neighbour with a wider horizon (or none) relays robots farther than mine: not kept, not a
     drop; a bad horizon is one error."""
