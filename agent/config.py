@@ -447,9 +447,9 @@ class AgentConfig:
     torch_threads: int = 1
     # distributed only: a neighbour silent this long counts as done
     gossip_round_timeout_s: float = 0.5
-    # the gossip's horizon H [hops] (agent/gossip.py): a robot hears the robots within H hops, in
-    # H + 1 messages per neighbour, whatever the swarm's size; None = the whole connected
-    # component (the paper)
+    # the gossip's horizon H [hops] (agent/gossip.py): a robot hears the robots within H hops and
+    # sends at most H messages per step, whatever the swarm's size; None = the whole connected
+    # component (the paper). What a horizon of 2 costs and saves: docs/deploy.md, estimation.md
     gossip_max_hops: int | None = None
 
     def __post_init__(self) -> None:

@@ -86,7 +86,7 @@ class SwarmRun:
     exit_code: int
     steps_per_s: float  # the world's own count, agents' start-up excluded
     missing_fraction: float  # estimates absent from run.mcap / (n * steps)
-    mean_gossip_rounds: float
+    mean_gossip_rounds: float  # messages a robot sent per step, mean over the estimates seen
     step_latency_s: np.ndarray  # GraphUpdate k -> EstimateMsg k, every (k, i) seen
     gossip_time_s: np.ndarray  # the agents' own gossip_time_us, every (k, i) seen
     gossip_rounds: np.ndarray  # the agents' gossip_rounds, every (k, i) seen
@@ -358,7 +358,13 @@ def run_swarm(
         )
     recording = read_recording(out / "run.mcap")
     missing = float(np.isnan(recording.est_poses[:, :, 0]).mean())
-    rounds = float(np.mean([c.get("gossip_rounds", 0) for c in recording.gossip_counters]))
+    # messages a robot sent per step: every estimate the watcher saw (late ones too; the
+    # recording's per-step maximum has none for a step whose estimates all came late)
+    rounds = (
+        float(np.mean(rounds_seen))
+        if rounds_seen.size
+        else float(np.mean([c.get("gossip_rounds", 0) for c in recording.gossip_counters]))
+    )
     per_step = {
         "agents": [(cpu_last[p] - cpu_start[p]) / steps for p in peak if p in cpu_last],
         "world": [(cpu_last[p] - cpu_start[p]) / steps for p in world_pids if p in cpu_last],
