@@ -144,18 +144,34 @@ def usable_neighbours(
 
 
 def _normal_cdf(z: np.ndarray) -> np.ndarray:
-    return 0.5 * (1.0 + _erf(z / math.sqrt(2.0)))
+    """Phi(z) = (1 + erf(z / sqrt 2)) / 2, elementwise (any shape)."""
+    z = np.asarray(z, dtype=np.float64)
+    phi = _erf(z.reshape(-1) / math.sqrt(2.0))
+    phi += 1.0
+    phi *= 0.5
+    return phi.reshape(z.shape)
 
 
 def _erf(x: np.ndarray) -> np.ndarray:
-    """Vectorised erf (Abramowitz & Stegun 7.1.26, |error| < 1.5e-7): numpy has no erf."""
-    sign = np.sign(x)
+    """Vectorised erf of a 1-d float64 array (Abramowitz & Stegun 7.1.26, |error| < 1.5e-7):
+    numpy has no erf. sign(x) (1 - t (a1 + t (a2 + ... + t a5)) exp(-x^2)), t = 1 / (1 + p |x|),
+    evaluated in place: the range term's cost is mostly these passes (the same operations in the
+    same order as the one-expression form, so the same bits)."""
     a = np.abs(x)
-    t = 1.0 / (1.0 + 0.3275911 * a)
-    poly = t * (
-        0.254829592 + t * (-0.284496736 + t * (1.421413741 + t * (-1.453152027 + t * 1.061405429)))
-    )
-    return sign * (1.0 - poly * np.exp(-a * a))
+    t = 0.3275911 * a
+    t += 1.0
+    np.divide(1.0, t, out=t)
+    poly = t * 1.061405429
+    for coefficient in (-1.453152027, 1.421413741, -0.284496736, 0.254829592):
+        poly += coefficient
+        poly *= t
+    np.multiply(a, a, out=a)
+    np.negative(a, out=a)
+    np.exp(a, out=a)
+    poly *= a
+    np.subtract(1.0, poly, out=poly)
+    poly *= np.sign(x)
+    return poly
 
 
 def in_range_probability(
@@ -245,8 +261,7 @@ def _range_log_terms(
     spreads = np.array(
         [math.sqrt(n.belief.largest_std_m() ** 2 + config.range_softness_m**2) for n in neighbours]
     )[:, None]
-    delta = xy[None, :, :] - means[:, None, :]
-    distance = np.hypot(delta[..., 0], delta[..., 1])
+    distance = np.hypot(xy[None, :, 0] - means[:, None, 0], xy[None, :, 1] - means[:, None, 1])
     near = hops <= config.max_hops
     p_in = np.ones(distance.shape)
     if near.any():
@@ -258,10 +273,15 @@ def _range_log_terms(
         # the message did not come directly: j is farther than rho (the missing link is a
         # measurement too; a cut link breaks this, which the robust mixture below bounds like
         # any outlier)
-        p_in[far] = p_in[far] * (1.0 - _normal_cdf((comm_range_m - distance[far]) / spreads[far]))
+        not_in = _normal_cdf((comm_range_m - distance[far]) / spreads[far])
+        np.subtract(1.0, not_in, out=not_in)
+        p_in[far] = p_in[far] * not_in
     keep = 1.0 - config.outlier_probability
     weights = (keep * np.array([n.belief.confidence for n in neighbours]))[:, None]  # a in [0, 1)
-    return np.log((1.0 - weights) + weights * p_in)  # robust mixture, >= log(outlier)
+    # robust mixture (1 - a) + a p, >= log(outlier), in place
+    p_in *= weights
+    p_in += 1.0 - weights
+    return np.log(p_in, out=p_in)
 
 
 def support_probability(

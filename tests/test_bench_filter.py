@@ -18,3 +18,15 @@ def test_bench_step_times_a_step_of_the_configured_filter(use_magnetometer, firs
     )
     seconds, particles = bench_step(grid_city(9), config, 2, 3, first_step=first_step)
     assert seconds > 0.0 and particles == 300
+
+
+def test_bench_range_term_times_each_count_of_summaries():
+    import numpy as np
+
+    from deploy.bench.filter import bench_range_term
+
+    particles = np.column_stack(
+        [np.random.default_rng(0).normal(0.0, 3.0, (200, 2)), np.zeros(200)]
+    )
+    times = bench_range_term(particles, (0, 3, 17), 2, 1)
+    assert list(times) == ["0", "3", "17"] and all(t > 0.0 for t in times.values())

@@ -116,6 +116,31 @@ def _range_log_likelihood_one_at_a_time(particles, neighbours, comm_range_m, con
     return config.likelihood_exponent * log_like
 
 
+def test_erf_in_place_is_the_one_expression_formula_bit_for_bit_and_close_to_math_erf():
+    """agent.cooperation._erf evaluates Abramowitz & Stegun 7.1.26 in place; the same operations
+    in the same order as the formula written out, so the range term's numbers did not change."""
+    from agent.cooperation import _erf, _normal_cdf
+
+    def written_out(x):
+        a = np.abs(x)
+        t = 1.0 / (1.0 + 0.3275911 * a)
+        poly = t * (
+            0.254829592
+            + t * (-0.284496736 + t * (1.421413741 + t * (-1.453152027 + t * 1.061405429)))
+        )
+        return np.sign(x) * (1.0 - poly * np.exp(-a * a))
+
+    rng = np.random.default_rng(5)
+    edges = [0.0, -0.0, 1e-300, -1e-300, 5e-324, 8.2, -8.4, 40.0, -40.0, np.inf, -np.inf]
+    x = np.concatenate([rng.normal(0.0, 4.0, 50_000), edges])
+    assert _erf(x).tobytes() == written_out(x).tobytes()
+    z = rng.normal(0.0, 5.0, (7, 300))
+    assert _normal_cdf(z).tobytes() == (0.5 * (1.0 + written_out(z / math.sqrt(2.0)))).tobytes()
+    assert _normal_cdf(np.float64(0.0)).shape == () and _normal_cdf(np.float64(0.0)) == 0.5
+    exact = np.array([math.erf(v) for v in x[:2000]])
+    assert np.max(np.abs(_erf(x[:2000]) - exact)) < 1.5e-7
+
+
 @pytest.mark.parametrize("out_of_range", [True, False])
 def test_range_likelihood_in_blocks_equals_one_neighbour_at_a_time_bit_for_bit(out_of_range):
     rng = np.random.default_rng(21)

@@ -16,6 +16,9 @@ Measures, in one run (so ratios hold on a shared machine; best of R repeats, per
   - `rays_per_s_large_map`: the kernel on a 10,000-building synthetic city (grid index), N
   particles;
   - `step_profile_ms`: where a step's time goes (predict, view, rest of update, estimate);
+  - `range_term_ms`: mode coop's range likelihood (agent.cooperation.range_log_likelihood) on the
+    N particles for 4, 19 and 49 confident neighbour summaries at 1-5 hops (the summaries of a 5,
+    20 and 50-robot swarm);
   - with --busy-other-core: `global_start_step_ms_by_blas_threads`, the global-start step with
     BLAS limited to 1 and to 2 threads while a busy loop runs beside it (an agent's pinning).
 Without --json it prints the same numbers as text.
@@ -112,6 +115,38 @@ def step_profile(city, config: FilterConfig, repeats: int, seed: int) -> dict:
     }
 
 
+def bench_range_term(particles: np.ndarray, counts, repeats: int, seed: int) -> dict:
+    """Best time [ms] of range_log_likelihood on `particles` for each count of summaries, drawn
+    (seeded) within 8 m of the cloud's centre at 1-5 hops."""
+    from agent.config import CooperationConfig
+    from agent.cooperation import BeliefSummary, RangeNeighbour, range_log_likelihood
+
+    rng = np.random.default_rng(seed)
+    config = CooperationConfig()
+    centre = particles[:, :2].mean(axis=0)
+    out = {}
+    for count in counts:
+        neighbours = sorted(
+            (
+                RangeNeighbour(
+                    owner,
+                    int(rng.integers(1, 6)),
+                    BeliefSummary(
+                        rng.normal(centre, 8.0),
+                        np.eye(2) * rng.uniform(0.1, 4.0),
+                        rng.uniform(0.5, 1.0),
+                    ),
+                )
+                for owner in range(count)
+            ),
+            key=lambda n: (n.hops, n.owner),
+        )
+        out[str(count)] = 1e3 * _best_of(
+            lambda n=neighbours: range_log_likelihood(particles, n, 6.0, config), repeats
+        )
+    return out
+
+
 def run(n_particles: int, repeats: int, seed: int) -> dict:
     city = default_city()
     fixed = FilterConfig(n_particles=n_particles, resampling=ResamplingConfig(kld_max_factor=1.0))
@@ -144,6 +179,7 @@ def run(n_particles: int, repeats: int, seed: int) -> dict:
         "large_map_buildings": big.n_landmarks,
         "rays_per_s_large_map": big_rays,
         "step_profile_ms": step_profile(city, fixed, repeats, seed),
+        "range_term_ms": bench_range_term(particles, (4, 19, 49), repeats, seed),
         "repeats": repeats,
         "load_average_1min": os.getloadavg()[0],
     }
