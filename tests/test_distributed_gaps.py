@@ -160,9 +160,9 @@ def test_played_scenario_applies_at_its_steps_like_the_in_process_scenario(tmp_p
         n_robots=3,
         with_agents=False,
         **GAPS_RUN,
-        # every robot hears all others or none: a 1-hop horizon (agent/gossip.py) changes no
-        # entry, so this run also checks the horizon's messages (one per robot and step, done
-        # with its entry) over the wire against the in-process gossip
+        # each robot hears every robot of its component directly: a 1-hop horizon
+        # (agent/gossip.py) changes no entry, so this run also checks the horizon's messages (one
+        # per robot and step, done with its entry) over the wire against the in-process gossip
         **{"world.comm_range_m": 100.0, "agent.gossip_max_hops": 1},
     )
     config = load_config(tmp_path / "swarm.toml")

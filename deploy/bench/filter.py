@@ -117,7 +117,7 @@ def step_profile(city, config: FilterConfig, repeats: int, seed: int) -> dict:
 
 def bench_range_term(particles: np.ndarray, counts, repeats: int, seed: int) -> dict:
     """Best time [ms] of range_log_likelihood on `particles` for each count of summaries, drawn
-    (seeded) within 8 m of the cloud's centre at 1-5 hops."""
+    (seeded) about the cloud's centre (8 m standard deviation) at 1-5 hops."""
     from agent.config import CooperationConfig
     from agent.cooperation import BeliefSummary, RangeNeighbour, range_log_likelihood
 
