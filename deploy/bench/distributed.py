@@ -86,7 +86,6 @@ class SwarmRun:
     exit_code: int
     steps_per_s: float  # the world's own count, agents' start-up excluded
     missing_fraction: float  # estimates absent from run.mcap / (n * steps)
-    mean_gossip_rounds: float  # messages a robot sent per step, mean over the estimates seen
     step_latency_s: np.ndarray  # GraphUpdate k -> EstimateMsg k, every (k, i) seen
     gossip_time_s: np.ndarray  # the agents' own gossip_time_us, every (k, i) seen
     gossip_rounds: np.ndarray  # the agents' gossip_rounds, every (k, i) seen
@@ -358,13 +357,6 @@ def run_swarm(
         )
     recording = read_recording(out / "run.mcap")
     missing = float(np.isnan(recording.est_poses[:, :, 0]).mean())
-    # messages a robot sent per step: every estimate the watcher saw (late ones too; the
-    # recording's per-step maximum has none for a step whose estimates all came late)
-    rounds = (
-        float(np.mean(rounds_seen))
-        if rounds_seen.size
-        else float(np.mean([c.get("gossip_rounds", 0) for c in recording.gossip_counters]))
-    )
     per_step = {
         "agents": [(cpu_last[p] - cpu_start[p]) / steps for p in peak if p in cpu_last],
         "world": [(cpu_last[p] - cpu_start[p]) / steps for p in world_pids if p in cpu_last],
@@ -386,7 +378,6 @@ def run_swarm(
         code,
         float(rate.group(1)),
         missing,
-        rounds,
         latencies,
         gossip_s,
         rounds_seen,
@@ -553,7 +544,8 @@ def one_run(
             float(np.mean(run.gossip_time_s <= period_s)) if run.gossip_time_s.size else None
         ),
         "frame_to_estimate_ms_p50": p50(run.step_latency_s),
-        "mean_gossip_rounds": run.mean_gossip_rounds,
+        # messages a robot sent per step, over every estimate seen (late ones too)
+        "mean_gossip_rounds": float(np.mean(run.gossip_rounds)) if run.gossip_rounds.size else None,
         "topology": run.topology,
         "time_to_first_step_s": run.time_to_first_step_s,
         "agent_tcp_connections_mean": mean(run.tcp_connections.get("agents", [])),
