@@ -133,12 +133,14 @@ class MeasurementConfig:
     view_calibration: Literal["card", "off"] = "off"
     # the CNN's sensor model at landmark corners: a particle whose axis sees no landmark while a ray
     # near_miss_deg to either side hits landmark L expects L with near_miss_weight, "none" with the
-    # rest (0 deg: the axis alone, eqs 18-19 as printed). The shipped CNN reads such views as L 68 %
-    # of the time, as "none" 25 % (default city, line, tuning seeds 4-7); (2.5 deg, 0.9) is the NLL
-    # fit of the mixture on the three formations' seeds 4-7 (docs/estimation.md section 8c).
+    # rest (0 deg: the axis alone, eqs 18-19 as printed). The shipped CNN (trained without shifting
+    # its views, docs/estimation.md section 8e) reads such views 1 deg off as L 44 % of the time, as
+    # "none" 52 % (default city, tuning seeds 4-7); (1 deg, 0.5) is the fit of the mixture on the
+    # three formations' seeds 4-7 (`swarm classifier calibrate-near-miss`; the CNN trained with
+    # +-4 px shifts read them as L 81 % of the time and had (2.5 deg, 0.9), section 8c).
     # Fusion mode "oracle" (true labels: the axis rule exactly) uses the axis alone
-    near_miss_deg: float = 2.5
-    near_miss_weight: float = 0.9
+    near_miss_deg: float = 1.0
+    near_miss_weight: float = 0.5
     # the measured yaw also weights the particles (von Mises). The paper uses it in the WNBC only
     # (False); on by default since issue 8: with the yaw known to a few degrees a misread landmark
     # can no longer pull the cloud onto a street seen from another heading (measured:

@@ -395,6 +395,9 @@ def test_paper_model_is_near_the_papers_accuracy_and_default_is_trained_on_route
     default = json.loads(default_model_path().with_suffix(".json").read_text())
     assert default["views"] == "route" and default["arch"] == "paper"
     assert default["fusion_calibration"]["seeds"] == "0-3"  # tuning seeds only
+    # route views are labelled by their centre column: trained unshifted (estimation.md 8e)
+    assert default["train_config"]["max_shift_px"] == 0
+    assert paper["train_config"]["max_shift_px"] == 4
 
 
 def test_shipped_model_refuses_other_camera_settings():

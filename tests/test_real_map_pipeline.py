@@ -83,6 +83,7 @@ def test_geojson_to_localizing_swarm_end_to_end(tmp_path):
     )
     card = json.loads(model.with_suffix(".json").read_text())
     assert card["map_id"] == city.map_id and len(card["class_names"]) == 4
+    assert card["train_config"]["max_shift_px"] == 0  # a route dataset: unshifted by default
 
     common = [
         "--map",

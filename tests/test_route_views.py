@@ -156,12 +156,19 @@ def test_route_views_are_labelled_by_the_filters_expected_measurement(row_city):
     poses = np.array(
         [[0.0, 0.0, 0.0], [0.0, 0.0, corner + np.radians(1.5)], [0.0, 0.0, corner + 0.07]]
     )
-    base = RunConfig()
+    # the near-miss term the shipped model had before section 8e (the default's 1 deg / 0.5 expects
+    # "none" as much as the landmark beside: its "filter" labels are the axis rule's)
+    base = RunConfig().replace(
+        **{
+            "agent.filter.measurement.near_miss_deg": 2.5,
+            "agent.filter.measurement.near_miss_weight": 0.9,
+        }
+    )
     assert filter_labeller(row_city, base, "filter")(poses).tolist() == [0, 0, -1]
     assert label_rule(base, "filter") == {"rule": "axis+near-miss", "near_miss_deg": 2.5}
     assert filter_labeller(row_city, base)(poses).tolist() == [0, -1, -1]  # "axis", the default
     assert label_rule(base) == {"rule": "axis", "near_miss_deg": 0.0}
-    for change in ({"near_miss_weight": 0.4}, {"near_miss_deg": 0.0}):
+    for change in ({"near_miss_weight": 0.4}, {"near_miss_weight": 0.5}, {"near_miss_deg": 0.0}):
         axis = base.replace(**{f"agent.filter.measurement.{k}": v for k, v in change.items()})
         assert filter_labeller(row_city, axis)(poses).tolist() == [0, -1, -1]
         with pytest.raises(ValueError, match="expects no landmark beside the axis"):

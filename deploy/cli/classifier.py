@@ -76,6 +76,12 @@ class ArchChoice(StrEnum):
     paper = "paper"
 
 
+# training's horizontal-shift augmentation, px either way: a facade image's label does not depend
+# on where the facade sits in it; a route view's does (the first facade on the optical axis, the
+# centre column), so shifting a route view by k px (0.94 deg each) trains the CNN to read a landmark
+# k px beside the axis as that landmark (docs/estimation.md section 8e)
+FACADE_SHIFT_PX = 4
+ROUTE_SHIFT_PX = 0
 ARCHITECTURES = {ArchChoice.route: ((16, 32, 64), 64), ArchChoice.paper: ((8, 16, 32), 64)}
 
 
@@ -280,6 +286,16 @@ def train(
             "multiply-adds; not shipped)."
         ),
     ] = ArchChoice.paper,
+    shift_px: Annotated[
+        int | None,
+        typer.Option(
+            min=0,
+            max=16,
+            help="Augmentation: horizontal shift, at most this many pixels either way (the "
+            "image's edge columns repeated). Default: 0 for route views (their label is what the "
+            "centre column sees, so a shifted view has another label), 4 for facade images.",
+        ),
+    ] = None,
 ) -> None:
     """Train the CNN (early stopping on a validation split) and save weights + model card; on a
     route dataset also fit its temperature and view calibration on the held-out route views, so
@@ -308,8 +324,15 @@ def train(
                 f"{city.map_id})"
             )
     channels, hidden = ARCHITECTURES[arch]
+    if shift_px is None:
+        shift_px = ROUTE_SHIFT_PX if train_set.groups is not None else FACADE_SHIFT_PX
     config = TrainConfig(
-        seed=seed, epochs=epochs, patience=patience, channels=channels, hidden=hidden
+        seed=seed,
+        epochs=epochs,
+        patience=patience,
+        channels=channels,
+        hidden=hidden,
+        max_shift_px=shift_px,
     )
     with Progress(console=console, transient=False) as progress:
         task = progress.add_task("training", total=epochs)
