@@ -58,7 +58,8 @@ class FusionConfig:
     # shares (uniform without a view calibration); 1 = none
     fused_exponent: float = 1.0
     # "card": neighbour_exponent and fused_exponent come from the model card's
-    # "fusion_calibration" (fitted on tuning seeds by `swarm classifier calibrate-fusion`; a mode
+    # "fusion_calibration" (fitted on tuning seeds by `swarm classifier calibrate-fusion`, or for
+    # the shipped card chosen by localization on tuning seeds: docs/estimation.md section 8e; a mode
     # that fuses vectors with a card without one is an error); "off": the two numbers above
     calibration: Literal["card", "off"] = "card"
 

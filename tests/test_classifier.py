@@ -21,6 +21,7 @@ from agent.classifier.inference import (
 )
 from agent.classifier.model import CnnArchitecture, LandmarkCnn, save_model
 from agent.classifier.train import TrainConfig, augment_batch, train_classifier
+from deploy.config import parse_seeds
 from world.city_map import Appearance, Building, CityMap
 
 H, W = 16, 24
@@ -394,7 +395,9 @@ def test_paper_model_is_near_the_papers_accuracy_and_default_is_trained_on_route
     assert 0.70 <= paper["test"]["accuracy_landmarks_only"] <= 0.85
     default = json.loads(default_model_path().with_suffix(".json").read_text())
     assert default["views"] == "route" and default["arch"] == "paper"
-    assert default["fusion_calibration"]["seeds"] == "0-3"  # tuning seeds only
+    fusion = default["fusion_calibration"]  # chosen on tuning seeds only (< 1000)
+    for record in (fusion, fusion["per_view_fit"]):
+        assert max(parse_seeds(record["seeds"])) < 1000
     # route views are labelled by their centre column: trained unshifted (estimation.md 8e)
     assert default["train_config"]["max_shift_px"] == 0
     assert paper["train_config"]["max_shift_px"] == 4
