@@ -99,6 +99,18 @@ class GossipMessage:
     done: bool = False
 
 
+def check_gossip_limits(robot_id: int, max_hops: int | None, swarm_size: int | None) -> None:
+    """ValueError unless the horizon and the swarm's size are each None or an integer >= 1 and
+    `robot_id` is one of the swarm's ids 0 .. swarm_size - 1 (GossipState's arguments)."""
+    for name, value in (("max_hops", max_hops), ("swarm_size", swarm_size)):
+        if value is not None and (
+            isinstance(value, bool) or not isinstance(value, int) or value < 1
+        ):
+            raise ValueError(f"{name} must be an integer >= 1 or None, got {value!r}")
+    if swarm_size is not None and robot_id >= swarm_size:
+        raise ValueError(f"robot {robot_id} is not in a swarm of {swarm_size}")
+
+
 class GossipState:
     """Gossip state machine of one robot for one time step (no transport, no clock)."""
 
@@ -119,13 +131,7 @@ class GossipState:
         component, as in the paper. `swarm_size`: n, the robots being ids 0 .. n - 1 (module
         docstring: a robot that knows all of them stops a round earlier); None = unknown."""
         self.robot_id = check_robot_id(robot_id, name="robot_id")
-        for name, value in (("max_hops", max_hops), ("swarm_size", swarm_size)):
-            if value is not None and (
-                isinstance(value, bool) or not isinstance(value, int) or value < 1
-            ):
-                raise ValueError(f"{name} must be an integer >= 1 or None, got {value!r}")
-        if swarm_size is not None and self.robot_id >= swarm_size:
-            raise ValueError(f"robot {self.robot_id} is not in a swarm of {swarm_size}")
+        check_gossip_limits(self.robot_id, max_hops, swarm_size)
         self.max_hops = max_hops
         # the robots not known yet (None: the swarm's size is not known)
         self._unknown: set[int] | None = (

@@ -23,7 +23,7 @@ from agent.cooperation import (
     usable_neighbours,
 )
 from agent.fusion import calibrated_fusion, fuse, fused_owners
-from agent.gossip import GossipEntry, GossipState
+from agent.gossip import GossipEntry, GossipState, check_gossip_limits
 from agent.particle_filter import ParticleFilter
 from agent.recovery import RecoveryMonitor
 from agent.start import StartPrior
@@ -94,12 +94,7 @@ class RobotPipeline:
         if not time_step_s > 0:
             raise ValueError(f"time_step_s must be > 0, got {time_step_s}")
         self.robot_id = check_robot_id(robot_id, name="robot_id")
-        if swarm_size is not None and not (
-            isinstance(swarm_size, int)
-            and not isinstance(swarm_size, bool)
-            and self.robot_id < swarm_size
-        ):
-            raise ValueError(f"robot {self.robot_id} is not in a swarm of {swarm_size!r}")
+        check_gossip_limits(self.robot_id, agent_config.gossip_max_hops, swarm_size)  # at start
         self.swarm_size = swarm_size
         self.city = city
         self.config = agent_config
